@@ -1,0 +1,155 @@
+"""The mission recorder: readings of a robot (simulated or real) into a ROS 2 mission bag.
+
+Topics and frames as in ``docs/design.md``: /scan (frame ``laser``), /tilt (JointState), /odom and
+odom -> base_link on /tf, /tf_static (base_link -> tilt_motor, tilt_link -> laser; the joint
+tilt_motor -> tilt_link is R_y(/tilt)), /cmd_vel, /ground_truth/odom (frame ``world``, simulator
+only), /muqi/events (JSON strings). Log times are when each reading was complete (a scan at its
+last beam); header stamps are when it was measured (a scan at its first beam).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from muqi_graph.config import MuqiConfig
+from muqi_graph.frontend.robot_interface import (
+    EventReading,
+    GroundTruthReading,
+    OdomReading,
+    Reading,
+    ScanReading,
+    TiltReading,
+)
+from muqi_graph.geometry import quat_from_yaw
+from muqi_graph.io import cdr
+from muqi_graph.io import ros_messages as rm
+from muqi_graph.io.bag import BagWriter
+
+FRAME_ODOM = "odom"
+FRAME_BASE = "base_link"
+FRAME_MOTOR = "tilt_motor"
+FRAME_TILT = "tilt_link"
+FRAME_LASER = "laser"
+FRAME_WORLD = "world"
+TF_TOPIC = "/tf"
+TF_STATIC_TOPIC = "/tf_static"
+
+
+def _diag36(*d: float) -> tuple[float, ...]:
+    m = [0.0] * 36
+    for i, v in enumerate(d):
+        m[7 * i] = v
+    return tuple(m)
+
+
+# wheel odometry covariance (x, y, z, roll, pitch, yaw / vx .. wz); z, roll, pitch unobserved
+ODOM_POSE_COV = _diag36(1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-3)
+ODOM_TWIST_COV = _diag36(1e-4, 1e6, 1e6, 1e6, 1e6, 1e-3)
+ZERO_COV = (0.0,) * 36
+
+
+class MissionRecorder:
+    """Writes readings into a bag as they arrive; closes the bag whole or leaves a repairable partial.
+
+    Args:
+        config: resolved configuration (topics, rates, extrinsics); recorded in the start event.
+        out: bag folder to create.
+        overwrite: replace an existing bag.
+    """
+
+    def __init__(self, config: MuqiConfig, out: str | Path, *, overwrite: bool = False) -> None:
+        self.config = config
+        rec = config.recorder
+        self.topics = {
+            "scan": rec.scan_topic, "tilt": rec.tilt_topic, "odom": rec.odom_topic,
+            "cmd_vel": rec.cmd_vel_topic, "gt": rec.ground_truth_topic, "events": rec.events_topic,
+        }
+        self.writer = BagWriter(out, overwrite=overwrite)
+        w = self.writer
+        w.add_topic(rec.scan_topic, rm.LASER_SCAN)
+        w.add_topic(rec.tilt_topic, rm.JOINT_STATE)
+        w.add_topic(rec.odom_topic, rm.ODOMETRY)
+        w.add_topic(TF_TOPIC, rm.TF_MESSAGE)
+        w.add_topic(TF_STATIC_TOPIC, rm.TF_MESSAGE)
+        w.add_topic(rec.cmd_vel_topic, rm.TWIST)
+        if rec.record_ground_truth:
+            w.add_topic(rec.ground_truth_topic, rm.ODOMETRY)
+        w.add_topic(rec.events_topic, rm.STRING)
+        self._last_flush = 0.0
+        self.counts: dict[str, int] = {}
+
+    def ns(self, t: float) -> int:
+        """Bag stamp (ns) of mission time ``t`` (s)."""
+        return self.config.recorder.start_time_ns + int(round(t * 1e9))
+
+    def _write(self, topic: str, t: float, msg: Any) -> None:
+        self.writer.write(topic, self.ns(t), msg)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def _write_raw(self, topic: str, t: float, data: bytes) -> None:
+        self.writer.write_raw(topic, self.ns(t), data)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def write_static_transforms(self, t: float = 0.0) -> None:
+        """The mount's extrinsics on /tf_static."""
+        tilt = self.config.tilt
+        stamp = self.ns(t)
+        msg = rm.tf_message([
+            rm.transform_stamped(stamp, FRAME_BASE, FRAME_MOTOR, tuple(tilt.motor_offset), (0.0, 0.0, 0.0, 1.0)),
+            rm.transform_stamped(stamp, FRAME_TILT, FRAME_LASER, (0.0, 0.0, tilt.laser_offset), (0.0, 0.0, 0.0, 1.0)),
+        ])
+        self._write(TF_STATIC_TOPIC, t, msg)
+
+    def event(self, t: float, kind: str, data: dict[str, Any] | None = None) -> None:
+        """A JSON event on /muqi/events: ``{"t": s, "kind": ..., **data}``."""
+        payload = {"t": round(t, 6), "kind": kind, **(data or {})}
+        self._write(self.topics["events"], t, rm.string(json.dumps(payload, sort_keys=True)))
+
+    def command(self, t: float, v: float, w: float) -> None:
+        """The velocity command sent at ``t``."""
+        self._write_raw(self.topics["cmd_vel"], t, cdr.twist(v, w))
+
+    def record(self, reading: Reading) -> None:
+        """Write one reading; flushes a chunk every ``flush_interval_s`` of mission time."""
+        if isinstance(reading, ScanReading):
+            msg = rm.laser_scan(self.ns(reading.t), FRAME_LASER, reading.angle_min, reading.angle_increment,
+                                reading.time_increment, reading.scan_time, reading.range_min,
+                                reading.range_max, reading.ranges, reading.intensities)
+            log_t = reading.t + reading.scan_time
+            self._write(self.topics["scan"], log_t, msg)
+        elif isinstance(reading, TiltReading):
+            log_t = reading.t
+            self._write_raw(self.topics["tilt"], log_t, cdr.joint_state_single(
+                self.ns(reading.t), self.config.tilt.joint_name, reading.position, reading.velocity))
+        elif isinstance(reading, OdomReading):
+            log_t = reading.t
+            stamp = self.ns(reading.t)
+            q = quat_from_yaw(reading.yaw)
+            self._write_raw(self.topics["odom"], log_t, cdr.odometry(
+                stamp, FRAME_ODOM, FRAME_BASE, (reading.x, reading.y, 0.0), q, reading.v, reading.w,
+                ODOM_POSE_COV, ODOM_TWIST_COV))
+            self._write_raw(TF_TOPIC, log_t, cdr.tf_single(stamp, FRAME_ODOM, FRAME_BASE, (reading.x, reading.y, 0.0), q))
+        elif isinstance(reading, GroundTruthReading):
+            log_t = reading.t
+            if self.config.recorder.record_ground_truth:
+                self._write_raw(self.topics["gt"], log_t, cdr.odometry(
+                    self.ns(reading.t), FRAME_WORLD, FRAME_BASE, (reading.x, reading.y, reading.z),
+                    quat_from_yaw(reading.yaw), reading.v, reading.w, ZERO_COV, ZERO_COV))
+        elif isinstance(reading, EventReading):
+            log_t = reading.t
+            self.event(reading.t, reading.kind, reading.data)
+        else:  # pragma: no cover - the Reading union is closed
+            raise TypeError(f"unknown reading {type(reading).__name__}")
+        if log_t - self._last_flush >= self.config.recorder.flush_interval_s:
+            self.writer.flush()
+            self._last_flush = log_t
+
+    def close(self) -> Path:
+        """Finish the bag and move it into place."""
+        return self.writer.close()
+
+    def abort(self) -> None:
+        """Throw the unfinished bag away."""
+        self.writer.abort()

@@ -1,0 +1,126 @@
+"""Fast CDR (little-endian XCDR1) encoders for the high-rate fixed-layout messages we record.
+
+rosbags builds a dataclass tree per message and walks it to serialise; at 50 Hz on five topics
+that was ~40 % of the simulator's time (profiled with pyinstrument). These encoders write the same
+bytes with ``struct`` directly; ``tests/test_cdr.py`` checks them byte for byte against
+``rosbags``' ``serialize_cdr``, which stays the reference (and is used for every other type).
+"""
+
+from __future__ import annotations
+
+import struct
+from functools import lru_cache
+
+_HEADER = b"\x00\x01\x00\x00"  # CDR little-endian encapsulation
+
+
+class _Buf:
+    __slots__ = ("parts", "pos")
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = [_HEADER]
+        self.pos = 0  # offset from the end of the encapsulation header (alignment origin)
+
+    def align(self, n: int) -> None:
+        pad = (-self.pos) % n
+        if pad:
+            self.parts.append(b"\x00" * pad)
+            self.pos += pad
+
+    def raw(self, b: bytes) -> None:
+        self.parts.append(b)
+        self.pos += len(b)
+
+    def u32(self, v: int) -> None:
+        self.align(4)
+        self.raw(struct.pack("<I", v))
+
+    def time(self, t_ns: int) -> None:
+        self.align(4)
+        self.raw(struct.pack("<iI", t_ns // 1_000_000_000, t_ns % 1_000_000_000))
+
+    def string(self, s: str) -> None:
+        data = s.encode() + b"\x00"
+        self.u32(len(data))
+        self.raw(data)
+
+    def bytes(self) -> bytes:
+        return b"".join(self.parts)
+
+
+def _time(t_ns: int) -> bytes:
+    return _TIME.pack(t_ns // 1_000_000_000, t_ns % 1_000_000_000)
+
+
+@lru_cache(maxsize=64)
+def _after_time(*strings: str, align_to: int = 8) -> bytes:
+    """The constant bytes after a header's stamp: the strings, then padding to ``align_to``."""
+    b = _Buf()
+    b.time(0)
+    for s in strings:
+        b.string(s)
+    b.align(align_to)
+    return b.bytes()[len(_HEADER) + 8:]
+
+
+_TIME = struct.Struct("<iI")
+_D7 = struct.Struct("<7d")
+_D6 = struct.Struct("<6d")
+_D1 = struct.Struct("<d")
+
+
+@lru_cache(maxsize=16)
+def _doubles(vals: tuple[float, ...]) -> bytes:
+    return struct.pack(f"<{len(vals)}d", *vals)
+
+
+def odometry(t_ns: int, frame_id: str, child: str, xyz: tuple[float, float, float],
+             q: tuple[float, float, float, float], v: float, w: float,
+             pose_cov: tuple[float, ...], twist_cov: tuple[float, ...]) -> bytes:
+    """nav_msgs/Odometry; covariances as 36 row-major values each."""
+    return b"".join((_HEADER, _time(t_ns), _after_time(frame_id, child), _D7.pack(*xyz, *q),
+                     _doubles(pose_cov), _D6.pack(v, 0.0, 0.0, 0.0, 0.0, w), _doubles(twist_cov)))
+
+
+def tf_single(t_ns: int, parent: str, child: str, xyz: tuple[float, float, float],
+              q: tuple[float, float, float, float]) -> bytes:
+    """tf2_msgs/TFMessage holding one TransformStamped."""
+    # sequence length 1 (4 bytes) comes before the stamp, so the stamp sits at offset 4
+    return b"".join((_HEADER, b"\x01\x00\x00\x00", _time(t_ns), _tf_tail(parent, child), _D7.pack(*xyz, *q)))
+
+
+@lru_cache(maxsize=16)
+def _tf_tail(parent: str, child: str) -> bytes:
+    b = _Buf()
+    b.u32(1)
+    b.time(0)
+    b.string(parent)
+    b.string(child)
+    b.align(8)
+    return b.bytes()[len(_HEADER) + 12:]
+
+
+@lru_cache(maxsize=16)
+def _joint_parts(name: str) -> tuple[bytes, bytes]:
+    b = _Buf()
+    b.time(0)
+    b.string("")
+    b.u32(1)
+    b.string(name)
+    b.u32(1)
+    b.align(8)
+    first = b.bytes()[len(_HEADER) + 8:]
+    # after one double the position is 8-aligned again, so the middle part is fixed too
+    mid = b"\x01\x00\x00\x00" + b"\x00" * 4
+    return first, mid
+
+
+def joint_state_single(t_ns: int, name: str, position: float, velocity: float) -> bytes:
+    """sensor_msgs/JointState with one joint, no effort, empty frame_id."""
+    first, mid = _joint_parts(name)
+    return b"".join((_HEADER, _time(t_ns), first, _D1.pack(position), mid, _D1.pack(velocity), b"\x00" * 4))
+
+
+def twist(v: float, w: float) -> bytes:
+    """geometry_msgs/Twist of a planar command."""
+    return _HEADER + _D6.pack(v, 0.0, 0.0, 0.0, 0.0, w)

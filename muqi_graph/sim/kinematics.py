@@ -1,0 +1,147 @@
+"""Kobuki differential-drive base with encoder odometry, systematic errors and wheel slip.
+
+The motor controller turns a (v, w) command into wheel speeds with the *nominal* geometry
+(inverse kinematics, thesis 3.1.1: phi_r = (v + b w) / r, phi_l = (v - b w) / r). The base then
+moves with its *true* geometry and loses a random slip fraction of each wheel's travel; the
+encoders count the wheel rotation. Odometry integrates encoder ticks with the nominal geometry, so
+it drifts from the truth by the configured errors. Velocities are constant within one control step
+(the Kobuki's own controller runs at 50 Hz), and each step moves along an exact arc.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from muqi_graph.config import OdometryNoiseConfig, RobotConfig
+
+
+def _clamp(value: float, limit: float) -> float:
+    """``value`` clipped to [-limit, limit] (scalar; np.clip costs microseconds per call)."""
+    return max(-limit, min(limit, float(value)))
+
+
+def integrate_arc(x: float, y: float, yaw: float, d: float, dyaw: float) -> tuple[float, float, float]:
+    """Pose after driving distance ``d`` (m) while turning ``dyaw`` (rad) along a circular arc."""
+    if abs(dyaw) < 1e-9:
+        mid = yaw + 0.5 * dyaw
+        return x + d * np.cos(mid), y + d * np.sin(mid), yaw + dyaw
+    radius = d / dyaw
+    return (
+        x + radius * (np.sin(yaw + dyaw) - np.sin(yaw)),
+        y - radius * (np.cos(yaw + dyaw) - np.cos(yaw)),
+        yaw + dyaw,
+    )
+
+
+def integrate_arc_batch(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, v: np.ndarray, w: np.ndarray,
+                        dt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised :func:`integrate_arc` with constant ``v`` (m/s), ``w`` (rad/s) for ``dt`` (s)."""
+    dyaw = w * dt
+    d = v * dt
+    straight = np.abs(dyaw) < 1e-9
+    safe = np.where(straight, 1.0, dyaw)
+    radius = d / safe
+    xa = x + radius * (np.sin(yaw + dyaw) - np.sin(yaw))
+    ya = y - radius * (np.cos(yaw + dyaw) - np.cos(yaw))
+    mid = yaw + 0.5 * dyaw
+    xs = x + d * np.cos(mid)
+    ys = y + d * np.sin(mid)
+    return np.where(straight, xs, xa), np.where(straight, ys, ya), yaw + dyaw
+
+
+class DiffDriveBase:
+    """True motion and encoder odometry of the base.
+
+    Args:
+        robot: nominal geometry and limits.
+        noise: systematic errors and slip.
+        rng: the simulation's random generator (slip).
+        start: true start pose (x, y, yaw) in the world frame.
+    """
+
+    def __init__(self, robot: RobotConfig, noise: OdometryNoiseConfig, rng: np.random.Generator,
+                 start: tuple[float, float, float]) -> None:
+        self.robot = robot
+        self.noise = noise
+        self.rng = rng
+        self.x, self.y, self.yaw = start
+        self.v = 0.0  # commanded-and-ramped body speeds (nominal), m/s and rad/s
+        self.w = 0.0
+        self.true_v = 0.0  # true body speeds during the last step
+        self.true_w = 0.0
+        self._r_left = robot.wheel_radius * (1.0 + noise.left_radius_error)
+        self._r_right = robot.wheel_radius * (1.0 + noise.right_radius_error)
+        self._sep = robot.wheel_separation * (1.0 + noise.separation_error)
+        self._slip = np.zeros(2)  # (left, right) slip ratios, an Ornstein-Uhlenbeck process
+        self.wheel_angle = np.zeros(2)  # accumulated (left, right) wheel rotation, rad
+        self._ticks_seen = np.zeros(2)  # encoder count at the last odometry update
+        self.odom = (0.0, 0.0, 0.0)  # odometry pose in the odom frame (origin = start pose)
+        self.odom_v = 0.0
+        self.odom_w = 0.0
+
+    def ramp(self, v_cmd: float, w_cmd: float, dt: float) -> tuple[float, float]:
+        """Body speeds after one step of acceleration limits and saturation."""
+        r = self.robot
+        v_cmd = _clamp(v_cmd, r.max_linear_speed)
+        w_cmd = _clamp(w_cmd, r.max_angular_speed)
+        dv = _clamp(v_cmd - self.v, r.max_linear_accel * dt)
+        dw = _clamp(w_cmd - self.w, r.max_angular_accel * dt)
+        return self.v + dv, self.w + dw
+
+    def _update_slip(self, dt: float) -> None:
+        n = self.noise
+        if n.slip_std <= 0:
+            self._slip[:] = 0.0
+            return
+        a = np.exp(-dt / n.slip_time_constant)
+        self._slip = a * self._slip + np.sqrt(1.0 - a * a) * n.slip_std * self.rng.standard_normal(2)
+
+    def predict(self, v: float, w: float, dt: float) -> tuple[float, float, float, float, float]:
+        """True pose after a step at nominal speeds (v, w), without committing it.
+
+        Returns (x, y, yaw, true_v, true_w).
+        """
+        b = self.robot.wheel_separation / 2.0
+        phi_l = (v - b * w) / self.robot.wheel_radius  # wheel rates, rad/s
+        phi_r = (v + b * w) / self.robot.wheel_radius
+        slip = np.clip(self._slip, -0.5, 0.5)
+        ground_l = phi_l * self._r_left * (1.0 - slip[0])
+        ground_r = phi_r * self._r_right * (1.0 - slip[1])
+        true_v = 0.5 * (ground_r + ground_l)
+        true_w = (ground_r - ground_l) / self._sep
+        x, y, yaw = integrate_arc(self.x, self.y, self.yaw, true_v * dt, true_w * dt)
+        return x, y, yaw, true_v, true_w
+
+    def step(self, v_cmd: float, w_cmd: float, dt: float, blocked: "callable[[float, float], bool] | None" = None) -> bool:
+        """Advance one control step; returns False when ``blocked(x, y)`` stopped the motion."""
+        self._update_slip(dt)
+        v, w = self.ramp(v_cmd, w_cmd, dt)
+        x, y, yaw, true_v, true_w = self.predict(v, w, dt)
+        if blocked is not None and (v != 0.0 or w != 0.0) and blocked(x, y):
+            self.v = self.w = self.true_v = self.true_w = 0.0
+            self._encoder_update(0.0, 0.0, dt)
+            return False
+        self.v, self.w = v, w
+        self.x, self.y, self.yaw = x, y, yaw
+        self.true_v, self.true_w = true_v, true_w
+        b = self.robot.wheel_separation / 2.0
+        self._encoder_update((v - b * w) / self.robot.wheel_radius, (v + b * w) / self.robot.wheel_radius, dt)
+        return True
+
+    def _encoder_update(self, phi_l: float, phi_r: float, dt: float) -> None:
+        self.wheel_angle += np.array([phi_l, phi_r]) * dt
+        ticks = self.wheel_angle * (self.robot.ticks_per_revolution / (2.0 * np.pi))
+        if self.noise.quantize_encoders:
+            ticks = np.floor(ticks)
+        delta = ticks - self._ticks_seen
+        self._ticks_seen = ticks
+        dist = delta * (2.0 * np.pi / self.robot.ticks_per_revolution) * self.robot.wheel_radius
+        d = 0.5 * (dist[0] + dist[1])
+        dyaw = (dist[1] - dist[0]) / self.robot.wheel_separation
+        self.odom = integrate_arc(*self.odom, d, dyaw)
+        self.odom_v, self.odom_w = d / dt, dyaw / dt
+
+    def encoder_ticks(self) -> tuple[int, int]:
+        """Current (left, right) encoder counts (unwrapped)."""
+        ticks = np.floor(self.wheel_angle * (self.robot.ticks_per_revolution / (2.0 * np.pi)))
+        return int(ticks[0]), int(ticks[1])

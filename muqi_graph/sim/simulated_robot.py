@@ -1,0 +1,191 @@
+"""The simulated muqi robot: Kobuki base + nodding RPLidar A2 in a mesh world.
+
+Implements :class:`muqi_graph.frontend.robot_interface.RobotInterface`. One :meth:`spin` advances
+one control step (1 / ``sim.control_rate_hz`` s). The true motion of every step is kept for a
+short while so that each lidar beam is placed with the exact pose at its own time.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from muqi_graph.config import MuqiConfig
+from muqi_graph.frontend.robot_interface import (
+    EventReading,
+    GroundTruthReading,
+    OdomReading,
+    Reading,
+    ScanReading,
+    TiltReading,
+)
+from muqi_graph.sim.kinematics import DiffDriveBase, integrate_arc_batch
+from muqi_graph.sim.lidar import RPLidarSim, body_hit_distance, laser_rays_in_base
+from muqi_graph.sim.tilt import NoddingTilt
+from muqi_graph.sim.world import World
+
+COLLISION_HEIGHTS = np.array([0.05, 0.12, 0.2, 0.3, 0.45])
+STUCK_AFTER_S = 2.0  # blocked this long in a row -> the robot reports itself stopped
+
+
+def receipt_time(reading: Reading) -> float:
+    """When a reading is complete and can be logged: a scan at its last beam, others at ``t``."""
+    if isinstance(reading, ScanReading):
+        return reading.t + reading.scan_time
+    return reading.t
+
+
+class SimulatedRobot:
+    """Simulated robot; all randomness from one seeded generator.
+
+    Args:
+        config: the resolved configuration (robot, odometry, lidar, tilt, sim, recorder).
+        world: the world to drive in.
+        rng: random generator (default: seeded from ``config.sim.seed``).
+    """
+
+    def __init__(self, config: MuqiConfig, world: World, rng: np.random.Generator | None = None) -> None:
+        self.config = config
+        self.world = world
+        self.rng = rng if rng is not None else np.random.default_rng(config.sim.seed)
+        self.dt = 1.0 / config.sim.control_rate_hz
+        self.base = DiffDriveBase(config.robot, config.odometry, self.rng, world.start_pose)
+        self.tilt = NoddingTilt(config.tilt)
+        self.lidar = RPLidarSim(config.lidar, self.rng)
+        self._step_index = 0
+        self._cmd = (0.0, 0.0)
+        # segments of true motion: (t_start, x, y, yaw, v, w), constant (v, w) until the next one
+        self._segments: deque[tuple[float, float, float, float, float, float]] = deque()
+        self._next_scan = 0  # index of the next scan to emit
+        self._next_heartbeat = 0  # index of the next tilt heartbeat
+        self._blocked_since: float | None = None
+        self._stopped = False
+        self._collisions = 0
+        self._odom_every = max(1, round(config.sim.control_rate_hz / config.recorder.odom_rate_hz))
+        self._gt_every = max(1, round(config.sim.control_rate_hz / config.recorder.ground_truth_rate_hz))
+        self.distance_travelled = 0.0
+        r = config.robot
+        self._collision_heights = COLLISION_HEIGHTS[(COLLISION_HEIGHTS >= r.collision_min_height)
+                                                    & (COLLISION_HEIGHTS <= r.collision_max_height)]
+        self._clear_at: tuple[float, float, float] | None = None
+
+    # -- RobotInterface ---------------------------------------------------------------------
+    def now(self) -> float:
+        return self._step_index * self.dt
+
+    def command(self, v: float, w: float) -> None:
+        self._cmd = (float(v), float(w))
+
+    def stopped(self) -> bool:
+        return self._stopped
+
+    @property
+    def collisions(self) -> int:
+        """Number of collision episodes so far."""
+        return self._collisions
+
+    def spin(self) -> list[Reading]:
+        t0 = self.now()
+        t1 = (self._step_index + 1) * self.dt
+        readings: list[Reading] = []
+        base = self.base
+        x0, y0, yaw0 = base.x, base.y, base.yaw
+        moved = base.step(self._cmd[0], self._cmd[1], self.dt, blocked=self._collides)
+        self._segments.append((t0, x0, y0, yaw0, base.true_v, base.true_w))
+        self._step_index += 1
+        self.distance_travelled += abs(base.true_v) * self.dt
+        if not moved:
+            if self._blocked_since is None:
+                self._blocked_since = t0
+                self._collisions += 1
+                readings.append(EventReading(t0, "collision", {"x": round(x0, 4), "y": round(y0, 4),
+                                                                "yaw": round(yaw0, 5)}))
+            elif t1 - self._blocked_since >= STUCK_AFTER_S and not self._stopped:
+                self._stopped = True
+                readings.append(EventReading(t1, "robot_stopped", {"reason": "blocked by an obstacle"}))
+        elif self._cmd != (0.0, 0.0):
+            self._blocked_since = None
+        readings.extend(self._tilt_readings(t0, t1))
+        readings.extend(self._scans_until(t1))
+        if self._step_index % self._odom_every == 0:
+            ox, oy, oyaw = base.odom
+            readings.append(OdomReading(t1, ox, oy, oyaw, base.odom_v, base.odom_w))
+        if self._step_index % self._gt_every == 0:
+            readings.append(GroundTruthReading(t1, base.x, base.y, base.yaw, base.true_v, base.true_w,
+                                               self.world.floor_z))
+        readings.sort(key=receipt_time)
+        return readings
+
+    # -- internals -------------------------------------------------------------------------
+    def _collides(self, x: float, y: float) -> bool:
+        """Footprint test by horizontal ray fans at several heights.
+
+        A test at (x, y) with clearance c also clears every position within half of
+        (c - radius) of it, so in the open the fan is cast only every few steps.
+        """
+        r = self.config.robot
+        if self._clear_at is not None:
+            cx, cy, free = self._clear_at
+            if (x - cx) ** 2 + (y - cy) ** 2 < free * free:
+                return False
+        clearance = self.world.horizontal_clearance(x, y, self._collision_heights)
+        self._clear_at = (x, y, 0.5 * (clearance - r.collision_radius)) if clearance > r.collision_radius else None
+        return clearance < r.collision_radius
+
+    def _tilt_readings(self, t0: float, t1: float) -> list[TiltReading]:
+        """Every step in [t0, t1) plus a heartbeat on the publish-rate grid."""
+        times = list(self.tilt.step_times_between(t0, t1))
+        period = 1.0 / self.config.tilt.publish_rate_hz
+        while self._next_heartbeat * period < t1 - 1e-12:
+            times.append(self._next_heartbeat * period)
+            self._next_heartbeat += 1
+        out = []
+        for t in sorted(set(round(float(t), 9) for t in times)):
+            pos, vel = self.tilt.state_at(t)
+            out.append(TiltReading(t, pos, vel))
+        return out
+
+    def pose_at(self, times: np.ndarray) -> np.ndarray:
+        """True planar poses (N, 3) = (x, y, yaw) at mission times (N,) within the kept segments."""
+        seg = np.array(self._segments)
+        idx = np.clip(np.searchsorted(seg[:, 0], times, side="right") - 1, 0, len(seg) - 1)
+        s = seg[idx]
+        x, y, yaw = integrate_arc_batch(s[:, 1], s[:, 2], s[:, 3], s[:, 4], s[:, 5], times - s[:, 0])
+        return np.stack([x, y, yaw], axis=1)
+
+    def _scans_until(self, t_now: float) -> list[ScanReading]:
+        cfg = self.config.lidar
+        out: list[ScanReading] = []
+        while (self._next_scan + 1) * cfg.scan_time <= t_now + 1e-12:
+            t_scan = self._next_scan * cfg.scan_time
+            out.append(self._make_scan(t_scan))
+            self._next_scan += 1
+        # keep only the motion that future scans can still need
+        horizon = self._next_scan * cfg.scan_time - 2 * self.dt
+        while len(self._segments) > 2 and self._segments[1][0] <= horizon:
+            self._segments.popleft()
+        return out
+
+    def _make_scan(self, t_scan: float) -> ScanReading:
+        cfg = self.config.lidar
+        n = cfg.beams_per_turn
+        times = t_scan + np.arange(n) * cfg.time_increment
+        poses = self.pose_at(times)
+        tilts = self.tilt.angle_at(times)
+        o_b, d_b = laser_rays_in_base(self.lidar.bearings, tilts, self.config.tilt)
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        o_w = np.stack([poses[:, 0] + c * o_b[:, 0] - s * o_b[:, 1],
+                        poses[:, 1] + s * o_b[:, 0] + c * o_b[:, 1],
+                        self.world.floor_z + o_b[:, 2]], axis=1)
+        d_w = np.stack([c * d_b[:, 0] - s * d_b[:, 1], s * d_b[:, 0] + c * d_b[:, 1], d_b[:, 2]], axis=1)
+        body = None
+        if cfg.see_robot_body:
+            body = body_hit_distance(o_b, d_b, self.config.robot.body_radius, self.config.robot.body_height)
+        ranges = self.lidar.measure(self.world, o_w, d_w, body)
+        intensities = np.where(np.isfinite(ranges), 47.0, 0.0).astype(np.float32)
+        return ScanReading(
+            t=t_scan, ranges=ranges, intensities=intensities, angle_min=self.lidar.angle_min,
+            angle_increment=self.lidar.angle_increment, time_increment=cfg.time_increment,
+            scan_time=cfg.scan_time, range_min=cfg.range_min, range_max=cfg.range_max,
+        )
