@@ -49,8 +49,8 @@ class OdometryNoiseConfig(_Section):
     (separation), as UMBmark describes.
     """
 
-    left_radius_error: float = Field(0.001, description="true/nominal - 1 of the left wheel radius")
-    right_radius_error: float = Field(-0.001, description="true/nominal - 1 of the right wheel radius")
+    left_radius_error: float = Field(0.0005, description="true/nominal - 1 of the left wheel radius")
+    right_radius_error: float = Field(-0.0005, description="true/nominal - 1 of the right wheel radius")
     separation_error: float = Field(0.005, description="true/nominal - 1 of the wheel separation")
     slip_std: float = Field(0.002, ge=0, description="std of the per-wheel slip ratio (fraction of wheel travel lost)")
     slip_time_constant: float = Field(0.5, gt=0, description="correlation time of the slip process, s")
@@ -100,6 +100,7 @@ class TiltConfig(_Section):
     min_deg: float = Field(-88.0, ge=-90, le=0, description="deg")
     max_deg: float = Field(88.0, ge=0, le=90, description="deg")
     speed_deg_s: float = Field(20.0, gt=0, description="nodding speed, deg/s (one step every step_deg/speed s)")
+    homing_s: float = Field(0.5, ge=0, description="mission time when homing is done and the first step is taken, s")
     publish_rate_hz: float = Field(50.0, ge=50, description="JointState rate; every step is also published when it happens")
     motor_offset: tuple[float, float, float] = Field((0.0, 0.0, 0.25), description="tilt_motor origin in base_link, m")
     laser_offset: float = Field(0.04, description="d: laser origin along the motor's Z axis, m")
@@ -118,9 +119,9 @@ class WorldConfig(_Section):
 class ControllerConfig(_Section):
     """Polar (Siegwart) controller: v = k_rho rho, w = k_alpha alpha + k_beta beta (thesis 2.2.2)."""
 
-    k_rho: float = Field(0.6, gt=0)
-    k_alpha: float = Field(2.0, gt=0)
-    k_beta: float = Field(-0.6, lt=0)
+    k_rho: float = Field(1.0, gt=0)
+    k_alpha: float = Field(3.0, gt=0)
+    k_beta: float = Field(-1.5, lt=0)
     cruise_speed: float = Field(0.3, gt=0, description="speed limit while following a route, m/s (thesis: 0.3)")
     waypoint_tolerance: float = Field(0.15, gt=0, description="distance at which a pass-through waypoint counts as reached, m")
     goal_tolerance: float = Field(0.01, gt=0, description="final position tolerance, m")

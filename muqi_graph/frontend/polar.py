@@ -15,30 +15,38 @@ converges only asymptotically in heading).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from muqi_graph.config import ControllerConfig, RobotConfig
-from muqi_graph.geometry import wrap_angle
+
+
+def _wrap(a: float) -> float:
+    """Scalar angle wrapped into [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _clamp(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
 
 
 def polar_command(pose: tuple[float, float, float], goal: tuple[float, float, float],
                   ctrl: ControllerConfig, robot: RobotConfig, speed_limit: float | None = None) -> tuple[float, float]:
     """(v m/s, w rad/s) that drive ``pose`` (x, y, yaw) toward ``goal`` (x, y, yaw), both in one frame."""
     dx, dy = goal[0] - pose[0], goal[1] - pose[1]
-    rho = float(np.hypot(dx, dy))
+    rho = math.hypot(dx, dy)
     limit = ctrl.cruise_speed if speed_limit is None else speed_limit
     if rho < ctrl.goal_tolerance:
-        err = float(wrap_angle(goal[2] - pose[2]))
-        w = float(np.clip(ctrl.k_alpha * err, -robot.max_angular_speed, robot.max_angular_speed))
-        return 0.0, w
-    bearing = float(np.arctan2(dy, dx))
-    alpha = float(wrap_angle(bearing - pose[2]))
-    beta = float(wrap_angle(goal[2] - bearing))
-    v = ctrl.k_rho * rho * max(np.cos(alpha), 0.0)
+        err = _wrap(goal[2] - pose[2])
+        return 0.0, _clamp(ctrl.k_alpha * err, robot.max_angular_speed)
+    bearing = math.atan2(dy, dx)
+    alpha = _wrap(bearing - pose[2])
+    beta = _wrap(goal[2] - bearing)
+    v = ctrl.k_rho * rho * max(math.cos(alpha), 0.0)
     w = ctrl.k_alpha * alpha + ctrl.k_beta * beta
-    return float(min(v, limit, robot.max_linear_speed)), float(np.clip(w, -robot.max_angular_speed, robot.max_angular_speed))
+    return min(v, limit, robot.max_linear_speed), _clamp(w, robot.max_angular_speed)
 
 
 @dataclass
@@ -84,17 +92,17 @@ class RouteFollower:
             return 0.0, 0.0
         last = self.index == len(self.waypoints) - 1
         goal = self._goal(self.index, pose)
-        rho = float(np.hypot(goal[0] - pose[0], goal[1] - pose[1]))
+        rho = math.hypot(goal[0] - pose[0], goal[1] - pose[1])
         if not last and rho < self.ctrl.waypoint_tolerance:
             self.reached.append(self.index)
             self.index += 1
             return self.command(pose)
-        if last and rho < self.ctrl.goal_tolerance and abs(float(wrap_angle(goal[2] - pose[2]))) < np.deg2rad(self.ctrl.heading_tolerance_deg):
+        if last and rho < self.ctrl.goal_tolerance and abs(_wrap(goal[2] - pose[2])) < math.radians(self.ctrl.heading_tolerance_deg):
             self.reached.append(self.index)
             self.done = True
             return 0.0, 0.0
         if not last:
             # pass-through: aim at the waypoint itself, heading handled by the next leg
             dx, dy = goal[0] - pose[0], goal[1] - pose[1]
-            goal = (goal[0], goal[1], float(np.arctan2(dy, dx)))
+            goal = (goal[0], goal[1], math.atan2(dy, dx))
         return polar_command(pose, goal, self.ctrl, self.robot)

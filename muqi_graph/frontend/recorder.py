@@ -147,8 +147,8 @@ class MissionRecorder:
             self._last_flush = log_t
 
     def close(self) -> Path:
-        """Finish the bag and move it into place."""
-        return self.writer.close()
+        """Finish the bag, with the resolved ``config.yaml`` beside its data, and move it into place."""
+        return self.writer.close({"config.yaml": self.config.to_yaml()})
 
     def abort(self) -> None:
         """Throw the unfinished bag away."""

@@ -92,9 +92,12 @@ class BagWriter:
         # against power loss, which a robot's shutdown handles, and costs ms per call)
         storage.bio.flush()
 
-    def close(self) -> Path:
-        """Finish the bag (index, metadata.yaml) and move it into place; returns ``out``."""
+    def close(self, extra_files: dict[str, str] | None = None) -> Path:
+        """Finish the bag (index, metadata.yaml), add ``extra_files`` (name -> text) to its
+        folder, and move it into place; returns ``out``."""
         self._writer.close()
+        for name, text in (extra_files or {}).items():
+            (self._bag_dir / name).write_text(text, encoding="utf-8")
         if self.out.exists():
             if self.out.is_dir():
                 shutil.rmtree(self.out)

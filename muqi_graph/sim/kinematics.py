@@ -10,6 +10,8 @@ it drifts from the truth by the configured errors. Velocities are constant withi
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from muqi_graph.config import OdometryNoiseConfig, RobotConfig
@@ -24,11 +26,11 @@ def integrate_arc(x: float, y: float, yaw: float, d: float, dyaw: float) -> tupl
     """Pose after driving distance ``d`` (m) while turning ``dyaw`` (rad) along a circular arc."""
     if abs(dyaw) < 1e-9:
         mid = yaw + 0.5 * dyaw
-        return x + d * np.cos(mid), y + d * np.sin(mid), yaw + dyaw
+        return x + d * math.cos(mid), y + d * math.sin(mid), yaw + dyaw
     radius = d / dyaw
     return (
-        x + radius * (np.sin(yaw + dyaw) - np.sin(yaw)),
-        y - radius * (np.cos(yaw + dyaw) - np.cos(yaw)),
+        x + radius * (math.sin(yaw + dyaw) - math.sin(yaw)),
+        y - radius * (math.cos(yaw + dyaw) - math.cos(yaw)),
         yaw + dyaw,
     )
 
@@ -72,9 +74,10 @@ class DiffDriveBase:
         self._r_left = robot.wheel_radius * (1.0 + noise.left_radius_error)
         self._r_right = robot.wheel_radius * (1.0 + noise.right_radius_error)
         self._sep = robot.wheel_separation * (1.0 + noise.separation_error)
-        self._slip = np.zeros(2)  # (left, right) slip ratios, an Ornstein-Uhlenbeck process
-        self.wheel_angle = np.zeros(2)  # accumulated (left, right) wheel rotation, rad
-        self._ticks_seen = np.zeros(2)  # encoder count at the last odometry update
+        self._slip = (0.0, 0.0)  # (left, right) slip ratios, an Ornstein-Uhlenbeck process
+        self._slip_noise: list[np.ndarray] = []
+        self.wheel_angle = [0.0, 0.0]  # accumulated (left, right) wheel rotation, rad
+        self._ticks_seen = [0.0, 0.0]  # encoder count at the last odometry update
         self.odom = (0.0, 0.0, 0.0)  # odometry pose in the odom frame (origin = start pose)
         self.odom_v = 0.0
         self.odom_w = 0.0
@@ -91,10 +94,14 @@ class DiffDriveBase:
     def _update_slip(self, dt: float) -> None:
         n = self.noise
         if n.slip_std <= 0:
-            self._slip[:] = 0.0
             return
-        a = np.exp(-dt / n.slip_time_constant)
-        self._slip = a * self._slip + np.sqrt(1.0 - a * a) * n.slip_std * self.rng.standard_normal(2)
+        if not self._slip_noise:
+            # draw standard normals in blocks (one numpy call per 1000 steps, not per step)
+            self._slip_noise = list(self.rng.standard_normal((1000, 2)))
+        e = self._slip_noise.pop()
+        a = math.exp(-dt / n.slip_time_constant)
+        k = math.sqrt(1.0 - a * a) * n.slip_std
+        self._slip = (a * self._slip[0] + k * e[0], a * self._slip[1] + k * e[1])
 
     def predict(self, v: float, w: float, dt: float) -> tuple[float, float, float, float, float]:
         """True pose after a step at nominal speeds (v, w), without committing it.
@@ -104,9 +111,8 @@ class DiffDriveBase:
         b = self.robot.wheel_separation / 2.0
         phi_l = (v - b * w) / self.robot.wheel_radius  # wheel rates, rad/s
         phi_r = (v + b * w) / self.robot.wheel_radius
-        slip = np.clip(self._slip, -0.5, 0.5)
-        ground_l = phi_l * self._r_left * (1.0 - slip[0])
-        ground_r = phi_r * self._r_right * (1.0 - slip[1])
+        ground_l = phi_l * self._r_left * (1.0 - _clamp(self._slip[0], 0.5))
+        ground_r = phi_r * self._r_right * (1.0 - _clamp(self._slip[1], 0.5))
         true_v = 0.5 * (ground_r + ground_l)
         true_w = (ground_r - ground_l) / self._sep
         x, y, yaw = integrate_arc(self.x, self.y, self.yaw, true_v * dt, true_w * dt)
@@ -129,13 +135,15 @@ class DiffDriveBase:
         return True
 
     def _encoder_update(self, phi_l: float, phi_r: float, dt: float) -> None:
-        self.wheel_angle += np.array([phi_l, phi_r]) * dt
-        ticks = self.wheel_angle * (self.robot.ticks_per_revolution / (2.0 * np.pi))
-        if self.noise.quantize_encoders:
-            ticks = np.floor(ticks)
-        delta = ticks - self._ticks_seen
-        self._ticks_seen = ticks
-        dist = delta * (2.0 * np.pi / self.robot.ticks_per_revolution) * self.robot.wheel_radius
+        per_rad = self.robot.ticks_per_revolution / (2.0 * math.pi)
+        dist = [0.0, 0.0]
+        for i, phi in enumerate((phi_l, phi_r)):
+            self.wheel_angle[i] += phi * dt
+            ticks = self.wheel_angle[i] * per_rad
+            if self.noise.quantize_encoders:
+                ticks = math.floor(ticks)
+            dist[i] = (ticks - self._ticks_seen[i]) / per_rad * self.robot.wheel_radius
+            self._ticks_seen[i] = ticks
         d = 0.5 * (dist[0] + dist[1])
         dyaw = (dist[1] - dist[0]) / self.robot.wheel_separation
         self.odom = integrate_arc(*self.odom, d, dyaw)
@@ -143,5 +151,5 @@ class DiffDriveBase:
 
     def encoder_ticks(self) -> tuple[int, int]:
         """Current (left, right) encoder counts (unwrapped)."""
-        ticks = np.floor(self.wheel_angle * (self.robot.ticks_per_revolution / (2.0 * np.pi)))
-        return int(ticks[0]), int(ticks[1])
+        per_rad = self.robot.ticks_per_revolution / (2.0 * math.pi)
+        return math.floor(self.wheel_angle[0] * per_rad), math.floor(self.wheel_angle[1] * per_rad)

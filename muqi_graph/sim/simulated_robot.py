@@ -51,7 +51,10 @@ class SimulatedRobot:
         self.rng = rng if rng is not None else np.random.default_rng(config.sim.seed)
         self.dt = 1.0 / config.sim.control_rate_hz
         self.base = DiffDriveBase(config.robot, config.odometry, self.rng, world.start_pose)
-        self.tilt = NoddingTilt(config.tilt)
+        # The stepper's timer is not synchronised with the lidar. Steps are put half a beam
+        # interval off the beam grid so that no beam is measured at the very instant of a step:
+        # then a zero-order hold over the recorded /tilt stamps gives every beam its true tilt.
+        self.tilt = NoddingTilt(config.tilt, config.tilt.homing_s + 0.5 * config.lidar.time_increment)
         self.lidar = RPLidarSim(config.lidar, self.rng)
         self._step_index = 0
         self._cmd = (0.0, 0.0)

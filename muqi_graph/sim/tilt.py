@@ -1,7 +1,7 @@
 """The nodding mount's stepper: a staircase of whole steps in the pattern 0 -> min -> max -> min ...
 
-The motor is homed on its switch at 0 deg at mission time 0 and then steps every
-``step_deg / speed_deg_s`` seconds. Between steps the angle holds (a stepper does not move between
+The motor is homed on its switch at 0 deg when the mission starts; its first step happens at
+``first_step_s`` and then one every ``step_deg / speed_deg_s`` seconds. Between steps the angle holds (a stepper does not move between
 steps), so the tilt of any beam is the angle of the last step before the beam's time. Every step
 is published when it happens, so a zero-order hold over the recorded /tilt stream is exact.
 """
@@ -18,10 +18,12 @@ class NoddingTilt:
 
     Args:
         config: the mount's settings (step size, limits, speed).
+        first_step_s: mission time of the first step, s.
     """
 
-    def __init__(self, config: TiltConfig) -> None:
+    def __init__(self, config: TiltConfig, first_step_s: float = 0.0) -> None:
         self.config = config
+        self.first_step_s = first_step_s
         self._step = np.deg2rad(config.step_deg)
         self._n_down = int(round(-config.min_deg / config.step_deg))  # steps from 0 to min
         self._n_span = int(round((config.max_deg - config.min_deg) / config.step_deg))  # min -> max
@@ -44,9 +46,9 @@ class NoddingTilt:
 
     def steps_done(self, t: np.ndarray | float) -> np.ndarray:
         """Number of whole steps taken by mission time ``t`` (s); 0 before the first step."""
-        t = np.asarray(t, dtype=np.float64)
+        rel = np.asarray(t, dtype=np.float64) - self.first_step_s
         # a tiny epsilon keeps a step that happens exactly at t counted (float round-off)
-        return np.floor(np.maximum(t, 0.0) / self._step_dt + 1e-9).astype(np.int64)
+        return np.where(rel < 0, 0, np.floor(rel / self._step_dt + 1e-9) + 1).astype(np.int64)
 
     def angle_at(self, t: np.ndarray | float) -> np.ndarray:
         """Tilt angle phi (rad) at mission time(s) ``t`` (s); same shape as ``t``."""
@@ -66,7 +68,8 @@ class NoddingTilt:
         """Scalar fast path: (angle rad, velocity rad/s) at mission time ``t``."""
         if not self.config.enabled:
             return 0.0, 0.0
-        k = int(max(t, 0.0) / self._step_dt + 1e-9)
+        rel = t - self.first_step_s
+        k = 0 if rel < 0 else int(rel / self._step_dt + 1e-9) + 1
         a0 = self._scalar_step_angle(k)
         a1 = self._scalar_step_angle(k + 1)
         speed = np.deg2rad(self.config.speed_deg_s)
@@ -82,7 +85,8 @@ class NoddingTilt:
         """Times (s) of the steps that happen in [t0, t1)."""
         if not self.config.enabled:
             return np.zeros(0)
-        k0 = int(np.ceil(max(t0, 0.0) / self._step_dt - 1e-9))
-        k1 = int(np.ceil(t1 / self._step_dt - 1e-9))
-        k = np.arange(max(k0, 1), max(k1, 1))
-        return k * self._step_dt
+        # step k >= 1 happens at first_step_s + (k - 1) * step_dt
+        k0 = int(np.ceil((t0 - self.first_step_s) / self._step_dt - 1e-9))
+        k1 = int(np.ceil((t1 - self.first_step_s) / self._step_dt - 1e-9))
+        j = np.arange(max(k0, 0), max(k1, 0))
+        return self.first_step_s + j * self._step_dt

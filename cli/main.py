@@ -1,0 +1,286 @@
+"""The ``muqi`` command: parses arguments, calls the package, prints, owns exit codes.
+
+Every expected failure is a :class:`muqi_graph.errors.MuqiError`, printed as one line
+``muqi: error: ...`` with the error's exit code (1 generic, 2 config, 3 input, 4 output);
+``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from muqi_graph.errors import ConfigError, MuqiError
+
+
+class _Context:
+    def __init__(self, debug: bool, config: Path | None) -> None:
+        self.debug = debug
+        self.config_path = config
+
+
+def _load_config(ctx: _Context, overrides: dict[str, Any]) -> Any:
+    from muqi_graph.config import load_config
+
+    return load_config(ctx.config_path, overrides)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
+              help="YAML file with settings (see `muqi config dump`).")
+@click.version_option(package_name="muqi_graph")
+@click.pass_context
+def cli(ctx: click.Context, debug: bool, config_path: Path | None) -> None:
+    """muqi_graph: simulate or record a survey mission, then turn it into a 3D map."""
+    ctx.obj = _Context(debug, config_path)
+
+
+# -- config -----------------------------------------------------------------------------------
+@cli.group()
+def config() -> None:
+    """Inspect the configuration."""
+
+
+@config.command("dump")
+@click.pass_obj
+def config_dump(obj: _Context) -> None:
+    """Print the resolved configuration (defaults, updated by --config) as YAML."""
+    click.echo(_load_config(obj, {}).to_yaml(), nl=False)
+
+
+# -- worlds -----------------------------------------------------------------------------------
+@cli.group()
+def world() -> None:
+    """Built-in worlds: list them, export their ground-truth meshes."""
+
+
+@world.command("list")
+def world_list() -> None:
+    """List the built-in worlds with their sizes."""
+    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, build_world
+
+    for name in BUILTIN_WORLD_NAMES:
+        w = build_world(name)
+        lo, hi = w.vertices.min(axis=0), w.vertices.max(axis=0)
+        size = " x ".join(f"{v:.2f}" for v in hi - lo)
+        click.echo(f"{name:9s} {size} m  {len(w.triangles):7d} triangles  route {len(w.route)} waypoints")
+
+
+@world.command("export")
+@click.argument("name")
+@click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Mesh file (.ply, .obj, .stl, .glb).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--force", is_flag=True, help="Overwrite an existing file.")
+def world_export(name: str, out: Path, seed: int, force: bool) -> None:
+    """Write the ground-truth mesh of built-in world NAME."""
+    from muqi_graph.errors import OutputError
+    from muqi_graph.io.atomic import atomic_path
+    from muqi_graph.sim.world import builtin_world
+
+    if out.exists() and not force:
+        raise OutputError(f"{out}: exists already; use --force to overwrite")
+    w = builtin_world(name, seed=seed)
+    with atomic_path(out) as tmp:
+        w.save(tmp)
+    click.echo(f"wrote {out} ({len(w.triangles)} triangles)")
+
+
+# -- simulate ---------------------------------------------------------------------------------
+def _simulate(obj: _Context, world_name: str, units: str, route: Path | None, duration: float | None,
+              seed: int | None, out: Path, force: bool, ideal: bool, start: tuple[float, float, float] | None,
+              quiet: bool = False, laps: int = 1) -> Any:
+    from muqi_graph.config import noise_free
+    from muqi_graph.io.route import load_route
+    from muqi_graph.sim.mission import run_mission
+    from muqi_graph.sim.world import load_world
+
+    overrides: dict[str, Any] = {"world": {"name": world_name, "units": units}}
+    if duration is not None:
+        overrides["sim"] = {"duration_s": duration}
+    if seed is not None:
+        overrides.setdefault("sim", {})["seed"] = seed
+    if start is not None:
+        overrides["world"]["start_pose"] = list(start)
+    cfg = _load_config(obj, overrides)
+    if ideal:
+        cfg = noise_free(cfg)
+    if out.exists() and not force:
+        raise MuqiError(f"{out}: exists already; use --force to overwrite")
+    sp = cfg.world.start_pose
+    world_obj = load_world(cfg.world.name, units=cfg.world.units, seed=cfg.world.seed,
+                           start_pose=None if sp is None else (sp[0], sp[1], math.radians(sp[2])))
+    from muqi_graph.frontend.polar import Waypoint
+
+    waypoints = load_route(route) if route is not None else [Waypoint(x, y) for x, y in world_obj.route]
+    waypoints = waypoints * laps
+    if not waypoints:
+        click.echo(f"note: {world_obj.name} has no default route; the robot stands still for {cfg.sim.duration_s:g} s", err=True)
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(cfg.sim.duration_s, 2), unit="sim s", disable=quiet or None, file=sys.stderr,
+               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+    last = [0.0]
+
+    def progress(t: float) -> None:
+        if t - last[0] >= 1.0:
+            bar.update(t - last[0])
+            last[0] = t
+
+    try:
+        summary = run_mission(cfg, world_obj, waypoints, out, overwrite=force, progress=progress)
+    finally:
+        bar.close()
+    return summary
+
+
+def _print_summary(summary: Any) -> None:
+    s = summary
+    click.echo(f"mission bag       {s.bag}")
+    click.echo(f"world, seed       {s.world}, {s.seed}")
+    click.echo(f"simulated         {s.duration_s:.1f} s, {s.distance_m:.2f} m driven, end: {s.end_reason}")
+    click.echo(f"route             {s.route_waypoints} waypoints, completed: {'yes' if s.route_completed else 'no'}")
+    click.echo(f"collisions        {s.collisions}")
+    click.echo(f"odometry drift    {s.final_odom_error_m:.3f} m at the end (against ground truth)")
+    click.echo(f"speed             {s.realtime_factor:.1f} x real time ({s.wall_time_s:.2f} s wall)")
+    click.echo(f"bag size          {s.bag_bytes / 1e6:.2f} MB, {sum(s.messages.values())} messages")
+    for topic, n in sorted(s.messages.items()):
+        click.echo(f"  {topic:20s} {n}")
+
+
+_world_opt = click.option("--world", "world_name", default="basement", show_default=True,
+                          help="Built-in world (box, corridor, basement, mine) or a mesh file.")
+
+
+@cli.command()
+@_world_opt
+@click.option("--units", type=click.Choice(["m", "cm", "mm"]), default="m", show_default=True, help="Units of a mesh file.")
+@click.option("--route", type=click.Path(path_type=Path), default=None, help="Route YAML (default: the world's survey route).")
+@click.option("--duration", type=float, default=None, help="Upper bound of simulated time, s (default from config: 300).")
+@click.option("--seed", type=int, default=None, help="Seed of every random choice (default from config: 0).")
+@click.option("--start", type=(float, float, float), default=None, help="Start pose X Y YAW_DEG (default: the world's).")
+@click.option("--laps", type=click.IntRange(min=1), default=1, show_default=True, help="Drive the route this many times.")
+@click.option("--ideal", is_flag=True, help="Switch off every sensor and odometry error.")
+@click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Bag folder to write (ROS 2, MCAP).")
+@click.option("--force", is_flag=True, help="Overwrite an existing bag.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.pass_obj
+def simulate(obj: _Context, world_name: str, units: str, route: Path | None, duration: float | None, seed: int | None,
+             start: tuple[float, float, float] | None, laps: int, ideal: bool, out: Path, force: bool,
+             as_json: bool) -> None:
+    """Simulate a survey mission of the muqi robot and record it as a ROS 2 bag."""
+    summary = _simulate(obj, world_name, units, route, duration, seed, out, force, ideal, start, quiet=as_json,
+                        laps=laps)
+    if as_json:
+        click.echo(json.dumps(summary.to_dict(), indent=2))
+    else:
+        _print_summary(summary)
+
+
+# -- bag --------------------------------------------------------------------------------------
+@cli.group()
+def bag() -> None:
+    """Inspect and repair mission bags."""
+
+
+def _print_bag_info(info: Any) -> None:
+    click.echo(f"bag        {info.path}")
+    click.echo(f"duration   {info.duration_s:.2f} s, {info.message_count} messages")
+    if info.events:
+        click.echo("mission    " + ", ".join(f"{k}: {v}" for k, v in info.events.items()))
+    click.echo(f"{'topic':22s} {'type':28s} {'count':>7s} {'rate Hz':>8s} {'max gap s':>9s} {'gaps':>5s}")
+    for t in info.topics:
+        click.echo(f"{t.topic:22s} {t.msgtype:28s} {t.count:7d} {t.rate_hz:8.2f} {t.max_gap_s:9.3f} {t.gaps:5d}")
+    m = info.mapping
+    click.echo("mapping    " + f"scan={m.scan}  tilt={m.tilt} [{m.tilt_kind}]  odometry={m.odometry}  "
+               f"tf_static={'yes' if m.tf_static else 'no'}  ground_truth={m.ground_truth}  mode={m.mode}")
+    for p in info.problems:
+        click.echo(f"warning    {p}")
+    click.echo(f"verdict    {info.verdict}")
+
+
+@bag.command("info")
+@click.argument("bag_path", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
+def bag_info_cmd(bag_path: Path, as_json: bool) -> None:
+    """Topics, rates, gaps of BAG and whether it has what the offline pipeline needs."""
+    from muqi_graph.io.bag_info import bag_info
+
+    info = bag_info(bag_path)
+    if as_json:
+        click.echo(json.dumps(info.to_dict(), indent=2))
+    else:
+        _print_bag_info(info)
+    if info.verdict.startswith("NOT READY"):
+        sys.exit(5)
+
+
+@bag.command("repair")
+@click.argument("partial", type=click.Path(path_type=Path))
+@click.option("-o", "--out", type=click.Path(path_type=Path), default=None,
+              help="Repaired bag folder (default: PARTIAL without '.partial', or PARTIAL + '-repaired').")
+@click.option("--force", is_flag=True, help="Overwrite an existing output.")
+def bag_repair_cmd(partial: Path, out: Path | None, force: bool) -> None:
+    """Recover the complete part of an unfinished recording (a killed recorder)."""
+    from muqi_graph.io.bag import PARTIAL_SUFFIX
+    from muqi_graph.io.bag_repair import repair_bag
+
+    if out is None:
+        name = partial.name
+        out = partial.with_name(name[: -len(PARTIAL_SUFFIX)] if name.endswith(PARTIAL_SUFFIX) else name + "-repaired")
+    report = repair_bag(partial, out, overwrite=force)
+    click.echo(f"repaired {report.source} -> {report.out}: {report.messages} messages on {report.topics} topics, "
+               f"{report.span_s:.2f} s ({report.stopped_because})")
+
+
+# -- demo -------------------------------------------------------------------------------------
+@cli.command()
+@click.option("-o", "--out", type=click.Path(path_type=Path), default=Path("runs/demo"), show_default=True,
+              help="Folder for the demo's outputs.")
+@_world_opt
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.pass_obj
+def demo(obj: _Context, out: Path, world_name: str, seed: int) -> None:
+    """The main job on the embedded default: simulate a basement survey mission and check its bag.
+
+    (Offline processing into a cloud and mesh joins here when the back end lands.)
+    """
+    from muqi_graph.io.bag_info import bag_info
+
+    bag_path = out / "mission"
+    summary = _simulate(obj, world_name, "m", None, None, seed, bag_path, True, False, None)
+    _print_summary(summary)
+    click.echo("")
+    _print_bag_info(bag_info(bag_path))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: run the CLI, turning MuqiError into one line and an exit code."""
+    debug = "--debug" in (argv if argv is not None else sys.argv[1:])
+    try:
+        cli.main(args=argv, prog_name="muqi", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except click.Abort:
+        click.echo("muqi: aborted", err=True)
+        sys.exit(130)
+    except MuqiError as exc:
+        if debug:
+            raise
+        click.echo(f"muqi: error: {exc}", err=True)
+        sys.exit(exc.exit_code)
+    except KeyboardInterrupt:
+        click.echo("muqi: interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Set up (first run: a few minutes), then run the test suite. Extra arguments go to pytest
+# (e.g. `-m slow` for the long tests, `-k transform`).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+source "$ROOT/scripts/bootstrap.sh"
+cd "$ROOT"
+exec python -m pytest "$@"
