@@ -111,7 +111,9 @@ def _simulate(obj: _Context, world_name: str, units: str, route: Path | None, du
     if ideal:
         cfg = noise_free(cfg)
     if out.exists() and not force:
-        raise MuqiError(f"{out}: exists already; use --force to overwrite")
+        from muqi_graph.errors import OutputError
+
+        raise OutputError(f"{out}: exists already; use --force to overwrite")
     sp = cfg.world.start_pose
     world_obj = load_world(cfg.world.name, units=cfg.world.units, seed=cfg.world.seed,
                            start_pose=None if sp is None else (sp[0], sp[1], math.radians(sp[2])))

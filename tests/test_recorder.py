@@ -167,3 +167,19 @@ def test_truncated_bag_is_a_clear_error(corridor_bag, tmp_path: Path) -> None:
     with pytest.raises(BagError, match="broken"):
         list(iter_messages(broken))
     assert os.path.getsize(f) == len(data) // 2
+
+
+def test_noise_free_odometry_in_the_bag_equals_ground_truth(tmp_path: Path) -> None:
+    from muqi_graph.backend.ingest import read_mission
+    from muqi_graph.config import noise_free
+    from muqi_graph.geometry import planar_pose
+
+    out = tmp_path / "ideal"
+    world = load_world("corridor")
+    run_mission(noise_free(short_config(15.0)), world, None, out)
+    m = read_mission(out)
+    assert m.ground_truth is not None and np.array_equal(m.odom.t, m.ground_truth.t)
+    T = planar_pose(*world.start_pose)
+    odom_in_world = m.odom.xyz @ T[:3, :3].T + T[:3, 3]
+    assert np.max(np.abs(odom_in_world[:, :2] - m.ground_truth.xyz[:, :2])) < 1e-9
+    assert np.max(np.linalg.norm(m.ground_truth.xyz[:, :2] - m.ground_truth.xyz[0, :2], axis=1)) > 2.0

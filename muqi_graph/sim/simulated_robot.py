@@ -61,7 +61,7 @@ class SimulatedRobot:
         # segments of true motion: (t_start, x, y, yaw, v, w), constant (v, w) until the next one
         self._segments: deque[tuple[float, float, float, float, float, float]] = deque()
         self._next_scan = 0  # index of the next scan to emit
-        self._next_heartbeat = 0  # index of the next tilt heartbeat
+        self._last_tilt_t = -1.0 / config.tilt.publish_rate_hz  # so the first tilt goes out at t = 0
         self._blocked_since: float | None = None
         self._stopped = False
         self._collisions = 0
@@ -137,16 +137,23 @@ class SimulatedRobot:
         return clearance < r.collision_radius
 
     def _tilt_readings(self, t0: float, t1: float) -> list[TiltReading]:
-        """Every step in [t0, t1) plus a heartbeat on the publish-rate grid."""
-        times = list(self.tilt.step_times_between(t0, t1))
+        """Every step in [t0, t1), plus a heartbeat whenever a publish period passes without one."""
         period = 1.0 / self.config.tilt.publish_rate_hz
-        while self._next_heartbeat * period < t1 - 1e-12:
-            times.append(self._next_heartbeat * period)
-            self._next_heartbeat += 1
-        out = []
-        for t in sorted(set(round(float(t), 9) for t in times)):
-            pos, vel = self.tilt.state_at(t)
-            out.append(TiltReading(t, pos, vel))
+        steps = self.tilt.step_times_between(t0, t1)
+        out: list[TiltReading] = []
+        last, i = self._last_tilt_t, 0
+        while True:
+            due = last + period
+            if i < len(steps) and steps[i] <= due + 1e-9:
+                t = float(steps[i])
+                i += 1
+            elif due < t1 - 1e-9:
+                t = due
+            else:
+                break
+            out.append(TiltReading(t, *self.tilt.state_at(t)))
+            last = t
+        self._last_tilt_t = last
         return out
 
     def pose_at(self, times: np.ndarray) -> np.ndarray:

@@ -87,7 +87,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 
 __all__ = ["BuiltinWorld", "BUILTIN_WORLD_NAMES", "build_world"]
 
@@ -586,6 +585,8 @@ def _build_mine(seed: int) -> BuiltinWorld:
     for poly in _MINE_DRIFTS.values():
         d = _dist_to_polyline(gx, gy, poly) - half
         f = d if f is None else _smin(f, d, 1.5)
+    from scipy import ndimage  # only the mine needs it; importing scipy costs 0.3 s of start-up
+
     f = ndimage.gaussian_filter(f, sigma=0.4 / cell, mode="nearest")
 
     xy, ftri, node_of = _fill_contour(f, float(lo[0]), float(lo[1]), cell)
