@@ -11,8 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
-
 from muqi_graph.backend.ingest import PoseStream, ScanArrays
 
 
@@ -41,15 +39,45 @@ def tilt_hold(tilt_t: np.ndarray, tilt: np.ndarray, t: np.ndarray) -> np.ndarray
     return tilt[np.clip(idx, 0, len(tilt) - 1)]
 
 
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(P, 3, 3) rotations of unit quaternions ``q`` (P, 4) in (x, y, z, w) order."""
+    x, y, z, w = q.T
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
 def interpolate_poses(stream: PoseStream, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """SE(3) poses at times ``t`` (s): translation linear, rotation slerp; clamped at the ends.
 
-    Returns (R (P, 3, 3), p (P, 3)).
+    Returns (R (P, 3, 3), p (P, 3)). Written out in numpy (not scipy's Slerp, which took most of
+    the sweep assembly time on a million beams when profiled).
     """
     tc = np.clip(t, stream.t[0], stream.t[-1])
-    rot = Slerp(stream.t, Rotation.from_quat(stream.quat))(tc)
-    p = np.stack([np.interp(tc, stream.t, stream.xyz[:, k]) for k in range(3)], axis=1)
-    return rot.as_matrix(), p
+    i = np.clip(np.searchsorted(stream.t, tc, side="right") - 1, 0, len(stream.t) - 2)
+    dt = stream.t[i + 1] - stream.t[i]
+    u = np.where(dt > 0, (tc - stream.t[i]) / np.where(dt > 0, dt, 1.0), 0.0)
+    p = stream.xyz[i] + u[:, None] * (stream.xyz[i + 1] - stream.xyz[i])
+    q0, q1 = stream.quat[i], stream.quat[i + 1]
+    dot = np.einsum("ij,ij->i", q0, q1)
+    q1 = np.where(dot[:, None] < 0, -q1, q1)  # the short way round
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    small = theta < 1e-6
+    sin_t = np.where(small, 1.0, np.sin(theta))
+    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / sin_t)
+    w1 = np.where(small, u, np.sin(u * theta) / sin_t)
+    q = w0[:, None] * q0 + w1[:, None] * q1
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return quat_to_matrix(q), p
 
 
 def place_beams(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,

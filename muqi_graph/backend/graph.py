@@ -101,13 +101,29 @@ def _check_graph(graph: PoseGraph, poses: dict[int, np.ndarray]) -> None:
     shape = (3,) if graph.kind == "SE2" else (4, 4)
     for vid, pose in poses.items():
         if np.shape(pose) != shape:
-            raise ValueError(f"vertex {vid}: pose shape {np.shape(pose)}, expected {shape} for {graph.kind}")
+            raise ValueError(
+                f"vertex {vid}: pose shape {np.shape(pose)}, expected {shape} for {graph.kind}"
+            )
     n = 3 if graph.kind == "SE2" else 6
     for k, e in enumerate(graph.edges):
         if e.i not in poses or e.j not in poses:
             raise ValueError(f"edge {k} ({e.i} -> {e.j}) refers to a vertex without a pose")
         if np.shape(e.measurement) != shape or np.shape(e.information) != (n, n):
-            raise ValueError(f"edge {k} ({e.i} -> {e.j}): wrong measurement or information shape for {graph.kind}")
+            raise ValueError(
+                f"edge {k} ({e.i} -> {e.j}): wrong measurement or information shape for {graph.kind}"
+            )
+    if graph.edges:
+        info = np.stack([np.asarray(e.information, dtype=float) for e in graph.edges])
+        scale = np.abs(info).max(axis=(1, 2))
+        asym = np.abs(info - info.transpose(0, 2, 1)).max(axis=(1, 2))
+        ok = np.isfinite(info).all(axis=(1, 2)) & (asym <= 1e-9 * scale)
+        ok[ok] = np.linalg.eigvalsh(info[ok])[:, 0] > 0.0
+        if not ok.all():
+            k = int(np.flatnonzero(~ok)[0])
+            e = graph.edges[k]
+            raise ValueError(
+                f"edge {k} ({e.i} -> {e.j}): information is not symmetric positive definite"
+            )
     for vid in graph.fixed:
         if vid not in poses:
             raise ValueError(f"fixed vertex {vid} has no pose")
@@ -140,11 +156,15 @@ def _anchors(graph: PoseGraph) -> list[int]:
 # ------------------------------------------------------------------------------ optimisation
 
 
-def _robust_model(kernel: RobustKernel, k: float, gaussian: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
+def _robust_model(
+    kernel: RobustKernel, k: float, gaussian: gtsam.noiseModel.Base
+) -> gtsam.noiseModel.Base:
     if kernel == "huber":
         return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k), gaussian)
     if kernel == "cauchy":
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(k), gaussian)
+        return gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Cauchy.Create(k), gaussian
+        )
     return gaussian
 
 
@@ -177,7 +197,9 @@ def optimize_graph(
     bad arguments or an inconsistent graph.
     """
     if robust_kernel not in ("none", "huber", "cauchy"):
-        raise ValueError(f"robust_kernel must be 'none', 'huber' or 'cauchy', got {robust_kernel!r}")
+        raise ValueError(
+            f"robust_kernel must be 'none', 'huber' or 'cauchy', got {robust_kernel!r}"
+        )
     if not robust_k > 0:
         raise ValueError(f"robust_k must be positive, got {robust_k}")
     if max_iterations < 1:

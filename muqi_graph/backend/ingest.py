@@ -1,7 +1,14 @@
 """Read a mission bag into arrays: scans, tilt, odometry, ground truth, static extrinsics, events.
 
+Any bag rosbags reads (ROS 1 ``.bag``, ROS 2 sqlite3 or MCAP folders, single ``.mcap`` files).
+Topics and types come from :class:`muqi_graph.config.IngestConfig`, never from our own names:
+the tilt may be a JointState joint, a Float32/Float64 (rad or deg) or an Int32 (deg); odometry a
+nav_msgs/Odometry topic or ``odom_frame -> base_frame`` on /tf. Without a tilt source the mission
+is read in 2D mode (tilt 0) and :attr:`MissionData.notes` says so.
+
 Times become float seconds relative to the bag's first message (``t0_ns``); never epoch
-nanoseconds in float math.
+nanoseconds in float math. Header stamps, not log times, are the measurement times (message types
+without a header use the log time).
 """
 
 from __future__ import annotations
@@ -13,10 +20,14 @@ from typing import Any
 
 import numpy as np
 
+from muqi_graph.config import IngestConfig, SweepConfig
 from muqi_graph.errors import BagError
 from muqi_graph.geometry import matrix_from_quat, transform
+from muqi_graph.io import cdr
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import open_bag
+
+TILT_TYPES = {rm.JOINT_STATE: "joint_state", rm.FLOAT32: "float", rm.FLOAT64: "float", rm.INT32: "int32"}
 
 
 @dataclass
@@ -50,84 +61,222 @@ class MissionData:
     path: str
     t0_ns: int
     scans: ScanArrays
-    tilt_t: np.ndarray  # (L,) s
+    tilt_t: np.ndarray  # (L,) s; empty in 2D mode
     tilt: np.ndarray  # (L,) rad
     odom: PoseStream
     ground_truth: PoseStream | None
     static_tf: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)  # (parent, child) -> 4x4
     events: list[dict[str, Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # what the reader decided or skipped
+    skipped: dict[str, int] = field(default_factory=dict)  # reason -> count
+
+    def start_event(self) -> dict[str, Any] | None:
+        """The simulator's mission_start event, if any."""
+        return next((e for e in self.events if e.get("kind") == "mission_start"), None)
 
 
-def _poses(msgs: list[tuple[int, Any]], t0: int) -> PoseStream:
-    t = np.array([ns for ns, _ in msgs], dtype=np.int64)
-    xyz = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for _, m in msgs])
-    q = np.array([[m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z,
-                   m.pose.pose.orientation.w] for _, m in msgs])
-    return PoseStream((t - t0) / 1e9, xyz.reshape(-1, 3), q.reshape(-1, 4), msgs[0][1].header.frame_id if msgs else "")
+def _pose_stream(t_ns: list[int], poses: list[tuple[float, ...]], t0: int, frame: str, what: str,
+                 path: str, skipped: dict[str, int]) -> PoseStream:
+    t = np.array(t_ns, dtype=np.int64)
+    p = np.array(poses, dtype=np.float64).reshape(-1, 7)
+    order = np.argsort(t, kind="stable")
+    t, p = t[order], p[order]
+    keep = np.concatenate([[True], np.diff(t) > 0]) & np.all(np.isfinite(p), axis=1)
+    if (~keep).any():
+        skipped[f"{what}: duplicate, unsorted or non-finite stamps"] = int((~keep).sum())
+    t, p = t[keep], p[keep]
+    q = p[:, 3:]
+    norm = np.linalg.norm(q, axis=1)
+    if np.any(norm < 1e-9):
+        raise BagError(f"{path}: {what}: zero quaternion")
+    return PoseStream((t - t0) / 1e9, p[:, :3], q / norm[:, None], frame)
 
 
-def read_mission(path: str | Path, *, scan_topic: str = "/scan", tilt_topic: str = "/tilt",
-                 tilt_joint: str = "tilt_joint", odom_topic: str = "/odom",
-                 ground_truth_topic: str = "/ground_truth/odom", events_topic: str = "/muqi/events") -> MissionData:
-    """Decode the mission topics of a bag (header stamps, not log times, are the measurement times).
+def read_mission(path: str | Path, cfg: IngestConfig | None = None) -> MissionData:
+    """Decode the mission topics of a bag.
 
     Raises:
-        BagError: a topic is missing, empty, or a message cannot be decoded.
+        BagError: the scan or odometry topic is missing or empty, the tilt topic has an
+            unsupported type, scans disagree in beam count, or the bag is corrupt.
     """
-    wanted = {scan_topic, tilt_topic, odom_topic, ground_truth_topic, "/tf_static", events_topic}
-    scans: list[tuple[int, Any]] = []
-    tilts: list[tuple[int, float]] = []
-    odom: list[tuple[int, Any]] = []
-    gt: list[tuple[int, Any]] = []
+    cfg = cfg or IngestConfig()
+    path = str(path)
+    skipped: dict[str, int] = {}
+    notes: list[str] = []
+    scan_t: list[int] = []
+    scan_ranges: list[np.ndarray] = []
+    scan_meta: tuple[float, ...] | None = None
+    scan_frame = ""
+    tilt_t: list[int] = []
+    tilt_v: list[float] = []
+    odom_t: list[int] = []
+    odom_p: list[tuple[float, ...]] = []
+    odom_frame = cfg.odom_frame
+    gt_t: list[int] = []
+    gt_p: list[tuple[float, ...]] = []
     static: dict[tuple[str, str], np.ndarray] = {}
     events: list[dict[str, Any]] = []
-    t0: int | None = None
     with open_bag(path) as reader:
         t0 = int(reader.start_time)
+        types = {c.topic: c.msgtype for c in reader.connections}
+        if cfg.scan_topic not in types:
+            raise BagError(f"{path}: topic {cfg.scan_topic}: not in the bag (topics: {', '.join(sorted(types))})")
+        if types[cfg.scan_topic] != rm.LASER_SCAN:
+            raise BagError(f"{path}: topic {cfg.scan_topic}: type {types[cfg.scan_topic]}, expected {rm.LASER_SCAN}")
+        tilt_kind = None
+        if cfg.tilt_topic is None or cfg.tilt_topic not in types:
+            notes.append("no tilt source" + (f" ({cfg.tilt_topic} not in the bag)" if cfg.tilt_topic else "") +
+                         ": 2D mode, the lidar is taken as level")
+        else:
+            found = TILT_TYPES.get(types[cfg.tilt_topic])
+            if found is None:
+                raise BagError(f"{path}: topic {cfg.tilt_topic}: unsupported tilt type {types[cfg.tilt_topic]} "
+                               "(use JointState, Float32, Float64 or Int32)")
+            if cfg.tilt_type != "auto" and cfg.tilt_type != found:
+                raise BagError(f"{path}: topic {cfg.tilt_topic}: type {types[cfg.tilt_topic]} does not match tilt_type {cfg.tilt_type}")
+            tilt_kind = found
+        odom_from_tf = cfg.odom_topic == "/tf"
+        if not odom_from_tf:
+            if cfg.odom_topic not in types:
+                raise BagError(f"{path}: topic {cfg.odom_topic}: not in the bag; set ingest.odom_topic (or '/tf')")
+            if types[cfg.odom_topic] != rm.ODOMETRY:
+                raise BagError(f"{path}: topic {cfg.odom_topic}: type {types[cfg.odom_topic]}, expected {rm.ODOMETRY}")
+        wanted = {cfg.scan_topic, cfg.odom_topic, "/tf_static", "/muqi/events"}
+        if tilt_kind:
+            wanted.add(cfg.tilt_topic)
+        if types.get(cfg.ground_truth_topic) == rm.ODOMETRY:
+            wanted.add(cfg.ground_truth_topic)
         conns = [c for c in reader.connections if c.topic in wanted]
+        fast = all(getattr(c, "msgtype", None) for c in conns) and _is_cdr(reader)
         try:
-            for conn, _log_ns, raw in reader.messages(connections=conns):
-                msg = rm.deserialize(raw, conn.msgtype)
-                if conn.topic == scan_topic:
-                    scans.append((rm.stamp_ns(msg.header.stamp), msg))
-                elif conn.topic == tilt_topic:
-                    names = list(msg.name)
-                    if tilt_joint in names:
-                        tilts.append((rm.stamp_ns(msg.header.stamp), float(msg.position[names.index(tilt_joint)])))
-                elif conn.topic == odom_topic:
-                    odom.append((rm.stamp_ns(msg.header.stamp), msg))
-                elif conn.topic == ground_truth_topic:
-                    gt.append((rm.stamp_ns(msg.header.stamp), msg))
-                elif conn.topic == "/tf_static":
+            for conn, log_ns, raw in reader.messages(connections=conns):
+                topic = conn.topic
+                if topic == cfg.scan_topic:
+                    if fast:
+                        stamp, frame, meta, ranges = cdr.decode_laser_scan(raw)
+                    else:
+                        m = reader.deserialize(raw, conn.msgtype)
+                        stamp, frame = rm.stamp_ns(m.header.stamp), m.header.frame_id
+                        meta = (m.angle_min, m.angle_max, m.angle_increment, m.time_increment, m.scan_time,
+                                m.range_min, m.range_max)
+                        ranges = np.asarray(m.ranges, dtype=np.float32)
+                    if scan_meta is None:
+                        scan_meta, scan_frame = meta, frame
+                    if len(ranges) != len(scan_ranges[0] if scan_ranges else ranges):
+                        skipped["scan: wrong beam count"] = skipped.get("scan: wrong beam count", 0) + 1
+                        continue
+                    scan_t.append(stamp)
+                    scan_ranges.append(ranges)
+                elif topic == cfg.tilt_topic:
+                    value = _tilt_value(reader, raw, conn.msgtype, tilt_kind, cfg, fast, log_ns)
+                    if value is None:
+                        skipped["tilt: joint not in message"] = skipped.get("tilt: joint not in message", 0) + 1
+                        continue
+                    tilt_t.append(value[0])
+                    tilt_v.append(value[1])
+                elif topic == cfg.odom_topic and not odom_from_tf:
+                    stamp, frame, _child, pose = _odometry(reader, raw, conn.msgtype, fast)
+                    odom_frame = frame or odom_frame
+                    odom_t.append(stamp)
+                    odom_p.append(pose)
+                elif topic == cfg.ground_truth_topic:
+                    stamp, _frame, _child, pose = _odometry(reader, raw, conn.msgtype, fast)
+                    gt_t.append(stamp)
+                    gt_p.append(pose)
+                elif topic in ("/tf_static", "/tf"):
+                    msg = reader.deserialize(raw, conn.msgtype)
                     for tr in msg.transforms:
                         r, p = tr.transform.rotation, tr.transform.translation
-                        static[(tr.header.frame_id, tr.child_frame_id)] = transform(
-                            matrix_from_quat(r.x, r.y, r.z, r.w), (p.x, p.y, p.z))
-                elif conn.topic == events_topic:
+                        key = (tr.header.frame_id, tr.child_frame_id)
+                        if topic == "/tf_static":
+                            static[key] = transform(matrix_from_quat(r.x, r.y, r.z, r.w), (p.x, p.y, p.z))
+                        elif key == (cfg.odom_frame, cfg.base_frame):
+                            odom_t.append(rm.stamp_ns(tr.header.stamp))
+                            odom_p.append((p.x, p.y, p.z, r.x, r.y, r.z, r.w))
+                elif topic == "/muqi/events":
                     try:
-                        events.append(json.loads(msg.data))
-                    except ValueError:
-                        pass
+                        events.append(json.loads(reader.deserialize(raw, conn.msgtype).data))
+                    except (ValueError, AttributeError):
+                        skipped["events: not JSON"] = skipped.get("events: not JSON", 0) + 1
         except BagError:
             raise
         except Exception as exc:  # rosbags raises many types on corrupt data
             raise BagError(f"{path}: bag is corrupt or truncated ({type(exc).__name__}: {exc})") from None
-    if not scans:
-        raise BagError(f"{path}: topic {scan_topic}: no LaserScan messages")
-    if not odom:
-        raise BagError(f"{path}: topic {odom_topic}: no Odometry messages")
-    first = scans[0][1]
-    n = len(first.ranges)
-    if any(len(m.ranges) != n for _, m in scans):
-        raise BagError(f"{path}: topic {scan_topic}: scans have different beam counts")
-    scan_arr = ScanArrays(
-        t=(np.array([s for s, _ in scans], dtype=np.int64) - t0) / 1e9,
-        ranges=np.stack([np.asarray(m.ranges, dtype=np.float32) for _, m in scans]),
-        angle_min=float(first.angle_min), angle_increment=float(first.angle_increment),
-        time_increment=float(first.time_increment), range_min=float(first.range_min),
-        range_max=float(first.range_max), frame_id=first.header.frame_id,
-    )
-    tilt_t = (np.array([s for s, _ in tilts], dtype=np.int64) - t0) / 1e9 if tilts else np.zeros(0)
-    tilt = np.array([v for _, v in tilts]) if tilts else np.zeros(0)
-    return MissionData(str(path), t0, scan_arr, tilt_t, tilt, _poses(odom, t0), _poses(gt, t0) if gt else None,
-                       static, events)
+    if not scan_t:
+        raise BagError(f"{path}: topic {cfg.scan_topic}: no LaserScan messages")
+    if len(odom_t) < 2:
+        src = f"/tf {cfg.odom_frame} -> {cfg.base_frame}" if odom_from_tf else cfg.odom_topic
+        raise BagError(f"{path}: {src}: fewer than 2 odometry poses")
+    assert scan_meta is not None
+    st = np.array(scan_t, dtype=np.int64)
+    ranges = np.stack(scan_ranges)
+    order = np.argsort(st, kind="stable")
+    st, ranges = st[order], ranges[order]
+    keep = np.concatenate([[True], np.diff(st) > 0])
+    if (~keep).any():
+        skipped["scan: duplicate stamps"] = int((~keep).sum())
+    st, ranges = st[keep], ranges[keep]
+    scans = ScanArrays(t=(st - t0) / 1e9, ranges=ranges, angle_min=float(scan_meta[0]),
+                       angle_increment=float(scan_meta[2]), time_increment=float(scan_meta[3]),
+                       range_min=float(scan_meta[5]), range_max=float(scan_meta[6]), frame_id=scan_frame)
+    if scans.time_increment <= 0:
+        notes.append(f"{cfg.scan_topic}: time_increment is {scans.time_increment}: beams placed at the scan stamp")
+        scans.time_increment = 0.0
+    if tilt_t:
+        tt = np.array(tilt_t, dtype=np.int64)
+        tv = np.array(tilt_v, dtype=np.float64)
+        order = np.argsort(tt, kind="stable")
+        tt, tv = tt[order], tv[order]
+        keep = np.concatenate([[True], np.diff(tt) > 0]) & np.isfinite(tv)
+        if (~keep).any():
+            skipped["tilt: duplicate, unsorted or non-finite"] = int((~keep).sum())
+        tilt_s, tilt_arr = (tt[keep] - t0) / 1e9, tv[keep]
+    else:
+        tilt_s, tilt_arr = np.zeros(0), np.zeros(0)
+        if tilt_kind:
+            notes.append(f"{cfg.tilt_topic}: no usable tilt samples: 2D mode")
+    odom = _pose_stream(odom_t, odom_p, t0, odom_frame, "odometry", path, skipped)
+    gt = _pose_stream(gt_t, gt_p, t0, "world", "ground truth", path, skipped) if len(gt_t) > 1 else None
+    return MissionData(path, t0, scans, tilt_s, tilt_arr, odom, gt, static, events, notes, skipped)
+
+
+def _is_cdr(reader: Any) -> bool:
+    """True when the bag's payloads are ROS 2 CDR (our fast decoders apply)."""
+    return bool(getattr(reader, "is2", False))
+
+
+def _odometry(reader: Any, raw: bytes, msgtype: str, fast: bool) -> tuple[int, str, str, tuple[float, ...]]:
+    if fast:
+        return cdr.decode_odometry_pose(raw)
+    m = reader.deserialize(raw, msgtype)
+    p, q = m.pose.pose.position, m.pose.pose.orientation
+    return rm.stamp_ns(m.header.stamp), m.header.frame_id, m.child_frame_id, (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+
+
+def _tilt_value(reader: Any, raw: bytes, msgtype: str, kind: str | None, cfg: IngestConfig, fast: bool,
+                log_ns: int) -> tuple[int, float] | None:
+    """(stamp ns, tilt rad) of one tilt message, or None when the joint is absent."""
+    if kind == "joint_state":
+        if fast:
+            stamp, names, pos = cdr.decode_joint_state(raw)
+        else:
+            m = reader.deserialize(raw, msgtype)
+            stamp, names, pos = rm.stamp_ns(m.header.stamp), list(m.name), list(m.position)
+        if cfg.tilt_joint not in names or names.index(cfg.tilt_joint) >= len(pos):
+            return None
+        return stamp, float(pos[names.index(cfg.tilt_joint)])
+    value = float(reader.deserialize(raw, msgtype).data)
+    if kind == "int32" or cfg.tilt_units == "deg":
+        value = np.deg2rad(value)
+    return log_ns, value
+
+
+def extrinsics(mission: MissionData, cfg: SweepConfig, base_frame: str = "base_link") -> tuple[np.ndarray, float, str]:
+    """(T_base_motor (4, 4), laser offset d (m), where they came from): /tf_static, else the config."""
+    T_bm = mission.static_tf.get((base_frame, "tilt_motor"))
+    T_tl = mission.static_tf.get(("tilt_link", "laser"))
+    if T_bm is not None and T_tl is not None:
+        return T_bm, float(T_tl[2, 3]), "/tf_static"
+    T = np.eye(4)
+    T[:3, 3] = cfg.motor_offset
+    return T, float(cfg.laser_offset), "config (no base_link -> tilt_motor and tilt_link -> laser in /tf_static)"

@@ -124,3 +124,87 @@ def joint_state_single(t_ns: int, name: str, position: float, velocity: float) -
 def twist(v: float, w: float) -> bytes:
     """geometry_msgs/Twist of a planar command."""
     return _HEADER + _D6.pack(v, 0.0, 0.0, 0.0, 0.0, w)
+
+
+# -- decoding -------------------------------------------------------------------------------------
+# Reading a 5-minute mission decodes ~50k Odometry/JointState/LaserScan messages; rosbags'
+# generic deserialiser builds a dataclass tree for each (~3 s, profiled). These read just the
+# fields the back end needs from CDR bytes; tests/test_cdr.py compares them with rosbags.
+
+
+class _Reader:
+    __slots__ = ("data", "pos")
+
+    def __init__(self, data: bytes | memoryview) -> None:
+        self.data = memoryview(data)[4:]  # after the encapsulation header
+        self.pos = 0
+
+    def align(self, n: int) -> None:
+        self.pos += (-self.pos) % n
+
+    def u32(self) -> int:
+        self.align(4)
+        (v,) = struct.unpack_from("<I", self.data, self.pos)
+        self.pos += 4
+        return v
+
+    def time_ns(self) -> int:
+        self.align(4)
+        sec, nsec = _TIME.unpack_from(self.data, self.pos)
+        self.pos += 8
+        return sec * 1_000_000_000 + nsec
+
+    def string(self) -> str:
+        n = self.u32()
+        s = bytes(self.data[self.pos:self.pos + n - 1]).decode()
+        self.pos += n
+        return s
+
+    def f64s(self, n: int) -> tuple[float, ...]:
+        self.align(8)
+        vals = struct.unpack_from(f"<{n}d", self.data, self.pos)
+        self.pos += 8 * n
+        return vals
+
+    def f32s(self, n: int) -> tuple[float, ...]:
+        self.align(4)
+        vals = struct.unpack_from(f"<{n}f", self.data, self.pos)
+        self.pos += 4 * n
+        return vals
+
+    def f32_array(self) -> "np.ndarray":
+        import numpy as np
+
+        n = self.u32()
+        arr = np.frombuffer(self.data, dtype="<f4", count=n, offset=self.pos).copy()
+        self.pos += 4 * n
+        return arr
+
+
+def decode_odometry_pose(data: bytes | memoryview) -> tuple[int, str, str, tuple[float, ...]]:
+    """(stamp ns, frame_id, child_frame_id, (x, y, z, qx, qy, qz, qw)) of a nav_msgs/Odometry."""
+    r = _Reader(data)
+    t = r.time_ns()
+    frame = r.string()
+    child = r.string()
+    return t, frame, child, r.f64s(7)
+
+
+def decode_joint_state(data: bytes | memoryview) -> tuple[int, list[str], tuple[float, ...]]:
+    """(stamp ns, names, positions) of a sensor_msgs/JointState."""
+    r = _Reader(data)
+    t = r.time_ns()
+    r.string()
+    names = [r.string() for _ in range(r.u32())]
+    n = r.u32()
+    return t, names, r.f64s(n)
+
+
+def decode_laser_scan(data: bytes | memoryview) -> tuple[int, str, tuple[float, ...], "np.ndarray"]:
+    """(stamp ns, frame_id, (angle_min, angle_max, angle_increment, time_increment, scan_time,
+    range_min, range_max), ranges float32) of a sensor_msgs/LaserScan."""
+    r = _Reader(data)
+    t = r.time_ns()
+    frame = r.string()
+    meta = r.f32s(7)
+    return t, frame, meta, r.f32_array()

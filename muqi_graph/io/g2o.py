@@ -39,7 +39,10 @@ from muqi_graph.io.atomic import atomic_path
 Kind = Literal["SE2", "SE3"]
 
 #: tag -> (graph kind, number of values after the tag)
-_VERTEX_TAGS: dict[str, tuple[Kind, int]] = {"VERTEX_SE2": ("SE2", 4), "VERTEX_SE3:QUAT": ("SE3", 8)}
+_VERTEX_TAGS: dict[str, tuple[Kind, int]] = {
+    "VERTEX_SE2": ("SE2", 4),
+    "VERTEX_SE3:QUAT": ("SE3", 8),
+}
 _EDGE_TAGS: dict[str, tuple[Kind, int]] = {"EDGE_SE2": ("SE2", 11), "EDGE_SE3:QUAT": ("SE3", 30)}
 _LANDMARK_TAGS = {
     "VERTEX_XY",
@@ -149,7 +152,6 @@ class _LineParser:
         return matrix_from_quat(*q)
 
 
-
 def _is_float(tok: str) -> bool:
     try:
         float(tok)
@@ -238,14 +240,18 @@ def read_g2o(path: str | Path | IO[str]) -> PoseGraph:
             if kind is None:
                 kind, kind_line = line_kind, lineno
             elif line_kind != kind:
-                raise lp.fail(f"{tag} in a {kind} graph (line {kind_line} was {kind}); mixing SE2 and SE3 is not supported")
+                raise lp.fail(
+                    f"{tag} in an {kind} file (line {kind_line} is {kind}); mixing SE2 and SE3 is not supported"
+                )
             if len(lp.tokens) != n:
                 raise lp.fail(f"{tag} needs {n} numbers, got {len(lp.tokens)}")
             if tag in _VERTEX_TAGS:
                 vid = lp.vertex_id(0)
                 vals = lp.floats(1)
                 if vid in poses:
-                    raise lp.fail(f"duplicate vertex id {vid} (first defined on line {vertex_line[vid]})")
+                    raise lp.fail(
+                        f"duplicate vertex id {vid} (first defined on line {vertex_line[vid]})"
+                    )
                 if kind == "SE2":
                     poses[vid] = np.array(vals)
                 else:
@@ -276,16 +282,22 @@ def read_g2o(path: str | Path | IO[str]) -> PoseGraph:
             for k in range(len(lp.tokens)):
                 fixed.setdefault(lp.vertex_id(k), lineno)
         elif tag in _LANDMARK_TAGS or tag.endswith(("_XY", "XYZ")):
-            raise lp.fail(f"{tag}: landmarks are not supported (pose graphs with SE2 or SE3 poses only)")
+            raise lp.fail(
+                f"{tag}: landmarks are not supported (pose graphs with SE2 or SE3 poses only)"
+            )
         else:
-            raise lp.fail(f"unknown tag {tag!r} (expected VERTEX_SE2, EDGE_SE2, VERTEX_SE3:QUAT, EDGE_SE3:QUAT or FIX)")
+            raise lp.fail(
+                f"unknown tag {tag!r} (expected VERTEX_SE2, EDGE_SE2, VERTEX_SE3:QUAT, EDGE_SE3:QUAT or FIX)"
+            )
 
     if kind is None or not poses:
         raise InputError(f"{source}: no VERTEX_SE2 or VERTEX_SE3:QUAT lines (empty g2o file?)")
     for e, lineno in zip(edges, edge_lines):
         for v in (e.i, e.j):
             if v not in poses:
-                raise InputError(f"{source}:{lineno}: edge {e.i} -> {e.j} refers to vertex {v}, which is not defined")
+                raise InputError(
+                    f"{source}:{lineno}: edge {e.i} -> {e.j} refers to vertex {v}, which is not defined"
+                )
     _check_information(source, kind, edges, edge_lines)
     for v, lineno in fixed.items():
         if v not in poses:
@@ -321,7 +333,9 @@ def format_g2o(graph: PoseGraph) -> str:
     for vid, pose in graph.poses.items():
         pose = np.asarray(pose, dtype=float)
         if pose.shape != pose_shape:
-            raise ValueError(f"vertex {vid}: pose shape {pose.shape}, expected {pose_shape} for {graph.kind}")
+            raise ValueError(
+                f"vertex {vid}: pose shape {pose.shape}, expected {pose_shape} for {graph.kind}"
+            )
         out.append(f"{vtag} {int(vid)} {_fmt(pose if se2 else _se3_values(pose))}")
     for vid in sorted(graph.fixed):
         out.append(f"FIX {int(vid)}")
@@ -353,12 +367,11 @@ def write_g2o(graph: PoseGraph, path: str | Path | IO[str], *, overwrite: bool =
     if p.is_dir():
         raise OutputError(f"{p}: is a folder, cannot write a g2o file there")
     if p.exists() and not overwrite:
-        raise OutputError(f"{p}: already exists (use overwrite / --force to replace it)")
+        raise OutputError(f"{p}: exists already; use --force to overwrite")
     try:
-        with atomic_path(p) as tmp:
-            with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
+        with atomic_path(p) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
     except OSError as exc:
         raise OutputError(f"{p}: cannot write g2o file: {exc.strerror or exc}") from None

@@ -1,0 +1,62 @@
+"""Trajectory accuracy against a ground truth: ATE with optional rigid alignment.
+
+Conventions follow evo (``evo_ape``): the estimate is associated with the reference at the same
+times (the reference is interpolated), optionally aligned by the least-squares rigid transform
+(Umeyama, no scale); the error of a pose is the length of the translation of ``inv(T_ref) T_est``,
+i.e. |p_est - p_ref|; ATE RMSE = sqrt(mean |p_est - p_ref|^2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class AteResult:
+    """Absolute trajectory error (translation), m."""
+
+    rmse: float
+    mean: float
+    median: float
+    max: float
+    count: int
+    aligned: str
+
+    def to_dict(self) -> dict[str, float | int | str]:
+        return {"rmse": self.rmse, "mean": self.mean, "median": self.median, "max": self.max,
+                "count": self.count, "aligned": self.aligned}
+
+
+def umeyama_rigid(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation R (3, 3) and translation t (3,) minimising sum |R src_i + t - dst_i|^2 (no scale)."""
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    cov = (dst - mu_d).T @ (src - mu_s) / len(src)
+    U, _, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1.0
+    R = U @ S @ Vt
+    return R, mu_d - R @ mu_s
+
+
+def ate(est_xyz: np.ndarray, ref_xyz: np.ndarray, align: str = "se3") -> AteResult:
+    """ATE of positions ``est_xyz`` against ``ref_xyz`` (both (M, 3), m, already associated).
+
+    Args:
+        align: "se3" (best rigid fit, as ``evo_ape -a``), "se2" (rotation about z and x, y shift
+            only: for planar robots), or "none" (both already in one frame).
+    """
+    est = np.asarray(est_xyz, dtype=np.float64)
+    ref = np.asarray(ref_xyz, dtype=np.float64)
+    if align == "se3" and len(est) >= 3:
+        R, t = umeyama_rigid(est, ref)
+        est = est @ R.T + t
+    elif align == "se2" and len(est) >= 2:
+        R2, t2 = umeyama_rigid(np.c_[est[:, :2], np.zeros(len(est))], np.c_[ref[:, :2], np.zeros(len(ref))])
+        est = est.copy()
+        est[:, :2] = est[:, :2] @ R2[:2, :2].T + t2[:2]
+        est[:, 2] += (ref[:, 2] - est[:, 2]).mean()
+    e = np.linalg.norm(est - ref, axis=1)
+    return AteResult(float(np.sqrt(np.mean(e * e))), float(e.mean()), float(np.median(e)), float(e.max()), len(e), align)
