@@ -76,7 +76,7 @@ def split_scans(scan_t: np.ndarray, scan_time: float, tilt_t: np.ndarray, tilt: 
     if mode == "nodding":
         label = np.searchsorted(reversals, mid)
     else:
-        label = np.floor((mid - mid[0]) / cfg.fixed_duration_s).astype(np.int64)
+        label = np.floor((scan_t - scan_t[0]) / cfg.fixed_duration_s + 1e-6).astype(np.int64)
     bounds = np.nonzero(np.diff(label))[0] + 1
     starts = np.concatenate([[0], bounds])
     ends = np.concatenate([bounds, [len(scan_t)]])
