@@ -184,6 +184,104 @@ def simulate(obj: _Context, world_name: str, units: str, route: Path | None, dur
         _print_summary(summary)
 
 
+# -- shared options -----------------------------------------------------------------------------------
+def _ingest_overrides(scan_topic: str | None, tilt_topic: str | None, tilt_joint: str | None,
+                      tilt_units: str | None, odom_topic: str | None) -> dict[str, Any]:
+    ing: dict[str, Any] = {}
+    if scan_topic:
+        ing["scan_topic"] = scan_topic
+    if tilt_topic:
+        ing["tilt_topic"] = None if tilt_topic.lower() == "none" else tilt_topic
+    if tilt_joint:
+        ing["tilt_joint"] = tilt_joint
+    if tilt_units:
+        ing["tilt_units"] = tilt_units
+    if odom_topic:
+        ing["odom_topic"] = odom_topic
+    return {"ingest": ing} if ing else {}
+
+
+class _StageBars:
+    """One tqdm bar per back-end stage, on stderr."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.bar: Any = None
+        self.stage = ""
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        from tqdm import tqdm
+
+        if stage != self.stage:
+            self.close()
+            self.stage = stage
+            self.bar = tqdm(total=max(total, 1), desc=f"{stage:9s}", file=sys.stderr, disable=self.quiet or None,
+                            leave=False)
+        if self.bar is not None:
+            self.bar.total = max(total, 1)
+            self.bar.n = done
+            self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, overrides: dict[str, Any], quiet: bool) -> dict[str, Any]:
+    from muqi_graph.backend.pipeline import process_mission
+    from muqi_graph.backend.run_folder import check_output, write_run
+
+    cfg = _load_config(obj, overrides)
+    check_output(out, force)
+    bars = _StageBars(quiet)
+    try:
+        result = process_mission(str(bag_path), cfg, progress=bars)
+    finally:
+        bars.close()
+    return write_run(result, cfg, out, overwrite=force)
+
+
+def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
+    click.echo(f"run folder        {out}")
+    click.echo(f"mission           {metrics['duration_s']:.1f} s, {metrics['scans']} scans, "
+               f"{metrics['path_length_m']:.1f} m by odometry")
+    click.echo(f"sweeps            {metrics['sweeps']} ({metrics['sweep_mode']}), {metrics['sweeps_skipped']} skipped; "
+               f"extrinsics from {metrics['extrinsics']}")
+    for note in metrics["ingest_notes"]:
+        click.echo(f"note              {note}")
+    for what, n in metrics["ingest_skipped"].items():
+        click.echo(f"skipped           {n} x {what}")
+    click.echo(f"loop closures     {metrics['loops_accepted']} accepted of {metrics['loop_candidates']} candidates")
+    click.echo(f"graph error       {metrics['graph_error_initial']:.3g} -> {metrics['graph_error_final']:.3g}")
+    click.echo("time              " + ", ".join(f"{k} {v:.2f} s" for k, v in metrics["timings_s"].items()))
+    acc = metrics["accuracy"]
+    if isinstance(acc, str):
+        click.echo(f"accuracy          {acc}")
+        return
+    click.echo("sweep ATE (RMSE)  " + ", ".join(
+        f"{name} {acc[f'sweep_ate_{name}']['rmse'] * 100:.1f} cm" for name in ("wheel_odometry", "kiss_icp", "optimized")))
+    click.echo(f"trajectory ATE    {acc['scan_ate_optimized']['rmse'] * 100:.2f} cm RMSE per scan "
+               f"({acc['scan_ate_percent_of_path']:.3f} % of {acc['ground_truth_path_length_m']:.1f} m); "
+               f"loops true {acc['loops_true']}, false {acc['loops_false']}")
+
+
+_mapping_opts = [
+    click.option("--scan-topic", default=None, help="LaserScan topic (default /scan)."),
+    click.option("--tilt-topic", default=None, help="Tilt topic: JointState, Float32/64 or Int32; 'none' for 2D."),
+    click.option("--tilt-joint", default=None, help="Joint name in a JointState tilt topic (default tilt_joint)."),
+    click.option("--tilt-units", type=click.Choice(["rad", "deg"]), default=None, help="Units of a Float tilt topic."),
+    click.option("--odom-topic", default=None, help="Odometry topic, or /tf (odom -> base_link)."),
+]
+
+
+def _with_mapping(f: Any) -> Any:
+    for opt in reversed(_mapping_opts):
+        f = opt(f)
+    return f
+
+
+# -- process --------------------------------------------------------------------------------
 # -- bag --------------------------------------------------------------------------------------
 @cli.group()
 def bag() -> None:
@@ -209,11 +307,15 @@ def _print_bag_info(info: Any) -> None:
 @bag.command("info")
 @click.argument("bag_path", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
-def bag_info_cmd(bag_path: Path, as_json: bool) -> None:
-    """Topics, rates, gaps of BAG and whether it has what the offline pipeline needs."""
+@_with_mapping
+@click.pass_obj
+def bag_info_cmd(obj: _Context, bag_path: Path, as_json: bool, scan_topic: str | None, tilt_topic: str | None,
+                 tilt_joint: str | None, tilt_units: str | None, odom_topic: str | None) -> None:
+    """Topics, rates, gaps of BAG, the topic mapping `muqi process` would use, and a verdict."""
     from muqi_graph.io.bag_info import bag_info
 
-    info = bag_info(bag_path)
+    cfg = _load_config(obj, _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic))
+    info = bag_info(bag_path, cfg.ingest)
     if as_json:
         click.echo(json.dumps(info.to_dict(), indent=2))
     else:
@@ -238,6 +340,58 @@ def bag_repair_cmd(partial: Path, out: Path | None, force: bool) -> None:
     report = repair_bag(partial, out, overwrite=force)
     click.echo(f"repaired {report.source} -> {report.out}: {report.messages} messages on {report.topics} topics, "
                f"{report.span_s:.2f} s ({report.stopped_because})")
+
+
+@cli.command()
+@click.argument("bag_path", type=click.Path(path_type=Path))
+@click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Run folder to create.")
+@click.option("--force", is_flag=True, help="Replace an existing run folder.")
+@click.option("--json", "as_json", is_flag=True, help="Print metrics.json instead of the summary.")
+@_with_mapping
+@click.pass_obj
+def process(obj: _Context, bag_path: Path, out: Path, force: bool, as_json: bool, scan_topic: str | None,
+            tilt_topic: str | None, tilt_joint: str | None, tilt_units: str | None, odom_topic: str | None) -> None:
+    """Turn a mission bag into an optimised 3D trajectory in run folder OUT."""
+    metrics = _run_process(obj, bag_path, out, force,
+                           _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic), as_json)
+    if as_json:
+        click.echo(json.dumps(metrics, indent=2, default=float))
+    else:
+        _print_process_summary(out, metrics)
+
+
+# -- graph ------------------------------------------------------------------------------------
+@cli.group()
+def graph() -> None:
+    """Pose graphs."""
+
+
+@graph.command("optimize")
+@click.argument("g2o_file", type=click.Path(path_type=Path))
+@click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Optimised graph (g2o).")
+@click.option("--robust", type=click.Choice(["none", "huber", "cauchy"]), default="none", show_default=True,
+              help="Robust kernel on every edge (g2o files do not mark loop closures).")
+@click.option("--iterations", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option("--force", is_flag=True, help="Overwrite an existing output.")
+def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, force: bool) -> None:
+    """Optimise a 2D or 3D g2o pose graph with GTSAM (Levenberg-Marquardt) and write it as g2o."""
+    import time
+    from dataclasses import replace
+
+    from muqi_graph.backend.graph import optimize_graph
+    from muqi_graph.errors import OutputError
+    from muqi_graph.io.g2o import read_g2o, write_g2o
+
+    if out.exists() and not force:
+        raise OutputError(f"{out}: exists already; use --force to overwrite")
+    g = read_g2o(g2o_file)
+    t0 = time.perf_counter()
+    res = optimize_graph(g, robust_kernel=robust, loop_kernel_only=False, max_iterations=iterations)
+    dt = time.perf_counter() - t0
+    write_g2o(replace(g, poses=res.poses), out, overwrite=force)
+    click.echo(f"{g2o_file}: {g.kind}, {len(g.poses)} poses, {len(g.edges)} edges; error {res.initial_error:.6g} -> "
+               f"{res.final_error:.6g} in {res.iterations} iterations ({'converged' if res.converged else 'not converged'}, "
+               f"{dt:.2f} s); wrote {out}")
 
 
 # -- demo -------------------------------------------------------------------------------------
@@ -282,6 +436,12 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         click.echo("muqi: interrupted", err=True)
         sys.exit(130)
+    except Exception as exc:  # a bug, not bad input: still one line unless --debug
+        if debug:
+            raise
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        click.echo(f"muqi: internal error: {type(exc).__name__}: {first} (run with --debug for the traceback)", err=True)
+        sys.exit(70)
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from muqi_graph.config import IngestConfig
 from muqi_graph.errors import BagError
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import open_bag
@@ -89,19 +90,22 @@ def _pick(topics: dict[str, str], msgtype: str, preferred: str | None, exclude: 
     return sorted(cands)[0] if cands else None
 
 
-def bag_info(path: str | Path, *, scan_topic: str | None = "/scan", tilt_topic: str | None = "/tilt",
-             tilt_joint: str = "tilt_joint", odom_topic: str | None = "/odom",
-             ground_truth_topic: str = "/ground_truth/odom") -> BagInfo:
-    """Read the whole bag once and summarise it.
+def bag_info(path: str | Path, ingest: IngestConfig | None = None) -> BagInfo:
+    """Read the whole bag once and summarise it; the mapping is what ``muqi process`` would use
+    with the ingest settings ``ingest`` (topics named there first, else found by type).
 
     Raises:
         BagError: the bag is missing, corrupt or truncated (the message says where).
     """
+    ingest = ingest or IngestConfig()
+    scan_topic, tilt_topic, tilt_joint = ingest.scan_topic, ingest.tilt_topic, ingest.tilt_joint
+    odom_topic, ground_truth_topic = ingest.odom_topic, ingest.ground_truth_topic
     path = Path(path)
     stamps: dict[str, list[int]] = {}
     types: dict[str, str] = {}
-    first_raw: dict[str, bytes] = {}
+    seen: set[str] = set()
     events: list[dict[str, Any]] = []
+    joint_names: dict[str, list[str]] = {}
     with open_bag(path) as reader:
         for c in reader.connections:
             types[c.topic] = c.msgtype
@@ -109,11 +113,13 @@ def bag_info(path: str | Path, *, scan_topic: str | None = "/scan", tilt_topic: 
         try:
             for conn, t_ns, raw in reader.messages():
                 stamps[conn.topic].append(int(t_ns))
-                if conn.topic not in first_raw:
-                    first_raw[conn.topic] = bytes(raw)
+                if conn.topic not in seen:
+                    seen.add(conn.topic)
+                    if conn.msgtype == rm.JOINT_STATE:
+                        joint_names[conn.topic] = list(reader.deserialize(raw, rm.JOINT_STATE).name)
                 if conn.msgtype == rm.STRING and conn.topic.endswith("events"):
                     try:
-                        events.append(json.loads(rm.deserialize(raw, rm.STRING).data))
+                        events.append(json.loads(reader.deserialize(raw, rm.STRING).data))
                     except (ValueError, TypeError):
                         pass
         except Exception as exc:  # rosbags raises many types on corrupt data
@@ -130,21 +136,31 @@ def bag_info(path: str | Path, *, scan_topic: str | None = "/scan", tilt_topic: 
     mapping = TopicMapping()
     problems: list[str] = []
     mapping.scan = _pick(present, rm.LASER_SCAN, scan_topic)
-    mapping.odometry = _pick(present, rm.ODOMETRY, odom_topic, exclude=(ground_truth_topic,))
+    mapping.odometry = odom_topic if odom_topic == "/tf" and "/tf" in present else \
+        _pick(present, rm.ODOMETRY, odom_topic, exclude=(ground_truth_topic,))
     mapping.ground_truth = ground_truth_topic if present.get(ground_truth_topic) == rm.ODOMETRY else None
     mapping.tf_static = "/tf_static" in present
+    if tilt_topic is not None and tilt_topic in present and present[tilt_topic] in TILT_SCALAR_TYPES:
+        mapping.tilt = tilt_topic
+        unit = "deg" if present[tilt_topic] == rm.INT32 else ingest.tilt_units
+        mapping.tilt_kind = f"{present[tilt_topic].split('/')[-1]} ({unit})"
     joint_topics = [t for t, ty in present.items() if ty == rm.JOINT_STATE]
     for t in sorted(joint_topics, key=lambda x: x != tilt_topic):
-        names = list(rm.deserialize(first_raw[t], rm.JOINT_STATE).name)
-        if tilt_joint in names:
-            mapping.tilt, mapping.tilt_kind = t, f"JointState:{tilt_joint} (rad)"
+        if mapping.tilt is not None:
             break
+        if tilt_joint in joint_names.get(t, []):
+            mapping.tilt, mapping.tilt_kind = t, f"JointState:{tilt_joint} (rad)"
     if mapping.tilt is None:
-        scalar = [t for t, ty in present.items() if ty in TILT_SCALAR_TYPES and (t == tilt_topic or "tilt" in t)]
+        scalar = [t for t, ty in present.items() if ty in TILT_SCALAR_TYPES and "tilt" in t]
         if scalar:
-            t = sorted(scalar, key=lambda x: x != tilt_topic)[0]
-            unit = "deg" if present[t] == rm.INT32 else "rad (set tilt units if deg)"
+            t = sorted(scalar)[0]
+            unit = "deg" if present[t] == rm.INT32 else "rad (set ingest.tilt_units if deg)"
             mapping.tilt, mapping.tilt_kind = t, f"{present[t].split('/')[-1]} {unit}"
+    if mapping.tilt is not None and mapping.tilt != tilt_topic:
+        problems.append(f"tilt found on {mapping.tilt}, not on the configured {tilt_topic}: "
+                        f"pass --tilt-topic {mapping.tilt} to muqi process")
+    if mapping.scan is not None and mapping.scan != scan_topic:
+        problems.append(f"scans found on {mapping.scan}, not on the configured {scan_topic}: pass --scan-topic {mapping.scan}")
     if mapping.odometry is None and "/tf" in present:
         mapping.odometry = "/tf"
     if mapping.scan is None:

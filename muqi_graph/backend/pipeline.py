@@ -1,0 +1,158 @@
+"""The offline back end as one run of short, named steps.
+
+    ingest -> sweeps (per-beam deskew on wheel odometry) -> KISS-ICP odometry on the sweeps
+    -> loop closures (candidates, verification) -> GTSAM pose graph -> per-scan trajectory
+
+Frames: every estimate is ``T_odom_base`` in the bag's odometry frame (its origin is where the
+mission started). The core never prints: progress goes through the ``progress`` callback.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from muqi_graph.backend.beams import interpolate_poses
+from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_mission
+from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps, invert
+from muqi_graph.config import GraphConfig, MuqiConfig
+from muqi_graph.errors import InputError
+from muqi_graph.geometry import quat_from_matrix
+from muqi_graph.io.g2o import Edge, PoseGraph
+
+Progress = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+@dataclass
+class ProcessResult:
+    """What the back end produced; poses are (4, 4) ``T_odom_base``."""
+
+    mission: MissionData
+    sweeps: list[Sweep]
+    sweep_report: SweepReport
+    extrinsics_source: str
+    wheel_poses: list[np.ndarray]
+    kiss_poses: list[np.ndarray]
+    optimized_poses: list[np.ndarray]
+    loops: list[Any]
+    graph: PoseGraph
+    scan_poses: PoseStream  # one pose per scan, at the scan's stamp
+    timings: dict[str, float] = field(default_factory=dict)
+    graph_errors: tuple[float, float] = (float("nan"), float("nan"))  # initial, final
+
+
+def _stage(timings: dict[str, float], name: str, t0: float) -> float:
+    now = time.perf_counter()
+    timings[name] = now - t0
+    return now
+
+
+def between_information(T: np.ndarray, sigma_xyz: float, sigma_rot: float) -> np.ndarray:
+    """(6, 6) diagonal information in g2o order (translation, then rotation)."""
+    return np.diag([1 / sigma_xyz**2] * 3 + [1 / sigma_rot**2] * 3)
+
+
+def wheel_information(T: np.ndarray, cfg: GraphConfig) -> np.ndarray:
+    """Information of a wheel-odometry increment ``T``: planar, uncertainty growing with motion.
+
+    x, y: ``wheel_sigma_xy_per_m`` of the distance; yaw: ``wheel_sigma_yaw_per_rad`` of the turn
+    plus a little per metre (slip); z, roll, pitch: loose (wheels do not measure them).
+    """
+    dist = float(np.linalg.norm(T[:2, 3]))
+    dyaw = abs(float(np.arctan2(T[1, 0], T[0, 0])))
+    s_xy = max(cfg.wheel_sigma_xy_per_m * dist, 0.002)
+    s_yaw = max(cfg.wheel_sigma_yaw_per_rad * dyaw + 0.005 * dist, 0.002)
+    return np.diag([1 / s_xy**2, 1 / s_xy**2, 1 / 0.1**2, 1 / 0.05**2, 1 / 0.05**2, 1 / s_yaw**2])
+
+
+def build_graph(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used: list[bool], loops: list[Any],
+                cfg: GraphConfig) -> PoseGraph:
+    """Pose3 graph over the sweeps: KISS-ICP and wheel-odometry between factors, verified loops
+    (robust). Initial values: the KISS-ICP chain anchored at the first wheel pose."""
+    anchor = wheel[0] @ invert(kiss[0])
+    poses = {k: anchor @ T for k, T in enumerate(kiss)}
+    edges: list[Edge] = []
+    s_rot = np.deg2rad(cfg.kiss_sigma_rot_deg)
+    for k in range(len(kiss) - 1):
+        if kiss_used[k] and kiss_used[k + 1]:
+            T = invert(kiss[k]) @ kiss[k + 1]
+            edges.append(Edge(k, k + 1, T, between_information(T, cfg.kiss_sigma_xyz, s_rot)))
+        if cfg.use_wheel_odometry or not (kiss_used[k] and kiss_used[k + 1]):
+            T = invert(wheel[k]) @ wheel[k + 1]
+            edges.append(Edge(k, k + 1, T, wheel_information(T, cfg)))
+    for loop in loops:
+        if loop.accepted:
+            edges.append(Edge(loop.candidate.i, loop.candidate.j, loop.T_ij, loop.information, robust=True))
+    return PoseGraph("SE3", poses, edges, {0})
+
+
+def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.ndarray], odom: PoseStream) -> PoseStream:
+    """Per-time poses: wheel odometry at each time, corrected by the optimised sweep poses.
+
+    The correction ``C_k = T_opt_k inv(T_odom_k)`` is known at each sweep's reference time and
+    interpolated on SE(3) between them (held before the first and after the last).
+    """
+    t_ref = np.array([s.t_ref for s in sweeps])
+    corr = [T @ invert(s.T_odom_ref) for T, s in zip(optimized, sweeps)]
+    cstream = PoseStream(t_ref, np.array([C[:3, 3] for C in corr]), np.array([quat_from_matrix(C[:3, :3]) for C in corr]), "odom")
+    if len(sweeps) == 1:
+        cstream = PoseStream(np.r_[t_ref, t_ref + 1.0], np.repeat(cstream.xyz, 2, 0), np.repeat(cstream.quat, 2, 0), "odom")
+    Rc, pc = interpolate_poses(cstream, times)
+    Ro, po = interpolate_poses(odom, times)
+    R = np.einsum("pij,pjk->pik", Rc, Ro)
+    p = np.einsum("pij,pj->pi", Rc, po) + pc
+    quat = np.array([quat_from_matrix(r) for r in R])
+    return PoseStream(times, p, quat, "odom")
+
+
+def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = None) -> ProcessResult:
+    """Run the whole back end on one bag.
+
+    Raises:
+        BagError / InputError: unreadable bag, missing topics, or no usable sweep.
+    """
+    from muqi_graph.backend.graph import optimize_graph
+    from muqi_graph.backend.loops import detect_loops
+    from muqi_graph.backend.odometry import run_kiss_icp
+
+    def report(stage: str, done: int, total: int) -> None:
+        if progress is not None:
+            progress(stage, done, total)
+
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    report("ingest", 0, 1)
+    mission = read_mission(bag, config.ingest)
+    t = _stage(timings, "ingest", t)
+    report("sweeps", 0, 1)
+    T_base_motor, laser_offset, ext_source = extrinsics(mission, config.sweeps, config.ingest.base_frame)
+    sweeps, sweep_report = assemble_sweeps(mission, T_base_motor, laser_offset, config.sweeps)
+    if len(sweeps) < 2:
+        raise InputError(f"{bag}: only {len(sweeps)} usable sweep(s) ({len(sweep_report.skipped)} skipped with "
+                         f"fewer than {config.sweeps.min_points} points); nothing to register")
+    t = _stage(timings, "sweeps", t)
+    report("kiss-icp", 0, len(sweeps))
+    icp = run_kiss_icp(sweeps, config.kiss)
+    t = _stage(timings, "kiss-icp", t)
+    wheel = [s.T_odom_ref for s in sweeps]
+    anchor = wheel[0] @ invert(icp.poses[0])
+    kiss_odom = [anchor @ T for T in icp.poses]
+    loops: list[Any] = []
+    if config.loops.enabled:
+        loops = detect_loops(sweeps, kiss_odom, config.loops, progress=lambda d, n: report("loops", d, n))
+    t = _stage(timings, "loops", t)
+    report("graph", 0, 1)
+    graph = build_graph(wheel, icp.poses, icp.used, loops, config.graph)
+    g = config.graph
+    result = optimize_graph(graph, robust_kernel=g.robust_kernel, max_iterations=g.max_iterations,
+                            ground_prior_sigma_rad=None if g.ground_prior_sigma_deg is None else float(np.deg2rad(g.ground_prior_sigma_deg)))
+    optimized = [result.poses[k] for k in range(len(sweeps))]
+    t = _stage(timings, "graph", t)
+    scan_poses = trajectory_at(mission.scans.t, sweeps, optimized, mission.odom)
+    _stage(timings, "trajectory", t)
+    return ProcessResult(mission, sweeps, sweep_report, ext_source, wheel, kiss_odom, optimized, loops, graph,
+                         scan_poses, timings, (result.initial_error, result.final_error))
