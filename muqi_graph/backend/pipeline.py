@@ -9,6 +9,7 @@ mission started). The core never prints: progress goes through the ``progress`` 
 
 from __future__ import annotations
 
+import resource
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,12 +43,16 @@ class ProcessResult:
     graph: PoseGraph
     scan_poses: PoseStream  # one pose per scan, at the scan's stamp
     timings: dict[str, float] = field(default_factory=dict)
+    peak_memory_mb: dict[str, float] = field(default_factory=dict)  # peak RSS after each stage
     graph_errors: tuple[float, float] = (float("nan"), float("nan"))  # initial, final
 
 
-def _stage(timings: dict[str, float], name: str, t0: float) -> float:
+def _stage(timings: dict[str, float], name: str, t0: float, memory: dict[str, float] | None = None) -> float:
+    """Record a stage's wall time (s) and the process's peak resident memory so far (MB)."""
     now = time.perf_counter()
     timings[name] = now - t0
+    if memory is not None:
+        memory[name] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return now
 
 
@@ -124,35 +129,36 @@ def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
             progress(stage, done, total)
 
     timings: dict[str, float] = {}
+    memory: dict[str, float] = {}
     t = time.perf_counter()
     report("ingest", 0, 1)
     mission = read_mission(bag, config.ingest)
-    t = _stage(timings, "ingest", t)
+    t = _stage(timings, "ingest", t, memory)
     report("sweeps", 0, 1)
     T_base_motor, laser_offset, ext_source = extrinsics(mission, config.sweeps, config.ingest.base_frame)
     sweeps, sweep_report = assemble_sweeps(mission, T_base_motor, laser_offset, config.sweeps)
     if len(sweeps) < 2:
         raise InputError(f"{bag}: only {len(sweeps)} usable sweep(s) ({len(sweep_report.skipped)} skipped with "
                          f"fewer than {config.sweeps.min_points} points); nothing to register")
-    t = _stage(timings, "sweeps", t)
+    t = _stage(timings, "sweeps", t, memory)
     report("kiss-icp", 0, len(sweeps))
     icp = run_kiss_icp(sweeps, config.kiss)
-    t = _stage(timings, "kiss-icp", t)
+    t = _stage(timings, "kiss-icp", t, memory)
     wheel = [s.T_odom_ref for s in sweeps]
     anchor = wheel[0] @ invert(icp.poses[0])
     kiss_odom = [anchor @ T for T in icp.poses]
     loops: list[Any] = []
     if config.loops.enabled:
         loops = detect_loops(sweeps, kiss_odom, config.loops, progress=lambda d, n: report("loops", d, n))
-    t = _stage(timings, "loops", t)
+    t = _stage(timings, "loops", t, memory)
     report("graph", 0, 1)
     graph = build_graph(wheel, icp.poses, icp.used, loops, config.graph)
     g = config.graph
     result = optimize_graph(graph, robust_kernel=g.robust_kernel, max_iterations=g.max_iterations,
                             ground_prior_sigma_rad=None if g.ground_prior_sigma_deg is None else float(np.deg2rad(g.ground_prior_sigma_deg)))
     optimized = [result.poses[k] for k in range(len(sweeps))]
-    t = _stage(timings, "graph", t)
+    t = _stage(timings, "graph", t, memory)
     scan_poses = trajectory_at(mission.scans.t, sweeps, optimized, mission.odom)
-    _stage(timings, "trajectory", t)
+    _stage(timings, "trajectory", t, memory)
     return ProcessResult(mission, sweeps, sweep_report, ext_source, wheel, kiss_odom, optimized, loops, graph,
-                         scan_poses, timings, (result.initial_error, result.final_error))
+                         scan_poses, timings, memory, (result.initial_error, result.final_error))

@@ -70,6 +70,7 @@ def backend_metrics(result: Any) -> dict[str, Any]:
         "graph_error_initial": result.graph_errors[0],
         "graph_error_final": result.graph_errors[1],
         "timings_s": result.timings,
+        "peak_memory_mb": result.peak_memory_mb,
         "path_length_m": float(np.sum(np.linalg.norm(np.diff(m.odom.xyz, axis=0), axis=1))),
     }
     times = np.array([s.t_ref for s in result.sweeps])
