@@ -397,22 +397,28 @@ def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, forc
 # -- demo -------------------------------------------------------------------------------------
 @cli.command()
 @click.option("-o", "--out", type=click.Path(path_type=Path), default=Path("runs/demo"), show_default=True,
-              help="Folder for the demo's outputs.")
+              help="Folder for the demo's outputs (replaced if it exists).")
 @_world_opt
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--duration", type=float, default=300.0, show_default=True, help="Mission length, s.")
 @click.pass_obj
-def demo(obj: _Context, out: Path, world_name: str, seed: int) -> None:
-    """The main job on the embedded default: simulate a basement survey mission and check its bag.
-
-    (Offline processing into a cloud and mesh joins here when the back end lands.)
-    """
+def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float) -> None:
+    """The main job on the embedded default: simulate a 5-minute basement survey, check the bag,
+    and process it into an optimised trajectory (and the cloud and mesh where reconstruction is on)."""
     from muqi_graph.io.bag_info import bag_info
 
     bag_path = out / "mission"
-    summary = _simulate(obj, world_name, "m", None, None, seed, bag_path, True, False, None)
+    run_path = out / "run"
+    summary = _simulate(obj, world_name, "m", None, duration, seed, bag_path, True, False, None, laps=10)
     _print_summary(summary)
     click.echo("")
     _print_bag_info(bag_info(bag_path))
+    click.echo("")
+    metrics = _run_process(obj, bag_path, run_path, True, {}, False)
+    _print_process_summary(run_path, metrics)
+    click.echo("")
+    click.echo(f"mission bag: {bag_path}")
+    click.echo(f"run folder:  {run_path}  (trajectory_tum.txt, poses_kitti.txt, graph.g2o, loops.csv, metrics.json)")
 
 
 def main(argv: list[str] | None = None) -> None:
