@@ -421,6 +421,23 @@ def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float) 
     click.echo(f"run folder:  {run_path}  (trajectory_tum.txt, poses_kitti.txt, graph.g2o, loops.csv, metrics.json)")
 
 
+# -- commands that live in their own modules ---------------------------------------------------
+@cli.group()
+def evaluate() -> None:
+    """Accuracy against references."""
+
+
+def _register_commands() -> None:
+    from cli.relations_cmd import relations
+    from cli.slam2d_cmd import slam2d
+
+    cli.add_command(slam2d)
+    evaluate.add_command(relations)
+
+
+_register_commands()
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the CLI, turning MuqiError into one line and an exit code."""
     debug = "--debug" in (argv if argv is not None else sys.argv[1:])

@@ -1,0 +1,297 @@
+"""Rao-Blackwellized particle filter SLAM in 2D, in the spirit of gmapping (Grisetti et al. 2007).
+
+Each particle is a robot pose, a path (a node of a shared ancestry tree) and an occupancy grid
+(tiles shared copy-on-write, :mod:`.grid`). An update, triggered when the odometry moved
+``linear_update`` / turned ``angular_update`` / ``temporal_update`` passed since the last one:
+
+1. every particle scan-matches the odometry prediction against its own map and draws its new
+   pose from the improved proposal around the match (:mod:`.matcher`); its log-weight grows by
+   log eta (the normalizer of the proposal) times ``weight_gain`` on the likelihood part;
+2. N_eff = 1 / sum(w^2) of the normalized weights; below ``resample_threshold * particles`` the
+   particles are resampled (low-variance / systematic resampling, Thrun table 4.4) and the
+   weights reset; maps are shared by reference;
+3. the scan is inserted into every particle's map at its new pose.
+
+The first scan is inserted once and shared by all particles. Scans between updates are not
+used by the filter; the trajectory gives them the best particle's pose at the last update
+composed with the odometry motion since. The best particle is the one with the highest weight
+after the last update (the first one on ties).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from muqi_graph.frontend.pf.grid import TileMaps
+from muqi_graph.frontend.pf.matcher import match_one, propose
+from muqi_graph.frontend.pf.settings import PFConfig
+from muqi_graph.io.carmen import LaserScans
+
+
+def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
+                     math.atan2(math.sin(a[2] + b[2]), math.cos(a[2] + b[2]))])
+
+
+def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pose of b in a's frame (a^-1 * b)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2]))])
+
+
+def low_variance_resample(w: np.ndarray, u0: float) -> np.ndarray:
+    """Thrun table 4.4: indices drawn with one uniform u0 in [0, 1)."""
+    n = len(w)
+    c = np.cumsum(w / w.sum())
+    c[-1] = 1.0
+    u = (u0 + np.arange(n)) / n
+    return np.minimum(np.searchsorted(c, u, side="right"), n - 1).astype(np.int64)
+
+
+@dataclass
+class PFResult:
+    t: np.ndarray                 # (N,) scan timestamps
+    poses: np.ndarray             # (N, 3) best particle's pose at every scan
+    update_scans: np.ndarray      # indices of the scans that were filter updates
+    best: int
+    maps: TileMaps
+    stats: dict = field(default_factory=dict)
+
+
+class ParticleFilter:
+    def __init__(self, cfg: PFConfig, scans: LaserScans) -> None:
+        self.cfg = cfg
+        self.scans = scans
+        self.P = cfg.particles
+        self.rng = np.random.default_rng(cfg.seed)
+        self.maps = TileMaps(self.P, cfg.cell)
+        self.poses = np.zeros((self.P, 3))
+        self.logw = np.zeros(self.P)
+        # ancestry tree of the paths: node -> (scan index, pose, parent)
+        self._node_pose: list[np.ndarray] = []
+        self._node_parent: list[np.ndarray] = []
+        self._node_scan: list[int] = []
+        self.node = np.zeros(self.P, np.int64)
+        self._n_nodes = 0
+        self.last_update: int | None = None
+        self.updates: list[int] = []
+        self.resamplings = 0
+        self.update_seconds: list[float] = []
+        self.neff: list[float] = []
+        self.matched_fraction: list[float] = []
+        self.between: dict[int, np.ndarray] = {}  # scan -> pose relative to the last update's pose
+        off = scans.laser_offset(0)
+        self.lox, self.loy, self.lot = float(off[0]), float(off[1]), float(off[2])
+        self.angles = scans.angles(0)
+
+    # -- beams -------------------------------------------------------------------------------
+    def _beams(self, i: int) -> dict:
+        cfg = self.cfg
+        r = self.scans.ranges[i].astype(np.float64)
+        a = self.scans.start_angle[i] + self.scans.resolution[i] * np.arange(r.size) + self.lot
+        ca, sa = np.cos(a), np.sin(a)
+        valid = np.isfinite(r) & (r > cfg.match_min_range) & (r < self.scans.max_range[i])
+        hit = valid & (r < cfg.max_range_used)
+        trace = hit & (np.arange(r.size) % cfg.free_beam_step == 0)
+        bx = self.lox + r * ca
+        by = self.loy + r * sa
+        m = valid & (r < cfg.match_max_range)
+        idx = np.nonzero(m)[0]
+        fine = idx[:: cfg.match_beam_step]
+        coarse = idx[:: 2 * cfg.match_beam_step]
+        def sel(k):
+            return (np.ascontiguousarray(bx[k]), np.ascontiguousarray(by[k]),
+                    np.ascontiguousarray(ca[k]), np.ascontiguousarray(sa[k]))
+        return dict(bx=bx, by=by, hit=hit, trace=trace, fine=sel(fine), coarse=sel(coarse), n_fine=len(fine))
+
+    # -- tree ----------------------------------------------------------------------------------
+    def _add_nodes(self, scan: int, poses: np.ndarray, parents: np.ndarray) -> None:
+        self._node_pose.append(poses.copy())
+        self._node_parent.append(parents.copy())
+        self._node_scan.append(scan)
+        base = self._n_nodes
+        self._n_nodes += self.P
+        self.node = np.arange(base, base + self.P, dtype=np.int64)
+
+    def path_of(self, p: int) -> tuple[np.ndarray, np.ndarray]:
+        """(update scan indices, poses) of particle p's path, oldest first."""
+        poses = []
+        scans = []
+        n = int(self.node[p])
+        while n >= 0:
+            level, k = divmod(n, self.P)
+            poses.append(self._node_pose[level][k])
+            scans.append(self._node_scan[level])
+            n = int(self._node_parent[level][k])
+        return np.array(scans[::-1]), np.array(poses[::-1])
+
+    # -- filter --------------------------------------------------------------------------------
+    def _insert(self, i: int, beams: dict) -> None:
+        c = self.cfg
+        self.maps.integrate(self.poses, self.lox, self.loy, beams["bx"], beams["by"], beams["hit"], beams["trace"],
+                            c.l_occ, c.l_free, c.l_min, c.l_max)
+
+    def _triggered(self, i: int) -> bool:
+        c = self.cfg
+        o0 = self.scans.odom_pose[self.last_update]
+        o1 = self.scans.odom_pose[i]
+        if math.hypot(o1[0] - o0[0], o1[1] - o0[1]) >= c.linear_update and c.linear_update >= 0:
+            return True
+        if abs(math.atan2(math.sin(o1[2] - o0[2]), math.cos(o1[2] - o0[2]))) >= c.angular_update:
+            return True
+        if c.temporal_update > 0 and self.scans.t[i] - self.scans.t[self.last_update] >= c.temporal_update:
+            return True
+        return False
+
+    def step(self, i: int) -> bool:
+        """Process scan i; returns True when it was a filter update."""
+        c = self.cfg
+        if self.last_update is None:
+            self.poses[:] = self.scans.odom_pose[i]
+            beams = self._beams(i)
+            self._insert_first(beams)
+            self._add_nodes(i, self.poses, np.full(self.P, -1, np.int64))
+            self.last_update = i
+            self.updates.append(i)
+            return True
+        if not self._triggered(i):
+            if self.cfg.match_between_updates:
+                self._match_between(i)
+            return False
+        t0 = time.perf_counter()
+        beams = self._beams(i)
+        bx, by, ux, uy = beams["fine"]
+        bxc, byc, uxc, uyc = beams["coarse"]
+        z = self.rng.standard_normal((self.P, 6))
+        u0 = float(self.rng.random())
+        new = np.empty((self.P, 3))
+        inc = np.empty(self.P)
+        matched = np.zeros(self.P, np.bool_)
+        match = np.empty((self.P, 3))
+        k = c.cell * c.cell / (2 * c.sigma * c.sigma)
+        cap = ((c.window + 0.5) * c.cell) ** 2 / (2 * c.sigma ** 2)
+        cap_c = ((c.coarse_window + 0.5) * c.cell) ** 2 / (2 * c.sigma ** 2)
+        m = self.maps
+        propose(self.poses, self.scans.odom_pose[self.last_update].copy(), self.scans.odom_pose[i].copy(),
+                bx, by, ux, uy, bxc, byc, uxc, uyc, m.table, m.tx0, m.ty0, m.lo, m.mx, m.my, m.inv_res,
+                c.window, c.coarse_window, k, cap, cap_c, c.step_linear, c.step_angular, c.refinements,
+                int(math.ceil(c.min_match_fraction * beams["n_fine"])), c.coarse_skip_fraction,
+                np.array([c.alpha1, c.alpha2, c.alpha3, c.alpha4]), c.min_trans_std, c.min_rot_std,
+                c.proposal_delta_linear, c.proposal_delta_angular, c.proposal_min_std_linear,
+                c.proposal_min_std_angular, c.weight_gain, z, new, inc, matched, match)
+        self.logw += inc
+        self.logw -= self.logw.max()
+        parents = self.node.copy()
+        self.poses = new
+        self._add_nodes(i, self.poses, parents)
+        w = np.exp(self.logw)
+        w /= w.sum()
+        neff = 1.0 / float(np.sum(w * w))
+        self.neff.append(neff)
+        self.matched_fraction.append(float(matched.mean()))
+        if neff < c.resample_threshold * self.P:
+            idx = low_variance_resample(w, u0)
+            self.maps.resample(idx)
+            self.poses = self.poses[idx].copy()
+            self.node = self.node[idx].copy()
+            self.logw = np.zeros(self.P)
+            self.resamplings += 1
+        self._insert(i, beams)
+        self.last_update = i
+        self.updates.append(i)
+        self.update_seconds.append(time.perf_counter() - t0)
+        return True
+
+    def _params(self) -> tuple:
+        c = self.cfg
+        k = c.cell * c.cell / (2 * c.sigma * c.sigma)
+        cap = ((c.window + 0.5) * c.cell) ** 2 / (2 * c.sigma ** 2)
+        cap_c = ((c.coarse_window + 0.5) * c.cell) ** 2 / (2 * c.sigma ** 2)
+        return k, cap, cap_c
+
+    def _match_between(self, i: int) -> None:
+        """A scan between updates: match it against the currently best particle's map, from that
+        particle's pose composed with the odometry; keep the result relative to the last update."""
+        c = self.cfg
+        b = self.best()
+        j = self.last_update
+        pred = compose(self.poses[b], relative(self.scans.odom_pose[j], self.scans.odom_pose[i]))
+        beams = self._beams(i)
+        bx, by, ux, uy = beams["fine"]
+        bxc, byc, uxc, uyc = beams["coarse"]
+        k, cap, cap_c = self._params()
+        m = self.maps
+        x, y, th, _, near = match_one(b, pred[0], pred[1], pred[2], bx, by, ux, uy, bxc, byc, uxc, uyc, m.table,
+                                      m.tx0, m.ty0, m.lo, m.mx, m.my, m.inv_res, c.window, c.coarse_window, k, cap,
+                                      cap_c, c.step_linear, c.step_angular, c.refinements, c.coarse_skip_fraction)
+        if near >= c.min_match_fraction * beams["n_fine"]:
+            self.between[i] = relative(self.poses[b], np.array([x, y, th]))
+
+    def _insert_first(self, beams: dict) -> None:
+        c = self.cfg
+        # the tables of all particles are identical and empty: fill particle 0, then share
+        from muqi_graph.frontend.pf.grid import integrate_scans
+        m = self.maps
+        bx, by = beams["bx"], beams["by"]
+        reach = float(np.sqrt(bx[beams["hit"]] ** 2 + by[beams["hit"]] ** 2).max(initial=1.0)) + 1.0
+        x, y = self.poses[0, 0], self.poses[0, 1]
+        m.ensure_covers(x - reach, y - reach, x + reach, y + reach)
+        one = np.ascontiguousarray(self.poses[:1])
+        while integrate_scans(0, one, self.lox, self.loy, bx, by, beams["hit"], beams["trace"], m.inv_res,
+                              c.l_occ, c.l_free, c.l_min, c.l_max, m.table, m.tx0, m.ty0, m.lo, m.mx, m.my,
+                              m.cnt, m.refcnt, m.free_stack, m.nfree) < 1:
+            m.grow_pool()
+        m.share_from(0)
+
+    def best(self) -> int:
+        return int(np.argmax(self.logw))
+
+    def run(self, progress: Callable[[int], None] | None = None) -> PFResult:
+        t_start = time.perf_counter()
+        n = len(self.scans)
+        for i in range(n):
+            self.step(i)
+            if progress is not None:
+                progress(i)
+        return self.result(time.perf_counter() - t_start)
+
+    def result(self, wall: float = 0.0) -> PFResult:
+        b = self.best()
+        upd, up_poses = self.path_of(b)
+        n = len(self.scans)
+        poses = np.empty((n, 3))
+        k = 0
+        for i in range(n):
+            while k + 1 < len(upd) and upd[k + 1] <= i:
+                k += 1
+            if upd[k] > i:  # before the first update (cannot happen: scan 0 is the first)
+                poses[i] = up_poses[0]
+                continue
+            j = upd[k]
+            delta = self.between.get(i) if i != j else None
+            if delta is None:
+                delta = relative(self.scans.odom_pose[j], self.scans.odom_pose[i])
+            poses[i] = compose(up_poses[k], delta)
+        us = np.array(self.update_seconds) if self.update_seconds else np.zeros(1)
+        stats = {
+            "scans": n,
+            "updates": len(self.updates),
+            "resamplings": self.resamplings,
+            "particles": self.P,
+            "best_particle": b,
+            "wall_s": wall,
+            "update_ms_median": float(np.median(us) * 1e3),
+            "update_ms_p95": float(np.percentile(us, 95) * 1e3),
+            "neff_min": float(min(self.neff)) if self.neff else float(self.P),
+            "matched_fraction_mean": float(np.mean(self.matched_fraction)) if self.matched_fraction else 1.0,
+            "tiles_in_use": self.maps.tiles_in_use,
+            "map_memory_mb": self.maps.memory_bytes() / 2 ** 20,
+        }
+        return PFResult(t=self.scans.t.copy(), poses=poses, update_scans=upd, best=b, maps=self.maps, stats=stats)

@@ -1,0 +1,283 @@
+"""Scan matching against a particle's own map and the improved proposal (Grisetti et al. 2007).
+
+Observation model (a likelihood field computed on the fly, as gmapping does): for each beam end
+point e, the cells within ``window`` cells of e that are occupied (log-odds > 0) and have free
+space 1.5 cells in front of them along the beam (so a beam matches the side of a wall it can
+see) are candidates; d is the distance from e to the nearest candidate's mean end point. The
+beam's log-likelihood is ``-min(d^2 / (2 sigma^2), cap)`` with ``cap = ((window + 0.5) cell)^2 /
+(2 sigma^2)`` (a truncated Gaussian: robust to unexplained beams, cheap: no exp or log).
+
+Scan matcher: hill climbing on (x, y, theta) from the odometry prediction, first with the coarse
+window, then with the fine one; each pass tries +-step on every axis and halves the steps when no
+move improves, ``refinements`` times.
+
+Proposal: the likelihood and the motion-model Gaussian are evaluated on the 3 x 3 x 3 grid of
+poses around the match; their product, normalized, gives the mean and covariance of a Gaussian
+that the new pose is drawn from, and its sum eta multiplies the weight (Grisetti 2007,
+eqs. 9-16); the weight uses ``eta ** weight_gain`` (tempered: beams are not independent). When too few beams lie near walls (fraction below
+``min_match_fraction``) the motion model is the proposal and the likelihood at the sample the
+weight.
+
+All randomness comes in as pre-drawn standard normals, so results do not depend on threads.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from muqi_graph.frontend.pf.grid import TMASK, tile_of
+from muqi_graph.frontend.pf.motion import motion_gaussian, odometry_deltas, predict, sample_motion_odometry, wrap
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _cell_lo(table, p, tx0, ty0, lo, t_c, jx_c, jy_c, cx, cy):
+    """Log-odds of cell (cx, cy); t_c is the tile (jx_c, jy_c) of the beam's centre (fast path)."""
+    jx = (cx >> 6) - tx0
+    jy = (cy >> 6) - ty0
+    if jx == jx_c and jy == jy_c:
+        t = t_c
+    else:
+        if jx < 0 or jy < 0 or jy >= table.shape[1] or jx >= table.shape[2]:
+            return -1, 0.0
+        t = table[p, jy, jx]
+    if t < 0:
+        return -1, 0.0
+    return t, lo[t, cy & TMASK, cx & TMASK]
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def score_pose(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap):
+    """(sum of beam log-likelihoods, number of beams near a wall) of pose (x, y, th) in map p.
+
+    bx, by: end points in the robot frame (m); ux, uy: unit beam directions in the robot frame.
+    k = cell^2 / (2 sigma^2): converts squared cell distances to log-likelihood.
+    """
+    c = math.cos(th)
+    s = math.sin(th)
+    px = x * inv_res
+    py = y * inv_res
+    H = table.shape[1]
+    W = table.shape[2]
+    total = 0.0
+    near = 0
+    for b in range(bx.shape[0]):
+        ex = px + (c * bx[b] - s * by[b]) * inv_res
+        ey = py + (s * bx[b] + c * by[b]) * inv_res
+        dxu = 1.5 * (c * ux[b] - s * uy[b])
+        dyu = 1.5 * (s * ux[b] + c * uy[b])
+        ix = int(math.floor(ex))
+        iy = int(math.floor(ey))
+        jx_c = (ix >> 6) - tx0
+        jy_c = (iy >> 6) - ty0
+        t_c = -1
+        if jx_c >= 0 and jy_c >= 0 and jy_c < H and jx_c < W:
+            t_c = table[p, jy_c, jx_c]
+        best = cap
+        for oy in range(-window, window + 1):
+            cy = iy + oy
+            for ox in range(-window, window + 1):
+                cx = ix + ox
+                t, l = _cell_lo(table, p, tx0, ty0, lo, t_c, jx_c, jy_c, cx, cy)
+                if t < 0 or l <= 0.0:
+                    continue
+                ly = cy & TMASK
+                lx = cx & TMASK
+                qx = cx + mx[t, ly, lx]
+                qy = cy + my[t, ly, lx]
+                d2 = ((ex - qx) * (ex - qx) + (ey - qy) * (ey - qy)) * k
+                if d2 >= best:
+                    continue
+                fx = int(math.floor(qx - dxu))
+                fy = int(math.floor(qy - dyu))
+                ft, fl = _cell_lo(table, p, tx0, ty0, lo, t_c, jx_c, jy_c, fx, fy)
+                if ft < 0 or fl >= 0.0:
+                    continue
+                best = d2
+        total -= best
+        if best < cap:
+            near += 1
+    return total, near
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def hill_climb(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap,
+               step_l, step_a, refinements):
+    """First-improvement pattern search: try +-step on x, y, theta, move at once when the score
+    improves; after a sweep without improvement halve the steps (``refinements`` times)."""
+    best, near = score_pose(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+    sl = step_l
+    sa = step_a
+    r = 0
+    it = 0
+    last = -1  # the move that undoes the last accepted one is not tried
+    while r < refinements and it < 60:
+        it += 1
+        improved = False
+        for m in range(6):
+            if m == last:
+                continue
+            nx = x
+            ny = y
+            nt = th
+            if m == 0:
+                nx += sl
+            elif m == 1:
+                nx -= sl
+            elif m == 2:
+                ny += sl
+            elif m == 3:
+                ny -= sl
+            elif m == 4:
+                nt += sa
+            else:
+                nt -= sa
+            sc, nn = score_pose(p, nx, ny, nt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+            if sc > best:
+                best = sc
+                near = nn
+                x = nx
+                y = ny
+                th = nt
+                improved = True
+                last = m ^ 1
+        if not improved:
+            sl *= 0.5
+            sa *= 0.5
+            r += 1
+            last = -1
+    return x, y, th, best, near
+
+
+@njit(cache=True)
+def _chol3(S):
+    L = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(i + 1):
+            v = S[i, j]
+            for q in range(j):
+                v -= L[i, q] * L[j, q]
+            if i == j:
+                L[i, i] = math.sqrt(v) if v > 1e-18 else 1e-9
+            else:
+                L[i, j] = v / L[j, j]
+    return L
+
+
+@njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
+def propose(poses, o0, o1, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my, inv_res,
+            window, coarse_window, k, cap, cap_coarse, step_l, step_a, refinements, min_near, coarse_skip,
+            alphas, min_trans_std, min_rot_std, dl, da, min_std_l, min_std_a, gain, z, out_poses, out_logw,
+            out_matched, out_match):
+    """New pose and log-weight increment of every particle (parallel over particles).
+
+    poses (P, 3): poses at the last update; o0, o1: odometry at the last update and now;
+    (bx, by, ux, uy): fine beams, (bxc, byc, uxc, uyc): coarse beams; z (P, 6) standard normals.
+    """
+    P = poses.shape[0]
+    rot1, trans, rot2 = odometry_deltas(o0[0], o0[1], o0[2], o1[0], o1[1], o1[2])
+    for p in prange(P):
+        x0 = poses[p, 0]
+        y0 = poses[p, 1]
+        t0 = poses[p, 2]
+        px, py, pt = predict(x0, y0, t0, rot1, trans, rot2)
+        # coarse pass (wider window, fewer beams) only when the prediction is far from the walls
+        cx, cy, ct = px, py, pt
+        _, near0 = score_pose(p, px, py, pt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+        if near0 < coarse_skip * bx.shape[0]:
+            cx, cy, ct, _, _ = hill_climb(p, px, py, pt, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my, inv_res,
+                                          coarse_window, k, cap_coarse, 2.0 * step_l, 2.0 * step_a, 2)
+        mxp, myp, mtp, sc, near = hill_climb(p, cx, cy, ct, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res,
+                                             window, k, cap, 0.5 * step_l, 0.5 * step_a, refinements)
+        out_match[p, 0] = mxp
+        out_match[p, 1] = myp
+        out_match[p, 2] = mtp
+        if near >= min_near:
+            out_matched[p] = True
+            S = motion_gaussian(t0, rot1, trans, rot2, alphas[0], alphas[1], alphas[2], alphas[3],
+                                min_trans_std, min_rot_std)
+            # inverse of the motion covariance (3x3, symmetric positive definite)
+            Si = np.linalg.inv(S)
+            # the proposal grid is scored with the coarse beam set, scaled to the fine one
+            ratio = bx.shape[0] / max(bxc.shape[0], 1)
+            a = np.empty(27)
+            pts = np.empty((27, 3))
+            j = 0
+            for ix in range(-1, 2):
+                for iy in range(-1, 2):
+                    for it in range(-1, 2):
+                        qx = mxp + ix * dl
+                        qy = myp + iy * dl
+                        qt = mtp + it * da
+                        ll, _ = score_pose(p, qx, qy, qt, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my,
+                                           inv_res, window, k, cap)
+                        ll *= ratio
+                        ex = qx - px
+                        ey = qy - py
+                        et = wrap(qt - pt)
+                        md = (ex * (Si[0, 0] * ex + Si[0, 1] * ey + Si[0, 2] * et)
+                              + ey * (Si[1, 0] * ex + Si[1, 1] * ey + Si[1, 2] * et)
+                              + et * (Si[2, 0] * ex + Si[2, 1] * ey + Si[2, 2] * et))
+                        a[j] = ll - 0.5 * md
+                        pts[j, 0] = qx
+                        pts[j, 1] = qy
+                        pts[j, 2] = qt
+                        j += 1
+            amax = a.max()
+            w = np.exp(a - amax)
+            eta = w.sum()
+            mu = np.zeros(3)
+            for j in range(27):
+                mu[0] += w[j] * pts[j, 0]
+                mu[1] += w[j] * pts[j, 1]
+                mu[2] += w[j] * (pts[j, 2] - mtp)
+            mu /= eta
+            mu[2] += mtp
+            C = np.zeros((3, 3))
+            for j in range(27):
+                d0 = pts[j, 0] - mu[0]
+                d1 = pts[j, 1] - mu[1]
+                d2 = wrap(pts[j, 2] - mu[2])
+                C[0, 0] += w[j] * d0 * d0
+                C[0, 1] += w[j] * d0 * d1
+                C[0, 2] += w[j] * d0 * d2
+                C[1, 1] += w[j] * d1 * d1
+                C[1, 2] += w[j] * d1 * d2
+                C[2, 2] += w[j] * d2 * d2
+            C /= eta
+            C[1, 0] = C[0, 1]
+            C[2, 0] = C[0, 2]
+            C[2, 1] = C[1, 2]
+            C[0, 0] += min_std_l * min_std_l
+            C[1, 1] += min_std_l * min_std_l
+            C[2, 2] += min_std_a * min_std_a
+            L = _chol3(C)
+            out_poses[p, 0] = mu[0] + L[0, 0] * z[p, 0]
+            out_poses[p, 1] = mu[1] + L[1, 0] * z[p, 0] + L[1, 1] * z[p, 1]
+            out_poses[p, 2] = wrap(mu[2] + L[2, 0] * z[p, 0] + L[2, 1] * z[p, 1] + L[2, 2] * z[p, 2])
+            # log eta, up to a constant shared by all particles (grid volume, Gaussian normalizer)
+            out_logw[p] = gain * (amax + math.log(eta) - 0.5 * math.log(np.linalg.det(S)))
+        else:
+            out_matched[p] = False
+            sx, sy, st = sample_motion_odometry(x0, y0, t0, rot1, trans, rot2, alphas[0], alphas[1], alphas[2],
+                                                alphas[3], min_trans_std, min_rot_std, z[p, 3], z[p, 4], z[p, 5])
+            out_poses[p, 0] = sx
+            out_poses[p, 1] = sy
+            out_poses[p, 2] = st
+            ll, _ = score_pose(p, sx, sy, st, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+            out_logw[p] = gain * ll
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def match_one(p, px, py, pt, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my, inv_res,
+              window, coarse_window, k, cap, cap_coarse, step_l, step_a, refinements, coarse_skip):
+    """The scan matcher of :func:`propose` for one particle: (x, y, theta, score, near)."""
+    cx, cy, ct = px, py, pt
+    _, near0 = score_pose(p, px, py, pt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+    if near0 < coarse_skip * bx.shape[0]:
+        cx, cy, ct, _, _ = hill_climb(p, px, py, pt, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my, inv_res,
+                                      coarse_window, k, cap_coarse, 2.0 * step_l, 2.0 * step_a, 2)
+    return hill_climb(p, cx, cy, ct, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res,
+                      window, k, cap, 0.5 * step_l, 0.5 * step_a, refinements)

@@ -1,0 +1,135 @@
+"""``slam2d``: a CARMEN log in, trajectory (TUM), map (PGM + YAML + PNG) and summary (JSON) out.
+
+Outputs in the folder ``out``:
+
+- ``trajectory.tum``: a pose for every scan of the log, at its ipc timestamp (z = 0);
+- ``map.pgm`` + ``map.yaml`` (ROS map_server format: 0 occupied, 254 free, 205 unknown; origin is
+  the lower-left corner) and ``map.png`` (the same image);
+- ``summary.json``: counts of scans, skipped lines (with line numbers), updates, resamplings,
+  timing, memory, and the resolved configuration.
+
+Every file is written to a temporary sibling and renamed (:func:`muqi_graph.io.atomic.atomic_path`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import resource
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from muqi_graph.errors import OutputError
+from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult
+from muqi_graph.frontend.pf.settings import PFConfig
+from muqi_graph.io.atomic import atomic_path
+from muqi_graph.io.carmen import CarmenLog, read_carmen
+from muqi_graph.io.trajectory import write_tum
+
+OUTPUT_FILES = ("trajectory.tum", "map.pgm", "map.yaml", "map.png", "summary.json")
+
+
+def yaw_to_quat(yaw: np.ndarray) -> np.ndarray:
+    q = np.zeros((len(yaw), 4))
+    q[:, 2] = np.sin(np.asarray(yaw) / 2)
+    q[:, 3] = np.cos(np.asarray(yaw) / 2)
+    return q
+
+
+def map_image(res: PFResult, cfg: PFConfig) -> tuple[np.ndarray, float, float]:
+    """The best particle's map as a map_server image (uint8, row 0 = top = highest y) and the
+    (x, y) of its lower-left corner, cropped to the known cells plus ``map_margin``."""
+    lo, cnt, x0, y0 = res.maps.dense(res.best)
+    known = lo != 0
+    if not known.any():
+        img = np.full((1, 1), 205, np.uint8)
+        return img, x0, y0
+    rows, cols = np.nonzero(known)
+    m = int(round(cfg.map_margin / cfg.cell))
+    r0, r1 = max(rows.min() - m, 0), min(rows.max() + m + 1, lo.shape[0])
+    c0, c1 = max(cols.min() - m, 0), min(cols.max() + m + 1, lo.shape[1])
+    lo = lo[r0:r1, c0:c1]
+    p = 1.0 - 1.0 / (1.0 + np.exp(lo.astype(np.float64)))
+    img = np.full(lo.shape, 205, np.uint8)
+    img[(lo != 0) & (p > cfg.occupied_threshold)] = 0
+    img[(lo != 0) & (p < cfg.free_threshold)] = 254
+    return img[::-1].copy(), x0 + c0 * cfg.cell, y0 + r0 * cfg.cell
+
+
+def write_pgm(path: Path, img: np.ndarray) -> None:
+    with open(path, "wb") as f:
+        f.write(f"P5\n# muqi slam2d\n{img.shape[1]} {img.shape[0]}\n255\n".encode("ascii"))
+        f.write(img.tobytes())
+
+
+def check_out_dir(out: Path, force: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: exists and is not a folder")
+    if out.exists() and not force:
+        present = [n for n in OUTPUT_FILES if (out / n).exists()]
+        if present:
+            raise OutputError(f"{out / present[0]}: exists (use --force to overwrite)")
+
+
+def write_outputs(out: Path, log: CarmenLog, res: PFResult, cfg: PFConfig, extra: dict | None = None) -> dict:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        t_ns = np.round(res.t * 1e9).astype(np.int64)
+        xyz = np.column_stack([res.poses[:, 0], res.poses[:, 1], np.zeros(len(res.poses))])
+        with atomic_path(out / "trajectory.tum") as tmp:
+            write_tum(tmp, t_ns, xyz, yaw_to_quat(res.poses[:, 2]))
+        img, ox, oy = map_image(res, cfg)
+        with atomic_path(out / "map.pgm") as tmp:
+            write_pgm(tmp, img)
+        with atomic_path(out / "map.yaml") as tmp:
+            tmp.write_text(
+                f"image: map.pgm\nresolution: {cfg.cell}\norigin: [{ox:.6f}, {oy:.6f}, 0.0]\nnegate: 0\n"
+                f"occupied_thresh: {cfg.occupied_threshold}\nfree_thresh: {cfg.free_threshold}\nmode: trinary\n",
+                encoding="ascii")
+        from PIL import Image
+
+        with atomic_path(out / "map.png") as tmp:
+            Image.fromarray(img).save(tmp, format="PNG")
+        summary = {
+            "log": str(log.path),
+            "scans": len(log.scans),
+            "duration_s": log.duration,
+            "lines": log.n_lines,
+            "skipped_lines": log.skips.summary(),
+            **res.stats,
+            "map": {"width": int(img.shape[1]), "height": int(img.shape[0]), "origin": [ox, oy],
+                    "resolution": cfg.cell},
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            **(extra or {}),
+            "config": cfg.model_dump(),
+        }
+        with atomic_path(out / "summary.json") as tmp:
+            tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot write outputs: {exc.strerror or exc}") from None
+    return summary
+
+
+def run_slam2d(log_path: str | Path, out: str | Path, cfg: PFConfig | None = None, force: bool = False,
+               progress: Callable[[int, int], None] | None = None) -> dict:
+    """Run the particle filter on a CARMEN log and write the outputs; returns the summary.
+
+    Raises:
+        InputError: the log is missing, empty or holds no scan.
+        OutputError: an output exists (without ``force``) or cannot be written.
+    """
+    cfg = cfg or PFConfig()
+    out = Path(out)
+    check_out_dir(out, force)
+    t0 = time.perf_counter()
+    log = read_carmen(log_path)
+    pf = ParticleFilter(cfg, log.scans)
+    n = len(log.scans)
+    res = pf.run(None if progress is None else (lambda i: progress(i, n)))
+    wall = time.perf_counter() - t0
+    res.stats["wall_s"] = wall
+    res.stats["x_real_time"] = log.duration / wall if wall > 0 else math.inf
+    return write_outputs(out, log, res, cfg)
