@@ -228,18 +228,28 @@ class _StageBars:
             self.bar = None
 
 
-def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, overrides: dict[str, Any], quiet: bool) -> dict[str, Any]:
-    from muqi_graph.backend.pipeline import process_mission
+def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, overrides: dict[str, Any], quiet: bool,
+                 reconstruct: bool = True) -> dict[str, Any]:
+    from muqi_graph.backend.pipeline import optimized_odometry, process_mission
     from muqi_graph.backend.run_folder import check_output, write_run
 
     cfg = _load_config(obj, overrides)
     check_output(out, force)
     bars = _StageBars(quiet)
+    recon = None
     try:
         result = process_mission(str(bag_path), cfg, progress=bars)
+        if reconstruct:
+            from muqi_graph.recon.pipeline import reconstruct_scans
+
+            m = result.mission
+            recon = reconstruct_scans(m.scans, optimized_odometry(result), m.tilt_t if len(m.tilt_t) else None,
+                                      m.tilt if len(m.tilt) else None, result.T_base_motor, result.laser_offset,
+                                      cfg.recon, progress=bars)
+            result.timings["recon"] = float(sum(recon.timings.values()))
     finally:
         bars.close()
-    return write_run(result, cfg, out, overwrite=force)
+    return write_run(result, cfg, out, overwrite=force, recon=recon)
 
 
 def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
@@ -255,6 +265,10 @@ def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
     click.echo(f"loop closures     {metrics['loops_accepted']} accepted of {metrics['loop_candidates']} candidates")
     click.echo(f"graph error       {metrics['graph_error_initial']:.3g} -> {metrics['graph_error_final']:.3g}")
     click.echo("time              " + ", ".join(f"{k} {v:.2f} s" for k, v in metrics["timings_s"].items()))
+    if "recon" in metrics:
+        r = metrics["recon"]
+        click.echo(f"reconstruction    {r['points']} cloud points, {r['mesh_triangles']} mesh triangles ({r['frame']} frame); "
+                   + ", ".join(f"{k} {v:.1f} s" for k, v in r["timings_s"].items()))
     acc = metrics["accuracy"]
     if isinstance(acc, str):
         click.echo(f"accuracy          {acc}")
@@ -347,13 +361,15 @@ def bag_repair_cmd(partial: Path, out: Path | None, force: bool) -> None:
 @click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Run folder to create.")
 @click.option("--force", is_flag=True, help="Replace an existing run folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print metrics.json instead of the summary.")
+@click.option("--no-recon", is_flag=True, help="Trajectory only: skip the cloud and mesh.")
 @_with_mapping
 @click.pass_obj
-def process(obj: _Context, bag_path: Path, out: Path, force: bool, as_json: bool, scan_topic: str | None,
+def process(obj: _Context, bag_path: Path, out: Path, force: bool, as_json: bool, no_recon: bool, scan_topic: str | None,
             tilt_topic: str | None, tilt_joint: str | None, tilt_units: str | None, odom_topic: str | None) -> None:
-    """Turn a mission bag into an optimised 3D trajectory in run folder OUT."""
+    """Turn a mission bag into an optimised 3D trajectory, a cleaned cloud and a mesh in run folder OUT."""
     metrics = _run_process(obj, bag_path, out, force,
-                           _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic), as_json)
+                           _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic), as_json,
+                           reconstruct=not no_recon)
     if as_json:
         click.echo(json.dumps(metrics, indent=2, default=float))
     else:
@@ -419,6 +435,8 @@ def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float) 
     click.echo("")
     click.echo(f"mission bag: {bag_path}")
     click.echo(f"run folder:  {run_path}  (trajectory_tum.txt, poses_kitti.txt, graph.g2o, loops.csv, metrics.json)")
+    click.echo(f"cloud:       {run_path / 'cloud.ply'}")
+    click.echo(f"mesh:        {run_path / 'mesh.ply'}")
 
 
 # -- commands that live in their own modules ---------------------------------------------------
@@ -428,10 +446,12 @@ def evaluate() -> None:
 
 
 def _register_commands() -> None:
+    from cli.export_cmd import export
     from cli.relations_cmd import relations
     from cli.slam2d_cmd import slam2d
 
     cli.add_command(slam2d)
+    cli.add_command(export)
     evaluate.add_command(relations)
 
 

@@ -17,6 +17,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from muqi_graph.errors import ConfigError
+from muqi_graph.recon.settings import ReconConfig
 
 
 class _Section(BaseModel):
@@ -206,14 +207,14 @@ class LoopConfig(_Section):
     enabled: bool = True
     search_radius: float = Field(3.0, gt=0, description="candidate if the estimated poses are this close, m")
     min_travel: float = Field(8.0, gt=0, description="only after this much travel between the two sweeps, m")
-    max_candidates_per_sweep: int = Field(3, ge=1)
+    max_candidates_per_sweep: int = Field(2, ge=1)
     use_scan_context: bool = Field(True, description="also propose candidates by Scan Context descriptor")
     scan_context_threshold: float = Field(0.25, gt=0, le=1, description="max descriptor distance of a candidate")
-    submap_sweeps: int = Field(2, ge=0, description="neighbouring sweeps merged on each side to make a submap")
+    submap_sweeps: int = Field(0, ge=0, description="neighbouring sweeps merged on each side to make a submap (a half-nod is already a full 3D scan)")
     voxel_size: float = Field(0.05, gt=0, description="m")
     max_correspondence: float = Field(0.15, gt=0, description="m")
     min_fitness: float = Field(0.6, gt=0, le=1, description="fraction of source points with a correspondence")
-    max_rmse: float = Field(0.04, gt=0, description="inlier RMSE, m")
+    max_rmse: float = Field(0.04, gt=0, description="point-to-plane inlier RMSE, m")
     min_overlap: float = Field(0.5, gt=0, le=1, description="mutual overlap of the two submaps")
     max_correction: float = Field(2.0, gt=0, description="refuse a loop whose correction exceeds this, m")
 
@@ -247,6 +248,7 @@ class MuqiConfig(_Section):
     kiss: KissConfig = KissConfig()
     loops: LoopConfig = LoopConfig()
     graph: GraphConfig = GraphConfig()
+    recon: ReconConfig = ReconConfig()
 
     @model_validator(mode="after")
     def _check(self) -> MuqiConfig:

@@ -36,6 +36,8 @@ class ProcessResult:
     sweeps: list[Sweep]
     sweep_report: SweepReport
     extrinsics_source: str
+    T_base_motor: np.ndarray
+    laser_offset: float
     wheel_poses: list[np.ndarray]
     kiss_poses: list[np.ndarray]
     optimized_poses: list[np.ndarray]
@@ -114,6 +116,12 @@ def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.nda
     return PoseStream(times, p, quat, "odom")
 
 
+def optimized_odometry(result: ProcessResult) -> PoseStream:
+    """The optimised trajectory at every odometry stamp (for placing beams): wheel odometry
+    corrected by the optimised sweep poses, odom frame."""
+    return trajectory_at(result.mission.odom.t, result.sweeps, result.optimized_poses, result.mission.odom)
+
+
 def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = None) -> ProcessResult:
     """Run the whole back end on one bag.
 
@@ -160,5 +168,5 @@ def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
     t = _stage(timings, "graph", t, memory)
     scan_poses = trajectory_at(mission.scans.t, sweeps, optimized, mission.odom)
     _stage(timings, "trajectory", t, memory)
-    return ProcessResult(mission, sweeps, sweep_report, ext_source, wheel, kiss_odom, optimized, loops, graph,
+    return ProcessResult(mission, sweeps, sweep_report, ext_source, T_base_motor, laser_offset, wheel, kiss_odom, optimized, loops, graph,
                          scan_poses, timings, memory, (result.initial_error, result.final_error))

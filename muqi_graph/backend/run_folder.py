@@ -33,8 +33,13 @@ def check_output(out: Path, overwrite: bool) -> None:
         raise OutputError(f"{out}: exists already; use --force to overwrite")
 
 
-def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, overwrite: bool = False) -> dict[str, Any]:
-    """Write the run folder atomically; returns the metrics written to ``metrics.json``."""
+def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, overwrite: bool = False,
+              recon: Any = None) -> dict[str, Any]:
+    """Write the run folder atomically; returns the metrics written to ``metrics.json``.
+
+    ``recon`` (a :class:`muqi_graph.recon.pipeline.ReconResult`) adds ``cloud.ply``, ``mesh.ply``
+    and ``recon.json`` to the folder.
+    """
     out = Path(out)
     check_output(out, overwrite)
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
@@ -64,6 +69,12 @@ def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, ove
                             f"{result.sweeps[c.j].t_ref:.3f}", "" if truth is None else f"{truth[0]:.4f}",
                             "" if truth is None else f"{truth[1]:.3f}"])
         metrics = backend_metrics(result)
+        if recon is not None:
+            from muqi_graph.recon.outputs import write_outputs
+
+            write_outputs(recon, tmp, ("ply",), config.recon)
+            metrics["recon"] = {"points": int(len(recon.points)), "mesh_triangles": int(len(recon.mesh_triangles)),
+                                "timings_s": recon.timings, "frame": recon.frame_id}
         (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float) + "\n", encoding="utf-8")
         if out.exists():
             shutil.rmtree(out)

@@ -1,0 +1,436 @@
+"""Loop closures between sweeps: candidates (pose proximity, Scan Context), then verification.
+
+Candidates (:func:`find_candidates`), for every later sweep ``j`` and earlier sweep ``i``:
+
+*   only pairs at least ``cfg.min_travel`` apart along the estimated path;
+*   **proximity**: the estimated positions are closer than the drift-aware radius
+    ``r(i, j) = cfg.search_radius + DRIFT_FRACTION * travel(i, j)``, where ``travel`` is the path
+    length between the two sweeps: the relative error of dead reckoning grows with the distance
+    driven between them (wheel odometry in the simulator drifts 4-13 % of distance, mostly from
+    heading). Among the pairs inside the radius the ones with the smallest Scan Context distance
+    are preferred when Scan Context is enabled (the nearest estimate is not the likeliest place
+    once the drift is metres), else the nearest. Initial guess: ``poses[i]^-1 poses[j]``;
+*   **scan_context**: the descriptor distance is below ``cfg.scan_context_threshold`` (ring-key
+    k-d tree, then the full column-shift distance); initial guess: rotation by the descriptor's
+    yaw, translation 0;
+*   a pair proposed by both is kept once, as ``proximity`` with the descriptor distance filled in;
+    at most ``cfg.max_candidates_per_sweep`` candidates per sweep ``j`` (pairs from both sources
+    first, then alternately proximity and scan_context, each in its own order of preference).
+
+Verification (:func:`verify_candidate`): submaps of ``2 * cfg.submap_sweeps + 1`` sweeps around
+``i`` and ``j`` (built with ``poses`` in the centre sweep's frame), voxel filtered, registered
+source ``j`` -> target ``i`` by generalized ICP from the initial guess, coarse to fine (voxels
+4x, 2x, 1x ``cfg.voxel_size``; correspondences up to 8x, 3x, 1x ``cfg.max_correspondence``).
+A loop is accepted only if all of these hold (the first failure is the reason):
+
+1. fitness (fraction of source points within ``max_correspondence``) >= ``cfg.min_fitness``;
+2. inlier RMSE <= ``cfg.max_rmse``;
+3. mutual overlap (min of the fractions of both submaps within ``max_correspondence`` of the
+   other) >= ``cfg.min_overlap``;
+4. correction ``||translation(guess^-1 T_ij)|| <= cfg.max_correction``;
+5. a ground robot's loop is level: roll and pitch of ``T_ij`` <= ``MAX_TILT_DEG``;
+6. not degenerate: the smallest eigenvalue of the translation block of the point-to-plane
+   information per correspondence, after marginalising rotation (Schur complement; 1/3 for
+   normals spread evenly, 0 along a featureless drift) >= ``MIN_TRANSLATION_CONSTRAINT``, and the
+   same for rotation (m^2) >= ``MIN_ROTATION_CONSTRAINT``.
+
+Information matrix, in g2o / GTSAM order (translation x, y, z, rotation x, y, z), for a right
+perturbation ``T_ij exp(xi)`` (tangent space in sweep j's frame): the point-to-plane normal
+equations ``sum J^T J`` over the inlier correspondences with ``J = [n^T, (p x n)^T]`` (``p`` the
+source point and ``n`` the target normal, both in sweep j's frame), divided by the mean squared
+point-to-plane residual of the inliers (independent residuals of that variance, floored at
+``RESIDUAL_SIGMA_FLOOR``), then a systematic floor covariance (``SIGMA_FLOOR_T`` m,
+``SIGMA_FLOOR_R_DEG`` per axis: deskew and extrinsic errors that no amount of points averages
+away) is added to its inverse. We do not use Open3D's ``get_information_matrix_from_point_clouds``
+as the result: it is point-to-point, so its translation block is ``N * I`` whatever the geometry
+and it would be confident along a featureless drift; it is returned only for reference by
+:func:`open3d_information`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from muqi_graph.backend import scan_context as sc
+from muqi_graph.backend.sweeps import Sweep, invert
+from muqi_graph.config import LoopConfig
+
+# --- settings not (yet) in LoopConfig ---------------------------------------------------------
+DRIFT_FRACTION = 0.10  # growth of the proximity radius per metre travelled between i and j
+HEADING_DRIFT_BASE_DEG = 10.0  # heading disagreement always tolerated between estimate and loop, deg
+HEADING_DRIFT_DEG_PER_M = 0.2  # and its growth with the travel between the two sweeps, deg/m
+MIN_RANGE = 0.35  # m from the laser: drops the robot's own body and mast
+MAX_TILT_DEG = 5.0  # roll / pitch of a loop between two poses of a ground robot
+# smallest marginal translation eigenvalue per correspondence: true loops >= 0.088 (basement),
+# >= 0.12 (mine); ICP sliding along a mine drift 0.03-0.05
+MIN_TRANSLATION_CONSTRAINT = 0.07
+MIN_ROTATION_CONSTRAINT = 0.05  # m^2, smallest marginal rotation eigenvalue per correspondence
+RESIDUAL_SIGMA_FLOOR = 0.005  # m
+SIGMA_FLOOR_T = 0.02  # m, per axis
+SIGMA_FLOOR_R_DEG = 0.25  # deg, per axis
+COARSE_LEVELS = ((4.0, 8.0), (2.0, 3.0), (1.0, 1.0))  # (voxel, max correspondence) multipliers
+ICP_ITERATIONS = (20, 15, 15)
+SC_KEYS = 10  # ring-key neighbours compared with the full descriptor distance
+SC_Z_MIN = 0.10  # m: the descriptor sees the vertical structure between floor and ...
+SC_Z_MAX = 2.00  # ... this height (floor and ceiling would fill every bin alike)
+SC_RING_BLUR = 2.0  # rings: Gaussian smoothing along the range axis (tolerates ~0.5 m offsets)
+
+
+@dataclass
+class LoopCandidate:
+    """A pair of sweeps that may see the same place. ``initial_guess`` is T_i_j (4, 4)."""
+
+    i: int
+    j: int
+    source: str  # "proximity" | "scan_context"
+    initial_guess: np.ndarray
+    descriptor_distance: float | None = None
+
+
+@dataclass
+class LoopResult:
+    """Verification of a candidate.
+
+    Attributes:
+        candidate: what was verified.
+        accepted: whether the loop is safe to add to the graph.
+        reason: "ok" or the first check that failed.
+        T_ij: (4, 4) verified pose of sweep j in sweep i's frame (the ICP result even if refused).
+        information: (6, 6) inverse covariance of T_ij, order (tx, ty, tz, rx, ry, rz) for a
+            right perturbation T_ij exp(xi) (see the module docstring for the noise model).
+        fitness: fraction of source (j) points within ``max_correspondence`` of the target.
+        inlier_rmse: point-to-plane RMSE of those inliers, m (independent of point density).
+        overlap: min of the fractions of both submaps within ``max_correspondence`` of the other.
+        details: further figures (correction_m, tilt_deg, translation_constraint,
+            rotation_constraint, time_s).
+    """
+
+    candidate: LoopCandidate
+    accepted: bool
+    reason: str
+    T_ij: np.ndarray
+    information: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    overlap: float
+    details: dict[str, float] = field(default_factory=dict)
+
+
+# --- candidates -------------------------------------------------------------------------------
+
+def path_lengths(poses: list[np.ndarray]) -> np.ndarray:
+    """(n,) cumulative path length of the estimated positions, m."""
+    p = np.array([np.asarray(T)[:3, 3] for T in poses]).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros(0)
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+
+
+def search_radius(cfg: LoopConfig, travel: np.ndarray | float) -> np.ndarray | float:
+    """Proximity radius (m) for two sweeps ``travel`` m apart along the path."""
+    return cfg.search_radius + DRIFT_FRACTION * np.asarray(travel)
+
+
+def sweep_descriptor(sweep: Sweep) -> np.ndarray:
+    """Scan Context of a sweep (vertical structure in the band SC_Z_MIN..SC_Z_MAX, ring blur)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    p = _valid_points(sweep)
+    p = p[(p[:, 2] > SC_Z_MIN) & (p[:, 2] < SC_Z_MAX)]
+    d = sc.descriptor(p)
+    if SC_RING_BLUR > 0:
+        d = gaussian_filter1d(d, SC_RING_BLUR, axis=0, mode="nearest")
+    return d
+
+
+def _yaw_transform(yaw: float) -> np.ndarray:
+    T = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    return T
+
+
+def find_candidates(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
+                    descriptors: list[np.ndarray] | None = None) -> list[LoopCandidate]:
+    """Loop candidates (i < j) by pose proximity and Scan Context (rules in the module docstring).
+
+    ``poses`` are the current estimates of T_world_sweep (4, 4), one per sweep; ``descriptors``
+    (optional) the precomputed :func:`sweep_descriptor` of every sweep.
+    """
+    n = len(sweeps)
+    if len(poses) != n:
+        raise ValueError(f"{n} sweeps but {len(poses)} poses")
+    if n < 2 or not cfg.enabled:
+        return []
+    P = np.array([np.asarray(T, dtype=np.float64) for T in poses])
+    xyz = P[:, :3, 3]
+    s = path_lengths(list(P))
+    if cfg.use_scan_context:
+        if descriptors is None:
+            descriptors = [sweep_descriptor(w) for w in sweeps]
+        db = sc.ScanContextDatabase(descriptors)
+    out: list[LoopCandidate] = []
+    for j in range(n):
+        earlier = (s[j] - s[:j]) >= cfg.min_travel
+        allowed = np.zeros(n, dtype=bool)
+        allowed[:j] = earlier
+        if not allowed.any():
+            continue
+        dist = np.linalg.norm(xyz[:j] - xyz[j], axis=1)
+        radius = search_radius(cfg, s[j] - s[:j])
+        near = np.nonzero(earlier & (dist <= radius))[0]
+        sc_dist: dict[int, tuple[float, float]] = {}  # i -> (descriptor distance, yaw of T_i_j)
+        if cfg.use_scan_context:
+            for i in near:  # descriptor distance of the proximity pairs, for ranking
+                d, _, yaw = sc.distance(descriptors[i], descriptors[j])
+                sc_dist[int(i)] = (d, yaw)
+            for mt in db.query(j, allowed, num_keys=SC_KEYS):
+                sc_dist.setdefault(mt.index, (mt.distance, mt.yaw))
+            prox = sorted((int(i) for i in near), key=lambda i: sc_dist[i][0])
+        else:
+            prox = sorted((int(i) for i in near), key=lambda i: dist[i] / radius[i])
+        by_sc = sorted((i for i, (d, _) in sc_dist.items() if d <= cfg.scan_context_threshold),
+                       key=lambda i: sc_dist[i][0]) if cfg.use_scan_context else []
+        both = [i for i in prox if i in set(by_sc)]
+        only_p = [i for i in prox if i not in set(both)]
+        only_s = [i for i in by_sc if i not in set(both)]
+        order = list(both)
+        for a, b in zip(only_p + [None] * len(only_s), only_s + [None] * len(only_p)):
+            order += [x for x in (a, b) if x is not None]
+        for i in order[: cfg.max_candidates_per_sweep]:
+            if i in set(prox):
+                guess = invert(P[i]) @ P[j]
+                dd = sc_dist[i][0] if i in sc_dist else None
+                out.append(LoopCandidate(i, j, "proximity", guess, dd))
+            else:
+                d, yaw = sc_dist[i]
+                out.append(LoopCandidate(i, j, "scan_context", _yaw_transform(yaw), d))
+    return out
+
+
+# --- verification -----------------------------------------------------------------------------
+
+def _valid_points(sweep: Sweep) -> np.ndarray:
+    pts = np.asarray(sweep.points, dtype=np.float64)
+    r = np.linalg.norm(pts - np.asarray(sweep.origins), axis=1)
+    return pts[(r >= MIN_RANGE) & np.isfinite(pts).all(axis=1)]
+
+
+@dataclass
+class _Submap:
+    levels: list[o3d.geometry.PointCloud]  # coarse to fine, with normals and covariances
+    fine_xyz: np.ndarray
+    fine_normals: np.ndarray
+    tree: cKDTree
+
+
+def _cloud(xyz: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    pc = pc.voxel_down_sample(voxel)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * voxel, max_nn=30))
+    pc.estimate_covariances(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * voxel, max_nn=30))
+    return pc
+
+
+def build_submap(sweeps: list[Sweep], poses: list[np.ndarray], c: int, cfg: LoopConfig) -> _Submap:
+    """Sweep ``c`` and ``cfg.submap_sweeps`` neighbours each side, in sweep c's frame."""
+    T_c_inv = invert(np.asarray(poses[c]))
+    parts = []
+    for k in range(max(0, c - cfg.submap_sweeps), min(len(sweeps), c + cfg.submap_sweeps + 1)):
+        T = T_c_inv @ np.asarray(poses[k])
+        p = _valid_points(sweeps[k])
+        parts.append(p @ T[:3, :3].T + T[:3, 3])
+    xyz = np.concatenate(parts) if parts else np.zeros((0, 3))
+    levels = [_cloud(xyz, cfg.voxel_size * mult) for mult, _ in COARSE_LEVELS]
+    fine = levels[-1]
+    fx = np.asarray(fine.points)
+    tree = cKDTree(fx) if len(fx) else cKDTree(np.full((1, 3), 1e9))
+    return _Submap(levels, fx, np.asarray(fine.normals), tree)
+
+
+def _relative_tilt_deg(T: np.ndarray) -> float:
+    z = T[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
+
+
+def _point_to_plane_information(src: np.ndarray, tgt_normals: np.ndarray, R: np.ndarray,
+                                residuals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(information (6, 6) scaled, per-correspondence normal matrix (6, 6)) in (t, r) order."""
+    n_src = tgt_normals @ R  # target normals in the source frame (rows: R^T n)
+    J = np.hstack([n_src, np.cross(src, n_src)])
+    H = J.T @ J
+    m = max(len(src), 1)
+    sigma2 = max(float(np.mean(residuals**2)) if len(residuals) else 0.0, RESIDUAL_SIGMA_FLOOR**2)
+    info_raw = H / sigma2
+    floor = np.diag([SIGMA_FLOOR_T**2] * 3 + [np.radians(SIGMA_FLOOR_R_DEG) ** 2] * 3)
+    try:
+        cov = np.linalg.inv(info_raw + 1e-9 * np.eye(6)) + floor
+        info = np.linalg.inv(cov)
+    except np.linalg.LinAlgError:
+        info = np.zeros((6, 6))
+    info = 0.5 * (info + info.T)
+    return info, H / m
+
+
+def _marginal_min_eig(Hn: np.ndarray) -> tuple[float, np.ndarray, float]:
+    """Smallest eigenvalue (and its axis) of the translation Schur complement, and of rotation's."""
+    Htt, Htr, Hrr = Hn[:3, :3], Hn[:3, 3:], Hn[3:, 3:]
+    try:
+        St = Htt - Htr @ np.linalg.solve(Hrr, Htr.T)
+        Sr = Hrr - Htr.T @ np.linalg.solve(Htt, Htr)
+    except np.linalg.LinAlgError:
+        return 0.0, np.array([1.0, 0.0, 0.0]), 0.0
+    wt, vt = np.linalg.eigh(0.5 * (St + St.T))
+    wr = np.linalg.eigvalsh(0.5 * (Sr + Sr.T))
+    return float(wt[0]), vt[:, 0], float(wr[0])
+
+
+def _register(src: _Submap, tgt: _Submap, guess: np.ndarray, cfg: LoopConfig) -> np.ndarray:
+    reg = o3d.pipelines.registration
+    T = np.asarray(guess, dtype=np.float64).copy()
+    levels = zip(COARSE_LEVELS, ICP_ITERATIONS, src.levels, tgt.levels)
+    for (_, corr_mult), it, s_pc, t_pc in levels:
+        if len(s_pc.points) < 10 or len(t_pc.points) < 10:
+            continue
+        res = reg.registration_generalized_icp(
+            s_pc, t_pc, cfg.max_correspondence * corr_mult, T,
+            reg.TransformationEstimationForGeneralizedICP(),
+            reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=it))
+        T_new = np.asarray(res.transformation)
+        if not np.isfinite(T_new).all():  # GICP breaks down on a degenerate problem
+            return np.full((4, 4), np.nan)
+        T = T_new.copy()
+    return T
+
+
+def _verify(sub_i: _Submap, sub_j: _Submap, cand: LoopCandidate, cfg: LoopConfig) -> LoopResult:
+    t0 = time.perf_counter()
+    T = _register(sub_j, sub_i, cand.initial_guess, cfg)
+    if not np.isfinite(T).all():
+        guess = np.asarray(cand.initial_guess).copy()
+        return LoopResult(cand, False, "degenerate: registration diverged", guess, np.zeros((6, 6)),
+                          0.0, float("inf"), 0.0, {"time_s": time.perf_counter() - t0})
+    mc = cfg.max_correspondence
+    src = sub_j.fine_xyz
+    src_i = src @ T[:3, :3].T + T[:3, 3]
+    d_st, idx = sub_i.tree.query(src_i, distance_upper_bound=mc, workers=-1)
+    inl = np.isfinite(d_st)
+    fitness = float(inl.mean()) if len(src) else 0.0
+    # target -> source: target points in j's frame
+    Ti = invert(T)
+    tgt_j = sub_i.fine_xyz @ Ti[:3, :3].T + Ti[:3, 3]
+    d_ts, _ = sub_j.tree.query(tgt_j, distance_upper_bound=mc, workers=-1)
+    overlap = min(fitness, float(np.isfinite(d_ts).mean()) if len(tgt_j) else 0.0)
+    normals = sub_i.fine_normals[idx[inl]]
+    resid = np.einsum("ij,ij->i", src_i[inl] - sub_i.fine_xyz[idx[inl]], normals)
+    # point-to-plane RMSE: independent of the sampling density (point-to-point NN distances
+    # include the point spacing); this is the ``inlier_rmse`` compared with ``cfg.max_rmse``
+    rmse = float(np.sqrt(np.mean(resid**2))) if inl.any() else float("inf")
+    info, Hn = _point_to_plane_information(src[inl], normals, T[:3, :3], resid)
+    corr = invert(cand.initial_guess) @ T
+    correction = float(np.linalg.norm(corr[:3, 3]))
+    tilt = _relative_tilt_deg(T)
+    if inl.sum() >= 6:
+        lam_t, axis_t, lam_r = _marginal_min_eig(Hn)
+    else:
+        lam_t, axis_t, lam_r = 0.0, np.array([1.0, 0.0, 0.0]), 0.0
+
+    reason = "ok"
+    if fitness < cfg.min_fitness:
+        reason = f"fitness {fitness:.2f} < {cfg.min_fitness}"
+    elif rmse > cfg.max_rmse:
+        reason = f"rmse {rmse:.3f} m > {cfg.max_rmse} m"
+    elif overlap < cfg.min_overlap:
+        reason = f"overlap {overlap:.2f} < {cfg.min_overlap}"
+    elif correction > cfg.max_correction:
+        reason = f"correction {correction:.1f} m > {cfg.max_correction} m"
+    elif tilt > MAX_TILT_DEG:
+        reason = f"tilt {tilt:.1f} deg > {MAX_TILT_DEG} deg"
+    elif lam_t < MIN_TRANSLATION_CONSTRAINT:
+        ax = T[:3, :3] @ axis_t  # in sweep i's frame, for the message
+        reason = (f"degenerate: translation along ({ax[0]:+.2f}, {ax[1]:+.2f}, {ax[2]:+.2f}) "
+                  f"constraint {lam_t:.3f} < {MIN_TRANSLATION_CONSTRAINT}")
+    elif lam_r < MIN_ROTATION_CONSTRAINT:
+        reason = f"degenerate: rotation constraint {lam_r:.3f} m^2 < {MIN_ROTATION_CONSTRAINT}"
+    details = {"correction_m": correction, "tilt_deg": tilt, "translation_constraint": lam_t,
+               "rotation_constraint": lam_r, "time_s": time.perf_counter() - t0}
+    return LoopResult(cand, reason == "ok", reason, T, info, fitness, rmse, overlap, details)
+
+
+def _check_consistency(result: LoopResult, poses: list[np.ndarray], travel: float, cfg: LoopConfig) -> LoopResult:
+    """Refuse an accepted loop that contradicts the trajectory estimate by more than its drift.
+
+    The estimate (odometry or KISS-ICP) drifts by at most ``search_radius(travel)`` in position
+    and ``HEADING_DRIFT_BASE_DEG + HEADING_DRIFT_DEG_PER_M * travel`` in heading between the two
+    sweeps; a registration that lands outside that (e.g. a 180 deg flip in a symmetric room, found
+    from a Scan Context guess) is a wrong place, however good its fit.
+    """
+    if not result.accepted:
+        return result
+    c = result.candidate
+    E = invert(invert(poses[c.i]) @ poses[c.j]) @ result.T_ij
+    dt = float(np.linalg.norm(E[:3, 3]))
+    dr = rotation_angle_deg(E)
+    max_t = float(search_radius(cfg, travel))
+    max_r = HEADING_DRIFT_BASE_DEG + HEADING_DRIFT_DEG_PER_M * travel
+    result.details.update({"estimate_disagreement_m": dt, "estimate_disagreement_deg": dr})
+    if dt > max_t or dr > max_r:
+        result.accepted = False
+        result.reason = (f"inconsistent with the trajectory estimate: {dt:.2f} m / {dr:.1f} deg "
+                         f"> {max_t:.2f} m / {max_r:.1f} deg allowed after {travel:.1f} m")
+    return result
+
+
+def verify_candidate(sweeps: list[Sweep], poses: list[np.ndarray], cand: LoopCandidate,
+                     cfg: LoopConfig) -> LoopResult:
+    """Register the submap around ``cand.j`` to the one around ``cand.i`` and check the result."""
+    sub_i = build_submap(sweeps, poses, cand.i, cfg)
+    sub_j = build_submap(sweeps, poses, cand.j, cfg)
+    travel = path_lengths(poses)
+    return _check_consistency(_verify(sub_i, sub_j, cand, cfg), poses, float(travel[cand.j] - travel[cand.i]), cfg)
+
+
+def open3d_information(sweeps: list[Sweep], poses: list[np.ndarray], result: LoopResult,
+                       cfg: LoopConfig) -> np.ndarray:
+    """Open3D's point-to-point information of a result in (t, r) order, unit noise (reference)."""
+    sub_i = build_submap(sweeps, poses, result.candidate.i, cfg)
+    sub_j = build_submap(sweeps, poses, result.candidate.j, cfg)
+    I = np.asarray(o3d.pipelines.registration.get_information_matrix_from_point_clouds(
+        sub_j.levels[-1], sub_i.levels[-1], cfg.max_correspondence, result.T_ij))
+    order = [3, 4, 5, 0, 1, 2]
+    return I[np.ix_(order, order)]
+
+
+def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
+                 progress: Callable[[int, int], None] | None = None) -> list[LoopResult]:
+    """Candidates, then verification of each (submaps cached); ``progress(done, total)``."""
+    if not cfg.enabled:
+        return []
+    cands = find_candidates(sweeps, poses, cfg)
+    cache: dict[int, _Submap] = {}
+
+    def sub(c: int) -> _Submap:
+        if c not in cache:
+            cache[c] = build_submap(sweeps, poses, c, cfg)
+        return cache[c]
+
+    travel = path_lengths(poses)
+    results = []
+    for k, cand in enumerate(cands):
+        res = _verify(sub(cand.i), sub(cand.j), cand, cfg)
+        results.append(_check_consistency(res, poses, float(travel[cand.j] - travel[cand.i]), cfg))
+        if progress is not None:
+            progress(k + 1, len(cands))
+    return results
+
+
+def rotation_angle_deg(T: np.ndarray) -> float:
+    """Angle of the rotation part of a (4, 4) transform, deg."""
+    return float(np.degrees(Rotation.from_matrix(np.asarray(T)[:3, :3]).magnitude()))

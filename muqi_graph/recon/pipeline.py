@@ -1,0 +1,193 @@
+"""Beams + trajectory -> cleaned, fused cloud with normals and counts, and a mesh.
+
+Two entry points, both on arrays (no files), both silent (an optional ``progress(stage, done,
+total)`` callback reports the stages):
+
+* :func:`reconstruct` - beams already placed (a :class:`~muqi_graph.backend.beams.BeamCloud` or
+  its arrays) plus the trajectory they were placed with (for the robot-body test at each beam's
+  time).
+* :func:`reconstruct_scans` - raw scans, tilt and a trajectory; beams are placed and fused chunk
+  by chunk (``ReconConfig.chunk_beams``), so a 20-minute mission never holds all its beams with
+  their per-beam rotation matrices at once.
+
+Steps: drop beams outside [min_range, max_range] and on the robot body -> weighted voxel fusion
+-> drop voxels with < ``min_voxel_count`` beams -> local plane fit, projection, normals ->
+statistical / radius outliers -> small clusters -> mesh.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from muqi_graph.backend.beams import BeamCloud, place_beams
+from muqi_graph.backend.ingest import PoseStream, ScanArrays
+from muqi_graph.recon.clean import body_mask, cluster_mask, fit_surface, open3d_normals, outlier_mask
+from muqi_graph.recon.fusion import VoxelAccumulator, VoxelGrid
+from muqi_graph.recon.mesh import build_mesh
+from muqi_graph.recon.settings import ReconConfig
+
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass
+class ReconResult:
+    """What the reconstruction produced, in the frame of the trajectory (``frame_id``).
+
+    ``points`` (V, 3) float64 m, ``normals`` (V, 3) unit (toward the sensor), ``counts`` (V,) beams
+    fused into each point, ``sensors`` (V, 3) mean sensor origin of each point (m);
+    ``mesh_vertices`` (N, 3) float64 m, ``mesh_triangles`` (M, 3) int32 (empty without a mesh);
+    ``stats`` counts of what each step kept or dropped and mesh facts; ``timings`` seconds per
+    stage (fusion includes beam placement in :func:`reconstruct_scans`).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    counts: np.ndarray
+    sensors: np.ndarray
+    mesh_vertices: np.ndarray
+    mesh_triangles: np.ndarray
+    frame_id: str = ""
+    stats: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _noop(stage: str, done: int, total: int) -> None:
+    pass
+
+
+class _Fuser:
+    """Range gate, body filter, weights and voxel fusion of successive beam chunks."""
+
+    def __init__(self, poses: PoseStream, cfg: ReconConfig) -> None:
+        self.poses, self.cfg = poses, cfg
+        self.acc = VoxelAccumulator(cfg.voxel_size)
+        self.stats = {"beams_in": 0, "beams_range": 0, "beams_body": 0}
+
+    def add(self, points: np.ndarray, origins: np.ndarray, t: np.ndarray) -> None:
+        cfg = self.cfg
+        self.stats["beams_in"] += len(points)
+        r = np.linalg.norm(points - origins, axis=1)
+        ok = (r >= cfg.min_range) & (r <= cfg.max_range) & np.all(np.isfinite(points), axis=1)
+        self.stats["beams_range"] += int((~ok).sum())
+        points, origins, t, r = points[ok], origins[ok], t[ok], r[ok]
+        body = body_mask(points, t, self.poses, cfg)
+        self.stats["beams_body"] += int(body.sum())
+        keep = ~body
+        sigma = cfg.range_sigma(r[keep])
+        self.acc.add(points[keep], origins[keep], 1.0 / (sigma * sigma))
+
+    def grid(self) -> VoxelGrid:
+        g = self.acc.result()
+        self.stats["beams_fused"] = self.acc.beams
+        self.stats["voxels"] = len(g)
+        return g
+
+
+def reconstruct(beams: BeamCloud | tuple[np.ndarray, np.ndarray, np.ndarray], poses: PoseStream,
+                cfg: ReconConfig | None = None, progress: Progress | None = None) -> ReconResult:
+    """Reconstruct from placed beams.
+
+    Args:
+        beams: a BeamCloud, or ``(points (P, 3), origins (P, 3), t (P,))``: beam end points and
+            the laser position at each beam's time, m, in the frame of ``poses``; times in s on
+            the clock of ``poses``.
+        poses: the base_link trajectory the beams were placed with (odometry, the back end's
+            optimised trajectory in the odom frame, or the simulator's ground truth in the world
+            frame); used to express each beam in base_link at its own time (body filter).
+        cfg: settings (default :class:`ReconConfig`).
+        progress: ``progress(stage, done, total)``; stages fusion, surface, clean, mesh.
+    """
+    cfg = cfg or ReconConfig()
+    progress = progress or _noop
+    if isinstance(beams, BeamCloud):
+        points, origins, t = beams.points, beams.origins, beams.t
+    else:
+        points, origins, t = beams
+    points = np.asarray(points, dtype=np.float64)
+    origins = np.asarray(origins, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    t0 = time.perf_counter()
+    fuser = _Fuser(poses, cfg)
+    step = cfg.chunk_beams
+    for s in range(0, len(points), step):
+        fuser.add(points[s:s + step], origins[s:s + step], t[s:s + step])
+        progress("fusion", min(s + step, len(points)), len(points))
+    grid = fuser.grid()
+    return _finish(grid, fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
+
+
+def reconstruct_scans(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
+                      T_base_motor: np.ndarray, laser_offset: float, cfg: ReconConfig | None = None,
+                      progress: Progress | None = None) -> ReconResult:
+    """Place the beams of ``scans`` with ``poses`` (as :func:`place_beams`) in chunks and reconstruct.
+
+    Args:
+        scans, tilt_t, tilt, T_base_motor, laser_offset: as for
+            :func:`muqi_graph.backend.beams.place_beams` (from ``read_mission``: ``m.scans``,
+            ``m.tilt_t``, ``m.tilt``, ``m.static_tf[("base_link", "tilt_motor")]``,
+            ``m.static_tf[("tilt_link", "laser")][2, 3]``).
+        poses: base_link trajectory (odom frame from the back end, or world-frame ground truth).
+        cfg, progress: as for :func:`reconstruct`.
+    """
+    cfg = cfg or ReconConfig()
+    progress = progress or _noop
+    t0 = time.perf_counter()
+    fuser = _Fuser(poses, cfg)
+    k = len(scans.t)
+    per = max(1, cfg.chunk_beams // max(1, scans.ranges.shape[1]))
+    for s in range(0, k, per):
+        b = place_beams(scans, poses, tilt_t, tilt, T_base_motor, laser_offset, np.arange(s, min(k, s + per)))
+        fuser.add(b.points, b.origins, b.t)
+        del b
+        progress("fusion", min(k, s + per), k)
+    grid = fuser.grid()
+    return _finish(grid, fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
+
+
+def _finish(grid: VoxelGrid, stats: dict[str, Any], frame_id: str, cfg: ReconConfig, progress: Progress,
+            timings: dict[str, float]) -> ReconResult:
+    t0 = time.perf_counter()
+    if len(grid) and cfg.min_voxel_count > 1:
+        grid = grid.subset(grid.count >= cfg.min_voxel_count)
+    stats["voxels_min_count"] = int(stats.get("voxels", 0) - len(grid))
+    if len(grid) == 0:
+        z = np.zeros((0, 3))
+        return ReconResult(z, z, np.zeros(0, np.int64), z, z, np.zeros((0, 3), np.int32), frame_id, stats, timings)
+    progress("surface", 0, 1)
+    if cfg.smooth:
+        fit = fit_surface(grid, cfg)
+        points, normals = fit.points, fit.normals
+        stats["voxels_projected"] = int(fit.projected.sum())
+    else:
+        points = grid.means
+        normals = fit_surface(grid, cfg).normals if cfg.normals == "moments" else np.zeros_like(points)
+    sensors = grid.sensor_means
+    counts = grid.count
+    progress("surface", 1, 1)
+    progress("clean", 0, 1)
+    keep = outlier_mask(points, cfg)
+    stats["voxels_outlier"] = int((~keep).sum())
+    points, normals, counts, sensors = points[keep], normals[keep], counts[keep], sensors[keep]
+    keep = cluster_mask(points, cfg)
+    stats["voxels_cluster"] = int((~keep).sum())
+    points, normals, counts, sensors = points[keep], normals[keep], counts[keep], sensors[keep]
+    if cfg.normals == "open3d" and len(points) >= 3:
+        normals = open3d_normals(points, sensors, cfg.normal_neighbors)
+    stats["points"] = int(len(points))
+    timings["clean"] = time.perf_counter() - t0
+    progress("clean", 1, 1)
+    mv, mt = np.zeros((0, 3)), np.zeros((0, 3), np.int32)
+    if cfg.mesh:
+        t1 = time.perf_counter()
+        progress("mesh", 0, 1)
+        m = build_mesh(points, normals, cfg)
+        mv, mt = m.vertices, m.triangles
+        stats["mesh"] = m.stats
+        timings["mesh"] = time.perf_counter() - t1
+        progress("mesh", 1, 1)
+    return ReconResult(points, normals, counts.astype(np.int64), sensors, mv, mt, frame_id, stats, timings)

@@ -1,0 +1,182 @@
+"""Loop closure: Scan Context, candidates, verification, and detection on a simulated basement."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from muqi_graph.backend import loops
+from muqi_graph.backend import scan_context as sc
+from muqi_graph.backend.ingest import read_mission
+from muqi_graph.backend.sweeps import Sweep, assemble_sweeps, invert, pose_at
+from muqi_graph.config import LoopConfig
+from muqi_graph.geometry import planar_pose, rot_z, transform
+from muqi_graph.sim.mission import run_mission
+from muqi_graph.sim.world import load_world
+from tests.conftest import short_config
+
+
+def _errors(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    E = invert(T_true) @ T_est
+    return float(np.linalg.norm(E[:3, 3])), loops.rotation_angle_deg(E)
+
+
+def _sweep(points: np.ndarray, index: int = 0) -> Sweep:
+    n = len(points)
+    origins = np.tile([0.0, 0.0, 0.29], (n, 1))
+    return Sweep(index, 0.0, 0.0, 0.0, (0, 1), points, origins, np.zeros(n), np.eye(4))
+
+
+@pytest.fixture(scope="module")
+def basement(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
+    """150 s of the basement route (room A twice around): sweeps, odometry and true poses."""
+    cfg = short_config(150.0)
+    out = tmp_path_factory.mktemp("loops_basement") / "bag"
+    run_mission(cfg, load_world("basement"), None, out)
+    m = read_mission(Path(out))
+    T_bm = m.static_tf[("base_link", "tilt_motor")]
+    d = m.static_tf[("tilt_link", "laser")][2, 3]
+    sweeps, _ = assemble_sweeps(m, T_bm, d, cfg.sweeps)
+    start = next(e for e in m.events if e.get("kind") == "mission_start")["start_pose"]
+    T_wo = planar_pose(*start)
+    odom = [T_wo @ s.T_odom_ref for s in sweeps]
+    gt = [pose_at(m.ground_truth, s.t_ref) for s in sweeps]
+    return SimpleNamespace(sweeps=sweeps, odom=odom, gt=gt)
+
+
+# --- Scan Context -----------------------------------------------------------------------------
+
+def test_scan_context_rotation_and_other_place(basement: SimpleNamespace) -> None:
+    pts = basement.sweeps[3].points
+    d0 = sc.descriptor(pts)
+    for yaw_deg in (42.0, -100.0, 180.0):
+        d1 = sc.descriptor(pts @ rot_z(np.radians(yaw_deg)).T)
+        dist, _, yaw = sc.distance(d1, d0)  # d1 is frame a = R_z(yaw) b
+        assert dist < 0.05
+        err = (np.degrees(yaw) - yaw_deg + 180.0) % 360.0 - 180.0
+        assert abs(err) <= 360.0 / sc.NUM_SECTORS + 1e-9
+    # a sweep in room B (x > 7.3 m) against one in room A
+    far = next(k for k, T in enumerate(basement.gt) if T[0, 3] > 7.6)
+    same, _, _ = sc.distance(d0, sc.descriptor(pts @ rot_z(0.3).T))
+    other, _, _ = sc.distance(d0, sc.descriptor(basement.sweeps[far].points))
+    assert other > same + 0.1
+
+
+def test_scan_context_shift_convention() -> None:
+    d = np.zeros((sc.NUM_RINGS, sc.NUM_SECTORS))
+    d[3, 5], d[7, 20], d[12, 40] = 1.0, 2.0, 0.5
+    dist, k, yaw = sc.distance(np.roll(d, 7, axis=1), d)
+    assert dist == pytest.approx(0.0, abs=1e-12) and k == 7
+    assert yaw == pytest.approx(7 * 2 * np.pi / sc.NUM_SECTORS)
+    assert sc.distance(np.zeros_like(d), d)[0] == 1.0
+    assert sc.ring_key(d).shape == (sc.NUM_RINGS,)
+
+
+def test_scan_context_database_query() -> None:
+    rng = np.random.default_rng(1)
+    shape = (sc.NUM_RINGS, sc.NUM_SECTORS)
+    descs = [rng.random(shape) * (rng.random(shape) > 0.5) for _ in range(20)]
+    descs.append(np.roll(descs[4], -11, axis=1))
+    db = sc.ScanContextDatabase(descs)
+    allowed = np.zeros(21, dtype=bool)
+    allowed[:15] = True
+    best = db.query(20, allowed, num_keys=5)[0]
+    assert best.index == 4 and best.distance < 1e-9
+    assert best.yaw == pytest.approx(11 * 2 * np.pi / sc.NUM_SECTORS)  # yaw of T_4_20
+
+
+# --- verification -----------------------------------------------------------------------------
+
+def test_verify_recovers_known_transform(basement: SimpleNamespace) -> None:
+    """Two disjoint halves of one sweep, one moved by a known T; guess 0.5 m and 10 deg off."""
+    rng = np.random.default_rng(0)
+    pts = basement.sweeps[4].points
+    pts = pts[np.linalg.norm(pts - [0, 0, 0.29], axis=1) > loops.MIN_RANGE]
+    half = rng.random(len(pts)) < 0.5
+    T_true = transform(rot_z(np.radians(25.0)), (0.6, -0.3, 0.0))  # T_i_j
+    a = pts[half]
+    b = pts[~half] @ invert(T_true)[:3, :3].T + invert(T_true)[:3, 3]  # the same place in frame j
+    sweeps = [_sweep(a, 0), _sweep(b, 1)]
+    poses = [np.eye(4), np.eye(4)]
+    guess = T_true @ transform(rot_z(np.radians(10.0)), (0.4, 0.3, 0.0))
+    cand = loops.LoopCandidate(0, 1, "proximity", guess, None)
+    res = loops.verify_candidate(sweeps, poses, cand, LoopConfig(submap_sweeps=0))
+    et, er = _errors(res.T_ij, T_true)
+    assert res.accepted, res.reason
+    assert et < 0.02 and er < 0.5
+    assert res.fitness > 0.9 and res.overlap > 0.9
+    info = res.information
+    assert info.shape == (6, 6) and np.allclose(info, info.T)
+    assert np.linalg.eigvalsh(info).min() > 0
+    # the systematic floor bounds the confidence: sigma >= 2 cm, 0.25 deg per axis
+    cov = np.linalg.inv(info)
+    assert np.all(np.sqrt(np.diag(cov)[:3]) >= loops.SIGMA_FLOOR_T * 0.999)
+    assert np.all(np.sqrt(np.diag(cov)[3:]) >= np.radians(loops.SIGMA_FLOOR_R_DEG) * 0.999)
+
+
+def test_verify_refuses_degenerate_corridor() -> None:
+    """A featureless corridor (walls, floor, ceiling along x): translation along x is unknown."""
+    rng = np.random.default_rng(2)
+    n = 6000
+    x = rng.uniform(-5.0, 5.0, n)
+    side = rng.integers(0, 4, n)
+    u = rng.uniform(-1.0, 1.0, n)
+    y = np.where(side == 0, -1.0, np.where(side == 1, 1.0, u))
+    z = np.where(side == 2, 0.0, np.where(side == 3, 2.5, 1.25 + 1.25 * u))
+    pts = np.column_stack([x, y, z]) + rng.normal(0, 0.005, (n, 3))
+    sweeps = [_sweep(pts, 0), _sweep(pts[::-1].copy() - [0.3, 0, 0], 1)]
+    cand = loops.LoopCandidate(0, 1, "proximity", np.eye(4), None)
+    res = loops.verify_candidate(sweeps, [np.eye(4)] * 2, cand, LoopConfig(submap_sweeps=0))
+    assert not res.accepted
+    assert res.reason.startswith("degenerate"), res.reason
+
+
+def test_wrong_candidate_refused(basement: SimpleNamespace) -> None:
+    """A sweep in room A against one in room B, guessed at the same place: refused."""
+    a = next(k for k, T in enumerate(basement.gt) if T[0, 3] < 4.0)
+    b = next(k for k, T in enumerate(basement.gt) if T[0, 3] > 7.6)
+    cfg = LoopConfig(submap_sweeps=0)
+    for yaw in (0.0, np.pi):
+        guess = transform(rot_z(yaw), (0.0, 0.0, 0.0))
+        cand = loops.LoopCandidate(a, b, "scan_context", guess, 0.2)
+        res = loops.verify_candidate(basement.sweeps, basement.odom, cand, cfg)
+        assert not res.accepted, (res.reason, res.fitness, res.inlier_rmse, res.overlap)
+
+
+# --- candidates and detection -----------------------------------------------------------------
+
+def test_candidate_rules(basement: SimpleNamespace) -> None:
+    cfg = LoopConfig(max_candidates_per_sweep=2)
+    cands = loops.find_candidates(basement.sweeps, basement.odom, cfg)
+    assert cands
+    s = loops.path_lengths(basement.odom)
+    pairs = [(c.i, c.j) for c in cands]
+    assert len(set(pairs)) == len(pairs)
+    for c in cands:
+        assert c.i < c.j and s[c.j] - s[c.i] >= cfg.min_travel
+        assert c.source in ("proximity", "scan_context") and c.initial_guess.shape == (4, 4)
+    per_j = np.bincount([c.j for c in cands])
+    assert per_j.max() <= cfg.max_candidates_per_sweep
+    assert loops.search_radius(cfg, 100.0) > loops.search_radius(cfg, 10.0) >= cfg.search_radius
+    assert loops.find_candidates(basement.sweeps, basement.odom, LoopConfig(enabled=False)) == []
+
+
+def test_detect_loops_basement_all_true(basement: SimpleNamespace) -> None:
+    """Wheel-odometry poses; the first 11 sweeps (~95 s) already go round room A twice."""
+    cfg = LoopConfig(submap_sweeps=0, max_candidates_per_sweep=1)
+    seen: list[tuple[int, int]] = []
+    n = 11
+    results = loops.detect_loops(basement.sweeps[:n], basement.odom[:n], cfg,
+                                 progress=lambda d, t: seen.append((d, t)))
+    assert seen and seen[-1][0] == seen[-1][1] == len(results)
+    accepted = [r for r in results if r.accepted]
+    assert accepted, [r.reason for r in results]
+    for r in accepted:
+        T_true = invert(basement.gt[r.candidate.i]) @ basement.gt[r.candidate.j]
+        et, er = _errors(r.T_ij, T_true)
+        # 1.5 deg, not 1: true loops between sweeps deskewed with wheel odometry during turns
+        # register to within ~1.1 deg of the truth (the sweeps themselves are that distorted)
+        assert et < 0.05 and er < 1.5, (r.candidate.i, r.candidate.j, et, er)
