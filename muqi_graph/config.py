@@ -223,8 +223,9 @@ class GraphConfig(_Section):
     """GTSAM pose graph over the sweeps."""
 
     use_wheel_odometry: bool = True
-    wheel_sigma_xy_per_m: float = Field(0.02, gt=0, description="wheel odometry translation std per m travelled")
-    wheel_sigma_yaw_per_rad: float = Field(0.02, gt=0, description="wheel odometry heading std per rad turned")
+    wheel_sigma_xy_per_m: float = Field(0.05, gt=0, description="wheel odometry translation std per m travelled")
+    wheel_sigma_yaw_per_rad: float = Field(0.05, gt=0, description="wheel odometry heading std per rad turned")
+    wheel_sigma_yaw_per_m: float = Field(0.02, gt=0, description="wheel odometry heading std per m travelled (slip), rad/m")
     kiss_sigma_xyz: float = Field(0.02, gt=0, description="KISS-ICP between-sweep translation std, m")
     kiss_sigma_rot_deg: float = Field(0.5, gt=0, description="KISS-ICP between-sweep rotation std, deg")
     robust_kernel: Literal["none", "huber", "cauchy"] = "cauchy"

@@ -393,8 +393,7 @@ def verify_candidate(sweeps: list[Sweep], poses: list[np.ndarray], cand: LoopCan
     """Register the submap around ``cand.j`` to the one around ``cand.i`` and check the result."""
     sub_i = build_submap(sweeps, poses, cand.i, cfg)
     sub_j = build_submap(sweeps, poses, cand.j, cfg)
-    travel = path_lengths(poses)
-    return _check_consistency(_verify(sub_i, sub_j, cand, cfg), poses, float(travel[cand.j] - travel[cand.i]), cfg)
+    return _verify(sub_i, sub_j, cand, cfg)
 
 
 def open3d_information(sweeps: list[Sweep], poses: list[np.ndarray], result: LoopResult,
@@ -410,7 +409,8 @@ def open3d_information(sweeps: list[Sweep], poses: list[np.ndarray], result: Loo
 
 def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
                  progress: Callable[[int, int], None] | None = None) -> list[LoopResult]:
-    """Candidates, then verification of each (submaps cached); ``progress(done, total)``."""
+    """Candidates, then verification of each (submaps cached), then the consistency gate of each
+    accepted loop against ``poses`` (the trajectory estimate); ``progress(done, total)``."""
     if not cfg.enabled:
         return []
     cands = find_candidates(sweeps, poses, cfg)

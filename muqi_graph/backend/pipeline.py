@@ -67,12 +67,13 @@ def wheel_information(T: np.ndarray, cfg: GraphConfig) -> np.ndarray:
     """Information of a wheel-odometry increment ``T``: planar, uncertainty growing with motion.
 
     x, y: ``wheel_sigma_xy_per_m`` of the distance; yaw: ``wheel_sigma_yaw_per_rad`` of the turn
-    plus a little per metre (slip); z, roll, pitch: loose (wheels do not measure them).
+    plus ``wheel_sigma_yaw_per_m`` of the distance (slip); z, roll, pitch: loose (wheels do not
+    measure them).
     """
     dist = float(np.linalg.norm(T[:2, 3]))
     dyaw = abs(float(np.arctan2(T[1, 0], T[0, 0])))
     s_xy = max(cfg.wheel_sigma_xy_per_m * dist, 0.002)
-    s_yaw = max(cfg.wheel_sigma_yaw_per_rad * dyaw + 0.005 * dist, 0.002)
+    s_yaw = max(cfg.wheel_sigma_yaw_per_rad * dyaw + cfg.wheel_sigma_yaw_per_m * dist, 0.002)
     return np.diag([1 / s_xy**2, 1 / s_xy**2, 1 / 0.1**2, 1 / 0.05**2, 1 / 0.05**2, 1 / s_yaw**2])
 
 
