@@ -12,10 +12,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import yaml
-
 from muqi_graph.errors import RouteError
 from muqi_graph.frontend.polar import Waypoint
+from muqi_graph.io.yaml_file import read_yaml
 
 
 def parse_waypoints(items: object, source: str) -> list[Waypoint]:
@@ -39,18 +38,7 @@ def parse_waypoints(items: object, source: str) -> list[Waypoint]:
 def load_route(path: str | Path) -> list[Waypoint]:
     """Read a route YAML file; raises :class:`RouteError` naming the file and the problem."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise RouteError(f"{p}: route file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RouteError(f"{p}: cannot read route file: {exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        place = f" at line {mark.line + 1}" if mark is not None else ""
-        raise RouteError(f"{p}: not valid YAML{place}") from None
+    data = read_yaml(p, "route", RouteError)
     if not isinstance(data, dict) or "waypoints" not in data:
         raise RouteError(f"{p}: expected a mapping with a 'waypoints' list")
     return parse_waypoints(data["waypoints"], str(p))
