@@ -47,6 +47,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import peak_rss_mb, write_results  # noqa: E402
 
+from muqi_graph.eval.trajectory import umeyama_rigid  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -57,26 +59,15 @@ def simulate(out: Path, world: str, duration: float, laps: int) -> dict:
     return json.loads(proc.stdout)
 
 
-def umeyama_se3(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R, t minimising sum |R src_i + t - dst_i|^2 (no scale); src, dst (K, 3)."""
-    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
-    H = (src - mu_s).T @ (dst - mu_d)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ D @ U.T
-    return R, mu_d - R @ mu_s
-
-
 def score(poses: list[np.ndarray], truth: list[np.ndarray]) -> dict:
     """ATE figures (m) of poses against ground-truth poses at the same times."""
-    from muqi_graph.backend.sweeps import invert
+    from muqi_graph.geometry import invert
 
     A = truth[0] @ invert(poses[0])
     est = np.array([(A @ P)[:3, 3] for P in poses])
     gt = np.array([T[:3, 3] for T in truth])
     err_first = np.linalg.norm(est - gt, axis=1)
-    R, t = umeyama_se3(est, gt)
+    R, t = umeyama_rigid(est, gt)
     err_fit = np.linalg.norm(est @ R.T + t - gt, axis=1)
     return {"ate_rmse_first_m": float(np.sqrt(np.mean(err_first**2))),
             "ate_rmse_se3_m": float(np.sqrt(np.mean(err_fit**2))),

@@ -59,7 +59,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from muqi_graph.backend import scan_context as sc
-from muqi_graph.backend.sweeps import Sweep, invert
+from muqi_graph.backend.sweeps import Sweep
+from muqi_graph.geometry import invert
 from muqi_graph.config import LoopConfig
 
 # --- settings not (yet) in LoopConfig ---------------------------------------------------------

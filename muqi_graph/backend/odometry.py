@@ -42,6 +42,7 @@ import numpy as np
 from muqi_graph.backend.sweeps import Sweep
 from muqi_graph.config import KissConfig
 from muqi_graph.errors import InputError
+from muqi_graph.geometry import invert
 
 MIN_POINTS = 100
 """Sweeps with fewer valid points (finite, inside the range window) are not registered."""
@@ -87,7 +88,7 @@ class IcpOdometryResult:
 
 def relative_poses(poses: list[np.ndarray]) -> list[np.ndarray]:
     """Between-pose motions ``T_{k,k+1} = inv(T_k) @ T_{k+1}`` (K - 1 of them for K poses)."""
-    return [_invert(a) @ b for a, b in zip(poses[:-1], poses[1:])]
+    return [invert(a) @ b for a, b in zip(poses[:-1], poses[1:])]
 
 
 def kiss_config(cfg: KissConfig, *, deskew: bool):  # noqa: ANN201 - kiss_icp.config.KISSConfig
@@ -140,14 +141,14 @@ def run_kiss_icp(sweeps: list[Sweep], cfg: KissConfig, *, odometry_prior: bool |
         points, stamps, s_ref = _prepare(sweep, cfg, kiss_deskew)
         if prior:
             if k > 0:
-                kiss.last_delta = _invert(sweeps[k - 1].T_odom_ref) @ sweep.T_odom_ref
+                kiss.last_delta = invert(sweeps[k - 1].T_odom_ref) @ sweep.T_odom_ref
             elif kiss_deskew and len(sweeps) > 1:
                 # the first sweep has no predecessor: deskew it with the motion towards the next one,
                 # scaled to its own duration (the first half-nod is often shorter); the map is empty,
                 # so this delta only shapes the deskew, and the output is re-anchored anyway
                 gap = sweeps[1].t_ref - sweep.t_ref
                 frac = (sweep.t_end - sweep.t_start) / gap if gap > 0 else 1.0
-                kiss.last_delta = _se3_power(_invert(sweep.T_odom_ref) @ sweeps[1].T_odom_ref, frac)
+                kiss.last_delta = _se3_power(invert(sweep.T_odom_ref) @ sweeps[1].T_odom_ref, frac)
         delta = np.array(kiss.last_delta, dtype=float)
         moving = not np.allclose(delta, np.eye(4), atol=1e-12)
         use_stamps = kiss_deskew and stamps is not None and moving
@@ -176,11 +177,11 @@ def run_kiss_icp(sweeps: list[Sweep], cfg: KissConfig, *, odometry_prior: bool |
         out.used.append(True)
         out.fitness.append(_fitness(tree, source, pose, cfg.voxel_size))
         out.sigma.append(sigma)
-        out.correction.append(float(np.linalg.norm((_invert(guess) @ pose)[:3, 3])))
+        out.correction.append(float(np.linalg.norm((invert(guess) @ pose)[:3, 3])))
         out.points.append(len(points))
         out.deskewed.append(use_stamps)
     out.seconds = time.perf_counter() - start
-    anchor = _invert(raw_poses[0])
+    anchor = invert(raw_poses[0])
     out.poses = [anchor @ T for T in raw_poses]
     out.poses[0] = np.eye(4)
     return out
@@ -238,13 +239,6 @@ def _fitness(tree, source: np.ndarray, pose: np.ndarray, radius: float) -> float
     world = np.asarray(source) @ pose[:3, :3].T + pose[:3, 3]
     dist, _ = tree.query(world, k=1, distance_upper_bound=radius, workers=-1)
     return float(np.mean(np.isfinite(dist)))
-
-
-def _invert(T: np.ndarray) -> np.ndarray:
-    Ti = np.eye(4)
-    Ti[:3, :3] = T[:3, :3].T
-    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return Ti
 
 
 def _hat(w: np.ndarray) -> np.ndarray:

@@ -19,10 +19,10 @@ import numpy as np
 
 from muqi_graph.backend.beams import interpolate_poses
 from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_mission
-from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps, invert
+from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps
 from muqi_graph.config import GraphConfig, MuqiConfig
 from muqi_graph.errors import InputError
-from muqi_graph.geometry import quat_from_matrix
+from muqi_graph.geometry import invert, quat_from_matrix
 from muqi_graph.io.g2o import Edge, PoseGraph
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)

@@ -15,6 +15,7 @@ import numpy as np
 from muqi_graph.backend.beams import interpolate_poses, place_beams
 from muqi_graph.backend.ingest import MissionData, PoseStream
 from muqi_graph.config import SweepConfig
+from muqi_graph.geometry import invert
 
 
 @dataclass
@@ -81,14 +82,6 @@ def split_scans(scan_t: np.ndarray, scan_time: float, tilt_t: np.ndarray, tilt: 
     starts = np.concatenate([[0], bounds])
     ends = np.concatenate([bounds, [len(scan_t)]])
     return mode, [(int(a), int(b)) for a, b in zip(starts, ends)]
-
-
-def invert(T: np.ndarray) -> np.ndarray:
-    """Inverse of a (4, 4) rigid transform."""
-    Ti = np.eye(4)
-    Ti[:3, :3] = T[:3, :3].T
-    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return Ti
 
 
 def pose_at(stream: PoseStream, t: float) -> np.ndarray:

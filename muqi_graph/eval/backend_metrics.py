@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from muqi_graph.backend.beams import interpolate_poses
-from muqi_graph.backend.sweeps import invert
+from muqi_graph.geometry import invert
 from muqi_graph.eval.trajectory import ate
 
 LOOP_TRUE_M = 0.10  # a loop is true when its relative pose is within these of the ground truth

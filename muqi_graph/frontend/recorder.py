@@ -149,7 +149,3 @@ class MissionRecorder:
     def close(self) -> Path:
         """Finish the bag, with the resolved ``config.yaml`` beside its data, and move it into place."""
         return self.writer.close({"config.yaml": self.config.to_yaml()})
-
-    def abort(self) -> None:
-        """Throw the unfinished bag away."""
-        self.writer.abort()

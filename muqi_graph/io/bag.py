@@ -107,14 +107,6 @@ class BagWriter:
         shutil.rmtree(self.tmp_root, ignore_errors=True)
         return self.out
 
-    def abort(self) -> None:
-        """Drop everything written (used when a mission fails before it starts recording)."""
-        try:
-            self._writer.close()
-        except Exception:  # the bag is being thrown away; nothing to report
-            pass
-        shutil.rmtree(self.tmp_root, ignore_errors=True)
-
 
 @dataclass(frozen=True)
 class BagMessage:
