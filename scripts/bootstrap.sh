@@ -7,9 +7,10 @@ VENV="$ROOT/.venv"
 PY="${PYTHON:-python3}"
 
 need_apt=()
-# open3d loads libusb-1.0 at import time; a fresh Debian lacks it.
-ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need_apt+=(libusb-1.0-0)
-ldconfig -p 2>/dev/null | grep -q 'libgomp.so.1' || need_apt+=(libgomp1)
+LDCONFIG="$(command -v ldconfig || echo /sbin/ldconfig)"
+# open3d loads libusb-1.0 (and OpenMP) at import time; a fresh Debian lacks libusb.
+"$LDCONFIG" -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need_apt+=(libusb-1.0-0)
+"$LDCONFIG" -p 2>/dev/null | grep -q 'libgomp.so.1' || need_apt+=(libgomp1)
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "[bootstrap] installing Debian packages: ${need_apt[*]}" >&2
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
