@@ -184,7 +184,7 @@ def simulate(obj: _Context, world_name: str, units: str, route: Path | None, dur
         _print_summary(summary)
 
 
-# -- shared options -----------------------------------------------------------------------------------
+# -- offline processing, shared by process, bag info and demo --------------------------------
 def _ingest_overrides(scan_topic: str | None, tilt_topic: str | None, tilt_joint: str | None,
                       tilt_units: str | None, odom_topic: str | None) -> dict[str, Any]:
     ing: dict[str, Any] = {}
@@ -295,7 +295,6 @@ def _with_mapping(f: Any) -> Any:
     return f
 
 
-# -- process --------------------------------------------------------------------------------
 # -- bag --------------------------------------------------------------------------------------
 @cli.group()
 def bag() -> None:
@@ -356,6 +355,7 @@ def bag_repair_cmd(partial: Path, out: Path | None, force: bool) -> None:
                f"{report.span_s:.2f} s ({report.stopped_because})")
 
 
+# -- process ----------------------------------------------------------------------------------
 @cli.command()
 @click.argument("bag_path", type=click.Path(path_type=Path))
 @click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Run folder to create.")
