@@ -31,15 +31,17 @@ def slam2d(log: Path, out: Path, particles: int | None, seed: int | None, force:
 
     from tqdm import tqdm
 
+    from muqi_graph.config import load_config
     from muqi_graph.frontend.pf.run import check_out_dir, run_slam2d
-    from muqi_graph.frontend.pf.settings import PFConfig
 
     kw = {}
     if particles is not None:
         kw["particles"] = particles
     if seed is not None:
         kw["seed"] = seed
-    cfg = PFConfig(**kw)
+    # the `pf` section of the root configuration (``muqi --config FILE slam2d ...``), then the flags
+    ctx_obj = click.get_current_context().find_root().obj
+    cfg = load_config(getattr(ctx_obj, "config_path", None), {"pf": kw}).pf
     check_out_dir(out, force)
     bar = None
 

@@ -17,6 +17,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from muqi_graph.errors import ConfigError
+from muqi_graph.frontend.pf.settings import PFConfig
 from muqi_graph.recon.settings import ReconConfig
 
 
@@ -250,6 +251,7 @@ class MuqiConfig(_Section):
     loops: LoopConfig = LoopConfig()
     graph: GraphConfig = GraphConfig()
     recon: ReconConfig = ReconConfig()
+    pf: PFConfig = PFConfig()
 
     @model_validator(mode="after")
     def _check(self) -> MuqiConfig:

@@ -46,13 +46,17 @@ def quat_from_yaw(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, float(np.sin(yaw / 2.0)), float(np.cos(yaw / 2.0)))
 
 
-def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Quaternion (x, y, z, w), w >= 0, of a (3, 3) rotation matrix."""
+def quats_from_matrices(R: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions (x, y, z, w), w >= 0, of (N, 3, 3) rotation matrices (one scipy call)."""
     from scipy.spatial.transform import Rotation
 
-    q = Rotation.from_matrix(R).as_quat()
-    if q[3] < 0:
-        q = -q
+    q = Rotation.from_matrix(np.asarray(R).reshape(-1, 3, 3)).as_quat()
+    return np.where(q[:, 3:4] < 0, -q, q)
+
+
+def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Quaternion (x, y, z, w), w >= 0, of a (3, 3) rotation matrix."""
+    q = quats_from_matrices(R)[0]
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 

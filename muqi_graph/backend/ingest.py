@@ -27,7 +27,7 @@ from muqi_graph.io import cdr
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import open_bag
 
-TILT_TYPES = {rm.JOINT_STATE: "joint_state", rm.FLOAT32: "float", rm.FLOAT64: "float", rm.INT32: "int32"}
+TILT_TYPES = rm.TILT_TYPES
 
 
 @dataclass

@@ -22,7 +22,7 @@ from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_
 from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps
 from muqi_graph.config import GraphConfig, MuqiConfig
 from muqi_graph.errors import InputError
-from muqi_graph.geometry import invert, quat_from_matrix
+from muqi_graph.geometry import invert, quats_from_matrices
 from muqi_graph.io.g2o import Edge, PoseGraph
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
@@ -106,15 +106,15 @@ def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.nda
     """
     t_ref = np.array([s.t_ref for s in sweeps])
     corr = [T @ invert(s.T_odom_ref) for T, s in zip(optimized, sweeps)]
-    cstream = PoseStream(t_ref, np.array([C[:3, 3] for C in corr]), np.array([quat_from_matrix(C[:3, :3]) for C in corr]), "odom")
+    corr_arr = np.array(corr)
+    cstream = PoseStream(t_ref, corr_arr[:, :3, 3], quats_from_matrices(corr_arr[:, :3, :3]), "odom")
     if len(sweeps) == 1:
         cstream = PoseStream(np.r_[t_ref, t_ref + 1.0], np.repeat(cstream.xyz, 2, 0), np.repeat(cstream.quat, 2, 0), "odom")
     Rc, pc = interpolate_poses(cstream, times)
     Ro, po = interpolate_poses(odom, times)
     R = np.einsum("pij,pjk->pik", Rc, Ro)
     p = np.einsum("pij,pj->pi", Rc, po) + pc
-    quat = np.array([quat_from_matrix(r) for r in R])
-    return PoseStream(times, p, quat, "odom")
+    return PoseStream(times, p, quats_from_matrices(R), "odom")
 
 
 def optimized_odometry(result: ProcessResult) -> PoseStream:

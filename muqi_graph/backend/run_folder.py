@@ -22,7 +22,7 @@ from muqi_graph.backend.pipeline import ProcessResult
 from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import OutputError
 from muqi_graph.eval.backend_metrics import backend_metrics, loop_truth
-from muqi_graph.geometry import quat_from_matrix
+from muqi_graph.geometry import quats_from_matrices
 from muqi_graph.io.g2o import write_g2o
 from muqi_graph.io.trajectory import write_kitti, write_tum
 
@@ -53,10 +53,10 @@ def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, ove
         write_tum(tmp / "trajectory_tum.txt", scan_ns, result.scan_poses.xyz, result.scan_poses.quat)
         sweep_ns = m.t0_ns + np.round(np.array([s.t_ref for s in result.sweeps]) * 1e9).astype(np.int64)
         opt = result.optimized_poses
-        write_tum(tmp / "sweeps_tum.txt", sweep_ns, np.array([T[:3, 3] for T in opt]),
-                  np.array([quat_from_matrix(T[:3, :3]) for T in opt]))
+        opt_arr = np.array(opt)
+        write_tum(tmp / "sweeps_tum.txt", sweep_ns, opt_arr[:, :3, 3], quats_from_matrices(opt_arr[:, :3, :3]))
         write_kitti(tmp / "poses_kitti.txt", opt)
-        write_g2o(replace(result.graph, poses={k: T for k, T in enumerate(opt)}), tmp / "graph.g2o")
+        write_g2o(replace(result.graph, poses=dict(enumerate(opt))), tmp / "graph.g2o")
         truths = loop_truth(result)
         with open(tmp / "loops.csv", "w", newline="", encoding="utf-8") as f:
             w = csv.writer(f)
@@ -68,7 +68,7 @@ def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, ove
                             f"{loop.inlier_rmse:.5f}", f"{loop.overlap:.4f}", f"{result.sweeps[c.i].t_ref:.3f}",
                             f"{result.sweeps[c.j].t_ref:.3f}", "" if truth is None else f"{truth[0]:.4f}",
                             "" if truth is None else f"{truth[1]:.3f}"])
-        metrics = backend_metrics(result)
+        metrics = backend_metrics(result, truths)
         if recon is not None:
             from muqi_graph.recon.outputs import write_outputs
 

@@ -51,8 +51,8 @@ def loop_truth(result: Any) -> list[tuple[float, float] | None]:
     return out
 
 
-def backend_metrics(result: Any) -> dict[str, Any]:
-    """metrics.json content of a run."""
+def backend_metrics(result: Any, truths: list[tuple[float, float] | None] | None = None) -> dict[str, Any]:
+    """metrics.json content of a run; ``truths`` = :func:`loop_truth` of it, if already computed."""
     m = result.mission
     accepted = [lp for lp in result.loops if lp.accepted]
     metrics: dict[str, Any] = {
@@ -88,7 +88,8 @@ def backend_metrics(result: Any) -> dict[str, Any]:
     gt_len = float(np.sum(np.linalg.norm(np.diff(m.ground_truth.xyz, axis=0), axis=1)))
     acc["ground_truth_path_length_m"] = gt_len
     acc["scan_ate_percent_of_path"] = 100.0 * acc["scan_ate_optimized"]["rmse"] / gt_len if gt_len > 0 else float("nan")
-    truths = loop_truth(result)
+    if truths is None:
+        truths = loop_truth(result)
     true_acc = [t for lp, t in zip(result.loops, truths) if lp.accepted and t is not None
                 and t[0] <= LOOP_TRUE_M and t[1] <= LOOP_TRUE_DEG]
     acc["loops_true"] = len(true_acc)

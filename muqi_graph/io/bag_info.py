@@ -18,7 +18,7 @@ from muqi_graph.errors import BagError
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import open_bag
 
-TILT_SCALAR_TYPES = (rm.FLOAT32, rm.FLOAT64, rm.INT32)
+TILT_SCALAR_TYPES = tuple(t for t, kind in rm.TILT_TYPES.items() if kind != "joint_state")
 GAP_FACTOR = 5.0  # a gap is an interval longer than this many median periods (and > 0.2 s)
 
 

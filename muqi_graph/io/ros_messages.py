@@ -22,6 +22,10 @@ FLOAT32 = "std_msgs/msg/Float32"
 FLOAT64 = "std_msgs/msg/Float64"
 INT32 = "std_msgs/msg/Int32"
 
+# message types a tilt source may have, and how the offline side reads each (the one table both
+# `muqi bag info` and the ingest use)
+TILT_TYPES = {JOINT_STATE: "joint_state", FLOAT32: "float", FLOAT64: "float", INT32: "int32"}
+
 
 @lru_cache(maxsize=1)
 def typestore() -> Any:
