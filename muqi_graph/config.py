@@ -137,6 +137,10 @@ class ControllerConfig(_Section):
         description="what the route follower steers on in simulation: ground_truth stands in for the "
         "localisation of the PF SLAM; odometry drives blind on the wheels (and drifts into walls)",
     )
+    stop_on_sensor_fault: bool = Field(True, description="stop while the lidar is silent or the nodding mount is "
+                                       "stalled, go on when it is back (frontend/monitor.py)")
+    scan_timeout_s: float = Field(0.5, gt=0, description="longest gap between scans before the robot stops, s")
+    tilt_timeout_s: float = Field(0.5, gt=0, description="longest time without a tilt step while nodding before the robot stops, s")
 
 
 class RecorderConfig(_Section):

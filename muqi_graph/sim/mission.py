@@ -16,6 +16,7 @@ from typing import Any
 from muqi_graph import __version__
 from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import OutputError
+from muqi_graph.frontend.monitor import MissionMonitor
 from muqi_graph.frontend.polar import RouteFollower, Waypoint
 from muqi_graph.frontend.recorder import MissionRecorder
 from muqi_graph.frontend.robot_interface import GroundTruthReading, OdomReading, RobotInterface
@@ -42,6 +43,7 @@ class MissionSummary:
     bag_bytes: int
     final_odom_error_m: float
     messages: dict[str, int] = field(default_factory=dict)
+    safety_stops: dict[str, int] = field(default_factory=dict)  # stop episodes by reason (frontend/monitor.py)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -60,11 +62,14 @@ def _world_to_start_frame(gt: GroundTruthReading, start: tuple[float, float, flo
 
 def drive_route(robot: RobotInterface, follower: RouteFollower, recorder: MissionRecorder, duration_s: float,
                 stop_at_route_end: bool, progress: Callable[[float], None] | None = None,
-                start_pose: tuple[float, float, float] | None = None) -> tuple[str, OdomReading | None, GroundTruthReading | None]:
-    """The control loop: pose -> route follower -> command -> robot -> readings -> bag.
+                start_pose: tuple[float, float, float] | None = None,
+                monitor: MissionMonitor | None = None) -> tuple[str, OdomReading | None, GroundTruthReading | None]:
+    """The control loop: pose -> route follower -> monitor -> command -> robot -> readings -> bag.
 
     The follower works in the odom frame (origin at the start pose). It steers on odometry, or,
     when ``start_pose`` (world frame) is given, on the ground truth re-expressed in that frame.
+    The ``monitor`` (optional) stops the robot while a survey sensor fails; its stops and resumes
+    go into the bag as events.
 
     Returns (end reason, last odometry, last ground truth).
     """
@@ -78,10 +83,16 @@ def drive_route(robot: RobotInterface, follower: RouteFollower, recorder: Missio
             reason = "robot stopped"
             break
         v, w = follower.command(pose)
+        if monitor is not None:
+            v, w, transitions = monitor.filter(robot.now(), v, w)
+            for tr in transitions:
+                recorder.event(tr.t, tr.kind, {"reason": tr.reason})
         robot.command(v, w)
         recorder.command(robot.now(), v, w)
         for reading in robot.spin():
             recorder.record(reading)
+            if monitor is not None:
+                monitor.observe(reading)
             if isinstance(reading, OdomReading):
                 if steer_on_odom:
                     pose = (reading.x, reading.y, reading.yaw)
@@ -112,6 +123,9 @@ def run_mission(config: MuqiConfig, world: World, route: list[Waypoint] | None, 
     robot = SimulatedRobot(config, world)
     recorder = MissionRecorder(config, out, overwrite=overwrite)
     follower = RouteFollower(to_odom_frame(route, world.start_pose), config.controller, config.robot)
+    ctrl = config.controller
+    monitor = MissionMonitor(ctrl.scan_timeout_s, ctrl.tilt_timeout_s if config.tilt.enabled else None) \
+        if ctrl.stop_on_sensor_fault else None
     wall0 = time.perf_counter()
     x0, y0, yaw0 = world.start_pose
     recorder.write_static_transforms(0.0)
@@ -125,7 +139,7 @@ def run_mission(config: MuqiConfig, world: World, route: list[Waypoint] | None, 
     try:
         steer_start = world.start_pose if config.controller.pose_source == "ground_truth" else None
         reason, last_odom, last_gt = drive_route(robot, follower, recorder, config.sim.duration_s,
-                                                 config.sim.stop_at_route_end, progress, steer_start)
+                                                 config.sim.stop_at_route_end, progress, steer_start, monitor)
     except BaseException as exc:  # stop the robot, keep what was recorded: close the bag as aborted
         robot.command(0.0, 0.0)
         try:
@@ -147,6 +161,7 @@ def run_mission(config: MuqiConfig, world: World, route: list[Waypoint] | None, 
     recorder.event(t_end, "mission_end", {
         "reason": reason, "distance_m": round(distance, 4), "collisions": collisions,
         "route_completed": follower.done and bool(route),
+        "safety_stops": dict(monitor.stops) if monitor is not None else {},
     })
     bag = recorder.close()
     wall = time.perf_counter() - wall0
@@ -155,4 +170,5 @@ def run_mission(config: MuqiConfig, world: World, route: list[Waypoint] | None, 
         collisions=collisions, route_waypoints=len(route), route_completed=follower.done and bool(route),
         end_reason=reason, wall_time_s=wall, realtime_factor=t_end / wall if wall > 0 else float("inf"),
         bag_bytes=_bag_size(bag), final_odom_error_m=odom_err, messages=dict(recorder.counts),
+        safety_stops=dict(monitor.stops) if monitor is not None else {},
     )
