@@ -13,7 +13,9 @@ odom frame, mapped to the world with the bag's ``T_world_odom``), reconstructed 
   of it with a clear line of sight (a ray cast from that laser position reaches the sample within
   1 cm; up to 16 nearest laser positions are tried) and an incidence below 80 deg (the simulator's
   grazing dropout starts there); completeness is the fraction of seen samples within 5 cm of a
-  cloud point;
+  cloud point; ``completeness_resolvable`` is the same for samples seen from within the range at
+  which the lidar's angular step (1 deg) is at most the tolerance times sqrt(2) (4.05 m for 5 cm):
+  beyond it even a perfect single pass leaves gaps wider than the tolerance;
   (``completeness_mesh``: the same within 5 cm of the reconstructed mesh, which bridges the gaps
   between the nodding lidar's scan lines where the mine's sampling is sparser than 5 cm);
 * mesh-to-truth: distance of 200 000 points sampled on the mesh, p95 (and RMS);
@@ -116,6 +118,14 @@ def child(bag: Path, world_name: str, run: Path | None) -> dict:
     laser = p + np.einsum("pij,j->pi", R, T_bm[:3, 3])
     seen = seen_mask(samples, snorm, laser, scene, SEEN_RANGE, SEEN_MAX_INCIDENCE_DEG)
     complete = completeness(samples[seen], pts, (COMPLETE_WITHIN,))[f"{COMPLETE_WITHIN:g}"] if seen.any() else float("nan")
+    # the same within the range where the lidar's angular step can sample the tolerance at all
+    # (two beams one step apart at range r are r * step apart; a sample midway is within the
+    # tolerance of one of them in both directions only if r * step <= tolerance * sqrt(2))
+    lidar = (m.start_event() or {}).get("config", {}).get("lidar", {})
+    step = 2.0 * np.pi / float(lidar.get("beams_per_turn", 360))
+    resolvable_range = min(SEEN_RANGE, COMPLETE_WITHIN * np.sqrt(2.0) / step)
+    seen_r = seen_mask(samples, snorm, laser, scene, resolvable_range, SEEN_MAX_INCIDENCE_DEG)
+    complete_r = completeness(samples[seen_r], pts, (COMPLETE_WITHIN,))[f"{COMPLETE_WITHIN:g}"] if seen_r.any() else float("nan")
     # mesh to truth
     mesh_fig: dict = {}
     if len(r.mesh_triangles):
@@ -136,7 +146,9 @@ def child(bag: Path, world_name: str, run: Path | None) -> dict:
         "duration_s": float(m.scans.t[-1] - m.scans.t[0]), "beams": int(r.stats["beams_in"]),
         "points": int(len(pts)), "rms_m": float(np.sqrt(np.mean(dc ** 2))), "mean_m": float(dc.mean()),
         "p50_m": float(np.percentile(dc, 50)), "p95_m": float(np.percentile(dc, 95)), "max_m": float(dc.max()),
-        "completeness": complete, "seen_fraction": float(seen.mean()), **mesh_fig,
+        "completeness": complete, "seen_fraction": float(seen.mean()),
+        "completeness_resolvable": complete_r, "resolvable_range_m": float(resolvable_range),
+        "seen_resolvable_fraction": float(seen_r.mean()), **mesh_fig,
         "t_fusion_s": r.timings["fusion"], "t_clean_s": r.timings["clean"], "t_mesh_s": r.timings.get("mesh", 0.0),
         "t_total_s": wall, "rss_after_read_mb": rss_read, "rss_peak_mb": rss_peak, "stats": r.stats,
     }
@@ -180,7 +192,7 @@ def main() -> None:
         print(f"{key:11s} {rr['duration_s']:6.0f}s {rr['beams']:9d} beams {rr['points']:8d} pts  "
               f"rms {rr['rms_m'] * 100:.2f} cm  mean {rr['mean_m'] * 100:.2f}  p50 {rr['p50_m'] * 100:.2f}  "
               f"p95 {rr['p95_m'] * 100:.2f}  max {rr['max_m'] * 100:.1f}  complete {rr['completeness'] * 100:.1f} % "
-              f"(mesh {rr.get('completeness_mesh', float('nan')) * 100:.1f} %)  "
+              f"(within {rr['resolvable_range_m']:.2f} m: {rr['completeness_resolvable'] * 100:.1f} %; mesh {rr.get('completeness_mesh', float('nan')) * 100:.1f} %)  "
               f"mesh p95 {rr.get('mesh_p95_m', float('nan')) * 100:.2f} cm  "
               f"fusion {rr['t_fusion_s']:.1f} s clean {rr['t_clean_s']:.1f} s mesh {rr['t_mesh_s']:.1f} s  "
               f"peak {rr['rss_peak_mb']:.0f} MB", flush=True)
@@ -190,6 +202,7 @@ def main() -> None:
     figures: dict = {"missions": results,
                      "definitions": {"seen": f"a laser position within {SEEN_RANGE} m, clear line of sight, incidence "
                                              f"< {SEEN_MAX_INCIDENCE_DEG} deg", "complete_within_m": COMPLETE_WITHIN,
+                                     "seen_resolvable": "the same within tolerance * sqrt(2) / angular step of the lidar",
                                      "samples": SAMPLES},
                      "targets": {"rms_m": 0.015, "completeness": 0.95, "mesh_p95_m": 0.05, "t_total_5min_s": 30,
                                  "rss_5min_mb": 2048}}

@@ -107,6 +107,8 @@ class TiltConfig(_Section):
     max_deg: float = Field(88.0, ge=0, le=90, description="deg")
     speed_deg_s: float = Field(20.0, gt=0, description="nodding speed, deg/s (one step every step_deg/speed s)")
     homing_s: float = Field(0.5, ge=0, description="mission time when homing is done and the first step is taken, s")
+    rereference_at_home: bool = Field(True, description="reset the step count each time the home switch at 0 deg "
+                                      "closes, so missed steps are corrected at the next pass")
     publish_rate_hz: float = Field(50.0, ge=50, description="JointState rate; every step is also published when it happens")
     motor_offset: tuple[float, float, float] = Field((0.0, 0.0, 0.25), description="tilt_motor origin in base_link, m")
     laser_offset: float = Field(0.04, description="d: laser origin along the motor's Z axis, m")

@@ -68,7 +68,11 @@ def test_process_marks_degraded_segments_and_accepts_no_false_loop(tmp_path: Pat
     faults = {"lidar_silent": [[12.0, 2.0]], "tilt_stuck": [[21.0, 3.0]], "kidnap": [[33.0, 0.4, 0.2, 8.0]],
               "tilt_slip": [[4.0, 2.0, 0.5]], "wheel_slip": [[36.0, 1.0, 0.3, 0.3]]}
     cfg = tmp_path / "faults.yaml"
-    cfg.write_text(json.dumps({"sim": {"duration_s": 55.0}, "faults": faults}))
+    # the driver's re-referencing at the home switch would end the tilt slip at the next pass and
+    # shift every later sweep; this test is about what the offline side marks of each fault as
+    # injected (with re-referencing the kidnap of this scenario goes unmarked: KISS-ICP follows the
+    # wheels through it, see the README's faults section)
+    cfg.write_text(json.dumps({"sim": {"duration_s": 55.0}, "faults": faults, "tilt": {"rereference_at_home": False}}))
     bag, run = tmp_path / "bag", tmp_path / "run"
     main(["--config", str(cfg), "simulate", "--world", "corridor", "-o", str(bag)])  # raises SystemExit on error
     main(["--config", str(cfg), "process", str(bag), "-o", str(run), "--no-recon"])

@@ -68,3 +68,38 @@ def test_simulated_robot_stands_still_while_a_sensor_fails(tmp_path: Path) -> No
                   ("safety_stop", TILT_STALLED), ("safety_resume", TILT_STALLED)]
     times = [e["t"] for e in safety]
     assert times[0] == pytest.approx(4.4, abs=0.1) and times[2] == pytest.approx(9.5, abs=0.1)
+
+
+def test_missed_tilt_steps_are_corrected_at_the_next_pass_of_the_home_switch(tmp_path: Path) -> None:
+    from muqi_graph.config import TiltConfig
+    from muqi_graph.sim.faults import FaultsConfig, FaultyTilt
+    from muqi_graph.sim.tilt import NoddingTilt
+
+    healthy = NoddingTilt(TiltConfig(), 0.5)
+    slip = FaultyTilt(healthy, FaultsConfig(tilt_slip=[(1.0, 2.0, 0.5)]))  # 1 s of missed steps = 20 steps
+    assert slip.rereference(0.2) == 0  # a healthy count is left alone
+    # the true mount is back at 0 deg at its step 176 (0 -> -88 -> 0), taken at 0.5 + 175 * 0.05 s on
+    # its own clock, which the missed steps set back by 1 s
+    t_home = 0.5 + 175 * 0.05 + 1.0
+    assert abs(float(slip.angle_at(t_home + 0.01))) < 1e-9
+    before = slip.state_at(t_home - 0.5)[0]
+    assert before - float(slip.angle_at(t_home - 0.5)) == pytest.approx(np.deg2rad(20.0))  # published leads by 20 steps
+    assert slip.rereference(t_home + 0.01) == 20
+    late = np.arange(t_home + 0.01, t_home + 20.0, 0.05) + 0.001
+    pub = np.array([slip.state_at(x)[0] for x in late])
+    assert np.max(np.abs(pub - slip.angle_at(late))) <= np.deg2rad(1.0) + 1e-9  # within one step of the truth
+    assert np.mean(np.abs(pub - slip.angle_at(late)) < 1e-9) > 0.5
+
+    world = load_world("corridor")
+    cfg = short_config(22.0, faults={"tilt_slip": [[2.0, 3.0, 0.5]]})
+    summary = run_mission(cfg, world, None, tmp_path / "slip")
+    assert summary.recoveries == {"tilt_rereferenced": 1}
+    m = read_mission(tmp_path / "slip")
+    (ev,) = [e for e in m.events if e["kind"] == "tilt_rereferenced"]
+    assert ev["steps"] == 30  # 3 s at 20 steps/s, half missed
+    # after the re-reference the recorded tilt is the true one again (within a step)
+    truth = FaultyTilt(NoddingTilt(cfg.tilt, cfg.tilt.homing_s + 0.5 * cfg.lidar.time_increment), cfg.faults)
+    sel = m.tilt_t > ev["t"] + 0.01
+    assert np.max(np.abs(m.tilt[sel] - truth.angle_at(m.tilt_t[sel] + 1e-6))) <= np.deg2rad(1.0) + 1e-6
+    sel = (m.tilt_t > 6.0) & (m.tilt_t < ev["t"] - 0.1)
+    assert np.median(np.abs(m.tilt[sel] - truth.angle_at(m.tilt_t[sel] + 1e-6))) > np.deg2rad(25.0)  # ~30 steps off before (less at the turn)

@@ -6,21 +6,24 @@ blind (no scan) is unsafe. So the monitor sits between the route follower and th
 
 * **lidar silent**: no scan for ``scan_timeout_s`` -> stop (v = w = 0) until scans come back;
 * **tilt stalled**: nodding is on, the mount has taken its first step, and the tilt angle has not
-  changed for ``tilt_timeout_s`` -> stop until it moves again (a stepper that keeps missing steps
-  without stalling is invisible here: the driver publishes the angle it commanded).
+  changed for ``tilt_timeout_s`` -> stop until it moves again;
+* **tilt missed steps**: not visible in the angle the driver publishes (the one it commanded);
+  the driver re-references its count at the home switch each time the mount passes 0 deg
+  (``tilt.rereference_at_home``), which ends the error at the next pass; the monitor counts those
+  corrections (``tilt_rereferenced`` events) in ``recoveries``.
 
 Every stop and resume is returned as a transition for the recorder to log as an event
 (``safety_stop`` / ``safety_resume`` with the reason), so the bag says why the robot stood still.
 What the monitor does *not* see: wheel slip and a kidnap (odometry cannot tell; the route
 follower steering on a localisation, the ground truth in simulation or the PF, recovers from
-them), and missed stepper steps (see above); the offline side marks those in its health report.
+them); the offline side marks those in its health report.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from muqi_graph.frontend.robot_interface import ScanReading, TiltReading
+from muqi_graph.frontend.robot_interface import EventReading, ScanReading, TiltReading
 
 LIDAR_SILENT = "lidar silent"
 TILT_STALLED = "tilt stalled"
@@ -48,14 +51,18 @@ class MissionMonitor:
     scan_timeout_s: float
     tilt_timeout_s: float | None
     stops: dict[str, int] = field(default_factory=dict)
+    recoveries: dict[str, int] = field(default_factory=dict)
     _last_scan_t: float | None = None
     _last_tilt: float | None = None
     _last_tilt_change_t: float | None = None
     _stopped_for: str | None = None
 
     def observe(self, reading: object) -> None:
-        """Take note of a reading from the robot (scans and tilt; others are ignored)."""
-        if isinstance(reading, ScanReading):
+        """Take note of a reading from the robot (scans, tilt, re-reference events; others are ignored)."""
+        if isinstance(reading, EventReading):
+            if reading.kind == "tilt_rereferenced":
+                self.recoveries[reading.kind] = self.recoveries.get(reading.kind, 0) + 1
+        elif isinstance(reading, ScanReading):
             self._last_scan_t = reading.t
         elif isinstance(reading, TiltReading):
             if self._last_tilt is None:

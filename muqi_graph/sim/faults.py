@@ -9,7 +9,9 @@ Configured in the ``faults`` section (all empty by default: no fault). Times are
   reports the position it commanded last), so the stall is visible in /tilt.
 * ``tilt_slip``: ``[start, duration, fraction]``: the motor misses ``fraction`` of its steps
   during the window; the driver keeps publishing the commanded angle, so the true angle lags the
-  published one by the missed steps from then on (open-loop steppers cannot see this).
+  published one by the missed steps (open-loop steppers cannot see this) until the mount next
+  passes its home switch at 0 deg: with ``tilt.rereference_at_home`` the driver then resets its
+  count to the switch (the simulator logs a ``tilt_rereferenced`` event with the steps corrected).
 * ``wheel_slip``: ``[start, duration, left, right]``: extra slip ratio of each wheel (fraction of
   wheel travel lost, 0..0.9) during the burst; odometry counts the full wheel travel.
 * ``kidnap``: ``[time, dx, dy, dyaw_deg]``: the robot is moved instantly (world frame, m and
@@ -92,6 +94,7 @@ class FaultyTilt:
         self.config = tilt.config
         self.stuck = list(faults.tilt_stuck)
         self.slip = list(faults.tilt_slip)
+        self._rerefs: list[tuple[float, int]] = []  # (mission time, steps taken off the driver's count)
 
     def _driver_clock(self, t: np.ndarray | float) -> np.ndarray:
         return np.asarray(t, dtype=np.float64) - _overlap_before(t, self.stuck)
@@ -103,9 +106,36 @@ class FaultyTilt:
         """True tilt (rad) at mission time(s) ``t``."""
         return self.healthy.angle_at(self._true_clock(t))
 
+    def _count_offset(self, t: float) -> int:
+        """Steps taken off the driver's count by the re-references up to ``t``."""
+        n = 0
+        for r, k in self._rerefs:
+            if r <= t:
+                n = k
+        return n
+
+    def rereference(self, t: float) -> int:
+        """The home switch closed at ``t`` (the true angle is 0): the driver re-references its step
+        count there, so what it publishes is the true angle again. Returns the steps it corrected
+        (0 when its count was right)."""
+        k_driver = int(self.healthy.steps_done(float(self._driver_clock(t))))
+        k_true = int(self.healthy.steps_done(float(self._true_clock(t))))
+        n = k_driver - k_true
+        change = n - self._count_offset(t)
+        if change:
+            self._rerefs.append((t, n))
+        return change
+
     def state_at(self, t: float) -> tuple[float, float]:
         """Published (angle rad, velocity rad/s) at ``t``; velocity 0 while stalled."""
-        a, v = self.healthy.state_at(float(self._driver_clock(t)))
+        n = self._count_offset(t)
+        if n == 0:
+            a, v = self.healthy.state_at(float(self._driver_clock(t)))
+        else:  # the driver's count minus the steps its last re-reference found missing
+            k = int(self.healthy.steps_done(float(self._driver_clock(t)))) - n
+            s0, s1 = self.healthy._scalar_step_angle(k), self.healthy._scalar_step_angle(k + 1)
+            speed = float(np.deg2rad(self.config.speed_deg_s))
+            a, v = float(s0 * np.deg2rad(self.config.step_deg)), (speed if s1 > s0 else -speed)
         if any(w[0] <= t < w[0] + w[1] for w in self.stuck):
             v = 0.0
         return a, v

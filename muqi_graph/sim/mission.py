@@ -44,6 +44,7 @@ class MissionSummary:
     final_odom_error_m: float
     messages: dict[str, int] = field(default_factory=dict)
     safety_stops: dict[str, int] = field(default_factory=dict)  # stop episodes by reason (frontend/monitor.py)
+    recoveries: dict[str, int] = field(default_factory=dict)  # faults corrected on line (tilt re-references)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -171,4 +172,5 @@ def run_mission(config: MuqiConfig, world: World, route: list[Waypoint] | None, 
         end_reason=reason, wall_time_s=wall, realtime_factor=t_end / wall if wall > 0 else float("inf"),
         bag_bytes=_bag_size(bag), final_odom_error_m=odom_err, messages=dict(recorder.counts),
         safety_stops=dict(monitor.stops) if monitor is not None else {},
+        recoveries=dict(monitor.recoveries) if monitor is not None else {},
     )

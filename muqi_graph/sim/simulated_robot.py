@@ -66,6 +66,7 @@ class SimulatedRobot:
         self._segments: deque[tuple[float, float, float, float, float, float]] = deque()
         self._next_scan = 0  # index of the next scan to emit
         self._last_tilt_t = -1.0 / config.tilt.publish_rate_hz  # so the first tilt goes out at t = 0
+        self._at_home = True  # homed on the switch at the start
         self._blocked_since: float | None = None
         self._stopped = False
         self._collisions = 0
@@ -116,6 +117,7 @@ class SimulatedRobot:
         elif self._cmd != (0.0, 0.0):
             self._blocked_since = None
         readings.extend(self._tilt_readings(t0, t1))
+        readings.extend(self._home_switch(t1))
         readings.extend(self._scans_until(t1))
         if self._step_index % self._odom_every == 0:
             ox, oy, oyaw = base.odom
@@ -151,6 +153,24 @@ class SimulatedRobot:
         clearance = self.world.horizontal_clearance(x, y, self._collision_heights)
         self._clear_at = (x, y, 0.5 * (clearance - r.collision_radius)) if clearance > r.collision_radius else None
         return clearance < r.collision_radius
+
+    def _home_switch(self, t: float) -> list[Reading]:
+        """The mount's home switch at 0 deg, checked once per physics step (the step period is at
+        least two of them): when it closes, a driver that re-references resets its step count
+        (only a faulty tilt can be off) and publishes the corrected angle at once."""
+        tilt_cfg = self.config.tilt
+        if not (tilt_cfg.enabled and tilt_cfg.rereference_at_home and isinstance(self.tilt, FaultyTilt)):
+            return []
+        at_home = abs(float(self.tilt.angle_at(t))) < 0.5 * np.deg2rad(tilt_cfg.step_deg)
+        out: list[Reading] = []
+        if at_home and not self._at_home:
+            corrected = self.tilt.rereference(t)
+            if corrected:
+                out.append(EventReading(t, "tilt_rereferenced", {"steps": corrected}))
+                out.append(TiltReading(t, *self.tilt.state_at(t)))
+                self._last_tilt_t = max(self._last_tilt_t, t)
+        self._at_home = at_home
+        return out
 
     def _tilt_readings(self, t0: float, t1: float) -> list[TiltReading]:
         """Every step in [t0, t1), plus a heartbeat whenever a publish period passes without one."""
