@@ -1,6 +1,7 @@
 """Sensor and robot faults: a mission per fault, processed by `muqi process --no-recon`; prints
 what the run marked as degraded (metrics.json ``health``), the loop closures (true / false against
-the ground truth) and the trajectory error, next to the fault-free mission.
+the ground truth) and the trajectory error, next to the fault-free mission; and what the online
+side did (the mission summary's safety stops and recoveries, frontend/monitor.py).
 
     .venv/bin/python bench/faults.py [--world basement] [--duration 60]
 """
@@ -25,6 +26,7 @@ FAULTS = {
     "lidar silent 2 s": {"lidar_silent": [[15.0, 2.0]]},
     "tilt stuck 3 s": {"tilt_stuck": [[15.0, 3.0]]},
     "tilt slipping (half the steps for 3 s)": {"tilt_slip": [[15.0, 3.0, 0.5]]},
+    "tilt slipping, no re-reference at the home switch": {"tilt_slip": [[15.0, 3.0, 0.5]]},
     "wheel-slip burst (0.5 both wheels, 3 s)": {"wheel_slip": [[15.0, 3.0, 0.5, 0.5]]},
     "kidnap (0.5 m, 0.2 m, 10 deg)": {"kidnap": [[16.0, 0.5, 0.2, 10.0]]},
 }
@@ -44,7 +46,8 @@ def main() -> None:
     try:
         for name, faults in FAULTS.items():
             cfg = tmp / "cfg.yaml"
-            cfg.write_text(json.dumps({"sim": {"duration_s": args.duration}, "faults": faults}))
+            extra = {"tilt": {"rereference_at_home": False}} if "no re-reference" in name else {}
+            cfg.write_text(json.dumps({"sim": {"duration_s": args.duration}, "faults": faults, **extra}))
             bag, run = tmp / "bag", tmp / "run"
             shutil.rmtree(bag, ignore_errors=True)
             shutil.rmtree(run, ignore_errors=True)
@@ -57,6 +60,7 @@ def main() -> None:
                       f"{(sim.stderr + proc.stderr).strip().splitlines()[-1:]}")
                 figures["faults"][name] = {"completed": False, "error": (sim.stderr + proc.stderr)[-400:]}
                 continue
+            summary = json.loads(sim.stdout)  # the online side's reaction (frontend/monitor.py)
             m = json.loads((run / "metrics.json").read_text())
             acc = m["accuracy"]
             segs = m["health"]["segments"]
@@ -64,11 +68,15 @@ def main() -> None:
                 "completed": True, "injected": faults, "degraded_segments": segs, "loop_candidates": m["loop_candidates"],
                 "loops_accepted": m["loops_accepted"], "loops_true": acc["loops_true"], "loops_false": acc["loops_false"],
                 "sweep_ate_wheel_m": acc["sweep_ate_wheel_odometry"]["rmse"], "sweep_ate_kiss_m": acc["sweep_ate_kiss_icp"]["rmse"],
-                "sweep_ate_optimized_m": acc["sweep_ate_optimized"]["rmse"], "wall_s": round(wall, 1)}
+                "sweep_ate_optimized_m": acc["sweep_ate_optimized"]["rmse"], "wall_s": round(wall, 1),
+                "online_safety_stops": summary.get("safety_stops", {}), "online_recoveries": summary.get("recoveries", {}),
+                "route_completed": summary.get("route_completed"), "collisions": summary.get("collisions")}
             f = figures["faults"][name]
             print(f"{name}: completed; loops {f['loops_accepted']} accepted of {f['loop_candidates']} "
                   f"(true {f['loops_true']}, false {f['loops_false']}); sweep ATE wheel {100 * f['sweep_ate_wheel_m']:.1f} cm, "
-                  f"KISS-ICP {100 * f['sweep_ate_kiss_m']:.1f} cm, optimised {100 * f['sweep_ate_optimized_m']:.1f} cm")
+                  f"KISS-ICP {100 * f['sweep_ate_kiss_m']:.1f} cm, optimised {100 * f['sweep_ate_optimized_m']:.1f} cm; "
+                  f"online: stops {f['online_safety_stops'] or 'none'}, recoveries {f['online_recoveries'] or 'none'}, "
+                  f"collisions {f['collisions']}")
             for s in segs:
                 print(f"    {s['kind']:22s} {s['t0']:7.2f} - {s['t1']:7.2f} s  {s['detail']}")
             if not segs:

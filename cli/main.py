@@ -149,6 +149,11 @@ def _print_summary(summary: Any) -> None:
     click.echo(f"simulated         {s.duration_s:.1f} s, {s.distance_m:.2f} m driven, end: {s.end_reason}")
     click.echo(f"route             {s.route_waypoints} waypoints, completed: {'yes' if s.route_completed else 'no'}")
     click.echo(f"collisions        {s.collisions}")
+    stops = getattr(s, "safety_stops", {}) or {}
+    fixes = getattr(s, "recoveries", {}) or {}
+    if stops or fixes:
+        parts = [f"{n} stop(s): {why}" for why, n in stops.items()] + [f"{n} x {what}" for what, n in fixes.items()]
+        click.echo(f"sensor faults     {'; '.join(parts)}")
     click.echo(f"odometry drift    {s.final_odom_error_m:.3f} m at the end (against ground truth)")
     click.echo(f"speed             {s.realtime_factor:.1f} x real time ({s.wall_time_s:.2f} s wall)")
     click.echo(f"bag size          {s.bag_bytes / 1e6:.2f} MB, {sum(s.messages.values())} messages")
