@@ -56,6 +56,146 @@ def scan_ate(run: Path, truth_t: np.ndarray, truth_xyz: np.ndarray, start_ns: in
     return res
 
 
+# -- diagnosis (--diagnose): the emulator's true sample times, tilts and poses against the bag ---
+
+def _stamp_s(header, start_ns: int) -> float:
+    return (header.stamp.sec * 10**9 + header.stamp.nanosec - start_ns) / 1e9
+
+
+def _set_stamp(header, t: float, start_ns: int) -> None:
+    ns = start_ns + int(round(t * 1e9))
+    header.stamp.sec, header.stamp.nanosec = ns // 10**9, ns % 10**9
+
+
+def _trace_arrays(core, offset: float) -> dict:
+    """The lidar emulator's samples in mission time: times, bearings, tilts, poses (N, 3)."""
+    tr = core.trace or []
+    return {"t": np.concatenate([a[0] for a in tr]) + offset, "bearing": np.concatenate([a[1] for a in tr]),
+            "tilt": np.concatenate([a[2] for a in tr]), "pose": np.concatenate([a[3] for a in tr])}
+
+
+def _exact_poses(core, world, times_emu: np.ndarray) -> np.ndarray:
+    """True planar poses at emulator times from the physics' step record (exact arcs)."""
+    from muqi_graph.sim.kinematics import integrate_arc_batch
+
+    tr = core.truth
+    sx, sy, syaw = world.start_pose
+    t_end = np.array([0.0] + [g.t for g in tr])
+    x = np.array([sx] + [g.x for g in tr])
+    y = np.array([sy] + [g.y for g in tr])
+    yaw = np.array([syaw] + [g.yaw for g in tr])
+    v = np.array([g.v for g in tr] + [tr[-1].v])
+    w = np.array([g.w for g in tr] + [tr[-1].w])
+    i = np.clip(np.searchsorted(t_end, times_emu, side="right") - 1, 0, len(t_end) - 1)
+    # step i+1 runs from t_end[i] with the speeds stored with its end (truth[i]) -> v[i]
+    px, py, pyaw = integrate_arc_batch(x[i], y[i], yaw[i], v[i], w[i], times_emu - t_end[i])
+    return np.stack([px, py, pyaw], axis=1)
+
+
+def _rms(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
+
+
+def diagnose(core, world, cfg, bag: Path, offset: float, start_ns: int, save: Path | None = None) -> tuple[dict, dict]:
+    """Per-beam comparison of the bag with the emulator's truth. Returns (figures, true_turns)
+    where true_turns maps a bag scan's index to its true (start, time_increment)."""
+    from muqi_graph.backend.beams import tilt_hold
+
+    tr = _trace_arrays(core, offset)
+    n = cfg.lidar.beams_per_turn
+    dt_true = 1.0 / (cfg.lidar.rate_hz * n)
+    starts = np.nonzero(tr["bearing"] == 0.0)[0]
+    st_t = tr["t"][starts]
+    tilt_msgs = [m.decode() for m in iter_messages(bag, ["/tilt"])]
+    tilt_t = np.array([_stamp_s(m.header, start_ns) for m in tilt_msgs])
+    tilt_a = np.array([m.position[0] for m in tilt_msgs])
+    order = np.argsort(tilt_t, kind="stable")
+    tilt_t, tilt_a = tilt_t[order], tilt_a[order]
+    e_start, e_inc, e_beam, tilt_err, unmatched = [], [], [], [], 0
+    true_turns: dict[int, tuple[float, float]] = {}
+    for k, m in enumerate(iter_messages(bag, ["/scan"])):
+        msg = m.decode()
+        s = _stamp_s(msg.header, start_ns)
+        i = int(np.clip(np.searchsorted(st_t, s), 1, len(st_t) - 1))
+        i = i if abs(st_t[i] - s) < abs(st_t[i - 1] - s) else i - 1
+        j0 = starts[i]
+        if abs(st_t[i] - s) > 0.5 / cfg.lidar.rate_hz or j0 + n > len(tr["t"]):
+            unmatched += 1
+            continue
+        t_true = tr["t"][j0:j0 + n]
+        if abs((t_true[-1] - t_true[0]) - (n - 1) * dt_true) > 1e-6:
+            unmatched += 1  # a restart inside the turn
+            continue
+        true_turns[k] = (float(t_true[0]), dt_true)
+        t_bag = s + np.arange(n) * msg.time_increment
+        e_start.append(s - t_true[0])
+        e_inc.append(msg.time_increment - dt_true)
+        e_beam.append(t_bag - t_true)
+        tilt_err.append(tilt_hold(tilt_t, tilt_a, t_bag) - tr["tilt"][j0:j0 + n])
+    e_start_a, e_beam_a, tilt_a_err = np.array(e_start), np.concatenate(e_beam), np.concatenate(tilt_err)
+    if save is not None:  # per matched scan: bag stamp, its error, its beams' tilt errors (for plots)
+        np.savez_compressed(save, scan_t=np.array([true_turns[k][0] for k in sorted(true_turns)]),
+                            stamp_error=e_start_a, tilt_error=np.stack(tilt_err))
+    exact = _exact_poses(core, world, tr["t"] - offset)
+    d_pos = np.linalg.norm(tr["pose"][:, :2] - exact[:, :2], axis=1)
+    d_yaw = np.abs(np.remainder(tr["pose"][:, 2] - exact[:, 2] + np.pi, 2 * np.pi) - np.pi)
+    # odometry stamps: the Kobuki emulator's frames are on its 20 ms grid of emulator time
+    odom_t = np.array([_stamp_s(m.decode().header, start_ns) for m in iter_messages(bag, ["/odom"])])
+    grid = np.round((odom_t - offset) / 0.02) * 0.02 + offset
+    figures = {
+        "scans_matched": len(e_start), "scans_unmatched": unmatched,
+        "scan_stamp_error_ms": {"mean": 1e3 * float(np.mean(e_start_a)), "std": 1e3 * float(np.std(e_start_a)),
+                                "rms": 1e3 * _rms(e_start_a), "max_abs": 1e3 * float(np.max(np.abs(e_start_a)))},
+        "time_increment_error_rel_rms": _rms(np.array(e_inc)) / dt_true,
+        "beam_time_error_ms": {"rms": 1e3 * _rms(e_beam_a), "max_abs": 1e3 * float(np.max(np.abs(e_beam_a)))},
+        "beam_tilt": {"wrong_fraction": float(np.mean(np.abs(tilt_a_err) > 1e-6)),
+                      "rms_deg": float(np.degrees(_rms(tilt_a_err))),
+                      "max_abs_deg": float(np.degrees(np.max(np.abs(tilt_a_err))))},
+        "beam_pose_vs_physics": {"pos_rms_mm": 1e3 * _rms(d_pos), "pos_max_mm": 1e3 * float(np.max(d_pos)),
+                                 "yaw_rms_mrad": 1e3 * _rms(d_yaw), "yaw_max_mrad": 1e3 * float(np.max(d_yaw))},
+        "odom_stamp_error_ms": {"mean": 1e3 * float(np.mean(odom_t - grid)), "rms": 1e3 * _rms(odom_t - grid),
+                                "max_abs": 1e3 * float(np.max(np.abs(odom_t - grid)))},
+    }
+    return figures, true_turns
+
+
+def restamped_bag(bag: Path, out: Path, start_ns: int, offset: float, true_turns: dict | None,
+                  snap_odom: bool) -> Path:
+    """A copy of ``bag`` with the scans' stamps and time_increment replaced by the emulator's true
+    ones (``true_turns``; unmatched scans dropped) and/or the odometry stamps snapped to the Kobuki
+    emulator's 20 ms frame grid (``snap_odom``). Everything else is copied byte for byte."""
+    from muqi_graph.io import ros_messages as rm
+    from muqi_graph.io.bag import BagWriter, open_bag
+
+    writer = BagWriter(out, overwrite=True)
+    with open_bag(bag) as reader:
+        for c in reader.connections:
+            writer.add_topic(c.topic, c.msgtype)
+    k = -1
+    for m in iter_messages(bag):
+        raw = m.raw
+        if m.topic == "/scan":
+            k += 1
+            if true_turns is not None:
+                if k not in true_turns:
+                    continue
+                msg = m.decode()
+                t0, inc = true_turns[k]
+                _set_stamp(msg.header, t0, start_ns)
+                msg.time_increment = inc
+                raw = rm.serialize(msg)
+        elif snap_odom and m.topic in ("/odom", "/tf"):
+            msg = m.decode()
+            headers = [msg.header] if m.topic == "/odom" else [tf.header for tf in msg.transforms]
+            for h in headers:
+                s = _stamp_s(h, start_ns)
+                _set_stamp(h, float(np.round((s - offset) / 0.02) * 0.02 + offset), start_ns)
+            raw = rm.serialize(msg)
+        writer.write_raw(m.topic, m.log_time_ns, raw)
+    cfg_text = (bag / "config.yaml").read_text() if (bag / "config.yaml").exists() else None
+    return writer.close({"config.yaml": cfg_text} if cfg_text else None)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=300.0)
@@ -66,6 +206,10 @@ def main() -> None:
     ap.add_argument("--scheduled-tilt", action="store_true",
                     help="the lidar emulator follows the nodding schedule (as `muqi emulate` in its own process "
                          "does) instead of the host's mock mount's actual steps")
+    ap.add_argument("--diagnose", action="store_true",
+                    help="trace the lidar emulator's true sample times, tilts and poses; compare them per beam with "
+                         "the bag, and process ablation bags (true scan stamps; and true odometry stamps)")
+    ap.add_argument("--no-sim", action="store_true", help="skip the mission straight from the simulator")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="muqi-emubench-"))
     cfg_file = tmp / "config.yaml"
@@ -83,6 +227,19 @@ def main() -> None:
 
     # 1. straight from the simulator
     sim_bag = tmp / "sim_bag"
+    if not args.no_sim:
+        run_simulator(args, cfg_file, sim_bag, tmp, start_ns, figures)
+
+    # 2. through the emulators and the drivers, in real time
+    emulated(args, cfg, cfg_file, world, tmp, start_ns, figures)
+    figures["folder"] = str(tmp)
+    name = f"emulated_mission-{args.world}" + ("-exact-wheels" if args.exact_wheels else "") + (
+        "-scheduled-tilt" if args.scheduled_tilt else "") + ("-diagnose" if args.diagnose else "")
+    path = write_results(name, figures)
+    print(f"results: {path}")
+
+
+def run_simulator(args, cfg_file: Path, sim_bag: Path, tmp: Path, start_ns: int, figures: dict) -> None:
     subprocess.run([sys.executable, "-m", "cli.main", "--config", str(cfg_file), "simulate", "--world", args.world,
                     "--duration", str(args.duration), "-o", str(sim_bag), "--json"], check=True,
                    cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -93,10 +250,15 @@ def main() -> None:
     sim_metrics = json.loads((tmp / "sim_run" / "metrics.json").read_text())
     figures["simulator"] = {"mission_s": float(gt_t[-1]), "scan_ate": scan_ate(tmp / "sim_run", gt_t, gt_xyz, start_ns),
                             "metrics_json_scan_ate_optimized": sim_metrics.get("accuracy", sim_metrics).get("scan_ate_optimized")}
+    figures["sim_end_reason"] = json.loads(json.dumps([m.decode().data for m in iter_messages(sim_bag, ["/muqi/events"])][-1]))
     print("simulator:", json.dumps(figures["simulator"]))
 
-    # 2. through the emulators and the drivers, in real time
-    emu = EmulatorSet(cfg, world, tmp / "emu").start()
+
+def emulated(args, cfg, cfg_file: Path, world, tmp: Path, start_ns: int, figures: dict) -> None:
+    emu = EmulatorSet(cfg, world, tmp / "emu")
+    if args.diagnose:
+        emu.core.trace = []
+    emu.start()
     route = to_odom_frame([Waypoint(x, y) for x, y in world.route], world.start_pose)
     wall0 = time.perf_counter()
     try:
@@ -121,12 +283,19 @@ def main() -> None:
                            "collisions": emu.core.collisions,
                            "scan_ate": scan_ate(tmp / "emu_run", tr_t, tr_xyz, start_ns)}
     print("emulated:", json.dumps(figures["emulated"]))
-    figures["sim_end_reason"] = json.loads(json.dumps([m.decode().data for m in iter_messages(sim_bag, ["/muqi/events"])][-1]))
-    figures["folder"] = str(tmp)
-    name = f"emulated_mission-{args.world}" + ("-exact-wheels" if args.exact_wheels else "") + (
-        "-scheduled-tilt" if args.scheduled_tilt else "")
-    path = write_results(name, figures)
-    print(f"results: {path}")
+    if not args.diagnose:
+        return
+    diag, true_turns = diagnose(emu.core, world, cfg, tmp / "emu_bag", offset, start_ns, tmp / "diagnosis.npz")
+    print("diagnosis:", json.dumps(diag))
+    ablations = {}
+    for label, turns, snap in (("true_scan_stamps", true_turns, False), ("true_odom_stamps", None, True),
+                               ("true_scan_and_odom_stamps", true_turns, True)):
+        bag = restamped_bag(tmp / "emu_bag", tmp / f"bag_{label}", start_ns, offset, turns, snap)
+        process(bag, tmp / f"run_{label}", cfg_file)
+        ablations[label] = scan_ate(tmp / f"run_{label}", tr_t, tr_xyz, start_ns)
+        print(f"ablation {label}:", json.dumps(ablations[label]))
+    figures["diagnosis"] = diag
+    figures["ablations_scan_ate"] = ablations
 
 
 if __name__ == "__main__":

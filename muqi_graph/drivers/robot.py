@@ -103,6 +103,7 @@ class HardwareRobot:
         if self.stepper is not None:
             self.stepper.home()
         self.lidar.start()
+        self.lidar.start_reader()
         if self.stepper is not None:
             self.stepper.start(self.lidar.scan_started_at + self.config.tilt.homing_s, threaded=True)
             self._pending.extend(self.stepper.update())

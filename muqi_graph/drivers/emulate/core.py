@@ -51,6 +51,9 @@ class EmulatedMuqi:
         self.lock = threading.Lock()
         self._segments: deque[tuple[float, float, float, float, float, float]] = deque()
         self.truth: list[GroundTruthReading] = []  # every control step's true pose
+        # diagnostics (off unless a list is put here): per measure() call, (times s, bearings rad,
+        # tilts rad, poses (N, 3) x y yaw) as the lidar emulator used them
+        self.trace: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = None
         r = config.robot
         self._heights = COLLISION_HEIGHTS[(COLLISION_HEIGHTS >= r.collision_min_height)
                                           & (COLLISION_HEIGHTS <= r.collision_max_height)]
@@ -119,7 +122,10 @@ class EmulatedMuqi:
         """Ranges (N,) float32 m of beams at ``times`` (s) and REP-103 bearings (rad); +inf no return,
         -inf closer than range_min (the simulator's lidar model, noise and dropouts)."""
         poses = self.pose_at(times)
-        o_b, d_b = laser_rays_in_base(bearings, self.tilt_at(times), self.config.tilt)
+        tilts = self.tilt_at(times)
+        if self.trace is not None:
+            self.trace.append((np.array(times, dtype=np.float64), np.array(bearings, dtype=np.float64), tilts, poses))
+        o_b, d_b = laser_rays_in_base(bearings, tilts, self.config.tilt)
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
         o_w = np.stack([poses[:, 0] + c * o_b[:, 0] - s * o_b[:, 1], poses[:, 1] + s * o_b[:, 0] + c * o_b[:, 1],
                         self.world.floor_z + o_b[:, 2]], axis=1)

@@ -1,7 +1,12 @@
 """RPLidar A2 driver over a serial port (pyserial): start, health, scanning, recovery.
 
 Non-blocking: :meth:`RPLidarDriver.poll` reads what the port holds and returns the turns it
-completed, so one thread can serve lidar, base and stepper. Recovery:
+completed, so one thread can serve lidar, base and stepper. With :meth:`start_reader` a thread
+of its own reads the port and stamps every chunk with its arrival time; ``poll`` then parses the
+stamped chunks. The turn stamps are bounds from reception times (see
+:mod:`muqi_graph.drivers.rplidar.turns`), so this matters: read by a 50 Hz control loop, a chunk
+is stamped up to 20 ms after it arrived. Recovery (always from the caller of ``poll``, with the
+reader held off the port):
 
 * a scan left running by a previous process: :meth:`start` always sends STOP, waits, flushes
   the input and only then asks for health and starts the scan;
@@ -14,8 +19,10 @@ Every such happening is queued as an :class:`EventReading` (drain with :meth:`ta
 
 from __future__ import annotations
 
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -32,6 +39,7 @@ from muqi_graph.frontend.robot_interface import EventReading, ScanReading
 
 STOP_SETTLE_S = 0.002  # the protocol asks for >= 1 ms after STOP before the next request
 RESET_SETTLE_S = 0.5  # RESET reboots the core; it prints a banner for a while
+READER_TIMEOUT_S = 0.02  # the reader thread's blocking read returns at the first byte or after this
 
 
 class RPLidarDriver:
@@ -68,6 +76,15 @@ class RPLidarDriver:
         self.reconnects = 0
         self.scan_started_at: float | None = None  # mission time of the first scan request
         self.bytes_read = 0
+        # reader thread (start_reader): chunks stamped at arrival, handed over under _qlock;
+        # the thread reads under _io_lock and not at all while _hold is set (requests, flushes)
+        self._reader: threading.Thread | None = None
+        self._stop_reader = threading.Event()
+        self._hold = threading.Event()
+        self._io_lock = threading.Lock()
+        self._qlock = threading.Lock()
+        self._queue: list[tuple[float, bytes]] = []
+        self._read_error: str | None = None
 
     # -- port --------------------------------------------------------------------------------
     def open(self) -> None:
@@ -77,11 +94,16 @@ class RPLidarDriver:
             DeviceError: the port cannot be opened.
         """
         try:
-            self._ser = self._factory(self.port_name, self.settings.baudrate, timeout=0, write_timeout=1.0)
+            timeout = READER_TIMEOUT_S if self._reader is not None else 0
+            self._ser = self._factory(self.port_name, self.settings.baudrate, timeout=timeout, write_timeout=1.0)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise DeviceError(f"RPLidar {self.port_name}: cannot open ({exc})") from None
 
     def close(self) -> None:
+        self._stop_reader.set()
+        if self._reader is not None:
+            self._reader.join(timeout=1.0)
+            self._reader = None
         if self._ser is not None:
             try:
                 if self._scanning:
@@ -115,6 +137,8 @@ class RPLidarDriver:
         return data
 
     def _flush_input(self) -> None:
+        with self._qlock:
+            self._queue.clear()  # chunks read before the flush belong to the old stream
         try:
             self._ser.reset_input_buffer()
         except (serial.SerialException, OSError):
@@ -128,6 +152,10 @@ class RPLidarDriver:
         Raises:
             DeviceError: no answer within ``response_timeout_s``.
         """
+        with self._reader_held():
+            return self._request_held(cmd, payload)
+
+    def _request_held(self, cmd: int, payload: bytes) -> bytes:
         self.parser.expect(cmd)
         self._write(p.encode_request(cmd, payload))
         deadline = time.monotonic() + self.settings.response_timeout_s
@@ -189,6 +217,10 @@ class RPLidarDriver:
         Raises:
             DeviceError: no answer, or the device reports a health error.
         """
+        with self._reader_held():
+            self._start_held()
+
+    def _start_held(self) -> None:
         if self._ser is None:
             self.open()
         self._write(p.encode_request(p.CMD_STOP))
@@ -231,36 +263,94 @@ class RPLidarDriver:
         """STOP, flush, start the scan again (no health round trip: the fast path)."""
         self.restarts += 1
         self._event("lidar_restart", {"reason": reason, "restarts": self.restarts})
-        self._write(p.encode_request(p.CMD_STOP))
-        time.sleep(STOP_SETTLE_S)
-        self._flush_input()
-        self._start_scan()
+        with self._reader_held():
+            self._write(p.encode_request(p.CMD_STOP))
+            time.sleep(STOP_SETTLE_S)
+            self._flush_input()
+            self._start_scan()
+
+    # -- reader thread -------------------------------------------------------------------------
+    def start_reader(self) -> None:
+        """Read the port from a thread of its own (after :meth:`start`): every chunk is stamped
+        with the mission time it arrived at, which is what the turn stamps are bounded by."""
+        if self._reader is not None:
+            return
+        if self._ser is not None:
+            self._ser.timeout = READER_TIMEOUT_S
+        self._stop_reader.clear()
+        self._reader = threading.Thread(target=self._reader_loop, name="muqi-rplidar", daemon=True)
+        self._reader.start()
+
+    @contextmanager
+    def _reader_held(self) -> Iterator[None]:
+        """Keep the reader thread off the port (for requests, flushes, reopening); reentrant."""
+        if self._reader is None or self._hold.is_set():
+            yield
+            return
+        self._hold.set()
+        with self._io_lock:  # waits for a read in progress
+            pass
+        try:
+            yield
+        finally:
+            self._hold.clear()
+
+    def _reader_loop(self) -> None:
+        while not self._stop_reader.is_set():
+            with self._io_lock:
+                ser = self._ser
+                if self._hold.is_set() or ser is None or self._read_error is not None:
+                    data = None
+                else:
+                    try:
+                        data = ser.read(max(1, ser.in_waiting))  # blocks up to READER_TIMEOUT_S
+                        t = self.clock()
+                    except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                        with self._qlock:
+                            self._read_error = f"read failed ({exc})"  # poll() reconnects
+                        data = None
+            if data:
+                self.bytes_read += len(data)
+                with self._qlock:
+                    self._queue.append((t, data))
+            elif data is None:
+                self._stop_reader.wait(0.002)
 
     def poll(self) -> list[ScanReading]:
         """Read what is there; return the completed turns (mission-time stamps)."""
         if not self._scanning:
             return []
-        try:
-            data = self._read_available()
-        except DeviceError as exc:
-            self._reconnect(str(exc))
-            return []
+        if self._reader is not None:
+            with self._qlock:
+                chunks, self._queue = self._queue, []
+                error = self._read_error  # cleared by _reconnect, with the reader held
+            if error is not None:
+                self._reconnect(error)
+                return []
+        else:
+            try:
+                data = self._read_available()
+            except DeviceError as exc:
+                self._reconnect(str(exc))
+                return []
+            chunks = [(self.clock(), data)] if data else []
         now = time.monotonic()
-        if not data:
+        if not chunks:
             if now - self._last_data > self.settings.stall_timeout_s:
                 self.restart_scan("no scan data")
             return []
         before = self.parser.resyncs
         out: list[ScanReading] = []
         got_samples = False
-        for ev in self.parser.feed(data, self.clock()):
-            if isinstance(ev, Nodes):
-                got_samples = True
-                n = ev.nodes
-                out.extend(self.turns.add(n[:, 2], n[:, 3], n[:, 1], ev.t))
-            elif isinstance(ev, CapsuleEvent):
-                got_samples = True
-                out.extend(self._capsule(ev))
+        for t_rx, data in chunks:
+            for ev in self.parser.feed(data, t_rx):
+                if isinstance(ev, Nodes):
+                    got_samples = True
+                    n = ev.nodes
+                    out.extend(self.turns.add(n[:, 2], n[:, 3], n[:, 1], ev.t))
+                elif isinstance(ev, CapsuleEvent):
+                    got_samples = True
+                    out.extend(self._capsule(ev))
         if self.parser.resyncs != before:
             self._event("lidar_resync", {"resyncs": self.parser.resyncs, "garbage_bytes": self.parser.garbage_bytes})
         if got_samples:
@@ -286,6 +376,12 @@ class RPLidarDriver:
         return self.turns.add(angles, dist, quality, t_rx)
 
     def _reconnect(self, why: str) -> None:
+        with self._reader_held():
+            self._reconnect_held(why)
+
+    def _reconnect_held(self, why: str) -> None:
+        with self._qlock:
+            self._read_error = None
         self._event("lidar_disconnected", {"reason": why})
         close_quietly(self._ser)
         self._ser = None
