@@ -29,6 +29,7 @@ from common import write_results  # noqa: E402
 
 from muqi_graph.config import load_config  # noqa: E402
 from muqi_graph.drivers.emulate.runner import EmulatorSet  # noqa: E402
+from muqi_graph.drivers.explore import explore_mission  # noqa: E402
 from muqi_graph.drivers.record import record_mission  # noqa: E402
 from muqi_graph.drivers.robot import HardwareRobot  # noqa: E402
 from muqi_graph.eval.trajectory import ate  # noqa: E402
@@ -92,11 +93,21 @@ def _exact_poses(core, world, times_emu: np.ndarray) -> np.ndarray:
     return np.stack([px, py, pyaw], axis=1)
 
 
+def _percentiles(write_log: list | None) -> dict | None:
+    """How long after its last sample's time the lidar emulator wrote each chunk (ms)."""
+    if not write_log:
+        return None
+    d = 1e3 * np.array([w - s for w, s in write_log])
+    return {"min": float(d.min()), "p5": float(np.percentile(d, 5)), "median": float(np.median(d)),
+            "p95": float(np.percentile(d, 95)), "max": float(d.max())}
+
+
 def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
 
 
-def diagnose(core, world, cfg, bag: Path, offset: float, start_ns: int, save: Path | None = None) -> tuple[dict, dict]:
+def diagnose(core, world, cfg, bag: Path, offset: float, start_ns: int, save: Path | None = None,
+             write_log: list | None = None) -> tuple[dict, dict]:
     """Per-beam comparison of the bag with the emulator's truth. Returns (figures, true_turns)
     where true_turns maps a bag scan's index to its true (start, time_increment)."""
     from muqi_graph.backend.beams import tilt_hold
@@ -153,6 +164,7 @@ def diagnose(core, world, cfg, bag: Path, offset: float, start_ns: int, save: Pa
                       "max_abs_deg": float(np.degrees(np.max(np.abs(tilt_a_err))))},
         "beam_pose_vs_physics": {"pos_rms_mm": 1e3 * _rms(d_pos), "pos_max_mm": 1e3 * float(np.max(d_pos)),
                                  "yaw_rms_mrad": 1e3 * _rms(d_yaw), "yaw_max_mrad": 1e3 * float(np.max(d_yaw))},
+        "lidar_emulator_write_delay_ms": _percentiles(write_log),
         "odom_stamp_error_ms": {"mean": 1e3 * float(np.mean(odom_t - grid)), "rms": 1e3 * _rms(odom_t - grid),
                                 "max_abs": 1e3 * float(np.max(np.abs(odom_t - grid)))},
     }
@@ -210,10 +222,17 @@ def main() -> None:
                     help="trace the lidar emulator's true sample times, tilts and poses; compare them per beam with "
                          "the bag, and process ablation bags (true scan stamps; and true odometry stamps)")
     ap.add_argument("--no-sim", action="store_true", help="skip the mission straight from the simulator")
+    ap.add_argument("--explore", action="store_true",
+                    help="an autonomous exploration (`muqi explore` / `muqi record --explore`) instead of the route")
+    ap.add_argument("--time-budget", type=float, default=None, help="--explore: nav.time_budget_s (default: config's)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="muqi-emubench-"))
     cfg_file = tmp / "config.yaml"
-    text = f"controller:\n  pose_source: odometry\nworld:\n  name: {args.world}\nsim:\n  seed: {args.seed}\n"
+    text = f"world:\n  name: {args.world}\nsim:\n  seed: {args.seed}\n"
+    if not args.explore:
+        text += "controller:\n  pose_source: odometry\n"  # the route follower steers on odometry, as on the robot
+    elif args.time_budget is not None:
+        text += f"nav:\n  time_budget_s: {args.time_budget}\n"
     if args.exact_wheels:
         text += ("odometry:\n  left_radius_error: 0.0\n  right_radius_error: 0.0\n  separation_error: 0.0\n"
                  "  slip_std: 0.0\n")
@@ -221,7 +240,9 @@ def main() -> None:
     cfg = load_config(cfg_file)
     world = load_world(args.world, seed=cfg.world.seed)
     start_ns = cfg.recorder.start_time_ns
-    figures: dict = {"world": args.world, "duration_limit_s": args.duration, "steering": "odometry",
+    figures: dict = {"world": args.world, "duration_limit_s": args.duration,
+                     "mode": "explore" if args.explore else "route",
+                     "steering": "PF SLAM (explorer)" if args.explore else "odometry",
                      "exact_wheels": args.exact_wheels,
                      "lidar_emulator_tilt": "schedule" if args.scheduled_tilt else "host mock mount's steps"}
 
@@ -233,16 +254,17 @@ def main() -> None:
     # 2. through the emulators and the drivers, in real time
     emulated(args, cfg, cfg_file, world, tmp, start_ns, figures)
     figures["folder"] = str(tmp)
-    name = f"emulated_mission-{args.world}" + ("-exact-wheels" if args.exact_wheels else "") + (
+    name = f"emulated_mission-{args.world}" + ("-explore" if args.explore else "") + ("-exact-wheels" if args.exact_wheels else "") + (
         "-scheduled-tilt" if args.scheduled_tilt else "") + ("-diagnose" if args.diagnose else "")
     path = write_results(name, figures)
     print(f"results: {path}")
 
 
 def run_simulator(args, cfg_file: Path, sim_bag: Path, tmp: Path, start_ns: int, figures: dict) -> None:
-    subprocess.run([sys.executable, "-m", "cli.main", "--config", str(cfg_file), "simulate", "--world", args.world,
-                    "--duration", str(args.duration), "-o", str(sim_bag), "--json"], check=True,
-                   cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cmd = (["explore", "--world", args.world, "--quiet"] if args.explore else
+           ["simulate", "--world", args.world, "--duration", str(args.duration)])
+    done = subprocess.run([sys.executable, "-m", "cli.main", "--config", str(cfg_file), *cmd, "-o", str(sim_bag), "--json"],
+                          check=True, cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True)
     gt = [m.decode() for m in iter_messages(sim_bag, ["/ground_truth/odom"])]
     gt_t = np.array([(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec - start_ns) / 1e9 for m in gt])
     gt_xyz = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for m in gt])
@@ -250,6 +272,11 @@ def run_simulator(args, cfg_file: Path, sim_bag: Path, tmp: Path, start_ns: int,
     sim_metrics = json.loads((tmp / "sim_run" / "metrics.json").read_text())
     figures["simulator"] = {"mission_s": float(gt_t[-1]), "scan_ate": scan_ate(tmp / "sim_run", gt_t, gt_xyz, start_ns),
                             "metrics_json_scan_ate_optimized": sim_metrics.get("accuracy", sim_metrics).get("scan_ate_optimized")}
+    if args.explore:
+        sim = json.loads(done.stdout)
+        figures["simulator"].update({k: sim[k] for k in (
+            "end_reason", "explore_end_s", "distance_m", "collisions", "returned_home", "home_error_m", "goals",
+            "known_area_m2", "pf_updates", "wall_time_s")})
     figures["sim_end_reason"] = json.loads(json.dumps([m.decode().data for m in iter_messages(sim_bag, ["/muqi/events"])][-1]))
     print("simulator:", json.dumps(figures["simulator"]))
 
@@ -267,7 +294,11 @@ def emulated(args, cfg, cfg_file: Path, world, tmp: Path, start_ns: int, figures
             emu.core.couple_mount()
             listener = emu.core.mount_step
         robot = HardwareRobot(cfg, emu.lidar_path, emu.base_path, "mock", mount_listener=listener)
-        summary = record_mission(cfg, robot, route, tmp / "emu_bag", duration_s=args.duration)
+        if args.explore:
+            summary = explore_mission(cfg, robot, tmp / "emu_bag", max_duration_s=min(
+                args.duration, cfg.nav.time_budget_s + cfg.nav.return_allowance_s))
+        else:
+            summary = record_mission(cfg, robot, route, tmp / "emu_bag", duration_s=args.duration)
     finally:
         emu.stop()
     wall = time.perf_counter() - wall0
@@ -282,10 +313,18 @@ def emulated(args, cfg, cfg_file: Path, world, tmp: Path, start_ns: int, figures
                            "events": summary.events, "messages": summary.messages,
                            "collisions": emu.core.collisions,
                            "scan_ate": scan_ate(tmp / "emu_run", tr_t, tr_xyz, start_ns)}
+    if args.explore:
+        x0, y0, _ = world.start_pose
+        figures["emulated"].update({
+            "explore_end_s": summary.explore_end_s, "returned_home": summary.returned_home, "goals": summary.goals,
+            "known_area_m2": summary.known_area_m2, "pf_updates": summary.pf_updates,
+            "distance_m": float(np.sum(np.linalg.norm(np.diff(tr_xyz[:, :2], axis=0), axis=1))),
+            "home_error_m": float(np.hypot(tr_xyz[-1, 0] - x0, tr_xyz[-1, 1] - y0))})
     print("emulated:", json.dumps(figures["emulated"]))
     if not args.diagnose:
         return
-    diag, true_turns = diagnose(emu.core, world, cfg, tmp / "emu_bag", offset, start_ns, tmp / "diagnosis.npz")
+    diag, true_turns = diagnose(emu.core, world, cfg, tmp / "emu_bag", offset, start_ns, tmp / "diagnosis.npz",
+                                  emu.lidar.write_log)
     print("diagnosis:", json.dumps(diag))
     ablations = {}
     for label, turns, snap in (("true_scan_stamps", true_turns, False), ("true_odom_stamps", None, True),

@@ -20,7 +20,18 @@ import click
 @click.option("--world", "world_name", default=None,
               help="Use this built-in world's survey route, re-expressed in the start frame (for `muqi emulate`).")
 @click.option("--laps", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--duration", type=float, default=300.0, show_default=True, help="Upper bound of the mission, s.")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Upper bound of the mission, s (default: 300 on a route; with --explore, "
+                   "nav.time_budget_s + nav.return_allowance_s).")
+@click.option("--explore", is_flag=True,
+              help="Explore autonomously (PF SLAM + explorer, as `muqi explore`) instead of following a route.")
+@click.option("--strategy", type=click.Choice(["frontier", "random"]), default=None,
+              help="--explore: goal selection (default from config: frontier).")
+@click.option("--time-budget", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="--explore: exploration time, s, then the robot drives home (default from config).")
+@click.option("--scan-mode", type=click.Choice(["band", "thesis"]), default=None,
+              help="--explore: PF input (band = beams of every tilted scan in a height band; thesis = tilt ~0 only).")
+@click.option("--seed", type=int, default=None, help="--explore: seed of every random choice (default from config).")
 @click.option("--min-free-mb", type=float, default=200.0, show_default=True,
               help="End the mission cleanly when the bag's disk has less free space than this.")
 @click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Bag folder to write (ROS 2, MCAP).")
@@ -28,8 +39,10 @@ import click
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.pass_obj
 def record(obj, lidar_port: str, base_port: str, tilt: str, route: Path | None, world_name: str | None, laps: int,
-           duration: float, min_free_mb: float, out: Path, force: bool, as_json: bool) -> None:
-    """Drive a route on wheel odometry and record lidar, tilt, odometry and events to a bag."""
+           duration: float | None, explore: bool, strategy: str | None, time_budget: float | None,
+           scan_mode: str | None, seed: int | None, min_free_mb: float, out: Path, force: bool, as_json: bool) -> None:
+    """Drive a route on wheel odometry (or, with --explore, explore autonomously and come home) and
+    record lidar, tilt, odometry and events to a bag."""
     from cli.main import _load_config
     from muqi_graph.drivers.record import record_mission
     from muqi_graph.drivers.robot import HardwareRobot
@@ -37,7 +50,22 @@ def record(obj, lidar_port: str, base_port: str, tilt: str, route: Path | None, 
     from muqi_graph.frontend.polar import Waypoint
     from muqi_graph.io.route import load_route, to_odom_frame
 
-    cfg = _load_config(obj, {})
+    nav: dict = {}
+    for key, value in (("strategy", strategy), ("time_budget_s", time_budget), ("scan_mode", scan_mode)):
+        if value is not None:
+            nav[key] = value
+    if not explore and (nav or seed is not None):
+        raise ConfigError("--strategy, --time-budget, --scan-mode and --seed go with --explore")
+    if explore and (route is not None or world_name is not None or laps != 1):
+        raise ConfigError("--explore chooses its own goals: no --route, --world or --laps with it")
+    overrides: dict = {"nav": nav} if nav else {}
+    if seed is not None:
+        overrides["sim"] = {"seed": seed}
+    cfg = _load_config(obj, overrides)
+    if explore:
+        _explore(cfg, lidar_port, base_port, tilt, duration, min_free_mb, out, force, as_json)
+        return
+    duration = 300.0 if duration is None else duration
     if route is not None and world_name is not None:
         raise ConfigError("give --route or --world, not both")
     waypoints: list[Waypoint] = []
@@ -77,6 +105,49 @@ def record(obj, lidar_port: str, base_port: str, tilt: str, route: Path | None, 
     click.echo(f"route             {s.route_waypoints} waypoints, completed: {'yes' if s.route_completed else 'no'}")
     if s.lidar:
         click.echo(f"lidar             model 0x{s.lidar['model']:02X}, firmware {s.lidar['firmware']}, serial {s.lidar['serial']}")
+    click.echo(f"lidar restarts    {s.lidar_restarts}, resyncs {s.lidar_resyncs}")
+    click.echo(f"base frames       {s.base_frames}")
+    for kind, n in sorted(s.events.items()):
+        click.echo(f"  event {kind:22s} {n}")
+    for topic, n in sorted(s.messages.items()):
+        click.echo(f"  {topic:20s} {n}")
+
+
+def _explore(cfg, lidar_port: str, base_port: str, tilt: str, duration: float | None, min_free_mb: float,
+             out: Path, force: bool, as_json: bool) -> None:
+    from tqdm import tqdm
+
+    from muqi_graph.drivers.explore import explore_mission
+    from muqi_graph.drivers.robot import HardwareRobot
+
+    robot = HardwareRobot(cfg, lidar_port, base_port, tilt)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    total = duration if duration is not None else cfg.nav.time_budget_s + cfg.nav.return_allowance_s
+    bar = tqdm(total=round(total), unit="s", disable=as_json or None, file=sys.stderr,
+               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}] {postfix}")
+    last = [0.0]
+
+    def progress(t: float, known_m2: float, distance_m: float) -> None:
+        bar.set_postfix_str(f"map {known_m2:.1f} m2, {distance_m:.1f} m driven", refresh=False)
+        bar.update(t - last[0])
+        last[0] = t
+
+    try:
+        s = explore_mission(cfg, robot, out, overwrite=force, min_free_mb=min_free_mb, max_duration_s=duration,
+                            progress=progress)
+    finally:
+        bar.close()
+    if as_json:
+        click.echo(json.dumps(s.to_dict(), indent=2))
+        return
+    click.echo(f"mission bag       {s.bag}")
+    click.echo(f"map               {', '.join(Path(p).name for p in s.map_files)}")
+    click.echo(f"recorded          {s.duration_s:.1f} s (exploring {s.explore_end_s:.1f} s), end: {s.end_reason}")
+    click.echo(f"explored          {s.known_area_m2:.1f} m2 known, {s.goals} goals ({s.goals_blocked} blocked), "
+               f"{s.odom_distance_m:.1f} m driven (odometry)")
+    x, y, yaw = s.final_pose_map
+    click.echo(f"home              {'yes' if s.returned_home else 'no'}; final PF pose ({x:.3f}, {y:.3f}) m")
+    click.echo(f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, {s.pf_scans_skipped} skipped")
     click.echo(f"lidar restarts    {s.lidar_restarts}, resyncs {s.lidar_resyncs}")
     click.echo(f"base frames       {s.base_frames}")
     for kind, n in sorted(s.events.items()):

@@ -28,9 +28,11 @@ def static_config():
     return noise_free(load_config(overrides={"tilt": {"enabled": False}}))
 
 
-def run_lidar(emu: EmulatorSet, mode: str, seconds: float, **kw):
+def run_lidar(emu: EmulatorSet, mode: str, seconds: float, reader: bool = False, **kw):
     drv = RPLidarDriver(emu.lidar_path, emu.core.config.lidar, LidarDriverConfig(scan_mode=mode, **kw), clock=emu.now)
     drv.start()
+    if reader:
+        drv.start_reader()
     scans = []
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -39,11 +41,11 @@ def run_lidar(emu: EmulatorSet, mode: str, seconds: float, **kw):
     return drv, scans
 
 
-@pytest.mark.parametrize("mode", ["express", "standard"])
-def test_lidar_turns_match_the_world(box, tmp_path, mode) -> None:
+@pytest.mark.parametrize("mode, reader", [("express", False), ("standard", False), ("express", True)])
+def test_lidar_turns_match_the_world(box, tmp_path, mode, reader) -> None:
     emu = EmulatorSet(static_config(), box, tmp_path / "emu").start()
     try:
-        drv, scans = run_lidar(emu, mode, 1.2)
+        drv, scans = run_lidar(emu, mode, 1.2, reader=reader)
         assert drv.info is not None and drv.info.model == 0x28
         assert drv.motor_ctrl and emu.lidar.motor_pwm == 660  # SET_MOTOR_PWM after GET_ACC_BOARD_FLAG
         assert len(scans) >= 8
@@ -105,11 +107,12 @@ def test_lidar_health_error_is_surfaced(box, tmp_path) -> None:
         emu.stop()
 
 
-def test_lidar_disconnect_reported_and_reconnected(box, tmp_path) -> None:
+@pytest.mark.parametrize("reader", [False, True])
+def test_lidar_disconnect_reported_and_reconnected(box, tmp_path, reader) -> None:
     faults = FaultPlan(lidar_disconnect_at=0.5, lidar_reconnect_after=0.1)
     emu = EmulatorSet(static_config(), box, tmp_path / "emu", faults).start()
     try:
-        drv, scans = run_lidar(emu, "express", 1.5)
+        drv, scans = run_lidar(emu, "express", 1.5, reader=reader)
         kinds = [e.kind for e in drv.take_events()]
         assert "lidar_disconnected" in kinds and "lidar_reconnected" in kinds
         assert drv.reconnects == 1

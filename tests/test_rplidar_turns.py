@@ -98,3 +98,30 @@ def test_envelope_tightens_jittery_stamps() -> None:
     # each turn's own bound alone is 2.3 ms late on average here (max 6.7 ms); the envelope of
     # the last turns brings that under a millisecond, at the price of stamps up to ~1 ms early
     assert np.mean(np.abs(err)) < 1e-3 and np.max(np.abs(err)) < 4e-3
+
+
+def test_stalls_move_neither_stamps_nor_period() -> None:
+    """A loaded host: reads come 0-1 ms after the samples, but now and then the host stalls for
+    30-90 ms and reads the backlog at once. The stalled turns' own bounds are late; the stamps and
+    the period (time_increment) come from the lower hull of the last turns and stay right."""
+    rng = np.random.default_rng(7)
+    period = 0.1004  # the motor is not exactly at the nominal 10 Hz
+    asm = TurnAssembler(N, 0.15, 6.0, PERIOD)
+    angles = np.tile(np.arange(N, dtype=float), 120)
+    t_meas = np.arange(angles.size) * period / N
+    out, k, next_stall = [], 0, 0.5
+    while k < angles.size:
+        n = 32
+        t_read = float(t_meas[min(k + n, angles.size) - 1]) + float(rng.uniform(0.0, 0.001))
+        if t_read > next_stall:  # the backlog of a stall arrives in one read
+            t_read += float(rng.uniform(0.03, 0.09))
+            n = int(np.searchsorted(t_meas, t_read)) - k
+            next_stall = t_read + float(rng.uniform(0.4, 1.0))
+        a = angles[k:k + n]
+        out += asm.add(a, np.full(a.size, 1000.0), np.full(a.size, 15.0), t_read)
+        k += n
+    late = out[25:]  # after the window has filled
+    err = np.array([s.t - round(s.t / period) * period for s in late])
+    assert np.max(np.abs(err)) < 1.5e-3 and np.mean(np.abs(err)) < 0.5e-3
+    inc = np.array([s.time_increment for s in late])
+    assert np.max(np.abs(inc * N / period - 1.0)) < 0.01

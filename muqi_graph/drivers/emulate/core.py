@@ -1,10 +1,13 @@
 """The emulated robot's physics: the simulator's base, lidar model and tilt schedule, advanced in
 real time and shared by the two device emulators.
 
-Time is the emulator's own clock, s since it started. The base moves with the command the
-Kobuki emulator last received; the true motion is kept as (t, x, y, yaw, v, w) segments, so the
-lidar emulator can place every beam at its own time, as :class:`SimulatedRobot` does. A blocked
-step (collision) presses the emulated bumper. The tilt follows the simulator's nodding schedule,
+Time is the emulator's own clock, s since it started. As in :class:`SimulatedRobot`, a control
+step ``[t, t + dt]`` moves the base with the command held at its start ``t``: it is computed as
+soon as the clock reaches ``t``, so the true motion of every instant up to now is known when the
+lidar emulator measures a sample (no extrapolation past the last step), and the Kobuki emulator
+reports the encoders and gyro of the step's start (:meth:`EmulatedMuqi.state_at`). The motion is
+kept as (t, x, y, yaw, v, w) segments, so the lidar emulator can place every beam at its own
+time. A blocked step (collision) presses the emulated bumper. The tilt follows the simulator's nodding schedule,
 starting when the lidar emulator receives its first scan request: the host starts its stepper
 then too (see :class:`muqi_graph.drivers.robot.HardwareRobot`), within the emulator's 2 ms tick.
 When the host's mock mount runs in the same process, :meth:`EmulatedMuqi.mount_step` can be
@@ -50,9 +53,11 @@ class EmulatedMuqi:
         self.collisions = 0
         self.lock = threading.Lock()
         self._segments: deque[tuple[float, float, float, float, float, float]] = deque()
+        # base state at each step's start: (t, left ticks, right ticks, yaw, true w)
+        self._states: deque[tuple[float, int, int, float, float]] = deque(maxlen=int(KEEP_S / self.dt) + 2)
         self.truth: list[GroundTruthReading] = []  # every control step's true pose
-        # diagnostics (off unless a list is put here): per measure() call, (times s, bearings rad,
-        # tilts rad, poses (N, 3) x y yaw) as the lidar emulator used them
+        # diagnostics (off unless a list is put here): per chunk the lidar emulator wrote, its samples'
+        # (times s, bearings rad, tilts rad, true poses (N, 3) x y yaw)
         self.trace: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = None
         r = config.robot
         self._heights = COLLISION_HEIGHTS[(COLLISION_HEIGHTS >= r.collision_min_height)
@@ -92,10 +97,12 @@ class EmulatedMuqi:
         return self.world.horizontal_clearance(x, y, self._heights) < self.config.robot.collision_radius
 
     def advance_to(self, t: float) -> None:
-        """Step the base in control periods until ``t`` (s)."""
+        """Compute every control step that has begun by ``t`` (s): afterwards the motion is known
+        up to ``self.t > t``."""
         b = self.base
-        while self.t + self.dt <= t + 1e-12:
+        while self.t <= t + 1e-12:
             x0, y0, yaw0 = b.x, b.y, b.yaw
+            self._states.append((self.t, *b.encoder_ticks(), yaw0, b.true_w))
             moved = b.step(self.cmd[0], self.cmd[1], self.dt, blocked=self._collides)
             if not moved and not self.blocked:
                 self.collisions += 1
@@ -105,6 +112,15 @@ class EmulatedMuqi:
             self.truth.append(GroundTruthReading(self.t, b.x, b.y, b.yaw, b.true_v, b.true_w, self.world.floor_z))
             while len(self._segments) > 2 and self._segments[1][0] < self.t - KEEP_S:
                 self._segments.popleft()
+
+    def state_at(self, t: float) -> tuple[int, int, float, float]:
+        """(left ticks, right ticks, yaw rad, true yaw rate rad/s) of the base at the start of the
+        last step begun by ``t`` (what encoders and gyro read at ``t``, to the step)."""
+        for ts, left, right, yaw, w in reversed(self._states):
+            if ts <= t + 1e-9:
+                return left, right, yaw, w
+        b = self.base
+        return (*b.encoder_ticks(), b.yaw, b.true_w)
 
     def pose_at(self, times: np.ndarray) -> np.ndarray:
         """True planar poses (N, 3) at ``times`` within the kept history (clamped to its ends)."""
@@ -118,13 +134,13 @@ class EmulatedMuqi:
     def base_pose(self) -> tuple[float, float, float]:
         return self.base.x, self.base.y, self.base.yaw
 
-    def measure(self, times: np.ndarray, bearings: np.ndarray) -> np.ndarray:
-        """Ranges (N,) float32 m of beams at ``times`` (s) and REP-103 bearings (rad); +inf no return,
-        -inf closer than range_min (the simulator's lidar model, noise and dropouts)."""
+    def measure(self, times: np.ndarray, bearings: np.ndarray, tilts: np.ndarray | None = None) -> np.ndarray:
+        """Ranges (N,) float32 m of beams at ``times`` (s) and REP-103 bearings (rad) with the mount at
+        ``tilts`` (rad; default :meth:`tilt_at`); +inf no return, -inf closer than range_min (the
+        simulator's lidar model, noise and dropouts)."""
         poses = self.pose_at(times)
-        tilts = self.tilt_at(times)
-        if self.trace is not None:
-            self.trace.append((np.array(times, dtype=np.float64), np.array(bearings, dtype=np.float64), tilts, poses))
+        if tilts is None:
+            tilts = self.tilt_at(times)
         o_b, d_b = laser_rays_in_base(bearings, tilts, self.config.tilt)
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
         o_w = np.stack([poses[:, 0] + c * o_b[:, 0] - s * o_b[:, 1], poses[:, 1] + s * o_b[:, 0] + c * o_b[:, 1],

@@ -64,15 +64,14 @@ class KobukiEmulator:
             self.port.write(self._frame(t))
 
     def _frame(self, t: float) -> bytes:
-        b = self.core.base
-        left, right = b.encoder_ticks()
+        left, right, yaw_t, w_t = self.core.state_at(t)
         bumper = kp.BUMPER_CENTRE if (self.core.blocked or t < self._bumper_until) else 0
         basic = kp.BasicSensorData(
             timestamp_ms=int(round(t * 1000)) & 0xFFFF, bumper=bumper, wheel_drop=0, cliff=0,
             left_encoder=(left + TICK_OFFSET) & 0xFFFF, right_encoder=(right + TICK_OFFSET) & 0xFFFF,
             left_pwm=0, right_pwm=0, buttons=0, charger=0, battery=160, over_current=0)
-        yaw = math.remainder(b.yaw - self._yaw0, 2 * math.pi)
-        frame = kp.encode_frame(kp.encode_basic(basic) + kp.encode_inertia(yaw, b.true_w))
+        yaw = math.remainder(yaw_t - self._yaw0, 2 * math.pi)
+        frame = kp.encode_frame(kp.encode_basic(basic) + kp.encode_inertia(yaw, w_t))
         self.frames_sent += 1
         if self._bad and t >= self._bad[0]:
             self._bad.pop(0)

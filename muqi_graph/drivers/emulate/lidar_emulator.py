@@ -6,11 +6,18 @@ SCAN and EXPRESS_SCAN. While scanning it spins clockwise at ``lidar.rate_hz`` wi
 device angle ``(k mod n) * 360 / n`` deg (REP-103 bearing minus that), and is written as soon as
 its node (SCAN) or its capsule of 32 samples (EXPRESS_SCAN) is complete. Distances are whole mm;
 no return and closer than range_min are both 0 mm, as the device reports them.
+
+"As soon as" matters: the host stamps turns by reception time, so a capsule written late makes
+its turn's stamp late. Ray casting 32 samples takes about a millisecond, so the samples due in
+the next ``LOOKAHEAD_S`` are measured ahead of time (the emulated base's motion is known up to the
+end of the control step in progress) and written the moment they are due. A sample whose tilt
+changed in between (a coupled mount stepped) is measured again at write time.
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -21,6 +28,7 @@ from muqi_graph.drivers.rplidar import protocol as p
 
 INFO = p.DeviceInfo(model=0x28, firmware=(1, 29), hardware=5, serial=bytes(range(0x10, 0x20)))
 QUALITY = 47
+LOOKAHEAD_S = 0.005  # samples due within this are measured ahead (a bit more than the emulator's 2 ms tick)
 
 
 class RPLidarEmulator:
@@ -37,11 +45,14 @@ class RPLidarEmulator:
         self._t0 = 0.0
         self._k = 0  # next sample index
         self._first_capsule = True
+        self._cache: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))  # tilts, mm of samples _k...
         self.motor_pwm = 0
         self.requests: list[int] = []
         self._garbage_due = sorted(self.faults.lidar_garbage_at)
         self._disconnected_at: float | None = None
         self._stalled = False
+        # diagnostics (with core.trace on): (emulator time of the write, time of the last sample written)
+        self.write_log: list[tuple[float, float]] = []
         if self.faults.lidar_stale_scan:
             self._begin("scan", 0.0, start_tilt=False)
 
@@ -79,6 +90,7 @@ class RPLidarEmulator:
         self._t0 = now
         self._k = 0
         self._first_capsule = True
+        self._cache = (np.zeros(0), np.zeros(0))
         if start_tilt:
             self.core.start_tilt(now)
 
@@ -102,25 +114,61 @@ class RPLidarEmulator:
         if self.mode is not None:
             self._stream(now)
 
-    def _samples(self, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
-        """Device angles (deg) and distances (mm) of samples k0..k1-1."""
+    def _measure(self, k0: int, k1: int, tilts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Tilts (rad) and distances (mm) of samples k0..k1-1 (tilts: the mount's, unless given)."""
         k = np.arange(k0, k1)
         times = self._t0 + k * self.dt
+        bearings = -np.radians((k % self.n) * (360.0 / self.n))
+        if tilts is None:
+            tilts = self.core.tilt_at(times)
+        ranges = self.core.measure(times, bearings, tilts)
+        return tilts, np.where(np.isfinite(ranges), np.rint(ranges * 1000.0), 0.0)
+
+    def _precompute(self, now: float) -> None:
+        """Measure ahead the samples due by ``now + LOOKAHEAD_S`` whose motion is already known."""
+        horizon = min(now + LOOKAHEAD_S, self.core.t)
+        k_ahead = int(math.floor((horizon - self._t0) / self.dt)) + 1
+        tilts, mm = self._cache
+        k_have = self._k + mm.size
+        if k_ahead > k_have:
+            t_new, mm_new = self._measure(k_have, k_ahead)
+            self._cache = (np.concatenate([tilts, t_new]), np.concatenate([mm, mm_new]))
+
+    def _samples(self, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Device angles (deg) and distances (mm) of samples k0..k1-1 (k0 = the next to write),
+        from the ahead-measured cache where its tilt still holds."""
+        tilts, mm = self._cache
+        m = min(mm.size, k1 - k0)
+        if m < k1 - k0:
+            t_new, mm_new = self._measure(k0 + m, k1)
+            tilts, mm = np.concatenate([tilts[:m], t_new]), np.concatenate([mm[:m], mm_new])
+            m = k1 - k0
+        self._cache = (tilts[m:], mm[m:])
+        tilts, mm = tilts[:m].copy(), mm[:m].copy()
+        k = np.arange(k0, k1)
+        times = self._t0 + k * self.dt
+        actual = self.core.tilt_at(times)  # a coupled mount may have stepped since they were measured
+        moved = np.nonzero(actual != tilts)[0]
+        if moved.size:
+            i0, i1 = int(moved[0]), int(moved[-1]) + 1
+            _, mm[i0:i1] = self._measure(k0 + i0, k0 + i1, actual[i0:i1])
+            tilts = actual
         angle = (k % self.n) * (360.0 / self.n)
-        ranges = self.core.measure(times, -np.radians(angle))
-        mm = np.where(np.isfinite(ranges), np.rint(ranges * 1000.0), 0.0)
+        if self.core.trace is not None:
+            self.core.trace.append((times, -np.radians(angle), tilts, self.core.pose_at(times)))
         return angle, mm
 
     def _stream(self, now: float) -> None:
         k_end = int(math.floor((now - self._t0) / self.dt)) + 1  # samples measured by now
         if self.mode == "scan":
             if k_end <= self._k:
+                self._precompute(now)
                 return
             angle, mm = self._samples(self._k, k_end)
             start = (np.arange(self._k, k_end) % self.n) == 0
             out = b"".join(p.encode_node(bool(s), QUALITY if d > 0 else 0, a, d) for s, a, d in zip(start, angle, mm))
             self._k = k_end
-            self._write(out)
+            self._write(out, self._t0 + (k_end - 1) * self.dt)
         else:
             chunks = []
             while self._k + p.SAMPLES_PER_CAPSULE <= k_end:
@@ -129,9 +177,10 @@ class RPLidarEmulator:
                 self._first_capsule = False
                 self._k += p.SAMPLES_PER_CAPSULE
             if chunks:
-                self._write(b"".join(chunks))
+                self._write(b"".join(chunks), self._t0 + (self._k - 1) * self.dt)
+        self._precompute(now)
 
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, t_last: float | None = None) -> None:
         f = self.faults
         if f.lidar_corrupt_prob and self.rng.random() < f.lidar_corrupt_prob:
             b = bytearray(data)
@@ -141,6 +190,8 @@ class RPLidarEmulator:
             i = int(self.rng.integers(len(data)))
             data = data[:i] + data[i + 1:]
         self.port.write(data)
+        if self.core.trace is not None and t_last is not None:
+            self.write_log.append((time.monotonic() - self.core.t0_monotonic, t_last))
 
     def _faults(self, now: float) -> None:
         f = self.faults

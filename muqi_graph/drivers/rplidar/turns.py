@@ -18,10 +18,14 @@ than half a turn after which the angles do not continue drops the turn in progre
 (the host stalled) loses nothing: see the backlog rule in :meth:`TurnAssembler.add`.
 
 Timing: the host clock at reception bounds each sample's measurement time from above (a sample
-cannot be read before it is measured). With the rotation rate ``b`` (s/deg) estimated from the
-spacing of successive turns, the turn's start is ``a = min_i (t_rx_i - b * angle_i)``: the
-tightest bound, met by the last sample of each read chunk. The bounds of the last few turns
-tighten it further (their lower envelope: a turn is a period after the one before).
+cannot be read before it is measured). With the rotation rate ``b`` (s/deg), the turn's start is
+bounded by ``a = min_i (t_rx_i - b * angle_i)``: the tightest bound, met by the last sample of each
+read chunk. The bounds of the last ``ENVELOPE_TURNS`` turns tighten it further: the turns follow
+one another a period apart, so the true starts lie on a line under all the bounds, and the lower
+convex hull of the (turn number, bound) points is the tightest such line. The period (and so
+``b`` and ``time_increment``) is that line's slope: a late reception (the host stalled) only
+raises a bound above the hull and changes neither. Turns are numbered one per wrap of the
+angles, so a late turn cannot be counted twice.
 """
 
 from __future__ import annotations
@@ -35,7 +39,8 @@ import numpy as np
 from muqi_graph.frontend.robot_interface import ScanReading
 
 WRAP_DEG = 180.0  # an angle drop larger than this between samples starts a new turn
-ENVELOPE_TURNS = 10  # turns whose start bounds are combined (1 s at 10 Hz: short against motor drift)
+ENVELOPE_TURNS = 20  # turns whose start bounds are combined (2 s at 10 Hz: short against motor drift)
+MIN_SLOPE_SPAN = 5  # the hull gives the period once its edge under the middle spans this many turns
 MAX_JUMP_DEG = 45.0  # after a silence, samples that do not continue within this much mean lost data
 
 
@@ -72,7 +77,6 @@ class TurnAssembler:
         self._trx: list[np.ndarray] = []
         self._last_angle: float | None = None
         self._last_rx: float | None = None
-        self._last_start: float | None = None
         self._hist: deque[tuple[int, float]] = deque(maxlen=ENVELOPE_TURNS)
         self._turn = 0
         self._started = False  # the first (partial) turn is dropped
@@ -124,13 +128,10 @@ class TurnAssembler:
         for b_own, *_ in reversed(finished):
             bound = min(b_own, bound - self.period)
             starts.append(bound)
-        for start, (_b, ang, dist, qual) in zip(reversed(starts), finished):
-            if self._last_start is not None:
-                measured = start - self._last_start
-                if 0.5 * self.period < measured < 2.0 * self.period:  # skip gaps (a lost turn)
-                    self.period += self.smoothing * (measured - self.period)
-            self._last_start = start
-            start = self._envelope(start)
+        for start, (b_own, ang, dist, qual) in zip(reversed(starts), finished):
+            # the hull takes the turn's own bound (the backlog rule leans on the period estimate,
+            # which the hull is there to give); the stamp is the tighter of the two
+            start = min(start, self._envelope(b_own))
             if not self._started:
                 self._started = True  # the first turn after a (re)start may be partial
                 continue
@@ -139,17 +140,22 @@ class TurnAssembler:
 
     def _envelope(self, bound: float) -> float:
         """Tighten a turn's start bound with the recent turns': the lower convex hull of the
-        (turn number, bound) points of the last ``ENVELOPE_TURNS`` turns, evaluated at this turn
-        on the hull edge under the window's middle. Never later than ``bound`` itself."""
+        (turn number, bound) points of the last ``ENVELOPE_TURNS`` turns, on its edge under the
+        window's middle, evaluated at this turn; that edge's slope is the period. Never later
+        than ``bound`` itself."""
         h = self._hist
         if h:
-            n = max(1, int(round((bound - h[-1][1]) / self.period)))
-            if n > ENVELOPE_TURNS:
-                h.clear()  # a long gap: the old turns say nothing any more
-                n = 1
-            self._turn += n
+            # one turn per wrap of the angles: a silence long enough to lose turns resets the
+            # assembler (see add), so a bound far later than the last is a stall, not lost turns
+            if bound - h[-1][1] > ENVELOPE_TURNS * self.period:
+                h.clear()  # a long stall: the old turns say nothing any more
+            self._turn += 1
         h.append((self._turn, bound))
         if len(h) < 3:
+            if len(h) == 2 and h[1][0] - h[0][0] == 1:
+                measured = h[1][1] - h[0][1]
+                if 0.5 * self.period < measured < 2.0 * self.period:  # a first guess, until the hull has one
+                    self.period += self.smoothing * (measured - self.period)
             return bound
         hull: list[tuple[int, float]] = []
         for pt in h:  # monotone chain, lower hull (indices increase)
@@ -160,6 +166,8 @@ class TurnAssembler:
         for (i0, b0), (i1, b1) in zip(hull, hull[1:]):
             if i0 <= mid <= i1:
                 slope = (b1 - b0) / (i1 - i0)
+                if h[-1][0] - h[0][0] >= MIN_SLOPE_SPAN and 0.5 * self.period < slope < 2.0 * self.period:
+                    self.period = slope
                 return min(bound, b0 + slope * (self._turn - i0))
         return bound
 
