@@ -8,7 +8,16 @@ in this process); ``--scheduled-tilt`` makes it follow the nodding schedule inst
 `muqi emulate` in a process of its own must. Both missions steer on wheel odometry (``controller.pose_source: odometry``), as the real robot
 does, with the default sensor and odometry noise. The emulated mission runs in real time.
 
-    .venv/bin/python bench/emulated_mission.py [--duration 300] [--world basement]
+``--explore`` runs an autonomous exploration instead (`muqi explore` straight from the simulator;
+`muqi record --explore`'s code, :func:`muqi_graph.drivers.explore.explore_mission`, through the
+emulators), both steering on the PF pose. ``--diagnose`` traces the lidar emulator's true sample
+times, tilts and poses and compares them beam by beam with the emulated bag (turn stamp and
+time_increment errors, beams given the wrong tilt by the tilt stream, odometry stamp errors, the
+emulator's write delays), then processes ablation copies of the bag: true scan stamps, true
+odometry stamps, both. The emulated mission runs in real time, so the machine's load shows in it.
+
+    .venv/bin/python bench/emulated_mission.py [--duration 300] [--world basement] [--exact-wheels]
+        [--explore [--time-budget S]] [--diagnose] [--no-sim]
 """
 
 from __future__ import annotations
@@ -43,6 +52,16 @@ def process(bag: Path, run: Path, cfg_file: Path) -> None:
     subprocess.run([sys.executable, "-m", "cli.main", "--config", str(cfg_file), "process", str(bag), "-o", str(run),
                     "--no-recon", "--force"], check=True, cwd=Path(__file__).resolve().parents[1],
                    stdout=subprocess.DEVNULL)
+
+
+def lag_scan(run: Path, truth_t: np.ndarray, truth_xyz: np.ndarray, start_ns: int) -> dict:
+    """ATE of the per-scan trajectory against the truth shifted by -30..30 ms: a timing error
+    between the trajectory and the truth shows as a minimum away from 0."""
+    lags = np.arange(-30, 31, 2) * 1e-3
+    rmse = [scan_ate(run, truth_t + lag, truth_xyz, start_ns)["rmse"] for lag in lags]
+    i = int(np.argmin(rmse))
+    return {"best_lag_ms": 1e3 * float(lags[i]), "rmse_at_best": float(rmse[i]),
+            "rmse_at_0": float(rmse[len(lags) // 2])}
 
 
 def scan_ate(run: Path, truth_t: np.ndarray, truth_xyz: np.ndarray, start_ns: int) -> dict:
@@ -171,8 +190,31 @@ def diagnose(core, world, cfg, bag: Path, offset: float, start_ns: int, save: Pa
     return figures, true_turns
 
 
+def true_tilt_stamps(bag: Path, start_ns: int, mount_t: np.ndarray, mount_a: np.ndarray) -> tuple[dict, dict]:
+    """For every /tilt message that reports a new angle (a step), the time the mount really made
+    that step (the nearest mount step to that angle). Returns ({message index: true time}, errors)."""
+    out: dict[int, float] = {}
+    errs = []
+    prev = None
+    for k, m in enumerate(iter_messages(bag, ["/tilt"])):
+        msg = m.decode()
+        a = float(msg.position[0])
+        if prev is not None and a != prev:
+            s = _stamp_s(msg.header, start_ns)
+            cand = np.nonzero(np.abs(mount_a - a) < 1e-9)[0]
+            if cand.size:
+                j = cand[np.argmin(np.abs(mount_t[cand] - s))]
+                if abs(mount_t[j] - s) < 0.05:
+                    out[k] = float(mount_t[j])
+                    errs.append(s - mount_t[j])
+        prev = a
+    e = np.array(errs) if errs else np.zeros(1)
+    return out, {"steps": len(errs), "mean_ms": 1e3 * float(np.mean(e)), "rms_ms": 1e3 * _rms(e),
+                 "max_abs_ms": 1e3 * float(np.max(np.abs(e)))}
+
+
 def restamped_bag(bag: Path, out: Path, start_ns: int, offset: float, true_turns: dict | None,
-                  snap_odom: bool) -> Path:
+                  snap_odom: bool, tilt_times: dict | None = None) -> Path:
     """A copy of ``bag`` with the scans' stamps and time_increment replaced by the emulator's true
     ones (``true_turns``; unmatched scans dropped) and/or the odometry stamps snapped to the Kobuki
     emulator's 20 ms frame grid (``snap_odom``). Everything else is copied byte for byte."""
@@ -184,9 +226,16 @@ def restamped_bag(bag: Path, out: Path, start_ns: int, offset: float, true_turns
         for c in reader.connections:
             writer.add_topic(c.topic, c.msgtype)
     k = -1
+    k_tilt = -1
     for m in iter_messages(bag):
         raw = m.raw
-        if m.topic == "/scan":
+        if m.topic == "/tilt":
+            k_tilt += 1
+            if tilt_times is not None and k_tilt in tilt_times:
+                msg = m.decode()
+                _set_stamp(msg.header, tilt_times[k_tilt], start_ns)
+                raw = rm.serialize(msg)
+        elif m.topic == "/scan":
             k += 1
             if true_turns is not None:
                 if k not in true_turns:
@@ -271,6 +320,7 @@ def run_simulator(args, cfg_file: Path, sim_bag: Path, tmp: Path, start_ns: int,
     process(sim_bag, tmp / "sim_run", cfg_file)
     sim_metrics = json.loads((tmp / "sim_run" / "metrics.json").read_text())
     figures["simulator"] = {"mission_s": float(gt_t[-1]), "scan_ate": scan_ate(tmp / "sim_run", gt_t, gt_xyz, start_ns),
+                            "lag_scan": lag_scan(tmp / "sim_run", gt_t, gt_xyz, start_ns),
                             "metrics_json_scan_ate_optimized": sim_metrics.get("accuracy", sim_metrics).get("scan_ate_optimized")}
     if args.explore:
         sim = json.loads(done.stdout)
@@ -323,13 +373,21 @@ def emulated(args, cfg, cfg_file: Path, world, tmp: Path, start_ns: int, figures
     print("emulated:", json.dumps(figures["emulated"]))
     if not args.diagnose:
         return
+    np.savez_compressed(tmp / "truth.npz", t=tr_t, xyz=tr_xyz, mount_t=np.asarray(emu.core._mount_t) + offset,
+                        mount_a=np.asarray(emu.core._mount_a))
+    figures["emulated"]["lag_scan"] = lag_scan(tmp / "emu_run", tr_t, tr_xyz, start_ns)
+    print("lag scan:", json.dumps(figures["emulated"]["lag_scan"]))
     diag, true_turns = diagnose(emu.core, world, cfg, tmp / "emu_bag", offset, start_ns, tmp / "diagnosis.npz",
                                   emu.lidar.write_log)
     print("diagnosis:", json.dumps(diag))
+    tilt_times, diag["tilt_step_stamp_error"] = true_tilt_stamps(
+        tmp / "emu_bag", start_ns, np.asarray(emu.core._mount_t) + offset, np.asarray(emu.core._mount_a))
+    print("tilt step stamps:", json.dumps(diag["tilt_step_stamp_error"]))
     ablations = {}
-    for label, turns, snap in (("true_scan_stamps", true_turns, False), ("true_odom_stamps", None, True),
-                               ("true_scan_and_odom_stamps", true_turns, True)):
-        bag = restamped_bag(tmp / "emu_bag", tmp / f"bag_{label}", start_ns, offset, turns, snap)
+    for label, turns, snap, tilts in (("true_scan_stamps", true_turns, False, None),
+                                      ("true_scan_and_odom_stamps", true_turns, True, None),
+                                      ("true_scan_odom_and_tilt_stamps", true_turns, True, tilt_times)):
+        bag = restamped_bag(tmp / "emu_bag", tmp / f"bag_{label}", start_ns, offset, turns, snap, tilts)
         process(bag, tmp / f"run_{label}", cfg_file)
         ablations[label] = scan_ate(tmp / f"run_{label}", tr_t, tr_xyz, start_ns)
         print(f"ablation {label}:", json.dumps(ablations[label]))
