@@ -78,15 +78,18 @@ class StepperTilt:
         for dev in (self.step_pin, self.dir_pin, self.enable_pin, self.home_switch):
             dev.close()
 
-    def _pulse(self, direction: int) -> None:
+    def _pulse(self, direction: int) -> float:
+        """One STEP pulse; returns the mission time of its rising edge (when the driver steps)."""
         if direction != self._dir:
             positive = direction > 0
             self.dir_pin.value = positive if self.settings.dir_positive_high else not positive
             self._dir = direction
         self.step_pin.on()
+        t_edge = self.clock()
         self.sleep(self.settings.pulse_s)
         self.step_pin.off()
         self.count += direction
+        return t_edge
 
     def home(self, direction: int = -1) -> int:
         """Enable the driver and step toward the switch until it closes; that is angle 0.
@@ -149,10 +152,10 @@ class StepperTilt:
             target = round(math.degrees(float(self.schedule.angle_at(
                 self.schedule.first_step_s + self._done * self.schedule.step_interval))) / self.tilt.step_deg)
             direction = 1 if target > self.count else -1
-            self._pulse(direction)
+            t_edge = self._pulse(direction)  # the reading carries the step's own time, not the loop's
             self._done += 1
-            self._last_pulse = t
-            out.append(TiltReading(t, self.angle, direction * speed))
+            self._last_pulse = t_edge
+            out.append(TiltReading(t_edge, self.angle, direction * speed))
         return out
 
     def update(self) -> list[TiltReading]:
