@@ -304,7 +304,8 @@ def main() -> None:
     emulated(args, cfg, cfg_file, world, tmp, start_ns, figures)
     figures["folder"] = str(tmp)
     name = f"emulated_mission-{args.world}" + ("-explore" if args.explore else "") + ("-exact-wheels" if args.exact_wheels else "") + (
-        "-scheduled-tilt" if args.scheduled_tilt else "") + ("-diagnose" if args.diagnose else "")
+        "-scheduled-tilt" if args.scheduled_tilt else "") + ("-diagnose" if args.diagnose else "") + (
+        f"-seed{args.seed}" if args.seed else "") + (f"-{args.duration:g}s" if args.duration != 300.0 and not args.explore else "")
     path = write_results(name, figures)
     print(f"results: {path}")
 
