@@ -69,11 +69,14 @@ def test_bumper_hit_stops_the_mission(corridor, tmp_path) -> None:
     assert s.events.get("base_safety_stop") == 1 and s.events.get("robot_stopped") == 1
     ev = {e["kind"]: e for e in events(tmp_path / "bag")}
     assert ev["robot_stopped"]["reason"] == "safety stop: bumper"
-    # after the stop only zero commands reach the base
+    # the stop reaches the base within about one frame of the bumped frame (sent at 1.5 s; a
+    # command the loop sent before that frame arrived may still land just after 1.5 s), and after
+    # it nothing but zero
     t_stop = ev["base_safety_stop"]["t"]
     after = [(t, sp) for t, sp, r in emu.base.commands if t >= 1.5]
-    assert after and after[0][1] == 0 and after[0][0] < 1.5 + 0.03  # stopped within about one frame
-    assert all(sp == 0 for t, sp in after)  # and nothing but zero afterwards
+    first_zero = next(i for i, (t, sp) in enumerate(after) if sp == 0)
+    assert after[first_zero][0] < 1.5 + 0.03
+    assert all(sp == 0 for t, sp in after[first_zero:])
     assert t_stop < 5.0
 
 
