@@ -305,7 +305,7 @@ def main() -> None:
     figures["folder"] = str(tmp)
     name = f"emulated_mission-{args.world}" + ("-explore" if args.explore else "") + ("-exact-wheels" if args.exact_wheels else "") + (
         "-scheduled-tilt" if args.scheduled_tilt else "") + ("-diagnose" if args.diagnose else "") + (
-        f"-seed{args.seed}" if args.seed else "") + (f"-{args.duration:g}s" if args.duration != 300.0 and not args.explore else "")
+        f"-seed{args.seed}" if args.seed else "") + ("-emulated-only" if args.no_sim else "") + (f"-{args.duration:g}s" if args.duration != 300.0 and not args.explore else "")
     path = write_results(name, figures)
     print(f"results: {path}")
 
