@@ -244,6 +244,8 @@ class GraphConfig(_Section):
     kiss_information: Literal["constant", "registration"] = Field(
         "registration", description="constant: kiss_sigma_* in every direction; registration: looser along the directions the "
         "sweeps' geometry leaves weakly constrained (a featureless drift), see backend/constraint.py")
+    distrust_factor: float = Field(10.0, ge=1.0, description="sigma multiplier of the odometry source judged wrong where "
+                                   "wheels and KISS-ICP disagree between two sweeps (backend/health.py); 1 = off")
     robust_kernel: Literal["none", "huber", "cauchy"] = "cauchy"
     ground_prior_sigma_deg: float | None = Field(1.0, description="roll/pitch prior of a ground robot; None = off")
     max_iterations: int = Field(100, ge=1)

@@ -106,3 +106,33 @@ def test_health_detectors_on_known_series() -> None:
     (d,) = odometry_disagreement(np.array([0.0, 9.0, 18.0, 27.0]), wheel, kiss, [True] * 4)
     assert (d.t0, d.t1) == (9.0, 18.0) and "0.50 m" in d.detail
     assert odometry_disagreement(np.array([0.0, 9.0, 18.0, 27.0]), wheel, kiss, [True, True, False, True]) == []
+
+
+def test_graph_loosens_the_odometry_source_that_a_disagreement_blames() -> None:
+    from types import SimpleNamespace
+
+    from muqi_graph.backend.health import distrusted_odometry, tilt_rereferences
+    from muqi_graph.geometry import planar_pose
+
+    wheel = [planar_pose(k * 2.0, 0.0, 0.0) for k in range(4)]  # the wheels say 2 m per sweep
+    kiss = [planar_pose(k * 2.0, 0.0, 0.0) for k in range(2)] + [planar_pose(3.5, 0.0, 0.0), planar_pose(5.5, 0.0, 0.0)]
+    sweeps = [SimpleNamespace(t_ref=t) for t in (4.5, 13.5, 22.5, 31.5)]
+    tt = np.arange(0.0, 36.0, 0.05)
+    nodding = SimpleNamespace(tilt_t=tt, tilt=np.round(np.sin(tt), 2), events=[])
+    room = [np.eye(6) / 3.0] * 3  # every direction well constrained (a room)
+    drift = [np.diag([0.01, 1 / 3, 1 / 3, 1 / 3, 1 / 3, 1 / 3])] * 3  # x unconstrained (a drift along x)
+    # KISS-ICP saw 1.5 m where the wheels counted 2 m (pair 1): in a room the wheels slipped
+    assert distrusted_odometry(nodding, sweeps, wheel, kiss, [True] * 4, room) == ({1}, set())
+    # along a featureless drift the registration cannot tell: nothing beyond its own loosening
+    assert distrusted_odometry(nodding, sweeps, wheel, kiss, [True] * 4, drift) == (set(), set())
+    # a tilt fault in the pair's time: its sweeps are distorted, KISS-ICP is the one to doubt
+    stalled = np.round(np.sin(tt), 2)
+    stalled[(tt >= 15.0) & (tt < 18.0)] = stalled[np.searchsorted(tt, 15.0)]
+    jammed = SimpleNamespace(tilt_t=tt, tilt=stalled, events=[])
+    assert distrusted_odometry(jammed, sweeps, wheel, kiss, [True] * 4, room) == (set(), {1})
+    # a re-reference event reaches back to the previous pass of 0 deg
+    zero_pass = SimpleNamespace(tilt_t=tt, tilt=np.round(np.sin(tt), 2),
+                                events=[{"kind": "tilt_rereferenced", "t": 20.0, "steps": 12}])
+    (seg,) = tilt_rereferences(zero_pass)
+    assert seg.t0 == pytest.approx(6 * np.pi, abs=0.06) and seg.t1 == 20.0 and "12 steps" in seg.detail
+    assert distrusted_odometry(zero_pass, sweeps, wheel, kiss, [True] * 4, room) == (set(), {1})

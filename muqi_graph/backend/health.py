@@ -11,7 +11,17 @@ bag's start, as every time of the offline side) and what was seen.
 * ``odometry_disagreement``: between two consecutive sweeps, wheel odometry and KISS-ICP differ
   by more than ``DISAGREE_M`` + ``DISAGREE_PER_M`` x distance, or ``DISAGREE_DEG``: wheel slip,
   a kidnapped robot, or a registration that went wrong.
+* ``tilt_rereferenced``: the tilt driver found missed steps when the mount passed its home switch
+  (a ``tilt_rereferenced`` event): the published tilt was wrong since the previous pass of 0 deg.
 * ``kiss_unused``: a sweep KISS-ICP could not register (too few points); wheel odometry bridges.
+
+:func:`distrusted_odometry` uses the disagreements for the graph: in a disagreeing sweep pair one
+of the two sources is wrong, and the graph loosens that one's factor (``graph.distrust_factor``):
+the KISS-ICP increment when a tilt fault overlaps the pair (its sweeps are distorted); the
+wheels when the registration is well constrained along the direction of the disagreement (slip,
+a kidnap: the scan matcher saw the motion the wheels did not); neither when the registration is
+weak along it (a featureless drift: the KISS-ICP factor is already loose there, and its heading
+and lateral position are still good).
 """
 
 from __future__ import annotations
@@ -73,29 +83,77 @@ def _yaw(T: np.ndarray) -> float:
     return float(np.arctan2(T[1, 0], T[0, 0]))
 
 
-def odometry_disagreement(t_ref: np.ndarray, wheel: list[np.ndarray], kiss: list[np.ndarray],
-                          kiss_used: list[bool]) -> list[Segment]:
-    """Sweep-to-sweep motions (``(4, 4)`` ``T_odom_base`` at ``t_ref`` (S,) s) that disagree."""
-    out: list[Segment] = []
+def disagreeing_pairs(wheel: list[np.ndarray], kiss: list[np.ndarray],
+                      kiss_used: list[bool]) -> list[tuple[int, np.ndarray, float, float]]:
+    """Consecutive sweep pairs ``k`` whose wheel and KISS-ICP motions disagree: (k, translation
+    difference (3,) m in sweep k's frame, its norm m, yaw difference deg), with the distance driven."""
+    out = []
     for k in range(len(wheel) - 1):
         if not (kiss_used[k] and kiss_used[k + 1]):
             continue
         Tw = invert(wheel[k]) @ wheel[k + 1]
         Tk = invert(kiss[k]) @ kiss[k + 1]
         dist = float(np.linalg.norm(Tk[:3, 3]))
-        dt = float(np.linalg.norm(Tw[:3, 3] - Tk[:3, 3]))
+        diff = Tw[:3, 3] - Tk[:3, 3]
+        dt = float(np.linalg.norm(diff))
         dyaw = abs(float(np.degrees(np.angle(np.exp(1j * (_yaw(Tw) - _yaw(Tk)))))))
         if dt > DISAGREE_M + DISAGREE_PER_M * dist or dyaw > DISAGREE_DEG:
-            out.append(Segment("odometry_disagreement", float(t_ref[k]), float(t_ref[k + 1]),
-                               f"wheels and KISS-ICP differ by {dt:.2f} m, {dyaw:.1f} deg over {dist:.2f} m"))
+            out.append((k, diff, dist, dyaw))
     return out
+
+
+def odometry_disagreement(t_ref: np.ndarray, wheel: list[np.ndarray], kiss: list[np.ndarray],
+                          kiss_used: list[bool]) -> list[Segment]:
+    """Sweep-to-sweep motions (``(4, 4)`` ``T_odom_base`` at ``t_ref`` (S,) s) that disagree."""
+    return [Segment("odometry_disagreement", float(t_ref[k]), float(t_ref[k + 1]),
+                    f"wheels and KISS-ICP differ by {np.linalg.norm(diff):.2f} m, {dyaw:.1f} deg over {dist:.2f} m")
+            for k, diff, dist, dyaw in disagreeing_pairs(wheel, kiss, kiss_used)]
+
+
+def tilt_rereferences(mission: Any) -> list[Segment]:
+    """The driver's ``tilt_rereferenced`` events, each back to the previous pass of 0 deg."""
+    out: list[Segment] = []
+    t, a = np.asarray(mission.tilt_t, dtype=np.float64), np.asarray(mission.tilt, dtype=np.float64)
+    for ev in mission.events:
+        if ev.get("kind") != "tilt_rereferenced" or not isinstance(ev.get("t"), (int, float)):
+            continue
+        te = float(ev["t"])
+        before = (t < te - 1e-6) & (np.abs(a) < 1e-6)  # published 0 deg before the event
+        zeros = t[before]
+        passes = zeros[np.r_[True, np.diff(zeros) > 1.0]] if len(zeros) else zeros  # one per pass
+        t0 = float(passes[-1]) if len(passes) else 0.0
+        out.append(Segment("tilt_rereferenced", t0, te, f"{ev.get('steps')} steps corrected at the home switch"))
+    return out
+
+
+def distrusted_odometry(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
+                        kiss_used: list[bool], hessians: list[np.ndarray] | None) -> tuple[set[int], set[int]]:
+    """(wheel pairs, KISS-ICP pairs) whose factors the graph should loosen (module docstring)."""
+    from muqi_graph.backend.constraint import WELL_CONSTRAINED, marginal_eigen
+
+    t_ref = np.array([s.t_ref for s in sweeps])
+    tilt_faults = tilt_stalls(mission.tilt_t, mission.tilt) + tilt_rereferences(mission)
+    bad_wheel, bad_kiss = set(), set()
+    for k, diff, _dist, _dyaw in disagreeing_pairs(wheel, kiss, kiss_used):
+        t0, t1 = float(t_ref[k]) - 0.5 * float(t_ref[k + 1] - t_ref[k]), float(t_ref[k + 1])
+        if any(s.t0 <= t1 and t0 <= s.t1 for s in tilt_faults):
+            bad_kiss.add(k)
+            continue
+        weak = False
+        if hessians is not None and np.linalg.norm(diff) > 0:
+            wt, vt, _wr, _vr = marginal_eigen(hessians[k])
+            u = diff / np.linalg.norm(diff)
+            weak = float(u @ vt @ np.diag(wt) @ vt.T @ u) < WELL_CONSTRAINED
+        if not weak:
+            bad_wheel.add(k)
+    return bad_wheel, bad_kiss
 
 
 def assess_health(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
                   kiss_used: list[bool]) -> dict[str, Any]:
     """The ``health`` section of metrics.json: degraded segments in time order, and counts."""
     t_ref = np.array([s.t_ref for s in sweeps])
-    segs = scan_gaps(mission.scans.t) + tilt_stalls(mission.tilt_t, mission.tilt)
+    segs = scan_gaps(mission.scans.t) + tilt_stalls(mission.tilt_t, mission.tilt) + tilt_rereferences(mission)
     segs += odometry_disagreement(t_ref, wheel, kiss, kiss_used)
     segs += [Segment("kiss_unused", float(t_ref[k]), float(t_ref[k]), "sweep not registered by KISS-ICP")
              for k, used in enumerate(kiss_used) if not used]

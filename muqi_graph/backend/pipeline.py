@@ -87,12 +87,15 @@ def wheel_information(T: np.ndarray, cfg: GraphConfig) -> np.ndarray:
 
 
 def build_graph(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used: list[bool], loops: list[Any],
-                cfg: GraphConfig, kiss_hessians: list[np.ndarray] | None = None) -> PoseGraph:
+                cfg: GraphConfig, kiss_hessians: list[np.ndarray] | None = None,
+                distrust: tuple[set[int], set[int]] = (set(), set())) -> PoseGraph:
     """Pose3 graph over the sweeps: KISS-ICP and wheel-odometry between factors, verified loops
     (robust). Initial values: the KISS-ICP chain anchored at the first wheel pose.
 
     ``kiss_hessians`` (one per consecutive pair, :func:`constraint.consecutive_hessians`): when
     given, each KISS-ICP factor is loosened along the directions its sweeps constrain weakly.
+    ``distrust`` (wheel pairs, KISS-ICP pairs; :func:`health.distrusted_odometry`): those pairs'
+    factors get ``cfg.distrust_factor`` times their sigmas.
     """
     from muqi_graph.backend.constraint import scaled_information
 
@@ -107,10 +110,15 @@ def build_graph(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used: list
                 info = scaled_information(kiss_hessians[k], cfg.kiss_sigma_xyz, s_rot)
             else:
                 info = between_information(T, cfg.kiss_sigma_xyz, s_rot)
+            if k in distrust[1]:
+                info = info / cfg.distrust_factor**2
             edges.append(Edge(k, k + 1, T, info))
         if cfg.use_wheel_odometry or not (kiss_used[k] and kiss_used[k + 1]):
             T = invert(wheel[k]) @ wheel[k + 1]
-            edges.append(Edge(k, k + 1, T, wheel_information(T, cfg)))
+            info = wheel_information(T, cfg)
+            if k in distrust[0]:
+                info = info / cfg.distrust_factor**2
+            edges.append(Edge(k, k + 1, T, info))
     for loop in loops:
         if loop.accepted:
             edges.append(Edge(loop.candidate.i, loop.candidate.j, loop.T_ij, loop.information, robust=True))
@@ -185,7 +193,11 @@ def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
         from muqi_graph.backend.constraint import consecutive_hessians
 
         hessians = consecutive_hessians(sweeps, kiss_odom)
-    graph = build_graph(wheel, icp.poses, icp.used, loops, config.graph, hessians)
+    from muqi_graph.backend.health import distrusted_odometry
+
+    distrust = distrusted_odometry(mission, sweeps, wheel, kiss_odom, icp.used, hessians) \
+        if config.graph.distrust_factor > 1.0 else (set(), set())
+    graph = build_graph(wheel, icp.poses, icp.used, loops, config.graph, hessians, distrust)
     g = config.graph
     result = optimize_graph(graph, robust_kernel=g.robust_kernel, max_iterations=g.max_iterations,
                             ground_prior_sigma_rad=None if g.ground_prior_sigma_deg is None else float(np.deg2rad(g.ground_prior_sigma_deg)))
@@ -195,4 +207,5 @@ def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
     _stage(timings, "trajectory", t, memory)
     return ProcessResult(mission, sweeps, sweep_report, ext_source, T_base_motor, laser_offset, wheel, kiss_odom, optimized, loops, graph,
                          scan_poses, timings, memory, (result.initial_error, result.final_error),
-                         assess_health(mission, sweeps, wheel, kiss_odom, icp.used))
+                         assess_health(mission, sweeps, wheel, kiss_odom, icp.used)
+                         | {"graph_loosened": {"wheel_pairs": sorted(distrust[0]), "kiss_pairs": sorted(distrust[1])}})
