@@ -15,7 +15,8 @@ Each particle is a robot pose, a path (a node of a shared ancestry tree) and an 
 The first scan is inserted once and shared by all particles. Scans between updates are not
 used by the filter; the trajectory gives them the best particle's pose at the last update
 composed with the odometry motion since. The best particle is the one with the highest weight
-after the last update (the first one on ties).
+after the last update; on ties (all weights are equal after resampling) the one whose path has
+the highest log-weight summed over all updates (gmapping's ``weightSum``), not an arbitrary copy.
 """
 
 from __future__ import annotations
@@ -74,6 +75,9 @@ class ParticleFilter:
         self.maps = TileMaps(self.P, cfg.cell)
         self.poses = np.zeros((self.P, 3))
         self.logw = np.zeros(self.P)
+        # log-weight summed over all updates, carried through resampling (gmapping's weightSum):
+        # picks the best particle when resampling made the weights equal
+        self.logw_total = np.zeros(self.P)
         # ancestry tree of the paths: node -> (scan index, pose, parent)
         self._node_pose: list[np.ndarray] = []
         self._node_parent: list[np.ndarray] = []
@@ -186,9 +190,16 @@ class ParticleFilter:
                 c.match_fine_levels, int(math.ceil(c.min_match_fraction * beams["n_fine"])), c.coarse_skip_fraction,
                 np.array([c.alpha1, c.alpha2, c.alpha3, c.alpha4]), c.min_trans_std, c.min_rot_std,
                 c.proposal_delta_linear, c.proposal_delta_angular, c.proposal_min_std_linear,
-                c.proposal_min_std_angular, c.weight_gain, z, new, inc, matched, match)
+                c.proposal_min_std_angular, c.weight_gain, z, new, inc, matched, match, c.match_prior)
+        self.last_prior = self.poses.copy()  # diagnostics of the last update: poses before it,
+        self.last_match = match              # each particle's scan match, whether it was accepted,
+        self.last_matched = matched          # and its log-weight increment
+        self.last_inc = inc
+        self.last_new = new.copy()
         self.logw += inc
         self.logw -= self.logw.max()
+        self.logw_total += inc
+        self.logw_total -= self.logw_total.max()
         parents = self.node.copy()
         self.poses = new
         self._add_nodes(i, self.poses, parents)
@@ -203,7 +214,11 @@ class ParticleFilter:
             self.poses = self.poses[idx].copy()
             self.node = self.node[idx].copy()
             self.logw = np.zeros(self.P)
+            self.logw_total = self.logw_total[idx] - self.logw_total.max()
             self.resamplings += 1
+            self.last_resampled = True
+        else:
+            self.last_resampled = False
         self._insert(i, beams)
         self.last_update = i
         self.updates.append(i)
@@ -254,7 +269,10 @@ class ParticleFilter:
         m.share_from(0)
 
     def best(self) -> int:
-        return int(np.argmax(self.logw))
+        """The particle with the highest weight; among equal weights (after resampling) the one
+        whose path had the highest summed log-weight."""
+        top = self.logw >= self.logw.max() - 1e-12
+        return int(np.argmax(np.where(top, self.logw_total, -np.inf)))
 
     def run(self, progress: Callable[[int], None] | None = None) -> PFResult:
         t_start = time.perf_counter()

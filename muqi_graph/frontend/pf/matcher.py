@@ -135,10 +135,23 @@ def score_pose(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def _climb(p, x, y, th, best, near, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap,
-           sl, sa, levels):
-    """``levels`` step levels of the pattern search from (x, y, th) scoring ``best`` (see :func:`hill_climb`);
-    returns (x, y, th, best, near, sl, sa) with the steps of the next level."""
+def prior_penalty(x, y, th, qx, qy, qt, Si):
+    """1/2 Mahalanobis distance of (x, y, th) from the prediction (qx, qy, qt) under the inverse
+    motion covariance Si (3, 3); 0 everywhere when Si is zero (no prior)."""
+    ex = x - qx
+    ey = y - qy
+    et = wrap(th - qt)
+    return 0.5 * (ex * (Si[0, 0] * ex + Si[0, 1] * ey + Si[0, 2] * et)
+                  + ey * (Si[1, 0] * ex + Si[1, 1] * ey + Si[1, 2] * et)
+                  + et * (Si[2, 0] * ex + Si[2, 1] * ey + Si[2, 2] * et))
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _climb(p, x, y, th, best, bll, near, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap,
+           sl, sa, levels, scale, qx, qy, qt, Si):
+    """``levels`` step levels of the pattern search from (x, y, th) whose objective is ``best`` and
+    log-likelihood ``bll`` (see :func:`hill_climb_prior`); returns (x, y, th, best, bll, near, sl, sa)
+    with the steps of the next level."""
     r = 0
     it = 0
     last = -1  # the move that undoes the last accepted one is not tried
@@ -163,10 +176,14 @@ def _climb(p, x, y, th, best, near, bx, by, ux, uy, table, tx0, ty0, lo, mx, my,
                 nt += sa
             else:
                 nt -= sa
-            sc, nn = score_pose(p, nx, ny, nt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap,
-                                best)
+            pen = prior_penalty(nx, ny, nt, qx, qy, qt, Si)
+            # objective = scale * ll - pen > best  <=>  ll > (best + pen) / scale (the exact early exit)
+            ll, nn = score_pose(p, nx, ny, nt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap,
+                                (best + pen) / scale)
+            sc = scale * ll - pen
             if sc > best:
                 best = sc
+                bll = ll
                 near = nn
                 x = nx
                 y = ny
@@ -178,32 +195,51 @@ def _climb(p, x, y, th, best, near, bx, by, ux, uy, table, tx0, ty0, lo, mx, my,
             sa *= 0.5
             r += 1
             last = -1
-    return x, y, th, best, near, sl, sa
+    return x, y, th, best, bll, near, sl, sa
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def hill_climb(p, x, y, th, bx, by, ux, uy, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res, window, k,
-               cap, step_l, step_a, refinements, fine_levels):
-    """First-improvement pattern search: try +-step on x, y, theta, move at once when the score
+def hill_climb_prior(p, x, y, th, bx, by, ux, uy, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res, window,
+                     k, cap, step_l, step_a, refinements, fine_levels, qx, qy, qt, Si):
+    """First-improvement pattern search: try +-step on x, y, theta, move at once when the objective
     improves; after a sweep without improvement halve the steps (``refinements`` times).
 
+    Objective: the beams' log-likelihood minus the motion prior's penalty
+    :func:`prior_penalty` around the prediction (qx, qy, qt) with inverse covariance Si (the mode
+    of the target of the improved proposal, likelihood times motion model: along a direction the
+    scan cannot fix, e.g. the axis of a featureless drift, the match stays at the prediction
+    instead of wandering off while the likelihood does not change). Si = 0: the likelihood alone.
+
     The first ``refinements - fine_levels`` step levels score the beam subset (bxh, byh, uxh, uyh)
-    (the large steps only need the rough shape of the score), the last ``fine_levels`` ones all
-    beams (bx, by, ux, uy); the returned score and near count are those of all beams.
+    (the large steps only need the rough shape of the score; its log-likelihood is scaled by the
+    ratio of the beam counts), the last ``fine_levels`` ones all beams (bx, by, ux, uy); the
+    returned score (log-likelihood, no penalty) and near count are those of all beams.
     """
     sl = step_l
     sa = step_a
     n_sub = refinements - fine_levels
     if n_sub > 0:
-        best, near = score_pose(p, x, y, th, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
-        x, y, th, best, near, sl, sa = _climb(p, x, y, th, best, near, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx,
-                                              my, inv_res, window, k, cap, sl, sa, n_sub)
-    best, near = score_pose(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+        scale = bx.shape[0] / max(bxh.shape[0], 1)
+        ll, near = score_pose(p, x, y, th, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+        best = scale * ll - prior_penalty(x, y, th, qx, qy, qt, Si)
+        x, y, th, best, ll, near, sl, sa = _climb(p, x, y, th, best, ll, near, bxh, byh, uxh, uyh, table, tx0, ty0,
+                                                  lo, mx, my, inv_res, window, k, cap, sl, sa, n_sub, scale, qx, qy,
+                                                  qt, Si)
+    ll, near = score_pose(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
     levels = refinements - max(n_sub, 0)
     if levels > 0:
-        x, y, th, best, near, sl, sa = _climb(p, x, y, th, best, near, bx, by, ux, uy, table, tx0, ty0, lo, mx, my,
-                                              inv_res, window, k, cap, sl, sa, levels)
-    return x, y, th, best, near
+        best = ll - prior_penalty(x, y, th, qx, qy, qt, Si)
+        x, y, th, best, ll, near, sl, sa = _climb(p, x, y, th, best, ll, near, bx, by, ux, uy, table, tx0, ty0, lo,
+                                                  mx, my, inv_res, window, k, cap, sl, sa, levels, 1.0, qx, qy, qt, Si)
+    return x, y, th, ll, near
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def hill_climb(p, x, y, th, bx, by, ux, uy, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res, window, k,
+               cap, step_l, step_a, refinements, fine_levels):
+    """:func:`hill_climb_prior` on the likelihood alone (no motion prior)."""
+    return hill_climb_prior(p, x, y, th, bx, by, ux, uy, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res,
+                            window, k, cap, step_l, step_a, refinements, fine_levels, x, y, th, np.zeros((3, 3)))
 
 
 @njit(cache=True)
@@ -225,11 +261,13 @@ def _chol3(S):
 def propose(poses, o0, o1, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my, inv_res,
             window, coarse_window, k, cap, cap_coarse, step_l, step_a, refinements, fine_levels, min_near, coarse_skip,
             alphas, min_trans_std, min_rot_std, dl, da, min_std_l, min_std_a, gain, z, out_poses, out_logw,
-            out_matched, out_match):
+            out_matched, out_match, match_prior=False):
     """New pose and log-weight increment of every particle (parallel over particles).
 
     poses (P, 3): poses at the last update; o0, o1: odometry at the last update and now;
     (bx, by, ux, uy): fine beams, (bxc, byc, uxc, uyc): coarse beams; z (P, 6) standard normals.
+    match_prior: the scan matcher maximizes likelihood times motion model (:func:`hill_climb_prior`),
+    else the likelihood alone.
     """
     P = poses.shape[0]
     rot1, trans, rot2 = odometry_deltas(o0[0], o0[1], o0[2], o1[0], o1[1], o1[2])
@@ -238,27 +276,29 @@ def propose(poses, o0, o1, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, 
         y0 = poses[p, 1]
         t0 = poses[p, 2]
         px, py, pt = predict(x0, y0, t0, rot1, trans, rot2)
+        S = motion_gaussian(t0, rot1, trans, rot2, alphas[0], alphas[1], alphas[2], alphas[3],
+                            min_trans_std, min_rot_std)
+        # inverse of the motion covariance (3x3, symmetric positive definite)
+        Si = np.linalg.inv(S)
+        # the coarse beam set's log-likelihood stands for the fine one's: scaled by the count ratio
+        ratio = bx.shape[0] / max(bxc.shape[0], 1)
+        Sm = Si if match_prior else np.zeros((3, 3))
         # coarse pass (wider window, fewer beams) only when the prediction is far from the walls
         cx, cy, ct = px, py, pt
         _, near0 = score_pose(p, px, py, pt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
         if near0 < coarse_skip * bx.shape[0]:
-            cx, cy, ct, _, _ = hill_climb(p, px, py, pt, bxc, byc, uxc, uyc, bxc, byc, uxc, uyc, table, tx0, ty0, lo,
-                                          mx, my, inv_res, coarse_window, k, cap_coarse, 2.0 * step_l, 2.0 * step_a,
-                                          2, 2)
-        mxp, myp, mtp, sc, near = hill_climb(p, cx, cy, ct, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, lo,
-                                             mx, my, inv_res, window, k, cap, 0.5 * step_l, 0.5 * step_a, refinements,
-                                             fine_levels)
+            cx, cy, ct, _, _ = hill_climb_prior(p, px, py, pt, bxc, byc, uxc, uyc, bxc, byc, uxc, uyc, table, tx0,
+                                                ty0, lo, mx, my, inv_res, coarse_window, k, cap_coarse, 2.0 * step_l,
+                                                2.0 * step_a, 2, 2, px, py, pt, Sm / ratio)
+        mxp, myp, mtp, sc, near = hill_climb_prior(p, cx, cy, ct, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0,
+                                                   ty0, lo, mx, my, inv_res, window, k, cap, 0.5 * step_l,
+                                                   0.5 * step_a, refinements, fine_levels, px, py, pt, Sm)
         out_match[p, 0] = mxp
         out_match[p, 1] = myp
         out_match[p, 2] = mtp
         if near >= min_near:
             out_matched[p] = True
-            S = motion_gaussian(t0, rot1, trans, rot2, alphas[0], alphas[1], alphas[2], alphas[3],
-                                min_trans_std, min_rot_std)
-            # inverse of the motion covariance (3x3, symmetric positive definite)
-            Si = np.linalg.inv(S)
             # the proposal grid is scored with the coarse beam set, scaled to the fine one
-            ratio = bx.shape[0] / max(bxc.shape[0], 1)
             a = np.empty(27)
             pts = np.empty((27, 3))
             j = 0

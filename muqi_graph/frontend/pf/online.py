@@ -152,7 +152,10 @@ class OnlineSlam:
 
     def __init__(self, config: MuqiConfig, min_points: int = 30) -> None:
         self.config = config
-        self.cfg = config.pf.model_copy(update={"match_between_updates": config.nav.pf_match_between_updates})
+        over = {"match_between_updates": config.nav.pf_match_between_updates, "match_prior": config.nav.pf_match_prior}
+        if config.nav.pf_odometry_alphas is not None:
+            over.update(zip(("alpha1", "alpha2", "alpha3", "alpha4"), config.nav.pf_odometry_alphas))
+        self.cfg = config.pf.model_copy(update=over)
         self.nav = config.nav
         self.store = ScanStore()
         self.pf = OnlineParticleFilter(self.cfg, self.store)

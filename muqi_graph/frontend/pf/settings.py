@@ -68,6 +68,11 @@ class PFConfig(BaseModel):
                                    description="the last this many step levels of the fine pass score every matching "
                                                "beam; the levels before score every 2nd one (large steps need only the "
                                                "rough shape of the score); >= refinements: all levels all beams")
+    match_prior: bool = Field(False, description="the scan matcher of an update maximizes likelihood times the "
+                                                 "motion model around the odometry prediction (the target of the "
+                                                 "improved proposal), not the likelihood alone: where the scan cannot "
+                                                 "fix a direction (the axis of a featureless corridor) the match "
+                                                 "stays at the prediction instead of wandering along it")
     min_match_fraction: float = Field(0.25, ge=0, le=1,
                                       description="a match is accepted when this fraction of the beams lie "
                                                   "near a wall; otherwise the motion model is the proposal")
