@@ -118,6 +118,7 @@ def main() -> None:
             match_err_cm_max=float(100 * e_match.max()),
             match_yaw_err_deg_mean=float(np.degrees(yerr(r["match"]).mean())),
             new_err_cm_mean=float(100 * e_new.mean()), new_err_cm_min=float(100 * e_new.min()),
+            best_yaw_err_deg=float(np.degrees(abs(_wrap(r["best_pose"][2] - T1[2])))),
             matched_frac=float(r["matched"].mean()), neff=float(r["neff"]), resampled=bool(r["resampled"]),
             best_err_cm=100 * e_best, best_is_closest=bool(e_new[int(np.argmax(r["inc"]))] <= e_new.min() + 1e-9),
             inc_spread=float(r["inc"].max() - r["inc"].min()),
@@ -130,7 +131,7 @@ def main() -> None:
     order = np.argsort(-grow)[: args.top]
     cols = ["i", "t", "npts", "odo_step_m", "odo_err_cm", "odo_err_deg", "pred_err_cm_mean", "match_err_cm_mean",
             "match_err_cm_min", "match_yaw_err_deg_mean", "new_err_cm_mean", "matched_frac", "neff", "resampled",
-            "best_err_cm", "corr_along_cm", "corr_across_cm"]
+            "best_err_cm", "best_yaw_err_deg", "corr_along_cm", "corr_across_cm"]
     print("largest growths of the best particle's error at an update:")
     print(" ".join(f"{c[:10]:>10s}" for c in cols))
     for k in sorted(order):

@@ -1,6 +1,8 @@
 """Bench: 2D particle-filter SLAM (``muqi slam2d``) on the whole MIT CSAIL CARMEN log, default config.
 
-    .venv/bin/python bench/pf_mit_csail.py [--log PATH] [--particles N] [--threads N] [--out DIR]
+    .venv/bin/python bench/pf_mit_csail.py [--log PATH] [--particles N] [--threads N] [--out DIR] [--pf JSON]
+
+``--pf '{"match_prior": true}'`` overrides PFConfig fields; such a variant writes ``pf_mit_csail_variant.*``.
 
 Runs on ONE core by default: numba's thread pool is set to 1 thread (``NUMBA_NUM_THREADS``, before
 numba is imported; ``--threads`` changes it). Prints wall time and process CPU time
@@ -92,8 +94,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="numba threads (default 1: one core)")
     ap.add_argument("--out", type=Path, default=None, help="folder of the PNG and a copy of the JSON "
                                                            "(default: bench/results only)")
+    ap.add_argument("--pf", default="{}", help="PFConfig overrides, JSON (default: none, the default configuration)")
     args = ap.parse_args()
-    cfg = PFConfig() if args.particles is None else PFConfig(particles=args.particles)
+    over = json.loads(args.pf)
+    if args.particles is not None:
+        over["particles"] = args.particles
+    cfg = PFConfig(**over)
     tmp = Path(tempfile.mkdtemp(prefix="pf_mit_"))
     try:
         cpu0 = time.process_time()
@@ -115,12 +121,15 @@ def main() -> None:
         od_c = endpoint_consistency(log, od, tmp / "map.pgm", origin, cfg.cell, cfg.max_range_used)
         out = args.out or ROOT / "bench" / "results"
         out.mkdir(parents=True, exist_ok=True)
-        shutil.copy(tmp / "map.png", out / "pf_mit_csail.png")
+        # a run with overrides is a variant: its own files, the default run's stay
+        name = "pf_mit_csail" if not over or over == {"particles": args.particles} else "pf_mit_csail_variant"
+        shutil.copy(tmp / "map.png", out / f"{name}.png")
         from numba import get_num_threads
 
         res = {
             "command": "python bench/pf_mit_csail.py" + (f" --particles {args.particles}" if args.particles else "")
-                       + (f" --threads {args.threads}" if args.threads != 1 else ""),
+                       + (f" --threads {args.threads}" if args.threads != 1 else "")
+                       + (f" --pf '{args.pf}'" if json.loads(args.pf) else ""),
             "numba_threads": get_num_threads(),
             "log": str(args.log), "data_s": log.duration, "scans": len(log.scans),
             "wall_s": wall, "cpu_s": cpu, "x_real_time": log.duration / wall, "x_real_time_cpu": log.duration / cpu,
@@ -134,9 +143,9 @@ def main() -> None:
         }
         print(json.dumps(res, indent=2))
         if args.out is None:
-            print(f"-> {write_results('pf_mit_csail', res)}")
+            print(f"-> {write_results(name, res)}")
         else:
-            (out / "pf_mit_csail.json").write_text(json.dumps(res, indent=2) + "\n")
+            (out / f"{name}.json").write_text(json.dumps(res, indent=2) + "\n")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -25,11 +25,17 @@ import click
 @click.option("--scan-mode", type=click.Choice(["band", "thesis"]), default=None,
               help="PF input: band = beams of every tilted scan in a height band; thesis = only scans at tilt ~0.")
 @click.option("--seed", type=int, default=None, help="Seed of every random choice (default from config: 0).")
+@click.option("--plot", "plot_dir", type=click.Path(path_type=Path), default=None,
+              help="Live plot: write the PF map, path and robot as PNG frames into this folder.")
+@click.option("--plot-window", is_flag=True, help="Live plot in a matplotlib window (needs a display).")
+@click.option("--plot-period", type=click.FloatRange(min=0, min_open=True), default=5.0, show_default=True,
+              help="Simulated s between two live-plot frames.")
 @click.option("--force", is_flag=True, help="Overwrite an existing bag and map.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def explore(world_name: str, units: str, out: Path, strategy: str | None, time_budget: float | None,
-            scan_mode: str | None, seed: int | None, force: bool, quiet: bool, as_json: bool) -> None:
+            scan_mode: str | None, seed: int | None, plot_dir: Path | None, plot_window: bool, plot_period: float,
+            force: bool, quiet: bool, as_json: bool) -> None:
     """Explore a world autonomously (PF SLAM + frontier explorer + potential field), come home, record it.
 
     Writes the bag OUT (same topics as `muqi simulate`, plus /map, /pf/pose and map -> odom on /tf)
@@ -68,8 +74,18 @@ def explore(world_name: str, units: str, out: Path, strategy: str | None, time_b
         bar.update(t - last[0])
         last[0] = t
 
+    plot = None
+    if plot_dir is not None or plot_window:
+        import os
+
+        from muqi_graph.errors import ConfigError
+        from muqi_graph.frontend.nav.live_plot import LivePlot
+
+        if plot_window and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ConfigError("--plot-window: no display (DISPLAY is not set); use --plot DIR for PNG frames")
+        plot = LivePlot(plot_dir, window=plot_window, period_s=plot_period)
     try:
-        summary, _, _ = run_exploration(cfg, world, out, overwrite=force, progress=progress)
+        summary, _, _ = run_exploration(cfg, world, out, overwrite=force, progress=progress, extra_hooks=plot)
     finally:
         bar.close()
     if as_json:
@@ -88,3 +104,5 @@ def explore(world_name: str, units: str, out: Path, strategy: str | None, time_b
     click.echo(f"watchdog          {s.watchdog_proximity_stops} proximity stops, {s.watchdog_scan_timeouts} scan timeouts")
     click.echo(f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, {s.pf_scans_skipped} skipped")
     click.echo(f"speed             {s.realtime_factor:.1f} x real time ({s.wall_time_s:.1f} s wall)")
+    if plot is not None and plot.folder is not None:
+        click.echo(f"live plot         {len(plot.frames)} frames in {plot.folder}")

@@ -132,11 +132,11 @@ def test_online_pf_tracks_a_noise_free_drive_with_the_nodding_lidar():
     assert max(errs) < 0.05
 
 
-def _tiny_explore(tmp_path: Path, capsys, strategy: str = "frontier") -> tuple[int, str, Path]:
+def _tiny_explore(tmp_path: Path, capsys, strategy: str = "frontier", extra: tuple = ()) -> tuple[int, str, Path]:
     out = tmp_path / "mission.mcap"
     with pytest.raises(SystemExit) as exc:
         main(["explore", "--world", "corridor", "-o", str(out), "--time-budget", "12", "--strategy", strategy,
-              "--quiet"])
+              "--quiet", *extra])
         raise SystemExit(0)
     return int(exc.value.code or 0), capsys.readouterr().out, out
 
@@ -154,6 +154,30 @@ def test_explore_corridor_comes_home_and_records_map_topics(tmp_path: Path, caps
     for m in iter_messages(bag, ["/map", "/pf/pose", "/scan", "/tf"]):
         topics[m.topic] = topics.get(m.topic, 0) + 1
     assert topics.get("/map", 0) >= 10 and topics.get("/pf/pose", 0) >= 10 and topics.get("/scan", 0) > 100
+
+
+def test_explore_live_plot_writes_frames_of_map_path_and_robot(tmp_path: Path, capsys):
+    from PIL import Image
+
+    frames = tmp_path / "frames"
+    code, out, _ = _tiny_explore(tmp_path, capsys, extra=("--plot", str(frames), "--plot-period", "4"))
+    assert code == 0, out
+    files = sorted(frames.glob("frame_*.png"))
+    assert len(files) >= 3 and f"{len(files)} frames in {frames}" in out
+    img = np.asarray(Image.open(files[-1]).convert("RGB")).astype(int)
+    red = (img[..., 0] > 180) & (img[..., 1] < 80) & (img[..., 2] < 80)     # the path
+    blue = (img[..., 2] > 180) & (img[..., 0] < 80)                          # the robot
+    black = img.sum(axis=2) == 0                                              # occupied cells
+    assert red.sum() > 20 and blue.sum() > 5 and black.sum() > 50
+
+
+def test_explore_plot_window_without_a_display_is_one_line(tmp_path: Path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(SystemExit) as exc:
+        main(["explore", "--world", "box", "-o", str(tmp_path / "m.mcap"), "--plot-window"])
+    err = capsys.readouterr().err
+    assert exc.value.code != 0 and "--plot-window" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize("args, needle", [

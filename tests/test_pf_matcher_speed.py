@@ -123,3 +123,47 @@ def test_trace_fraction_stops_free_space_short_of_the_endpoint():
                         0.85, -0.4, -4.0, 4.0, None, tf)
         assert (m.logodds_at(0, np.array([5.01]), np.array([0.01]))[0] > 0) == survives
         assert m.logodds_at(0, np.array([2.5]), np.array([0.01]))[0] < 0
+
+
+def corridor_map(half_width=1.0, length=6.0):
+    """A map of two parallel walls y = +-half_width, x in [-length/2, length/2], seen from inside."""
+    m = TileMaps(1, CELL)
+    for x in np.linspace(-length / 2 + 1.0, length / 2 - 1.0, 5):
+        bx, by, ux, uy = corridor_scan((x, 0.0, 0.0), half_width)
+        ones = np.ones(bx.size, np.bool_)
+        m.integrate(np.array([(x, 0.0, 0.0)], float), 0.0, 0.0, bx, by, ones, ones, 0.85, -0.4, -4.0, 4.0)
+    return m
+
+
+def corridor_scan(pose, half_width=1.0, max_range=3.0, n=360):
+    """End points (robot frame) of the beams of ``pose`` that hit a side wall within max_range."""
+    x, y, th = pose
+    a = np.linspace(-math.pi, math.pi, n, endpoint=False)
+    dy = np.sin(th + a)
+    with np.errstate(divide="ignore"):
+        r = np.where(dy > 0, (half_width - y) / dy, (-half_width - y) / dy)
+    ok = np.isfinite(r) & (r > 0) & (r < max_range)
+    r, a = r[ok], a[ok]
+    return (np.ascontiguousarray(r * np.cos(a)), np.ascontiguousarray(r * np.sin(a)),
+            np.ascontiguousarray(np.cos(a)), np.ascontiguousarray(np.sin(a)))
+
+
+def test_motion_prior_keeps_a_corridor_match_at_the_prediction_along_its_axis():
+    from muqi_graph.frontend.pf.matcher import hill_climb_prior
+
+    m = corridor_map()
+    P = params(m)
+    true = (0.0, 0.0, 0.0)
+    bx, by, ux, uy = corridor_scan(true)
+    half = tuple(np.ascontiguousarray(v[::2]) for v in (bx, by, ux, uy))
+    pred = (0.06, 0.04, 0.02)  # 6 cm along the axis (the scan cannot see it), 4 cm across, 1.1 deg
+    Si = np.linalg.inv(np.diag([0.03 ** 2, 0.03 ** 2, 0.02 ** 2]))
+    x, y, th, score, near = hill_climb_prior(0, *pred, bx, by, ux, uy, *half, *P, 0.025, 0.025, 4, 1, *pred, Si)
+    # across the corridor and in heading the scan wins over the prior ...
+    assert abs(y - true[1]) < 0.01 and abs(th - true[2]) < 0.005
+    # ... along it the prior holds the match at the prediction
+    assert abs(x - pred[0]) < 0.01
+    assert (score, near) == score_pose(0, x, y, th, bx, by, ux, uy, *P)
+    # a zero inverse covariance is the likelihood alone: the same as hill_climb
+    none = hill_climb_prior(0, *pred, bx, by, ux, uy, *half, *P, 0.025, 0.025, 4, 1, *pred, np.zeros((3, 3)))
+    assert none == hill_climb(0, *pred, bx, by, ux, uy, *half, *P, 0.025, 0.025, 4, 1)

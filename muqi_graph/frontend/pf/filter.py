@@ -12,7 +12,8 @@ Each particle is a robot pose, a path (a node of a shared ancestry tree) and an 
    weights reset; maps are shared by reference;
 3. the scan is inserted into every particle's map at its new pose.
 
-The first scan is inserted once and shared by all particles. Scans between updates are not
+The first scan is inserted once and shared by all particles; so is every
+``stationary_start_every``-th scan until the robot first moves (its pose is exactly the start pose). Scans between updates are not
 used by the filter; the trajectory gives them the best particle's pose at the last update
 composed with the odometry motion since. The best particle is the one with the highest weight
 after the last update; on ties (all weights are equal after resampling) the one whose path has
@@ -85,6 +86,7 @@ class ParticleFilter:
         self.node = np.zeros(self.P, np.int64)
         self._n_nodes = 0
         self.last_update: int | None = None
+        self._stationary_scans = 0
         self.updates: list[int] = []
         self.resamplings = 0
         self.update_seconds: list[float] = []
@@ -143,6 +145,13 @@ class ParticleFilter:
                             c.l_occ, c.l_free, c.l_min, c.l_max, beams.get("w_occ"),
                             beams.get("trace_frac"))
 
+    def _stationary(self, i: int) -> bool:
+        """Odometry at scan i is where it was at the first scan (within 1 mm, 1 mrad)."""
+        o0 = self.scans.odom_pose[self.updates[0]]
+        o1 = self.scans.odom_pose[i]
+        return (math.hypot(o1[0] - o0[0], o1[1] - o0[1]) < 1e-3
+                and abs(math.atan2(math.sin(o1[2] - o0[2]), math.cos(o1[2] - o0[2]))) < 1e-3)
+
     def _triggered(self, i: int) -> bool:
         c = self.cfg
         o0 = self.scans.odom_pose[self.last_update]
@@ -166,6 +175,13 @@ class ParticleFilter:
             self.last_update = i
             self.updates.append(i)
             return True
+        if c.stationary_start_every > 0 and len(self.updates) == 1 and self._stationary(i):
+            # the robot has not moved since the first scan: its pose is still exactly the start
+            # pose, shared by all particles; every k-th such scan goes into the shared first map
+            self._stationary_scans += 1
+            if self._stationary_scans % c.stationary_start_every == 0:
+                self._insert_first(self._beams(i))
+            return False
         if not self._triggered(i):
             if self.cfg.match_between_updates:
                 self._match_between(i)

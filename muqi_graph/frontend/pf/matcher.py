@@ -9,7 +9,10 @@ beam's log-likelihood is ``-min(d^2 / (2 sigma^2), cap)`` with ``cap = ((window 
 
 Scan matcher: hill climbing on (x, y, theta) from the odometry prediction, first with the coarse
 window, then with the fine one; each pass tries +-step on every axis and halves the steps when no
-move improves, ``refinements`` times.
+move improves, ``refinements`` times. With ``match_prior`` (the default) the objective is the
+log-likelihood minus half the Mahalanobis distance from the prediction under the motion model's
+covariance, i.e. the mode of the proposal's target: the likelihood alone is flat along a corridor
+or drift, and a climb on it wanders along the axis as far as noise in the map lets it.
 
 Proposal: the likelihood and the motion-model Gaussian are evaluated on the 3 x 3 x 3 grid of
 poses around the match; their product, normalized, gives the mean and covariance of a Gaussian

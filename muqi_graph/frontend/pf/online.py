@@ -152,7 +152,8 @@ class OnlineSlam:
 
     def __init__(self, config: MuqiConfig, min_points: int = 30) -> None:
         self.config = config
-        over = {"match_between_updates": config.nav.pf_match_between_updates, "match_prior": config.nav.pf_match_prior}
+        over = {"match_between_updates": config.nav.pf_match_between_updates, "match_prior": config.nav.pf_match_prior,
+                "stationary_start_every": config.nav.pf_stationary_start_every}
         if config.nav.pf_odometry_alphas is not None:
             over.update(zip(("alpha1", "alpha2", "alpha3", "alpha4"), config.nav.pf_odometry_alphas))
         self.cfg = config.pf.model_copy(update=over)

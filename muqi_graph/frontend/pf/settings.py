@@ -39,6 +39,9 @@ class PFConfig(BaseModel):
     angular_update: float = Field(0.15, ge=0, description="... or turned this much, rad")
     temporal_update: float = Field(-1.0, description="... or this much time passed, s (<= 0: off)")
 
+    stationary_start_every: int = Field(0, ge=0, description="while the robot has not moved since the first scan, "
+                                                            "every this many scans go into the first map, shared by "
+                                                            "all particles (0: only the first scan)")
     match_between_updates: bool = Field(True, description="scan-match the scans between updates against the best "
                                                             "particle's map (else: odometry) for the trajectory")
 
@@ -68,11 +71,12 @@ class PFConfig(BaseModel):
                                    description="the last this many step levels of the fine pass score every matching "
                                                "beam; the levels before score every 2nd one (large steps need only the "
                                                "rough shape of the score); >= refinements: all levels all beams")
-    match_prior: bool = Field(False, description="the scan matcher of an update maximizes likelihood times the "
+    match_prior: bool = Field(True, description="the scan matcher of an update maximizes likelihood times the "
                                                  "motion model around the odometry prediction (the target of the "
                                                  "improved proposal), not the likelihood alone: where the scan cannot "
                                                  "fix a direction (the axis of a featureless corridor) the match "
-                                                 "stays at the prediction instead of wandering along it")
+                                                 "stays at the prediction instead of wandering along it (mit-csail: "
+                                                 "scan end points within 0.10 m of the map 97.7 %, 94.8 % without)")
     min_match_fraction: float = Field(0.25, ge=0, le=1,
                                       description="a match is accepted when this fraction of the beams lie "
                                                   "near a wall; otherwise the motion model is the proposal")

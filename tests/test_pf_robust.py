@@ -1,0 +1,60 @@
+"""The particle filter's choices that keep the online pose: the best particle after resampling,
+the first map from every scan taken before the robot moves, the motion prior in the matcher."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from muqi_graph.frontend.pf.filter import ParticleFilter
+from muqi_graph.frontend.pf.settings import PFConfig
+from muqi_graph.frontend.pf.synthetic import make_run
+from muqi_graph.io.carmen import LaserScans
+
+
+@pytest.fixture(scope="module")
+def synth():
+    return make_run(seed=1)
+
+
+def with_stationary_start(scans: LaserScans, k: int, n: int, rng) -> LaserScans:
+    """The first scan repeated k times (same odometry, fresh range noise, later times), then n more."""
+    idx = np.concatenate([np.zeros(k, int), np.arange(1, n + 1)])
+    out = {f: getattr(scans, f)[idx].copy() for f in scans.__dataclass_fields__ if f != "kind"}
+    out["kind"] = [scans.kind[i] for i in idx]
+    out["t"] = scans.t[0] + 0.2 * np.arange(len(idx))
+    out["logger_t"] = out["t"].copy()
+    out["ranges"][1:k] += rng.normal(0, 0.01, out["ranges"][1:k].shape).astype(np.float32)
+    return LaserScans(**out)
+
+
+def test_best_particle_after_resampling_is_the_lineage_with_the_highest_summed_weight(synth):
+    pf = ParticleFilter(PFConfig(particles=4), synth.scans)
+    pf.logw = np.array([-1.0, 0.0, -0.5, -3.0])
+    pf.logw_total = np.array([0.0, -9.0, -1.0, 0.0])
+    assert pf.best() == 1                       # distinct weights: the highest weight
+    pf.logw = np.zeros(4)                       # all equal (after resampling): the best path
+    pf.logw_total = np.array([-2.0, -0.5, 0.0, -7.0])
+    assert pf.best() == 2
+
+
+def test_scans_before_the_first_motion_build_the_first_map(synth):
+    rng = np.random.default_rng(0)
+    scans = with_stationary_start(synth.scans, 10, 30, rng)
+    runs = {}
+    for every in (0, 3):
+        pf = ParticleFilter(PFConfig(particles=3, seed=0, stationary_start_every=every), scans)
+        for i in range(10):
+            assert pf.step(i) is (i == 0)      # standing still: no filter update, the pose stays
+        assert np.all(pf.poses == scans.odom_pose[0])
+        lo, _, _, _ = pf.maps.dense(0)
+        runs[every] = (lo, pf)
+        for p in range(1, 3):                   # the first map is shared by every particle
+            np.testing.assert_array_equal(pf.maps.dense(p)[0], lo)
+    lo0, lo3 = runs[0][0], runs[3][0]
+    # scans 3, 6, 9 went into the map too: the walls are more certain, no cell less
+    assert (lo3 > 0).sum() >= (lo0 > 0).sum()
+    assert lo3.max() > lo0.max()
+    # once it moves the filter updates as before
+    pf = runs[3][1]
+    assert any(pf.step(i) for i in range(10, 20))
