@@ -63,5 +63,9 @@ def test_real_prefix_300_default_particles():
     cfg = PFConfig()
     res = ParticleFilter(cfg, scans).run()
     check_sane(res, scans, cfg)
-    assert res.stats["tiles_in_use"] < 10 * int((res.maps.table[res.best] >= 0).sum())
+    # tiles are shared copy-on-write: over these 300 scans (a handful of resamplings; the proposal
+    # with the motion prior keeps N_eff high, so lineages live long) at least a fifth of the tile
+    # references are shared ones (570 tiles for 810 references when measured)
+    refs = sum(int((res.maps.table[p] >= 0).sum()) for p in range(res.maps.P))
+    assert res.stats["tiles_in_use"] <= 0.8 * refs
     assert math.isfinite(res.stats["update_ms_median"])

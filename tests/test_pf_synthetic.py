@@ -56,8 +56,11 @@ def test_occupied_cells_on_true_walls(synth_result):
 def test_memory_shared_between_particles(synth_result):
     _, res = synth_result
     m = res.maps
-    one_map_tiles = int((m.table[res.best] >= 0).sum())
-    assert m.tiles_in_use <= m.P * one_map_tiles
+    # no more tiles than the particles reference (copy-on-write never leaks one); in this small room
+    # every particle writes into every tile after the last resampling, so few stay shared (the
+    # sharing over a large area is checked on the real log, test_pf_real)
+    refs = sum(int((m.table[p] >= 0).sum()) for p in range(m.P))
+    assert m.tiles_in_use <= refs
     m.resample(np.full(m.P, res.best))  # all particles take the best map: one map's tiles remain
     assert m.tiles_in_use == one_map_tiles
 
