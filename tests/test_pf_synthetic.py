@@ -59,6 +59,7 @@ def test_memory_shared_between_particles(synth_result):
     # no more tiles than the particles reference (copy-on-write never leaks one); in this small room
     # every particle writes into every tile after the last resampling, so few stay shared (the
     # sharing over a large area is checked on the real log, test_pf_real)
+    one_map_tiles = int((m.table[res.best] >= 0).sum())
     refs = sum(int((m.table[p] >= 0).sum()) for p in range(m.P))
     assert m.tiles_in_use <= refs
     m.resample(np.full(m.P, res.best))  # all particles take the best map: one map's tiles remain
