@@ -108,16 +108,22 @@ def map_table(d: dict[str, Any]) -> str:
 @click.option("--bag", type=click.Path(path_type=Path), default=None,
               help="Mission bag: its T_world_odom takes the cloud (odom frame) into the world, its ground truth "
                    "gives the laser positions for the seen surface.")
+@click.option("--traj", "traj_path", type=click.Path(path_type=Path), default=None,
+              help="The run's trajectory (TUM, odom frame): with --bag, place the cloud and mesh by the SE(3) fit "
+                   "of this trajectory onto the bag's ground truth (evo_ape -a) instead of by T_world_odom.")
 @click.option("--tolerance", "tolerances", type=click.FloatRange(min=0, min_open=True), multiple=True,
               help="Completeness tolerance, m (repeatable; default 0.02 0.05 0.10).")
 @click.option("--samples", type=click.IntRange(min=1000), default=200_000, show_default=True,
               help="Surface samples for completeness and mesh-to-mesh.")
 @click.option("-o", "--out", type=click.Path(path_type=Path), default=None, help="Folder for metrics.json and plots.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
-def evaluate_map(cloud: Path, truth: str, mesh: Path | None, bag: Path | None, tolerances: tuple[float, ...],
-                 samples: int, out: Path | None, as_json: bool) -> None:
+def evaluate_map(cloud: Path, truth: str, mesh: Path | None, bag: Path | None, traj_path: Path | None,
+                 tolerances: tuple[float, ...], samples: int, out: Path | None, as_json: bool) -> None:
     """Cloud-to-mesh distances, completeness, mesh-to-mesh and (for a built-in world) dimension
-    checks of CLOUD (PLY) against MESH_OR_WORLD (a built-in world name or a mesh file, world frame)."""
+    checks of CLOUD (PLY) against MESH_OR_WORLD (a built-in world name or a mesh file, world frame).
+
+    The cloud is in the odom frame when --bag is given (placed by the bag's T_world_odom, or with
+    --traj by the fit of the run's trajectory onto the ground truth), else in the world frame."""
     import numpy as np
 
     from muqi_graph.errors import InputError
@@ -131,11 +137,16 @@ def evaluate_map(cloud: Path, truth: str, mesh: Path | None, bag: Path | None, t
 
     if not cloud.exists():
         raise InputError(f"{cloud}: not found")
+    if traj_path is not None and bag is None:
+        raise InputError(f"--traj {traj_path}: needs --bag (the ground truth to fit it to)")
     M = np.eye(4)
     laser = None
     world_seed = 0
+    placement = "as given (world frame)"
+    alignment = None
     if bag is not None:
         bt = read_bag_truth(bag)
+        placement = "T_world_odom of the bag" if bt.T_world_odom is not None else "identity (the bag has no T_world_odom)"
         world_seed = bt.world_seed
         if bt.T_world_odom is not None:
             M = bt.T_world_odom
@@ -143,6 +154,16 @@ def evaluate_map(cloud: Path, truth: str, mesh: Path | None, bag: Path | None, t
             T_bm = bt.static_tf.get(("base_link", "tilt_motor"), np.eye(4))
             P = bt.trajectory.poses()
             laser = P[:, :3, 3] + np.einsum("pij,j->pi", P[:, :3, :3], T_bm[:3, 3])
+        if traj_path is not None:
+            from muqi_graph.eval.align import trajectory_alignment
+            from muqi_graph.eval.sources import load_trajectory, transform
+
+            if bt.trajectory is None:
+                raise InputError(f"{bag}: no ground truth (/ground_truth/odom) to fit --traj {traj_path} to")
+            gt = bt.trajectory if bt.T_world_odom is None else transform(bt.trajectory, np.linalg.inv(bt.T_world_odom))
+            alignment = trajectory_alignment(load_trajectory(traj_path), gt, bt.T_world_odom)
+            M = alignment.T_world_fit
+            placement = "trajectory fitted to the ground truth (SE(3), evo_ape -a)"
     if truth in BUILTIN_WORLD_NAMES:
         w = build_world(truth, seed=world_seed)  # the bag's world seed (the mine's roughness)
         tv, tt = w.vertices, w.triangles
@@ -157,12 +178,20 @@ def evaluate_map(cloud: Path, truth: str, mesh: Path | None, bag: Path | None, t
         m = (mv @ M[:3, :3].T + M[:3, 3], mt)
     res = run_map(pts, MeshScene(tv, tt), laser, m, tuple(tolerances) or TOLERANCES, samples)
     rows, walls = dimension_checks(pts, truth) if truth in BUILTIN_WORLD_NAMES else ([], {})
-    d = {"cloud": str(cloud), "truth": truth, **res.figures, "dimensions": rows}
+    d = {"cloud": str(cloud), "truth": truth, "placement": placement, **res.figures, "dimensions": rows}
+    if alignment is not None:
+        d["alignment"] = alignment.to_dict()
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         d["plots"] = [str(p) for p in map_plots(res, walls, out)]
         _write_json(out / "metrics.json", d)
-    click.echo(json.dumps(d, indent=2, default=float) if as_json else map_table(d))
+    if as_json:
+        click.echo(json.dumps(d, indent=2, default=float))
+    else:
+        a = d.get("alignment")
+        click.echo(f"placement       {placement}" + (f"; correction {a['correction_rotation_deg']:.3f} deg, "
+                                                     f"{a['correction_translation_m'] * 100:.1f} cm" if a else ""))
+        click.echo(map_table(d))
 
 
 def _read_mesh(path: Path) -> tuple[Any, Any]:
@@ -195,7 +224,13 @@ def run_table(d: dict[str, Any]) -> str:
                   f"recall {_fmt(lp['recall'], 1, 3)} (of {lp['true_candidates']} true candidates)")
         lines += ["", s]
     if "map" in d:
-        lines += ["", f"map (world {d['map']['world']})", map_table(d["map"])]
+        lines += ["", f"map (world {d['map']['world']}) as placed by {d['map'].get('placement', 'T_world_odom')}",
+                  map_table(d["map"])]
+    if "map_aligned" in d:
+        a = d["map_aligned"]["alignment"]
+        lines += ["", f"map (world {d['map_aligned']['world']}) aligned: trajectory fitted to the ground truth "
+                      f"(SE(3), evo_ape -a; correction {a['correction_rotation_deg']:.3f} deg, "
+                      f"{a['correction_translation_m'] * 100:.1f} cm)", map_table(d["map_aligned"])]
     for what, why in d["not_computed"].items():
         lines.append(f"not computed: {what}: {why}")
     return "\n".join(lines)

@@ -8,10 +8,13 @@
   ``muqi process`` when the bag has ground truth). Precision = true accepted / accepted; recall =
   true accepted / true candidates (of the candidates the detector proposed; revisits it never
   proposed are not counted).
-* map: ``cloud.ply`` (and ``mesh.ply``) taken into the world frame with ``T_world_odom`` and
-  compared with the built-in world the bag's ``mission_start`` event names
-  (:mod:`muqi_graph.eval.map_metrics`, :mod:`muqi_graph.eval.dimensions`); laser positions for
-  "seen" are the ground-truth poses moved by ``base_link -> tilt_motor``.
+* map: ``cloud.ply`` (and ``mesh.ply``) compared with the built-in world the bag's
+  ``mission_start`` event names (:mod:`muqi_graph.eval.map_metrics`,
+  :mod:`muqi_graph.eval.dimensions`), placed in the world twice (:mod:`muqi_graph.eval.align`):
+  ``map`` as the bag's ``T_world_odom`` places it (the heading error of the estimate counts), and
+  ``map_aligned`` by the rigid fit of the trajectory onto the ground truth (a surveyor's
+  placement: what the map itself is worth). Laser positions for "seen" are the ground-truth poses
+  moved by ``base_link -> tilt_motor``.
 
 Whatever cannot be computed is listed in ``not_computed`` with the reason; the rest is computed.
 """
@@ -34,7 +37,8 @@ from muqi_graph.eval.backend_metrics import LOOP_TRUE_DEG, LOOP_TRUE_M
 @dataclass
 class RunEvaluation:
     """``figures`` (JSON-ready) plus what the plots need (``traj``: TrajectoryEvaluation,
-    ``map``: MapEvaluation, ``walls``: per-wall residuals, ``loops``: rows of loops.csv)."""
+    ``map``: MapEvaluation as placed by ``T_world_odom``, ``map_aligned``: after the trajectory fit,
+    ``walls``: per-wall residuals, ``loops``: rows of loops.csv)."""
 
     figures: dict[str, Any]
     traj: Any = None
@@ -43,6 +47,9 @@ class RunEvaluation:
     walls: dict[str, np.ndarray] = field(default_factory=dict)
     loops: list[dict[str, str]] = field(default_factory=list)
     world_from_odom: np.ndarray | None = None
+    map_aligned: Any = None  # MapEvaluation of the cloud placed by the trajectory fit
+    walls_aligned: dict[str, np.ndarray] = field(default_factory=dict)
+    alignment: Any = None  # muqi_graph.eval.align.MapAlignment
 
 
 def read_loops(path: Path) -> list[dict[str, str]]:
@@ -106,6 +113,7 @@ def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | 
     missing: dict[str, str] = {}
     ev = RunEvaluation(fig)
     truth = None
+    gt = None
     if bag_path is None:
         missing |= {"trajectory": why, "map": why}
     else:
@@ -145,14 +153,17 @@ def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | 
     else:
         missing["loops"] = f"{run}: no loops.csv"
     if truth is not None:
-        _map_section(run, truth, ev, missing, samples)
+        _map_section(run, truth, ev, missing, samples, est, gt if ev.traj is not None else None)
     fig["not_computed"] = missing
     return ev
 
 
-def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, str], samples: int | None) -> None:
-    from muqi_graph.eval.dimensions import dimension_checks
-    from muqi_graph.eval.map_metrics import SAMPLES, MeshScene, evaluate_map
+def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, str], samples: int | None,
+                 est: Any = None, gt: Any = None) -> None:
+    """``map`` (placed by ``T_world_odom``) and ``map_aligned`` (placed by the trajectory fit; needs
+    the estimate ``est`` and the ground truth ``gt``, odom frame) figures."""
+    from muqi_graph.eval.align import trajectory_alignment
+    from muqi_graph.eval.map_metrics import MeshScene
     from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply
     from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, build_world
 
@@ -165,14 +176,14 @@ def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, st
         return
     M = truth.T_world_odom if truth.T_world_odom is not None else np.eye(4)
     ev.world_from_odom = M
-    pts = read_cloud_ply(run / "cloud.ply")[0] @ M[:3, :3].T + M[:3, 3]
-    mesh = None
+    pts_odom = read_cloud_ply(run / "cloud.ply")[0]
+    mesh_odom = None
     if (run / "mesh.ply").exists():
-        mv, mt = read_mesh_ply(run / "mesh.ply")
-        mesh = (mv @ M[:3, :3].T + M[:3, 3], mt)
+        mesh_odom = read_mesh_ply(run / "mesh.ply")
     else:
         missing["mesh-to-mesh"] = f"{run}: no mesh.ply"
     w = build_world(truth.world, seed=truth.world_seed)
+    scene = MeshScene(w.vertices, w.triangles)
     laser = None
     if truth.trajectory is not None:
         T_bm = truth.static_tf.get(("base_link", "tilt_motor"), np.eye(4))
@@ -180,8 +191,37 @@ def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, st
         laser = P[:, :3, 3] + np.einsum("pij,j->pi", P[:, :3, :3], T_bm[:3, 3])
     else:
         missing["completeness of the seen surface"] = "no ground truth: completeness is of the whole surface"
-    ev.map = evaluate_map(pts, MeshScene(w.vertices, w.triangles), laser, mesh, samples=samples or SAMPLES)
-    rows, ev.walls = dimension_checks(pts, truth.world)
-    ev.figures["map"] = {"world": truth.world, **ev.map.figures, "dimensions": rows}
-    if not rows:
-        missing["dimension checks"] = f"world {truth.world}: no planar dimension checks defined"
+    placed = "T_world_odom of the bag's mission_start event" if truth.T_world_odom is not None else \
+        "identity (the bag has no T_world_odom)"
+    ev.map, ev.figures["map"], ev.walls = _map_figures(pts_odom, mesh_odom, M, scene, laser, truth.world,
+                                                      samples, missing)
+    ev.figures["map"]["placement"] = placed
+    if est is None or gt is None:
+        missing["map aligned to the ground truth"] = "no trajectory evaluation (see trajectory)"
+        return
+    try:
+        al = trajectory_alignment(est, gt, truth.T_world_odom)
+    except InputError as exc:
+        missing["map aligned to the ground truth"] = str(exc)
+        return
+    ev.map_aligned, fig, ev.walls_aligned = _map_figures(pts_odom, mesh_odom, al.T_world_fit, scene, laser,
+                                                         truth.world, samples, None)
+    ev.alignment = al
+    ev.figures["map_aligned"] = fig | {"placement": "trajectory fitted to the ground truth (SE(3), evo_ape -a)",
+                                       "alignment": al.to_dict()}
+
+
+def _map_figures(pts_odom: np.ndarray, mesh_odom: Any, T: np.ndarray, scene: Any, laser: np.ndarray | None,
+                 world: str, samples: int | None, missing: dict[str, str] | None) -> tuple[Any, dict, dict]:
+    """(MapEvaluation, figures, per-wall residuals) of the cloud (and mesh) moved by ``T`` (4, 4)."""
+    from muqi_graph.eval.align import apply
+    from muqi_graph.eval.dimensions import dimension_checks
+    from muqi_graph.eval.map_metrics import SAMPLES, evaluate_map
+
+    pts = apply(T, pts_odom)
+    mesh = None if mesh_odom is None else (apply(T, mesh_odom[0]), mesh_odom[1])
+    m = evaluate_map(pts, scene, laser, mesh, samples=samples or SAMPLES)
+    rows, walls = dimension_checks(pts, world)
+    if not rows and missing is not None:
+        missing["dimension checks"] = f"world {world}: no planar dimension checks defined"
+    return m, {"world": world, **m.figures, "dimensions": rows}, walls
