@@ -223,6 +223,26 @@ def run_table(d: dict[str, Any]) -> str:
             s += (f"; true {lp['true_accepted']}, false {lp['false_accepted']}, precision {_fmt(lp['precision'], 1, 3)}, "
                   f"recall {_fmt(lp['recall'], 1, 3)} (of {lp['true_candidates']} true candidates)")
         lines += ["", s]
+    if "online" in d:
+        o = d["online"]
+        if "collisions" in o:
+            lines += ["", f"collisions      {o['collisions']['count']}" +
+                      "".join(f"; at {e['t']} s ({e['x']}, {e['y']})" for e in o["collisions"]["events"][:5])]
+        if "exploration" in o:
+            x = o["exploration"]
+            lines.append(f"exploration     {x['goals']} goals, explore end: {x['explore_end']} at {x['explore_end_s']} s")
+        if "coverage" in o:
+            c = o["coverage"]
+            pts = c["curve"]
+            sel = [pts[int(round(i * (len(pts) - 1) / 4))] for i in range(5)] if len(pts) > 5 else pts
+            lines.append(f"coverage        known {c['final_known_area_m2']:.1f} m2, reachable floor known "
+                         f"{_fmt(c['final_fraction'], 100, 1)} % of {_fmt(c['reachable_floor_m2'], 1, 1)} m2; over time: " +
+                         ", ".join(f"{t:.0f} s {_fmt(fr, 100, 1) if fr is not None else f'{a:.1f} m2'}"
+                                   + ("%" if fr is not None else "") for t, a, fr in sel))
+        if "pf_error" in o:
+            e = o["pf_error"]
+            lines.append(f"PF pose error   rmse {_fmt(e['rmse_m'], 100, 2)} cm, max {_fmt(e['max_m'], 100, 2)} cm, yaw rmse "
+                         f"{_fmt(e['yaw_rmse_deg'], 1, 2)} deg ({e['count']} poses of /pf/pose, odom frame, no alignment)")
     if "map" in d:
         lines += ["", f"map (world {d['map']['world']}) as placed by {d['map'].get('placement', 'T_world_odom')}",
                   map_table(d["map"])]
@@ -248,7 +268,7 @@ def run_table(d: dict[str, Any]) -> str:
 def evaluate_run(run_dir: Path, bag: Path | None, samples: int, out: Path | None, as_json: bool) -> None:
     """Evaluate everything a run folder has: trajectory vs the bag's ground truth, loop precision and
     recall, the map vs the built-in world the bag names. Says what cannot be computed and why."""
-    from muqi_graph.eval.plots import map_plots, trajectory_plots
+    from muqi_graph.eval.plots import coverage_plot, map_plots, trajectory_plots
     from muqi_graph.eval.run_eval import evaluate_run as run_eval
 
     ev = run_eval(run_dir, bag, samples)
@@ -259,8 +279,55 @@ def evaluate_run(run_dir: Path, bag: Path | None, samples: int, out: Path | None
         plots += trajectory_plots(ev.traj, out)
     if ev.map is not None:
         plots += map_plots(ev.map, ev.walls, out)
+    if ev.online is not None and len(ev.online.curve) > 1:
+        plots.append(coverage_plot(out / "coverage.png", ev.online.curve))
     ev.figures["plots"] = [str(p) for p in plots]
     _write_json(out / "evaluation.json", ev.figures)
     click.echo(json.dumps(ev.figures, indent=2, default=float) if as_json else run_table(ev.figures))
     if not as_json:
         click.echo(f"wrote {out / 'evaluation.json'} and {len(plots)} plots")
+
+
+def pf_table(d: dict[str, Any]) -> str:
+    """Terminal lines of a PF replay's figures."""
+    rows = [("per revolution", "median [ms]", "p95 [ms]", "max [ms]", "count")]
+    for name, k in (("update, wall", "update_ms"), ("update, CPU", "update_cpu_ms"), ("any scan, wall", "scan_ms"),
+                    ("any scan, CPU", "scan_cpu_ms")):
+        s = d[k]
+        rows.append((name, _fmt(s["median"], 1, 1), _fmt(s["p95"], 1, 1), _fmt(s["max"], 1, 1), str(s["count"])))
+    lines = [f"PF replay of {d['bag']}: {d['revolutions']} revolutions, {d['updates']} filter updates, "
+             f"{d['particles']} particles, {d['scan_mode']} scans; {d['mission_s']:.1f} s of mission in "
+             f"{d['pf_s_total']:.1f} s wall ({d['pf_cpu_s_total']:.1f} s CPU)" +
+             (", one core" if d.get("one_core") else ""), _table(rows)]
+    e = d.get("pose_error")
+    if e and e.get("count"):
+        lines.append(f"PF pose vs ground truth ({e['frame']}): rmse {_fmt(e['rmse_m'], 100, 2)} cm, max "
+                     f"{_fmt(e['max_m'], 100, 2)} cm, final {_fmt(e['final_m'], 100, 2)} cm, yaw rmse "
+                     f"{_fmt(e['yaw_rmse_deg'], 1, 2)} deg ({e['count']} poses)")
+    else:
+        lines.append("not computed: PF pose error: the bag has no ground truth (/ground_truth/odom)")
+    return "\n".join(lines)
+
+
+@click.command("pf")
+@click.argument("bag", type=click.Path(path_type=Path))
+@click.option("--max-s", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Replay only this much of the mission, s.")
+@click.option("--warmup-s", type=click.FloatRange(min=0), default=15.0, show_default=True,
+              help="Replay this much once first, uncounted (numba compiles the filter's kernels on first use).")
+@click.option("--one-core", is_flag=True, help="Pin this process to one CPU core (set OMP_NUM_THREADS=1 too).")
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+def evaluate_pf(bag: Path, max_s: float | None, warmup_s: float, one_core: bool, as_json: bool) -> None:
+    """Replay the online 2D PF SLAM (the filter `muqi explore` runs) on BAG's odometry, tilt and
+    scans: milliseconds per filter update (median, p95) and, with ground truth, the PF pose error."""
+    import os
+
+    from muqi_graph.errors import InputError
+    from muqi_graph.eval.pf_replay import replay_pf
+
+    if not bag.exists():
+        raise InputError(f"{bag}: not found")
+    if one_core:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    d = replay_pf(bag, max_s=max_s, warmup_s=warmup_s).figures | {"one_core": one_core}
+    click.echo(json.dumps(d, indent=2, default=float) if as_json else pf_table(d))

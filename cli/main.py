@@ -452,7 +452,7 @@ def evaluate() -> None:
 
 def _register_commands() -> None:
     from cli.emulate_cmd import emulate
-    from cli.evaluate_cmd import evaluate_map, evaluate_run, traj
+    from cli.evaluate_cmd import evaluate_map, evaluate_pf, evaluate_run, traj
     from cli.explore_cmd import explore
     from cli.export_cmd import export
     from cli.record_cmd import record
@@ -467,7 +467,7 @@ def _register_commands() -> None:
     cli.add_command(record)
     cli.add_command(explore)
     evaluate.add_command(relations)
-    for cmd in (traj, evaluate_map, evaluate_run):
+    for cmd in (traj, evaluate_map, evaluate_run, evaluate_pf):
         evaluate.add_command(cmd)
 
 

@@ -113,7 +113,10 @@ def test_evaluate_run_with_and_without_ground_truth(box_drive_bag, tmp_path: Pat
     assert f["map"]["cloud_to_mesh"]["p50_m"] == pytest.approx(0.01, abs=2e-4)
     assert {r["name"]: r["error_m"] for r in f["map"]["dimensions"]}["length"] == pytest.approx(0.02, abs=1e-3)
     assert f["map"]["completeness_of"] == "seen surface"
-    assert set(f["not_computed"]) == {"mesh-to-mesh", "map aligned to the ground truth"}
+    assert set(f["not_computed"]) == {"mesh-to-mesh", "map aligned to the ground truth", "online: coverage over time",
+                                      "online: PF pose error"}
+    assert "muqi evaluate pf" in f["not_computed"]["online: PF pose error"]
+    assert f["online"]["collisions"]["count"] == 0
     assert "across its main direction" in f["not_computed"]["map aligned to the ground truth"]  # a line and a turn
     (run / "metrics.json").write_text("{}", encoding="utf-8")  # no bag known
     f = evaluate_run(run).figures

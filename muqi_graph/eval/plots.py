@@ -153,3 +153,21 @@ def plot_timings(path: str | Path, timings: dict[str, float], title: str = "time
     ax.set_title(title)
     ax.grid(alpha=0.3, axis="x")
     return save_png(fig, path)
+
+
+def coverage_plot(path: str | Path, curve: np.ndarray) -> Path:
+    """Known area (m2) and known fraction of the reachable floor (%) over time: ``curve`` (N, 3) of
+    (t s, m2, fraction or NaN) from :func:`muqi_graph.eval.online.coverage_curve`."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ax.plot(curve[:, 0], curve[:, 1], color="tab:blue")
+    ax.set_xlabel("mission time [s]")
+    ax.set_ylabel("known area [m²]", color="tab:blue")
+    if np.isfinite(curve[:, 2]).any():
+        ax2 = ax.twinx()
+        ax2.plot(curve[:, 0], 100 * curve[:, 2], color="tab:green")
+        ax2.set_ylabel("reachable floor known [%]", color="tab:green")
+        ax2.set_ylim(0, 105)
+    ax.set_title("exploration coverage over time")
+    ax.grid(alpha=0.3)
+    return save_png(fig, path)

@@ -16,6 +16,9 @@
   placement: what the map itself is worth). Laser positions for "seen" are the ground-truth poses
   moved by ``base_link -> tilt_motor``.
 
+* online side (:mod:`muqi_graph.eval.online`): coverage over time (``/map``), collisions (the
+  simulator's events), PF pose error (``/pf/pose`` against the ground truth), as the bag allows.
+
 Whatever cannot be computed is listed in ``not_computed`` with the reason; the rest is computed.
 """
 
@@ -50,6 +53,7 @@ class RunEvaluation:
     map_aligned: Any = None  # MapEvaluation of the cloud placed by the trajectory fit
     walls_aligned: dict[str, np.ndarray] = field(default_factory=dict)
     alignment: Any = None  # muqi_graph.eval.align.MapAlignment
+    online: Any = None  # muqi_graph.eval.online.OnlineEvaluation
 
 
 def read_loops(path: Path) -> list[dict[str, str]]:
@@ -152,6 +156,20 @@ def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | 
             missing["loop precision/recall"] = fig["loops"]["not_computed"]
     else:
         missing["loops"] = f"{run}: no loops.csv"
+    if truth is not None:
+        from muqi_graph.eval.online import evaluate_online
+
+        try:
+            ev.online = evaluate_online(bag_path, truth)
+        except BagError as exc:
+            missing["online"] = str(exc)
+        else:
+            fig["online"] = ev.online.figures
+            missing |= {f"online: {k}": v for k, v in ev.online.not_computed.items()}
+            if "PF pose error" in ev.online.not_computed:
+                missing["online: PF pose error"] += f"; `muqi evaluate pf {bag_path}` replays the PF on the bag"
+    else:
+        missing["online"] = why if bag_path is None else missing.get("trajectory", "the bag could not be read")
     if truth is not None:
         _map_section(run, truth, ev, missing, samples, est, gt if ev.traj is not None else None)
     fig["not_computed"] = missing
