@@ -233,11 +233,36 @@ def faults(f: dict) -> Rows:
 def suite(f: dict) -> Rows:
     rows: Rows = []
     for m in f.get("missions") or []:
-        rows.append((f"suite ({f.get('mode', '?')}), `{m.get('mission')}` end to end",
-                     f"ATE {cm(m.get('ate_m'))}, cloud-to-mesh RMS {cm(m.get('c2m_rms_m'))}, completeness (5 cm) "
-                     f"{pct(m.get('completeness_5cm'))}; back end {val(m.get('backend_s'), '.1f', 's')}, recon "
+        name = m.get("mission")
+        if m.get("c2m_rms_aligned_m") is not None:
+            aligned = (f"; aligned by the trajectory's SE(3) fit to the ground truth: cloud-to-mesh RMS "
+                       f"{cm(m.get('c2m_rms_aligned_m'))}, completeness {pct(m.get('completeness_5cm_aligned'))}")
+        elif "c2m_rms_aligned_m" in m:  # the suite ran the alignment, which was refused: say why
+            why = (m.get("not_computed") or {}).get("map aligned to the ground truth", NOT_IN_RESULTS)
+            aligned = f"; aligned map not computed: {why}"
+        else:
+            aligned = ""
+        rows.append((f"suite ({f.get('mode', '?')}), `{name}` end to end: accuracy",
+                     f"ATE {cm(m.get('ate_m'))}; cloud placed by T_world_odom: cloud-to-mesh RMS {cm(m.get('c2m_rms_m'))}, "
+                     f"completeness (5 cm) {pct(m.get('completeness_5cm'))}{aligned}"))
+        pf = (f"; PF {val(m.get('pf_update_cpu_ms_median'), '.0f', 'ms')} CPU per update (p95 "
+              f"{val(m.get('pf_update_cpu_ms_p95'), '.0f', 'ms')}; wall {val(m.get('pf_update_ms_median'), '.0f', 'ms')}, "
+              f"p95 {val(m.get('pf_update_ms_p95'), '.0f', 'ms')}), one core, {count(m.get('pf_updates'))} updates"
+              if "pf_update_ms_median" in m else "")
+        rows.append((f"suite ({f.get('mode', '?')}), `{name}` end to end: speed",
+                     f"back end {val(m.get('backend_s'), '.1f', 's')}, recon "
                      f"{val(m.get('recon_s'), '.1f', 's')}; {val(m.get('total_s_per_mission_min'), '.1f', 's')} per mission "
-                     f"minute; peak {val(m.get('peak_memory_mb'), '.0f', 'MB')}"))
+                     f"minute; peak {val(m.get('peak_memory_mb'), '.0f', 'MB')}{pf}"))
+    for name, sc in (f.get("scaling") or {}).items():
+        parts = [f"{k}: time {val(v.get('total_s_ratio'), '.2f', '×')} (back end {val(v.get('backend_s_ratio'), '.2f', '×')}, "
+                 f"recon {val(v.get('recon_s_ratio'), '.2f', '×')}; CPU {val(v.get('process_cpu_s_ratio'), '.2f', '×')}), peak memory {val(v.get('peak_memory_mb_ratio'), '.2f', '×')}, "
+                 f"ATE {cm(v.get('ate_m'))}" for k, v in sc.items()]
+        first = next(iter(sc.values()), {})
+        rows.append((f"suite scaling, `{name}` at 2× and 4× the mission length against 1× (ATE {cm(first.get('ate_1x_m'))})",
+                     "; ".join(parts)))
+    planned = [n for n in f.get("scaling_planned") or [] if n not in (f.get("scaling") or {})]
+    if planned:
+        rows.append(("suite scaling, " + ", ".join(f"`{n}`" for n in planned), NOT_MEASURED + " (the run stopped first)"))
     return rows or [("suite", NOT_IN_RESULTS)]
 
 

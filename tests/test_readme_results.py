@@ -158,3 +158,36 @@ def test_check_mode_reports_a_stale_region(fake: tuple[Path, Path], monkeypatch:
     readme.write_text("no markers\n")
     assert readme_results.main() == 2
     assert "needs exactly one" in capsys.readouterr().err
+
+
+def test_suite_rows_show_aligned_map_pf_and_scaling(fake: tuple[Path, Path]) -> None:
+    """The suite's rows: both map placements (or why the aligned one is missing), PF ms per update,
+    the scaling ratios, and scaling missions that did not run; every number from the file."""
+    readme, res = fake
+    why = "the trajectory spans 0.000 m across its main direction (52 associated poses; a rigid fit needs 0.2 m)"
+    box = {"mission": "box", "ate_m": 0.0018, "c2m_rms_m": 0.0029, "completeness_5cm": 0.9217, "c2m_rms_aligned_m": None,
+           "completeness_5cm_aligned": None, "not_computed": {"map aligned to the ground truth": why},
+           "backend_s": 0.6, "recon_s": 1.0, "total_s_per_mission_min": 1.6, "peak_memory_mb": 392.5,
+           "pf_update_ms_median": 301.2, "pf_update_ms_p95": 402.7, "pf_update_cpu_ms_median": 105.4,
+           "pf_update_cpu_ms_p95": 119.6, "pf_updates": 3}
+    mine = box | {"mission": "mine", "ate_m": 0.0508, "c2m_rms_m": 0.113, "completeness_5cm": 0.3257,
+                  "c2m_rms_aligned_m": 0.0412, "completeness_5cm_aligned": 0.8123, "not_computed": {}}
+    mine.pop("pf_update_ms_median")
+    scaling = {"mine": {"2x": {"factor": 2, "total_s_ratio": 2.13, "backend_s_ratio": 2.41, "recon_s_ratio": 1.96,
+                               "process_cpu_s_ratio": 2.27, "peak_memory_mb_ratio": 1.52, "ate_m": 0.061, "ate_1x_m": 0.0508}}}
+    _write(res, "2026-01-02-fakehost.json", {"mode": "full", "missions": [box, mine], "scaling": scaling,
+                                             "scaling_planned": ["mine", "basement"]})
+    readme_results.rewrite(readme, res)
+    region = readme.read_text().split(readme_results.BEGIN)[1].split(readme_results.END)[0]
+    assert f"aligned map not computed: {why}" in region
+    assert "placed by T_world_odom: cloud-to-mesh RMS 11.30 cm, completeness (5 cm) 32.6 %; aligned by the " \
+           "trajectory's SE(3) fit to the ground truth: cloud-to-mesh RMS 4.12 cm, completeness 81.2 %" in region
+    assert "PF 105 ms CPU per update (p95 120 ms; wall 301 ms, p95 403 ms), one core, 3 updates" in region
+    assert "2x: time 2.13 × (back end 2.41 ×, recon 1.96 ×; CPU 2.27 ×), peak memory 1.52 ×, ATE 6.10 cm" in region
+    assert "against 1× (ATE 5.08 cm)" in region
+    assert "| suite scaling, `basement` | not measured (the run stopped first) |" in region
+    values = _numbers_in_json(json.loads((res / "2026-01-02-fakehost.json").read_text()))
+    for ln in region.splitlines():
+        if ln.startswith("| suite"):
+            for num in re.findall(r"(?<![\w.])[-+]?\d+(?:\.\d+)?", ln.split(" | ")[1]):
+                assert _recorded(num, values), f"{num} in {ln!r} is in no results file"

@@ -152,6 +152,9 @@ def build_report(run: str | Path, bag: str | Path | None = None, out: str | Path
         for name in ("plan.png", "map.png"):
             if (run / name).exists() and name == "map.png":
                 pl += "<p>particle-filter map</p>" + _img(run / name, "PF map")
+        if ev.online is not None and len(ev.online.curve) > 1:
+            pl += "<p>exploration coverage over time (from /map)</p>" + _img(
+                plots.coverage_plot(tmp / "coverage.png", ev.online.curve), "coverage over time")
         parts["plan"] = pl or '<p class="missing">no cloud: no plan slice; no PF map in the run folder</p>'
         # -- views
         vw = ""
@@ -197,6 +200,21 @@ def build_report(run: str | Path, bag: str | Path | None = None, out: str | Path
     return out, fig
 
 
+def _map_html(m: dict[str, Any], title: str) -> str:
+    c = m["cloud_to_mesh"]
+    s = f"<h3>Map against world {html.escape(m['world'])}, {html.escape(title)}</h3>" + _table(
+        [("cloud to mesh [cm]", c["rms_m"] * 100, c["mean_m"] * 100, c["p50_m"] * 100, c["p95_m"] * 100, c["max_m"] * 100)]
+        + ([("mesh to truth [cm]", *(m["mesh_to_truth"][k] * 100 for k in ("rms_m", "mean_m", "p50_m", "p95_m", "max_m")))]
+           if "mesh_to_truth" in m else []), ("", "rms", "mean", "p50", "p95", "max"))
+    s += f"<p>completeness ({html.escape(m['completeness_of'])}): " + ", ".join(
+        f"{_fmt(v, 100, 1)} % within {float(k) * 100:g} cm" for k, v in m["completeness"].items()) + "</p>"
+    if m.get("dimensions"):
+        s += _table([(r["name"], r["nominal_m"], r["measured_m"] if r["measured_m"] is not None else "not seen",
+                      r["error_m"] * 100 if r["error_m"] is not None else "n/a") for r in m["dimensions"]],
+                    ("dimension", "nominal [m]", "measured [m]", "error [cm]"))
+    return s
+
+
 def _evaluation_html(fig: dict[str, Any]) -> str:
     s = ""
     if "trajectory" in fig:
@@ -213,19 +231,27 @@ def _evaluation_html(fig: dict[str, Any]) -> str:
         s += (f"<h3>Loop closures</h3><p>{lp['accepted']} accepted of {lp['candidates']} candidates; "
               f"{lp['true_accepted']} true, {lp['false_accepted']} false; precision {_fmt(lp['precision'])}, "
               f"recall {_fmt(lp['recall'])} (of {lp['true_candidates']} true candidates).</p>")
-    if "map" in fig:
-        m = fig["map"]
-        c = m["cloud_to_mesh"]
-        s += f"<h3>Map against world {html.escape(m['world'])}</h3>" + _table(
-            [("cloud to mesh [cm]", c["rms_m"] * 100, c["mean_m"] * 100, c["p50_m"] * 100, c["p95_m"] * 100, c["max_m"] * 100)]
-            + ([("mesh to truth [cm]", *(m["mesh_to_truth"][k] * 100 for k in ("rms_m", "mean_m", "p50_m", "p95_m", "max_m")))]
-               if "mesh_to_truth" in m else []), ("", "rms", "mean", "p50", "p95", "max"))
-        s += f"<p>completeness ({html.escape(m['completeness_of'])}): " + ", ".join(
-            f"{_fmt(v, 100, 1)} % within {float(k) * 100:g} cm" for k, v in m["completeness"].items()) + "</p>"
-        if m.get("dimensions"):
-            s += _table([(r["name"], r["nominal_m"], r["measured_m"] if r["measured_m"] is not None else "not seen",
-                          r["error_m"] * 100 if r["error_m"] is not None else "n/a") for r in m["dimensions"]],
-                        ("dimension", "nominal [m]", "measured [m]", "error [cm]"))
+    if "online" in fig:
+        o = fig["online"]
+        rows = []
+        if "collisions" in o:
+            rows.append(("collisions", str(o["collisions"]["count"])))
+        if "coverage" in o:
+            c = o["coverage"]
+            rows.append(("PF map known area at the end", _fmt(c["final_known_area_m2"], 1, 1, " m²")))
+            rows.append(("reachable floor known at the end", f"{_fmt(c['final_fraction'], 100, 1)} % of "
+                                                             f"{_fmt(c['reachable_floor_m2'], 1, 1)} m²"))
+        if "pf_error" in o:
+            e = o["pf_error"]
+            rows.append(("PF pose error (/pf/pose, odom frame, no alignment)",
+                         f"rmse {_fmt(e['rmse_m'], 100, 2)} cm, max {_fmt(e['max_m'], 100, 2)} cm, yaw rmse "
+                         f"{_fmt(e['yaw_rmse_deg'], 1, 2)} deg"))
+        if rows:
+            s += "<h3>Online side</h3>" + _table(rows, ("", ""))
+    for key, title in (("map", "placed by the bag's T_world_odom"),
+                       ("map_aligned", "aligned by the trajectory's SE(3) fit to the ground truth")):
+        if key in fig:
+            s += _map_html(fig[key], title)
     for what, why in fig.get("not_computed", {}).items():
         s += f'<p class="missing">not computed: {html.escape(what)}: {html.escape(why)}</p>'
     return s or '<p class="missing">nothing to evaluate</p>'
