@@ -244,7 +244,9 @@ def suite(f: dict) -> Rows:
             aligned = ""
         rows.append((f"suite ({f.get('mode', '?')}), `{name}` end to end: accuracy",
                      f"ATE {cm(m.get('ate_m'))}; cloud placed by T_world_odom: cloud-to-mesh RMS {cm(m.get('c2m_rms_m'))}, "
-                     f"completeness (5 cm) {pct(m.get('completeness_5cm'))}{aligned}"))
+                     f"completeness (5 cm) {pct(m.get('completeness_5cm'))}{aligned}"
+                     + (f"; online PF replayed on the bag: pose error RMSE {cm(m.get('pf_pose_rmse_m'))}"
+                        if "pf_pose_rmse_m" in m else "")))
         pf = (f"; PF {val(m.get('pf_update_cpu_ms_median'), '.0f', 'ms')} CPU per update (p95 "
               f"{val(m.get('pf_update_cpu_ms_p95'), '.0f', 'ms')}; wall {val(m.get('pf_update_ms_median'), '.0f', 'ms')}, "
               f"p95 {val(m.get('pf_update_ms_p95'), '.0f', 'ms')}), one core, {count(m.get('pf_updates'))} updates"

@@ -169,7 +169,7 @@ def test_suite_rows_show_aligned_map_pf_and_scaling(fake: tuple[Path, Path]) -> 
            "completeness_5cm_aligned": None, "not_computed": {"map aligned to the ground truth": why},
            "backend_s": 0.6, "recon_s": 1.0, "total_s_per_mission_min": 1.6, "peak_memory_mb": 392.5,
            "pf_update_ms_median": 301.2, "pf_update_ms_p95": 402.7, "pf_update_cpu_ms_median": 105.4,
-           "pf_update_cpu_ms_p95": 119.6, "pf_updates": 3}
+           "pf_update_cpu_ms_p95": 119.6, "pf_updates": 3, "pf_pose_rmse_m": 0.0412}
     mine = box | {"mission": "mine", "ate_m": 0.0508, "c2m_rms_m": 0.113, "completeness_5cm": 0.3257,
                   "c2m_rms_aligned_m": 0.0412, "completeness_5cm_aligned": 0.8123, "not_computed": {}}
     mine.pop("pf_update_ms_median")
@@ -181,7 +181,8 @@ def test_suite_rows_show_aligned_map_pf_and_scaling(fake: tuple[Path, Path]) -> 
     region = readme.read_text().split(readme_results.BEGIN)[1].split(readme_results.END)[0]
     assert f"aligned map not computed: {why}" in region
     assert "placed by T_world_odom: cloud-to-mesh RMS 11.30 cm, completeness (5 cm) 32.6 %; aligned by the " \
-           "trajectory's SE(3) fit to the ground truth: cloud-to-mesh RMS 4.12 cm, completeness 81.2 %" in region
+           "trajectory's SE(3) fit to the ground truth: cloud-to-mesh RMS 4.12 cm, completeness 81.2 %; online PF " \
+           "replayed on the bag: pose error RMSE 4.12 cm" in region
     assert "PF 105 ms CPU per update (p95 120 ms; wall 301 ms, p95 403 ms), one core, 3 updates" in region
     assert "2x: time 2.13 × (back end 2.41 ×, recon 1.96 ×; CPU 2.27 ×), peak memory 1.52 ×, ATE 6.10 cm" in region
     assert "against 1× (ATE 5.08 cm)" in region
