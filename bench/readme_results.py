@@ -259,6 +259,7 @@ def suite(f: dict) -> Rows:
         parts = [f"{k}: time {val(v.get('total_s_ratio'), '.2f', '×')} (back end {val(v.get('backend_s_ratio'), '.2f', '×')}, "
                  f"recon {val(v.get('recon_s_ratio'), '.2f', '×')}; CPU {val(v.get('process_cpu_s_ratio'), '.2f', '×')}), peak memory {val(v.get('peak_memory_mb_ratio'), '.2f', '×')}, "
                  f"ATE {cm(v.get('ate_m'))}" for k, v in sc.items()]
+        parts += [f"{k}: {NOT_MEASURED} (the run stopped first)" for k in f.get("scales", ("2x", "4x")) if k not in sc]
         first = next(iter(sc.values()), {})
         rows.append((f"suite scaling, `{name}` at 2× and 4× the mission length against 1× (ATE {cm(first.get('ate_1x_m'))})",
                      "; ".join(parts)))

@@ -184,7 +184,8 @@ def test_suite_rows_show_aligned_map_pf_and_scaling(fake: tuple[Path, Path]) -> 
            "trajectory's SE(3) fit to the ground truth: cloud-to-mesh RMS 4.12 cm, completeness 81.2 %; online PF " \
            "replayed on the bag: pose error RMSE 4.12 cm" in region
     assert "PF 105 ms CPU per update (p95 120 ms; wall 301 ms, p95 403 ms), one core, 3 updates" in region
-    assert "2x: time 2.13 × (back end 2.41 ×, recon 1.96 ×; CPU 2.27 ×), peak memory 1.52 ×, ATE 6.10 cm" in region
+    assert "2x: time 2.13 × (back end 2.41 ×, recon 1.96 ×; CPU 2.27 ×), peak memory 1.52 ×, ATE 6.10 cm; " \
+           "4x: not measured (the run stopped first)" in region
     assert "against 1× (ATE 5.08 cm)" in region
     assert "| suite scaling, `basement` | not measured (the run stopped first) |" in region
     values = _numbers_in_json(json.loads((res / "2026-01-02-fakehost.json").read_text()))
