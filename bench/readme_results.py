@@ -136,9 +136,13 @@ def recon(f: dict) -> Rows:
     for name, m in (f.get("missions") or {}).items():
         traj = m.get("trajectory")
         how = "ground-truth poses" if traj == "ground_truth" else "the optimised trajectory" if traj else NOT_IN_RESULTS
+        if name == "mine_slow":
+            how += ", surveyed at 0.1 m/s"
+        resolvable = (f" ({pct(m['completeness_resolvable'])} of what was seen from within "
+                      f"{val(m.get('resolvable_range_m'), '.2f', 'm')})" if "completeness_resolvable" in m else "")
         rows.append((f"reconstruction, `{name}` ({how}) against the world mesh",
                      f"cloud-to-mesh RMS {cm(m.get('rms_m'))}, p95 {cm(m.get('p95_m'))}; completeness (5 cm) "
-                     f"{pct(m.get('completeness'))}; mesh-to-truth p95 {cm(m.get('mesh_p95_m'))}; fusion "
+                     f"{pct(m.get('completeness'))}{resolvable}; mesh-to-truth p95 {cm(m.get('mesh_p95_m'))}; fusion "
                      f"{val(m.get('t_fusion_s'), '.1f', 's')}, cleaning {val(m.get('t_clean_s'), '.1f', 's')}, mesh "
                      f"{val(m.get('t_mesh_s'), '.1f', 's')}; peak {val(m.get('rss_peak_mb'), '.0f', 'MB')}"))
         plan = m.get("plan_dimensions")
