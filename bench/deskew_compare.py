@@ -114,7 +114,7 @@ def main() -> None:
             t0 = time.perf_counter()
             sweeps, _report = assemble_sweeps(m, T_base_motor, d, scfg, poses=poses)
             if poses is not None:
-                sweeps = [replace(s, T_odom_ref=pose_at(m.odom, s.t_ref)) for s in sweeps]
+                sweeps = [s.replace(T_odom_ref=pose_at(m.odom, s.t_ref)) for s in sweeps]
             assembly_s[name] = time.perf_counter() - t0
             sets[name] = sweeps
         t_ref = [s.t_ref for s in sets["per_beam"]]

@@ -80,6 +80,19 @@ def interpolate_poses(stream: PoseStream, t: np.ndarray) -> tuple[np.ndarray, np
     return quat_to_matrix(q), p
 
 
+PLACE_BLOCK_BEAMS = 200_000
+"""Beams placed at a time inside :func:`place_beams`: its temporaries (per-beam rotation matrices,
+quaternions, trigonometry) take about 500 B per beam, so a block needs about 100 MB whatever the
+number of beams asked for; the outputs (72 B per beam) are filled block by block."""
+
+
+def valid_beams(scans: ScanArrays, ranges: np.ndarray) -> np.ndarray:
+    """Boolean mask of the usable beams of ``ranges`` (rows of ``scans.ranges``): finite and inside
+    [range_min, range_max] (compared in float64)."""
+    r = np.asarray(ranges).astype(np.float64)
+    return np.isfinite(r) & (r >= scans.range_min) & (r <= scans.range_max)
+
+
 def place_beams(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
                 T_base_motor: np.ndarray, laser_offset: float, scan_indices: np.ndarray | None = None) -> BeamCloud:
     """Every valid beam of the chosen scans in the frame of ``poses``.
@@ -91,14 +104,29 @@ def place_beams(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None,
         T_base_motor: (4, 4) motor frame in base_link.
         laser_offset: d, the laser origin along the motor's Z axis, m.
         scan_indices: which scans (default all).
+
+    Beams are placed :data:`PLACE_BLOCK_BEAMS` at a time (each beam's result does not depend on
+    the blocking).
     """
     idx = np.arange(len(scans.t)) if scan_indices is None else np.asarray(scan_indices)
-    ranges = scans.ranges[idx].astype(np.float64)
-    k, n = ranges.shape
-    valid = np.isfinite(ranges) & (ranges >= scans.range_min) & (ranges <= scans.range_max)
+    ranges = scans.ranges[idx]
+    valid = valid_beams(scans, ranges)
     si, bi = np.nonzero(valid)
-    r = ranges[si, bi]
+    r = ranges[si, bi].astype(np.float64)
     t = scans.t[idx][si] + bi * scans.time_increment
+    points = np.empty((len(r), 3))
+    origins = np.empty((len(r), 3))
+    for s in range(0, len(r), PLACE_BLOCK_BEAMS):
+        e = s + PLACE_BLOCK_BEAMS
+        points[s:e], origins[s:e] = _place(scans, poses, tilt_t, tilt, T_base_motor, laser_offset,
+                                           r[s:e], bi[s:e], t[s:e])
+    return BeamCloud(points, origins, t, idx[si], bi)
+
+
+def _place(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
+           T_base_motor: np.ndarray, laser_offset: float, r: np.ndarray, bi: np.ndarray,
+           t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(points (P, 3), origins (P, 3)) of beams of range ``r`` (P,), beam index ``bi`` and time ``t``."""
     a = scans.angle_min + bi * scans.angle_increment
     phi = tilt_hold(tilt_t, tilt, t) if tilt_t is not None and tilt is not None and len(tilt_t) else np.zeros_like(t)
     c, s = np.cos(phi), np.sin(phi)
@@ -110,6 +138,4 @@ def place_beams(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None,
     pb = pm @ Rm.T + tm
     ob = om @ Rm.T + tm
     R, p = interpolate_poses(poses, t)
-    points = np.einsum("pij,pj->pi", R, pb) + p
-    origins = np.einsum("pij,pj->pi", R, ob) + p
-    return BeamCloud(points, origins, t, idx[si], bi)
+    return np.einsum("pij,pj->pi", R, pb) + p, np.einsum("pij,pj->pi", R, ob) + p

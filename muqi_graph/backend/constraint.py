@@ -110,16 +110,19 @@ def scaled_information(Hn: np.ndarray, sigma_t: float, sigma_r: float) -> np.nda
 
 def consecutive_hessians(sweeps: list[Sweep], poses: list[np.ndarray]) -> list[np.ndarray]:
     """Hn (6, 6) of each consecutive pair (k, k+1): sweep k+1 placed on sweep k by ``poses``
-    (T_world_sweep estimates, e.g. KISS-ICP's). Length ``len(sweeps) - 1``."""
-    pts = [sweep_points(s) for s in sweeps]
-    trees = [cKDTree(p) if len(p) else None for p in pts]
+    (T_world_sweep estimates, e.g. KISS-ICP's). Length ``len(sweeps) - 1``.
+
+    Walks the sweeps in order, holding the sampled points of two at a time."""
     out = []
+    tgt = sweep_points(sweeps[0]) if len(sweeps) else np.zeros((0, 3))
     for k in range(len(sweeps) - 1):
-        tgt, tree = pts[k], trees[k]
-        if tree is None or len(tgt) < NORMAL_NEIGHBOURS or len(pts[k + 1]) < 6:
+        src = sweep_points(sweeps[k + 1])
+        tree = cKDTree(tgt) if len(tgt) else None
+        if tree is None or len(tgt) < NORMAL_NEIGHBOURS or len(src) < 6:
             out.append(np.zeros((6, 6)))
-            continue
-        T = invert(np.asarray(poses[k])) @ np.asarray(poses[k + 1])
-        Hn, _ = per_correspondence_hessian(pts[k + 1], tgt, normals(tgt, tree), tree, T)
-        out.append(Hn)
+        else:
+            T = invert(np.asarray(poses[k])) @ np.asarray(poses[k + 1])
+            Hn, _ = per_correspondence_hessian(src, tgt, normals(tgt, tree), tree, T)
+            out.append(Hn)
+        tgt = src
     return out

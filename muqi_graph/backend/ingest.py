@@ -76,10 +76,47 @@ class MissionData:
         return next((e for e in self.events if e.get("kind") == "mission_start"), None)
 
 
-def _pose_stream(t_ns: list[int], poses: list[tuple[float, ...]], t0: int, frame: str, what: str,
+class _Rows:
+    """Values appended one at a time (ints, floats, tuples or 1-D arrays of one length), kept as
+    numpy blocks of ``BLOCK`` rows: a two-hour mission's 360 000 odometry poses would otherwise
+    stay Python tuples of floats (about 280 B each instead of 56 B) until the end of the read."""
+
+    BLOCK = 4096
+
+    def __init__(self, dtype: Any) -> None:
+        self.dtype = dtype
+        self._blocks: list[np.ndarray] = []
+        self._buffer: list[Any] = []
+        self._n = 0
+
+    def append(self, value: Any) -> None:
+        self._buffer.append(value)
+        self._n += 1
+        if len(self._buffer) >= self.BLOCK:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._buffer:
+            self._blocks.append(np.array(self._buffer, dtype=self.dtype))
+            self._buffer = []
+
+    def __len__(self) -> int:
+        return self._n
+
+    def array(self) -> np.ndarray:
+        """All rows, (n,) or (n, width)."""
+        self._flush()
+        if not self._blocks:
+            return np.zeros(0, dtype=self.dtype)
+        out = np.concatenate(self._blocks) if len(self._blocks) > 1 else self._blocks[0]
+        self._blocks = [out]
+        return out
+
+
+def _pose_stream(t_ns: _Rows, poses: _Rows, t0: int, frame: str, what: str,
                  path: str, skipped: dict[str, int]) -> PoseStream:
-    t = np.array(t_ns, dtype=np.int64)
-    p = np.array(poses, dtype=np.float64).reshape(-1, 7)
+    t = t_ns.array()
+    p = poses.array().reshape(-1, 7)
     order = np.argsort(t, kind="stable")
     t, p = t[order], p[order]
     keep = np.concatenate([[True], np.diff(t) > 0]) & np.all(np.isfinite(p), axis=1)
@@ -106,17 +143,18 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
     path = str(path)
     skipped: dict[str, int] = {}
     notes: list[str] = []
-    scan_t: list[int] = []
-    scan_ranges: list[np.ndarray] = []
+    scan_t = _Rows(np.int64)
+    scan_ranges = _Rows(np.float32)
+    beams: int | None = None
     scan_meta: tuple[float, ...] | None = None
     scan_frame = ""
-    tilt_t: list[int] = []
-    tilt_v: list[float] = []
-    odom_t: list[int] = []
-    odom_p: list[tuple[float, ...]] = []
+    tilt_t = _Rows(np.int64)
+    tilt_v = _Rows(np.float64)
+    odom_t = _Rows(np.int64)
+    odom_p = _Rows(np.float64)
     odom_frame = cfg.odom_frame
-    gt_t: list[int] = []
-    gt_p: list[tuple[float, ...]] = []
+    gt_t = _Rows(np.int64)
+    gt_p = _Rows(np.float64)
     static: dict[tuple[str, str], np.ndarray] = {}
     events: list[dict[str, Any]] = []
     check_bag_budget(path, memory_budget_mb)
@@ -166,7 +204,8 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
                         ranges = np.asarray(m.ranges, dtype=np.float32)
                     if scan_meta is None:
                         scan_meta, scan_frame = meta, frame
-                    if len(ranges) != len(scan_ranges[0] if scan_ranges else ranges):
+                    beams = len(ranges) if beams is None else beams
+                    if len(ranges) != beams:
                         skipped["scan: wrong beam count"] = skipped.get("scan: wrong beam count", 0) + 1
                         continue
                     scan_t.append(stamp)
@@ -212,8 +251,9 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
         src = f"/tf {cfg.odom_frame} -> {cfg.base_frame}" if odom_from_tf else cfg.odom_topic
         raise BagError(f"{path}: {src}: fewer than 2 odometry poses")
     assert scan_meta is not None
-    st = np.array(scan_t, dtype=np.int64)
-    ranges = np.stack(scan_ranges)
+    st = scan_t.array()
+    ranges = scan_ranges.array()
+    del scan_ranges
     order = np.argsort(st, kind="stable")
     st, ranges = st[order], ranges[order]
     keep = np.concatenate([[True], np.diff(st) > 0])
@@ -227,8 +267,8 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
         notes.append(f"{cfg.scan_topic}: time_increment is {scans.time_increment}: beams placed at the scan stamp")
         scans.time_increment = 0.0
     if tilt_t:
-        tt = np.array(tilt_t, dtype=np.int64)
-        tv = np.array(tilt_v, dtype=np.float64)
+        tt = tilt_t.array()
+        tv = tilt_v.array()
         order = np.argsort(tt, kind="stable")
         tt, tv = tt[order], tv[order]
         keep = np.concatenate([[True], np.diff(tt) > 0]) & np.isfinite(tv)

@@ -48,6 +48,7 @@ and it would be confident along a featureless drift; it is returned only for ref
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -80,6 +81,7 @@ SC_KEYS = 10  # ring-key neighbours compared with the full descriptor distance
 SC_Z_MIN = 0.10  # m: the descriptor sees the vertical structure between floor and ...
 SC_Z_MAX = 2.00  # ... this height (floor and ceiling would fill every bin alike)
 SC_RING_BLUR = 2.0  # rings: Gaussian smoothing along the range axis (tolerates ~0.5 m offsets)
+SUBMAP_CACHE = 16  # submaps kept during verification (bounds memory; rebuilding one gives the same submap)
 
 
 @dataclass
@@ -398,11 +400,17 @@ def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
     if not cfg.enabled:
         return []
     cands = find_candidates(sweeps, poses, cfg)
-    cache: dict[int, _Submap] = {}
+    # least recently used submaps are dropped: candidates come in order of j, so j's submap is
+    # reused while the i's vary; a submap is a few MB (three voxel levels with covariances)
+    cache: OrderedDict[int, _Submap] = OrderedDict()
 
     def sub(c: int) -> _Submap:
-        if c not in cache:
+        if c in cache:
+            cache.move_to_end(c)
+        else:
             cache[c] = build_submap(sweeps, poses, c, cfg)
+            if len(cache) > SUBMAP_CACHE:
+                cache.popitem(last=False)
         return cache[c]
 
     travel = path_lengths(poses)

@@ -4,21 +4,83 @@ A sweep is one half-nod of the mount (between two reversals of the tilt) or, wit
 fixed duration. Its points are placed per beam with the odometry pose and the tilt at that beam's
 time (our motion compensation from measured odometry), then expressed in ``base_link`` at the
 sweep's reference time ``t_ref`` (the middle of the sweep), with per-point times relative to it.
+
+Memory: :func:`assemble_sweeps` places no beam. It cuts the mission into sweeps and keeps, per
+sweep, only its times, scan range and reference pose; a sweep's points are placed from the
+mission's scans when first asked for (``sweep.points``) by its :class:`SweepSource`, which keeps
+the last ``SOURCE_CACHE_SWEEPS`` placed sweeps. The stages that walk the sweeps (KISS-ICP, the
+registration Hessians, loop verification) therefore hold a few sweeps' points at a time, never
+the whole mission's (a 32-minute mine mission held 3.1 GB of placed beams before this). Placing
+a sweep again gives the same arrays bit for bit, so the cache changes the speed, not the result.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from muqi_graph.backend.beams import interpolate_poses, place_beams
-from muqi_graph.backend.ingest import MissionData, PoseStream
+from muqi_graph.backend.beams import interpolate_poses, place_beams, valid_beams
+from muqi_graph.backend.ingest import MissionData, PoseStream, ScanArrays
 from muqi_graph.config import SweepConfig
 from muqi_graph.geometry import invert
 
+SOURCE_CACHE_SWEEPS = 8
+"""Placed sweeps a :class:`SweepSource` keeps (least recently used dropped): consecutive pairs for
+KISS-ICP's odometry prior and the registration Hessians; about 1 MB per sweep of 15 000 beams."""
 
-@dataclass
+COUNT_CHUNK_SCANS = 20_000
+"""Scans whose valid beams are counted at a time (a float64 copy of 20 000 x 360 ranges: 58 MB)."""
+
+
+class SweepCloud(NamedTuple):
+    """The placed beams of one sweep: ``points`` (N, 3), ``origins`` (N, 3) (base_link at t_ref,
+    m, float64) and ``times`` (N,) (beam time - t_ref, s); read-only arrays."""
+
+    points: np.ndarray
+    origins: np.ndarray
+    times: np.ndarray
+
+
+class SweepSource:
+    """Places the beams of a sweep on demand, from the mission's scans, tilt and a pose stream.
+
+    ``cache_size`` placed sweeps are kept (LRU). The scans, tilt and poses are referenced, not
+    copied.
+    """
+
+    def __init__(self, scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
+                 T_base_motor: np.ndarray, laser_offset: float, cache_size: int = SOURCE_CACHE_SWEEPS) -> None:
+        self.scans, self.poses, self.tilt_t, self.tilt = scans, poses, tilt_t, tilt
+        self.T_base_motor, self.laser_offset = np.asarray(T_base_motor, dtype=np.float64), float(laser_offset)
+        self.cache_size = max(1, int(cache_size))
+        self._cache: OrderedDict[tuple[int, int], SweepCloud] = OrderedDict()
+        self.placed = 0  # sweeps placed so far (cache misses), for profiling
+
+    def cloud(self, scans: tuple[int, int], t_ref: float, T_place: np.ndarray) -> SweepCloud:
+        """The beams of scans ``[scans[0], scans[1])`` in base_link at ``t_ref`` (pose ``T_place``)."""
+        key = (int(scans[0]), int(scans[1]))
+        hit = self._cache.get(key)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        b = place_beams(self.scans, self.poses, self.tilt_t, self.tilt, self.T_base_motor, self.laser_offset,
+                        np.arange(key[0], key[1]))
+        T_inv = invert(T_place)
+        pts = b.points @ T_inv[:3, :3].T + T_inv[:3, 3]
+        org = b.origins @ T_inv[:3, :3].T + T_inv[:3, 3]
+        out = SweepCloud(pts, org, b.t - t_ref)
+        for a in out:
+            a.setflags(write=False)
+        self._cache[key] = out
+        if len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
+        self.placed += 1
+        return out
+
+
 class Sweep:
     """One 3D sweep.
 
@@ -31,17 +93,79 @@ class Sweep:
         origins: (N, 3) float64, laser position of each beam, same frame, m.
         times: (N,) float64, beam time - t_ref, s.
         T_odom_ref: (4, 4) odometry pose of base_link at t_ref.
+
+    Either built with its arrays (``points``, ``origins``, ``times``), or with a ``source``
+    (:class:`SweepSource`) that places them when they are first read; ``T_place`` is then the
+    pose the points are expressed against (``T_odom_ref`` unless replaced later).
     """
 
-    index: int
-    t_ref: float
-    t_start: float
-    t_end: float
-    scans: tuple[int, int]
-    points: np.ndarray
-    origins: np.ndarray
-    times: np.ndarray
-    T_odom_ref: np.ndarray
+    __slots__ = ("index", "t_ref", "t_start", "t_end", "scans", "T_odom_ref", "_points", "_origins", "_times",
+                 "_source", "_T_place")
+
+    def __init__(self, index: int, t_ref: float, t_start: float, t_end: float, scans: tuple[int, int],
+                 points: np.ndarray | None = None, origins: np.ndarray | None = None, times: np.ndarray | None = None,
+                 T_odom_ref: np.ndarray | None = None, *, source: SweepSource | None = None,
+                 T_place: np.ndarray | None = None) -> None:
+        self.index, self.t_ref, self.t_start, self.t_end, self.scans = index, t_ref, t_start, t_end, scans
+        self.T_odom_ref = np.eye(4) if T_odom_ref is None else T_odom_ref
+        if source is None and (points is None or origins is None or times is None):
+            raise ValueError("Sweep: give points, origins and times, or a source")
+        self._points, self._origins, self._times = points, origins, times
+        self._source = source
+        self._T_place = self.T_odom_ref if T_place is None else T_place
+
+    def _cloud(self) -> SweepCloud:
+        assert self._source is not None
+        return self._source.cloud(self.scans, self.t_ref, self._T_place)
+
+    def _detach(self) -> None:
+        """Hold the arrays from now on (before one of them is assigned)."""
+        if self._source is not None:
+            self._points, self._origins, self._times = self._cloud()
+            self._source = None
+
+    @property
+    def points(self) -> np.ndarray:
+        return self._points if self._source is None else self._cloud().points
+
+    @points.setter
+    def points(self, value: np.ndarray) -> None:
+        self._detach()
+        self._points = value
+
+    @property
+    def origins(self) -> np.ndarray:
+        return self._origins if self._source is None else self._cloud().origins
+
+    @origins.setter
+    def origins(self, value: np.ndarray) -> None:
+        self._detach()
+        self._origins = value
+
+    @property
+    def times(self) -> np.ndarray:
+        return self._times if self._source is None else self._cloud().times
+
+    @times.setter
+    def times(self, value: np.ndarray) -> None:
+        self._detach()
+        self._times = value
+
+    def replace(self, **changes: Any) -> Sweep:
+        """A copy with some attributes changed (as ``dataclasses.replace``); a lazy sweep keeps its
+        source and the pose its points were placed against."""
+        kw: dict[str, Any] = {"index": self.index, "t_ref": self.t_ref, "t_start": self.t_start, "t_end": self.t_end,
+                              "scans": self.scans, "T_odom_ref": self.T_odom_ref}
+        if self._source is None:
+            kw.update(points=self._points, origins=self._origins, times=self._times)
+        else:
+            kw.update(source=self._source, T_place=self._T_place)
+        kw.update(changes)
+        return Sweep(**kw)
+
+    def __repr__(self) -> str:
+        return (f"Sweep(index={self.index}, t_ref={self.t_ref:.3f}, scans={self.scans}, "
+                f"{'lazy' if self._source is not None else f'{len(self._points)} points'})")
 
 
 @dataclass
@@ -94,9 +218,12 @@ def pose_at(stream: PoseStream, t: float) -> np.ndarray:
 
 
 def assemble_sweeps(mission: MissionData, T_base_motor: np.ndarray, laser_offset: float, cfg: SweepConfig,
-                    poses: PoseStream | None = None) -> tuple[list[Sweep], SweepReport]:
-    """Cut the mission into sweeps and place every valid beam (per-beam deskew by ``poses``,
-    default the wheel odometry).
+                    poses: PoseStream | None = None, cache_size: int = SOURCE_CACHE_SWEEPS) -> tuple[list[Sweep], SweepReport]:
+    """Cut the mission into sweeps (per-beam deskew by ``poses``, default the wheel odometry).
+
+    No beam is placed here: the sweeps share one :class:`SweepSource` that places a sweep's
+    beams when its points are first read (``cache_size`` placed sweeps kept). A sweep with fewer
+    than ``cfg.min_points`` valid beams is skipped (counted from the ranges alone).
 
     With ``cfg.deskew == "none"`` every beam of a scan gets the pose and tilt of the scan's first
     beam (what the thesis did), for comparison.
@@ -110,25 +237,28 @@ def assemble_sweeps(mission: MissionData, T_base_motor: np.ndarray, laser_offset
     time_increment = scans.time_increment
     if cfg.deskew == "none":
         scans = _single_pose_scans(scans)
-    beams = place_beams(scans, poses, tilt_t, tilt, T_base_motor, laser_offset)
-    # beams come out sorted by scan, so each sweep is a contiguous slice
-    first_of_scan = np.searchsorted(beams.scan_index, np.arange(len(scans.t) + 1))
+    source = SweepSource(scans, poses, tilt_t, tilt, T_base_motor, laser_offset, cache_size)
+    first_of_scan = np.concatenate([[0], np.cumsum(valid_beam_counts(scans))])
     sweeps: list[Sweep] = []
     skipped: list[tuple[float, float, int]] = []
     for a, b in groups:
-        lo, hi = first_of_scan[a], first_of_scan[b]
+        n_valid = int(first_of_scan[b] - first_of_scan[a])
         t0 = float(scans.t[a])
         t1 = float(scans.t[b - 1] + time_increment * scans.ranges.shape[1])
-        if hi - lo < cfg.min_points:
-            skipped.append((t0, t1, int(hi - lo)))
+        if n_valid < cfg.min_points:
+            skipped.append((t0, t1, n_valid))
             continue
         t_ref = 0.5 * (t0 + t1)
-        T_ref = pose_at(poses, t_ref)
-        T_inv = invert(T_ref)
-        pts = beams.points[lo:hi] @ T_inv[:3, :3].T + T_inv[:3, 3]
-        org = beams.origins[lo:hi] @ T_inv[:3, :3].T + T_inv[:3, 3]
-        sweeps.append(Sweep(len(sweeps), t_ref, t0, t1, (a, b), pts, org, beams.t[lo:hi] - t_ref, T_ref))
+        sweeps.append(Sweep(len(sweeps), t_ref, t0, t1, (a, b), T_odom_ref=pose_at(poses, t_ref), source=source))
     return sweeps, SweepReport(mode, len(sweeps), skipped)
+
+
+def valid_beam_counts(scans: ScanArrays, chunk: int = COUNT_CHUNK_SCANS) -> np.ndarray:
+    """(K,) number of valid beams of each scan (as :func:`place_beams` keeps them), int64."""
+    out = np.zeros(len(scans.t), dtype=np.int64)
+    for s in range(0, len(scans.t), chunk):
+        out[s:s + chunk] = valid_beams(scans, scans.ranges[s:s + chunk]).sum(axis=1)
+    return out
 
 
 def _single_pose_scans(scans):  # noqa: ANN001, ANN202 - a ScanArrays copy
