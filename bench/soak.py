@@ -36,7 +36,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import peak_rss_mb, write_results, run_muqi  # noqa: E402, F401
+from common import RESULTS, write_results, run_muqi  # noqa: E402
 
 
 def simulate(bags: Path, minutes: float, seed: int, laps: int) -> tuple[Path, dict]:
@@ -103,6 +103,8 @@ def ratios(rows: list[dict]) -> list[dict]:
         out.append({"minutes": r["minutes"], "against_minutes": base["minutes"], "length_ratio": length,
                     "stage_time_ratio": stages, "wall_ratio": r["process_wall_s"] / base["process_wall_s"],
                     "wall_ratio_per_length": r["process_wall_s"] / base["process_wall_s"] / length,
+                    "cpu_ratio": r["process_cpu_s"] / base["process_cpu_s"],
+                    "cpu_ratio_per_length": r["process_cpu_s"] / base["process_cpu_s"] / length,
                     "peak_rss_ratio": r["peak_rss_mb"] / base["peak_rss_mb"]})
     return out
 
@@ -195,6 +197,8 @@ def main() -> None:
     ap.add_argument("--laps", type=int, default=30, help="route repetitions (enough to last the longest mission)")
     ap.add_argument("--profile", type=Path, default=None, metavar="BAG", help="per-stage memory profile of one bag")
     ap.add_argument("--code", type=Path, default=ROOT, help="with --profile: the checkout whose muqi_graph is profiled")
+    ap.add_argument("--jobs", type=int, default=1, help="process this many missions at once")
+    ap.add_argument("--merge", action="store_true", help="keep the runs of other lengths already in the results file")
     ap.add_argument("--name", default="soak", help="results file name (bench/results/NAME.json)")
     args = ap.parse_args()
     if args.profile is not None:
@@ -202,21 +206,46 @@ def main() -> None:
         print(f"wrote {write_results(args.name, {'profile': fig, 'command': ' '.join(['bench/soak.py', *sys.argv[1:]])})}")
         return
     args.bags.mkdir(parents=True, exist_ok=True)
-    rows: list[dict] = []
     command = " ".join(["bench/soak.py", *sys.argv[1:]])
-    for minutes in (float(x) for x in args.minutes.split(",")):
+    results = RESULTS / f"{args.name}.json"
+    rows: list[dict] = []
+    if args.merge and results.exists():  # runs of other lengths from an earlier invocation
+        old = json.loads(results.read_text())["figures"]
+        rows = [r for r in old.get("runs", []) if f"{r['minutes']:g}" not in args.minutes.split(",")]
+        command = "; ".join([*old.get("commands", [old.get("command", "")]), command])
+    lock = threading.Lock()
+
+    def one(minutes: float) -> None:
         bag, summary = simulate(args.bags, minutes, args.seed, args.laps)
         run = args.bags / f"run-{bag.name}"
         res = process(bag, run, args.bags / f"process-{bag.name}.log")
-        rows.append(row_of(minutes, summary, res))
-        print_row(rows[-1])
-        path = write_results(args.name, {"command": command, "note": "timings on a shared, loaded 2-core machine",
-                                         "runs": rows, "ratios": ratios(rows)})
+        row = row_of(minutes, summary, res)
+        with lock:
+            rows.append(row)
+            rows.sort(key=lambda r: r["mission_s"])
+            print_row(row)
+            write_results(args.name, {"commands": [c for c in command.split("; ") if c],
+                                      "note": "timings on a shared, loaded 2-core machine; with --jobs > 1 the runs "
+                                              "shared it with each other too (compare process_cpu_s)",
+                                      "runs": rows, "ratios": ratios(rows)})
+
+    lengths = [float(x) for x in args.minutes.split(",")]
+    if args.jobs > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        for minutes in lengths:  # simulate first, one at a time
+            simulate(args.bags, minutes, args.seed, args.laps)
+        with ThreadPoolExecutor(args.jobs) as pool:
+            list(pool.map(one, lengths))
+    else:
+        for minutes in lengths:
+            one(minutes)
     for q in ratios(rows):
         print(f"{q['minutes']:5.0f} min / {q['against_minutes']:.0f} min: length x{q['length_ratio']:.2f}, "
               f"wall x{q['wall_ratio']:.2f} ({q['wall_ratio_per_length']:.2f} per length), "
+              f"CPU x{q['cpu_ratio']:.2f} ({q['cpu_ratio_per_length']:.2f} per length), "
               f"peak RSS x{q['peak_rss_ratio']:.2f}")
-    print(f"wrote {path}")
+    print(f"wrote {results}")
 
 
 if __name__ == "__main__":
