@@ -92,27 +92,29 @@ def row_of(minutes: float, summary: dict, res: dict) -> dict:
 
 
 def ratios(rows: list[dict]) -> list[dict]:
-    """Each run against the shortest: length, time per stage, total wall time and peak memory."""
+    """Each run against the shortest and against the next shorter one: length, time per stage,
+    wall and CPU time, peak memory."""
     if not rows:
         return []
-    base = min(rows, key=lambda r: r["mission_s"])
-    out = []
-    for r in rows:
-        length = r["mission_s"] / base["mission_s"]
-        stages = {k: (v / base["timings_s"][k] if base["timings_s"].get(k) else None) for k, v in r["timings_s"].items()}
-        out.append({"minutes": r["minutes"], "against_minutes": base["minutes"], "length_ratio": length,
-                    "stage_time_ratio": stages, "wall_ratio": r["process_wall_s"] / base["process_wall_s"],
-                    "wall_ratio_per_length": r["process_wall_s"] / base["process_wall_s"] / length,
-                    "cpu_ratio": r["process_cpu_s"] / base["process_cpu_s"],
-                    "cpu_ratio_per_length": r["process_cpu_s"] / base["process_cpu_s"] / length,
-                    "peak_rss_ratio": r["peak_rss_mb"] / base["peak_rss_mb"]})
-    return out
+    rows = sorted(rows, key=lambda r: r["mission_s"])
+    return [_ratio(r, rows[0]) for r in rows] + [_ratio(b, a) for a, b in zip(rows[1:-1], rows[2:])]
+
+
+def _ratio(r: dict, base: dict) -> dict:
+    length = r["mission_s"] / base["mission_s"]
+    stages = {k: (v / base["timings_s"][k] if base["timings_s"].get(k) else None) for k, v in r["timings_s"].items()}
+    return {"minutes": r["minutes"], "against_minutes": base["minutes"], "length_ratio": length,
+            "stage_time_ratio": stages, "wall_ratio": r["process_wall_s"] / base["process_wall_s"],
+            "wall_ratio_per_length": r["process_wall_s"] / base["process_wall_s"] / length,
+            "cpu_ratio": r["process_cpu_s"] / base["process_cpu_s"],
+            "cpu_ratio_per_length": r["process_cpu_s"] / base["process_cpu_s"] / length,
+            "peak_rss_ratio": r["peak_rss_mb"] / base["peak_rss_mb"]}
 
 
 def print_row(r: dict) -> None:
     stages = ", ".join(f"{k} {v:.0f} s" for k, v in r["timings_s"].items())
     ate = r["sweep_ate_optimized_m"]
-    print(f"{r['minutes']:5.0f} min ({r['mission_s']:.0f} s, {r['odometry_path_m']:.0f} m, {r['sweeps']} sweeps): "
+    print(f"{r['minutes']:5g} min ({r['mission_s']:.0f} s, {r['odometry_path_m']:.0f} m, {r['sweeps']} sweeps): "
           f"wall {r['process_wall_s']:.0f} s; peak RSS {r['peak_rss_mb']:.0f} MB; "
           f"ATE {'n/a' if ate is None else f'{ate * 100:.2f} cm'}; loops {r['loops_accepted']}/{r['loop_candidates']} "
           f"(false {r['loops_false']}); {stages}", flush=True)
@@ -209,11 +211,21 @@ def main() -> None:
     command = " ".join(["bench/soak.py", *sys.argv[1:]])
     results = RESULTS / f"{args.name}.json"
     rows: list[dict] = []
-    if args.merge and results.exists():  # runs of other lengths from an earlier invocation
-        old = json.loads(results.read_text())["figures"]
-        rows = [r for r in old.get("runs", []) if f"{r['minutes']:g}" not in args.minutes.split(",")]
-        command = "; ".join([*old.get("commands", [old.get("command", "")]), command])
     lock = threading.Lock()
+
+    def save() -> None:
+        """Write the runs so far; with --merge, keep the other lengths' runs found in the file then."""
+        runs, commands = list(rows), [command]
+        if args.merge and results.exists():
+            old = json.loads(results.read_text())["figures"]
+            mine = {r["minutes"] for r in rows}
+            runs += [r for r in old.get("runs", []) if r["minutes"] not in mine]
+            commands = [c for c in old.get("commands", []) if c != command] + commands
+        runs.sort(key=lambda r: r["mission_s"])
+        write_results(args.name, {"commands": commands,
+                                  "note": "timings on a shared, loaded 2-core machine; with --jobs > 1 or several "
+                                          "commands at once the runs shared it with each other too (compare process_cpu_s)",
+                                  "runs": runs, "ratios": ratios(runs)})
 
     def one(minutes: float) -> None:
         bag, summary = simulate(args.bags, minutes, args.seed, args.laps)
@@ -222,12 +234,8 @@ def main() -> None:
         row = row_of(minutes, summary, res)
         with lock:
             rows.append(row)
-            rows.sort(key=lambda r: r["mission_s"])
             print_row(row)
-            write_results(args.name, {"commands": [c for c in command.split("; ") if c],
-                                      "note": "timings on a shared, loaded 2-core machine; with --jobs > 1 the runs "
-                                              "shared it with each other too (compare process_cpu_s)",
-                                      "runs": rows, "ratios": ratios(rows)})
+            save()
 
     lengths = [float(x) for x in args.minutes.split(",")]
     if args.jobs > 1:
@@ -240,8 +248,10 @@ def main() -> None:
     else:
         for minutes in lengths:
             one(minutes)
+    if args.merge and results.exists():
+        rows = json.loads(results.read_text())["figures"]["runs"]
     for q in ratios(rows):
-        print(f"{q['minutes']:5.0f} min / {q['against_minutes']:.0f} min: length x{q['length_ratio']:.2f}, "
+        print(f"{q['minutes']:5g} min / {q['against_minutes']:g} min: length x{q['length_ratio']:.2f}, "
               f"wall x{q['wall_ratio']:.2f} ({q['wall_ratio_per_length']:.2f} per length), "
               f"CPU x{q['cpu_ratio']:.2f} ({q['cpu_ratio_per_length']:.2f} per length), "
               f"peak RSS x{q['peak_rss_ratio']:.2f}")
