@@ -5,6 +5,14 @@
 
 Frames: every estimate is ``T_odom_base`` in the bag's odometry frame (its origin is where the
 mission started). The core never prints: progress goes through the ``progress`` callback.
+
+Memory: what grows with the mission's length is what the bag holds -- the ranges (float32, 4 B
+per beam), the odometry, tilt and ground-truth streams -- plus a few hundred bytes per sweep
+(times, pose, Scan Context descriptor). Beams are never placed for the whole mission at once:
+sweeps place theirs on demand (:class:`~muqi_graph.backend.sweeps.SweepSource`, a few kept),
+the registration Hessians walk the sweeps two at a time, loop verification keeps a bounded
+cache of submaps, and the reconstruction places and fuses ``ReconConfig.chunk_beams`` at a time.
+``bench/soak.py`` measures it on long missions.
 """
 
 from __future__ import annotations
