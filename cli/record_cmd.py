@@ -105,6 +105,11 @@ def record(obj, lidar_port: str, base_port: str, tilt: str, route: Path | None, 
     click.echo(f"route             {s.route_waypoints} waypoints, completed: {'yes' if s.route_completed else 'no'}")
     if s.lidar:
         click.echo(f"lidar             model 0x{s.lidar['model']:02X}, firmware {s.lidar['firmware']}, serial {s.lidar['serial']}")
+    _print_hardware_counts(s)
+
+
+def _print_hardware_counts(s) -> None:  # noqa: ANN001 - RecordSummary or HardwareExploreSummary
+    """The driver counters and per-event / per-topic counts both hardware summaries share."""
     click.echo(f"lidar restarts    {s.lidar_restarts}, resyncs {s.lidar_resyncs}")
     click.echo(f"base frames       {s.base_frames}")
     for kind, n in sorted(s.events.items()):
@@ -148,9 +153,4 @@ def _explore(cfg, lidar_port: str, base_port: str, tilt: str, duration: float | 
     x, y, yaw = s.final_pose_map
     click.echo(f"home              {'yes' if s.returned_home else 'no'}; final PF pose ({x:.3f}, {y:.3f}) m")
     click.echo(f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, {s.pf_scans_skipped} skipped")
-    click.echo(f"lidar restarts    {s.lidar_restarts}, resyncs {s.lidar_resyncs}")
-    click.echo(f"base frames       {s.base_frames}")
-    for kind, n in sorted(s.events.items()):
-        click.echo(f"  event {kind:22s} {n}")
-    for topic, n in sorted(s.messages.items()):
-        click.echo(f"  {topic:20s} {n}")
+    _print_hardware_counts(s)
