@@ -159,3 +159,32 @@ def test_threaded_pulses_follow_the_schedule_in_real_time() -> None:
     assert late.min() >= -1e-6 and np.median(late) < 0.01
     assert mech.pos == st.count
     assert all(b.t >= a.t for a, b in zip(got, got[1:]))
+
+
+@pytest.mark.parametrize("rereference", [True, False])
+def test_missed_steps_end_at_the_next_pass_of_the_home_switch(rereference: bool) -> None:
+    from muqi_graph.drivers.mock_mount import MockMount
+
+    tilt = TiltConfig(min_deg=-5.0, max_deg=5.0, step_deg=1.0, speed_deg_s=20.0, rereference_at_home=rereference)
+    mount = MockMount(S, start_steps=3)
+    clock = Clock()
+    st = StepperTilt(tilt, S, pin_factory=mount.factory, clock=clock, sleep=lambda s: None)
+    st.home()
+    st.start(first_step_s=0.5)
+    offsets = []
+    for k in range(0, 150):  # 3 s in 20 ms control periods: 0 -> -5 -> +5 -> ...
+        clock.t = k * 0.02
+        if k == 30:  # at 0.6 s, two steps down: the motor misses the next two pulses
+            mount.miss = 2
+        st.update()
+        offsets.append(st.count - mount.pos)
+    assert min(offsets) == -2  # on the way down the count ran two steps beyond the mount
+    events = st.take_events()
+    if rereference:
+        # on the way up the switch opens when the mount reaches +1, with the count at -1: corrected there
+        assert [n for _t, n in st.rereferences] == [-2] and [e.data["steps"] for e in events] == [-2]
+        assert offsets[-1] == 0 and st.count == mount.pos
+        assert events[0].kind == "tilt_rereferenced" and 0.6 < events[0].t < 2.0
+    else:
+        assert st.rereferences == [] and events == [] and offsets[-1] == -2
+    st.close()

@@ -36,6 +36,7 @@ class MockMount:
         self.factory = MockFactory()
         self.pos = start_steps
         self.switch_works = switch_works
+        self.miss = 0  # the next this many STEP pulses do not move the mount (a slipping motor)
         mount = self
 
         class StepPin(MockPin):
@@ -49,6 +50,9 @@ class MockMount:
         self.update_switch()
 
     def _on_step(self) -> None:
+        if self.miss > 0:
+            self.miss -= 1
+            return
         s = self.settings
         high = self.factory.pin(s.dir_pin).state
         positive = high if s.dir_positive_high else not high

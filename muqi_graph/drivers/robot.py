@@ -153,6 +153,7 @@ class HardwareRobot:
             self._stop(str(exc))
         if self.stepper is not None:
             out.extend(self.stepper.update())
+            out.extend(self.stepper.take_events())
         out.extend(self.base.take_events())
         out.extend(self.lidar.take_events())
         if self.base.safety is not None and not self._stopped:

@@ -8,6 +8,12 @@ step ``first_step_s`` after homing, one step every ``step_deg / speed_deg_s`` s.
 issued from :meth:`StepperTilt.update`, called by the control loop; when it falls behind, the
 late steps go out at once but never faster than ``max_step_rate_hz``, and each reading carries
 the time the pulse was actually issued.
+
+Missed steps (a stalled or slipping motor) cannot be seen in the count; with
+``tilt.rereference_at_home`` the count is reset each time the home switch changes state while
+nodding (the cam closes it at 0 and below: closing means the mount is at 0, opening at +1 step),
+so an error ends at the next pass of 0 deg; :attr:`StepperTilt.rereferences` lists them and
+:meth:`StepperTilt.take_events` hands them on as ``tilt_rereferenced`` events.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from muqi_graph.config import TiltConfig
 from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.settings import StepperDriverConfig
 from muqi_graph.errors import ConfigError
-from muqi_graph.frontend.robot_interface import TiltReading
+from muqi_graph.frontend.robot_interface import EventReading, TiltReading
 from muqi_graph.sim.tilt import NoddingTilt
 
 
@@ -64,6 +70,9 @@ class StepperTilt:
         self._queue: list[TiltReading] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._home_pressed = True
+        self.rereferences: list[tuple[float, int]] = []  # (mission time s, count minus true position, steps)
+        self._events: list[EventReading] = []
 
     @property
     def angle(self) -> float:
@@ -122,6 +131,7 @@ class StepperTilt:
         """Begin the nodding pattern: its first step at mission time ``first_step_s``."""
         self.schedule = NoddingTilt(self.tilt, first_step_s)
         self._done = 0
+        self._home_pressed = self.home_switch.is_pressed
         if threaded and self.tilt.enabled:
             self._thread = threading.Thread(target=self._run, name="muqi-stepper", daemon=True)
             self._thread.start()
@@ -153,9 +163,29 @@ class StepperTilt:
                 self.schedule.first_step_s + self._done * self.schedule.step_interval))) / self.tilt.step_deg)
             direction = 1 if target > self.count else -1
             t_edge = self._pulse(direction)  # the reading carries the step's own time, not the loop's
+            self._rereference(t_edge)
             self._done += 1
             self._last_pulse = t_edge
             out.append(TiltReading(t_edge, self.angle, direction * speed))
+        return out
+
+    def _rereference(self, t: float) -> None:
+        """After a pulse: if the home switch changed state, the mount is at 0 (closed) or +1 step
+        (opened); a count that says otherwise lost steps and is corrected."""
+        pressed = self.home_switch.is_pressed
+        if self.tilt.rereference_at_home and pressed != self._home_pressed:
+            expected = 0 if pressed else 1
+            wrong = self.count - expected
+            if wrong:
+                self.count = expected
+                self.rereferences.append((t, wrong))
+                self._events.append(EventReading(t, "tilt_rereferenced", {"steps": wrong}))
+        self._home_pressed = pressed
+
+    def take_events(self) -> list[EventReading]:
+        """The re-reference events since the last call."""
+        with self._lock:
+            out, self._events = self._events, []
         return out
 
     def update(self) -> list[TiltReading]:
