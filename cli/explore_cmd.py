@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import click
@@ -41,7 +40,7 @@ def explore(world_name: str, units: str, out: Path, strategy: str | None, time_b
     Writes the bag OUT (same topics as `muqi simulate`, plus /map, /pf/pose and map -> odom on /tf)
     and the PF map beside it as OUT-stem_map.pgm + .yaml (map_server) and .png.
     """
-    from tqdm import tqdm
+    from cli.progress import MissionBar
 
     from muqi_graph.config import load_config
     from muqi_graph.errors import OutputError
@@ -65,14 +64,7 @@ def explore(world_name: str, units: str, out: Path, strategy: str | None, time_b
     world = load_world(cfg.world.name, units=cfg.world.units, seed=cfg.world.seed,
                        start_pose=None if sp is None else (sp[0], sp[1], math.radians(sp[2])))
     total = cfg.nav.time_budget_s + cfg.nav.return_allowance_s
-    bar = tqdm(total=round(total), unit="sim s", disable=(quiet or as_json) or None, file=sys.stderr,
-               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}] {postfix}")
-    last = [0.0]
-
-    def progress(t: float, known_m2: float, distance_m: float) -> None:
-        bar.set_postfix_str(f"map {known_m2:.1f} m2, {distance_m:.1f} m driven", refresh=False)
-        bar.update(t - last[0])
-        last[0] = t
+    bar = MissionBar(total, "sim s", quiet or as_json, exploring=True)
 
     plot = None
     if plot_dir is not None or plot_window:
@@ -85,7 +77,7 @@ def explore(world_name: str, units: str, out: Path, strategy: str | None, time_b
             raise ConfigError("--plot-window: no display (DISPLAY is not set); use --plot DIR for PNG frames")
         plot = LivePlot(plot_dir, window=plot_window, period_s=plot_period)
     try:
-        summary, _, _ = run_exploration(cfg, world, out, overwrite=force, progress=progress, extra_hooks=plot)
+        summary, _, _ = run_exploration(cfg, world, out, overwrite=force, progress=bar.exploring, extra_hooks=plot)
     finally:
         bar.close()
     if as_json:

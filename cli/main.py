@@ -124,19 +124,11 @@ def _simulate(obj: _Context, world_name: str, units: str, route: Path | None, du
     waypoints = waypoints * laps
     if not waypoints:
         click.echo(f"note: {world_obj.name} has no default route; the robot stands still for {cfg.sim.duration_s:g} s", err=True)
-    from tqdm import tqdm
+    from cli.progress import MissionBar
 
-    bar = tqdm(total=round(cfg.sim.duration_s, 2), unit="sim s", disable=quiet or None, file=sys.stderr,
-               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
-    last = [0.0]
-
-    def progress(t: float) -> None:
-        if t - last[0] >= 1.0:
-            bar.update(t - last[0])
-            last[0] = t
-
+    bar = MissionBar(cfg.sim.duration_s, "sim s", quiet)
     try:
-        summary = run_mission(cfg, world_obj, waypoints, out, overwrite=force, progress=progress)
+        summary = run_mission(cfg, world_obj, waypoints, out, overwrite=force, progress=bar.route)
     finally:
         bar.close()
     return summary
@@ -149,10 +141,8 @@ def _print_summary(summary: Any) -> None:
     click.echo(f"simulated         {s.duration_s:.1f} s, {s.distance_m:.2f} m driven, end: {s.end_reason}")
     click.echo(f"route             {s.route_waypoints} waypoints, completed: {'yes' if s.route_completed else 'no'}")
     click.echo(f"collisions        {s.collisions}")
-    stops = getattr(s, "safety_stops", {}) or {}
-    fixes = getattr(s, "recoveries", {}) or {}
-    if stops or fixes:
-        parts = [f"{n} stop(s): {why}" for why, n in stops.items()] + [f"{n} x {what}" for what, n in fixes.items()]
+    if s.safety_stops or s.recoveries:
+        parts = [f"{n} stop(s): {why}" for why, n in s.safety_stops.items()] + [f"{n} x {what}" for what, n in s.recoveries.items()]
         click.echo(f"sensor faults     {'; '.join(parts)}")
     click.echo(f"odometry drift    {s.final_odom_error_m:.3f} m at the end (against ground truth)")
     click.echo(f"speed             {s.realtime_factor:.1f} x real time ({s.wall_time_s:.2f} s wall)")

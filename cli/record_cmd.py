@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 import signal
-import sys
 from pathlib import Path
 
 import click
+
+from cli.progress import MissionBar
 
 
 @click.command()
@@ -82,19 +83,10 @@ def record(obj, lidar_port: str, base_port: str, tilt: str, route: Path | None, 
     waypoints = waypoints * laps
     robot = HardwareRobot(cfg, lidar_port, base_port, tilt)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    from tqdm import tqdm
-
-    bar = tqdm(total=round(duration), unit="s", disable=as_json or None, file=sys.stderr)
-    last = [0.0]
-
-    def progress(t: float) -> None:
-        if t - last[0] >= 1.0:
-            bar.update(t - last[0])
-            last[0] = t
-
+    bar = MissionBar(duration, "s", as_json)
     try:
         s = record_mission(cfg, robot, waypoints, out, duration_s=duration, overwrite=force,
-                           min_free_mb=min_free_mb, progress=progress)
+                           min_free_mb=min_free_mb, progress=bar.route)
     finally:
         bar.close()
     if as_json:
@@ -120,26 +112,16 @@ def _print_hardware_counts(s) -> None:  # noqa: ANN001 - RecordSummary or Hardwa
 
 def _explore(cfg, lidar_port: str, base_port: str, tilt: str, duration: float | None, min_free_mb: float,
              out: Path, force: bool, as_json: bool) -> None:
-    from tqdm import tqdm
-
     from muqi_graph.drivers.explore import explore_mission
     from muqi_graph.drivers.robot import HardwareRobot
 
     robot = HardwareRobot(cfg, lidar_port, base_port, tilt)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     total = duration if duration is not None else cfg.nav.time_budget_s + cfg.nav.return_allowance_s
-    bar = tqdm(total=round(total), unit="s", disable=as_json or None, file=sys.stderr,
-               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}] {postfix}")
-    last = [0.0]
-
-    def progress(t: float, known_m2: float, distance_m: float) -> None:
-        bar.set_postfix_str(f"map {known_m2:.1f} m2, {distance_m:.1f} m driven", refresh=False)
-        bar.update(t - last[0])
-        last[0] = t
-
+    bar = MissionBar(total, "s", as_json, exploring=True)
     try:
         s = explore_mission(cfg, robot, out, overwrite=force, min_free_mb=min_free_mb, max_duration_s=duration,
-                            progress=progress)
+                            progress=bar.exploring)
     finally:
         bar.close()
     if as_json:

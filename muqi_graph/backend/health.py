@@ -126,13 +126,23 @@ def tilt_rereferences(mission: Any) -> list[Segment]:
     return out
 
 
+TILT_FAULTS = ("tilt_stall", "tilt_rereferenced")  # segment kinds whose sweeps are distorted
+
+
 def distrusted_odometry(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
-                        kiss_used: list[bool], hessians: list[np.ndarray] | None) -> tuple[set[int], set[int]]:
-    """(wheel pairs, KISS-ICP pairs) whose factors the graph should loosen (module docstring)."""
+                        kiss_used: list[bool], hessians: list[np.ndarray] | None,
+                        segments: list[Segment] | None = None) -> tuple[set[int], set[int]]:
+    """(wheel pairs, KISS-ICP pairs) whose factors the graph should loosen (module docstring).
+
+    ``segments``: the mission's :func:`degraded_segments` when already found (else its tilt
+    faults are found here).
+    """
     from muqi_graph.backend.constraint import WELL_CONSTRAINED, marginal_eigen
 
     t_ref = np.array([s.t_ref for s in sweeps])
-    tilt_faults = tilt_stalls(mission.tilt_t, mission.tilt) + tilt_rereferences(mission)
+    if segments is None:
+        segments = tilt_stalls(mission.tilt_t, mission.tilt) + tilt_rereferences(mission)
+    tilt_faults = [s for s in segments if s.kind in TILT_FAULTS]
     bad_wheel, bad_kiss = set(), set()
     for k, diff, _dist, _dyaw in disagreeing_pairs(wheel, kiss, kiss_used):
         t0, t1 = float(t_ref[k]) - 0.5 * float(t_ref[k + 1] - t_ref[k]), float(t_ref[k + 1])
@@ -149,16 +159,27 @@ def distrusted_odometry(mission: Any, sweeps: list[Any], wheel: list[np.ndarray]
     return bad_wheel, bad_kiss
 
 
-def assess_health(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
-                  kiss_used: list[bool]) -> dict[str, Any]:
-    """The ``health`` section of metrics.json: degraded segments in time order, and counts."""
+def degraded_segments(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
+                      kiss_used: list[bool]) -> list[Segment]:
+    """Every degraded segment the data shows, in time order."""
     t_ref = np.array([s.t_ref for s in sweeps])
     segs = scan_gaps(mission.scans.t) + tilt_stalls(mission.tilt_t, mission.tilt) + tilt_rereferences(mission)
     segs += odometry_disagreement(t_ref, wheel, kiss, kiss_used)
     segs += [Segment("kiss_unused", float(t_ref[k]), float(t_ref[k]), "sweep not registered by KISS-ICP")
              for k, used in enumerate(kiss_used) if not used]
     segs.sort(key=lambda s: (s.t0, s.kind))
+    return segs
+
+
+def health_report(segs: list[Segment]) -> dict[str, Any]:
+    """The ``health`` section of metrics.json from :func:`degraded_segments`: the segments and counts."""
     counts: dict[str, int] = {}
     for s in segs:
         counts[s.kind] = counts.get(s.kind, 0) + 1
     return {"degraded": bool(segs), "counts": counts, "segments": [asdict(s) for s in segs]}
+
+
+def assess_health(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
+                  kiss_used: list[bool]) -> dict[str, Any]:
+    """The ``health`` section of metrics.json: degraded segments in time order, and counts."""
+    return health_report(degraded_segments(mission, sweeps, wheel, kiss, kiss_used))

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from muqi_graph.backend.beams import interpolate_poses
-from muqi_graph.backend.health import assess_health
+from muqi_graph.backend.health import degraded_segments, distrusted_odometry, health_report
 from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_mission
 from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps
 from muqi_graph.config import GraphConfig, MuqiConfig
@@ -201,9 +201,8 @@ def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
         from muqi_graph.backend.constraint import consecutive_hessians
 
         hessians = consecutive_hessians(sweeps, kiss_odom)
-    from muqi_graph.backend.health import distrusted_odometry
-
-    distrust = distrusted_odometry(mission, sweeps, wheel, kiss_odom, icp.used, hessians) \
+    segments = degraded_segments(mission, sweeps, wheel, kiss_odom, icp.used)
+    distrust = distrusted_odometry(mission, sweeps, wheel, kiss_odom, icp.used, hessians, segments) \
         if config.graph.distrust_factor > 1.0 else (set(), set())
     graph = build_graph(wheel, icp.poses, icp.used, loops, config.graph, hessians, distrust)
     g = config.graph
@@ -215,5 +214,5 @@ def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
     _stage(timings, "trajectory", t, memory)
     return ProcessResult(mission, sweeps, sweep_report, ext_source, T_base_motor, laser_offset, wheel, kiss_odom, optimized, loops, graph,
                          scan_poses, timings, memory, (result.initial_error, result.final_error),
-                         assess_health(mission, sweeps, wheel, kiss_odom, icp.used)
+                         health_report(segments)
                          | {"graph_loosened": {"wheel_pairs": sorted(distrust[0]), "kiss_pairs": sorted(distrust[1])}})

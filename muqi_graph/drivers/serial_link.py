@@ -12,6 +12,15 @@ from muqi_graph.drivers.errors import DeviceError
 BACKOFF_S = 0.05  # pause before attempt k is k * BACKOFF_S
 
 
+def open_port(factory: Callable[..., serial.Serial], name: str, baudrate: int, timeout: float, device: str) -> serial.Serial:
+    """Open a serial port (non-blocking writes time out after 1 s); a failure is a one-line
+    :class:`DeviceError` naming the ``device`` ("RPLidar", "Kobuki") and the port."""
+    try:
+        return factory(name, baudrate, timeout=timeout, write_timeout=1.0)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise DeviceError(f"{device} {name}: cannot open ({exc})") from None
+
+
 def close_quietly(port: serial.Serial | None) -> None:
     """Close ``port``, ignoring the errors of a device that is already gone."""
     try:

@@ -132,10 +132,7 @@ class FaultyTilt:
         if n == 0:
             a, v = self.healthy.state_at(float(self._driver_clock(t)))
         else:  # the driver's count minus the steps its last re-reference found missing
-            k = int(self.healthy.steps_done(float(self._driver_clock(t)))) - n
-            s0, s1 = self.healthy._scalar_step_angle(k), self.healthy._scalar_step_angle(k + 1)
-            speed = float(np.deg2rad(self.config.speed_deg_s))
-            a, v = float(s0 * np.deg2rad(self.config.step_deg)), (speed if s1 > s0 else -speed)
+            a, v = self.healthy.state_of_step(int(self.healthy.steps_done(float(self._driver_clock(t)))) - n)
         if any(w[0] <= t < w[0] + w[1] for w in self.stuck):
             v = 0.0
         return a, v

@@ -69,7 +69,10 @@ class NoddingTilt:
         if not self.config.enabled:
             return 0.0, 0.0
         rel = t - self.first_step_s
-        k = 0 if rel < 0 else int(rel / self._step_dt + 1e-9) + 1
+        return self.state_of_step(0 if rel < 0 else int(rel / self._step_dt + 1e-9) + 1)
+
+    def state_of_step(self, k: int) -> tuple[float, float]:
+        """(angle rad, velocity rad/s) after ``k`` steps since homing (nodding enabled)."""
         a0 = self._scalar_step_angle(k)
         a1 = self._scalar_step_angle(k + 1)
         speed = np.deg2rad(self.config.speed_deg_s)

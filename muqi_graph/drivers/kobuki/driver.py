@@ -26,7 +26,7 @@ from typing import Any
 import serial
 
 from muqi_graph.config import RobotConfig
-from muqi_graph.drivers.serial_link import close_quietly, reopen
+from muqi_graph.drivers.serial_link import close_quietly, open_port, reopen
 from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.kobuki import protocol as kp
 from muqi_graph.drivers.kobuki.odometry import TickOdometry
@@ -80,10 +80,7 @@ class KobukiDriver:
         self.commanded = (0.0, 0.0)
 
     def open(self) -> None:
-        try:
-            self._ser = self._factory(self.port_name, self.settings.baudrate, timeout=0, write_timeout=1.0)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise DeviceError(f"Kobuki {self.port_name}: cannot open ({exc})") from None
+        self._ser = open_port(self._factory, self.port_name, self.settings.baudrate, 0, "Kobuki")
         self._last_feedback = time.monotonic()
 
     def close(self) -> None:
@@ -96,10 +93,7 @@ class KobukiDriver:
                 self._send(0, 0)
             except DeviceError:
                 pass
-            try:
-                self._ser.close()
-            except (serial.SerialException, OSError):
-                pass
+            close_quietly(self._ser)
             self._ser = None
 
     def wait_for_feedback(self, timeout: float = 1.0) -> None:

@@ -29,7 +29,7 @@ import numpy as np
 import serial
 
 from muqi_graph.config import LidarConfig
-from muqi_graph.drivers.serial_link import close_quietly, reopen
+from muqi_graph.drivers.serial_link import close_quietly, open_port, reopen
 from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.rplidar import protocol as p
 from muqi_graph.drivers.rplidar.parser import CapsuleEvent, Nodes, Response, StreamParser
@@ -93,11 +93,8 @@ class RPLidarDriver:
         Raises:
             DeviceError: the port cannot be opened.
         """
-        try:
-            timeout = READER_TIMEOUT_S if self._reader is not None else 0
-            self._ser = self._factory(self.port_name, self.settings.baudrate, timeout=timeout, write_timeout=1.0)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise DeviceError(f"RPLidar {self.port_name}: cannot open ({exc})") from None
+        timeout = READER_TIMEOUT_S if self._reader is not None else 0
+        self._ser = open_port(self._factory, self.port_name, self.settings.baudrate, timeout, "RPLidar")
 
     def close(self) -> None:
         self._stop_reader.set()
@@ -110,10 +107,7 @@ class RPLidarDriver:
                     self.stop()
             except DeviceError:
                 pass
-            try:
-                self._ser.close()
-            except (serial.SerialException, OSError):
-                pass
+            close_quietly(self._ser)
             self._ser = None
 
     def _write(self, data: bytes) -> None:

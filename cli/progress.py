@@ -1,0 +1,34 @@
+"""The progress bar over mission time that simulate, explore and record show on stderr."""
+
+from __future__ import annotations
+
+import sys
+
+from tqdm import tqdm
+
+
+class MissionBar:
+    """A tqdm bar of mission seconds (``unit``: "sim s" or "s"), hidden when ``quiet``.
+
+    :meth:`route` advances it once per mission second (route missions call back every control
+    step); :meth:`exploring` at every call, with the known map area and the distance driven.
+    """
+
+    def __init__(self, total_s: float, unit: str, quiet: bool, exploring: bool = False) -> None:
+        tail = "[{elapsed}] {postfix}" if exploring else "[{elapsed}<{remaining}]"
+        self.bar = tqdm(total=round(total_s, 2), unit=unit, disable=quiet or None, file=sys.stderr,
+                        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} " + unit + " " + tail)
+        self._last = 0.0
+
+    def route(self, t: float) -> None:
+        if t - self._last >= 1.0:
+            self.bar.update(t - self._last)
+            self._last = t
+
+    def exploring(self, t: float, known_m2: float, distance_m: float) -> None:
+        self.bar.set_postfix_str(f"map {known_m2:.1f} m2, {distance_m:.1f} m driven", refresh=False)
+        self.bar.update(t - self._last)
+        self._last = t
+
+    def close(self) -> None:
+        self.bar.close()
