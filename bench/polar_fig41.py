@@ -25,7 +25,7 @@ from muqi_graph.sim.kinematics import DiffDriveBase  # noqa: E402
 
 
 def main() -> None:
-    cfg = noise_free(MuqiConfig())
+    cfg = noise_free(MuqiConfig.model_validate({"controller": {"cruise_speed": 0.3}}))  # the thesis' speed
     base = DiffDriveBase(cfg.robot, cfg.odometry, np.random.default_rng(0), (0.0, 0.0, 0.0))
     follower = RouteFollower([Waypoint(3.0, 3.0, math.pi / 2)], cfg.controller, cfg.robot)
     dt = 1.0 / cfg.sim.control_rate_hz

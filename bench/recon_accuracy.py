@@ -1,7 +1,8 @@
 """Reconstruction accuracy, completeness, speed and memory against the simulator's world meshes.
 
-For each mission (default: a 5-minute basement survey, the mine survey, and a 20-minute basement
-mission for the growth ratios), beams are placed with the simulator's ground-truth trajectory
+For each mission (default: one lap of the basement survey route, a 5-minute and a 20-minute
+basement mission for the speed target and the growth ratios, and the mine survey; all at the default
+survey speed, 0.1 m/s), beams are placed with the simulator's ground-truth trajectory
 (world frame), or with a run folder's trajectory (``--run WORLD=RUN``: ``RUN/trajectory_tum.txt``,
 odom frame, mapped to the world with the bag's ``T_world_odom``), reconstructed with the default
 :class:`ReconConfig`, and compared with the world mesh:
@@ -26,14 +27,15 @@ odom frame, mapped to the world with the bag's ``T_world_odom``), reconstructed 
 Each mission runs in its own process (peak memory is per process). Missing bags are simulated
 first with the exact commands below. Writes bench/results/recon_accuracy.json.
 
-    .venv/bin/python bench/recon_accuracy.py [--bags /tmp/recon] [--only basement,mine,basement20]
+    .venv/bin/python bench/recon_accuracy.py [--bags /tmp/muqi-recon] [--only basement,basement5,mine,basement20]
         [--run basement=runs/basement]
 
-Bags: ``muqi simulate --world basement --laps 2 --duration 300 -o BAGS/basement``,
-``muqi --config BAGS/mine_slow.yaml simulate --world mine --duration 2400 -o BAGS/mine_slow`` (the yaml sets
-``controller.cruise_speed: 0.1``),
-``muqi simulate --world mine --duration 700 -o BAGS/mine``,
-``muqi simulate --world basement --laps 6 --duration 1200 -o BAGS/basement20``.
+Bags: ``muqi simulate --world basement --duration 1200 -o BAGS/basement`` (the lap ends the mission),
+``muqi simulate --world basement --laps 2 --duration 300 -o BAGS/basement5``,
+``muqi simulate --world basement --laps 6 --duration 1200 -o BAGS/basement20``,
+``muqi simulate --world mine --duration 2400 -o BAGS/mine`` (the route ends the mission), and for
+comparison the mine at the thesis' 0.3 m/s: ``muqi --config BAGS/mine_thesis_speed.yaml simulate --world
+mine --duration 700 -o BAGS/mine_thesis_speed`` (the yaml sets ``controller.cruise_speed: 0.3``).
 """
 
 from __future__ import annotations
@@ -52,13 +54,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import peak_rss_mb, write_results  # noqa: E402
 
 MISSIONS = {
-    "basement": ("basement", ["--laps", "2", "--duration", "300"]),
-    "mine": ("mine", ["--duration", "700"]),
+    "basement": ("basement", ["--duration", "1200"]),
+    "basement5": ("basement", ["--laps", "2", "--duration", "300"]),
     "basement20": ("basement", ["--laps", "6", "--duration", "1200"]),
-    # the mine surveyed at 0.1 m/s instead of the default 0.3 m/s: denser walls (see README)
-    "mine_slow": ("mine", ["--duration", "2400"]),
+    "mine": ("mine", ["--duration", "2400"]),
+    # the mine at the thesis' 0.3 m/s instead of the survey speed: sparser walls (see README)
+    "mine_thesis_speed": ("mine", ["--duration", "700"]),
 }
-MISSION_CONFIG = {"mine_slow": "controller: {cruise_speed: 0.1}\n"}  # written to BAGS/KEY.yaml, passed as --config
+MISSION_CONFIG = {"mine_thesis_speed": "controller: {cruise_speed: 0.3}\n"}  # written to BAGS/KEY.yaml, passed as --config
 from muqi_graph.eval.map_metrics import COMPLETE_WITHIN, SAMPLES, SEEN_MAX_INCIDENCE_DEG, SEEN_RANGE  # noqa: E402
 
 
@@ -156,8 +159,8 @@ def child(bag: Path, world_name: str, run: Path | None) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--bags", type=Path, default=Path("/tmp/recon"))
-    ap.add_argument("--only", default="basement,mine,basement20")
+    ap.add_argument("--bags", type=Path, default=Path("/tmp/muqi-recon"))
+    ap.add_argument("--only", default="basement,basement5,mine,basement20")
     ap.add_argument("--run", action="append", default=[], help="WORLDKEY=RUN: use RUN/trajectory_tum.txt")
     ap.add_argument("--child", nargs=3, metavar=("BAG", "WORLD", "RUN"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -169,7 +172,8 @@ def main() -> None:
     results = {}
     old = Path(__file__).resolve().parent / "results" / "recon_accuracy.json"
     if old.exists():  # keep the missions not rerun this time
-        results = {k: v for k, v in json.loads(old.read_text()).get("figures", {}).get("missions", {}).items()}
+        results = {k: v for k, v in json.loads(old.read_text()).get("figures", {}).get("missions", {}).items()
+                   if k in MISSIONS}
     for key in args.only.split(","):
         world, sim_args = MISSIONS[key]
         bag = args.bags / key
@@ -206,8 +210,8 @@ def main() -> None:
                                      "samples": SAMPLES},
                      "targets": {"rms_m": 0.015, "completeness": 0.95, "mesh_p95_m": 0.05, "t_total_5min_s": 30,
                                  "rss_5min_mb": 2048}}
-    if "basement" in results and "basement20" in results:
-        a, b = results["basement"], results["basement20"]
+    if "basement5" in results and "basement20" in results:
+        a, b = results["basement5"], results["basement20"]
         figures["growth_5_to_20_min"] = {k: b[k] / a[k] for k in ("duration_s", "beams", "points", "t_fusion_s",
                                                                   "t_clean_s", "t_mesh_s", "t_total_s", "rss_peak_mb")}
         g = figures["growth_5_to_20_min"]

@@ -17,10 +17,12 @@ process``) / mission minutes. Missions:
 name       full                                            --quick
 =========  ==============================================  ===========
 box        static nodding in the thesis box, 60 s          20 s
-corridor   out and back (the route ends at ~120 s of 180)  40 s
-basement   2 laps of the survey route, 300 s               (not run)
-mine       the mine survey route, 700 s                    (not run)
+corridor   out and back along the route (its end ends it)  40 s
+basement   one lap of the survey route (its end ends it)   (not run)
+mine       the mine survey route (its end ends it)         (not run)
 =========  ==============================================  ===========
+
+All at the default survey speed (0.1 m/s).
 
 ``--scaling [NAMES]`` runs the named missions (default: basement and mine; with ``--quick``, box
 and corridor) again at 2x and 4x their length (more laps of the route, or a longer static
@@ -57,9 +59,9 @@ from common import RESULTS, write_results, run_muqi  # noqa: E402
 # name: (world, simulate arguments full, simulate arguments quick or None)
 MISSIONS: dict[str, tuple[str, list[str], list[str] | None]] = {
     "box": ("box", ["--duration", "60"], ["--duration", "20"]),
-    "corridor": ("corridor", ["--duration", "180"], ["--duration", "40"]),
-    "basement": ("basement", ["--laps", "2", "--duration", "300"], None),
-    "mine": ("mine", ["--duration", "700"], None),
+    "corridor": ("corridor", ["--duration", "600"], ["--duration", "40"]),  # the route ends it (about 6 min)
+    "basement": ("basement", ["--duration", "1200"], None),  # one lap of the route at the survey speed
+    "mine": ("mine", ["--duration", "2400"], None),  # the route (about 32 minutes at the survey speed)
 }
 SAMPLES_FULL, SAMPLES_QUICK = 200_000, 50_000
 SCALES = (2, 4)

@@ -408,21 +408,27 @@ def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, forc
 
 
 # -- demo -------------------------------------------------------------------------------------
+DEMO_LAP_BOUND_S = 1800.0
+"""Upper bound of the demo's one-lap mission, s (the basement lap takes about 10 minutes)."""
+
 @cli.command()
 @click.option("-o", "--out", type=click.Path(path_type=Path), default=Path("runs/demo"), show_default=True,
               help="Folder for the demo's outputs (replaced if it exists).")
 @_world_opt
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--duration", type=float, default=300.0, show_default=True, help="Mission length, s.")
+@click.option("--duration", type=float, default=None,
+              help="Mission length, s, driving the route over and over (default: one lap of the route).")
 @click.pass_obj
-def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float) -> None:
-    """The main job on the embedded default: simulate a 5-minute basement survey, check the bag,
-    and process it into an optimised trajectory (and the cloud and mesh where reconstruction is on)."""
+def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float | None) -> None:
+    """The main job on the embedded default: simulate one survey lap of the basement at the survey
+    speed, check the bag, and process it into an optimised trajectory, a cloud, a mesh and a report."""
     from muqi_graph.io.bag_info import bag_info
 
     bag_path = out / "mission"
     run_path = out / "run"
-    summary = _simulate(obj, world_name, "m", None, duration, seed, bag_path, True, False, None, laps=10)
+    one_lap = duration is None  # the lap ends the mission; the bound only stops a robot that never gets there
+    summary = _simulate(obj, world_name, "m", None, DEMO_LAP_BOUND_S if one_lap else duration, seed, bag_path, True,
+                        False, None, laps=1 if one_lap else 10)
     _print_summary(summary)
     click.echo("")
     _print_bag_info(bag_info(bag_path))

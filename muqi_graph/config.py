@@ -130,7 +130,8 @@ class ControllerConfig(_Section):
     k_rho: float = Field(1.0, gt=0)
     k_alpha: float = Field(3.0, gt=0)
     k_beta: float = Field(-1.5, lt=0)
-    cruise_speed: float = Field(0.3, gt=0, description="speed limit while following a route, m/s (thesis: 0.3)")
+    cruise_speed: float = Field(0.1, gt=0, description="speed limit while following a survey route, m/s; 0.1 so the "
+                                "nodding lidar samples a drift's walls densely (the thesis drove at 0.3; see bench/recon_accuracy.py)")
     waypoint_tolerance: float = Field(0.15, gt=0, description="distance at which a pass-through waypoint counts as reached, m")
     goal_tolerance: float = Field(0.01, gt=0, description="final position tolerance, m")
     heading_tolerance_deg: float = Field(1.0, gt=0, description="final heading tolerance, deg")

@@ -14,9 +14,15 @@ from muqi_graph.sim.world import load_world
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
 
+TEST_CRUISE_SPEED = 0.3
+"""m/s: short test missions drive routes at the thesis' speed, so that seconds of simulation cover
+metres (the survey default, ``controller.cruise_speed``, is slower; tests/test_config.py)."""
+
+
 def short_config(duration: float = 10.0, seed: int = 0, **sections: dict) -> MuqiConfig:
-    """Default config with a short duration (and optional section overrides)."""
-    overrides: dict = {"sim": {"duration_s": duration, "seed": seed}}
+    """Default config with a short duration, routes at ``TEST_CRUISE_SPEED`` (and optional section
+    overrides)."""
+    overrides: dict = {"sim": {"duration_s": duration, "seed": seed}, "controller": {"cruise_speed": TEST_CRUISE_SPEED}}
     for k, v in sections.items():
         overrides.setdefault(k, {}).update(v)
     return load_config(overrides=overrides)

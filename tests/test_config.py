@@ -14,7 +14,7 @@ def test_defaults_are_the_thesis_hardware() -> None:
     assert (c.lidar.range_min, c.lidar.range_max) == (0.15, 6.0)
     assert (c.tilt.min_deg, c.tilt.max_deg, c.tilt.step_deg) == (-88.0, 88.0, 1.0)
     assert c.tilt.publish_rate_hz >= 50
-    assert c.controller.cruise_speed == 0.3
+    assert c.controller.cruise_speed == 0.1
 
 
 def test_dump_round_trips(tmp_path: Path) -> None:

@@ -24,7 +24,8 @@ def run_fig41(config: MuqiConfig) -> tuple[float, float, float]:
 
 
 def test_fig_4_1_settles_within_thesis_bounds() -> None:
-    t, err, heading = run_fig41(MuqiConfig())
+    # the thesis drove at 0.3 m/s (our survey default is slower)
+    t, err, heading = run_fig41(MuqiConfig.model_validate({"controller": {"cruise_speed": 0.3}}))
     assert t < 20.0 and err < 0.02 and heading < 2.0
 
 

@@ -15,7 +15,7 @@ from muqi_graph.io.bag_repair import repair_bag
 from muqi_graph.sim.mission import run_mission
 from muqi_graph.sim.world import load_world
 
-from .conftest import short_config
+from .conftest import TEST_CRUISE_SPEED, short_config
 
 EXPECTED_TYPES = {
     "/scan": rm.LASER_SCAN, "/tilt": rm.JOINT_STATE, "/odom": rm.ODOMETRY, "/tf": rm.TF_MESSAGE,
@@ -113,7 +113,7 @@ kill_at = float(sys.argv[2])
 def progress(t):
     if t >= kill_at:
         os.kill(os.getpid(), signal.SIGKILL)
-cfg = load_config(overrides={"sim": {"duration_s": 60.0}})
+cfg = load_config(overrides={"sim": {"duration_s": 60.0}, "controller": {"cruise_speed": float(sys.argv[3])}})
 run_mission(cfg, load_world("corridor"), None, sys.argv[1], progress=progress)
 """
 
@@ -121,7 +121,8 @@ run_mission(cfg, load_world("corridor"), None, sys.argv[1], progress=progress)
 @pytest.mark.parametrize("kill_at", [2.37, 6.02, 9.5])
 def test_sigkilled_recording_is_repaired_losing_at_most_a_second(tmp_path: Path, kill_at: float) -> None:
     out = tmp_path / "mission"
-    proc = subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(out), str(kill_at)], capture_output=True)
+    proc = subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(out), str(kill_at), str(TEST_CRUISE_SPEED)],
+                          capture_output=True)
     assert proc.returncode == -9  # really killed
     assert not out.exists()
     partial = partial_path(out)
