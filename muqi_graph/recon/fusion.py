@@ -185,9 +185,17 @@ class VoxelAccumulator:
             self._parts = [merge_grids(self._parts)]
 
     def result(self) -> VoxelGrid:
+        """The merged grid; the accumulator keeps it as its only part (no second copy)."""
         if not self._parts:
             return empty_grid(np.zeros(3) if self.origin is None else self.origin, self.voxel_size)
-        return merge_grids(self._parts)
+        self._parts = [merge_grids(self._parts)]
+        return self._parts[0]
+
+    def take(self) -> VoxelGrid:
+        """The merged grid, handed over: the accumulator forgets it (so it can be freed by the taker)."""
+        g = self.result()
+        self._parts = []
+        return g
 
 
 def moments_about(grid: VoxelGrid, idx: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -26,10 +26,12 @@ import numpy as np
 
 from muqi_graph.backend.beams import BeamCloud, place_beams
 from muqi_graph.backend.ingest import PoseStream, ScanArrays
+from muqi_graph.errors import ConfigError
 from muqi_graph.recon.clean import body_mask, cluster_mask, fit_surface, open3d_normals, outlier_mask
 from muqi_graph.recon.fusion import VoxelAccumulator, VoxelGrid
 from muqi_graph.recon.mesh import build_mesh
-from muqi_graph.recon.settings import ReconConfig
+from muqi_graph.recon.settings import ReconConfig, tile_max_voxels
+from muqi_graph.recon.tiles import xy_tiles
 
 Progress = Callable[[str, int, int], None]
 
@@ -82,7 +84,7 @@ class _Fuser:
         self.acc.add(points[keep], origins[keep], 1.0 / (sigma * sigma))
 
     def grid(self) -> VoxelGrid:
-        g = self.acc.result()
+        g = self.acc.take()
         self.stats["beams_fused"] = self.acc.beams
         self.stats["voxels"] = len(g)
         return g
@@ -117,8 +119,7 @@ def reconstruct(beams: BeamCloud | tuple[np.ndarray, np.ndarray, np.ndarray], po
     for s in range(0, len(points), step):
         fuser.add(points[s:s + step], origins[s:s + step], t[s:s + step])
         progress("fusion", min(s + step, len(points)), len(points))
-    grid = fuser.grid()
-    return _finish(grid, fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
+    return _finish(fuser.grid(), fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
 
 
 def reconstruct_scans(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
@@ -145,8 +146,7 @@ def reconstruct_scans(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray |
         fuser.add(b.points, b.origins, b.t)
         del b
         progress("fusion", min(k, s + per), k)
-    grid = fuser.grid()
-    return _finish(grid, fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
+    return _finish(fuser.grid(), fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
 
 
 def _finish(grid: VoxelGrid, stats: dict[str, Any], frame_id: str, cfg: ReconConfig, progress: Progress,
@@ -159,25 +159,13 @@ def _finish(grid: VoxelGrid, stats: dict[str, Any], frame_id: str, cfg: ReconCon
         z = np.zeros((0, 3))
         return ReconResult(z, z, np.zeros(0, np.int64), z, z, np.zeros((0, 3), np.int32), frame_id, stats, timings)
     progress("surface", 0, 1)
-    if cfg.smooth:
-        fit = fit_surface(grid, cfg)
-        points, normals = fit.points, fit.normals
-        stats["voxels_projected"] = int(fit.projected.sum())
-    else:
-        points = grid.means
-        normals = fit_surface(grid, cfg).normals if cfg.normals == "moments" else np.zeros_like(points)
-    sensors = grid.sensor_means
-    counts = grid.count
-    progress("surface", 1, 1)
+    points, normals, counts, sensors = _surface_and_outliers(grid, cfg, stats, progress)
+    del grid
     progress("clean", 0, 1)
-    keep = outlier_mask(points, cfg)
-    stats["voxels_outlier"] = int((~keep).sum())
-    points, normals, counts, sensors = points[keep], normals[keep], counts[keep], sensors[keep]
     keep = cluster_mask(points, cfg)
     stats["voxels_cluster"] = int((~keep).sum())
-    points, normals, counts, sensors = points[keep], normals[keep], counts[keep], sensors[keep]
-    if cfg.normals == "open3d" and len(points) >= 3:
-        normals = open3d_normals(points, sensors, cfg.normal_neighbors)
+    if not keep.all():
+        points, normals, counts, sensors = points[keep], normals[keep], counts[keep], sensors[keep]
     stats["points"] = int(len(points))
     timings["clean"] = time.perf_counter() - t0
     progress("clean", 1, 1)
@@ -191,3 +179,54 @@ def _finish(grid: VoxelGrid, stats: dict[str, Any], frame_id: str, cfg: ReconCon
         timings["mesh"] = time.perf_counter() - t1
         progress("mesh", 1, 1)
     return ReconResult(points, normals, counts.astype(np.int64), sensors, mv, mt, frame_id, stats, timings)
+
+
+def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, Any], progress: Progress
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Surface fit, normals and outlier filter per xy tile (:mod:`muqi_graph.recon.tiles`).
+
+    Each tile's halo (core + ``tile_margin``) is fitted and filtered; only its core's voxels are
+    kept, so a tile's working arrays are freed before the next. Returns the kept voxels' points
+    (P, 3), normals (P, 3), counts (P,) and mean sensor origins (P, 3), in tile order.
+    """
+    max_voxels = tile_max_voxels(cfg, len(grid))
+    xy = grid.centers[:, :2]
+    out: list[tuple[np.ndarray, ...]] = []
+    projected = outliers = n_tiles = largest = done = 0
+    for tile in xy_tiles(xy, cfg.tile_size, cfg.tile_margin, max_voxels, 2 * cfg.tile_margin):
+        if max_voxels and len(tile.halo) > max_voxels:
+            raise ConfigError(f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the densest "
+                              f"{tile.hi[0] - tile.lo[0]:.1f} m tile holds {len(tile.halo)} voxels, more than "
+                              f"the {max_voxels} the budget leaves room for; raise the budget or coarsen recon.voxel_size")
+        n_tiles += 1
+        largest = max(largest, len(tile.halo))
+        sub = grid.subset(tile.halo)
+        if cfg.smooth:
+            fit = fit_surface(sub, cfg)
+            points, normals = fit.points, fit.normals
+            projected += int(fit.projected[tile.core].sum())
+        else:
+            points = sub.means
+            normals = fit_surface(sub, cfg).normals if cfg.normals == "moments" else np.zeros_like(points)
+        keep = outlier_mask(points, cfg)
+        outliers += int((~keep & tile.core).sum())
+        if cfg.normals == "open3d":  # k-NN normals over the halo's kept points, so the seams see both sides
+            kept = np.nonzero(keep)[0]
+            if len(kept) >= 3:
+                normals = np.zeros_like(points)
+                normals[kept] = open3d_normals(points[kept], sub.sensor_means[kept], cfg.normal_neighbors)
+        keep &= tile.core
+        sensors = sub.sensor_means[keep]
+        normals = normals[keep]
+        out.append((points[keep], normals, sub.count[keep].astype(np.int32), sensors))
+        del sub, points, keep
+        done += int(tile.core.sum())
+        progress("surface", done, len(grid))
+    if cfg.smooth:
+        stats["voxels_projected"] = projected
+    stats["voxels_outlier"] = outliers
+    stats["tiles"] = n_tiles
+    stats["tile_largest_voxels"] = largest
+    cols = [np.concatenate([o[c] for o in out]) for c in range(4)] if out else \
+        [np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros((0, 3))]
+    return cols[0], cols[1], cols[2], cols[3]

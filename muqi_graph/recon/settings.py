@@ -70,12 +70,21 @@ class ReconConfig(BaseModel):
     normals: str = Field("moments", pattern="^(moments|open3d)$", description="moments: weighted PCA of the beams (the plane fit); open3d: estimate_normals on the voxel cloud")
     normal_neighbors: int = Field(30, ge=3, description="k of open3d's normal estimation")
 
+    # -- tiles and memory --------------------------------------------------------------------
+    tile_size: float = Field(20.0, ge=0, description="surface fit, normals and outlier filter per xy tile of this edge, m, "
+                             "each tile with its halo and freed before the next (memory follows the tile, not the site); 0 = one piece")
+    tile_margin: float = Field(0.5, ge=0.35, description="halo of every tile, m: the plane fit reaches ~0.25 m and the radius "
+                               "filter 0.1 m beyond a voxel, so the core's voxels come out as without tiles")
+    memory_budget_mb: float = Field(0.0, ge=0, description="peak memory the reconstruction may use beyond the mission's beams, MB: "
+                                    "sets the most voxels per tile (a denser tile is split in four) and refuses with a "
+                                    "clear error when the site's voxels alone cannot fit; 0 = no budget")
+
     # -- mesh ------------------------------------------------------------------------------
     mesh: bool = Field(True, description="build a mesh")
     mesh_method: str = Field("poisson", pattern="^(poisson|ball_pivoting)$", description="screened Poisson or ball pivoting")
     mesh_resolution: float = Field(0.03, gt=0, description="target Poisson cell, m; sets the octree depth from the cloud's extent")
     poisson_max_depth: int = Field(11, ge=5, le=14, description="upper bound of the Poisson octree depth")
-    mesh_tile_size: float = Field(0.0, ge=0, description="Poisson per xy tile of this edge, m (bounds the octree by the tile, not the site); 0 = one piece")
+    mesh_tile_size: float = Field(20.0, ge=0, description="Poisson per xy tile of this edge, m (bounds the octree by the tile, not the site); 0 = one piece")
     mesh_tile_overlap: float = Field(1.0, ge=0, description="points from this far around a tile join its Poisson solve, m")
     poisson_scale: float = Field(1.1, gt=1.0, description="Poisson bounding-cube scale")
     density_trim_quantile: float = Field(0.02, ge=0, lt=1, description="drop mesh vertices whose Poisson density is below this quantile")
@@ -98,6 +107,8 @@ class ReconConfig(BaseModel):
             raise ValueError("recon.min_range must be below recon.max_range")
         if self.plan_free_thresh >= self.plan_occupied_thresh:
             raise ValueError("recon.plan_free_thresh must be below recon.plan_occupied_thresh")
+        if self.tile_size and self.tile_margin * 2 >= self.tile_size:
+            raise ValueError("recon.tile_margin must be below half of recon.tile_size")
         if self.body_bottom >= self.body_height:
             raise ValueError("recon.body_bottom must be below recon.body_height")
         return self
@@ -109,3 +120,29 @@ class ReconConfig(BaseModel):
         r = np.asarray(r, dtype=np.float64)
         s = np.where(r <= self.range_noise_knee, self.range_noise_near * r, self.range_noise_far * r)
         return np.maximum(s, self.range_noise_floor)
+
+
+# Memory model of the tiled reconstruction, bytes (measured with bench/recon_memory.py; see README).
+GRID_BYTES_PER_VOXEL = 120  # the fused grid: keys, count, weight, m1 (3), m2 (6), origin sum (3), 8 B each
+POINT_BYTES = 80  # one output point: xyz, normal, sensor (float64), count (int32)
+TILE_BYTES_PER_VOXEL = 1000  # working set of the surface fit and outlier filter per halo voxel
+BASE_MB = 300.0  # interpreter, numpy, open3d, numba
+
+
+def tile_max_voxels(cfg: ReconConfig, voxels: int) -> int:
+    """Most voxels a tile's halo may hold under ``cfg.memory_budget_mb`` (0: no limit).
+
+    Raises:
+        ConfigError: even a tile of no voxels would not fit beside the grid of ``voxels``.
+    """
+    from muqi_graph.errors import ConfigError
+
+    if cfg.memory_budget_mb <= 0:
+        return 0
+    fixed = BASE_MB * 2**20 + voxels * (GRID_BYTES_PER_VOXEL + POINT_BYTES)
+    room = cfg.memory_budget_mb * 2**20 - fixed
+    if room < 1000 * TILE_BYTES_PER_VOXEL:
+        raise ConfigError(f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the site's {voxels} voxels need "
+                          f"{fixed / 2**20:.0f} MB before any tile ({BASE_MB:g} MB + "
+                          f"{GRID_BYTES_PER_VOXEL + POINT_BYTES} B per voxel); raise the budget or coarsen recon.voxel_size")
+    return int(room // TILE_BYTES_PER_VOXEL)
