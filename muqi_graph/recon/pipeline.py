@@ -28,7 +28,7 @@ from muqi_graph.backend.beams import BeamCloud, place_beams
 from muqi_graph.backend.ingest import PoseStream, ScanArrays
 from muqi_graph.errors import ConfigError
 from muqi_graph.recon.clean import body_mask, cluster_mask, fit_surface, open3d_normals, outlier_mask
-from muqi_graph.recon.fusion import VoxelAccumulator, VoxelGrid
+from muqi_graph.recon.fusion import BITS, MASK, OFFSET, VoxelAccumulator, VoxelGrid
 from muqi_graph.recon.mesh import build_mesh
 from muqi_graph.recon.settings import ReconConfig, tile_max_voxels
 from muqi_graph.recon.tiles import xy_tiles
@@ -190,9 +190,14 @@ def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, An
     (P, 3), normals (P, 3), counts (P,) and mean sensor origins (P, 3), in tile order.
     """
     max_voxels = tile_max_voxels(cfg, len(grid))
-    xy = grid.centers[:, :2]
-    out: list[tuple[np.ndarray, ...]] = []
-    projected = outliers = n_tiles = largest = done = 0
+    ij = np.stack([(grid.keys >> (2 * BITS)) & MASK, (grid.keys >> BITS) & MASK], axis=1) - OFFSET
+    xy = grid.origin[:2] + (ij + 0.5) * grid.voxel_size  # voxel centres' xy, m
+    del ij
+    # the outputs are filled in place (no per-tile pieces to concatenate: that would briefly double them)
+    V = len(grid)
+    points_out, normals_out = np.empty((V, 3)), np.empty((V, 3))
+    counts_out, sensors_out = np.empty(V, np.int32), np.empty((V, 3))
+    projected = outliers = n_tiles = largest = done = n = 0
     for tile in xy_tiles(xy, cfg.tile_size, cfg.tile_margin, max_voxels, 2 * cfg.tile_margin):
         if max_voxels and len(tile.halo) > max_voxels:
             raise ConfigError(f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the densest "
@@ -205,6 +210,7 @@ def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, An
             fit = fit_surface(sub, cfg)
             points, normals = fit.points, fit.normals
             projected += int(fit.projected[tile.core].sum())
+            del fit
         else:
             points = sub.means
             normals = fit_surface(sub, cfg).normals if cfg.normals == "moments" else np.zeros_like(points)
@@ -216,17 +222,18 @@ def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, An
                 normals = np.zeros_like(points)
                 normals[kept] = open3d_normals(points[kept], sub.sensor_means[kept], cfg.normal_neighbors)
         keep &= tile.core
-        sensors = sub.sensor_means[keep]
-        normals = normals[keep]
-        out.append((points[keep], normals, sub.count[keep].astype(np.int32), sensors))
-        del sub, points, keep
+        k = int(keep.sum())
+        points_out[n:n + k] = points[keep]
+        normals_out[n:n + k] = normals[keep]
+        counts_out[n:n + k] = sub.count[keep]
+        sensors_out[n:n + k] = sub.sensor_means[keep]
+        n += k
+        del sub, points, normals, keep
         done += int(tile.core.sum())
-        progress("surface", done, len(grid))
+        progress("surface", done, V)
     if cfg.smooth:
         stats["voxels_projected"] = projected
     stats["voxels_outlier"] = outliers
     stats["tiles"] = n_tiles
     stats["tile_largest_voxels"] = largest
-    cols = [np.concatenate([o[c] for o in out]) for c in range(4)] if out else \
-        [np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros((0, 3))]
-    return cols[0], cols[1], cols[2], cols[3]
+    return points_out[:n], normals_out[:n], counts_out[:n], sensors_out[:n]

@@ -125,7 +125,7 @@ class ReconConfig(BaseModel):
 # Memory model of the tiled reconstruction, bytes (measured with bench/recon_memory.py; see README).
 GRID_BYTES_PER_VOXEL = 120  # the fused grid: keys, count, weight, m1 (3), m2 (6), origin sum (3), 8 B each
 POINT_BYTES = 80  # one output point: xyz, normal, sensor (float64), count (int32)
-TILE_BYTES_PER_VOXEL = 1000  # working set of the surface fit and outlier filter per halo voxel
+TILE_BYTES_PER_VOXEL = 800  # working set of one tile per halo voxel (bench/recon_tile_memory.py measured 494 B)
 BASE_MB = 300.0  # interpreter, numpy, open3d, numba
 
 
