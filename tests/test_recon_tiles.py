@@ -98,8 +98,12 @@ def test_memory_budget_splits_dense_tiles_and_gives_the_same_cloud() -> None:
 
 def test_memory_budget_below_the_site_is_refused_with_the_reason() -> None:
     beams, poses = _room(seed=3, n=40_000)
-    with pytest.raises(ConfigError, match=r"recon.memory_budget_mb 301: the site's \d+ voxels need"):
-        reconstruct(beams, poses, ReconConfig(mesh=False, body_filter=False, memory_budget_mb=301))
+    stages: list[str] = []
+    cfg = ReconConfig(mesh=False, body_filter=False, memory_budget_mb=303, chunk_beams=5000)
+    with pytest.raises(ConfigError, match=r"recon.memory_budget_mb 303: the site's \d+ voxels need"):
+        reconstruct(beams, poses, cfg, progress=lambda stage, done, total: stages.append(stage))
+    assert "surface" not in stages  # refused during fusion, as soon as the grid outgrew the budget
+    assert 0 < stages.count("fusion") < len(beams[0]) // 5000
 
 
 def test_memory_budget_too_small_for_the_densest_tile_is_refused() -> None:

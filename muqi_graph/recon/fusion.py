@@ -184,6 +184,16 @@ class VoxelAccumulator:
         elif len(self._parts) > 8:
             self._parts = [merge_grids(self._parts)]
 
+    @property
+    def merged(self) -> bool:
+        """Whether the voxels are in one part (then :attr:`voxels` is exact)."""
+        return len(self._parts) <= 1
+
+    @property
+    def voxels(self) -> int:
+        """Voxels held now (the parts' sum: at least the merged grid's count)."""
+        return sum(len(p) for p in self._parts)
+
     def result(self) -> VoxelGrid:
         """The merged grid; the accumulator keeps it as its only part (no second copy)."""
         if not self._parts:

@@ -13,6 +13,14 @@ total)`` callback reports the stages):
 Steps: drop beams outside [min_range, max_range] and on the robot body -> weighted voxel fusion
 -> drop voxels with < ``min_voxel_count`` beams -> local plane fit, projection, normals ->
 statistical / radius outliers -> small clusters -> mesh.
+
+Memory: the plane fit, normals and outlier filter run per xy tile (``tile_size``, with a
+``tile_margin`` halo; :mod:`muqi_graph.recon.tiles`), each tile's work freed before the next, and
+Poisson per ``mesh_tile_size`` tile; what stays whole is the fused grid (120 B per voxel), the
+output cloud (80 B per point) and the mesh. ``memory_budget_mb`` caps a tile's voxels (see
+:func:`muqi_graph.recon.settings.tile_max_voxels`). With a halo the radius filter and plane fit
+give every voxel what they give untiled; the statistical filter (off by default) judges by
+each tile's own statistics, and open3d normals (not the default) see the halo's kept points.
 """
 
 from __future__ import annotations
@@ -82,6 +90,8 @@ class _Fuser:
         keep = ~body
         sigma = cfg.range_sigma(r[keep])
         self.acc.add(points[keep], origins[keep], 1.0 / (sigma * sigma))
+        if cfg.memory_budget_mb > 0 and self.acc.merged:  # one part: its count is the site's so far
+            tile_max_voxels(cfg, self.acc.voxels)  # refuses as soon as the grid alone outgrows the budget
 
     def grid(self) -> VoxelGrid:
         g = self.acc.take()
