@@ -74,13 +74,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--beams", type=int, default=6_000_000)
     ap.add_argument("--child", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument("--make", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.make:
+        make(args.make, args.beams)
+        return
     if args.child:
         print(json.dumps(measure(args.child)))
         return
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "grid.npz"
-        make(path, args.beams)
+        # each step in its own small process: a child forked from a big parent inherits its peak (ru_maxrss)
+        subprocess.run([sys.executable, __file__, "--make", str(path), "--beams", str(args.beams)], check=True)
         out = subprocess.run([sys.executable, __file__, "--child", str(path)], capture_output=True, text=True, check=True)
     r = json.loads(out.stdout.splitlines()[-1])
     print(f"{r['voxels']} voxels in one tile: memory {r['base_mb']:.0f} -> {r['peak_mb']:.0f} MB, "
