@@ -113,3 +113,12 @@ def test_memory_budget_too_small_for_the_densest_tile_is_refused() -> None:
     budget = BASE_MB + (voxels * (GRID_BYTES_PER_VOXEL + POINT_BYTES) + 1100 * TILE_BYTES_PER_VOXEL) / 2**20
     with pytest.raises(ConfigError, match="densest .* tile holds"):
         reconstruct(beams, poses, cfg.model_copy(update={"memory_budget_mb": budget}))
+
+
+def test_dense_tiles_are_split_at_tile_max_voxels_without_a_budget() -> None:
+    beams, poses = _room(seed=5, n=60_000)
+    base = ReconConfig(mesh=False, body_filter=False, cluster_min_points=20, tile_size=6.0)
+    one = reconstruct(beams, poses, base.model_copy(update={"tile_max_voxels": 10**9}))
+    split = reconstruct(beams, poses, base.model_copy(update={"tile_max_voxels": 15000}))
+    assert split.stats["tiles"] > one.stats["tiles"] and split.stats["tile_largest_voxels"] <= 15000
+    assert np.allclose(_sorted(one), _sorted(split), rtol=0, atol=1e-9)

@@ -209,7 +209,7 @@ def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, An
     counts_out, sensors_out = np.empty(V, np.int32), np.empty((V, 3))
     projected = outliers = n_tiles = largest = done = n = 0
     for tile in xy_tiles(xy, cfg.tile_size, cfg.tile_margin, max_voxels, 2 * cfg.tile_margin):
-        if max_voxels and len(tile.halo) > max_voxels:
+        if cfg.memory_budget_mb > 0 and len(tile.halo) > max_voxels:
             raise ConfigError(f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the densest "
                               f"{tile.hi[0] - tile.lo[0]:.1f} m tile holds {len(tile.halo)} voxels, more than "
                               f"the {max_voxels} the budget leaves room for; raise the budget or coarsen recon.voxel_size")

@@ -75,6 +75,8 @@ class ReconConfig(BaseModel):
                              "each tile with its halo and freed before the next (memory follows the tile, not the site); 0 = one piece")
     tile_margin: float = Field(0.5, ge=0.35, description="halo of every tile, m: the plane fit reaches ~0.25 m and the radius "
                                "filter 0.1 m beyond a voxel, so the core's voxels come out as without tiles")
+    tile_max_voxels: int = Field(1_000_000, ge=1000, description="a tile whose halo holds more voxels is split in four "
+                                 "(down to 2 x tile_margin): where laps pile up, a tile's work stays ~0.5 GB (494 B per halo voxel)")
     memory_budget_mb: float = Field(0.0, ge=0, description="peak memory the reconstruction may use beyond the mission's beams, MB: "
                                     "sets the most voxels per tile (a denser tile is split in four) and refuses with a "
                                     "clear error when the site's voxels alone cannot fit; 0 = no budget")
@@ -130,7 +132,7 @@ BASE_MB = 300.0  # interpreter, numpy, open3d, numba
 
 
 def tile_max_voxels(cfg: ReconConfig, voxels: int) -> int:
-    """Most voxels a tile's halo may hold under ``cfg.memory_budget_mb`` (0: no limit).
+    """Most voxels a tile's halo may hold: ``tile_max_voxels``, or fewer under ``memory_budget_mb``.
 
     Raises:
         ConfigError: even a tile of no voxels would not fit beside the grid of ``voxels``.
@@ -138,11 +140,11 @@ def tile_max_voxels(cfg: ReconConfig, voxels: int) -> int:
     from muqi_graph.errors import ConfigError
 
     if cfg.memory_budget_mb <= 0:
-        return 0
+        return cfg.tile_max_voxels
     fixed = BASE_MB * 2**20 + voxels * (GRID_BYTES_PER_VOXEL + POINT_BYTES)
     room = cfg.memory_budget_mb * 2**20 - fixed
     if room < 1000 * TILE_BYTES_PER_VOXEL:
         raise ConfigError(f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the site's {voxels} voxels need "
                           f"{fixed / 2**20:.0f} MB before any tile ({BASE_MB:g} MB + "
                           f"{GRID_BYTES_PER_VOXEL + POINT_BYTES} B per voxel); raise the budget or coarsen recon.voxel_size")
-    return int(room // TILE_BYTES_PER_VOXEL)
+    return int(min(cfg.tile_max_voxels, room // TILE_BYTES_PER_VOXEL))
