@@ -122,3 +122,17 @@ def test_dense_tiles_are_split_at_tile_max_voxels_without_a_budget() -> None:
     split = reconstruct(beams, poses, base.model_copy(update={"tile_max_voxels": 15000}))
     assert split.stats["tiles"] > one.stats["tiles"] and split.stats["tile_largest_voxels"] <= 15000
     assert np.allclose(_sorted(one), _sorted(split), rtol=0, atol=1e-9)
+
+
+def test_process_refuses_a_budget_below_the_site_in_one_line(corridor_bag, tmp_path, capsys) -> None:
+    from .test_cli import run
+
+    bag, _ = corridor_bag
+    conf = tmp_path / "budget.yaml"
+    conf.write_text("recon: {memory_budget_mb: 300.5}\n")
+    out = tmp_path / "run"
+    code, _, err = run(["--config", str(conf), "process", str(bag), "-o", str(out)], capsys)
+    assert code != 0
+    lines = [ln for ln in err.strip().splitlines() if "recon.memory_budget_mb" in ln]
+    assert len(lines) == 1 and "voxels need" in lines[0] and "Traceback" not in err
+    assert not out.exists()
