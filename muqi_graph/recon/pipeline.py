@@ -13,6 +13,14 @@ total)`` callback reports the stages):
 Steps: drop beams outside [min_range, max_range] and on the robot body -> weighted voxel fusion
 -> drop voxels with < ``min_voxel_count`` beams -> local plane fit, projection, normals ->
 statistical / radius outliers -> small clusters -> mesh.
+
+Memory: the plane fit, normals and outlier filter run per xy tile (``tile_size``, with a
+``tile_margin`` halo; :mod:`muqi_graph.recon.tiles`), each tile's work freed before the next, and
+Poisson per ``mesh_tile_size`` tile; what stays whole is the fused grid (120 B per voxel), the
+output cloud (80 B per point) and the mesh. ``memory_budget_mb`` caps a tile's voxels (see
+:func:`muqi_graph.recon.settings.tile_max_voxels`). With a halo the radius filter and plane fit
+give every voxel what they give untiled; the statistical filter (off by default) judges by
+each tile's own statistics, and open3d normals (not the default) see the halo's kept points.
 """
 
 from __future__ import annotations
@@ -26,10 +34,12 @@ import numpy as np
 
 from muqi_graph.backend.beams import BeamCloud, place_beams
 from muqi_graph.backend.ingest import PoseStream, ScanArrays
+from muqi_graph.errors import ConfigError
 from muqi_graph.recon.clean import body_mask, cluster_mask, fit_surface, open3d_normals, outlier_mask
-from muqi_graph.recon.fusion import VoxelAccumulator, VoxelGrid
+from muqi_graph.recon.fusion import BITS, MASK, OFFSET, VoxelAccumulator, VoxelGrid
 from muqi_graph.recon.mesh import build_mesh
-from muqi_graph.recon.settings import ReconConfig
+from muqi_graph.recon.settings import ReconConfig, tile_max_voxels
+from muqi_graph.recon.tiles import xy_tiles
 
 Progress = Callable[[str, int, int], None]
 
@@ -80,9 +90,11 @@ class _Fuser:
         keep = ~body
         sigma = cfg.range_sigma(r[keep])
         self.acc.add(points[keep], origins[keep], 1.0 / (sigma * sigma))
+        if cfg.memory_budget_mb > 0 and self.acc.merged:  # one part: its count is the site's so far
+            tile_max_voxels(cfg, self.acc.voxels)  # refuses as soon as the grid alone outgrows the budget
 
     def grid(self) -> VoxelGrid:
-        g = self.acc.result()
+        g = self.acc.take()
         self.stats["beams_fused"] = self.acc.beams
         self.stats["voxels"] = len(g)
         return g
@@ -117,8 +129,7 @@ def reconstruct(beams: BeamCloud | tuple[np.ndarray, np.ndarray, np.ndarray], po
     for s in range(0, len(points), step):
         fuser.add(points[s:s + step], origins[s:s + step], t[s:s + step])
         progress("fusion", min(s + step, len(points)), len(points))
-    grid = fuser.grid()
-    return _finish(grid, fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
+    return _finish(fuser.grid(), fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
 
 
 def reconstruct_scans(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
@@ -145,8 +156,7 @@ def reconstruct_scans(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray |
         fuser.add(b.points, b.origins, b.t)
         del b
         progress("fusion", min(k, s + per), k)
-    grid = fuser.grid()
-    return _finish(grid, fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
+    return _finish(fuser.grid(), fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
 
 
 def _finish(grid: VoxelGrid, stats: dict[str, Any], frame_id: str, cfg: ReconConfig, progress: Progress,
@@ -159,25 +169,13 @@ def _finish(grid: VoxelGrid, stats: dict[str, Any], frame_id: str, cfg: ReconCon
         z = np.zeros((0, 3))
         return ReconResult(z, z, np.zeros(0, np.int64), z, z, np.zeros((0, 3), np.int32), frame_id, stats, timings)
     progress("surface", 0, 1)
-    if cfg.smooth:
-        fit = fit_surface(grid, cfg)
-        points, normals = fit.points, fit.normals
-        stats["voxels_projected"] = int(fit.projected.sum())
-    else:
-        points = grid.means
-        normals = fit_surface(grid, cfg).normals if cfg.normals == "moments" else np.zeros_like(points)
-    sensors = grid.sensor_means
-    counts = grid.count
-    progress("surface", 1, 1)
+    points, normals, counts, sensors = _surface_and_outliers(grid, cfg, stats, progress)
+    del grid
     progress("clean", 0, 1)
-    keep = outlier_mask(points, cfg)
-    stats["voxels_outlier"] = int((~keep).sum())
-    points, normals, counts, sensors = points[keep], normals[keep], counts[keep], sensors[keep]
     keep = cluster_mask(points, cfg)
     stats["voxels_cluster"] = int((~keep).sum())
-    points, normals, counts, sensors = points[keep], normals[keep], counts[keep], sensors[keep]
-    if cfg.normals == "open3d" and len(points) >= 3:
-        normals = open3d_normals(points, sensors, cfg.normal_neighbors)
+    if not keep.all():
+        points, normals, counts, sensors = points[keep], normals[keep], counts[keep], sensors[keep]
     stats["points"] = int(len(points))
     timings["clean"] = time.perf_counter() - t0
     progress("clean", 1, 1)
@@ -191,3 +189,61 @@ def _finish(grid: VoxelGrid, stats: dict[str, Any], frame_id: str, cfg: ReconCon
         timings["mesh"] = time.perf_counter() - t1
         progress("mesh", 1, 1)
     return ReconResult(points, normals, counts.astype(np.int64), sensors, mv, mt, frame_id, stats, timings)
+
+
+def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, Any], progress: Progress
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Surface fit, normals and outlier filter per xy tile (:mod:`muqi_graph.recon.tiles`).
+
+    Each tile's halo (core + ``tile_margin``) is fitted and filtered; only its core's voxels are
+    kept, so a tile's working arrays are freed before the next. Returns the kept voxels' points
+    (P, 3), normals (P, 3), counts (P,) and mean sensor origins (P, 3), in tile order.
+    """
+    max_voxels = tile_max_voxels(cfg, len(grid))
+    ij = np.stack([(grid.keys >> (2 * BITS)) & MASK, (grid.keys >> BITS) & MASK], axis=1) - OFFSET
+    xy = grid.origin[:2] + (ij + 0.5) * grid.voxel_size  # voxel centres' xy, m
+    del ij
+    # the outputs are filled in place (no per-tile pieces to concatenate: that would briefly double them)
+    V = len(grid)
+    points_out, normals_out = np.empty((V, 3)), np.empty((V, 3))
+    counts_out, sensors_out = np.empty(V, np.int32), np.empty((V, 3))
+    projected = outliers = n_tiles = largest = done = n = 0
+    for tile in xy_tiles(xy, cfg.tile_size, cfg.tile_margin, max_voxels, 2 * cfg.tile_margin):
+        if cfg.memory_budget_mb > 0 and len(tile.halo) > max_voxels:
+            raise ConfigError(f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the densest "
+                              f"{tile.hi[0] - tile.lo[0]:.1f} m tile holds {len(tile.halo)} voxels, more than "
+                              f"the {max_voxels} the budget leaves room for; raise the budget or coarsen recon.voxel_size")
+        n_tiles += 1
+        largest = max(largest, len(tile.halo))
+        sub = grid.subset(tile.halo)
+        if cfg.smooth:
+            fit = fit_surface(sub, cfg)
+            points, normals = fit.points, fit.normals
+            projected += int(fit.projected[tile.core].sum())
+            del fit
+        else:
+            points = sub.means
+            normals = fit_surface(sub, cfg).normals if cfg.normals == "moments" else np.zeros_like(points)
+        keep = outlier_mask(points, cfg)
+        outliers += int((~keep & tile.core).sum())
+        if cfg.normals == "open3d":  # k-NN normals over the halo's kept points, so the seams see both sides
+            kept = np.nonzero(keep)[0]
+            if len(kept) >= 3:
+                normals = np.zeros_like(points)
+                normals[kept] = open3d_normals(points[kept], sub.sensor_means[kept], cfg.normal_neighbors)
+        keep &= tile.core
+        k = int(keep.sum())
+        points_out[n:n + k] = points[keep]
+        normals_out[n:n + k] = normals[keep]
+        counts_out[n:n + k] = sub.count[keep]
+        sensors_out[n:n + k] = sub.sensor_means[keep]
+        n += k
+        del sub, points, normals, keep
+        done += int(tile.core.sum())
+        progress("surface", done, V)
+    if cfg.smooth:
+        stats["voxels_projected"] = projected
+    stats["voxels_outlier"] = outliers
+    stats["tiles"] = n_tiles
+    stats["tile_largest_voxels"] = largest
+    return points_out[:n], normals_out[:n], counts_out[:n], sensors_out[:n]
