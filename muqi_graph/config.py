@@ -229,6 +229,15 @@ class LoopConfig(_Section):
     max_rmse: float = Field(0.04, gt=0, description="point-to-plane inlier RMSE, m")
     min_overlap: float = Field(0.5, gt=0, le=1, description="mutual overlap of the two submaps")
     max_correction: float = Field(2.0, gt=0, description="refuse a loop whose correction exceeds this, m")
+    degenerate_axis: Literal["loosen", "refuse"] = Field(
+        "loosen", description="a loop whose registration leaves one translation direction weakly constrained (a drift's "
+        "axis): loosen = accept it with no information along that axis and the trajectory estimate's value there "
+        "(backend/loops.py decide); refuse = refuse it below the fixed constraint threshold (the earlier rule)")
+    weak_constraint: float = Field(0.12, gt=0, description="translation directions whose per-correspondence constraint "
+                                   "(marginal eigenvalue, at most 1) is below this are weak; two weak directions: refused")
+    pairwise_consistency: bool = Field(True, description="keep only the largest set of accepted loops that agree with each "
+                                       "other and the odometry (backend/loop_consistency.py)")
+    pairwise_confidence: float = Field(0.999, gt=0, lt=1, description="chi-square confidence of the pairwise test")
 
 
 class GraphConfig(_Section):

@@ -71,6 +71,7 @@ MAX_TILT_DEG = 5.0  # roll / pitch of a loop between two poses of a ground robot
 # >= 0.12 (mine); ICP sliding along a mine drift 0.03-0.05
 MIN_TRANSLATION_CONSTRAINT = 0.07
 MIN_ROTATION_CONSTRAINT = 0.05  # m^2, smallest marginal rotation eigenvalue per correspondence
+WEAK_AXIS_SIGMA = 10.0  # m: added std along a weak translation axis ("no information", still positive definite)
 RESIDUAL_SIGMA_FLOOR = 0.005  # m
 SIGMA_FLOOR_T = 0.02  # m, per axis
 SIGMA_FLOOR_R_DEG = 0.25  # deg, per axis
@@ -111,6 +112,10 @@ class LoopResult:
         overlap: min of the fractions of both submaps within ``max_correspondence`` of the other.
         details: further figures (correction_m, tilt_deg, translation_constraint,
             rotation_constraint, time_s).
+        hessian: (6, 6) point-to-plane normal matrix per inlier correspondence, (t, r) order,
+            tangent space in sweep j's frame (``Hn`` of :mod:`~muqi_graph.backend.constraint`);
+            zeros when the registration failed.
+        T_registered: (4, 4) what the registration returned (``T_ij`` before any remapping).
     """
 
     candidate: LoopCandidate
@@ -122,6 +127,8 @@ class LoopResult:
     inlier_rmse: float
     overlap: float
     details: dict[str, float] = field(default_factory=dict)
+    hessian: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+    T_registered: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
 
 
 # --- candidates -------------------------------------------------------------------------------
@@ -253,31 +260,6 @@ def _relative_tilt_deg(T: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
 
 
-def _point_to_plane_information(src: np.ndarray, tgt_normals: np.ndarray, R: np.ndarray,
-                                residuals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(information (6, 6) scaled, per-correspondence normal matrix (6, 6)) in (t, r) order."""
-    n_src = tgt_normals @ R  # target normals in the source frame (rows: R^T n)
-    J = np.hstack([n_src, np.cross(src, n_src)])
-    H = J.T @ J
-    m = max(len(src), 1)
-    sigma2 = max(float(np.mean(residuals**2)) if len(residuals) else 0.0, RESIDUAL_SIGMA_FLOOR**2)
-    info_raw = H / sigma2
-    floor = np.diag([SIGMA_FLOOR_T**2] * 3 + [np.radians(SIGMA_FLOOR_R_DEG) ** 2] * 3)
-    try:
-        cov = np.linalg.inv(info_raw + 1e-9 * np.eye(6)) + floor
-        info = np.linalg.inv(cov)
-    except np.linalg.LinAlgError:
-        info = np.zeros((6, 6))
-    info = 0.5 * (info + info.T)
-    return info, H / m
-
-
-def _marginal_min_eig(Hn: np.ndarray) -> tuple[float, np.ndarray, float]:
-    """Smallest eigenvalue (and its axis) of the translation Schur complement, and of rotation's."""
-    wt, vt, wr, _ = marginal_eigen(Hn)
-    return float(wt[0]), vt[:, 0], float(wr[0])
-
-
 def _register(src: _Submap, tgt: _Submap, guess: np.ndarray, cfg: LoopConfig) -> np.ndarray:
     reg = o3d.pipelines.registration
     T = np.asarray(guess, dtype=np.float64).copy()
@@ -297,12 +279,13 @@ def _register(src: _Submap, tgt: _Submap, guess: np.ndarray, cfg: LoopConfig) ->
 
 
 def _verify(sub_i: _Submap, sub_j: _Submap, cand: LoopCandidate, cfg: LoopConfig) -> LoopResult:
+    """Register j's submap onto i's, measure the figures, then apply the checks (:func:`decide`)."""
     t0 = time.perf_counter()
     T = _register(sub_j, sub_i, cand.initial_guess, cfg)
     if not np.isfinite(T).all():
         guess = np.asarray(cand.initial_guess).copy()
         return LoopResult(cand, False, "degenerate: registration diverged", guess, np.zeros((6, 6)),
-                          0.0, float("inf"), 0.0, {"time_s": time.perf_counter() - t0})
+                          0.0, float("inf"), 0.0, {"time_s": time.perf_counter() - t0})  # T_registered: NaN
     mc = cfg.max_correspondence
     src = sub_j.fine_xyz
     src_i = src @ T[:3, :3].T + T[:3, 3]
@@ -319,35 +302,97 @@ def _verify(sub_i: _Submap, sub_j: _Submap, cand: LoopCandidate, cfg: LoopConfig
     # point-to-plane RMSE: independent of the sampling density (point-to-point NN distances
     # include the point spacing); this is the ``inlier_rmse`` compared with ``cfg.max_rmse``
     rmse = float(np.sqrt(np.mean(resid**2))) if inl.any() else float("inf")
-    info, Hn = _point_to_plane_information(src[inl], normals, T[:3, :3], resid)
+    n_src = normals @ T[:3, :3]  # target normals in the source frame (rows: R^T n)
+    J = np.hstack([n_src, np.cross(src[inl], n_src)])
+    Hn = J.T @ J / max(len(J), 1)
+    details = {"inliers": float(inl.sum()), "time_s": time.perf_counter() - t0}
+    res = LoopResult(cand, False, "", T, np.zeros((6, 6)), fitness, rmse, overlap, details, Hn, T.copy())
+    return decide(res, cfg)
+
+
+def loop_information(Hn: np.ndarray, inliers: int, rmse: float, weak_axis: np.ndarray | None = None) -> np.ndarray:
+    """(6, 6) information of a loop, (t, r) order (module docstring), from its per-correspondence
+    normal matrix ``Hn``, its number of inliers and their point-to-plane RMSE (m).
+
+    ``weak_axis`` (3,): a translation direction (sweep j's frame) the registration does not
+    constrain; the covariance gets ``WEAK_AXIS_SIGMA**2`` more along it, so the loop says nothing
+    there (not zero information: GTSAM's Gaussian model needs a positive definite matrix)."""
+    sigma2 = max(rmse**2 if np.isfinite(rmse) else 0.0, RESIDUAL_SIGMA_FLOOR**2)
+    info_raw = Hn * max(inliers, 1) / sigma2
+    floor = np.diag([SIGMA_FLOOR_T**2] * 3 + [np.radians(SIGMA_FLOOR_R_DEG) ** 2] * 3)
+    try:
+        cov = np.linalg.inv(info_raw + 1e-9 * np.eye(6)) + floor
+        if weak_axis is not None:
+            v = np.concatenate([weak_axis, np.zeros(3)])
+            cov = cov + WEAK_AXIS_SIGMA**2 * np.outer(v, v)
+        info = np.linalg.inv(cov)
+    except np.linalg.LinAlgError:
+        info = np.zeros((6, 6))
+    return 0.5 * (info + info.T)
+
+
+def remap_along(T_reg: np.ndarray, guess: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """``T_reg`` (4, 4, T_i_j) with its translation along ``axis`` (3,, unit, sweep j's frame)
+    replaced by the initial guess's: the solution remapping of Zhang, Kaess & Singh (ICRA 2016,
+    "On degeneracy of optimization-based state estimation problems"): along a direction the
+    registration cannot observe, its answer is where the optimiser slid to, not a measurement,
+    so the prior (the trajectory estimate the guess came from) is kept there."""
+    a = T_reg[:3, :3] @ axis  # the axis in sweep i's frame
+    T = np.asarray(T_reg, dtype=np.float64).copy()
+    T[:3, 3] += float((np.asarray(guess)[:3, 3] - T_reg[:3, 3]) @ a) * a
+    return T
+
+
+def decide(res: LoopResult, cfg: LoopConfig) -> LoopResult:
+    """Apply the acceptance checks (module docstring) to a measured registration, in place.
+
+    Sets ``accepted``, ``reason``, ``T_ij`` (``T_registered``, remapped along a weak axis) and
+    ``information`` from ``T_registered``, ``hessian`` and the figures, so the same
+    registration can be judged again with another ``cfg``."""
+    cand, T = res.candidate, res.T_registered
+    if not np.isfinite(T).all():  # the registration diverged: nothing to judge
+        return res
+    inliers = int(res.details.get("inliers", 0))
+    if inliers >= 6:
+        wt, vt, wr, _ = marginal_eigen(res.hessian)
+        lam_t, lam_t2, axis_t, lam_r = float(wt[0]), float(wt[1]), vt[:, 0], float(wr[0])
+    else:
+        lam_t, lam_t2, axis_t, lam_r = 0.0, 0.0, np.array([1.0, 0.0, 0.0]), 0.0
+    weak = None
+    if cfg.degenerate_axis == "loosen" and lam_t < cfg.weak_constraint <= lam_t2:
+        weak = axis_t
+        T = remap_along(T, cand.initial_guess, axis_t)
     corr = invert(cand.initial_guess) @ T
     correction = float(np.linalg.norm(corr[:3, 3]))
     tilt = _relative_tilt_deg(T)
-    if inl.sum() >= 6:
-        lam_t, axis_t, lam_r = _marginal_min_eig(Hn)
-    else:
-        lam_t, axis_t, lam_r = 0.0, np.array([1.0, 0.0, 0.0]), 0.0
+    ax = T[:3, :3] @ axis_t  # in sweep i's frame, for the messages
+    axis_txt = f"({ax[0]:+.2f}, {ax[1]:+.2f}, {ax[2]:+.2f})"
 
     reason = "ok"
-    if fitness < cfg.min_fitness:
-        reason = f"fitness {fitness:.2f} < {cfg.min_fitness}"
-    elif rmse > cfg.max_rmse:
-        reason = f"rmse {rmse:.3f} m > {cfg.max_rmse} m"
-    elif overlap < cfg.min_overlap:
-        reason = f"overlap {overlap:.2f} < {cfg.min_overlap}"
+    if res.fitness < cfg.min_fitness:
+        reason = f"fitness {res.fitness:.2f} < {cfg.min_fitness}"
+    elif res.inlier_rmse > cfg.max_rmse:
+        reason = f"rmse {res.inlier_rmse:.3f} m > {cfg.max_rmse} m"
+    elif res.overlap < cfg.min_overlap:
+        reason = f"overlap {res.overlap:.2f} < {cfg.min_overlap}"
     elif correction > cfg.max_correction:
         reason = f"correction {correction:.1f} m > {cfg.max_correction} m"
     elif tilt > MAX_TILT_DEG:
         reason = f"tilt {tilt:.1f} deg > {MAX_TILT_DEG} deg"
-    elif lam_t < MIN_TRANSLATION_CONSTRAINT:
-        ax = T[:3, :3] @ axis_t  # in sweep i's frame, for the message
-        reason = (f"degenerate: translation along ({ax[0]:+.2f}, {ax[1]:+.2f}, {ax[2]:+.2f}) "
+    elif cfg.degenerate_axis == "refuse" and lam_t < MIN_TRANSLATION_CONSTRAINT:
+        reason = (f"degenerate: translation along {axis_txt} "
                   f"constraint {lam_t:.3f} < {MIN_TRANSLATION_CONSTRAINT}")
+    elif cfg.degenerate_axis == "loosen" and lam_t2 < cfg.weak_constraint:
+        reason = (f"degenerate: two translation directions constraint {lam_t:.3f}, {lam_t2:.3f} "
+                  f"< {cfg.weak_constraint}")
     elif lam_r < MIN_ROTATION_CONSTRAINT:
         reason = f"degenerate: rotation constraint {lam_r:.3f} m^2 < {MIN_ROTATION_CONSTRAINT}"
-    details = {"correction_m": correction, "tilt_deg": tilt, "translation_constraint": lam_t,
-               "rotation_constraint": lam_r, "time_s": time.perf_counter() - t0}
-    return LoopResult(cand, reason == "ok", reason, T, info, fitness, rmse, overlap, details)
+    res.accepted, res.reason, res.T_ij = reason == "ok", reason, T
+    res.information = loop_information(res.hessian, inliers, res.inlier_rmse, weak)
+    res.details.update({"correction_m": correction, "tilt_deg": tilt, "translation_constraint": lam_t,
+                        "translation_constraint_2": lam_t2, "rotation_constraint": lam_r,
+                        "weak_axis": 0.0 if weak is None else 1.0})
+    return res
 
 
 def _check_consistency(result: LoopResult, poses: list[np.ndarray], travel: float, cfg: LoopConfig) -> LoopResult:
@@ -394,9 +439,15 @@ def open3d_information(sweeps: list[Sweep], poses: list[np.ndarray], result: Loo
 
 
 def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
-                 progress: Callable[[int, int], None] | None = None) -> list[LoopResult]:
+                 progress: Callable[[int, int], None] | None = None,
+                 step_covariances: list[np.ndarray] | None = None) -> list[LoopResult]:
     """Candidates, then verification of each (submaps cached), then the consistency gate of each
-    accepted loop against ``poses`` (the trajectory estimate); ``progress(done, total)``."""
+    accepted loop against ``poses`` (the trajectory estimate); ``progress(done, total)``.
+
+    With ``step_covariances`` ((n - 1) covariances (6, 6, g2o order) of the odometry between
+    consecutive sweeps) and ``cfg.pairwise_consistency``, only the largest set of accepted loops
+    that agree pair by pair with each other and the odometry stays accepted
+    (:mod:`~muqi_graph.backend.loop_consistency`)."""
     if not cfg.enabled:
         return []
     cands = find_candidates(sweeps, poses, cfg)
@@ -420,6 +471,10 @@ def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
         results.append(_check_consistency(res, poses, float(travel[cand.j] - travel[cand.i]), cfg))
         if progress is not None:
             progress(k + 1, len(cands))
+    if cfg.pairwise_consistency and step_covariances is not None:
+        from muqi_graph.backend.loop_consistency import OdometryCovariance, reject_inconsistent
+
+        reject_inconsistent(results, OdometryCovariance(poses, step_covariances), cfg.pairwise_confidence)
     return results
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import resource
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -127,10 +127,13 @@ def build_graph(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used: list
             if k in distrust[0]:
                 info = info / cfg.distrust_factor**2
             edges.append(Edge(k, k + 1, T, info))
-    for loop in loops:
-        if loop.accepted:
-            edges.append(Edge(loop.candidate.i, loop.candidate.j, loop.T_ij, loop.information, robust=True))
+    edges.extend(loop_edges(loops))
     return PoseGraph("SE3", poses, edges, {0})
+
+
+def loop_edges(loops: list[Any]) -> list[Edge]:
+    """Robust edges of the accepted loops (``loops.LoopResult``)."""
+    return [Edge(lp.candidate.i, lp.candidate.j, lp.T_ij, lp.information, robust=True) for lp in loops if lp.accepted]
 
 
 def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.ndarray], odom: PoseStream) -> PoseStream:
@@ -158,14 +161,40 @@ def optimized_odometry(result: ProcessResult) -> PoseStream:
     return trajectory_at(result.mission.odom.t, result.sweeps, result.optimized_poses, result.mission.odom)
 
 
-def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = None) -> ProcessResult:
-    """Run the whole back end on one bag.
+@dataclass
+class PreparedMission:
+    """The stages before loop closure (:func:`prepare_mission`): what :func:`finish_mission` needs.
+    ``kiss_odom``: the KISS-ICP poses (4, 4) anchored at the first wheel pose (odom frame)."""
+
+    mission: MissionData
+    sweeps: list[Sweep]
+    sweep_report: SweepReport
+    extrinsics_source: str
+    T_base_motor: np.ndarray
+    laser_offset: float
+    icp: Any  # odometry.KissResult
+    kiss_odom: list[np.ndarray]
+    timings: dict[str, float] = field(default_factory=dict)
+    peak_memory_mb: dict[str, float] = field(default_factory=dict)
+
+
+def odometry_step_covariances(graph: PoseGraph, n: int) -> list[np.ndarray]:
+    """(n - 1) covariances (6, 6, g2o order) of each consecutive pair of sweeps from the
+    odometry factors of ``graph`` between them (their informations add: independent factors on
+    the same increment)."""
+    info = [np.zeros((6, 6)) for _ in range(max(n - 1, 0))]
+    for e in graph.edges:
+        if e.j == e.i + 1 and not e.robust:
+            info[e.i] = info[e.i] + np.asarray(e.information)
+    return [np.linalg.inv(I + 1e-12 * np.eye(6)) for I in info]
+
+
+def prepare_mission(bag: str, config: MuqiConfig, progress: Progress | None = None) -> PreparedMission:
+    """Ingest, sweeps and KISS-ICP odometry of one bag.
 
     Raises:
         BagError / InputError: unreadable bag, missing topics, or no usable sweep.
     """
-    from muqi_graph.backend.graph import optimize_graph
-    from muqi_graph.backend.loops import detect_loops
     from muqi_graph.backend.odometry import run_kiss_icp
 
     def report(stage: str, done: int, total: int) -> None:
@@ -187,15 +216,31 @@ def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
     t = _stage(timings, "sweeps", t, memory)
     report("kiss-icp", 0, len(sweeps))
     icp = run_kiss_icp(sweeps, config.kiss)
-    t = _stage(timings, "kiss-icp", t, memory)
-    wheel = [s.T_odom_ref for s in sweeps]
-    anchor = wheel[0] @ invert(icp.poses[0])
+    _stage(timings, "kiss-icp", t, memory)
+    anchor = sweeps[0].T_odom_ref @ invert(icp.poses[0])
     kiss_odom = [anchor @ T for T in icp.poses]
-    loops: list[Any] = []
-    if config.loops.enabled:
-        loops = detect_loops(sweeps, kiss_odom, config.loops, progress=lambda d, n: report("loops", d, n))
-    t = _stage(timings, "loops", t, memory)
+    return PreparedMission(mission, sweeps, sweep_report, ext_source, T_base_motor, laser_offset, icp, kiss_odom,
+                           timings, memory)
+
+
+def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress | None = None) -> ProcessResult:
+    """Loop closures, the pose graph and the per-scan trajectory of a prepared mission.
+
+    The odometry part of the graph is built first: its factors' covariances are what the
+    pairwise consistency of the loops is tested against (``backend/loop_consistency.py``).
+    ``prep`` is not modified (it can be finished again with another ``config.loops``)."""
+    from muqi_graph.backend.graph import optimize_graph
+    from muqi_graph.backend.loops import detect_loops
+
+    def report(stage: str, done: int, total: int) -> None:
+        if progress is not None:
+            progress(stage, done, total)
+
+    mission, sweeps, icp, kiss_odom = prep.mission, prep.sweeps, prep.icp, prep.kiss_odom
+    timings, memory = dict(prep.timings), dict(prep.peak_memory_mb)
+    t = time.perf_counter()
     report("graph", 0, 1)
+    wheel = [s.T_odom_ref for s in sweeps]
     hessians = None
     if config.graph.kiss_information == "registration":
         from muqi_graph.backend.constraint import consecutive_hessians
@@ -204,15 +249,35 @@ def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
     segments = degraded_segments(mission, sweeps, wheel, kiss_odom, icp.used)
     distrust = distrusted_odometry(mission, sweeps, wheel, kiss_odom, icp.used, hessians, segments) \
         if config.graph.distrust_factor > 1.0 else (set(), set())
-    graph = build_graph(wheel, icp.poses, icp.used, loops, config.graph, hessians, distrust)
+    odometry_graph = build_graph(wheel, icp.poses, icp.used, [], config.graph, hessians, distrust)
+    t_odometry_graph = time.perf_counter() - t
+    t = time.perf_counter()
+    loops: list[Any] = []
+    if config.loops.enabled:
+        step_cov = odometry_step_covariances(odometry_graph, len(sweeps)) if config.loops.pairwise_consistency else None
+        loops = detect_loops(sweeps, kiss_odom, config.loops, progress=lambda d, n: report("loops", d, n),
+                             step_covariances=step_cov)
+    t = _stage(timings, "loops", t, memory)
+    graph = replace(odometry_graph, edges=odometry_graph.edges + loop_edges(loops))
     g = config.graph
     result = optimize_graph(graph, robust_kernel=g.robust_kernel, max_iterations=g.max_iterations,
                             ground_prior_sigma_rad=None if g.ground_prior_sigma_deg is None else float(np.deg2rad(g.ground_prior_sigma_deg)))
     optimized = [result.poses[k] for k in range(len(sweeps))]
     t = _stage(timings, "graph", t, memory)
+    timings["graph"] += t_odometry_graph
     scan_poses = trajectory_at(mission.scans.t, sweeps, optimized, mission.odom)
     _stage(timings, "trajectory", t, memory)
-    return ProcessResult(mission, sweeps, sweep_report, ext_source, T_base_motor, laser_offset, wheel, kiss_odom, optimized, loops, graph,
+    return ProcessResult(mission, sweeps, prep.sweep_report, prep.extrinsics_source, prep.T_base_motor, prep.laser_offset,
+                         wheel, kiss_odom, optimized, loops, graph,
                          scan_poses, timings, memory, (result.initial_error, result.final_error),
                          health_report(segments)
                          | {"graph_loosened": {"wheel_pairs": sorted(distrust[0]), "kiss_pairs": sorted(distrust[1])}})
+
+
+def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = None) -> ProcessResult:
+    """Run the whole back end on one bag (:func:`prepare_mission`, then :func:`finish_mission`).
+
+    Raises:
+        BagError / InputError: unreadable bag, missing topics, or no usable sweep.
+    """
+    return finish_mission(prepare_mission(bag, config, progress), config, progress)

@@ -61,13 +61,15 @@ def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, ove
         with open(tmp / "loops.csv", "w", newline="", encoding="utf-8") as f:
             w = csv.writer(f)
             w.writerow(["i", "j", "source", "accepted", "reason", "fitness", "inlier_rmse", "overlap",
-                        "t_i", "t_j", "truth_error_m", "truth_error_deg"])
+                        "t_i", "t_j", "truth_error_m", "truth_error_deg", "truth_error_constrained_m",
+                        "weak_axis"])
             for loop, truth in zip(result.loops, truths):
                 c = loop.candidate
                 w.writerow([c.i, c.j, c.source, int(loop.accepted), loop.reason, f"{loop.fitness:.4f}",
                             f"{loop.inlier_rmse:.5f}", f"{loop.overlap:.4f}", f"{result.sweeps[c.i].t_ref:.3f}",
                             f"{result.sweeps[c.j].t_ref:.3f}", "" if truth is None else f"{truth[0]:.4f}",
-                            "" if truth is None else f"{truth[1]:.3f}"])
+                            "" if truth is None else f"{truth[1]:.3f}", "" if truth is None else f"{truth[2]:.4f}",
+                            int(loop.details.get("weak_axis", 0.0))])
         metrics = backend_metrics(result, truths)
         if recon is not None:
             from muqi_graph.recon.outputs import write_outputs

@@ -3,7 +3,13 @@
 Accuracy is the ATE (RMSE, m) of sweep poses at their reference times against the ground truth
 interpolated there, after the best rigid alignment (``ate(..., align="se3")``, as ``evo_ape -a``),
 for wheel odometry alone, KISS-ICP alone and the optimised graph; and of the per-scan trajectory.
-Loop closures are checked against the ground-truth relative pose of their two sweeps.
+Loop closures are checked against the ground-truth relative pose of their two sweeps: a loop is
+*true* when its rotation is within ``LOOP_TRUE_DEG`` and its translation within ``LOOP_TRUE_M`` in
+the directions it claims to know, those whose standard deviation in the loop's own information is
+at most ``LOOP_TRUE_M`` (all three for a fully constrained loop). A loop accepted along a drift
+says nothing along the drift's axis (``backend/loops.py``, ``degenerate_axis="loosen"``): an error
+there cannot pull the graph and is not counted; the full translation error is reported beside it
+(``truth_error_m``, ``loops_false_any_direction``).
 """
 
 from __future__ import annotations
@@ -33,9 +39,30 @@ def _gt_poses(result: Any, times: np.ndarray) -> list[np.ndarray] | None:
     return out
 
 
-def loop_truth(result: Any) -> list[tuple[float, float] | None]:
-    """For each loop result: (translation error m, rotation error deg) of its T_ij against the
-    ground truth, or None without ground truth."""
+def constrained_error(e_t: np.ndarray, information: np.ndarray) -> float:
+    """Norm (m) of the translation error ``e_t`` (3,) (in the loop's tangent frame) along the
+    directions where the translation std of ``information`` (6, 6, g2o order) is <= LOOP_TRUE_M."""
+    info = np.asarray(information, dtype=np.float64)
+    try:
+        cov_t = np.linalg.inv(info)[:3, :3]
+    except np.linalg.LinAlgError:
+        return float(np.linalg.norm(e_t))
+    w, V = np.linalg.eigh(0.5 * (cov_t + cov_t.T))
+    if not np.isfinite(w).all():
+        return float(np.linalg.norm(e_t))
+    known = V[:, w <= LOOP_TRUE_M**2]
+    return float(np.linalg.norm(known.T @ e_t))
+
+
+def is_true_loop(truth: tuple[float, float, float] | None) -> bool:
+    """Whether a :func:`loop_truth` entry is within the tolerances (module docstring)."""
+    return truth is not None and truth[2] <= LOOP_TRUE_M and truth[1] <= LOOP_TRUE_DEG
+
+
+def loop_truth(result: Any) -> list[tuple[float, float, float] | None]:
+    """For each loop result: (translation error m, rotation error deg, translation error m in the
+    directions the loop constrains, :func:`constrained_error`) of its T_ij against the ground
+    truth, or None without ground truth."""
     times = np.array([s.t_ref for s in result.sweeps])
     gt = _gt_poses(result, times)
     out: list[tuple[float, float] | None] = []
@@ -47,7 +74,8 @@ def loop_truth(result: Any) -> list[tuple[float, float] | None]:
         T_true = invert(gt[c.i]) @ gt[c.j]
         E = invert(T_true) @ loop.T_ij
         ang = float(np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1.0, 1.0))))
-        out.append((float(np.linalg.norm(E[:3, 3])), ang))
+        info = loop.information if np.any(loop.information) else np.eye(6) * 1e6
+        out.append((float(np.linalg.norm(E[:3, 3])), ang, constrained_error(E[:3, 3], info)))
     return out
 
 
@@ -91,10 +119,11 @@ def backend_metrics(result: Any, truths: list[tuple[float, float] | None] | None
     acc["scan_ate_percent_of_path"] = 100.0 * acc["scan_ate_optimized"]["rmse"] / gt_len if gt_len > 0 else float("nan")
     if truths is None:
         truths = loop_truth(result)
-    true_acc = [t for lp, t in zip(result.loops, truths) if lp.accepted and t is not None
-                and t[0] <= LOOP_TRUE_M and t[1] <= LOOP_TRUE_DEG]
+    true_acc = [t for lp, t in zip(result.loops, truths) if lp.accepted and is_true_loop(t)]
     acc["loops_true"] = len(true_acc)
     acc["loops_false"] = len(accepted) - len(true_acc)
+    acc["loops_false_any_direction"] = sum(1 for lp, t in zip(result.loops, truths) if lp.accepted and t is not None
+                                           and not (t[0] <= LOOP_TRUE_M and t[1] <= LOOP_TRUE_DEG))
     acc["loop_precision"] = len(true_acc) / len(accepted) if accepted else float("nan")
     metrics["accuracy"] = acc
     return metrics

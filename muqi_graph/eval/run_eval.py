@@ -5,7 +5,8 @@
   1 s (evo's conventions, :mod:`muqi_graph.eval.ape_rpe`); also APE without alignment.
 * loops: ``loops.csv``. A candidate is *true* when its relative pose is within
   ``LOOP_TRUE_M`` / ``LOOP_TRUE_DEG`` of the ground truth (columns ``truth_error_*``, written by
-  ``muqi process`` when the bag has ground truth). Precision = true accepted / accepted; recall =
+  ``muqi process`` when the bag has ground truth; translation in the directions the loop
+  constrains, ``truth_error_constrained_m``, see :mod:`muqi_graph.eval.backend_metrics`). Precision = true accepted / accepted; recall =
   true accepted / true candidates (of the candidates the detector proposed; revisits it never
   proposed are not counted).
 * map: ``cloud.ply`` (and ``mesh.ply``) compared with the built-in world the bag's
@@ -75,7 +76,9 @@ def loop_figures(rows: list[dict[str, str]]) -> dict[str, Any]:
         return out
 
     def true(r: dict[str, str]) -> bool:
-        return float(r["truth_error_m"]) <= LOOP_TRUE_M and float(r["truth_error_deg"]) <= LOOP_TRUE_DEG
+        # in the directions the loop constrains (backend_metrics); older loops.csv: all directions
+        err = r.get("truth_error_constrained_m") or r["truth_error_m"]
+        return float(err) <= LOOP_TRUE_M and float(r["truth_error_deg"]) <= LOOP_TRUE_DEG
 
     tp = sum(true(r) for r in acc)
     pos = sum(true(r) for r in rows)

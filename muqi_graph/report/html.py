@@ -81,7 +81,8 @@ def _loop_segments(ev: Any, sweep_xy: np.ndarray | None) -> list[tuple[np.ndarra
             continue
         ok = None
         if r.get("truth_error_m", ""):
-            ok = float(r["truth_error_m"]) <= LOOP_TRUE_M and float(r["truth_error_deg"]) <= LOOP_TRUE_DEG
+            err = r.get("truth_error_constrained_m") or r["truth_error_m"]  # see eval/backend_metrics.py
+            ok = float(err) <= LOOP_TRUE_M and float(r["truth_error_deg"]) <= LOOP_TRUE_DEG
         segs.append((sweep_xy[i], sweep_xy[j], ok))
     return segs
 
