@@ -190,3 +190,66 @@ def test_detect_loops_basement_all_true(basement: SimpleNamespace) -> None:
         # 1.5 deg, not 1: true loops between sweeps deskewed with wheel odometry during turns
         # register to within ~1.1 deg of the truth (the sweeps themselves are that distorted)
         assert et < 0.05 and er < 1.5, (r.candidate.i, r.candidate.j, et, er)
+
+
+def _wavy_drift(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 3) points of a 14 m long, 4 m wide, 3 m high drift along x whose walls have a 3 cm
+    ripple of 1 m period: the only feature along the axis, and a periodic one (mine ribs)."""
+    x = rng.uniform(-7.0, 7.0, n)
+    side = rng.integers(0, 4, n)
+    u = rng.uniform(-1.0, 1.0, n)
+    ripple = 0.03 * np.sin(2 * np.pi * x / 1.0)
+    y = np.where(side == 0, -2.0 + ripple, np.where(side == 1, 2.0 - ripple, 2.0 * u))
+    z = np.where(side == 2, 0.0, np.where(side == 3, 3.0, 1.5 + 1.5 * u))
+    return np.column_stack([x, y, z]) + rng.normal(0, 0.004, (n, 3))
+
+
+def test_slid_drift_loop_not_trusted_along_axis() -> None:
+    """Two scans of the same drift; the guess is 0.7 m off along it, and GICP slides to the ripple's
+    alias 1 m from the truth with a perfect fit. The loop is accepted for the other directions only:
+    along the axis it keeps the guess's value and says nothing (sigma >= 5 m); the earlier rule
+    (``degenerate_axis="refuse"``) refuses the same registration."""
+    rng = np.random.default_rng(3)
+    T_true = transform(rot_z(np.radians(3.0)), (0.3, 0.1, 0.0))  # T_i_j
+    a = _wavy_drift(rng, 30000)
+    b = _wavy_drift(rng, 30000) @ invert(T_true)[:3, :3].T + invert(T_true)[:3, 3]
+    guess = T_true @ transform(rot_z(np.radians(1.5)), (0.7, 0.06, 0.0))
+    cand = loops.LoopCandidate(0, 1, "proximity", guess, None)
+    res = loops.verify_candidate([_sweep(a, 0), _sweep(b, 1)], [np.eye(4)] * 2, cand, LoopConfig())
+    assert res.accepted, res.reason
+    assert res.details["weak_axis"] == 1.0
+    # the registration itself slid by about one ripple period along the drift
+    slid = (invert(T_true) @ res.T_registered)[:3, 3]
+    assert abs(slid[0]) > 0.5
+    # the weak axis (sweep j's frame) is the drift's axis, x of frame i seen from j
+    axis_j = invert(T_true)[:3, :3] @ np.array([1.0, 0.0, 0.0])
+    cov_t = np.linalg.inv(res.information)[:3, :3]
+    assert axis_j @ cov_t @ axis_j > 5.0**2
+    across = np.array([-axis_j[1], axis_j[0], 0.0])
+    assert np.sqrt(across @ cov_t @ across) < 0.05
+    # along the axis: the guess's value; across it and in rotation: the truth
+    E = invert(T_true) @ res.T_ij
+    G = invert(T_true) @ guess
+    assert E[:3, 3] @ axis_j == pytest.approx(G[:3, 3] @ axis_j, abs=1e-3)  # the estimated axis: within 0.1 deg
+    assert abs(E[:3, 3] @ across) < 0.02 and abs(E[2, 3]) < 0.02
+    assert loops.rotation_angle_deg(E) < 0.3
+    # the truth check counts only the directions the loop constrains
+    from muqi_graph.eval.backend_metrics import constrained_error
+
+    assert np.linalg.norm(E[:3, 3]) > 0.5 and constrained_error(E[:3, 3], res.information) < 0.02
+    # the same registration judged by the earlier rule: refused as degenerate
+    old = loops.judge_loops([res], [np.eye(4)] * 2, LoopConfig(degenerate_axis="refuse"))[0]
+    assert not old.accepted and old.reason.startswith("degenerate"), old.reason
+    assert res.accepted  # judge_loops does not modify its input
+
+
+def test_remap_along_keeps_guess_on_axis_only() -> None:
+    T_reg = transform(rot_z(0.4), (1.0, 2.0, 0.1))
+    guess = transform(rot_z(0.35), (1.5, 1.7, 0.0))
+    axis = np.array([0.6, 0.8, 0.0])  # sweep j's frame
+    T = loops.remap_along(T_reg, guess, axis)
+    a = T_reg[:3, :3] @ axis
+    assert (T[:3, 3] - guess[:3, 3]) @ a == pytest.approx(0.0, abs=1e-12)
+    d = T[:3, 3] - T_reg[:3, 3]
+    assert np.linalg.norm(d - (d @ a) * a) < 1e-12  # moved along the axis only
+    assert np.allclose(T[:3, :3], T_reg[:3, :3])

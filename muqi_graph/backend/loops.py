@@ -27,10 +27,27 @@ A loop is accepted only if all of these hold (the first failure is the reason):
    other) >= ``cfg.min_overlap``;
 4. correction ``||translation(guess^-1 T_ij)|| <= cfg.max_correction``;
 5. a ground robot's loop is level: roll and pitch of ``T_ij`` <= ``MAX_TILT_DEG``;
-6. not degenerate: the smallest eigenvalue of the translation block of the point-to-plane
-   information per correspondence, after marginalising rotation (Schur complement; 1/3 for
-   normals spread evenly, 0 along a featureless drift) >= ``MIN_TRANSLATION_CONSTRAINT``, and the
-   same for rotation (m^2) >= ``MIN_ROTATION_CONSTRAINT``.
+6. not degenerate (``cfg.degenerate_axis``). The constraint of a direction is an eigenvalue of
+   the translation block of the point-to-plane information per correspondence, after
+   marginalising rotation (Schur complement; 1/3 for normals spread evenly, 0 along a
+   featureless drift; :func:`~muqi_graph.backend.constraint.marginal_eigen`).
+
+   * ``"loosen"`` (default): translation directions below ``cfg.weak_constraint`` are weak. Two
+     weak directions: refused. One (a drift's axis): accepted, but along that axis the answer of
+     GICP is where it slid to (0.2-0.8 m on repeated mine laps, with fitness and RMSE as good as a
+     true loop's), not a measurement: the solution is remapped to the initial guess along it
+     (:func:`remap_along`) and the covariance gets ``WEAK_AXIS_SIGMA`` more along it, so the loop
+     constrains only the other five directions;
+   * ``"refuse"`` (the earlier rule): refused when the smallest constraint is below
+     ``MIN_TRANSLATION_CONSTRAINT``; slid loops just above it were accepted as they were.
+
+   In both, refused when the rotation constraint (m^2) < ``MIN_ROTATION_CONSTRAINT``.
+
+Then (:func:`judge_loops`): the consistency gate against the trajectory estimate
+(:func:`_check_consistency`) and, given the odometry's covariances, the pairwise consistency of
+the accepted loops with each other (:mod:`~muqi_graph.backend.loop_consistency`): aliasing
+between places that look alike is caught there, as two wrong-place loops rarely agree with the
+odometry between them the way two right ones do.
 
 Information matrix, in g2o / GTSAM order (translation x, y, z, rotation x, y, z), for a right
 perturbation ``T_ij exp(xi)`` (tangent space in sweep j's frame): the point-to-plane normal
@@ -464,18 +481,32 @@ def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
                 cache.popitem(last=False)
         return cache[c]
 
-    travel = path_lengths(poses)
     results = []
     for k, cand in enumerate(cands):
-        res = _verify(sub(cand.i), sub(cand.j), cand, cfg)
-        results.append(_check_consistency(res, poses, float(travel[cand.j] - travel[cand.i]), cfg))
+        results.append(_verify(sub(cand.i), sub(cand.j), cand, cfg))
         if progress is not None:
             progress(k + 1, len(cands))
-    if cfg.pairwise_consistency and step_covariances is not None:
-        from muqi_graph.backend.loop_consistency import OdometryCovariance, reject_inconsistent
+    return judge_loops(results, poses, cfg, step_covariances)
 
-        reject_inconsistent(results, OdometryCovariance(poses, step_covariances), cfg.pairwise_confidence)
-    return results
+
+def judge_loops(results: list[LoopResult], poses: list[np.ndarray], cfg: LoopConfig,
+                step_covariances: list[np.ndarray] | None = None) -> list[LoopResult]:
+    """Judge registrations (from :func:`detect_loops`, possibly made under another config) with
+    ``cfg``: :func:`decide`, the consistency gate against ``poses``, then the pairwise
+    consistency (see :func:`detect_loops`). Returns new results; the inputs are not modified."""
+    import copy
+
+    from muqi_graph.backend.loop_consistency import OdometryCovariance, reject_inconsistent
+
+    travel = path_lengths(poses)
+    out = []
+    for res in results:
+        r = decide(copy.deepcopy(res), cfg)
+        c = r.candidate
+        out.append(_check_consistency(r, poses, float(travel[c.j] - travel[c.i]), cfg))
+    if cfg.pairwise_consistency and step_covariances is not None:
+        reject_inconsistent(out, OdometryCovariance(poses, step_covariances), cfg.pairwise_confidence)
+    return out
 
 
 def rotation_angle_deg(T: np.ndarray) -> float:

@@ -223,14 +223,20 @@ def prepare_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
                            timings, memory)
 
 
-def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress | None = None) -> ProcessResult:
+def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress | None = None,
+                   registrations: list[Any] | None = None) -> ProcessResult:
     """Loop closures, the pose graph and the per-scan trajectory of a prepared mission.
+
+    ``registrations``: the loops of an earlier finish of the same ``prep`` (``result.loops``):
+    their registrations are judged again with ``config.loops`` (``loops.judge_loops``) instead
+    of being searched and registered anew (the same candidates and the same GICP results: a
+    comparison of acceptance rules without the cost of registration).
 
     The odometry part of the graph is built first: its factors' covariances are what the
     pairwise consistency of the loops is tested against (``backend/loop_consistency.py``).
     ``prep`` is not modified (it can be finished again with another ``config.loops``)."""
     from muqi_graph.backend.graph import optimize_graph
-    from muqi_graph.backend.loops import detect_loops
+    from muqi_graph.backend.loops import detect_loops, judge_loops
 
     def report(stage: str, done: int, total: int) -> None:
         if progress is not None:
@@ -255,8 +261,11 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
     loops: list[Any] = []
     if config.loops.enabled:
         step_cov = odometry_step_covariances(odometry_graph, len(sweeps)) if config.loops.pairwise_consistency else None
-        loops = detect_loops(sweeps, kiss_odom, config.loops, progress=lambda d, n: report("loops", d, n),
-                             step_covariances=step_cov)
+        if registrations is None:
+            loops = detect_loops(sweeps, kiss_odom, config.loops, progress=lambda d, n: report("loops", d, n),
+                                 step_covariances=step_cov)
+        else:
+            loops = judge_loops(registrations, kiss_odom, config.loops, step_cov)
     t = _stage(timings, "loops", t, memory)
     graph = replace(odometry_graph, edges=odometry_graph.edges + loop_edges(loops))
     g = config.graph

@@ -1,0 +1,94 @@
+"""Loop closures before and after the degenerate-aware and pairwise-consistency checks.
+
+For each bag: the back end up to KISS-ICP once (``prepare_mission``), then the rest twice on the
+same odometry (``finish_mission``):
+
+* ``after``: the default configuration (``loops.degenerate_axis = "loosen"``,
+  ``loops.pairwise_consistency = True``);
+* ``before``: the earlier acceptance rule (``degenerate_axis = "refuse"``, no pairwise
+  consistency), judged on the *same* candidates and GICP registrations as ``after``
+  (``finish_mission(..., registrations=after.loops)``: registration does not depend on these
+  settings, so this is what the earlier code accepted, without paying for registration twice).
+
+Printed and written to ``bench/results/<name>.json``: candidates, accepted, true and false
+accepted loops (false: wrong by more than 10 cm in a direction the loop constrains, or by more
+than 2 deg; ``false_any_direction`` counts the full translation error, see
+``muqi_graph/eval/backend_metrics.py``), accepted loops with a weak axis, loops refused as
+pairwise inconsistent, and the sweep ATE (RMSE, SE(3)-aligned) of the optimised graph.
+
+Bags (``muqi simulate``, seed 0): ``--world mine --laps 30 --duration 900`` (and ``1800``), the
+default ``--world mine`` route, ``--world basement --duration 300``.
+
+    nice -n 10 .venv/bin/python bench/loop_closures.py --bag mine-900=/tmp/soak6/bags/mine-900 \\
+        --bag mine-1800=/tmp/soak6/bags/mine-1800 --bag basement-300=/tmp/soak6/bags/basement-300 \\
+        --bag mine=/tmp/recon/mine
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's package, not an installed one
+from common import write_results  # noqa: E402
+
+from muqi_graph.backend.pipeline import ProcessResult, finish_mission, prepare_mission  # noqa: E402
+from muqi_graph.config import MuqiConfig  # noqa: E402
+from muqi_graph.eval.backend_metrics import backend_metrics  # noqa: E402
+
+
+def figures(result: ProcessResult) -> dict[str, Any]:
+    m = backend_metrics(result)
+    acc = m["accuracy"] if isinstance(m["accuracy"], dict) else {}
+    accepted = [lp for lp in result.loops if lp.accepted]
+    return {
+        "candidates": m["loop_candidates"],
+        "accepted": m["loops_accepted"],
+        "true": acc.get("loops_true"),
+        "false": acc.get("loops_false"),
+        "false_any_direction": acc.get("loops_false_any_direction"),
+        "accepted_with_weak_axis": sum(1 for lp in accepted if lp.details.get("weak_axis", 0.0) > 0),
+        "refused_pairwise_inconsistent": sum(1 for lp in result.loops if lp.reason.startswith("pairwise")),
+        "sweep_ate_optimized_m": acc.get("sweep_ate_optimized", {}).get("rmse"),
+        "sweep_ate_kiss_icp_m": acc.get("sweep_ate_kiss_icp", {}).get("rmse"),
+        "loops_stage_s": result.timings.get("loops"),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bag", action="append", required=True, help="NAME=PATH of a bag (repeat)")
+    ap.add_argument("--name", default="loop_closures", help="results file bench/results/NAME.json")
+    args = ap.parse_args()
+    after_cfg = MuqiConfig()
+    before_cfg = MuqiConfig()
+    before_cfg.loops = before_cfg.loops.model_copy(update={"degenerate_axis": "refuse", "pairwise_consistency": False})
+    runs = []
+    for spec in args.bag:
+        name, _, path = spec.partition("=")
+        if not path or not Path(path).exists():
+            raise SystemExit(f"--bag {spec}: expected NAME=PATH of an existing bag")
+        t0 = time.perf_counter()
+        prep = prepare_mission(path, after_cfg)
+        after = finish_mission(prep, after_cfg)
+        before = finish_mission(prep, before_cfg, registrations=after.loops)
+        row = {"bag": name, "path": path, "sweeps": len(prep.sweeps), "before": figures(before),
+               "after": figures(after), "wall_s": time.perf_counter() - t0}
+        runs.append(row)
+        for k in ("before", "after"):
+            f = row[k]
+            print(f"{name:14s} {k:6s} candidates {f['candidates']:4d}  accepted {f['accepted']:3d}  true {f['true']}  "
+                  f"false {f['false']} (any direction {f['false_any_direction']})  weak-axis {f['accepted_with_weak_axis']}  "
+                  f"pairwise-refused {f['refused_pairwise_inconsistent']}  sweep ATE {100 * f['sweep_ate_optimized_m']:.2f} cm",
+                  flush=True)
+        path_out = write_results(args.name, {"command": " ".join(sys.argv), "note":
+                                             "timings on a shared, loaded 2-core machine", "runs": runs})
+    print(f"wrote {path_out}")
+
+
+if __name__ == "__main__":
+    main()
