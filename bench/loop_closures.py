@@ -63,6 +63,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bag", action="append", required=True, help="NAME=PATH of a bag (repeat)")
     ap.add_argument("--name", default="loop_closures", help="results file bench/results/NAME.json")
+    ap.add_argument("--weak-constraint", default="", help="comma-separated other values of loops.weak_constraint "
+                    "to judge the same registrations with (sensitivity), e.g. 0.09,0.15")
     args = ap.parse_args()
     after_cfg = MuqiConfig()
     before_cfg = MuqiConfig()
@@ -77,15 +79,21 @@ def main() -> None:
         after = finish_mission(prep, after_cfg)
         before = finish_mission(prep, before_cfg, registrations=after.loops)
         row = {"bag": name, "path": path, "sweeps": len(prep.sweeps), "before": figures(before),
-               "after": figures(after), "wall_s": time.perf_counter() - t0}
+               "after": figures(after)}
+        for w in [float(v) for v in args.weak_constraint.split(",") if v.strip()]:
+            cfg = MuqiConfig()
+            cfg.loops = cfg.loops.model_copy(update={"weak_constraint": w})
+            row[f"weak_constraint={w}"] = figures(finish_mission(prep, cfg, registrations=after.loops))
+        row["wall_s"] = time.perf_counter() - t0
         runs.append(row)
-        for k in ("before", "after"):
+        for k in [k for k in row if k == "before" or k == "after" or k.startswith("weak_constraint=")]:
             f = row[k]
-            print(f"{name:14s} {k:6s} candidates {f['candidates']:4d}  accepted {f['accepted']:3d}  true {f['true']}  "
+            print(f"{name:14s} {k:22s} candidates {f['candidates']:4d}  accepted {f['accepted']:3d}  true {f['true']}  "
                   f"false {f['false']} (any direction {f['false_any_direction']})  weak-axis {f['accepted_with_weak_axis']}  "
                   f"pairwise-refused {f['refused_pairwise_inconsistent']}  sweep ATE {100 * f['sweep_ate_optimized_m']:.2f} cm",
                   flush=True)
-        path_out = write_results(args.name, {"command": " ".join(sys.argv), "note":
+        path_out = write_results(args.name, {"command": " ".join(sys.argv), "default_weak_constraint":
+                                             after_cfg.loops.weak_constraint, "note":
                                              "timings on a shared, loaded 2-core machine", "runs": runs})
     print(f"wrote {path_out}")
 
