@@ -233,7 +233,7 @@ class LoopConfig(_Section):
         "loosen", description="a loop whose registration leaves one translation direction weakly constrained (a drift's "
         "axis): loosen = accept it with no information along that axis and the trajectory estimate's value there "
         "(backend/loops.py decide); refuse = refuse it below the fixed constraint threshold (the earlier rule)")
-    weak_constraint: float = Field(0.12, gt=0, description="translation directions whose per-correspondence constraint "
+    weak_constraint: float = Field(0.12, gt=0, description="translation directions whose per-correspondence constraint "  # = constraint.WELL_CONSTRAINED
                                    "(marginal eigenvalue, at most 1) is below this are weak; two weak directions: refused")
     pairwise_consistency: bool = Field(True, description="keep only the largest set of accepted loops that agree with each "
                                        "other and the odometry (backend/loop_consistency.py)")

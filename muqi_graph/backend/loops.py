@@ -84,8 +84,9 @@ from muqi_graph.config import LoopConfig
 HEADING_DRIFT_BASE_DEG = 10.0  # heading disagreement always tolerated between estimate and loop, deg
 HEADING_DRIFT_DEG_PER_M = 0.2  # and its growth with the travel between the two sweeps, deg/m
 MAX_TILT_DEG = 5.0  # roll / pitch of a loop between two poses of a ground robot
-# smallest marginal translation eigenvalue per correspondence: true loops >= 0.088 (basement),
-# >= 0.12 (mine); ICP sliding along a mine drift 0.03-0.05
+# the earlier rule (degenerate_axis="refuse"): smallest marginal translation eigenvalue per
+# correspondence below this refused. On repeated mine laps GICP also slides 0.15-0.3 m with 0.07-0.11
+# (and lands within 1 cm with 0.07-0.13): no threshold on this figure separates them, hence "loosen"
 MIN_TRANSLATION_CONSTRAINT = 0.07
 MIN_ROTATION_CONSTRAINT = 0.05  # m^2, smallest marginal rotation eigenvalue per correspondence
 WEAK_AXIS_SIGMA = 10.0  # m: added std along a weak translation axis ("no information", still positive definite)
