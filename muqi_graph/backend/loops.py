@@ -34,7 +34,7 @@ A loop is accepted only if all of these hold (the first failure is the reason):
 
    * ``"loosen"`` (default): translation directions below ``cfg.weak_constraint`` are weak. Two
      weak directions: refused. One (a drift's axis): accepted, but along that axis the answer of
-     GICP is where it slid to (0.2-0.8 m on repeated mine laps, with fitness and RMSE as good as a
+     GICP is where it slid to (0.15-1.5 m on repeated mine laps, with fitness and RMSE as good as a
      true loop's), not a measurement: the solution is remapped to the initial guess along it
      (:func:`remap_along`) and the covariance gets ``WEAK_AXIS_SIGMA`` more along it, so the loop
      constrains only the other five directions;
@@ -86,7 +86,7 @@ HEADING_DRIFT_DEG_PER_M = 0.2  # and its growth with the travel between the two 
 MAX_TILT_DEG = 5.0  # roll / pitch of a loop between two poses of a ground robot
 # the earlier rule (degenerate_axis="refuse"): smallest marginal translation eigenvalue per
 # correspondence below this refused. On repeated mine laps GICP also slides 0.15-0.3 m with 0.07-0.11
-# (and lands within 1 cm with 0.07-0.13): no threshold on this figure separates them, hence "loosen"
+# (and lands within 1 cm with 0.07-0.17): no threshold on this figure separates them, hence "loosen"
 MIN_TRANSLATION_CONSTRAINT = 0.07
 MIN_ROTATION_CONSTRAINT = 0.05  # m^2, smallest marginal rotation eigenvalue per correspondence
 WEAK_AXIS_SIGMA = 10.0  # m: added std along a weak translation axis ("no information", still positive definite)
