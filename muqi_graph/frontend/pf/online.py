@@ -40,6 +40,7 @@ class ScanStore:
         self.free: list[np.ndarray] = []
         self.w_occ: list[np.ndarray | None] = []
         self.trace_frac: list[np.ndarray | None] = []
+        self.is_hit: list[np.ndarray | None] = []
         self.matchable: list[bool] = []
 
     def __len__(self) -> int:
@@ -55,7 +56,9 @@ class ScanStore:
 
     def append(self, t: float, odom: np.ndarray, points: np.ndarray, free: np.ndarray | None = None,
                matchable: bool = True, w_occ: np.ndarray | None = None,
-               trace_frac: np.ndarray | None = None) -> int:
+               trace_frac: np.ndarray | None = None, is_hit: np.ndarray | None = None) -> int:
+        """Add one scan; ``is_hit`` (M,) bool: the point is a return (False: the free end of a ray
+        without a return, traced but neither inserted as a hit nor matched); None: all are returns."""
         n = len(self)
         if n == len(self._t):
             self._t = np.concatenate([self._t, np.zeros(n)])
@@ -66,6 +69,7 @@ class ScanStore:
         self.free.append(np.ones(len(points), bool) if free is None else free)
         self.w_occ.append(w_occ)
         self.trace_frac.append(trace_frac)
+        self.is_hit.append(is_hit)
         self.matchable.append(matchable)
         return n
 
@@ -97,9 +101,13 @@ class OnlineParticleFilter(ParticleFilter):
         ca = bx / np.maximum(r, 1e-9)
         sa = by / np.maximum(r, 1e-9)
         valid = r > cfg.match_min_range
-        hit = valid & (r < cfg.max_range_used)
+        is_hit = self.scans.is_hit[i] if hasattr(self.scans, "is_hit") else None
+        ret = valid if is_hit is None else valid & is_hit
+        hit = ret & (r < cfg.max_range_used)
         trace = hit & self.scans.free[i] & (np.arange(r.size) % cfg.free_beam_step == 0)
-        idx = np.nonzero(valid & (r < cfg.match_max_range))[0]
+        if is_hit is not None:
+            trace |= valid & ~is_hit & (r < cfg.max_range_used)  # free ends of rays without a return
+        idx = np.nonzero(ret & (r < cfg.match_max_range))[0]
         fine = idx[:: cfg.match_beam_step]
         coarse = idx[:: 2 * cfg.match_beam_step]
 
@@ -222,10 +230,11 @@ class OnlineSlam:
         rng = vs.ranges if vs.ranges is not None else np.hypot(vs.points[:, 0], vs.points[:, 1])
         w = hit_weights(rng, self.config.lidar, self.nav.hit_sigma_ref)
         frac = trace_fractions(vs.points, range_sigma(rng, self.config.lidar), self.nav.free_noise_margin)
-        self._recent.append((odom_ref, vs.points, vs.free, w, frac))
-        pts, free, w_occ, trace_frac = self._merged(odom_ref)
+        op = vs.open_points if vs.open_points is not None else np.zeros((0, 2))
+        self._recent.append((odom_ref, vs.points, vs.free, w, frac, op))
+        pts, free, w_occ, trace_frac, is_hit = self._merged(odom_ref)
         matchable = self.nav.scan_mode != "band" or vs.median_abs_tilt <= math.radians(self.nav.match_max_tilt_deg)
-        i = self.store.append(vs.t, odom_ref, pts, free, matchable, w_occ, trace_frac)
+        i = self.store.append(vs.t, odom_ref, pts, free, matchable, w_occ, trace_frac, is_hit)
         if self.pf.step(i):
             self.updates += 1
         self.scans_used += 1
@@ -233,22 +242,27 @@ class OnlineSlam:
         self.T_map_odom = relative_inverse(pose, odom_ref)
         return True
 
-    def _merged(self, odom_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """The points of the last ``merge_revolutions`` revolutions in the base frame at ``odom_ref``,
-        their free-space flags, hit weights and traced fractions (None when off)."""
-        pts, free, ws, fs = [], [], [], []
-        for od, p, f, w, fr in self._recent:
+    def _merged(self, odom_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None,
+                                                     np.ndarray | None]:
+        """The points of the last ``merge_revolutions`` revolutions in the base frame at ``odom_ref``
+        (returns, then the free ends of rays without a return), their free-space flags, hit weights
+        and traced fractions (None when off), and which are returns (None when all are)."""
+        pts, free, ws, fs, hits = [], [], [], [], []
+        for od, p, f, w, fr, op in self._recent:
             rel = relative(odom_ref, od)  # older base frame in the newest one
             c, s = math.cos(rel[2]), math.sin(rel[2])
-            pts.append(np.column_stack([rel[0] + c * p[:, 0] - s * p[:, 1], rel[1] + s * p[:, 0] + c * p[:, 1]]))
-            free.append(f)
-            ws.append(np.ones(len(p)) if w is None else w)
+            q = np.vstack([p, op])
+            pts.append(np.column_stack([rel[0] + c * q[:, 0] - s * q[:, 1], rel[1] + s * q[:, 0] + c * q[:, 1]]))
+            free.append(np.concatenate([f, np.ones(len(op), bool)]))
+            ws.append(np.concatenate([np.ones(len(p)) if w is None else w, np.ones(len(op))]))
             # an older revolution's beams start where the base was then, not at the newest origin:
             # the fraction is kept (the origins differ by the short motion of a few revolutions)
-            fs.append(np.ones(len(p)) if fr is None else fr)
+            fs.append(np.concatenate([np.ones(len(p)) if fr is None else fr, np.ones(len(op))]))
+            hits.append(np.concatenate([np.ones(len(p), bool), np.zeros(len(op), bool)]))
         w_occ = None if self.nav.hit_sigma_ref <= 0 else np.concatenate(ws)
         trace_frac = None if self.nav.free_noise_margin <= 0 else np.concatenate(fs)
-        return np.vstack(pts), np.concatenate(free), w_occ, trace_frac
+        is_hit = np.concatenate(hits)
+        return np.vstack(pts), np.concatenate(free), w_occ, trace_frac, (None if is_hit.all() else is_hit)
 
     def _odom_at(self, t: float) -> np.ndarray:
         od = np.array(self._odom)

@@ -20,6 +20,15 @@ odometry increment between the two times (per-beam deskew). Two modes:
 
 The result is the kept endpoints' horizontal positions (x, y) in the base frame at the reference
 time, which the PF uses as beams from the base origin: a variable number per revolution.
+
+Beams without a return (``+inf``, REP 117: nothing within ``range_max``) carry free space too
+(band mode, ``no_return_free_range`` > 0): such a ray is free as far as it stays in the free
+height band (``band_min`` .. ``free_band_max``), at most ``no_return_free_range`` and at most the
+range of its returning neighbours (``NO_RETURN_NEIGHBOURS`` beams either side: a lost return among
+returning neighbours is a dropout, not open space). Without it, a long drift is known only where
+beams ended on its walls within the lidar's range: a wedge with its tip a few metres ahead, and
+the explorer's frontier sits just in front of the robot. These *open* rays are returned as
+``open_points`` (their free ends), never as obstacles or for matching.
 """
 
 from __future__ import annotations
@@ -44,6 +53,42 @@ class VirtualScan:
     free: np.ndarray | None = None
     median_abs_tilt: float = 0.0
     ranges: np.ndarray | None = None
+    open_points: np.ndarray | None = None  # (K, 2) free ends of no-return rays, base frame at t, m
+
+
+NO_RETURN_NEIGHBOURS = 2  # beams either side whose returns bound a no-return ray's free length
+
+
+def no_return_lengths(r: np.ndarray, valid: np.ndarray, z0: np.ndarray, dz: np.ndarray, max_range: float,
+                      z_min: float, z_max: float, neighbours: int = NO_RETURN_NEIGHBOURS) -> np.ndarray:
+    """Free length (B,) m along every beam of a revolution that has no return (``r == +inf``; 0 for the others).
+
+    Args:
+        r: (B,) measured ranges, m (+inf: no return, -inf: too close, NaN: invalid).
+        valid: (B,) bool, the beams with a usable return.
+        z0, dz: (B,) height of the laser origin above the floor, m, and the vertical component of
+            each beam's unit direction.
+        max_range: longest free length, m; z_min, z_max: the free height band, m.
+
+    The length is the shortest of ``max_range``, where the ray leaves [z_min, z_max], and the range
+    of any beam within ``neighbours`` indices (a returning neighbour bounds it; a too-close or
+    invalid neighbour makes it 0)."""
+    n = r.size
+    L = np.zeros(n)
+    open_ = np.isposinf(r)
+    if not open_.any() or max_range <= 0:
+        return L
+    bound = np.where(valid, r, np.where(open_, np.inf, 0.0))
+    nb = np.full(n, np.inf)
+    for k in range(1, neighbours + 1):
+        nb = np.minimum(nb, np.roll(bound, k))
+        nb = np.minimum(nb, np.roll(bound, -k))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = np.where(dz > 1e-12, (z_max - z0) / dz, np.inf)
+        down = np.where(dz < -1e-12, (z_min - z0) / dz, np.inf)
+    inside = (z0 >= z_min) & (z0 <= z_max)
+    L = np.where(open_ & inside, np.minimum(np.minimum(max_range, nb), np.minimum(up, down)), 0.0)
+    return np.maximum(L, 0.0)
 
 
 def _odom_at(odom_t: np.ndarray, odom_xyyaw: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -71,8 +116,25 @@ def virtual_scan(ranges: np.ndarray, t0: float, angle_min: float, angle_incremen
     idx = np.arange(n)
     valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
     t_ref = t0 + (n - 1) * time_increment
+    open_pts = None
+    if cfg.scan_mode == "band" and cfg.no_return_free_range > 0 and np.isposinf(r).any():
+        # free ends of the rays without a return (module doc)
+        tb = t0 + idx * time_increment
+        phb = np.asarray(tilt_at(tb), np.float64)
+        cb, sb, ab = np.cos(phb), np.sin(phb), angle_min + idx * angle_increment
+        z0 = cb * laser_offset + motor_offset[2]
+        L = no_return_lengths(r, valid, z0, -sb * np.cos(ab), min(cfg.no_return_free_range, range_max),
+                              cfg.band_min, cfg.free_band_max)
+        j = np.nonzero(L > 0)[0]
+        if j.size:
+            lx, ly = L[j] * np.cos(ab[j]), L[j] * np.sin(ab[j])
+            ox = cb[j] * lx + sb[j] * laser_offset + motor_offset[0]
+            oy = ly + motor_offset[1]
+            bxo, byo = _deskew(ox, oy, tb[j], t_ref, odom_t, odom_xyyaw)
+            keep_o = np.hypot(bxo, byo) >= max(cfg.min_horizontal_range, 0.5)
+            open_pts = np.column_stack([bxo[keep_o], byo[keep_o]])
     if not valid.any():
-        return VirtualScan(t_ref, np.zeros((0, 2)), 0, np.zeros(0, bool))
+        return VirtualScan(t_ref, np.zeros((0, 2)), 0, np.zeros(0, bool), open_points=open_pts)
     i = idx[valid]
     rv = r[valid]
     t = t0 + i * time_increment
@@ -89,9 +151,18 @@ def virtual_scan(ranges: np.ndarray, t0: float, angle_min: float, angle_incremen
     else:
         keep = np.abs(phi) < math.radians(cfg.thesis_max_tilt_deg)
     if not keep.any():
-        return VirtualScan(t_ref, np.zeros((0, 2)), int(valid.sum()), np.zeros(0, bool), med_tilt)
+        return VirtualScan(t_ref, np.zeros((0, 2)), int(valid.sum()), np.zeros(0, bool), med_tilt, open_points=open_pts)
     px, py, t, pz, rk = px[keep], py[keep], t[keep], pz[keep], rv[keep]
-    # deskew: base pose at each beam time relative to the base pose at t_ref
+    bx, by = _deskew(px, py, t, t_ref, odom_t, odom_xyyaw)
+    far = np.hypot(bx, by) >= cfg.min_horizontal_range
+    free = (pz <= cfg.free_band_max) if cfg.scan_mode == "band" else np.ones(len(pz), bool)
+    return VirtualScan(t_ref, np.column_stack([bx[far], by[far]]), int(valid.sum()), free[far], med_tilt, rk[far],
+                       open_pts)
+
+
+def _deskew(px: np.ndarray, py: np.ndarray, t: np.ndarray, t_ref: float, odom_t: np.ndarray,
+            odom_xyyaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points (x, y) in the base frame at their beam times t -> the base frame at t_ref (odometry)."""
     if len(odom_t) >= 2:
         poses = _odom_at(odom_t, odom_xyyaw, np.append(t, t_ref))
     else:
@@ -103,8 +174,4 @@ def virtual_scan(ranges: np.ndarray, t0: float, angle_min: float, angle_incremen
     wy = pi[:, 1] + si * px + ci * py
     cr, sr = math.cos(ref[2]), math.sin(ref[2])
     dx, dy = wx - ref[0], wy - ref[1]
-    bx = cr * dx + sr * dy
-    by = -sr * dx + cr * dy
-    far = np.hypot(bx, by) >= cfg.min_horizontal_range
-    free = (pz <= cfg.free_band_max) if cfg.scan_mode == "band" else np.ones(len(pz), bool)
-    return VirtualScan(t_ref, np.column_stack([bx[far], by[far]]), int(valid.sum()), free[far], med_tilt, rk[far])
+    return cr * dx + sr * dy, -sr * dx + cr * dy
