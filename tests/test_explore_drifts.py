@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from muqi_graph.config import load_config
+from muqi_graph.frontend.nav.explorer import Explorer, _map_obstacles_near
 from muqi_graph.frontend.nav.frontier import find_frontiers, geodesic, unknown_area_near
 from muqi_graph.frontend.nav.grid_plan import build_plan_grid
 from muqi_graph.frontend.nav.settings import NavConfig
@@ -84,7 +85,7 @@ def test_open_rays_clear_the_map_but_mark_no_wall():
     assert not (lo > 0).any()                          # and no occupied cell anywhere
 
 
-def _drift(length_known: float):
+def _drift(length_known: float, x0: float = 0.0, y0: float = -1.0):
     """A 4 m wide drift along +x, known (free) from its closed end at x = 0 to ``length_known``, walls
     at y = 0 and 4 m; the rock beyond the walls is unknown."""
     cell = 0.05
@@ -98,7 +99,7 @@ def _drift(length_known: float):
     wall = (np.abs(y - 0.0) < cell) | (np.abs(y - 4.0) < cell)
     lo[np.ix_(wall, known_x)] = 3.0
     lo[np.ix_(inside, x < 0.1)] = 3.0
-    return build_plan_grid(lo, 0.0, -1.0, cell, 0.1, 0.25)
+    return build_plan_grid(lo, x0, y0, cell, 0.1, 0.25)
 
 
 def test_frontier_goal_lies_mid_drift_not_at_a_wall():
@@ -118,3 +119,28 @@ def test_unknown_area_near_counts_a_disk():
     unknown[:, 25:] = False
     b = unknown_area_near(unknown, np.array([25]), np.array([25]), 1.0, 0.1)
     assert b[0] == pytest.approx(math.pi / 2, rel=0.1)
+
+
+def test_map_obstacles_near_match_the_whole_grid_search():
+    g = _drift(20.0)
+    occ = np.argwhere(g.occupied)
+    mx, my = g.center(occ[:, 0], occ[:, 1])
+    for pose in ((5.0, 2.0, 0.0), (0.2, 0.3, 1.0), (19.5, 3.9, 0.0), (-5.0, -5.0, 0.0)):
+        ref = np.column_stack([mx, my])[np.hypot(mx - pose[0], my - pose[1]) < 3.0]
+        got = _map_obstacles_near(g, pose, 3.0)
+        assert sorted(map(tuple, np.round(got, 6))) == sorted(map(tuple, np.round(ref, 6)))
+
+
+@pytest.mark.parametrize("max_duration, returns", [(100.0, True), (1000.0, False)])
+def test_exploration_turns_home_when_the_way_back_needs_the_rest_of_the_mission(max_duration, returns):
+    # a drift from its closed end (home at x = 0, 1 m from it) known up to x = 20 m; the robot at
+    # x = 15 m: home is ~15 m away, 1.5 * (15 + the goal's ~5 m) / 0.3 m/s + 20 s ~ 120 s
+    grid = _drift(20.0, x0=-1.0, y0=-3.0)
+    ex = Explorer(load_config(None, {}), max_duration)
+    ex.slam.plan_grid = lambda t, max_age=1.0: grid
+    ex.state = "explore"
+    ex._choose(0.0, (15.0, 0.0, 0.0))
+    assert (ex.state == "return") is returns
+    if not returns:
+        assert ex.goal is not None and ex.goal[0] > 18.0
+        assert 60.0 < ex._return_estimate_s < 200.0

@@ -10,6 +10,10 @@ States: ``startup`` (stand still ``startup_s`` for a first map) -> ``explore`` (
 -> ``return`` (no reachable frontier left, or the time budget is spent: drive to the start pose
 (0, 0, 0) of the map frame) -> ``done`` (stopped there).
 
+The return also starts early when the mission's hard end (``max_duration_s``) minus the estimated
+way home from the current goal is reached: ``RETURN_TIME_FACTOR`` times the geodesic cost home at
+``speed_open`` plus ``RETURN_TIME_MARGIN_S``, so a long mine level still ends at home.
+
 Goal choice every time the navigator finishes, gives up, or (frontier strategy) the goal stopped
 being a frontier: ``frontier``: the best-scored reachable frontier cell (:mod:`.frontier`);
 ``random``: a random reachable known-free cell (thesis 3.3). The route to the goal is the geodesic
@@ -36,6 +40,8 @@ from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.frontend.robot_interface import OdomReading, Reading, RobotInterface
 
 EXCLUDE_RADIUS = 0.5  # m around a failed or exhausted goal
+RETURN_TIME_FACTOR = 1.5  # the way home takes this times its geodesic cost at the open speed (slowdowns near walls, turns)
+RETURN_TIME_MARGIN_S = 20.0  # ... plus this, s
 
 
 class ExplorerHooks:
@@ -98,6 +104,7 @@ class Explorer:
         self._last_map = -math.inf
         self._random_stale = 0
         self._known_at_goal = 0.0
+        self._return_estimate_s = 0.0  # time home from the current goal (estimated at its choice), s
         self.explore_end_s = math.nan
         self._odom_prev: tuple[float, float] | None = None
         self.odom_distance = 0.0
@@ -144,6 +151,14 @@ class Explorer:
         if path is None:
             self._start_return(t, pose, "no path")
             return
+        home = grid.nearest_traversable(0.0, 0.0, 0.8)
+        if home is not None and np.isfinite(geo.dist[home]):
+            # from the goal, home is at most its way back to the robot plus the robot's way home
+            self._return_estimate_s = (RETURN_TIME_FACTOR * (float(geo.dist[home]) + float(geo.dist[cell]))
+                                       / self.cfg.speed_open + RETURN_TIME_MARGIN_S)
+            if t + self._return_estimate_s >= self.max_duration_s:
+                self._start_return(t, pose, "time budget spent (the way home needs the rest)")
+                return
         wps = path_waypoints(grid, path, self.cfg.waypoint_spacing)
         if not wps:
             self.excluded.append(tuple(float(v) for v in grid.center(*cell)))
@@ -167,9 +182,10 @@ class Explorer:
         return bool((~grid.known[ra:rb, ca:cb]).any()) and bool(grid.traversable[r, c])
 
     def _start_return(self, t: float, pose, why: str) -> None:
+        if self.state != "return":  # a replan home (blocked on the way) does not end exploration again
+            self.explore_end_s = t
+            self.hooks.event(t, "explore_end", {"reason": why})
         self.state = "return"
-        self.explore_end_s = t
-        self.hooks.event(t, "explore_end", {"reason": why})
         grid = self.slam.plan_grid(t, 0.0)
         s = grid.nearest_traversable(pose[0], pose[1], 0.8)
         g = grid.nearest_traversable(0.0, 0.0, 0.8)
@@ -208,6 +224,8 @@ class Explorer:
                 if self.state == "explore":
                     if t >= cfg.time_budget_s:
                         self._start_return(t, pose, "time budget spent")
+                    elif t + self._return_estimate_s >= self.max_duration_s:
+                        self._start_return(t, pose, "time budget spent (the way home needs the rest)")
                     elif self.nav.done or self.nav.blocked:
                         if self.nav.blocked:
                             self.goals_blocked += 1
@@ -230,10 +248,7 @@ class Explorer:
                 if self.state in ("explore", "return"):
                     grid = self.slam.plan_grid(t)
                     scan = scan_obstacles
-                    occ = np.argwhere(grid.occupied)
-                    mx, my = grid.center(occ[:, 0], occ[:, 1]) if len(occ) else (np.zeros(0), np.zeros(0))
-                    mp = np.column_stack([mx, my])
-                    near = mp[np.hypot(mp[:, 0] - pose[0], mp[:, 1] - pose[1]) < cfg.obstacle_radius] if len(mp) else mp
+                    near = _map_obstacles_near(grid, pose, cfg.obstacle_radius)
                     sc = scan[np.hypot(scan[:, 0] - pose[0], scan[:, 1] - pose[1]) < cfg.obstacle_radius] if len(scan) else scan
                     obstacles = Obstacles([np.vstack([near, sc])])
                     self.nav.update(t, pose, obstacles, grid)
@@ -279,3 +294,18 @@ class Explorer:
             returned_home=self.state == "done", final_pose_map=self.slam.pose(), known_area_m2=self._known_area(),
             explore_end_s=self.explore_end_s, timeline=self.timeline,
         )
+
+
+def _map_obstacles_near(grid: PlanGrid, pose, radius: float) -> np.ndarray:
+    """Centres (M, 2) of the grid's occupied cells within ``radius`` m of the pose (x, y, ...), map frame;
+    only the window around the pose is searched, not the whole grid."""
+    r0, c0 = grid.cell_of(pose[0], pose[1])
+    k = int(math.ceil(radius / grid.cell)) + 1
+    ra, rb = max(r0 - k, 0), min(r0 + k + 1, grid.shape[0])
+    ca, cb = max(c0 - k, 0), min(c0 + k + 1, grid.shape[1])
+    if ra >= rb or ca >= cb:
+        return np.zeros((0, 2))
+    rr, cc = np.nonzero(grid.occupied[ra:rb, ca:cb])
+    mx, my = grid.center(rr + ra, cc + ca)
+    mp = np.column_stack([mx, my]).reshape(-1, 2)
+    return mp[np.hypot(mp[:, 0] - pose[0], mp[:, 1] - pose[1]) < radius]

@@ -70,9 +70,9 @@ class PlanGrid:
 def logodds_classes(lo: np.ndarray, occupied_threshold: float, free_threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(occupied, free, known) masks of a log-odds grid; unknown cells hold exactly 0."""
     known = lo != 0
-    p = 1.0 - 1.0 / (1.0 + np.exp(lo.astype(np.float64)))
-    occ = known & (p > occupied_threshold)
-    free = known & (p < free_threshold)
+    # p > threshold  <=>  log-odds > logit(threshold): no exp over the whole grid
+    occ = known & (lo > math.log(occupied_threshold / (1.0 - occupied_threshold)))
+    free = known & (lo < math.log(free_threshold / (1.0 - free_threshold)))
     return occ, free, known
 
 
@@ -88,7 +88,12 @@ def build_plan_grid(lo: np.ndarray, x0: float, y0: float, map_cell: float, plan_
     def pool(m: np.ndarray) -> np.ndarray:
         full = np.zeros((Hp, Wp), bool)
         full[:H, :W] = m
-        return full.reshape(Hp // k, k, Wp // k, k).any(axis=(1, 3))
+        out = full[0::k, 0::k].copy()  # OR of the k*k strided views: much faster than any() over axes
+        for dr in range(k):
+            for dc in range(k):
+                if dr or dc:
+                    out |= full[dr::k, dc::k]
+        return out
 
     occ_p, free_p, known_p = pool(occ), pool(free), pool(known)
     free_p &= ~occ_p

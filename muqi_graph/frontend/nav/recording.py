@@ -29,7 +29,7 @@ POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
 
 def occupancy_values(lo: np.ndarray) -> np.ndarray:
     """int8 OccupancyGrid data of a log-odds grid (rows = y): -1 unknown, else round(100 p)."""
-    p = 1.0 - 1.0 / (1.0 + np.exp(lo.astype(np.float64)))
+    p = 1.0 - 1.0 / (1.0 + np.exp(np.clip(lo, -60.0, 60.0).astype(np.float32)))
     out = np.rint(100.0 * p).astype(np.int8)
     out[lo == 0] = -1
     return out

@@ -185,6 +185,8 @@ class OnlineSlam:
         self._obstacles: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.nav.obstacle_revolutions)
         self._grid: PlanGrid | None = None
         self._grid_t = -math.inf
+        self._dense_key: tuple | None = None
+        self._dense: tuple[np.ndarray, float, float] | None = None
 
     # -- readings ----------------------------------------------------------------------------
     def feed(self, reading: Reading) -> bool:
@@ -302,9 +304,16 @@ class OnlineSlam:
         return (w[:, None, None] * np.einsum("ni,nj->nij", d, d)).sum(axis=0)
 
     def dense_map(self) -> tuple[np.ndarray, float, float]:
-        """The best particle's log-odds grid (rows = y), with the (x, y) of its lower-left corner."""
-        lo, _, x0, y0 = self.pf.maps.dense(self.pf.best())
-        return lo, x0, y0
+        """The best particle's log-odds grid (rows = y), with the (x, y) of its lower-left corner.
+
+        Built once per scan given to the filter (the maps change only then) and shared by its
+        callers (planning grid, known area, /map): treat the array as read-only."""
+        key = (self.scans_used, len(self.store), self.pf.best())
+        if self._dense_key != key:
+            lo, _, x0, y0 = self.pf.maps.dense(self.pf.best())
+            self._dense = (lo, x0, y0)
+            self._dense_key = key
+        return self._dense
 
     def plan_grid(self, t: float, max_age: float = 1.0) -> PlanGrid:
         """The planning grid of the current map, rebuilt when older than ``max_age`` s."""
