@@ -298,7 +298,7 @@ SOURCES: tuple[Source, ...] = (
     Source("pf_mit_csail.json", pf_csail, f"{PY} bench/pf_mit_csail.py", "2D PF SLAM on mit-csail"),
     Source("explore_accuracy.json", explore, f"{PY} bench/explore_accuracy.py", "exploration, basement"),
     Source("explore_accuracy_mine.json", explore, f"{PY} bench/explore_accuracy.py --worlds mine --strategies frontier "
-           "--budget 420 --name explore_accuracy_mine", "exploration, mine"),
+           "--name explore_accuracy_mine", "exploration, mine"),
     Source("driver_cpu.json", driver_cpu, f"{PY} bench/driver_cpu.py", "driver CPU"),
     Source("kill_recorder.json", kill, f"{PY} bench/kill_recorder.py", "killed recorder"),
     Source("fuzz_full.json", fuzz, f"{PY} bench/fuzz_full.py", "fuzzed readers"),

@@ -1,4 +1,4 @@
-"""Exploring long drifts: free space along beams without a return, frontier clusters, the mission budget."""
+"""Exploring long drifts: free space along beams without a return, frontier gains, the mission budget."""
 
 from __future__ import annotations
 
@@ -102,14 +102,21 @@ def _drift(length_known: float, x0: float = 0.0, y0: float = -1.0):
     return build_plan_grid(lo, x0, y0, cell, 0.1, 0.25)
 
 
-def test_frontier_goal_lies_mid_drift_not_at_a_wall():
+def test_frontier_gains_equal_the_disk_convolution_at_the_frontier_cells():
+    from scipy import ndimage
+
     g = _drift(8.0)
     geo = geodesic(g, g.cell_of(1.0, 2.0))
-    fr = find_frontiers(g, geo, NavConfig())
-    assert fr.clusters == 1 and len(fr) == 1
-    x, y = g.center(*fr.best())
-    assert 7.0 < x < 8.1
-    assert abs(y - 2.0) < 0.5                          # the cluster's centre, not one of its ends at the walls
+    cfg = NavConfig()
+    fr = find_frontiers(g, geo, cfg)
+    assert len(fr) > 10
+    k = int(math.ceil(cfg.gain_radius / g.cell))
+    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
+    disk = ((yy ** 2 + xx ** 2) <= k * k).astype(np.float32)
+    ref = ndimage.convolve((~g.known).astype(np.float32), disk, mode="constant", cval=1.0) * g.cell ** 2
+    assert np.allclose(fr.gains, ref[fr.cells[:, 0], fr.cells[:, 1]])
+    x, _ = g.center(*fr.best())
+    assert 7.0 < x < 8.1                               # at the end of the known part of the drift
 
 
 def test_unknown_area_near_counts_a_disk():

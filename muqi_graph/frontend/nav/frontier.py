@@ -1,21 +1,17 @@
 """Frontier-based goal selection (Yamauchi 1997) on the planning grid, and the thesis' random goals.
 
 A *frontier cell* is a reachable traversable cell with an unknown 8-neighbour. Frontier cells are
-grouped into 8-connected clusters; clusters smaller than ``min_frontier_cells`` are dropped. Each
-cluster is one candidate goal, its *representative*: the cluster's cell nearest to the cluster's
-centroid (Yamauchi drives to the centroid; the nearest member cell is reachable by construction).
-Candidates are scored by::
+grouped into 8-connected clusters; clusters smaller than ``min_frontier_cells`` are dropped. Every
+frontier cell is scored by::
 
     score = gain - distance_weight * path_length
 
-with ``gain`` the unknown area (m^2) within ``gain_radius`` of the representative (the expected
-information of a visit: what the lidar can still uncover there) and ``path_length`` the geodesic
-cost (m, the path length lengthened near walls, :func:`geodesic`) from the robot over traversable
-cells (Dijkstra, scipy.sparse.csgraph). The best candidate is the goal.
-
-Why clusters and not single cells: a frontier across a drift is a line of cells from wall to wall;
-scored cell by cell, the cells at its ends win (their disk also holds the unknown rock behind the
-walls) and the robot zigzags from wall to wall in short hops. The centroid lies mid-drift.
+with ``gain`` the unknown area (m^2) within ``gain_radius`` of the cell (the expected information
+of a visit: what the lidar can still uncover there) and ``path_length`` the geodesic cost (m, the
+path length lengthened near walls, :func:`geodesic`) from the robot over traversable cells
+(Dijkstra, scipy.sparse.csgraph). The best cell is the goal. The gain is counted at the frontier
+cells only (:func:`unknown_area_near`), not convolved over the whole grid: a mine level's grid
+has a million cells, its frontier a few hundred.
 """
 
 from __future__ import annotations
@@ -95,8 +91,7 @@ def geodesic(grid: PlanGrid, start: tuple[int, int], prefer_clearance: float = 0
 
 @dataclass
 class Frontiers:
-    """Frontier candidates: cells (K, 2) (row, col), one per cluster, with their scores, gains (m^2)
-    and path lengths (m); ``clusters`` = K."""
+    """Frontier cells (K, 2) (row, col) with their scores, gains (m^2) and path lengths (m)."""
 
     cells: np.ndarray
     scores: np.ndarray
@@ -115,10 +110,7 @@ class Frontiers:
 
 
 def find_frontiers(grid: PlanGrid, geo: Geodesic, cfg: NavConfig, excluded: np.ndarray | None = None) -> Frontiers:
-    """Reachable frontier clusters, one representative cell each, scored (see module doc).
-
-    ``excluded``: (H, W) bool of cells not to use. ``Frontiers.cells`` (K, 2) are the K clusters'
-    representatives."""
+    """Reachable frontier cells, scored (see module doc). ``excluded``: (H, W) bool of cells not to use."""
     reach = np.isfinite(geo.dist)
     unknown = ~grid.known
     near_unknown = ndimage.binary_dilation(unknown, structure=_EIGHT)
@@ -126,46 +118,37 @@ def find_frontiers(grid: PlanGrid, geo: Geodesic, cfg: NavConfig, excluded: np.n
     if excluded is not None:
         front &= ~excluded
     labels, n = ndimage.label(front, structure=_EIGHT)
-    if not n:
+    if n:
+        sizes = ndimage.sum(front, labels, index=np.arange(1, n + 1))
+        keep = np.zeros(n + 1, bool)
+        keep[1:] = sizes >= cfg.min_frontier_cells
+        front = keep[labels]
+        n_kept = int(keep.sum())
+    else:
+        n_kept = 0
+    rr, cc = np.nonzero(front)
+    if rr.size == 0:
         z = np.zeros(0)
         return Frontiers(np.zeros((0, 2), int), z, z, z, 0)
-    idx = np.arange(1, n + 1)
-    sizes = ndimage.sum(front, labels, index=idx)
-    keep = idx[sizes >= cfg.min_frontier_cells]
-    if keep.size == 0:
-        z = np.zeros(0)
-        return Frontiers(np.zeros((0, 2), int), z, z, z, 0)
-    rr, cc = np.nonzero(labels)
-    lab = labels[rr, cc]
-    # centroid of each kept cluster, then its member cell nearest to it
-    cnt = np.bincount(lab, minlength=n + 1).astype(float)
-    my = np.bincount(lab, weights=rr, minlength=n + 1) / np.maximum(cnt, 1)
-    mx = np.bincount(lab, weights=cc, minlength=n + 1) / np.maximum(cnt, 1)
-    d2 = (rr - my[lab]) ** 2 + (cc - mx[lab]) ** 2
-    order = np.lexsort((d2, lab))            # by cluster, nearest to the centroid first
-    first = np.ones(len(order), bool)
-    first[1:] = lab[order][1:] != lab[order][:-1]
-    rep = order[first]                       # one per cluster, clusters ascending
-    rep_lab = lab[rep]
-    sel = np.isin(rep_lab, keep)
-    rr, cc = rr[rep][sel], cc[rep][sel]
     gains = unknown_area_near(unknown, rr, cc, cfg.gain_radius, grid.cell)
     lengths = geo.dist[rr, cc]
     scores = gains - cfg.distance_weight * lengths
-    return Frontiers(np.column_stack([rr, cc]), scores, gains, lengths, int(len(rr)))
+    return Frontiers(np.column_stack([rr, cc]), scores, gains, lengths, n_kept)
 
 
-def unknown_area_near(unknown: np.ndarray, rr: np.ndarray, cc: np.ndarray, radius: float, cell: float) -> np.ndarray:
+def unknown_area_near(unknown: np.ndarray, rr: np.ndarray, cc: np.ndarray, radius: float, cell: float,
+                      chunk: int = 512) -> np.ndarray:
     """Unknown area (m^2) within ``radius`` m of each cell (rr[k], cc[k]) of the (H, W) mask
-    ``unknown``; outside the grid counts as unknown. Summed per cell (a few candidates), not
-    convolved over the whole grid."""
+    ``unknown`` (a disk of whole cells; outside the grid counts as unknown): the same counts as a
+    convolution of the whole mask with the disk, read at those cells."""
     k = int(math.ceil(radius / cell))
     yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
     disk = (yy ** 2 + xx ** 2) <= k * k
     pad = np.pad(unknown, k, constant_values=True)
+    win = np.lib.stride_tricks.sliding_window_view(pad, disk.shape)
     out = np.empty(len(rr))
-    for j, (r, c) in enumerate(zip(rr, cc)):
-        out[j] = np.count_nonzero(pad[r:r + 2 * k + 1, c:c + 2 * k + 1] & disk)
+    for a in range(0, len(rr), chunk):  # (chunk, 2k+1, 2k+1) windows at a time
+        out[a:a + chunk] = (win[rr[a:a + chunk], cc[a:a + chunk]] & disk).sum(axis=(1, 2))
     return out * cell ** 2
 
 
