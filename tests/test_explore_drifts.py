@@ -138,10 +138,10 @@ def test_map_obstacles_near_match_the_whole_grid_search():
         assert sorted(map(tuple, np.round(got, 6))) == sorted(map(tuple, np.round(ref, 6)))
 
 
-@pytest.mark.parametrize("max_duration, returns", [(100.0, True), (1000.0, False)])
+@pytest.mark.parametrize("max_duration, returns", [(60.0, True), (1000.0, False)])
 def test_exploration_turns_home_when_the_way_back_needs_the_rest_of_the_mission(max_duration, returns):
     # a drift from its closed end (home at x = 0, 1 m from it) known up to x = 20 m; the robot at
-    # x = 15 m: home is ~15 m away, 1.5 * (15 + the goal's ~5 m) / 0.3 m/s + 20 s ~ 120 s
+    # x = 15 m: home is ~15 m away, 1.5 * 15 m / 0.3 m/s ~ 75 s (the geodesic cost is a little more)
     grid = _drift(20.0, x0=-1.0, y0=-3.0)
     ex = Explorer(load_config(None, {}), max_duration)
     ex.slam.plan_grid = lambda t, max_age=1.0: grid
@@ -150,4 +150,4 @@ def test_exploration_turns_home_when_the_way_back_needs_the_rest_of_the_mission(
     assert (ex.state == "return") is returns
     if not returns:
         assert ex.goal is not None and ex.goal[0] > 18.0
-        assert 60.0 < ex._return_estimate_s < 200.0
+        assert 70.0 < ex._return_estimate_s < 110.0

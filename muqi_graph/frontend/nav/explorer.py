@@ -11,8 +11,8 @@ States: ``startup`` (stand still ``startup_s`` for a first map) -> ``explore`` (
 (0, 0, 0) of the map frame) -> ``done`` (stopped there).
 
 The return also starts early when the mission's hard end (``max_duration_s``) minus the estimated
-way home from the current goal is reached: ``RETURN_TIME_FACTOR`` times the geodesic cost home at
-``speed_open`` plus ``RETURN_TIME_MARGIN_S``, so a long mine level still ends at home.
+way home is reached: ``RETURN_TIME_FACTOR`` times the geodesic cost home from where the current
+goal was chosen, at ``speed_open``, so a long mine level still ends at home.
 
 Goal choice every time the navigator finishes, gives up, or (frontier strategy) the goal stopped
 being a frontier: ``frontier``: the best-scored reachable frontier cell (:mod:`.frontier`);
@@ -41,7 +41,6 @@ from muqi_graph.frontend.robot_interface import OdomReading, Reading, RobotInter
 
 EXCLUDE_RADIUS = 0.5  # m around a failed or exhausted goal
 RETURN_TIME_FACTOR = 1.5  # the way home takes this times its geodesic cost at the open speed (slowdowns near walls, turns)
-RETURN_TIME_MARGIN_S = 20.0  # ... plus this, s
 
 
 class ExplorerHooks:
@@ -104,7 +103,7 @@ class Explorer:
         self._last_map = -math.inf
         self._random_stale = 0
         self._known_at_goal = 0.0
-        self._return_estimate_s = 0.0  # time home from the current goal (estimated at its choice), s
+        self._return_estimate_s = 0.0  # time home from where the current goal was chosen, s
         self.explore_end_s = math.nan
         self._odom_prev: tuple[float, float] | None = None
         self.odom_distance = 0.0
@@ -153,9 +152,8 @@ class Explorer:
             return
         home = grid.nearest_traversable(0.0, 0.0, 0.8)
         if home is not None and np.isfinite(geo.dist[home]):
-            # from the goal, home is at most its way back to the robot plus the robot's way home
-            self._return_estimate_s = (RETURN_TIME_FACTOR * (float(geo.dist[home]) + float(geo.dist[cell]))
-                                       / self.cfg.speed_open + RETURN_TIME_MARGIN_S)
+            # the robot's way home from here (the factor covers the next goal's few metres farther)
+            self._return_estimate_s = RETURN_TIME_FACTOR * float(geo.dist[home]) / self.cfg.speed_open
             if t + self._return_estimate_s >= self.max_duration_s:
                 self._start_return(t, pose, "time budget spent (the way home needs the rest)")
                 return
