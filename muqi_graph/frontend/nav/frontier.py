@@ -9,7 +9,9 @@ frontier cell is scored by::
 with ``gain`` the unknown area (m^2) within ``gain_radius`` of the cell (the expected information
 of a visit: what the lidar can still uncover there) and ``path_length`` the geodesic cost (m, the
 path length lengthened near walls, :func:`geodesic`) from the robot over traversable cells
-(Dijkstra, scipy.sparse.csgraph). The best cell is the goal.
+(Dijkstra, scipy.sparse.csgraph). The best cell is the goal. The gain is counted at the frontier
+cells only (:func:`unknown_area_near`), not convolved over the whole grid: a mine level's grid
+has a million cells, its frontier a few hundred.
 """
 
 from __future__ import annotations
@@ -128,14 +130,26 @@ def find_frontiers(grid: PlanGrid, geo: Geodesic, cfg: NavConfig, excluded: np.n
     if rr.size == 0:
         z = np.zeros(0)
         return Frontiers(np.zeros((0, 2), int), z, z, z, 0)
-    k = int(math.ceil(cfg.gain_radius / grid.cell))
-    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
-    disk = (yy ** 2 + xx ** 2) <= k * k
-    gain_map = ndimage.convolve(unknown.astype(np.float32), disk.astype(np.float32), mode="constant", cval=1.0)
-    gains = gain_map[rr, cc] * grid.cell ** 2
+    gains = unknown_area_near(unknown, rr, cc, cfg.gain_radius, grid.cell)
     lengths = geo.dist[rr, cc]
     scores = gains - cfg.distance_weight * lengths
     return Frontiers(np.column_stack([rr, cc]), scores, gains, lengths, n_kept)
+
+
+def unknown_area_near(unknown: np.ndarray, rr: np.ndarray, cc: np.ndarray, radius: float, cell: float,
+                      chunk: int = 512) -> np.ndarray:
+    """Unknown area (m^2) within ``radius`` m of each cell (rr[k], cc[k]) of the (H, W) mask
+    ``unknown`` (a disk of whole cells; outside the grid counts as unknown): the same counts as a
+    convolution of the whole mask with the disk, read at those cells."""
+    k = int(math.ceil(radius / cell))
+    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
+    disk = (yy ** 2 + xx ** 2) <= k * k
+    pad = np.pad(unknown, k, constant_values=True)
+    win = np.lib.stride_tricks.sliding_window_view(pad, disk.shape)
+    out = np.empty(len(rr))
+    for a in range(0, len(rr), chunk):  # (chunk, 2k+1, 2k+1) windows at a time
+        out[a:a + chunk] = (win[rr[a:a + chunk], cc[a:a + chunk]] & disk).sum(axis=(1, 2))
+    return out * cell ** 2
 
 
 def random_goal(grid: PlanGrid, geo: Geodesic, cfg: NavConfig, rng: np.random.Generator) -> tuple[int, int] | None:

@@ -43,8 +43,8 @@ class NavConfig(BaseModel):
 
     # -- explorer ------------------------------------------------------------------------------------
     strategy: Literal["frontier", "random"] = Field("frontier", description="frontier: best frontier by gain and distance; random: the thesis' random goals in known free space")
-    time_budget_s: float = Field(540.0, gt=0, description="exploration ends and the robot returns home after this much mission time, s")
-    return_allowance_s: float = Field(120.0, gt=0, description="mission time allowed after the budget to drive home; the mission ends at budget + this, s")
+    time_budget_s: float = Field(1500.0, gt=0, description="exploration ends and the robot returns home after this much mission time, s (it ends earlier when no reachable frontier is left: the basement in about 1-2 minutes; the mine's whole drift network needs more than the old 540 s default); it also ends when the mission's hard end (budget + return allowance) minus the estimated way home from the next goal is reached")
+    return_allowance_s: float = Field(300.0, gt=0, description="mission time allowed after the budget to drive home; the mission ends at budget + this, s (300 s: about 60 m home at the open speed with slowdowns)")
     replan_period_s: float = Field(2.0, gt=0, description="re-select the goal at most this often, s")
     min_frontier_cells: int = Field(4, ge=1, description="smaller frontier clusters (planning cells) are ignored")
     gain_radius: float = Field(2.0, gt=0, description="expected information: unknown area within this of the frontier goal, m")
@@ -73,6 +73,7 @@ class NavConfig(BaseModel):
     obstacle_revolutions: int = Field(20, ge=1, le=100, description="the potential field and the watchdog see the band endpoints of this many latest revolutions (2 s at 10 Hz: one nod step sees only part of the surroundings), in both scan modes")
     hit_sigma_ref: float = Field(0.0075, ge=0, description="online PF map: a hit adds l_occ * min(1, hit_sigma_ref / sigma(r)), sigma(r) the lidar's range noise std at the beam's measured range (lidar.range_noise_*): far, noisy returns scatter over several cells behind and in front of a wall and would each mark one occupied (thick walls), near ones count fully; 0: every hit adds l_occ (smaller values, e.g. 0.005 or 0.0035, made walls thinner still but some basement runs lost the pose), m")
     free_noise_margin: float = Field(0.0, ge=0, description="online PF map: free space is traced along a beam up to this many range-noise stds (lidar.range_noise_*) short of its endpoint, so a noisy return that overshoots a wall does not erase it; 0 (default): up to the endpoint's cell")
+    no_return_free_range: float = Field(4.0, ge=0, description="band mode: a beam without a return (+inf) is free along its ray up to this far, while the ray stays in the free height band (band_min .. free_band_max) and no farther than the returns of its neighbouring beams (virtual_scan.no_return_lengths); a long drift is otherwise known only where beams ended on its walls, a wedge a few metres long ahead of the robot. Below range_max: a lost return near grazing incidence must not trace far through a wall; 0: off, m")
     min_horizontal_range: float = Field(0.25, ge=0, description="endpoints closer than this to the robot centre are dropped (own body), m")
 
     # -- outputs -------------------------------------------------------------------------------------
