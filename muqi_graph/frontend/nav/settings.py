@@ -43,8 +43,8 @@ class NavConfig(BaseModel):
 
     # -- explorer ------------------------------------------------------------------------------------
     strategy: Literal["frontier", "random"] = Field("frontier", description="frontier: best frontier by gain and distance; random: the thesis' random goals in known free space")
-    time_budget_s: float = Field(1500.0, gt=0, description="exploration ends and the robot returns home after this much mission time, s (it ends earlier when no reachable frontier is left: the basement in about 1-2 minutes; the mine's whole drift network needs more than the old 540 s default); it also ends when the mission's hard end (budget + return allowance) minus the estimated way home from the next goal is reached")
-    return_allowance_s: float = Field(300.0, gt=0, description="mission time allowed after the budget to drive home; the mission ends at budget + this, s (300 s: about 60 m home at the open speed with slowdowns)")
+    time_budget_s: float = Field(540.0, gt=0, description="exploration ends and the robot returns home after this much mission time, s (it ends earlier when no reachable frontier is left: the basement in about 1-2 minutes, or when the mission's hard end (budget + return allowance) minus the estimated way home from the next goal is reached). Not longer by default: in the mine the PF's heading drifts along the drifts, and with a 1500 s budget the robot lost its way (2 collisions, stopped 27 m from home, bench/explore_accuracy.py)")
+    return_allowance_s: float = Field(120.0, gt=0, description="mission time allowed after the budget to drive home; the mission ends at budget + this, s")
     replan_period_s: float = Field(2.0, gt=0, description="re-select the goal at most this often, s")
     min_frontier_cells: int = Field(4, ge=1, description="smaller frontier clusters (planning cells) are ignored")
     gain_radius: float = Field(2.0, gt=0, description="expected information: unknown area within this of the frontier goal, m")
