@@ -103,3 +103,19 @@ def test_missed_tilt_steps_are_corrected_at_the_next_pass_of_the_home_switch(tmp
     assert np.max(np.abs(m.tilt[sel] - truth.angle_at(m.tilt_t[sel] + 1e-6))) <= np.deg2rad(1.0) + 1e-6
     sel = (m.tilt_t > 6.0) & (m.tilt_t < ev["t"] - 0.1)
     assert np.median(np.abs(m.tilt[sel] - truth.angle_at(m.tilt_t[sel] + 1e-6))) > np.deg2rad(25.0)  # ~30 steps off before (less at the turn)
+
+
+def test_exploration_stands_still_while_the_nodding_mount_is_stalled(tmp_path: Path) -> None:
+    from muqi_graph.sim.explore_mission import run_exploration
+
+    world = load_world("corridor")
+    cfg = short_config(20.0, faults={"tilt_stuck": [[6.0, 2.0]]}, nav={"time_budget_s": 12.0, "return_allowance_s": 8.0})
+    summary, _, _ = run_exploration(cfg, world, tmp_path / "x")
+    assert summary.sensor_stops == {TILT_STALLED: 1} and summary.collisions == 0
+    m = read_mission(tmp_path / "x")
+    ev = [(e["kind"], e.get("reason"), e["t"]) for e in m.events if e["kind"].startswith("safety_")]
+    assert [(k, r) for k, r, _ in ev] == [("safety_stop", TILT_STALLED), ("safety_resume", TILT_STALLED)]
+    t_stop, t_go = ev[0][2], ev[1][2]
+    assert 6.0 < t_stop < 7.0 and 8.0 <= t_go < 8.5  # stalled 6-8 s: stopped 0.5 s after the last step
+    sel = (m.ground_truth.t >= t_stop + 0.5) & (m.ground_truth.t <= t_go)
+    assert float(np.linalg.norm(np.diff(m.ground_truth.xyz[sel, :2], axis=0), axis=1).sum()) < 0.005

@@ -47,6 +47,7 @@ class ExploreSummary:
     local_minima: int
     watchdog_scan_timeouts: int
     watchdog_proximity_stops: int
+    sensor_stops: dict[str, int]   # stop episodes while the nodding mount was stalled (frontend/monitor.py)
     known_area_m2: float
     pf_updates: int
     pf_scans_used: int
@@ -169,7 +170,7 @@ def run_exploration(config: MuqiConfig, world: World, out: str | Path, *, overwr
         distance_m=robot.distance_travelled, collisions=robot.collisions, end_reason=res.end_reason,
         returned_home=res.returned_home, home_error_m=home_err, goals=res.goals, goals_blocked=res.goals_blocked,
         local_minima=res.local_minima, watchdog_scan_timeouts=res.watchdog_scan_timeouts,
-        watchdog_proximity_stops=res.watchdog_proximity_stops, known_area_m2=res.known_area_m2,
+        watchdog_proximity_stops=res.watchdog_proximity_stops, sensor_stops=res.sensor_stops, known_area_m2=res.known_area_m2,
         pf_updates=s.updates, pf_scans_used=s.scans_used, pf_scans_skipped=s.scans_skipped, wall_time_s=wall,
         realtime_factor=res.duration_s / wall if wall > 0 else math.inf, messages=dict(recorder.counts),
     )

@@ -35,6 +35,7 @@ from muqi_graph.frontend.nav.frontier import Frontiers, find_frontiers, geodesic
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, path_waypoints
 from muqi_graph.frontend.nav.navigator import Navigator
 from muqi_graph.frontend.nav.potential_field import Obstacles
+from muqi_graph.frontend.monitor import MissionMonitor
 from muqi_graph.frontend.nav.watchdog import SafetyWatchdog, points_in_base
 from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.frontend.robot_interface import OdomReading, Reading, RobotInterface
@@ -74,6 +75,7 @@ class ExplorationResult:
     known_area_m2: float
     explore_end_s: float
     timeline: list[tuple[float, float, float]] = field(default_factory=list)  # (t, known m^2, odom distance m)
+    sensor_stops: dict[str, int] = field(default_factory=dict)  # stop episodes of the tilt monitor, by reason
 
 
 class Explorer:
@@ -93,6 +95,10 @@ class Explorer:
         self.slam = OnlineSlam(config)
         self.nav = Navigator(self.cfg, config.controller, config.robot)
         self.watchdog = SafetyWatchdog(self.cfg.scan_timeout_s, config.robot.body_radius + self.cfg.footprint_margin)
+        # a stalled nodding mount stops the robot as on a route mission (the watchdog above owns the
+        # scan timeout, so the monitor's is off): driving on would leave a hole in the 3D survey
+        nodding = config.tilt.enabled and config.controller.stop_on_sensor_fault
+        self.monitor = MissionMonitor(math.inf, config.controller.tilt_timeout_s if nodding else None)
         self.rng = np.random.default_rng(config.sim.seed)
         self.state = "startup"
         self.goal: tuple[float, float] | None = None
@@ -263,10 +269,14 @@ class Explorer:
             v, w = self.nav.command(pose) if self.state in ("explore", "return") else (0.0, 0.0)
             pts = points_in_base(scan_obstacles, pose) if len(scan_obstacles) else None
             v, w, _ = self.watchdog.filter(t, self.slam.last_scan_t if self.slam.last_scan is not None else 0.0, v, w, pts)
+            v, w, transitions = self.monitor.filter(t, v, w)
+            for tr in transitions:
+                self.hooks.event(tr.t, tr.kind, {"reason": tr.reason})
             robot.command(v, w)
             self.hooks.command(t, v, w)
             for reading in robot.spin():
                 self.hooks.reading(reading)
+                self.monitor.observe(reading)
                 if isinstance(reading, OdomReading):
                     if self._odom_prev is not None:
                         self.odom_distance += math.hypot(reading.x - self._odom_prev[0], reading.y - self._odom_prev[1])
@@ -290,7 +300,7 @@ class Explorer:
             goals_blocked=self.goals_blocked, local_minima=self.nav.status.local_minima,
             watchdog_scan_timeouts=self.watchdog.scan_timeouts, watchdog_proximity_stops=self.watchdog.proximity_stops,
             returned_home=self.state == "done", final_pose_map=self.slam.pose(), known_area_m2=self._known_area(),
-            explore_end_s=self.explore_end_s, timeline=self.timeline,
+            explore_end_s=self.explore_end_s, timeline=self.timeline, sensor_stops=dict(self.monitor.stops),
         )
 
 
