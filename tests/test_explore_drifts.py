@@ -18,11 +18,14 @@ from muqi_graph.frontend.pf.virtual_scan import no_return_lengths, virtual_scan
 MOUNT = ((0.0, 0.0, 0.25), 0.04)
 
 
+RAYS_ON = NavConfig(no_return_free_range=4.0)  # the open rays are off by default (nav/settings.py); tested on
+
+
 def _level_scan(ranges: np.ndarray, tilt: float = 0.0, cfg: NavConfig | None = None):
     n = ranges.size
     return virtual_scan(ranges.astype(np.float32), 0.0, -math.pi, 2 * math.pi / n, 1e-4, 0.15, 6.0,
                         lambda t: np.full_like(t, tilt), np.array([0.0, 1.0]), np.zeros((2, 3)), MOUNT[0], MOUNT[1],
-                        cfg or NavConfig())
+                        cfg or RAYS_ON)
 
 
 def test_no_return_length_is_bounded_by_range_height_band_and_returning_neighbours():
