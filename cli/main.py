@@ -409,7 +409,7 @@ def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, forc
 
 # -- demo -------------------------------------------------------------------------------------
 DEMO_LAP_BOUND_S = 1800.0
-"""Upper bound of the demo's one-lap mission, s (the basement lap takes about 10 minutes)."""
+"""Upper bound of the demo's one-lap mission, s (the basement lap took 498.5 s of mission)."""
 
 @cli.command()
 @click.option("-o", "--out", type=click.Path(path_type=Path), default=Path("runs/demo"), show_default=True,

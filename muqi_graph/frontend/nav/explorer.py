@@ -31,11 +31,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from muqi_graph.config import MuqiConfig
+from muqi_graph.frontend.monitor import MissionMonitor
 from muqi_graph.frontend.nav.frontier import Frontiers, find_frontiers, geodesic, random_goal
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, path_waypoints
 from muqi_graph.frontend.nav.navigator import Navigator
 from muqi_graph.frontend.nav.potential_field import Obstacles
-from muqi_graph.frontend.monitor import MissionMonitor
 from muqi_graph.frontend.nav.watchdog import SafetyWatchdog, points_in_base
 from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.frontend.robot_interface import OdomReading, Reading, RobotInterface
