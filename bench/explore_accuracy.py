@@ -139,12 +139,15 @@ class Probe(ExplorerHooks):
 
 
 def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir: Path, scan_mode: str = "band",
-        allowance: float | None = None) -> dict:
+        allowance: float | None = None, overrides: dict | None = None) -> dict:
+    """One exploration and its figures; ``overrides``: further configuration, by section (merged last)."""
     over = {"world": {"name": world_name}, "nav": {"strategy": strategy, "scan_mode": scan_mode}, "sim": {"seed": seed}}
     if budget is not None:
         over["nav"]["time_budget_s"] = budget
     if allowance is not None:
         over["nav"]["return_allowance_s"] = allowance
+    for section, values in (overrides or {}).items():
+        over.setdefault(section, {}).update(values)
     cfg = load_config(None, over)
     world = load_world(world_name)
     walls = wall_points(world)

@@ -55,14 +55,6 @@ def main() -> None:
     ap.add_argument("--name", default=None)
     args = ap.parse_args()
     extra = json.loads(args.over)
-    orig = EA.load_config
-
-    def lc(path, over):
-        for k, v in extra.items():
-            over.setdefault(k, {}).update(v)
-        return orig(path, over)
-
-    EA.load_config = lc
     rows: list[dict] = []
     base_step = online.OnlineParticleFilter.step
 
@@ -159,7 +151,7 @@ def run_capture(args, tmp: Path):
         return summary, explorer, tap
 
     EA.run_exploration = wrapped
-    res = EA.run(args.world, args.strategy, args.budget, args.seed, tmp, "band", args.allowance)
+    res = EA.run(args.world, args.strategy, args.budget, args.seed, tmp, "band", args.allowance, overrides=extra)
     print(f"coverage {res['coverage_pct']:.1f} %, collisions {res['collisions']}, home {res['home_error_m']:.3f} m, "
           f"sim {res['sim_time_s']:.0f} s, PF RMSE {100 * res['pf_rmse_m']:.1f} cm max {100 * res['pf_max_m']:.1f} cm, "
           f"precision {res['occupied_precision']:.3f} recall {res['occupied_recall']:.3f}", flush=True)

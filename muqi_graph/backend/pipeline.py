@@ -64,6 +64,11 @@ def peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _reporter(progress: Progress | None) -> Progress:
+    """``progress`` itself, or a callback that does nothing."""
+    return progress if progress is not None else (lambda stage, done, total: None)
+
+
 def _stage(timings: dict[str, float], name: str, t0: float, memory: dict[str, float] | None = None) -> float:
     """Record a stage's wall time (s) and the process's peak resident memory so far (MB)."""
     now = time.perf_counter()
@@ -197,10 +202,7 @@ def prepare_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
     """
     from muqi_graph.backend.odometry import run_kiss_icp
 
-    def report(stage: str, done: int, total: int) -> None:
-        if progress is not None:
-            progress(stage, done, total)
-
+    report = _reporter(progress)
     timings: dict[str, float] = {}
     memory: dict[str, float] = {}
     t = time.perf_counter()
@@ -238,10 +240,7 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
     from muqi_graph.backend.graph import optimize_graph
     from muqi_graph.backend.loops import detect_loops, judge_loops
 
-    def report(stage: str, done: int, total: int) -> None:
-        if progress is not None:
-            progress(stage, done, total)
-
+    report = _reporter(progress)
     mission, sweeps, icp, kiss_odom = prep.mission, prep.sweeps, prep.icp, prep.kiss_odom
     timings, memory = dict(prep.timings), dict(prep.peak_memory_mb)
     t = time.perf_counter()

@@ -35,6 +35,24 @@ COUNT_CHUNK_SCANS = 20_000
 """Scans whose valid beams are counted at a time (a float64 copy of 20 000 x 360 ranges: 58 MB)."""
 
 
+class _SweepArray:
+    """One of a sweep's arrays (``points``, ``origins``, ``times``): the stored array, or, while the
+    sweep has a source, the one the source places on reading; assigning one makes the sweep hold
+    all three from then on (``Sweep._detach``)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name, self.slot = name, "_" + name
+
+    def __get__(self, sweep: Sweep | None, owner: type | None = None) -> Any:
+        if sweep is None:
+            return self
+        return getattr(sweep, self.slot) if sweep._source is None else getattr(sweep._cloud(), self.name)
+
+    def __set__(self, sweep: Sweep, value: np.ndarray) -> None:
+        sweep._detach()
+        setattr(sweep, self.slot, value)
+
+
 class SweepCloud(NamedTuple):
     """The placed beams of one sweep: ``points`` (N, 3), ``origins`` (N, 3) (base_link at t_ref,
     m, float64) and ``times`` (N,) (beam time - t_ref, s); read-only arrays."""
@@ -124,32 +142,9 @@ class Sweep:
             self._points, self._origins, self._times = self._cloud()
             self._source = None
 
-    @property
-    def points(self) -> np.ndarray:
-        return self._points if self._source is None else self._cloud().points
-
-    @points.setter
-    def points(self, value: np.ndarray) -> None:
-        self._detach()
-        self._points = value
-
-    @property
-    def origins(self) -> np.ndarray:
-        return self._origins if self._source is None else self._cloud().origins
-
-    @origins.setter
-    def origins(self, value: np.ndarray) -> None:
-        self._detach()
-        self._origins = value
-
-    @property
-    def times(self) -> np.ndarray:
-        return self._times if self._source is None else self._cloud().times
-
-    @times.setter
-    def times(self, value: np.ndarray) -> None:
-        self._detach()
-        self._times = value
+    points = _SweepArray()
+    origins = _SweepArray()
+    times = _SweepArray()
 
     def replace(self, **changes: Any) -> Sweep:
         """A copy with some attributes changed (as ``dataclasses.replace``); a lazy sweep keeps its
