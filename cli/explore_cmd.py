@@ -93,7 +93,9 @@ def explore(world_name: str, units: str, out: Path, strategy: str | None, time_b
     click.echo(f"collisions        {s.collisions}")
     click.echo(f"mapped            {s.known_area_m2:.1f} m2; goals {s.goals} ({s.goals_blocked} blocked), "
                f"local minima escaped {s.local_minima}")
-    stalls = s.sensor_stops.get("tilt stalled", 0)
+    from muqi_graph.frontend.monitor import TILT_STALLED
+
+    stalls = s.sensor_stops.get(TILT_STALLED, 0)
     click.echo(f"watchdog          {s.watchdog_proximity_stops} proximity stops, {s.watchdog_scan_timeouts} scan timeouts, "
                f"{stalls} stops for a stalled nodding mount")
     click.echo(f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, {s.pf_scans_skipped} skipped")
