@@ -226,6 +226,9 @@ class LoopConfig(_Section):
     submap_sweeps: int = Field(0, ge=0, description="neighbouring sweeps merged on each side to make a submap (a half-nod is already a full 3D scan)")
     voxel_size: float = Field(0.05, gt=0, description="m")
     max_correspondence: float = Field(0.15, gt=0, description="m")
+    registration: Literal["point_to_plane", "gicp"] = Field(
+        "point_to_plane", description="loop registration: point-to-plane ICP, or generalized ICP (biased on a nodding "
+        "lidar's sparse scan lines, backend/loops.py)")
     min_fitness: float = Field(0.6, gt=0, le=1, description="fraction of source points with a correspondence")
     max_rmse: float = Field(0.04, gt=0, description="point-to-plane inlier RMSE, m")
     min_overlap: float = Field(0.5, gt=0, le=1, description="mutual overlap of the two submaps")

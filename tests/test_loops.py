@@ -117,8 +117,10 @@ def test_verify_recovers_known_transform(basement: SimpleNamespace) -> None:
     assert np.all(np.sqrt(np.diag(cov)[3:]) >= np.radians(loops.SIGMA_FLOOR_R_DEG) * 0.999)
 
 
-def test_verify_refuses_degenerate_corridor() -> None:
-    """A featureless corridor (walls, floor, ceiling along x): translation along x is unknown."""
+def test_verify_degenerate_corridor() -> None:
+    """A featureless corridor (walls, floor, ceiling along x): translation along x is unknown.
+    The default ("loosen") keeps the loop for the other five directions, with the guess's value
+    and no information along x (the earlier rule, "refuse": test_slid_drift_loop_not_trusted_along_axis)."""
     rng = np.random.default_rng(2)
     n = 6000
     x = rng.uniform(-5.0, 5.0, n)
@@ -130,8 +132,10 @@ def test_verify_refuses_degenerate_corridor() -> None:
     sweeps = [_sweep(pts, 0), _sweep(pts[::-1].copy() - [0.3, 0, 0], 1)]
     cand = loops.LoopCandidate(0, 1, "proximity", np.eye(4), None)
     res = loops.verify_candidate(sweeps, [np.eye(4)] * 2, cand, LoopConfig(submap_sweeps=0))
-    assert not res.accepted
-    assert res.reason.startswith("degenerate"), res.reason
+    assert res.accepted and res.details["weak_axis"] == 1.0, res.reason
+    assert abs(res.T_ij[0, 3]) < 1e-3  # the guess's value along the (estimated) weak axis, not a slide
+    cov = np.linalg.inv(res.information)
+    assert np.sqrt(cov[0, 0]) > 5.0 and np.sqrt(cov[1, 1]) < 0.5 and np.sqrt(cov[2, 2]) < 0.5  # axis estimated within ~1 deg
 
 
 def test_wrong_candidate_refused(basement: SimpleNamespace) -> None:
@@ -206,16 +210,17 @@ def _wavy_drift(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def test_slid_drift_loop_not_trusted_along_axis() -> None:
     """Two scans of the same drift; the guess is 0.7 m off along it, and GICP slides to the ripple's
-    alias 1 m from the truth with a perfect fit. The loop is accepted for the other directions only:
-    along the axis it keeps the guess's value and says nothing (sigma >= 5 m); the earlier rule
-    (``degenerate_axis="refuse"``) refuses the same registration."""
+    alias 1 m from the truth with a perfect fit (point-to-plane ICP, the default, happens to land on
+    the truth here; it slides on real drifts too). The loop is accepted for the other directions
+    only: along the axis it keeps the guess's value and says nothing (sigma >= 5 m); the earlier
+    rule (``degenerate_axis="refuse"``) refuses the same registration."""
     rng = np.random.default_rng(3)
     T_true = transform(rot_z(np.radians(3.0)), (0.3, 0.1, 0.0))  # T_i_j
     a = _wavy_drift(rng, 30000)
     b = _wavy_drift(rng, 30000) @ invert(T_true)[:3, :3].T + invert(T_true)[:3, 3]
     guess = T_true @ transform(rot_z(np.radians(1.5)), (0.7, 0.06, 0.0))
     cand = loops.LoopCandidate(0, 1, "proximity", guess, None)
-    res = loops.verify_candidate([_sweep(a, 0), _sweep(b, 1)], [np.eye(4)] * 2, cand, LoopConfig())
+    res = loops.verify_candidate([_sweep(a, 0), _sweep(b, 1)], [np.eye(4)] * 2, cand, LoopConfig(registration="gicp"))
     assert res.accepted, res.reason
     assert res.details["weak_axis"] == 1.0
     # the registration itself slid by about one ripple period along the drift
