@@ -296,11 +296,7 @@ def build_submap(sweeps: list[Sweep], poses: list[np.ndarray], c: int, cfg: Loop
     fine = levels[-1]
     fx = np.asarray(fine.points)
     tree = cKDTree(fx) if len(fx) else cKDTree(np.full((1, 3), 1e9))
-    import os
-    cov = np.asarray(fine.covariances)
-    w = np.linalg.eigvalsh(cov) if len(cov) else np.zeros((0, 3))
-    plan = w[:, 0] / np.maximum(w[:, 1], 1e-12)
-    return _Submap(levels, fx, _normals_from_covariances(fine) if os.environ.get("MUQI_FINE") == "eigh" else np.asarray(fine.normals), tree, plan)
+    return _Submap(levels, fx, np.asarray(fine.normals), tree, _planar(fine))
 
 
 def _relative_tilt_deg(T: np.ndarray) -> float:
