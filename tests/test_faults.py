@@ -136,3 +136,26 @@ def test_graph_loosens_the_odometry_source_that_a_disagreement_blames() -> None:
     (seg,) = tilt_rereferences(zero_pass)
     assert seg.t0 == pytest.approx(6 * np.pi, abs=0.06) and seg.t1 == 20.0 and "12 steps" in seg.detail
     assert distrusted_odometry(zero_pass, sweeps, wheel, kiss, [True] * 4, room) == (set(), {1})
+
+
+def test_disagreement_counts_only_well_constrained_directions() -> None:
+    """A 12 cm disagreement over 0.9 m (a wheel-slip burst at the survey speed) is marked in a
+    room, not along a featureless drift's axis (KISS-ICP's own slide there); 1.5 cm (the
+    fault-free basement's largest) is not marked."""
+    from muqi_graph.backend.health import disagreeing_pairs, odometry_disagreement
+    from muqi_graph.geometry import planar_pose
+
+    kiss = [planar_pose(0.0, 0.0, 0.0), planar_pose(0.9, 0.0, 0.0)]
+    slipped = [planar_pose(0.0, 0.0, 0.0), planar_pose(1.02, 0.0, 0.0)]  # the wheels counted 12 cm more
+    sideways = [planar_pose(0.0, 0.0, 0.0), planar_pose(0.9, 0.12, 0.0)]
+    fine = [planar_pose(0.0, 0.0, 0.0), planar_pose(0.915, 0.0, 0.0)]
+    room = [np.eye(6) / 3.0]
+    drift = [np.diag([0.01, 1 / 3, 1 / 3, 1 / 3, 1 / 3, 1 / 3])]  # x unconstrained
+    used = [True, True]
+    assert [k for k, *_ in disagreeing_pairs(slipped, kiss, used, room)] == [0]
+    assert disagreeing_pairs(slipped, kiss, used, drift) == []
+    assert [k for k, *_ in disagreeing_pairs(sideways, kiss, used, drift)] == [0]  # across the drift: known
+    assert disagreeing_pairs(fine, kiss, used, room) == []
+    assert [k for k, *_ in disagreeing_pairs(slipped, kiss, used)] == [0]  # without normal matrices: the full difference
+    (seg,) = odometry_disagreement(np.array([4.4, 13.2]), slipped, kiss, used, room)
+    assert seg.kind == "odometry_disagreement" and "0.12 m" in seg.detail

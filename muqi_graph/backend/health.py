@@ -10,7 +10,13 @@ bag's start, as every time of the offline side) and what was seen.
   A motor that misses steps while its driver publishes the commanded angle cannot be seen here.
 * ``odometry_disagreement``: between two consecutive sweeps, wheel odometry and KISS-ICP differ
   by more than ``DISAGREE_M`` + ``DISAGREE_PER_M`` x distance, or ``DISAGREE_DEG``: wheel slip,
-  a kidnapped robot, or a registration that went wrong.
+  a kidnapped robot, or a registration that went wrong. Given the pair's registration normal
+  matrix, only the translation directions the two sweeps constrain well count: along a
+  featureless drift KISS-ICP slides (wheels and KISS-ICP differ by 3.5 cm per sweep, up to 9 cm,
+  on the fault-free default mine route) and cannot tell slipping wheels from its own slide; in
+  the basement the fault-free disagreement is at most
+  1.5 cm over 0.87 m, a 3 s burst of 50 % slip at the survey speed 11 cm (measured with the
+  default configuration on the demo's lap and on a 60 s basement mission with that burst).
 * ``tilt_rereferenced``: the tilt driver found missed steps when the mount passed its home switch
   (a ``tilt_rereferenced`` event): the published tilt was wrong since the previous pass of 0 deg.
 * ``kiss_unused``: a sweep KISS-ICP could not register (too few points); wheel odometry bridges.
@@ -37,8 +43,8 @@ SCAN_GAP_PERIODS = 3.0
 SCAN_GAP_MIN_S = 0.3
 STALL_STEP_INTERVALS = 10.0
 STALL_MIN_S = 1.0
-DISAGREE_M = 0.10
-DISAGREE_PER_M = 0.05
+DISAGREE_M = 0.05
+DISAGREE_PER_M = 0.02
 DISAGREE_DEG = 3.0
 
 
@@ -83,10 +89,16 @@ def _yaw(T: np.ndarray) -> float:
     return float(np.arctan2(T[1, 0], T[0, 0]))
 
 
-def disagreeing_pairs(wheel: list[np.ndarray], kiss: list[np.ndarray],
-                      kiss_used: list[bool]) -> list[tuple[int, np.ndarray, float, float]]:
+def disagreeing_pairs(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used: list[bool],
+                      hessians: list[np.ndarray] | None = None) -> list[tuple[int, np.ndarray, float, float]]:
     """Consecutive sweep pairs ``k`` whose wheel and KISS-ICP motions disagree: (k, translation
-    difference (3,) m in sweep k's frame, its norm m, yaw difference deg), with the distance driven."""
+    difference (3,) m in sweep k's frame, distance driven m, yaw difference deg).
+
+    ``hessians``: the pairs' point-to-plane normal matrices (6, 6, :mod:`constraint`); with them
+    only the part of the difference along well-constrained translation directions is tested
+    (module docstring)."""
+    from muqi_graph.backend.constraint import WELL_CONSTRAINED, marginal_eigen
+
     out = []
     for k in range(len(wheel) - 1):
         if not (kiss_used[k] and kiss_used[k + 1]):
@@ -95,7 +107,12 @@ def disagreeing_pairs(wheel: list[np.ndarray], kiss: list[np.ndarray],
         Tk = invert(kiss[k]) @ kiss[k + 1]
         dist = float(np.linalg.norm(Tk[:3, 3]))
         diff = Tw[:3, 3] - Tk[:3, 3]
-        dt = float(np.linalg.norm(diff))
+        tested = diff
+        if hessians is not None and np.any(hessians[k]):
+            wt, vt, _wr, _vr = marginal_eigen(hessians[k])
+            known = vt[:, wt >= WELL_CONSTRAINED]
+            tested = known @ (known.T @ diff)
+        dt = float(np.linalg.norm(tested))
         dyaw = abs(float(np.degrees(np.angle(np.exp(1j * (_yaw(Tw) - _yaw(Tk)))))))
         if dt > DISAGREE_M + DISAGREE_PER_M * dist or dyaw > DISAGREE_DEG:
             out.append((k, diff, dist, dyaw))
@@ -103,11 +120,12 @@ def disagreeing_pairs(wheel: list[np.ndarray], kiss: list[np.ndarray],
 
 
 def odometry_disagreement(t_ref: np.ndarray, wheel: list[np.ndarray], kiss: list[np.ndarray],
-                          kiss_used: list[bool]) -> list[Segment]:
-    """Sweep-to-sweep motions (``(4, 4)`` ``T_odom_base`` at ``t_ref`` (S,) s) that disagree."""
+                          kiss_used: list[bool], hessians: list[np.ndarray] | None = None) -> list[Segment]:
+    """Sweep-to-sweep motions (``(4, 4)`` ``T_odom_base`` at ``t_ref`` (S,) s) that disagree
+    (:func:`disagreeing_pairs`)."""
     return [Segment("odometry_disagreement", float(t_ref[k]), float(t_ref[k + 1]),
                     f"wheels and KISS-ICP differ by {np.linalg.norm(diff):.2f} m, {dyaw:.1f} deg over {dist:.2f} m")
-            for k, diff, dist, dyaw in disagreeing_pairs(wheel, kiss, kiss_used)]
+            for k, diff, dist, dyaw in disagreeing_pairs(wheel, kiss, kiss_used, hessians)]
 
 
 def tilt_rereferences(mission: Any) -> list[Segment]:
@@ -144,7 +162,7 @@ def distrusted_odometry(mission: Any, sweeps: list[Any], wheel: list[np.ndarray]
         segments = tilt_stalls(mission.tilt_t, mission.tilt) + tilt_rereferences(mission)
     tilt_faults = [s for s in segments if s.kind in TILT_FAULTS]
     bad_wheel, bad_kiss = set(), set()
-    for k, diff, _dist, _dyaw in disagreeing_pairs(wheel, kiss, kiss_used):
+    for k, diff, _dist, _dyaw in disagreeing_pairs(wheel, kiss, kiss_used, hessians):
         t0, t1 = float(t_ref[k]) - 0.5 * float(t_ref[k + 1] - t_ref[k]), float(t_ref[k + 1])
         if any(s.t0 <= t1 and t0 <= s.t1 for s in tilt_faults):
             bad_kiss.add(k)
@@ -160,11 +178,12 @@ def distrusted_odometry(mission: Any, sweeps: list[Any], wheel: list[np.ndarray]
 
 
 def degraded_segments(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
-                      kiss_used: list[bool]) -> list[Segment]:
-    """Every degraded segment the data shows, in time order."""
+                      kiss_used: list[bool], hessians: list[np.ndarray] | None = None) -> list[Segment]:
+    """Every degraded segment the data shows, in time order (``hessians``: see
+    :func:`disagreeing_pairs`)."""
     t_ref = np.array([s.t_ref for s in sweeps])
     segs = scan_gaps(mission.scans.t) + tilt_stalls(mission.tilt_t, mission.tilt) + tilt_rereferences(mission)
-    segs += odometry_disagreement(t_ref, wheel, kiss, kiss_used)
+    segs += odometry_disagreement(t_ref, wheel, kiss, kiss_used, hessians)
     segs += [Segment("kiss_unused", float(t_ref[k]), float(t_ref[k]), "sweep not registered by KISS-ICP")
              for k, used in enumerate(kiss_used) if not used]
     segs.sort(key=lambda s: (s.t0, s.kind))

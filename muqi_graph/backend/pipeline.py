@@ -251,7 +251,7 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
         from muqi_graph.backend.constraint import consecutive_hessians
 
         hessians = consecutive_hessians(sweeps, kiss_odom)
-    segments = degraded_segments(mission, sweeps, wheel, kiss_odom, icp.used)
+    segments = degraded_segments(mission, sweeps, wheel, kiss_odom, icp.used, hessians)
     distrust = distrusted_odometry(mission, sweeps, wheel, kiss_odom, icp.used, hessians, segments) \
         if config.graph.distrust_factor > 1.0 else (set(), set())
     odometry_graph = build_graph(wheel, icp.poses, icp.used, [], config.graph, hessians, distrust)
