@@ -226,6 +226,19 @@ def fuzz(f: dict) -> Rows:
              ", ".join(parts) or NOT_IN_RESULTS)]
 
 
+def loop_registration(f: dict) -> Rows:
+    rows: Rows = []
+    for r in f.get("runs") or []:
+        parts = []
+        for method in ("point_to_plane", "gicp"):
+            m = r.get(method) or {}
+            parts.append(f"{method}: {count(m.get('accepted'))} accepted, {count(m.get('false'))} false, largest error "
+                         f"{cm(m.get('max_error_constrained_m'))}, sweep ATE {cm(m.get('sweep_ate_optimized_m'))}")
+        kiss = (r.get("point_to_plane") or {}).get("sweep_ate_kiss_icp_m")
+        rows.append((f"loop registration, `{r.get('bag', '?')}` (KISS-ICP alone {cm(kiss)})", "; ".join(parts)))
+    return rows or [("loop registration", NOT_IN_RESULTS)]
+
+
 def faults(f: dict) -> Rows:
     parts = []
     for name, r in (f.get("faults") or {}).items():
@@ -302,7 +315,9 @@ SOURCES: tuple[Source, ...] = (
     Source("driver_cpu.json", driver_cpu, f"{PY} bench/driver_cpu.py", "driver CPU"),
     Source("kill_recorder.json", kill, f"{PY} bench/kill_recorder.py", "killed recorder"),
     Source("fuzz_full.json", fuzz, f"{PY} bench/fuzz_full.py", "fuzzed readers"),
-    Source("faults-basement.json", faults, f"{PY} bench/faults.py", "simulated faults"),
+    Source("loop_registration.json", loop_registration, f"nice -n 10 {PY} bench/loop_registration.py "
+           "--bag basement=/tmp/demo/mission --bag mine=/tmp/muqi-recon/mine", "loop registration"),
+    Source("faults-basement.json", faults, f"{PY} bench/faults.py --duration 300", "simulated faults"),
     Source("????-??-??-*.json", suite, f"nice -n 10 {PY} bench/suite.py", "benchmark suite"),
 )
 

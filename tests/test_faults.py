@@ -159,3 +159,26 @@ def test_disagreement_counts_only_well_constrained_directions() -> None:
     assert [k for k, *_ in disagreeing_pairs(slipped, kiss, used)] == [0]  # without normal matrices: the full difference
     (seg,) = odometry_disagreement(np.array([4.4, 13.2]), slipped, kiss, used, room)
     assert seg.kind == "odometry_disagreement" and "0.12 m" in seg.detail
+
+
+def test_loops_touching_a_degraded_sweep_are_refused() -> None:
+    """The sweeps of a disagreeing pair or under a tilt fault are in doubt; a loop touching one
+    is refused with the reason, the others are judged as before."""
+    from types import SimpleNamespace
+
+    from muqi_graph.backend import loops
+    from muqi_graph.backend.health import Segment, doubtful_sweeps
+    from muqi_graph.config import LoopConfig
+
+    sweeps = [SimpleNamespace(t_start=9.0 * k, t_end=9.0 * k + 8.8, t_ref=9.0 * k + 4.4) for k in range(6)]
+    segs = [Segment("odometry_disagreement", 13.4, 22.4, "wheels and KISS-ICP differ"),  # pair (1, 2)
+            Segment("scan_gap", 40.0, 42.0, "no scan"),  # sparse, not distorted
+            Segment("tilt_stall", 46.0, 47.0, "held")]  # sweep 5
+    assert doubtful_sweeps(sweeps, segs) == {1, 2, 5}
+    res = loops.LoopResult(loops.LoopCandidate(0, 2, "proximity", np.eye(4)), True, "ok", np.eye(4), np.eye(6),
+                           0.9, 0.02, 0.9, {"inliers": 1000.0}, np.eye(6) / 3.0, np.eye(4))
+    poses = [np.eye(4)] * 6
+    (judged,) = loops.judge_loops([res], poses, LoopConfig(min_travel=0.1), doubtful={1, 2, 5})
+    assert not judged.accepted and "sweep 2 is in a degraded segment" in judged.reason
+    (judged,) = loops.judge_loops([res], poses, LoopConfig(min_travel=0.1), doubtful={4})
+    assert judged.accepted, judged.reason

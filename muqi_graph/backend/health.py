@@ -21,6 +21,9 @@ bag's start, as every time of the offline side) and what was seen.
   (a ``tilt_rereferenced`` event): the published tilt was wrong since the previous pass of 0 deg.
 * ``kiss_unused``: a sweep KISS-ICP could not register (too few points); wheel odometry bridges.
 
+:func:`doubtful_sweeps`: the sweeps of a disagreeing pair or under a tilt fault; loops touching
+them are refused (their points are deskewed by slipping wheels or placed with a wrong tilt).
+
 :func:`distrusted_odometry` uses the disagreements for the graph: in a disagreeing sweep pair one
 of the two sources is wrong, and the graph loosens that one's factor (``graph.distrust_factor``):
 the KISS-ICP increment when a tilt fault overlaps the pair (its sweeps are distorted); the
@@ -175,6 +178,18 @@ def distrusted_odometry(mission: Any, sweeps: list[Any], wheel: list[np.ndarray]
         if not weak:
             bad_wheel.add(k)
     return bad_wheel, bad_kiss
+
+
+DOUBTFUL_KINDS = ("odometry_disagreement", "tilt_stall", "tilt_rereferenced")  # their sweeps' points are in doubt
+
+
+def doubtful_sweeps(sweeps: list[Any], segments: list[Segment]) -> set[int]:
+    """Indices of the sweeps whose time span ``[t_start, t_end]`` overlaps a segment of ``DOUBTFUL_KINDS``:
+    deskewed by wheels that disagree with the scan matcher (slip, a kidnap) or placed with a tilt
+    that stalled, lagged or was re-referenced. Loops touching them are refused
+    (``loops.judge_loops``): a distorted sweep registers to a wrong loop with a good fit."""
+    bad = [s for s in segments if s.kind in DOUBTFUL_KINDS]
+    return {k for k, sw in enumerate(sweeps) if any(s.t0 <= sw.t_end and sw.t_start <= s.t1 for s in bad)}
 
 
 def degraded_segments(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],

@@ -495,14 +495,16 @@ def open3d_information(sweeps: list[Sweep], poses: list[np.ndarray], result: Loo
 
 def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
                  progress: Callable[[int, int], None] | None = None,
-                 step_covariances: list[np.ndarray] | None = None) -> list[LoopResult]:
+                 step_covariances: list[np.ndarray] | None = None,
+                 doubtful: set[int] | None = None) -> list[LoopResult]:
     """Candidates, then verification of each (submaps cached), then the consistency gate of each
     accepted loop against ``poses`` (the trajectory estimate); ``progress(done, total)``.
 
     With ``step_covariances`` ((n - 1) covariances (6, 6, g2o order) of the odometry between
     consecutive sweeps) and ``cfg.pairwise_consistency``, only the largest set of accepted loops
     that agree pair by pair with each other and the odometry stays accepted
-    (:mod:`~muqi_graph.backend.loop_consistency`)."""
+    (:mod:`~muqi_graph.backend.loop_consistency`). ``doubtful``: sweeps whose points are in doubt
+    (see :func:`judge_loops`)."""
     if not cfg.enabled:
         return []
     cands = find_candidates(sweeps, poses, cfg)
@@ -524,14 +526,19 @@ def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
         results.append(_verify(sub(cand.i), sub(cand.j), cand, cfg))
         if progress is not None:
             progress(k + 1, len(cands))
-    return judge_loops(results, poses, cfg, step_covariances)
+    return judge_loops(results, poses, cfg, step_covariances, doubtful)
 
 
 def judge_loops(results: list[LoopResult], poses: list[np.ndarray], cfg: LoopConfig,
-                step_covariances: list[np.ndarray] | None = None) -> list[LoopResult]:
+                step_covariances: list[np.ndarray] | None = None,
+                doubtful: set[int] | None = None) -> list[LoopResult]:
     """Judge registrations (from :func:`detect_loops`, possibly made under another config) with
     ``cfg``: :func:`decide`, the consistency gate against ``poses``, then the pairwise
-    consistency (see :func:`detect_loops`). Returns new results; the inputs are not modified."""
+    consistency (see :func:`detect_loops`). Returns new results; the inputs are not modified.
+
+    ``doubtful``: indices of sweeps in a degraded segment (``backend/health.py``
+    :func:`~muqi_graph.backend.health.doubtful_sweeps`): a loop touching one is refused, as the
+    sweep's points are in doubt (deskewed by slipping wheels, placed with a lagging tilt)."""
     import copy
 
     from muqi_graph.backend.loop_consistency import OdometryCovariance, reject_inconsistent
@@ -541,7 +548,11 @@ def judge_loops(results: list[LoopResult], poses: list[np.ndarray], cfg: LoopCon
     for res in results:
         r = decide(copy.deepcopy(res), cfg)
         c = r.candidate
-        out.append(_check_consistency(r, poses, float(travel[c.j] - travel[c.i]), cfg))
+        r = _check_consistency(r, poses, float(travel[c.j] - travel[c.i]), cfg)
+        if r.accepted and doubtful and (c.i in doubtful or c.j in doubtful):
+            r.accepted = False
+            r.reason = f"sweep {c.i if c.i in doubtful else c.j} is in a degraded segment (metrics.json health)"
+        out.append(r)
     if cfg.pairwise_consistency and step_covariances is not None:
         reject_inconsistent(out, OdometryCovariance(poses, step_covariances), cfg.pairwise_confidence)
     return out

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from muqi_graph.backend.beams import interpolate_poses
-from muqi_graph.backend.health import degraded_segments, distrusted_odometry, health_report
+from muqi_graph.backend.health import degraded_segments, distrusted_odometry, doubtful_sweeps, health_report
 from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_mission
 from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps
 from muqi_graph.config import GraphConfig, MuqiConfig
@@ -258,13 +258,14 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
     t_odometry_graph = time.perf_counter() - t
     t = time.perf_counter()
     loops: list[Any] = []
+    doubtful = doubtful_sweeps(sweeps, segments)
     if config.loops.enabled:
         step_cov = odometry_step_covariances(odometry_graph, len(sweeps)) if config.loops.pairwise_consistency else None
         if registrations is None:
             loops = detect_loops(sweeps, kiss_odom, config.loops, progress=lambda d, n: report("loops", d, n),
-                                 step_covariances=step_cov)
+                                 step_covariances=step_cov, doubtful=doubtful)
         else:
-            loops = judge_loops(registrations, kiss_odom, config.loops, step_cov)
+            loops = judge_loops(registrations, kiss_odom, config.loops, step_cov, doubtful)
     t = _stage(timings, "loops", t, memory)
     graph = replace(odometry_graph, edges=odometry_graph.edges + loop_edges(loops))
     g = config.graph
