@@ -317,6 +317,9 @@ SOURCES: tuple[Source, ...] = (
     Source("fuzz_full.json", fuzz, f"{PY} bench/fuzz_full.py", "fuzzed readers"),
     Source("loop_registration.json", loop_registration, f"nice -n 10 {PY} bench/loop_registration.py "
            "--bag basement=/tmp/demo/mission --bag mine=/tmp/muqi-recon/mine", "loop registration"),
+    Source("loop_registration_laps.json", loop_registration, f"nice -n 10 {PY} bench/loop_registration.py "
+           "--bag mine-laps-900=/tmp/soak6/bags/mine-900 --bag mine-laps-1800=/tmp/soak6/bags/mine-1800 --name loop_registration_laps",
+           "loop registration, repeated mine laps"),
     Source("faults-basement.json", faults, f"{PY} bench/faults.py --duration 300", "simulated faults"),
     Source("????-??-??-*.json", suite, f"nice -n 10 {PY} bench/suite.py", "benchmark suite"),
 )
