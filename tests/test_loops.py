@@ -194,6 +194,11 @@ def test_detect_loops_basement_all_true(basement: SimpleNamespace) -> None:
         # 1.5 deg, not 1: true loops between sweeps deskewed with wheel odometry during turns
         # register to within ~1.1 deg of the truth (the sweeps themselves are that distorted)
         assert et < 0.05 and er < 1.5, (r.candidate.i, r.candidate.j, et, er)
+    # the same input gives bit-identical loops (registration runs multithreaded)
+    again = loops.detect_loops(basement.sweeps[:n], basement.odom[:n], cfg)
+    assert [(r.accepted, r.reason) for r in again] == [(r.accepted, r.reason) for r in results]
+    for a, b in zip(again, results):
+        assert np.array_equal(a.T_ij, b.T_ij) and np.array_equal(a.information, b.information)
 
 
 def _wavy_drift(rng: np.random.Generator, n: int) -> np.ndarray:

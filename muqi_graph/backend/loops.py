@@ -104,6 +104,7 @@ SIGMA_FLOOR_R_DEG = 0.25  # deg, per axis
 COARSE_LEVELS = ((4.0, 8.0), (2.0, 3.0), (1.0, 1.0))  # (voxel, max correspondence) multipliers
 ICP_ITERATIONS = (20, 15, 15)
 PLANAR_MAX_RATIO = 0.15  # a neighbourhood is a plane when its smallest / middle eigenvalue is below this
+REPRODUCIBLE_STEP = 1e-9  # m and rad: a registration's result is rounded to this (:func:`reproducible`)
 POINT_TO_PLANE_ITERATION_FACTOR = 2  # its iterations are cheaper and take smaller steps than GICP's
 ICP_RELATIVE_CHANGE = 1e-4  # ICP stops when fitness and RMSE change less than this (relative)
 SC_KEYS = 10  # ring-key neighbours compared with the full descriptor distance
@@ -327,7 +328,22 @@ def _register(src: _Submap, tgt: _Submap, guess: np.ndarray, cfg: LoopConfig) ->
         if not np.isfinite(T_new).all():  # the solver breaks down on a degenerate problem
             return np.full((4, 4), np.nan)
         T = T_new.copy()
-    return T
+    return reproducible(T)
+
+
+def reproducible(T: np.ndarray) -> np.ndarray:
+    """``T`` (4, 4) rounded to ``REPRODUCIBLE_STEP`` in translation (m) and rotation vector (rad).
+
+    Open3D's ICP sums its normal equations over threads in whatever order they finish, so the
+    last bits of a registration vary from run to run (up to 4e-15 measured); everything after it
+    (gates, information, the graph) is deterministic, so rounding here makes the same input give
+    the same loops (tests/test_loops.py). A value within 1e-15 of a rounding boundary could still
+    flip; at 1e-9 steps that is about one loop in a million."""
+    out = np.eye(4)
+    rv = np.round(Rotation.from_matrix(T[:3, :3]).as_rotvec() / REPRODUCIBLE_STEP) * REPRODUCIBLE_STEP
+    out[:3, :3] = Rotation.from_rotvec(rv).as_matrix()
+    out[:3, 3] = np.round(T[:3, 3] / REPRODUCIBLE_STEP) * REPRODUCIBLE_STEP
+    return out
 
 
 def _verify(sub_i: _Submap, sub_j: _Submap, cand: LoopCandidate, cfg: LoopConfig) -> LoopResult:
