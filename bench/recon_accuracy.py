@@ -51,7 +51,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import peak_rss_mb, write_results  # noqa: E402
+from common import git_revision, peak_rss_mb, write_results  # noqa: E402
 
 MISSIONS = {
     "basement": ("basement", ["--duration", "1200"]),
@@ -171,9 +171,9 @@ def main() -> None:
     runs = dict(kv.split("=", 1) for kv in args.run)
     results = {}
     old = Path(__file__).resolve().parent / "results" / "recon_accuracy.json"
-    if old.exists():  # keep the missions not rerun this time
+    if old.exists():  # keep the missions not rerun this time (those that say which revision made them)
         results = {k: v for k, v in json.loads(old.read_text()).get("figures", {}).get("missions", {}).items()
-                   if k in MISSIONS}
+                   if k in MISSIONS and "revision" in v}
     for key in args.only.split(","):
         world, sim_args = MISSIONS[key]
         bag = args.bags / key
@@ -191,7 +191,7 @@ def main() -> None:
         if proc.returncode != 0:
             print(proc.stderr[-3000:], file=sys.stderr)
             raise SystemExit(f"{key}: child failed")
-        results[key] = json.loads(proc.stdout.strip().splitlines()[-1])
+        results[key] = json.loads(proc.stdout.strip().splitlines()[-1]) | {"revision": git_revision()}
         rr = results[key]
         print(f"{key:11s} {rr['duration_s']:6.0f}s {rr['beams']:9d} beams {rr['points']:8d} pts  "
               f"rms {rr['rms_m'] * 100:.2f} cm  mean {rr['mean_m'] * 100:.2f}  p50 {rr['p50_m'] * 100:.2f}  "
