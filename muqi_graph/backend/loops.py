@@ -23,8 +23,9 @@ point-to-plane ICP (``cfg.registration``, default) or generalized ICP. Point-to-
 GICP is biased on these sweeps: a nodding lidar samples a wall along sparse lines, so the
 5 cm neighbourhoods GICP models as planes on both sides are elongated, and on the basement's
 survey lap it moved 10 of 27 loops 4-10 cm away from the truth, to a point-to-plane RMSE of
-0.030-0.040 m where the truth has 0.020-0.025 m; point-to-plane ICP from the same guess
-(`bench/loop_closures.py`, figures in the README) stays within 3 cm on every loop.
+0.030-0.040 m where the truth has 0.020-0.025 m; point-to-plane ICP from the same guesses
+stayed within 0.6 cm on 25 of them (README "Loop registration"; ``bench/loop_registration.py``
+compares the two on whole missions).
 A loop is accepted only if all of these hold (the first failure is the reason):
 
 1. fitness (fraction of source points within ``max_correspondence``) >= ``cfg.min_fitness``;
@@ -40,8 +41,8 @@ A loop is accepted only if all of these hold (the first failure is the reason):
 
    * ``"loosen"`` (default): translation directions below ``cfg.weak_constraint`` are weak. Two
      weak directions: refused. One (a drift's axis): accepted, but along that axis the answer of
-     registration is where it slid to (0.15-1.5 m on repeated mine laps, with fitness and RMSE as good as a
-     true loop's), not a measurement: the solution is remapped to the initial guess along it
+     registration is where it slid to (0.15-1.5 m on repeated mine laps, with fitness and RMSE as
+     good as a true loop's), not a measurement: the solution is remapped to the initial guess along it
      (:func:`remap_along`) and the covariance gets ``WEAK_AXIS_SIGMA`` more along it, so the loop
      constrains only the other five directions;
    * ``"refuse"`` (the earlier rule): refused when the smallest constraint is below
@@ -61,8 +62,8 @@ equations ``sum J^T J`` over the inlier correspondences whose target neighbourho
 (smallest / middle covariance eigenvalue < ``PLANAR_MAX_RATIO``: a sparse scan line's "normal"
 is arbitrary; counting those let a basement loop 4.3 cm off through), with ``J = [n^T, (p x n)^T]``
 (``p`` the source point and ``n`` the target normal, both in sweep j's frame), divided by the mean
-squared point-to-plane residual of those correspondences (independent residuals of that variance, floored at
-``RESIDUAL_SIGMA_FLOOR``), then a systematic floor covariance (``SIGMA_FLOOR_T`` m,
+squared point-to-plane residual of those correspondences (independent residuals of that
+variance, floored at ``RESIDUAL_SIGMA_FLOOR``), then a systematic floor covariance (``SIGMA_FLOOR_T`` m,
 ``SIGMA_FLOOR_R_DEG`` per axis: deskew and extrinsic errors that no amount of points averages
 away) is added to its inverse. We do not use Open3D's ``get_information_matrix_from_point_clouds``
 as the result: it is point-to-point, so its translation block is ``N * I`` whatever the geometry
@@ -314,16 +315,14 @@ def _register(src: _Submap, tgt: _Submap, guess: np.ndarray, cfg: LoopConfig) ->
     for (_, corr_mult), it, s_pc, t_pc in levels:
         if len(s_pc.points) < 10 or len(t_pc.points) < 10:
             continue
+        max_corr = cfg.max_correspondence * corr_mult
         if cfg.registration == "point_to_plane":
-            method = reg.TransformationEstimationPointToPlane()
-            it = it * POINT_TO_PLANE_ITERATION_FACTOR
+            crit = reg.ICPConvergenceCriteria(relative_fitness=ICP_RELATIVE_CHANGE, relative_rmse=ICP_RELATIVE_CHANGE,
+                                              max_iteration=it * POINT_TO_PLANE_ITERATION_FACTOR)
+            res = reg.registration_icp(s_pc, t_pc, max_corr, T, reg.TransformationEstimationPointToPlane(), crit)
         else:
-            method = reg.TransformationEstimationForGeneralizedICP()
-        crit = reg.ICPConvergenceCriteria(relative_fitness=ICP_RELATIVE_CHANGE, relative_rmse=ICP_RELATIVE_CHANGE, max_iteration=it)
-        if cfg.registration == "point_to_plane":
-            res = reg.registration_icp(s_pc, t_pc, cfg.max_correspondence * corr_mult, T, method, crit)
-        else:
-            res = reg.registration_generalized_icp(s_pc, t_pc, cfg.max_correspondence * corr_mult, T, method, crit)
+            crit = reg.ICPConvergenceCriteria(relative_fitness=ICP_RELATIVE_CHANGE, relative_rmse=ICP_RELATIVE_CHANGE, max_iteration=it)
+            res = reg.registration_generalized_icp(s_pc, t_pc, max_corr, T, reg.TransformationEstimationForGeneralizedICP(), crit)
         T_new = np.asarray(res.transformation)
         if not np.isfinite(T_new).all():  # the solver breaks down on a degenerate problem
             return np.full((4, 4), np.nan)
