@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import write_results, run_muqi  # noqa: E402
+from common import git_revision, run_muqi, write_results  # noqa: E402
 
 MISSIONS = {
     # name: (world, laps, duration s)
@@ -49,7 +49,7 @@ def one(name: str, tmp: Path) -> dict:
         "loop_candidates": m["loop_candidates"], "loops_accepted": m["loops_accepted"],
         "loops_true": acc["loops_true"], "loops_false": acc["loops_false"], "timings_s": m["timings_s"],
         "backend_process_s": wall, "peak_memory_mb": max(m["peak_memory_mb"].values()),
-        "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "revision": git_revision(),
     }
     print(f"{name:15s} {row['path_m']:6.1f} m  sweeps {row['sweeps']:3d}  ATE wheel {row['ate_wheel_m'] * 100:6.1f} cm  "
           f"KISS {row['ate_kiss_m'] * 100:6.1f} cm  graph {row['ate_optimized_m'] * 100:6.2f} cm  "
@@ -76,10 +76,10 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
     by = {r["mission"]: r for r in rows}  # this run only: ratios never mix runs
     old = Path(__file__).resolve().parent / "results" / "backend_accuracy.json"
-    if old.exists():  # keep the missions not rerun this time (each row says when it ran)
+    if old.exists():  # keep the missions not rerun this time (each row says when and at which revision it ran)
         rerun = {r["mission"] for r in rows}
         rows = [r for r in json.loads(old.read_text()).get("figures", {}).get("missions", [])
-                if r["mission"] not in rerun] + rows
+                if r["mission"] not in rerun and "revision" in r] + rows
     figures: dict = {"missions": rows}
     if all(k in by for k in ("basement", "basement-10min", "basement-20min")):
         base = by["basement"]["backend_process_s"]
