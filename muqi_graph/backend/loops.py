@@ -254,35 +254,26 @@ class _Submap:
     fine_planar: np.ndarray  # (N,) bool: the point's neighbourhood is a plane (:func:`_planar`)
 
 
-def _cloud(xyz: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
+def _cloud(xyz: np.ndarray, voxel: float) -> tuple[o3d.geometry.PointCloud, np.ndarray]:
     """Voxel-filtered cloud with the neighbourhood covariances GICP needs and the normals
-    point-to-plane ICP needs (their smallest principal axes: one neighbourhood search for both)."""
+    point-to-plane ICP needs (their smallest principal axes: one neighbourhood search and one
+    eigendecomposition for both, sign irrelevant here), and which points are planar (:func:`_planar`)."""
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     pc = pc.voxel_down_sample(voxel)
     pc.estimate_covariances(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * voxel, max_nn=30))
-    pc.normals = o3d.utility.Vector3dVector(_normals_from_covariances(pc))
-    return pc
-
-
-def _normals_from_covariances(pc: o3d.geometry.PointCloud) -> np.ndarray:
-    """(N, 3) unit normals: the smallest principal axis of each point's neighbourhood covariance
-    (the same neighbourhood open3d's estimate_normals would search again; sign irrelevant here)."""
     cov = np.asarray(pc.covariances)
-    if len(cov) == 0:
-        return np.zeros((0, 3))
-    return np.linalg.eigh(cov)[1][:, :, 0]
+    w, V = np.linalg.eigh(cov) if len(cov) else (np.zeros((0, 3)), np.zeros((0, 3, 3)))
+    pc.normals = o3d.utility.Vector3dVector(V[:, :, 0])
+    return pc, _planar(w)
 
 
-def _planar(pc: o3d.geometry.PointCloud) -> np.ndarray:
-    """(N,) bool: whether each point's neighbourhood covariance is a plane, i.e. its smallest
-    eigenvalue is below ``PLANAR_MAX_RATIO`` times the middle one. A nodding lidar's sparse scan
-    lines leave many neighbourhoods nearly collinear: their "normal" is any direction across the
-    line, and a point-to-plane residual or constraint along it measures nothing."""
-    cov = np.asarray(pc.covariances)
-    if len(cov) == 0:
-        return np.zeros(0, dtype=bool)
-    w = np.linalg.eigvalsh(cov)
-    return w[:, 0] < PLANAR_MAX_RATIO * w[:, 1]
+def _planar(eigenvalues: np.ndarray) -> np.ndarray:
+    """(N,) bool of the neighbourhood covariances' ascending eigenvalues (N, 3): whether each is
+    a plane, i.e. its smallest eigenvalue is below ``PLANAR_MAX_RATIO`` times the middle one. A
+    nodding lidar's sparse scan lines leave many neighbourhoods nearly collinear: their "normal"
+    is any direction across the line, and a point-to-plane residual or constraint along it
+    measures nothing."""
+    return eigenvalues[:, 0] < PLANAR_MAX_RATIO * eigenvalues[:, 1]
 
 
 def build_submap(sweeps: list[Sweep], poses: list[np.ndarray], c: int, cfg: LoopConfig) -> _Submap:
@@ -295,10 +286,10 @@ def build_submap(sweeps: list[Sweep], poses: list[np.ndarray], c: int, cfg: Loop
         parts.append(p @ T[:3, :3].T + T[:3, 3])
     xyz = np.concatenate(parts) if parts else np.zeros((0, 3))
     levels = [_cloud(xyz, cfg.voxel_size * mult) for mult, _ in COARSE_LEVELS]
-    fine = levels[-1]
+    fine, fine_planar = levels[-1]
     fx = np.asarray(fine.points)
     tree = cKDTree(fx) if len(fx) else cKDTree(np.full((1, 3), 1e9))
-    return _Submap(levels, fx, np.asarray(fine.normals), tree, _planar(fine))
+    return _Submap([pc for pc, _ in levels], fx, np.asarray(fine.normals), tree, fine_planar)
 
 
 def _relative_tilt_deg(T: np.ndarray) -> float:
@@ -316,12 +307,12 @@ def _register(src: _Submap, tgt: _Submap, guess: np.ndarray, cfg: LoopConfig) ->
         if len(s_pc.points) < 10 or len(t_pc.points) < 10:
             continue
         max_corr = cfg.max_correspondence * corr_mult
-        if cfg.registration == "point_to_plane":
-            crit = reg.ICPConvergenceCriteria(relative_fitness=ICP_RELATIVE_CHANGE, relative_rmse=ICP_RELATIVE_CHANGE,
-                                              max_iteration=it * POINT_TO_PLANE_ITERATION_FACTOR)
+        p2p = cfg.registration == "point_to_plane"
+        crit = reg.ICPConvergenceCriteria(relative_fitness=ICP_RELATIVE_CHANGE, relative_rmse=ICP_RELATIVE_CHANGE,
+                                          max_iteration=it * POINT_TO_PLANE_ITERATION_FACTOR if p2p else it)
+        if p2p:
             res = reg.registration_icp(s_pc, t_pc, max_corr, T, reg.TransformationEstimationPointToPlane(), crit)
         else:
-            crit = reg.ICPConvergenceCriteria(relative_fitness=ICP_RELATIVE_CHANGE, relative_rmse=ICP_RELATIVE_CHANGE, max_iteration=it)
             res = reg.registration_generalized_icp(s_pc, t_pc, max_corr, T, reg.TransformationEstimationForGeneralizedICP(), crit)
         T_new = np.asarray(res.transformation)
         if not np.isfinite(T_new).all():  # the solver breaks down on a degenerate problem

@@ -258,8 +258,8 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
     t_odometry_graph = time.perf_counter() - t
     t = time.perf_counter()
     loops: list[Any] = []
-    doubtful = doubtful_sweeps(sweeps, segments)
     if config.loops.enabled:
+        doubtful = doubtful_sweeps(sweeps, segments)
         step_cov = odometry_step_covariances(odometry_graph, len(sweeps)) if config.loops.pairwise_consistency else None
         if registrations is None:
             loops = detect_loops(sweeps, kiss_odom, config.loops, progress=lambda d, n: report("loops", d, n),

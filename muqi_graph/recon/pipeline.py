@@ -36,7 +36,7 @@ from muqi_graph.backend.beams import BeamCloud, place_beams
 from muqi_graph.backend.ingest import PoseStream, ScanArrays
 from muqi_graph.errors import ConfigError
 from muqi_graph.recon.clean import body_mask, cluster_mask, fit_surface, open3d_normals, outlier_mask
-from muqi_graph.recon.fusion import BITS, MASK, OFFSET, VoxelAccumulator, VoxelGrid
+from muqi_graph.recon.fusion import VoxelAccumulator, VoxelGrid
 from muqi_graph.recon.mesh import build_mesh
 from muqi_graph.recon.settings import ReconConfig, tile_max_voxels
 from muqi_graph.recon.tiles import xy_tiles
@@ -200,9 +200,7 @@ def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, An
     (P, 3), normals (P, 3), counts (P,) and mean sensor origins (P, 3), in tile order.
     """
     max_voxels = tile_max_voxels(cfg, len(grid))
-    ij = np.stack([(grid.keys >> (2 * BITS)) & MASK, (grid.keys >> BITS) & MASK], axis=1) - OFFSET
-    xy = grid.origin[:2] + (ij + 0.5) * grid.voxel_size  # voxel centres' xy, m
-    del ij
+    xy = grid.centers[:, :2].copy()  # voxel centres' xy, m (the copy lets the (V, 3) centres go)
     # the outputs are filled in place (no per-tile pieces to concatenate: that would briefly double them)
     V = len(grid)
     points_out, normals_out = np.empty((V, 3)), np.empty((V, 3))

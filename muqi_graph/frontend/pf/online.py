@@ -101,7 +101,7 @@ class OnlineParticleFilter(ParticleFilter):
         ca = bx / np.maximum(r, 1e-9)
         sa = by / np.maximum(r, 1e-9)
         valid = r > cfg.match_min_range
-        is_hit = self.scans.is_hit[i] if hasattr(self.scans, "is_hit") else None
+        is_hit = self.scans.is_hit[i]
         ret = valid if is_hit is None else valid & is_hit
         hit = ret & (r < cfg.max_range_used)
         trace = hit & self.scans.free[i] & (np.arange(r.size) % cfg.free_beam_step == 0)

@@ -121,15 +121,13 @@ def virtual_scan(ranges: np.ndarray, t0: float, angle_min: float, angle_incremen
         # free ends of the rays without a return (module doc)
         tb = t0 + idx * time_increment
         phb = np.asarray(tilt_at(tb), np.float64)
-        cb, sb, ab = np.cos(phb), np.sin(phb), angle_min + idx * angle_increment
-        z0 = cb * laser_offset + motor_offset[2]
-        L = no_return_lengths(r, valid, z0, -sb * np.cos(ab), min(cfg.no_return_free_range, range_max),
+        ab = angle_min + idx * angle_increment
+        z0 = np.cos(phb) * laser_offset + motor_offset[2]  # the laser origin's height (range 0)
+        L = no_return_lengths(r, valid, z0, -np.sin(phb) * np.cos(ab), min(cfg.no_return_free_range, range_max),
                               cfg.band_min, cfg.free_band_max)
         j = np.nonzero(L > 0)[0]
         if j.size:
-            lx, ly = L[j] * np.cos(ab[j]), L[j] * np.sin(ab[j])
-            ox = cb[j] * lx + sb[j] * laser_offset + motor_offset[0]
-            oy = ly + motor_offset[1]
+            ox, oy, _ = _beam_in_base(L[j], ab[j], phb[j], laser_offset, motor_offset)
             bxo, byo = _deskew(ox, oy, tb[j], t_ref, odom_t, odom_xyyaw)
             keep_o = np.hypot(bxo, byo) >= max(cfg.min_horizontal_range, 0.5)
             open_pts = np.column_stack([bxo[keep_o], byo[keep_o]])
@@ -141,11 +139,7 @@ def virtual_scan(ranges: np.ndarray, t0: float, angle_min: float, angle_incremen
     a = angle_min + i * angle_increment
     phi = np.asarray(tilt_at(t), np.float64)
     med_tilt = float(np.median(np.abs(phi)))
-    c, s = np.cos(phi), np.sin(phi)
-    lx, ly, d = rv * np.cos(a), rv * np.sin(a), laser_offset
-    px = c * lx + s * d + motor_offset[0]
-    py = ly + motor_offset[1]
-    pz = -s * lx + c * d + motor_offset[2]
+    px, py, pz = _beam_in_base(rv, a, phi, laser_offset, motor_offset)
     if cfg.scan_mode == "band":
         keep = (pz >= cfg.band_min) & (pz <= cfg.band_max)
     else:
@@ -158,6 +152,16 @@ def virtual_scan(ranges: np.ndarray, t0: float, angle_min: float, angle_incremen
     free = (pz <= cfg.free_band_max) if cfg.scan_mode == "band" else np.ones(len(pz), bool)
     return VirtualScan(t_ref, np.column_stack([bx[far], by[far]]), int(valid.sum()), free[far], med_tilt, rk[far],
                        open_pts)
+
+
+def _beam_in_base(rng: np.ndarray, bearing: np.ndarray, tilt: np.ndarray, laser_offset: float,
+                  motor_offset: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, z) in base_link, m, of beams of range ``rng`` (N,) m at ``bearing`` (N,) rad in the
+    laser's plane, the mount tilted by ``tilt`` (N,) rad about the motor axis; the laser sits
+    ``laser_offset`` m above the axis, the motor at ``motor_offset`` in base_link."""
+    c, s = np.cos(tilt), np.sin(tilt)
+    lx, ly, d = rng * np.cos(bearing), rng * np.sin(bearing), laser_offset
+    return c * lx + s * d + motor_offset[0], ly + motor_offset[1], -s * lx + c * d + motor_offset[2]
 
 
 def _deskew(px: np.ndarray, py: np.ndarray, t: np.ndarray, t_ref: float, odom_t: np.ndarray,
