@@ -73,7 +73,7 @@ def main() -> None:
     online.OnlineParticleFilter.step = step
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        res, gt = run_capture(args, Path(tmp))
+        res, gt = run_capture(args, Path(tmp), extra)
     wall = time.perf_counter() - t0
     world = EA.load_world(args.world)
     sx, sy, syaw = world.start_pose
@@ -141,7 +141,7 @@ def main() -> None:
     print(f"-> {path}")
 
 
-def run_capture(args, tmp: Path):
+def run_capture(args, tmp: Path, extra: dict):
     gt_rows = []
     orig_run = EA.run_exploration
 

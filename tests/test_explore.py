@@ -24,13 +24,13 @@ from muqi_graph.sim.world import load_world
 MOUNT = ((0.0, 0.0, 0.25), 0.04)
 
 
-def _scan(tilt: float, mode: str = "band", r: float = 1.0):
+def _scan(tilt: float, mode: str = "band", r: float = 1.0, band_max: float = 1.9):
     n = 360
     ranges = np.full(n, r, np.float32)
     odom_t = np.array([0.0, 1.0])
     odom = np.zeros((2, 3))
     return virtual_scan(ranges, 0.0, -math.pi, 2 * math.pi / n, 1e-4, 0.15, 6.0, lambda t: np.full_like(t, tilt),
-                        odom_t, odom, MOUNT[0], MOUNT[1], NavConfig(scan_mode=mode))
+                        odom_t, odom, MOUNT[0], MOUNT[1], NavConfig(scan_mode=mode, band_max=band_max))
 
 
 def test_virtual_scan_level_keeps_every_beam_at_its_range():
@@ -130,6 +130,27 @@ def test_online_pf_tracks_a_noise_free_drive_with_the_nodding_lidar():
                 errs.append(math.hypot(px - g[-1, 1], py - g[-1, 2]))
     assert slam.updates >= 3
     assert max(errs) < 0.05
+
+
+def test_online_pf_reference_pose_of_a_revolution_while_turning_in_place():
+    """A revolution ends up to one odometry period after the newest odometry reading; its
+    reference pose is extrapolated there, not held (holding: 20 ms x 2 rad/s = 2.3 deg)."""
+    cfg = noise_free(load_config(None, {"world": {"name": "basement"}}))
+    world = load_world("basement")
+    robot, slam = SimulatedRobot(cfg, world), OnlineSlam(cfg)
+    gt = []
+    for _ in range(100):  # 2 s turning in place at 2 rad/s (after 0.5 s of acceleration)
+        robot.command(0.0, 2.0)
+        for r in robot.spin():
+            if isinstance(r, GroundTruthReading):
+                gt.append((r.t, r.yaw - world.start_pose[2]))
+            slam.feed(r)
+    g = np.array(gt)
+    t, yaw = slam.store.t, slam.store.odom_pose[:, 2]
+    late = t > 0.6  # turning at full rate
+    assert late.sum() >= 10
+    err = np.angle(np.exp(1j * (yaw[late] - np.interp(t[late], g[:, 0], np.unwrap(g[:, 1])))))
+    assert np.degrees(np.abs(err)).max() < 0.2
 
 
 def _tiny_explore(tmp_path: Path, capsys, strategy: str = "frontier", extra: tuple = ()) -> tuple[int, str, Path]:

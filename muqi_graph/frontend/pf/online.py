@@ -28,6 +28,9 @@ from muqi_graph.frontend.pf.filter import ParticleFilter, compose, relative
 from muqi_graph.frontend.pf.virtual_scan import VirtualScan, virtual_scan
 from muqi_graph.frontend.robot_interface import OdomReading, Reading, ScanReading, TiltReading
 
+#: longest gap (s) after the newest odometry reading that a revolution's last beams are extrapolated over
+MAX_EXTRAPOLATION_S = 0.05
+
 
 class ScanStore:
     """Growing store of virtual scans in the shape :class:`ParticleFilter` indexes: ``t[i]``,
@@ -213,7 +216,7 @@ class OnlineSlam:
     def _scan(self, s: ScanReading) -> bool:
         if not self._odom:
             return False
-        od = np.array(self._odom)
+        od = extend_odometry(np.array(self._odom), s.t + s.scan_time)
         tilt = self.config.tilt
         tilt_at = self._tilt_at if tilt.enabled else (lambda t: np.zeros_like(t))
         args = (s.ranges, s.t, s.angle_min, s.angle_increment, s.time_increment, s.range_min, s.range_max, tilt_at,
@@ -224,11 +227,11 @@ class OnlineSlam:
         vs = vb if band is self.nav else virtual_scan(*args, self.nav)
         self.last_scan = vb
         self.last_scan_t = s.t + s.scan_time
-        self._obstacles.append((self._odom_at(vb.t), vb.points))
+        self._obstacles.append((_odom_at(od, vb.t), vb.points))
         if len(vs.points) < self.min_points:
             self.scans_skipped += 1
             return False
-        odom_ref = self._odom_at(vs.t)
+        odom_ref = _odom_at(od, vs.t)
         rng = vs.ranges if vs.ranges is not None else np.hypot(vs.points[:, 0], vs.points[:, 1])
         w = hit_weights(rng, self.config.lidar, self.nav.hit_sigma_ref)
         frac = trace_fractions(vs.points, range_sigma(rng, self.config.lidar), self.nav.free_noise_margin)
@@ -265,12 +268,6 @@ class OnlineSlam:
         trace_frac = None if self.nav.free_noise_margin <= 0 else np.concatenate(fs)
         is_hit = np.concatenate(hits)
         return np.vstack(pts), np.concatenate(free), w_occ, trace_frac, (None if is_hit.all() else is_hit)
-
-    def _odom_at(self, t: float) -> np.ndarray:
-        od = np.array(self._odom)
-        yaw = np.unwrap(od[:, 3])
-        return np.array([np.interp(t, od[:, 0], od[:, 1]), np.interp(t, od[:, 0], od[:, 2]),
-                         math.atan2(math.sin(np.interp(t, od[:, 0], yaw)), math.cos(np.interp(t, od[:, 0], yaw)))])
 
     def _pose_of(self, i: int) -> np.ndarray:
         pf = self.pf
@@ -335,6 +332,36 @@ class OnlineSlam:
             c, s = math.cos(pose[2]), math.sin(pose[2])
             pts.append(np.column_stack([pose[0] + c * p[:, 0] - s * p[:, 1], pose[1] + s * p[:, 0] + c * p[:, 1]]))
         return np.vstack(pts) if pts else np.zeros((0, 2))
+
+
+def extend_odometry(od: np.ndarray, t_end: float) -> np.ndarray:
+    """The odometry samples ``od`` (K, 4) = (t s, x m, y m, yaw rad), with one more sample at
+    ``t_end`` when the newest is older, extrapolated at the velocity of the two newest samples
+    (for at most ``MAX_EXTRAPOLATION_S``; an older gap is held, as interpolation clamps).
+
+    A revolution is complete at its last beam, up to one odometry period (20 ms at 50 Hz) after
+    the newest odometry reading; holding the pose there misplaces the last beams and the
+    revolution's reference pose by that period times the turn rate: 2 deg at 100 deg/s, the
+    rate of the explorer's turns in place (mine, bench/explore_diagnose.py: odometry increments
+    of the filter updates erred by up to 0.9 deg, alternating in sign)."""
+    gap = t_end - od[-1, 0]
+    if gap <= 0.0 or len(od) < 2:
+        return od
+    span = od[-1, 0] - od[-2, 0]
+    if span <= 0.0:
+        return od
+    rate = (od[-1, 1:] - od[-2, 1:]) / span
+    rate[2] = math.remainder(od[-1, 3] - od[-2, 3], 2.0 * math.pi) / span
+    step = min(gap, MAX_EXTRAPOLATION_S)
+    return np.vstack([od, np.r_[od[-1, 0] + step, od[-1, 1:] + rate * step]])
+
+
+def _odom_at(od: np.ndarray, t: float) -> np.ndarray:
+    """Planar odometry pose (3,) at time ``t`` from samples ``od`` (K, 4) (t, x, y, yaw), interpolated
+    (yaw unwrapped), clamped at the ends."""
+    yaw = np.unwrap(od[:, 3])
+    th = np.interp(t, od[:, 0], yaw)
+    return np.array([np.interp(t, od[:, 0], od[:, 1]), np.interp(t, od[:, 0], od[:, 2]), math.atan2(math.sin(th), math.cos(th))])
 
 
 def relative_inverse(pose_map: np.ndarray, pose_odom: np.ndarray) -> np.ndarray:
