@@ -102,7 +102,7 @@ def main() -> None:
         e_pred, e_match, e_new = perr(pred), perr(r["match"]), perr(r["new"])
         e_best = float(math.hypot(r["best_pose"][0] - T1[0], r["best_pose"][1] - T1[1]))
         table.append(dict(
-            i=r["i"], t=round(r["t"], 2), npts=r["npts"], odo_step_m=float(np.hypot(*d_odo[:2])),
+            i=r["i"], t=round(r["t"], 2), x=float(T1[0]), y=float(T1[1]), npts=r["npts"], odo_step_m=float(np.hypot(*d_odo[:2])),
             odo_step_deg=float(np.degrees(d_odo[2])), odo_err_cm=float(100 * np.hypot(*odo_err[:2])),
             odo_err_deg=float(np.degrees(odo_err[2])),
             prior_err_cm_mean=float(100 * e_prior.mean()), pred_err_cm_mean=float(100 * e_pred.mean()),
