@@ -25,7 +25,7 @@ import numpy as np
 from muqi_graph.config import MuqiConfig
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, build_plan_grid
 from muqi_graph.frontend.pf.filter import ParticleFilter, compose, relative
-from muqi_graph.frontend.pf.virtual_scan import VirtualScan, virtual_scan
+from muqi_graph.frontend.pf.virtual_scan import VirtualScan, odom_at, virtual_scan
 from muqi_graph.frontend.robot_interface import OdomReading, Reading, ScanReading, TiltReading
 
 #: longest gap (s) after the newest odometry reading that a revolution's last beams are extrapolated over
@@ -357,11 +357,11 @@ def extend_odometry(od: np.ndarray, t_end: float) -> np.ndarray:
 
 
 def _odom_at(od: np.ndarray, t: float) -> np.ndarray:
-    """Planar odometry pose (3,) at time ``t`` from samples ``od`` (K, 4) (t, x, y, yaw), interpolated
-    (yaw unwrapped), clamped at the ends."""
-    yaw = np.unwrap(od[:, 3])
-    th = np.interp(t, od[:, 0], yaw)
-    return np.array([np.interp(t, od[:, 0], od[:, 1]), np.interp(t, od[:, 0], od[:, 2]), math.atan2(math.sin(th), math.cos(th))])
+    """Planar odometry pose (3,) = (x, y, yaw in (-pi, pi]) at time ``t`` from samples ``od`` (K, 4)
+    (t, x, y, yaw): :func:`virtual_scan.odom_at`'s interpolation, clamped at the ends."""
+    pose = odom_at(od[:, 0], od[:, 1:], np.array([t]))[0]
+    pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
+    return pose
 
 
 def relative_inverse(pose_map: np.ndarray, pose_odom: np.ndarray) -> np.ndarray:

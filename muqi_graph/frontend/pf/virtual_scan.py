@@ -91,7 +91,7 @@ def no_return_lengths(r: np.ndarray, valid: np.ndarray, z0: np.ndarray, dz: np.n
     return np.maximum(L, 0.0)
 
 
-def _odom_at(odom_t: np.ndarray, odom_xyyaw: np.ndarray, t: np.ndarray) -> np.ndarray:
+def odom_at(odom_t: np.ndarray, odom_xyyaw: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Planar odometry poses (N, 3) at times t by linear interpolation (yaw unwrapped), clamped."""
     yaw = np.unwrap(odom_xyyaw[:, 2])
     x = np.interp(t, odom_t, odom_xyyaw[:, 0])
@@ -168,7 +168,7 @@ def _deskew(px: np.ndarray, py: np.ndarray, t: np.ndarray, t_ref: float, odom_t:
             odom_xyyaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Points (x, y) in the base frame at their beam times t -> the base frame at t_ref (odometry)."""
     if len(odom_t) >= 2:
-        poses = _odom_at(odom_t, odom_xyyaw, np.append(t, t_ref))
+        poses = odom_at(odom_t, odom_xyyaw, np.append(t, t_ref))
     else:
         poses = np.repeat(np.asarray(odom_xyyaw, float).reshape(1, 3), len(t) + 1, axis=0)
     ref = poses[-1]
