@@ -318,16 +318,19 @@ def pf_table(d: dict[str, Any]) -> str:
 @click.option("--one-core", is_flag=True, help="Pin this process to one CPU core (set OMP_NUM_THREADS=1 too).")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 def evaluate_pf(bag: Path, max_s: float | None, warmup_s: float, one_core: bool, as_json: bool) -> None:
-    """Replay the online 2D PF SLAM (the filter `muqi explore` runs) on BAG's odometry, tilt and
-    scans: milliseconds per filter update (median, p95) and, with ground truth, the PF pose error."""
+    """Replay the online 2D PF SLAM (the filter `muqi explore` runs, with the settings of --config)
+    on BAG's odometry, tilt and scans: milliseconds per filter update (median, p95) and, with
+    ground truth, the PF pose error."""
     import os
 
+    from muqi_graph.config import load_config
     from muqi_graph.errors import InputError
     from muqi_graph.eval.pf_replay import replay_pf
 
     if not bag.exists():
         raise InputError(f"{bag}: not found")
+    cfg = load_config(getattr(click.get_current_context().find_root().obj, "config_path", None))
     if one_core:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    d = replay_pf(bag, max_s=max_s, warmup_s=warmup_s).figures | {"one_core": one_core}
+    d = replay_pf(bag, cfg, max_s=max_s, warmup_s=warmup_s).figures | {"one_core": one_core}
     click.echo(json.dumps(d, indent=2, default=float) if as_json else pf_table(d))

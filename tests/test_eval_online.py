@@ -127,6 +127,11 @@ def test_cli_evaluate_pf(corridor_bag, tmp_path: Path, capsys) -> None:  # noqa:
     assert d["warmup_s"] == 2.0 and d["updates"] >= 3
     r = CliRunner().invoke(cli, ["evaluate", "pf", str(bag), "--max-s", "3", "--warmup-s", "0"])
     assert r.exit_code == 0 and "update, CPU" in r.output and "PF pose vs ground truth" in r.output
+    cfg = tmp_path / "ten.yaml"
+    cfg.write_text("pf:\n  particles: 10\n")  # --config reaches the replayed filter
+    r = CliRunner().invoke(cli, ["--config", str(cfg), "evaluate", "pf", str(bag), "--max-s", "2", "--warmup-s", "0", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["particles"] == 10
     with pytest.raises(SystemExit) as exc:
         main(["evaluate", "pf", str(tmp_path / "nothing.mcap")])
     assert exc.value.code != 0 and "not found" in capsys.readouterr().err
