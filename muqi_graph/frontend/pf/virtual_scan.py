@@ -10,10 +10,11 @@ and then moved into the base frame at the scan's reference time (its last beam) 
 odometry increment between the two times (per-beam deskew). Two modes:
 
 - ``band``: keep the beams whose 3D endpoint lies in a height band above the floor
-  (``band_min`` .. ``band_max``, default 0.10-1.90 m: walls are vertical, so a wall hit at any
-  height in the band has the wall's horizontal position, while floor, ceiling, beams, trays and
-  door lintels fall outside). Free space is traced only along the beams whose endpoint is at most
-  ``free_band_max`` (0.6 m) high: the laser origin (about 0.29 m) and such an endpoint bound the
+  (``band_min`` .. ``band_max``, default 0.10-0.60 m: what the robot can hit; a thin slice, because
+  a rough or leaning wall lies at other horizontal positions at other heights, and each nodding
+  revolution samples other heights; floor, ceiling, beams, trays and door lintels fall outside).
+  Free space is traced only along the beams whose endpoint is at most ``free_band_max`` (0.6 m)
+  high: the laser origin (about 0.29 m) and such an endpoint bound the
   ray's height, so a low obstacle under a ray to a high endpoint is not erased;
 - ``thesis``: keep only the beams measured with |tilt| < ``thesis_max_tilt_deg`` (the thesis'
   choice, for comparison).
