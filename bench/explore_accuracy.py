@@ -16,12 +16,14 @@ default configuration and default sensor noise:
 
 Writes bench/results/explore_accuracy.json and explore_coverage.png.
 
-    PYTHONPATH=. .venv/bin/python bench/explore_accuracy.py [--mine] [--strategies frontier,random]
+    PYTHONPATH=. .venv/bin/python bench/explore_accuracy.py [--worlds basement,mine] [--strategies frontier,random]
+        [--seed N] [--budget S] [--over '{"nav": {...}}'] [--name NAME]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import tempfile
@@ -216,7 +218,10 @@ def main() -> None:
     ap.add_argument("--return-allowance", type=float, default=None, help="s after the budget to get home (default from config)")
     ap.add_argument("--thesis-mode", action="store_true", help="also run the frontier strategy with the thesis' PF input (tilt ~0 only)")
     ap.add_argument("--name", default="explore_accuracy")
+    ap.add_argument("--over", default="{}", help="configuration overrides by section, JSON, e.g. "
+                    "'{\"nav\": {\"band_max\": 1.9}}' (recorded in the results file)")
     args = ap.parse_args()
+    overrides = json.loads(args.over)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
         for w in args.worlds.split(","):
@@ -224,7 +229,7 @@ def main() -> None:
             if args.thesis_mode:
                 plan.append(("frontier", "thesis"))
             for s, mode in plan:
-                r = run(w, s, args.budget, args.seed, Path(tmp), mode, args.return_allowance)
+                r = run(w, s, args.budget, args.seed, Path(tmp), mode, args.return_allowance, overrides)
                 runs.append(r)
                 print(f"{w:9s} {s:8s} {mode:6s} coverage {r['coverage_pct']:.1f} % of {r['reachable_floor_m2']:.1f} m2, "
                       f"collisions {r['collisions']}, home {r['home_error_m']:.3f} m ({r['end_reason']}), "
@@ -251,7 +256,7 @@ def main() -> None:
     png = RESULTS / f"{args.name}_coverage.png"
     fig.tight_layout()
     fig.savefig(png, dpi=90)
-    path = write_results(args.name, {"runs": runs, "peak_rss_mb": peak_rss_mb(), "plot": png.name,
+    path = write_results(args.name, {"runs": runs, "peak_rss_mb": peak_rss_mb(), "plot": png.name, "overrides": overrides,
                                      "targets": {"coverage_pct": ">= 95", "collisions": 0, "home_error_m": "<= 0.2",
                                                  "sim_time_s": "< 600", "pf_rmse_m": "<= 0.05", "pf_max_m": "<= 0.10",
                                                  "precision_recall": ">= 0.9"}})
