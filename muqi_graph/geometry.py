@@ -71,3 +71,15 @@ def matrix_from_quat(x: float, y: float, z: float, w: float) -> np.ndarray:
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Angle(s) wrapped into [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def tilted_beam_in_motor(rng: np.ndarray, bearing: np.ndarray, cos_tilt: np.ndarray, sin_tilt: np.ndarray,
+                         laser_offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, z) (N,) each, m, in the nodding motor's frame, of beams of range ``rng`` (N,) m at
+    ``bearing`` (N,) rad in the laser's plane, the mount tilted by phi about the motor's Y axis
+    (``cos_tilt``, ``sin_tilt`` (N,): cos phi, sin phi, which callers also need for the laser
+    origin), the laser ``laser_offset`` m along the motor's Z axis (thesis 3.1.3):
+    ``R_y(phi) @ (T_z(laser_offset) @ (rng cos bearing, rng sin bearing, 0))``. The laser origin
+    is the same at ``rng`` 0: ``(sin phi, 0, cos phi) * laser_offset``."""
+    lx, ly = rng * np.cos(bearing), rng * np.sin(bearing)
+    return cos_tilt * lx + sin_tilt * laser_offset, ly, -sin_tilt * lx + cos_tilt * laser_offset

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from muqi_graph.backend.ingest import PoseStream, ScanArrays
+from muqi_graph.geometry import tilted_beam_in_motor
 
 
 @dataclass
@@ -130,10 +131,8 @@ def _place(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt
     a = scans.angle_min + bi * scans.angle_increment
     phi = tilt_hold(tilt_t, tilt, t) if tilt_t is not None and tilt is not None and len(tilt_t) else np.zeros_like(t)
     c, s = np.cos(phi), np.sin(phi)
-    # in the motor frame: R_y(phi) @ (T_z(d) @ p_laser) with p_laser = (r cos a, r sin a, 0)
-    lx, ly, lz = r * np.cos(a), r * np.sin(a), np.full_like(r, laser_offset)
-    pm = np.stack([c * lx + s * lz, ly, -s * lx + c * lz], axis=1)
-    om = np.stack([s * laser_offset, np.zeros_like(r), c * laser_offset], axis=1)
+    pm = np.stack(tilted_beam_in_motor(r, a, c, s, laser_offset), axis=1)
+    om = np.stack([s * laser_offset, np.zeros_like(r), c * laser_offset], axis=1)  # the laser origin
     Rm, tm = T_base_motor[:3, :3], T_base_motor[:3, 3]
     pb = pm @ Rm.T + tm
     ob = om @ Rm.T + tm

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from muqi_graph.frontend.nav.settings import NavConfig
+from muqi_graph.geometry import tilted_beam_in_motor
 
 
 @dataclass(frozen=True)
@@ -160,9 +161,8 @@ def _beam_in_base(rng: np.ndarray, bearing: np.ndarray, tilt: np.ndarray, laser_
     """(x, y, z) in base_link, m, of beams of range ``rng`` (N,) m at ``bearing`` (N,) rad in the
     laser's plane, the mount tilted by ``tilt`` (N,) rad about the motor axis; the laser sits
     ``laser_offset`` m above the axis, the motor at ``motor_offset`` in base_link."""
-    c, s = np.cos(tilt), np.sin(tilt)
-    lx, ly, d = rng * np.cos(bearing), rng * np.sin(bearing), laser_offset
-    return c * lx + s * d + motor_offset[0], ly + motor_offset[1], -s * lx + c * d + motor_offset[2]
+    x, y, z = tilted_beam_in_motor(rng, bearing, np.cos(tilt), np.sin(tilt), laser_offset)
+    return x + motor_offset[0], y + motor_offset[1], z + motor_offset[2]
 
 
 def _deskew(px: np.ndarray, py: np.ndarray, t: np.ndarray, t_ref: float, odom_t: np.ndarray,
