@@ -203,7 +203,8 @@ def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir
         "watchdog_proximity_stops": summary.watchdog_proximity_stops,
         "watchdog_scan_timeouts": summary.watchdog_scan_timeouts,
         "pf_updates": summary.pf_updates, "pf_scans_used": summary.pf_scans_used,
-        "pf_scans_skipped": summary.pf_scans_skipped, "wall_s": wall_s,
+        "pf_scans_skipped": summary.pf_scans_skipped, "loop_closures": explorer.loop_closures,
+        "loop_checks": slam.loops.checks if slam.loops is not None else 0, "wall_s": wall_s,
         "coverage_curve": [(round(t, 1), round(100 * c, 2)) for t, c in probe.coverage],
     }
     return res

@@ -98,7 +98,8 @@ def explore(world_name: str, units: str, out: Path, strategy: str | None, time_b
     stalls = s.sensor_stops.get(TILT_STALLED, 0)
     click.echo(f"watchdog          {s.watchdog_proximity_stops} proximity stops, {s.watchdog_scan_timeouts} scan timeouts, "
                f"{stalls} stops for a stalled nodding mount")
-    click.echo(f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, {s.pf_scans_skipped} skipped")
+    click.echo(f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, {s.pf_scans_skipped} skipped, "
+               f"{s.loop_closures} loop closures")
     click.echo(f"speed             {s.realtime_factor:.1f} x real time ({s.wall_time_s:.1f} s wall)")
     if plot is not None and plot.folder is not None:
         click.echo(f"live plot         {len(plot.frames)} frames in {plot.folder}")

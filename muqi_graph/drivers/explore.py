@@ -157,6 +157,7 @@ def explore_mission(config: MuqiConfig, robot: HardwareRobot, out: str | Path, *
     recorder.event(t_end, "mission_end", {
         "reason": reason, "returned_home": bool(res and res.returned_home),
         "known_area_m2": round(_known_area(explorer.slam), 3), "odom_distance_m": round(explorer.odom_distance, 4),
+        "loop_closures": explorer.loop_closures,
     })
     bag = recorder.close()
     write_map_files(paths, explorer, config)

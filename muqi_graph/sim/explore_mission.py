@@ -55,6 +55,7 @@ class ExploreSummary:
     wall_time_s: float
     realtime_factor: float
     messages: dict[str, int] = field(default_factory=dict)
+    loop_closures: int = 0         # online loop closures that corrected the PF's path and map
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -159,6 +160,7 @@ def run_exploration(config: MuqiConfig, world: World, out: str | Path, *, overwr
     recorder.event(robot.now(), "mission_end", {
         "reason": res.end_reason, "distance_m": round(robot.distance_travelled, 4), "collisions": robot.collisions,
         "returned_home": res.returned_home, "known_area_m2": round(res.known_area_m2, 3),
+        "loop_closures": res.loop_closures,
     })
     bag = recorder.close()
     write_map_files(paths, explorer, config)
@@ -173,5 +175,6 @@ def run_exploration(config: MuqiConfig, world: World, out: str | Path, *, overwr
         watchdog_proximity_stops=res.watchdog_proximity_stops, sensor_stops=res.sensor_stops, known_area_m2=res.known_area_m2,
         pf_updates=s.updates, pf_scans_used=s.scans_used, pf_scans_skipped=s.scans_skipped, wall_time_s=wall,
         realtime_factor=res.duration_s / wall if wall > 0 else math.inf, messages=dict(recorder.counts),
+        loop_closures=res.loop_closures,
     )
     return summary, explorer, tap

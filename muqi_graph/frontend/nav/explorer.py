@@ -76,6 +76,7 @@ class ExplorationResult:
     explore_end_s: float
     timeline: list[tuple[float, float, float]] = field(default_factory=list)  # (t, known m^2, odom distance m)
     sensor_stops: dict[str, int] = field(default_factory=dict)  # stop episodes of the tilt monitor, by reason
+    loop_closures: int = 0  # online loop closures that corrected the map (frontend/pf/loop_closure.py)
 
 
 class Explorer:
@@ -114,6 +115,8 @@ class Explorer:
         self._odom_prev: tuple[float, float] | None = None
         self.odom_distance = 0.0
         self.timeline: list[tuple[float, float, float]] = []
+        self._map_revision = 0
+        self.loop_closures = 0
 
     # -- decisions ---------------------------------------------------------------------------
     def _excluded_mask(self, grid: PlanGrid) -> np.ndarray | None:
@@ -202,6 +205,23 @@ class Explorer:
         self.nav.set_route(wps + [(0.0, 0.0)], final_yaw=0.0)
         self._return_reason = why
 
+    def _after_loop_closure(self, t: float, pose) -> None:
+        """A loop closure moved the map and the pose: goals, exclusions and the route were in the
+        old map; choose again (exploring) or plan home again (returning)."""
+        self._map_revision = self.slam.map_revision
+        self.loop_closures += 1
+        ev = self.slam.last_loop
+        if ev is not None:
+            self.hooks.event(t, "loop_closure", {"scan": ev.scan, "old_scan": ev.old_scan, "score": round(ev.score, 3),
+                                                  "dx": round(float(ev.correction[0]), 3),
+                                                  "dy": round(float(ev.correction[1]), 3),
+                                                  "dyaw_deg": round(math.degrees(float(ev.correction[2])), 2)})
+        self.excluded.clear()
+        if self.state == "explore":
+            self._choose(t, pose)
+        elif self.state == "return":
+            self._start_return(t, pose, self._return_reason)
+
     def _known_area(self) -> float:
         lo, _, _ = self.slam.dense_map()
         return float((lo != 0).sum()) * self.slam.cfg.cell ** 2
@@ -223,6 +243,8 @@ class Explorer:
             if new_scan:
                 new_scan = False
                 scan_obstacles = self.slam.scan_points_map()
+                if self.slam.map_revision != self._map_revision:
+                    self._after_loop_closure(t, pose)
                 if self.state == "startup" and t >= cfg.startup_s:
                     self.state = "explore"
                 if self.state == "explore":
@@ -301,6 +323,7 @@ class Explorer:
             watchdog_scan_timeouts=self.watchdog.scan_timeouts, watchdog_proximity_stops=self.watchdog.proximity_stops,
             returned_home=self.state == "done", final_pose_map=self.slam.pose(), known_area_m2=self._known_area(),
             explore_end_s=self.explore_end_s, timeline=self.timeline, sensor_stops=dict(self.monitor.stops),
+            loop_closures=self.loop_closures,
         )
 
 

@@ -76,5 +76,20 @@ class NavConfig(BaseModel):
     no_return_free_range: float = Field(0.0, ge=0, description="off by default: in the mine, 4 m let the robot explore faster (34.0 % against 28.0 % in the 540 s budget) but it collided twice and ended 9 m from home, against 0 collisions and home within 2 cm without (bench/explore_accuracy.py --worlds mine). Band mode: a beam without a return (+inf) is free along its ray up to this far, while the ray stays in the free height band (band_min .. free_band_max) and no farther than the returns of its neighbouring beams (virtual_scan.no_return_lengths); a long drift is otherwise known only where beams ended on its walls, a wedge a few metres long ahead of the robot. Below range_max: a lost return near grazing incidence must not trace far through a wall; 0: off, m")
     min_horizontal_range: float = Field(0.25, ge=0, description="endpoints closer than this to the robot centre are dropped (own body), m")
 
+    # -- online loop closure (frontend/pf/loop_closure.py) ----------------------------------------
+    loop_closure: bool = Field(True, description="online PF: detect loops on the best particle's path, optimise it as a pose graph and rebuild the map (the filter alone closes a loop only when a particle carries the right hypothesis)")
+    loop_min_travel: float = Field(20.0, gt=0, description="nodes at least this much path ago are loop candidates, m")
+    loop_check_every: float = Field(1.0, gt=0, description="look for a loop at most once per this much path, m")
+    loop_search_radius: float = Field(3.0, gt=0, description="an old node within this of the current pose triggers a search; the search window's half size, m")
+    loop_search_angle_deg: float = Field(8.0, gt=0, le=45, description="half width of the searched heading window, deg")
+    loop_submap_radius: float = Field(12.0, gt=0, description="old nodes within this of the current pose make the submap, m")
+    loop_query_travel: float = Field(5.0, gt=0, description="the query: hits of the nodes of the last this much path, m")
+    loop_match_range: float = Field(8.0, gt=0, description="query points farther than this from the robot are not matched, m")
+    loop_min_score: float = Field(0.45, gt=0, lt=1, description="a match is accepted when the query points' mean likelihood in the submap is at least this (likelihood sigma 5 cm)")
+    loop_max_ambiguity: float = Field(0.85, gt=0, le=1, description="... and no pose farther than loop_ambiguity_distance from it scores more than this fraction of it (coarse search): a straight drift matches itself shifted along its axis")
+    loop_ambiguity_distance: float = Field(1.0, gt=0, description="m")
+    loop_min_correction: float = Field(0.05, ge=0, description="a match that moves the pose less than this and turns it less than loop_min_correction_deg is consistent: no edge, no rebuild, m")
+    loop_min_correction_deg: float = Field(0.3, ge=0, description="deg")
+
     # -- outputs -------------------------------------------------------------------------------------
     map_period_s: float = Field(1.0, gt=0, description="/map is published this often, s")

@@ -268,21 +268,40 @@ class ParticleFilter:
             self.between[i] = relative(self.poses[b], np.array([x, y, th]))
 
     def _insert_first(self, beams: dict) -> None:
-        c = self.cfg
         # the tables of all particles are identical and empty: fill particle 0, then share
+        self._insert_single(self.maps, beams, self.poses[0])
+        self.maps.share_from(0)
+
+    def _insert_single(self, maps: TileMaps, beams: dict, pose: np.ndarray) -> None:
+        """Insert one scan's beams into particle 0's map of ``maps`` at ``pose`` (3,)."""
+        c = self.cfg
         from muqi_graph.frontend.pf.grid import integrate_scans
-        m = self.maps
+        m = maps
         bx, by = beams["bx"], beams["by"]
         reach = float(np.sqrt(bx[beams["hit"]] ** 2 + by[beams["hit"]] ** 2).max(initial=1.0)) + 1.0
-        x, y = self.poses[0, 0], self.poses[0, 1]
+        x, y = pose[0], pose[1]
         m.ensure_covers(x - reach, y - reach, x + reach, y + reach)
-        one = np.ascontiguousarray(self.poses[:1])
+        one = np.ascontiguousarray(np.asarray(pose, np.float64).reshape(1, 3))
         while integrate_scans(0, one, self.lox, self.loy, bx, by, beams["hit"], beams["trace"], m.inv_res,
                               c.l_occ, c.l_free, c.l_min, c.l_max, m.table, m.tx0, m.ty0, m.lo, m.mx, m.my,
                               m.cnt, m.refcnt, m.free_stack, m.nfree, beams.get("w_occ"),
                               beams.get("trace_frac")) < 1:
             m.grow_pool()
-        m.share_from(0)
+
+    def insert_one(self, maps: TileMaps, i: int, pose: np.ndarray) -> None:
+        """Insert scan i into particle 0's map of ``maps`` at ``pose`` (3,) (a map rebuilt from a
+        corrected path; share it with :meth:`TileMaps.share_from`)."""
+        self._insert_single(maps, self._beams(i), pose)
+
+    def reset(self, pose: np.ndarray, maps: TileMaps) -> None:
+        """Every particle restarts at ``pose`` (3,) with the map ``maps`` (all particles' tables
+        equal), equal weights, and a path that begins at the last update's scan (a loop closure
+        corrected the path and rebuilt the map; :mod:`.loop_closure`)."""
+        self.maps = maps
+        self.poses = np.tile(np.asarray(pose, float), (self.P, 1))
+        self.logw = np.zeros(self.P)
+        self.logw_total = np.zeros(self.P)
+        self._add_nodes(self.last_update, self.poses, np.full(self.P, -1, np.int64))
 
     def best(self) -> int:
         """The particle with the highest weight; among equal weights (after resampling) the one

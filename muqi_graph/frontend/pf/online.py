@@ -25,6 +25,7 @@ import numpy as np
 from muqi_graph.config import MuqiConfig
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, build_plan_grid
 from muqi_graph.frontend.pf.filter import ParticleFilter, compose, relative
+from muqi_graph.frontend.pf.loop_closure import LoopCloser, LoopEvent
 from muqi_graph.frontend.pf.virtual_scan import VirtualScan, odom_at, virtual_scan
 from muqi_graph.frontend.robot_interface import OdomReading, Reading, ScanReading, TiltReading
 
@@ -188,8 +189,12 @@ class OnlineSlam:
         self._obstacles: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.nav.obstacle_revolutions)
         self._grid: PlanGrid | None = None
         self._grid_t = -math.inf
+        self._grid_rev = 0
         self._dense_key: tuple | None = None
         self._dense: tuple[np.ndarray, float, float] | None = None
+        self.loops = LoopCloser(config.nav) if config.nav.loop_closure else None
+        self.map_revision = 0          # grows when a loop closure rebuilt the map and moved the pose
+        self.last_loop: LoopEvent | None = None
 
     # -- readings ----------------------------------------------------------------------------
     def feed(self, reading: Reading) -> bool:
@@ -242,6 +247,11 @@ class OnlineSlam:
         i = self.store.append(vs.t, odom_ref, pts, free, matchable, w_occ, trace_frac, is_hit)
         if self.pf.step(i):
             self.updates += 1
+            if self.loops is not None:
+                ev = self.loops.after_update(self.pf, self.store)
+                if ev is not None:
+                    self.map_revision += 1
+                    self.last_loop = ev
         self.scans_used += 1
         pose = self._pose_of(i)
         self.T_map_odom = relative_inverse(pose, odom_ref)
@@ -305,7 +315,7 @@ class OnlineSlam:
 
         Built once per scan given to the filter (the maps change only then) and shared by its
         callers (planning grid, known area, /map): treat the array as read-only."""
-        key = (self.scans_used, len(self.store), self.pf.best())
+        key = (self.scans_used, len(self.store), self.pf.best(), self.map_revision)
         if self._dense_key != key:
             lo, _, x0, y0 = self.pf.maps.dense(self.pf.best())
             self._dense = (lo, x0, y0)
@@ -314,12 +324,13 @@ class OnlineSlam:
 
     def plan_grid(self, t: float, max_age: float = 1.0) -> PlanGrid:
         """The planning grid of the current map, rebuilt when older than ``max_age`` s."""
-        if self._grid is None or t - self._grid_t >= max_age:
+        if self._grid is None or t - self._grid_t >= max_age or self._grid_rev != self.map_revision:
             lo, x0, y0 = self.dense_map()
             n = self.nav
             self._grid = build_plan_grid(lo, x0, y0, self.cfg.cell, n.plan_cell, n.inflation,
                                          self.cfg.occupied_threshold, n.plan_free_threshold)
             self._grid_t = t
+            self._grid_rev = self.map_revision
         return self._grid
 
     def scan_points_map(self) -> np.ndarray:
