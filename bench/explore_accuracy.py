@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 import tempfile
 import time
@@ -120,13 +121,16 @@ class Probe(ExplorerHooks):
         self.coverage: list[tuple[float, float]] = []
         self.pf: list[tuple[float, float, float, float]] = []
 
-    def coverage_of(self, slam) -> float:
+    def coverage_of(self, slam, reach: np.ndarray | None = None) -> float:
+        """Fraction of the reachable floor points (map frame; default the true ones placed by the
+        start pose) that are known in the PF map."""
+        reach = self.reach if reach is None else reach
         lo, x0, y0 = slam.dense_map()
         cell = slam.cfg.cell
-        c = np.floor((self.reach[:, 0] - x0) / cell).astype(int)
-        r = np.floor((self.reach[:, 1] - y0) / cell).astype(int)
+        c = np.floor((reach[:, 0] - x0) / cell).astype(int)
+        r = np.floor((reach[:, 1] - y0) / cell).astype(int)
         ok = (r >= 0) & (c >= 0) & (r < lo.shape[0]) & (c < lo.shape[1])
-        known = np.zeros(len(self.reach), bool)
+        known = np.zeros(len(reach), bool)
         known[ok] = lo[r[ok], c[ok]] != 0
         return float(known.mean())
 
@@ -191,8 +195,24 @@ def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir
         recall = float((d_wall <= 0.05).mean())
     else:
         recall = 0.0
+    # the same after the rigid 2D transform that best fits the PF map's occupied cells to the true
+    # walls: a map whose shape is right but that the PF placed a few degrees off (heading drift over
+    # a long mission; no sensor gives the absolute heading) loses coverage and precision everywhere
+    # as placed; aligned, what remains is the map's own distortion
+    walls_map = world_to_map(world.start_pose, walls)
+    align = align_2d(occ_map, walls_map) if len(occ_map) >= 10 else np.zeros(3)
+    occ_aligned = apply_2d(align, occ_map)
+    d_al, _ = cKDTree(walls_map).query(occ_aligned) if len(occ_aligned) else (np.zeros(0), None)
+    inv = invert_2d(align)
+    coverage_aligned = probe.coverage_of(slam, apply_2d(inv, probe.reach))
+    vis_map = apply_2d(inv, world_to_map(world.start_pose, visible))
+    recall_aligned = float((cKDTree(occ_map).query(vis_map)[0] <= 0.05).mean()) if len(occ_map) else 0.0
     res = {
         "world": world_name, "strategy": strategy, "scan_mode": scan_mode, "seed": seed,
+        "aligned": {"coverage_pct": 100 * coverage_aligned,
+                    "occupied_precision": float((d_al <= 0.05).mean()) if len(d_al) else math.nan,
+                    "occupied_recall": recall_aligned,
+                    "transform_m_m_deg": [float(align[0]), float(align[1]), float(math.degrees(align[2]))]},
         "coverage_pct": 100 * coverage, "reachable_floor_m2": float(reach.sum() * CELL ** 2),
         "collisions": summary.collisions, "home_error_m": summary.home_error_m,
         "returned_home": summary.returned_home, "end_reason": summary.end_reason,
@@ -204,10 +224,45 @@ def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir
         "watchdog_scan_timeouts": summary.watchdog_scan_timeouts,
         "pf_updates": summary.pf_updates, "pf_scans_used": summary.pf_scans_used,
         "pf_scans_skipped": summary.pf_scans_skipped, "loop_closures": explorer.loop_closures,
-        "loop_checks": slam.loops.checks if slam.loops is not None else 0, "wall_s": wall_s,
+        **(slam.loops.summary() if slam.loops is not None else {}), "wall_s": wall_s,
         "coverage_curve": [(round(t, 1), round(100 * c, 2)) for t, c in probe.coverage],
     }
     return res
+
+
+def apply_2d(T: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Points (N, 2) moved by the planar rigid transform T = (tx, ty, yaw)."""
+    c, s = math.cos(T[2]), math.sin(T[2])
+    return np.column_stack([T[0] + c * xy[:, 0] - s * xy[:, 1], T[1] + s * xy[:, 0] + c * xy[:, 1]])
+
+
+def invert_2d(T: np.ndarray) -> np.ndarray:
+    c, s = math.cos(T[2]), math.sin(T[2])
+    return np.array([-(c * T[0] + s * T[1]), s * T[0] - c * T[1], -T[2]])
+
+
+def align_2d(src: np.ndarray, dst: np.ndarray, iterations: int = 40) -> np.ndarray:
+    """Rigid (tx, ty, yaw) that moves ``src`` (N, 2) onto ``dst`` (M, 2): point-to-point ICP
+    (Kabsch on the nearest pairs) from the identity, pairs farther than a shrinking gate
+    (1.0 m down to 0.1 m) left out. Written here (a bench metric, 2D, a few lines) rather than via
+    open3d's 3D registration."""
+    tree = cKDTree(dst)
+    T = np.zeros(3)
+    for k in range(iterations):
+        gate = max(0.1, 1.0 * (1 - k / (0.75 * iterations)))
+        moved = apply_2d(T, src)
+        d, j = tree.query(moved)
+        ok = d < gate
+        if ok.sum() < 10:
+            break
+        a, b = src[ok], dst[j[ok]]
+        ca, cb = a.mean(axis=0), b.mean(axis=0)
+        H = (a - ca).T @ (b - cb)
+        yaw = math.atan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1])
+        c, s = math.cos(yaw), math.sin(yaw)
+        t = cb - np.array([c * ca[0] - s * ca[1], s * ca[0] + c * ca[1]])
+        T = np.array([t[0], t[1], yaw])
+    return T
 
 
 def main() -> None:
@@ -232,12 +287,19 @@ def main() -> None:
             for s, mode in plan:
                 r = run(w, s, args.budget, args.seed, Path(tmp), mode, args.return_allowance, overrides)
                 runs.append(r)
+                # the final PF map as the run wrote it (PNG, map frame), to look at what was explored
+                RESULTS.mkdir(parents=True, exist_ok=True)
+                map_png = RESULTS / f"{args.name}_{w}_{s}_{mode}_map.png"
+                shutil.copyfile(Path(tmp) / f"{w}_{s}_map.png", map_png)
+                r["map_png"] = map_png.name
                 print(f"{w:9s} {s:8s} {mode:6s} coverage {r['coverage_pct']:.1f} % of {r['reachable_floor_m2']:.1f} m2, "
                       f"collisions {r['collisions']}, home {r['home_error_m']:.3f} m ({r['end_reason']}), "
                       f"sim {r['sim_time_s']:.0f} s (explored until {r['explore_end_s']:.0f} s), "
                       f"{r['distance_m']:.1f} m, PF RMSE {100 * r['pf_rmse_m']:.1f} cm max {100 * r['pf_max_m']:.1f} cm, "
                       f"occupied precision {r['occupied_precision']:.3f} (at 10 cm {r['occupied_precision_10cm']:.3f}) "
-                      f"recall {r['occupied_recall']:.3f}, "
+                      f"recall {r['occupied_recall']:.3f}, loop closures {r.get('loop_closures', 0)}; aligned to the "
+                      f"truth ({r['aligned']['transform_m_m_deg'][2]:+.2f} deg): coverage {r['aligned']['coverage_pct']:.1f} %, "
+                      f"precision {r['aligned']['occupied_precision']:.3f}, recall {r['aligned']['occupied_recall']:.3f}, "
                       f"wall {r['wall_s']:.0f} s", flush=True)
     import matplotlib
 

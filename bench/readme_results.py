@@ -199,7 +199,10 @@ def explore(f: dict) -> Rows:
                      f"coverage {val(r.get('coverage_pct'), '.1f', '%')} in {val(r.get('sim_time_s'), '.0f', 's')}, "
                      f"{val(r.get('distance_m'), '.1f', 'm')}, {count(r.get('collisions'))} collisions, home error "
                      f"{cm(r.get('home_error_m'))}; PF RMSE {cm(r.get('pf_rmse_m'))}, max {cm(r.get('pf_max_m'))}; "
-                     f"end: {r.get('end_reason', NOT_IN_RESULTS)}"))
+                     f"end: {r.get('end_reason', NOT_IN_RESULTS)}"
+                     + (f"; {count(r.get('loop_closures'))} online loop closures" if "loop_closures" in r else "")
+                     + (f"; map aligned to the truth: coverage {val(dig(r, 'aligned', 'coverage_pct'), '.1f', '%')}, occupied "
+                        f"precision {val(dig(r, 'aligned', 'occupied_precision'), '.3f')}" if "aligned" in r else "")))
     return rows or [("exploration", NOT_IN_RESULTS)]
 
 

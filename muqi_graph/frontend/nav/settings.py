@@ -79,9 +79,9 @@ class NavConfig(BaseModel):
     # -- online loop closure (frontend/pf/loop_closure.py) ----------------------------------------
     loop_closure: bool = Field(True, description="online PF: detect loops on the best particle's path, optimise it as a pose graph and rebuild the map (the filter alone closes a loop only when a particle carries the right hypothesis)")
     loop_min_travel: float = Field(20.0, gt=0, description="nodes at least this much path ago are loop candidates, m")
-    loop_check_every: float = Field(1.0, gt=0, description="look for a loop at most once per this much path, m")
-    loop_search_radius: float = Field(3.0, gt=0, description="an old node within this of the current pose triggers a search; the search window's half size, m")
-    loop_search_angle_deg: float = Field(8.0, gt=0, le=45, description="half width of the searched heading window, deg")
+    loop_check_every: float = Field(1.0, gt=0, description="look for a loop at most once per this much odometry (straight-line displacement since the last look), m")
+    loop_search_radius: float = Field(5.0, gt=0, description="an old node within this of the current pose triggers a search; the search window's half size, m. In the mine the pose was up to 4.5 m and 10 deg off where the robot re-entered a drift it had mapped 700 s before; with 3 m / 8 deg that return was not closed and the drift was mapped twice (seed 0, 1800 s: 64.3 % against 81.6 % with 5 m / 15 deg, bench/explore_accuracy.py)")
+    loop_search_angle_deg: float = Field(15.0, gt=0, le=45, description="half width of the searched heading window, deg")
     loop_submap_radius: float = Field(12.0, gt=0, description="old nodes within this of the current pose make the submap, m")
     loop_query_travel: float = Field(5.0, gt=0, description="the query: hits of the nodes of the last this much path, m")
     loop_match_range: float = Field(8.0, gt=0, description="query points farther than this from the robot are not matched, m")

@@ -6,7 +6,7 @@ the old drift a second time beside the first. This module adds what graph SLAM d
 filter (the role of Cartographer's or slam_toolbox's loop closer), keeping the filter as the local
 front end:
 
-1. After a filter update, at most every ``nav.loop_check_every`` metres of path, the best
+1. After a filter update, at most every ``nav.loop_check_every`` metres of odometry, the best
    particle's path is searched for *old* nodes (more than ``loop_min_travel`` of path ago) within
    ``loop_search_radius`` of the current pose.
 2. The hits of the old nodes near the robot form a likelihood field (*submap*); the hits of the
@@ -30,6 +30,7 @@ the path since is the filter's live best path.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -227,7 +228,9 @@ class LoopCloser:
     refused_score: int = 0
     refused_ambiguous: int = 0
     consistent: int = 0
-    _last_check_m: float = -math.inf
+    check_seconds: list[float] = field(default_factory=list)    # wall time of each search, s
+    closure_seconds: list[float] = field(default_factory=list)  # ... of each optimisation + map rebuild, s
+    _last_check_odom: np.ndarray | None = None
 
     # -- the path ------------------------------------------------------------------------------
     def path(self, pf: ParticleFilter) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -254,12 +257,16 @@ class LoopCloser:
     def after_update(self, pf: ParticleFilter, store) -> LoopEvent | None:
         """Look for a loop at the newest update; close it when found. Returns the event or None."""
         n = self.nav
+        # cheap gate first (the path is a walk over the particle tree): the odometry moved
+        # loop_check_every since the last look
+        o = store.odom_pose[pf.last_update]
+        if self._last_check_odom is not None and math.hypot(o[0] - self._last_check_odom[0],
+                                                           o[1] - self._last_check_odom[1]) < n.loop_check_every:
+            return None
+        self._last_check_odom = o.copy()
         scans, poses, meas = self.path(pf)
         travel = np.concatenate([[0.0], np.cumsum(np.hypot(meas[1:, 0], meas[1:, 1]))])
         cur = len(scans) - 1
-        if travel[cur] - self._last_check_m < n.loop_check_every:
-            return None
-        self._last_check_m = travel[cur]
         old = travel < travel[cur] - n.loop_min_travel
         if not old.any():
             return None
@@ -267,6 +274,15 @@ class LoopCloser:
         if not (old & (dist < n.loop_search_radius)).any():
             return None
         self.checks += 1
+        t0 = time.perf_counter()
+        try:
+            return self._search(pf, store, scans, poses, meas, travel, old, dist, cur)
+        finally:
+            self.check_seconds.append(time.perf_counter() - t0)
+
+    def _search(self, pf: ParticleFilter, store, scans: np.ndarray, poses: np.ndarray, meas: np.ndarray,
+                travel: np.ndarray, old: np.ndarray, dist: np.ndarray, cur: int) -> LoopEvent | None:
+        n = self.nav
         sub = np.flatnonzero(old & (dist < n.loop_submap_radius))
         sub_pts = thin(np.vstack([transform(poses[k], self.hits_of(store, int(scans[k]))) for k in sub]), 0.5 * FINE_RES)
         recent = np.flatnonzero(travel >= travel[cur] - n.loop_query_travel)
@@ -294,8 +310,10 @@ class LoopCloser:
         # the edge goes to the old node nearest the matched pose
         k_old = int(sub[np.argmin(np.hypot(poses[sub, 0] - m.pose[0], poses[sub, 1] - m.pose[1]))])
         self.loops.append((k_old, cur, relative(poses[k_old], m.pose)))
+        t0 = time.perf_counter()
         new_poses = self._optimise(poses, meas)
         self._commit(pf, store, scans, new_poses, meas)
+        self.closure_seconds.append(time.perf_counter() - t0)
         ev = LoopEvent(scan=int(scans[cur]), old_scan=int(scans[k_old]), score=m.score, ambiguity=m.ambiguity,
                        correction=m.correction, nodes=len(scans))
         self.events.append(ev)
@@ -328,6 +346,10 @@ class LoopCloser:
         pf.reset(poses[-1], maps)
 
     def summary(self) -> dict:
+        """Counts, and the wall time of the searches and of the closures (median, max; s)."""
+        def ms(v: list[float]) -> tuple[float, float]:
+            return (float(np.median(v)), float(np.max(v))) if v else (0.0, 0.0)
         return {"loop_checks": self.checks, "loop_closures": len(self.events), "loop_refused_score": self.refused_score,
-                "loop_refused_ambiguous": self.refused_ambiguous, "loop_consistent": self.consistent}
+                "loop_refused_ambiguous": self.refused_ambiguous, "loop_consistent": self.consistent,
+                "loop_check_s_median_max": ms(self.check_seconds), "loop_closure_s_median_max": ms(self.closure_seconds)}
 
