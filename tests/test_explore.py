@@ -13,7 +13,7 @@ from muqi_graph.config import load_config, noise_free
 from muqi_graph.frontend.nav.frontier import find_frontiers, geodesic, random_goal
 from muqi_graph.frontend.nav.grid_plan import astar, build_plan_grid, line_clear, path_waypoints
 from muqi_graph.frontend.nav.settings import NavConfig
-from muqi_graph.frontend.nav.watchdog import SafetyWatchdog
+from muqi_graph.frontend.nav.watchdog import SafetyWatchdog, points_in_base
 from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.frontend.pf.virtual_scan import virtual_scan
 from muqi_graph.frontend.robot_interface import GroundTruthReading
@@ -229,3 +229,38 @@ def test_explored_bag_processes_offline(tmp_path: Path, capsys):
         raise SystemExit(0)
     assert int(exc.value.code or 0) == 0, capsys.readouterr().err
     assert (tmp_path / "run" / "trajectory_tum.txt").exists()
+
+
+@pytest.mark.parametrize("before_fix", [False, True])
+def test_watchdog_keeps_a_wall_stopped_while_standing_at_it(before_fix):
+    """Driving at a wall, the watchdog stops the robot within body radius + margin (0.217 m) and
+    must keep it stopped. A wall that close ahead is in the height band only while the nod's tilt
+    is between about -38 and +52 deg, so for seconds of every nod cycle no revolution sees it.
+    Before the fix the watchdog saw the last 2 s of revolutions (nav.obstacle_revolutions) and,
+    like the PF, nothing closer than 0.25 m: the robot crept on into the wall."""
+    over = {"world": {"name": "basement"}}
+    if before_fix:
+        over["nav"] = {"obstacle_min_range": 0.25, "watchdog_revolutions": 1, "watchdog_memory_radius": 0.01}
+    cfg = load_config(None, over)
+    world = load_world("basement")
+    robot, slam = SimulatedRobot(cfg, world), OnlineSlam(cfg)
+    wd = SafetyWatchdog(cfg.nav.scan_timeout_s, cfg.robot.body_radius + cfg.nav.footprint_margin)
+    yaw = 0.0
+    for _ in range(2000):  # turn to face the south wall (-90 deg), then creep at it for 30 s
+        t = robot.now()
+        w = float(np.clip(3.0 * (-math.pi / 2 - yaw), -1.0, 1.0)) if t < 4.0 else 0.0
+        v = 0.0 if t < 4.0 else 0.05
+        pts = np.vstack([slam.scan_points_map(), slam.near_points_map()])
+        v, w, _ = wd.filter(t, slam.last_scan_t if slam.last_scan is not None else 0.0, v, w,
+                            points_in_base(pts, slam.pose()) if len(pts) else None)
+        robot.command(v, w)
+        for r in robot.spin():
+            if isinstance(r, GroundTruthReading):
+                yaw = r.yaw - world.start_pose[2]
+            slam.feed(r)
+        if robot.now() > 34.0:
+            break
+    if before_fix:
+        assert robot.collisions >= 1
+    else:
+        assert wd.proximity_stops >= 1 and robot.collisions == 0

@@ -234,6 +234,7 @@ class Explorer:
         new_scan = False
         obstacles = Obstacles([])
         scan_obstacles = np.zeros((0, 2))  # band endpoints of the last revolutions, map frame
+        near_obstacles = np.zeros((0, 2))  # ... near the robot, remembered longer (the watchdog's)
         while robot.now() < self.max_duration_s - 1e-9:
             t = robot.now()
             if robot.stopped():
@@ -243,6 +244,7 @@ class Explorer:
             if new_scan:
                 new_scan = False
                 scan_obstacles = self.slam.scan_points_map()
+                near_obstacles = self.slam.near_points_map()
                 if self.slam.map_revision != self._map_revision:
                     self._after_loop_closure(t, pose)
                 if self.state == "startup" and t >= cfg.startup_s:
@@ -289,7 +291,8 @@ class Explorer:
                     self.slam.feed(reading)
                 break
             v, w = self.nav.command(pose) if self.state in ("explore", "return") else (0.0, 0.0)
-            pts = points_in_base(scan_obstacles, pose) if len(scan_obstacles) else None
+            guard = np.vstack([scan_obstacles, near_obstacles]) if len(near_obstacles) else scan_obstacles
+            pts = points_in_base(guard, pose) if len(guard) else None
             v, w, _ = self.watchdog.filter(t, self.slam.last_scan_t if self.slam.last_scan is not None else 0.0, v, w, pts)
             v, w, transitions = self.monitor.filter(t, v, w)
             for tr in transitions:

@@ -177,7 +177,9 @@ class OnlineSlam:
         self._tilt_t: deque[float] = deque(maxlen=2000)
         self._tilt: deque[float] = deque(maxlen=2000)
         self.T_map_odom = np.zeros(3)  # (x, y, yaw)
-        self.last_scan: VirtualScan | None = None
+        self.last_scan: VirtualScan | None = None  # the latest revolution's obstacle (band) scan
+        self._obstacle_nav = config.nav.model_copy(update={"scan_mode": "band",
+                                                           "min_horizontal_range": config.nav.obstacle_min_range})
         self.last_scan_t = -math.inf   # receipt time of the last revolution, s
         self.last_used = False         # whether the last revolution reached the filter
         self.scans_used = 0
@@ -187,6 +189,8 @@ class OnlineSlam:
         # band endpoints of the last revolutions, for obstacles: a steeply tilted revolution alone
         # sees only what lies along the tilt axis
         self._obstacles: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.nav.obstacle_revolutions)
+        # ... and the near ones for longer, for the watchdog (a nod cycle can leave a close wall unseen for seconds)
+        self._near: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.nav.watchdog_revolutions)
         self._grid: PlanGrid | None = None
         self._grid_t = -math.inf
         self._grid_rev = 0
@@ -226,13 +230,16 @@ class OnlineSlam:
         tilt_at = self._tilt_at if tilt.enabled else (lambda t: np.zeros_like(t))
         args = (s.ranges, s.t, s.angle_min, s.angle_increment, s.time_increment, s.range_min, s.range_max, tilt_at,
                 od[:, 0], od[:, 1:], tuple(tilt.motor_offset), tilt.laser_offset)
-        # obstacles for the field and the watchdog: always the height band, whatever feeds the PF
-        band = self.nav if self.nav.scan_mode == "band" else self.nav.model_copy(update={"scan_mode": "band"})
-        vb = virtual_scan(*args, band)
-        vs = vb if band is self.nav else virtual_scan(*args, self.nav)
+        # obstacles: always the height band, whatever feeds the PF; the field's from min_horizontal_range
+        # as the PF's, the watchdog's down to obstacle_min_range (it stops closer than that)
+        vb = virtual_scan(*args, self._obstacle_nav)
+        vs = virtual_scan(*args, self.nav)
         self.last_scan = vb
         self.last_scan_t = s.t + s.scan_time
-        self._obstacles.append((_odom_at(od, vb.t), vb.points))
+        od_vb = _odom_at(od, vb.t)
+        d = np.hypot(vb.points[:, 0], vb.points[:, 1])
+        self._obstacles.append((od_vb, vb.points[d >= self.nav.min_horizontal_range]))
+        self._near.append((od_vb, vb.points[d < self.nav.watchdog_memory_radius]))
         if len(vs.points) < self.min_points:
             self.scans_skipped += 1
             return False
@@ -335,8 +342,16 @@ class OnlineSlam:
 
     def scan_points_map(self) -> np.ndarray:
         """Band endpoints of the last ``nav.obstacle_revolutions`` revolutions in the map frame (M, 2)."""
+        return self._points_map(self._obstacles)
+
+    def near_points_map(self) -> np.ndarray:
+        """Band endpoints within ``nav.watchdog_memory_radius`` of the robot of the last
+        ``nav.watchdog_revolutions`` revolutions, in the map frame (M, 2): what the watchdog checks."""
+        return self._points_map(self._near)
+
+    def _points_map(self, revolutions) -> np.ndarray:
         pts = []
-        for odom, p in self._obstacles:
+        for odom, p in revolutions:
             if not len(p):
                 continue
             pose = compose(self.T_map_odom, odom)
