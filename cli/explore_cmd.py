@@ -20,7 +20,7 @@ import click
 @click.option("--strategy", type=click.Choice(["frontier", "random"]), default=None,
               help="Goal selection (default from config: frontier); random = the thesis' random goals.")
 @click.option("--time-budget", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Exploration time, simulated s, then the robot drives home (default from config: 540; it ends earlier when no reachable frontier is left).")
+              help="Exploration time, simulated s, then the robot drives home (default from config: 3000; it ends earlier when no reachable frontier is left).")
 @click.option("--scan-mode", type=click.Choice(["band", "thesis"]), default=None,
               help="PF input: band = beams of every tilted scan in a height band; thesis = only scans at tilt ~0.")
 @click.option("--seed", type=int, default=None, help="Seed of every random choice (default from config: 0).")
