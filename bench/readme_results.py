@@ -195,7 +195,7 @@ def pf_csail(f: dict) -> Rows:
 def explore(f: dict) -> Rows:
     rows: Rows = []
     for r in f.get("runs") or []:
-        rows.append((f"exploration, `{r.get('world')}`, {r.get('strategy')} goals, {r.get('scan_mode')} scans",
+        rows.append((f"exploration, `{r.get('world')}`, {r.get('strategy')} goals, {r.get('scan_mode')} scans, seed {r.get('seed')}",
                      f"coverage {val(r.get('coverage_pct'), '.1f', '%')} in {val(r.get('sim_time_s'), '.0f', 's')}, "
                      f"{val(r.get('distance_m'), '.1f', 'm')}, {count(r.get('collisions'))} collisions, home error "
                      f"{cm(r.get('home_error_m'))}; PF RMSE {cm(r.get('pf_rmse_m'))}, max {cm(r.get('pf_max_m'))}; "
@@ -315,8 +315,8 @@ SOURCES: tuple[Source, ...] = (
     Source("explore_accuracy.json", explore, f"{PY} bench/explore_accuracy.py", "exploration, basement"),
     Source("explore_accuracy_mine.json", explore, f"{PY} bench/explore_accuracy.py --worlds mine --strategies frontier "
            "--name explore_accuracy_mine", "exploration, mine"),
-    Source("explore_accuracy_mine_budget1800.json", explore, f"{PY} bench/explore_accuracy.py --worlds mine --strategies frontier "
-           "--budget 1800 --name explore_accuracy_mine_budget1800", "exploration, mine, 1800 s budget"),
+    Source("explore_accuracy_mine_seed1.json", explore, f"{PY} bench/explore_accuracy.py --worlds mine --strategies frontier "
+           "--seed 1 --name explore_accuracy_mine_seed1", "exploration, mine, seed 1"),
     Source("driver_cpu.json", driver_cpu, f"{PY} bench/driver_cpu.py", "driver CPU"),
     Source("kill_recorder.json", kill, f"{PY} bench/kill_recorder.py", "killed recorder"),
     Source("fuzz_full.json", fuzz, f"{PY} bench/fuzz_full.py", "fuzzed readers"),
