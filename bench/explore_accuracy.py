@@ -207,8 +207,10 @@ def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir
     coverage_aligned = probe.coverage_of(slam, apply_2d(inv, probe.reach))
     vis_map = apply_2d(inv, world_to_map(world.start_pose, visible))
     recall_aligned = float((cKDTree(occ_map).query(vis_map)[0] <= 0.05).mean()) if len(occ_map) else 0.0
+    loops = loop_edge_errors(slam, gt, world.start_pose)
     res = {
         "world": world_name, "strategy": strategy, "scan_mode": scan_mode, "seed": seed,
+        "loop_edges": loops,
         "aligned": {"coverage_pct": 100 * coverage_aligned,
                     "occupied_precision": float((d_al <= 0.05).mean()) if len(d_al) else math.nan,
                     "occupied_recall": recall_aligned,
@@ -228,6 +230,34 @@ def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir
         "coverage_curve": [(round(t, 1), round(100 * c, 2)) for t, c in probe.coverage],
     }
     return res
+
+
+def loop_edge_errors(slam, gt: np.ndarray, start) -> dict:
+    """The online loop closures' edges against the truth: each edge says where the robot was at
+    the newer scan relative to the older one; the true relative pose comes from the ground truth
+    (``gt`` (K, 4): t, x, y, yaw in the world) at the two scans' times. Returns the count, the
+    largest translation (m) and rotation (deg) errors, and how many exceed 0.3 m or 2 deg (false)."""
+    closer = slam.loops
+    if closer is None or not closer.loops:
+        return {"count": 0}
+    xy = world_to_map(start, gt[:, 1:3])
+    yaw = np.unwrap(gt[:, 3]) - start[2]
+
+    def truth(t):
+        return np.array([np.interp(t, gt[:, 0], xy[:, 0]), np.interp(t, gt[:, 0], xy[:, 1]), np.interp(t, gt[:, 0], yaw)])
+
+    et, er = [], []
+    for a, b, rel in closer.loops:
+        ta, tb = slam.store.t[closer.hist_scans[a]], slam.store.t[closer.hist_scans[b]]
+        A, B = truth(ta), truth(tb)
+        c, s_ = math.cos(A[2]), math.sin(A[2])
+        true_rel = np.array([c * (B[0] - A[0]) + s_ * (B[1] - A[1]), -s_ * (B[0] - A[0]) + c * (B[1] - A[1]), B[2] - A[2]])
+        et.append(math.hypot(rel[0] - true_rel[0], rel[1] - true_rel[1]))
+        er.append(abs(math.degrees(math.atan2(math.sin(rel[2] - true_rel[2]), math.cos(rel[2] - true_rel[2])))))
+    et, er = np.array(et), np.array(er)
+    return {"count": int(len(et)), "max_translation_error_m": float(et.max()), "max_rotation_error_deg": float(er.max()),
+            "median_translation_error_m": float(np.median(et)), "median_rotation_error_deg": float(np.median(er)),
+            "false_over_0.3m_or_2deg": int(((et > 0.3) | (er > 2.0)).sum())}
 
 
 def apply_2d(T: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -299,7 +329,8 @@ def main() -> None:
                       f"occupied precision {r['occupied_precision']:.3f} (at 10 cm {r['occupied_precision_10cm']:.3f}) "
                       f"recall {r['occupied_recall']:.3f}, loop closures {r.get('loop_closures', 0)}; aligned to the "
                       f"truth ({r['aligned']['transform_m_m_deg'][2]:+.2f} deg): coverage {r['aligned']['coverage_pct']:.1f} %, "
-                      f"precision {r['aligned']['occupied_precision']:.3f}, recall {r['aligned']['occupied_recall']:.3f}, "
+                      f"precision {r['aligned']['occupied_precision']:.3f}, recall {r['aligned']['occupied_recall']:.3f}; "
+                      f"loop edges against the truth: {r['loop_edges']}, "
                       f"wall {r['wall_s']:.0f} s", flush=True)
     import matplotlib
 
