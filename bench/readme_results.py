@@ -315,10 +315,7 @@ SOURCES: tuple[Source, ...] = (
     Source("explore_accuracy.json", explore, f"{PY} bench/explore_accuracy.py", "exploration, basement"),
     Source("explore_accuracy_mine.json", explore, f"{PY} bench/explore_accuracy.py --worlds mine --strategies frontier "
            "--name explore_accuracy_mine", "exploration, mine"),
-    Source("explore_accuracy_mine_seed1.json", explore, f"{PY} bench/explore_accuracy.py --worlds mine --strategies frontier "
-           "--seed 1 --name explore_accuracy_mine_seed1", "exploration, mine, seed 1"),
-    Source("explore_accuracy_mine_seed2.json", explore, f"{PY} bench/explore_accuracy.py --worlds mine --strategies frontier "
-           "--seed 2 --name explore_accuracy_mine_seed2", "exploration, mine, seed 2"),
+
     Source("driver_cpu.json", driver_cpu, f"{PY} bench/driver_cpu.py", "driver CPU"),
     Source("kill_recorder.json", kill, f"{PY} bench/kill_recorder.py", "killed recorder"),
     Source("fuzz_full.json", fuzz, f"{PY} bench/fuzz_full.py", "fuzzed readers"),
