@@ -43,6 +43,7 @@ from common import RESULTS, peak_rss_mb, write_results  # noqa: E402
 from muqi_graph.config import load_config  # noqa: E402
 from muqi_graph.frontend.nav.explorer import ExplorerHooks  # noqa: E402
 from muqi_graph.frontend.nav.grid_plan import logodds_classes  # noqa: E402
+from muqi_graph.frontend.pf.filter import relative  # noqa: E402
 from muqi_graph.sim.explore_mission import run_exploration  # noqa: E402
 from muqi_graph.sim.world import load_world  # noqa: E402
 
@@ -201,11 +202,10 @@ def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir
     # as placed; aligned, what remains is the map's own distortion
     walls_map = world_to_map(world.start_pose, walls)
     align = align_2d(occ_map, walls_map) if len(occ_map) >= 10 else np.zeros(3)
-    occ_aligned = apply_2d(align, occ_map)
+    occ_aligned = map_to_world(align, occ_map)  # map_to_world(T, .) applies any planar pose T
     d_al, _ = cKDTree(walls_map).query(occ_aligned) if len(occ_aligned) else (np.zeros(0), None)
-    inv = invert_2d(align)
-    coverage_aligned = probe.coverage_of(slam, apply_2d(inv, probe.reach))
-    vis_map = apply_2d(inv, world_to_map(world.start_pose, visible))
+    coverage_aligned = probe.coverage_of(slam, world_to_map(align, probe.reach))
+    vis_map = world_to_map(align, world_to_map(world.start_pose, visible))
     recall_aligned = float((cKDTree(occ_map).query(vis_map)[0] <= 0.05).mean()) if len(occ_map) else 0.0
     loops = loop_edge_errors(slam, gt, world.start_pose)
     res = {
@@ -249,26 +249,13 @@ def loop_edge_errors(slam, gt: np.ndarray, start) -> dict:
     et, er = [], []
     for a, b, rel in closer.loops:
         ta, tb = slam.store.t[closer.hist_scans[a]], slam.store.t[closer.hist_scans[b]]
-        A, B = truth(ta), truth(tb)
-        c, s_ = math.cos(A[2]), math.sin(A[2])
-        true_rel = np.array([c * (B[0] - A[0]) + s_ * (B[1] - A[1]), -s_ * (B[0] - A[0]) + c * (B[1] - A[1]), B[2] - A[2]])
+        true_rel = relative(truth(ta), truth(tb))
         et.append(math.hypot(rel[0] - true_rel[0], rel[1] - true_rel[1]))
         er.append(abs(math.degrees(math.atan2(math.sin(rel[2] - true_rel[2]), math.cos(rel[2] - true_rel[2])))))
     et, er = np.array(et), np.array(er)
     return {"count": int(len(et)), "max_translation_error_m": float(et.max()), "max_rotation_error_deg": float(er.max()),
             "median_translation_error_m": float(np.median(et)), "median_rotation_error_deg": float(np.median(er)),
             "false_over_0.3m_or_2deg": int(((et > 0.3) | (er > 2.0)).sum())}
-
-
-def apply_2d(T: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Points (N, 2) moved by the planar rigid transform T = (tx, ty, yaw)."""
-    c, s = math.cos(T[2]), math.sin(T[2])
-    return np.column_stack([T[0] + c * xy[:, 0] - s * xy[:, 1], T[1] + s * xy[:, 0] + c * xy[:, 1]])
-
-
-def invert_2d(T: np.ndarray) -> np.ndarray:
-    c, s = math.cos(T[2]), math.sin(T[2])
-    return np.array([-(c * T[0] + s * T[1]), s * T[0] - c * T[1], -T[2]])
 
 
 def align_2d(src: np.ndarray, dst: np.ndarray, iterations: int = 40) -> np.ndarray:
@@ -280,7 +267,7 @@ def align_2d(src: np.ndarray, dst: np.ndarray, iterations: int = 40) -> np.ndarr
     T = np.zeros(3)
     for k in range(iterations):
         gate = max(0.1, 1.0 * (1 - k / (0.75 * iterations)))
-        moved = apply_2d(T, src)
+        moved = map_to_world(T, src)
         d, j = tree.query(moved)
         ok = d < gate
         if ok.sum() < 10:

@@ -8,7 +8,8 @@ import numpy as np
 
 from muqi_graph.config import MuqiConfig
 from muqi_graph.frontend.pf.filter import compose, relative
-from muqi_graph.frontend.pf.loop_closure import LoopCloser, match_query, transform
+from muqi_graph.frontend.pf.filter import transform_points as transform
+from muqi_graph.frontend.pf.loop_closure import LoopCloser, match_query
 from muqi_graph.frontend.pf.online import OnlineParticleFilter, ScanStore
 from muqi_graph.frontend.pf.synthetic import make_run, raycast, wall_segments
 

@@ -115,8 +115,7 @@ class Explorer:
         self._odom_prev: tuple[float, float] | None = None
         self.odom_distance = 0.0
         self.timeline: list[tuple[float, float, float]] = []
-        self._map_revision = 0
-        self.loop_closures = 0
+        self._map_revision = 0  # the slam's map revision the goals and route were planned in
 
     # -- decisions ---------------------------------------------------------------------------
     def _excluded_mask(self, grid: PlanGrid) -> np.ndarray | None:
@@ -209,7 +208,6 @@ class Explorer:
         """A loop closure moved the map and the pose: goals, exclusions and the route were in the
         old map; choose again (exploring) or plan home again (returning)."""
         self._map_revision = self.slam.map_revision
-        self.loop_closures += 1
         ev = self.slam.last_loop
         if ev is not None:
             self.hooks.event(t, "loop_closure", {"scan": ev.scan, "old_scan": ev.old_scan, "score": round(ev.score, 3),
@@ -221,6 +219,10 @@ class Explorer:
             self._choose(t, pose)
         elif self.state == "return":
             self._start_return(t, pose, self._return_reason)
+
+    @property
+    def loop_closures(self) -> int:
+        return self.slam.map_revision
 
     def _known_area(self) -> float:
         lo, _, _ = self.slam.dense_map()

@@ -48,6 +48,12 @@ def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2]))])
 
 
+def transform_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Points (M, 2) of a frame at planar ``pose`` (x, y, yaw) expressed in the parent frame."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.column_stack([pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]])
+
+
 def low_variance_resample(w: np.ndarray, u0: float) -> np.ndarray:
     """Thrun table 4.4: indices drawn with one uniform u0 in [0, 1)."""
     n = len(w)

@@ -38,7 +38,7 @@ from numba import njit
 from scipy.ndimage import distance_transform_edt
 
 from muqi_graph.backend.graph import optimize_graph
-from muqi_graph.frontend.pf.filter import ParticleFilter, relative
+from muqi_graph.frontend.pf.filter import ParticleFilter, relative, transform_points
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.io.g2o import Edge, PoseGraph
 
@@ -194,12 +194,6 @@ def thin(points: np.ndarray, cell: float) -> np.ndarray:
     return points[np.sort(first)]
 
 
-def transform(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Points (M, 2) of a frame at ``pose`` (3,) into the parent frame."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.column_stack([pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]])
-
-
 @dataclass
 class LoopEvent:
     """One accepted loop closure (for the mission log and the benches)."""
@@ -284,9 +278,9 @@ class LoopCloser:
                 travel: np.ndarray, old: np.ndarray, dist: np.ndarray, cur: int) -> LoopEvent | None:
         n = self.nav
         sub = np.flatnonzero(old & (dist < n.loop_submap_radius))
-        sub_pts = thin(np.vstack([transform(poses[k], self.hits_of(store, int(scans[k]))) for k in sub]), 0.5 * FINE_RES)
+        sub_pts = thin(np.vstack([transform_points(poses[k], self.hits_of(store, int(scans[k]))) for k in sub]), 0.5 * FINE_RES)
         recent = np.flatnonzero(travel >= travel[cur] - n.loop_query_travel)
-        query = thin(np.vstack([transform(relative(poses[cur], poses[k]), self.hits_of(store, int(scans[k])))
+        query = thin(np.vstack([transform_points(relative(poses[cur], poses[k]), self.hits_of(store, int(scans[k])))
                                 for k in recent]), QUERY_THIN)
         # what the match sees: the query within loop_match_range of the robot, the submap within
         # that plus the search window (smaller fields to build)

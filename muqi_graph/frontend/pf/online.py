@@ -24,7 +24,7 @@ import numpy as np
 
 from muqi_graph.config import MuqiConfig
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, build_plan_grid
-from muqi_graph.frontend.pf.filter import ParticleFilter, compose, relative
+from muqi_graph.frontend.pf.filter import ParticleFilter, compose, relative, transform_points
 from muqi_graph.frontend.pf.loop_closure import LoopCloser, LoopEvent
 from muqi_graph.frontend.pf.virtual_scan import VirtualScan, odom_at, virtual_scan
 from muqi_graph.frontend.robot_interface import OdomReading, Reading, ScanReading, TiltReading
@@ -197,8 +197,6 @@ class OnlineSlam:
         self._dense_key: tuple | None = None
         self._dense: tuple[np.ndarray, float, float] | None = None
         self.loops = LoopCloser(config.nav) if config.nav.loop_closure else None
-        self.map_revision = 0          # grows when a loop closure rebuilt the map and moved the pose
-        self.last_loop: LoopEvent | None = None
 
     # -- readings ----------------------------------------------------------------------------
     def feed(self, reading: Reading) -> bool:
@@ -233,13 +231,13 @@ class OnlineSlam:
         # obstacles: always the height band, whatever feeds the PF; the field's from min_horizontal_range
         # as the PF's, the watchdog's down to obstacle_min_range (it stops closer than that)
         vb = virtual_scan(*args, self._obstacle_nav)
-        vs = virtual_scan(*args, self.nav)
+        field = vb.beyond(self.nav.min_horizontal_range)
+        vs = field if self.nav.scan_mode == "band" else virtual_scan(*args, self.nav)
         self.last_scan = vb
         self.last_scan_t = s.t + s.scan_time
         od_vb = _odom_at(od, vb.t)
-        d = np.hypot(vb.points[:, 0], vb.points[:, 1])
-        self._obstacles.append((od_vb, vb.points[d >= self.nav.min_horizontal_range]))
-        self._near.append((od_vb, vb.points[d < self.nav.watchdog_memory_radius]))
+        self._obstacles.append((od_vb, field.points))
+        self._near.append((od_vb, vb.points[np.hypot(vb.points[:, 0], vb.points[:, 1]) < self.nav.watchdog_memory_radius]))
         if len(vs.points) < self.min_points:
             self.scans_skipped += 1
             return False
@@ -255,10 +253,7 @@ class OnlineSlam:
         if self.pf.step(i):
             self.updates += 1
             if self.loops is not None:
-                ev = self.loops.after_update(self.pf, self.store)
-                if ev is not None:
-                    self.map_revision += 1
-                    self.last_loop = ev
+                self.loops.after_update(self.pf, self.store)
         self.scans_used += 1
         pose = self._pose_of(i)
         self.T_map_odom = relative_inverse(pose, odom_ref)
@@ -272,9 +267,7 @@ class OnlineSlam:
         pts, free, ws, fs, hits = [], [], [], [], []
         for od, p, f, w, fr, op in self._recent:
             rel = relative(odom_ref, od)  # older base frame in the newest one
-            c, s = math.cos(rel[2]), math.sin(rel[2])
-            q = np.vstack([p, op])
-            pts.append(np.column_stack([rel[0] + c * q[:, 0] - s * q[:, 1], rel[1] + s * q[:, 0] + c * q[:, 1]]))
+            pts.append(transform_points(rel, np.vstack([p, op])))
             free.append(np.concatenate([f, np.ones(len(op), bool)]))
             ws.append(np.concatenate([np.ones(len(p)) if w is None else w, np.ones(len(op))]))
             # an older revolution's beams start where the base was then, not at the newest origin:
@@ -298,6 +291,15 @@ class OnlineSlam:
         return compose(pf.poses[b], delta)
 
     # -- estimates ---------------------------------------------------------------------------
+    @property
+    def map_revision(self) -> int:
+        """Grows when a loop closure rebuilt the map and moved the pose (the closures so far)."""
+        return len(self.loops.events) if self.loops is not None else 0
+
+    @property
+    def last_loop(self) -> LoopEvent | None:
+        return self.loops.events[-1] if self.loops is not None and self.loops.events else None
+
     def pose(self) -> tuple[float, float, float]:
         """Best estimate of the base pose in the map frame now (latest odometry), (x, y, yaw)."""
         if not self._odom:
@@ -354,9 +356,7 @@ class OnlineSlam:
         for odom, p in revolutions:
             if not len(p):
                 continue
-            pose = compose(self.T_map_odom, odom)
-            c, s = math.cos(pose[2]), math.sin(pose[2])
-            pts.append(np.column_stack([pose[0] + c * p[:, 0] - s * p[:, 1], pose[1] + s * p[:, 0] + c * p[:, 1]]))
+            pts.append(transform_points(compose(self.T_map_odom, odom), p))
         return np.vstack(pts) if pts else np.zeros((0, 2))
 
 

@@ -35,7 +35,7 @@ the explorer's frontier sits just in front of the robot. These *open* rays are r
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -56,6 +56,14 @@ class VirtualScan:
     median_abs_tilt: float = 0.0
     ranges: np.ndarray | None = None
     open_points: np.ndarray | None = None  # (K, 2) free ends of no-return rays, base frame at t, m
+
+    def beyond(self, min_range: float) -> "VirtualScan":
+        """The same scan without the endpoints closer than ``min_range`` (m) to the base origin:
+        what :func:`virtual_scan` gives with that ``min_horizontal_range`` (the free ends of rays
+        without a return are cut at 0.5 m or more there, so they stay)."""
+        far = np.hypot(self.points[:, 0], self.points[:, 1]) >= min_range
+        return replace(self, points=self.points[far], free=None if self.free is None else self.free[far],
+                       ranges=None if self.ranges is None else self.ranges[far])
 
 
 NO_RETURN_NEIGHBOURS = 2  # beams either side whose returns bound a no-return ray's free length
