@@ -16,7 +16,7 @@ from muqi_graph.frontend.nav.settings import NavConfig
 from muqi_graph.frontend.nav.watchdog import SafetyWatchdog, points_in_base
 from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.frontend.pf.virtual_scan import virtual_scan
-from muqi_graph.frontend.robot_interface import GroundTruthReading
+from muqi_graph.frontend.robot_interface import GroundTruthReading, OdomReading, ScanReading
 from muqi_graph.io.bag import iter_messages
 from muqi_graph.sim.simulated_robot import SimulatedRobot
 from muqi_graph.sim.world import load_world
@@ -151,6 +151,36 @@ def test_online_pf_reference_pose_of_a_revolution_while_turning_in_place():
     assert late.sum() >= 10
     err = np.angle(np.exp(1j * (yaw[late] - np.interp(t[late], g[:, 0], np.unwrap(g[:, 1])))))
     assert np.degrees(np.abs(err)).max() < 0.2
+
+
+def _revolution_ending_at(t_end: float) -> ScanReading:
+    """A 360-beam revolution of a 4 m circular wall, finishing at ``t_end``."""
+    n = 360
+    return ScanReading(t_end - 0.1, np.full(n, 4.0, np.float32), np.zeros(n, np.float32), -math.pi, 2 * math.pi / n,
+                       0.1 / n, 0.1, 0.15, 12.0)
+
+
+def test_online_pf_revolution_waits_for_the_odometry_of_its_last_beam():
+    """The odometry reading that covers a revolution's end comes after the revolution: it is
+    processed then, with measured odometry; one still waiting when the next revolution comes is
+    processed first (odometry late or lost), extrapolating."""
+    cfg = load_config(None, {"tilt": {"enabled": False}})
+    slam = OnlineSlam(cfg, min_points=10)
+    for k in range(6):
+        slam.feed(OdomReading(0.02 * k, 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert slam.feed(_revolution_ending_at(0.11)) is False   # odometry up to 0.10 s only: waits
+    assert slam.pending_scan is not None and len(slam.store) == 0
+    assert slam.feed(OdomReading(0.12, 0.001, 0.0, 0.0, 0.05, 0.0)) is True
+    assert slam.pending_scan is None and len(slam.store) == 1 and slam.last_used
+    assert slam.feed(_revolution_ending_at(0.21)) is False
+    # no odometry came: the next revolution flushes the waiting one first, then waits itself
+    assert slam.feed(_revolution_ending_at(0.31)) is True
+    assert len(slam.store) == 2 and slam.pending_scan is not None
+    # a revolution whose end the odometry already covers is processed at once
+    for k in range(7, 20):
+        slam.feed(OdomReading(0.02 * k, 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert slam.pending_scan is None and len(slam.store) == 3
+    assert slam.feed(_revolution_ending_at(0.35)) is True and len(slam.store) == 4
 
 
 def _tiny_explore(tmp_path: Path, capsys, strategy: str = "frontier", extra: tuple = ()) -> tuple[int, str, Path]:

@@ -116,24 +116,29 @@ def _feed(slam: Any, events: list, m: Any, sc: Any, od_yaw: np.ndarray, zeros: n
     for t, _o, kind, i in events:
         if max_s is not None and t > max_s:
             break
-        if kind == 0:
-            slam.feed(OdomReading(t, float(m.odom.xyz[i, 0]), float(m.odom.xyz[i, 1]), float(od_yaw[i]), 0.0, 0.0))
-        elif kind == 1:
+        if kind == 1:
             slam.feed(TiltReading(t, float(m.tilt[i]), 0.0))
+            continue
+        if kind == 0:
+            reading = OdomReading(t, float(m.odom.xyz[i, 0]), float(m.odom.xyz[i, 1]), float(od_yaw[i]), 0.0, 0.0)
         else:
-            r = ScanReading(float(sc.t[i]), sc.ranges[i], zeros, sc.angle_min, sc.angle_increment, sc.time_increment,
-                            scan_time, sc.range_min, sc.range_max)
-            before = slam.updates
-            c0, t0 = time.process_time(), time.perf_counter()
-            slam.feed(r)
-            dt, dc = time.perf_counter() - t0, time.process_time() - c0
-            scan_s.append(dt)
-            scan_c.append(dc)
-            if slam.updates > before:
-                update_s.append(dt)
-                update_c.append(dc)
-            if slam.last_used:
-                poses.append((t, *slam.pose()))
+            reading = ScanReading(float(sc.t[i]), sc.ranges[i], zeros, sc.angle_min, sc.angle_increment,
+                                  sc.time_increment, scan_time, sc.range_min, sc.range_max)
+        # a revolution is processed by the feed that completes it: its own, or the odometry reading
+        # that reaches its last beam (OnlineSlam.feed)
+        before = slam.updates
+        c0, t0 = time.process_time(), time.perf_counter()
+        processed = slam.feed(reading)
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        if not processed:
+            continue
+        scan_s.append(dt)
+        scan_c.append(dc)
+        if slam.updates > before:
+            update_s.append(dt)
+            update_c.append(dc)
+        if slam.last_used:
+            poses.append((t, *slam.pose()))
     return scan_s, update_s, poses, scan_c, update_c
 
 

@@ -178,6 +178,7 @@ class OnlineSlam:
         self._tilt: deque[float] = deque(maxlen=2000)
         self.T_map_odom = np.zeros(3)  # (x, y, yaw)
         self.last_scan: VirtualScan | None = None  # the latest revolution's obstacle (band) scan
+        self.pending_scan: ScanReading | None = None  # a revolution waiting for the odometry of its end
         self._obstacle_nav = config.nav.model_copy(update={"scan_mode": "band",
                                                            "min_horizontal_range": config.nav.obstacle_min_range})
         self.last_scan_t = -math.inf   # receipt time of the last revolution, s
@@ -200,17 +201,34 @@ class OnlineSlam:
 
     # -- readings ----------------------------------------------------------------------------
     def feed(self, reading: Reading) -> bool:
-        """Take one reading; returns True when it was a lidar revolution (``last_used``: whether
-        that revolution reached the filter)."""
+        """Take one reading; returns True when a lidar revolution was processed (``last_used``:
+        whether it reached the filter).
+
+        A revolution is complete at its last beam, but the odometry reading that covers that
+        instant comes up to one odometry period later (20 ms at 50 Hz): the revolution waits for
+        it (``pending_scan``) and is processed by the odometry reading that reaches its end, so
+        its last beams and its reference pose get measured odometry, not an extrapolation. A
+        revolution still waiting when the next one arrives (odometry late or lost) is processed
+        first, extrapolating (:func:`extend_odometry`)."""
         if isinstance(reading, OdomReading):
             self._odom.append((reading.t, reading.x, reading.y, reading.yaw))
+            if self.pending_scan is not None and reading.t >= self.pending_scan.t + self.pending_scan.scan_time:
+                return self._process_pending()
         elif isinstance(reading, TiltReading):
             self._tilt_t.append(reading.t)
             self._tilt.append(reading.position)
         elif isinstance(reading, ScanReading):
-            self.last_used = self._scan(reading)
-            return True
+            flushed = self._process_pending() if self.pending_scan is not None else False
+            self.pending_scan = reading
+            if self._odom and self._odom[-1][0] >= reading.t + reading.scan_time:
+                return self._process_pending()
+            return flushed
         return False
+
+    def _process_pending(self) -> bool:
+        scan, self.pending_scan = self.pending_scan, None
+        self.last_used = self._scan(scan)
+        return True
 
     def _tilt_at(self, t: np.ndarray) -> np.ndarray:
         if not self._tilt_t:
