@@ -38,6 +38,29 @@ def test_best_particle_after_resampling_is_the_lineage_with_the_highest_summed_w
     assert pf.best() == 2
 
 
+def test_medoid_is_the_particle_at_the_centre_of_the_weighted_spread(synth):
+    pf = ParticleFilter(PFConfig(particles=5, estimate="medoid"), synth.scans)
+    # a spread along x (a drift's axis) with the highest weight at its edge; y and yaw vary less
+    # and each direction counts by the set's spread along it (Mahalanobis)
+    pf.poses = np.array([[0.10, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.0, 0.0], [-0.05, 0.0, 0.0], [-0.10, 0.0, 0.0]])
+    pf.poses[:, 1] = [0.002, -0.002, 0.0, 0.001, -0.001]
+    pf.poses[:, 2] = [0.001, -0.001, 0.0, -0.001, 0.001]
+    pf.logw = np.log(np.array([0.3, 0.2, 0.2, 0.15, 0.15]))
+    pf.logw_total = np.zeros(5)
+    assert pf.best_weight() == 0
+    assert pf.best() == pf.medoid() == 2
+    # headings are compared on the circle: a spread across +-pi is one spread about pi
+    pf.poses[:, 0] = [0.0, 0.0, 0.0, 0.0, 0.0]
+    pf.poses[:, 1] = [0.0, 0.0, 0.0, 0.0, 0.0]
+    pf.poses[:, 2] = [np.pi - 0.02, np.pi - 0.01, -np.pi + 0.001, -np.pi + 0.01, -np.pi + 0.02]
+    pf.logw = np.zeros(5)
+    assert pf.medoid() == 2
+    # every particle at one pose (the start): the highest weight, as best_weight picks
+    pf.poses[:] = 0.0
+    pf.logw_total = np.array([-1.0, -2.0, 0.0, -3.0, -4.0])
+    assert pf.medoid() == pf.best_weight() == 2
+
+
 def test_scans_before_the_first_motion_build_the_first_map(synth):
     rng = np.random.default_rng(0)
     scans = with_stationary_start(synth.scans, 10, 30, rng)

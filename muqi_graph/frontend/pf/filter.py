@@ -310,10 +310,38 @@ class ParticleFilter:
         self._add_nodes(self.last_update, self.poses, np.full(self.P, -1, np.int64))
 
     def best(self) -> int:
+        """The reported particle (``pf.estimate``): the highest weight, or the medoid (:meth:`medoid`)."""
+        return self.medoid() if self.cfg.estimate == "medoid" else self.best_weight()
+
+    def best_weight(self) -> int:
         """The particle with the highest weight; among equal weights (after resampling) the one
         whose path had the highest summed log-weight."""
         top = self.logw >= self.logw.max() - 1e-12
         return int(np.argmax(np.where(top, self.logw_total, -np.inf)))
+
+    def medoid(self) -> int:
+        """The particle nearest to the particles' weighted mean pose, in the Mahalanobis distance of
+        their weighted covariance (x, y m, yaw rad; headings relative to the highest-weight
+        particle's): each direction counts by how far the set spreads along it. Among equally near
+        ones the highest summed log-weight.
+
+        When the scans cannot tell the particles apart (a drift's axis, a nodding lidar's steep
+        revolutions that see only the side walls) their weights differ by noise and the highest
+        is any particle of the spread; the one at its centre is a consistent pose and map near the
+        posterior mean. (Against a position + 3 m x heading distance, in closed-loop basement
+        explorations, seeds 0-23: 14 and 11 of the 24 runs met every bar of the bench.)"""
+        ref = self.best_weight()
+        w = np.exp(self.logw - self.logw.max())
+        w /= w.sum()
+        d = self.poses - self.poses[ref]
+        d[:, 2] = np.angle(np.exp(1j * d[:, 2]))
+        dc = d - w @ d
+        cov = (w[:, None] * dc).T @ dc + np.diag([1e-10, 1e-10, 1e-12])
+        m = np.einsum("pi,ij,pj->p", dc, np.linalg.inv(cov), dc)
+        near = m <= m.min() + 1e-9
+        if near[ref]:
+            return ref
+        return int(np.argmax(np.where(near, self.logw_total, -np.inf)))
 
     def run(self, progress: Callable[[int], None] | None = None) -> PFResult:
         t_start = time.perf_counter()

@@ -168,6 +168,9 @@ class OnlineSlam:
                 "stationary_start_every": config.nav.pf_stationary_start_every}
         if config.nav.pf_odometry_alphas is not None:
             over.update(zip(("alpha1", "alpha2", "alpha3", "alpha4"), config.nav.pf_odometry_alphas))
+        if config.nav.pf_min_motion_std is not None:
+            over.update(zip(("min_trans_std", "min_rot_std"), config.nav.pf_min_motion_std))
+        over["estimate"] = config.nav.pf_estimate
         self.cfg = config.pf.model_copy(update=over)
         self.nav = config.nav
         self.store = ScanStore()

@@ -12,6 +12,8 @@ gmapping's own defaults (1.0 m / 0.5 rad) would use about a quarter of the scans
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -22,6 +24,10 @@ class PFConfig(BaseModel):
     particles: int = Field(30, ge=1, le=10000, description="number of particles")
     seed: int = Field(0, description="random seed (same seed -> identical outputs)")
     resample_threshold: float = Field(0.5, gt=0, le=1, description="resample when N_eff < this * particles")
+    estimate: Literal["best_weight", "medoid"] = Field(
+        "best_weight", description="which particle's pose and map are reported: best_weight, the highest weight "
+                                   "(gmapping); medoid, the particle nearest (Mahalanobis, under the weighted "
+                                   "covariance of the set) to the particles' weighted mean")
     weight_gain: float = Field(0.05, gt=0, le=1,
                                description="log-likelihoods are multiplied by this before weighting "
                                            "(beams are not independent; gmapping tempers the same way)")
