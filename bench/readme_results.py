@@ -14,6 +14,7 @@ command that produces it. A missing results file reads "not measured"; a field a
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -199,11 +200,25 @@ def explore(f: dict) -> Rows:
                      f"coverage {val(r.get('coverage_pct'), '.1f', '%')} in {val(r.get('sim_time_s'), '.0f', 's')}, "
                      f"{val(r.get('distance_m'), '.1f', 'm')}, {count(r.get('collisions'))} collisions, home error "
                      f"{cm(r.get('home_error_m'))}; PF RMSE {cm(r.get('pf_rmse_m'))}, max {cm(r.get('pf_max_m'))}; "
+                     f"occupied precision {val(r.get('occupied_precision'), '.3f')}, recall {val(r.get('occupied_recall'), '.3f')}; "
                      f"end: {r.get('end_reason', NOT_IN_RESULTS)}"
                      + (f"; {count(r.get('loop_closures'))} online loop closures" if "loop_closures" in r else "")
                      + (f"; map aligned to the truth: coverage {val(dig(r, 'aligned', 'coverage_pct'), '.1f', '%')}, occupied "
                         f"precision {val(dig(r, 'aligned', 'occupied_precision'), '.3f')}" if "aligned" in r else "")))
     return rows or [("exploration", NOT_IN_RESULTS)]
+
+
+def explore_seeds(f: dict) -> Rows:
+    sm = f.get("summary") or {}
+    met = sm.get("bar_met") or {}
+    label = f"exploration, `{f.get('world')}`, {f.get('strategy')} goals, seeds {f.get('seeds')}"
+    if f.get("overrides"):
+        label += f", with {json.dumps(f['overrides'], separators=(',', ':'))}"
+    return [(label, f"every bar met in {count(sm.get('all_bars_met'))} of {count(sm.get('runs'))} runs (per bar: "
+             + ", ".join(f"{k} {v}" for k, v in met.items()) + f"); PF RMSE median {val(sm.get('pf_rmse_cm_median'), '.1f', 'cm')}, "
+             f"max median {val(sm.get('pf_max_cm_median'), '.1f', 'cm')} / worst {val(sm.get('pf_max_cm_worst'), '.1f', 'cm')}; "
+             f"occupied precision median {val(sm.get('precision_median'), '.3f')} / worst {val(sm.get('precision_worst'), '.3f')}, "
+             f"recall median {val(sm.get('recall_median'), '.3f')} / worst {val(sm.get('recall_worst'), '.3f')}")]
 
 
 def driver_cpu(f: dict) -> Rows:
@@ -313,6 +328,10 @@ SOURCES: tuple[Source, ...] = (
     Source("corridor_static.json", corridor, f"{PY} bench/corridor_static.py", "corridor, static nodding"),
     Source("pf_mit_csail.json", pf_csail, f"{PY} bench/pf_mit_csail.py", "2D PF SLAM on mit-csail"),
     Source("explore_accuracy.json", explore, f"{PY} bench/explore_accuracy.py", "exploration, basement"),
+    Source("explore_seeds.json", explore_seeds, f"{PY} bench/explore_seeds.py", "exploration, basement, many seeds"),
+    Source("explore_seeds_former_model.json", explore_seeds, f"{PY} bench/explore_seeds.py --name explore_seeds_former_model "
+           "--over '{\"nav\":{\"pf_odometry_alphas\":[0.0025,0.0004,0.0009,0.0004],\"pf_min_motion_std\":null,"
+           "\"pf_estimate\":\"best_weight\"}}'", "exploration, basement, many seeds, former motion model"),
     Source("explore_accuracy_mine.json", explore, f"{PY} bench/explore_accuracy.py --worlds mine --strategies frontier "
            "--name explore_accuracy_mine", "exploration, mine"),
 
@@ -345,7 +364,7 @@ def _cell(text: str) -> str:
 def table(results_dir: Path) -> tuple[str, list[dict[str, str]]]:
     """The markdown of the region (between the markers) and its rows."""
     rows: list[dict[str, str]] = []
-    machines: dict[str, str] = {}
+    machines: dict[str, set[str]] = {}
     for s in SOURCES:
         path = _latest(results_dir, s.pattern)
         r: Results | None = load(path) if path is not None else None
@@ -353,7 +372,8 @@ def table(results_dir: Path) -> tuple[str, list[dict[str, str]]]:
             rows.append({"claim": s.what, "figure": NOT_MEASURED, "from": f"no `{s.pattern}`", "command": s.command})
             continue
         if r.host:
-            machines[r.host] = f"{r.cpu or 'CPU not recorded'}, {r.cores} cores" if r.cores else (r.cpu or "")
+            # sessions run on different machines under one host name: keep every CPU seen
+            machines.setdefault(r.host, set()).add(f"{r.cpu or 'CPU not recorded'}, {r.cores} cores" if r.cores else (r.cpu or ""))
         recorded = r.figures.get("command")  # some benches record the command they ran
         command = (recorded if recorded.startswith(("python", PY, "nice")) else f"{PY} {recorded}") \
             if isinstance(recorded, str) and recorded else s.command
@@ -364,7 +384,8 @@ def table(results_dir: Path) -> tuple[str, list[dict[str, str]]]:
              "| what | figure | from (file @ revision (machine, date)) | command |", "|---|---|---|---|"]
     lines += [f"| {_cell(r['claim'])} | {_cell(r['figure'])} | {r['from']} | `{_cell(r['command'])}` |" for r in rows]
     if machines:
-        lines += ["", "Machines: " + "; ".join(f"`{h}`: {d}" for h, d in sorted(machines.items())) + "."]
+        lines += ["", "Machines: " + "; ".join(f"`{h}`: {' or '.join(sorted(d))} (the file's `machine` says which)"
+                                                for h, d in sorted(machines.items())) + "."]
     return "\n".join(lines), rows
 
 
