@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import operator
 import shutil
 import sys
 import tempfile
@@ -48,6 +49,18 @@ from muqi_graph.sim.explore_mission import run_exploration  # noqa: E402
 from muqi_graph.sim.world import load_world  # noqa: E402
 
 CELL = 0.05
+#: issue 7's acceptance bars for the basement: name -> (figure of run(), comparison, bound)
+BASEMENT_BARS: dict[str, tuple[str, str, float]] = {
+    "coverage": ("coverage_pct", ">=", 95.0), "collisions": ("collisions", "==", 0), "home": ("home_error_m", "<=", 0.2),
+    "time": ("sim_time_s", "<", 600.0), "pf_rmse": ("pf_rmse_m", "<=", 0.05), "pf_max": ("pf_max_m", "<=", 0.10),
+    "precision": ("occupied_precision", ">=", 0.9), "recall": ("occupied_recall", ">=", 0.9),
+}
+_COMPARE = {">=": operator.ge, "<=": operator.le, "<": operator.lt, "==": operator.eq}
+
+
+def bars_met(run_figures: dict) -> dict[str, bool]:
+    """Which of :data:`BASEMENT_BARS` a run's figures (:func:`run`) meet."""
+    return {name: bool(_COMPARE[op](run_figures[field], bound)) for name, (field, op, bound) in BASEMENT_BARS.items()}
 SECTION_HEIGHTS = (0.05, 0.20, 0.35)
 
 
@@ -338,9 +351,7 @@ def main() -> None:
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     path = write_results(args.name, {"runs": runs, "peak_rss_mb": peak_rss_mb(), "plot": png.name, "overrides": overrides,
-                                     "targets": {"coverage_pct": ">= 95", "collisions": 0, "home_error_m": "<= 0.2",
-                                                 "sim_time_s": "< 600", "pf_rmse_m": "<= 0.05", "pf_max_m": "<= 0.10",
-                                                 "precision_recall": ">= 0.9"}})
+                                     "targets": {field: f"{op} {bound:g}" for field, op, bound in BASEMENT_BARS.values()}})
     print(f"-> {path}, {png}")
 
 

@@ -3,8 +3,9 @@
 The online PF in closed loop is chaotic: a different seed (sensor noise, particle draws) gives a
 different path, and one run says little about the next. This runs ``bench/explore_accuracy.run``
 (frontier strategy, default configuration unless ``--over``) for every seed of ``--seeds`` and
-counts the runs that meet each bar (coverage >= 95 %, 0 collisions, home within 0.2 m, under
-600 s, PF RMSE <= 5 cm and max <= 10 cm, occupied precision and recall >= 0.9) and all of them.
+counts the runs that meet each bar (``explore_accuracy.BASEMENT_BARS``: coverage >= 95 %, 0
+collisions, home within 0.2 m, under 600 s, PF RMSE <= 5 cm and max <= 10 cm, occupied precision
+and recall >= 0.9) and all of them.
 
 Writes bench/results/<name>.json (default ``explore_seeds``).
 
@@ -26,16 +27,6 @@ from common import write_results  # noqa: E402
 
 import explore_accuracy as EA  # noqa: E402
 
-BARS = {
-    "coverage": lambda r: r["coverage_pct"] >= 95.0,
-    "collisions": lambda r: r["collisions"] == 0,
-    "home": lambda r: r["home_error_m"] <= 0.2,
-    "time": lambda r: r["sim_time_s"] < 600.0,
-    "pf_rmse": lambda r: r["pf_rmse_m"] <= 0.05,
-    "pf_max": lambda r: r["pf_max_m"] <= 0.10,
-    "precision": lambda r: r["occupied_precision"] >= 0.9,
-    "recall": lambda r: r["occupied_recall"] >= 0.9,
-}
 KEPT = ("seed", "coverage_pct", "collisions", "home_error_m", "sim_time_s", "pf_rmse_m", "pf_max_m",
         "occupied_precision", "occupied_recall", "loop_closures")
 
@@ -61,7 +52,7 @@ def main() -> None:
         for seed in seed_range(args.seeds):
             r = EA.run(args.world, "frontier", None, seed, Path(tmp), overrides=overrides)
             row = {k: r[k] for k in KEPT}
-            row["met"] = {name: bool(ok(r)) for name, ok in BARS.items()}
+            row["met"] = EA.bars_met(r)
             row["all_met"] = all(row["met"].values())
             rows.append(row)
             failed = [n for n, ok in row["met"].items() if not ok]
@@ -71,7 +62,7 @@ def main() -> None:
                   f"{r['occupied_recall']:.3f}: {'all bars met' if not failed else 'fails ' + ', '.join(failed)}",
                   flush=True)
     n = len(rows)
-    met = {name: sum(row["met"][name] for row in rows) for name in BARS}
+    met = {name: sum(row["met"][name] for row in rows) for name in EA.BASEMENT_BARS}
     summary = {
         "runs": n, "all_bars_met": sum(row["all_met"] for row in rows), "bar_met": met,
         "pf_rmse_cm_median": 100 * statistics.median(row["pf_rmse_m"] for row in rows),

@@ -32,6 +32,7 @@ import numpy as np
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.matcher import match_one, propose
 from muqi_graph.frontend.pf.settings import PFConfig
+from muqi_graph.geometry import wrap_angle
 from muqi_graph.io.carmen import LaserScans
 
 
@@ -82,6 +83,8 @@ class ParticleFilter:
         self.maps = TileMaps(self.P, cfg.cell)
         self.poses = np.zeros((self.P, 3))
         self.logw = np.zeros(self.P)
+        self._medoid_key: bytes | None = None  # poses and weights the cached medoid was computed from
+        self._medoid = 0
         # log-weight summed over all updates, carried through resampling (gmapping's weightSum):
         # picks the best particle when resampling made the weights equal
         self.logw_total = np.zeros(self.P)
@@ -310,8 +313,16 @@ class ParticleFilter:
         self._add_nodes(self.last_update, self.poses, np.full(self.P, -1, np.int64))
 
     def best(self) -> int:
-        """The reported particle (``pf.estimate``): the highest weight, or the medoid (:meth:`medoid`)."""
-        return self.medoid() if self.cfg.estimate == "medoid" else self.best_weight()
+        """The reported particle (``pf.estimate``): the highest weight, or the medoid (:meth:`medoid`).
+
+        Called many times per scan (pose, map, planning); the medoid is recomputed only when the
+        poses or weights changed (compared by content: callers and tests may set them directly)."""
+        if self.cfg.estimate != "medoid":
+            return self.best_weight()
+        key = self.poses.tobytes() + self.logw.tobytes() + self.logw_total.tobytes()
+        if key != self._medoid_key:
+            self._medoid_key, self._medoid = key, self.medoid()
+        return self._medoid
 
     def best_weight(self) -> int:
         """The particle with the highest weight; among equal weights (after resampling) the one
@@ -334,7 +345,7 @@ class ParticleFilter:
         w = np.exp(self.logw - self.logw.max())
         w /= w.sum()
         d = self.poses - self.poses[ref]
-        d[:, 2] = np.angle(np.exp(1j * d[:, 2]))
+        d[:, 2] = wrap_angle(d[:, 2])
         dc = d - w @ d
         cov = (w[:, None] * dc).T @ dc + np.diag([1e-10, 1e-10, 1e-12])
         m = np.einsum("pi,ij,pj->p", dc, np.linalg.inv(cov), dc)

@@ -215,7 +215,7 @@ class OnlineSlam:
         first, extrapolating (:func:`extend_odometry`)."""
         if isinstance(reading, OdomReading):
             self._odom.append((reading.t, reading.x, reading.y, reading.yaw))
-            if self.pending_scan is not None and reading.t >= self.pending_scan.t + self.pending_scan.scan_time:
+            if self.pending_scan is not None and self._odometry_covers(self.pending_scan):
                 return self._process_pending()
         elif isinstance(reading, TiltReading):
             self._tilt_t.append(reading.t)
@@ -223,10 +223,14 @@ class OnlineSlam:
         elif isinstance(reading, ScanReading):
             flushed = self._process_pending() if self.pending_scan is not None else False
             self.pending_scan = reading
-            if self._odom and self._odom[-1][0] >= reading.t + reading.scan_time:
+            if self._odometry_covers(reading):
                 return self._process_pending()
             return flushed
         return False
+
+    def _odometry_covers(self, scan: ScanReading) -> bool:
+        """Whether the newest odometry reading is at or after the revolution's last beam."""
+        return bool(self._odom) and self._odom[-1][0] >= scan.t + scan.scan_time
 
     def _process_pending(self) -> bool:
         scan, self.pending_scan = self.pending_scan, None
