@@ -1,0 +1,105 @@
+"""The mine survey end to end over several seeds: the fused cloud against the world mesh, placed
+by the start pose and by the trajectory's fit, next to the reconstruction bars of issue 4.
+
+For each seed: ``muqi simulate --world mine --duration 2400 --seed N`` (the survey route, 192 m;
+the route ends the mission), ``muqi process`` (default configuration), ``muqi evaluate run``. Of
+the evaluation it keeps, for both placements of the map (``muqi_graph/eval/align.py``):
+
+* ``placed``: the cloud as the bag's ``T_world_odom`` places it -- the start pose only, so the
+  heading the trajectory estimate has wandered to counts at every distance from the start;
+* ``aligned``: the cloud moved by the rigid fit of the trajectory onto the ground truth (what
+  survey control does for a surveyor's map; ``correction_yaw_deg`` is how far off the map's
+  heading was);
+
+cloud-to-mesh RMS, completeness within 5 cm of the seen surface, mesh-to-truth p95, each with
+its verdict against the bars (RMS <= 1.5 cm, completeness >= 95 %, p95 <= 5 cm), and the
+trajectory's APE (aligned and not) and loops. A different seed is a different noise realisation
+of the same route (sensor noise, wheel slip): the spread is what one mission says about the next.
+
+Writes bench/results/<name>.json (default ``mine_seeds``). ``--jobs 2`` runs two seeds at once
+(the timings in the results are then not comparable with a lone run; none are reported).
+
+    .venv/bin/python bench/mine_seeds.py [--seeds 0,1,2] [--jobs 2] [--work /tmp/muqi-mine-seeds] [--name NAME]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import run_muqi, write_results  # noqa: E402
+from explore_seeds import seed_range  # noqa: E402
+
+BARS = {"rms_m": 0.015, "completeness_5cm": 0.95, "mesh_p95_m": 0.05}  # issue 4's acceptance
+DURATION_S = "2400"
+
+
+def _map_figures(section: dict[str, Any]) -> dict[str, Any]:
+    fig = {"rms_m": section["cloud_to_mesh"]["rms_m"], "completeness_5cm": section["completeness"]["0.05"],
+           "mesh_p95_m": section["mesh_to_truth"]["p95_m"]}
+    fig["met"] = {"rms": fig["rms_m"] <= BARS["rms_m"], "completeness": fig["completeness_5cm"] >= BARS["completeness_5cm"],
+                  "mesh_p95": fig["mesh_p95_m"] <= BARS["mesh_p95_m"]}
+    return fig
+
+
+def one_seed(seed: int, work: Path) -> dict[str, Any]:
+    """Simulate, process and evaluate one seed in fresh processes; the figures kept."""
+    bag, run = work / f"mine_s{seed}", work / f"run_s{seed}"
+    run_muqi(["simulate", "--world", "mine", "--duration", DURATION_S, "--seed", str(seed), "-o", str(bag), "--force"])
+    run_muqi(["process", str(bag), "-o", str(run), "--force"])
+    out, _ = run_muqi(["evaluate", "run", str(run), "--bag", str(bag), "--json"])
+    ev = json.loads(out)
+    traj, loops = ev["trajectory"], ev["loops"]
+    return {
+        "seed": seed,
+        "path_length_m": ev["path_length_m"],
+        "ape_rmse_m": traj["ape_m"]["rmse"], "ape_unaligned_rmse_m": traj["ape_unaligned_m"]["rmse"],
+        "loops_accepted": loops["accepted"], "loops_false": loops["false_accepted"],
+        "map_heading_off_deg": ev["map_aligned"]["alignment"]["correction_yaw_deg"],
+        "placed": _map_figures(ev["map"]), "aligned": _map_figures(ev["map_aligned"]),
+    }
+
+
+def _line(r: dict[str, Any]) -> str:
+    def part(name: str) -> str:
+        m = r[name]
+        bad = [k for k, ok in m["met"].items() if not ok]
+        return (f"{name} RMS {100 * m['rms_m']:.2f} cm, {100 * m['completeness_5cm']:.1f} % within 5 cm, mesh p95 "
+                f"{100 * m['mesh_p95_m']:.2f} cm ({'bars met' if not bad else 'misses ' + ', '.join(bad)})")
+    return (f"seed {r['seed']}: APE {100 * r['ape_rmse_m']:.2f} cm (unaligned {100 * r['ape_unaligned_rmse_m']:.2f} cm), "
+            f"{r['loops_accepted']} loops ({r['loops_false']} false), map heading {r['map_heading_off_deg']:+.3f} deg off; "
+            f"{part('placed')}; {part('aligned')}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/muqi-mine-seeds"), help="bags and run folders (overwritten)")
+    ap.add_argument("--name", default="mine_seeds")
+    args = ap.parse_args()
+    args.work.mkdir(parents=True, exist_ok=True)
+    seeds = seed_range(args.seeds)
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:  # each seed runs in its own processes
+        rows = []
+        for r in pool.map(lambda s: one_seed(s, args.work), seeds):
+            print(_line(r), flush=True)
+            rows.append(r)
+    summary = {name: {bar: sum(r[name]["met"][bar] for r in rows) for bar in ("rms", "completeness", "mesh_p95")}
+               | {"all": sum(all(r[name]["met"].values()) for r in rows)} for name in ("placed", "aligned")}
+    summary["runs"] = len(rows)
+    print(f"mine, {len(rows)} seeds, runs meeting every bar: placed {summary['placed']['all']}, "
+          f"aligned {summary['aligned']['all']}")
+    path = write_results(args.name, {"world": "mine", "seeds": args.seeds, "duration_s": float(DURATION_S),
+                                     "bars": BARS, "summary": summary, "rows": rows})
+    print(f"-> {path}")
+
+
+if __name__ == "__main__":
+    main()
