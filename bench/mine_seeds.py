@@ -10,6 +10,11 @@ the evaluation it keeps, for both placements of the map (``muqi_graph/eval/align
 * ``aligned``: the cloud moved by the rigid fit of the trajectory onto the ground truth (what
   survey control does for a surveyor's map; ``correction_yaw_deg`` is how far off the map's
   heading was);
+* ``control``: the cloud placed as ``muqi export --control`` places it
+  (:mod:`muqi_graph.recon.georeference`), by ``CONTROL_STATIONS`` control points: the robot's
+  estimated position (the run's trajectory) at evenly spread moments of the mission, paired with
+  its true position there plus ``CONTROL_SURVEY_STD_M`` of survey noise per axis (seeded) -- a
+  prism on the robot measured by total station at a few stations of the route;
 
 cloud-to-mesh RMS, completeness within 5 cm of the seen surface, mesh-to-truth p95, each with
 its verdict against the bars (RMS <= 1.5 cm, completeness >= 95 %, p95 <= 5 cm), and the
@@ -19,7 +24,7 @@ of the same route (sensor noise, wheel slip): the spread is what one mission say
 Writes bench/results/<name>.json (default ``mine_seeds``). ``--jobs 2`` runs two seeds at once
 (the timings in the results are then not comparable with a lone run; none are reported).
 
-    .venv/bin/python bench/mine_seeds.py [--seeds 0,1,2] [--jobs 2] [--work /tmp/muqi-mine-seeds] [--name NAME]
+    .venv/bin/python bench/mine_seeds.py [--seeds 0,1,2] [--jobs 2] [--work /tmp/muqi-mine-seeds] [--name NAME] [--reuse]
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ from explore_seeds import seed_range  # noqa: E402
 
 BARS = {"rms_m": 0.015, "completeness_5cm": 0.95, "mesh_p95_m": 0.05}  # issue 4's acceptance
 DURATION_S = "2400"
+CONTROL_STATIONS = 4
+CONTROL_SURVEY_STD_M = 0.005
 
 
 def _map_figures(section: dict[str, Any]) -> dict[str, Any]:
@@ -48,13 +55,36 @@ def _map_figures(section: dict[str, Any]) -> dict[str, Any]:
     return fig
 
 
-def one_seed(seed: int, work: Path) -> dict[str, Any]:
+def control_fit(run: Path, bag: Path, seed: int) -> Any:
+    """The control-point fit of the module docstring (``georeference.ControlFit``, grid = world)."""
+    import numpy as np
+
+    from muqi_graph.eval.sources import load_trajectory, read_bag_truth
+    from muqi_graph.recon.georeference import ControlPoints, fit_control
+
+    est = load_trajectory(run / "trajectory_tum.txt")
+    truth = read_bag_truth(bag)
+    gt = truth.trajectory
+    k = np.round((np.arange(CONTROL_STATIONS) + 0.5) / CONTROL_STATIONS * (len(est.t) - 1)).astype(int)
+    j = np.clip(np.searchsorted(gt.t, est.t[k]), 0, len(gt.t) - 1)
+    rng = np.random.default_rng(seed)
+    grid = gt.xyz[j] + rng.normal(0.0, CONTROL_SURVEY_STD_M, (len(j), 3))
+    names = tuple(f"S{i + 1}" for i in range(len(k)))
+    return fit_control(ControlPoints(f"{run} stations", names, est.xyz[k], grid))
+
+
+def one_seed(seed: int, work: Path, reuse: bool = False) -> dict[str, Any]:
     """Simulate, process and evaluate one seed in fresh processes; the figures kept."""
+    from muqi_graph.eval.run_eval import evaluate_placement
+
     bag, run = work / f"mine_s{seed}", work / f"run_s{seed}"
-    run_muqi(["simulate", "--world", "mine", "--duration", DURATION_S, "--seed", str(seed), "-o", str(bag), "--force"])
-    run_muqi(["process", str(bag), "-o", str(run), "--force"])
+    reused = reuse and (bag / "metadata.yaml").exists() and (run / "cloud.ply").exists() and (run / "mesh.ply").exists()
+    if not reused:
+        run_muqi(["simulate", "--world", "mine", "--duration", DURATION_S, "--seed", str(seed), "-o", str(bag), "--force"])
+        run_muqi(["process", str(bag), "-o", str(run), "--force"])
     out, _ = run_muqi(["evaluate", "run", str(run), "--bag", str(bag), "--json"])
     ev = json.loads(out)
+    fit = control_fit(run, bag, seed)
     traj, loops = ev["trajectory"], ev["loops"]
     return {
         "seed": seed,
@@ -63,6 +93,8 @@ def one_seed(seed: int, work: Path) -> dict[str, Any]:
         "loops_accepted": loops["accepted"], "loops_false": loops["false_accepted"],
         "map_heading_off_deg": ev["map_aligned"]["alignment"]["correction_yaw_deg"],
         "placed": _map_figures(ev["map"]), "aligned": _map_figures(ev["map_aligned"]),
+        "control": _map_figures(evaluate_placement(run, bag, fit.T_grid_map)),
+        "control_stations": len(fit.residuals_m), "control_fit_rms_m": fit.rms_m, "reused_run": reused,
     }
 
 
@@ -74,7 +106,8 @@ def _line(r: dict[str, Any]) -> str:
                 f"{100 * m['mesh_p95_m']:.2f} cm ({'bars met' if not bad else 'misses ' + ', '.join(bad)})")
     return (f"seed {r['seed']}: APE {100 * r['ape_rmse_m']:.2f} cm (unaligned {100 * r['ape_unaligned_rmse_m']:.2f} cm), "
             f"{r['loops_accepted']} loops ({r['loops_false']} false), map heading {r['map_heading_off_deg']:+.3f} deg off; "
-            f"{part('placed')}; {part('aligned')}")
+            f"{part('placed')}; {part('aligned')}; {part('control')} ({r['control_stations']} stations, fit rms "
+            f"{100 * r['control_fit_rms_m']:.1f} cm)")
 
 
 def main() -> None:
@@ -83,21 +116,24 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--work", type=Path, default=Path("/tmp/muqi-mine-seeds"), help="bags and run folders (overwritten)")
     ap.add_argument("--name", default="mine_seeds")
+    ap.add_argument("--reuse", action="store_true", help="reuse the bags and run folders an earlier run left in WORK "
+                    "(evaluate only; the code that made them is the caller's to vouch for; rows say reused_run)")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     seeds = seed_range(args.seeds)
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:  # each seed runs in its own processes
         rows = []
-        for r in pool.map(lambda s: one_seed(s, args.work), seeds):
+        for r in pool.map(lambda s: one_seed(s, args.work, args.reuse), seeds):
             print(_line(r), flush=True)
             rows.append(r)
     summary = {name: {bar: sum(r[name]["met"][bar] for r in rows) for bar in ("rms", "completeness", "mesh_p95")}
-               | {"all": sum(all(r[name]["met"].values()) for r in rows)} for name in ("placed", "aligned")}
+               | {"all": sum(all(r[name]["met"].values()) for r in rows)} for name in ("placed", "aligned", "control")}
     summary["runs"] = len(rows)
     print(f"mine, {len(rows)} seeds, runs meeting every bar: placed {summary['placed']['all']}, "
-          f"aligned {summary['aligned']['all']}")
+          f"aligned {summary['aligned']['all']}, control {summary['control']['all']}")
     path = write_results(args.name, {"world": "mine", "seeds": args.seeds, "duration_s": float(DURATION_S),
-                                     "bars": BARS, "summary": summary, "rows": rows})
+                                     "bars": BARS, "control_stations": CONTROL_STATIONS,
+                                     "control_survey_std_m": CONTROL_SURVEY_STD_M, "summary": summary, "rows": rows})
     print(f"-> {path}")
 
 

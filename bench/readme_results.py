@@ -221,6 +221,31 @@ def explore_seeds(f: dict) -> Rows:
              f"recall median {val(sm.get('recall_median'), '.3f')} / worst {val(sm.get('recall_worst'), '.3f')}")]
 
 
+def mine_seeds(f: dict) -> Rows:
+    """One row per seed of the mine survey end to end, and the count over seeds."""
+    rows: Rows = []
+
+    def placement(m: dict) -> str:
+        return (f"RMS {cm(m.get('rms_m'))}, {pct(m.get('completeness_5cm'))} within 5 cm, mesh p95 "
+                f"{cm(m.get('mesh_p95_m'))}")
+
+    for r in f.get("rows") or []:
+        rows.append((f"mine survey end to end, seed {r.get('seed')}: the cloud placed by the start pose / by "
+                     f"{r.get('control_stations')} control stations (`muqi export --control`) / by the trajectory's fit "
+                     "to the truth (bars: RMS 1.5 cm, 95 %, p95 5 cm)",
+                     f"placed {placement(r.get('placed') or {})}; control {placement(r.get('control') or {})}; aligned "
+                     f"{placement(r.get('aligned') or {})}; map "
+                     f"heading {val(r.get('map_heading_off_deg'), '+.3f', 'deg')} off; APE {cm(r.get('ape_rmse_m'))} "
+                     f"(unaligned {cm(r.get('ape_unaligned_rmse_m'))}); {count(r.get('loops_accepted'))} loops, "
+                     f"{count(r.get('loops_false'))} false"))
+    sm = f.get("summary") or {}
+    rows.append((f"mine survey end to end, seeds {f.get('seeds')}: runs meeting every reconstruction bar",
+                 f"placed {count(dig(sm, 'placed', 'all'))} of {count(sm.get('runs'))} (RMS {count(dig(sm, 'placed', 'rms'))}); "
+                 f"control {count(dig(sm, 'control', 'all'))} of {count(sm.get('runs'))} (RMS {count(dig(sm, 'control', 'rms'))}); "
+                 f"aligned {count(dig(sm, 'aligned', 'all'))} of {count(sm.get('runs'))} (RMS {count(dig(sm, 'aligned', 'rms'))})"))
+    return rows
+
+
 def driver_cpu(f: dict) -> Rows:
     return [("hardware drivers' CPU per second of data (share of one core)",
              f"lidar express {pct(dig(f, 'lidar_express', 'cpu_s_per_data_s'), '.2f')}, lidar standard "
@@ -324,6 +349,7 @@ SOURCES: tuple[Source, ...] = (
     Source("graph_real.json", graph_real, f"{PY} bench/graph_real.py", "graph optimize on the real graphs"),
     Source("deskew_compare.json", deskew, f"{PY} bench/deskew_compare.py", "deskew comparison"),
     Source("recon_accuracy.json", recon, f"{PY} bench/recon_accuracy.py", "reconstruction accuracy"),
+    Source("mine_seeds.json", mine_seeds, f"{PY} bench/mine_seeds.py --jobs 2", "mine survey end to end, many seeds"),
     Source("recon_box.json", box, f"{PY} bench/recon_box.py", "thesis box"),
     Source("corridor_static.json", corridor, f"{PY} bench/corridor_static.py", "corridor, static nodding"),
     Source("pf_mit_csail.json", pf_csail, f"{PY} bench/pf_mit_csail.py", "2D PF SLAM on mit-csail"),

@@ -184,9 +184,7 @@ def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, st
     """``map`` (placed by ``T_world_odom``) and ``map_aligned`` (placed by the trajectory fit; needs
     the estimate ``est`` and the ground truth ``gt``, odom frame) figures."""
     from muqi_graph.eval.align import trajectory_alignment
-    from muqi_graph.eval.map_metrics import MeshScene
-    from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply
-    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, build_world
+    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES
 
     if not (run / "cloud.ply").exists():
         missing["map"] = f"{run}: no cloud.ply (processed with --no-recon?)"
@@ -197,20 +195,10 @@ def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, st
         return
     M = truth.T_world_odom if truth.T_world_odom is not None else np.eye(4)
     ev.world_from_odom = M
-    pts_odom = read_cloud_ply(run / "cloud.ply")[0]
-    mesh_odom = None
-    if (run / "mesh.ply").exists():
-        mesh_odom = read_mesh_ply(run / "mesh.ply")
-    else:
+    pts_odom, mesh_odom, scene, laser = _map_inputs(run, truth)
+    if mesh_odom is None:
         missing["mesh-to-mesh"] = f"{run}: no mesh.ply"
-    w = build_world(truth.world, seed=truth.world_seed)
-    scene = MeshScene(w.vertices, w.triangles)
-    laser = None
-    if truth.trajectory is not None:
-        T_bm = truth.static_tf.get(("base_link", "tilt_motor"), np.eye(4))
-        P = truth.trajectory.poses()
-        laser = P[:, :3, 3] + np.einsum("pij,j->pi", P[:, :3, :3], T_bm[:3, 3])
-    else:
+    if laser is None:
         missing["completeness of the seen surface"] = "no ground truth: completeness is of the whole surface"
     placed = "T_world_odom of the bag's mission_start event" if truth.T_world_odom is not None else \
         "identity (the bag has no T_world_odom)"
@@ -230,6 +218,47 @@ def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, st
     ev.alignment = al
     ev.figures["map_aligned"] = fig | {"placement": "trajectory fitted to the ground truth (SE(3), evo_ape -a)",
                                        "alignment": al.to_dict()}
+
+
+def _map_inputs(run: Path, truth: Any) -> tuple[np.ndarray, Any, Any, np.ndarray | None]:
+    """(cloud (P, 3, odom frame), mesh (vertices, triangles) or None, the world's MeshScene, laser
+    positions (one per ground-truth pose, world frame) or None without ground truth) of a run
+    folder whose bag names a built-in world."""
+    from muqi_graph.eval.map_metrics import MeshScene
+    from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply
+    from muqi_graph.sim.worlds import build_world
+
+    pts_odom = read_cloud_ply(run / "cloud.ply")[0]
+    mesh_odom = read_mesh_ply(run / "mesh.ply") if (run / "mesh.ply").exists() else None
+    w = build_world(truth.world, seed=truth.world_seed)
+    laser = None
+    if truth.trajectory is not None:
+        T_bm = truth.static_tf.get(("base_link", "tilt_motor"), np.eye(4))
+        P = truth.trajectory.poses()
+        laser = P[:, :3, 3] + np.einsum("pij,j->pi", P[:, :3, :3], T_bm[:3, 3])
+    return pts_odom, mesh_odom, MeshScene(w.vertices, w.triangles), laser
+
+
+def evaluate_placement(run: str | Path, bag: str | Path, T_world_map: np.ndarray, samples: int | None = None) -> dict:
+    """Map figures (as ``map`` of :func:`evaluate_run`) of run folder ``run``'s cloud and mesh
+    placed in the world by ``T_world_map`` (4, 4; e.g. a control-point fit,
+    :mod:`muqi_graph.recon.georeference`), against the built-in world that ``bag`` names.
+
+    Raises:
+        InputError: no cloud.ply, or the bag names no built-in world.
+    """
+    from muqi_graph.eval.sources import read_bag_truth
+    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES
+
+    run = Path(run)
+    if not (run / "cloud.ply").exists():
+        raise InputError(f"{run}: no cloud.ply (processed with --no-recon?)")
+    truth = read_bag_truth(bag)
+    if truth.world not in BUILTIN_WORLD_NAMES:
+        raise InputError(f"{bag}: names no built-in world (mission_start world: {truth.world!r})")
+    pts_odom, mesh_odom, scene, laser = _map_inputs(run, truth)
+    return _map_figures(pts_odom, mesh_odom, np.asarray(T_world_map, dtype=np.float64), scene, laser, truth.world,
+                        samples, None)[1]
 
 
 def _map_figures(pts_odom: np.ndarray, mesh_odom: Any, T: np.ndarray, scene: Any, laser: np.ndarray | None,

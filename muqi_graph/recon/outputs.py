@@ -19,6 +19,7 @@ from muqi_graph.errors import InputError, OutputError
 from muqi_graph.io.atomic import atomic_path
 from muqi_graph.recon.export import (read_cloud_ply, read_mesh_ply, write_cloud_ply, write_las, write_mesh_ply,
                                      write_mesh_trimesh)
+from muqi_graph.recon.georeference import ControlFit
 from muqi_graph.recon.pipeline import ReconResult
 from muqi_graph.recon.plan import make_plan, write_plan
 from muqi_graph.recon.settings import ReconConfig
@@ -101,22 +102,31 @@ def export_targets(run_dir: str | Path, fmt: str, out: str | Path | None) -> lis
     return [run / OUTPUT_NAMES[fmt][0]]
 
 
+STL_MAX_COORDINATE_M = 8192.0  # float32 keeps 1 mm steps up to here (2**13 m: a 24-bit significand)
+
+
 def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, force: bool = False,
-               cfg: ReconConfig | None = None) -> list[Path]:
+               cfg: ReconConfig | None = None, control: ControlFit | None = None) -> list[Path]:
     """Write format ``fmt`` from ``RUN/cloud.ply`` (ply, las, plan) or ``RUN/mesh.ply`` (obj, stl).
 
     ``out`` defaults to the run folder's own name for the format (``cloud.las``, ``mesh.obj``,
     ``mesh.stl``, ``plan.pgm``); ``ply`` needs ``out`` (a copy of the cloud, e.g. elsewhere).
-    Every check happens before anything is written.
+    ``control`` (:func:`~muqi_graph.recon.georeference.fit_control`): write the points (and
+    normals) or mesh vertices in the control's grid coordinates instead of the map frame (not
+    for ``plan``, which is drawn in the map frame). Every check happens before anything is written.
 
     Raises:
         InputError: ``run_dir`` is not a run folder (no cloud.ply / trajectory), the format is
-            not one we write, the source file is missing or unreadable.
-        OutputError: an output exists and ``force`` is False, or it would overwrite the source.
+            not one we write, the source file is missing or unreadable; ``plan`` with ``control``.
+        OutputError: an output exists and ``force`` is False, or it would overwrite the source;
+            an STL whose grid coordinates float32 cannot hold to a millimetre.
     """
     cfg = cfg or ReconConfig()
     run = Path(run_dir)
     _check_formats([fmt])
+    if control is not None and fmt == "plan":
+        raise InputError(f"{control.points.source}: the plan is drawn in the map frame; control points apply to "
+                         "ply, las, obj and stl")
     if not run.is_dir():
         raise InputError(f"{run}: not a run folder (no such directory)")
     if not (run / CLOUD).is_file():
@@ -137,13 +147,24 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
         v, tri = read_mesh_ply(source)
         if len(tri) == 0:
             raise InputError(f"{source}: mesh has no triangles")
+        if control is not None:
+            v = control.apply(v)
+        if fmt == "stl" and len(v) and float(np.abs(v).max()) > STL_MAX_COORDINATE_M:
+            raise OutputError(f"{targets[0]}: STL stores float32, which holds coordinates up to {STL_MAX_COORDINATE_M:g} m "
+                              f"to a millimetre (these reach {float(np.abs(v).max()):.0f} m); export obj or ply instead")
         write_mesh_trimesh(targets[0], v, tri, fmt)
         return targets
     pts, nrm, cnt = read_cloud_ply(source)
     if len(pts) == 0:
         raise InputError(f"{source}: cloud has no points")
+    if control is not None:
+        pts = control.apply(pts)
+        nrm = None if nrm is None else control.rotate(nrm)
     if fmt == "ply":
-        write_cloud_ply(targets[0], pts, nrm, cnt, ["muqi_graph reconstruction (exported)"])
+        comments = ["muqi_graph reconstruction (exported)"]
+        if control is not None:
+            comments.append(f"grid coordinates by {len(control.points.names)} control points, rms {control.rms_m:.4f} m")
+        write_cloud_ply(targets[0], pts, nrm, cnt, comments)
     elif fmt == "las":
         write_las(targets[0], pts, cnt)
     else:
