@@ -139,19 +139,20 @@ def recon(f: dict) -> Rows:
         how = "ground-truth poses" if traj == "ground_truth" else "the optimised trajectory" if traj else NOT_IN_RESULTS
         if name == "mine_slow":
             how += ", surveyed at 0.1 m/s"
+        at = f"; measured at {m['revision']}" if m.get("revision") else ""  # missions not rerun keep their own
         resolvable = (f" ({pct(m['completeness_resolvable'])} of what was seen from within "
                       f"{val(m.get('resolvable_range_m'), '.2f', 'm')})" if "completeness_resolvable" in m else "")
         rows.append((f"reconstruction, `{name}` ({how}) against the world mesh",
                      f"cloud-to-mesh RMS {cm(m.get('rms_m'))}, p95 {cm(m.get('p95_m'))}; completeness (5 cm) "
                      f"{pct(m.get('completeness'))}{resolvable}; mesh-to-truth p95 {cm(m.get('mesh_p95_m'))}; fusion "
                      f"{val(m.get('t_fusion_s'), '.1f', 's')}, cleaning {val(m.get('t_clean_s'), '.1f', 's')}, mesh "
-                     f"{val(m.get('t_mesh_s'), '.1f', 's')}; peak {val(m.get('rss_peak_mb'), '.0f', 'MB')}"))
+                     f"{val(m.get('t_mesh_s'), '.1f', 's')}; peak {val(m.get('rss_peak_mb'), '.0f', 'MB')}{at}"))
         plan = m.get("plan_dimensions")
         if plan:
             dims = ", ".join(f"{d['name']} {cm(d.get('error_m')) if d.get('error_m') is not None else 'not seen'}"
                              for d in plan)
             rows.append((f"plan slice of `{name}` at {val(plan[0].get('slice_height_m'), 'g', 'm')}: dimension errors "
-                         "(thesis: 5 cm, 0.455 %)", dims))
+                         "(thesis: 5 cm, 0.455 %)", dims + at))
     g = f.get("growth_5_to_20_min")
     if isinstance(g, dict):
         rows.append(("reconstruction growth, basement 20 min against 5 min",
