@@ -47,7 +47,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import peak_rss_mb, write_results  # noqa: E402
 
-from muqi_graph.eval.trajectory import umeyama_rigid  # noqa: E402
+from muqi_graph.geometry import umeyama_rigid  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

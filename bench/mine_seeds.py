@@ -59,14 +59,15 @@ def control_fit(run: Path, bag: Path, seed: int) -> Any:
     """The control-point fit of the module docstring (``georeference.ControlFit``, grid = world)."""
     import numpy as np
 
+    from muqi_graph.eval.ape_rpe import matching_indices
     from muqi_graph.eval.sources import load_trajectory, read_bag_truth
     from muqi_graph.recon.georeference import ControlPoints, fit_control
 
     est = load_trajectory(run / "trajectory_tum.txt")
-    truth = read_bag_truth(bag)
-    gt = truth.trajectory
-    k = np.round((np.arange(CONTROL_STATIONS) + 0.5) / CONTROL_STATIONS * (len(est.t) - 1)).astype(int)
-    j = np.clip(np.searchsorted(gt.t, est.t[k]), 0, len(gt.t) - 1)
+    gt = read_bag_truth(bag).trajectory
+    wanted = np.round((np.arange(CONTROL_STATIONS) + 0.5) / CONTROL_STATIONS * (len(est.t) - 1)).astype(int)
+    i, j = matching_indices(est.t[wanted], gt.t)  # nearest ground-truth stamp, within evo's 0.01 s
+    k = wanted[i]
     rng = np.random.default_rng(seed)
     grid = gt.xyz[j] + rng.normal(0.0, CONTROL_SURVEY_STD_M, (len(j), 3))
     names = tuple(f"S{i + 1}" for i in range(len(k)))
@@ -74,7 +75,9 @@ def control_fit(run: Path, bag: Path, seed: int) -> Any:
 
 
 def one_seed(seed: int, work: Path, reuse: bool = False) -> dict[str, Any]:
-    """Simulate, process and evaluate one seed in fresh processes; the figures kept."""
+    """Simulate, process and evaluate one seed (each a fresh ``muqi`` process; the control fit and
+    its placement in this one); the figures kept."""
+    from muqi_graph.errors import InputError
     from muqi_graph.eval.run_eval import evaluate_placement
 
     bag, run = work / f"mine_s{seed}", work / f"run_s{seed}"
@@ -84,7 +87,12 @@ def one_seed(seed: int, work: Path, reuse: bool = False) -> dict[str, Any]:
         run_muqi(["process", str(bag), "-o", str(run), "--force"])
     out, _ = run_muqi(["evaluate", "run", str(run), "--bag", str(bag), "--json"])
     ev = json.loads(out)
-    fit = control_fit(run, bag, seed)
+    try:
+        fit = control_fit(run, bag, seed)
+        control: dict[str, Any] = {"control": _map_figures(evaluate_placement(run, bag, fit.T_grid_map)),
+                                   "control_stations": len(fit.residuals_m), "control_fit_rms_m": fit.rms_m}
+    except InputError as exc:  # a refused fit is a result of the seed, not the end of the bench
+        control = {"control_not_computed": str(exc)}
     traj, loops = ev["trajectory"], ev["loops"]
     return {
         "seed": seed,
@@ -93,8 +101,7 @@ def one_seed(seed: int, work: Path, reuse: bool = False) -> dict[str, Any]:
         "loops_accepted": loops["accepted"], "loops_false": loops["false_accepted"],
         "map_heading_off_deg": ev["map_aligned"]["alignment"]["correction_yaw_deg"],
         "placed": _map_figures(ev["map"]), "aligned": _map_figures(ev["map_aligned"]),
-        "control": _map_figures(evaluate_placement(run, bag, fit.T_grid_map)),
-        "control_stations": len(fit.residuals_m), "control_fit_rms_m": fit.rms_m, "reused_run": reused,
+        **control, "reused_run": reused,
     }
 
 
@@ -106,8 +113,9 @@ def _line(r: dict[str, Any]) -> str:
                 f"{100 * m['mesh_p95_m']:.2f} cm ({'bars met' if not bad else 'misses ' + ', '.join(bad)})")
     return (f"seed {r['seed']}: APE {100 * r['ape_rmse_m']:.2f} cm (unaligned {100 * r['ape_unaligned_rmse_m']:.2f} cm), "
             f"{r['loops_accepted']} loops ({r['loops_false']} false), map heading {r['map_heading_off_deg']:+.3f} deg off; "
-            f"{part('placed')}; {part('aligned')}; {part('control')} ({r['control_stations']} stations, fit rms "
-            f"{100 * r['control_fit_rms_m']:.1f} cm)")
+            f"{part('placed')}; {part('aligned')}; "
+            + (f"{part('control')} ({r['control_stations']} stations, fit rms {100 * r['control_fit_rms_m']:.1f} cm)"
+               if "control" in r else f"control not computed: {r['control_not_computed']}"))
 
 
 def main() -> None:
@@ -117,7 +125,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/muqi-mine-seeds"), help="bags and run folders (overwritten)")
     ap.add_argument("--name", default="mine_seeds")
     ap.add_argument("--reuse", action="store_true", help="reuse the bags and run folders an earlier run left in WORK "
-                    "(evaluate only; the code that made them is the caller's to vouch for; rows say reused_run)")
+                    "(evaluate only: the code that made them is the caller's to vouch for; rows say reused_run, the "
+                    "README table says 'reused')")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     seeds = seed_range(args.seeds)
@@ -126,8 +135,8 @@ def main() -> None:
         for r in pool.map(lambda s: one_seed(s, args.work, args.reuse), seeds):
             print(_line(r), flush=True)
             rows.append(r)
-    summary = {name: {bar: sum(r[name]["met"][bar] for r in rows) for bar in ("rms", "completeness", "mesh_p95")}
-               | {"all": sum(all(r[name]["met"].values()) for r in rows)} for name in ("placed", "aligned", "control")}
+    summary = {name: {bar: sum(r[name]["met"][bar] for r in rows if name in r) for bar in ("rms", "completeness", "mesh_p95")}
+               | {"all": sum(all(r[name]["met"].values()) for r in rows if name in r)} for name in ("placed", "aligned", "control")}
     summary["runs"] = len(rows)
     print(f"mine, {len(rows)} seeds, runs meeting every bar: placed {summary['placed']['all']}, "
           f"aligned {summary['aligned']['all']}, control {summary['control']['all']}")

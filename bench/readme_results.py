@@ -234,11 +234,14 @@ def mine_seeds(f: dict) -> Rows:
         rows.append((f"mine survey end to end, seed {r.get('seed')}: the cloud placed by the start pose / by "
                      f"{r.get('control_stations')} control stations (`muqi export --control`) / by the trajectory's fit "
                      "to the truth (bars: RMS 1.5 cm, 95 %, p95 5 cm)",
-                     f"placed {placement(r.get('placed') or {})}; control {placement(r.get('control') or {})}; aligned "
+                     f"placed {placement(r.get('placed') or {})}; control "
+                     f"{placement(r['control']) if 'control' in r else r.get('control_not_computed', NOT_IN_RESULTS)}; aligned "
                      f"{placement(r.get('aligned') or {})}; map "
                      f"heading {val(r.get('map_heading_off_deg'), '+.3f', 'deg')} off; APE {cm(r.get('ape_rmse_m'))} "
                      f"(unaligned {cm(r.get('ape_unaligned_rmse_m'))}); {count(r.get('loops_accepted'))} loops, "
-                     f"{count(r.get('loops_false'))} false"))
+                     f"{count(r.get('loops_false'))} false"
+                     + ("; run folder reused (`--reuse`): simulated and processed by an earlier run of the bench"
+                        if r.get("reused_run") else "")))
     sm = f.get("summary") or {}
     rows.append((f"mine survey end to end, seeds {f.get('seeds')}: runs meeting every reconstruction bar",
                  f"placed {count(dig(sm, 'placed', 'all'))} of {count(sm.get('runs'))} (RMS {count(dig(sm, 'placed', 'rms'))}); "

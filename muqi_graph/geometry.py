@@ -83,3 +83,22 @@ def tilted_beam_in_motor(rng: np.ndarray, bearing: np.ndarray, cos_tilt: np.ndar
     is the same at ``rng`` 0: ``(sin phi, 0, cos phi) * laser_offset``."""
     lx, ly = rng * np.cos(bearing), rng * np.sin(bearing)
     return cos_tilt * lx + sin_tilt * laser_offset, ly, -sin_tilt * lx + cos_tilt * laser_offset
+
+
+def umeyama_rigid(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation R (3, 3) and translation t (3,) minimising sum |R src_i + t - dst_i|^2 (no scale;
+    Umeyama 1991), for (N, 3) point sets ``src`` and ``dst`` in correspondence."""
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    cov = (dst - mu_d).T @ (src - mu_s) / len(src)
+    U, _, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1.0
+    R = U @ S @ Vt
+    return R, mu_d - R @ mu_s
+
+
+def principal_spread(xyz: np.ndarray) -> np.ndarray:
+    """(3,) standard deviations of positions (M, 3) along their principal axes, largest first, m."""
+    d = np.asarray(xyz, dtype=np.float64) - np.mean(xyz, axis=0)
+    return np.sqrt(np.maximum(np.linalg.eigvalsh(d.T @ d / max(len(d), 1))[::-1], 0.0))

@@ -118,6 +118,15 @@ def test_evaluate_run_with_and_without_ground_truth(box_drive_bag, tmp_path: Pat
     assert "muqi evaluate pf" in f["not_computed"]["online: PF pose error"]
     assert f["online"]["collisions"]["count"] == 0
     assert "across its main direction" in f["not_computed"]["map aligned to the ground truth"]  # a line and a turn
+    from muqi_graph.eval.run_eval import evaluate_placement
+    from muqi_graph.eval.sources import read_bag_truth
+
+    placed = evaluate_placement(run, bag, read_bag_truth(bag).T_world_odom, samples=20_000)
+    assert placed == {k: v for k, v in f["map"].items() if k != "placement"}  # the same placement, the same figures
+    moved = read_bag_truth(bag).T_world_odom.copy()
+    moved[0, 3] += 0.05
+    shifted = evaluate_placement(run, bag, moved, samples=20_000)
+    assert shifted["cloud_to_mesh"]["rms_m"] > placed["cloud_to_mesh"]["rms_m"] + 0.01  # 5 cm off: the end walls further
     (run / "metrics.json").write_text("{}", encoding="utf-8")  # no bag known
     f = evaluate_run(run).figures
     assert "trajectory" not in f and "map" not in f and f["loops"]["accepted"] == 1

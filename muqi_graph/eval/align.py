@@ -31,6 +31,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from muqi_graph.errors import InputError
+from muqi_graph.geometry import principal_spread
 
 MIN_SPREAD_M = 0.2  # m, std of the associated positions along their second principal axis
 
@@ -63,12 +64,6 @@ class MapAlignment:
                 "correction_translation_m": float(np.linalg.norm(C[:3, 3]))}
 
 
-def principal_spread(xyz: np.ndarray) -> np.ndarray:
-    """(3,) standard deviations of positions (M, 3) along their principal axes, largest first, m."""
-    d = np.asarray(xyz, dtype=np.float64) - np.mean(xyz, axis=0)
-    return np.sqrt(np.maximum(np.linalg.eigvalsh(d.T @ d / max(len(d), 1))[::-1], 0.0))
-
-
 def fit_alignment(T_align: np.ndarray, est_xyz: np.ndarray, T_world_odom: np.ndarray | None,
                   min_spread: float = MIN_SPREAD_M) -> MapAlignment:
     """The map placement of a trajectory fit ``T_align`` (4, 4, odom frame) made on the associated
@@ -94,7 +89,7 @@ def trajectory_alignment(est: Any, gt_odom: Any, T_world_odom: np.ndarray | None
         InputError: no stamps in common, or the positions do not span two directions.
     """
     from muqi_graph.eval.ape_rpe import associate
-    from muqi_graph.eval.trajectory import umeyama_rigid
+    from muqi_graph.geometry import umeyama_rigid
 
     r, e = associate(gt_odom, est)
     if len(e) < 3:

@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from muqi_graph.errors import InputError
-from muqi_graph.eval.trajectory import umeyama_rigid
+from muqi_graph.geometry import umeyama_rigid
 
 MAX_DIFF_S = 0.01  # evo's default association tolerance
 

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from muqi_graph.geometry import umeyama_rigid
+
 
 @dataclass
 class AteResult:
@@ -27,18 +29,6 @@ class AteResult:
     def to_dict(self) -> dict[str, float | int | str]:
         return {"rmse": self.rmse, "mean": self.mean, "median": self.median, "max": self.max,
                 "count": self.count, "aligned": self.aligned}
-
-
-def umeyama_rigid(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation R (3, 3) and translation t (3,) minimising sum |R src_i + t - dst_i|^2 (no scale)."""
-    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
-    cov = (dst - mu_d).T @ (src - mu_s) / len(src)
-    U, _, Vt = np.linalg.svd(cov)
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1.0
-    R = U @ S @ Vt
-    return R, mu_d - R @ mu_s
 
 
 def ate(est_xyz: np.ndarray, ref_xyz: np.ndarray, align: str = "se3") -> AteResult:

@@ -28,11 +28,16 @@ from typing import Any
 import numpy as np
 
 from muqi_graph.errors import InputError
-from muqi_graph.eval.align import MIN_SPREAD_M, principal_spread
-from muqi_graph.eval.trajectory import umeyama_rigid
+from muqi_graph.geometry import principal_spread, umeyama_rigid
 
 COLUMNS = ("name", "map_x", "map_y", "map_z", "grid_x", "grid_y", "grid_z")
 DEFAULT_MAX_RESIDUAL_M = 0.10  # a control point further than this from the fit is refused (a blunder)
+MIN_POINTS = 4  # with 3, a rigid fit absorbs a wrong coordinate by tilting (tests' stations, 0.5 m of elevation: 3.6 mm residuals, 2.3 deg)
+MIN_SPREAD_M = 0.2  # m: std of the map points across their main direction (fixes the rotation about it)
+# the map is level (the pose graph's roll/pitch prior) and a grid's elevation axis vertical: a fit that
+# tilts the map more than this is a wrong elevation absorbed by tilting (the tests' 5 stations over 30 m,
+# 0.3 m at one of them: 0.67-0.73 deg, every residual under 0.083 m)
+MAX_TILT_DEG = 0.25
 
 
 @dataclass(frozen=True)
@@ -75,34 +80,43 @@ def read_control_points(path: str | Path) -> ControlPoints:
     """Read a control file (module docstring).
 
     Raises:
-        InputError: unreadable file, a missing column, a value that is not a finite number, a
-            repeated name.
+        InputError: unreadable file, a missing or repeated column, a missing value or one that
+            is not a finite number, a repeated name. Extra columns (and a spreadsheet's trailing
+            commas) are ignored; a UTF-8 byte-order mark is allowed; lines are the file's.
     """
     path = Path(path)
     try:
-        with open(path, newline="", encoding="utf-8") as f:
-            reader = csv.DictReader(f)
-            header = [h.strip() for h in (reader.fieldnames or [])]
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            reader = csv.reader(f)
+            header = [h.strip() for h in next(reader, [])]
             missing = [c for c in COLUMNS if c not in header]
             if missing:
                 raise InputError(f"{path}: no column {', '.join(missing)} (the header needs {', '.join(COLUMNS)})")
+            twice = sorted({h for h in header if h in COLUMNS and header.count(h) > 1})
+            if twice:
+                raise InputError(f"{path}: column {', '.join(twice)} appears twice in the header")
+            col = {c: header.index(c) for c in COLUMNS}
             names: list[str] = []
             rows: list[list[float]] = []
-            for line, raw in enumerate(reader, start=2):
-                row = {(k or "").strip(): (v or "").strip() for k, v in raw.items()}
-                if not any(row.values()):
+            for fields in reader:
+                line = reader.line_num
+                fields = [v.strip() for v in fields]
+                if not any(fields):
                     continue
-                name = row["name"] or f"line {line}"
+                cell = {c: fields[i] if i < len(fields) else "" for c, i in col.items()}
+                name = cell["name"] or f"line {line}"
                 if name in names:
                     raise InputError(f"{path}, line {line}: control point {name!r} is listed twice")
                 values = []
                 for c in COLUMNS[1:]:
+                    if not cell[c]:
+                        raise InputError(f"{path}, line {line}: {c} is missing")
                     try:
-                        v = float(row[c])
+                        v = float(cell[c])
                     except ValueError:
                         v = float("nan")
                     if not np.isfinite(v):
-                        raise InputError(f"{path}, line {line}: {c} {row[c]!r} is not a finite number")
+                        raise InputError(f"{path}, line {line}: {c} {cell[c]!r} is not a finite number")
                     values.append(v)
                 names.append(name)
                 rows.append(values)
@@ -114,28 +128,52 @@ def read_control_points(path: str | Path) -> ControlPoints:
     return ControlPoints(str(path), tuple(names), data[:, :3], data[:, 3:])
 
 
+def _residuals(map_xyz: np.ndarray, grid_xyz: np.ndarray, fit_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T (4, 4), residuals (N,) m of every point) of the rigid fit made on the points ``fit_on`` (N,) bool."""
+    R, t = umeyama_rigid(map_xyz[fit_on], grid_xyz[fit_on])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T, np.linalg.norm(map_xyz @ R.T + t - grid_xyz, axis=1)
+
+
+def tilt_deg(T: np.ndarray) -> float:
+    """Angle (deg) between the z axes of the two frames of a transform ``T`` (4, 4)."""
+    return float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
+
+
 def fit_control(points: ControlPoints, max_residual_m: float = DEFAULT_MAX_RESIDUAL_M,
-                min_spread_m: float = MIN_SPREAD_M) -> ControlFit:
+                min_spread_m: float = MIN_SPREAD_M, max_tilt_deg: float = MAX_TILT_DEG) -> ControlFit:
     """Least-squares rigid fit of the map points onto the grid points.
 
+    When a point is further than ``max_residual_m`` from the fit of all, or the fit tilts the
+    map by more than ``max_tilt_deg``, the one named is the point whose removal leaves the
+    others fitting best (a single wrong point pulls the fit towards itself, so its own residual
+    need not be the largest).
+
     Raises:
-        InputError: fewer than 3 points, points that do not span two directions (the rotation
-            about their line would be free), or a point further than ``max_residual_m`` from
-            the fit (named, with its residual).
+        InputError: fewer than ``MIN_POINTS`` points, points that do not span two directions
+            (the rotation about their line would be free), or a point off the fit (named, with
+            its distance from the fit of the others).
     """
     n = len(points.names)
-    if n < 3:
-        raise InputError(f"{points.source}: {n} control point(s); a rigid fit needs at least 3, not on one line")
+    if n < MIN_POINTS:
+        raise InputError(f"{points.source}: {n} control point(s); give at least {MIN_POINTS}, not on one line "
+                         "(with 3 a wrong coordinate tilts the fit without showing in the residuals)")
     spread = principal_spread(points.map_xyz)
     if spread[1] < min_spread_m:
         raise InputError(f"{points.source}: the control points lie on a line (they spread {spread[1]:.3f} m across "
                          f"it; at least {min_spread_m:g} m fixes the rotation about it)")
-    R, t = umeyama_rigid(points.map_xyz, points.grid_xyz)
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    residuals = np.linalg.norm(points.map_xyz @ R.T + t - points.grid_xyz, axis=1)
-    worst = int(np.argmax(residuals))
-    if residuals[worst] > max_residual_m:
-        raise InputError(f"{points.source}: control point {points.names[worst]!r} is {residuals[worst]:.3f} m from the "
-                         f"fit of all {n} (more than {max_residual_m:g} m): a wrong coordinate or a wrong pick?")
+    T, residuals = _residuals(points.map_xyz, points.grid_xyz, np.ones(n, bool))
+    if residuals.max() > max_residual_m or tilt_deg(T) > max_tilt_deg:
+        best_rms, suspect, off = np.inf, 0, 0.0
+        for k in range(n):  # leave one out: the blunder is the point whose removal fits the rest best
+            others = np.arange(n) != k
+            _, r = _residuals(points.map_xyz, points.grid_xyz, others)
+            rms = float(np.sqrt(np.mean(r[others] ** 2)))
+            if rms < best_rms:
+                best_rms, suspect, off = rms, k, float(r[k])
+        raise InputError(f"{points.source}: control point {points.names[suspect]!r} is {off:.3f} m from the fit of the "
+                         f"other {n - 1} (the fit of all {n} misses by up to {residuals.max():.3f} m and tilts the map "
+                         f"{tilt_deg(T):.2f} deg; limits {max_residual_m:g} m, {max_tilt_deg:g} deg): a wrong coordinate "
+                         "or a wrong pick?")
     return ControlFit(points, T, residuals)

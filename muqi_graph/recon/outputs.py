@@ -102,7 +102,7 @@ def export_targets(run_dir: str | Path, fmt: str, out: str | Path | None) -> lis
     return [run / OUTPUT_NAMES[fmt][0]]
 
 
-STL_MAX_COORDINATE_M = 8192.0  # float32 keeps 1 mm steps up to here (2**13 m: a 24-bit significand)
+STL_MAX_COORDINATE_M = 16384.0  # float32 (24-bit significand) steps by 2**-10 m (0.98 mm) up to 2**14 m
 
 
 def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, force: bool = False,
@@ -112,8 +112,10 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
     ``out`` defaults to the run folder's own name for the format (``cloud.las``, ``mesh.obj``,
     ``mesh.stl``, ``plan.pgm``); ``ply`` needs ``out`` (a copy of the cloud, e.g. elsewhere).
     ``control`` (:func:`~muqi_graph.recon.georeference.fit_control`): write the points (and
-    normals) or mesh vertices in the control's grid coordinates instead of the map frame (not
-    for ``plan``, which is drawn in the map frame). Every check happens before anything is written.
+    normals) or mesh vertices in the control's grid coordinates instead of the map frame, to
+    ``out`` (required: the run folder's names stay map-frame files) and the fit beside it as
+    ``<out>.control.json``; not for ``plan`` (drawn in the map frame). Every check happens
+    before anything is written.
 
     Raises:
         InputError: ``run_dir`` is not a run folder (no cloud.ply / trajectory), the format is
@@ -127,6 +129,9 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
     if control is not None and fmt == "plan":
         raise InputError(f"{control.points.source}: the plan is drawn in the map frame; control points apply to "
                          "ply, las, obj and stl")
+    if control is not None and out is None:
+        raise OutputError(f"{control.points.source}: give -o for the grid-coordinate file (the run folder's own "
+                          "names are map-frame files)")
     if not run.is_dir():
         raise InputError(f"{run}: not a run folder (no such directory)")
     if not (run / CLOUD).is_file():
@@ -136,7 +141,11 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
     if not source.is_file():
         raise InputError(f"{source}: missing; the run has no mesh (recon.mesh was off?)")
     targets = export_targets(run, fmt, out)
+    if control is not None:
+        targets.append(targets[0].with_name(targets[0].name + ".control.json"))
     for t in targets:
+        if control is not None and t.resolve() == Path(control.points.source).resolve():
+            raise OutputError(f"{t}: would overwrite the control points; choose another -o")
         if t.resolve() == source.resolve() or t.resolve() == (run / CLOUD).resolve() or t.resolve() == (run / MESH).resolve():
             raise OutputError(f"{t}: would overwrite the run's source file; choose another -o")
         if t.exists() and not force:
@@ -153,6 +162,7 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
             raise OutputError(f"{targets[0]}: STL stores float32, which holds coordinates up to {STL_MAX_COORDINATE_M:g} m "
                               f"to a millimetre (these reach {float(np.abs(v).max()):.0f} m); export obj or ply instead")
         write_mesh_trimesh(targets[0], v, tri, fmt)
+        _write_control_report(targets, control)
         return targets
     pts, nrm, cnt = read_cloud_ply(source)
     if len(pts) == 0:
@@ -169,4 +179,12 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
         write_las(targets[0], pts, cnt)
     else:
         write_plan(targets[0], make_plan(pts, cfg), cfg)
+    _write_control_report(targets, control)
     return targets
+
+
+def _write_control_report(targets: list[Path], control: ControlFit | None) -> None:
+    """The control fit (transform, residuals) as the last target, ``<out>.control.json``."""
+    if control is not None:
+        with atomic_path(targets[-1]) as tmp:
+            tmp.write_text(json.dumps(control.to_dict() | {"output": str(targets[0])}, indent=2) + "\n", encoding="utf-8")
