@@ -15,6 +15,8 @@ the evaluation it keeps, for both placements of the map (``muqi_graph/eval/align
   estimated position (the run's trajectory) at evenly spread moments of the mission, paired with
   its true position there plus ``CONTROL_SURVEY_STD_M`` of survey noise per axis (seeded) -- a
   prism on the robot measured by total station at a few stations of the route;
+* ``control_graph``: the same stations given to ``muqi process --control`` (``backend/control.py``):
+  the pose graph adjusted to them, the run in grid coordinates (= the world here);
 
 cloud-to-mesh RMS, completeness within 5 cm of the seen surface, mesh-to-truth p95, each with
 its verdict against the bars (RMS <= 1.5 cm, completeness >= 95 %, p95 <= 5 cm), and the
@@ -55,13 +57,14 @@ def _map_figures(section: dict[str, Any]) -> dict[str, Any]:
     return fig
 
 
-def control_fit(run: Path, bag: Path, seed: int) -> Any:
-    """The control-point fit of the module docstring (``georeference.ControlFit``, grid = world)."""
+def control_fit(run: Path, bag: Path, seed: int) -> tuple[Any, Any]:
+    """The control-point fit of the module docstring (``georeference.ControlFit``, grid = world) and
+    the same stations as ``georeference.ControlStations`` (their stamps, for ``muqi process --control``)."""
     import numpy as np
 
     from muqi_graph.eval.ape_rpe import matching_indices
     from muqi_graph.eval.sources import load_trajectory, read_bag_truth
-    from muqi_graph.recon.georeference import ControlPoints, fit_control
+    from muqi_graph.recon.georeference import ControlPoints, ControlStations, fit_control
 
     est = load_trajectory(run / "trajectory_tum.txt")
     gt = read_bag_truth(bag).trajectory
@@ -71,7 +74,15 @@ def control_fit(run: Path, bag: Path, seed: int) -> Any:
     rng = np.random.default_rng(seed)
     grid = gt.xyz[j] + rng.normal(0.0, CONTROL_SURVEY_STD_M, (len(j), 3))
     names = tuple(f"S{i + 1}" for i in range(len(k)))
-    return fit_control(ControlPoints(f"{run} stations", names, est.xyz[k], grid))
+    stations = ControlStations(f"{run} stations", names, est.t[k], grid)
+    return fit_control(ControlPoints(f"{run} stations", names, est.xyz[k], grid)), stations
+
+
+def write_stations(stations: Any, path: Path) -> None:
+    """The station file ``muqi process --control`` reads."""
+    rows = [",".join(("name", "stamp", "grid_x", "grid_y", "grid_z"))]
+    rows += [f"{n},{t:.6f},{g[0]:.6f},{g[1]:.6f},{g[2]:.6f}" for n, t, g in zip(stations.names, stations.stamps, stations.grid_xyz)]
+    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
 
 
 def one_seed(seed: int, work: Path, reuse: bool = False) -> dict[str, Any]:
@@ -88,11 +99,26 @@ def one_seed(seed: int, work: Path, reuse: bool = False) -> dict[str, Any]:
     out, _ = run_muqi(["evaluate", "run", str(run), "--bag", str(bag), "--json"])
     ev = json.loads(out)
     try:
-        fit = control_fit(run, bag, seed)
+        fit, stations = control_fit(run, bag, seed)
         control: dict[str, Any] = {"control": _map_figures(evaluate_placement(run, bag, fit.T_grid_map)),
                                    "control_stations": len(fit.residuals_m), "control_fit_rms_m": fit.rms_m}
     except InputError as exc:  # a refused fit is a result of the seed, not the end of the bench
         control = {"control_not_computed": str(exc)}
+        stations = None
+    if stations is not None:  # the same stations in the pose graph: muqi process --control
+        csv_path, run_g = work / f"stations_s{seed}.csv", work / f"run_control_s{seed}"
+        write_stations(stations, csv_path)
+        try:
+            run_muqi(["process", str(bag), "-o", str(run_g), "--force", "--control", str(csv_path)])
+        except SystemExit as exc:  # a refusal of the stations is a result, not the end of the bench
+            control["control_graph_not_computed"] = str(exc)
+        else:
+            out_g, _ = run_muqi(["evaluate", "run", str(run_g), "--bag", str(bag), "--json"])
+            ev_g = json.loads(out_g)
+            metrics_g = json.loads((run_g / "metrics.json").read_text(encoding="utf-8"))
+            control |= {"control_graph": _map_figures(ev_g["map"]), "control_graph_placement": ev_g["map"]["placement"],
+                        "control_graph_ape_unaligned_m": ev_g["trajectory"]["ape_unaligned_m"]["rmse"],
+                        "control_graph_residuals_m": metrics_g["control"]["residuals_m"]}
     traj, loops = ev["trajectory"], ev["loops"]
     return {
         "seed": seed,
@@ -115,7 +141,9 @@ def _line(r: dict[str, Any]) -> str:
             f"{r['loops_accepted']} loops ({r['loops_false']} false), map heading {r['map_heading_off_deg']:+.3f} deg off; "
             f"{part('placed')}; {part('aligned')}; "
             + (f"{part('control')} ({r['control_stations']} stations, fit rms {100 * r['control_fit_rms_m']:.1f} cm)"
-               if "control" in r else f"control not computed: {r['control_not_computed']}"))
+               if "control" in r else f"control not computed: {r['control_not_computed']}")
+            + (f"; {part('control_graph')} (unaligned APE {100 * r['control_graph_ape_unaligned_m']:.2f} cm)"
+               if "control_graph" in r else f"; control graph not computed: {r.get('control_graph_not_computed')}"))
 
 
 def main() -> None:
@@ -136,10 +164,11 @@ def main() -> None:
             print(_line(r), flush=True)
             rows.append(r)
     summary = {name: {bar: sum(r[name]["met"][bar] for r in rows if name in r) for bar in ("rms", "completeness", "mesh_p95")}
-               | {"all": sum(all(r[name]["met"].values()) for r in rows if name in r)} for name in ("placed", "aligned", "control")}
+               | {"all": sum(all(r[name]["met"].values()) for r in rows if name in r)} for name in ("placed", "aligned", "control", "control_graph")}
     summary["runs"] = len(rows)
     print(f"mine, {len(rows)} seeds, runs meeting every bar: placed {summary['placed']['all']}, "
-          f"aligned {summary['aligned']['all']}, control {summary['control']['all']}")
+          f"aligned {summary['aligned']['all']}, control {summary['control']['all']}, "
+          f"control in the graph {summary['control_graph']['all']}")
     path = write_results(args.name, {"world": "mine", "seeds": args.seeds, "duration_s": float(DURATION_S),
                                      "bars": BARS, "control_stations": CONTROL_STATIONS,
                                      "control_survey_std_m": CONTROL_SURVEY_STD_M, "summary": summary, "rows": rows})

@@ -225,16 +225,21 @@ class _StageBars:
 
 
 def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, overrides: dict[str, Any], quiet: bool,
-                 reconstruct: bool = True) -> dict[str, Any]:
+                 reconstruct: bool = True, control: Path | None = None) -> dict[str, Any]:
     from muqi_graph.backend.pipeline import optimized_odometry, peak_memory_mb, process_mission
     from muqi_graph.backend.run_folder import check_output, write_run
 
     cfg = _load_config(obj, overrides)
     check_output(out, force)
+    stations = None
+    if control is not None:
+        from muqi_graph.recon.georeference import read_control_stations
+
+        stations = read_control_stations(control)
     bars = _StageBars(quiet)
     recon = None
     try:
-        result = process_mission(str(bag_path), cfg, progress=bars)
+        result = process_mission(str(bag_path), cfg, progress=bars, control=stations)
         if reconstruct:
             from muqi_graph.recon.pipeline import reconstruct_scans
 
@@ -261,6 +266,10 @@ def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
         click.echo(f"skipped           {n} x {what}")
     click.echo(f"loop closures     {metrics['loops_accepted']} accepted of {metrics['loop_candidates']} candidates")
     click.echo(f"graph error       {metrics['graph_error_initial']:.3g} -> {metrics['graph_error_final']:.3g}")
+    if metrics.get("control"):
+        c = metrics["control"]
+        click.echo(f"survey control    {c['stations']} stations, grid frame; residuals "
+                   + ", ".join(f"{k} {100 * v:.1f} cm" for k, v in c["residuals_m"].items()))
     click.echo("time              " + ", ".join(f"{k} {v:.2f} s" for k, v in metrics["timings_s"].items()))
     if "recon" in metrics:
         r = metrics["recon"]
@@ -359,14 +368,18 @@ def bag_repair_cmd(partial: Path, out: Path | None, force: bool) -> None:
 @click.option("--force", is_flag=True, help="Replace an existing run folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print metrics.json instead of the summary.")
 @click.option("--no-recon", is_flag=True, help="Trajectory only: skip the cloud and mesh.")
+@click.option("--control", type=click.Path(path_type=Path), default=None,
+              help="Survey stations (CSV: name,stamp,grid_x,grid_y,grid_z): adjust the pose graph to them and write "
+                   "everything in grid coordinates.")
 @_with_mapping
 @click.pass_obj
-def process(obj: _Context, bag_path: Path, out: Path, force: bool, as_json: bool, no_recon: bool, scan_topic: str | None,
-            tilt_topic: str | None, tilt_joint: str | None, tilt_units: str | None, odom_topic: str | None) -> None:
+def process(obj: _Context, bag_path: Path, out: Path, force: bool, as_json: bool, no_recon: bool, control: Path | None,
+            scan_topic: str | None, tilt_topic: str | None, tilt_joint: str | None, tilt_units: str | None,
+            odom_topic: str | None) -> None:
     """Turn a mission bag into an optimised 3D trajectory, a cleaned cloud and a mesh in run folder OUT."""
     metrics = _run_process(obj, bag_path, out, force,
                            _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic), as_json,
-                           reconstruct=not no_recon)
+                           reconstruct=not no_recon, control=control)
     if as_json:
         click.echo(json.dumps(metrics, indent=2, default=float))
     else:

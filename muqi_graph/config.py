@@ -262,6 +262,10 @@ class GraphConfig(_Section):
     robust_kernel: Literal["none", "huber", "cauchy"] = "cauchy"
     ground_prior_sigma_deg: float | None = Field(1.0, description="roll/pitch prior of a ground robot; None = off")
     max_iterations: int = Field(100, ge=1)
+    control_sigma_m: float = Field(0.01, gt=0, description="std of a survey-control station's position (survey and "
+                                   "timing), m, per axis (muqi process --control)")
+    control_max_residual_m: float = Field(0.10, gt=0, description="a station further than this from its surveyed "
+                                          "position after the adjustment is refused, m")
 
 
 class MuqiConfig(_Section):

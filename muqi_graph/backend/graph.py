@@ -177,6 +177,8 @@ def optimize_graph(
     max_iterations: int = 100,
     relative_error_tol: float = 1e-5,
     ground_prior_sigma_rad: float | None = None,
+    position_priors: dict[int, np.ndarray] | None = None,
+    position_prior_sigma: float = 0.01,
 ) -> OptimizeResult:
     """Optimise ``graph`` with Levenberg-Marquardt, starting from ``graph.poses``.
 
@@ -191,6 +193,10 @@ def optimize_graph(
     every pose a GTSAM ``AttitudeFactorPose3`` that keeps the body +Z axis along world +Z with that
     sigma (rad) on each of the two tilt directions, i.e. roll and pitch near 0, while yaw, x, y and
     z stay free. It needs no mean pose, so it does not depend on the initial estimate.
+
+    ``position_priors`` (SE(3) only): vertex id -> (3,) position, m, each a GTSAM ``GPSFactor``
+    with ``position_prior_sigma`` (m) per axis (survey control, ``backend/control.py``). With
+    them only ``graph.fixed`` is held: the priors fix the gauge (3 or more not on a line).
 
     Stops after ``max_iterations`` or when the relative error decrease drops below
     ``relative_error_tol`` (or the absolute one below GTSAM's default 1e-5). Raises ValueError for
@@ -221,8 +227,18 @@ def optimize_graph(
     dim = 3 if kind == "SE2" else 6
     gauge = gtsam.noiseModel.Isotropic.Sigma(dim, _GAUGE_SIGMA)
     prior_cls = gtsam.PriorFactorPose2 if kind == "SE2" else gtsam.PriorFactorPose3
-    for vid in _anchors(graph):
+    for vid in (sorted(graph.fixed) if position_priors else _anchors(graph)):
         fg.add(prior_cls(int(vid), _to_gtsam(kind, graph.poses[vid]), gauge))
+    if position_priors:
+        if kind != "SE3":
+            raise ValueError("position priors need an SE3 graph")
+        if not position_prior_sigma > 0:
+            raise ValueError(f"position_prior_sigma must be positive, got {position_prior_sigma}")
+        at = gtsam.noiseModel.Isotropic.Sigma(3, float(position_prior_sigma))
+        for vid, xyz in position_priors.items():
+            if vid not in graph.poses:
+                raise ValueError(f"position prior on vertex {vid}, which has no pose")
+            fg.add(gtsam.GPSFactor(int(vid), gtsam.Point3(*np.asarray(xyz, dtype=float)), at))
 
     if ground_prior_sigma_rad is not None and kind == "SE3":
         up = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))

@@ -57,6 +57,8 @@ class ProcessResult:
     peak_memory_mb: dict[str, float] = field(default_factory=dict)  # peak RSS after each stage
     graph_errors: tuple[float, float] = (float("nan"), float("nan"))  # initial, final
     health: dict[str, Any] = field(default_factory=dict)  # degraded segments (backend/health.py)
+    frame: str = "odom"  # of every pose above but the wheel and KISS-ICP ones: "odom", or "grid" (survey control)
+    control: dict[str, Any] = field(default_factory=dict)  # the stations' residuals (backend/control.py)
 
 
 def peak_memory_mb() -> float:
@@ -141,8 +143,10 @@ def loop_edges(loops: list[Any]) -> list[Edge]:
     return [Edge(lp.candidate.i, lp.candidate.j, lp.T_ij, lp.information, robust=True) for lp in loops if lp.accepted]
 
 
-def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.ndarray], odom: PoseStream) -> PoseStream:
-    """Per-time poses: wheel odometry at each time, corrected by the optimised sweep poses.
+def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.ndarray], odom: PoseStream,
+                  frame: str = "odom") -> PoseStream:
+    """Per-time poses: wheel odometry at each time, corrected by the optimised sweep poses (in
+    ``frame``: the odometry frame, or the grid of survey control).
 
     The correction ``C_k = T_opt_k inv(T_odom_k)`` is known at each sweep's reference time and
     interpolated on SE(3) between them (held before the first and after the last).
@@ -157,13 +161,13 @@ def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.nda
     Ro, po = interpolate_poses(odom, times)
     R = np.einsum("pij,pjk->pik", Rc, Ro)
     p = np.einsum("pij,pj->pi", Rc, po) + pc
-    return PoseStream(times, p, quats_from_matrices(R), "odom")
+    return PoseStream(times, p, quats_from_matrices(R), frame)
 
 
 def optimized_odometry(result: ProcessResult) -> PoseStream:
     """The optimised trajectory at every odometry stamp (for placing beams): wheel odometry
-    corrected by the optimised sweep poses, odom frame."""
-    return trajectory_at(result.mission.odom.t, result.sweeps, result.optimized_poses, result.mission.odom)
+    corrected by the optimised sweep poses, in ``result.frame``."""
+    return trajectory_at(result.mission.odom.t, result.sweeps, result.optimized_poses, result.mission.odom, result.frame)
 
 
 @dataclass
@@ -226,7 +230,7 @@ def prepare_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
 
 
 def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress | None = None,
-                   registrations: list[Any] | None = None) -> ProcessResult:
+                   registrations: list[Any] | None = None, control: Any = None) -> ProcessResult:
     """Loop closures, the pose graph and the per-scan trajectory of a prepared mission.
 
     ``registrations``: the loops of an earlier finish of the same ``prep`` (``result.loops``):
@@ -236,7 +240,13 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
 
     The odometry part of the graph is built first: its factors' covariances are what the
     pairwise consistency of the loops is tested against (``backend/loop_consistency.py``).
-    ``prep`` is not modified (it can be finished again with another ``config.loops``)."""
+    ``prep`` is not modified (it can be finished again with another ``config.loops``).
+
+    ``control`` (``georeference.ControlStations``): the solution is adjusted to survey control
+    (``backend/control.py``) and every pose after it is in the grid (``result.frame`` "grid").
+
+    Raises:
+        InputError: survey control that cannot be used (``backend/control.py``)."""
     from muqi_graph.backend.graph import optimize_graph
     from muqi_graph.backend.loops import detect_loops, judge_loops
 
@@ -272,21 +282,29 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
     result = optimize_graph(graph, robust_kernel=g.robust_kernel, max_iterations=g.max_iterations,
                             ground_prior_sigma_rad=None if g.ground_prior_sigma_deg is None else float(np.deg2rad(g.ground_prior_sigma_deg)))
     optimized = [result.poses[k] for k in range(len(sweeps))]
+    frame, control_report = "odom", {}
+    if control is not None:
+        from muqi_graph.backend.control import adjust_to_control
+
+        adjusted = adjust_to_control(graph, optimized, sweeps, mission, control, g)
+        optimized, frame, control_report = adjusted.poses, "grid", adjusted.report(control)
     t = _stage(timings, "graph", t, memory)
     timings["graph"] += t_odometry_graph
-    scan_poses = trajectory_at(mission.scans.t, sweeps, optimized, mission.odom)
+    scan_poses = trajectory_at(mission.scans.t, sweeps, optimized, mission.odom, frame)
     _stage(timings, "trajectory", t, memory)
     return ProcessResult(mission, sweeps, prep.sweep_report, prep.extrinsics_source, prep.T_base_motor, prep.laser_offset,
                          wheel, kiss_odom, optimized, loops, graph,
                          scan_poses, timings, memory, (result.initial_error, result.final_error),
                          health_report(segments)
-                         | {"graph_loosened": {"wheel_pairs": sorted(distrust[0]), "kiss_pairs": sorted(distrust[1])}})
+                         | {"graph_loosened": {"wheel_pairs": sorted(distrust[0]), "kiss_pairs": sorted(distrust[1])}},
+                         frame, control_report)
 
 
-def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = None) -> ProcessResult:
-    """Run the whole back end on one bag (:func:`prepare_mission`, then :func:`finish_mission`).
+def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = None, control: Any = None) -> ProcessResult:
+    """Run the whole back end on one bag (:func:`prepare_mission`, then :func:`finish_mission`,
+    with survey ``control`` if given).
 
     Raises:
-        BagError / InputError: unreadable bag, missing topics, or no usable sweep.
+        BagError / InputError: unreadable bag, missing topics, no usable sweep, unusable control.
     """
-    return finish_mission(prepare_mission(bag, config, progress), config, progress)
+    return finish_mission(prepare_mission(bag, config, progress), config, progress, control=control)

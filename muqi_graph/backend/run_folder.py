@@ -1,7 +1,7 @@
 """The run folder ``muqi process`` leaves: written whole into a temporary sibling, then renamed.
 
 Contents: ``config.yaml`` (resolved), ``trajectory_tum.txt`` (one pose per scan, evo's TUM format,
-odom frame), ``sweeps_tum.txt`` (optimised sweep poses), ``poses_kitti.txt`` (optimised sweep
+odom frame, or the grid of survey control: ``metrics.json`` "frame"), ``sweeps_tum.txt`` (optimised sweep poses), ``poses_kitti.txt`` (optimised sweep
 poses, KITTI), ``graph.g2o`` (the pose graph with optimised vertices), ``loops.csv`` (every
 candidate with its verdict), ``metrics.json`` (counts, timings, accuracy where ground truth exists).
 """
@@ -71,6 +71,9 @@ def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, ove
                             "" if truth is None else f"{truth[1]:.3f}", "" if truth is None else f"{truth[2]:.4f}",
                             int(loop.details.get("weak_axis", 0.0))])
         metrics = backend_metrics(result, truths)
+        metrics["frame"] = result.frame
+        if result.control:
+            metrics["control"] = result.control
         if recon is not None:
             from muqi_graph.recon.outputs import write_outputs
 

@@ -88,6 +88,26 @@ def loop_figures(rows: list[dict[str, str]]) -> dict[str, Any]:
     return out
 
 
+def run_frame(run: Path) -> str:
+    """The frame of a run folder's poses and cloud: "odom", or "grid" when ``muqi process
+    --control`` adjusted it to survey control (``metrics.json`` "frame"; older runs: "odom")."""
+    try:
+        return str(json.loads((run / "metrics.json").read_text(encoding="utf-8")).get("frame", "odom"))
+    except (OSError, ValueError, AttributeError):
+        return "odom"
+
+
+def world_from_run(run: Path, truth: Any) -> tuple[np.ndarray | None, str]:
+    """(T_world_run or None, how): a grid-frame run is taken as in the world (the simulator's
+    survey control is given in world coordinates); an odom-frame one is placed by the bag's
+    ``T_world_odom`` (None without it: identity)."""
+    if run_frame(run) == "grid":
+        return np.eye(4), "grid coordinates of the run's survey control (taken as the world frame)"
+    if truth.T_world_odom is not None:
+        return truth.T_world_odom, "T_world_odom of the bag's mission_start event"
+    return None, "identity (the bag has no T_world_odom)"
+
+
 def _bag_of(run: Path, bag: Path | None) -> tuple[Path | None, str]:
     """(the mission bag, or None and why not)."""
     if bag is not None:
@@ -137,8 +157,8 @@ def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | 
     fig["path_length_m"] = est.path_length()
     fig["duration_s"] = float(est.t[-1] - est.t[0])
     if truth is not None and truth.trajectory is not None:
-        T_ow = np.linalg.inv(truth.T_world_odom) if truth.T_world_odom is not None else np.eye(4)
-        gt = transform(truth.trajectory, T_ow)
+        T_wr = world_from_run(run, truth)[0]
+        gt = transform(truth.trajectory, np.linalg.inv(T_wr) if T_wr is not None else np.eye(4))
         try:
             ev.traj = evaluate_trajectory(est, gt, "se3", 1.0, "m", rpe_required=False)
             ev.traj_time = evaluate_trajectory(est, gt, "se3", 1.0, "s", rpe_required=False)
@@ -193,15 +213,14 @@ def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, st
         missing["map"] = (f"the bag names no built-in world (mission_start world: {truth.world!r}); "
                           "use `muqi evaluate map CLOUD MESH` with the world's mesh")
         return
-    M = truth.T_world_odom if truth.T_world_odom is not None else np.eye(4)
+    T_wr, placed = world_from_run(run, truth)
+    M = T_wr if T_wr is not None else np.eye(4)
     ev.world_from_odom = M
     pts_odom, mesh_odom, scene, laser = _map_inputs(run, truth)
     if mesh_odom is None:
         missing["mesh-to-mesh"] = f"{run}: no mesh.ply"
     if laser is None:
         missing["completeness of the seen surface"] = "no ground truth: completeness is of the whole surface"
-    placed = "T_world_odom of the bag's mission_start event" if truth.T_world_odom is not None else \
-        "identity (the bag has no T_world_odom)"
     ev.map, ev.figures["map"], ev.walls = _map_figures(pts_odom, mesh_odom, M, scene, laser, truth.world,
                                                       samples, missing)
     ev.figures["map"]["placement"] = placed
@@ -209,7 +228,7 @@ def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, st
         missing["map aligned to the ground truth"] = "no trajectory evaluation (see trajectory)"
         return
     try:
-        al = trajectory_alignment(est, gt, truth.T_world_odom)
+        al = trajectory_alignment(est, gt, T_wr)
     except InputError as exc:
         missing["map aligned to the ground truth"] = str(exc)
         return

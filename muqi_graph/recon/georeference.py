@@ -31,6 +31,7 @@ from muqi_graph.errors import InputError
 from muqi_graph.geometry import principal_spread, umeyama_rigid
 
 COLUMNS = ("name", "map_x", "map_y", "map_z", "grid_x", "grid_y", "grid_z")
+STATION_COLUMNS = ("name", "stamp", "grid_x", "grid_y", "grid_z")  # muqi process --control
 DEFAULT_MAX_RESIDUAL_M = 0.10  # a control point further than this from the fit is refused (a blunder)
 MIN_POINTS = 4  # with 3, a rigid fit absorbs a wrong coordinate by tilting (tests' stations, 0.5 m of elevation: 3.6 mm residuals, 2.3 deg)
 MIN_SPREAD_M = 0.2  # m: std of the map points across their main direction (fixes the rotation about it)
@@ -47,6 +48,17 @@ class ControlPoints:
     source: str
     names: tuple[str, ...]
     map_xyz: np.ndarray
+    grid_xyz: np.ndarray
+
+
+@dataclass(frozen=True)
+class ControlStations:
+    """Where the robot stood: ``stamps`` (N,) s on the bag's clock, ``grid_xyz`` (N, 3) m, the
+    surveyed position of its ``base_link`` origin then (``muqi process --control``)."""
+
+    source: str
+    names: tuple[str, ...]
+    stamps: np.ndarray
     grid_xyz: np.ndarray
 
 
@@ -76,26 +88,20 @@ class ControlFit:
                 "residuals_m": dict(zip(self.points.names, map(float, self.residuals_m)))}
 
 
-def read_control_points(path: str | Path) -> ControlPoints:
-    """Read a control file (module docstring).
-
-    Raises:
-        InputError: unreadable file, a missing or repeated column, a missing value or one that
-            is not a finite number, a repeated name. Extra columns (and a spreadsheet's trailing
-            commas) are ignored; a UTF-8 byte-order mark is allowed; lines are the file's.
-    """
-    path = Path(path)
+def _read_rows(path: Path, columns: tuple[str, ...]) -> tuple[tuple[str, ...], np.ndarray]:
+    """(names, values (N, len(columns) - 1)) of a CSV whose first column in ``columns`` is ``name``
+    and the rest numbers (the rules of :func:`read_control_points`)."""
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.reader(f)
             header = [h.strip() for h in next(reader, [])]
-            missing = [c for c in COLUMNS if c not in header]
+            missing = [c for c in columns if c not in header]
             if missing:
-                raise InputError(f"{path}: no column {', '.join(missing)} (the header needs {', '.join(COLUMNS)})")
-            twice = sorted({h for h in header if h in COLUMNS and header.count(h) > 1})
+                raise InputError(f"{path}: no column {', '.join(missing)} (the header needs {', '.join(columns)})")
+            twice = sorted({h for h in header if h in columns and header.count(h) > 1})
             if twice:
                 raise InputError(f"{path}: column {', '.join(twice)} appears twice in the header")
-            col = {c: header.index(c) for c in COLUMNS}
+            col = {c: header.index(c) for c in columns}
             names: list[str] = []
             rows: list[list[float]] = []
             for fields in reader:
@@ -108,7 +114,7 @@ def read_control_points(path: str | Path) -> ControlPoints:
                 if name in names:
                     raise InputError(f"{path}, line {line}: control point {name!r} is listed twice")
                 values = []
-                for c in COLUMNS[1:]:
+                for c in columns[1:]:
                     if not cell[c]:
                         raise InputError(f"{path}, line {line}: {c} is missing")
                     try:
@@ -124,8 +130,27 @@ def read_control_points(path: str | Path) -> ControlPoints:
         raise InputError(f"{path}: cannot read control points: {exc.strerror}") from None
     except (UnicodeDecodeError, csv.Error) as exc:
         raise InputError(f"{path}: not a CSV control file ({exc})") from None
-    data = np.array(rows, dtype=np.float64).reshape(-1, 6)
-    return ControlPoints(str(path), tuple(names), data[:, :3], data[:, 3:])
+    return tuple(names), np.array(rows, dtype=np.float64).reshape(-1, len(columns) - 1)
+
+
+def read_control_points(path: str | Path) -> ControlPoints:
+    """Read a control file (module docstring).
+
+    Raises:
+        InputError: unreadable file, a missing or repeated column, a missing value or one that
+            is not a finite number, a repeated name. Extra columns (and a spreadsheet's trailing
+            commas) are ignored; a UTF-8 byte-order mark is allowed; lines are the file's.
+    """
+    names, data = _read_rows(Path(path), COLUMNS)
+    return ControlPoints(str(path), names, data[:, :3], data[:, 3:])
+
+
+def read_control_stations(path: str | Path) -> ControlStations:
+    """Read a station file: ``name,stamp,grid_x,grid_y,grid_z`` (``stamp``: the bag's clock, s, as in
+    ``trajectory_tum.txt``: the moment the robot's ``base_link`` origin was at the surveyed point).
+    The same rules and errors as :func:`read_control_points`."""
+    names, data = _read_rows(Path(path), STATION_COLUMNS)
+    return ControlStations(str(path), names, data[:, 0], data[:, 1:])
 
 
 def _residuals(map_xyz: np.ndarray, grid_xyz: np.ndarray, fit_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
