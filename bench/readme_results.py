@@ -231,21 +231,27 @@ def mine_seeds(f: dict) -> Rows:
                 f"{cm(m.get('mesh_p95_m'))}")
 
     for r in f.get("rows") or []:
+        graph = (placement(r["control_graph"]) + f" (unaligned APE {cm(r.get('control_graph_ape_unaligned_m'))})"
+                 if "control_graph" in r else r.get("control_graph_not_computed", NOT_IN_RESULTS))
         rows.append((f"mine survey end to end, seed {r.get('seed')}: the cloud placed by the start pose / by "
-                     f"{r.get('control_stations')} control stations (`muqi export --control`) / by the trajectory's fit "
-                     "to the truth (bars: RMS 1.5 cm, 95 %, p95 5 cm)",
+                     f"{r.get('control_stations')} control stations rigidly (`muqi export --control`) / the same "
+                     "stations in the pose graph (`muqi process --control`) / by the trajectory's fit to the truth "
+                     "(bars: RMS 1.5 cm, 95 %, p95 5 cm)",
                      f"placed {placement(r.get('placed') or {})}; control "
-                     f"{placement(r['control']) if 'control' in r else r.get('control_not_computed', NOT_IN_RESULTS)}; aligned "
+                     f"{placement(r['control']) if 'control' in r else r.get('control_not_computed', NOT_IN_RESULTS)}; "
+                     f"stations in the graph {graph}; aligned "
                      f"{placement(r.get('aligned') or {})}; map "
                      f"heading {val(r.get('map_heading_off_deg'), '+.3f', 'deg')} off; APE {cm(r.get('ape_rmse_m'))} "
                      f"(unaligned {cm(r.get('ape_unaligned_rmse_m'))}); {count(r.get('loops_accepted'))} loops, "
                      f"{count(r.get('loops_false'))} false"
-                     + ("; run folder reused (`--reuse`): simulated and processed by an earlier run of the bench"
-                        if r.get("reused_run") else "")))
+                     + ("; run folder reused (`--reuse`): simulated and processed by an earlier run of the bench "
+                        "(the control-graph run made anew)" if r.get("reused_run") else "")))
     sm = f.get("summary") or {}
     rows.append((f"mine survey end to end, seeds {f.get('seeds')}: runs meeting every reconstruction bar",
                  f"placed {count(dig(sm, 'placed', 'all'))} of {count(sm.get('runs'))} (RMS {count(dig(sm, 'placed', 'rms'))}); "
                  f"control {count(dig(sm, 'control', 'all'))} of {count(sm.get('runs'))} (RMS {count(dig(sm, 'control', 'rms'))}); "
+                 f"stations in the graph {count(dig(sm, 'control_graph', 'all'))} of {count(sm.get('runs'))} "
+                 f"(RMS {count(dig(sm, 'control_graph', 'rms'))}); "
                  f"aligned {count(dig(sm, 'aligned', 'all'))} of {count(sm.get('runs'))} (RMS {count(dig(sm, 'aligned', 'rms'))})"))
     return rows
 

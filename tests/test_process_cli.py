@@ -72,3 +72,24 @@ def test_graph_optimize_verb(tmp_path: Path, capsys) -> None:
     assert np.allclose(g.poses[2][:2], (1.0, 1.0), atol=1e-3)
     code, _, err = run(["graph", "optimize", str(tmp_path / "missing.g2o"), "-o", str(tmp_path / "x.g2o")], capsys)
     assert code == 3 and len(err.strip().splitlines()) == 1
+
+
+def test_process_with_unusable_survey_control_fails_cleanly(corridor_40s: Path, tmp_path: Path, capsys) -> None:
+    """`muqi process --control` refusals end to end: stations from the corridor bag's ground truth (a
+    drive along a line: refused as on a line, after the back end), a file without the grid columns
+    (refused before it); one line each, no run folder. The accepted path: tests/test_control_graph.py
+    and bench/mine_seeds.py."""
+    from muqi_graph.eval.sources import read_bag_truth
+
+    gt = read_bag_truth(corridor_40s).trajectory
+    k = np.linspace(len(gt.t) * 0.1, len(gt.t) * 0.9, 4).astype(int)
+    lines = ["name,stamp,grid_x,grid_y,grid_z"] + [f"S{i + 1},{gt.t[j]:.6f},{gt.xyz[j, 0]:.6f},{gt.xyz[j, 1]:.6f},"
+                                                     f"{gt.xyz[j, 2]:.6f}" for i, j in enumerate(k)]
+    control = tmp_path / "stations.csv"
+    control.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "run"
+    code, _, err = run(["process", str(corridor_40s), "-o", str(out), "--no-recon", "--control", str(control)], capsys)
+    assert code == 3 and "on a line" in err and len(err.strip().splitlines()) == 1 and not out.exists()
+    control.write_text("name,stamp,grid_x\nS1,1.0,2.0\n")
+    code, _, err = run(["process", str(corridor_40s), "-o", str(out), "--no-recon", "--control", str(control)], capsys)
+    assert code == 3 and "no column grid_y, grid_z" in err and str(control) in err and not out.exists()

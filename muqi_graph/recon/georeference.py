@@ -16,6 +16,10 @@ Control file (CSV, UTF-8, one header row, any column order; lengths in metres)::
 
 ``map_*``: the point in the run's frame (as in ``cloud.ply``); ``grid_*``: the same point in the
 survey's coordinates (e.g. easting, northing, elevation).
+
+Station file (``muqi process --control``, :func:`read_control_stations`; the pose graph is adjusted
+to them, ``backend/control.py``): ``name,stamp,grid_x,grid_y,grid_z``, where ``stamp`` is the
+moment (bag clock, s) the robot's ``base_link`` origin was at the surveyed point.
 """
 
 from __future__ import annotations
