@@ -15,7 +15,7 @@ from typing import Any
 
 import click
 
-from muqi_graph.errors import ConfigError, MuqiError
+from muqi_graph.errors import ConfigError, InputError, MuqiError
 
 
 class _Context:
@@ -235,7 +235,11 @@ def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, override
     if control is not None:
         from muqi_graph.recon.georeference import read_control_stations
 
+        from muqi_graph.recon.georeference import MIN_POINTS
+
         stations = read_control_stations(control)
+        if len(stations.names) < MIN_POINTS:  # before minutes of back end; the rest is checked after it
+            raise InputError(f"{control}: {len(stations.names)} station(s); give at least {MIN_POINTS}, not on one line")
     bars = _StageBars(quiet)
     recon = None
     try:

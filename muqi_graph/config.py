@@ -264,8 +264,8 @@ class GraphConfig(_Section):
     max_iterations: int = Field(100, ge=1)
     control_sigma_m: float = Field(0.01, gt=0, description="std of a survey-control station's position (survey and "
                                    "timing), m, per axis (muqi process --control)")
-    control_max_residual_m: float = Field(0.10, gt=0, description="a station further than this from its surveyed "
-                                          "position after the adjustment is refused, m")
+    control_rigid_max_residual_m: float = Field(1.0, gt=0, description="a station further than this from the rigid fit "
+                                                "of the stations to the unadjusted solution is refused (a gross blunder), m")
 
 
 class MuqiConfig(_Section):

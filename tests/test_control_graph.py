@@ -11,7 +11,8 @@ import pytest
 
 from muqi_graph.backend.control import adjust_to_control
 from muqi_graph.backend.ingest import PoseStream
-from muqi_graph.backend.pipeline import between_information
+from muqi_graph.backend.pipeline import between_information, trajectory_at
+from muqi_graph.backend.sweeps import pose_at
 from muqi_graph.config import GraphConfig
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert, planar_pose, quats_from_matrices
@@ -41,15 +42,20 @@ def _setup(bend_rad: float = 0.0) -> tuple:
     edges = [Edge(k, k + 1, invert(solved[k]) @ solved[k + 1], between_information(None, 0.02, np.deg2rad(0.5)))
              for k in range(len(solved) - 1)]
     graph = PoseGraph("SE3", dict(enumerate(solved)), edges, {0})
-    sweeps = [SimpleNamespace(t_ref=float(k)) for k in range(len(solved))]
+    sweeps = [SimpleNamespace(t_ref=float(k), T_odom_ref=P) for k, P in enumerate(solved)]  # odometry = the solution
     arr = np.array(solved)
     mission = SimpleNamespace(t0_ns=T0_NS, odom=PoseStream(np.arange(len(solved), dtype=float), arr[:, :3, 3],
                                                            quats_from_matrices(arr[:, :3, :3]), "odom"))
     return truth, solved, graph, sweeps, mission
 
 
-def _stations(truth: list[np.ndarray], which: tuple[int, ...] = (2, 14, 22, 33), shift: dict | None = None) -> ControlStations:
-    grid = np.array([truth[k][:3, 3] for k in which])
+def _stations(truth: list[np.ndarray], which: tuple[float, ...] = (2.4, 14.6, 22.3, 33.7),
+              shift: dict | None = None) -> ControlStations:
+    """Stations between sweeps (so each is tied to its sweep by a real wheel increment), at the
+    true positions (world frame, interpolated as the odometry is) plus ``shift`` (index -> (3,))."""
+    arr = np.array(truth)
+    world = PoseStream(np.arange(len(truth), dtype=float), arr[:, :3, 3], quats_from_matrices(arr[:, :3, :3]), "world")
+    grid = np.array([pose_at(world, t)[:3, 3] for t in which])
     for i, d in (shift or {}).items():
         grid[i] += d
     return ControlStations("stations.csv", tuple(f"S{i + 1}" for i in range(len(which))),
@@ -58,9 +64,13 @@ def _stations(truth: list[np.ndarray], which: tuple[int, ...] = (2, 14, 22, 33),
 
 def test_a_consistent_network_lands_on_the_grid() -> None:
     truth, solved, graph, sweeps, mission = _setup()
-    adj = adjust_to_control(graph, solved, sweeps, mission, _stations(truth), GraphConfig())
+    stations = _stations(truth)
+    adj = adjust_to_control(graph, solved, sweeps, mission, stations, GraphConfig())
     err = [np.linalg.norm(a[:3, 3] - t[:3, 3]) for a, t in zip(adj.poses, truth)]
     assert max(err) < 1e-3 and adj.residuals_m.max() < 1e-3
+    # the trajectory the beams are placed with passes through the stations at their moments
+    at = trajectory_at(stations.stamps - T0_NS / 1e9, sweeps, adj.poses, mission.odom, "grid").xyz
+    assert np.abs(at - stations.grid_xyz).max() < 1e-3
 
 
 def test_a_bent_network_is_straightened_between_stations() -> None:
@@ -72,22 +82,24 @@ def test_a_bent_network_is_straightened_between_stations() -> None:
     rigid = max(np.linalg.norm(R @ p + t - q[:3, 3]) for p, q in zip(odom_xyz, truth))
     adj = adjust_to_control(graph, solved, sweeps, mission, _stations(truth), GraphConfig())
     adjusted = max(np.linalg.norm(a[:3, 3] - q[:3, 3]) for a, q in zip(adj.poses, truth))
-    assert rigid > 0.05 and adjusted < 0.5 * rigid  # the best rigid tie misses by more than the adjustment
+    assert rigid > 0.05 and adjusted < 0.75 * rigid  # the best rigid tie misses by more than the adjustment
+    assert adj.residuals_m.max() < 0.01  # and the adjusted trajectory passes the stations
 
 
 @pytest.mark.parametrize("case", ["blunder", "outside", "three"])
 def test_unusable_stations_are_refused_by_name(case: str) -> None:
     truth, solved, graph, sweeps, mission = _setup()
     if case == "blunder":
-        stations = _stations(truth, shift={2: np.array([0.0, 0.6, 0.0])})
-        expected = "control point 'S3' is 0."
+        # a gross blunder, a coordinate off by metres, is named; smaller ones bend the network undetected
+        stations = _stations(truth, shift={2: np.array([0.0, 6.0, 0.0])})
+        expected = "station 'S3' is [0-9.]+ m from the fit.* a wrong coordinate or stamp"
     elif case == "outside":
-        stations = _stations(truth, which=(2, 14, 22, 33))
+        stations = _stations(truth)
         stations = ControlStations(stations.source, stations.names, stations.stamps + np.array([0, 0, 0, 12.0]),
                                    stations.grid_xyz)
         expected = "station 'S4' at .* is outside the mission"
     else:
-        stations = _stations(truth, which=(2, 14, 22))
-        expected = "3 control point"
+        stations = _stations(truth, which=(2.4, 14.6, 22.3))
+        expected = "3 station"
     with pytest.raises(InputError, match=expected):
         adjust_to_control(graph, solved, sweeps, mission, stations, GraphConfig())

@@ -1,19 +1,22 @@
 """Survey control in the pose graph: stations where the robot stood, surveyed in the mine grid.
 
 A station (``georeference.ControlStations``: name, stamp on the bag's clock, grid coordinates of
-``base_link``'s origin then) becomes a Pose3 vertex at its stamp, tied to the sweep whose reference
-time is nearest by the wheel-odometry increment between the two times (``wheel_information``),
-with a position prior (GTSAM ``GPSFactor``) at its grid coordinates, sigma
-``GraphConfig.control_sigma_m``. The solved sweep graph is first moved into the grid by the rigid
-fit of the stations' positions in it (``georeference.fit_control``: at least 4, not on a line, not
-tilting the map, none further than ``GraphConfig.control_max_residual_m`` from it: a wrong
-coordinate or stamp is named before it can bend the network), then optimised again with no vertex fixed: the stations hold the position and
-heading, the ground prior the roll and pitch. Unlike a rigid tie of the finished map
-(``muqi export --control``), this bends the network where its heading wandered between loops.
+``base_link``'s origin then) becomes a position prior on the sweep whose reference time is
+nearest: a GTSAM ``GPSFactorArm`` whose lever arm is where the wheel odometry puts the robot at
+the station's moment in that sweep's frame (the same increment that places the beams,
+``pipeline.trajectory_at``), sigma ``GraphConfig.control_sigma_m`` per axis. The solved sweep graph
+is first moved into the grid by the rigid fit of the stations' positions in it
+(``georeference.fit_control``: at least 4, not on a line, not tilting the map, none further than
+``GraphConfig.control_rigid_max_residual_m`` from the fit: a gross blunder -- a wrong station, a
+coordinate off by metres -- is named there; the limit is loose because a network whose heading
+wandered between loops misses a rigid fit by decimetres, which is what the adjustment is for),
+then optimised again with no vertex fixed: the stations hold position and heading, the ground
+prior roll and pitch, and the network bends between them (unlike a rigid tie of the finished map,
+``muqi export --control``). A wrong coordinate below that limit is not detected: the network bends
+to it.
 
-After the adjustment a station still further than that from its surveyed position is refused by
-name too. Frames: the poses returned
-are ``T_grid_base``.
+The residual of a station is the adjusted trajectory's position at its moment against its
+surveyed position. Frames: the poses returned are ``T_grid_base``.
 """
 
 from __future__ import annotations
@@ -28,14 +31,15 @@ from muqi_graph.backend.sweeps import Sweep, pose_at
 from muqi_graph.config import GraphConfig
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert
-from muqi_graph.io.g2o import Edge, PoseGraph
+from muqi_graph.io.g2o import PoseGraph
 from muqi_graph.recon.georeference import ControlPoints, ControlStations, fit_control
 
 
 @dataclass
 class ControlAdjustment:
     """The sweep poses in the grid (``T_grid_base``, (4, 4) each), the residual of every station
-    (m) after the adjustment, the rigid fit's RMS before it (m), the graph's error after it."""
+    (m, the adjusted trajectory at its moment), the rigid fit's RMS before it (m), the graph's
+    error after it."""
 
     poses: list[np.ndarray]
     residuals_m: np.ndarray
@@ -45,7 +49,8 @@ class ControlAdjustment:
     def report(self, stations: ControlStations) -> dict[str, Any]:
         return {"control": stations.source, "stations": len(stations.names),
                 "residuals_m": dict(zip(stations.names, map(float, self.residuals_m))),
-                "rigid_fit_rms_m": self.rigid_fit_rms_m}
+                "rigid_fit_rms_m": self.rigid_fit_rms_m, "graph_error_final": self.final_error,
+                "graph_g2o": "graph.g2o holds the adjusted sweep poses but not the control priors"}
 
 
 def adjust_to_control(graph: PoseGraph, solved: list[np.ndarray], sweeps: list[Sweep], mission: MissionData,
@@ -54,11 +59,10 @@ def adjust_to_control(graph: PoseGraph, solved: list[np.ndarray], sweeps: list[S
 
     Raises:
         InputError: a station outside the mission's time, the rigid fit's refusals (too few
-            stations, on a line, tilting the map), a station off its surveyed position after
-            the adjustment.
+            stations, on a line, tilting the map, a gross blunder).
     """
     from muqi_graph.backend.graph import optimize_graph
-    from muqi_graph.backend.pipeline import wheel_information
+    from muqi_graph.backend.pipeline import trajectory_at
 
     t0 = mission.t0_ns / 1e9
     t = stations.stamps - t0
@@ -69,29 +73,19 @@ def adjust_to_control(graph: PoseGraph, solved: list[np.ndarray], sweeps: list[S
                              f"odometry ({lo + t0:.3f} to {hi + t0:.3f} s)")
     t_ref = np.array([s.t_ref for s in sweeps])
     nearest = np.abs(t_ref[None, :] - t[:, None]).argmin(axis=1)
-    ties = [invert(pose_at(mission.odom, float(t_ref[k]))) @ pose_at(mission.odom, float(ti)) for k, ti in zip(nearest, t)]
-    in_solution = np.array([(solved[k] @ T)[:3, 3] for k, T in zip(nearest, ties)])
-    # the rigid fit's checks catch a wrong coordinate before the stations can bend the network to it
-    # (mine seeds 0-2, 4 stations: fit RMS 0.8-1.9 cm, well inside the limit, bent seed 2 included)
+    arms = [(invert(pose_at(mission.odom, float(t_ref[k]))) @ pose_at(mission.odom, float(ti)))[:3, 3]
+            for k, ti in zip(nearest, t)]
+    in_solution = np.array([solved[k][:3, :3] @ arm + solved[k][:3, 3] for k, arm in zip(nearest, arms)])
     fit = fit_control(ControlPoints(stations.source, stations.names, in_solution, stations.grid_xyz),
-                      max_residual_m=cfg.control_max_residual_m)
-    n = len(sweeps)
+                      max_residual_m=cfg.control_rigid_max_residual_m, what="station", blunder="coordinate or stamp")
     poses = {k: fit.T_grid_map @ P for k, P in enumerate(solved)}
-    edges = list(graph.edges)
-    priors: dict[int, np.ndarray] = {}
-    for i, (k, T) in enumerate(zip(nearest, ties)):
-        poses[n + i] = poses[int(k)] @ T
-        edges.append(Edge(int(k), n + i, T, wheel_information(T, cfg)))
-        priors[n + i] = stations.grid_xyz[i]
-    res = optimize_graph(PoseGraph("SE3", poses, edges, set()), robust_kernel=cfg.robust_kernel,
+    arm_priors = [(int(k), stations.grid_xyz[i], arms[i]) for i, k in enumerate(nearest)]
+    res = optimize_graph(PoseGraph("SE3", poses, list(graph.edges), set()), robust_kernel=cfg.robust_kernel,
                          max_iterations=cfg.max_iterations,
                          ground_prior_sigma_rad=None if cfg.ground_prior_sigma_deg is None
                          else float(np.deg2rad(cfg.ground_prior_sigma_deg)),
-                         position_priors=priors, position_prior_sigma=cfg.control_sigma_m)
-    residuals = np.array([np.linalg.norm(res.poses[n + i][:3, 3] - stations.grid_xyz[i]) for i in range(len(t))])
-    worst = int(np.argmax(residuals))
-    if residuals[worst] > cfg.control_max_residual_m:
-        raise InputError(f"{stations.source}: station {stations.names[worst]!r} is {residuals[worst]:.3f} m from its "
-                         f"surveyed position after the adjustment (more than {cfg.control_max_residual_m:g} m): a wrong "
-                         "coordinate or stamp?")
-    return ControlAdjustment([res.poses[k] for k in range(n)], residuals, fit.rms_m, res.final_error)
+                         position_priors=arm_priors, position_prior_sigma=cfg.control_sigma_m)
+    adjusted = [res.poses[k] for k in range(len(sweeps))]
+    at = trajectory_at(t, sweeps, adjusted, mission.odom, "grid").xyz
+    residuals = np.linalg.norm(at - stations.grid_xyz, axis=1)
+    return ControlAdjustment(adjusted, residuals, fit.rms_m, res.final_error)

@@ -177,7 +177,7 @@ def optimize_graph(
     max_iterations: int = 100,
     relative_error_tol: float = 1e-5,
     ground_prior_sigma_rad: float | None = None,
-    position_priors: dict[int, np.ndarray] | None = None,
+    position_priors: list[tuple[int, np.ndarray, np.ndarray]] | None = None,
     position_prior_sigma: float = 0.01,
 ) -> OptimizeResult:
     """Optimise ``graph`` with Levenberg-Marquardt, starting from ``graph.poses``.
@@ -194,8 +194,9 @@ def optimize_graph(
     sigma (rad) on each of the two tilt directions, i.e. roll and pitch near 0, while yaw, x, y and
     z stay free. It needs no mean pose, so it does not depend on the initial estimate.
 
-    ``position_priors`` (SE(3) only): vertex id -> (3,) position, m, each a GTSAM ``GPSFactor``
-    with ``position_prior_sigma`` (m) per axis (survey control, ``backend/control.py``). With
+    ``position_priors`` (SE(3) only): (vertex id, position (3,) m, lever arm (3,) m in the
+    vertex's body frame), each a GTSAM ``GPSFactorArm``: the point ``T_vertex * arm`` is at the
+    position, ``position_prior_sigma`` (m) per axis (survey control, ``backend/control.py``). With
     them only ``graph.fixed`` is held: the priors fix the gauge (3 or more not on a line).
 
     Stops after ``max_iterations`` or when the relative error decrease drops below
@@ -235,10 +236,12 @@ def optimize_graph(
         if not position_prior_sigma > 0:
             raise ValueError(f"position_prior_sigma must be positive, got {position_prior_sigma}")
         at = gtsam.noiseModel.Isotropic.Sigma(3, float(position_prior_sigma))
-        for vid, xyz in position_priors.items():
+        for vid, xyz, arm in position_priors:
             if vid not in graph.poses:
                 raise ValueError(f"position prior on vertex {vid}, which has no pose")
-            fg.add(gtsam.GPSFactor(int(vid), gtsam.Point3(*np.asarray(xyz, dtype=float)), at))
+            if np.shape(xyz) != (3,) or np.shape(arm) != (3,):
+                raise ValueError(f"position prior on vertex {vid}: position and lever arm must be (3,)")
+            fg.add(gtsam.GPSFactorArm(int(vid), np.asarray(xyz, dtype=float), np.asarray(arm, dtype=float), at))
 
     if ground_prior_sigma_rad is not None and kind == "SE3":
         up = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))

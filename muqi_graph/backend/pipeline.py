@@ -39,7 +39,8 @@ Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
 @dataclass
 class ProcessResult:
-    """What the back end produced; poses are (4, 4) ``T_odom_base``."""
+    """What the back end produced; poses are (4, 4) ``T_odom_base`` (``T_grid_base`` for the
+    optimised ones, the graph's and the per-scan ones when ``frame`` is "grid")."""
 
     mission: MissionData
     sweeps: list[Sweep]

@@ -171,7 +171,8 @@ def tilt_deg(T: np.ndarray) -> float:
 
 
 def fit_control(points: ControlPoints, max_residual_m: float = DEFAULT_MAX_RESIDUAL_M,
-                min_spread_m: float = MIN_SPREAD_M, max_tilt_deg: float = MAX_TILT_DEG) -> ControlFit:
+                min_spread_m: float = MIN_SPREAD_M, max_tilt_deg: float = MAX_TILT_DEG,
+                what: str = "control point", blunder: str = "coordinate or a wrong pick") -> ControlFit:
     """Least-squares rigid fit of the map points onto the grid points.
 
     When a point is further than ``max_residual_m`` from the fit of all, or the fit tilts the
@@ -186,11 +187,11 @@ def fit_control(points: ControlPoints, max_residual_m: float = DEFAULT_MAX_RESID
     """
     n = len(points.names)
     if n < MIN_POINTS:
-        raise InputError(f"{points.source}: {n} control point(s); give at least {MIN_POINTS}, not on one line "
+        raise InputError(f"{points.source}: {n} {what}(s); give at least {MIN_POINTS}, not on one line "
                          "(with 3 a wrong coordinate tilts the fit without showing in the residuals)")
     spread = principal_spread(points.map_xyz)
     if spread[1] < min_spread_m:
-        raise InputError(f"{points.source}: the control points lie on a line (they spread {spread[1]:.3f} m across "
+        raise InputError(f"{points.source}: the {what}s lie on a line (they spread {spread[1]:.3f} m across "
                          f"it; at least {min_spread_m:g} m fixes the rotation about it)")
     T, residuals = _residuals(points.map_xyz, points.grid_xyz, np.ones(n, bool))
     if residuals.max() > max_residual_m or tilt_deg(T) > max_tilt_deg:
@@ -201,8 +202,7 @@ def fit_control(points: ControlPoints, max_residual_m: float = DEFAULT_MAX_RESID
             rms = float(np.sqrt(np.mean(r[others] ** 2)))
             if rms < best_rms:
                 best_rms, suspect, off = rms, k, float(r[k])
-        raise InputError(f"{points.source}: control point {points.names[suspect]!r} is {off:.3f} m from the fit of the "
+        raise InputError(f"{points.source}: {what} {points.names[suspect]!r} is {off:.3f} m from the fit of the "
                          f"other {n - 1} (the fit of all {n} misses by up to {residuals.max():.3f} m and tilts the map "
-                         f"{tilt_deg(T):.2f} deg; limits {max_residual_m:g} m, {max_tilt_deg:g} deg): a wrong coordinate "
-                         "or a wrong pick?")
+                         f"{tilt_deg(T):.2f} deg; limits {max_residual_m:g} m, {max_tilt_deg:g} deg): a wrong {blunder}?")
     return ControlFit(points, T, residuals)
