@@ -57,17 +57,17 @@ def _map_figures(section: dict[str, Any]) -> dict[str, Any]:
     return fig
 
 
-def control_fit(run: Path, bag: Path, seed: int) -> tuple[Any, Any]:
+def control_fit(run: Path, truth: Any, seed: int) -> tuple[Any, Any]:
     """The control-point fit of the module docstring (``georeference.ControlFit``, grid = world) and
     the same stations as ``georeference.ControlStations`` (their stamps, for ``muqi process --control``)."""
     import numpy as np
 
     from muqi_graph.eval.ape_rpe import matching_indices
-    from muqi_graph.eval.sources import load_trajectory, read_bag_truth
+    from muqi_graph.eval.sources import load_trajectory
     from muqi_graph.recon.georeference import ControlPoints, ControlStations, fit_control
 
     est = load_trajectory(run / "trajectory_tum.txt")
-    gt = read_bag_truth(bag).trajectory
+    gt = truth.trajectory
     wanted = np.round((np.arange(CONTROL_STATIONS) + 0.5) / CONTROL_STATIONS * (len(est.t) - 1)).astype(int)
     i, j = matching_indices(est.t[wanted], gt.t)  # nearest ground-truth stamp, within evo's 0.01 s
     k = wanted[i]
@@ -90,6 +90,7 @@ def one_seed(seed: int, work: Path, reuse: bool = False) -> dict[str, Any]:
     its placement in this one); the figures kept."""
     from muqi_graph.errors import InputError
     from muqi_graph.eval.run_eval import evaluate_placement
+    from muqi_graph.eval.sources import read_bag_truth
 
     bag, run = work / f"mine_s{seed}", work / f"run_s{seed}"
     reused = reuse and (bag / "metadata.yaml").exists() and (run / "cloud.ply").exists() and (run / "mesh.ply").exists()
@@ -98,9 +99,10 @@ def one_seed(seed: int, work: Path, reuse: bool = False) -> dict[str, Any]:
         run_muqi(["process", str(bag), "-o", str(run), "--force"])
     out, _ = run_muqi(["evaluate", "run", str(run), "--bag", str(bag), "--json"])
     ev = json.loads(out)
+    truth = read_bag_truth(bag)  # once, for the stations and the placement
     try:
-        fit, stations = control_fit(run, bag, seed)
-        control: dict[str, Any] = {"control": _map_figures(evaluate_placement(run, bag, fit.T_grid_map)),
+        fit, stations = control_fit(run, truth, seed)
+        control: dict[str, Any] = {"control": _map_figures(evaluate_placement(run, truth, fit.T_grid_map)),
                                    "control_stations": len(fit.residuals_m), "control_fit_rms_m": fit.rms_m}
     except InputError as exc:  # a refused fit is a result of the seed, not the end of the bench
         control = {"control_not_computed": str(exc)}

@@ -15,7 +15,7 @@ from typing import Any
 
 import click
 
-from muqi_graph.errors import ConfigError, InputError, MuqiError
+from muqi_graph.errors import ConfigError, MuqiError
 
 
 class _Context:
@@ -233,13 +233,10 @@ def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, override
     check_output(out, force)
     stations = None
     if control is not None:
-        from muqi_graph.recon.georeference import read_control_stations
-
-        from muqi_graph.recon.georeference import MIN_POINTS
+        from muqi_graph.recon.georeference import read_control_stations, require_enough
 
         stations = read_control_stations(control)
-        if len(stations.names) < MIN_POINTS:  # before minutes of back end; the rest is checked after it
-            raise InputError(f"{control}: {len(stations.names)} station(s); give at least {MIN_POINTS}, not on one line")
+        require_enough(len(stations.names), stations.source, "station")  # before minutes of back end; the rest after
     bars = _StageBars(quiet)
     recon = None
     try:

@@ -121,11 +121,12 @@ def test_evaluate_run_with_and_without_ground_truth(box_drive_bag, tmp_path: Pat
     from muqi_graph.eval.run_eval import evaluate_placement
     from muqi_graph.eval.sources import read_bag_truth
 
-    placed = evaluate_placement(run, bag, read_bag_truth(bag).T_world_odom, samples=20_000)
+    truth = read_bag_truth(bag)
+    placed = evaluate_placement(run, truth, truth.T_world_odom, samples=20_000)
     assert placed == {k: v for k, v in f["map"].items() if k != "placement"}  # the same placement, the same figures
-    moved = read_bag_truth(bag).T_world_odom.copy()
+    moved = truth.T_world_odom.copy()
     moved[0, 3] += 0.05
-    shifted = evaluate_placement(run, bag, moved, samples=20_000)
+    shifted = evaluate_placement(run, truth, moved, samples=20_000)
     assert shifted["cloud_to_mesh"]["rms_m"] > placed["cloud_to_mesh"]["rms_m"] + 0.01  # 5 cm off: the end walls further
     (run / "metrics.json").write_text("{}", encoding="utf-8")  # no bag known
     f = evaluate_run(run).figures

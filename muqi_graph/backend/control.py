@@ -61,8 +61,7 @@ def adjust_to_control(graph: PoseGraph, solved: list[np.ndarray], sweeps: list[S
         InputError: a station outside the mission's time, the rigid fit's refusals (too few
             stations, on a line, tilting the map, a gross blunder).
     """
-    from muqi_graph.backend.graph import optimize_graph
-    from muqi_graph.backend.pipeline import trajectory_at
+    from muqi_graph.backend.pipeline import solve_graph, trajectory_at
 
     t0 = mission.t0_ns / 1e9
     t = stations.stamps - t0
@@ -80,11 +79,8 @@ def adjust_to_control(graph: PoseGraph, solved: list[np.ndarray], sweeps: list[S
                       max_residual_m=cfg.control_rigid_max_residual_m, what="station", blunder="coordinate or stamp")
     poses = {k: fit.T_grid_map @ P for k, P in enumerate(solved)}
     arm_priors = [(int(k), stations.grid_xyz[i], arms[i]) for i, k in enumerate(nearest)]
-    res = optimize_graph(PoseGraph("SE3", poses, list(graph.edges), set()), robust_kernel=cfg.robust_kernel,
-                         max_iterations=cfg.max_iterations,
-                         ground_prior_sigma_rad=None if cfg.ground_prior_sigma_deg is None
-                         else float(np.deg2rad(cfg.ground_prior_sigma_deg)),
-                         position_priors=arm_priors, position_prior_sigma=cfg.control_sigma_m)
+    res = solve_graph(PoseGraph("SE3", poses, list(graph.edges), set()), cfg,
+                      position_priors=arm_priors, position_prior_sigma=cfg.control_sigma_m)
     adjusted = [res.poses[k] for k in range(len(sweeps))]
     at = trajectory_at(t, sweeps, adjusted, mission.odom, "grid").xyz
     residuals = np.linalg.norm(at - stations.grid_xyz, axis=1)

@@ -139,6 +139,16 @@ def build_graph(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used: list
     return PoseGraph("SE3", poses, edges, {0})
 
 
+def solve_graph(graph: PoseGraph, cfg: GraphConfig, **extra: Any) -> Any:
+    """``graph.optimize_graph`` with the kernel, iterations and ground prior of ``cfg``; ``extra``:
+    its other keyword arguments (e.g. survey control's position priors, ``backend/control.py``)."""
+    from muqi_graph.backend.graph import optimize_graph
+
+    return optimize_graph(graph, robust_kernel=cfg.robust_kernel, max_iterations=cfg.max_iterations,
+                          ground_prior_sigma_rad=None if cfg.ground_prior_sigma_deg is None
+                          else float(np.deg2rad(cfg.ground_prior_sigma_deg)), **extra)
+
+
 def loop_edges(loops: list[Any]) -> list[Edge]:
     """Robust edges of the accepted loops (``loops.LoopResult``)."""
     return [Edge(lp.candidate.i, lp.candidate.j, lp.T_ij, lp.information, robust=True) for lp in loops if lp.accepted]
@@ -248,7 +258,6 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
 
     Raises:
         InputError: survey control that cannot be used (``backend/control.py``)."""
-    from muqi_graph.backend.graph import optimize_graph
     from muqi_graph.backend.loops import detect_loops, judge_loops
 
     report = _reporter(progress)
@@ -280,8 +289,7 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
     t = _stage(timings, "loops", t, memory)
     graph = replace(odometry_graph, edges=odometry_graph.edges + loop_edges(loops))
     g = config.graph
-    result = optimize_graph(graph, robust_kernel=g.robust_kernel, max_iterations=g.max_iterations,
-                            ground_prior_sigma_rad=None if g.ground_prior_sigma_deg is None else float(np.deg2rad(g.ground_prior_sigma_deg)))
+    result = solve_graph(graph, g)
     optimized = [result.poses[k] for k in range(len(sweeps))]
     frame, control_report = "odom", {}
     if control is not None:

@@ -156,8 +156,9 @@ def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | 
     est = load_trajectory(run / "trajectory_tum.txt")
     fig["path_length_m"] = est.path_length()
     fig["duration_s"] = float(est.t[-1] - est.t[0])
+    placement = world_from_run(run, truth) if truth is not None else (None, "")
     if truth is not None and truth.trajectory is not None:
-        T_wr = world_from_run(run, truth)[0]
+        T_wr = placement[0]
         gt = transform(truth.trajectory, np.linalg.inv(T_wr) if T_wr is not None else np.eye(4))
         try:
             ev.traj = evaluate_trajectory(est, gt, "se3", 1.0, "m", rpe_required=False)
@@ -194,29 +195,25 @@ def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | 
     else:
         missing["online"] = why if bag_path is None else missing.get("trajectory", "the bag could not be read")
     if truth is not None:
-        _map_section(run, truth, ev, missing, samples, est, gt if ev.traj is not None else None)
+        _map_section(run, truth, placement, ev, missing, samples, est, gt if ev.traj is not None else None)
     fig["not_computed"] = missing
     return ev
 
 
-def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, str], samples: int | None,
-                 est: Any = None, gt: Any = None) -> None:
-    """``map`` (placed by ``T_world_odom``) and ``map_aligned`` (placed by the trajectory fit; needs
-    the estimate ``est`` and the ground truth ``gt``, odom frame) figures."""
+def _map_section(run: Path, truth: Any, placement: tuple[np.ndarray | None, str], ev: RunEvaluation,
+                 missing: dict[str, str], samples: int | None, est: Any = None, gt: Any = None) -> None:
+    """``map`` (placed by ``placement``, :func:`world_from_run`) and ``map_aligned`` (placed by the
+    trajectory fit; needs the estimate ``est`` and the ground truth ``gt``, run frame) figures."""
     from muqi_graph.eval.align import trajectory_alignment
-    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES
 
-    if not (run / "cloud.ply").exists():
-        missing["map"] = f"{run}: no cloud.ply (processed with --no-recon?)"
+    try:
+        pts_odom, mesh_odom, scene, laser = _map_inputs(run, truth)
+    except InputError as exc:
+        missing["map"] = str(exc)
         return
-    if truth.world not in BUILTIN_WORLD_NAMES:
-        missing["map"] = (f"the bag names no built-in world (mission_start world: {truth.world!r}); "
-                          "use `muqi evaluate map CLOUD MESH` with the world's mesh")
-        return
-    T_wr, placed = world_from_run(run, truth)
+    T_wr, placed = placement
     M = T_wr if T_wr is not None else np.eye(4)
     ev.world_from_odom = M
-    pts_odom, mesh_odom, scene, laser = _map_inputs(run, truth)
     if mesh_odom is None:
         missing["mesh-to-mesh"] = f"{run}: no mesh.ply"
     if laser is None:
@@ -242,11 +239,19 @@ def _map_section(run: Path, truth: Any, ev: RunEvaluation, missing: dict[str, st
 def _map_inputs(run: Path, truth: Any) -> tuple[np.ndarray, Any, Any, np.ndarray | None]:
     """(cloud (P, 3, odom frame), mesh (vertices, triangles) or None, the world's MeshScene, laser
     positions (one per ground-truth pose, world frame) or None without ground truth) of a run
-    folder whose bag names a built-in world."""
+    folder whose bag names a built-in world.
+
+    Raises:
+        InputError: no cloud.ply, or the bag names no built-in world."""
     from muqi_graph.eval.map_metrics import MeshScene
     from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply
-    from muqi_graph.sim.worlds import build_world
+    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, build_world
 
+    if not (run / "cloud.ply").exists():
+        raise InputError(f"{run}: no cloud.ply (processed with --no-recon?)")
+    if truth.world not in BUILTIN_WORLD_NAMES:
+        raise InputError(f"the bag names no built-in world (mission_start world: {truth.world!r}); "
+                         "use `muqi evaluate map CLOUD MESH` with the world's mesh")
     pts_odom = read_cloud_ply(run / "cloud.ply")[0]
     mesh_odom = read_mesh_ply(run / "mesh.ply") if (run / "mesh.ply").exists() else None
     w = build_world(truth.world, seed=truth.world_seed)
@@ -258,24 +263,16 @@ def _map_inputs(run: Path, truth: Any) -> tuple[np.ndarray, Any, Any, np.ndarray
     return pts_odom, mesh_odom, MeshScene(w.vertices, w.triangles), laser
 
 
-def evaluate_placement(run: str | Path, bag: str | Path, T_world_map: np.ndarray, samples: int | None = None) -> dict:
+def evaluate_placement(run: str | Path, truth: Any, T_world_map: np.ndarray, samples: int | None = None) -> dict:
     """Map figures (as ``map`` of :func:`evaluate_run`) of run folder ``run``'s cloud and mesh
     placed in the world by ``T_world_map`` (4, 4; e.g. a control-point fit,
-    :mod:`muqi_graph.recon.georeference`), against the built-in world that ``bag`` names.
+    :mod:`muqi_graph.recon.georeference`), against the built-in world that the mission bag's
+    ``truth`` (:func:`~muqi_graph.eval.sources.read_bag_truth`) names.
 
     Raises:
         InputError: no cloud.ply, or the bag names no built-in world.
     """
-    from muqi_graph.eval.sources import read_bag_truth
-    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES
-
-    run = Path(run)
-    if not (run / "cloud.ply").exists():
-        raise InputError(f"{run}: no cloud.ply (processed with --no-recon?)")
-    truth = read_bag_truth(bag)
-    if truth.world not in BUILTIN_WORLD_NAMES:
-        raise InputError(f"{bag}: names no built-in world (mission_start world: {truth.world!r})")
-    pts_odom, mesh_odom, scene, laser = _map_inputs(run, truth)
+    pts_odom, mesh_odom, scene, laser = _map_inputs(Path(run), truth)
     return _map_figures(pts_odom, mesh_odom, np.asarray(T_world_map, dtype=np.float64), scene, laser, truth.world,
                         samples, None)[1]
 

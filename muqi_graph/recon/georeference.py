@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from muqi_graph.errors import InputError
-from muqi_graph.geometry import principal_spread, umeyama_rigid
+from muqi_graph.geometry import principal_spread, transform, umeyama_rigid
 
 COLUMNS = ("name", "map_x", "map_y", "map_z", "grid_x", "grid_y", "grid_z")
 STATION_COLUMNS = ("name", "stamp", "grid_x", "grid_y", "grid_z")  # muqi process --control
@@ -160,14 +160,19 @@ def read_control_stations(path: str | Path) -> ControlStations:
 def _residuals(map_xyz: np.ndarray, grid_xyz: np.ndarray, fit_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(T (4, 4), residuals (N,) m of every point) of the rigid fit made on the points ``fit_on`` (N,) bool."""
     R, t = umeyama_rigid(map_xyz[fit_on], grid_xyz[fit_on])
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    return T, np.linalg.norm(map_xyz @ R.T + t - grid_xyz, axis=1)
+    return transform(R, t), np.linalg.norm(map_xyz @ R.T + t - grid_xyz, axis=1)
 
 
 def tilt_deg(T: np.ndarray) -> float:
     """Angle (deg) between the z axes of the two frames of a transform ``T`` (4, 4)."""
     return float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
+
+
+def require_enough(n: int, source: str, what: str = "control point") -> None:
+    """Refuse fewer than ``MIN_POINTS`` control points or stations (InputError naming ``source``)."""
+    if n < MIN_POINTS:
+        raise InputError(f"{source}: {n} {what}(s); give at least {MIN_POINTS}, not on one line "
+                         "(with 3 a wrong coordinate tilts the fit without showing in the residuals)")
 
 
 def fit_control(points: ControlPoints, max_residual_m: float = DEFAULT_MAX_RESIDUAL_M,
@@ -186,9 +191,7 @@ def fit_control(points: ControlPoints, max_residual_m: float = DEFAULT_MAX_RESID
             its distance from the fit of the others).
     """
     n = len(points.names)
-    if n < MIN_POINTS:
-        raise InputError(f"{points.source}: {n} {what}(s); give at least {MIN_POINTS}, not on one line "
-                         "(with 3 a wrong coordinate tilts the fit without showing in the residuals)")
+    require_enough(n, points.source, what)
     spread = principal_spread(points.map_xyz)
     if spread[1] < min_spread_m:
         raise InputError(f"{points.source}: the {what}s lie on a line (they spread {spread[1]:.3f} m across "
