@@ -51,7 +51,7 @@ COLUMN_REACH = 6.0  # m: the A2's range
 def simulate(bag: Path, tilt: tuple[float, float], duration: float) -> None:
     """Record ``duration`` s of static nodding at POSITION (seed 0) into ``bag``."""
     from muqi_graph.config import MuqiConfig
-    from muqi_graph.sim.mission import run_mission
+    from muqi_graph.mission.simulate import run_mission
     from muqi_graph.sim.world import load_world
 
     cfg = MuqiConfig().model_copy(deep=True)

@@ -85,7 +85,8 @@ def main() -> None:
     from muqi_graph.backend.ingest import PoseStream, read_mission
     from muqi_graph.backend.odometry import run_kiss_icp
     from muqi_graph.backend.sweeps import assemble_sweeps, pose_at
-    from muqi_graph.config import MuqiConfig, SweepConfig
+    from muqi_graph.config import MuqiConfig
+    from muqi_graph.backend.settings import SweepConfig
 
     tmp = None
     sim_summary = None

@@ -9,7 +9,7 @@ in this process); ``--scheduled-tilt`` makes it follow the nodding schedule inst
 does, with the default sensor and odometry noise. The emulated mission runs in real time.
 
 ``--explore`` runs an autonomous exploration instead (`muqi explore` straight from the simulator;
-`muqi record --explore`'s code, :func:`muqi_graph.drivers.explore.explore_mission`, through the
+`muqi record --explore`'s code, :func:`muqi_graph.mission.explore_robot.explore_mission`, through the
 emulators), both steering on the PF pose. ``--diagnose`` traces the lidar emulator's true sample
 times, tilts and poses and compares them beam by beam with the emulated bag (turn stamp and
 time_increment errors, beams given the wrong tilt by the tilt stream, odometry stamp errors, the
@@ -37,12 +37,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import write_results  # noqa: E402
 
 from muqi_graph.config import load_config  # noqa: E402
-from muqi_graph.drivers.emulate.runner import EmulatorSet  # noqa: E402
-from muqi_graph.drivers.explore import explore_mission  # noqa: E402
-from muqi_graph.drivers.record import record_mission  # noqa: E402
+from muqi_graph.mission.emulate.runner import EmulatorSet  # noqa: E402
+from muqi_graph.mission.explore_robot import explore_mission  # noqa: E402
+from muqi_graph.mission.record import record_mission  # noqa: E402
 from muqi_graph.drivers.robot import HardwareRobot  # noqa: E402
 from muqi_graph.eval.trajectory import ate  # noqa: E402
-from muqi_graph.frontend.polar import Waypoint  # noqa: E402
+from muqi_graph.io.route import Waypoint
 from muqi_graph.io.bag import iter_messages  # noqa: E402
 from muqi_graph.io.route import to_odom_frame  # noqa: E402
 from muqi_graph.sim.world import load_world  # noqa: E402
@@ -96,7 +96,7 @@ def _trace_arrays(core, offset: float) -> dict:
 
 def _exact_poses(core, world, times_emu: np.ndarray) -> np.ndarray:
     """True planar poses at emulator times from the physics' step record (exact arcs)."""
-    from muqi_graph.sim.kinematics import integrate_arc_batch
+    from muqi_graph.geometry import integrate_arc_batch
 
     tr = core.truth
     sx, sy, syaw = world.start_pose

@@ -45,7 +45,7 @@ from muqi_graph.config import load_config  # noqa: E402
 from muqi_graph.frontend.nav.explorer import ExplorerHooks  # noqa: E402
 from muqi_graph.frontend.nav.grid_plan import logodds_classes  # noqa: E402
 from muqi_graph.frontend.pf.filter import relative  # noqa: E402
-from muqi_graph.sim.explore_mission import run_exploration  # noqa: E402
+from muqi_graph.mission.explore_sim import run_exploration  # noqa: E402
 from muqi_graph.sim.world import load_world  # noqa: E402
 
 CELL = 0.05

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
-    from muqi_graph.backend.graph import optimize_graph
+    from muqi_graph.solver.pose_graph import optimize_graph
     from muqi_graph.io.g2o import read_g2o
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -11,7 +11,7 @@ the evaluation it keeps, for both placements of the map (``muqi_graph/eval/align
   survey control does for a surveyor's map; ``correction_yaw_deg`` is how far off the map's
   heading was);
 * ``control``: the cloud placed as ``muqi export --control`` places it
-  (:mod:`muqi_graph.recon.georeference`), by ``CONTROL_STATIONS`` control points: the robot's
+  (:mod:`muqi_graph.backend.georeference`), by ``CONTROL_STATIONS`` control points: the robot's
   estimated position (the run's trajectory) at evenly spread moments of the mission, paired with
   its true position there plus ``CONTROL_SURVEY_STD_M`` of survey noise per axis (seeded) -- a
   prism on the robot measured by total station at a few stations of the route;
@@ -64,7 +64,7 @@ def control_fit(run: Path, truth: Any, seed: int) -> tuple[Any, Any]:
 
     from muqi_graph.eval.ape_rpe import matching_indices
     from muqi_graph.eval.sources import load_trajectory
-    from muqi_graph.recon.georeference import ControlPoints, ControlStations, fit_control
+    from muqi_graph.backend.georeference import ControlPoints, ControlStations, fit_control
 
     est = load_trajectory(run / "trajectory_tum.txt")
     gt = truth.trajectory

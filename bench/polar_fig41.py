@@ -20,7 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, write_results  # noqa: E402
 
 from muqi_graph.config import MuqiConfig, noise_free  # noqa: E402
-from muqi_graph.frontend.polar import RouteFollower, Waypoint  # noqa: E402
+from muqi_graph.frontend.polar import RouteFollower
+from muqi_graph.io.route import Waypoint
 from muqi_graph.sim.kinematics import DiffDriveBase  # noqa: E402
 
 

@@ -30,8 +30,8 @@ def emulate(obj, world_name: str, seed: int | None, ideal: bool, folder: Path, f
     point `muqi record --lidar DIR/lidar --base DIR/base --tilt mock` at it."""
     from cli.main import _load_config
     from muqi_graph.config import noise_free
-    from muqi_graph.drivers.emulate.faults import FaultPlan
-    from muqi_graph.drivers.emulate.runner import EmulatorSet
+    from muqi_graph.mission.emulate.faults import FaultPlan
+    from muqi_graph.mission.emulate.runner import EmulatorSet
     from muqi_graph.errors import ConfigError
     from muqi_graph.io.yaml_file import read_yaml
     from muqi_graph.sim.world import load_world

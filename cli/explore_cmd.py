@@ -44,7 +44,7 @@ def explore(world_name: str, units: str, out: Path, strategy: str | None, time_b
 
     from muqi_graph.config import load_config
     from muqi_graph.errors import OutputError
-    from muqi_graph.sim.explore_mission import run_exploration
+    from muqi_graph.mission.explore_sim import run_exploration
     from muqi_graph.sim.world import load_world
 
     overrides: dict = {"world": {"name": world_name, "units": units}, "nav": {}}

@@ -30,7 +30,7 @@ def export(ctx: click.Context, run: Path, fmt: str, out: Path | None, force: boo
            max_residual: float | None) -> None:
     """Write the cloud or mesh of run folder RUN in another format (with --control, in the survey's
     grid coordinates)."""
-    from muqi_graph.recon.georeference import DEFAULT_MAX_RESIDUAL_M, fit_control, read_control_points
+    from muqi_graph.backend.georeference import DEFAULT_MAX_RESIDUAL_M, fit_control, read_control_points
     from muqi_graph.recon.outputs import export_run
 
     cfg = None

@@ -97,7 +97,7 @@ def _simulate(obj: _Context, world_name: str, units: str, route: Path | None, du
               quiet: bool = False, laps: int = 1) -> Any:
     from muqi_graph.config import noise_free
     from muqi_graph.io.route import load_route
-    from muqi_graph.sim.mission import run_mission
+    from muqi_graph.mission.simulate import run_mission
     from muqi_graph.sim.world import load_world
 
     overrides: dict[str, Any] = {"world": {"name": world_name, "units": units}}
@@ -118,7 +118,7 @@ def _simulate(obj: _Context, world_name: str, units: str, route: Path | None, du
     world_obj = load_world(cfg.world.name, units=cfg.world.units, seed=cfg.world.seed,
                            start_pose=None if sp is None else (sp[0], sp[1], math.radians(sp[2])),
                            memory_budget_mb=cfg.limits.memory_budget_mb)
-    from muqi_graph.frontend.polar import Waypoint
+    from muqi_graph.io.route import Waypoint
 
     waypoints = load_route(route) if route is not None else [Waypoint(x, y) for x, y in world_obj.route]
     waypoints = waypoints * laps
@@ -227,13 +227,13 @@ class _StageBars:
 def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, overrides: dict[str, Any], quiet: bool,
                  reconstruct: bool = True, control: Path | None = None) -> dict[str, Any]:
     from muqi_graph.backend.pipeline import optimized_odometry, peak_memory_mb, process_mission
-    from muqi_graph.backend.run_folder import check_output, write_run
+    from muqi_graph.report.run_folder import check_output, write_run
 
     cfg = _load_config(obj, overrides)
     check_output(out, force)
     stations = None
     if control is not None:
-        from muqi_graph.recon.georeference import read_control_stations, require_enough
+        from muqi_graph.backend.georeference import read_control_stations, require_enough
 
         stations = read_control_stations(control)
         require_enough(len(stations.names), stations.source, "station")  # before minutes of back end; the rest after
@@ -332,7 +332,7 @@ def _print_bag_info(info: Any) -> None:
 def bag_info_cmd(obj: _Context, bag_path: Path, as_json: bool, scan_topic: str | None, tilt_topic: str | None,
                  tilt_joint: str | None, tilt_units: str | None, odom_topic: str | None) -> None:
     """Topics, rates, gaps of BAG, the topic mapping `muqi process` would use, and a verdict."""
-    from muqi_graph.io.bag_info import bag_info
+    from muqi_graph.backend.bag_info import bag_info
 
     cfg = _load_config(obj, _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic))
     info = bag_info(bag_path, cfg.ingest)
@@ -405,7 +405,7 @@ def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, forc
     import time
     from dataclasses import replace
 
-    from muqi_graph.backend.graph import optimize_graph
+    from muqi_graph.solver.pose_graph import optimize_graph
     from muqi_graph.errors import OutputError
     from muqi_graph.io.g2o import read_g2o, write_g2o
 
@@ -436,7 +436,7 @@ DEMO_LAP_BOUND_S = 1800.0
 def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float | None) -> None:
     """The main job on the embedded default: simulate one survey lap of the basement at the survey
     speed, check the bag, and process it into an optimised trajectory, a cloud, a mesh and a report."""
-    from muqi_graph.io.bag_info import bag_info
+    from muqi_graph.backend.bag_info import bag_info
 
     bag_path = out / "mission"
     run_path = out / "run"

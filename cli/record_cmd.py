@@ -45,10 +45,10 @@ def record(obj, lidar_port: str, base_port: str, tilt: str, route: Path | None, 
     """Drive a route on wheel odometry (or, with --explore, explore autonomously and come home) and
     record lidar, tilt, odometry and events to a bag."""
     from cli.main import _load_config
-    from muqi_graph.drivers.record import record_mission
+    from muqi_graph.mission.record import record_mission
     from muqi_graph.drivers.robot import HardwareRobot
     from muqi_graph.errors import ConfigError
-    from muqi_graph.frontend.polar import Waypoint
+    from muqi_graph.io.route import Waypoint
     from muqi_graph.io.route import load_route, to_odom_frame
 
     nav: dict = {}
@@ -112,7 +112,7 @@ def _print_hardware_counts(s) -> None:  # noqa: ANN001 - RecordSummary or Hardwa
 
 def _explore(cfg, lidar_port: str, base_port: str, tilt: str, duration: float | None, min_free_mb: float,
              out: Path, force: bool, as_json: bool) -> None:
-    from muqi_graph.drivers.explore import explore_mission
+    from muqi_graph.mission.explore_robot import explore_mission
     from muqi_graph.drivers.robot import HardwareRobot
 
     robot = HardwareRobot(cfg, lidar_port, base_port, tilt)

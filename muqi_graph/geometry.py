@@ -1,4 +1,4 @@
-"""Rigid-body helpers on 4 x 4 homogeneous transforms.
+"""Rigid-body helpers on 4 x 4 homogeneous transforms, and planar arc integration.
 
 Conventions: ``T_a_b`` maps coordinates in frame ``b`` into frame ``a``; angles in radians;
 quaternions as (x, y, z, w) like ROS messages. Functions broadcast over a leading batch dimension
@@ -6,6 +6,8 @@ where they say so.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -102,3 +104,32 @@ def principal_spread(xyz: np.ndarray) -> np.ndarray:
     """(3,) standard deviations of positions (M, 3) along their principal axes, largest first, m."""
     d = np.asarray(xyz, dtype=np.float64) - np.mean(xyz, axis=0)
     return np.sqrt(np.maximum(np.linalg.eigvalsh(d.T @ d / max(len(d), 1))[::-1], 0.0))
+
+
+def integrate_arc(x: float, y: float, yaw: float, d: float, dyaw: float) -> tuple[float, float, float]:
+    """Pose after driving distance ``d`` (m) while turning ``dyaw`` (rad) along a circular arc."""
+    if abs(dyaw) < 1e-9:
+        mid = yaw + 0.5 * dyaw
+        return x + d * math.cos(mid), y + d * math.sin(mid), yaw + dyaw
+    radius = d / dyaw
+    return (
+        x + radius * (math.sin(yaw + dyaw) - math.sin(yaw)),
+        y - radius * (math.cos(yaw + dyaw) - math.cos(yaw)),
+        yaw + dyaw,
+    )
+
+
+def integrate_arc_batch(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, v: np.ndarray, w: np.ndarray,
+                        dt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised :func:`integrate_arc` with constant ``v`` (m/s), ``w`` (rad/s) for ``dt`` (s)."""
+    dyaw = w * dt
+    d = v * dt
+    straight = np.abs(dyaw) < 1e-9
+    safe = np.where(straight, 1.0, dyaw)
+    radius = d / safe
+    xa = x + radius * (np.sin(yaw + dyaw) - np.sin(yaw))
+    ya = y - radius * (np.cos(yaw + dyaw) - np.cos(yaw))
+    mid = yaw + 0.5 * dyaw
+    xs = x + d * np.cos(mid)
+    ys = y + d * np.sin(mid)
+    return np.where(straight, xs, xa), np.where(straight, ys, ya), yaw + dyaw

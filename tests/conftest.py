@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from muqi_graph.config import MuqiConfig, load_config, noise_free
-from muqi_graph.frontend.polar import Waypoint
-from muqi_graph.sim.mission import MissionSummary, run_mission
+from muqi_graph.io.route import Waypoint
+from muqi_graph.mission.simulate import MissionSummary, run_mission
 from muqi_graph.sim.world import load_world
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"

@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CHILD = """
 import os, struct, sys
 from muqi_graph.config import load_config
-from muqi_graph.sim.mission import run_mission
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
 fd = os.open(sys.argv[2], os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
 def progress(t):

@@ -10,7 +10,7 @@ from muqi_graph.backend import ingest as ingest_mod
 from muqi_graph.backend.beams import place_beams
 from muqi_graph.backend.ingest import read_mission
 from muqi_graph.backend.sweeps import Sweep, assemble_sweeps, pose_at
-from muqi_graph.config import SweepConfig
+from muqi_graph.backend.settings import SweepConfig
 from muqi_graph.geometry import invert
 
 

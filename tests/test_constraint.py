@@ -7,7 +7,7 @@ import numpy as np
 from muqi_graph.backend import constraint as cs
 from muqi_graph.backend.pipeline import build_graph
 from muqi_graph.backend.sweeps import Sweep
-from muqi_graph.config import GraphConfig
+from muqi_graph.backend.settings import GraphConfig
 
 
 def _grid(a: np.ndarray, b: np.ndarray, step: float = 0.05) -> np.ndarray:

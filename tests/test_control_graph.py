@@ -13,11 +13,11 @@ from muqi_graph.backend.control import adjust_to_control
 from muqi_graph.backend.ingest import PoseStream
 from muqi_graph.backend.pipeline import between_information, trajectory_at
 from muqi_graph.backend.sweeps import pose_at
-from muqi_graph.config import GraphConfig
+from muqi_graph.backend.settings import GraphConfig
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert, planar_pose, quats_from_matrices
 from muqi_graph.io.g2o import Edge, PoseGraph
-from muqi_graph.recon.georeference import ControlStations
+from muqi_graph.backend.georeference import ControlStations
 
 T0_NS = 1_700_000_000 * 10**9
 T_WORLD_ODOM = planar_pose(523410.0, 8841020.0, np.deg2rad(37.0), -312.0)

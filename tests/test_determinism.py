@@ -8,9 +8,9 @@ import json
 from pathlib import Path
 
 from muqi_graph.backend.pipeline import process_mission
-from muqi_graph.backend.run_folder import write_run
+from muqi_graph.report.run_folder import write_run
 from muqi_graph.io.bag import iter_messages
-from muqi_graph.sim.mission import run_mission
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
 
 from .conftest import short_config

@@ -14,7 +14,7 @@ import pytest
 from muqi_graph.errors import OutputError
 from muqi_graph.io.bag import BagWriter, open_bag, partial_path
 from muqi_graph.io.bag_repair import repair_bag
-from muqi_graph.sim.mission import run_mission
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.simulated_robot import SimulatedRobot
 from muqi_graph.sim.world import load_world
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from muqi_graph.config import load_config, noise_free
-from muqi_graph.drivers.emulate.faults import FaultPlan
-from muqi_graph.drivers.emulate.runner import EmulatorSet
+from muqi_graph.mission.emulate.faults import FaultPlan
+from muqi_graph.mission.emulate.runner import EmulatorSet
 from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.kobuki.driver import KobukiDriver
 from muqi_graph.drivers.rplidar.driver import RPLidarDriver
@@ -199,7 +199,7 @@ def test_lidar_stall_is_restarted(box, tmp_path) -> None:
 def test_cliff_and_wheel_drop_stop_the_base(tmp_path, field, value, reason) -> None:
     import os
 
-    from muqi_graph.config import RobotConfig
+    from muqi_graph.hardware.settings import RobotConfig
     from muqi_graph.drivers.kobuki import protocol as kp
 
     master, slave = os.openpty()

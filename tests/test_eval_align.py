@@ -82,8 +82,8 @@ def test_alignment_refuses_a_straight_line() -> None:
 def basement_l_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Noise-free 22 s drive round a corner of room A (an L: 1.6 m along x, 1.4 m along y)."""
     from muqi_graph.config import noise_free
-    from muqi_graph.frontend.polar import Waypoint
-    from muqi_graph.sim.mission import run_mission
+    from muqi_graph.io.route import Waypoint
+    from muqi_graph.mission.simulate import run_mission
     from muqi_graph.sim.world import load_world
     from tests.conftest import short_config
 

@@ -16,7 +16,7 @@ from muqi_graph.frontend.nav.settings import NavConfig
 from muqi_graph.frontend.nav.watchdog import SafetyWatchdog, points_in_base
 from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.frontend.pf.virtual_scan import virtual_scan
-from muqi_graph.frontend.robot_interface import GroundTruthReading, OdomReading, ScanReading
+from muqi_graph.hardware.interface import GroundTruthReading, OdomReading, ScanReading
 from muqi_graph.io.bag import iter_messages
 from muqi_graph.sim.simulated_robot import SimulatedRobot
 from muqi_graph.sim.world import load_world

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from muqi_graph.backend.ingest import read_mission
-from muqi_graph.config import TiltConfig
+from muqi_graph.hardware.settings import TiltConfig
 from muqi_graph.errors import ConfigError
-from muqi_graph.sim.faults import FaultsConfig, FaultyTilt
-from muqi_graph.sim.mission import run_mission
-from muqi_graph.sim.tilt import NoddingTilt
+from muqi_graph.sim.settings import FaultsConfig
+from muqi_graph.sim.faults import FaultyTilt
+from muqi_graph.mission.simulate import run_mission
+from muqi_graph.hardware.nodding import NoddingTilt
 from muqi_graph.sim.world import load_world
 
 from .conftest import short_config
@@ -168,7 +169,7 @@ def test_loops_touching_a_degraded_sweep_are_refused() -> None:
 
     from muqi_graph.backend import loops
     from muqi_graph.backend.health import Segment, doubtful_sweeps
-    from muqi_graph.config import LoopConfig
+    from muqi_graph.backend.settings import LoopConfig
 
     sweeps = [SimpleNamespace(t_start=9.0 * k, t_end=9.0 * k + 8.8, t_ref=9.0 * k + 4.4) for k in range(6)]
     segs = [Segment("odometry_disagreement", 13.4, 22.4, "wheels and KISS-ICP differ"),  # pair (1, 2)

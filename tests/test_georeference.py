@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from muqi_graph.errors import InputError
-from muqi_graph.recon.georeference import ControlPoints, fit_control, read_control_points
+from muqi_graph.backend.georeference import ControlPoints, fit_control, read_control_points
 
 # a map frame tied to a mine grid: 0.7 deg of heading, a little tilt, grid coordinates in km
 R_TRUE = Rotation.from_euler("zyx", [0.7, 0.05, -0.03], degrees=True).as_matrix()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from muqi_graph.backend.graph import chi2_per_edge, optimize_graph
+from muqi_graph.solver.pose_graph import chi2_per_edge, optimize_graph
 from muqi_graph.geometry import wrap_angle
 from muqi_graph.io.g2o import Edge, PoseGraph, read_g2o
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from muqi_graph.backend.ingest import extrinsics, read_mission
-from muqi_graph.config import IngestConfig, SweepConfig
+from muqi_graph.backend.settings import IngestConfig, SweepConfig
 from muqi_graph.errors import BagError
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import BagWriter, iter_messages

@@ -2,7 +2,8 @@ import math
 
 import numpy as np
 
-from muqi_graph.config import OdometryNoiseConfig, RobotConfig
+from muqi_graph.sim.settings import OdometryNoiseConfig
+from muqi_graph.hardware.settings import RobotConfig
 from muqi_graph.sim.kinematics import DiffDriveBase
 
 DT = 0.02

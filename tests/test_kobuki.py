@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from muqi_graph.config import RobotConfig
+from muqi_graph.hardware.settings import RobotConfig
 from muqi_graph.drivers.kobuki import protocol as kp
 from muqi_graph.drivers.kobuki.driver import KobukiDriver
 from muqi_graph.drivers.kobuki.odometry import TickOdometry, tick_delta

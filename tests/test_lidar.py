@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from muqi_graph.config import LidarConfig, TiltConfig
+from muqi_graph.hardware.settings import LidarConfig, TiltConfig
 from muqi_graph.sim.lidar import RPLidarSim, body_hit_distance, laser_rays_in_base
 from muqi_graph.sim.world import load_world
 

@@ -12,9 +12,9 @@ from muqi_graph.backend import loops
 from muqi_graph.backend import scan_context as sc
 from muqi_graph.backend.ingest import read_mission
 from muqi_graph.backend.sweeps import Sweep, assemble_sweeps, invert, pose_at
-from muqi_graph.config import LoopConfig
+from muqi_graph.backend.settings import LoopConfig
 from muqi_graph.geometry import planar_pose, rot_z, transform
-from muqi_graph.sim.mission import run_mission
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
 from tests.conftest import short_config
 

@@ -10,8 +10,8 @@ import pytest
 
 from muqi_graph.backend.ingest import read_mission
 from muqi_graph.frontend.monitor import LIDAR_SILENT, TILT_STALLED, MissionMonitor
-from muqi_graph.frontend.robot_interface import ScanReading, TiltReading
-from muqi_graph.sim.mission import run_mission
+from muqi_graph.hardware.interface import ScanReading, TiltReading
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
 
 from .conftest import short_config
@@ -71,9 +71,10 @@ def test_simulated_robot_stands_still_while_a_sensor_fails(tmp_path: Path) -> No
 
 
 def test_missed_tilt_steps_are_corrected_at_the_next_pass_of_the_home_switch(tmp_path: Path) -> None:
-    from muqi_graph.config import TiltConfig
-    from muqi_graph.sim.faults import FaultsConfig, FaultyTilt
-    from muqi_graph.sim.tilt import NoddingTilt
+    from muqi_graph.hardware.settings import TiltConfig
+    from muqi_graph.sim.settings import FaultsConfig
+    from muqi_graph.sim.faults import FaultyTilt
+    from muqi_graph.hardware.nodding import NoddingTilt
 
     healthy = NoddingTilt(TiltConfig(), 0.5)
     slip = FaultyTilt(healthy, FaultsConfig(tilt_slip=[(1.0, 2.0, 0.5)]))  # 1 s of missed steps = 20 steps
@@ -106,7 +107,7 @@ def test_missed_tilt_steps_are_corrected_at_the_next_pass_of_the_home_switch(tmp
 
 
 def test_exploration_stands_still_while_the_nodding_mount_is_stalled(tmp_path: Path) -> None:
-    from muqi_graph.sim.explore_mission import run_exploration
+    from muqi_graph.mission.explore_sim import run_exploration
 
     world = load_world("corridor")
     cfg = short_config(20.0, faults={"tilt_stuck": [[6.0, 2.0]]}, nav={"time_budget_s": 12.0, "return_allowance_s": 8.0})

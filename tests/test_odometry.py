@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from muqi_graph.backend.odometry import IcpOdometryResult, _se3_power, relative_poses, run_kiss_icp
 from muqi_graph.backend.sweeps import Sweep, invert, pose_at
-from muqi_graph.config import KissConfig
+from muqi_graph.backend.settings import KissConfig
 from muqi_graph.errors import InputError
 
 from .conftest import short_config
@@ -275,7 +275,7 @@ def test_relative_poses() -> None:
 def corridor_mission(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
     from muqi_graph.backend.ingest import read_mission
     from muqi_graph.backend.sweeps import assemble_sweeps
-    from muqi_graph.sim.mission import run_mission
+    from muqi_graph.mission.simulate import run_mission
     from muqi_graph.sim.world import load_world
 
     cfg = short_config(45.0)

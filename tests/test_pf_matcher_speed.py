@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from muqi_graph.config import LidarConfig
+from muqi_graph.hardware.settings import LidarConfig
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.matcher import hill_climb, score_pose
 from muqi_graph.frontend.pf.online import hit_weights

@@ -5,7 +5,8 @@ import math
 import numpy as np
 
 from muqi_graph.config import MuqiConfig, noise_free
-from muqi_graph.frontend.polar import RouteFollower, Waypoint, polar_command
+from muqi_graph.frontend.polar import RouteFollower, polar_command
+from muqi_graph.io.route import Waypoint
 from muqi_graph.sim.kinematics import DiffDriveBase
 
 

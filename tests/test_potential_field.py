@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from muqi_graph.config import ControllerConfig, RobotConfig
+from muqi_graph.frontend.settings import ControllerConfig
+from muqi_graph.hardware.settings import RobotConfig
 from muqi_graph.frontend.nav.grid_plan import build_plan_grid
 from muqi_graph.frontend.nav.navigator import Navigator
 from muqi_graph.frontend.nav.potential_field import (

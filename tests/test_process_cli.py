@@ -9,7 +9,7 @@ import pytest
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import BagWriter
 from muqi_graph.io.trajectory import read_tum
-from muqi_graph.sim.mission import run_mission
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
 
 from .conftest import short_config

@@ -1,4 +1,5 @@
-"""bench/readme_results.py and bench/thesis.py on a temporary README and a small fake results folder."""
+"""bench/readme_results.py and bench/thesis.py on a temporary README, a temporary docs/results.md
+and a small fake results folder."""
 
 from __future__ import annotations
 
@@ -9,10 +10,9 @@ from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "bench"
-sys.path.insert(0, str(BENCH))
-import readme_results  # noqa: E402
-import thesis  # noqa: E402
+from bench import readme_results, thesis
+
+ROOT = Path(__file__).resolve().parents[1]
 
 README = """# project
 
@@ -59,6 +59,14 @@ def fake(tmp_path: Path) -> tuple[Path, Path]:
     readme = tmp_path / "README.md"
     readme.write_text(README)
     return readme, res
+
+
+@pytest.fixture
+def full(tmp_path: Path) -> Path:
+    """A docs/results.md with its markers."""
+    path = tmp_path / "results.md"
+    path.write_text(README)
+    return path
 
 
 def _numbers_in_json(obj: object) -> list[float]:
@@ -118,7 +126,8 @@ def test_every_number_comes_from_the_results(fake: tuple[Path, Path]) -> None:
     assert "wheel odometry 51.23 cm, KISS-ICP 2.71 cm, optimised graph 1.99 cm" in region
     assert "`polar_fig41.json` @ abc1234 (fakehost, 2026-01-02)" in region
     assert "`pf_mit_csail.json` @ revision not recorded (machine not recorded)" in region
-    assert "`python bench/pf_mit_csail.py`" in region  # the command the file records
+    # the command the file records, as run from the repository root
+    assert "`.venv/bin/python -m bench.pf_mit_csail`" in region
     # a field the file lacks, and files that are missing
     assert "0 false" not in region and "not in results false" in region
     assert "| driver CPU | not measured | no `driver_cpu.json` |" in region
@@ -145,19 +154,74 @@ def test_thesis_table_says_what_is_not_measured(fake: tuple[Path, Path]) -> None
     assert md.count("\n") == len(rows) + 2
 
 
-def test_check_mode_reports_a_stale_region(fake: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch,
+def test_check_mode_reports_a_stale_region(fake: tuple[Path, Path], full: Path, monkeypatch: pytest.MonkeyPatch,
                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """``--check`` looks at both files: the full table and the README's headline rows."""
     readme, res = fake
-    argv = ["readme_results.py", "--readme", str(readme), "--results", str(res), "--check"]
+    argv = ["readme_results.py", "--readme", str(readme), "--full", str(full), "--results", str(res), "--check"]
     monkeypatch.setattr(sys, "argv", argv)
-    assert readme_results.main() == 1 and readme.read_text() == README  # stale, nothing written
-    readme_results.rewrite(readme, res)
+    assert readme_results.main() == 1 and readme.read_text() == README and full.read_text() == README  # nothing written
+    readme_results.rewrite(readme, res, headline_only=True)
+    assert readme_results.main() == 1  # the full table is still stale
+    readme_results.rewrite(full, res)
     assert readme_results.main() == 0
     _write(res, "polar_fig41.json", {"settle_s": 13.0, "final_error_m": 0.0234, "final_heading_error_deg": 0.77})
-    assert readme_results.main() == 1
+    assert readme_results.main() == 1  # a full-table row changed
+    readme_results.rewrite(full, res)
+    assert readme_results.main() == 0  # the polar row is not a headline: the README is still current
+    _write(res, "sim_speed-basement.json", {"realtime_factor_process_median": 40.0})
+    assert readme_results.main() == 1  # a headline row changed: both are stale
     readme.write_text("no markers\n")
     assert readme_results.main() == 2
     assert "needs exactly one" in capsys.readouterr().err
+
+
+def test_without_check_both_files_are_written(fake: tuple[Path, Path], full: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    readme, res = fake
+    argv = ["readme_results.py", "--readme", str(readme), "--full", str(full), "--results", str(res)]
+    monkeypatch.setattr(sys, "argv", argv)
+    assert readme_results.main() == 0
+    short, long = (p.read_text().split(readme_results.BEGIN)[1] for p in (readme, full))
+    assert "polar controller" in long and "polar controller" not in short
+    assert "back end, `basement`: sweep-pose ATE" in short and "back end, `basement`: sweep-pose ATE" in long
+    monkeypatch.setattr(sys, "argv", argv + ["--check"])
+    assert readme_results.main() == 0
+
+
+def test_the_short_table_is_the_headline_rows_of_the_full_one(fake: tuple[Path, Path]) -> None:
+    _readme, res = fake
+    long, all_rows = readme_results.table(res)
+    short, shown = readme_results.table(res, headline_only=True)
+    assert shown and len(shown) < len(all_rows)
+    assert shown == [r for r in all_rows if r["headline"]]
+    body = [ln for ln in short.splitlines() if ln.startswith("| ") and not ln.startswith("| what")]
+    assert body and all(ln in long.splitlines() for ln in body)  # the same row text in both
+    assert "| simulator speed | not measured |" in short  # a headline source whose file is missing
+    assert "docs/results.md" in short and "docs/results.md" not in long
+
+
+def test_commands_are_relative_to_the_repository() -> None:
+    p = readme_results.portable
+    assert p("bench/suite.py --scaling basement,mine --keep /tmp/eval5/full") == \
+        ".venv/bin/python -m bench.suite --scaling basement,mine --keep DIR"
+    assert p("python bench/pf_mit_csail.py") == ".venv/bin/python -m bench.pf_mit_csail"
+    assert p("nice -n 5 .venv/bin/python bench/loop_registration.py --bag basement=/tmp/s4/demo2/mission") == \
+        "nice -n 5 .venv/bin/python -m bench.loop_registration --bag basement=BAG"
+    assert p(f"bench/x.py --results {ROOT}/bench/results --log /work/shared/a.clf", root=ROOT) == \
+        ".venv/bin/python -m bench.x --results bench/results --log LOG"
+
+
+def test_the_real_tables_print_no_absolute_paths() -> None:
+    """On the repository's own results: no /work/... or /tmp/... in either table, and every headline row
+    of README.md is a row of docs/results.md."""
+    res = ROOT / "bench" / "results"
+    long, all_rows = readme_results.table(res)
+    short, shown = readme_results.table(res, headline_only=True)
+    for md in (long, short):
+        assert not re.search(r"(?<![\w.])/(?:work|tmp|home|root)\b", md), re.findall(r"\S*/(?:work|tmp)\S*", md)
+    assert 8 <= len(shown) <= 12
+    assert all(r in all_rows for r in shown)
 
 
 def test_suite_rows_show_aligned_map_pf_and_scaling(fake: tuple[Path, Path]) -> None:

@@ -11,7 +11,7 @@ from muqi_graph.backend.ingest import read_mission
 from muqi_graph.recon import ReconConfig, reconstruct_scans, write_outputs
 from muqi_graph.recon.export import read_cloud_ply
 from muqi_graph.recon.walls import wall_stats
-from muqi_graph.sim.mission import run_mission
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
 from tests.conftest import short_config
 

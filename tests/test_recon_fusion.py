@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from muqi_graph.recon.fusion import VoxelAccumulator, fuse_points, merge_grids, pack_keys, unpack_keys
+from muqi_graph.recon.fusion import VoxelAccumulator, fuse_points, merge_grids
+from muqi_graph.voxel_keys import pack_keys, unpack_keys
 
 
 def test_keys_round_trip() -> None:

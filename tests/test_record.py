@@ -9,13 +9,13 @@ import pytest
 
 from cli.main import main
 from muqi_graph.config import load_config
-from muqi_graph.drivers.emulate.faults import FaultPlan
-from muqi_graph.drivers.emulate.runner import EmulatorSet
-from muqi_graph.drivers.record import record_mission
+from muqi_graph.mission.emulate.faults import FaultPlan
+from muqi_graph.mission.emulate.runner import EmulatorSet
+from muqi_graph.mission.record import record_mission
 from muqi_graph.drivers.robot import HardwareRobot
-from muqi_graph.frontend.polar import Waypoint
+from muqi_graph.io.route import Waypoint
 from muqi_graph.io.bag import iter_messages
-from muqi_graph.io.bag_info import bag_info
+from muqi_graph.backend.bag_info import bag_info
 from muqi_graph.sim.world import load_world
 
 pytestmark = pytest.mark.timeout(60)
@@ -96,7 +96,7 @@ def test_lost_base_stops_the_robot(corridor, tmp_path) -> None:
 
 
 def test_disk_watchdog_ends_the_mission_cleanly(corridor, tmp_path, monkeypatch) -> None:
-    import muqi_graph.drivers.record as rec
+    import muqi_graph.mission.record as rec
 
     cfg = load_config()
     calls = {"n": 0}

@@ -13,11 +13,11 @@ import pytest
 
 from cli.main import main
 from muqi_graph.config import load_config
-from muqi_graph.drivers.emulate.runner import EmulatorSet
-from muqi_graph.drivers.explore import explore_mission
+from muqi_graph.mission.emulate.runner import EmulatorSet
+from muqi_graph.mission.explore_robot import explore_mission
 from muqi_graph.drivers.robot import HardwareRobot
 from muqi_graph.io.bag import iter_messages
-from muqi_graph.io.bag_info import bag_info
+from muqi_graph.backend.bag_info import bag_info
 from muqi_graph.sim.world import load_world
 
 

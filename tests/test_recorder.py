@@ -12,7 +12,7 @@ import pytest
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import iter_messages, open_bag, partial_path
 from muqi_graph.io.bag_repair import repair_bag
-from muqi_graph.sim.mission import run_mission
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
 
 from .conftest import TEST_CRUISE_SPEED, short_config
@@ -106,7 +106,7 @@ def test_same_seed_same_bag(tmp_path: Path) -> None:
 
 KILL_SCRIPT = """
 import os, signal, sys
-from muqi_graph.sim.mission import run_mission
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
 from muqi_graph.config import load_config
 kill_at = float(sys.argv[2])

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from gpiozero.pins.mock import MockFactory, MockPin
 
-from muqi_graph.config import TiltConfig
+from muqi_graph.hardware.settings import TiltConfig
 from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.settings import StepperDriverConfig
 from muqi_graph.drivers.stepper import StepperTilt
 from muqi_graph.errors import ConfigError
-from muqi_graph.sim.tilt import NoddingTilt
+from muqi_graph.hardware.nodding import NoddingTilt
 
 S = StepperDriverConfig()
 

@@ -4,13 +4,13 @@ import pytest
 from muqi_graph.backend.beams import interpolate_poses
 from muqi_graph.backend.ingest import PoseStream, read_mission
 from muqi_graph.backend.sweeps import assemble_sweeps, split_scans, tilt_reversals
-from muqi_graph.config import SweepConfig
+from muqi_graph.backend.settings import SweepConfig
 
 
 def test_reversals_of_the_nodding_pattern() -> None:
     t = np.arange(0, 40, 0.05)
-    from muqi_graph.config import TiltConfig
-    from muqi_graph.sim.tilt import NoddingTilt
+    from muqi_graph.hardware.settings import TiltConfig
+    from muqi_graph.hardware.nodding import NoddingTilt
 
     tilt = NoddingTilt(TiltConfig(), 0.5).angle_at(t)
     rev = tilt_reversals(t, tilt)

@@ -1,7 +1,7 @@
 import numpy as np
 
-from muqi_graph.config import TiltConfig
-from muqi_graph.sim.tilt import NoddingTilt
+from muqi_graph.hardware.settings import TiltConfig
+from muqi_graph.hardware.nodding import NoddingTilt
 
 
 def test_pattern_home_min_max_min() -> None:

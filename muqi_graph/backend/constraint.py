@@ -37,7 +37,7 @@ def voxel_sample(points: np.ndarray, voxel: float) -> np.ndarray:
     """(M, 3) one point (the first) per occupied voxel of (N, 3) points."""
     if len(points) == 0:
         return points.reshape(0, 3)
-    from muqi_graph.recon.fusion import pack_keys
+    from muqi_graph.voxel_keys import pack_keys
 
     ijk = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
     _, first = np.unique(pack_keys(ijk), return_index=True)  # 1-D keys: far faster than unique(axis=0)

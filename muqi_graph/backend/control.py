@@ -28,11 +28,11 @@ import numpy as np
 
 from muqi_graph.backend.ingest import MissionData
 from muqi_graph.backend.sweeps import Sweep, pose_at
-from muqi_graph.config import GraphConfig
+from muqi_graph.backend.settings import GraphConfig
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert
 from muqi_graph.io.g2o import PoseGraph
-from muqi_graph.recon.georeference import ControlPoints, ControlStations, fit_control
+from muqi_graph.backend.georeference import ControlPoints, ControlStations, fit_control
 
 
 @dataclass

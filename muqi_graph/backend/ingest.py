@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from muqi_graph.config import IngestConfig, SweepConfig
+from muqi_graph.backend.settings import IngestConfig, SweepConfig
 from muqi_graph.errors import BagError
 from muqi_graph.geometry import matrix_from_quat, transform
 from muqi_graph.io import cdr

@@ -87,7 +87,7 @@ from muqi_graph.backend import scan_context as sc
 from muqi_graph.backend.constraint import MIN_RANGE, marginal_eigen, valid_points  # noqa: F401 (MIN_RANGE: loops.MIN_RANGE)
 from muqi_graph.backend.sweeps import Sweep
 from muqi_graph.geometry import invert
-from muqi_graph.config import LoopConfig
+from muqi_graph.backend.settings import LoopConfig
 
 # --- settings not (yet) in LoopConfig ---------------------------------------------------------
 HEADING_DRIFT_BASE_DEG = 10.0  # heading disagreement always tolerated between estimate and loop, deg

@@ -40,7 +40,7 @@ from typing import Literal
 import numpy as np
 
 from muqi_graph.backend.sweeps import Sweep
-from muqi_graph.config import KissConfig
+from muqi_graph.backend.settings import KissConfig
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert
 

@@ -29,7 +29,8 @@ from muqi_graph.backend.beams import interpolate_poses
 from muqi_graph.backend.health import degraded_segments, distrusted_odometry, doubtful_sweeps, health_report
 from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_mission
 from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps
-from muqi_graph.config import GraphConfig, MuqiConfig
+from muqi_graph.backend.settings import GraphConfig
+from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert, quats_from_matrices
 from muqi_graph.io.g2o import Edge, PoseGraph
@@ -142,7 +143,7 @@ def build_graph(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used: list
 def solve_graph(graph: PoseGraph, cfg: GraphConfig, **extra: Any) -> Any:
     """``graph.optimize_graph`` with the kernel, iterations and ground prior of ``cfg``; ``extra``:
     its other keyword arguments (e.g. survey control's position priors, ``backend/control.py``)."""
-    from muqi_graph.backend.graph import optimize_graph
+    from muqi_graph.solver.pose_graph import optimize_graph
 
     return optimize_graph(graph, robust_kernel=cfg.robust_kernel, max_iterations=cfg.max_iterations,
                           ground_prior_sigma_rad=None if cfg.ground_prior_sigma_deg is None

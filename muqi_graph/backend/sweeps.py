@@ -24,7 +24,7 @@ import numpy as np
 
 from muqi_graph.backend.beams import interpolate_poses, place_beams, valid_beams
 from muqi_graph.backend.ingest import MissionData, PoseStream, ScanArrays
-from muqi_graph.config import SweepConfig
+from muqi_graph.backend.settings import SweepConfig
 from muqi_graph.geometry import invert
 
 SOURCE_CACHE_SWEEPS = 8

@@ -24,8 +24,8 @@ from muqi_graph.drivers.kobuki.driver import KobukiDriver
 from muqi_graph.drivers.rplidar.driver import RPLidarDriver
 from muqi_graph.drivers.stepper import StepperTilt
 from muqi_graph.errors import ConfigError
-from muqi_graph.frontend.robot_interface import EventReading, Reading, TiltReading
-from muqi_graph.sim.simulated_robot import receipt_time
+from muqi_graph.hardware.interface import EventReading, Reading, TiltReading
+from muqi_graph.hardware.interface import receipt_time
 
 
 def check_tilt_spec(spec: str) -> None:

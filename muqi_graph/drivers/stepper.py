@@ -3,7 +3,7 @@ pattern of the simulator, step-rate limits, the tilt angle as JointState reading
 
 One STEP pulse turns the mount by ``tilt.step_deg``; the angle is the signed step count times
 that (open loop, as in the thesis; the home switch defines 0). The pattern and its timing are
-the simulator's (:class:`muqi_graph.sim.tilt.NoddingTilt`): 0 -> min -> max -> min ..., first
+the simulator's (:class:`muqi_graph.hardware.nodding.NoddingTilt`): 0 -> min -> max -> min ..., first
 step ``first_step_s`` after homing, one step every ``step_deg / speed_deg_s`` s. The pulses are
 issued from :meth:`StepperTilt.update`, called by the control loop; when it falls behind, the
 late steps go out at once but never faster than ``max_step_rate_hz``, and each reading carries
@@ -26,12 +26,12 @@ from typing import Any
 
 from gpiozero import Button, DigitalOutputDevice
 
-from muqi_graph.config import TiltConfig
+from muqi_graph.hardware.settings import TiltConfig
 from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.settings import StepperDriverConfig
 from muqi_graph.errors import ConfigError
-from muqi_graph.frontend.robot_interface import EventReading, TiltReading
-from muqi_graph.sim.tilt import NoddingTilt
+from muqi_graph.hardware.interface import EventReading, TiltReading
+from muqi_graph.hardware.nodding import NoddingTilt
 
 
 class StepperTilt:

@@ -110,7 +110,7 @@ def _feed(slam: Any, events: list, m: Any, sc: Any, od_yaw: np.ndarray, zeros: n
           max_s: float | None) -> tuple[list, list, list, list, list]:
     """Feed ``events`` (time, order, kind 0 odom / 1 tilt / 2 scan, index) up to ``max_s``: (wall s
     per revolution, wall s per update, poses (t, x, y, yaw) after used revolutions, CPU s of both)."""
-    from muqi_graph.frontend.robot_interface import OdomReading, ScanReading, TiltReading
+    from muqi_graph.hardware.interface import OdomReading, ScanReading, TiltReading
 
     scan_s, update_s, poses, scan_c, update_c = [], [], [], [], []
     for t, _o, kind, i in events:

@@ -266,7 +266,7 @@ def _map_inputs(run: Path, truth: Any) -> tuple[np.ndarray, Any, Any, np.ndarray
 def evaluate_placement(run: str | Path, truth: Any, T_world_map: np.ndarray, samples: int | None = None) -> dict:
     """Map figures (as ``map`` of :func:`evaluate_run`) of run folder ``run``'s cloud and mesh
     placed in the world by ``T_world_map`` (4, 4; e.g. a control-point fit,
-    :mod:`muqi_graph.recon.georeference`), against the built-in world that the mission bag's
+    :mod:`muqi_graph.backend.georeference`), against the built-in world that the mission bag's
     ``truth`` (:func:`~muqi_graph.eval.sources.read_bag_truth`) names.
 
     Raises:

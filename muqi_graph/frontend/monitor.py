@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from muqi_graph.frontend.robot_interface import EventReading, ScanReading, TiltReading
+from muqi_graph.hardware.interface import EventReading, ScanReading, TiltReading
 
 LIDAR_SILENT = "lidar silent"
 TILT_STALLED = "tilt stalled"

@@ -20,7 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from muqi_graph.config import ControllerConfig, RobotConfig
+from muqi_graph.frontend.settings import ControllerConfig
+from muqi_graph.hardware.settings import RobotConfig
+from muqi_graph.io.route import Waypoint
 
 
 def _wrap(a: float) -> float:
@@ -47,15 +49,6 @@ def polar_command(pose: tuple[float, float, float], goal: tuple[float, float, fl
     v = ctrl.k_rho * rho * max(math.cos(alpha), 0.0)
     w = ctrl.k_alpha * alpha + ctrl.k_beta * beta
     return min(v, limit, robot.max_linear_speed), _clamp(w, robot.max_angular_speed)
-
-
-@dataclass
-class Waypoint:
-    """A route point in the controller's frame: (x, y) m, heading rad or None (= along the route)."""
-
-    x: float
-    y: float
-    yaw: float | None = None
 
 
 class RouteFollower:

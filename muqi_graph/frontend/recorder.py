@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from muqi_graph.config import MuqiConfig
-from muqi_graph.frontend.robot_interface import (
+from muqi_graph.hardware.interface import (
     EventReading,
     GroundTruthReading,
     OdomReading,

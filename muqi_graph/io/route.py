@@ -10,11 +10,20 @@ YAML, world frame, metres and degrees::
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 from muqi_graph.errors import RouteError
-from muqi_graph.frontend.polar import Waypoint
 from muqi_graph.io.yaml_file import read_yaml
+
+
+@dataclass
+class Waypoint:
+    """A route point in the controller's frame: (x, y) m, heading rad or None (= along the route)."""
+
+    x: float
+    y: float
+    yaw: float | None = None
 
 
 def parse_waypoints(items: object, source: str) -> list[Waypoint]:

@@ -20,7 +20,8 @@ import numpy as np
 
 from muqi_graph.backend.beams import interpolate_poses
 from muqi_graph.backend.ingest import PoseStream
-from muqi_graph.recon.fusion import BITS, OFFSET, TRIU, VoxelGrid, pack_keys, unpack_keys
+from muqi_graph.voxel_keys import BITS, OFFSET, pack_keys, unpack_keys
+from muqi_graph.recon.fusion import TRIU, VoxelGrid
 from muqi_graph.recon.settings import ReconConfig
 
 

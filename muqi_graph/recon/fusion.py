@@ -20,26 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-BITS = 21
-OFFSET = 1 << (BITS - 1)
-MASK = (1 << BITS) - 1
+from muqi_graph.voxel_keys import pack_keys, unpack_keys
+
 # upper triangle of a symmetric 3x3 in the order xx, xy, xz, yy, yz, zz
 TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-
-
-def pack_keys(ijk: np.ndarray) -> np.ndarray:
-    """int64 keys of integer voxel indices (V, 3) (each within +-2^20)."""
-    ijk = np.asarray(ijk, dtype=np.int64)
-    if ijk.size and (ijk.min() < -OFFSET or ijk.max() >= OFFSET):
-        raise ValueError("voxel index outside the grid (+-2^20 voxels about the grid origin)")
-    u = ijk + OFFSET
-    return (u[:, 0] << (2 * BITS)) | (u[:, 1] << BITS) | u[:, 2]
-
-
-def unpack_keys(keys: np.ndarray) -> np.ndarray:
-    """Integer voxel indices (V, 3) of int64 keys."""
-    keys = np.asarray(keys, dtype=np.int64)
-    return np.stack([(keys >> (2 * BITS)) & MASK, (keys >> BITS) & MASK, keys & MASK], axis=1) - OFFSET
 
 
 @dataclass

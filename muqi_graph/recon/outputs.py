@@ -19,7 +19,7 @@ from muqi_graph.errors import InputError, OutputError
 from muqi_graph.io.atomic import atomic_path
 from muqi_graph.recon.export import (read_cloud_ply, read_mesh_ply, write_cloud_ply, write_las, write_mesh_ply,
                                      write_mesh_trimesh)
-from muqi_graph.recon.georeference import ControlFit
+from muqi_graph.backend.georeference import ControlFit
 from muqi_graph.recon.pipeline import ReconResult
 from muqi_graph.recon.plan import make_plan, write_plan
 from muqi_graph.recon.settings import ReconConfig
@@ -111,7 +111,7 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
 
     ``out`` defaults to the run folder's own name for the format (``cloud.las``, ``mesh.obj``,
     ``mesh.stl``, ``plan.pgm``); ``ply`` needs ``out`` (a copy of the cloud, e.g. elsewhere).
-    ``control`` (:func:`~muqi_graph.recon.georeference.fit_control`): write the points (and
+    ``control`` (:func:`~muqi_graph.backend.georeference.fit_control`): write the points (and
     normals) or mesh vertices in the control's grid coordinates instead of the map frame, to
     ``out`` (required: the run folder's names stay map-frame files) and the fit beside it as
     ``<out>.control.json``; not for ``plan`` (drawn in the map frame). Every check happens

@@ -1,6 +1,6 @@
 """Sensor and robot faults the simulator can inject, to test that the offline side copes.
 
-Configured in the ``faults`` section (all empty by default: no fault). Times are mission time, s.
+Configured in the ``faults`` section (:class:`~muqi_graph.sim.settings.FaultsConfig`) (all empty by default: no fault). Times are mission time, s.
 
 * ``lidar_silent``: ``[start, duration]`` windows in which the lidar publishes no scan (a USB
   hiccup, a driver restart). Scans whose revolution overlaps a window are dropped.
@@ -23,51 +23,11 @@ The truth of what was injected is in the bag: the mission_start event holds the 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-if TYPE_CHECKING:  # tilt.py imports the config, which imports this module
-    from muqi_graph.sim.tilt import NoddingTilt
-
-
-class FaultsConfig(BaseModel):
-    """Faults injected by the simulator (see the module docstring)."""
-
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
-
-    lidar_silent: list[tuple[float, float]] = Field(default_factory=list, description="[start s, duration s] windows without scans")
-    tilt_stuck: list[tuple[float, float]] = Field(default_factory=list, description="[start s, duration s] windows without tilt steps")
-    tilt_slip: list[tuple[float, float, float]] = Field(
-        default_factory=list, description="[start s, duration s, fraction of steps missed] (published angle unaware)")
-    wheel_slip: list[tuple[float, float, float, float]] = Field(
-        default_factory=list, description="[start s, duration s, left slip, right slip] bursts")
-    kidnap: list[tuple[float, float, float, float]] = Field(
-        default_factory=list, description="[time s, dx m, dy m, dyaw deg] teleports of the true pose")
-
-    @field_validator("lidar_silent", "tilt_stuck", "tilt_slip", "wheel_slip")
-    @classmethod
-    def _windows(cls, v: list[tuple[float, ...]]) -> list[tuple[float, ...]]:
-        for w in v:
-            if not all(math.isfinite(x) for x in w) or w[0] < 0 or w[1] <= 0:
-                raise ValueError(f"window {list(w)}: start must be >= 0 and duration > 0")
-            if any(not 0.0 <= x <= 0.9 for x in w[2:]):
-                raise ValueError(f"window {list(w)}: fractions must be within [0, 0.9]")
-        return v
-
-    @field_validator("kidnap")
-    @classmethod
-    def _kidnaps(cls, v: list[tuple[float, ...]]) -> list[tuple[float, ...]]:
-        for k in v:
-            if not all(math.isfinite(x) for x in k) or k[0] < 0:
-                raise ValueError(f"kidnap {list(k)}: time must be >= 0 and values finite")
-        return v
-
-    @property
-    def any(self) -> bool:
-        """True when at least one fault is configured."""
-        return bool(self.lidar_silent or self.tilt_stuck or self.tilt_slip or self.wheel_slip or self.kidnap)
+from muqi_graph.hardware.nodding import NoddingTilt
+from muqi_graph.sim.settings import FaultsConfig
 
 
 def _overlap_before(t: np.ndarray, windows: list[tuple[float, ...]], fraction: list[float] | None = None) -> np.ndarray:

@@ -14,41 +14,14 @@ import math
 
 import numpy as np
 
-from muqi_graph.config import OdometryNoiseConfig, RobotConfig
+from muqi_graph.geometry import integrate_arc
+from muqi_graph.sim.settings import OdometryNoiseConfig
+from muqi_graph.hardware.settings import RobotConfig
 
 
 def _clamp(value: float, limit: float) -> float:
     """``value`` clipped to [-limit, limit] (scalar; np.clip costs microseconds per call)."""
     return max(-limit, min(limit, float(value)))
-
-
-def integrate_arc(x: float, y: float, yaw: float, d: float, dyaw: float) -> tuple[float, float, float]:
-    """Pose after driving distance ``d`` (m) while turning ``dyaw`` (rad) along a circular arc."""
-    if abs(dyaw) < 1e-9:
-        mid = yaw + 0.5 * dyaw
-        return x + d * math.cos(mid), y + d * math.sin(mid), yaw + dyaw
-    radius = d / dyaw
-    return (
-        x + radius * (math.sin(yaw + dyaw) - math.sin(yaw)),
-        y - radius * (math.cos(yaw + dyaw) - math.cos(yaw)),
-        yaw + dyaw,
-    )
-
-
-def integrate_arc_batch(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, v: np.ndarray, w: np.ndarray,
-                        dt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised :func:`integrate_arc` with constant ``v`` (m/s), ``w`` (rad/s) for ``dt`` (s)."""
-    dyaw = w * dt
-    d = v * dt
-    straight = np.abs(dyaw) < 1e-9
-    safe = np.where(straight, 1.0, dyaw)
-    radius = d / safe
-    xa = x + radius * (np.sin(yaw + dyaw) - np.sin(yaw))
-    ya = y - radius * (np.cos(yaw + dyaw) - np.cos(yaw))
-    mid = yaw + 0.5 * dyaw
-    xs = x + d * np.cos(mid)
-    ys = y + d * np.sin(mid)
-    return np.where(straight, xs, xa), np.where(straight, ys, ya), yaw + dyaw
 
 
 class DiffDriveBase:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from muqi_graph.config import LidarConfig, TiltConfig
+from muqi_graph.hardware.settings import LidarConfig, TiltConfig
 from muqi_graph.sim.world import World
 
 

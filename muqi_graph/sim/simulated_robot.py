@@ -1,6 +1,6 @@
 """The simulated muqi robot: Kobuki base + nodding RPLidar A2 in a mesh world.
 
-Implements :class:`muqi_graph.frontend.robot_interface.RobotInterface`. One :meth:`spin` advances
+Implements :class:`muqi_graph.hardware.interface.RobotInterface`. One :meth:`spin` advances
 one control step (1 / ``sim.control_rate_hz`` s). The true motion of every step is kept for a
 short while so that each lidar beam is placed with the exact pose at its own time.
 """
@@ -12,29 +12,24 @@ from collections import deque
 import numpy as np
 
 from muqi_graph.config import MuqiConfig
-from muqi_graph.frontend.robot_interface import (
+from muqi_graph.hardware.interface import (
     EventReading,
     GroundTruthReading,
     OdomReading,
     Reading,
     ScanReading,
     TiltReading,
+    receipt_time,
 )
 from muqi_graph.sim.faults import FaultSchedule, FaultyTilt
-from muqi_graph.sim.kinematics import DiffDriveBase, integrate_arc_batch
+from muqi_graph.sim.kinematics import DiffDriveBase
+from muqi_graph.geometry import integrate_arc_batch
 from muqi_graph.sim.lidar import RPLidarSim, body_hit_distance, laser_rays_in_base
-from muqi_graph.sim.tilt import NoddingTilt
+from muqi_graph.hardware.nodding import NoddingTilt
 from muqi_graph.sim.world import World
 
 COLLISION_HEIGHTS = np.array([0.05, 0.12, 0.2, 0.3, 0.45])
 STUCK_AFTER_S = 2.0  # blocked this long in a row -> the robot reports itself stopped
-
-
-def receipt_time(reading: Reading) -> float:
-    """When a reading is complete and can be logged: a scan at its last beam, others at ``t``."""
-    if isinstance(reading, ScanReading):
-        return reading.t + reading.scan_time
-    return reading.t
 
 
 class SimulatedRobot:

@@ -195,7 +195,7 @@ def make_bag_corpus(folder: Path, duration_s: float = 3.0) -> BagCorpus:
 
     from muqi_graph.config import load_config
     from muqi_graph.io.bag import iter_messages
-    from muqi_graph.sim.mission import run_mission
+    from muqi_graph.mission.simulate import run_mission
     from muqi_graph.sim.world import load_world
 
     bag = folder / "bag"
@@ -224,7 +224,7 @@ def _copy_bag_with(corpus: BagCorpus, tmp: Path, mcap_bytes: bytes) -> Path:
 def _bag_readers(bag: Path, what: str) -> Iterator[tuple[str, Callable[[], Any]]]:
     from muqi_graph.backend.ingest import read_mission
     from muqi_graph.io.bag import iter_messages
-    from muqi_graph.io.bag_info import bag_info
+    from muqi_graph.backend.bag_info import bag_info
 
     yield f"{what} iter_messages", lambda: sum(1 for _ in iter_messages(bag))
     yield f"{what} bag_info", lambda: bag_info(bag)

@@ -25,13 +25,13 @@ from typing import Any
 
 import serial
 
-from muqi_graph.config import RobotConfig
+from muqi_graph.hardware.settings import RobotConfig
 from muqi_graph.drivers.serial_link import close_quietly, open_port, reopen
 from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.kobuki import protocol as kp
 from muqi_graph.drivers.kobuki.odometry import TickOdometry
 from muqi_graph.drivers.settings import BaseDriverConfig
-from muqi_graph.frontend.robot_interface import EventReading, OdomReading
+from muqi_graph.hardware.interface import EventReading, OdomReading
 
 
 READER_TIMEOUT_S = 0.005  # the reader thread's blocking read: also its watchdog period

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import math
 
-from muqi_graph.config import RobotConfig
-from muqi_graph.sim.kinematics import integrate_arc
+from muqi_graph.hardware.settings import RobotConfig
+from muqi_graph.geometry import integrate_arc
 
 
 def tick_delta(new: int, old: int) -> int:

@@ -28,14 +28,14 @@ from typing import Any
 import numpy as np
 import serial
 
-from muqi_graph.config import LidarConfig
+from muqi_graph.hardware.settings import LidarConfig
 from muqi_graph.drivers.serial_link import close_quietly, open_port, reopen
 from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.rplidar import protocol as p
 from muqi_graph.drivers.rplidar.parser import CapsuleEvent, Nodes, Response, StreamParser
 from muqi_graph.drivers.rplidar.turns import TurnAssembler
 from muqi_graph.drivers.settings import LidarDriverConfig
-from muqi_graph.frontend.robot_interface import EventReading, ScanReading
+from muqi_graph.hardware.interface import EventReading, ScanReading
 
 STOP_SETTLE_S = 0.002  # the protocol asks for >= 1 ms after STOP before the next request
 RESET_SETTLE_S = 0.5  # RESET reboots the core; it prints a banner for a while

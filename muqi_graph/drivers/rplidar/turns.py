@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from muqi_graph.frontend.robot_interface import ScanReading
+from muqi_graph.hardware.interface import ScanReading
 
 WRAP_DEG = 180.0  # an angle drop larger than this between samples starts a new turn
 ENVELOPE_TURNS = 20  # turns whose start bounds are combined (2 s at 10 Hz: short against motor drift)

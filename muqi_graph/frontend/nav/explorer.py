@@ -1,7 +1,7 @@
 """The explorer: frontier (or the thesis' random) goals on the PF map, driven by the navigator, home at the end.
 
 The closed loop, one control period at a time, against any
-:class:`~muqi_graph.frontend.robot_interface.RobotInterface` (simulated or real)::
+:class:`~muqi_graph.hardware.interface.RobotInterface` (simulated or real)::
 
     readings -> OnlineSlam (PF SLAM) -> explorer (goal, A*/visibility waypoints)
              -> navigator (potential field step -> polar controller) -> watchdog -> robot
@@ -38,7 +38,7 @@ from muqi_graph.frontend.nav.navigator import Navigator
 from muqi_graph.frontend.nav.potential_field import Obstacles
 from muqi_graph.frontend.nav.watchdog import SafetyWatchdog, points_in_base
 from muqi_graph.frontend.pf.online import OnlineSlam
-from muqi_graph.frontend.robot_interface import OdomReading, Reading, RobotInterface
+from muqi_graph.hardware.interface import OdomReading, Reading, RobotInterface
 
 EXCLUDE_RADIUS = 0.5  # m around a failed or exhausted goal
 RETURN_TIME_FACTOR = 1.5  # the way home takes this times its geodesic cost at the open speed (slowdowns near walls, turns)

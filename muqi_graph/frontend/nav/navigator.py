@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from muqi_graph.config import ControllerConfig, RobotConfig
+from muqi_graph.frontend.settings import ControllerConfig
+from muqi_graph.hardware.settings import RobotConfig
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, astar
 from muqi_graph.frontend.nav.potential_field import FieldStep, Obstacles, field_step
 from muqi_graph.frontend.nav.settings import NavConfig

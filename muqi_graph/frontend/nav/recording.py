@@ -17,7 +17,7 @@ from muqi_graph.config import MuqiConfig
 from muqi_graph.frontend.nav.explorer import ExplorerHooks
 from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.frontend.recorder import FRAME_ODOM, TF_TOPIC, MissionRecorder
-from muqi_graph.frontend.robot_interface import Reading
+from muqi_graph.hardware.interface import Reading
 from muqi_graph.geometry import quat_from_yaw
 from muqi_graph.io import cdr
 from muqi_graph.io import ros_messages as rm

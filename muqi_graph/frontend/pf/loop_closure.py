@@ -18,7 +18,7 @@ front end:
    matches itself shifted along its axis and is refused).
 4. An accepted match whose correction exceeds ``loop_min_correction`` / ``..._deg`` becomes a loop
    edge; the path (consecutive relative poses as the filter measured them) and all loop edges are
-   optimised with GTSAM (:func:`muqi_graph.backend.graph.optimize_graph`), the map is rebuilt from
+   optimised with GTSAM (:func:`muqi_graph.solver.pose_graph.optimize_graph`), the map is rebuilt from
    the path's scans at the optimised poses and every particle restarts from the corrected pose with
    that map (:meth:`ParticleFilter.reset`).
 
@@ -37,7 +37,7 @@ import numpy as np
 from numba import njit
 from scipy.ndimage import distance_transform_edt
 
-from muqi_graph.backend.graph import optimize_graph
+from muqi_graph.solver.pose_graph import optimize_graph
 from muqi_graph.frontend.pf.filter import ParticleFilter, relative, transform_points
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.io.g2o import Edge, PoseGraph

@@ -1,6 +1,6 @@
 """The particle filter run online, one scan at a time, from robot readings.
 
-:class:`OnlineSlam` takes the readings of a :class:`~muqi_graph.frontend.robot_interface.RobotInterface`
+:class:`OnlineSlam` takes the readings of a :class:`~muqi_graph.hardware.interface.RobotInterface`
 (odometry, tilt, scans) as they come, turns every lidar revolution into a virtual horizontal scan
 (:mod:`.virtual_scan`), and feeds it to the same Rao-Blackwellized filter that ``muqi slam2d``
 runs on CARMEN logs (:class:`.filter.ParticleFilter`). Its beams are the virtual scan's endpoints,
@@ -27,7 +27,7 @@ from muqi_graph.frontend.nav.grid_plan import PlanGrid, build_plan_grid
 from muqi_graph.frontend.pf.filter import ParticleFilter, compose, relative, transform_points
 from muqi_graph.frontend.pf.loop_closure import LoopCloser, LoopEvent
 from muqi_graph.frontend.pf.virtual_scan import VirtualScan, odom_at, virtual_scan
-from muqi_graph.frontend.robot_interface import OdomReading, Reading, ScanReading, TiltReading
+from muqi_graph.hardware.interface import OdomReading, Reading, ScanReading, TiltReading
 
 #: longest gap (s) after the newest odometry reading that a revolution's last beams are extrapolated over
 MAX_EXTRAPOLATION_S = 0.05

@@ -22,11 +22,12 @@ from collections import deque
 import numpy as np
 
 from muqi_graph.config import MuqiConfig
-from muqi_graph.frontend.robot_interface import GroundTruthReading
-from muqi_graph.sim.kinematics import DiffDriveBase, integrate_arc_batch
+from muqi_graph.hardware.interface import GroundTruthReading
+from muqi_graph.sim.kinematics import DiffDriveBase
+from muqi_graph.geometry import integrate_arc_batch
 from muqi_graph.sim.lidar import RPLidarSim, body_hit_distance, laser_rays_in_base
 from muqi_graph.sim.simulated_robot import COLLISION_HEIGHTS
-from muqi_graph.sim.tilt import NoddingTilt
+from muqi_graph.hardware.nodding import NoddingTilt
 from muqi_graph.sim.world import World
 
 KEEP_S = 2.0  # motion history kept for beam placement, s

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from muqi_graph.config import IngestConfig
+from muqi_graph.backend.settings import IngestConfig
 from muqi_graph.errors import BagError
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import open_bag

@@ -96,3 +96,10 @@ class RobotInterface(Protocol):
 
     def stopped(self) -> bool:
         """True when the robot can no longer move (e.g. collision, hardware fault)."""
+
+
+def receipt_time(reading: Reading) -> float:
+    """When a reading is complete and can be logged: a scan at its last beam, others at ``t``."""
+    if isinstance(reading, ScanReading):
+        return reading.t + reading.scan_time
+    return reading.t

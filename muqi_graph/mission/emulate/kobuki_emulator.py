@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
-from muqi_graph.drivers.emulate.core import EmulatedMuqi
-from muqi_graph.drivers.emulate.faults import FaultPlan
-from muqi_graph.drivers.emulate.pty_port import PtyPort
+from muqi_graph.mission.emulate.core import EmulatedMuqi
+from muqi_graph.mission.emulate.faults import FaultPlan
+from muqi_graph.mission.emulate.pty_port import PtyPort
 from muqi_graph.drivers.kobuki import protocol as kp
 
 FEEDBACK_PERIOD_S = 0.02

@@ -22,7 +22,7 @@ from muqi_graph.errors import OutputError
 from muqi_graph.frontend.nav.explorer import ExplorationResult, Explorer
 from muqi_graph.frontend.nav.recording import ExplorationRecorder
 from muqi_graph.frontend.pf.run import map_image, write_pgm
-from muqi_graph.frontend.robot_interface import GroundTruthReading, Reading
+from muqi_graph.hardware.interface import GroundTruthReading, Reading
 from muqi_graph.io.atomic import atomic_path
 from muqi_graph.sim.simulated_robot import SimulatedRobot
 from muqi_graph.sim.world import World

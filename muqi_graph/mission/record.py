@@ -20,10 +20,11 @@ from muqi_graph import __version__
 from muqi_graph.config import MuqiConfig
 from muqi_graph.drivers.robot import HardwareRobot
 from muqi_graph.io.bag import partial_path
-from muqi_graph.frontend.polar import RouteFollower, Waypoint
+from muqi_graph.frontend.polar import RouteFollower
+from muqi_graph.io.route import Waypoint
 from muqi_graph.frontend.recorder import MissionRecorder
-from muqi_graph.frontend.robot_interface import EventReading, Reading
-from muqi_graph.sim.mission import drive_route
+from muqi_graph.hardware.interface import EventReading, Reading
+from muqi_graph.mission.simulate import drive_route
 
 DISK_CHECK_S = 1.0
 

@@ -17,9 +17,10 @@ from muqi_graph import __version__
 from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import OutputError
 from muqi_graph.frontend.monitor import MissionMonitor
-from muqi_graph.frontend.polar import RouteFollower, Waypoint
+from muqi_graph.frontend.polar import RouteFollower
+from muqi_graph.io.route import Waypoint
 from muqi_graph.frontend.recorder import MissionRecorder
-from muqi_graph.frontend.robot_interface import GroundTruthReading, OdomReading, RobotInterface
+from muqi_graph.hardware.interface import GroundTruthReading, OdomReading, RobotInterface
 from muqi_graph.io.route import to_odom_frame
 from muqi_graph.sim.simulated_robot import SimulatedRobot
 from muqi_graph.sim.world import World

@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from muqi_graph.drivers.emulate.core import EmulatedMuqi
-from muqi_graph.drivers.emulate.faults import FaultPlan
-from muqi_graph.drivers.emulate.pty_port import PtyPort
+from muqi_graph.mission.emulate.core import EmulatedMuqi
+from muqi_graph.mission.emulate.faults import FaultPlan
+from muqi_graph.mission.emulate.pty_port import PtyPort
 from muqi_graph.drivers.rplidar import protocol as p
 
 INFO = p.DeviceInfo(model=0x28, firmware=(1, 29), hardware=5, serial=bytes(range(0x10, 0x20)))

@@ -1,8 +1,8 @@
 """An autonomous exploration on the real robot: the simulator's explorer, PF SLAM and exploration
 recorder (:mod:`muqi_graph.frontend.nav`) on a :class:`HardwareRobot`, with the free-disk
-watchdog of :mod:`muqi_graph.drivers.record`.
+watchdog of :mod:`muqi_graph.mission.record`.
 
-The explorer only sees the robot interface, so this is :func:`muqi_graph.sim.explore_mission.run_exploration`
+The explorer only sees the robot interface, so this is :func:`muqi_graph.mission.explore_sim.run_exploration`
 with the hardware robot in place of the simulated one and no ground truth. The bag has the
 topics of ``muqi record`` plus ``/map``, ``/pf/pose`` and ``map -> odom`` on ``/tf``; the PF map
 is written beside it (``<bag stem>_map.pgm/.yaml/.png``). The mission ends when the explorer is
@@ -22,15 +22,15 @@ from typing import Any
 
 from muqi_graph import __version__
 from muqi_graph.config import MuqiConfig
-from muqi_graph.drivers.record import DiskWatchdog
+from muqi_graph.mission.record import DiskWatchdog
 from muqi_graph.drivers.robot import HardwareRobot
 from muqi_graph.errors import OutputError
 from muqi_graph.frontend.nav.explorer import Explorer
 from muqi_graph.frontend.nav.recording import ExplorationRecorder
 from muqi_graph.frontend.pf.online import OnlineSlam
-from muqi_graph.frontend.robot_interface import EventReading, Reading
+from muqi_graph.hardware.interface import EventReading, Reading
 from muqi_graph.io.bag import partial_path
-from muqi_graph.sim.explore_mission import map_paths, write_map_files
+from muqi_graph.mission.explore_sim import map_paths, write_map_files
 
 
 @dataclass

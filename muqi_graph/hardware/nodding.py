@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from muqi_graph.config import TiltConfig
+from muqi_graph.hardware.settings import TiltConfig
 
 
 class NoddingTilt:

@@ -8,11 +8,11 @@ import time
 from pathlib import Path
 
 from muqi_graph.config import MuqiConfig
-from muqi_graph.drivers.emulate.core import EmulatedMuqi
-from muqi_graph.drivers.emulate.faults import FaultPlan
-from muqi_graph.drivers.emulate.kobuki_emulator import KobukiEmulator
-from muqi_graph.drivers.emulate.lidar_emulator import RPLidarEmulator
-from muqi_graph.drivers.emulate.pty_port import PtyPort
+from muqi_graph.mission.emulate.core import EmulatedMuqi
+from muqi_graph.mission.emulate.faults import FaultPlan
+from muqi_graph.mission.emulate.kobuki_emulator import KobukiEmulator
+from muqi_graph.mission.emulate.lidar_emulator import RPLidarEmulator
+from muqi_graph.mission.emulate.pty_port import PtyPort
 from muqi_graph.sim.world import World
 
 TICK_S = 0.002  # loop period of the emulator thread

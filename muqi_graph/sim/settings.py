@@ -1,0 +1,81 @@
+"""Settings of the simulator: the world, the mission, the wheel odometry's errors, injected faults."""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import Field, field_validator
+
+from muqi_graph.hardware.settings import Section
+
+
+class OdometryNoiseConfig(Section):
+    """Errors of the wheel odometry: systematic (true geometry differs from nominal) and slip.
+
+    The simulator moves the robot with the *true* wheel radii and separation and counts encoder
+    ticks of the true wheel rotation; odometry integrates the ticks with the *nominal* geometry,
+    so a relative error e makes odometry drift by about e of the distance (radii) or heading
+    (separation), as UMBmark describes.
+    """
+
+    left_radius_error: float = Field(0.0005, description="true/nominal - 1 of the left wheel radius")
+    right_radius_error: float = Field(-0.0005, description="true/nominal - 1 of the right wheel radius")
+    separation_error: float = Field(0.005, description="true/nominal - 1 of the wheel separation")
+    slip_std: float = Field(0.002, ge=0, description="std of the per-wheel slip ratio (fraction of wheel travel lost)")
+    slip_time_constant: float = Field(0.5, gt=0, description="correlation time of the slip process, s")
+    quantize_encoders: bool = Field(True, description="count whole encoder ticks as the real encoder does")
+
+
+class WorldConfig(Section):
+    """Where the robot drives: a built-in world name or a mesh file."""
+
+    name: str = Field("basement", description="built-in world (box, corridor, basement, mine) or a mesh file path")
+    units: Literal["m", "cm", "mm"] = Field("m", description="units of a mesh file")
+    seed: int = Field(0, description="seed of the procedural built-in worlds")
+    start_pose: tuple[float, float, float] | None = Field(None, description="(x m, y m, yaw deg); default: the world's own")
+
+
+class SimConfig(Section):
+    """The mission: how long, with which seed, at which control rate."""
+
+    duration_s: float = Field(300.0, gt=0, description="upper bound of simulated time, s")
+    seed: int = Field(0, description="seed of every random choice of the simulation")
+    control_rate_hz: float = Field(50.0, gt=0, description="physics and control steps per second (velocities constant within a step)")
+    stop_at_route_end: bool = Field(True, description="end the mission when the route is done")
+
+
+class FaultsConfig(Section):
+    """Faults injected by the simulator (see ``sim/faults.py``)."""
+
+    lidar_silent: list[tuple[float, float]] = Field(default_factory=list, description="[start s, duration s] windows without scans")
+    tilt_stuck: list[tuple[float, float]] = Field(default_factory=list, description="[start s, duration s] windows without tilt steps")
+    tilt_slip: list[tuple[float, float, float]] = Field(
+        default_factory=list, description="[start s, duration s, fraction of steps missed] (published angle unaware)")
+    wheel_slip: list[tuple[float, float, float, float]] = Field(
+        default_factory=list, description="[start s, duration s, left slip, right slip] bursts")
+    kidnap: list[tuple[float, float, float, float]] = Field(
+        default_factory=list, description="[time s, dx m, dy m, dyaw deg] teleports of the true pose")
+
+    @field_validator("lidar_silent", "tilt_stuck", "tilt_slip", "wheel_slip")
+    @classmethod
+    def _windows(cls, v: list[tuple[float, ...]]) -> list[tuple[float, ...]]:
+        for w in v:
+            if not all(math.isfinite(x) for x in w) or w[0] < 0 or w[1] <= 0:
+                raise ValueError(f"window {list(w)}: start must be >= 0 and duration > 0")
+            if any(not 0.0 <= x <= 0.9 for x in w[2:]):
+                raise ValueError(f"window {list(w)}: fractions must be within [0, 0.9]")
+        return v
+
+    @field_validator("kidnap")
+    @classmethod
+    def _kidnaps(cls, v: list[tuple[float, ...]]) -> list[tuple[float, ...]]:
+        for k in v:
+            if not all(math.isfinite(x) for x in k) or k[0] < 0:
+                raise ValueError(f"kidnap {list(k)}: time must be >= 0 and values finite")
+        return v
+
+    @property
+    def any(self) -> bool:
+        """True when at least one fault is configured."""
+        return bool(self.lidar_silent or self.tilt_stuck or self.tilt_slip or self.wheel_slip or self.kidnap)

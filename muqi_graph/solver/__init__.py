@@ -1,0 +1,1 @@
+"""The pose-graph solver (GTSAM) shared by the online loop closer and the offline back end."""
