@@ -27,7 +27,12 @@ def machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    return {"host": socket.gethostname(), "cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version()}
+    return {
+        "host": socket.gethostname(),
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+    }
 
 
 def peak_rss_mb(children: bool = False) -> float:
@@ -38,8 +43,12 @@ def peak_rss_mb(children: bool = False) -> float:
 
 def git_revision() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parents[1]).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parents[1],
+        ).stdout.strip()
     except OSError:
         return "unknown"
 
@@ -48,8 +57,13 @@ def write_results(name: str, figures: dict[str, Any]) -> Path:
     """Write ``bench/results/<name>.json`` with the figures, the machine and the revision."""
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"{name}.json"
-    payload = {"bench": name, "date": date.today().isoformat(), "revision": git_revision(),
-               "machine": machine(), "figures": figures}
+    payload = {
+        "bench": name,
+        "date": date.today().isoformat(),
+        "revision": git_revision(),
+        "machine": machine(),
+        "figures": figures,
+    }
     path.write_text(json.dumps(payload, indent=2) + "\n")
     return path
 
@@ -58,9 +72,15 @@ def run_muqi(args: list[str]) -> tuple[str, float]:
     """Run ``muqi ARGS`` in a fresh process from the repository root: (stdout, wall s); a failure
     ends the bench with the command and the tail of its stderr."""
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "cli.main", *args], capture_output=True, text=True,
-                          cwd=Path(__file__).resolve().parents[1])
+    proc = subprocess.run(
+        [sys.executable, "-m", "cli.main", *args],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        raise SystemExit(f"muqi {' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+        raise SystemExit(
+            f"muqi {' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}"
+        )
     return proc.stdout, wall

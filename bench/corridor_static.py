@@ -71,16 +71,31 @@ def planes(dims: dict) -> list[dict]:
     x0 = POSITION[0]
     cols = [(xc - cs / 2 - 0.1, xc + cs / 2 + 0.1) for xc, _s, _p in _CORRIDOR_COLUMNS]
     wall_region = {0: (x0 - WALL_REACH, x0 + WALL_REACH), 2: (0.1, h - 0.1)}
-    out = [{"name": "wall y-", "axis": 1, "coord": -hw, "region": wall_region, "exclude": cols},
-           {"name": "wall y+", "axis": 1, "coord": hw, "region": wall_region, "exclude": cols}]
+    out = [
+        {"name": "wall y-", "axis": 1, "coord": -hw, "region": wall_region, "exclude": cols},
+        {"name": "wall y+", "axis": 1, "coord": hw, "region": wall_region, "exclude": cols},
+    ]
     for xc, side, p in _CORRIDOR_COLUMNS:
         if abs(xc - x0) > COLUMN_REACH:
             continue
-        out.append({"name": f"column x={xc:g} ({'+' if side > 0 else '-'}y, {p:.2f} m)", "axis": 1,
-                    "coord": side * (hw - p), "region": {0: (xc - cs / 2 + 0.03, xc + cs / 2 - 0.03), 2: (0.1, h - 0.1)},
-                    "exclude": []})
-    out.append({"name": "ceiling", "axis": 2, "coord": h, "region": {0: (x0 - WALL_REACH, x0 + WALL_REACH),
-                                                                    1: (-hw + 0.3, hw - 0.3)}, "exclude": []})
+        out.append(
+            {
+                "name": f"column x={xc:g} ({'+' if side > 0 else '-'}y, {p:.2f} m)",
+                "axis": 1,
+                "coord": side * (hw - p),
+                "region": {0: (xc - cs / 2 + 0.03, xc + cs / 2 - 0.03), 2: (0.1, h - 0.1)},
+                "exclude": [],
+            }
+        )
+    out.append(
+        {
+            "name": "ceiling",
+            "axis": 2,
+            "coord": h,
+            "region": {0: (x0 - WALL_REACH, x0 + WALL_REACH), 1: (-hw + 0.3, hw - 0.3)},
+            "exclude": [],
+        }
+    )
     return out
 
 
@@ -102,10 +117,18 @@ def measure(points: np.ndarray, dims: dict) -> tuple[list[dict], dict[str, np.nd
         res[pl["name"]] = r
         row = {"plane": pl["name"], "nominal_m": pl["coord"], "points": int(len(r))}
         if len(r) < MIN_POINTS:
-            row |= {"measured_m": None, "error_m": None, "sd_m": None, "why": f"fewer than {MIN_POINTS} points"}
+            row |= {
+                "measured_m": None,
+                "error_m": None,
+                "sd_m": None,
+                "why": f"fewer than {MIN_POINTS} points",
+            }
         else:
-            row |= {"measured_m": pl["coord"] + float(np.median(r)), "error_m": float(np.median(r)),
-                    "sd_m": float(r.std())}
+            row |= {
+                "measured_m": pl["coord"] + float(np.median(r)),
+                "error_m": float(np.median(r)),
+                "sd_m": float(r.std()),
+            }
         rows.append(row)
     return rows, res
 
@@ -120,18 +143,32 @@ def run_mount(name: str, bag: Path, dims: dict) -> tuple[dict, dict[str, np.ndar
     r = reconstruct_scans(m.scans, m.ground_truth, m.tilt_t, m.tilt, T, d, ReconConfig())
     pts = r.points
     gt0 = m.ground_truth.xyz[0]
-    if np.hypot(gt0[0] - POSITION[0], gt0[1] - POSITION[1]) > 0.05:  # odom frame: shift to the world
+    if (
+        np.hypot(gt0[0] - POSITION[0], gt0[1] - POSITION[1]) > 0.05
+    ):  # odom frame: shift to the world
         pts = pts + np.array([POSITION[0], POSITION[1], 0.0])
     rows, res = measure(pts, dims)
     by = {rw["plane"]: rw for rw in rows}
     lo, hi = by["wall y-"], by["wall y+"]
-    width = None if lo["measured_m"] is None or hi["measured_m"] is None else hi["measured_m"] - lo["measured_m"]
+    width = (
+        None
+        if lo["measured_m"] is None or hi["measured_m"] is None
+        else hi["measured_m"] - lo["measured_m"]
+    )
     cols = [rw for rw in rows if rw["plane"].startswith("column")]
-    fig = {"tilt_deg": list(MOUNTS[name]), "bag": str(bag), "duration_s": float(m.scans.t[-1] - m.scans.t[0]),
-           "beams": int(r.stats["beams_in"]), "points": int(len(pts)), "planes": rows,
-           "corridor_width_m": width, "corridor_width_error_m": None if width is None else width - dims["corridor_width"],
-           "columns_seen": sum(c["measured_m"] is not None for c in cols), "columns_in_range": len(cols),
-           "ceiling_seen": by["ceiling"]["measured_m"] is not None}
+    fig = {
+        "tilt_deg": list(MOUNTS[name]),
+        "bag": str(bag),
+        "duration_s": float(m.scans.t[-1] - m.scans.t[0]),
+        "beams": int(r.stats["beams_in"]),
+        "points": int(len(pts)),
+        "planes": rows,
+        "corridor_width_m": width,
+        "corridor_width_error_m": None if width is None else width - dims["corridor_width"],
+        "columns_seen": sum(c["measured_m"] is not None for c in cols),
+        "columns_in_range": len(cols),
+        "ceiling_seen": by["ceiling"]["measured_m"] is not None,
+    }
     return fig, res
 
 
@@ -148,8 +185,12 @@ def main() -> None:
     from muqi_graph.sim.worlds import build_world
 
     dims = build_world("corridor").dimensions
-    figures: dict = {"position": list(POSITION), "duration_s": args.duration, "mounts": {},
-                     "thesis": "Figs. 4.12-4.13: walls and columns mapped, no ceiling (+-15 deg servo); no numbers"}
+    figures: dict = {
+        "position": list(POSITION),
+        "duration_s": args.duration,
+        "mounts": {},
+        "thesis": "Figs. 4.12-4.13: walls and columns mapped, no ceiling (+-15 deg servo); no numbers",
+    }
     all_res = {}
     for name, tilt in MOUNTS.items():
         bag = args.bags / f"corridor_static_{name}"
@@ -159,19 +200,33 @@ def main() -> None:
         figures["mounts"][name] = fig
         all_res[name] = res
         print(f"== mount {name} (tilt {tilt[0]:+.0f}..{tilt[1]:+.0f} deg), {fig['points']} points")
-        print(f"   {'plane':28s} {'nominal':>8s} {'measured':>9s} {'error mm':>9s} {'sd mm':>6s} {'n':>6s}")
+        print(
+            f"   {'plane':28s} {'nominal':>8s} {'measured':>9s} {'error mm':>9s} {'sd mm':>6s} {'n':>6s}"
+        )
         for rw in fig["planes"]:
             if rw["measured_m"] is None:
-                print(f"   {rw['plane']:28s} {rw['nominal_m']:8.3f} {'not seen':>9s} {'':>9s} {'':>6s} {rw['points']:6d}")
+                print(
+                    f"   {rw['plane']:28s} {rw['nominal_m']:8.3f} {'not seen':>9s} {'':>9s} {'':>6s} {rw['points']:6d}"
+                )
             else:
-                print(f"   {rw['plane']:28s} {rw['nominal_m']:8.3f} {rw['measured_m']:9.4f} {rw['error_m'] * 1000:9.2f} "
-                      f"{rw['sd_m'] * 1000:6.2f} {rw['points']:6d}")
+                print(
+                    f"   {rw['plane']:28s} {rw['nominal_m']:8.3f} {rw['measured_m']:9.4f} {rw['error_m'] * 1000:9.2f} "
+                    f"{rw['sd_m'] * 1000:6.2f} {rw['points']:6d}"
+                )
         w = fig["corridor_width_m"]
-        wtxt = "not measured" if w is None else f"{w:.4f} m (error {fig['corridor_width_error_m'] * 1000:+.2f} mm)"
-        print(f"   corridor width {wtxt}; "
-              f"columns seen {fig['columns_seen']} of {fig['columns_in_range']} in range; ceiling seen: {fig['ceiling_seen']}")
+        wtxt = (
+            "not measured"
+            if w is None
+            else f"{w:.4f} m (error {fig['corridor_width_error_m'] * 1000:+.2f} mm)"
+        )
+        print(
+            f"   corridor width {wtxt}; "
+            f"columns seen {fig['columns_seen']} of {fig['columns_in_range']} in range; ceiling seen: {fig['ceiling_seen']}"
+        )
     names = [pl["name"] for pl in planes(dims) if pl["name"] != "ceiling"]
-    f, axes = plt.subplots(len(MOUNTS), len(names), figsize=(2.6 * len(names), 2.8 * len(MOUNTS)), squeeze=False)
+    f, axes = plt.subplots(
+        len(MOUNTS), len(names), figsize=(2.6 * len(names), 2.8 * len(MOUNTS)), squeeze=False
+    )
     for i, mount in enumerate(MOUNTS):
         for j, pname in enumerate(names):
             ax, v = axes[i, j], all_res[mount][pname]
@@ -179,11 +234,18 @@ def main() -> None:
                 ax.hist(v * 1000, bins=40, range=(-BAND * 1000, BAND * 1000), color=f"C{i}")
                 ax.axvline(float(np.median(v)) * 1000, color="r", ls="--", lw=1)
             ax.axvline(0, color="k", lw=1)
-            ax.set_title(f"{pname}\n{mount}: n = {len(v)}" + (f", sd {v.std() * 1000:.1f} mm" if len(v) else ""), fontsize=7)
+            ax.set_title(
+                f"{pname}\n{mount}: n = {len(v)}"
+                + (f", sd {v.std() * 1000:.1f} mm" if len(v) else ""),
+                fontsize=7,
+            )
             ax.set_xlabel("residual (mm)", fontsize=7)
             ax.tick_params(labelsize=6)
-    f.suptitle(f"Corridor, static nodding {args.duration:g} s at x = {POSITION[0]:g} m (cf. thesis Figs. 4.12-4.13): "
-               "residuals of wall and column-face points", fontsize=9)
+    f.suptitle(
+        f"Corridor, static nodding {args.duration:g} s at x = {POSITION[0]:g} m (cf. thesis Figs. 4.12-4.13): "
+        "residuals of wall and column-face points",
+        fontsize=9,
+    )
     f.tight_layout()
     RESULTS.mkdir(parents=True, exist_ok=True)
     png = RESULTS / "corridor_static_walls.png"

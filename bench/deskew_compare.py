@@ -39,7 +39,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,9 +52,28 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def simulate(out: Path, world: str, duration: float, laps: int) -> dict:
-    proc = subprocess.run([sys.executable, "-m", "cli.main", "simulate", "--world", world, "--duration",
-                           str(duration), "--laps", str(laps), "-o", str(out), "--force", "--json"],
-                          capture_output=True, text=True, check=True, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "simulate",
+            "--world",
+            world,
+            "--duration",
+            str(duration),
+            "--laps",
+            str(laps),
+            "-o",
+            str(out),
+            "--force",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
     return json.loads(proc.stdout)
 
 
@@ -69,9 +87,12 @@ def score(poses: list[np.ndarray], truth: list[np.ndarray]) -> dict:
     err_first = np.linalg.norm(est - gt, axis=1)
     R, t = umeyama_rigid(est, gt)
     err_fit = np.linalg.norm(est @ R.T + t - gt, axis=1)
-    return {"ate_rmse_first_m": float(np.sqrt(np.mean(err_first**2))),
-            "ate_rmse_se3_m": float(np.sqrt(np.mean(err_fit**2))),
-            "final_error_m": float(err_first[-1]), "max_error_m": float(err_first.max())}
+    return {
+        "ate_rmse_first_m": float(np.sqrt(np.mean(err_first**2))),
+        "ate_rmse_se3_m": float(np.sqrt(np.mean(err_fit**2))),
+        "final_error_m": float(err_first[-1]),
+        "max_error_m": float(err_first.max()),
+    }
 
 
 def main() -> None:
@@ -84,9 +105,9 @@ def main() -> None:
 
     from muqi_graph.backend.ingest import PoseStream, read_mission
     from muqi_graph.backend.odometry import run_kiss_icp
+    from muqi_graph.backend.settings import SweepConfig
     from muqi_graph.backend.sweeps import assemble_sweeps, pose_at
     from muqi_graph.config import MuqiConfig
-    from muqi_graph.backend.settings import SweepConfig
 
     tmp = None
     sim_summary = None
@@ -97,21 +118,29 @@ def main() -> None:
             bag = tmp / "mission"
             t0 = time.perf_counter()
             sim_summary = simulate(bag, args.world, args.duration, args.laps)
-            print(f"simulated {args.world}, {args.duration:.0f} s, {args.laps} laps in {time.perf_counter() - t0:.1f} s "
-                  f"({sim_summary.get('distance_m', float('nan')):.1f} m driven)")
+            print(
+                f"simulated {args.world}, {args.duration:.0f} s, {args.laps} laps in {time.perf_counter() - t0:.1f} s "
+                f"({sim_summary.get('distance_m', float('nan')):.1f} m driven)"
+            )
         m = read_mission(bag)
         if m.ground_truth is None:
             raise SystemExit(f"{bag}: no ground truth in the bag")
         cfg = MuqiConfig()
         T_base_motor = m.static_tf[("base_link", "tilt_motor")]
         d = m.static_tf[("tilt_link", "laser")][2, 3]
-        identity = PoseStream(np.array([m.odom.t[0], m.odom.t[-1]]), np.zeros((2, 3)),
-                              np.tile([0.0, 0.0, 0.0, 1.0], (2, 1)), cfg.ingest.base_frame)
+        identity = PoseStream(
+            np.array([m.odom.t[0], m.odom.t[-1]]),
+            np.zeros((2, 3)),
+            np.tile([0.0, 0.0, 0.0, 1.0], (2, 1)),
+            cfg.ingest.base_frame,
+        )
         sets = {}
         assembly_s = {}
-        for name, scfg, poses in (("per_beam", SweepConfig(deskew="per_beam"), None),
-                                  ("none", SweepConfig(deskew="none"), None),
-                                  ("raw", SweepConfig(deskew="per_beam"), identity)):
+        for name, scfg, poses in (
+            ("per_beam", SweepConfig(deskew="per_beam"), None),
+            ("none", SweepConfig(deskew="none"), None),
+            ("raw", SweepConfig(deskew="per_beam"), identity),
+        ):
             t0 = time.perf_counter()
             sweeps, _report = assemble_sweeps(m, T_base_motor, d, scfg, poses=poses)
             if poses is not None:
@@ -119,52 +148,88 @@ def main() -> None:
             assembly_s[name] = time.perf_counter() - t0
             sets[name] = sweeps
         t_ref = [s.t_ref for s in sets["per_beam"]]
-        assert all(np.allclose(t_ref, [s.t_ref for s in v]) for v in sets.values()), "sweep times differ"
+        assert all(np.allclose(t_ref, [s.t_ref for s in v]) for v in sets.values()), (
+            "sweep times differ"
+        )
         truth = [pose_at(m.ground_truth, t) for t in t_ref]
         odom = score([s.T_odom_ref for s in sets["per_beam"]], truth)
-        runs = [("a", "per_beam", "ours"), ("b", "none", "ours"), ("c", "none", "kiss"),
-                ("c'", "raw", "kiss"), ("d", "raw", "ours")]
+        runs = [
+            ("a", "per_beam", "ours"),
+            ("b", "none", "ours"),
+            ("c", "none", "kiss"),
+            ("c'", "raw", "kiss"),
+            ("d", "raw", "ours"),
+        ]
         rows = []
         for label, sweeps_name, deskew in runs:
             for prior in (True, False):
                 res = run_kiss_icp(sets[sweeps_name], cfg.kiss, odometry_prior=prior, deskew=deskew)
                 fit = [f for f in res.fitness if f == f]
-                row = {"run": label, "sweeps": sweeps_name, "kiss_deskew": deskew == "kiss", "odometry_prior": prior,
-                       **score(res.poses, truth), "registered": int(sum(res.used)), "n_sweeps": len(res.used),
-                       "mean_fitness": float(np.mean(fit)) if fit else float("nan"),
-                       "kiss_s": res.kiss_seconds, "loop_s": res.seconds}
+                row = {
+                    "run": label,
+                    "sweeps": sweeps_name,
+                    "kiss_deskew": deskew == "kiss",
+                    "odometry_prior": prior,
+                    **score(res.poses, truth),
+                    "registered": int(sum(res.used)),
+                    "n_sweeps": len(res.used),
+                    "mean_fitness": float(np.mean(fit)) if fit else float("nan"),
+                    "kiss_s": res.kiss_seconds,
+                    "loop_s": res.seconds,
+                }
                 rows.append(row)
-                print(f"  {label:3s} {sweeps_name:8s} kiss_deskew={deskew == 'kiss'!s:5s} prior={prior!s:5s} "
-                      f"ATE {row['ate_rmse_first_m']:.3f} m ({row['ate_rmse_se3_m']:.3f} SE3)  {res.kiss_seconds:.1f} s",
-                      flush=True)
+                print(
+                    f"  {label:3s} {sweeps_name:8s} kiss_deskew={deskew == 'kiss'!s:5s} prior={prior!s:5s} "
+                    f"ATE {row['ate_rmse_first_m']:.3f} m ({row['ate_rmse_se3_m']:.3f} SE3)  {res.kiss_seconds:.1f} s",
+                    flush=True,
+                )
         dist = float(np.sum(np.linalg.norm(np.diff([T[:3, 3] for T in truth], axis=0), axis=1)))
-        header = (f"{'run':4s} {'sweeps':9s} {'kiss deskew':11s} {'prior':5s} {'ATE first':>10s} {'ATE SE3':>9s} "
-                  f"{'final':>7s} {'max':>7s} {'reg':>6s} {'fit':>5s} {'KISS s':>7s} {'loop s':>7s}")
+        header = (
+            f"{'run':4s} {'sweeps':9s} {'kiss deskew':11s} {'prior':5s} {'ATE first':>10s} {'ATE SE3':>9s} "
+            f"{'final':>7s} {'max':>7s} {'reg':>6s} {'fit':>5s} {'KISS s':>7s} {'loop s':>7s}"
+        )
         lines = [header, "-" * len(header)]
         for r in rows:
-            lines.append(f"{r['run']:4s} {r['sweeps']:9s} {'on' if r['kiss_deskew'] else 'off':11s} "
-                         f"{'yes' if r['odometry_prior'] else 'no':5s} {r['ate_rmse_first_m']:10.3f} "
-                         f"{r['ate_rmse_se3_m']:9.3f} {r['final_error_m']:7.3f} {r['max_error_m']:7.3f} "
-                         f"{r['registered']:>3d}/{r['n_sweeps']:<2d} {r['mean_fitness']:5.2f} {r['kiss_s']:7.2f} "
-                         f"{r['loop_s']:7.2f}")
-        lines.append(f"{'odom':4s} {'(wheels)':9s} {'':11s} {'':5s} {odom['ate_rmse_first_m']:10.3f} "
-                     f"{odom['ate_rmse_se3_m']:9.3f} {odom['final_error_m']:7.3f} {odom['max_error_m']:7.3f}")
+            lines.append(
+                f"{r['run']:4s} {r['sweeps']:9s} {'on' if r['kiss_deskew'] else 'off':11s} "
+                f"{'yes' if r['odometry_prior'] else 'no':5s} {r['ate_rmse_first_m']:10.3f} "
+                f"{r['ate_rmse_se3_m']:9.3f} {r['final_error_m']:7.3f} {r['max_error_m']:7.3f} "
+                f"{r['registered']:>3d}/{r['n_sweeps']:<2d} {r['mean_fitness']:5.2f} {r['kiss_s']:7.2f} "
+                f"{r['loop_s']:7.2f}"
+            )
+        lines.append(
+            f"{'odom':4s} {'(wheels)':9s} {'':11s} {'':5s} {odom['ate_rmse_first_m']:10.3f} "
+            f"{odom['ate_rmse_se3_m']:9.3f} {odom['final_error_m']:7.3f} {odom['max_error_m']:7.3f}"
+        )
         print()
-        print(f"{m.path}: {len(t_ref)} sweeps over {t_ref[-1] - t_ref[0]:.0f} s, {dist:.1f} m between the first "
-              f"and last sweep (ground truth); errors in m, translations at the sweeps' t_ref")
+        print(
+            f"{m.path}: {len(t_ref)} sweeps over {t_ref[-1] - t_ref[0]:.0f} s, {dist:.1f} m between the first "
+            f"and last sweep (ground truth); errors in m, translations at the sweeps' t_ref"
+        )
         print("\n".join(lines))
         figures = {
-            "world": args.world if args.bag is None else None, "bag": str(bag) if args.bag else None,
-            "duration_s": args.duration if args.bag is None else None, "laps": args.laps if args.bag is None else None,
-            "n_sweeps": len(t_ref), "distance_m": dist, "kiss_config": cfg.kiss.model_dump(),
-            "alignment": {"first": "first pose aligned to the ground truth at its t_ref",
-                          "se3": "best-fit rotation + translation of the positions (Umeyama, no scale)"},
-            "assembly_s": assembly_s, "wheel_odometry": odom, "runs": rows,
-            "peak_rss_mb": peak_rss_mb(), "table": lines,
+            "world": args.world if args.bag is None else None,
+            "bag": str(bag) if args.bag else None,
+            "duration_s": args.duration if args.bag is None else None,
+            "laps": args.laps if args.bag is None else None,
+            "n_sweeps": len(t_ref),
+            "distance_m": dist,
+            "kiss_config": cfg.kiss.model_dump(),
+            "alignment": {
+                "first": "first pose aligned to the ground truth at its t_ref",
+                "se3": "best-fit rotation + translation of the positions (Umeyama, no scale)",
+            },
+            "assembly_s": assembly_s,
+            "wheel_odometry": odom,
+            "runs": rows,
+            "peak_rss_mb": peak_rss_mb(),
+            "table": lines,
         }
         if sim_summary is not None:
-            figures["simulation"] = {k: sim_summary.get(k) for k in ("duration_s", "distance_m", "collisions",
-                                                                      "final_odom_error_m")}
+            figures["simulation"] = {
+                k: sim_summary.get(k)
+                for k in ("duration_s", "distance_m", "collisions", "final_odom_error_m")
+            }
         path = write_results("deskew_compare", figures)
         print(f"-> {path}")
     finally:

@@ -45,20 +45,24 @@ def lidar_stream(cfg, ranges_turn: np.ndarray, seconds: float, mode: str) -> lis
     mm = np.where(np.isfinite(ranges_turn[k % n]), np.rint(ranges_turn[k % n] * 1000), 0)
     if mode == "express":
         desc = p.encode_descriptor(p.CAPSULE_LEN, 1, p.ANS_MEASUREMENT_CAPSULED)
-        caps = [p.encode_capsule(angle[i], i == 0, mm[i:i + 32], np.zeros(32, dtype=np.int64))
-                for i in range(0, total - 31, 32)]
+        caps = [
+            p.encode_capsule(angle[i], i == 0, mm[i : i + 32], np.zeros(32, dtype=np.int64))
+            for i in range(0, total - 31, 32)
+        ]
         data = desc + b"".join(caps)
     else:
         desc = p.encode_descriptor(p.NODE_LEN, 1, p.ANS_MEASUREMENT)
         data = desc + b"".join(p.encode_node(i % n == 0, 47, angle[i], mm[i]) for i in range(total))
     bytes_per_read = int(len(data) / seconds * READ_S)
-    return [data[i:i + bytes_per_read] for i in range(0, len(data), bytes_per_read)]
+    return [data[i : i + bytes_per_read] for i in range(0, len(data), bytes_per_read)]
 
 
 def time_lidar(cfg, reads: list[bytes], mode: str) -> tuple[float, int]:
     ps = StreamParser()
     ps.expect(p.CMD_EXPRESS_SCAN if mode == "express" else p.CMD_SCAN)
-    asm = TurnAssembler(cfg.lidar.beams_per_turn, cfg.lidar.range_min, cfg.lidar.range_max, 1 / cfg.lidar.rate_hz)
+    asm = TurnAssembler(
+        cfg.lidar.beams_per_turn, cfg.lidar.range_min, cfg.lidar.range_max, 1 / cfg.lidar.rate_hz
+    )
     prev = None
     turns = 0
     c0 = time.process_time()
@@ -78,8 +82,20 @@ def time_lidar(cfg, reads: list[bytes], mode: str) -> tuple[float, int]:
 def time_base(cfg, seconds: float) -> tuple[float, int]:
     frames = []
     for i in range(int(seconds / 0.02)):
-        basic = kp.BasicSensorData(i * 20 & 0xFFFF, 0, 0, 0, (65000 + 3 * i) & 0xFFFF, (65000 + 4 * i) & 0xFFFF,
-                                   0, 0, 0, 0, 160, 0)
+        basic = kp.BasicSensorData(
+            i * 20 & 0xFFFF,
+            0,
+            0,
+            0,
+            (65000 + 3 * i) & 0xFFFF,
+            (65000 + 4 * i) & 0xFFFF,
+            0,
+            0,
+            0,
+            0,
+            160,
+            0,
+        )
         frames.append(kp.encode_frame(kp.encode_basic(basic) + kp.encode_inertia(0.001 * i, 0.05)))
     fp = kp.FrameParser()
     odo = TickOdometry(cfg.robot)
@@ -120,19 +136,28 @@ def main() -> None:
         for r in robot.spin():
             if hasattr(r, "ranges"):
                 ranges = np.asarray(r.ranges)
-    figures: dict = {"data_seconds": args.seconds, "beams_per_turn": cfg.lidar.beams_per_turn, "rate_hz": cfg.lidar.rate_hz}
+    figures: dict = {
+        "data_seconds": args.seconds,
+        "beams_per_turn": cfg.lidar.beams_per_turn,
+        "rate_hz": cfg.lidar.rate_hz,
+    }
     for mode in ("express", "standard"):
         reads = lidar_stream(cfg, ranges, args.seconds, mode)
         cpu, turns = time_lidar(cfg, reads, mode)
-        figures[f"lidar_{mode}"] = {"cpu_s_per_data_s": cpu / args.seconds, "turns": turns,
-                                    "bytes_per_s": sum(map(len, reads)) / args.seconds}
+        figures[f"lidar_{mode}"] = {
+            "cpu_s_per_data_s": cpu / args.seconds,
+            "turns": turns,
+            "bytes_per_s": sum(map(len, reads)) / args.seconds,
+        }
     cpu, frames = time_base(cfg, args.seconds)
     figures["base"] = {"cpu_s_per_data_s": cpu / args.seconds, "frames": frames}
     sim = time_sim(cfg, world, min(args.seconds, 30.0))
     figures["simulator_direct"] = {"cpu_s_per_mission_s": sim / min(args.seconds, 30.0)}
     drivers = figures["lidar_express"]["cpu_s_per_data_s"] + figures["base"]["cpu_s_per_data_s"]
     figures["drivers_total_cpu_s_per_s"] = drivers
-    figures["ratio_drivers_to_simulator"] = drivers / figures["simulator_direct"]["cpu_s_per_mission_s"]
+    figures["ratio_drivers_to_simulator"] = (
+        drivers / figures["simulator_direct"]["cpu_s_per_mission_s"]
+    )
     for k, v in figures.items():
         print(f"{k:32s} {v}")
     print(f"results: {write_results('driver_cpu', figures)}")

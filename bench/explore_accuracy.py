@@ -51,16 +51,26 @@ from muqi_graph.sim.world import load_world  # noqa: E402
 CELL = 0.05
 #: issue 7's acceptance bars for the basement: name -> (figure of run(), comparison, bound)
 BASEMENT_BARS: dict[str, tuple[str, str, float]] = {
-    "coverage": ("coverage_pct", ">=", 95.0), "collisions": ("collisions", "==", 0), "home": ("home_error_m", "<=", 0.2),
-    "time": ("sim_time_s", "<", 600.0), "pf_rmse": ("pf_rmse_m", "<=", 0.05), "pf_max": ("pf_max_m", "<=", 0.10),
-    "precision": ("occupied_precision", ">=", 0.9), "recall": ("occupied_recall", ">=", 0.9),
+    "coverage": ("coverage_pct", ">=", 95.0),
+    "collisions": ("collisions", "==", 0),
+    "home": ("home_error_m", "<=", 0.2),
+    "time": ("sim_time_s", "<", 600.0),
+    "pf_rmse": ("pf_rmse_m", "<=", 0.05),
+    "pf_max": ("pf_max_m", "<=", 0.10),
+    "precision": ("occupied_precision", ">=", 0.9),
+    "recall": ("occupied_recall", ">=", 0.9),
 }
 _COMPARE = {">=": operator.ge, "<=": operator.le, "<": operator.lt, "==": operator.eq}
 
 
 def bars_met(run_figures: dict) -> dict[str, bool]:
     """Which of :data:`BASEMENT_BARS` a run's figures (:func:`run`) meet."""
-    return {name: bool(_COMPARE[op](run_figures[field], bound)) for name, (field, op, bound) in BASEMENT_BARS.items()}
+    return {
+        name: bool(_COMPARE[op](run_figures[field], bound))
+        for name, (field, op, bound) in BASEMENT_BARS.items()
+    }
+
+
 SECTION_HEIGHTS = (0.05, 0.20, 0.35)
 
 
@@ -68,8 +78,8 @@ def section_segments(vertices: np.ndarray, triangles: np.ndarray, z: float) -> n
     """Segments (S, 2, 2) where the plane at height z cuts the triangles (x, y), m.
 
     Written out (rather than trimesh's section, which needs networkx) since it is a few lines."""
-    v = vertices[triangles]                      # (M, 3, 3)
-    d = v[:, :, 2] - z                           # signed heights
+    v = vertices[triangles]  # (M, 3, 3)
+    d = v[:, :, 2] - z  # signed heights
     above = d > 0
     n_above = above.sum(axis=1)
     cut = (n_above == 1) | (n_above == 2)
@@ -79,7 +89,7 @@ def section_segments(vertices: np.ndarray, triangles: np.ndarray, z: float) -> n
         crosses = above[:, i] != above[:, j]
         u = np.where(crosses, d[:, i] / np.where(crosses, d[:, i] - d[:, j], 1.0), np.nan)
         segs.append(v[:, i, :2] + u[:, None] * (v[:, j, :2] - v[:, i, :2]))
-    p = np.stack(segs, axis=1)                   # (K, 3, 2), one NaN row per triangle
+    p = np.stack(segs, axis=1)  # (K, 3, 2), one NaN row per triangle
     ok = ~np.isnan(p[:, :, 0])
     return np.stack([p[k][ok[k]] for k in range(len(p)) if ok[k].sum() == 2])
 
@@ -95,7 +105,9 @@ def wall_points(world, spacing: float = 0.01) -> np.ndarray:
     return np.unique(np.round(np.vstack(pts), 3), axis=0)
 
 
-def reachable_floor(world, walls: np.ndarray, radius: float) -> tuple[np.ndarray, float, float, np.ndarray]:
+def reachable_floor(
+    world, walls: np.ndarray, radius: float
+) -> tuple[np.ndarray, float, float, np.ndarray]:
     """(reachable mask (H, W), x0, y0, wall mask) on a 5 cm grid of the world frame."""
     lo, hi = walls.min(axis=0) - 0.5, walls.max(axis=0) + 0.5
     W = int(math.ceil((hi[0] - lo[0]) / CELL))
@@ -158,10 +170,22 @@ class Probe(ExplorerHooks):
         self.pf.append((tod, x, y, yaw))
 
 
-def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir: Path, scan_mode: str = "band",
-        allowance: float | None = None, overrides: dict | None = None) -> dict:
+def run(
+    world_name: str,
+    strategy: str,
+    budget: float | None,
+    seed: int,
+    out_dir: Path,
+    scan_mode: str = "band",
+    allowance: float | None = None,
+    overrides: dict | None = None,
+) -> dict:
     """One exploration and its figures; ``overrides``: further configuration, by section (merged last)."""
-    over = {"world": {"name": world_name}, "nav": {"strategy": strategy, "scan_mode": scan_mode}, "sim": {"seed": seed}}
+    over = {
+        "world": {"name": world_name},
+        "nav": {"strategy": strategy, "scan_mode": scan_mode},
+        "sim": {"seed": seed},
+    }
     if budget is not None:
         over["nav"]["time_budget_s"] = budget
     if allowance is not None:
@@ -176,8 +200,9 @@ def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir
     reach_world = np.column_stack([gx0 + (cc + 0.5) * CELL, gy0 + (rr + 0.5) * CELL])
     probe = Probe(world, world_to_map(world.start_pose, reach_world))
     t0 = time.perf_counter()
-    summary, explorer, tap = run_exploration(cfg, world, out_dir / f"{world_name}_{strategy}.mcap", overwrite=True,
-                                             extra_hooks=probe)
+    summary, explorer, tap = run_exploration(
+        cfg, world, out_dir / f"{world_name}_{strategy}.mcap", overwrite=True, extra_hooks=probe
+    )
     wall_s = time.perf_counter() - t0
     slam = explorer.slam
     coverage = probe.coverage_of(slam)
@@ -219,27 +244,49 @@ def run(world_name: str, strategy: str, budget: float | None, seed: int, out_dir
     d_al, _ = cKDTree(walls_map).query(occ_aligned) if len(occ_aligned) else (np.zeros(0), None)
     coverage_aligned = probe.coverage_of(slam, world_to_map(align, probe.reach))
     vis_map = world_to_map(align, world_to_map(world.start_pose, visible))
-    recall_aligned = float((cKDTree(occ_map).query(vis_map)[0] <= 0.05).mean()) if len(occ_map) else 0.0
+    recall_aligned = (
+        float((cKDTree(occ_map).query(vis_map)[0] <= 0.05).mean()) if len(occ_map) else 0.0
+    )
     loops = loop_edge_errors(slam, gt, world.start_pose)
     res = {
-        "world": world_name, "strategy": strategy, "scan_mode": scan_mode, "seed": seed,
+        "world": world_name,
+        "strategy": strategy,
+        "scan_mode": scan_mode,
+        "seed": seed,
         "loop_edges": loops,
-        "aligned": {"coverage_pct": 100 * coverage_aligned,
-                    "occupied_precision": float((d_al <= 0.05).mean()) if len(d_al) else math.nan,
-                    "occupied_recall": recall_aligned,
-                    "transform_m_m_deg": [float(align[0]), float(align[1]), float(math.degrees(align[2]))]},
-        "coverage_pct": 100 * coverage, "reachable_floor_m2": float(reach.sum() * CELL ** 2),
-        "collisions": summary.collisions, "home_error_m": summary.home_error_m,
-        "returned_home": summary.returned_home, "end_reason": summary.end_reason,
-        "sim_time_s": summary.duration_s, "explore_end_s": summary.explore_end_s, "distance_m": summary.distance_m,
-        "pf_rmse_m": float(np.sqrt(np.mean(err ** 2))), "pf_max_m": float(err.max()), "pf_final_m": float(err[-1]),
-        "occupied_precision": precision, "occupied_precision_10cm": precision_10, "occupied_recall": recall, "occupied_cells": int(len(occ_world)),
-        "goals": summary.goals, "goals_blocked": summary.goals_blocked, "local_minima": summary.local_minima,
+        "aligned": {
+            "coverage_pct": 100 * coverage_aligned,
+            "occupied_precision": float((d_al <= 0.05).mean()) if len(d_al) else math.nan,
+            "occupied_recall": recall_aligned,
+            "transform_m_m_deg": [float(align[0]), float(align[1]), float(math.degrees(align[2]))],
+        },
+        "coverage_pct": 100 * coverage,
+        "reachable_floor_m2": float(reach.sum() * CELL**2),
+        "collisions": summary.collisions,
+        "home_error_m": summary.home_error_m,
+        "returned_home": summary.returned_home,
+        "end_reason": summary.end_reason,
+        "sim_time_s": summary.duration_s,
+        "explore_end_s": summary.explore_end_s,
+        "distance_m": summary.distance_m,
+        "pf_rmse_m": float(np.sqrt(np.mean(err**2))),
+        "pf_max_m": float(err.max()),
+        "pf_final_m": float(err[-1]),
+        "occupied_precision": precision,
+        "occupied_precision_10cm": precision_10,
+        "occupied_recall": recall,
+        "occupied_cells": int(len(occ_world)),
+        "goals": summary.goals,
+        "goals_blocked": summary.goals_blocked,
+        "local_minima": summary.local_minima,
         "watchdog_proximity_stops": summary.watchdog_proximity_stops,
         "watchdog_scan_timeouts": summary.watchdog_scan_timeouts,
-        "pf_updates": summary.pf_updates, "pf_scans_used": summary.pf_scans_used,
-        "pf_scans_skipped": summary.pf_scans_skipped, "loop_closures": explorer.loop_closures,
-        **(slam.loops.summary() if slam.loops is not None else {}), "wall_s": wall_s,
+        "pf_updates": summary.pf_updates,
+        "pf_scans_used": summary.pf_scans_used,
+        "pf_scans_skipped": summary.pf_scans_skipped,
+        "loop_closures": explorer.loop_closures,
+        **(slam.loops.summary() if slam.loops is not None else {}),
+        "wall_s": wall_s,
         "coverage_curve": [(round(t, 1), round(100 * c, 2)) for t, c in probe.coverage],
     }
     return res
@@ -257,18 +304,35 @@ def loop_edge_errors(slam, gt: np.ndarray, start) -> dict:
     yaw = np.unwrap(gt[:, 3]) - start[2]
 
     def truth(t):
-        return np.array([np.interp(t, gt[:, 0], xy[:, 0]), np.interp(t, gt[:, 0], xy[:, 1]), np.interp(t, gt[:, 0], yaw)])
+        return np.array(
+            [
+                np.interp(t, gt[:, 0], xy[:, 0]),
+                np.interp(t, gt[:, 0], xy[:, 1]),
+                np.interp(t, gt[:, 0], yaw),
+            ]
+        )
 
     et, er = [], []
     for a, b, rel in closer.loops:
         ta, tb = slam.store.t[closer.hist_scans[a]], slam.store.t[closer.hist_scans[b]]
         true_rel = relative(truth(ta), truth(tb))
         et.append(math.hypot(rel[0] - true_rel[0], rel[1] - true_rel[1]))
-        er.append(abs(math.degrees(math.atan2(math.sin(rel[2] - true_rel[2]), math.cos(rel[2] - true_rel[2])))))
+        er.append(
+            abs(
+                math.degrees(
+                    math.atan2(math.sin(rel[2] - true_rel[2]), math.cos(rel[2] - true_rel[2]))
+                )
+            )
+        )
     et, er = np.array(et), np.array(er)
-    return {"count": int(len(et)), "max_translation_error_m": float(et.max()), "max_rotation_error_deg": float(er.max()),
-            "median_translation_error_m": float(np.median(et)), "median_rotation_error_deg": float(np.median(er)),
-            "false_over_0.3m_or_2deg": int(((et > 0.3) | (er > 2.0)).sum())}
+    return {
+        "count": int(len(et)),
+        "max_translation_error_m": float(et.max()),
+        "max_rotation_error_deg": float(er.max()),
+        "median_translation_error_m": float(np.median(et)),
+        "median_rotation_error_deg": float(np.median(er)),
+        "false_over_0.3m_or_2deg": int(((et > 0.3) | (er > 2.0)).sum()),
+    }
 
 
 def align_2d(src: np.ndarray, dst: np.ndarray, iterations: int = 40) -> np.ndarray:
@@ -299,13 +363,28 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--worlds", default="basement")
     ap.add_argument("--strategies", default="frontier,random")
-    ap.add_argument("--budget", type=float, default=None, help="time budget, s (default from config)")
+    ap.add_argument(
+        "--budget", type=float, default=None, help="time budget, s (default from config)"
+    )
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--return-allowance", type=float, default=None, help="s after the budget to get home (default from config)")
-    ap.add_argument("--thesis-mode", action="store_true", help="also run the frontier strategy with the thesis' PF input (tilt ~0 only)")
+    ap.add_argument(
+        "--return-allowance",
+        type=float,
+        default=None,
+        help="s after the budget to get home (default from config)",
+    )
+    ap.add_argument(
+        "--thesis-mode",
+        action="store_true",
+        help="also run the frontier strategy with the thesis' PF input (tilt ~0 only)",
+    )
     ap.add_argument("--name", default="explore_accuracy")
-    ap.add_argument("--over", default="{}", help="configuration overrides by section, JSON, e.g. "
-                    "'{\"nav\": {\"band_max\": 1.9}}' (recorded in the results file)")
+    ap.add_argument(
+        "--over",
+        default="{}",
+        help="configuration overrides by section, JSON, e.g. "
+        '\'{"nav": {"band_max": 1.9}}\' (recorded in the results file)',
+    )
     args = ap.parse_args()
     overrides = json.loads(args.over)
     runs = []
@@ -315,23 +394,28 @@ def main() -> None:
             if args.thesis_mode:
                 plan.append(("frontier", "thesis"))
             for s, mode in plan:
-                r = run(w, s, args.budget, args.seed, Path(tmp), mode, args.return_allowance, overrides)
+                r = run(
+                    w, s, args.budget, args.seed, Path(tmp), mode, args.return_allowance, overrides
+                )
                 runs.append(r)
                 # the final PF map as the run wrote it (PNG, map frame), to look at what was explored
                 RESULTS.mkdir(parents=True, exist_ok=True)
                 map_png = RESULTS / f"{args.name}_{w}_{s}_{mode}_map.png"
                 shutil.copyfile(Path(tmp) / f"{w}_{s}_map.png", map_png)
                 r["map_png"] = map_png.name
-                print(f"{w:9s} {s:8s} {mode:6s} coverage {r['coverage_pct']:.1f} % of {r['reachable_floor_m2']:.1f} m2, "
-                      f"collisions {r['collisions']}, home {r['home_error_m']:.3f} m ({r['end_reason']}), "
-                      f"sim {r['sim_time_s']:.0f} s (explored until {r['explore_end_s']:.0f} s), "
-                      f"{r['distance_m']:.1f} m, PF RMSE {100 * r['pf_rmse_m']:.1f} cm max {100 * r['pf_max_m']:.1f} cm, "
-                      f"occupied precision {r['occupied_precision']:.3f} (at 10 cm {r['occupied_precision_10cm']:.3f}) "
-                      f"recall {r['occupied_recall']:.3f}, loop closures {r.get('loop_closures', 0)}; aligned to the "
-                      f"truth ({r['aligned']['transform_m_m_deg'][2]:+.2f} deg): coverage {r['aligned']['coverage_pct']:.1f} %, "
-                      f"precision {r['aligned']['occupied_precision']:.3f}, recall {r['aligned']['occupied_recall']:.3f}; "
-                      f"loop edges against the truth: {r['loop_edges']}, "
-                      f"wall {r['wall_s']:.0f} s", flush=True)
+                print(
+                    f"{w:9s} {s:8s} {mode:6s} coverage {r['coverage_pct']:.1f} % of {r['reachable_floor_m2']:.1f} m2, "
+                    f"collisions {r['collisions']}, home {r['home_error_m']:.3f} m ({r['end_reason']}), "
+                    f"sim {r['sim_time_s']:.0f} s (explored until {r['explore_end_s']:.0f} s), "
+                    f"{r['distance_m']:.1f} m, PF RMSE {100 * r['pf_rmse_m']:.1f} cm max {100 * r['pf_max_m']:.1f} cm, "
+                    f"occupied precision {r['occupied_precision']:.3f} (at 10 cm {r['occupied_precision_10cm']:.3f}) "
+                    f"recall {r['occupied_recall']:.3f}, loop closures {r.get('loop_closures', 0)}; aligned to the "
+                    f"truth ({r['aligned']['transform_m_m_deg'][2]:+.2f} deg): coverage {r['aligned']['coverage_pct']:.1f} %, "
+                    f"precision {r['aligned']['occupied_precision']:.3f}, recall {r['aligned']['occupied_recall']:.3f}; "
+                    f"loop edges against the truth: {r['loop_edges']}, "
+                    f"wall {r['wall_s']:.0f} s",
+                    flush=True,
+                )
     import matplotlib
 
     matplotlib.use("Agg")
@@ -350,8 +434,16 @@ def main() -> None:
     png = RESULTS / f"{args.name}_coverage.png"
     fig.tight_layout()
     fig.savefig(png, dpi=90)
-    path = write_results(args.name, {"runs": runs, "peak_rss_mb": peak_rss_mb(), "plot": png.name, "overrides": overrides,
-                                     "targets": {field: f"{op} {bound:g}" for field, op, bound in BASEMENT_BARS.values()}})
+    path = write_results(
+        args.name,
+        {
+            "runs": runs,
+            "peak_rss_mb": peak_rss_mb(),
+            "plot": png.name,
+            "overrides": overrides,
+            "targets": {field: f"{op} {bound:g}" for field, op, bound in BASEMENT_BARS.values()},
+        },
+    )
     print(f"-> {path}, {png}")
 
 

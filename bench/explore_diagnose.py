@@ -32,9 +32,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import explore_accuracy as EA  # noqa: E402
 from common import write_results  # noqa: E402
 
-import explore_accuracy as EA  # noqa: E402
 from muqi_graph.frontend.pf import online  # noqa: E402
 from muqi_graph.frontend.pf.filter import relative  # noqa: E402
 
@@ -62,12 +62,25 @@ def main() -> None:
         prev = self.last_update
         was = base_step(self, i)
         if was and prev is not None and hasattr(self, "last_new"):
-            rows.append(dict(i=i, t=float(self.scans.t[i]), t_prev=float(self.scans.t[prev]),
-                             o0=self.scans.odom_pose[prev].copy(), o1=self.scans.odom_pose[i].copy(),
-                             prior=self.last_prior.copy(), match=self.last_match.copy(),
-                             matched=self.last_matched.copy(), new=self.last_new.copy(), inc=self.last_inc.copy(),
-                             neff=self.neff[-1], resampled=self.last_resampled, best=self.best(),
-                             best_pose=self.poses[self.best()].copy(), npts=len(self.scans.points[i])))
+            rows.append(
+                dict(
+                    i=i,
+                    t=float(self.scans.t[i]),
+                    t_prev=float(self.scans.t[prev]),
+                    o0=self.scans.odom_pose[prev].copy(),
+                    o1=self.scans.odom_pose[i].copy(),
+                    prior=self.last_prior.copy(),
+                    match=self.last_match.copy(),
+                    matched=self.last_matched.copy(),
+                    new=self.last_new.copy(),
+                    inc=self.last_inc.copy(),
+                    neff=self.neff[-1],
+                    resampled=self.last_resampled,
+                    best=self.best(),
+                    best_pose=self.poses[self.best()].copy(),
+                    npts=len(self.scans.points[i]),
+                )
+            )
         return was
 
     online.OnlineParticleFilter.step = step
@@ -81,8 +94,13 @@ def main() -> None:
     gyaw = np.unwrap(gt[:, 3]) - syaw
 
     def truth(t):
-        return np.array([np.interp(t, gt[:, 0], gxy[:, 0]), np.interp(t, gt[:, 0], gxy[:, 1]),
-                         float(_wrap(np.interp(t, gt[:, 0], gyaw)))])
+        return np.array(
+            [
+                np.interp(t, gt[:, 0], gxy[:, 0]),
+                np.interp(t, gt[:, 0], gxy[:, 1]),
+                float(_wrap(np.interp(t, gt[:, 0], gyaw))),
+            ]
+        )
 
     table = []
     for r in rows:
@@ -101,40 +119,89 @@ def main() -> None:
         e_prior = np.hypot(r["prior"][:, 0] - T0[0], r["prior"][:, 1] - T0[1])
         e_pred, e_match, e_new = perr(pred), perr(r["match"]), perr(r["new"])
         e_best = float(math.hypot(r["best_pose"][0] - T1[0], r["best_pose"][1] - T1[1]))
-        table.append(dict(
-            i=r["i"], t=round(r["t"], 2), x=float(T1[0]), y=float(T1[1]), npts=r["npts"], odo_step_m=float(np.hypot(*d_odo[:2])),
-            odo_step_deg=float(np.degrees(d_odo[2])), odo_err_cm=float(100 * np.hypot(*odo_err[:2])),
-            odo_err_deg=float(np.degrees(odo_err[2])),
-            prior_err_cm_mean=float(100 * e_prior.mean()), pred_err_cm_mean=float(100 * e_pred.mean()),
-            match_err_cm_mean=float(100 * e_match.mean()), match_err_cm_min=float(100 * e_match.min()),
-            match_err_cm_max=float(100 * e_match.max()),
-            match_yaw_err_deg_mean=float(np.degrees(yerr(r["match"]).mean())),
-            new_err_cm_mean=float(100 * e_new.mean()), new_err_cm_min=float(100 * e_new.min()),
-            best_yaw_err_deg=float(np.degrees(abs(_wrap(r["best_pose"][2] - T1[2])))),
-            matched_frac=float(r["matched"].mean()), neff=float(r["neff"]), resampled=bool(r["resampled"]),
-            best_err_cm=100 * e_best, best_is_closest=bool(e_new[int(np.argmax(r["inc"]))] <= e_new.min() + 1e-9),
-            inc_spread=float(r["inc"].max() - r["inc"].min()),
-            # match correction along / across the direction of travel (robot frame), and truth's
-            corr_along_cm=float(100 * _along(r["match"], pred)[0].mean()),
-            corr_across_cm=float(100 * _along(r["match"], pred)[1].mean()),
-        ))
+        table.append(
+            dict(
+                i=r["i"],
+                t=round(r["t"], 2),
+                x=float(T1[0]),
+                y=float(T1[1]),
+                npts=r["npts"],
+                odo_step_m=float(np.hypot(*d_odo[:2])),
+                odo_step_deg=float(np.degrees(d_odo[2])),
+                odo_err_cm=float(100 * np.hypot(*odo_err[:2])),
+                odo_err_deg=float(np.degrees(odo_err[2])),
+                prior_err_cm_mean=float(100 * e_prior.mean()),
+                pred_err_cm_mean=float(100 * e_pred.mean()),
+                match_err_cm_mean=float(100 * e_match.mean()),
+                match_err_cm_min=float(100 * e_match.min()),
+                match_err_cm_max=float(100 * e_match.max()),
+                match_yaw_err_deg_mean=float(np.degrees(yerr(r["match"]).mean())),
+                new_err_cm_mean=float(100 * e_new.mean()),
+                new_err_cm_min=float(100 * e_new.min()),
+                best_yaw_err_deg=float(np.degrees(abs(_wrap(r["best_pose"][2] - T1[2])))),
+                matched_frac=float(r["matched"].mean()),
+                neff=float(r["neff"]),
+                resampled=bool(r["resampled"]),
+                best_err_cm=100 * e_best,
+                best_is_closest=bool(e_new[int(np.argmax(r["inc"]))] <= e_new.min() + 1e-9),
+                inc_spread=float(r["inc"].max() - r["inc"].min()),
+                # match correction along / across the direction of travel (robot frame), and truth's
+                corr_along_cm=float(100 * _along(r["match"], pred)[0].mean()),
+                corr_across_cm=float(100 * _along(r["match"], pred)[1].mean()),
+            )
+        )
     e = np.array([row["best_err_cm"] for row in table])
     grow = np.diff(np.concatenate([[0.0], e]))
     order = np.argsort(-grow)[: args.top]
-    cols = ["i", "t", "npts", "odo_step_m", "odo_err_cm", "odo_err_deg", "pred_err_cm_mean", "match_err_cm_mean",
-            "match_err_cm_min", "match_yaw_err_deg_mean", "new_err_cm_mean", "matched_frac", "neff", "resampled",
-            "best_err_cm", "best_yaw_err_deg", "corr_along_cm", "corr_across_cm"]
+    cols = [
+        "i",
+        "t",
+        "npts",
+        "odo_step_m",
+        "odo_err_cm",
+        "odo_err_deg",
+        "pred_err_cm_mean",
+        "match_err_cm_mean",
+        "match_err_cm_min",
+        "match_yaw_err_deg_mean",
+        "new_err_cm_mean",
+        "matched_frac",
+        "neff",
+        "resampled",
+        "best_err_cm",
+        "best_yaw_err_deg",
+        "corr_along_cm",
+        "corr_across_cm",
+    ]
     print("largest growths of the best particle's error at an update:")
     print(" ".join(f"{c[:10]:>10s}" for c in cols))
     for k in sorted(order):
         print(" ".join(f"{_fmt(table[k][c]):>10s}" for c in cols))
-    summary = {k: res[k] for k in ("coverage_pct", "collisions", "home_error_m", "sim_time_s", "pf_rmse_m", "pf_max_m",
-                                   "occupied_precision", "occupied_recall", "pf_updates")}
-    summary.update(updates=len(table), best_err_rmse_cm=float(np.sqrt(np.mean(e ** 2))), best_err_max_cm=float(e.max()),
-                   resamplings=int(sum(r["resampled"] for r in table)),
-                   best_not_closest=int(sum(not r["best_is_closest"] for r in table)),
-                   matched_frac_mean=float(np.mean([r["matched_frac"] for r in table])),
-                   neff_min=float(min(r["neff"] for r in table)), wall_s=wall, overrides=extra)
+    summary = {
+        k: res[k]
+        for k in (
+            "coverage_pct",
+            "collisions",
+            "home_error_m",
+            "sim_time_s",
+            "pf_rmse_m",
+            "pf_max_m",
+            "occupied_precision",
+            "occupied_recall",
+            "pf_updates",
+        )
+    }
+    summary.update(
+        updates=len(table),
+        best_err_rmse_cm=float(np.sqrt(np.mean(e**2))),
+        best_err_max_cm=float(e.max()),
+        resamplings=int(sum(r["resampled"] for r in table)),
+        best_not_closest=int(sum(not r["best_is_closest"] for r in table)),
+        matched_frac_mean=float(np.mean([r["matched_frac"] for r in table])),
+        neff_min=float(min(r["neff"] for r in table)),
+        wall_s=wall,
+        overrides=extra,
+    )
     print(json.dumps(summary, indent=None, default=float))
     name = args.name or f"explore_diagnose_{args.world}_{args.strategy}_s{args.seed}"
     path = write_results(name, {"summary": summary, "updates": table})
@@ -151,10 +218,22 @@ def run_capture(args, tmp: Path, extra: dict):
         return summary, explorer, tap
 
     EA.run_exploration = wrapped
-    res = EA.run(args.world, args.strategy, args.budget, args.seed, tmp, "band", args.allowance, overrides=extra)
-    print(f"coverage {res['coverage_pct']:.1f} %, collisions {res['collisions']}, home {res['home_error_m']:.3f} m, "
-          f"sim {res['sim_time_s']:.0f} s, PF RMSE {100 * res['pf_rmse_m']:.1f} cm max {100 * res['pf_max_m']:.1f} cm, "
-          f"precision {res['occupied_precision']:.3f} recall {res['occupied_recall']:.3f}", flush=True)
+    res = EA.run(
+        args.world,
+        args.strategy,
+        args.budget,
+        args.seed,
+        tmp,
+        "band",
+        args.allowance,
+        overrides=extra,
+    )
+    print(
+        f"coverage {res['coverage_pct']:.1f} %, collisions {res['collisions']}, home {res['home_error_m']:.3f} m, "
+        f"sim {res['sim_time_s']:.0f} s, PF RMSE {100 * res['pf_rmse_m']:.1f} cm max {100 * res['pf_max_m']:.1f} cm, "
+        f"precision {res['occupied_precision']:.3f} recall {res['occupied_recall']:.3f}",
+        flush=True,
+    )
     return res, np.array(gt_rows)
 
 

@@ -23,12 +23,21 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import explore_accuracy as EA  # noqa: E402
 from common import write_results  # noqa: E402
 
-import explore_accuracy as EA  # noqa: E402
-
-KEPT = ("seed", "coverage_pct", "collisions", "home_error_m", "sim_time_s", "pf_rmse_m", "pf_max_m",
-        "occupied_precision", "occupied_recall", "loop_closures")
+KEPT = (
+    "seed",
+    "coverage_pct",
+    "collisions",
+    "home_error_m",
+    "sim_time_s",
+    "pf_rmse_m",
+    "pf_max_m",
+    "occupied_precision",
+    "occupied_recall",
+    "loop_closures",
+)
 
 
 def seed_range(text: str) -> list[int]:
@@ -43,7 +52,11 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--world", default="basement")
     ap.add_argument("--seeds", default="0-23")
-    ap.add_argument("--over", default="{}", help="configuration overrides by section, JSON (recorded in the results file)")
+    ap.add_argument(
+        "--over",
+        default="{}",
+        help="configuration overrides by section, JSON (recorded in the results file)",
+    )
     ap.add_argument("--name", default="explore_seeds")
     args = ap.parse_args()
     overrides = json.loads(args.over)
@@ -56,15 +69,19 @@ def main() -> None:
             row["all_met"] = all(row["met"].values())
             rows.append(row)
             failed = [n for n, ok in row["met"].items() if not ok]
-            print(f"seed {seed:3d}: coverage {r['coverage_pct']:.1f} %, collisions {r['collisions']}, "
-                  f"home {100 * r['home_error_m']:.1f} cm, {r['sim_time_s']:.0f} s, PF RMSE {100 * r['pf_rmse_m']:.1f} cm "
-                  f"max {100 * r['pf_max_m']:.1f} cm, precision {r['occupied_precision']:.3f} recall "
-                  f"{r['occupied_recall']:.3f}: {'all bars met' if not failed else 'fails ' + ', '.join(failed)}",
-                  flush=True)
+            print(
+                f"seed {seed:3d}: coverage {r['coverage_pct']:.1f} %, collisions {r['collisions']}, "
+                f"home {100 * r['home_error_m']:.1f} cm, {r['sim_time_s']:.0f} s, PF RMSE {100 * r['pf_rmse_m']:.1f} cm "
+                f"max {100 * r['pf_max_m']:.1f} cm, precision {r['occupied_precision']:.3f} recall "
+                f"{r['occupied_recall']:.3f}: {'all bars met' if not failed else 'fails ' + ', '.join(failed)}",
+                flush=True,
+            )
     n = len(rows)
     met = {name: sum(row["met"][name] for row in rows) for name in EA.BASEMENT_BARS}
     summary = {
-        "runs": n, "all_bars_met": sum(row["all_met"] for row in rows), "bar_met": met,
+        "runs": n,
+        "all_bars_met": sum(row["all_met"] for row in rows),
+        "bar_met": met,
         "pf_rmse_cm_median": 100 * statistics.median(row["pf_rmse_m"] for row in rows),
         "pf_max_cm_median": 100 * statistics.median(row["pf_max_m"] for row in rows),
         "pf_max_cm_worst": 100 * max(row["pf_max_m"] for row in rows),
@@ -73,13 +90,24 @@ def main() -> None:
         "recall_median": statistics.median(row["occupied_recall"] for row in rows),
         "recall_worst": min(row["occupied_recall"] for row in rows),
     }
-    print(f"{args.world}, {n} seeds: every bar met in {summary['all_bars_met']}; per bar: "
-          + ", ".join(f"{k} {v}" for k, v in met.items())
-          + f"; PF RMSE median {summary['pf_rmse_cm_median']:.1f} cm, max median {summary['pf_max_cm_median']:.1f} / "
-          f"worst {summary['pf_max_cm_worst']:.1f} cm; precision median {summary['precision_median']:.3f} / worst "
-          f"{summary['precision_worst']:.3f}, recall median {summary['recall_median']:.3f} / worst {summary['recall_worst']:.3f}")
-    path = write_results(args.name, {"world": args.world, "strategy": "frontier", "seeds": args.seeds,
-                                     "overrides": overrides, "summary": summary, "rows": rows})
+    print(
+        f"{args.world}, {n} seeds: every bar met in {summary['all_bars_met']}; per bar: "
+        + ", ".join(f"{k} {v}" for k, v in met.items())
+        + f"; PF RMSE median {summary['pf_rmse_cm_median']:.1f} cm, max median {summary['pf_max_cm_median']:.1f} / "
+        f"worst {summary['pf_max_cm_worst']:.1f} cm; precision median {summary['precision_median']:.3f} / worst "
+        f"{summary['precision_worst']:.3f}, recall median {summary['recall_median']:.3f} / worst {summary['recall_worst']:.3f}"
+    )
+    path = write_results(
+        args.name,
+        {
+            "world": args.world,
+            "strategy": "frontier",
+            "seeds": args.seeds,
+            "overrides": overrides,
+            "summary": summary,
+            "rows": rows,
+        },
+    )
     print(f"-> {path}")
 
 

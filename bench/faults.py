@@ -33,7 +33,9 @@ FAULTS = {
 
 
 def muqi(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], cwd=ROOT, capture_output=True, text=True)
+    return subprocess.run(
+        [sys.executable, "-m", "cli.main", *args], cwd=ROOT, capture_output=True, text=True
+    )
 
 
 def main() -> None:
@@ -47,36 +49,59 @@ def main() -> None:
         for name, faults in FAULTS.items():
             cfg = tmp / "cfg.yaml"
             extra = {"tilt": {"rereference_at_home": False}} if "no re-reference" in name else {}
-            cfg.write_text(json.dumps({"sim": {"duration_s": args.duration}, "faults": faults, **extra}))
+            cfg.write_text(
+                json.dumps({"sim": {"duration_s": args.duration}, "faults": faults, **extra})
+            )
             bag, run = tmp / "bag", tmp / "run"
             shutil.rmtree(bag, ignore_errors=True)
             shutil.rmtree(run, ignore_errors=True)
             t0 = time.perf_counter()
-            sim = muqi("--config", str(cfg), "simulate", "--world", args.world, "-o", str(bag), "--json")
-            proc = muqi("--config", str(cfg), "process", str(bag), "-o", str(run), "--no-recon", "--json")
+            sim = muqi(
+                "--config", str(cfg), "simulate", "--world", args.world, "-o", str(bag), "--json"
+            )
+            proc = muqi(
+                "--config", str(cfg), "process", str(bag), "-o", str(run), "--no-recon", "--json"
+            )
             wall = time.perf_counter() - t0
             if sim.returncode or proc.returncode:
-                print(f"{name}: FAILED (simulate {sim.returncode}, process {proc.returncode}): "
-                      f"{(sim.stderr + proc.stderr).strip().splitlines()[-1:]}")
-                figures["faults"][name] = {"completed": False, "error": (sim.stderr + proc.stderr)[-400:]}
+                print(
+                    f"{name}: FAILED (simulate {sim.returncode}, process {proc.returncode}): "
+                    f"{(sim.stderr + proc.stderr).strip().splitlines()[-1:]}"
+                )
+                figures["faults"][name] = {
+                    "completed": False,
+                    "error": (sim.stderr + proc.stderr)[-400:],
+                }
                 continue
             summary = json.loads(sim.stdout)  # the online side's reaction (frontend/monitor.py)
             m = json.loads((run / "metrics.json").read_text())
             acc = m["accuracy"]
             segs = m["health"]["segments"]
             figures["faults"][name] = {
-                "completed": True, "injected": faults, "degraded_segments": segs, "loop_candidates": m["loop_candidates"],
-                "loops_accepted": m["loops_accepted"], "loops_true": acc["loops_true"], "loops_false": acc["loops_false"],
-                "sweep_ate_wheel_m": acc["sweep_ate_wheel_odometry"]["rmse"], "sweep_ate_kiss_m": acc["sweep_ate_kiss_icp"]["rmse"],
-                "sweep_ate_optimized_m": acc["sweep_ate_optimized"]["rmse"], "wall_s": round(wall, 1),
-                "online_safety_stops": summary.get("safety_stops", {}), "online_recoveries": summary.get("recoveries", {}),
-                "route_completed": summary.get("route_completed"), "collisions": summary.get("collisions")}
+                "completed": True,
+                "injected": faults,
+                "degraded_segments": segs,
+                "loop_candidates": m["loop_candidates"],
+                "loops_accepted": m["loops_accepted"],
+                "loops_true": acc["loops_true"],
+                "loops_false": acc["loops_false"],
+                "sweep_ate_wheel_m": acc["sweep_ate_wheel_odometry"]["rmse"],
+                "sweep_ate_kiss_m": acc["sweep_ate_kiss_icp"]["rmse"],
+                "sweep_ate_optimized_m": acc["sweep_ate_optimized"]["rmse"],
+                "wall_s": round(wall, 1),
+                "online_safety_stops": summary.get("safety_stops", {}),
+                "online_recoveries": summary.get("recoveries", {}),
+                "route_completed": summary.get("route_completed"),
+                "collisions": summary.get("collisions"),
+            }
             f = figures["faults"][name]
-            print(f"{name}: completed; loops {f['loops_accepted']} accepted of {f['loop_candidates']} "
-                  f"(true {f['loops_true']}, false {f['loops_false']}); sweep ATE wheel {100 * f['sweep_ate_wheel_m']:.1f} cm, "
-                  f"KISS-ICP {100 * f['sweep_ate_kiss_m']:.1f} cm, optimised {100 * f['sweep_ate_optimized_m']:.1f} cm; "
-                  f"online: stops {f['online_safety_stops'] or 'none'}, recoveries {f['online_recoveries'] or 'none'}, "
-                  f"collisions {f['collisions']}")
+            print(
+                f"{name}: completed; loops {f['loops_accepted']} accepted of {f['loop_candidates']} "
+                f"(true {f['loops_true']}, false {f['loops_false']}); sweep ATE wheel {100 * f['sweep_ate_wheel_m']:.1f} cm, "
+                f"KISS-ICP {100 * f['sweep_ate_kiss_m']:.1f} cm, optimised {100 * f['sweep_ate_optimized_m']:.1f} cm; "
+                f"online: stops {f['online_safety_stops'] or 'none'}, recoveries {f['online_recoveries'] or 'none'}, "
+                f"collisions {f['collisions']}"
+            )
             for s in segs:
                 print(f"    {s['kind']:22s} {s['t0']:7.2f} - {s['t1']:7.2f} s  {s['detail']}")
             if not segs:

@@ -25,12 +25,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 from common import write_results  # noqa: E402
+
 from tests.fuzz import cases as C  # noqa: E402
 
 # reader -> (number of parameters, how many cases relative to --cases: the bag cases are slow)
 READERS = {
-    "bag_bytes": (5, 0.5), "bag_topics": (4, 0.3), "carmen": (4, 1.0), "g2o": (5, 1.0),
-    "route": (4, 1.0), "config": (4, 1.0), "mesh": (5, 1.0), "bag_metadata": (4, 0.3), "tum": (4, 1.0),
+    "bag_bytes": (5, 0.5),
+    "bag_topics": (4, 0.3),
+    "carmen": (4, 1.0),
+    "g2o": (5, 1.0),
+    "route": (4, 1.0),
+    "config": (4, 1.0),
+    "mesh": (5, 1.0),
+    "bag_metadata": (4, 0.3),
+    "tum": (4, 1.0),
     "cloud_ply": (5, 1.0),
 }
 
@@ -44,21 +52,35 @@ def _case(name: str, corpora: dict, params: tuple[int, ...], tmp: Path) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", type=int, default=1000, help="cases per text/mesh reader (bags: fewer, see READERS)")
+    ap.add_argument(
+        "--cases",
+        type=int,
+        default=1000,
+        help="cases per text/mesh reader (bags: fewer, see READERS)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--readers", default=",".join(READERS))
     args = ap.parse_args()
     names = [n for n in args.readers.split(",") if n]
     root = Path(tempfile.mkdtemp(prefix="muqi-fuzz-"))
-    corpora: dict = {"carmen": C.carmen_corpus(), "g2o": C.g2o_corpus(), "g2o_se3": C.g2o_corpus_se3(),
-                     "route": C.route_corpus(), "config": C.config_corpus(), "mesh": C.mesh_corpus(),
-                     "tum": C.tum_corpus(), "cloud_ply": C.cloud_corpus()}
+    corpora: dict = {
+        "carmen": C.carmen_corpus(),
+        "g2o": C.g2o_corpus(),
+        "g2o_se3": C.g2o_corpus_se3(),
+        "route": C.route_corpus(),
+        "config": C.config_corpus(),
+        "mesh": C.mesh_corpus(),
+        "tum": C.tum_corpus(),
+        "cloud_ply": C.cloud_corpus(),
+    }
     if any(n.startswith("bag") for n in names):
         bag = C.make_bag_corpus(root / "corpus")
         corpora["bag_bytes"] = corpora["bag_topics"] = corpora["bag_metadata"] = bag
     figures: dict = {"seed": args.seed, "readers": {}}
     failed_any = False
-    print(f"{'reader':11s} {'cases':>6s} {'accepted':>8s} {'errors':>7s} {'failures':>8s} {'s':>6s}")
+    print(
+        f"{'reader':11s} {'cases':>6s} {'accepted':>8s} {'errors':>7s} {'failures':>8s} {'s':>6s}"
+    )
     try:
         for name in names:
             n_params, share = READERS[name]
@@ -76,7 +98,9 @@ def main() -> None:
                     outcomes[_case(name, corpora, params, tmp)] += 1
                 except C.FuzzFailure as exc:
                     text = str(exc)
-                    key = text.split(": ", 1)[-1][:80]  # same exception at the same place = one failure
+                    key = text.split(": ", 1)[-1][
+                        :80
+                    ]  # same exception at the same place = one failure
                     failures[key] += 1
                     examples.setdefault(key, text)
                 finally:
@@ -84,13 +108,20 @@ def main() -> None:
             dt = time.perf_counter() - t0
             n_fail = sum(failures.values())
             failed_any |= n_fail > 0
-            print(f"{name:11s} {n:6d} {outcomes['ok']:8d} {outcomes['error']:7d} {n_fail:8d} {dt:6.1f}")
+            print(
+                f"{name:11s} {n:6d} {outcomes['ok']:8d} {outcomes['error']:7d} {n_fail:8d} {dt:6.1f}"
+            )
             for key, count in failures.most_common(3):
                 print(f"    {count} x {examples[key][:240]}")
-            figures["readers"][name] = {"cases": n, "accepted": outcomes["ok"], "clean_errors": outcomes["error"],
-                                        "failures": n_fail, "distinct_failures": len(failures),
-                                        "examples": [examples[k] for k, _ in failures.most_common(5)],
-                                        "seconds": round(dt, 2)}
+            figures["readers"][name] = {
+                "cases": n,
+                "accepted": outcomes["ok"],
+                "clean_errors": outcomes["error"],
+                "failures": n_fail,
+                "distinct_failures": len(failures),
+                "examples": [examples[k] for k, _ in failures.most_common(5)],
+                "seconds": round(dt, 2),
+            }
     finally:
         shutil.rmtree(root, ignore_errors=True)
     path = write_results("fuzz_full", figures)

@@ -22,8 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
-    from muqi_graph.solver.pose_graph import optimize_graph
     from muqi_graph.io.g2o import read_g2o
+    from muqi_graph.solver.pose_graph import optimize_graph
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "real")
@@ -38,13 +38,24 @@ def main() -> None:
         t0 = time.perf_counter()
         res = optimize_graph(g, robust_kernel="none", loop_kernel_only=False, max_iterations=100)
         wall = time.perf_counter() - t0
-        row = {"graph": name, "kind": g.kind, "poses": len(g.poses), "edges": len(g.edges),
-               "initial_error": res.initial_error, "final_error": res.final_error,
-               "iterations": res.iterations, "converged": res.converged, "optimize_s": wall}
+        row = {
+            "graph": name,
+            "kind": g.kind,
+            "poses": len(g.poses),
+            "edges": len(g.edges),
+            "initial_error": res.initial_error,
+            "final_error": res.final_error,
+            "iterations": res.iterations,
+            "converged": res.converged,
+            "optimize_s": wall,
+        }
         rows.append(row)
-        print(f"{name:10s} {g.kind} {len(g.poses)} poses {len(g.edges)} edges: error {res.initial_error:.6g} -> "
-              f"{res.final_error:.6g} in {res.iterations} iterations ({'converged' if res.converged else 'not converged'}), "
-              f"{wall:.2f} s", flush=True)
+        print(
+            f"{name:10s} {g.kind} {len(g.poses)} poses {len(g.edges)} edges: error {res.initial_error:.6g} -> "
+            f"{res.final_error:.6g} in {res.iterations} iterations ({'converged' if res.converged else 'not converged'}), "
+            f"{wall:.2f} s",
+            flush=True,
+        )
     print("->", write_results("graph_real", {"graphs": rows}))
 
 

@@ -33,7 +33,9 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's package, not an installed one
+sys.path.insert(
+    0, str(Path(__file__).resolve().parents[1])
+)  # this checkout's package, not an installed one
 from common import write_results  # noqa: E402
 
 from muqi_graph.backend.pipeline import ProcessResult, finish_mission, prepare_mission  # noqa: E402
@@ -51,8 +53,12 @@ def figures(result: ProcessResult) -> dict[str, Any]:
         "true": acc.get("loops_true"),
         "false": acc.get("loops_false"),
         "false_any_direction": acc.get("loops_false_any_direction"),
-        "accepted_with_weak_axis": sum(1 for lp in accepted if lp.details.get("weak_axis", 0.0) > 0),
-        "refused_pairwise_inconsistent": sum(1 for lp in result.loops if lp.reason.startswith("pairwise")),
+        "accepted_with_weak_axis": sum(
+            1 for lp in accepted if lp.details.get("weak_axis", 0.0) > 0
+        ),
+        "refused_pairwise_inconsistent": sum(
+            1 for lp in result.loops if lp.reason.startswith("pairwise")
+        ),
         "sweep_ate_optimized_m": acc.get("sweep_ate_optimized", {}).get("rmse"),
         "sweep_ate_kiss_icp_m": acc.get("sweep_ate_kiss_icp", {}).get("rmse"),
         "loops_stage_s": result.timings.get("loops"),
@@ -63,12 +69,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bag", action="append", required=True, help="NAME=PATH of a bag (repeat)")
     ap.add_argument("--name", default="loop_closures", help="results file bench/results/NAME.json")
-    ap.add_argument("--weak-constraint", default="", help="comma-separated other values of loops.weak_constraint "
-                    "to judge the same registrations with (sensitivity), e.g. 0.09,0.15")
+    ap.add_argument(
+        "--weak-constraint",
+        default="",
+        help="comma-separated other values of loops.weak_constraint "
+        "to judge the same registrations with (sensitivity), e.g. 0.09,0.15",
+    )
     args = ap.parse_args()
     after_cfg = MuqiConfig()
     before_cfg = MuqiConfig()
-    before_cfg.loops = before_cfg.loops.model_copy(update={"degenerate_axis": "refuse", "pairwise_consistency": False})
+    before_cfg.loops = before_cfg.loops.model_copy(
+        update={"degenerate_axis": "refuse", "pairwise_consistency": False}
+    )
     runs = []
     for spec in args.bag:
         name, _, path = spec.partition("=")
@@ -78,23 +90,40 @@ def main() -> None:
         prep = prepare_mission(path, after_cfg)
         after = finish_mission(prep, after_cfg)
         before = finish_mission(prep, before_cfg, registrations=after.loops)
-        row = {"bag": name, "path": path, "sweeps": len(prep.sweeps), "before": figures(before),
-               "after": figures(after)}
+        row = {
+            "bag": name,
+            "path": path,
+            "sweeps": len(prep.sweeps),
+            "before": figures(before),
+            "after": figures(after),
+        }
         for w in [float(v) for v in args.weak_constraint.split(",") if v.strip()]:
             cfg = MuqiConfig()
             cfg.loops = cfg.loops.model_copy(update={"weak_constraint": w})
-            row[f"weak_constraint={w}"] = figures(finish_mission(prep, cfg, registrations=after.loops))
+            row[f"weak_constraint={w}"] = figures(
+                finish_mission(prep, cfg, registrations=after.loops)
+            )
         row["wall_s"] = time.perf_counter() - t0
         runs.append(row)
-        for k in [k for k in row if k == "before" or k == "after" or k.startswith("weak_constraint=")]:
+        for k in [
+            k for k in row if k == "before" or k == "after" or k.startswith("weak_constraint=")
+        ]:
             f = row[k]
-            print(f"{name:14s} {k:22s} candidates {f['candidates']:4d}  accepted {f['accepted']:3d}  true {f['true']}  "
-                  f"false {f['false']} (any direction {f['false_any_direction']})  weak-axis {f['accepted_with_weak_axis']}  "
-                  f"pairwise-refused {f['refused_pairwise_inconsistent']}  sweep ATE {100 * f['sweep_ate_optimized_m']:.2f} cm",
-                  flush=True)
-        path_out = write_results(args.name, {"command": " ".join(sys.argv), "default_weak_constraint":
-                                             after_cfg.loops.weak_constraint, "note":
-                                             "timings on a shared, loaded 2-core machine", "runs": runs})
+            print(
+                f"{name:14s} {k:22s} candidates {f['candidates']:4d}  accepted {f['accepted']:3d}  true {f['true']}  "
+                f"false {f['false']} (any direction {f['false_any_direction']})  weak-axis {f['accepted_with_weak_axis']}  "
+                f"pairwise-refused {f['refused_pairwise_inconsistent']}  sweep ATE {100 * f['sweep_ate_optimized_m']:.2f} cm",
+                flush=True,
+            )
+        path_out = write_results(
+            args.name,
+            {
+                "command": " ".join(sys.argv),
+                "default_weak_constraint": after_cfg.loops.weak_constraint,
+                "note": "timings on a shared, loaded 2-core machine",
+                "runs": runs,
+            },
+        )
     print(f"wrote {path_out}")
 
 

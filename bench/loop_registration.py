@@ -25,7 +25,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's package, not an installed one
+sys.path.insert(
+    0, str(Path(__file__).resolve().parents[1])
+)  # this checkout's package, not an installed one
 from common import write_results  # noqa: E402
 from loop_closures import figures  # noqa: E402
 
@@ -40,16 +42,27 @@ def loop_errors(result) -> dict[str, float | None]:
     """Median and max error (m; deg) of the accepted loops against the ground truth."""
     errs = [e for lp, e in zip(result.loops, loop_truth(result)) if lp.accepted and e is not None]
     if not errs:
-        return {"median_error_m": None, "max_error_m": None, "max_error_constrained_m": None, "max_error_deg": None}
+        return {
+            "median_error_m": None,
+            "max_error_m": None,
+            "max_error_constrained_m": None,
+            "max_error_deg": None,
+        }
     a = np.array(errs)
-    return {"median_error_m": float(np.median(a[:, 0])), "max_error_m": float(a[:, 0].max()),
-            "max_error_constrained_m": float(a[:, 2].max()), "max_error_deg": float(a[:, 1].max())}
+    return {
+        "median_error_m": float(np.median(a[:, 0])),
+        "max_error_m": float(a[:, 0].max()),
+        "max_error_constrained_m": float(a[:, 2].max()),
+        "max_error_deg": float(a[:, 1].max()),
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bag", action="append", required=True, help="NAME=PATH of a bag (repeat)")
-    ap.add_argument("--name", default="loop_registration", help="results file bench/results/NAME.json")
+    ap.add_argument(
+        "--name", default="loop_registration", help="results file bench/results/NAME.json"
+    )
     args = ap.parse_args()
     runs = []
     path_out = None
@@ -67,14 +80,28 @@ def main() -> None:
             f = figures(result) | loop_errors(result) | {"finish_wall_s": time.perf_counter() - t0}
             row[method] = f
             med = "-" if f["median_error_m"] is None else f"{100 * f['median_error_m']:.1f}"
-            mx = "-" if f["max_error_constrained_m"] is None else f"{100 * f['max_error_constrained_m']:.1f}"
-            print(f"{name:10s} {method:15s} candidates {f['candidates']:4d}  accepted {f['accepted']:3d}  true {f['true']}  "
-                  f"false {f['false']} (any direction {f['false_any_direction']})  loop error median {med} cm, "
-                  f"max constrained {mx} cm  sweep ATE {100 * f['sweep_ate_optimized_m']:.2f} cm "
-                  f"(KISS-ICP {100 * f['sweep_ate_kiss_icp_m']:.2f})  loops stage {f['loops_stage_s']:.1f} s", flush=True)
+            mx = (
+                "-"
+                if f["max_error_constrained_m"] is None
+                else f"{100 * f['max_error_constrained_m']:.1f}"
+            )
+            print(
+                f"{name:10s} {method:15s} candidates {f['candidates']:4d}  accepted {f['accepted']:3d}  true {f['true']}  "
+                f"false {f['false']} (any direction {f['false_any_direction']})  loop error median {med} cm, "
+                f"max constrained {mx} cm  sweep ATE {100 * f['sweep_ate_optimized_m']:.2f} cm "
+                f"(KISS-ICP {100 * f['sweep_ate_kiss_icp_m']:.2f})  loops stage {f['loops_stage_s']:.1f} s",
+                flush=True,
+            )
         runs.append(row)
-        path_out = write_results(args.name, {"command": " ".join(sys.argv), "default": MuqiConfig().loops.registration,
-                                             "note": "timings on a shared 2-core machine", "runs": runs})
+        path_out = write_results(
+            args.name,
+            {
+                "command": " ".join(sys.argv),
+                "default": MuqiConfig().loops.registration,
+                "note": "timings on a shared 2-core machine",
+                "runs": runs,
+            },
+        )
     print(f"wrote {path_out}")
 
 

@@ -54,16 +54,19 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
+from common import write_results  # noqa: E402
+
 from muqi_graph.frontend.pf.run import run_slam2d  # noqa: E402
 from muqi_graph.frontend.pf.settings import PFConfig  # noqa: E402
 from muqi_graph.io.carmen import read_carmen  # noqa: E402
 from muqi_graph.io.trajectory import read_tum  # noqa: E402
-from common import write_results  # noqa: E402
 
 LOG = ROOT.parent / "shared" / "data" / "real" / "mit-csail.clf"
 
 
-def endpoint_consistency(log, poses: np.ndarray, pgm: Path, yaml_origin, cell: float, max_range: float) -> dict:
+def endpoint_consistency(
+    log, poses: np.ndarray, pgm: Path, yaml_origin, cell: float, max_range: float
+) -> dict:
     img = np.array(__import__("PIL.Image", fromlist=["Image"]).open(pgm))
     occ = img[::-1] == 0  # row 0 = lowest y
     dist = ndimage.distance_transform_edt(~occ) * cell
@@ -83,8 +86,12 @@ def endpoint_consistency(log, poses: np.ndarray, pgm: Path, yaml_origin, cell: f
         d[inside] = dist[cy[inside], cx[inside]]
         ds.append(d)
     d = np.concatenate(ds)
-    return {"endpoints": int(d.size), "within_0.10m": float((d <= 0.10).mean()),
-            "within_0.05m": float((d <= 0.05).mean()), "median_m": float(np.median(d))}
+    return {
+        "endpoints": int(d.size),
+        "within_0.10m": float((d <= 0.10).mean()),
+        "within_0.05m": float((d <= 0.05).mean()),
+        "median_m": float(np.median(d)),
+    }
 
 
 def main() -> None:
@@ -92,9 +99,17 @@ def main() -> None:
     ap.add_argument("--log", type=Path, default=LOG)
     ap.add_argument("--particles", type=int, default=None)
     ap.add_argument("--threads", type=int, default=1, help="numba threads (default 1: one core)")
-    ap.add_argument("--out", type=Path, default=None, help="folder of the PNG and a copy of the JSON "
-                                                           "(default: bench/results only)")
-    ap.add_argument("--pf", default="{}", help="PFConfig overrides, JSON (default: none, the default configuration)")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder of the PNG and a copy of the JSON (default: bench/results only)",
+    )
+    ap.add_argument(
+        "--pf",
+        default="{}",
+        help="PFConfig overrides, JSON (default: none, the default configuration)",
+    )
     args = ap.parse_args()
     over = json.loads(args.pf)
     if args.particles is not None:
@@ -112,32 +127,54 @@ def main() -> None:
         yaw = 2 * np.arctan2(q[:, 2], q[:, 3])
         poses = np.column_stack([xyz[:, :2], yaw])
         origin = summary["map"]["origin"]
-        pf_c = endpoint_consistency(log, poses, tmp / "map.pgm", origin, cfg.cell, cfg.max_range_used)
+        pf_c = endpoint_consistency(
+            log, poses, tmp / "map.pgm", origin, cfg.cell, cfg.max_range_used
+        )
         # raw odometry, moved so that its first pose is the trajectory's first pose
         o = log.scans.odom_pose
-        c0 = math.cos(poses[0, 2] - o[0, 2]); s0 = math.sin(poses[0, 2] - o[0, 2])
+        c0 = math.cos(poses[0, 2] - o[0, 2])
+        s0 = math.sin(poses[0, 2] - o[0, 2])
         dx, dy = o[:, 0] - o[0, 0], o[:, 1] - o[0, 1]
-        od = np.column_stack([poses[0, 0] + c0 * dx - s0 * dy, poses[0, 1] + s0 * dx + c0 * dy, o[:, 2] - o[0, 2] + poses[0, 2]])
+        od = np.column_stack(
+            [
+                poses[0, 0] + c0 * dx - s0 * dy,
+                poses[0, 1] + s0 * dx + c0 * dy,
+                o[:, 2] - o[0, 2] + poses[0, 2],
+            ]
+        )
         od_c = endpoint_consistency(log, od, tmp / "map.pgm", origin, cfg.cell, cfg.max_range_used)
         out = args.out or ROOT / "bench" / "results"
         out.mkdir(parents=True, exist_ok=True)
         # a run with overrides is a variant: its own files, the default run's stay
-        name = "pf_mit_csail" if not over or over == {"particles": args.particles} else "pf_mit_csail_variant"
+        name = (
+            "pf_mit_csail"
+            if not over or over == {"particles": args.particles}
+            else "pf_mit_csail_variant"
+        )
         shutil.copy(tmp / "map.png", out / f"{name}.png")
         from numba import get_num_threads
 
         res = {
-            "command": "python bench/pf_mit_csail.py" + (f" --particles {args.particles}" if args.particles else "")
-                       + (f" --threads {args.threads}" if args.threads != 1 else "")
-                       + (f" --pf '{args.pf}'" if json.loads(args.pf) else ""),
+            "command": "python bench/pf_mit_csail.py"
+            + (f" --particles {args.particles}" if args.particles else "")
+            + (f" --threads {args.threads}" if args.threads != 1 else "")
+            + (f" --pf '{args.pf}'" if json.loads(args.pf) else ""),
             "numba_threads": get_num_threads(),
-            "log": str(args.log), "data_s": log.duration, "scans": len(log.scans),
-            "wall_s": wall, "cpu_s": cpu, "x_real_time": log.duration / wall, "x_real_time_cpu": log.duration / cpu,
-            "updates": summary["updates"], "resamplings": summary["resamplings"],
-            "update_ms_median": summary["update_ms_median"], "update_ms_p95": summary["update_ms_p95"],
+            "log": str(args.log),
+            "data_s": log.duration,
+            "scans": len(log.scans),
+            "wall_s": wall,
+            "cpu_s": cpu,
+            "x_real_time": log.duration / wall,
+            "x_real_time_cpu": log.duration / cpu,
+            "updates": summary["updates"],
+            "resamplings": summary["resamplings"],
+            "update_ms_median": summary["update_ms_median"],
+            "update_ms_p95": summary["update_ms_p95"],
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "map_tiles_mb": summary["map_memory_mb"],
-            "proxy_endpoint_consistency_pf": pf_c, "proxy_endpoint_consistency_odometry": od_c,
+            "proxy_endpoint_consistency_pf": pf_c,
+            "proxy_endpoint_consistency_odometry": od_c,
             "official_relation_error": "not computable here: the benchmark relations of this log are held back",
             "particles": summary["particles"],
         }

@@ -26,7 +26,9 @@ from muqi_graph.sim.kinematics import DiffDriveBase  # noqa: E402
 
 
 def main() -> None:
-    cfg = noise_free(MuqiConfig.model_validate({"controller": {"cruise_speed": 0.3}}))  # the thesis' speed
+    cfg = noise_free(
+        MuqiConfig.model_validate({"controller": {"cruise_speed": 0.3}})
+    )  # the thesis' speed
     base = DiffDriveBase(cfg.robot, cfg.odometry, np.random.default_rng(0), (0.0, 0.0, 0.0))
     follower = RouteFollower([Waypoint(3.0, 3.0, math.pi / 2)], cfg.controller, cfg.robot)
     dt = 1.0 / cfg.sim.control_rate_hz
@@ -50,7 +52,12 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(2, 2, figsize=(9, 6), sharex=True)
-    panels = [(1, "x (m)", 3.0), (4, "v (m/s)", None), (3, "theta (deg)", 90.0), (5, "w (rad/s)", None)]
+    panels = [
+        (1, "x (m)", 3.0),
+        (4, "v (m/s)", None),
+        (3, "theta (deg)", 90.0),
+        (5, "w (rad/s)", None),
+    ]
     for a, (col, label, goal) in zip(ax.ravel(), panels):
         y = np.degrees(data[:, col]) if "deg" in label else data[:, col]
         a.plot(data[:, 0], y)
@@ -61,18 +68,28 @@ def main() -> None:
         a.grid(alpha=0.3)
     for a in ax[1]:
         a.set_xlabel("t (s)")
-    fig.suptitle(f"Polar controller to (3 m, 3 m, 90 deg): settled at {settle_t:.1f} s, "
-                 f"error {err * 100:.2f} cm / {herr:.2f} deg (thesis Fig. 4.1: < 20 s)")
+    fig.suptitle(
+        f"Polar controller to (3 m, 3 m, 90 deg): settled at {settle_t:.1f} s, "
+        f"error {err * 100:.2f} cm / {herr:.2f} deg (thesis Fig. 4.1: < 20 s)"
+    )
     fig.tight_layout()
     RESULTS.mkdir(parents=True, exist_ok=True)
     png = RESULTS / "polar_fig41.png"
     fig.savefig(png, dpi=90)
-    figures = {"settle_s": settle_t, "final_error_m": err, "final_heading_error_deg": herr,
-               "heading_overshoot_deg": overshoot, "thesis_settle_s": "< 20", "gains": cfg.controller.model_dump(),
-               "plot": png.name}
+    figures = {
+        "settle_s": settle_t,
+        "final_error_m": err,
+        "final_heading_error_deg": herr,
+        "heading_overshoot_deg": overshoot,
+        "thesis_settle_s": "< 20",
+        "gains": cfg.controller.model_dump(),
+        "plot": png.name,
+    }
     path = write_results("polar_fig41", figures)
-    print(f"settled in {settle_t:.2f} s (thesis: < 20 s); final error {err * 100:.2f} cm, {herr:.2f} deg; "
-          f"heading overshoot {overshoot:.1f} deg -> {path}, {png}")
+    print(
+        f"settled in {settle_t:.2f} s (thesis: < 20 s); final error {err * 100:.2f} cm, {herr:.2f} deg; "
+        f"heading overshoot {overshoot:.1f} deg -> {path}, {png}"
+    )
 
 
 if __name__ == "__main__":

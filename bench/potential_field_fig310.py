@@ -74,12 +74,22 @@ def main() -> None:
     for c, r in CIRCLES:
         inside |= np.hypot(Q[:, 0] - c[0], Q[:, 1] - c[1]) < r
     fig, ax = plt.subplots(1, 3, figsize=(15, 5.2))
-    for a, f, title in zip(ax, (fa, fr, fa + fr), ("(a) attraction", "(b) repulsion", "(c) navigation (total)")):
+    for a, f, title in zip(
+        ax, (fa, fr, fa + fr), ("(a) attraction", "(b) repulsion", "(c) navigation (total)")
+    ):
         n = np.linalg.norm(f, axis=1)
         u = np.where(n[:, None] > 0, f / np.maximum(n, 1e-12)[:, None], 0.0)
         u[inside] = 0.0
-        a.quiver(Q[:, 0], Q[:, 1], u[:, 0], u[:, 1], np.log10(np.maximum(n, 1e-6)), cmap="viridis",
-                 scale=45, width=0.003)
+        a.quiver(
+            Q[:, 0],
+            Q[:, 1],
+            u[:, 0],
+            u[:, 1],
+            np.log10(np.maximum(n, 1e-6)),
+            cmap="viridis",
+            scale=45,
+            width=0.003,
+        )
         for c, r in CIRCLES:
             a.add_patch(plt.Circle(c, r, color="tab:red", alpha=0.8))
             a.add_patch(plt.Circle(c, r + cfg.q_star, color="tab:red", fill=False, ls=":", lw=0.8))
@@ -91,26 +101,36 @@ def main() -> None:
         a.set_ylim(0, 20)
         a.set_aspect("equal")
         a.set_title(title)
-    fig.suptitle(f"Potential field (thesis Fig. 3.10): start {START}, goal {GOAL}; "
-                 f"{'reached' if reached else 'NOT reached'} in {len(path) - 1} steps, path {length:.2f} m, "
-                 f"min clearance {clear.min():.2f} m")
+    fig.suptitle(
+        f"Potential field (thesis Fig. 3.10): start {START}, goal {GOAL}; "
+        f"{'reached' if reached else 'NOT reached'} in {len(path) - 1} steps, path {length:.2f} m, "
+        f"min clearance {clear.min():.2f} m"
+    )
     fig.tight_layout()
     RESULTS.mkdir(parents=True, exist_ok=True)
     png = RESULTS / "potential_field_fig310.png"
     fig.savefig(png, dpi=80)
     figures = {
-        "start": START, "goal": GOAL, "reached": bool(reached), "final_error_m": end_err,
-        "steps": len(path) - 1, "path_length_m": length, "straight_line_m": straight,
-        "min_clearance_m": float(clear.min()), "straight_line_min_clearance_m": line_min_clear,
+        "start": START,
+        "goal": GOAL,
+        "reached": bool(reached),
+        "final_error_m": end_err,
+        "steps": len(path) - 1,
+        "path_length_m": length,
+        "straight_line_m": straight,
+        "min_clearance_m": float(clear.min()),
+        "straight_line_min_clearance_m": line_min_clear,
         "obstacles": [{"center": c, "radius": r} for c, r in CIRCLES],
         "obstacle_layout_source": "chosen here: the thesis text gives no positions (figure not in the text)",
         "gains": {"zeta": cfg.zeta, "eta": cfg.eta, "q_star": cfg.q_star, "step": cfg.step},
         "plot": png.name,
     }
     path_json = write_results("potential_field_fig310", figures)
-    print(f"goal {'reached' if reached else 'NOT reached'}: {len(path) - 1} steps, final error {end_err:.3f} m, "
-          f"path {length:.2f} m (straight line {straight:.2f} m, which would pass {line_min_clear:.2f} m from an obstacle "
-          f"edge; negative = through it), min clearance of the path {clear.min():.2f} m -> {path_json}, {png}")
+    print(
+        f"goal {'reached' if reached else 'NOT reached'}: {len(path) - 1} steps, final error {end_err:.3f} m, "
+        f"path {length:.2f} m (straight line {straight:.2f} m, which would pass {line_min_clear:.2f} m from an obstacle "
+        f"edge; negative = through it), min clearance of the path {clear.min():.2f} m -> {path_json}, {png}"
+    )
 
 
 if __name__ == "__main__":

@@ -61,7 +61,9 @@ MISSIONS = {
     # the mine at the thesis' 0.3 m/s instead of the survey speed: sparser walls (see README)
     "mine_thesis_speed": ("mine", ["--duration", "700"]),
 }
-MISSION_CONFIG = {"mine_thesis_speed": "controller: {cruise_speed: 0.3}\n"}  # written to BAGS/KEY.yaml, passed as --config
+MISSION_CONFIG = {
+    "mine_thesis_speed": "controller: {cruise_speed: 0.3}\n"
+}  # written to BAGS/KEY.yaml, passed as --config
 from muqi_graph.eval.map_metrics import COMPLETE_WITHIN, SAMPLES, SEEN_MAX_INCIDENCE_DEG, SEEN_RANGE  # noqa: E402
 
 
@@ -120,7 +122,11 @@ def child(bag: Path, world_name: str, run: Path | None) -> dict:
     R, p = interpolate_poses(m.ground_truth, m.scans.t)
     laser = p + np.einsum("pij,j->pi", R, T_bm[:3, 3])
     seen = seen_mask(samples, snorm, laser, scene, SEEN_RANGE, SEEN_MAX_INCIDENCE_DEG)
-    complete = completeness(samples[seen], pts, (COMPLETE_WITHIN,))[f"{COMPLETE_WITHIN:g}"] if seen.any() else float("nan")
+    complete = (
+        completeness(samples[seen], pts, (COMPLETE_WITHIN,))[f"{COMPLETE_WITHIN:g}"]
+        if seen.any()
+        else float("nan")
+    )
     # the same within the range where the lidar's angular step can sample the tolerance at all
     # (two beams one step apart at range r are r * step apart; a sample midway is within the
     # tolerance of one of them in both directions only if r * step <= tolerance * sqrt(2))
@@ -128,32 +134,58 @@ def child(bag: Path, world_name: str, run: Path | None) -> dict:
     step = 2.0 * np.pi / float(lidar.get("beams_per_turn", 360))
     resolvable_range = min(SEEN_RANGE, COMPLETE_WITHIN * np.sqrt(2.0) / step)
     seen_r = seen_mask(samples, snorm, laser, scene, resolvable_range, SEEN_MAX_INCIDENCE_DEG)
-    complete_r = completeness(samples[seen_r], pts, (COMPLETE_WITHIN,))[f"{COMPLETE_WITHIN:g}"] if seen_r.any() else float("nan")
+    complete_r = (
+        completeness(samples[seen_r], pts, (COMPLETE_WITHIN,))[f"{COMPLETE_WITHIN:g}"]
+        if seen_r.any()
+        else float("nan")
+    )
     # mesh to truth
     mesh_fig: dict = {}
     if len(r.mesh_triangles):
         d_mesh = MeshScene(mv, r.mesh_triangles).distance(samples[seen])
         mesh_fig["completeness_mesh"] = float(np.mean(d_mesh <= COMPLETE_WITHIN))
-        om = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mv), o3d.utility.Vector3iVector(r.mesh_triangles))
+        om = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(mv), o3d.utility.Vector3iVector(r.mesh_triangles)
+        )
         ms = np.asarray(om.sample_points_uniformly(SAMPLES).points)
         dm = dist(ms)
-        mesh_fig |= {"mesh_p95_m": float(np.percentile(dm, 95)), "mesh_rms_m": float(np.sqrt(np.mean(dm ** 2))),
-                    "mesh_p50_m": float(np.percentile(dm, 50)), "mesh_triangles": int(len(r.mesh_triangles)),
-                    "mesh_watertight": bool(r.stats["mesh"]["watertight"]), "mesh_depth": r.stats["mesh"].get("depth")}
+        mesh_fig |= {
+            "mesh_p95_m": float(np.percentile(dm, 95)),
+            "mesh_rms_m": float(np.sqrt(np.mean(dm**2))),
+            "mesh_p50_m": float(np.percentile(dm, 50)),
+            "mesh_triangles": int(len(r.mesh_triangles)),
+            "mesh_watertight": bool(r.stats["mesh"]["watertight"]),
+            "mesh_depth": r.stats["mesh"].get("depth"),
+        }
     from muqi_graph.eval.dimensions import plan_dimension_checks
 
     plan_dims = plan_dimension_checks(pts, world_name, cfg.plan_height, cfg.plan_thickness)
     return {
         "plan_dimensions": plan_dims,
-        "bag": str(bag), "world": world_name, "trajectory": "ground_truth" if run is None else str(run),
-        "duration_s": float(m.scans.t[-1] - m.scans.t[0]), "beams": int(r.stats["beams_in"]),
-        "points": int(len(pts)), "rms_m": float(np.sqrt(np.mean(dc ** 2))), "mean_m": float(dc.mean()),
-        "p50_m": float(np.percentile(dc, 50)), "p95_m": float(np.percentile(dc, 95)), "max_m": float(dc.max()),
-        "completeness": complete, "seen_fraction": float(seen.mean()),
-        "completeness_resolvable": complete_r, "resolvable_range_m": float(resolvable_range),
-        "seen_resolvable_fraction": float(seen_r.mean()), **mesh_fig,
-        "t_fusion_s": r.timings["fusion"], "t_clean_s": r.timings["clean"], "t_mesh_s": r.timings.get("mesh", 0.0),
-        "t_total_s": wall, "rss_after_read_mb": rss_read, "rss_peak_mb": rss_peak, "stats": r.stats,
+        "bag": str(bag),
+        "world": world_name,
+        "trajectory": "ground_truth" if run is None else str(run),
+        "duration_s": float(m.scans.t[-1] - m.scans.t[0]),
+        "beams": int(r.stats["beams_in"]),
+        "points": int(len(pts)),
+        "rms_m": float(np.sqrt(np.mean(dc**2))),
+        "mean_m": float(dc.mean()),
+        "p50_m": float(np.percentile(dc, 50)),
+        "p95_m": float(np.percentile(dc, 95)),
+        "max_m": float(dc.max()),
+        "completeness": complete,
+        "seen_fraction": float(seen.mean()),
+        "completeness_resolvable": complete_r,
+        "resolvable_range_m": float(resolvable_range),
+        "seen_resolvable_fraction": float(seen_r.mean()),
+        **mesh_fig,
+        "t_fusion_s": r.timings["fusion"],
+        "t_clean_s": r.timings["clean"],
+        "t_mesh_s": r.timings.get("mesh", 0.0),
+        "t_total_s": wall,
+        "rss_after_read_mb": rss_read,
+        "rss_peak_mb": rss_peak,
+        "stats": r.stats,
     }
 
 
@@ -161,7 +193,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bags", type=Path, default=Path("/tmp/muqi-recon"))
     ap.add_argument("--only", default="basement,basement5,mine,basement20")
-    ap.add_argument("--run", action="append", default=[], help="WORLDKEY=RUN: use RUN/trajectory_tum.txt")
+    ap.add_argument(
+        "--run", action="append", default=[], help="WORLDKEY=RUN: use RUN/trajectory_tum.txt"
+    )
     ap.add_argument("--child", nargs=3, metavar=("BAG", "WORLD", "RUN"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -171,9 +205,14 @@ def main() -> None:
     runs = dict(kv.split("=", 1) for kv in args.run)
     results = {}
     old = Path(__file__).resolve().parent / "results" / "recon_accuracy.json"
-    if old.exists():  # keep the missions not rerun this time (those that say which revision made them)
-        results = {k: v for k, v in json.loads(old.read_text()).get("figures", {}).get("missions", {}).items()
-                   if k in MISSIONS and "revision" in v}
+    if (
+        old.exists()
+    ):  # keep the missions not rerun this time (those that say which revision made them)
+        results = {
+            k: v
+            for k, v in json.loads(old.read_text()).get("figures", {}).get("missions", {}).items()
+            if k in MISSIONS and "revision" in v
+        }
     for key in args.only.split(","):
         world, sim_args = MISSIONS[key]
         bag = args.bags / key
@@ -183,37 +222,87 @@ def main() -> None:
                 conf = args.bags / f"{key}.yaml"
                 conf.write_text(MISSION_CONFIG[key])
                 pre = ["--config", str(conf)]
-            cmd = [sys.executable, "-m", "cli.main", *pre, "simulate", "--world", world, *sim_args, "-o", str(bag)]
+            cmd = [
+                sys.executable,
+                "-m",
+                "cli.main",
+                *pre,
+                "simulate",
+                "--world",
+                world,
+                *sim_args,
+                "-o",
+                str(bag),
+            ]
             print("simulating:", " ".join(cmd[2:]), flush=True)
-            subprocess.run(cmd, check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1])
-        proc = subprocess.run([sys.executable, __file__, "--child", str(bag), world, runs.get(key, "-")],
-                              capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1])
+            subprocess.run(
+                cmd, check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1]
+            )
+        proc = subprocess.run(
+            [sys.executable, __file__, "--child", str(bag), world, runs.get(key, "-")],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parents[1],
+        )
         if proc.returncode != 0:
             print(proc.stderr[-3000:], file=sys.stderr)
             raise SystemExit(f"{key}: child failed")
-        results[key] = json.loads(proc.stdout.strip().splitlines()[-1]) | {"revision": git_revision()}
+        results[key] = json.loads(proc.stdout.strip().splitlines()[-1]) | {
+            "revision": git_revision()
+        }
         rr = results[key]
-        print(f"{key:11s} {rr['duration_s']:6.0f}s {rr['beams']:9d} beams {rr['points']:8d} pts  "
-              f"rms {rr['rms_m'] * 100:.2f} cm  mean {rr['mean_m'] * 100:.2f}  p50 {rr['p50_m'] * 100:.2f}  "
-              f"p95 {rr['p95_m'] * 100:.2f}  max {rr['max_m'] * 100:.1f}  complete {rr['completeness'] * 100:.1f} % "
-              f"(within {rr['resolvable_range_m']:.2f} m: {rr['completeness_resolvable'] * 100:.1f} %; mesh {rr.get('completeness_mesh', float('nan')) * 100:.1f} %)  "
-              f"mesh p95 {rr.get('mesh_p95_m', float('nan')) * 100:.2f} cm  "
-              f"fusion {rr['t_fusion_s']:.1f} s clean {rr['t_clean_s']:.1f} s mesh {rr['t_mesh_s']:.1f} s  "
-              f"peak {rr['rss_peak_mb']:.0f} MB", flush=True)
+        print(
+            f"{key:11s} {rr['duration_s']:6.0f}s {rr['beams']:9d} beams {rr['points']:8d} pts  "
+            f"rms {rr['rms_m'] * 100:.2f} cm  mean {rr['mean_m'] * 100:.2f}  p50 {rr['p50_m'] * 100:.2f}  "
+            f"p95 {rr['p95_m'] * 100:.2f}  max {rr['max_m'] * 100:.1f}  complete {rr['completeness'] * 100:.1f} % "
+            f"(within {rr['resolvable_range_m']:.2f} m: {rr['completeness_resolvable'] * 100:.1f} %; mesh {rr.get('completeness_mesh', float('nan')) * 100:.1f} %)  "
+            f"mesh p95 {rr.get('mesh_p95_m', float('nan')) * 100:.2f} cm  "
+            f"fusion {rr['t_fusion_s']:.1f} s clean {rr['t_clean_s']:.1f} s mesh {rr['t_mesh_s']:.1f} s  "
+            f"peak {rr['rss_peak_mb']:.0f} MB",
+            flush=True,
+        )
         for d in rr.get("plan_dimensions", []):
-            err = "not measured: " + d.get("why", "") if d["measured_m"] is None else f"error {d['error_m'] * 100:+.2f} cm"
-            print(f"    plan slice z={d['slice_height_m']:.2f} m  {d['name']:15s} true {d['nominal_m']:.3f} m  {err}", flush=True)
-    figures: dict = {"missions": results,
-                     "definitions": {"seen": f"a laser position within {SEEN_RANGE} m, clear line of sight, incidence "
-                                             f"< {SEEN_MAX_INCIDENCE_DEG} deg", "complete_within_m": COMPLETE_WITHIN,
-                                     "seen_resolvable": "the same within tolerance * sqrt(2) / angular step of the lidar",
-                                     "samples": SAMPLES},
-                     "targets": {"rms_m": 0.015, "completeness": 0.95, "mesh_p95_m": 0.05, "t_total_5min_s": 30,
-                                 "rss_5min_mb": 2048}}
+            err = (
+                "not measured: " + d.get("why", "")
+                if d["measured_m"] is None
+                else f"error {d['error_m'] * 100:+.2f} cm"
+            )
+            print(
+                f"    plan slice z={d['slice_height_m']:.2f} m  {d['name']:15s} true {d['nominal_m']:.3f} m  {err}",
+                flush=True,
+            )
+    figures: dict = {
+        "missions": results,
+        "definitions": {
+            "seen": f"a laser position within {SEEN_RANGE} m, clear line of sight, incidence "
+            f"< {SEEN_MAX_INCIDENCE_DEG} deg",
+            "complete_within_m": COMPLETE_WITHIN,
+            "seen_resolvable": "the same within tolerance * sqrt(2) / angular step of the lidar",
+            "samples": SAMPLES,
+        },
+        "targets": {
+            "rms_m": 0.015,
+            "completeness": 0.95,
+            "mesh_p95_m": 0.05,
+            "t_total_5min_s": 30,
+            "rss_5min_mb": 2048,
+        },
+    }
     if "basement5" in results and "basement20" in results:
         a, b = results["basement5"], results["basement20"]
-        figures["growth_5_to_20_min"] = {k: b[k] / a[k] for k in ("duration_s", "beams", "points", "t_fusion_s",
-                                                                  "t_clean_s", "t_mesh_s", "t_total_s", "rss_peak_mb")}
+        figures["growth_5_to_20_min"] = {
+            k: b[k] / a[k]
+            for k in (
+                "duration_s",
+                "beams",
+                "points",
+                "t_fusion_s",
+                "t_clean_s",
+                "t_mesh_s",
+                "t_total_s",
+                "rss_peak_mb",
+            )
+        }
         g = figures["growth_5_to_20_min"]
         print("growth 5 -> 20 min: " + "  ".join(f"{k} x{v:.2f}" for k, v in g.items()))
     print("wrote", write_results("recon_accuracy", figures))

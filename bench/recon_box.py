@@ -19,8 +19,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import RESULTS, write_results  # noqa: E402
@@ -34,8 +32,23 @@ def main() -> None:
     args = ap.parse_args()
     root = Path(__file__).resolve().parents[1]
     if not args.bag.exists():
-        subprocess.run([sys.executable, "-m", "cli.main", "simulate", "--world", "box", "--duration", "40",
-                        "-o", str(args.bag)], check=True, capture_output=True, cwd=root)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "cli.main",
+                "simulate",
+                "--world",
+                "box",
+                "--duration",
+                "40",
+                "-o",
+                str(args.bag),
+            ],
+            check=True,
+            capture_output=True,
+            cwd=root,
+        )
     import matplotlib
 
     matplotlib.use("Agg")
@@ -51,10 +64,17 @@ def main() -> None:
     d = float(m.static_tf[("tilt_link", "laser")][2, 3])
     raw = place_beams(m.scans, m.ground_truth, m.tilt_t, m.tilt, T, d).points
     r = reconstruct_scans(m.scans, m.ground_truth, m.tilt_t, m.tilt, T, d, ReconConfig())
-    figures: dict = {"walls": {}, "bag": str(args.bag), "points": int(len(r.points)), "beams": int(len(raw))}
+    figures: dict = {
+        "walls": {},
+        "bag": str(args.bag),
+        "points": int(len(r.points)),
+        "beams": int(len(raw)),
+    }
     fig, axes = plt.subplots(2, 4, figsize=(16, 6.5))
-    print(f"{'wall':5s} {'true':>8s} | {'thesis mean':>11s} {'sd':>6s} | {'raw mean':>9s} {'sd':>6s} {'n':>6s} | "
-          f"{'cloud mean':>10s} {'sd':>6s} {'n':>5s} | {'|err|':>6s}")
+    print(
+        f"{'wall':5s} {'true':>8s} | {'thesis mean':>11s} {'sd':>6s} | {'raw mean':>9s} {'sd':>6s} {'n':>6s} | "
+        f"{'cloud mean':>10s} {'sd':>6s} {'n':>5s} | {'|err|':>6s}"
+    )
     ok = True
     for col, (name, axis, coord) in enumerate(BOX_WALLS):
         vr = wall_points(raw, axis, coord)
@@ -62,23 +82,40 @@ def main() -> None:
         tm, ts = THESIS[name]
         err = abs(vc.mean() - coord)
         ok &= err <= 0.002
-        figures["walls"][name] = {"true_m": coord, "thesis_mean_m": tm, "thesis_sd_m": ts,
-                                  "raw_mean_m": float(vr.mean()), "raw_sd_m": float(vr.std()), "raw_n": int(len(vr)),
-                                  "cloud_mean_m": float(vc.mean()), "cloud_sd_m": float(vc.std()), "cloud_n": int(len(vc)),
-                                  "cloud_error_m": float(vc.mean() - coord)}
-        print(f"{name:5s} {coord:8.4f} | {tm:11.3f} {ts:6.3f} | {vr.mean():9.4f} {vr.std():6.4f} {len(vr):6d} | "
-              f"{vc.mean():10.4f} {vc.std():6.4f} {len(vc):5d} | {err * 1000:5.2f}mm")
+        figures["walls"][name] = {
+            "true_m": coord,
+            "thesis_mean_m": tm,
+            "thesis_sd_m": ts,
+            "raw_mean_m": float(vr.mean()),
+            "raw_sd_m": float(vr.std()),
+            "raw_n": int(len(vr)),
+            "cloud_mean_m": float(vc.mean()),
+            "cloud_sd_m": float(vc.std()),
+            "cloud_n": int(len(vc)),
+            "cloud_error_m": float(vc.mean() - coord),
+        }
+        print(
+            f"{name:5s} {coord:8.4f} | {tm:11.3f} {ts:6.3f} | {vr.mean():9.4f} {vr.std():6.4f} {len(vr):6d} | "
+            f"{vc.mean():10.4f} {vc.std():6.4f} {len(vc):5d} | {err * 1000:5.2f}mm"
+        )
         for row, (v, what) in enumerate(((vr, "raw beams"), (vc, "fused cloud"))):
             ax = axes[row, col]
-            ax.hist(v, bins=60, range=(coord - 0.03, coord + 0.03), color="C0" if row == 0 else "C2")
+            ax.hist(
+                v, bins=60, range=(coord - 0.03, coord + 0.03), color="C0" if row == 0 else "C2"
+            )
             ax.axvline(coord, color="k", lw=1, label="true wall")
             ax.axvline(v.mean(), color="r", lw=1, ls="--", label=f"mean {v.mean():.4f}")
-            ax.set_title(f"wall {name} ({'xy'[axis]} = {coord:+.3f} m), {what}\nsd {v.std() * 1000:.1f} mm, n = {len(v)}",
-                         fontsize=9)
+            ax.set_title(
+                f"wall {name} ({'xy'[axis]} = {coord:+.3f} m), {what}\nsd {v.std() * 1000:.1f} mm, n = {len(v)}",
+                fontsize=9,
+            )
             ax.set_xlabel(f"{'xy'[axis]} (m)")
             ax.legend(fontsize=7)
-    fig.suptitle("Box experiment, static nodding 40 s: wall positions (cf. thesis Figs. 4.10-4.11; "
-                 "thesis means -0.439 / 0.445 / -0.253 / 0.248 m, sd 8 / 11 / 3 / 3 mm)", fontsize=10)
+    fig.suptitle(
+        "Box experiment, static nodding 40 s: wall positions (cf. thesis Figs. 4.10-4.11; "
+        "thesis means -0.439 / 0.445 / -0.253 / 0.248 m, sd 8 / 11 / 3 / 3 mm)",
+        fontsize=10,
+    )
     fig.tight_layout()
     RESULTS.mkdir(parents=True, exist_ok=True)
     png = RESULTS / "recon_box_walls.png"

@@ -39,11 +39,11 @@ def child(bag: Path, run: Path, code: Path) -> dict:
     sys.path.insert(0, str(code))
     from soak import RssSampler  # noqa: E402
 
+    import muqi_graph
     from muqi_graph.backend.ingest import PoseStream, read_mission
     from muqi_graph.io.trajectory import read_tum
     from muqi_graph.recon import ReconConfig, reconstruct_scans
 
-    import muqi_graph
     assert Path(muqi_graph.__file__).resolve().is_relative_to(code.resolve()), muqi_graph.__file__
     with RssSampler() as s:
         s.set("read")
@@ -59,32 +59,59 @@ def child(bag: Path, run: Path, code: Path) -> dict:
         d = float(m.static_tf[("tilt_link", "laser")][2, 3])
         cfg = ReconConfig()
         t1 = time.perf_counter()
-        r = reconstruct_scans(m.scans, poses, m.tilt_t if len(m.tilt_t) else None, m.tilt if len(m.tilt) else None,
-                              T_bm, d, cfg, progress=lambda stage, done, n: s.set("recon-" + stage))
+        r = reconstruct_scans(
+            m.scans,
+            poses,
+            m.tilt_t if len(m.tilt_t) else None,
+            m.tilt if len(m.tilt) else None,
+            T_bm,
+            d,
+            cfg,
+            progress=lambda stage, done, n: s.set("recon-" + stage),
+        )
         recon_s = time.perf_counter() - t1
         s.set("end")
     import resource
 
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     pts = int(len(r.points))
-    return {"bag": str(bag), "run": str(run), "scans": int(len(m.scans.t)), "read_s": read_s, "recon_s": recon_s,
-            "recon_timings_s": r.timings, "after_read_mb": after_read, "peak_rss_mb": peak,
-            "recon_rise_mb": peak - after_read, "voxels": int(r.stats.get("voxels", 0)), "points": pts,
-            "mesh_triangles": int(len(r.mesh_triangles)),
-            "bytes_per_point": (peak - after_read) * 2**20 / max(pts, 1),
-            "stats": json.loads(json.dumps(r.stats, default=str)),
-            "config": {k: v for k, v in cfg.model_dump().items() if "tile" in k or "budget" in k},
-            "stages": {k: {"start_mb": s.starts.get(k), "peak_mb": v} for k, v in s.peaks.items()}}
+    return {
+        "bag": str(bag),
+        "run": str(run),
+        "scans": int(len(m.scans.t)),
+        "read_s": read_s,
+        "recon_s": recon_s,
+        "recon_timings_s": r.timings,
+        "after_read_mb": after_read,
+        "peak_rss_mb": peak,
+        "recon_rise_mb": peak - after_read,
+        "voxels": int(r.stats.get("voxels", 0)),
+        "points": pts,
+        "mesh_triangles": int(len(r.mesh_triangles)),
+        "bytes_per_point": (peak - after_read) * 2**20 / max(pts, 1),
+        "stats": json.loads(json.dumps(r.stats, default=str)),
+        "config": {k: v for k, v in cfg.model_dump().items() if "tile" in k or "budget" in k},
+        "stages": {k: {"start_mb": s.starts.get(k), "peak_mb": v} for k, v in s.peaks.items()},
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=Path, default=Path("/tmp/soak6/bags"), help="folder with mine-N bags and run-mine-N runs")
+    ap.add_argument(
+        "--runs",
+        type=Path,
+        default=Path("/tmp/soak6/bags"),
+        help="folder with mine-N bags and run-mine-N runs",
+    )
     ap.add_argument("--minutes", default="15,30,60")
-    ap.add_argument("--code", type=Path, default=ROOT, help="checkout whose muqi_graph reconstructs")
+    ap.add_argument(
+        "--code", type=Path, default=ROOT, help="checkout whose muqi_graph reconstructs"
+    )
     ap.add_argument("--label", default="branch", help="name of this code variant in the results")
     ap.add_argument("--name", default="recon_memory")
-    ap.add_argument("--merge", action="store_true", help="keep other labels' rows already in the results file")
+    ap.add_argument(
+        "--merge", action="store_true", help="keep other labels' rows already in the results file"
+    )
     ap.add_argument("--child", nargs=3, metavar=("BAG", "RUN", "CODE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -95,25 +122,48 @@ def main() -> None:
     rows: list[dict] = []
     old: list[dict] = []
     if args.merge and results.exists():
-        old = [r for r in json.loads(results.read_text())["figures"]["runs"] if r["label"] != args.label]
+        old = [
+            r
+            for r in json.loads(results.read_text())["figures"]["runs"]
+            if r["label"] != args.label
+        ]
     for minutes in [float(x) for x in args.minutes.split(",")]:
         n = round(minutes * 60)
         bag, run = args.runs / f"mine-{n}", args.runs / f"run-mine-{n}"
         env = dict(os.environ, PYTHONPATH=str(args.code))
-        proc = subprocess.run([sys.executable, __file__, "--child", str(bag), str(run), str(args.code)],
-                              capture_output=True, text=True, cwd=args.code, env=env)
+        proc = subprocess.run(
+            [sys.executable, __file__, "--child", str(bag), str(run), str(args.code)],
+            capture_output=True,
+            text=True,
+            cwd=args.code,
+            env=env,
+        )
         if proc.returncode != 0:
             raise SystemExit(f"recon of {bag} failed: {proc.stderr[-3000:]}")
-        row = {"label": args.label, "minutes": minutes, "code": str(args.code), **json.loads(proc.stdout.splitlines()[-1])}
+        row = {
+            "label": args.label,
+            "minutes": minutes,
+            "code": str(args.code),
+            **json.loads(proc.stdout.splitlines()[-1]),
+        }
         rows.append(row)
         st = ", ".join(f"{k} {v['peak_mb']:.0f}" for k, v in row["stages"].items())
         tm = ", ".join(f"{k} {v:.0f} s" for k, v in row["recon_timings_s"].items())
-        print(f"{args.label:8s} {minutes:4g} min: peak RSS {row['peak_rss_mb']:.0f} MB (after read {row['after_read_mb']:.0f} MB, "
-              f"recon rise {row['recon_rise_mb']:.0f} MB = {row['bytes_per_point']:.0f} B/point); "
-              f"{row['voxels']} voxels, {row['points']} points, {row['mesh_triangles']} triangles; "
-              f"recon {row['recon_s']:.0f} s ({tm}); stage peaks MB: {st}", flush=True)
-        write_results(args.name, {"commands": [command], "note": "timings on a shared, loaded 2-core machine",
-                                  "runs": old + rows})
+        print(
+            f"{args.label:8s} {minutes:4g} min: peak RSS {row['peak_rss_mb']:.0f} MB (after read {row['after_read_mb']:.0f} MB, "
+            f"recon rise {row['recon_rise_mb']:.0f} MB = {row['bytes_per_point']:.0f} B/point); "
+            f"{row['voxels']} voxels, {row['points']} points, {row['mesh_triangles']} triangles; "
+            f"recon {row['recon_s']:.0f} s ({tm}); stage peaks MB: {st}",
+            flush=True,
+        )
+        write_results(
+            args.name,
+            {
+                "commands": [command],
+                "note": "timings on a shared, loaded 2-core machine",
+                "runs": old + rows,
+            },
+        )
     print(f"wrote {results}")
 
 

@@ -37,7 +37,16 @@ def make(path: Path, beams: int) -> None:
 
     (pts, org, _), _ = _room(n=beams)
     g = fuse_points(pts, org, np.ones(len(pts)), grid_origin(pts, 0.015), 0.015)
-    np.savez(path, origin=g.origin, keys=g.keys, count=g.count, weight=g.weight, m1=g.m1, m2=g.m2, origin_sum=g.origin_sum)
+    np.savez(
+        path,
+        origin=g.origin,
+        keys=g.keys,
+        count=g.count,
+        weight=g.weight,
+        m1=g.m1,
+        m2=g.m2,
+        origin_sum=g.origin_sum,
+    )
 
 
 def measure(path: Path) -> dict:
@@ -50,7 +59,9 @@ def measure(path: Path) -> dict:
     from muqi_graph.recon.settings import TILE_BYTES_PER_VOXEL, ReconConfig
 
     z = np.load(path)
-    g = VoxelGrid(z["origin"], 0.015, z["keys"], z["count"], z["weight"], z["m1"], z["m2"], z["origin_sum"])
+    g = VoxelGrid(
+        z["origin"], 0.015, z["keys"], z["count"], z["weight"], z["m1"], z["m2"], z["origin_sum"]
+    )
     cfg = ReconConfig()
     fit_surface(g.subset(np.arange(1000)), cfg)
     outlier_mask(np.random.default_rng(0).random((100, 3)), cfg)
@@ -66,8 +77,13 @@ def measure(path: Path) -> dict:
         outlier_mask(fit.points, cfg)
         s.set("end")
     peak = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, s.peaks["tile"])
-    return {"voxels": len(g), "base_mb": base, "peak_mb": peak,
-            "bytes_per_halo_voxel": (peak - base) * 2**20 / len(g), "model_bytes_per_halo_voxel": TILE_BYTES_PER_VOXEL}
+    return {
+        "voxels": len(g),
+        "base_mb": base,
+        "peak_mb": peak,
+        "bytes_per_halo_voxel": (peak - base) * 2**20 / len(g),
+        "model_bytes_per_halo_voxel": TILE_BYTES_PER_VOXEL,
+    }
 
 
 def main() -> None:
@@ -85,12 +101,23 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "grid.npz"
         # each step in its own small process: a child forked from a big parent inherits its peak (ru_maxrss)
-        subprocess.run([sys.executable, __file__, "--make", str(path), "--beams", str(args.beams)], check=True)
-        out = subprocess.run([sys.executable, __file__, "--child", str(path)], capture_output=True, text=True, check=True)
+        subprocess.run(
+            [sys.executable, __file__, "--make", str(path), "--beams", str(args.beams)], check=True
+        )
+        out = subprocess.run(
+            [sys.executable, __file__, "--child", str(path)],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
     r = json.loads(out.stdout.splitlines()[-1])
-    print(f"{r['voxels']} voxels in one tile: memory {r['base_mb']:.0f} -> {r['peak_mb']:.0f} MB, "
-          f"{r['bytes_per_halo_voxel']:.0f} B per halo voxel (model {r['model_bytes_per_halo_voxel']} B)")
-    print(f"wrote {write_results('recon_tile_memory', {'command': ' '.join(['bench/recon_tile_memory.py', *sys.argv[1:]]), **r})}")
+    print(
+        f"{r['voxels']} voxels in one tile: memory {r['base_mb']:.0f} -> {r['peak_mb']:.0f} MB, "
+        f"{r['bytes_per_halo_voxel']:.0f} B per halo voxel (model {r['model_bytes_per_halo_voxel']} B)"
+    )
+    print(
+        f"wrote {write_results('recon_tile_memory', {'command': ' '.join(['bench/recon_tile_memory.py', *sys.argv[1:]]), **r})}"
+    )
 
 
 if __name__ == "__main__":

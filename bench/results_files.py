@@ -47,8 +47,15 @@ def load(path: Path) -> Results | None:
     wrapped = isinstance(data.get("figures"), dict)
     figures = data["figures"] if wrapped else data
     m = data.get("machine") if isinstance(data.get("machine"), dict) else {}
-    return Results(Path(path), figures, str(data.get("date", "")), str(data.get("revision", "")),
-                   str(m.get("host", "")), str(m.get("cpu", "")), m.get("cores"))
+    return Results(
+        Path(path),
+        figures,
+        str(data.get("date", "")),
+        str(data.get("revision", "")),
+        str(m.get("host", "")),
+        str(m.get("cpu", "")),
+        m.get("cores"),
+    )
 
 
 def dig(obj: Any, *keys: Any) -> Any:

@@ -45,8 +45,8 @@ import json
 import os
 import resource
 import shutil
-import subprocess
 import socket
+import subprocess
 import sys
 import tempfile
 import time
@@ -54,14 +54,26 @@ from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import RESULTS, write_results, run_muqi  # noqa: E402
+from common import RESULTS, run_muqi, write_results  # noqa: E402
 
 # name: (world, simulate arguments full, simulate arguments quick or None)
 MISSIONS: dict[str, tuple[str, list[str], list[str] | None]] = {
     "box": ("box", ["--duration", "60"], ["--duration", "20"]),
-    "corridor": ("corridor", ["--duration", "600"], ["--duration", "40"]),  # the route ends it (about 6 min)
-    "basement": ("basement", ["--duration", "1200"], None),  # one lap of the route at the survey speed
-    "mine": ("mine", ["--duration", "2400"], None),  # the route (about 32 minutes at the survey speed)
+    "corridor": (
+        "corridor",
+        ["--duration", "600"],
+        ["--duration", "40"],
+    ),  # the route ends it (about 6 min)
+    "basement": (
+        "basement",
+        ["--duration", "1200"],
+        None,
+    ),  # one lap of the route at the survey speed
+    "mine": (
+        "mine",
+        ["--duration", "2400"],
+        None,
+    ),  # the route (about 32 minutes at the survey speed)
 }
 SAMPLES_FULL, SAMPLES_QUICK = 200_000, 50_000
 SCALES = (2, 4)
@@ -83,26 +95,51 @@ def scaled(args: list[str], k: int) -> list[str]:
 
 def run_pf(bag: Path) -> tuple[dict, float]:
     """``muqi evaluate pf BAG --one-core --json`` in a fresh process with one BLAS / numba thread."""
-    env = os.environ | {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                                         "NUMBA_NUM_THREADS")}
+    env = os.environ | {
+        k: "1"
+        for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+    }
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "cli.main", "evaluate", "pf", str(bag), "--one-core", "--json",
-                           "--warmup-s", str(PF_WARMUP_S)], capture_output=True, text=True, env=env,
-                          cwd=Path(__file__).resolve().parents[1])
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "evaluate",
+            "pf",
+            str(bag),
+            "--one-core",
+            "--json",
+            "--warmup-s",
+            str(PF_WARMUP_S),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     if proc.returncode != 0:
-        raise SystemExit(f"muqi evaluate pf {bag} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+        raise SystemExit(
+            f"muqi evaluate pf {bag} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}"
+        )
     return json.loads(proc.stdout), time.perf_counter() - t0
 
 
-def one(name: str, world: str, sim_args: list[str], tmp: Path, samples: int, pf: bool = True) -> dict:
+def one(
+    name: str, world: str, sim_args: list[str], tmp: Path, samples: int, pf: bool = True
+) -> dict:
     bag, run = tmp / f"{name}-bag", tmp / f"{name}-run"
-    out, sim_wall = run_muqi(["simulate", "--world", world, *sim_args, "-o", str(bag), "--force", "--json"])
+    out, sim_wall = run_muqi(
+        ["simulate", "--world", world, *sim_args, "-o", str(bag), "--force", "--json"]
+    )
     sim = json.loads(out)
     cpu0 = _children_cpu_s()
     out, proc_wall = run_muqi(["process", str(bag), "-o", str(run), "--force", "--json"])
     proc_cpu = _children_cpu_s() - cpu0
     m = json.loads(out)
-    out, eval_wall = run_muqi(["evaluate", "run", str(run), "--bag", str(bag), "--samples", str(samples), "--json"])
+    out, eval_wall = run_muqi(
+        ["evaluate", "run", str(run), "--bag", str(bag), "--samples", str(samples), "--json"]
+    )
     ev = json.loads(out)
     t = dict(m["timings_s"])
     recon_s = float(t.pop("recon", 0.0))
@@ -111,8 +148,12 @@ def one(name: str, world: str, sim_args: list[str], tmp: Path, samples: int, pf:
     mp, ma = ev.get("map", {}), ev.get("map_aligned", {})
     dims = {r["name"]: r["error_m"] for r in mp.get("dimensions", [])}
     row = {
-        "mission": name, "world": world, "simulate_args": sim_args, "mission_s": sim["duration_s"],
-        "distance_m": sim["distance_m"], "collisions": sim["collisions"],
+        "mission": name,
+        "world": world,
+        "simulate_args": sim_args,
+        "mission_s": sim["duration_s"],
+        "distance_m": sim["distance_m"],
+        "collisions": sim["collisions"],
         "ate_m": ev.get("trajectory", {}).get("ape_m", {}).get("rmse"),
         "rpe_1m_m": ev.get("trajectory", {}).get("rpe", {}).get("translation_m", {}).get("rmse"),
         "c2m_rms_m": mp.get("cloud_to_mesh", {}).get("rms_m"),
@@ -124,24 +165,39 @@ def one(name: str, world: str, sim_args: list[str], tmp: Path, samples: int, pf:
         "dimension_errors_m": dims,
         "dimension_errors_aligned_m": {r["name"]: r["error_m"] for r in ma.get("dimensions", [])},
         "loops": ev.get("loops", {}),
-        "sim_x_realtime": sim["duration_s"] / sim_wall, "simulate_wall_s": sim_wall,
+        "sim_x_realtime": sim["duration_s"] / sim_wall,
+        "simulate_wall_s": sim_wall,
         "sim_loop_x_realtime": sim.get("realtime_factor"),
-        "backend_s": backend_s, "recon_s": recon_s, "process_wall_s": proc_wall, "process_cpu_s": proc_cpu,
+        "backend_s": backend_s,
+        "recon_s": recon_s,
+        "process_wall_s": proc_wall,
+        "process_cpu_s": proc_cpu,
         "total_s_per_mission_min": (backend_s + recon_s) / minutes if minutes > 0 else float("nan"),
-        "peak_memory_mb": max(m["peak_memory_mb"].values()), "evaluate_wall_s": eval_wall,
+        "peak_memory_mb": max(m["peak_memory_mb"].values()),
+        "evaluate_wall_s": eval_wall,
         "not_computed": ev.get("not_computed", {}),
     }
     if pf:
         p, pf_wall = run_pf(bag)
-        row |= {"pf_update_ms_median": p["update_ms"]["median"], "pf_update_ms_p95": p["update_ms"]["p95"],
-                "pf_update_cpu_ms_median": p["update_cpu_ms"]["median"], "pf_update_cpu_ms_p95": p["update_cpu_ms"]["p95"],
-                "pf_updates": p["updates"], "pf_revolutions": p["revolutions"], "pf_particles": p["particles"],
-                "pf_pose_rmse_m": p.get("pose_error", {}).get("rmse_m"), "pf_wall_s": pf_wall}
-    print(f"{name:11s} {row['mission_s']:5.0f} s  ATE {_cm(row['ate_m'])} cm  C2M {_cm(row['c2m_rms_m'])} cm "
-          f"(aligned {_cm(row['c2m_rms_aligned_m'])})  complete {_pc(row['completeness_5cm'])} % (aligned "
-          f"{_pc(row['completeness_5cm_aligned'])})  sim x{row['sim_x_realtime']:.1f}  back end {backend_s:.1f} s  "
-          f"recon {recon_s:.1f} s  {row['total_s_per_mission_min']:.1f} s/min  peak {row['peak_memory_mb']:.0f} MB"
-          + (f"  PF {_ms(row['pf_update_cpu_ms_median'])} ms CPU per update" if pf else ""), flush=True)
+        row |= {
+            "pf_update_ms_median": p["update_ms"]["median"],
+            "pf_update_ms_p95": p["update_ms"]["p95"],
+            "pf_update_cpu_ms_median": p["update_cpu_ms"]["median"],
+            "pf_update_cpu_ms_p95": p["update_cpu_ms"]["p95"],
+            "pf_updates": p["updates"],
+            "pf_revolutions": p["revolutions"],
+            "pf_particles": p["particles"],
+            "pf_pose_rmse_m": p.get("pose_error", {}).get("rmse_m"),
+            "pf_wall_s": pf_wall,
+        }
+    print(
+        f"{name:11s} {row['mission_s']:5.0f} s  ATE {_cm(row['ate_m'])} cm  C2M {_cm(row['c2m_rms_m'])} cm "
+        f"(aligned {_cm(row['c2m_rms_aligned_m'])})  complete {_pc(row['completeness_5cm'])} % (aligned "
+        f"{_pc(row['completeness_5cm_aligned'])})  sim x{row['sim_x_realtime']:.1f}  back end {backend_s:.1f} s  "
+        f"recon {recon_s:.1f} s  {row['total_s_per_mission_min']:.1f} s/min  peak {row['peak_memory_mb']:.0f} MB"
+        + (f"  PF {_ms(row['pf_update_cpu_ms_median'])} ms CPU per update" if pf else ""),
+        flush=True,
+    )
     return row
 
 
@@ -165,69 +221,173 @@ def _ms(v: float | None) -> str:
 
 
 def _md(head: tuple[str, ...], body: list[list[str]]) -> str:
-    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(r) + " |" for r in body])
+    return "\n".join(
+        ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        + ["| " + " | ".join(r) + " |" for r in body]
+    )
 
 
 def table(rows: list[dict], scaling: dict | None = None) -> str:
     """Markdown: accuracy, speed and (when measured) scaling tables."""
     acc, speed = [], []
     for r in rows:
-        dims = ", ".join(f"{k} {v * 100:+.1f}" if v is not None else f"{k} not seen"
-                         for k, v in r["dimension_errors_m"].items()) or "none defined"
-        acc.append([r["mission"], f"{r['mission_s'] / 60:.2f}", _cm(r["ate_m"]), _cm(r["c2m_rms_m"]),
-                    _cm(r.get("c2m_rms_aligned_m")), _pc(r["completeness_5cm"]), _pc(r.get("completeness_5cm_aligned")),
-                    dims])
-        pf = (f"{_ms(r['pf_update_cpu_ms_median'])} / {_ms(r['pf_update_cpu_ms_p95'])} "
-              f"({_ms(r['pf_update_ms_median'])} / {_ms(r['pf_update_ms_p95'])})") if "pf_update_ms_median" in r else "not run"
-        speed.append([r["mission"], f"{r['sim_x_realtime']:.1f}", pf, f"{r['backend_s']:.1f}", f"{r['recon_s']:.1f}",
-                      f"{r['total_s_per_mission_min']:.1f}", f"{r['peak_memory_mb']:.0f}"])
-    out = [_md(("mission", "min", "ATE cm", "C2M RMS cm (T_world_odom)", "C2M RMS cm (aligned)",
-                "complete 5 cm % (T_world_odom)", "complete 5 cm % (aligned)", "dimension errors cm (T_world_odom)"),
-               acc), "",
-           _md(("mission", "sim x real time", "PF ms per update, median / p95, CPU (wall), 1 core", "back end s",
-                "recon s", "total s / mission min", "peak MB"), speed)]
+        dims = (
+            ", ".join(
+                f"{k} {v * 100:+.1f}" if v is not None else f"{k} not seen"
+                for k, v in r["dimension_errors_m"].items()
+            )
+            or "none defined"
+        )
+        acc.append(
+            [
+                r["mission"],
+                f"{r['mission_s'] / 60:.2f}",
+                _cm(r["ate_m"]),
+                _cm(r["c2m_rms_m"]),
+                _cm(r.get("c2m_rms_aligned_m")),
+                _pc(r["completeness_5cm"]),
+                _pc(r.get("completeness_5cm_aligned")),
+                dims,
+            ]
+        )
+        pf = (
+            (
+                f"{_ms(r['pf_update_cpu_ms_median'])} / {_ms(r['pf_update_cpu_ms_p95'])} "
+                f"({_ms(r['pf_update_ms_median'])} / {_ms(r['pf_update_ms_p95'])})"
+            )
+            if "pf_update_ms_median" in r
+            else "not run"
+        )
+        speed.append(
+            [
+                r["mission"],
+                f"{r['sim_x_realtime']:.1f}",
+                pf,
+                f"{r['backend_s']:.1f}",
+                f"{r['recon_s']:.1f}",
+                f"{r['total_s_per_mission_min']:.1f}",
+                f"{r['peak_memory_mb']:.0f}",
+            ]
+        )
+    out = [
+        _md(
+            (
+                "mission",
+                "min",
+                "ATE cm",
+                "C2M RMS cm (T_world_odom)",
+                "C2M RMS cm (aligned)",
+                "complete 5 cm % (T_world_odom)",
+                "complete 5 cm % (aligned)",
+                "dimension errors cm (T_world_odom)",
+            ),
+            acc,
+        ),
+        "",
+        _md(
+            (
+                "mission",
+                "sim x real time",
+                "PF ms per update, median / p95, CPU (wall), 1 core",
+                "back end s",
+                "recon s",
+                "total s / mission min",
+                "peak MB",
+            ),
+            speed,
+        ),
+    ]
     if scaling:
         body = []
         for name, sc in scaling.items():
             for k, v in sc.items():
-                body.append([name, k, f"{v['mission_s_ratio']:.2f}", f"{v['backend_s_ratio']:.2f}",
-                             f"{v['recon_s_ratio']:.2f}", f"{v['total_s_ratio']:.2f}",
-                             f"{v['process_cpu_s_ratio']:.2f}", f"{v['peak_memory_mb_ratio']:.2f}",
-                             f"{_cm(v['ate_1x_m'])} -> {_cm(v['ate_m'])}"])
-        out += ["", _md(("mission", "length", "mission time ratio", "back end time ratio", "recon time ratio",
-                         "total time ratio", "`muqi process` CPU time ratio", "peak memory ratio", "ATE cm (1x -> this)"),
-                        body)]
+                body.append(
+                    [
+                        name,
+                        k,
+                        f"{v['mission_s_ratio']:.2f}",
+                        f"{v['backend_s_ratio']:.2f}",
+                        f"{v['recon_s_ratio']:.2f}",
+                        f"{v['total_s_ratio']:.2f}",
+                        f"{v['process_cpu_s_ratio']:.2f}",
+                        f"{v['peak_memory_mb_ratio']:.2f}",
+                        f"{_cm(v['ate_1x_m'])} -> {_cm(v['ate_m'])}",
+                    ]
+                )
+        out += [
+            "",
+            _md(
+                (
+                    "mission",
+                    "length",
+                    "mission time ratio",
+                    "back end time ratio",
+                    "recon time ratio",
+                    "total time ratio",
+                    "`muqi process` CPU time ratio",
+                    "peak memory ratio",
+                    "ATE cm (1x -> this)",
+                ),
+                body,
+            ),
+        ]
     return "\n".join(out)
 
 
 def ratios(base: dict, r: dict, k: int) -> dict:
     """Figures of the k-times mission ``r`` against the 1x mission ``base``."""
+
     def q(key: str) -> float:
         return r[key] / base[key] if base[key] else float("nan")
 
     tot = (r["backend_s"] + r["recon_s"]) / (base["backend_s"] + base["recon_s"])
-    return {"mission": r["mission"], "factor": k, "mission_s": r["mission_s"], "mission_s_ratio": q("mission_s"),
-            "backend_s_ratio": q("backend_s"), "recon_s_ratio": q("recon_s"), "total_s_ratio": tot,
-            "process_wall_s_ratio": q("process_wall_s"), "process_cpu_s_ratio": q("process_cpu_s"),
-            "peak_memory_mb_ratio": q("peak_memory_mb"),
-            "ate_m": r["ate_m"], "ate_1x_m": base["ate_m"], "c2m_rms_aligned_m": r.get("c2m_rms_aligned_m")}
+    return {
+        "mission": r["mission"],
+        "factor": k,
+        "mission_s": r["mission_s"],
+        "mission_s_ratio": q("mission_s"),
+        "backend_s_ratio": q("backend_s"),
+        "recon_s_ratio": q("recon_s"),
+        "total_s_ratio": tot,
+        "process_wall_s_ratio": q("process_wall_s"),
+        "process_cpu_s_ratio": q("process_cpu_s"),
+        "peak_memory_mb_ratio": q("peak_memory_mb"),
+        "ate_m": r["ate_m"],
+        "ate_1x_m": base["ate_m"],
+        "c2m_rms_aligned_m": r.get("c2m_rms_aligned_m"),
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="CI-sized: short box and corridor missions only")
+    ap.add_argument(
+        "--quick", action="store_true", help="CI-sized: short box and corridor missions only"
+    )
     ap.add_argument("--only", default=None, help="comma-separated mission names")
-    ap.add_argument("--scaling", nargs="?", const="", default=None, metavar="NAMES",
-                    help="also run these missions (comma-separated; default basement,mine, or box,corridor with "
-                         "--quick) at 2x and 4x their length")
+    ap.add_argument(
+        "--scaling",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="NAMES",
+        help="also run these missions (comma-separated; default basement,mine, or box,corridor with "
+        "--quick) at 2x and 4x their length",
+    )
     ap.add_argument("--no-pf", action="store_true", help="skip the PF replay")
     ap.add_argument("--keep", type=Path, default=None, help="keep bags and run folders here")
     args = ap.parse_args()
-    names = args.only.split(",") if args.only else [n for n, v in MISSIONS.items() if not args.quick or v[2]]
+    names = (
+        args.only.split(",")
+        if args.only
+        else [n for n, v in MISSIONS.items() if not args.quick or v[2]]
+    )
     scale_names: list[str] = []
     if args.scaling is not None:
-        scale_names = args.scaling.split(",") if args.scaling else (["box", "corridor"] if args.quick
-                                                                     else ["basement", "mine"])
+        scale_names = (
+            args.scaling.split(",")
+            if args.scaling
+            else (["box", "corridor"] if args.quick else ["basement", "mine"])
+        )
     for n in names + scale_names:
         if n not in MISSIONS:
             raise SystemExit(f"unknown mission {n!r} (choose from {', '.join(MISSIONS)})")
@@ -244,9 +404,16 @@ def main() -> None:
 
     def save(done: bool) -> Path:
         """Results so far (rewritten after every mission, so a stopped run keeps what it measured)."""
-        figures = {"mode": "quick" if args.quick else "full", "complete": done, "missions": rows,
-                   "scaled_missions": scaled_rows, "scaling": scaling, "scaling_planned": scale_names,
-                   "suite_wall_s": time.perf_counter() - t0, "command": " ".join(["bench/suite.py", *sys.argv[1:]])}
+        figures = {
+            "mode": "quick" if args.quick else "full",
+            "complete": done,
+            "missions": rows,
+            "scaled_missions": scaled_rows,
+            "scaling": scaling,
+            "scaling_planned": scale_names,
+            "suite_wall_s": time.perf_counter() - t0,
+            "command": " ".join(["bench/suite.py", *sys.argv[1:]]),
+        }
         (RESULTS / f"{name}.md").parent.mkdir(parents=True, exist_ok=True)
         (RESULTS / f"{name}.md").write_text(table(rows, scaling) + "\n", encoding="utf-8")
         return write_results(name, figures)

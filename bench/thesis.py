@@ -22,7 +22,6 @@ cheap scenarios (polar, potential field, box, corridor) are run first, one proce
 from __future__ import annotations
 
 import argparse
-import math
 import subprocess
 import sys
 from collections.abc import Callable
@@ -53,7 +52,10 @@ def _cm(v: float | None) -> str:
 
 
 def _polar(f: dict) -> str:
-    s, e, h, o = (f.get(k) for k in ("settle_s", "final_error_m", "final_heading_error_deg", "heading_overshoot_deg"))
+    s, e, h, o = (
+        f.get(k)
+        for k in ("settle_s", "final_error_m", "final_heading_error_deg", "heading_overshoot_deg")
+    )
     if s is None or e is None:
         return NOT_IN_RESULTS
     out = f"settles in {s:.2f} s; final error {_cm(e)}"
@@ -104,13 +106,23 @@ def _corridor(f: dict) -> str:
         return NOT_IN_RESULTS
     parts = []
     for name, m in mounts.items():
-        walls = [p for p in m.get("planes", []) if p["plane"].startswith("wall") and p.get("error_m") is not None]
-        cols = [p for p in m.get("planes", []) if p["plane"].startswith("column") and p.get("error_m") is not None]
+        walls = [
+            p
+            for p in m.get("planes", [])
+            if p["plane"].startswith("wall") and p.get("error_m") is not None
+        ]
+        cols = [
+            p
+            for p in m.get("planes", [])
+            if p["plane"].startswith("column") and p.get("error_m") is not None
+        ]
         tilt = m.get("tilt_deg", ["?", "?"])
         txt = f"{name} mount ({tilt[0]:+g}..{tilt[1]:+g} deg): "
         if walls:
-            txt += "walls " + ", ".join(f"{p['plane'][5:]} {p['error_m'] * 1000:+.1f} mm sd {p['sd_m'] * 1000:.1f} mm"
-                                        for p in walls)
+            txt += "walls " + ", ".join(
+                f"{p['plane'][5:]} {p['error_m'] * 1000:+.1f} mm sd {p['sd_m'] * 1000:.1f} mm"
+                for p in walls
+            )
         w = m.get("corridor_width_error_m")
         if w is not None:
             txt += f", width error {w * 1000:+.2f} mm"
@@ -120,7 +132,9 @@ def _corridor(f: dict) -> str:
         txt += f"; ceiling {'seen' if m.get('ceiling_seen') else 'not seen'}"
         parts.append(txt)
     pos = f.get("position")
-    where = f"at ({pos[0]:g} m, {pos[1]:g} m), {f.get('duration_s', float('nan')):g} s: " if pos else ""
+    where = (
+        f"at ({pos[0]:g} m, {pos[1]:g} m), {f.get('duration_s', float('nan')):g} s: " if pos else ""
+    )
     return where + "; ".join(parts)
 
 
@@ -132,10 +146,12 @@ def _basement_map(f: dict) -> str:
     if plan:
         worst = max(plan, key=lambda r: abs(r["error_m"]))
         worst_rel = max(plan, key=lambda r: abs(r["error_m"]) / r["nominal_m"])
-        txt = (f"plan slice at {worst.get('slice_height_m', float('nan')):g} m: largest error "
-               f"{abs(worst['error_m']) * 100:.2f} cm ({worst['name']}, {worst['nominal_m']:g} m), largest relative "
-               f"{abs(worst_rel['error_m']) / worst_rel['nominal_m'] * 100:.3f} % ({worst_rel['name']}), "
-               f"{len(plan)} dimensions")
+        txt = (
+            f"plan slice at {worst.get('slice_height_m', float('nan')):g} m: largest error "
+            f"{abs(worst['error_m']) * 100:.2f} cm ({worst['name']}, {worst['nominal_m']:g} m), largest relative "
+            f"{abs(worst_rel['error_m']) / worst_rel['nominal_m'] * 100:.3f} % ({worst_rel['name']}), "
+            f"{len(plan)} dimensions"
+        )
     else:
         txt = f"plan slice: {NOT_IN_RESULTS}"
     if b.get("rms_m") is not None:
@@ -144,7 +160,11 @@ def _basement_map(f: dict) -> str:
         txt += f", completeness (5 cm) {b['completeness'] * 100:.1f} %"
     traj = b.get("trajectory")
     if traj is not None:
-        txt += "; beams placed with " + ("the ground truth" if traj == "ground_truth" else f"the run's optimised trajectory ({traj})")
+        txt += "; beams placed with " + (
+            "the ground truth"
+            if traj == "ground_truth"
+            else f"the run's optimised trajectory ({traj})"
+        )
     return txt
 
 
@@ -156,32 +176,68 @@ def _basement_exploration(f: dict) -> str:
     for r in runs:
         if r.get("world") != "basement":
             continue
-        parts.append(f"{r.get('strategy')}/{r.get('scan_mode')}: coverage {r.get('coverage_pct', float('nan')):.1f} % "
-                     f"in {r.get('sim_time_s', float('nan')):.0f} s, {r.get('distance_m', float('nan')):.1f} m, "
-                     f"{r.get('collisions')} collisions, home error {_cm(r.get('home_error_m'))}, "
-                     f"PF RMSE {_cm(r.get('pf_rmse_m'))}")
+        parts.append(
+            f"{r.get('strategy')}/{r.get('scan_mode')}: coverage {r.get('coverage_pct', float('nan')):.1f} % "
+            f"in {r.get('sim_time_s', float('nan')):.0f} s, {r.get('distance_m', float('nan')):.1f} m, "
+            f"{r.get('collisions')} collisions, home error {_cm(r.get('home_error_m'))}, "
+            f"PF RMSE {_cm(r.get('pf_rmse_m'))}"
+        )
     return "; ".join(parts) or NOT_IN_RESULTS
 
 
 PY = ".venv/bin/python"
 SCENARIOS: tuple[Scenario, ...] = (
-    Scenario("polar", "Fig. 4.1: origin to (3 m, 3 m, 90 deg) in under 20 s, some orientation overshoot",
-             "polar_fig41.json", f"{PY} -m bench.polar_fig41", _polar, cheap=True),
-    Scenario("potential_field", "Fig. 3.10: start (2, 18) to goal (10, 4) round three obstacles (a figure, "
-             "no numbers; obstacle positions not in the text)", "potential_field_fig310.json",
-             f"{PY} -m bench.potential_field_fig310", _potential, cheap=True),
-    Scenario("box", "Figs. 4.9-4.11: walls x = -0.44/+0.44, y = -0.255/+0.255 m measured at "
-             "-0.439/0.445/-0.253/0.248 m, sd 8/11/3/3 mm (40 s static nodding)", "recon_box.json",
-             f"{PY} -m bench.recon_box", _box, cheap=True),
-    Scenario("corridor", "Figs. 4.12-4.13: 70 s static nodding (+-15 deg servo) in the middle of a corridor: "
-             "walls and columns mapped, no ceiling; no numbers", "corridor_static.json", f"{PY} -m bench.corridor_static", _corridor,
-             cheap=True),
-    Scenario("basement_map", "Figs. 4.16-4.18: plan slice against the real dimensions: 5 cm absolute, "
-             "0.455 % relative (cloud cleaned by hand)", "recon_accuracy.json",
-             f"{PY} -m bench.recon_accuracy --only basement --run basement=RUN", _basement_map),
-    Scenario("basement_exploration", "Fig. 4.15: 5 min autonomous mission at 0.05-0.3 m/s, random goals in "
-             "free space, gmapping 2D map; no accuracy figure", "explore_accuracy.json",
-             f"{PY} -m bench.explore_accuracy --thesis-mode", _basement_exploration),
+    Scenario(
+        "polar",
+        "Fig. 4.1: origin to (3 m, 3 m, 90 deg) in under 20 s, some orientation overshoot",
+        "polar_fig41.json",
+        f"{PY} -m bench.polar_fig41",
+        _polar,
+        cheap=True,
+    ),
+    Scenario(
+        "potential_field",
+        "Fig. 3.10: start (2, 18) to goal (10, 4) round three obstacles (a figure, "
+        "no numbers; obstacle positions not in the text)",
+        "potential_field_fig310.json",
+        f"{PY} -m bench.potential_field_fig310",
+        _potential,
+        cheap=True,
+    ),
+    Scenario(
+        "box",
+        "Figs. 4.9-4.11: walls x = -0.44/+0.44, y = -0.255/+0.255 m measured at "
+        "-0.439/0.445/-0.253/0.248 m, sd 8/11/3/3 mm (40 s static nodding)",
+        "recon_box.json",
+        f"{PY} -m bench.recon_box",
+        _box,
+        cheap=True,
+    ),
+    Scenario(
+        "corridor",
+        "Figs. 4.12-4.13: 70 s static nodding (+-15 deg servo) in the middle of a corridor: "
+        "walls and columns mapped, no ceiling; no numbers",
+        "corridor_static.json",
+        f"{PY} -m bench.corridor_static",
+        _corridor,
+        cheap=True,
+    ),
+    Scenario(
+        "basement_map",
+        "Figs. 4.16-4.18: plan slice against the real dimensions: 5 cm absolute, "
+        "0.455 % relative (cloud cleaned by hand)",
+        "recon_accuracy.json",
+        f"{PY} -m bench.recon_accuracy --only basement --run basement=RUN",
+        _basement_map,
+    ),
+    Scenario(
+        "basement_exploration",
+        "Fig. 4.15: 5 min autonomous mission at 0.05-0.3 m/s, random goals in "
+        "free space, gmapping 2D map; no accuracy figure",
+        "explore_accuracy.json",
+        f"{PY} -m bench.explore_accuracy --thesis-mode",
+        _basement_exploration,
+    ),
 )
 
 
@@ -190,13 +246,27 @@ def assemble(results_dir: Path) -> list[dict[str, Any]]:
     rows = []
     for s in SCENARIOS:
         r: Results | None = load(results_dir / s.results_file)
-        row: dict[str, Any] = {"scenario": s.name, "thesis": s.thesis_figure, "command": s.command,
-                               "results_file": s.results_file}
+        row: dict[str, Any] = {
+            "scenario": s.name,
+            "thesis": s.thesis_figure,
+            "command": s.command,
+            "results_file": s.results_file,
+        }
         if r is None:
-            row |= {"ours": f"{NOT_MEASURED} (no {s.results_file})", "source": None, "revision": None, "machine": None}
+            row |= {
+                "ours": f"{NOT_MEASURED} (no {s.results_file})",
+                "source": None,
+                "revision": None,
+                "machine": None,
+            }
         else:
-            row |= {"ours": s.ours(r.figures), "source": r.source, "revision": r.revision or None,
-                    "machine": r.host or None, "date": r.date or None}
+            row |= {
+                "ours": s.ours(r.figures),
+                "source": r.source,
+                "revision": r.revision or None,
+                "machine": r.host or None,
+                "date": r.date or None,
+            }
         rows.append(row)
     return rows
 
@@ -207,8 +277,10 @@ def markdown(rows: list[dict[str, Any]]) -> str:
 
     lines = ["| scenario | thesis | ours | from | command |", "|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['scenario']} | {cell(r['thesis'])} | {cell(r['ours'])} | {r['source'] or '-'} | "
-                     f"`{cell(r['command'])}` |")
+        lines.append(
+            f"| {r['scenario']} | {cell(r['thesis'])} | {cell(r['ours'])} | {r['source'] or '-'} | "
+            f"`{cell(r['command'])}` |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -221,9 +293,18 @@ def run_cheap() -> list[str]:
             continue
         module = s.command.split()[2]  # ".venv/bin/python -m bench.NAME"
         print(f"running {module} ...", flush=True)
-        p = subprocess.run(["nice", "-n", "10", sys.executable, "-m", module], cwd=root, capture_output=True, text=True)
+        p = subprocess.run(
+            ["nice", "-n", "10", sys.executable, "-m", module],
+            cwd=root,
+            capture_output=True,
+            text=True,
+        )
         tail = (p.stdout.strip().splitlines() or [""])[-1]
-        print(f"  {tail}" if p.returncode == 0 else f"  FAILED (exit {p.returncode}): {p.stderr.strip()[-400:]}")
+        print(
+            f"  {tail}"
+            if p.returncode == 0
+            else f"  FAILED (exit {p.returncode}): {p.stderr.strip()[-400:]}"
+        )
         if p.returncode != 0:
             failed.append(s.name)
     return failed
@@ -232,15 +313,22 @@ def run_cheap() -> list[str]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", action="store_true", help="run the cheap scenarios first")
-    ap.add_argument("--results", type=Path, default=RESULTS, help="results folder to read (default bench/results)")
+    ap.add_argument(
+        "--results",
+        type=Path,
+        default=RESULTS,
+        help="results folder to read (default bench/results)",
+    )
     args = ap.parse_args()
     failed = run_cheap() if args.run else []
     rows = assemble(args.results)
     md = markdown(rows)
     print(md, end="")
     path = write_results("thesis", {"scenarios": rows, "ran": bool(args.run), "failed": failed})
-    (RESULTS / "thesis.md").write_text("# The thesis' experiments beside ours\n\n"
-                                       "Generated by `.venv/bin/python -m bench.thesis` from bench/results/*.json.\n\n" + md)
+    (RESULTS / "thesis.md").write_text(
+        "# The thesis' experiments beside ours\n\n"
+        "Generated by `.venv/bin/python -m bench.thesis` from bench/results/*.json.\n\n" + md
+    )
     print(f"wrote {path} and {RESULTS / 'thesis.md'}")
     return 1 if failed else 0
 

@@ -31,8 +31,9 @@ def plan_png(w, path: pathlib.Path) -> None:
     n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
     up = (n[:, 2] > 0) & (np.abs(v[t][:, :, 2]).max(axis=1) < 1e-9)
     fig, ax = plt.subplots(figsize=(9, 7))
-    ax.add_collection(PolyCollection(v[t[up]][:, :, :2], facecolor="0.85", edgecolor="0.6",
-                                     linewidth=0.1))
+    ax.add_collection(
+        PolyCollection(v[t[up]][:, :, :2], facecolor="0.85", edgecolor="0.6", linewidth=0.1)
+    )
     walls = np.abs(n[:, 2]) < 1e-6 * np.linalg.norm(n, axis=1)
     for tri in v[t[walls]]:
         ax.plot(tri[:, 0], tri[:, 1], color="k", linewidth=0.2)
@@ -56,8 +57,10 @@ def view_png(w, path: pathlib.Path, width: int = 640, height: int = 360) -> None
     import open3d as o3d
 
     s = o3d.t.geometry.RaycastingScene()
-    s.add_triangles(o3d.core.Tensor(w.vertices.astype(np.float32)),
-                    o3d.core.Tensor(w.triangles.astype(np.uint32)))
+    s.add_triangles(
+        o3d.core.Tensor(w.vertices.astype(np.float32)),
+        o3d.core.Tensor(w.triangles.astype(np.uint32)),
+    )
     x, y, yaw = w.start_pose
     rays = s.create_rays_pinhole(
         fov_deg=90.0,

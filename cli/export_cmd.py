@@ -15,22 +15,51 @@ import click
 
 @click.command("export")
 @click.argument("run", type=click.Path(path_type=Path))
-@click.option("--format", "fmt", required=True, metavar="FORMAT",
-              help="ply (copy of the cloud), las (LAS 1.4, 1 mm), obj, stl (mesh), plan (PGM + YAML + PNG).")
-@click.option("-o", "--out", type=click.Path(path_type=Path), default=None,
-              help="Output file (default: RUN/cloud.las, RUN/mesh.obj, RUN/mesh.stl, RUN/plan.pgm; ply needs -o).")
+@click.option(
+    "--format",
+    "fmt",
+    required=True,
+    metavar="FORMAT",
+    help="ply (copy of the cloud), las (LAS 1.4, 1 mm), obj, stl (mesh), plan (PGM + YAML + PNG).",
+)
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Output file (default: RUN/cloud.las, RUN/mesh.obj, RUN/mesh.stl, RUN/plan.pgm; ply needs -o).",
+)
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
-@click.option("--control", type=click.Path(path_type=Path), default=None,
-              help="Control points (CSV: name,map_x,map_y,map_z,grid_x,grid_y,grid_z): write grid coordinates, "
-                   "placed by their rigid fit.")
-@click.option("--max-residual", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Refuse the control fit when a point is further than this from it, m (default 0.1).")
+@click.option(
+    "--control",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Control points (CSV: name,map_x,map_y,map_z,grid_x,grid_y,grid_z): write grid coordinates, "
+    "placed by their rigid fit.",
+)
+@click.option(
+    "--max-residual",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Refuse the control fit when a point is further than this from it, m (default 0.1).",
+)
 @click.pass_context
-def export(ctx: click.Context, run: Path, fmt: str, out: Path | None, force: bool, control: Path | None,
-           max_residual: float | None) -> None:
+def export(
+    ctx: click.Context,
+    run: Path,
+    fmt: str,
+    out: Path | None,
+    force: bool,
+    control: Path | None,
+    max_residual: float | None,
+) -> None:
     """Write the cloud or mesh of run folder RUN in another format (with --control, in the survey's
     grid coordinates)."""
-    from muqi_graph.backend.georeference import DEFAULT_MAX_RESIDUAL_M, fit_control, read_control_points
+    from muqi_graph.backend.georeference import (
+        DEFAULT_MAX_RESIDUAL_M,
+        fit_control,
+        read_control_points,
+    )
     from muqi_graph.recon.outputs import export_run
 
     cfg = None

@@ -1,8 +1,8 @@
 """The ``muqi`` command: parses arguments, calls the package, prints, owns exit codes.
 
 Every expected failure is a :class:`muqi_graph.errors.MuqiError`, printed as one line
-``muqi: error: ...`` with the error's exit code (1 generic, 2 config, 3 input, 4 output);
-``--debug`` shows the traceback instead.
+``muqi: error: ...`` with the error's exit code (the table is
+:class:`muqi_graph.errors.ExitCode`); ``--debug`` shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Any
 
 import click
 
-from muqi_graph.errors import ConfigError, MuqiError
+from muqi_graph.errors import ExitCode, MuqiError
 
 
 class _Context:
@@ -32,8 +32,13 @@ def _load_config(ctx: _Context, overrides: dict[str, Any]) -> Any:
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
-@click.option("--config", "config_path", type=click.Path(path_type=Path), default=None,
-              help="YAML file with settings (see `muqi config dump`).")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="YAML file with settings (see `muqi config dump`).",
+)
 @click.version_option(package_name="muqi_graph")
 @click.pass_context
 def cli(ctx: click.Context, debug: bool, config_path: Path | None) -> None:
@@ -69,12 +74,20 @@ def world_list() -> None:
         w = build_world(name)
         lo, hi = w.vertices.min(axis=0), w.vertices.max(axis=0)
         size = " x ".join(f"{v:.2f}" for v in hi - lo)
-        click.echo(f"{name:9s} {size} m  {len(w.triangles):7d} triangles  route {len(w.route)} waypoints")
+        click.echo(
+            f"{name:9s} {size} m  {len(w.triangles):7d} triangles  route {len(w.route)} waypoints"
+        )
 
 
 @world.command("export")
 @click.argument("name")
-@click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Mesh file (.ply, .obj, .stl, .glb).")
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(path_type=Path),
+    required=True,
+    help="Mesh file (.ply, .obj, .stl, .glb).",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--force", is_flag=True, help="Overwrite an existing file.")
 def world_export(name: str, out: Path, seed: int, force: bool) -> None:
@@ -92,9 +105,20 @@ def world_export(name: str, out: Path, seed: int, force: bool) -> None:
 
 
 # -- simulate ---------------------------------------------------------------------------------
-def _simulate(obj: _Context, world_name: str, units: str, route: Path | None, duration: float | None,
-              seed: int | None, out: Path, force: bool, ideal: bool, start: tuple[float, float, float] | None,
-              quiet: bool = False, laps: int = 1) -> Any:
+def _simulate(
+    obj: _Context,
+    world_name: str,
+    units: str,
+    route: Path | None,
+    duration: float | None,
+    seed: int | None,
+    out: Path,
+    force: bool,
+    ideal: bool,
+    start: tuple[float, float, float] | None,
+    quiet: bool = False,
+    laps: int = 1,
+) -> Any:
     from muqi_graph.config import noise_free
     from muqi_graph.io.route import load_route
     from muqi_graph.mission.simulate import run_mission
@@ -115,15 +139,24 @@ def _simulate(obj: _Context, world_name: str, units: str, route: Path | None, du
 
         raise OutputError(f"{out}: exists already; use --force to overwrite")
     sp = cfg.world.start_pose
-    world_obj = load_world(cfg.world.name, units=cfg.world.units, seed=cfg.world.seed,
-                           start_pose=None if sp is None else (sp[0], sp[1], math.radians(sp[2])),
-                           memory_budget_mb=cfg.limits.memory_budget_mb)
+    world_obj = load_world(
+        cfg.world.name,
+        units=cfg.world.units,
+        seed=cfg.world.seed,
+        start_pose=None if sp is None else (sp[0], sp[1], math.radians(sp[2])),
+        memory_budget_mb=cfg.limits.memory_budget_mb,
+    )
     from muqi_graph.io.route import Waypoint
 
-    waypoints = load_route(route) if route is not None else [Waypoint(x, y) for x, y in world_obj.route]
+    waypoints = (
+        load_route(route) if route is not None else [Waypoint(x, y) for x, y in world_obj.route]
+    )
     waypoints = waypoints * laps
     if not waypoints:
-        click.echo(f"note: {world_obj.name} has no default route; the robot stands still for {cfg.sim.duration_s:g} s", err=True)
+        click.echo(
+            f"note: {world_obj.name} has no default route; the robot stands still for {cfg.sim.duration_s:g} s",
+            err=True,
+        )
     from cli.progress import MissionBar
 
     bar = MissionBar(cfg.sim.duration_s, "sim s", quiet)
@@ -138,42 +171,113 @@ def _print_summary(summary: Any) -> None:
     s = summary
     click.echo(f"mission bag       {s.bag}")
     click.echo(f"world, seed       {s.world}, {s.seed}")
-    click.echo(f"simulated         {s.duration_s:.1f} s, {s.distance_m:.2f} m driven, end: {s.end_reason}")
-    click.echo(f"route             {s.route_waypoints} waypoints, completed: {'yes' if s.route_completed else 'no'}")
+    click.echo(
+        f"simulated         {s.duration_s:.1f} s, {s.distance_m:.2f} m driven, end: {s.end_reason}"
+    )
+    click.echo(
+        f"route             {s.route_waypoints} waypoints, completed: {'yes' if s.route_completed else 'no'}"
+    )
     click.echo(f"collisions        {s.collisions}")
     if s.safety_stops or s.recoveries:
-        parts = [f"{n} stop(s): {why}" for why, n in s.safety_stops.items()] + [f"{n} x {what}" for what, n in s.recoveries.items()]
+        parts = [f"{n} stop(s): {why}" for why, n in s.safety_stops.items()] + [
+            f"{n} x {what}" for what, n in s.recoveries.items()
+        ]
         click.echo(f"sensor faults     {'; '.join(parts)}")
     click.echo(f"odometry drift    {s.final_odom_error_m:.3f} m at the end (against ground truth)")
-    click.echo(f"speed             {s.realtime_factor:.1f} x real time ({s.wall_time_s:.2f} s wall)")
+    click.echo(
+        f"speed             {s.realtime_factor:.1f} x real time ({s.wall_time_s:.2f} s wall)"
+    )
     click.echo(f"bag size          {s.bag_bytes / 1e6:.2f} MB, {sum(s.messages.values())} messages")
     for topic, n in sorted(s.messages.items()):
         click.echo(f"  {topic:20s} {n}")
 
 
-_world_opt = click.option("--world", "world_name", default="basement", show_default=True,
-                          help="Built-in world (box, corridor, basement, mine) or a mesh file.")
+_world_opt = click.option(
+    "--world",
+    "world_name",
+    default="basement",
+    show_default=True,
+    help="Built-in world (box, corridor, basement, mine) or a mesh file.",
+)
 
 
 @cli.command()
 @_world_opt
-@click.option("--units", type=click.Choice(["m", "cm", "mm"]), default="m", show_default=True, help="Units of a mesh file.")
-@click.option("--route", type=click.Path(path_type=Path), default=None, help="Route YAML (default: the world's survey route).")
-@click.option("--duration", type=float, default=None, help="Upper bound of simulated time, s (default from config: 300).")
-@click.option("--seed", type=int, default=None, help="Seed of every random choice (default from config: 0).")
-@click.option("--start", type=(float, float, float), default=None, help="Start pose X Y YAW_DEG (default: the world's).")
-@click.option("--laps", type=click.IntRange(min=1), default=1, show_default=True, help="Drive the route this many times.")
+@click.option(
+    "--units",
+    type=click.Choice(["m", "cm", "mm"]),
+    default="m",
+    show_default=True,
+    help="Units of a mesh file.",
+)
+@click.option(
+    "--route",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Route YAML (default: the world's survey route).",
+)
+@click.option(
+    "--duration",
+    type=float,
+    default=None,
+    help="Upper bound of simulated time, s (default from config: 300).",
+)
+@click.option(
+    "--seed", type=int, default=None, help="Seed of every random choice (default from config: 0)."
+)
+@click.option(
+    "--start",
+    type=(float, float, float),
+    default=None,
+    help="Start pose X Y YAW_DEG (default: the world's).",
+)
+@click.option(
+    "--laps",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Drive the route this many times.",
+)
 @click.option("--ideal", is_flag=True, help="Switch off every sensor and odometry error.")
-@click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Bag folder to write (ROS 2, MCAP).")
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(path_type=Path),
+    required=True,
+    help="Bag folder to write (ROS 2, MCAP).",
+)
 @click.option("--force", is_flag=True, help="Overwrite an existing bag.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.pass_obj
-def simulate(obj: _Context, world_name: str, units: str, route: Path | None, duration: float | None, seed: int | None,
-             start: tuple[float, float, float] | None, laps: int, ideal: bool, out: Path, force: bool,
-             as_json: bool) -> None:
+def simulate(
+    obj: _Context,
+    world_name: str,
+    units: str,
+    route: Path | None,
+    duration: float | None,
+    seed: int | None,
+    start: tuple[float, float, float] | None,
+    laps: int,
+    ideal: bool,
+    out: Path,
+    force: bool,
+    as_json: bool,
+) -> None:
     """Simulate a survey mission of the muqi robot and record it as a ROS 2 bag."""
-    summary = _simulate(obj, world_name, units, route, duration, seed, out, force, ideal, start, quiet=as_json,
-                        laps=laps)
+    summary = _simulate(
+        obj,
+        world_name,
+        units,
+        route,
+        duration,
+        seed,
+        out,
+        force,
+        ideal,
+        start,
+        quiet=as_json,
+        laps=laps,
+    )
     if as_json:
         click.echo(json.dumps(summary.to_dict(), indent=2))
     else:
@@ -181,8 +285,13 @@ def simulate(obj: _Context, world_name: str, units: str, route: Path | None, dur
 
 
 # -- offline processing, shared by process, bag info and demo --------------------------------
-def _ingest_overrides(scan_topic: str | None, tilt_topic: str | None, tilt_joint: str | None,
-                      tilt_units: str | None, odom_topic: str | None) -> dict[str, Any]:
+def _ingest_overrides(
+    scan_topic: str | None,
+    tilt_topic: str | None,
+    tilt_joint: str | None,
+    tilt_units: str | None,
+    odom_topic: str | None,
+) -> dict[str, Any]:
     ing: dict[str, Any] = {}
     if scan_topic:
         ing["scan_topic"] = scan_topic
@@ -211,8 +320,13 @@ class _StageBars:
         if stage != self.stage:
             self.close()
             self.stage = stage
-            self.bar = tqdm(total=max(total, 1), desc=f"{stage:9s}", file=sys.stderr, disable=self.quiet or None,
-                            leave=False)
+            self.bar = tqdm(
+                total=max(total, 1),
+                desc=f"{stage:9s}",
+                file=sys.stderr,
+                disable=self.quiet or None,
+                leave=False,
+            )
         if self.bar is not None:
             self.bar.total = max(total, 1)
             self.bar.n = done
@@ -224,8 +338,16 @@ class _StageBars:
             self.bar = None
 
 
-def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, overrides: dict[str, Any], quiet: bool,
-                 reconstruct: bool = True, control: Path | None = None) -> dict[str, Any]:
+def _run_process(
+    obj: _Context,
+    bag_path: Path,
+    out: Path,
+    force: bool,
+    overrides: dict[str, Any],
+    quiet: bool,
+    reconstruct: bool = True,
+    control: Path | None = None,
+) -> dict[str, Any]:
     from muqi_graph.backend.pipeline import optimized_odometry, peak_memory_mb, process_mission
     from muqi_graph.report.run_folder import check_output, write_run
 
@@ -236,7 +358,9 @@ def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, override
         from muqi_graph.backend.georeference import read_control_stations, require_enough
 
         stations = read_control_stations(control)
-        require_enough(len(stations.names), stations.source, "station")  # before minutes of back end; the rest after
+        require_enough(
+            len(stations.names), stations.source, "station"
+        )  # before minutes of back end; the rest after
     bars = _StageBars(quiet)
     recon = None
     try:
@@ -245,9 +369,16 @@ def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, override
             from muqi_graph.recon.pipeline import reconstruct_scans
 
             m = result.mission
-            recon = reconstruct_scans(m.scans, optimized_odometry(result), m.tilt_t if len(m.tilt_t) else None,
-                                      m.tilt if len(m.tilt) else None, result.T_base_motor, result.laser_offset,
-                                      cfg.recon, progress=bars)
+            recon = reconstruct_scans(
+                m.scans,
+                optimized_odometry(result),
+                m.tilt_t if len(m.tilt_t) else None,
+                m.tilt if len(m.tilt) else None,
+                result.T_base_motor,
+                result.laser_offset,
+                cfg.recon,
+                progress=bars,
+            )
             result.timings["recon"] = float(sum(recon.timings.values()))
             result.peak_memory_mb["recon"] = peak_memory_mb()
     finally:
@@ -257,41 +388,75 @@ def _run_process(obj: _Context, bag_path: Path, out: Path, force: bool, override
 
 def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
     click.echo(f"run folder        {out}")
-    click.echo(f"mission           {metrics['duration_s']:.1f} s, {metrics['scans']} scans, "
-               f"{metrics['path_length_m']:.1f} m by odometry")
-    click.echo(f"sweeps            {metrics['sweeps']} ({metrics['sweep_mode']}), {metrics['sweeps_skipped']} skipped; "
-               f"extrinsics from {metrics['extrinsics']}")
+    click.echo(
+        f"mission           {metrics['duration_s']:.1f} s, {metrics['scans']} scans, "
+        f"{metrics['path_length_m']:.1f} m by odometry"
+    )
+    click.echo(
+        f"sweeps            {metrics['sweeps']} ({metrics['sweep_mode']}), {metrics['sweeps_skipped']} skipped; "
+        f"extrinsics from {metrics['extrinsics']}"
+    )
     for note in metrics["ingest_notes"]:
         click.echo(f"note              {note}")
     for what, n in metrics["ingest_skipped"].items():
         click.echo(f"skipped           {n} x {what}")
-    click.echo(f"loop closures     {metrics['loops_accepted']} accepted of {metrics['loop_candidates']} candidates")
-    click.echo(f"graph error       {metrics['graph_error_initial']:.3g} -> {metrics['graph_error_final']:.3g}")
+    click.echo(
+        f"loop closures     {metrics['loops_accepted']} accepted of {metrics['loop_candidates']} candidates"
+    )
+    click.echo(
+        f"graph error       {metrics['graph_error_initial']:.3g} -> {metrics['graph_error_final']:.3g}"
+    )
     if metrics.get("control"):
         c = metrics["control"]
-        click.echo(f"survey control    {c['stations']} stations, grid frame; residuals "
-                   + ", ".join(f"{k} {100 * v:.1f} cm" for k, v in c["residuals_m"].items()))
-    click.echo("time              " + ", ".join(f"{k} {v:.2f} s" for k, v in metrics["timings_s"].items()))
+        click.echo(
+            f"survey control    {c['stations']} stations, grid frame; residuals "
+            + ", ".join(f"{k} {100 * v:.1f} cm" for k, v in c["residuals_m"].items())
+        )
+    click.echo(
+        "time              " + ", ".join(f"{k} {v:.2f} s" for k, v in metrics["timings_s"].items())
+    )
     if "recon" in metrics:
         r = metrics["recon"]
-        click.echo(f"reconstruction    {r['points']} cloud points, {r['mesh_triangles']} mesh triangles ({r['frame']} frame); "
-                   + ", ".join(f"{k} {v:.1f} s" for k, v in r["timings_s"].items()))
+        click.echo(
+            f"reconstruction    {r['points']} cloud points, {r['mesh_triangles']} mesh triangles ({r['frame']} frame); "
+            + ", ".join(f"{k} {v:.1f} s" for k, v in r["timings_s"].items())
+        )
     acc = metrics["accuracy"]
     if isinstance(acc, str):
         click.echo(f"accuracy          {acc}")
         return
-    click.echo("sweep ATE (RMSE)  " + ", ".join(
-        f"{name} {acc[f'sweep_ate_{name}']['rmse'] * 100:.1f} cm" for name in ("wheel_odometry", "kiss_icp", "optimized")))
-    click.echo(f"trajectory ATE    {acc['scan_ate_optimized']['rmse'] * 100:.2f} cm RMSE per scan "
-               f"({acc['scan_ate_percent_of_path']:.3f} % of {acc['ground_truth_path_length_m']:.1f} m); "
-               f"loops true {acc['loops_true']}, false {acc['loops_false']}")
+    click.echo(
+        "sweep ATE (RMSE)  "
+        + ", ".join(
+            f"{name} {acc[f'sweep_ate_{name}']['rmse'] * 100:.1f} cm"
+            for name in ("wheel_odometry", "kiss_icp", "optimized")
+        )
+    )
+    click.echo(
+        f"trajectory ATE    {acc['scan_ate_optimized']['rmse'] * 100:.2f} cm RMSE per scan "
+        f"({acc['scan_ate_percent_of_path']:.3f} % of {acc['ground_truth_path_length_m']:.1f} m); "
+        f"loops true {acc['loops_true']}, false {acc['loops_false']}"
+    )
 
 
 _mapping_opts = [
     click.option("--scan-topic", default=None, help="LaserScan topic (default /scan)."),
-    click.option("--tilt-topic", default=None, help="Tilt topic: JointState, Float32/64 or Int32; 'none' for 2D."),
-    click.option("--tilt-joint", default=None, help="Joint name in a JointState tilt topic (default tilt_joint)."),
-    click.option("--tilt-units", type=click.Choice(["rad", "deg"]), default=None, help="Units of a Float tilt topic."),
+    click.option(
+        "--tilt-topic",
+        default=None,
+        help="Tilt topic: JointState, Float32/64 or Int32; 'none' for 2D.",
+    ),
+    click.option(
+        "--tilt-joint",
+        default=None,
+        help="Joint name in a JointState tilt topic (default tilt_joint).",
+    ),
+    click.option(
+        "--tilt-units",
+        type=click.Choice(["rad", "deg"]),
+        default=None,
+        help="Units of a Float tilt topic.",
+    ),
     click.option("--odom-topic", default=None, help="Odometry topic, or /tf (odom -> base_link)."),
 ]
 
@@ -313,12 +478,18 @@ def _print_bag_info(info: Any) -> None:
     click.echo(f"duration   {info.duration_s:.2f} s, {info.message_count} messages")
     if info.events:
         click.echo("mission    " + ", ".join(f"{k}: {v}" for k, v in info.events.items()))
-    click.echo(f"{'topic':22s} {'type':28s} {'count':>7s} {'rate Hz':>8s} {'max gap s':>9s} {'gaps':>5s}")
+    click.echo(
+        f"{'topic':22s} {'type':28s} {'count':>7s} {'rate Hz':>8s} {'max gap s':>9s} {'gaps':>5s}"
+    )
     for t in info.topics:
-        click.echo(f"{t.topic:22s} {t.msgtype:28s} {t.count:7d} {t.rate_hz:8.2f} {t.max_gap_s:9.3f} {t.gaps:5d}")
+        click.echo(
+            f"{t.topic:22s} {t.msgtype:28s} {t.count:7d} {t.rate_hz:8.2f} {t.max_gap_s:9.3f} {t.gaps:5d}"
+        )
     m = info.mapping
-    click.echo("mapping    " + f"scan={m.scan}  tilt={m.tilt} [{m.tilt_kind}]  odometry={m.odometry}  "
-               f"tf_static={'yes' if m.tf_static else 'no'}  ground_truth={m.ground_truth}  mode={m.mode}")
+    click.echo(
+        "mapping    " + f"scan={m.scan}  tilt={m.tilt} [{m.tilt_kind}]  odometry={m.odometry}  "
+        f"tf_static={'yes' if m.tf_static else 'no'}  ground_truth={m.ground_truth}  mode={m.mode}"
+    )
     for p in info.problems:
         click.echo(f"warning    {p}")
     click.echo(f"verdict    {info.verdict}")
@@ -329,25 +500,40 @@ def _print_bag_info(info: Any) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
 @_with_mapping
 @click.pass_obj
-def bag_info_cmd(obj: _Context, bag_path: Path, as_json: bool, scan_topic: str | None, tilt_topic: str | None,
-                 tilt_joint: str | None, tilt_units: str | None, odom_topic: str | None) -> None:
+def bag_info_cmd(
+    obj: _Context,
+    bag_path: Path,
+    as_json: bool,
+    scan_topic: str | None,
+    tilt_topic: str | None,
+    tilt_joint: str | None,
+    tilt_units: str | None,
+    odom_topic: str | None,
+) -> None:
     """Topics, rates, gaps of BAG, the topic mapping `muqi process` would use, and a verdict."""
     from muqi_graph.backend.bag_info import bag_info
 
-    cfg = _load_config(obj, _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic))
+    cfg = _load_config(
+        obj, _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic)
+    )
     info = bag_info(bag_path, cfg.ingest)
     if as_json:
         click.echo(json.dumps(info.to_dict(), indent=2))
     else:
         _print_bag_info(info)
     if info.verdict.startswith("NOT READY"):
-        sys.exit(5)
+        sys.exit(ExitCode.BAG_NOT_READY)
 
 
 @bag.command("repair")
 @click.argument("partial", type=click.Path(path_type=Path))
-@click.option("-o", "--out", type=click.Path(path_type=Path), default=None,
-              help="Repaired bag folder (default: PARTIAL without '.partial', or PARTIAL + '-repaired').")
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Repaired bag folder (default: PARTIAL without '.partial', or PARTIAL + '-repaired').",
+)
 @click.option("--force", is_flag=True, help="Overwrite an existing output.")
 def bag_repair_cmd(partial: Path, out: Path | None, force: bool) -> None:
     """Recover the complete part of an unfinished recording (a killed recorder)."""
@@ -356,31 +542,59 @@ def bag_repair_cmd(partial: Path, out: Path | None, force: bool) -> None:
 
     if out is None:
         name = partial.name
-        out = partial.with_name(name[: -len(PARTIAL_SUFFIX)] if name.endswith(PARTIAL_SUFFIX) else name + "-repaired")
+        out = partial.with_name(
+            name[: -len(PARTIAL_SUFFIX)] if name.endswith(PARTIAL_SUFFIX) else name + "-repaired"
+        )
     report = repair_bag(partial, out, overwrite=force)
-    click.echo(f"repaired {report.source} -> {report.out}: {report.messages} messages on {report.topics} topics, "
-               f"{report.span_s:.2f} s ({report.stopped_because})")
+    click.echo(
+        f"repaired {report.source} -> {report.out}: {report.messages} messages on {report.topics} topics, "
+        f"{report.span_s:.2f} s ({report.stopped_because})"
+    )
 
 
 # -- process ----------------------------------------------------------------------------------
 @cli.command()
 @click.argument("bag_path", type=click.Path(path_type=Path))
-@click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Run folder to create.")
+@click.option(
+    "-o", "--out", type=click.Path(path_type=Path), required=True, help="Run folder to create."
+)
 @click.option("--force", is_flag=True, help="Replace an existing run folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print metrics.json instead of the summary.")
 @click.option("--no-recon", is_flag=True, help="Trajectory only: skip the cloud and mesh.")
-@click.option("--control", type=click.Path(path_type=Path), default=None,
-              help="Survey stations (CSV: name,stamp,grid_x,grid_y,grid_z): adjust the pose graph to them and write "
-                   "everything in grid coordinates.")
+@click.option(
+    "--control",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Survey stations (CSV: name,stamp,grid_x,grid_y,grid_z): adjust the pose graph to them and write "
+    "everything in grid coordinates.",
+)
 @_with_mapping
 @click.pass_obj
-def process(obj: _Context, bag_path: Path, out: Path, force: bool, as_json: bool, no_recon: bool, control: Path | None,
-            scan_topic: str | None, tilt_topic: str | None, tilt_joint: str | None, tilt_units: str | None,
-            odom_topic: str | None) -> None:
+def process(
+    obj: _Context,
+    bag_path: Path,
+    out: Path,
+    force: bool,
+    as_json: bool,
+    no_recon: bool,
+    control: Path | None,
+    scan_topic: str | None,
+    tilt_topic: str | None,
+    tilt_joint: str | None,
+    tilt_units: str | None,
+    odom_topic: str | None,
+) -> None:
     """Turn a mission bag into an optimised 3D trajectory, a cleaned cloud and a mesh in run folder OUT."""
-    metrics = _run_process(obj, bag_path, out, force,
-                           _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic), as_json,
-                           reconstruct=not no_recon, control=control)
+    metrics = _run_process(
+        obj,
+        bag_path,
+        out,
+        force,
+        _ingest_overrides(scan_topic, tilt_topic, tilt_joint, tilt_units, odom_topic),
+        as_json,
+        reconstruct=not no_recon,
+        control=control,
+    )
     if as_json:
         click.echo(json.dumps(metrics, indent=2, default=float))
     else:
@@ -395,9 +609,16 @@ def graph() -> None:
 
 @graph.command("optimize")
 @click.argument("g2o_file", type=click.Path(path_type=Path))
-@click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Optimised graph (g2o).")
-@click.option("--robust", type=click.Choice(["none", "huber", "cauchy"]), default="none", show_default=True,
-              help="Robust kernel on every edge (g2o files do not mark loop closures).")
+@click.option(
+    "-o", "--out", type=click.Path(path_type=Path), required=True, help="Optimised graph (g2o)."
+)
+@click.option(
+    "--robust",
+    type=click.Choice(["none", "huber", "cauchy"]),
+    default="none",
+    show_default=True,
+    help="Robust kernel on every edge (g2o files do not mark loop closures).",
+)
 @click.option("--iterations", type=click.IntRange(min=1), default=100, show_default=True)
 @click.option("--force", is_flag=True, help="Overwrite an existing output.")
 def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, force: bool) -> None:
@@ -405,9 +626,9 @@ def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, forc
     import time
     from dataclasses import replace
 
-    from muqi_graph.solver.pose_graph import optimize_graph
     from muqi_graph.errors import OutputError
     from muqi_graph.io.g2o import read_g2o, write_g2o
+    from muqi_graph.solver.pose_graph import optimize_graph
 
     if out.exists() and not force:
         raise OutputError(f"{out}: exists already; use --force to overwrite")
@@ -416,22 +637,35 @@ def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, forc
     res = optimize_graph(g, robust_kernel=robust, loop_kernel_only=False, max_iterations=iterations)
     dt = time.perf_counter() - t0
     write_g2o(replace(g, poses=res.poses), out, overwrite=force)
-    click.echo(f"{g2o_file}: {g.kind}, {len(g.poses)} poses, {len(g.edges)} edges; error {res.initial_error:.6g} -> "
-               f"{res.final_error:.6g} in {res.iterations} iterations ({'converged' if res.converged else 'not converged'}, "
-               f"{dt:.2f} s); wrote {out}")
+    click.echo(
+        f"{g2o_file}: {g.kind}, {len(g.poses)} poses, {len(g.edges)} edges; error {res.initial_error:.6g} -> "
+        f"{res.final_error:.6g} in {res.iterations} iterations ({'converged' if res.converged else 'not converged'}, "
+        f"{dt:.2f} s); wrote {out}"
+    )
 
 
 # -- demo -------------------------------------------------------------------------------------
 DEMO_LAP_BOUND_S = 1800.0
 """Upper bound of the demo's one-lap mission, s (the basement lap took 498.5 s of mission)."""
 
+
 @cli.command()
-@click.option("-o", "--out", type=click.Path(path_type=Path), default=Path("runs/demo"), show_default=True,
-              help="Folder for the demo's outputs (replaced if it exists).")
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(path_type=Path),
+    default=Path("runs/demo"),
+    show_default=True,
+    help="Folder for the demo's outputs (replaced if it exists).",
+)
 @_world_opt
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--duration", type=float, default=None,
-              help="Mission length, s, driving the route over and over (default: one lap of the route).")
+@click.option(
+    "--duration",
+    type=float,
+    default=None,
+    help="Mission length, s, driving the route over and over (default: one lap of the route).",
+)
 @click.pass_obj
 def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float | None) -> None:
     """The main job on the embedded default: simulate one survey lap of the basement at the survey
@@ -440,9 +674,22 @@ def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float |
 
     bag_path = out / "mission"
     run_path = out / "run"
-    one_lap = duration is None  # the lap ends the mission; the bound only stops a robot that never gets there
-    summary = _simulate(obj, world_name, "m", None, DEMO_LAP_BOUND_S if one_lap else duration, seed, bag_path, True,
-                        False, None, laps=1 if one_lap else 10)
+    one_lap = (
+        duration is None
+    )  # the lap ends the mission; the bound only stops a robot that never gets there
+    summary = _simulate(
+        obj,
+        world_name,
+        "m",
+        None,
+        DEMO_LAP_BOUND_S if one_lap else duration,
+        seed,
+        bag_path,
+        True,
+        False,
+        None,
+        laps=1 if one_lap else 10,
+    )
     _print_summary(summary)
     click.echo("")
     _print_bag_info(bag_info(bag_path))
@@ -451,7 +698,9 @@ def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float |
     _print_process_summary(run_path, metrics)
     click.echo("")
     click.echo(f"mission bag: {bag_path}")
-    click.echo(f"run folder:  {run_path}  (trajectory_tum.txt, poses_kitti.txt, graph.g2o, loops.csv, metrics.json)")
+    click.echo(
+        f"run folder:  {run_path}  (trajectory_tum.txt, poses_kitti.txt, graph.g2o, loops.csv, metrics.json)"
+    )
     click.echo(f"cloud:       {run_path / 'cloud.ply'}")
     click.echo(f"mesh:        {run_path / 'mesh.ply'}")
     from muqi_graph.report.html import build_report
@@ -501,7 +750,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(exc.exit_code)
     except click.Abort:
         click.echo("muqi: aborted", err=True)
-        sys.exit(130)
+        sys.exit(ExitCode.INTERRUPTED)
     except MuqiError as exc:
         if debug:
             raise
@@ -509,13 +758,16 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
         click.echo("muqi: interrupted", err=True)
-        sys.exit(130)
+        sys.exit(ExitCode.INTERRUPTED)
     except Exception as exc:  # a bug, not bad input: still one line unless --debug
         if debug:
             raise
         first = str(exc).splitlines()[0] if str(exc) else ""
-        click.echo(f"muqi: internal error: {type(exc).__name__}: {first} (run with --debug for the traceback)", err=True)
-        sys.exit(70)
+        click.echo(
+            f"muqi: internal error: {type(exc).__name__}: {first} (run with --debug for the traceback)",
+            err=True,
+        )
+        sys.exit(ExitCode.INTERNAL)
 
 
 if __name__ == "__main__":

@@ -16,8 +16,13 @@ class MissionBar:
 
     def __init__(self, total_s: float, unit: str, quiet: bool, exploring: bool = False) -> None:
         tail = "[{elapsed}] {postfix}" if exploring else "[{elapsed}<{remaining}]"
-        self.bar = tqdm(total=round(total_s, 2), unit=unit, disable=quiet or None, file=sys.stderr,
-                        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} " + unit + " " + tail)
+        self.bar = tqdm(
+            total=round(total_s, 2),
+            unit=unit,
+            disable=quiet or None,
+            file=sys.stderr,
+            bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} " + unit + " " + tail,
+        )
         self._last = 0.0
 
     def route(self, t: float) -> None:

@@ -9,11 +9,26 @@ import click
 
 @click.command("report")
 @click.argument("run_dir", metavar="RUN", type=click.Path(path_type=Path))
-@click.option("--bag", type=click.Path(path_type=Path), default=None,
-              help="Mission bag for ground truth (default: the one named in the run's metrics.json).")
-@click.option("-o", "--out", type=click.Path(path_type=Path), default=None, help="HTML file (default: RUN/report.html).")
-@click.option("--samples", type=click.IntRange(min=1000), default=100_000, show_default=True,
-              help="Surface samples for completeness and mesh-to-mesh.")
+@click.option(
+    "--bag",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Mission bag for ground truth (default: the one named in the run's metrics.json).",
+)
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="HTML file (default: RUN/report.html).",
+)
+@click.option(
+    "--samples",
+    type=click.IntRange(min=1000),
+    default=100_000,
+    show_default=True,
+    help="Surface samples for completeness and mesh-to-mesh.",
+)
 def report(run_dir: Path, bag: Path | None, out: Path | None, samples: int) -> None:
     """Write report.html (images embedded) of RUN: summary, trajectory, plan, cloud and mesh views,
     error histograms, accuracy, timings and the configuration used."""

@@ -15,7 +15,13 @@ from typing import Any
 import yaml
 from pydantic import ValidationError, model_validator
 
-from muqi_graph.backend.settings import GraphConfig, IngestConfig, KissConfig, LoopConfig, SweepConfig
+from muqi_graph.backend.settings import (
+    GraphConfig,
+    IngestConfig,
+    KissConfig,
+    LoopConfig,
+    SweepConfig,
+)
 from muqi_graph.drivers.settings import DriversConfig
 from muqi_graph.errors import ConfigError
 from muqi_graph.frontend.nav.settings import NavConfig
@@ -67,15 +73,19 @@ class MuqiConfig(Section):
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
 
 
-
 def noise_free(config: MuqiConfig) -> MuqiConfig:
     """Copy of ``config`` with every sensor and odometry error switched off (for exactness tests)."""
     data = config.to_dict()
     data["odometry"].update(
-        left_radius_error=0.0, right_radius_error=0.0, separation_error=0.0, slip_std=0.0,
+        left_radius_error=0.0,
+        right_radius_error=0.0,
+        separation_error=0.0,
+        slip_std=0.0,
         quantize_encoders=False,
     )
-    data["lidar"].update(range_noise_near=0.0, range_noise_far=0.0, grazing_dropout=0.0, random_dropout=0.0)
+    data["lidar"].update(
+        range_noise_near=0.0, range_noise_far=0.0, grazing_dropout=0.0, random_dropout=0.0
+    )
     return MuqiConfig.model_validate(data)
 
 
@@ -96,7 +106,9 @@ def _format_validation_error(source: str, err: ValidationError) -> str:
     return f"{source}: field {where}: {first['msg']}{more}"
 
 
-def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> MuqiConfig:
+def load_config(
+    path: str | Path | None = None, overrides: dict[str, Any] | None = None
+) -> MuqiConfig:
     """Defaults, updated by a YAML file (if given), then by ``overrides`` (nested dict).
 
     Raises:

@@ -18,9 +18,9 @@ def rot_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-
-
-def transform(rotation: np.ndarray, translation: np.ndarray | tuple[float, float, float]) -> np.ndarray:
+def transform(
+    rotation: np.ndarray, translation: np.ndarray | tuple[float, float, float]
+) -> np.ndarray:
     """(4, 4) transform from a (3, 3) rotation and a (3,) translation."""
     T = np.eye(4)
     T[:3, :3] = rotation
@@ -39,8 +39,6 @@ def invert(T: np.ndarray) -> np.ndarray:
 def planar_pose(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
     """(4, 4) transform of a planar pose (x, y in m, yaw in rad) at height ``z``."""
     return transform(rot_z(yaw), (x, y, z))
-
-
 
 
 def quat_from_yaw(yaw: float) -> tuple[float, float, float, float]:
@@ -69,14 +67,18 @@ def matrix_from_quat(x: float, y: float, z: float, w: float) -> np.ndarray:
     return Rotation.from_quat([x, y, z, w]).as_matrix()
 
 
-
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Angle(s) wrapped into [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def tilted_beam_in_motor(rng: np.ndarray, bearing: np.ndarray, cos_tilt: np.ndarray, sin_tilt: np.ndarray,
-                         laser_offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def tilted_beam_in_motor(
+    rng: np.ndarray,
+    bearing: np.ndarray,
+    cos_tilt: np.ndarray,
+    sin_tilt: np.ndarray,
+    laser_offset: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, y, z) (N,) each, m, in the nodding motor's frame, of beams of range ``rng`` (N,) m at
     ``bearing`` (N,) rad in the laser's plane, the mount tilted by phi about the motor's Y axis
     (``cos_tilt``, ``sin_tilt`` (N,): cos phi, sin phi, which callers also need for the laser
@@ -106,7 +108,9 @@ def principal_spread(xyz: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(np.linalg.eigvalsh(d.T @ d / max(len(d), 1))[::-1], 0.0))
 
 
-def integrate_arc(x: float, y: float, yaw: float, d: float, dyaw: float) -> tuple[float, float, float]:
+def integrate_arc(
+    x: float, y: float, yaw: float, d: float, dyaw: float
+) -> tuple[float, float, float]:
     """Pose after driving distance ``d`` (m) while turning ``dyaw`` (rad) along a circular arc."""
     if abs(dyaw) < 1e-9:
         mid = yaw + 0.5 * dyaw
@@ -119,8 +123,9 @@ def integrate_arc(x: float, y: float, yaw: float, d: float, dyaw: float) -> tupl
     )
 
 
-def integrate_arc_batch(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, v: np.ndarray, w: np.ndarray,
-                        dt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def integrate_arc_batch(
+    x: np.ndarray, y: np.ndarray, yaw: np.ndarray, v: np.ndarray, w: np.ndarray, dt: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vectorised :func:`integrate_arc` with constant ``v`` (m/s), ``w`` (rad/s) for ``dt`` (s)."""
     dyaw = w * dt
     d = v * dt

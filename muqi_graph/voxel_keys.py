@@ -21,4 +21,6 @@ def pack_keys(ijk: np.ndarray) -> np.ndarray:
 def unpack_keys(keys: np.ndarray) -> np.ndarray:
     """Integer voxel indices (V, 3) of int64 keys."""
     keys = np.asarray(keys, dtype=np.int64)
-    return np.stack([(keys >> (2 * BITS)) & MASK, (keys >> BITS) & MASK, keys & MASK], axis=1) - OFFSET
+    return (
+        np.stack([(keys >> (2 * BITS)) & MASK, (keys >> BITS) & MASK, keys & MASK], axis=1) - OFFSET
+    )

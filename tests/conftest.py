@@ -22,14 +22,22 @@ metres (the survey default, ``controller.cruise_speed``, is slower; tests/test_c
 def short_config(duration: float = 10.0, seed: int = 0, **sections: dict) -> MuqiConfig:
     """Default config with a short duration, routes at ``TEST_CRUISE_SPEED`` (and optional section
     overrides)."""
-    overrides: dict = {"sim": {"duration_s": duration, "seed": seed}, "controller": {"cruise_speed": TEST_CRUISE_SPEED}}
+    overrides: dict = {
+        "sim": {"duration_s": duration, "seed": seed},
+        "controller": {"cruise_speed": TEST_CRUISE_SPEED},
+    }
     for k, v in sections.items():
         overrides.setdefault(k, {}).update(v)
     return load_config(overrides=overrides)
 
 
 # a drive inside the thesis box: forward, back, and a quarter turn while the lidar nods
-BOX_ROUTE = [Waypoint(0.24, 0.0), Waypoint(-0.24, 0.0), Waypoint(0.1, 0.0), Waypoint(0.0, 0.0, 1.5708)]
+BOX_ROUTE = [
+    Waypoint(0.24, 0.0),
+    Waypoint(-0.24, 0.0),
+    Waypoint(0.1, 0.0),
+    Waypoint(0.0, 0.0, 1.5708),
+]
 
 
 @pytest.fixture(scope="session")
@@ -43,7 +51,9 @@ def box_static_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Miss
 @pytest.fixture(scope="session")
 def box_drive_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, MissionSummary]:
     """Noise-free drive in the box while the tilt sweeps."""
-    cfg = noise_free(short_config(30.0, tilt={"speed_deg_s": 40.0}, controller={"waypoint_tolerance": 0.02}))
+    cfg = noise_free(
+        short_config(30.0, tilt={"speed_deg_s": 40.0}, controller={"waypoint_tolerance": 0.02})
+    )
     out = tmp_path_factory.mktemp("box_drive") / "bag"
     return out, run_mission(cfg, load_world("box"), BOX_ROUTE, out)
 

@@ -52,14 +52,20 @@ class KillResult:
 
 def _start(out: Path, clock: Path, duration_s: float, seed: int) -> subprocess.Popen:
     """Start the recording child; returns once it has done its first control step."""
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(out), str(clock), str(duration_s), str(seed)], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(out), str(clock), str(duration_s), str(seed)],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     while proc.poll() is None and not (clock.exists() and clock.stat().st_size == 8):
         time.sleep(0.002)
     return proc
 
 
-def reference_run(folder: Path, duration_s: float, seed: int) -> tuple[dict[tuple[str, int], bytes], float]:
+def reference_run(
+    folder: Path, duration_s: float, seed: int
+) -> tuple[dict[tuple[str, int], bytes], float]:
     """The same mission recorded to the end by the same child process: (topic, log ns) ->
     payload, and the wall time (s) from its first control step to its exit."""
     from muqi_graph.io.bag import iter_messages
@@ -74,8 +80,16 @@ def reference_run(folder: Path, duration_s: float, seed: int) -> tuple[dict[tupl
     return {(m.topic, m.log_time_ns): m.raw for m in iter_messages(out)}, wall
 
 
-def kill_once(folder: Path, delay_s: float, duration_s: float, seed: int, reference: dict[tuple[str, int], bytes],
-              repair_with_cli: bool = False, flush_interval_s: float = 1.0, at_s: float | None = None) -> KillResult:
+def kill_once(
+    folder: Path,
+    delay_s: float,
+    duration_s: float,
+    seed: int,
+    reference: dict[tuple[str, int], bytes],
+    repair_with_cli: bool = False,
+    flush_interval_s: float = 1.0,
+    at_s: float | None = None,
+) -> KillResult:
     """Start a recording, SIGKILL it ``delay_s`` after its first control step (or, with ``at_s``,
     as soon as it reports mission time ``at_s``: the child runs on between its report and the
     signal, so the kill still lands anywhere inside a step), recover it."""
@@ -87,7 +101,11 @@ def kill_once(folder: Path, delay_s: float, duration_s: float, seed: int, refere
     proc = _start(out, clock, duration_s, seed)
     try:
         time.sleep(delay_s)
-        while at_s is not None and proc.poll() is None and struct.unpack("<d", clock.read_bytes())[0] < at_s:
+        while (
+            at_s is not None
+            and proc.poll() is None
+            and struct.unpack("<d", clock.read_bytes())[0] < at_s
+        ):
             time.sleep(0.0005)
         finished = proc.poll() is not None
         if not finished:
@@ -106,8 +124,21 @@ def kill_once(folder: Path, delay_s: float, duration_s: float, seed: int, refere
         rep = folder / "repaired"
         try:
             if repair_with_cli:
-                r = subprocess.run([sys.executable, "-m", "cli.main", "bag", "repair", str(partial_path(out)), "-o", str(rep)],
-                                   cwd=ROOT, capture_output=True, text=True)
+                r = subprocess.run(
+                    [
+                        sys.executable,
+                        "-m",
+                        "cli.main",
+                        "bag",
+                        "repair",
+                        str(partial_path(out)),
+                        "-o",
+                        str(rep),
+                    ],
+                    cwd=ROOT,
+                    capture_output=True,
+                    text=True,
+                )
                 if r.returncode != 0:
                     raise RuntimeError(r.stderr.strip())
             else:
@@ -116,14 +147,27 @@ def kill_once(folder: Path, delay_s: float, duration_s: float, seed: int, refere
             if reached < flush_interval_s and "nothing recoverable" in str(exc):
                 # killed before the first chunk flush: nothing was on disk yet, the loss is all
                 # of the (under one second) mission
-                return KillResult(delay_s, reached, finished, "nothing flushed yet", 0, 0.0, reached, 0)
-            return KillResult(delay_s, reached, finished, f"not recoverable: {exc}", 0, float("nan"), float("nan"), 0)
+                return KillResult(
+                    delay_s, reached, finished, "nothing flushed yet", 0, 0.0, reached, 0
+                )
+            return KillResult(
+                delay_s,
+                reached,
+                finished,
+                f"not recoverable: {exc}",
+                0,
+                float("nan"),
+                float("nan"),
+                0,
+            )
         bag, state = rep, "repaired"
     with open_bag(bag) as reader:
         start = reader.start_time
     got = [(m.topic, m.log_time_ns, m.raw) for m in iter_messages(bag)]
     last = (max(t for _, t, _ in got) - start) / 1e9
     # events are left out of the comparison: a killed run's last ones differ by design (no mission_end)
-    mismatched = sum(1 for topic, t, raw in got if topic != "/muqi/events" and reference.get((topic, t)) != raw)
+    mismatched = sum(
+        1 for topic, t, raw in got if topic != "/muqi/events" and reference.get((topic, t)) != raw
+    )
     shutil.rmtree(folder, ignore_errors=True)
     return KillResult(delay_s, reached, finished, state, len(got), last, reached - last, mismatched)

@@ -19,13 +19,21 @@ def flaser(n=5, t=1.0, r=1.0, pose=(1.0, 2.0, 0.5)):
 
 def robotlaser(n=4, t=1.0):
     rs = " ".join("2.00" for _ in range(n))
-    return (f"ROBOTLASER1 0 -1.5708 3.1416 {3.1416 / (n - 1):.6f} 30.0 0.01 0 {n} {rs} 0 "
-            f"0.1 0.0 0.0 0.0 0.0 0.0 0.3 0.1 0.5 0.2 0.0 {t:.6f} host {t:.6f}")
+    return (
+        f"ROBOTLASER1 0 -1.5708 3.1416 {3.1416 / (n - 1):.6f} 30.0 0.01 0 {n} {rs} 0 "
+        f"0.1 0.0 0.0 0.0 0.0 0.0 0.3 0.1 0.5 0.2 0.0 {t:.6f} host {t:.6f}"
+    )
 
 
 def test_valid_messages(tmp_path):
-    lines = ["# comment", flaser(t=1.0), "ODOM 1 2 0.5 0.1 0.0 0.0 1.05 host 0.5", flaser(t=1.2),
-             "PARAM robot_x 1", ""]
+    lines = [
+        "# comment",
+        flaser(t=1.0),
+        "ODOM 1 2 0.5 0.1 0.0 0.0 1.05 host 0.5",
+        flaser(t=1.2),
+        "PARAM robot_x 1",
+        "",
+    ]
     p = tmp_path / "a.clf"
     p.write_text("\n".join(lines) + "\n")
     log = read_carmen(p)
@@ -51,18 +59,18 @@ def test_robotlaser1(tmp_path):
 def test_malformed_lines_skipped_with_line_numbers(tmp_path):
     good = [flaser(t=1.0 + 0.1 * i) for i in range(4)]
     lines = [
-        good[0],                                          # 1 ok
-        flaser(t=1.05)[:40],                              # 2 truncated
-        flaser(t=1.06).replace("1.00", "1.o0", 1),        # 3 garbled number
-        flaser(n=6, t=1.07),                              # 4 beam count differs from the log
-        flaser(t=1.08).replace("FLASER 5", "FLASER 7"),   # 5 num does not match the values
-        flaser(t=1.09).replace("1.00", "nan", 1),         # 6 NaN
-        flaser(t=1.095).replace("1.00", "inf", 1),        # 7 inf
-        good[2],                                          # 8 ok (t=1.2)
-        good[1],                                          # 9 time going backwards (t=1.1)
-        "ODOM 1 2",                                       # 10 truncated odometry
-        "FLASER",                                         # 11 no beam count
-        good[3],                                          # 12 ok
+        good[0],  # 1 ok
+        flaser(t=1.05)[:40],  # 2 truncated
+        flaser(t=1.06).replace("1.00", "1.o0", 1),  # 3 garbled number
+        flaser(n=6, t=1.07),  # 4 beam count differs from the log
+        flaser(t=1.08).replace("FLASER 5", "FLASER 7"),  # 5 num does not match the values
+        flaser(t=1.09).replace("1.00", "nan", 1),  # 6 NaN
+        flaser(t=1.095).replace("1.00", "inf", 1),  # 7 inf
+        good[2],  # 8 ok (t=1.2)
+        good[1],  # 9 time going backwards (t=1.1)
+        "ODOM 1 2",  # 10 truncated odometry
+        "FLASER",  # 11 no beam count
+        good[3],  # 12 ok
     ]
     p = tmp_path / "bad.clf"
     p.write_text("\n".join(lines) + "\n")
@@ -92,6 +100,8 @@ def test_missing_and_empty(tmp_path):
 
 def test_binary_garbage_does_not_crash(tmp_path):
     p = tmp_path / "g.clf"
-    p.write_bytes(flaser().encode() + b"\n\xff\xfe\x00garbage 1 2 3\n" + flaser(t=2.0).encode() + b"\n")
+    p.write_bytes(
+        flaser().encode() + b"\n\xff\xfe\x00garbage 1 2 3\n" + flaser(t=2.0).encode() + b"\n"
+    )
     log = read_carmen(p)
     assert len(log.scans) == 2

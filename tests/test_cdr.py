@@ -10,21 +10,29 @@ STAMPS = [0, 1, 999_999_999, 1_767_225_600_123_456_789]
 
 
 @pytest.mark.parametrize("t_ns", STAMPS)
-@pytest.mark.parametrize(("frame", "child"), [("odom", "base_link"), ("world", "base_link"), ("a", "bcd")])
+@pytest.mark.parametrize(
+    ("frame", "child"), [("odom", "base_link"), ("world", "base_link"), ("a", "bcd")]
+)
 def test_odometry(t_ns: int, frame: str, child: str) -> None:
     pc = tuple(float(v) for v in np.arange(36) * 0.5)
     tc = tuple(float(v) for v in np.arange(36) * -0.25)
     msg = rm.odometry(t_ns, frame, child, (1.5, -2.0, 0.1), (0.0, 0.0, 0.6, 0.8), 0.3, -0.7)
     msg.pose.covariance = np.array(pc)
     msg.twist.covariance = np.array(tc)
-    assert cdr.odometry(t_ns, frame, child, (1.5, -2.0, 0.1), (0.0, 0.0, 0.6, 0.8), 0.3, -0.7, pc, tc) == bytes(rm.serialize(msg))
+    assert cdr.odometry(
+        t_ns, frame, child, (1.5, -2.0, 0.1), (0.0, 0.0, 0.6, 0.8), 0.3, -0.7, pc, tc
+    ) == bytes(rm.serialize(msg))
 
 
 @pytest.mark.parametrize("t_ns", STAMPS)
 @pytest.mark.parametrize(("parent", "child"), [("odom", "base_link"), ("map", "odom"), ("x", "yy")])
 def test_tf(t_ns: int, parent: str, child: str) -> None:
-    msg = rm.tf_message([rm.transform_stamped(t_ns, parent, child, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3, 0.9))])
-    assert cdr.tf_single(t_ns, parent, child, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3, 0.9)) == bytes(rm.serialize(msg))
+    msg = rm.tf_message(
+        [rm.transform_stamped(t_ns, parent, child, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3, 0.9))]
+    )
+    assert cdr.tf_single(t_ns, parent, child, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3, 0.9)) == bytes(
+        rm.serialize(msg)
+    )
 
 
 @pytest.mark.parametrize("name", ["tilt_joint", "a", "ab", "abc", "abcd", "servo"])

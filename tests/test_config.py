@@ -64,6 +64,16 @@ def test_yaml_is_loaded_safely(tmp_path: Path) -> None:
 def test_noise_free_switches_every_error_off() -> None:
     c = noise_free(MuqiConfig())
     o, lid = c.odometry, c.lidar
-    assert (o.left_radius_error, o.right_radius_error, o.separation_error, o.slip_std) == (0, 0, 0, 0)
-    assert (lid.range_noise_near, lid.range_noise_far, lid.random_dropout, lid.grazing_dropout) == (0, 0, 0, 0)
+    assert (o.left_radius_error, o.right_radius_error, o.separation_error, o.slip_std) == (
+        0,
+        0,
+        0,
+        0,
+    )
+    assert (lid.range_noise_near, lid.range_noise_far, lid.random_dropout, lid.grazing_dropout) == (
+        0,
+        0,
+        0,
+        0,
+    )
     assert yaml.safe_load(c.to_yaml())["odometry"]["quantize_encoders"] is False

@@ -6,8 +6,8 @@ import numpy as np
 
 from muqi_graph.backend import constraint as cs
 from muqi_graph.backend.pipeline import build_graph
-from muqi_graph.backend.sweeps import Sweep
 from muqi_graph.backend.settings import GraphConfig
+from muqi_graph.backend.sweeps import Sweep
 
 
 def _grid(a: np.ndarray, b: np.ndarray, step: float = 0.05) -> np.ndarray:
@@ -22,9 +22,12 @@ def _corridor(rng: np.random.Generator) -> np.ndarray:
     z = np.arange(0.0, 2.5, 0.05)
     xy = _grid(x, y)
     xz = _grid(x, z)
-    parts = [np.column_stack([xy, np.zeros(len(xy))]), np.column_stack([xy, np.full(len(xy), 2.5)]),
-             np.column_stack([xz[:, 0], np.full(len(xz), -1.0), xz[:, 1]]),
-             np.column_stack([xz[:, 0], np.full(len(xz), 1.0), xz[:, 1]])]
+    parts = [
+        np.column_stack([xy, np.zeros(len(xy))]),
+        np.column_stack([xy, np.full(len(xy), 2.5)]),
+        np.column_stack([xz[:, 0], np.full(len(xz), -1.0), xz[:, 1]]),
+        np.column_stack([xz[:, 0], np.full(len(xz), 1.0), xz[:, 1]]),
+    ]
     return np.concatenate(parts) + rng.normal(0, 0.003, (sum(len(p) for p in parts), 3))
 
 
@@ -64,7 +67,10 @@ def test_kiss_factor_loosened_only_along_the_drift() -> None:
     room = [_sweep(_room(rng)), _sweep(_room(rng) - T[:3, 3])]
     cfg = GraphConfig()
     s_rot = np.deg2rad(cfg.kiss_sigma_rot_deg)
-    for sweeps, (lo, hi) in ((corridor, (0.9 * cs.MAX_SIGMA_SCALE, 1.01 * cs.MAX_SIGMA_SCALE)), (room, (1.0, 2.0))):
+    for sweeps, (lo, hi) in (
+        (corridor, (0.9 * cs.MAX_SIGMA_SCALE, 1.01 * cs.MAX_SIGMA_SCALE)),
+        (room, (1.0, 2.0)),
+    ):
         H = cs.consecutive_hessians(sweeps, [np.eye(4), T])
         graph = build_graph([np.eye(4), T], [np.eye(4), T], [True, True], [], cfg, H)
         kiss_edge = graph.edges[0]
@@ -78,5 +84,6 @@ def test_constant_information_without_hessians() -> None:
     T = np.eye(4)
     T[0, 3] = 0.5
     graph = build_graph([np.eye(4), T], [np.eye(4), T], [True, True], [], cfg, None)
-    np.testing.assert_allclose(np.sqrt(np.diag(np.linalg.inv(graph.edges[0].information)))[:3],
-                               cfg.kiss_sigma_xyz)
+    np.testing.assert_allclose(
+        np.sqrt(np.diag(np.linalg.inv(graph.edges[0].information)))[:3], cfg.kiss_sigma_xyz
+    )

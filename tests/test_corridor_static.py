@@ -34,14 +34,22 @@ def test_plane_errors_are_the_offsets_and_column_sides_stay_out() -> None:
     names = [p["name"] for p in planes]
     assert names[:2] == ["wall y-", "wall y+"] and names[-1] == "ceiling"
     # only columns within the lidar's range of the robot at x = 9 (3.5 is 5.5 m away, 15.5 is 6.5 m)
-    assert "column x=3.5 (-y, 0.25 m)" in names and not any(n.startswith("column x=15.5") for n in names)
+    assert "column x=3.5 (-y, 0.25 m)" in names and not any(
+        n.startswith("column x=15.5") for n in names
+    )
     rng = np.random.default_rng(0)
     offsets = {n: 0.001 * (i + 1) * (-1) ** i for i, n in enumerate(names)}
     offsets["column x=9.5 (+y, 0.15 m)"] = None  # not seen: no points
-    clouds = {p["name"]: _plane_cloud(rng, p, offsets[p["name"]]) for p in planes if offsets[p["name"]] is not None}
+    clouds = {
+        p["name"]: _plane_cloud(rng, p, offsets[p["name"]])
+        for p in planes
+        if offsets[p["name"]] is not None
+    }
     assert 0 < len(clouds["wall y+"]) < 400  # the slabs took some
     # the side face of the column at x = 9.5 (+y), next to the wall: within BAND of y = 1.0, must be excluded
-    side = np.column_stack([np.full(300, 9.5 - 0.15), rng.uniform(0.96, 1.0, 300), rng.uniform(0.2, 2.4, 300)])
+    side = np.column_stack(
+        [np.full(300, 9.5 - 0.15), rng.uniform(0.96, 1.0, 300), rng.uniform(0.2, 2.4, 300)]
+    )
     rows, res = cs.measure(np.vstack(list(clouds.values()) + [side]), dims)
     by = {r["plane"]: r for r in rows}
     for name, off in offsets.items():

@@ -8,9 +8,9 @@ import json
 from pathlib import Path
 
 from muqi_graph.backend.pipeline import process_mission
-from muqi_graph.report.run_folder import write_run
 from muqi_graph.io.bag import iter_messages
 from muqi_graph.mission.simulate import run_mission
+from muqi_graph.report.run_folder import write_run
 from muqi_graph.sim.world import load_world
 
 from .conftest import short_config
@@ -35,7 +35,9 @@ def run_digests(run: Path) -> dict[str, str]:
         data = f.read_bytes()
         if f.name == "metrics.json":
             m = json.loads(data)
-            data = json.dumps({k: v for k, v in m.items() if k not in VOLATILE}, sort_keys=True).encode()
+            data = json.dumps(
+                {k: v for k, v in m.items() if k not in VOLATILE}, sort_keys=True
+            ).encode()
         out[f.name] = hashlib.sha256(data).hexdigest()
     return out
 
@@ -52,7 +54,13 @@ def test_same_seed_same_bag_and_same_run_outputs(tmp_path: Path) -> None:
         write_run(result, cfg, tmp_path / f"run{k}")
         runs.append(run_digests(tmp_path / f"run{k}"))
     assert bags[0] == bags[1]
-    assert set(runs[0]) >= {"trajectory_tum.txt", "graph.g2o", "loops.csv", "metrics.json", "poses_kitti.txt"}
+    assert set(runs[0]) >= {
+        "trajectory_tum.txt",
+        "graph.g2o",
+        "loops.csv",
+        "metrics.json",
+        "poses_kitti.txt",
+    }
     assert runs[0] == runs[1]
     other = tmp_path / "other"
     run_mission(short_config(20.0, seed=8), world, None, other)

@@ -44,7 +44,9 @@ class _FullDisk:
 def tmpfs(tmp_path: Path):
     disk = tmp_path / "disk"
     disk.mkdir()
-    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)], capture_output=True)
+    proc = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)], capture_output=True
+    )
     if proc.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here (not root?): {proc.stderr.decode().strip()}")
     try:
@@ -54,7 +56,9 @@ def tmpfs(tmp_path: Path):
         umount = subprocess.run(["umount", str(disk)], capture_output=True)
         if umount.returncode != 0:
             subprocess.run(["umount", "-l", str(disk)], check=False)
-        assert umount.returncode == 0, f"tmpfs still busy after the mission: {umount.stderr.decode().strip()}"
+        assert umount.returncode == 0, (
+            f"tmpfs still busy after the mission: {umount.stderr.decode().strip()}"
+        )
 
 
 def _mission_until_full(out: Path, monkeypatch) -> tuple[OutputError, float, list]:
@@ -68,7 +72,13 @@ def _mission_until_full(out: Path, monkeypatch) -> tuple[OutputError, float, lis
     monkeypatch.setattr(SimulatedRobot, "command", command)
     reached = [0.0]
     with pytest.raises(OutputError) as exc:
-        run_mission(short_config(60.0), load_world("corridor"), None, out, progress=lambda t: reached.__setitem__(0, t))
+        run_mission(
+            short_config(60.0),
+            load_world("corridor"),
+            None,
+            out,
+            progress=lambda t: reached.__setitem__(0, t),
+        )
     return exc.value, reached[0], commands
 
 

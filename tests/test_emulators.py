@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from muqi_graph.config import load_config, noise_free
-from muqi_graph.mission.emulate.faults import FaultPlan
-from muqi_graph.mission.emulate.runner import EmulatorSet
-from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.kobuki.driver import KobukiDriver
 from muqi_graph.drivers.rplidar.driver import RPLidarDriver
 from muqi_graph.drivers.settings import LidarDriverConfig
+from muqi_graph.errors import DeviceError
+from muqi_graph.mission.emulate.faults import FaultPlan
+from muqi_graph.mission.emulate.runner import EmulatorSet
 from muqi_graph.sim.world import load_world
 
 pytestmark = pytest.mark.timeout(30)
@@ -29,7 +29,12 @@ def static_config():
 
 
 def run_lidar(emu: EmulatorSet, mode: str, seconds: float, reader: bool = False, **kw):
-    drv = RPLidarDriver(emu.lidar_path, emu.core.config.lidar, LidarDriverConfig(scan_mode=mode, **kw), clock=emu.now)
+    drv = RPLidarDriver(
+        emu.lidar_path,
+        emu.core.config.lidar,
+        LidarDriverConfig(scan_mode=mode, **kw),
+        clock=emu.now,
+    )
     drv.start()
     if reader:
         drv.start_reader()
@@ -41,13 +46,17 @@ def run_lidar(emu: EmulatorSet, mode: str, seconds: float, reader: bool = False,
     return drv, scans
 
 
-@pytest.mark.parametrize("mode, reader", [("express", False), ("standard", False), ("express", True)])
+@pytest.mark.parametrize(
+    "mode, reader", [("express", False), ("standard", False), ("express", True)]
+)
 def test_lidar_turns_match_the_world(box, tmp_path, mode, reader) -> None:
     emu = EmulatorSet(static_config(), box, tmp_path / "emu").start()
     try:
         drv, scans = run_lidar(emu, mode, 1.2, reader=reader)
         assert drv.info is not None and drv.info.model == 0x28
-        assert drv.motor_ctrl and emu.lidar.motor_pwm == 660  # SET_MOTOR_PWM after GET_ACC_BOARD_FLAG
+        assert (
+            drv.motor_ctrl and emu.lidar.motor_pwm == 660
+        )  # SET_MOTOR_PWM after GET_ACC_BOARD_FLAG
         assert len(scans) >= 8
         s = scans[-1]
         n = s.ranges.size
@@ -57,7 +66,9 @@ def test_lidar_turns_match_the_world(box, tmp_path, mode, reader) -> None:
         truth = emu.core.measure(np.full(n, 0.0), s.angle_min + s.angle_increment * np.arange(n))
         finite = np.isfinite(truth) & np.isfinite(s.ranges)
         assert finite.mean() > 0.95
-        np.testing.assert_allclose(s.ranges[finite], truth[finite], atol=6e-4)  # whole mm on the wire
+        np.testing.assert_allclose(
+            s.ranges[finite], truth[finite], atol=6e-4
+        )  # whole mm on the wire
         # stamps: one turn apart, and at the emulator's turn starts within a few ms of latency
         dt = np.diff([sc.t for sc in scans])
         np.testing.assert_allclose(dt, 0.1, atol=0.01)
@@ -69,7 +80,9 @@ def test_lidar_turns_match_the_world(box, tmp_path, mode, reader) -> None:
 
 
 def test_lidar_resyncs_within_a_turn_after_garbage(box, tmp_path) -> None:
-    faults = FaultPlan(lidar_garbage_at=[0.6, 0.9], lidar_corrupt_prob=0.02, lidar_drop_prob=0.02, seed=3)
+    faults = FaultPlan(
+        lidar_garbage_at=[0.6, 0.9], lidar_corrupt_prob=0.02, lidar_drop_prob=0.02, seed=3
+    )
     emu = EmulatorSet(static_config(), box, tmp_path / "emu", faults).start()
     try:
         drv, scans = run_lidar(emu, "express", 1.6)
@@ -84,7 +97,9 @@ def test_lidar_resyncs_within_a_turn_after_garbage(box, tmp_path) -> None:
 
 
 def test_lidar_scan_left_running_is_recovered(box, tmp_path) -> None:
-    emu = EmulatorSet(static_config(), box, tmp_path / "emu", FaultPlan(lidar_stale_scan=True)).start()
+    emu = EmulatorSet(
+        static_config(), box, tmp_path / "emu", FaultPlan(lidar_stale_scan=True)
+    ).start()
     try:
         time.sleep(0.2)  # stale SCAN nodes pile up in the pty before the driver opens it
         drv, scans = run_lidar(emu, "express", 0.6)
@@ -123,7 +138,9 @@ def test_lidar_disconnect_reported_and_reconnected(box, tmp_path, reader) -> Non
 
 
 def test_lidar_disconnect_for_good_raises(box, tmp_path) -> None:
-    emu = EmulatorSet(static_config(), box, tmp_path / "emu", FaultPlan(lidar_disconnect_at=0.3)).start()
+    emu = EmulatorSet(
+        static_config(), box, tmp_path / "emu", FaultPlan(lidar_disconnect_at=0.3)
+    ).start()
     try:
         with pytest.raises(DeviceError, match="reconnect attempts failed"):
             run_lidar(emu, "express", 2.5, reconnect_attempts=2)
@@ -133,7 +150,9 @@ def test_lidar_disconnect_for_good_raises(box, tmp_path) -> None:
 
 def test_base_drives_and_bumper_stops_within_one_frame(box, tmp_path) -> None:
     cfg = static_config()
-    emu = EmulatorSet(cfg, box, tmp_path / "emu", FaultPlan(base_bumper_at=[0.6], base_bad_checksum_at=[0.3])).start()
+    emu = EmulatorSet(
+        cfg, box, tmp_path / "emu", FaultPlan(base_bumper_at=[0.6], base_bad_checksum_at=[0.3])
+    ).start()
     try:
         drv = KobukiDriver(emu.base_path, cfg.robot, clock=emu.now)
         drv.open()
@@ -164,7 +183,9 @@ def test_base_drives_and_bumper_stops_within_one_frame(box, tmp_path) -> None:
 
 def test_base_silence_stops_and_reports(box, tmp_path) -> None:
     cfg = static_config()
-    emu = EmulatorSet(cfg, box, tmp_path / "emu", FaultPlan(base_silence_at=0.4, base_silence_s=0.3)).start()
+    emu = EmulatorSet(
+        cfg, box, tmp_path / "emu", FaultPlan(base_silence_at=0.4, base_silence_s=0.3)
+    ).start()
     try:
         drv = KobukiDriver(emu.base_path, cfg.robot, clock=emu.now)
         drv.open()
@@ -195,19 +216,33 @@ def test_lidar_stall_is_restarted(box, tmp_path) -> None:
         emu.stop()
 
 
-@pytest.mark.parametrize("field, value, reason", [("cliff", 4, "cliff"), ("wheel_drop", 1, "wheel_drop")])
+@pytest.mark.parametrize(
+    "field, value, reason", [("cliff", 4, "cliff"), ("wheel_drop", 1, "wheel_drop")]
+)
 def test_cliff_and_wheel_drop_stop_the_base(tmp_path, field, value, reason) -> None:
     import os
 
-    from muqi_graph.hardware.settings import RobotConfig
     from muqi_graph.drivers.kobuki import protocol as kp
+    from muqi_graph.hardware.settings import RobotConfig
 
     master, slave = os.openpty()
     drv = KobukiDriver(os.ttyname(slave), RobotConfig())
     try:
         drv.open()
-        fields = dict(timestamp_ms=0, bumper=0, wheel_drop=0, cliff=0, left_encoder=0, right_encoder=0, left_pwm=0,
-                      right_pwm=0, buttons=0, charger=0, battery=160, over_current=0)
+        fields = dict(
+            timestamp_ms=0,
+            bumper=0,
+            wheel_drop=0,
+            cliff=0,
+            left_encoder=0,
+            right_encoder=0,
+            left_pwm=0,
+            right_pwm=0,
+            buttons=0,
+            charger=0,
+            battery=160,
+            over_current=0,
+        )
         os.write(master, kp.encode_frame(kp.encode_basic(kp.BasicSensorData(**fields))))
         drv.wait_for_feedback(1.0)
         fields.update({field: value, "timestamp_ms": 20})
@@ -227,8 +262,21 @@ def test_muqi_emulate_prints_pty_paths(tmp_path, capsys) -> None:
 
     faults = tmp_path / "faults.yaml"
     faults.write_text("lidar_garbage_at: [0.1]\nbase_bumper_at: [0.2]\n")
-    main(["emulate", "--world", "box", "--dir", str(tmp_path / "emu"), "--duration", "0.5", "--faults", str(faults),
-          "--truth", str(tmp_path / "truth.tum")])
+    main(
+        [
+            "emulate",
+            "--world",
+            "box",
+            "--dir",
+            str(tmp_path / "emu"),
+            "--duration",
+            "0.5",
+            "--faults",
+            str(faults),
+            "--truth",
+            str(tmp_path / "truth.tum"),
+        ]
+    )
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith(f"lidar  {tmp_path / 'emu' / 'lidar'} -> /dev/pts/")
     assert out[1].startswith(f"base   {tmp_path / 'emu' / 'base'} -> /dev/pts/")
@@ -244,6 +292,18 @@ def test_muqi_emulate_bad_fault_plan(tmp_path, capsys) -> None:
     faults = tmp_path / "faults.yaml"
     faults.write_text("lidar_corrupt_prob: 3\n")
     with pytest.raises(SystemExit) as ex:
-        main(["emulate", "--world", "box", "--dir", str(tmp_path / "emu"), "--duration", "0.2", "--faults", str(faults)])
+        main(
+            [
+                "emulate",
+                "--world",
+                "box",
+                "--dir",
+                str(tmp_path / "emu"),
+                "--duration",
+                "0.2",
+                "--faults",
+                str(faults),
+            ]
+        )
     assert ex.value.code == 2
     assert capsys.readouterr().err.startswith(f"muqi: error: {faults}: field lidar_corrupt_prob:")

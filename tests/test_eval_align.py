@@ -34,7 +34,9 @@ def _loop(n: int = 400) -> Trajectory:
     x = np.interp(s, [0, 4, 6, 10, 12], [0.7, 4.7, 4.7, 0.7, 0.7])
     y = np.interp(s, [0, 4, 6, 10, 12], [-1.3, -1.3, 0.7, 0.7, -1.3])
     yaw = np.interp(s, [0, 4, 6, 10, 12], [0, 0, np.pi / 2, np.pi, 1.5 * np.pi])
-    return Trajectory(s * 2.0, np.c_[x, y, np.zeros(n)], Rotation.from_euler("z", yaw[:, None]).as_quat(), "loop")
+    return Trajectory(
+        s * 2.0, np.c_[x, y, np.zeros(n)], Rotation.from_euler("z", yaw[:, None]).as_quat(), "loop"
+    )
 
 
 def test_alignment_recovers_a_known_transform_of_cloud_and_trajectory() -> None:
@@ -55,24 +57,35 @@ def test_alignment_recovers_a_known_transform_of_cloud_and_trajectory() -> None:
     np.testing.assert_allclose(al.T_world_fit, T_wo @ np.linalg.inv(E), atol=1e-9)
     np.testing.assert_allclose(apply(al.T_world_fit, cloud_odom), surface, atol=1e-8)
     d = al.to_dict()
-    assert d["correction_rotation_deg"] == pytest.approx(np.degrees(np.linalg.norm(np.radians([0.2, -0.1, 1.5]))),
-                                                         abs=1e-6)
+    assert d["correction_rotation_deg"] == pytest.approx(
+        np.degrees(np.linalg.norm(np.radians([0.2, -0.1, 1.5]))), abs=1e-6
+    )
     assert d["associated_poses"] == len(gt_world)
 
     placed = evaluate_map(apply(T_wo, cloud_odom), scene, samples=10_000).figures
     aligned = evaluate_map(apply(al.T_world_fit, cloud_odom), scene, samples=10_000).figures
-    own = evaluate_map(surface, scene, samples=10_000).figures  # the true surface itself (float32 distances)
-    assert aligned["cloud_to_mesh"]["rms_m"] == pytest.approx(own["cloud_to_mesh"]["rms_m"], abs=1e-6)
+    own = evaluate_map(
+        surface, scene, samples=10_000
+    ).figures  # the true surface itself (float32 distances)
+    assert aligned["cloud_to_mesh"]["rms_m"] == pytest.approx(
+        own["cloud_to_mesh"]["rms_m"], abs=1e-6
+    )
     assert aligned["cloud_to_mesh"]["rms_m"] < 1e-4
     assert placed["cloud_to_mesh"]["rms_m"] > 0.03  # 1.5 deg over a 10 m basement
-    assert aligned["completeness"] == own["completeness"]  # 30 000 points: sparse, but all of them in place
+    assert (
+        aligned["completeness"] == own["completeness"]
+    )  # 30 000 points: sparse, but all of them in place
     assert aligned["completeness"]["0.02"] > 5 * placed["completeness"]["0.02"]
 
 
 def test_alignment_refuses_a_straight_line() -> None:
     n = 50
-    line = Trajectory(np.arange(n) * 0.1, np.c_[np.linspace(0, 5, n), np.zeros(n), np.zeros(n)],
-                      np.tile([0, 0, 0, 1.0], (n, 1)), "line")
+    line = Trajectory(
+        np.arange(n) * 0.1,
+        np.c_[np.linspace(0, 5, n), np.zeros(n), np.zeros(n)],
+        np.tile([0, 0, 0, 1.0], (n, 1)),
+        "line",
+    )
     assert principal_spread(line.xyz)[1] == pytest.approx(0.0, abs=1e-9)
     with pytest.raises(InputError, match="spans 0.000 m across its main direction"):
         trajectory_alignment(line, line, np.eye(4))
@@ -88,7 +101,12 @@ def basement_l_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from tests.conftest import short_config
 
     out = tmp_path_factory.mktemp("basement_l") / "bag"
-    run_mission(noise_free(short_config(22.0)), load_world("basement"), [Waypoint(2.3, -1.3), Waypoint(2.3, 0.1)], out)
+    run_mission(
+        noise_free(short_config(22.0)),
+        load_world("basement"),
+        [Waypoint(2.3, -1.3), Waypoint(2.3, 0.1)],
+        out,
+    )
     return out
 
 
@@ -116,11 +134,18 @@ def test_evaluate_run_reports_placed_and_aligned_map(basement_l_bag: Path, tmp_p
 
     ev = evaluate_run(run, samples=20_000)
     f = ev.figures
-    assert f["trajectory"]["ape_unaligned_m"]["rmse"] > 0.03 and f["trajectory"]["ape_m"]["rmse"] < 1e-6
+    assert (
+        f["trajectory"]["ape_unaligned_m"]["rmse"] > 0.03
+        and f["trajectory"]["ape_m"]["rmse"] < 1e-6
+    )
     np.testing.assert_allclose(ev.alignment.T_align, ev.traj.T_align, atol=1e-12)
-    np.testing.assert_allclose(ev.alignment.T_world_fit, truth.T_world_odom @ np.linalg.inv(E), atol=1e-6)
+    np.testing.assert_allclose(
+        ev.alignment.T_world_fit, truth.T_world_odom @ np.linalg.inv(E), atol=1e-6
+    )
     assert f["map_aligned"]["cloud_to_mesh"]["p50_m"] == pytest.approx(0.01, abs=2e-4)
-    assert f["map"]["cloud_to_mesh"]["rms_m"] > 0.08  # 2 deg about the start: up to 0.35 m at the far wall
+    assert (
+        f["map"]["cloud_to_mesh"]["rms_m"] > 0.08
+    )  # 2 deg about the start: up to 0.35 m at the far wall
     assert f["map_aligned"]["completeness"]["0.05"] > f["map"]["completeness"]["0.05"] + 0.3
     assert f["map_aligned"]["alignment"]["correction_yaw_deg"] == pytest.approx(-2.0, abs=1e-4)
     assert "T_world_odom" in f["map"]["placement"] and "fitted" in f["map_aligned"]["placement"]
@@ -142,16 +167,38 @@ def test_cli_map_with_traj_places_by_the_fit(basement_l_bag: Path, tmp_path: Pat
     w = build_world("basement")
     s, _ = sample_surface(w.vertices, w.triangles, 30_000, seed=1)
     write_cloud_ply(tmp_path / "cloud.ply", apply(E @ np.linalg.inv(truth.T_world_odom), s))
-    args = ["evaluate", "map", str(tmp_path / "cloud.ply"), "basement", "--bag", str(basement_l_bag),
-            "--samples", "20000", "--json"]
+    args = [
+        "evaluate",
+        "map",
+        str(tmp_path / "cloud.ply"),
+        "basement",
+        "--bag",
+        str(basement_l_bag),
+        "--samples",
+        "20000",
+        "--json",
+    ]
     r = CliRunner().invoke(cli, [*args, "--traj", str(tmp_path / "traj.txt")])
     assert r.exit_code == 0, r.output
     d = json.loads(r.output)
-    assert d["cloud_to_mesh"]["rms_m"] < 1e-4 and d["alignment"]["correction_yaw_deg"] == pytest.approx(1.0, abs=1e-4)
+    assert d["cloud_to_mesh"]["rms_m"] < 1e-4 and d["alignment"][
+        "correction_yaw_deg"
+    ] == pytest.approx(1.0, abs=1e-4)
     placed = json.loads(CliRunner().invoke(cli, args).output)
-    assert placed["placement"] == "T_world_odom of the bag" and placed["cloud_to_mesh"]["rms_m"] > 0.02
+    assert (
+        placed["placement"] == "T_world_odom of the bag" and placed["cloud_to_mesh"]["rms_m"] > 0.02
+    )
     from cli.main import main
 
     with pytest.raises(SystemExit) as exc:
-        main(["evaluate", "map", str(tmp_path / "cloud.ply"), "basement", "--traj", str(tmp_path / "traj.txt")])
+        main(
+            [
+                "evaluate",
+                "map",
+                str(tmp_path / "cloud.ply"),
+                "basement",
+                "--traj",
+                str(tmp_path / "traj.txt"),
+            ]
+        )
     assert exc.value.code != 0 and "needs --bag" in capsys.readouterr().err

@@ -39,12 +39,18 @@ def _pair(tmp_path: Path, seed: int = 0) -> tuple[Path, Path]:
     t_est = 1000.0 + np.arange(0, 60, 0.1) + rng.uniform(-0.004, 0.004, 600)
     t_est = np.sort(np.r_[t_est, [999.0, 1070.0]])
     s_e = t_est - 1000.0
-    xyz_e = np.c_[3 * np.sin(0.1 * s_e) + 0.1 * s_e, 2 * np.cos(0.13 * s_e), 0.2 * np.sin(0.3 * s_e)]
+    xyz_e = np.c_[
+        3 * np.sin(0.1 * s_e) + 0.1 * s_e, 2 * np.cos(0.13 * s_e), 0.2 * np.sin(0.3 * s_e)
+    ]
     xyz_e += np.cumsum(rng.normal(0, 0.003, (len(s_e), 3)), axis=0)
-    R_e = Rotation.from_euler("xyz", np.c_[0.05 * np.sin(0.4 * s_e), 0.03 * np.cos(0.2 * s_e), 0.11 * s_e])
+    R_e = Rotation.from_euler(
+        "xyz", np.c_[0.05 * np.sin(0.4 * s_e), 0.03 * np.cos(0.2 * s_e), 0.11 * s_e]
+    )
     R_e = R_e * Rotation.from_rotvec(rng.normal(0, 0.01, (len(s_e), 3)))
     G = Rotation.from_euler("xyz", [0.02, -0.01, 0.7])  # a different fixed frame
-    est = _write(tmp_path / "est.txt", t_est, G.apply(xyz_e) + [1.0, -2.0, 0.3], (G * R_e).as_quat())
+    est = _write(
+        tmp_path / "est.txt", t_est, G.apply(xyz_e) + [1.0, -2.0, 0.3], (G * R_e).as_quat()
+    )
     return est, gt
 
 
@@ -57,8 +63,10 @@ def _evo(est: Path, gt: Path, align: bool, delta: float) -> dict:
     ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
     ape.process_data((ref, e))
     out = {"ape": ape.get_all_statistics(), "n": ref.num_poses}
-    for rel, key in ((evo_metrics.PoseRelation.translation_part, "rpe_t"),
-                     (evo_metrics.PoseRelation.rotation_angle_deg, "rpe_r")):
+    for rel, key in (
+        (evo_metrics.PoseRelation.translation_part, "rpe_t"),
+        (evo_metrics.PoseRelation.rotation_angle_deg, "rpe_r"),
+    ):
         rpe = evo_metrics.RPE(rel, delta=delta, delta_unit=evo_metrics.Unit.meters)
         rpe.process_data((ref, e))
         out[key] = rpe.get_all_statistics()
@@ -71,7 +79,9 @@ def _evo(est: Path, gt: Path, align: bool, delta: float) -> dict:
 @pytest.mark.parametrize("delta", [0.5, 2.0])
 def test_ape_rpe_match_evo(tmp_path: Path, align: str, delta: float) -> None:
     est, gt = _pair(tmp_path)
-    ours = evaluate_trajectory(load_trajectory(est), load_trajectory(gt), align, delta, "m").to_dict()
+    ours = evaluate_trajectory(
+        load_trajectory(est), load_trajectory(gt), align, delta, "m"
+    ).to_dict()
     ev = _evo(est, gt, align == "se3", delta)
     assert ours["associated_poses"] == ev["n"] == 600  # the two stray stamps match nothing
     for k in ("rmse", "mean", "median", "std", "min", "max", "sse"):
@@ -95,9 +105,14 @@ def test_rpe_per_time_is_evos_path_rule_on_time(tmp_path: Path) -> None:
     fake = [lie_algebra.se3(np.eye(3), np.array([ts, 0.0, 0.0])) for ts in e.timestamps]
     pairs = filters.filter_pairs_by_path(fake, 1.5)
     assert res.rpe_pairs == pairs
-    E = [evo_metrics.RPE.rpe_base(ref.poses_se3[i], ref.poses_se3[j], e.poses_se3[i], e.poses_se3[j]) for i, j in pairs]
+    E = [
+        evo_metrics.RPE.rpe_base(ref.poses_se3[i], ref.poses_se3[j], e.poses_se3[i], e.poses_se3[j])
+        for i, j in pairs
+    ]
     np.testing.assert_allclose(res.rpe_trans, [np.linalg.norm(x[:3, 3]) for x in E], atol=TOL)
-    np.testing.assert_allclose(res.rpe_rot_deg, [lie_algebra.so3_log_angle(x[:3, :3], True) for x in E], atol=TOL)
+    np.testing.assert_allclose(
+        res.rpe_rot_deg, [lie_algebra.so3_log_angle(x[:3, :3], True) for x in E], atol=TOL
+    )
 
 
 def test_association_matches_evo_on_ties_and_edges() -> None:
@@ -117,7 +132,9 @@ def test_bag_ground_truth(corridor_bag, tmp_path: Path) -> None:  # noqa: ANN001
     gt = load_trajectory(bag)
     assert len(gt) > 10
     p = _write(tmp_path / "gt.txt", gt.t, gt.xyz, gt.quat)
-    noisy = Trajectory(gt.t, gt.xyz + np.random.default_rng(0).normal(0, 0.01, gt.xyz.shape), gt.quat)
+    noisy = Trajectory(
+        gt.t, gt.xyz + np.random.default_rng(0).normal(0, 0.01, gt.xyz.shape), gt.quat
+    )
     e = _write(tmp_path / "e.txt", noisy.t, noisy.xyz, noisy.quat)
     ours = evaluate_trajectory(load_trajectory(e), gt, "se3", 0.5, "m").to_dict()
     ev = _evo(e, p, True, 0.5)

@@ -29,8 +29,21 @@ def _scan(tilt: float, mode: str = "band", r: float = 1.0, band_max: float = 1.9
     ranges = np.full(n, r, np.float32)
     odom_t = np.array([0.0, 1.0])
     odom = np.zeros((2, 3))
-    return virtual_scan(ranges, 0.0, -math.pi, 2 * math.pi / n, 1e-4, 0.15, 6.0, lambda t: np.full_like(t, tilt),
-                        odom_t, odom, MOUNT[0], MOUNT[1], NavConfig(scan_mode=mode, band_max=band_max))
+    return virtual_scan(
+        ranges,
+        0.0,
+        -math.pi,
+        2 * math.pi / n,
+        1e-4,
+        0.15,
+        6.0,
+        lambda t: np.full_like(t, tilt),
+        odom_t,
+        odom,
+        MOUNT[0],
+        MOUNT[1],
+        NavConfig(scan_mode=mode, band_max=band_max),
+    )
 
 
 def test_virtual_scan_level_keeps_every_beam_at_its_range():
@@ -59,8 +72,21 @@ def test_virtual_scan_deskews_with_odometry():
     ranges = np.full(n, 2.0, np.float32)
     odom_t = np.array([0.0, 0.1])
     odom = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])
-    vs = virtual_scan(ranges, 0.0, 0.0, 0.0, 0.1 / (n - 1), 0.15, 6.0, lambda t: np.zeros_like(t), odom_t, odom,
-                      (0.0, 0.0, 0.25), 0.0, NavConfig())
+    vs = virtual_scan(
+        ranges,
+        0.0,
+        0.0,
+        0.0,
+        0.1 / (n - 1),
+        0.15,
+        6.0,
+        lambda t: np.zeros_like(t),
+        odom_t,
+        odom,
+        (0.0, 0.0, 0.25),
+        0.0,
+        NavConfig(),
+    )
     # all beams point +x at a wall that was 2 m ahead of where each was measured: first beam at
     # x = 2.0 in the base frame at t = 0, i.e. 1.9 at the end of the scan
     assert vs.points[0, 0] == pytest.approx(1.9) and vs.points[-1, 0] == pytest.approx(2.0)
@@ -156,8 +182,17 @@ def test_online_pf_reference_pose_of_a_revolution_while_turning_in_place():
 def _revolution_ending_at(t_end: float) -> ScanReading:
     """A 360-beam revolution of a 4 m circular wall, finishing at ``t_end``."""
     n = 360
-    return ScanReading(t_end - 0.1, np.full(n, 4.0, np.float32), np.zeros(n, np.float32), -math.pi, 2 * math.pi / n,
-                       0.1 / n, 0.1, 0.15, 12.0)
+    return ScanReading(
+        t_end - 0.1,
+        np.full(n, 4.0, np.float32),
+        np.zeros(n, np.float32),
+        -math.pi,
+        2 * math.pi / n,
+        0.1 / n,
+        0.1,
+        0.15,
+        12.0,
+    )
 
 
 def test_online_pf_revolution_waits_for_the_odometry_of_its_last_beam():
@@ -168,7 +203,7 @@ def test_online_pf_revolution_waits_for_the_odometry_of_its_last_beam():
     slam = OnlineSlam(cfg, min_points=10)
     for k in range(6):
         slam.feed(OdomReading(0.02 * k, 0.0, 0.0, 0.0, 0.0, 0.0))
-    assert slam.feed(_revolution_ending_at(0.11)) is False   # odometry up to 0.10 s only: waits
+    assert slam.feed(_revolution_ending_at(0.11)) is False  # odometry up to 0.10 s only: waits
     assert slam.pending_scan is not None and len(slam.store) == 0
     assert slam.feed(OdomReading(0.12, 0.001, 0.0, 0.0, 0.05, 0.0)) is True
     assert slam.pending_scan is None and len(slam.store) == 1 and slam.last_used
@@ -183,11 +218,26 @@ def test_online_pf_revolution_waits_for_the_odometry_of_its_last_beam():
     assert slam.feed(_revolution_ending_at(0.35)) is True and len(slam.store) == 4
 
 
-def _tiny_explore(tmp_path: Path, capsys, strategy: str = "frontier", extra: tuple = ()) -> tuple[int, str, Path]:
+def _tiny_explore(
+    tmp_path: Path, capsys, strategy: str = "frontier", extra: tuple = ()
+) -> tuple[int, str, Path]:
     out = tmp_path / "mission.mcap"
     with pytest.raises(SystemExit) as exc:
-        main(["explore", "--world", "corridor", "-o", str(out), "--time-budget", "12", "--strategy", strategy,
-              "--quiet", *extra])
+        main(
+            [
+                "explore",
+                "--world",
+                "corridor",
+                "-o",
+                str(out),
+                "--time-budget",
+                "12",
+                "--strategy",
+                strategy,
+                "--quiet",
+                *extra,
+            ]
+        )
         raise SystemExit(0)
     return int(exc.value.code or 0), capsys.readouterr().out, out
 
@@ -204,21 +254,27 @@ def test_explore_corridor_comes_home_and_records_map_topics(tmp_path: Path, caps
     topics = {}
     for m in iter_messages(bag, ["/map", "/pf/pose", "/scan", "/tf"]):
         topics[m.topic] = topics.get(m.topic, 0) + 1
-    assert topics.get("/map", 0) >= 10 and topics.get("/pf/pose", 0) >= 10 and topics.get("/scan", 0) > 100
+    assert (
+        topics.get("/map", 0) >= 10
+        and topics.get("/pf/pose", 0) >= 10
+        and topics.get("/scan", 0) > 100
+    )
 
 
 def test_explore_live_plot_writes_frames_of_map_path_and_robot(tmp_path: Path, capsys):
     from PIL import Image
 
     frames = tmp_path / "frames"
-    code, out, _ = _tiny_explore(tmp_path, capsys, extra=("--plot", str(frames), "--plot-period", "4"))
+    code, out, _ = _tiny_explore(
+        tmp_path, capsys, extra=("--plot", str(frames), "--plot-period", "4")
+    )
     assert code == 0, out
     files = sorted(frames.glob("frame_*.png"))
     assert len(files) >= 3 and f"{len(files)} frames in {frames}" in out
     img = np.asarray(Image.open(files[-1]).convert("RGB")).astype(int)
-    red = (img[..., 0] > 180) & (img[..., 1] < 80) & (img[..., 2] < 80)     # the path
-    blue = (img[..., 2] > 180) & (img[..., 0] < 80)                          # the robot
-    black = img.sum(axis=2) == 0                                              # occupied cells
+    red = (img[..., 0] > 180) & (img[..., 1] < 80) & (img[..., 2] < 80)  # the path
+    blue = (img[..., 2] > 180) & (img[..., 0] < 80)  # the robot
+    black = img.sum(axis=2) == 0  # occupied cells
     assert red.sum() > 20 and blue.sum() > 5 and black.sum() > 50
 
 
@@ -231,10 +287,13 @@ def test_explore_plot_window_without_a_display_is_one_line(tmp_path: Path, capsy
     assert exc.value.code != 0 and "--plot-window" in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["explore", "--world", "nowhere.ply", "-o", "{tmp}/m.mcap"], "nowhere.ply"),
-    (["explore", "--strategy", "spiral", "-o", "{tmp}/m.mcap"], "spiral"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["explore", "--world", "nowhere.ply", "-o", "{tmp}/m.mcap"], "nowhere.ply"),
+        (["explore", "--strategy", "spiral", "-o", "{tmp}/m.mcap"], "spiral"),
+    ],
+)
 def test_explore_bad_input_is_one_line(tmp_path: Path, capsys, args, needle):
     argv = [a.replace("{tmp}", str(tmp_path)) for a in args]
     with pytest.raises(SystemExit) as exc:
@@ -270,7 +329,11 @@ def test_watchdog_keeps_a_wall_stopped_while_standing_at_it(before_fix):
     like the PF, nothing closer than 0.25 m: the robot crept on into the wall."""
     over = {"world": {"name": "basement"}}
     if before_fix:
-        over["nav"] = {"obstacle_min_range": 0.25, "watchdog_revolutions": 1, "watchdog_memory_radius": 0.01}
+        over["nav"] = {
+            "obstacle_min_range": 0.25,
+            "watchdog_revolutions": 1,
+            "watchdog_memory_radius": 0.01,
+        }
     cfg = load_config(None, over)
     world = load_world("basement")
     robot, slam = SimulatedRobot(cfg, world), OnlineSlam(cfg)
@@ -281,8 +344,13 @@ def test_watchdog_keeps_a_wall_stopped_while_standing_at_it(before_fix):
         w = float(np.clip(3.0 * (-math.pi / 2 - yaw), -1.0, 1.0)) if t < 4.0 else 0.0
         v = 0.0 if t < 4.0 else 0.05
         pts = np.vstack([slam.scan_points_map(), slam.near_points_map()])
-        v, w, _ = wd.filter(t, slam.last_scan_t if slam.last_scan is not None else 0.0, v, w,
-                            points_in_base(pts, slam.pose()) if len(pts) else None)
+        v, w, _ = wd.filter(
+            t,
+            slam.last_scan_t if slam.last_scan is not None else 0.0,
+            v,
+            w,
+            points_in_base(pts, slam.pose()) if len(pts) else None,
+        )
         robot.command(v, w)
         for r in robot.spin():
             if isinstance(r, GroundTruthReading):

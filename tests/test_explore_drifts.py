@@ -18,42 +18,78 @@ from muqi_graph.frontend.pf.virtual_scan import no_return_lengths, virtual_scan
 MOUNT = ((0.0, 0.0, 0.25), 0.04)
 
 
-RAYS_ON = NavConfig(no_return_free_range=4.0)  # the open rays are off by default (nav/settings.py); tested on
+RAYS_ON = NavConfig(
+    no_return_free_range=4.0
+)  # the open rays are off by default (nav/settings.py); tested on
 
 
 def _level_scan(ranges: np.ndarray, tilt: float = 0.0, cfg: NavConfig | None = None):
     n = ranges.size
-    return virtual_scan(ranges.astype(np.float32), 0.0, -math.pi, 2 * math.pi / n, 1e-4, 0.15, 6.0,
-                        lambda t: np.full_like(t, tilt), np.array([0.0, 1.0]), np.zeros((2, 3)), MOUNT[0], MOUNT[1],
-                        cfg or RAYS_ON)
+    return virtual_scan(
+        ranges.astype(np.float32),
+        0.0,
+        -math.pi,
+        2 * math.pi / n,
+        1e-4,
+        0.15,
+        6.0,
+        lambda t: np.full_like(t, tilt),
+        np.array([0.0, 1.0]),
+        np.zeros((2, 3)),
+        MOUNT[0],
+        MOUNT[1],
+        cfg or RAYS_ON,
+    )
 
 
 def test_no_return_length_is_bounded_by_range_height_band_and_returning_neighbours():
-    r = np.array([np.inf, np.inf, np.inf, np.inf, np.inf, 2.0, np.inf, 3.0, np.inf, np.inf, -np.inf, np.inf, np.inf,
-                  np.inf, np.inf, np.inf])
+    r = np.array(
+        [
+            np.inf,
+            np.inf,
+            np.inf,
+            np.inf,
+            np.inf,
+            2.0,
+            np.inf,
+            3.0,
+            np.inf,
+            np.inf,
+            -np.inf,
+            np.inf,
+            np.inf,
+            np.inf,
+            np.inf,
+            np.inf,
+        ]
+    )
     valid = np.isfinite(r)
     z0 = np.full(r.size, 0.29)
     dz = np.zeros(r.size)
-    dz[14] = 0.1     # climbs: leaves the band (0.6 m) after 3.1 m
-    dz[15] = -0.1    # descends: reaches 0.1 m after 1.9 m
+    dz[14] = 0.1  # climbs: leaves the band (0.6 m) after 3.1 m
+    dz[15] = -0.1  # descends: reaches 0.1 m after 1.9 m
     L = no_return_lengths(r, valid, z0, dz, 4.0, 0.1, 0.6, neighbours=2)
-    assert L[1] == pytest.approx(4.0)                  # open on both sides: the range limit
-    assert L[4] == pytest.approx(2.0) and L[6] == pytest.approx(2.0)  # a lost return next to a 2 m wall
-    assert L[5] == 0.0 and L[7] == 0.0                 # returns are not open rays
-    assert L[8] == 0.0 and L[9] == 0.0 and L[11] == 0.0 and L[12] == 0.0  # a too-close neighbour (-inf)
+    assert L[1] == pytest.approx(4.0)  # open on both sides: the range limit
+    assert L[4] == pytest.approx(2.0) and L[6] == pytest.approx(
+        2.0
+    )  # a lost return next to a 2 m wall
+    assert L[5] == 0.0 and L[7] == 0.0  # returns are not open rays
+    assert (
+        L[8] == 0.0 and L[9] == 0.0 and L[11] == 0.0 and L[12] == 0.0
+    )  # a too-close neighbour (-inf)
     assert L[13] == pytest.approx(4.0)
     assert L[14] == pytest.approx(3.1)
     assert L[15] == pytest.approx(1.9)
-    z_out = np.full(r.size, 0.8)                      # laser above the free band: nothing
+    z_out = np.full(r.size, 0.8)  # laser above the free band: nothing
     assert not no_return_lengths(r, valid, z_out, np.zeros(r.size), 4.0, 0.1, 0.6).any()
 
 
 def test_virtual_scan_open_rays_are_free_ends_not_points():
     n = 360
     ranges = np.full(n, np.inf)
-    ranges[:180] = 1.5                                 # a wall behind, open ahead (bearings -180 .. 0 deg)
+    ranges[:180] = 1.5  # a wall behind, open ahead (bearings -180 .. 0 deg)
     vs = _level_scan(ranges)
-    assert len(vs.points) == 180                       # the returns only
+    assert len(vs.points) == 180  # the returns only
     op = vs.open_points
     assert op is not None and len(op) > 150
     rh = np.hypot(op[:, 0], op[:, 1])
@@ -84,8 +120,8 @@ def test_open_rays_clear_the_map_but_mark_no_wall():
     row = lo[r]
     xs = x0 + (np.arange(row.size) + 0.5) * cfg.cell
     along = (xs > 0.3) & (xs < 2.8)
-    assert np.all(row[along] < 0)                      # free along the open rays
-    assert not (lo > 0).any()                          # and no occupied cell anywhere
+    assert np.all(row[along] < 0)  # free along the open rays
+    assert not (lo > 0).any()  # and no occupied cell anywhere
 
 
 def _drift(length_known: float, x0: float = 0.0, y0: float = -1.0):
@@ -114,12 +150,14 @@ def test_frontier_gains_equal_the_disk_convolution_at_the_frontier_cells():
     fr = find_frontiers(g, geo, cfg)
     assert len(fr) > 10
     k = int(math.ceil(cfg.gain_radius / g.cell))
-    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
-    disk = ((yy ** 2 + xx ** 2) <= k * k).astype(np.float32)
-    ref = ndimage.convolve((~g.known).astype(np.float32), disk, mode="constant", cval=1.0) * g.cell ** 2
+    yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
+    disk = ((yy**2 + xx**2) <= k * k).astype(np.float32)
+    ref = (
+        ndimage.convolve((~g.known).astype(np.float32), disk, mode="constant", cval=1.0) * g.cell**2
+    )
     assert np.allclose(fr.gains, ref[fr.cells[:, 0], fr.cells[:, 1]])
     x, _ = g.center(*fr.best())
-    assert 7.0 < x < 8.1                               # at the end of the known part of the drift
+    assert 7.0 < x < 8.1  # at the end of the known part of the drift
 
 
 def test_unknown_area_near_counts_a_disk():
@@ -142,7 +180,9 @@ def test_map_obstacles_near_match_the_whole_grid_search():
 
 
 @pytest.mark.parametrize("max_duration, returns", [(60.0, True), (1000.0, False)])
-def test_exploration_turns_home_when_the_way_back_needs_the_rest_of_the_mission(max_duration, returns):
+def test_exploration_turns_home_when_the_way_back_needs_the_rest_of_the_mission(
+    max_duration, returns
+):
     # a drift from its closed end (home at x = 0, 1 m from it) known up to x = 20 m; the robot at
     # x = 15 m: home is ~15 m away, 1.5 * 15 m / 0.3 m/s ~ 75 s (the geodesic cost is a little more)
     grid = _drift(20.0, x0=-1.0, y0=-3.0)

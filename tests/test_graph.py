@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from muqi_graph.solver.pose_graph import chi2_per_edge, optimize_graph
 from muqi_graph.geometry import wrap_angle
 from muqi_graph.io.g2o import Edge, PoseGraph, read_g2o
+from muqi_graph.solver.pose_graph import chi2_per_edge, optimize_graph
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 

@@ -29,13 +29,20 @@ def room(tmp_path: Path, suffix: str) -> Path:
     return p
 
 
-def test_ply_header_declaring_billions_of_vertices_is_refused_before_parsing(tmp_path: Path) -> None:
+def test_ply_header_declaring_billions_of_vertices_is_refused_before_parsing(
+    tmp_path: Path,
+) -> None:
     p = tmp_path / "hostile.ply"
-    p.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 2000000000\nproperty float x\n"
-                  b"property float y\nproperty float z\nelement face 4000000000\n"
-                  b"property list uchar int vertex_indices\nend_header\n" + b"\x00" * 64)
-    with pytest.raises(WorldError, match=r"hostile\.ply: reading it needs about \d+ MB \(header declares "
-                                         r"2000000000 vertices, 4000000000 faces\), over the memory budget of 8192 MB"):
+    p.write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 2000000000\nproperty float x\n"
+        b"property float y\nproperty float z\nelement face 4000000000\n"
+        b"property list uchar int vertex_indices\nend_header\n" + b"\x00" * 64
+    )
+    with pytest.raises(
+        WorldError,
+        match=r"hostile\.ply: reading it needs about \d+ MB \(header declares "
+        r"2000000000 vertices, 4000000000 faces\), over the memory budget of 8192 MB",
+    ):
         load_world(str(p), memory_budget_mb=8192)
 
 
@@ -63,7 +70,9 @@ def test_bag_over_budget_is_refused_up_front(corridor_bag) -> None:
     need, how = bag_memory_estimate(bag)
     assert f"{sum(summary.messages.values())} messages" in how
     read_mission(bag, memory_budget_mb=need / 2**20 * 2)
-    with pytest.raises(BagError, match=rf"{re.escape(str(bag))}: reading it needs about .* over the memory budget"):
+    with pytest.raises(
+        BagError, match=rf"{re.escape(str(bag))}: reading it needs about .* over the memory budget"
+    ):
         read_mission(bag, memory_budget_mb=need / 2**20 / 2)
 
 
@@ -76,7 +85,9 @@ def test_budget_comes_from_the_config_in_the_cli(corridor_bag, tmp_path: Path, c
     with pytest.raises(SystemExit) as exc:
         main(["--config", str(cfg), "process", str(bag), "-o", str(tmp_path / "run"), "--no-recon"])
     err = capsys.readouterr().err
-    assert exc.value.code == 3 and err.count("\n") == 1 and "over the memory budget of 0.01 MB" in err
+    assert (
+        exc.value.code == 3 and err.count("\n") == 1 and "over the memory budget of 0.01 MB" in err
+    )
     assert not (tmp_path / "run").exists()
 
 
@@ -106,9 +117,15 @@ def test_yaml_is_loaded_safely(tmp_path: Path) -> None:
 
 def test_no_pickle_eval_or_unsafe_yaml_in_the_code() -> None:
     """Nothing that runs code from data: checked on every source file of the package and CLI."""
-    forbidden = re.compile(r"\b(pickle|cPickle|marshal|shelve|dill)\b|\beval\(|\bexec\(|yaml\.load\(|"
-                           r"yaml\.unsafe_load|yaml\.full_load|allow_pickle\s*=\s*True|np\.load\(|numpy\.load\(")
-    hits = [f"{f.relative_to(ROOT)}:{n}: {line.strip()}"
-            for d in ("muqi_graph", "cli") for f in sorted((ROOT / d).rglob("*.py"))
-            for n, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1) if forbidden.search(line)]
+    forbidden = re.compile(
+        r"\b(pickle|cPickle|marshal|shelve|dill)\b|\beval\(|\bexec\(|yaml\.load\(|"
+        r"yaml\.unsafe_load|yaml\.full_load|allow_pickle\s*=\s*True|np\.load\(|numpy\.load\("
+    )
+    hits = [
+        f"{f.relative_to(ROOT)}:{n}: {line.strip()}"
+        for d in ("muqi_graph", "cli")
+        for f in sorted((ROOT / d).rglob("*.py"))
+        for n, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1)
+        if forbidden.search(line)
+    ]
     assert not hits, hits

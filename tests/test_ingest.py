@@ -51,7 +51,13 @@ def test_int32_servo_degrees(corridor_bag, tmp_path: Path) -> None:
 
     def to_servo(topic, msgtype, t_ns, msg):  # noqa: ANN001, ANN202
         if topic == "/tilt":
-            return [("/servo_angle", rm.INT32, rm.typestore().types[rm.INT32](data=int(round(np.degrees(msg.position[0])))))]
+            return [
+                (
+                    "/servo_angle",
+                    rm.INT32,
+                    rm.typestore().types[rm.INT32](data=int(round(np.degrees(msg.position[0])))),
+                )
+            ]
         return [(topic, msgtype, msg)]
 
     servo = rewrite(bag, tmp_path / "servo", to_servo)
@@ -59,7 +65,9 @@ def test_int32_servo_degrees(corridor_bag, tmp_path: Path) -> None:
     m = read_mission(servo, IngestConfig(tilt_topic="/servo_angle"))
     assert len(m.tilt) == len(ref.tilt)
     assert np.allclose(m.tilt, np.deg2rad(np.round(np.degrees(ref.tilt))))
-    with pytest.raises(BagError, match="/servo_angle: type std_msgs/msg/Int32 does not match tilt_type joint_state"):
+    with pytest.raises(
+        BagError, match="/servo_angle: type std_msgs/msg/Int32 does not match tilt_type joint_state"
+    ):
         read_mission(servo, IngestConfig(tilt_topic="/servo_angle", tilt_type="joint_state"))
 
 
@@ -68,10 +76,19 @@ def test_float64_degrees(corridor_bag, tmp_path: Path) -> None:
 
     def to_float(topic, msgtype, t_ns, msg):  # noqa: ANN001, ANN202
         if topic == "/tilt":
-            return [("/tilt_deg", rm.FLOAT64, rm.typestore().types[rm.FLOAT64](data=float(np.degrees(msg.position[0]))))]
+            return [
+                (
+                    "/tilt_deg",
+                    rm.FLOAT64,
+                    rm.typestore().types[rm.FLOAT64](data=float(np.degrees(msg.position[0]))),
+                )
+            ]
         return [(topic, msgtype, msg)]
 
-    m = read_mission(rewrite(bag, tmp_path / "f", to_float), IngestConfig(tilt_topic="/tilt_deg", tilt_units="deg"))
+    m = read_mission(
+        rewrite(bag, tmp_path / "f", to_float),
+        IngestConfig(tilt_topic="/tilt_deg", tilt_units="deg"),
+    )
     assert np.allclose(m.tilt, read_mission(bag).tilt)
 
 
@@ -94,8 +111,14 @@ def test_no_tilt_source_is_2d_mode(corridor_bag) -> None:
     ("cfg", "match"),
     [
         (IngestConfig(scan_topic="/laser"), r"topic /laser: not in the bag"),
-        (IngestConfig(scan_topic="/odom"), r"topic /odom: type nav_msgs/msg/Odometry, expected sensor_msgs/msg/LaserScan"),
-        (IngestConfig(tilt_topic="/cmd_vel"), r"topic /cmd_vel: unsupported tilt type geometry_msgs/msg/Twist"),
+        (
+            IngestConfig(scan_topic="/odom"),
+            r"topic /odom: type nav_msgs/msg/Odometry, expected sensor_msgs/msg/LaserScan",
+        ),
+        (
+            IngestConfig(tilt_topic="/cmd_vel"),
+            r"topic /cmd_vel: unsupported tilt type geometry_msgs/msg/Twist",
+        ),
         (IngestConfig(odom_topic="/wheels"), r"topic /wheels: not in the bag"),
     ],
 )
@@ -124,7 +147,9 @@ def test_duplicate_and_unsorted_stamps_are_counted_skips(corridor_bag, tmp_path:
 def test_extrinsics_from_tf_static_else_config(corridor_bag, tmp_path: Path) -> None:
     bag, _ = corridor_bag
     T, d, src = extrinsics(read_mission(bag), SweepConfig())
-    assert src == "/tf_static" and np.allclose(T[:3, 3], (0.0, 0.0, 0.25)) and d == pytest.approx(0.04)
+    assert (
+        src == "/tf_static" and np.allclose(T[:3, 3], (0.0, 0.0, 0.25)) and d == pytest.approx(0.04)
+    )
 
     def drop_static(topic, msgtype, t_ns, msg):  # noqa: ANN001, ANN202
         return [] if topic == "/tf_static" else [(topic, msgtype, msg)]

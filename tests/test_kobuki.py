@@ -9,11 +9,11 @@ import time
 
 import pytest
 
-from muqi_graph.hardware.settings import RobotConfig
 from muqi_graph.drivers.kobuki import protocol as kp
 from muqi_graph.drivers.kobuki.driver import KobukiDriver
 from muqi_graph.drivers.kobuki.odometry import TickOdometry, tick_delta
 from muqi_graph.drivers.settings import BaseDriverConfig
+from muqi_graph.hardware.settings import RobotConfig
 
 H = bytes.fromhex
 B = 0.230
@@ -22,7 +22,9 @@ B = 0.230
 # buttons 0, charger 0, battery 0xA0 (16.0 V), over-current 0; then inertia: 90.00 deg, -1.00 deg/s
 BASIC_1 = H("01 0F F0 FF 00 00 00 FE FF 02 00 00 00 00 00 A0 00")
 INERTIA_1 = H("04 07 28 23 9C FF 00 00 00")
-FRAME_1 = H("AA 55 1A") + BASIC_1 + INERTIA_1 + H("D3")  # 26 payload bytes; xor of 1A + payload = D3
+FRAME_1 = (
+    H("AA 55 1A") + BASIC_1 + INERTIA_1 + H("D3")
+)  # 26 payload bytes; xor of 1A + payload = D3
 # 20 ms later (timestamp wrapped to 0x0004): left 0x0002 (+4 ticks across the wrap), right 0x0006 (+4), bumper centre
 BASIC_2_BUMPED = H("01 0F 04 00 02 00 00 02 00 06 00 00 00 00 00 A0 00")
 
@@ -40,7 +42,12 @@ def test_feedback_frame_hand_assembled() -> None:
     assert len(payloads) == 1
     subs = dict(kp.split_subpayloads(payloads[0]))
     d = kp.decode_basic(subs[kp.ID_BASIC_SENSOR])
-    assert (d.timestamp_ms, d.left_encoder, d.right_encoder, d.battery_v) == (0xFFF0, 0xFFFE, 2, 16.0)
+    assert (d.timestamp_ms, d.left_encoder, d.right_encoder, d.battery_v) == (
+        0xFFF0,
+        0xFFFE,
+        2,
+        16.0,
+    )
     assert (d.bumper, d.wheel_drop, d.cliff) == (0, 0, 0)
     g = kp.decode_inertia(subs[kp.ID_INERTIA])
     assert g.angle == pytest.approx(math.pi / 2) and g.rate == pytest.approx(math.radians(-1.0))
@@ -51,18 +58,29 @@ def test_feedback_frame_hand_assembled() -> None:
 
 def test_base_control_hand_assembled() -> None:
     # straight 100 mm/s: AA 55 06 | 01 04 | 64 00 | 00 00 | 06^01^04^64 = 67
-    assert kp.encode_base_control(*kp.base_control_from_twist(0.1, 0.0, B)) == H("AA 55 06 01 04 64 00 00 00 67")
+    assert kp.encode_base_control(*kp.base_control_from_twist(0.1, 0.0, B)) == H(
+        "AA 55 06 01 04 64 00 00 00 67"
+    )
     # turn in place at 1 rad/s: radius 1, speed = 1000 * 0.23 * 1 / 2 = 115 = 0x73
-    assert kp.encode_base_control(*kp.base_control_from_twist(0.0, 1.0, B)) == H("AA 55 06 01 04 73 00 01 00 71")
+    assert kp.encode_base_control(*kp.base_control_from_twist(0.0, 1.0, B)) == H(
+        "AA 55 06 01 04 73 00 01 00 71"
+    )
     # clockwise in place: speed -115 = 0xFF8D, radius still 1
-    assert kp.encode_base_control(*kp.base_control_from_twist(0.0, -1.0, B)) == H("AA 55 06 01 04 8D FF 01 00 70")
+    assert kp.encode_base_control(*kp.base_control_from_twist(0.0, -1.0, B)) == H(
+        "AA 55 06 01 04 8D FF 01 00 70"
+    )
     # arc v = 0.2, w = 1: radius 200 mm, speed of the outer wheel (200 + 115) * 1 = 315 = 0x013B
-    assert kp.encode_base_control(*kp.base_control_from_twist(0.2, 1.0, B)) == H("AA 55 06 01 04 3B 01 C8 00 F1")
+    assert kp.encode_base_control(*kp.base_control_from_twist(0.2, 1.0, B)) == H(
+        "AA 55 06 01 04 3B 01 C8 00 F1"
+    )
     # stop
     assert kp.encode_base_control(0, 0) == H("AA 55 06 01 04 00 00 00 00 03")
 
 
-@pytest.mark.parametrize("v, w", [(0.3, 0.0), (0.0, 0.7), (0.0, -2.0), (0.2, 1.0), (0.25, -0.4), (-0.1, 0.3), (-0.2, -0.5)])
+@pytest.mark.parametrize(
+    "v, w",
+    [(0.3, 0.0), (0.0, 0.7), (0.0, -2.0), (0.2, 1.0), (0.25, -0.4), (-0.1, 0.3), (-0.2, -0.5)],
+)
 def test_base_control_round_trip(v: float, w: float) -> None:
     speed, radius = kp.base_control_from_twist(v, w, B)
     v2, w2 = kp.twist_from_base_control(speed, radius, B)
@@ -172,7 +190,7 @@ def test_driver_feedback_timeout_stops_and_reports(pty_base) -> None:
 
 @pytest.mark.timeout(10)
 def test_driver_no_feedback_is_a_clear_error(pty_base) -> None:
-    from muqi_graph.drivers.errors import DeviceError
+    from muqi_graph.errors import DeviceError
 
     _master, drv = pty_base
     with pytest.raises(DeviceError, match="no valid feedback"):
@@ -184,8 +202,14 @@ def test_driver_stamps_odometry_with_the_device_clock(pty_base) -> None:
     """Frames read late and in a burst keep their 20 ms spacing from the device's own stamps."""
     master, drv = pty_base
     stamps = [0xFFC4 + 20 * k for k in range(8)]  # crosses the 16-bit wrap
-    frames = [kp.encode_frame(kp.encode_basic(kp.BasicSensorData(ts & 0xFFFF, 0, 0, 0, 10 * k, 10 * k, 0, 0, 0, 0, 160, 0)))
-              for k, ts in enumerate(stamps)]
+    frames = [
+        kp.encode_frame(
+            kp.encode_basic(
+                kp.BasicSensorData(ts & 0xFFFF, 0, 0, 0, 10 * k, 10 * k, 0, 0, 0, 0, 160, 0)
+            )
+        )
+        for k, ts in enumerate(stamps)
+    ]
     os.write(master, frames[0])
     drv.wait_for_feedback(1.0)
     time.sleep(0.2)  # longer than the 140 ms the device stamps span: the burst is late, not early
@@ -200,7 +224,9 @@ def test_driver_stamps_odometry_with_the_device_clock(pty_base) -> None:
 def test_gyro_heading_option() -> None:
     odo = TickOdometry(RobotConfig(), use_gyro=True)
     odo.update(0, 0, 0, gyro_angle=3.0)
-    odo.update(20, 100, 300, gyro_angle=-3.0)  # wheels say a left turn; the gyro wrapped through +-pi
+    odo.update(
+        20, 100, 300, gyro_angle=-3.0
+    )  # wheels say a left turn; the gyro wrapped through +-pi
     assert odo.yaw == pytest.approx(2 * math.pi - 6.0)
 
 

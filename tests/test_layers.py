@@ -30,8 +30,18 @@ MAY_IMPORT: dict[str, set[str]] = {
     "recon": {"solver", "backend"},
     "eval": {"solver", "sim", "frontend", "backend", "recon"},
     "report": {"solver", "sim", "frontend", "backend", "recon", "eval"},
-    "cli": {"solver", "sim", "drivers", "frontend", "mission", "backend", "recon", "eval", "report",
-            "settings"},
+    "cli": {
+        "solver",
+        "sim",
+        "drivers",
+        "frontend",
+        "mission",
+        "backend",
+        "recon",
+        "eval",
+        "report",
+        "settings",
+    },
 }
 OPEN_TO_ALL = {"floor", "config"}  # config: the assembled settings, data only
 FLOOR_MODULES = {"errors", "geometry", "voxel_keys", "_numba_cache", "io", "hardware"}
@@ -42,7 +52,9 @@ def layer_of(module: str) -> str:
     parts = module.split(".")
     if parts[0] == "cli":
         return "cli"
-    if len(parts) == 1 or parts[1] in FLOOR_MODULES or parts[1].startswith("__"):  # muqi_graph.__version__
+    if (
+        len(parts) == 1 or parts[1] in FLOOR_MODULES or parts[1].startswith("__")
+    ):  # muqi_graph.__version__
         return "floor"
     if parts[1] == "config":
         return "config"
@@ -73,8 +85,13 @@ def _imports(root: Path, path: Path) -> list[tuple[int, str]]:
             else:
                 target = node.module or ""
             # `from muqi_graph import config` imports the module muqi_graph.config
-            found += [(node.lineno, f"{target}.{alias.name}" if target in ("muqi_graph", "cli") else target)
-                      for alias in node.names]
+            found += [
+                (
+                    node.lineno,
+                    f"{target}.{alias.name}" if target in ("muqi_graph", "cli") else target,
+                )
+                for alias in node.names
+            ]
     return [(line, m) for line, m in found if m.split(".")[0] in ("muqi_graph", "cli")]
 
 
@@ -87,7 +104,9 @@ def violations(root: Path) -> list[str]:
         for line, target in _imports(root, path):
             dst = layer_of(target)
             if target.split(".")[0] == "cli" and src != "cli":
-                out.append(f"{path.relative_to(root)}:{line}: {here} imports {target}: nothing below cli/ imports it")
+                out.append(
+                    f"{path.relative_to(root)}:{line}: {here} imports {target}: nothing below cli/ imports it"
+                )
                 continue
             if src in ("settings", "config"):
                 allowed = FLOOR | MAY_IMPORT[src]
@@ -96,7 +115,9 @@ def violations(root: Path) -> list[str]:
                 if dst == "settings" and target.split(".")[1] == here.split(".")[1]:
                     allowed.add("settings")  # a subsystem reads its own settings
             if dst not in allowed:
-                out.append(f"{path.relative_to(root)}:{line}: {here} ({src}) imports {target} ({dst})")
+                out.append(
+                    f"{path.relative_to(root)}:{line}: {here} ({src}) imports {target} ({dst})"
+                )
     return out
 
 
@@ -110,23 +131,60 @@ def _copy(tmp_path: Path) -> Path:
     return tmp_path
 
 
-@pytest.mark.parametrize(("file", "line", "expect"), [
-    ("muqi_graph/sim/world.py", "from muqi_graph.frontend.polar import RouteFollower", "(sim) imports"),
-    ("muqi_graph/drivers/stepper.py", "import muqi_graph.sim.lidar", "(drivers) imports"),
-    ("muqi_graph/frontend/polar.py", "from muqi_graph.backend import loops", "(frontend) imports"),
-    ("muqi_graph/backend/loops.py", "from muqi_graph.recon.fusion import fuse_points", "(backend) imports"),
-    ("muqi_graph/backend/sweeps.py", "from muqi_graph.sim.worlds import build_world", "(backend) imports"),
-    ("muqi_graph/recon/mesh.py", "from muqi_graph.eval.map_metrics import MeshScene", "(recon) imports"),
-    ("muqi_graph/io/bag.py", "from muqi_graph.backend.ingest import read_mission", "(floor) imports"),
-    ("muqi_graph/sim/settings.py", "from muqi_graph.config import MuqiConfig", "(settings) imports"),
-    ("muqi_graph/sim/world.py", "from muqi_graph.backend.settings import KissConfig", "(sim) imports"),
-    ("muqi_graph/report/html.py", "from cli.main import main", "nothing below cli/ imports it"),
-])
+@pytest.mark.parametrize(
+    ("file", "line", "expect"),
+    [
+        (
+            "muqi_graph/sim/world.py",
+            "from muqi_graph.frontend.polar import RouteFollower",
+            "(sim) imports",
+        ),
+        ("muqi_graph/drivers/stepper.py", "import muqi_graph.sim.lidar", "(drivers) imports"),
+        (
+            "muqi_graph/frontend/polar.py",
+            "from muqi_graph.backend import loops",
+            "(frontend) imports",
+        ),
+        (
+            "muqi_graph/backend/loops.py",
+            "from muqi_graph.recon.fusion import fuse_points",
+            "(backend) imports",
+        ),
+        (
+            "muqi_graph/backend/sweeps.py",
+            "from muqi_graph.sim.worlds import build_world",
+            "(backend) imports",
+        ),
+        (
+            "muqi_graph/recon/mesh.py",
+            "from muqi_graph.eval.map_metrics import MeshScene",
+            "(recon) imports",
+        ),
+        (
+            "muqi_graph/io/bag.py",
+            "from muqi_graph.backend.ingest import read_mission",
+            "(floor) imports",
+        ),
+        (
+            "muqi_graph/sim/settings.py",
+            "from muqi_graph.config import MuqiConfig",
+            "(settings) imports",
+        ),
+        (
+            "muqi_graph/sim/world.py",
+            "from muqi_graph.backend.settings import KissConfig",
+            "(sim) imports",
+        ),
+        ("muqi_graph/report/html.py", "from cli.main import main", "nothing below cli/ imports it"),
+    ],
+)
 def test_a_forbidden_import_is_caught(tmp_path: Path, file: str, line: str, expect: str) -> None:
     root = _copy(tmp_path)
     target = root / file
     # inside a function too: a deferred import is still an import
-    target.write_text(target.read_text(encoding="utf-8") + f"\n\ndef _probe():\n    {line}\n", encoding="utf-8")
+    target.write_text(
+        target.read_text(encoding="utf-8") + f"\n\ndef _probe():\n    {line}\n", encoding="utf-8"
+    )
     found = violations(root)
     assert len(found) == 1 and expect in found[0] and file in found[0], found
 
@@ -134,7 +192,10 @@ def test_a_forbidden_import_is_caught(tmp_path: Path, file: str, line: str, expe
 def test_allowed_imports_pass(tmp_path: Path) -> None:
     root = _copy(tmp_path)
     target = root / "muqi_graph/eval/online.py"
-    target.write_text(target.read_text(encoding="utf-8")
-                      + "\n\ndef _probe():\n    from muqi_graph.backend.ingest import read_mission\n"
-                      "    from muqi_graph.config import MuqiConfig\n", encoding="utf-8")
+    target.write_text(
+        target.read_text(encoding="utf-8")
+        + "\n\ndef _probe():\n    from muqi_graph.backend.ingest import read_mission\n"
+        "    from muqi_graph.config import MuqiConfig\n",
+        encoding="utf-8",
+    )
     assert violations(root) == []

@@ -28,7 +28,10 @@ def test_range_noise_grows_with_range_as_configured(box) -> None:
 
 
 def test_invalid_returns_follow_rep117(box) -> None:
-    lidar = RPLidarSim(LidarConfig(range_noise_near=0, range_noise_far=0, random_dropout=0), np.random.default_rng(0))
+    lidar = RPLidarSim(
+        LidarConfig(range_noise_near=0, range_noise_far=0, random_dropout=0),
+        np.random.default_rng(0),
+    )
     o, d = rays_to_wall(1, 0.1)  # closer than range_min 0.15
     assert lidar.measure(box, o, d)[0] == -np.inf
     far = load_world("corridor")
@@ -44,8 +47,12 @@ def test_grazing_returns_drop_out() -> None:
     from muqi_graph.sim.world import World
 
     cube = trimesh.creation.box(extents=(20.0, 20.0, 20.0))
-    room = World("cube", np.asarray(cube.vertices), np.asarray(cube.faces, dtype=np.int32), (0.0, 0.0, 0.0))
-    lidar = RPLidarSim(LidarConfig(random_dropout=0.0, grazing_dropout=1.0), np.random.default_rng(0))
+    room = World(
+        "cube", np.asarray(cube.vertices), np.asarray(cube.faces, dtype=np.int32), (0.0, 0.0, 0.0)
+    )
+    lidar = RPLidarSim(
+        LidarConfig(random_dropout=0.0, grazing_dropout=1.0), np.random.default_rng(0)
+    )
     n = 4000
     o = np.tile([0.0, 0.0, -9.8], (n, 1))  # 0.2 m above the floor at z = -10
     down = np.deg2rad(3.0)  # 3 degrees below horizontal: hits the floor 3.8 m away, grazing

@@ -11,7 +11,9 @@ from scipy.linalg import expm
 from muqi_graph.backend import loop_consistency as lc
 from muqi_graph.geometry import invert, rot_z, transform
 
-STEP_SIGMA = np.array([0.02, 0.02, 0.01, np.radians(0.2), np.radians(0.2), np.radians(0.5)])  # (t, r)
+STEP_SIGMA = np.array(
+    [0.02, 0.02, 0.01, np.radians(0.2), np.radians(0.2), np.radians(0.5)]
+)  # (t, r)
 LOOP_SIGMA = np.array([0.02, 0.02, 0.02, np.radians(0.25), np.radians(0.25), np.radians(0.25)])
 
 
@@ -42,7 +44,10 @@ def _laps(seed: int = 0) -> SimpleNamespace:
     pts = []
     for (x0, y0), (x1, y1) in zip(corners, corners[1:] + corners[:1]):
         n = int(round(np.hypot(x1 - x0, y1 - y0) / 2.0))
-        pts += [(x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n, np.arctan2(y1 - y0, x1 - x0)) for k in range(n)]
+        pts += [
+            (x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n, np.arctan2(y1 - y0, x1 - x0))
+            for k in range(n)
+        ]
     lap = len(pts)
     gt = [transform(rot_z(th), (x, y, 0.0)) for x, y, th in pts * 2]
     est = [gt[0]]
@@ -58,8 +63,13 @@ def _loop(w: SimpleNamespace, i: int, j: int, offset: np.ndarray | None = None) 
     Z = invert(w.gt[i]) @ w.gt[j] @ _exp(w.rng.normal(0.0, LOOP_SIGMA))
     if offset is not None:
         Z = transform(np.eye(3), offset) @ Z
-    return SimpleNamespace(candidate=SimpleNamespace(i=i, j=j), T_ij=Z, accepted=True, reason="ok",
-                           information=np.diag(1.0 / LOOP_SIGMA**2))
+    return SimpleNamespace(
+        candidate=SimpleNamespace(i=i, j=j),
+        T_ij=Z,
+        accepted=True,
+        reason="ok",
+        information=np.diag(1.0 / LOOP_SIGMA**2),
+    )
 
 
 def test_relative_covariance_matches_chaining() -> None:
@@ -86,7 +96,7 @@ def test_true_loops_agree_aliased_loop_does_not() -> None:
     gate = lc.chi2.ppf(0.999, 6)
     true = [_loop(w, i, i + w.lap) for i in (3, 4, 5, 6, 20, 21)]
     for x, a in enumerate(true):
-        for b in true[x + 1:]:
+        for b in true[x + 1 :]:
             assert lc.cycle_distance(a, b, odom) < gate
     # a parallel drift 4 m to the side: the registration fits as well, the place is wrong
     alias = _loop(w, 5, 5 + w.lap + 1, offset=np.array([0.0, 4.0, 0.0]))
@@ -101,11 +111,18 @@ def test_largest_consistent_set_rejects_aliased_loops() -> None:
     results = [_loop(w, i, i + w.lap) for i in (2, 3, 4, 20, 21)]
     results.insert(2, _loop(w, 10, 10 + w.lap, offset=np.array([0.0, 4.0, 0.0])))
     results.append(_loop(w, 11, 11 + w.lap, offset=np.array([0.0, 4.0, 0.0])))
-    refused = SimpleNamespace(candidate=SimpleNamespace(i=0, j=40), T_ij=np.eye(4), accepted=False,
-                              reason="fitness 0.2 < 0.6", information=np.eye(6))
+    refused = SimpleNamespace(
+        candidate=SimpleNamespace(i=0, j=40),
+        T_ij=np.eye(4),
+        accepted=False,
+        reason="fitness 0.2 < 0.6",
+        information=np.eye(6),
+    )
     results.append(refused)
     aliased = {2, 6}
-    assert lc.cycle_distance(results[2], results[6], odom) < lc.chi2.ppf(0.999, 6)  # they agree: a clique of 2
+    assert lc.cycle_distance(results[2], results[6], odom) < lc.chi2.ppf(
+        0.999, 6
+    )  # they agree: a clique of 2
     lc.reject_inconsistent(results, odom, 0.999)
     for k, r in enumerate(results[:-1]):
         assert r.accepted == (k not in aliased), (k, r.reason)

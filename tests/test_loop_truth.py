@@ -30,8 +30,20 @@ def test_error_along_a_loose_axis_not_counted() -> None:
 
 
 def test_loop_figures_use_the_constrained_error_when_written() -> None:
-    rows = [{"accepted": "1", "truth_error_m": "0.60", "truth_error_deg": "0.3", "truth_error_constrained_m": "0.02"},
-            {"accepted": "1", "truth_error_m": "0.30", "truth_error_deg": "0.3", "truth_error_constrained_m": "0.30"},
-            {"accepted": "1", "truth_error_m": "0.05", "truth_error_deg": "0.3"}]  # an older loops.csv row
+    rows = [
+        {
+            "accepted": "1",
+            "truth_error_m": "0.60",
+            "truth_error_deg": "0.3",
+            "truth_error_constrained_m": "0.02",
+        },
+        {
+            "accepted": "1",
+            "truth_error_m": "0.30",
+            "truth_error_deg": "0.3",
+            "truth_error_constrained_m": "0.30",
+        },
+        {"accepted": "1", "truth_error_m": "0.05", "truth_error_deg": "0.3"},
+    ]  # an older loops.csv row
     f = loop_figures(rows)
     assert f["accepted"] == 3 and f["true_accepted"] == 2 and f["false_accepted"] == 1

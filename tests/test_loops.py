@@ -11,8 +11,8 @@ import pytest
 from muqi_graph.backend import loops
 from muqi_graph.backend import scan_context as sc
 from muqi_graph.backend.ingest import read_mission
-from muqi_graph.backend.sweeps import Sweep, assemble_sweeps, invert, pose_at
 from muqi_graph.backend.settings import LoopConfig
+from muqi_graph.backend.sweeps import Sweep, assemble_sweeps, invert, pose_at
 from muqi_graph.geometry import planar_pose, rot_z, transform
 from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
@@ -48,6 +48,7 @@ def basement(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
 
 
 # --- Scan Context -----------------------------------------------------------------------------
+
 
 def test_scan_context_rotation_and_other_place(basement: SimpleNamespace) -> None:
     pts = basement.sweeps[3].points
@@ -89,6 +90,7 @@ def test_scan_context_database_query() -> None:
 
 
 # --- verification -----------------------------------------------------------------------------
+
 
 def test_verify_recovers_known_transform(basement: SimpleNamespace) -> None:
     """Two disjoint halves of one sweep, one moved by a known T; guess 0.5 m and 10 deg off."""
@@ -133,9 +135,13 @@ def test_verify_degenerate_corridor() -> None:
     cand = loops.LoopCandidate(0, 1, "proximity", np.eye(4), None)
     res = loops.verify_candidate(sweeps, [np.eye(4)] * 2, cand, LoopConfig(submap_sweeps=0))
     assert res.accepted and res.details["weak_axis"] == 1.0, res.reason
-    assert abs(res.T_ij[0, 3]) < 1e-3  # the guess's value along the (estimated) weak axis, not a slide
+    assert (
+        abs(res.T_ij[0, 3]) < 1e-3
+    )  # the guess's value along the (estimated) weak axis, not a slide
     cov = np.linalg.inv(res.information)
-    assert np.sqrt(cov[0, 0]) > 5.0 and np.sqrt(cov[1, 1]) < 0.5 and np.sqrt(cov[2, 2]) < 0.5  # axis estimated within ~1 deg
+    assert (
+        np.sqrt(cov[0, 0]) > 5.0 and np.sqrt(cov[1, 1]) < 0.5 and np.sqrt(cov[2, 2]) < 0.5
+    )  # axis estimated within ~1 deg
 
 
 def test_wrong_candidate_refused(basement: SimpleNamespace) -> None:
@@ -151,6 +157,7 @@ def test_wrong_candidate_refused(basement: SimpleNamespace) -> None:
 
 
 # --- candidates and detection -----------------------------------------------------------------
+
 
 def test_candidate_rules(basement: SimpleNamespace) -> None:
     cfg = LoopConfig(max_candidates_per_sweep=2)
@@ -168,14 +175,20 @@ def test_candidate_rules(basement: SimpleNamespace) -> None:
     assert loops.find_candidates(basement.sweeps, basement.odom, LoopConfig(enabled=False)) == []
     # nearest first, and never outside the drift-aware radius (the consistency gate's bound)
     xyz = np.array([T[:3, 3] for T in basement.odom])
-    one = loops.find_candidates(basement.sweeps, basement.odom, LoopConfig(max_candidates_per_sweep=1))
+    one = loops.find_candidates(
+        basement.sweeps, basement.odom, LoopConfig(max_candidates_per_sweep=1)
+    )
     for c in one:
         assert c.source == "proximity"
         earlier = np.nonzero(s[c.j] - s[: c.j] >= cfg.min_travel)[0]
-        ratio = np.linalg.norm(xyz[earlier] - xyz[c.j], axis=1) / loops.search_radius(cfg, s[c.j] - s[earlier])
+        ratio = np.linalg.norm(xyz[earlier] - xyz[c.j], axis=1) / loops.search_radius(
+            cfg, s[c.j] - s[earlier]
+        )
         assert ratio.min() == pytest.approx(ratio[list(earlier).index(c.i)])
     for c in cands:
-        assert np.linalg.norm(xyz[c.i] - xyz[c.j]) <= loops.search_radius(cfg, s[c.j] - s[c.i]) + 1e-9
+        assert (
+            np.linalg.norm(xyz[c.i] - xyz[c.j]) <= loops.search_radius(cfg, s[c.j] - s[c.i]) + 1e-9
+        )
 
 
 def test_detect_loops_basement_all_true(basement: SimpleNamespace) -> None:
@@ -183,8 +196,9 @@ def test_detect_loops_basement_all_true(basement: SimpleNamespace) -> None:
     cfg = LoopConfig(submap_sweeps=0, max_candidates_per_sweep=1)
     seen: list[tuple[int, int]] = []
     n = 11
-    results = loops.detect_loops(basement.sweeps[:n], basement.odom[:n], cfg,
-                                 progress=lambda d, t: seen.append((d, t)))
+    results = loops.detect_loops(
+        basement.sweeps[:n], basement.odom[:n], cfg, progress=lambda d, t: seen.append((d, t))
+    )
     assert seen and seen[-1][0] == seen[-1][1] == len(results)
     accepted = [r for r in results if r.accepted]
     assert accepted, [r.reason for r in results]
@@ -225,7 +239,9 @@ def test_slid_drift_loop_not_trusted_along_axis() -> None:
     b = _wavy_drift(rng, 30000) @ invert(T_true)[:3, :3].T + invert(T_true)[:3, 3]
     guess = T_true @ transform(rot_z(np.radians(1.5)), (0.7, 0.06, 0.0))
     cand = loops.LoopCandidate(0, 1, "proximity", guess, None)
-    res = loops.verify_candidate([_sweep(a, 0), _sweep(b, 1)], [np.eye(4)] * 2, cand, LoopConfig(registration="gicp"))
+    res = loops.verify_candidate(
+        [_sweep(a, 0), _sweep(b, 1)], [np.eye(4)] * 2, cand, LoopConfig(registration="gicp")
+    )
     assert res.accepted, res.reason
     assert res.details["weak_axis"] == 1.0
     # the registration itself slid by about one ripple period along the drift
@@ -240,7 +256,9 @@ def test_slid_drift_loop_not_trusted_along_axis() -> None:
     # along the axis: the guess's value; across it and in rotation: the truth
     E = invert(T_true) @ res.T_ij
     G = invert(T_true) @ guess
-    assert E[:3, 3] @ axis_j == pytest.approx(G[:3, 3] @ axis_j, abs=1e-3)  # the estimated axis: within 0.1 deg
+    assert E[:3, 3] @ axis_j == pytest.approx(
+        G[:3, 3] @ axis_j, abs=1e-3
+    )  # the estimated axis: within 0.1 deg
     assert abs(E[:3, 3] @ across) < 0.02 and abs(E[2, 3]) < 0.02
     assert loops.rotation_angle_deg(E) < 0.3
     # the truth check counts only the directions the loop constrains

@@ -23,6 +23,11 @@ def test_source_hash_changes_with_any_file(tmp_path: Path):
 
 def test_importing_the_package_first_sets_a_per_source_cache_dir():
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-    out = subprocess.run([sys.executable, "-c", "import muqi_graph, os; print(os.environ['NUMBA_CACHE_DIR'])"],
-                         capture_output=True, text=True, env=env, check=True).stdout.strip()
+    out = subprocess.run(
+        [sys.executable, "-c", "import muqi_graph, os; print(os.environ['NUMBA_CACHE_DIR'])"],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    ).stdout.strip()
     assert out.endswith(source_hash(Path(muqi_graph.__file__).resolve().parent))

@@ -12,8 +12,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from muqi_graph.backend.odometry import IcpOdometryResult, _se3_power, relative_poses, run_kiss_icp
-from muqi_graph.backend.sweeps import Sweep, invert, pose_at
 from muqi_graph.backend.settings import KissConfig
+from muqi_graph.backend.sweeps import Sweep, invert, pose_at
 from muqi_graph.errors import InputError
 
 from .conftest import short_config
@@ -38,7 +38,7 @@ def _room(rng: np.random.Generator, n: int = 10000) -> np.ndarray:
             p[:, axis] = bound[axis]
             faces.append(p)
     # pillar 0.4 x 0.4 m at (2, -1), floor to ceiling; crate 1 x 0.6 x 0.8 m at (-1.5, 1.5)
-    for (cx, cy, sx, sy, h) in ((2.0, -1.0, 0.4, 0.4, 2.5), (-1.5, 1.5, 1.0, 0.6, 0.8)):
+    for cx, cy, sx, sy, h in ((2.0, -1.0, 0.4, 0.4, 2.5), (-1.5, 1.5, 1.0, 0.6, 0.8)):
         p = rng.uniform([cx - sx / 2, cy - sy / 2, 0.0], [cx + sx / 2, cy + sy / 2, h], (n // 8, 3))
         side = rng.integers(0, 4, len(p))
         p[side == 0, 0] = cx - sx / 2
@@ -49,14 +49,31 @@ def _room(rng: np.random.Generator, n: int = 10000) -> np.ndarray:
     return np.concatenate(faces)
 
 
-def _sweep(k: int, points: np.ndarray, T_odom: np.ndarray, times: np.ndarray | None = None,
-           t_ref: float = 0.0, duration: float = 1.0) -> Sweep:
+def _sweep(
+    k: int,
+    points: np.ndarray,
+    T_odom: np.ndarray,
+    times: np.ndarray | None = None,
+    t_ref: float = 0.0,
+    duration: float = 1.0,
+) -> Sweep:
     times = np.zeros(len(points)) if times is None else times
-    return Sweep(k, t_ref, t_ref - duration / 2, t_ref + duration / 2, (k, k + 1), points,
-                 np.zeros_like(points), times, T_odom)
+    return Sweep(
+        k,
+        t_ref,
+        t_ref - duration / 2,
+        t_ref + duration / 2,
+        (k, k + 1),
+        points,
+        np.zeros_like(points),
+        times,
+        T_odom,
+    )
 
 
-def _observe(T_world_base: np.ndarray, cloud: np.ndarray, rng: np.random.Generator, noise: float = 0.003) -> np.ndarray:
+def _observe(
+    T_world_base: np.ndarray, cloud: np.ndarray, rng: np.random.Generator, noise: float = 0.003
+) -> np.ndarray:
     Ti = invert(T_world_base)
     return cloud @ Ti[:3, :3].T + Ti[:3, 3] + rng.normal(0.0, noise, cloud.shape)
 
@@ -66,9 +83,13 @@ def _rot_err_deg(T: np.ndarray) -> float:
 
 
 # a short 3D trajectory inside the room: steps of 0.15-0.3 m and a few degrees, some roll/pitch
-TRUE_STEPS = [_T((0.3, 0.0, 0.0), (0, 0, 3)), _T((0.25, 0.05, 0.01), (0.5, 0, 4)),
-              _T((0.2, -0.05, 0.0), (0, -0.5, -5)), _T((0.3, 0.02, -0.01), (0, 0, 2)),
-              _T((0.15, 0.0, 0.0), (0, 0, 8))]
+TRUE_STEPS = [
+    _T((0.3, 0.0, 0.0), (0, 0, 3)),
+    _T((0.25, 0.05, 0.01), (0.5, 0, 4)),
+    _T((0.2, -0.05, 0.0), (0, -0.5, -5)),
+    _T((0.3, 0.02, -0.01), (0, 0, 2)),
+    _T((0.15, 0.0, 0.0), (0, 0, 8)),
+]
 
 
 def _true_poses() -> list[np.ndarray]:
@@ -85,8 +106,13 @@ def test_synthetic_room_recovers_motion(prior: bool) -> None:
     # wheel odometry with a few cm / a degree of error per step
     odom = [np.eye(4)]
     for step in TRUE_STEPS:
-        odom.append(odom[-1] @ step @ _T(rng.normal(0, 0.03, 3) * [1, 1, 0], (0, 0, rng.normal(0, 1.0))))
-    sweeps = [_sweep(k, _observe(T, _room(rng), rng), odom[k], t_ref=float(k)) for k, T in enumerate(truth)]
+        odom.append(
+            odom[-1] @ step @ _T(rng.normal(0, 0.03, 3) * [1, 1, 0], (0, 0, rng.normal(0, 1.0)))
+        )
+    sweeps = [
+        _sweep(k, _observe(T, _room(rng), rng), odom[k], t_ref=float(k))
+        for k, T in enumerate(truth)
+    ]
     res = run_kiss_icp(sweeps, KissConfig(), odometry_prior=prior)
     assert isinstance(res, IcpOdometryResult)
     assert all(res.used) and len(res.poses) == len(sweeps)
@@ -105,8 +131,10 @@ def test_kiss_deskew_gives_t_ref_poses() -> None:
     speed that changes between sweeps: KISS-ICP's deskew with the odometry as predictor, and the
     conversion of its end-of-sweep poses, give the t_ref poses."""
     rng = np.random.default_rng(2)
-    steps = [_T((v, 0.0, 0.0), (0, 0, yaw)) for v, yaw in
-             ((0.1, 0), (0.2, 2), (0.3, 4), (0.3, 6), (0.2, 4), (0.1, 2))]  # motion per 1 s sweep
+    steps = [
+        _T((v, 0.0, 0.0), (0, 0, yaw))
+        for v, yaw in ((0.1, 0), (0.2, 2), (0.3, 4), (0.3, 6), (0.2, 4), (0.1, 2))
+    ]  # motion per 1 s sweep
     start = _T((-1.0, 0.0, 0.3))
     sweeps, truth, ends = [], [], []
     T_ref = start
@@ -131,7 +159,9 @@ def test_kiss_deskew_gives_t_ref_poses() -> None:
         assert _rot_err_deg(err) < 0.3
     # KISS-ICP's own poses refer to the sweep ends; taken as t_ref poses they would be off
     naive = [invert(ends[0]) @ E for E in ends]
-    off = max(np.linalg.norm((invert(invert(truth[0]) @ T) @ N)[:3, 3]) for T, N in zip(truth, naive))
+    off = max(
+        np.linalg.norm((invert(invert(truth[0]) @ T) @ N)[:3, 3]) for T, N in zip(truth, naive)
+    )
     assert off > 0.04
 
 
@@ -153,7 +183,10 @@ def test_tiny_sweep_is_skipped_and_predicted() -> None:
     rng = np.random.default_rng(3)
     truth = _true_poses()[:4]
     odom = [invert(truth[0]) @ T for T in truth]
-    sweeps = [_sweep(k, _observe(T, _room(rng), rng), odom[k], t_ref=float(k)) for k, T in enumerate(truth)]
+    sweeps = [
+        _sweep(k, _observe(T, _room(rng), rng), odom[k], t_ref=float(k))
+        for k, T in enumerate(truth)
+    ]
     sweeps[2].points = sweeps[2].points[:5]
     sweeps[2].times = sweeps[2].times[:5]
     for prior in (True, False):
@@ -193,8 +226,13 @@ def test_nan_and_out_of_range_points_are_dropped() -> None:
 
 def _run_isolated(code: str) -> subprocess.CompletedProcess:
     """Run ``code`` in a fresh interpreter: a KISS-ICP abort kills that one, not pytest."""
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
-                          cwd=ROOT, timeout=60)
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
 
 
 def test_kiss_icp_aborts_on_equal_timestamps() -> None:
@@ -252,7 +290,9 @@ def test_epoch_scale_times_are_normalised() -> None:
     sweeps = []
     for k, T in enumerate(truth):
         pts = _observe(T, _room(rng), rng)
-        ns = 1_767_225_600_000_000_000 + k * 1_000_000_000 + rng.integers(0, 1_000_000_000, len(pts))
+        ns = (
+            1_767_225_600_000_000_000 + k * 1_000_000_000 + rng.integers(0, 1_000_000_000, len(pts))
+        )
         sweeps.append(_sweep(k, pts, odom[k], times=ns.astype(np.int64), t_ref=float(k)))
     with pytest.warns(UserWarning, match="epoch-scale"):
         res = run_kiss_icp(sweeps, KissConfig(), deskew="kiss")
@@ -270,6 +310,7 @@ def test_relative_poses() -> None:
 
 # ---------------------------------------------------------------------------------------------
 # a short simulated corridor mission with the default noise
+
 
 @pytest.fixture(scope="module")
 def corridor_mission(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
@@ -302,8 +343,10 @@ def test_corridor_mission_beats_wheel_odometry(corridor_mission) -> None:  # noq
     assert all(res.used)
     kiss_err = _errors(res.poses, sweeps, m.ground_truth)
     odom_err = _errors([s.T_odom_ref for s in sweeps], sweeps, m.ground_truth)
-    msg = (f"final error KISS {kiss_err[-1]:.3f} m vs wheel odometry {odom_err[-1]:.3f} m "
-           f"(RMSE {np.sqrt(np.mean(kiss_err**2)):.3f} vs {np.sqrt(np.mean(odom_err**2)):.3f} m, "
-           f"{len(sweeps)} sweeps)")
+    msg = (
+        f"final error KISS {kiss_err[-1]:.3f} m vs wheel odometry {odom_err[-1]:.3f} m "
+        f"(RMSE {np.sqrt(np.mean(kiss_err**2)):.3f} vs {np.sqrt(np.mean(odom_err**2)):.3f} m, "
+        f"{len(sweeps)} sweeps)"
+    )
     print(msg)
     assert kiss_err[-1] < odom_err[-1], msg

@@ -45,8 +45,14 @@ def test_match_query_in_a_straight_corridor_is_ambiguous_along_its_axis():
     old = [np.array([x, 0.0, 0.0]) for x in (8.0, 12.0, 16.0)]
     sub = np.vstack([transform(p, _scan_points(p, segs)) for p in old])
     true = np.array([12.0, 0.3, 0.05])
-    m = match_query(sub, _scan_points(true, segs), compose(true, np.array([0.5, 0.2, 0.03])), radius=3.0,
-                    angle=math.radians(8.0), ambiguity_distance=1.0)
+    m = match_query(
+        sub,
+        _scan_points(true, segs),
+        compose(true, np.array([0.5, 0.2, 0.03])),
+        radius=3.0,
+        angle=math.radians(8.0),
+        ambiguity_distance=1.0,
+    )
     assert m.ambiguity > MuqiConfig().nav.loop_max_ambiguity
 
 
@@ -66,7 +72,12 @@ def _loop_fixture(error_deg: float):
     k0 = int(np.argmin(np.hypot(truth[:, 0] - 10.0, truth[:, 1] - 6.5)))
     pivot = np.array([truth[k0, 0], truth[k0, 1], 0.0])
     rot = np.array([0.0, 0.0, math.radians(error_deg)])
-    est = np.array([p if k <= k0 else compose(compose(pivot, rot), relative(pivot, p)) for k, p in enumerate(truth)])
+    est = np.array(
+        [
+            p if k <= k0 else compose(compose(pivot, rot), relative(pivot, p))
+            for k, p in enumerate(truth)
+        ]
+    )
     return cfg, store, pf, truth, est
 
 

@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 
-from muqi_graph.hardware.settings import LidarConfig
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.matcher import hill_climb, score_pose
 from muqi_graph.frontend.pf.online import hit_weights
+from muqi_graph.hardware.settings import LidarConfig
 
 CELL = 0.05
 
@@ -29,7 +29,9 @@ def room_scan(pose, n=360, half=(3.0, 2.0)):
 
 def room_map():
     m = TileMaps(1, CELL)
-    for k, pose in enumerate([(0.0, 0.0, 0.0), (0.5, -0.3, 0.4), (-0.8, 0.6, -1.0), (1.2, 0.5, 2.0)]):
+    for k, pose in enumerate(
+        [(0.0, 0.0, 0.0), (0.5, -0.3, 0.4), (-0.8, 0.6, -1.0), (1.2, 0.5, 2.0)]
+    ):
         bx, by, _, _ = room_scan(pose)
         ones = np.ones(bx.size, np.bool_)
         m.integrate(np.array([pose], float), 0.0, 0.0, bx, by, ones, ones, 0.85, -0.4, -4.0, 4.0)
@@ -38,7 +40,7 @@ def room_map():
 
 def params(m, window=1, sigma=0.05):
     k = CELL * CELL / (2 * sigma * sigma)
-    cap = ((window + 0.5) * CELL) ** 2 / (2 * sigma ** 2)
+    cap = ((window + 0.5) * CELL) ** 2 / (2 * sigma**2)
     return (m.table, m.tx0, m.ty0, m.lo, m.mx, m.my, m.inv_res, window, k, cap)
 
 
@@ -64,7 +66,9 @@ def test_hill_climb_beam_subset_finds_the_pose():
     start = (true[0] + 0.04, true[1] - 0.03, true[2] + 0.03)
     out = {}
     for fine_levels in (0, 1, 3):
-        x, y, th, score, near = hill_climb(0, *start, bx, by, ux, uy, *half, *P, 0.025, 0.025, 3, fine_levels)
+        x, y, th, score, near = hill_climb(
+            0, *start, bx, by, ux, uy, *half, *P, 0.025, 0.025, 3, fine_levels
+        )
         assert math.hypot(x - true[0], y - true[1]) < 0.01 and abs(th - true[2]) < 0.005
         # the returned score is that of all beams at the returned pose
         assert (score, near) == score_pose(0, x, y, th, bx, by, ux, uy, *P)
@@ -85,8 +89,20 @@ def test_weighted_hit_adds_a_fraction_of_l_occ():
     m = TileMaps(1, CELL)
     bx, by = np.array([2.02, 0.02]), np.array([0.02, 2.02])
     hit = np.ones(2, np.bool_)
-    m.integrate(np.zeros((1, 3)), 0.0, 0.0, bx, by, hit, np.zeros(2, np.bool_), 0.8, -0.4, -4.0, 4.0,
-                np.array([1.0, 0.25]))
+    m.integrate(
+        np.zeros((1, 3)),
+        0.0,
+        0.0,
+        bx,
+        by,
+        hit,
+        np.zeros(2, np.bool_),
+        0.8,
+        -0.4,
+        -4.0,
+        4.0,
+        np.array([1.0, 0.25]),
+    )
     np.testing.assert_allclose(m.logodds_at(0, bx, by), [0.8, 0.2], rtol=1e-6)
 
 
@@ -96,9 +112,21 @@ def test_virtual_scan_keeps_the_measured_ranges():
 
     n = 360
     tilt = math.radians(40.0)
-    vs = virtual_scan(np.full(n, 1.5, np.float32), 0.0, -math.pi, 2 * math.pi / n, 1e-4, 0.15, 6.0,
-                      lambda t: np.full_like(t, tilt), np.array([0.0, 1.0]), np.zeros((2, 3)), (0.0, 0.0, 0.25), 0.04,
-                      NavConfig())
+    vs = virtual_scan(
+        np.full(n, 1.5, np.float32),
+        0.0,
+        -math.pi,
+        2 * math.pi / n,
+        1e-4,
+        0.15,
+        6.0,
+        lambda t: np.full_like(t, tilt),
+        np.array([0.0, 1.0]),
+        np.zeros((2, 3)),
+        (0.0, 0.0, 0.25),
+        0.04,
+        NavConfig(),
+    )
     assert 0 < len(vs.points) < n and vs.ranges.shape == (len(vs.points),)
     np.testing.assert_allclose(vs.ranges, 1.5, rtol=1e-6)
     # tilted beams: the horizontal distance is shorter than the measured range
@@ -117,10 +145,35 @@ def test_trace_fraction_stops_free_space_short_of_the_endpoint():
     for tf, survives in ((None, False), (frac, True)):
         m = TileMaps(1, CELL)
         one = np.ones(1, np.bool_)
-        m.integrate(np.zeros((1, 3)), 0.0, 0.0, np.array([5.01]), np.array([0.01]), one, one, 0.85, -0.4, -4.0, 4.0)
+        m.integrate(
+            np.zeros((1, 3)),
+            0.0,
+            0.0,
+            np.array([5.01]),
+            np.array([0.01]),
+            one,
+            one,
+            0.85,
+            -0.4,
+            -4.0,
+            4.0,
+        )
         for _ in range(3):  # three returns 6 cm behind the wall, free space traced up to them
-            m.integrate(np.zeros((1, 3)), 0.0, 0.0, np.array([5.07]), np.array([0.01]), np.zeros(1, np.bool_), one,
-                        0.85, -0.4, -4.0, 4.0, None, tf)
+            m.integrate(
+                np.zeros((1, 3)),
+                0.0,
+                0.0,
+                np.array([5.07]),
+                np.array([0.01]),
+                np.zeros(1, np.bool_),
+                one,
+                0.85,
+                -0.4,
+                -4.0,
+                4.0,
+                None,
+                tf,
+            )
         assert (m.logodds_at(0, np.array([5.01]), np.array([0.01]))[0] > 0) == survives
         assert m.logodds_at(0, np.array([2.5]), np.array([0.01]))[0] < 0
 
@@ -131,7 +184,9 @@ def corridor_map(half_width=1.0, length=6.0):
     for x in np.linspace(-length / 2 + 1.0, length / 2 - 1.0, 5):
         bx, by, ux, uy = corridor_scan((x, 0.0, 0.0), half_width)
         ones = np.ones(bx.size, np.bool_)
-        m.integrate(np.array([(x, 0.0, 0.0)], float), 0.0, 0.0, bx, by, ones, ones, 0.85, -0.4, -4.0, 4.0)
+        m.integrate(
+            np.array([(x, 0.0, 0.0)], float), 0.0, 0.0, bx, by, ones, ones, 0.85, -0.4, -4.0, 4.0
+        )
     return m
 
 
@@ -144,8 +199,12 @@ def corridor_scan(pose, half_width=1.0, max_range=3.0, n=360):
         r = np.where(dy > 0, (half_width - y) / dy, (-half_width - y) / dy)
     ok = np.isfinite(r) & (r > 0) & (r < max_range)
     r, a = r[ok], a[ok]
-    return (np.ascontiguousarray(r * np.cos(a)), np.ascontiguousarray(r * np.sin(a)),
-            np.ascontiguousarray(np.cos(a)), np.ascontiguousarray(np.sin(a)))
+    return (
+        np.ascontiguousarray(r * np.cos(a)),
+        np.ascontiguousarray(r * np.sin(a)),
+        np.ascontiguousarray(np.cos(a)),
+        np.ascontiguousarray(np.sin(a)),
+    )
 
 
 def test_motion_prior_keeps_a_corridor_match_at_the_prediction_along_its_axis():
@@ -157,13 +216,17 @@ def test_motion_prior_keeps_a_corridor_match_at_the_prediction_along_its_axis():
     bx, by, ux, uy = corridor_scan(true)
     half = tuple(np.ascontiguousarray(v[::2]) for v in (bx, by, ux, uy))
     pred = (0.06, 0.04, 0.02)  # 6 cm along the axis (the scan cannot see it), 4 cm across, 1.1 deg
-    Si = np.linalg.inv(np.diag([0.03 ** 2, 0.03 ** 2, 0.02 ** 2]))
-    x, y, th, score, near = hill_climb_prior(0, *pred, bx, by, ux, uy, *half, *P, 0.025, 0.025, 4, 1, *pred, Si)
+    Si = np.linalg.inv(np.diag([0.03**2, 0.03**2, 0.02**2]))
+    x, y, th, score, near = hill_climb_prior(
+        0, *pred, bx, by, ux, uy, *half, *P, 0.025, 0.025, 4, 1, *pred, Si
+    )
     # across the corridor and in heading the scan wins over the prior ...
     assert abs(y - true[1]) < 0.01 and abs(th - true[2]) < 0.005
     # ... along it the prior holds the match at the prediction
     assert abs(x - pred[0]) < 0.01
     assert (score, near) == score_pose(0, x, y, th, bx, by, ux, uy, *P)
     # a zero inverse covariance is the likelihood alone: the same as hill_climb
-    none = hill_climb_prior(0, *pred, bx, by, ux, uy, *half, *P, 0.025, 0.025, 4, 1, *pred, np.zeros((3, 3)))
+    none = hill_climb_prior(
+        0, *pred, bx, by, ux, uy, *half, *P, 0.025, 0.025, 4, 1, *pred, np.zeros((3, 3))
+    )
     assert none == hill_climb(0, *pred, bx, by, ux, uy, *half, *P, 0.025, 0.025, 4, 1)

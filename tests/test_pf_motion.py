@@ -7,7 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from muqi_graph.frontend.pf.motion import motion_gaussian, odometry_deltas, predict, sample_motion_batch
+from muqi_graph.frontend.pf.motion import (
+    motion_gaussian,
+    odometry_deltas,
+    predict,
+    sample_motion_batch,
+)
 
 ALPHAS = (0.05, 0.02, 0.04, 0.03)
 
@@ -35,7 +40,7 @@ def test_sample_statistics_match_thrun():
     # recover the sampled (rot1, trans, rot2) of each sample relative to the start pose
     d = np.array([odometry_deltas(*start, *p) for p in s])
     a1, a2, a3, a4 = ALPHAS
-    var = [a1 * r1 ** 2 + a2 * t ** 2, a3 * t ** 2 + a4 * (r1 ** 2 + r2 ** 2), a1 * r2 ** 2 + a2 * t ** 2]
+    var = [a1 * r1**2 + a2 * t**2, a3 * t**2 + a4 * (r1**2 + r2**2), a1 * r2**2 + a2 * t**2]
     mean = [r1, t, r2]
     for k in range(3):
         se = math.sqrt(var[k] / n)
@@ -57,5 +62,7 @@ def test_linearized_covariance_matches_samples():
 
 def test_floors_add_variance():
     rng = np.random.default_rng(3)
-    s = sample_motion_batch(np.zeros(3), np.zeros(3), np.zeros(3), (0, 0, 0, 0), rng, 20000, 0.01, 0.02)
+    s = sample_motion_batch(
+        np.zeros(3), np.zeros(3), np.zeros(3), (0, 0, 0, 0), rng, 20000, 0.01, 0.02
+    )
     assert s[:, 2].std() == pytest.approx(math.sqrt(2) * 0.02, rel=0.05)

@@ -13,12 +13,18 @@ from muqi_graph.frontend.pf.settings import PFConfig
 from muqi_graph.io.carmen import LaserScans, read_carmen
 
 LOG = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "mit-csail.clf"
-pytestmark = pytest.mark.skipif(not LOG.exists(), reason=f"{LOG} is absent (shared data not mounted)")
+pytestmark = pytest.mark.skipif(
+    not LOG.exists(), reason=f"{LOG} is absent (shared data not mounted)"
+)
 
 
 def prefix(scans: LaserScans, n: int) -> LaserScans:
-    return LaserScans(**{k: (getattr(scans, k)[:n] if k != "kind" else scans.kind[:n])
-                         for k in scans.__dataclass_fields__})
+    return LaserScans(
+        **{
+            k: (getattr(scans, k)[:n] if k != "kind" else scans.kind[:n])
+            for k in scans.__dataclass_fields__
+        }
+    )
 
 
 def endpoint_fraction(res, scans, i, cfg, tol_cells=1):
@@ -32,7 +38,9 @@ def endpoint_fraction(res, scans, i, cfg, tol_cells=1):
     best = np.full(ex.shape, -np.inf, np.float32)
     for dx in range(-tol_cells, tol_cells + 1):
         for dy in range(-tol_cells, tol_cells + 1):
-            best = np.maximum(best, res.maps.logodds_at(res.best, ex + dx * cfg.cell, ey + dy * cfg.cell))
+            best = np.maximum(
+                best, res.maps.logodds_at(res.best, ex + dx * cfg.cell, ey + dy * cfg.cell)
+            )
     return float((best > 0).mean())
 
 

@@ -32,8 +32,8 @@ def test_best_particle_after_resampling_is_the_lineage_with_the_highest_summed_w
     pf = ParticleFilter(PFConfig(particles=4), synth.scans)
     pf.logw = np.array([-1.0, 0.0, -0.5, -3.0])
     pf.logw_total = np.array([0.0, -9.0, -1.0, 0.0])
-    assert pf.best() == 1                       # distinct weights: the highest weight
-    pf.logw = np.zeros(4)                       # all equal (after resampling): the best path
+    assert pf.best() == 1  # distinct weights: the highest weight
+    pf.logw = np.zeros(4)  # all equal (after resampling): the best path
     pf.logw_total = np.array([-2.0, -0.5, 0.0, -7.0])
     assert pf.best() == 2
 
@@ -42,7 +42,9 @@ def test_medoid_is_the_particle_at_the_centre_of_the_weighted_spread(synth):
     pf = ParticleFilter(PFConfig(particles=5, estimate="medoid"), synth.scans)
     # a spread along x (a drift's axis) with the highest weight at its edge; y and yaw vary less
     # and each direction counts by the set's spread along it (Mahalanobis)
-    pf.poses = np.array([[0.10, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.0, 0.0], [-0.05, 0.0, 0.0], [-0.10, 0.0, 0.0]])
+    pf.poses = np.array(
+        [[0.10, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.0, 0.0], [-0.05, 0.0, 0.0], [-0.10, 0.0, 0.0]]
+    )
     pf.poses[:, 1] = [0.002, -0.002, 0.0, 0.001, -0.001]
     pf.poses[:, 2] = [0.001, -0.001, 0.0, -0.001, 0.001]
     pf.logw = np.log(np.array([0.3, 0.2, 0.2, 0.15, 0.15]))
@@ -68,11 +70,11 @@ def test_scans_before_the_first_motion_build_the_first_map(synth):
     for every in (0, 3):
         pf = ParticleFilter(PFConfig(particles=3, seed=0, stationary_start_every=every), scans)
         for i in range(10):
-            assert pf.step(i) is (i == 0)      # standing still: no filter update, the pose stays
+            assert pf.step(i) is (i == 0)  # standing still: no filter update, the pose stays
         assert np.all(pf.poses == scans.odom_pose[0])
         lo, _, _, _ = pf.maps.dense(0)
         runs[every] = (lo, pf)
-        for p in range(1, 3):                   # the first map is shared by every particle
+        for p in range(1, 3):  # the first map is shared by every particle
             np.testing.assert_array_equal(pf.maps.dense(p)[0], lo)
     lo0, lo3 = runs[0][0], runs[3][0]
     # scans 3, 6, 9 went into the map too: the walls are more certain, no cell less

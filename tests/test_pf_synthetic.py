@@ -32,8 +32,8 @@ def test_trajectory_much_better_than_odometry(synth, synth_result):
     _, res = synth_result
     e_pf = np.linalg.norm(res.poses[:, :2] - synth.truth[:, :2], axis=1)
     e_od = np.linalg.norm(synth.scans.odom_pose[:, :2] - synth.truth[:, :2], axis=1)
-    rmse_pf = np.sqrt((e_pf ** 2).mean())
-    rmse_od = np.sqrt((e_od ** 2).mean())
+    rmse_pf = np.sqrt((e_pf**2).mean())
+    rmse_od = np.sqrt((e_od**2).mean())
     assert rmse_od > 1.0  # the odometry really drifts
     assert rmse_pf < 0.1 * rmse_od and rmse_pf < 0.12
     dyaw = np.angle(np.exp(1j * (res.poses[:, 2] - synth.truth[:, 2])))
@@ -70,14 +70,18 @@ def test_deterministic_and_cli_outputs(tmp_path, synth):
     short = make_run(seed=1)
     n = 60
     s = short.scans
-    sub = type(s)(**{k: (getattr(s, k)[:n] if k != "kind" else s.kind[:n]) for k in s.__dataclass_fields__})
+    sub = type(s)(
+        **{k: (getattr(s, k)[:n] if k != "kind" else s.kind[:n]) for k in s.__dataclass_fields__}
+    )
     log = tmp_path / "synth.clf"
     write_clf(log, sub)
     runner = CliRunner()
     outs = []
     for k in range(2):
         out = tmp_path / f"out{k}"
-        r = runner.invoke(slam2d, [str(log), "-o", str(out), "--particles", "4", "--seed", "5", "--quiet"])
+        r = runner.invoke(
+            slam2d, [str(log), "-o", str(out), "--particles", "4", "--seed", "5", "--quiet"]
+        )
         assert r.exit_code == 0, r.output
         outs.append(out)
     a, b = (o / "trajectory.tum" for o in outs)
@@ -95,5 +99,7 @@ def test_deterministic_and_cli_outputs(tmp_path, synth):
     r = runner.invoke(slam2d, [str(log), "-o", str(outs[0]), "--quiet"])
     assert isinstance(r.exception, OutputError)
     # another seed gives another (valid) run
-    r = runner.invoke(slam2d, [str(log), "-o", str(tmp_path / "o3"), "--particles", "4", "--seed", "6", "--quiet"])
+    r = runner.invoke(
+        slam2d, [str(log), "-o", str(tmp_path / "o3"), "--particles", "4", "--seed", "6", "--quiet"]
+    )
     assert r.exit_code == 0

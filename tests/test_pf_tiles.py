@@ -18,11 +18,37 @@ def scan(n=181, r=4.0):
 
 def insert_one(m: TileMaps, p: int, pose, bx, by, hit, trace):
     """Insert into particle p only (a one-particle view of the tables)."""
-    view = m.table[p:p + 1]
-    while integrate_scans(0, np.array([pose], float), 0.0, 0.0, bx, by, hit, trace, m.inv_res, 0.85, -0.4, -4, 4,
-                          view, m.tx0, m.ty0, m.lo, m.mx, m.my, m.cnt, m.refcnt, m.free_stack, m.nfree) < 1:
+    view = m.table[p : p + 1]
+    while (
+        integrate_scans(
+            0,
+            np.array([pose], float),
+            0.0,
+            0.0,
+            bx,
+            by,
+            hit,
+            trace,
+            m.inv_res,
+            0.85,
+            -0.4,
+            -4,
+            4,
+            view,
+            m.tx0,
+            m.ty0,
+            m.lo,
+            m.mx,
+            m.my,
+            m.cnt,
+            m.refcnt,
+            m.free_stack,
+            m.nfree,
+        )
+        < 1
+    ):
         m.grow_pool()
-        view = m.table[p:p + 1]
+        view = m.table[p : p + 1]
 
 
 def test_share_resample_and_copy_on_write():

@@ -7,8 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from muqi_graph.frontend.settings import ControllerConfig
-from muqi_graph.hardware.settings import RobotConfig
 from muqi_graph.frontend.nav.grid_plan import build_plan_grid
 from muqi_graph.frontend.nav.navigator import Navigator
 from muqi_graph.frontend.nav.potential_field import (
@@ -23,6 +21,8 @@ from muqi_graph.frontend.nav.potential_field import (
     speed_limit,
 )
 from muqi_graph.frontend.nav.settings import NavConfig
+from muqi_graph.frontend.settings import ControllerConfig
+from muqi_graph.hardware.settings import RobotConfig
 
 
 def _numeric_grad(f, q, h=1e-6):
@@ -50,7 +50,7 @@ def test_repulsive_gradient_is_the_derivative_of_eq_2_6_inside_q_star_and_zero_o
     assert np.allclose(ana, num, rtol=1e-5)
     # eq. 2.7 written out: eta (1/Q* - 1/D) / D^2 * (q - c) / D
     d = np.hypot(*q)
-    assert np.allclose(ana, 2.0 * (1 / 1.0 - 1 / d) / d ** 2 * q / d)
+    assert np.allclose(ana, 2.0 * (1 / 1.0 - 1 / d) / d**2 * q / d)
     far = np.array([[1.5, 0.0]])  # 1.5 m from both: beyond Q*
     assert np.allclose(repulsive_gradient(far, obs, 2.0, 1.0), 0.0)
     assert repulsive_potential(far, obs, 2.0, 1.0)[0] == 0.0

@@ -15,8 +15,15 @@ from muqi_graph.sim.world import load_world
 from .conftest import short_config
 from .test_cli import run
 
-RUN_FILES = {"config.yaml", "trajectory_tum.txt", "sweeps_tum.txt", "poses_kitti.txt", "graph.g2o", "loops.csv",
-             "metrics.json"}
+RUN_FILES = {
+    "config.yaml",
+    "trajectory_tum.txt",
+    "sweeps_tum.txt",
+    "poses_kitti.txt",
+    "graph.g2o",
+    "loops.csv",
+    "metrics.json",
+}
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +35,9 @@ def corridor_40s(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_process_writes_a_whole_run_folder(corridor_40s: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "run"
-    code, stdout, _ = run(["process", str(corridor_40s), "-o", str(out), "--no-recon", "--json"], capsys)
+    code, stdout, _ = run(
+        ["process", str(corridor_40s), "-o", str(out), "--no-recon", "--json"], capsys
+    )
     assert code == 0
     assert RUN_FILES <= {p.name for p in out.iterdir()}
     metrics = json.loads((out / "metrics.json").read_text())
@@ -58,9 +67,16 @@ def test_process_bag_without_scans_fails_cleanly(tmp_path: Path, capsys) -> None
 
 def test_graph_optimize_verb(tmp_path: Path, capsys) -> None:
     # a square of 4 poses with noisy odometry and one loop closure back to the start
-    lines = ["VERTEX_SE2 0 0 0 0", "VERTEX_SE2 1 1.1 0 1.6", "VERTEX_SE2 2 1.0 1.1 3.1", "VERTEX_SE2 3 -0.1 1.0 -1.5"]
+    lines = [
+        "VERTEX_SE2 0 0 0 0",
+        "VERTEX_SE2 1 1.1 0 1.6",
+        "VERTEX_SE2 2 1.0 1.1 3.1",
+        "VERTEX_SE2 3 -0.1 1.0 -1.5",
+    ]
     info = "100 0 0 100 0 1000"
-    lines += [f"EDGE_SE2 {i} {i + 1} 1 0 1.5707963 {info}" for i in range(3)] + [f"EDGE_SE2 3 0 1 0 1.5707963 {info}"]
+    lines += [f"EDGE_SE2 {i} {i + 1} 1 0 1.5707963 {info}" for i in range(3)] + [
+        f"EDGE_SE2 3 0 1 0 1.5707963 {info}"
+    ]
     src = tmp_path / "square.g2o"
     src.write_text("\n".join(lines) + "\n")
     out = tmp_path / "opt.g2o"
@@ -70,11 +86,15 @@ def test_graph_optimize_verb(tmp_path: Path, capsys) -> None:
 
     g = read_g2o(out)
     assert np.allclose(g.poses[2][:2], (1.0, 1.0), atol=1e-3)
-    code, _, err = run(["graph", "optimize", str(tmp_path / "missing.g2o"), "-o", str(tmp_path / "x.g2o")], capsys)
+    code, _, err = run(
+        ["graph", "optimize", str(tmp_path / "missing.g2o"), "-o", str(tmp_path / "x.g2o")], capsys
+    )
     assert code == 3 and len(err.strip().splitlines()) == 1
 
 
-def test_process_with_unusable_survey_control_fails_cleanly(corridor_40s: Path, tmp_path: Path, capsys) -> None:
+def test_process_with_unusable_survey_control_fails_cleanly(
+    corridor_40s: Path, tmp_path: Path, capsys
+) -> None:
     """`muqi process --control` refusals end to end: stations from the corridor bag's ground truth (a
     drive along a line: refused as on a line, after the back end), a file without the grid columns
     (refused before it); one line each, no run folder. The accepted path: tests/test_control_graph.py
@@ -83,13 +103,25 @@ def test_process_with_unusable_survey_control_fails_cleanly(corridor_40s: Path, 
 
     gt = read_bag_truth(corridor_40s).trajectory
     k = np.linspace(len(gt.t) * 0.1, len(gt.t) * 0.9, 4).astype(int)
-    lines = ["name,stamp,grid_x,grid_y,grid_z"] + [f"S{i + 1},{gt.t[j]:.6f},{gt.xyz[j, 0]:.6f},{gt.xyz[j, 1]:.6f},"
-                                                     f"{gt.xyz[j, 2]:.6f}" for i, j in enumerate(k)]
+    lines = ["name,stamp,grid_x,grid_y,grid_z"] + [
+        f"S{i + 1},{gt.t[j]:.6f},{gt.xyz[j, 0]:.6f},{gt.xyz[j, 1]:.6f},{gt.xyz[j, 2]:.6f}"
+        for i, j in enumerate(k)
+    ]
     control = tmp_path / "stations.csv"
     control.write_text("\n".join(lines) + "\n")
     out = tmp_path / "run"
-    code, _, err = run(["process", str(corridor_40s), "-o", str(out), "--no-recon", "--control", str(control)], capsys)
-    assert code == 3 and "on a line" in err and len(err.strip().splitlines()) == 1 and not out.exists()
+    code, _, err = run(
+        ["process", str(corridor_40s), "-o", str(out), "--no-recon", "--control", str(control)],
+        capsys,
+    )
+    assert (
+        code == 3 and "on a line" in err and len(err.strip().splitlines()) == 1 and not out.exists()
+    )
     control.write_text("name,stamp,grid_x\nS1,1.0,2.0\n")
-    code, _, err = run(["process", str(corridor_40s), "-o", str(out), "--no-recon", "--control", str(control)], capsys)
-    assert code == 3 and "no column grid_y, grid_z" in err and str(control) in err and not out.exists()
+    code, _, err = run(
+        ["process", str(corridor_40s), "-o", str(out), "--no-recon", "--control", str(control)],
+        capsys,
+    )
+    assert (
+        code == 3 and "no column grid_y, grid_z" in err and str(control) in err and not out.exists()
+    )

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from muqi_graph.backend.ingest import read_mission
+from muqi_graph.mission.simulate import run_mission
 from muqi_graph.recon import ReconConfig, reconstruct_scans, write_outputs
 from muqi_graph.recon.export import read_cloud_ply
 from muqi_graph.recon.walls import wall_stats
-from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.world import load_world
 from tests.conftest import short_config
 
@@ -31,7 +31,11 @@ def test_box_walls_within_a_few_mm(box_noisy: Path, tmp_path: Path) -> None:
     r = reconstruct_scans(m.scans, m.ground_truth, m.tilt_t, m.tilt, T, d, ReconConfig())
     assert r.stats["beams_body"] > 0  # the nodding lidar sees the robot's deck
     # no point left on the robot body (inside the radius, below its top)
-    assert not np.any((np.hypot(r.points[:, 0], r.points[:, 1]) < 0.17) & (r.points[:, 2] < 0.11) & (r.points[:, 2] > 0.01))
+    assert not np.any(
+        (np.hypot(r.points[:, 0], r.points[:, 1]) < 0.17)
+        & (r.points[:, 2] < 0.11)
+        & (r.points[:, 2] > 0.01)
+    )
     stats = wall_stats(r.points)
     for name, s in stats.items():
         assert s["n"] > 200, name

@@ -23,12 +23,18 @@ def test_body_hits_removed_exactly_inside_cylinder() -> None:
     poses = _moving_poses()
     n = 20000
     t = rng.uniform(0, 10, n)
-    pb = np.stack([rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n), rng.uniform(-0.2, 0.4, n)], axis=1)
+    pb = np.stack(
+        [rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n), rng.uniform(-0.2, 0.4, n)], axis=1
+    )
     cfg = ReconConfig(body_margin=0.0, body_bottom=-0.1)
-    inside = (pb[:, 0] ** 2 + pb[:, 1] ** 2 <= 0.177 ** 2) & (pb[:, 2] <= 0.12) & (pb[:, 2] >= -0.1)
+    inside = (pb[:, 0] ** 2 + pb[:, 1] ** 2 <= 0.177**2) & (pb[:, 2] <= 0.12) & (pb[:, 2] >= -0.1)
     # keep clear of the boundary by 1e-9 m so interpolation round-off cannot flip a point
     r = np.hypot(pb[:, 0], pb[:, 1])
-    clear = (np.abs(r - 0.177) > 1e-6) & (np.abs(pb[:, 2] - 0.12) > 1e-6) & (np.abs(pb[:, 2] + 0.1) > 1e-6)
+    clear = (
+        (np.abs(r - 0.177) > 1e-6)
+        & (np.abs(pb[:, 2] - 0.12) > 1e-6)
+        & (np.abs(pb[:, 2] + 0.1) > 1e-6)
+    )
     t, pb, inside = t[clear], pb[clear], inside[clear]
     # to odom at each point's own time (same interpolation as the trajectory)
     from muqi_graph.backend.beams import interpolate_poses

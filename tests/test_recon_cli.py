@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cli.export_cmd import export
 from cli import main as cli_main
+from cli.export_cmd import export
 from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply, write_cloud_ply, write_mesh_ply
 from tests.test_georeference import MAP_STATIONS, R_TRUE, T_TRUE, _grid, _write_control
 
@@ -42,7 +42,12 @@ def run(tmp_path: Path) -> Path:
 
 
 def test_export_every_format(run: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    for fmt, name in (("las", "cloud.las"), ("obj", "mesh.obj"), ("stl", "mesh.stl"), ("plan", "plan.pgm")):
+    for fmt, name in (
+        ("las", "cloud.las"),
+        ("obj", "mesh.obj"),
+        ("stl", "mesh.stl"),
+        ("plan", "plan.pgm"),
+    ):
         code, out, _ = _muqi(capsys, "export", str(run), "--format", fmt)
         assert code == 0 and (run / name).is_file() and name in out
     code, _, _ = _muqi(capsys, "export", str(run), "--format", "ply", "-o", str(run / "copy.ply"))
@@ -50,7 +55,9 @@ def test_export_every_format(run: Path, capsys: pytest.CaptureFixture[str]) -> N
 
 
 @pytest.mark.parametrize("case", ["no_dir", "no_cloud", "bad_format", "no_mesh"])
-def test_bad_input_one_line(run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str) -> None:
+def test_bad_input_one_line(
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str
+) -> None:
     fmt = "las"
     target = run
     if case == "no_dir":
@@ -76,7 +83,9 @@ def test_existing_output_needs_force(run: Path, capsys: pytest.CaptureFixture[st
         code, _, err = _muqi(capsys, "export", str(run), "--format", fmt)
         assert code == 4 and err.count("\n") == 1 and "--force" in err
     assert (run / "cloud.las").read_bytes() == b"keep me" and not (run / "plan.pgm").exists()
-    code, _, err = _muqi(capsys, "export", str(run), "--format", "ply", "-o", str(run / "cloud.ply"))
+    code, _, err = _muqi(
+        capsys, "export", str(run), "--format", "ply", "-o", str(run / "cloud.ply")
+    )
     assert code == 4 and err.count("\n") == 1
     code, _, err = _muqi(capsys, "export", str(run), "--format", "ply")
     assert code == 4 and err.count("\n") == 1
@@ -84,41 +93,101 @@ def test_existing_output_needs_force(run: Path, capsys: pytest.CaptureFixture[st
     assert code == 0 and (run / "cloud.las").read_bytes()[:4] == b"LASF"
 
 
-def test_export_with_control_writes_grid_coordinates(run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_export_with_control_writes_grid_coordinates(
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     import laspy
     import trimesh
 
     ctrl = _write_control(tmp_path / "c.csv", MAP_STATIONS, _grid(MAP_STATIONS))
-    code, out, _ = _muqi(capsys, "export", str(run), "--format", "ply", "-o", str(tmp_path / "grid.ply"), "--control", str(ctrl))
+    code, out, _ = _muqi(
+        capsys,
+        "export",
+        str(run),
+        "--format",
+        "ply",
+        "-o",
+        str(tmp_path / "grid.ply"),
+        "--control",
+        str(ctrl),
+    )
     assert code == 0 and "control S3: residual 0.0 cm" in out and "control fit: 5 points" in out
     src, src_n, _ = read_cloud_ply(run / "cloud.ply")
     pts, nrm, cnt = read_cloud_ply(tmp_path / "grid.ply")
     assert np.allclose(pts, _grid(src), atol=1e-6) and np.allclose(nrm, src_n @ R_TRUE.T, atol=1e-6)
     assert len(cnt) == len(src)
-    code, _, _ = _muqi(capsys, "export", str(run), "--format", "las", "-o", str(tmp_path / "grid.las"), "--control", str(ctrl))
+    code, _, _ = _muqi(
+        capsys,
+        "export",
+        str(run),
+        "--format",
+        "las",
+        "-o",
+        str(tmp_path / "grid.las"),
+        "--control",
+        str(ctrl),
+    )
     las = laspy.read(str(tmp_path / "grid.las"))
-    assert code == 0 and np.abs(np.c_[las.x, las.y, las.z] - _grid(src)).max() <= 0.0006  # 1 mm steps
-    code, _, _ = _muqi(capsys, "export", str(run), "--format", "obj", "-o", str(tmp_path / "grid.obj"), "--control", str(ctrl))
+    assert (
+        code == 0 and np.abs(np.c_[las.x, las.y, las.z] - _grid(src)).max() <= 0.0006
+    )  # 1 mm steps
+    code, _, _ = _muqi(
+        capsys,
+        "export",
+        str(run),
+        "--format",
+        "obj",
+        "-o",
+        str(tmp_path / "grid.obj"),
+        "--control",
+        str(ctrl),
+    )
     mesh = trimesh.load(str(tmp_path / "grid.obj"), process=False, force="mesh")
-    assert code == 0 and np.allclose(np.asarray(mesh.vertices), _grid(read_mesh_ply(run / "mesh.ply")[0]), atol=1e-6)
+    assert code == 0 and np.allclose(
+        np.asarray(mesh.vertices), _grid(read_mesh_ply(run / "mesh.ply")[0]), atol=1e-6
+    )
     report = json.loads((tmp_path / "grid.obj.control.json").read_text())
-    assert np.allclose(report["T_grid_map"], np.r_[np.c_[R_TRUE, T_TRUE], [[0, 0, 0, 1]]], atol=1e-6)
+    assert np.allclose(
+        report["T_grid_map"], np.r_[np.c_[R_TRUE, T_TRUE], [[0, 0, 0, 1]]], atol=1e-6
+    )
     assert set(report["residuals_m"]) == {"S1", "S2", "S3", "S4", "S5"}
 
 
 @pytest.mark.parametrize("case", ["stl_float32", "plan", "blunder", "no_out", "over_control"])
-def test_export_with_control_refuses_in_one_line_and_writes_nothing(run: Path, tmp_path: Path,
-                                                                      capsys: pytest.CaptureFixture[str], case: str) -> None:
+def test_export_with_control_refuses_in_one_line_and_writes_nothing(
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str
+) -> None:
     g = _grid(MAP_STATIONS)
     if case == "blunder":
         g[1, 1] += 1.0
     ctrl = _write_control(tmp_path / "c.csv", MAP_STATIONS, g)
-    fmt = {"stl_float32": "stl", "plan": "plan", "blunder": "las", "no_out": "las", "over_control": "las"}[case]
-    out = [] if case == "no_out" else ["-o", str(ctrl if case == "over_control" else tmp_path / f"grid.{fmt}"), "--force"]
+    fmt = {
+        "stl_float32": "stl",
+        "plan": "plan",
+        "blunder": "las",
+        "no_out": "las",
+        "over_control": "las",
+    }[case]
+    out = (
+        []
+        if case == "no_out"
+        else ["-o", str(ctrl if case == "over_control" else tmp_path / f"grid.{fmt}"), "--force"]
+    )
     before = ctrl.read_bytes()
     code, _, err = _muqi(capsys, "export", str(run), "--format", fmt, *out, "--control", str(ctrl))
     assert code != 0 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
-    assert {"stl_float32": "float32", "plan": "map frame", "blunder": "'S2'", "no_out": "give -o",
-            "over_control": "would overwrite the control points"}[case] in err
-    assert not any((tmp_path / n).exists() for n in ("grid.stl", "grid.plan", "grid.las", "grid.las.control.json"))
-    assert not any((run / n).exists() for n in ("mesh.stl", "plan.pgm", "cloud.las")) and ctrl.read_bytes() == before
+    assert {
+        "stl_float32": "float32",
+        "plan": "map frame",
+        "blunder": "'S2'",
+        "no_out": "give -o",
+        "over_control": "would overwrite the control points",
+    }[case] in err
+    assert not any(
+        (tmp_path / n).exists()
+        for n in ("grid.stl", "grid.plan", "grid.las", "grid.las.control.json")
+    )
+    assert (
+        not any((run / n).exists() for n in ("mesh.stl", "plan.pgm", "cloud.las"))
+        and ctrl.read_bytes() == before
+    )

@@ -7,7 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply, write_cloud_ply, write_las, write_mesh_ply, write_mesh_trimesh
+from muqi_graph.recon.export import (
+    read_cloud_ply,
+    read_mesh_ply,
+    write_cloud_ply,
+    write_las,
+    write_mesh_ply,
+    write_mesh_trimesh,
+)
 from muqi_graph.recon.outputs import write_outputs
 from muqi_graph.recon.pipeline import ReconResult
 
@@ -36,7 +43,11 @@ def test_cloud_ply_float64_survives_to_the_millimetre(tmp_path: Path) -> None:
     path = tmp_path / "cloud.ply"
     write_cloud_ply(path, pts, nrm, cnt)
     head = path.read_bytes()[:400].decode("ascii", "replace")
-    assert "format binary_little_endian 1.0" in head and "property double x" in head and "property uint count" in head
+    assert (
+        "format binary_little_endian 1.0" in head
+        and "property double x" in head
+        and "property uint count" in head
+    )
     p2, n2, c2 = read_cloud_ply(path)
     assert np.array_equal(p2, pts) and np.array_equal(c2, cnt)
     assert np.allclose(n2, nrm, atol=1e-6)
@@ -44,7 +55,9 @@ def test_cloud_ply_float64_survives_to_the_millimetre(tmp_path: Path) -> None:
     q = np.asarray(pc.points)
     assert len(q) == len(pts)
     assert np.abs(q - pts).max() < 0.001
-    assert np.allclose(q.min(axis=0), pts.min(axis=0), atol=1e-6) and np.allclose(q.max(axis=0), pts.max(axis=0), atol=1e-6)
+    assert np.allclose(q.min(axis=0), pts.min(axis=0), atol=1e-6) and np.allclose(
+        q.max(axis=0), pts.max(axis=0), atol=1e-6
+    )
 
 
 def test_mesh_ply_obj_stl(tmp_path: Path) -> None:
@@ -63,7 +76,9 @@ def test_mesh_ply_obj_stl(tmp_path: Path) -> None:
     write_mesh_trimesh(tmp_path / "mesh.stl", v, t, "stl")
     m = trimesh.load(str(tmp_path / "mesh.stl"), process=False, force="mesh")
     assert len(m.faces) == len(t)
-    assert np.allclose(m.bounds, [v.min(axis=0), v.max(axis=0)], atol=0.1)  # STL is float32 by definition
+    assert np.allclose(
+        m.bounds, [v.min(axis=0), v.max(axis=0)], atol=0.1
+    )  # STL is float32 by definition
 
 
 def test_las_mm_precision(tmp_path: Path) -> None:
@@ -88,7 +103,18 @@ def test_write_outputs_every_format(tmp_path: Path) -> None:
     r = ReconResult(pts, nrm, cnt, pts, v, t, "odom", {"points": len(pts)}, {"fusion": 0.1})
     written = write_outputs(r, tmp_path / "run", ("ply", "las", "obj", "stl", "plan"))
     names = sorted(p.name for ps in written.values() for p in ps)
-    assert names == sorted(["cloud.ply", "mesh.ply", "cloud.las", "mesh.obj", "mesh.stl", "plan.pgm", "plan.yaml", "plan.png"])
+    assert names == sorted(
+        [
+            "cloud.ply",
+            "mesh.ply",
+            "cloud.las",
+            "mesh.obj",
+            "mesh.stl",
+            "plan.pgm",
+            "plan.yaml",
+            "plan.png",
+        ]
+    )
     assert (tmp_path / "run" / "recon.json").is_file()
     assert not [p for p in (tmp_path / "run").iterdir() if ".tmp-" in p.name]
     from muqi_graph.errors import InputError

@@ -16,7 +16,9 @@ def test_keys_round_trip() -> None:
 def test_means_counts_and_weights_known_answer() -> None:
     vs = 0.1
     # voxel (0,0,0): three points, weights 1, 1, 2; voxel (3,-1,0): one point
-    pts = np.array([[0.01, 0.02, 0.03], [0.05, 0.06, 0.07], [0.09, 0.01, 0.05], [0.35, -0.05, 0.02]])
+    pts = np.array(
+        [[0.01, 0.02, 0.03], [0.05, 0.06, 0.07], [0.09, 0.01, 0.05], [0.35, -0.05, 0.02]]
+    )
     org = np.array([[1.0, 0, 0], [3.0, 0, 0], [5.0, 0, 0], [0.0, 2.0, 0]])
     w = np.array([1.0, 1.0, 2.0, 1.0])
     g = fuse_points(pts, org, w, np.zeros(3), vs)
@@ -50,7 +52,7 @@ def test_chunks_merge_to_the_same_grid_far_from_origin() -> None:
     w = rng.uniform(0.5, 2, size=len(pts))
     acc = VoxelAccumulator(0.05)
     for s in range(0, len(pts), 3000):
-        acc.add(pts[s:s + 3000], org[s:s + 3000], w[s:s + 3000])
+        acc.add(pts[s : s + 3000], org[s : s + 3000], w[s : s + 3000])
     g = acc.result()
     one = fuse_points(pts, org, w, acc.origin, 0.05)
     assert np.array_equal(g.keys, one.keys) and np.array_equal(g.count, one.count)

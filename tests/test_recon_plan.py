@@ -35,15 +35,29 @@ def test_pgm_yaml_as_map_server_reads_them(tmp_path: Path) -> None:
     pgm, yml, png = write_plan(tmp_path / "plan.pgm", plan, cfg)
     data = pgm.read_bytes()
     # header: P5, width height, maxval 255 (comments allowed), then W*H bytes
-    tokens = [t for line in data.split(b"\n")[:4] if not line.startswith(b"#") for t in line.split()]
+    tokens = [
+        t for line in data.split(b"\n")[:4] if not line.startswith(b"#") for t in line.split()
+    ]
     assert tokens[0] == b"P5" and int(tokens[3]) == 255
     w, h = int(tokens[1]), int(tokens[2])
     assert (h, w) == plan.image.shape
     assert data.endswith(plan.image.tobytes()) and len(data) - len(plan.image.tobytes()) < 64
     meta = yaml.safe_load(yml.read_text())
-    assert set(meta) == {"image", "mode", "resolution", "origin", "negate", "occupied_thresh", "free_thresh"}
+    assert set(meta) == {
+        "image",
+        "mode",
+        "resolution",
+        "origin",
+        "negate",
+        "occupied_thresh",
+        "free_thresh",
+    }
     assert meta["image"] == "plan.pgm" and (tmp_path / meta["image"]).is_file()
-    assert meta["resolution"] == cfg.plan_resolution and meta["negate"] == 0 and len(meta["origin"]) == 3
+    assert (
+        meta["resolution"] == cfg.plan_resolution
+        and meta["negate"] == 0
+        and len(meta["origin"]) == 3
+    )
     # map_server's trinary rule: p = (255 - v) / 255; occupied if p > occ, free if p < free
     p = (255 - plan.image.astype(float)) / 255
     occ = p > meta["occupied_thresh"]

@@ -8,11 +8,19 @@ import pytest
 from muqi_graph.backend.ingest import PoseStream
 from muqi_graph.errors import ConfigError
 from muqi_graph.recon.pipeline import reconstruct
-from muqi_graph.recon.settings import BASE_MB, GRID_BYTES_PER_VOXEL, POINT_BYTES, TILE_BYTES_PER_VOXEL, ReconConfig
+from muqi_graph.recon.settings import (
+    BASE_MB,
+    GRID_BYTES_PER_VOXEL,
+    POINT_BYTES,
+    TILE_BYTES_PER_VOXEL,
+    ReconConfig,
+)
 from muqi_graph.recon.tiles import xy_tiles
 
 
-def _room(seed: int = 0, n: int = 300_000) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], PoseStream]:
+def _room(
+    seed: int = 0, n: int = 300_000
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], PoseStream]:
     """Beams of a 6 x 4 m room (floor, two walls, a 10 cm pipe), 5 mm range noise, and outliers.
 
     Sensors along y = 2 at 0.3 m height; each beam's end point is the surface point moved along
@@ -31,13 +39,19 @@ def _room(seed: int = 0, n: int = 300_000) -> tuple[tuple[np.ndarray, np.ndarray
     ray = pts - origins
     ray /= np.linalg.norm(ray, axis=1, keepdims=True)
     pts = pts + ray * rng.normal(0, 0.005, (len(pts), 1))
-    stray = np.column_stack([rng.uniform(0, 6, 300), rng.uniform(0, 4, 300), rng.uniform(0.2, 1.8, 300)])
+    stray = np.column_stack(
+        [rng.uniform(0, 6, 300), rng.uniform(0, 4, 300), rng.uniform(0.2, 1.8, 300)]
+    )
     pts = np.concatenate([pts, stray])
     origins = np.concatenate([origins, origins[:300]])
     t = np.linspace(0, 10, len(pts))
     pt = np.linspace(0, 10, 11)
-    poses = PoseStream(pt, np.column_stack([np.linspace(0.5, 5.5, 11), np.full(11, 2.0), np.zeros(11)]),
-                       np.tile([0.0, 0.0, 0.0, 1.0], (11, 1)), "odom")
+    poses = PoseStream(
+        pt,
+        np.column_stack([np.linspace(0.5, 5.5, 11), np.full(11, 2.0), np.zeros(11)]),
+        np.tile([0.0, 0.0, 0.0, 1.0], (11, 1)),
+        "odom",
+    )
     return (pts, origins, t), poses
 
 
@@ -63,7 +77,9 @@ def test_tiled_cloud_equals_the_untiled_one_with_no_duplicates_at_seams() -> Non
     beams, poses = _room(n=80_000)
     base = ReconConfig(mesh=False, body_filter=False, cluster_min_points=20)
     whole = reconstruct(beams, poses, base.model_copy(update={"tile_size": 0.0}))
-    tiled = reconstruct(beams, poses, base.model_copy(update={"tile_size": 2.0, "tile_margin": 0.5}))
+    tiled = reconstruct(
+        beams, poses, base.model_copy(update={"tile_size": 2.0, "tile_margin": 0.5})
+    )
     assert tiled.stats["tiles"] >= 6 and whole.stats["tiles"] == 1
     assert whole.stats["voxels_outlier"] > 0 and whole.stats["voxels_projected"] > 0
     # the same voxels, each once, at the same positions with the same normals - at the seams too
@@ -89,7 +105,10 @@ def test_memory_budget_splits_dense_tiles_and_gives_the_same_cloud() -> None:
     free = reconstruct(beams, poses, base)
     voxels = free.stats["voxels"]
     room = 20000  # voxels per tile halo
-    budget = BASE_MB + (voxels * (GRID_BYTES_PER_VOXEL + POINT_BYTES) + room * TILE_BYTES_PER_VOXEL) / 2**20
+    budget = (
+        BASE_MB
+        + (voxels * (GRID_BYTES_PER_VOXEL + POINT_BYTES) + room * TILE_BYTES_PER_VOXEL) / 2**20
+    )
     tight = reconstruct(beams, poses, base.model_copy(update={"memory_budget_mb": budget}))
     assert tight.stats["tiles"] > free.stats["tiles"]
     assert tight.stats["tile_largest_voxels"] <= room
@@ -100,7 +119,9 @@ def test_memory_budget_below_the_site_is_refused_with_the_reason() -> None:
     beams, poses = _room(seed=3, n=40_000)
     stages: list[str] = []
     cfg = ReconConfig(mesh=False, body_filter=False, memory_budget_mb=303, chunk_beams=5000)
-    with pytest.raises(ConfigError, match=r"recon.memory_budget_mb 303: the site's \d+ voxels need"):
+    with pytest.raises(
+        ConfigError, match=r"recon.memory_budget_mb 303: the site's \d+ voxels need"
+    ):
         reconstruct(beams, poses, cfg, progress=lambda stage, done, total: stages.append(stage))
     assert "surface" not in stages  # refused during fusion, as soon as the grid outgrew the budget
     assert 0 < stages.count("fusion") < len(beams[0]) // 5000
@@ -110,7 +131,10 @@ def test_memory_budget_too_small_for_the_densest_tile_is_refused() -> None:
     beams, poses = _room(seed=4, n=60_000)
     cfg = ReconConfig(mesh=False, body_filter=False, tile_size=4.0)
     voxels = reconstruct(beams, poses, cfg).stats["voxels"]
-    budget = BASE_MB + (voxels * (GRID_BYTES_PER_VOXEL + POINT_BYTES) + 1100 * TILE_BYTES_PER_VOXEL) / 2**20
+    budget = (
+        BASE_MB
+        + (voxels * (GRID_BYTES_PER_VOXEL + POINT_BYTES) + 1100 * TILE_BYTES_PER_VOXEL) / 2**20
+    )
     with pytest.raises(ConfigError, match="densest .* tile holds"):
         reconstruct(beams, poses, cfg.model_copy(update={"memory_budget_mb": budget}))
 
@@ -124,7 +148,9 @@ def test_dense_tiles_are_split_at_tile_max_voxels_without_a_budget() -> None:
     assert np.allclose(_sorted(one), _sorted(split), rtol=0, atol=1e-9)
 
 
-def test_process_refuses_a_budget_below_the_site_in_one_line(corridor_bag, tmp_path, capsys) -> None:
+def test_process_refuses_a_budget_below_the_site_in_one_line(
+    corridor_bag, tmp_path, capsys
+) -> None:
     from .test_cli import run
 
     bag, _ = corridor_bag

@@ -8,14 +8,14 @@ import json
 import pytest
 
 from cli.main import main
+from muqi_graph.backend.bag_info import bag_info
 from muqi_graph.config import load_config
+from muqi_graph.drivers.robot import HardwareRobot
+from muqi_graph.io.bag import iter_messages
+from muqi_graph.io.route import Waypoint
 from muqi_graph.mission.emulate.faults import FaultPlan
 from muqi_graph.mission.emulate.runner import EmulatorSet
 from muqi_graph.mission.record import record_mission
-from muqi_graph.drivers.robot import HardwareRobot
-from muqi_graph.io.route import Waypoint
-from muqi_graph.io.bag import iter_messages
-from muqi_graph.backend.bag_info import bag_info
 from muqi_graph.sim.world import load_world
 
 pytestmark = pytest.mark.timeout(60)
@@ -34,8 +34,24 @@ def test_muqi_record_against_emulators(corridor, tmp_path, capsys) -> None:
     emu = EmulatorSet(load_config(), corridor, tmp_path / "emu").start()
     bag = tmp_path / "mission"
     try:
-        main(["record", "--lidar", emu.lidar_path, "--base", emu.base_path, "--tilt", "mock",
-              "--world", "corridor", "--duration", "4", "-o", str(bag), "--json"])  # returns on success
+        main(
+            [
+                "record",
+                "--lidar",
+                emu.lidar_path,
+                "--base",
+                emu.base_path,
+                "--tilt",
+                "mock",
+                "--world",
+                "corridor",
+                "--duration",
+                "4",
+                "-o",
+                str(bag),
+                "--json",
+            ]
+        )  # returns on success
     finally:
         emu.stop()
     summary = json.loads(capsys.readouterr().out)
@@ -92,7 +108,9 @@ def test_lost_base_stops_the_robot(corridor, tmp_path) -> None:
         emu.stop()
     assert s.end_reason == "robot stopped"
     ev = {e["kind"]: e for e in events(tmp_path / "bag")}
-    assert "base_disconnected" in ev and "reconnect attempts failed" in ev["robot_stopped"]["reason"]
+    assert (
+        "base_disconnected" in ev and "reconnect attempts failed" in ev["robot_stopped"]["reason"]
+    )
 
 
 def test_disk_watchdog_ends_the_mission_cleanly(corridor, tmp_path, monkeypatch) -> None:
@@ -116,7 +134,9 @@ def test_disk_watchdog_ends_the_mission_cleanly(corridor, tmp_path, monkeypatch)
     emu = EmulatorSet(cfg, corridor, tmp_path / "emu").start()
     try:
         robot = HardwareRobot(cfg, emu.lidar_path, emu.base_path, "mock")
-        s = record_mission(cfg, robot, [Waypoint(3.0, 0.0)], tmp_path / "bag", duration_s=8.0, min_free_mb=200)
+        s = record_mission(
+            cfg, robot, [Waypoint(3.0, 0.0)], tmp_path / "bag", duration_s=8.0, min_free_mb=200
+        )
     finally:
         emu.stop()
     assert s.end_reason == "free disk space below the limit"
@@ -127,8 +147,19 @@ def test_disk_watchdog_ends_the_mission_cleanly(corridor, tmp_path, monkeypatch)
 
 def test_record_without_devices_is_one_clear_error(tmp_path, capsys) -> None:
     with pytest.raises(SystemExit) as ex:
-        main(["record", "--lidar", str(tmp_path / "no-lidar"), "--base", str(tmp_path / "no-base"),
-              "--tilt", "mock", "-o", str(tmp_path / "bag")])
+        main(
+            [
+                "record",
+                "--lidar",
+                str(tmp_path / "no-lidar"),
+                "--base",
+                str(tmp_path / "no-base"),
+                "--tilt",
+                "mock",
+                "-o",
+                str(tmp_path / "bag"),
+            ]
+        )
     assert ex.value.code == 5
     err = capsys.readouterr().err
     assert err.startswith("muqi: error: Kobuki") and "cannot open" in err and "Traceback" not in err
@@ -147,10 +178,31 @@ def test_sigterm_ends_the_recording_cleanly(corridor, tmp_path) -> None:
     emu = EmulatorSet(load_config(), corridor, tmp_path / "emu").start()
     bag = tmp_path / "bag"
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "cli.main", "record", "--lidar", emu.lidar_path, "--base",
-                                 emu.base_path, "--tilt", "mock", "--world", "corridor", "--duration", "60",
-                                 "-o", str(bag), "--json"], cwd=Path(__file__).resolve().parents[1],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "cli.main",
+                "record",
+                "--lidar",
+                emu.lidar_path,
+                "--base",
+                emu.base_path,
+                "--tilt",
+                "mock",
+                "--world",
+                "corridor",
+                "--duration",
+                "60",
+                "-o",
+                str(bag),
+                "--json",
+            ],
+            cwd=Path(__file__).resolve().parents[1],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         deadline = time.monotonic() + 30
         while not (tmp_path / "bag.partial").exists() and time.monotonic() < deadline:
             time.sleep(0.1)

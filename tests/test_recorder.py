@@ -18,8 +18,13 @@ from muqi_graph.sim.world import load_world
 from .conftest import TEST_CRUISE_SPEED, short_config
 
 EXPECTED_TYPES = {
-    "/scan": rm.LASER_SCAN, "/tilt": rm.JOINT_STATE, "/odom": rm.ODOMETRY, "/tf": rm.TF_MESSAGE,
-    "/tf_static": rm.TF_MESSAGE, "/cmd_vel": rm.TWIST, "/ground_truth/odom": rm.ODOMETRY,
+    "/scan": rm.LASER_SCAN,
+    "/tilt": rm.JOINT_STATE,
+    "/odom": rm.ODOMETRY,
+    "/tf": rm.TF_MESSAGE,
+    "/tf_static": rm.TF_MESSAGE,
+    "/cmd_vel": rm.TWIST,
+    "/ground_truth/odom": rm.ODOMETRY,
     "/muqi/events": rm.STRING,
 }
 
@@ -42,9 +47,13 @@ def test_laser_scan_fields_follow_ros(corridor_bag) -> None:
         assert log_ns == stamp + round(0.1e9)  # logged when the last beam is in
         assert s.header.frame_id == "laser"
         assert len(s.ranges) == 360 == len(s.intensities)
-        assert s.angle_min == pytest.approx(-np.pi) and s.angle_increment == pytest.approx(2 * np.pi / 360)
+        assert s.angle_min == pytest.approx(-np.pi) and s.angle_increment == pytest.approx(
+            2 * np.pi / 360
+        )
         assert s.angle_max == pytest.approx(s.angle_min + 359 * s.angle_increment)
-        assert s.time_increment == pytest.approx(1 / 3600, rel=1e-6) and s.scan_time == pytest.approx(0.1)
+        assert s.time_increment == pytest.approx(
+            1 / 3600, rel=1e-6
+        ) and s.scan_time == pytest.approx(0.1)
         assert (s.range_min, s.range_max) == pytest.approx((0.15, 6.0))
         r = np.asarray(s.ranges)
         finite = np.isfinite(r)
@@ -119,10 +128,14 @@ run_mission(cfg, load_world("corridor"), None, sys.argv[1], progress=progress)
 
 
 @pytest.mark.parametrize("kill_at", [2.37, 6.02, 9.5])
-def test_sigkilled_recording_is_repaired_losing_at_most_a_second(tmp_path: Path, kill_at: float) -> None:
+def test_sigkilled_recording_is_repaired_losing_at_most_a_second(
+    tmp_path: Path, kill_at: float
+) -> None:
     out = tmp_path / "mission"
-    proc = subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(out), str(kill_at), str(TEST_CRUISE_SPEED)],
-                          capture_output=True)
+    proc = subprocess.run(
+        [sys.executable, "-c", KILL_SCRIPT, str(out), str(kill_at), str(TEST_CRUISE_SPEED)],
+        capture_output=True,
+    )
     assert proc.returncode == -9  # really killed
     assert not out.exists()
     partial = partial_path(out)
@@ -183,7 +196,9 @@ def test_noise_free_odometry_in_the_bag_equals_ground_truth(tmp_path: Path) -> N
     T = planar_pose(*world.start_pose)
     odom_in_world = m.odom.xyz @ T[:3, :3].T + T[:3, 3]
     assert np.max(np.abs(odom_in_world[:, :2] - m.ground_truth.xyz[:, :2])) < 1e-9
-    assert np.max(np.linalg.norm(m.ground_truth.xyz[:, :2] - m.ground_truth.xyz[0, :2], axis=1)) > 2.0
+    assert (
+        np.max(np.linalg.norm(m.ground_truth.xyz[:, :2] - m.ground_truth.xyz[0, :2], axis=1)) > 2.0
+    )
 
 
 def test_sigkill_at_a_wall_clock_moment(tmp_path: Path) -> None:

@@ -9,7 +9,12 @@ import pytest
 from click.testing import CliRunner
 
 from cli.relations_cmd import relations as relations_cmd
-from muqi_graph.eval.relations import Relations, evaluate_relations, relation_errors, write_relations
+from muqi_graph.eval.relations import (
+    Relations,
+    evaluate_relations,
+    relation_errors,
+    write_relations,
+)
 from muqi_graph.io.trajectory import write_tum
 
 
@@ -53,7 +58,7 @@ def test_known_errors():
     te = np.where(np.arange(49) % 2 == 0, 0.1, 0.3)
     assert e.trans_mean == pytest.approx(te.mean(), abs=1e-9)
     assert e.trans_std == pytest.approx(te.std(), abs=1e-9)
-    assert e.trans_sq_mean == pytest.approx((te ** 2).mean(), abs=1e-9)
+    assert e.trans_sq_mean == pytest.approx((te**2).mean(), abs=1e-9)
     assert e.rot_mean_deg == pytest.approx(2.0, abs=1e-6)
     assert e.rot_std_deg == pytest.approx(0.0, abs=1e-6)
     assert e.rot_sq_mean_deg2 == pytest.approx(4.0, abs=1e-5)

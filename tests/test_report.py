@@ -23,7 +23,9 @@ from tests.test_eval_map import _fake_run
 def _images(doc: str) -> dict[str, np.ndarray]:
     out = {}
     for alt, data in re.findall(r'<img alt="([^"]+)" src="data:image/png;base64,([^"]+)"', doc):
-        out[alt] = np.asarray(Image.open(io.BytesIO(base64.b64decode(data))).convert("L"), dtype=float)
+        out[alt] = np.asarray(
+            Image.open(io.BytesIO(base64.b64decode(data))).convert("L"), dtype=float
+        )
     return out
 
 
@@ -34,12 +36,27 @@ def run_folder(box_drive_bag, tmp_path: Path) -> tuple[Path, Path]:  # noqa: ANN
     w = build_world("box")
     write_mesh_ply(run / "mesh.ply", w.vertices, w.triangles)
     (run / "config.yaml").write_text("recon:\n  voxel: 0.01\n", encoding="utf-8")
-    (run / "metrics.json").write_text(json.dumps({"bag": str(bag), "scans": 300, "sweeps": 4, "loops_accepted": 1,
-                                                  "loop_candidates": 1, "timings_s": {"ingest": 0.5, "graph": 0.1},
-                                                  "recon": {"timings_s": {"fusion": 1.0, "mesh": 2.0}},
-                                                  "peak_memory_mb": {"ingest": 300.0}}), encoding="utf-8")
+    (run / "metrics.json").write_text(
+        json.dumps(
+            {
+                "bag": str(bag),
+                "scans": 300,
+                "sweeps": 4,
+                "loops_accepted": 1,
+                "loop_candidates": 1,
+                "timings_s": {"ingest": 0.5, "graph": 0.1},
+                "recon": {"timings_s": {"fusion": 1.0, "mesh": 2.0}},
+                "peak_memory_mb": {"ingest": 300.0},
+            }
+        ),
+        encoding="utf-8",
+    )
     (run / "sweeps_tum.txt").write_text(
-        "".join(f"{t} {x} 0 0 0 0 0 1\n" for t, x in ((1.0, 0.0), (2.0, 0.1), (3.0, 0.2), (4.0, 0.0))), encoding="utf-8")
+        "".join(
+            f"{t} {x} 0 0 0 0 0 1\n" for t, x in ((1.0, 0.0), (2.0, 0.1), (3.0, 0.2), (4.0, 0.0))
+        ),
+        encoding="utf-8",
+    )
     return run, bag
 
 
@@ -49,10 +66,18 @@ def test_report_has_every_section_and_real_images(run_folder: tuple[Path, Path])
     doc = path.read_text(encoding="utf-8")
     for s in SECTIONS:
         assert f'<section id="{s}">' in doc, s
-    assert "src=\"file:" not in doc and "http" not in doc  # self-contained
+    assert 'src="file:' not in doc and "http" not in doc  # self-contained
     imgs = _images(doc)
-    for alt in ("trajectory plot", "plan slice", "cloud views", "mesh view", "c2m_hist", "walls_hist", "e_ape",
-                "timings"):
+    for alt in (
+        "trajectory plot",
+        "plan slice",
+        "cloud views",
+        "mesh view",
+        "c2m_hist",
+        "walls_hist",
+        "e_ape",
+        "timings",
+    ):
         assert alt in imgs, alt
         assert imgs[alt].std() > 5.0, f"{alt} is blank"
     assert "voxel: 0.01" in doc and "world box" in doc
@@ -72,20 +97,46 @@ def test_report_without_ground_truth_says_so(run_folder: tuple[Path, Path]) -> N
 
 
 @pytest.mark.slow  # ~12 s: two Chromium launches
-@pytest.mark.skipif(shutil.which("chromium") is None, reason="headless Chromium not installed (scripts/bootstrap.sh)")
+@pytest.mark.skipif(
+    shutil.which("chromium") is None,
+    reason="headless Chromium not installed (scripts/bootstrap.sh)",
+)
 def test_report_renders_in_headless_chromium(run_folder: tuple[Path, Path], tmp_path: Path) -> None:
     run, _ = run_folder
     path, _ = build_report(run, samples=20_000)
     shot = tmp_path / "shot.png"
-    proc = subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-                           "--window-size=1200,5000", f"--screenshot={shot}", path.resolve().as_uri()],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            "chromium",
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+            "--window-size=1200,5000",
+            f"--screenshot={shot}",
+            path.resolve().as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     img = np.asarray(Image.open(shot).convert("L"), dtype=float)
     assert img.shape == (5000, 1200)
     # the page is not blank: the embedded plots put dark pixels all the way down
     rows_with_ink = np.mean(img.min(axis=1) < 128)
     assert rows_with_ink > 0.3
-    dom = subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--dump-dom", path.resolve().as_uri()],
-                         capture_output=True, text=True, timeout=120).stdout
+    dom = subprocess.run(
+        [
+            "chromium",
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--dump-dom",
+            path.resolve().as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    ).stdout
     assert all(f'id="{s}"' in dom for s in SECTIONS)

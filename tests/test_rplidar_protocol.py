@@ -13,10 +13,17 @@ H = bytes.fromhex
 
 
 # -- requests ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("cmd, wire", [
-    (p.CMD_STOP, "A5 25"), (p.CMD_RESET, "A5 40"), (p.CMD_SCAN, "A5 20"), (p.CMD_GET_INFO, "A5 50"),
-    (p.CMD_GET_HEALTH, "A5 52"), (p.CMD_GET_SAMPLERATE, "A5 59"),
-])
+@pytest.mark.parametrize(
+    "cmd, wire",
+    [
+        (p.CMD_STOP, "A5 25"),
+        (p.CMD_RESET, "A5 40"),
+        (p.CMD_SCAN, "A5 20"),
+        (p.CMD_GET_INFO, "A5 50"),
+        (p.CMD_GET_HEALTH, "A5 52"),
+        (p.CMD_GET_SAMPLERATE, "A5 59"),
+    ],
+)
 def test_requests_without_payload(cmd: int, wire: str) -> None:
     assert p.encode_request(cmd) == H(wire)
     assert p.decode_request(H(wire)) == (cmd, b"", 2)
@@ -45,14 +52,17 @@ def test_request_bad_checksum_and_short() -> None:
 
 
 # -- descriptors and single answers ----------------------------------------------------------
-@pytest.mark.parametrize("wire, length, mode, dtype", [
-    ("A5 5A 14 00 00 00 04", 20, 0, p.ANS_DEVINFO),
-    ("A5 5A 03 00 00 00 06", 3, 0, p.ANS_HEALTH),
-    ("A5 5A 04 00 00 00 15", 4, 0, p.ANS_SAMPLERATE),
-    ("A5 5A 05 00 00 40 81", 5, 1, p.ANS_MEASUREMENT),      # 0x40 in the top byte = mode 1 << 30
-    ("A5 5A 54 00 00 40 82", 84, 1, p.ANS_MEASUREMENT_CAPSULED),
-    ("A5 5A 04 00 00 00 FF", 4, 0, p.ANS_ACC_BOARD_FLAG),
-])
+@pytest.mark.parametrize(
+    "wire, length, mode, dtype",
+    [
+        ("A5 5A 14 00 00 00 04", 20, 0, p.ANS_DEVINFO),
+        ("A5 5A 03 00 00 00 06", 3, 0, p.ANS_HEALTH),
+        ("A5 5A 04 00 00 00 15", 4, 0, p.ANS_SAMPLERATE),
+        ("A5 5A 05 00 00 40 81", 5, 1, p.ANS_MEASUREMENT),  # 0x40 in the top byte = mode 1 << 30
+        ("A5 5A 54 00 00 40 82", 84, 1, p.ANS_MEASUREMENT_CAPSULED),
+        ("A5 5A 04 00 00 00 FF", 4, 0, p.ANS_ACC_BOARD_FLAG),
+    ],
+)
 def test_descriptors(wire: str, length: int, mode: int, dtype: int) -> None:
     d = p.decode_descriptor(H(wire))
     assert (d.length, d.mode, d.data_type) == (length, mode, dtype)
@@ -88,8 +98,10 @@ def test_scan_node_hand_assembled() -> None:
     # not a start: byte0 = 15 << 2 | 1 << 1 | 0 = 0x3E; 359.984375 deg = 23039 q6 -> 0xB3FF; no return
     n2 = p.decode_node(H("3E FF B3 00 00"))
     assert (n2.start, n2.angle_deg, n2.distance_mm) == (False, 23039 / 64, 0.0)
-    np.testing.assert_allclose(p.decode_nodes(node + H("3E FF B3 00 00")),
-                               [[1, 15, 90.0, 1000.0], [0, 15, 23039 / 64, 0.0]])
+    np.testing.assert_allclose(
+        p.decode_nodes(node + H("3E FF B3 00 00")),
+        [[1, 15, 90.0, 1000.0], [0, 15, 23039 / 64, 0.0]],
+    )
 
 
 @pytest.mark.parametrize("bad", ["3C 01 2D A0 0F", "3F 01 2D A0 0F", "3D 00 2D A0 0F"])
@@ -169,7 +181,11 @@ def test_parser_skips_stale_scan_data_with_fake_descriptor() -> None:
     """A scan left running: stale nodes, even an A5 5A inside them, precede the real answer."""
     ps = StreamParser()
     ps.expect(p.CMD_GET_HEALTH)
-    stale = p.encode_node(False, 10, 12.0, 500.0) * 3 + H("A5 5A 05 00 00 40 81") + p.encode_node(False, 10, 13.0, 500.0)
+    stale = (
+        p.encode_node(False, 10, 12.0, 500.0) * 3
+        + H("A5 5A 05 00 00 40 81")
+        + p.encode_node(False, 10, 13.0, 500.0)
+    )
     evs = ps.feed(stale + H("A5 5A 03 00 00 00 06 01 07 00"), 0.5)
     assert evs == [Response(p.ANS_HEALTH, H("01 07 00"), 0.5)]
 
@@ -177,10 +193,12 @@ def test_parser_skips_stale_scan_data_with_fake_descriptor() -> None:
 def test_parser_nodes_split_across_reads() -> None:
     ps = StreamParser()
     ps.expect(p.CMD_SCAN)
-    stream = H("A5 5A 05 00 00 40 81") + b"".join(p.encode_node(i == 0, 15, i * 1.0, 100.0 + i) for i in range(10))
+    stream = H("A5 5A 05 00 00 40 81") + b"".join(
+        p.encode_node(i == 0, 15, i * 1.0, 100.0 + i) for i in range(10)
+    )
     evs = []
     for k in range(0, len(stream), 3):  # 3-byte reads cut every node
-        evs += ps.feed(stream[k:k + 3], float(k))
+        evs += ps.feed(stream[k : k + 3], float(k))
     nodes = np.concatenate([e.nodes for e in evs if isinstance(e, Nodes)])
     np.testing.assert_allclose(nodes[:, 2], np.arange(10.0))
     np.testing.assert_allclose(nodes[:, 3], 100.0 + np.arange(10))
@@ -208,7 +226,9 @@ def test_parser_capsule_resync_after_corruption() -> None:
     caps = [hand_capsule((10 * i) * 64, i == 0) for i in range(5)]
     bad = bytearray(caps[2])
     bad[50] ^= 0xFF
-    stream = H("A5 5A 54 00 00 40 82") + caps[0] + caps[1] + H("13 37") + bytes(bad) + caps[3] + caps[4]
+    stream = (
+        H("A5 5A 54 00 00 40 82") + caps[0] + caps[1] + H("13 37") + bytes(bad) + caps[3] + caps[4]
+    )
     evs = ps.feed(stream, 0.0)
     got = [e for e in evs if isinstance(e, CapsuleEvent)]
     assert [e.capsule.start_angle_deg for e in got] == [0.0, 10.0, 30.0, 40.0]

@@ -20,8 +20,13 @@ def feed_turns(asm: TurnAssembler, turns: int, chunk: int = 40, dist=lambda a: 1
     angles = np.tile(np.arange(N, dtype=float), turns)
     t_meas = np.arange(angles.size) * PERIOD / N
     for k in range(0, angles.size, chunk):
-        a = angles[k:k + chunk]
-        out += asm.add(a, np.array([dist(x) for x in a]), np.full(a.size, 15.0), float(t_meas[k:k + chunk][-1]))
+        a = angles[k : k + chunk]
+        out += asm.add(
+            a,
+            np.array([dist(x) for x in a]),
+            np.full(a.size, 15.0),
+            float(t_meas[k : k + chunk][-1]),
+        )
     return out
 
 
@@ -31,9 +36,13 @@ def test_turns_on_grid_rep103() -> None:
     # the first turn is dropped (it may be partial); the last one is not finished yet
     assert len(scans) == 3
     s = scans[0]
-    assert s.angle_min == 0.0 and s.angle_increment == pytest.approx(-2 * math.pi / N)  # clockwise device
+    assert s.angle_min == 0.0 and s.angle_increment == pytest.approx(
+        -2 * math.pi / N
+    )  # clockwise device
     assert s.time_increment == pytest.approx(PERIOD / N)
-    assert s.t == pytest.approx(1 * PERIOD, abs=1e-9)  # stamp: time of the first sample (device 0 deg)
+    assert s.t == pytest.approx(
+        1 * PERIOD, abs=1e-9
+    )  # stamp: time of the first sample (device 0 deg)
     assert [sc.t for sc in scans] == pytest.approx([0.1, 0.2, 0.3], abs=1e-9)
     # beam j is device angle j deg, range 1 + j/1000 m; bearing = -j deg (counter-clockwise positive)
     np.testing.assert_allclose(s.ranges[:5], [1.0, 1.001, 1.002, 1.003, 1.004], rtol=1e-6)
@@ -58,7 +67,9 @@ def test_missing_samples_give_inf_and_period_is_measured() -> None:
     for turn in range(30):
         t = turn * PERIOD + angles / 360 * PERIOD
         for k in range(0, angles.size, 30):
-            out += asm.add(angles[k:k + 30], np.full(30, 1500.0), np.full(30, 10.0), float(t[k:k + 30][-1]))
+            out += asm.add(
+                angles[k : k + 30], np.full(30, 1500.0), np.full(30, 10.0), float(t[k : k + 30][-1])
+            )
     last = out[-1]
     assert last.scan_time == pytest.approx(PERIOD, rel=0.02)  # smoothed toward the true 0.1 s
     assert np.isinf(last.ranges[1::2]).all() and np.isfinite(last.ranges[0::2]).all()
@@ -70,7 +81,9 @@ def test_backlog_of_turns_read_at_once_keeps_distinct_stamps() -> None:
     one read at 0.65 s. Their stamps are the least upper bounds: one period apart, ending at
     0.65 - 0.1 s, not all the same late reception time."""
     asm = TurnAssembler(N, 0.15, 6.0, PERIOD)
-    early = feed_turns(asm, 3)  # turns 0-2 measured and read in time up to 0.3 s (turn 2 in progress)
+    early = feed_turns(
+        asm, 3
+    )  # turns 0-2 measured and read in time up to 0.3 s (turn 2 in progress)
     assert [round(s.t, 9) for s in early] == [0.1]
     angles = np.concatenate([np.tile(np.arange(N, dtype=float), 3), [0.0]])
     out = asm.add(angles, np.full(angles.size, 1000.0), np.full(angles.size, 15.0), 0.65)
@@ -90,9 +103,11 @@ def test_envelope_tightens_jittery_stamps() -> None:
     out, k = [], 0
     while k < angles.size:
         n = int(rng.integers(20, 140))  # 5.6 to 39 ms worth of samples per read
-        a = angles[k:k + n]
+        a = angles[k : k + n]
         delay = float(rng.uniform(0.0, 0.012))  # the read happens up to 12 ms after the last sample
-        out += asm.add(a, np.full(a.size, 1000.0), np.full(a.size, 15.0), float(t_meas[k:k + n][-1]) + delay)
+        out += asm.add(
+            a, np.full(a.size, 1000.0), np.full(a.size, 15.0), float(t_meas[k : k + n][-1]) + delay
+        )
         k += n
     err = np.array([s.t - round(s.t / PERIOD) * PERIOD for s in out[10:]])
     # each turn's own bound alone is 2.3 ms late on average here (max 6.7 ms); the envelope of
@@ -117,7 +132,7 @@ def test_stalls_move_neither_stamps_nor_period() -> None:
             t_read += float(rng.uniform(0.03, 0.09))
             n = int(np.searchsorted(t_meas, t_read)) - k
             next_stall = t_read + float(rng.uniform(0.4, 1.0))
-        a = angles[k:k + n]
+        a = angles[k : k + n]
         out += asm.add(a, np.full(a.size, 1000.0), np.full(a.size, 15.0), t_read)
         k += n
     late = out[25:]  # after the window has filled

@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 
-from muqi_graph.io.route import Waypoint
 from muqi_graph.hardware.interface import EventReading, ScanReading, TiltReading
 from muqi_graph.io.bag import iter_messages
+from muqi_graph.io.route import Waypoint
 from muqi_graph.mission.simulate import run_mission
 from muqi_graph.sim.simulated_robot import SimulatedRobot
 from muqi_graph.sim.world import load_world

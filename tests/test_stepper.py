@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 from gpiozero.pins.mock import MockFactory, MockPin
 
-from muqi_graph.hardware.settings import TiltConfig
-from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.settings import StepperDriverConfig
 from muqi_graph.drivers.stepper import StepperTilt
-from muqi_graph.errors import ConfigError
+from muqi_graph.errors import ConfigError, DeviceError
 from muqi_graph.hardware.nodding import NoddingTilt
+from muqi_graph.hardware.settings import TiltConfig
 
 S = StepperDriverConfig()
 
@@ -101,7 +100,9 @@ def test_nodding_follows_the_simulator_pattern() -> None:
         assert st.angle == pytest.approx(float(ref.angle_at(clock.t)), abs=1e-12)
     # published from the step count; every step and a 50 Hz heartbeat
     assert np.all(np.diff(times) >= 0)
-    assert max(angles) == pytest.approx(math.radians(5)) and min(angles) == pytest.approx(math.radians(-5))
+    assert max(angles) == pytest.approx(math.radians(5)) and min(angles) == pytest.approx(
+        math.radians(-5)
+    )
 
 
 def test_step_rate_limit_holds_late_steps() -> None:
@@ -155,7 +156,9 @@ def test_threaded_pulses_follow_the_schedule_in_real_time() -> None:
             steps.append(r)
             prev = r.position
     assert len(steps) >= 15
-    late = np.array([r.t - (start + k * 0.02) for k, r in enumerate(steps)])  # step k is due at start + k * 20 ms
+    late = np.array(
+        [r.t - (start + k * 0.02) for k, r in enumerate(steps)]
+    )  # step k is due at start + k * 20 ms
     assert late.min() >= -1e-6 and np.median(late) < 0.01
     assert mech.pos == st.count
     assert all(b.t >= a.t for a, b in zip(got, got[1:]))
@@ -165,7 +168,9 @@ def test_threaded_pulses_follow_the_schedule_in_real_time() -> None:
 def test_missed_steps_end_at_the_next_pass_of_the_home_switch(rereference: bool) -> None:
     from muqi_graph.drivers.mock_mount import MockMount
 
-    tilt = TiltConfig(min_deg=-5.0, max_deg=5.0, step_deg=1.0, speed_deg_s=20.0, rereference_at_home=rereference)
+    tilt = TiltConfig(
+        min_deg=-5.0, max_deg=5.0, step_deg=1.0, speed_deg_s=20.0, rereference_at_home=rereference
+    )
     mount = MockMount(S, start_steps=3)
     clock = Clock()
     st = StepperTilt(tilt, S, pin_factory=mount.factory, clock=clock, sleep=lambda s: None)
@@ -182,7 +187,9 @@ def test_missed_steps_end_at_the_next_pass_of_the_home_switch(rereference: bool)
     events = st.take_events()
     if rereference:
         # on the way up the switch opens when the mount reaches +1, with the count at -1: corrected there
-        assert [n for _t, n in st.rereferences] == [-2] and [e.data["steps"] for e in events] == [-2]
+        assert [n for _t, n in st.rereferences] == [-2] and [e.data["steps"] for e in events] == [
+            -2
+        ]
         assert offsets[-1] == 0 and st.count == mount.pos
         assert events[0].kind == "tilt_rereferenced" and 0.6 < events[0].t < 2.0
     else:

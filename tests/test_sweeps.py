@@ -3,14 +3,14 @@ import pytest
 
 from muqi_graph.backend.beams import interpolate_poses
 from muqi_graph.backend.ingest import PoseStream, read_mission
-from muqi_graph.backend.sweeps import assemble_sweeps, split_scans, tilt_reversals
 from muqi_graph.backend.settings import SweepConfig
+from muqi_graph.backend.sweeps import assemble_sweeps, split_scans, tilt_reversals
 
 
 def test_reversals_of_the_nodding_pattern() -> None:
     t = np.arange(0, 40, 0.05)
-    from muqi_graph.hardware.settings import TiltConfig
     from muqi_graph.hardware.nodding import NoddingTilt
+    from muqi_graph.hardware.settings import TiltConfig
 
     tilt = NoddingTilt(TiltConfig(), 0.5).angle_at(t)
     rev = tilt_reversals(t, tilt)
@@ -23,18 +23,27 @@ def test_half_nod_sweeps_and_relative_times(corridor_bag) -> None:
     bag, _ = corridor_bag
     m = read_mission(bag)
     T = m.static_tf[("base_link", "tilt_motor")]
-    sweeps, rep = assemble_sweeps(m, T, m.static_tf[("tilt_link", "laser")][2, 3], SweepConfig(min_points=1))
+    sweeps, rep = assemble_sweeps(
+        m, T, m.static_tf[("tilt_link", "laser")][2, 3], SweepConfig(min_points=1)
+    )
     assert rep.mode == "nodding" and len(sweeps) >= 2
     for s in sweeps:
         assert s.points.shape == s.origins.shape and s.times.shape == (len(s.points),)
-        assert s.times.min() >= s.t_start - s.t_ref - 1e-9 and s.times.max() <= s.t_end - s.t_ref + 1e-9
+        assert (
+            s.times.min() >= s.t_start - s.t_ref - 1e-9
+            and s.times.max() <= s.t_end - s.t_ref + 1e-9
+        )
     # consecutive sweeps share no scans and cover them all
-    assert sweeps[0].scans[0] == 0 and all(a.scans[1] == b.scans[0] for a, b in zip(sweeps, sweeps[1:]))
+    assert sweeps[0].scans[0] == 0 and all(
+        a.scans[1] == b.scans[0] for a, b in zip(sweeps, sweeps[1:])
+    )
 
 
 def test_fixed_duration_without_tilt() -> None:
     scan_t = np.arange(0, 10, 0.1)
-    mode, groups = split_scans(scan_t, 0.1, np.zeros(0), np.zeros(0), SweepConfig(fixed_duration_s=1.0))
+    mode, groups = split_scans(
+        scan_t, 0.1, np.zeros(0), np.zeros(0), SweepConfig(fixed_duration_s=1.0)
+    )
     assert mode == "fixed" and len(groups) == 10 and all(b - a == 10 for a, b in groups)
 
 

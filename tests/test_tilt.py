@@ -1,7 +1,7 @@
 import numpy as np
 
-from muqi_graph.hardware.settings import TiltConfig
 from muqi_graph.hardware.nodding import NoddingTilt
+from muqi_graph.hardware.settings import TiltConfig
 
 
 def test_pattern_home_min_max_min() -> None:
@@ -40,4 +40,7 @@ def test_scalar_path_matches_vector_path() -> None:
 
 def test_disabled_mount_stays_level() -> None:
     tilt = NoddingTilt(TiltConfig(enabled=False))
-    assert np.all(tilt.angle_at(np.linspace(0, 50, 100)) == 0) and len(tilt.step_times_between(0, 50)) == 0
+    assert (
+        np.all(tilt.angle_at(np.linspace(0, 50, 100)) == 0)
+        and len(tilt.step_times_between(0, 50)) == 0
+    )

@@ -24,8 +24,22 @@ def residuals(bag: Path) -> tuple[np.ndarray, np.ndarray, int]:
     T_world_odom = planar_pose(*start)
     beams = place_beams(m.scans, m.odom, m.tilt_t, m.tilt, T_base_motor, d)
     p = beams.points @ T_world_odom[:3, :3].T + T_world_odom[:3, 3]
-    to_box = np.min(np.abs(np.stack([p[:, 0] - BOX["x"], p[:, 0] + BOX["x"], p[:, 1] - BOX["y"],
-                                     p[:, 1] + BOX["y"], p[:, 2], p[:, 2] - BOX["z_top"]], axis=1)), axis=1)
+    to_box = np.min(
+        np.abs(
+            np.stack(
+                [
+                    p[:, 0] - BOX["x"],
+                    p[:, 0] + BOX["x"],
+                    p[:, 1] - BOX["y"],
+                    p[:, 1] + BOX["y"],
+                    p[:, 2],
+                    p[:, 2] - BOX["z_top"],
+                ],
+                axis=1,
+            )
+        ),
+        axis=1,
+    )
     R, t = interpolate_poses(m.odom, beams.t)
     pb = np.einsum("pji,pj->pi", R, beams.points - t)  # back into base_link at each beam's time
     radial = np.hypot(pb[:, 0], pb[:, 1])
@@ -57,8 +71,24 @@ def test_a_single_pose_per_scan_would_not_pass(box_drive_bag) -> None:
     m = read_mission(bag)
     m.scans.time_increment = 0.0  # every beam at its scan's stamp
     T_base_motor = m.static_tf[("base_link", "tilt_motor")]
-    beams = place_beams(m.scans, m.odom, m.tilt_t, m.tilt, T_base_motor, m.static_tf[("tilt_link", "laser")][2, 3])
+    beams = place_beams(
+        m.scans, m.odom, m.tilt_t, m.tilt, T_base_motor, m.static_tf[("tilt_link", "laser")][2, 3]
+    )
     p = beams.points
-    to_box = np.min(np.abs(np.stack([p[:, 0] - 0.44, p[:, 0] + 0.44, p[:, 1] - 0.255, p[:, 1] + 0.255,
-                                     p[:, 2], p[:, 2] - 0.6], axis=1)), axis=1)
+    to_box = np.min(
+        np.abs(
+            np.stack(
+                [
+                    p[:, 0] - 0.44,
+                    p[:, 0] + 0.44,
+                    p[:, 1] - 0.255,
+                    p[:, 1] + 0.255,
+                    p[:, 2],
+                    p[:, 2] - 0.6,
+                ],
+                axis=1,
+            )
+        ),
+        axis=1,
+    )
     assert np.percentile(to_box, 99) > 5 * TOL

@@ -40,9 +40,20 @@ def test_units_scale_a_file_world(tmp_path: Path) -> None:
 
 def test_obj_quads_are_triangulated_not_dropped(tmp_path: Path) -> None:
     # a cube written with quad faces only, as many modelling tools do
-    v = [(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0), (-2, -2, 3), (2, -2, 3), (2, 2, 3), (-2, 2, 3)]
+    v = [
+        (-2, -2, 0),
+        (2, -2, 0),
+        (2, 2, 0),
+        (-2, 2, 0),
+        (-2, -2, 3),
+        (2, -2, 3),
+        (2, 2, 3),
+        (-2, 2, 3),
+    ]
     quads = [(1, 2, 3, 4), (5, 8, 7, 6), (1, 5, 6, 2), (2, 6, 7, 3), (3, 7, 8, 4), (4, 8, 5, 1)]
-    text = "".join(f"v {x} {y} {z}\n" for x, y, z in v) + "".join("f " + " ".join(map(str, q)) + "\n" for q in quads)
+    text = "".join(f"v {x} {y} {z}\n" for x, y, z in v) + "".join(
+        "f " + " ".join(map(str, q)) + "\n" for q in quads
+    )
     p = tmp_path / "quads.obj"
     p.write_text(text)
     w = load_world(str(p))
@@ -60,7 +71,10 @@ def _write(path: Path, data: bytes) -> Path:
     [
         (lambda d: d / "missing.ply", "world file not found"),
         (lambda d: _write(d / "empty.ply", b""), "is empty"),
-        (lambda d: _write(d / "junk.ply", b"this is not a mesh at all\n" * 10), "not a readable mesh|no triangle"),
+        (
+            lambda d: _write(d / "junk.ply", b"this is not a mesh at all\n" * 10),
+            "not a readable mesh|no triangle",
+        ),
         (lambda d: _write(d / "w.xyz", b"1 2 3\n"), "unsupported mesh format"),
         (lambda d: d, "is a folder"),
     ],
@@ -73,7 +87,9 @@ def test_bad_world_files_are_one_clear_line(tmp_path: Path, make, match: str) ->
 
 
 def test_open_world_is_refused(tmp_path: Path) -> None:
-    floor = trimesh.Trimesh(vertices=[(-5, -5, 0), (5, -5, 0), (5, 5, 0), (-5, 5, 0)], faces=[(0, 1, 2), (0, 2, 3)])
+    floor = trimesh.Trimesh(
+        vertices=[(-5, -5, 0), (5, -5, 0), (5, 5, 0), (-5, 5, 0)], faces=[(0, 1, 2), (0, 2, 3)]
+    )
     p = tmp_path / "floor.ply"
     floor.export(p)
     with pytest.raises(WorldError, match="not closed enough"):

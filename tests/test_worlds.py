@@ -18,12 +18,12 @@ MAX_TRIANGLES = {"box": 20_000, "corridor": 20_000, "basement": 20_000, "mine": 
 MAX_SECONDS = {"box": 1.0, "corridor": 1.0, "basement": 1.0, "mine": 2.0}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def world(name: str) -> BuiltinWorld:
     return build_world(name, seed=0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def scene(name: str):
     w = world(name)
     s = o3d.t.geometry.RaycastingScene()
@@ -66,8 +66,9 @@ def ceiling_above(name: str, x: float, y: float) -> float:
 
 def test_names_and_unknown():
     assert BUILTIN_WORLD_NAMES == ("box", "corridor", "basement", "mine")
-    with pytest.raises(ValueError, match="unknown world 'nope'; built-in worlds: box, "
-                                         "corridor, basement, mine"):
+    with pytest.raises(
+        ValueError, match="unknown world 'nope'; built-in worlds: box, corridor, basement, mine"
+    ):
         build_world("nope")
 
 
@@ -234,9 +235,17 @@ def test_corridor_dimensions():
 def test_basement_dimensions_and_extent():
     w = world("basement")
     dims = w.dimensions
-    for k in ("room_a_length", "room_a_width", "room_b_length", "room_b_width",
-              "corridor_length", "corridor_width", "ceiling_height", "door_a_width",
-              "door_b_width"):
+    for k in (
+        "room_a_length",
+        "room_a_width",
+        "room_b_length",
+        "room_b_width",
+        "corridor_length",
+        "corridor_width",
+        "ceiling_height",
+        "door_a_width",
+        "door_b_width",
+    ):
         assert k in dims
     area_a = dims["room_a_length"] * dims["room_a_width"]
     assert area_a > dims["room_b_length"] * dims["room_b_width"]
@@ -249,8 +258,11 @@ def test_basement_dimensions_and_extent():
     sx, sy, _ = w.start_pose
     assert 0.0 < sx < dims["room_a_length"] and abs(sy) < dims["room_a_width"] / 2
     # room A interior: walls at x = 0 and y = +-2 seen from the start at 0.3 m
-    t = cast("basement", np.array([[sx, sy, 0.3]] * 3),
-             np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 1.0, 0]]))
+    t = cast(
+        "basement",
+        np.array([[sx, sy, 0.3]] * 3),
+        np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 1.0, 0]]),
+    )
     np.testing.assert_allclose(t, [sx, sy + 2.0, 2.0 - sy], atol=1e-5)
     # door widths: horizontal rays across each doorway at 1 m height
     xa = dims["room_a_length"] + dims["wall_thickness"] / 2
@@ -264,7 +276,8 @@ def test_basement_dimensions_and_extent():
     assert t.sum() == pytest.approx(dims["corridor_width"], abs=1e-5)
     # beams: the ceiling above room A is lower under a beam
     assert ceiling_above("basement", 1.0, -1.0) == pytest.approx(
-        dims["ceiling_height"] - dims["beam_depth"], abs=1e-5)
+        dims["ceiling_height"] - dims["beam_depth"], abs=1e-5
+    )
     assert ceiling_above("basement", 1.75, -1.0) == pytest.approx(dims["ceiling_height"], abs=1e-5)
     # pipe below the ceiling in the corridor
     assert ceiling_above("basement", xc, -0.45) < dims["ceiling_height"] - 0.1
@@ -308,8 +321,9 @@ def test_mine_loop_connectivity():
     ]
     for poly in halves:
         p = np.asarray(poly)
-        s = np.concatenate([a + np.linspace(0, 1, 50)[:, None] * (b - a)
-                            for a, b in zip(p[:-1], p[1:])])
+        s = np.concatenate(
+            [a + np.linspace(0, 1, 50)[:, None] * (b - a) for a, b in zip(p[:-1], p[1:])]
+        )
         assert horizontal_clearance("mine", s, n_rays=36).min() > 1.0
     # and the two halves are separated by rock (the loop's pillar)
     up = cast("mine", np.array([[8.0, -8.0 * 4.0 / 38.0, 1.0]]), np.array([[0.0, 1.0, 0.0]]))[0]

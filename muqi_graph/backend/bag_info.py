@@ -80,10 +80,21 @@ def _topic_stats(topic: str, msgtype: str, stamps_ns: np.ndarray, t0: int) -> To
         max_gap = float(d.max())
     else:
         gaps, max_gap = 0, 0.0
-    return TopicInfo(topic, msgtype, n, float(t[0]) if n else 0.0, float(t[-1]) if n else 0.0, rate, max_gap, gaps)
+    return TopicInfo(
+        topic,
+        msgtype,
+        n,
+        float(t[0]) if n else 0.0,
+        float(t[-1]) if n else 0.0,
+        rate,
+        max_gap,
+        gaps,
+    )
 
 
-def _pick(topics: dict[str, str], msgtype: str, preferred: str | None, exclude: tuple[str, ...] = ()) -> str | None:
+def _pick(
+    topics: dict[str, str], msgtype: str, preferred: str | None, exclude: tuple[str, ...] = ()
+) -> str | None:
     cands = [t for t, ty in topics.items() if ty == msgtype and t not in exclude]
     if preferred in cands:
         return preferred
@@ -123,24 +134,38 @@ def bag_info(path: str | Path, ingest: IngestConfig | None = None) -> BagInfo:
                     except (ValueError, TypeError):
                         pass
         except Exception as exc:  # rosbags raises many types on corrupt data
-            raise BagError(f"{path}: bag is corrupt or truncated ({type(exc).__name__}: {exc}); "
-                           "try `muqi bag repair`") from None
+            raise BagError(
+                f"{path}: bag is corrupt or truncated ({type(exc).__name__}: {exc}); "
+                "try `muqi bag repair`"
+            ) from None
     all_stamps = [s for v in stamps.values() for s in v]
     if not all_stamps:
         raise BagError(f"{path}: bag has no messages")
     t0, t1 = min(all_stamps), max(all_stamps)
-    infos = [_topic_stats(t, types[t], np.array(sorted(stamps[t]), dtype=np.int64), t0)
-             for t in sorted(types) if stamps[t]]
+    infos = [
+        _topic_stats(t, types[t], np.array(sorted(stamps[t]), dtype=np.int64), t0)
+        for t in sorted(types)
+        if stamps[t]
+    ]
     present = {i.topic: i.msgtype for i in infos}
 
     mapping = TopicMapping()
     problems: list[str] = []
     mapping.scan = _pick(present, rm.LASER_SCAN, scan_topic)
-    mapping.odometry = odom_topic if odom_topic == "/tf" and "/tf" in present else \
-        _pick(present, rm.ODOMETRY, odom_topic, exclude=(ground_truth_topic,))
-    mapping.ground_truth = ground_truth_topic if present.get(ground_truth_topic) == rm.ODOMETRY else None
+    mapping.odometry = (
+        odom_topic
+        if odom_topic == "/tf" and "/tf" in present
+        else _pick(present, rm.ODOMETRY, odom_topic, exclude=(ground_truth_topic,))
+    )
+    mapping.ground_truth = (
+        ground_truth_topic if present.get(ground_truth_topic) == rm.ODOMETRY else None
+    )
     mapping.tf_static = "/tf_static" in present
-    if tilt_topic is not None and tilt_topic in present and present[tilt_topic] in TILT_SCALAR_TYPES:
+    if (
+        tilt_topic is not None
+        and tilt_topic in present
+        and present[tilt_topic] in TILT_SCALAR_TYPES
+    ):
         mapping.tilt = tilt_topic
         unit = "deg" if present[tilt_topic] == rm.INT32 else ingest.tilt_units
         mapping.tilt_kind = f"{present[tilt_topic].split('/')[-1]} ({unit})"
@@ -157,17 +182,23 @@ def bag_info(path: str | Path, ingest: IngestConfig | None = None) -> BagInfo:
             unit = "deg" if present[t] == rm.INT32 else "rad (set ingest.tilt_units if deg)"
             mapping.tilt, mapping.tilt_kind = t, f"{present[t].split('/')[-1]} {unit}"
     if mapping.tilt is not None and mapping.tilt != tilt_topic:
-        problems.append(f"tilt found on {mapping.tilt}, not on the configured {tilt_topic}: "
-                        f"pass --tilt-topic {mapping.tilt} to muqi process")
+        problems.append(
+            f"tilt found on {mapping.tilt}, not on the configured {tilt_topic}: "
+            f"pass --tilt-topic {mapping.tilt} to muqi process"
+        )
     if mapping.scan is not None and mapping.scan != scan_topic:
-        problems.append(f"scans found on {mapping.scan}, not on the configured {scan_topic}: pass --scan-topic {mapping.scan}")
+        problems.append(
+            f"scans found on {mapping.scan}, not on the configured {scan_topic}: pass --scan-topic {mapping.scan}"
+        )
     if mapping.odometry is None and "/tf" in present:
         mapping.odometry = "/tf"
     if mapping.scan is None:
         problems.append("no sensor_msgs/LaserScan topic")
         mapping.mode = "unusable"
     elif mapping.tilt is None:
-        problems.append("no tilt source (JointState with the tilt joint, or a Float32/Float64/Int32 tilt topic): 2D only")
+        problems.append(
+            "no tilt source (JointState with the tilt joint, or a Float32/Float64/Int32 tilt topic): 2D only"
+        )
         mapping.mode = "2D"
     else:
         mapping.mode = "3D"
@@ -188,9 +219,13 @@ def bag_info(path: str | Path, ingest: IngestConfig | None = None) -> BagInfo:
         elif kind == "collision":
             ev["collisions"] = ev.get("collisions", 0) + 1
     if mapping.mode == "unusable" or mapping.odometry is None:
-        verdict = "NOT READY: " + "; ".join(p for p in problems if not p.startswith("no /tf_static"))
+        verdict = "NOT READY: " + "; ".join(
+            p for p in problems if not p.startswith("no /tf_static")
+        )
     elif mapping.mode == "2D":
         verdict = "READY for 2D processing only (no tilt source)"
     else:
         verdict = "READY for 3D processing"
-    return BagInfo(str(path), (t1 - t0) / 1e9, t0, t1, len(all_stamps), infos, mapping, verdict, problems, ev)
+    return BagInfo(
+        str(path), (t1 - t0) / 1e9, t0, t1, len(all_stamps), infos, mapping, verdict, problems, ev
+    )

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from muqi_graph.backend.ingest import PoseStream, ScanArrays
 from muqi_graph.geometry import tilted_beam_in_motor
 
@@ -94,8 +95,15 @@ def valid_beams(scans: ScanArrays, ranges: np.ndarray) -> np.ndarray:
     return np.isfinite(r) & (r >= scans.range_min) & (r <= scans.range_max)
 
 
-def place_beams(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
-                T_base_motor: np.ndarray, laser_offset: float, scan_indices: np.ndarray | None = None) -> BeamCloud:
+def place_beams(
+    scans: ScanArrays,
+    poses: PoseStream,
+    tilt_t: np.ndarray | None,
+    tilt: np.ndarray | None,
+    T_base_motor: np.ndarray,
+    laser_offset: float,
+    scan_indices: np.ndarray | None = None,
+) -> BeamCloud:
     """Every valid beam of the chosen scans in the frame of ``poses``.
 
     Args:
@@ -119,20 +127,35 @@ def place_beams(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None,
     origins = np.empty((len(r), 3))
     for s in range(0, len(r), PLACE_BLOCK_BEAMS):
         e = s + PLACE_BLOCK_BEAMS
-        points[s:e], origins[s:e] = _place(scans, poses, tilt_t, tilt, T_base_motor, laser_offset,
-                                           r[s:e], bi[s:e], t[s:e])
+        points[s:e], origins[s:e] = _place(
+            scans, poses, tilt_t, tilt, T_base_motor, laser_offset, r[s:e], bi[s:e], t[s:e]
+        )
     return BeamCloud(points, origins, t, idx[si], bi)
 
 
-def _place(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
-           T_base_motor: np.ndarray, laser_offset: float, r: np.ndarray, bi: np.ndarray,
-           t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _place(
+    scans: ScanArrays,
+    poses: PoseStream,
+    tilt_t: np.ndarray | None,
+    tilt: np.ndarray | None,
+    T_base_motor: np.ndarray,
+    laser_offset: float,
+    r: np.ndarray,
+    bi: np.ndarray,
+    t: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """(points (P, 3), origins (P, 3)) of beams of range ``r`` (P,), beam index ``bi`` and time ``t``."""
     a = scans.angle_min + bi * scans.angle_increment
-    phi = tilt_hold(tilt_t, tilt, t) if tilt_t is not None and tilt is not None and len(tilt_t) else np.zeros_like(t)
+    phi = (
+        tilt_hold(tilt_t, tilt, t)
+        if tilt_t is not None and tilt is not None and len(tilt_t)
+        else np.zeros_like(t)
+    )
     c, s = np.cos(phi), np.sin(phi)
     pm = np.stack(tilted_beam_in_motor(r, a, c, s, laser_offset), axis=1)
-    om = np.stack([s * laser_offset, np.zeros_like(r), c * laser_offset], axis=1)  # the laser origin
+    om = np.stack(
+        [s * laser_offset, np.zeros_like(r), c * laser_offset], axis=1
+    )  # the laser origin
     Rm, tm = T_base_motor[:3, :3], T_base_motor[:3, 3]
     pb = pm @ Rm.T + tm
     ob = om @ Rm.T + tm

@@ -40,7 +40,9 @@ def voxel_sample(points: np.ndarray, voxel: float) -> np.ndarray:
     from muqi_graph.voxel_keys import pack_keys
 
     ijk = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
-    _, first = np.unique(pack_keys(ijk), return_index=True)  # 1-D keys: far faster than unique(axis=0)
+    _, first = np.unique(
+        pack_keys(ijk), return_index=True
+    )  # 1-D keys: far faster than unique(axis=0)
     return points[np.sort(first)]
 
 
@@ -67,8 +69,13 @@ def normals(points: np.ndarray, tree: cKDTree) -> np.ndarray:
     return vec[:, :, 0]
 
 
-def per_correspondence_hessian(src: np.ndarray, tgt: np.ndarray, tgt_normals: np.ndarray,
-                               tgt_tree: cKDTree, T_tgt_src: np.ndarray) -> tuple[np.ndarray, int]:
+def per_correspondence_hessian(
+    src: np.ndarray,
+    tgt: np.ndarray,
+    tgt_normals: np.ndarray,
+    tgt_tree: cKDTree,
+    T_tgt_src: np.ndarray,
+) -> tuple[np.ndarray, int]:
     """(Hn (6, 6) per correspondence in (t, r) order, number of correspondences) of ``src``
     (in its own frame) placed by ``T_tgt_src`` against the target."""
     R, t = T_tgt_src[:3, :3], T_tgt_src[:3, 3]

@@ -26,13 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from muqi_graph.backend.georeference import ControlPoints, ControlStations, fit_control
 from muqi_graph.backend.ingest import MissionData
-from muqi_graph.backend.sweeps import Sweep, pose_at
 from muqi_graph.backend.settings import GraphConfig
+from muqi_graph.backend.sweeps import Sweep, pose_at
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert
 from muqi_graph.io.g2o import PoseGraph
-from muqi_graph.backend.georeference import ControlPoints, ControlStations, fit_control
 
 
 @dataclass
@@ -47,14 +47,24 @@ class ControlAdjustment:
     final_error: float
 
     def report(self, stations: ControlStations) -> dict[str, Any]:
-        return {"control": stations.source, "stations": len(stations.names),
-                "residuals_m": dict(zip(stations.names, map(float, self.residuals_m))),
-                "rigid_fit_rms_m": self.rigid_fit_rms_m, "graph_error_final": self.final_error,
-                "graph_g2o": "graph.g2o holds the adjusted sweep poses but not the control priors"}
+        return {
+            "control": stations.source,
+            "stations": len(stations.names),
+            "residuals_m": dict(zip(stations.names, map(float, self.residuals_m))),
+            "rigid_fit_rms_m": self.rigid_fit_rms_m,
+            "graph_error_final": self.final_error,
+            "graph_g2o": "graph.g2o holds the adjusted sweep poses but not the control priors",
+        }
 
 
-def adjust_to_control(graph: PoseGraph, solved: list[np.ndarray], sweeps: list[Sweep], mission: MissionData,
-                      stations: ControlStations, cfg: GraphConfig) -> ControlAdjustment:
+def adjust_to_control(
+    graph: PoseGraph,
+    solved: list[np.ndarray],
+    sweeps: list[Sweep],
+    mission: MissionData,
+    stations: ControlStations,
+    cfg: GraphConfig,
+) -> ControlAdjustment:
     """Re-solve the sweep graph ``graph`` (solution ``solved``, odom frame) with the stations.
 
     Raises:
@@ -68,19 +78,33 @@ def adjust_to_control(graph: PoseGraph, solved: list[np.ndarray], sweeps: list[S
     lo, hi = float(mission.odom.t[0]), float(mission.odom.t[-1])
     for name, ti in zip(stations.names, t):
         if not lo <= ti <= hi:
-            raise InputError(f"{stations.source}: station {name!r} at {ti + t0:.3f} s is outside the mission's "
-                             f"odometry ({lo + t0:.3f} to {hi + t0:.3f} s)")
+            raise InputError(
+                f"{stations.source}: station {name!r} at {ti + t0:.3f} s is outside the mission's "
+                f"odometry ({lo + t0:.3f} to {hi + t0:.3f} s)"
+            )
     t_ref = np.array([s.t_ref for s in sweeps])
     nearest = np.abs(t_ref[None, :] - t[:, None]).argmin(axis=1)
-    arms = [(invert(pose_at(mission.odom, float(t_ref[k]))) @ pose_at(mission.odom, float(ti)))[:3, 3]
-            for k, ti in zip(nearest, t)]
-    in_solution = np.array([solved[k][:3, :3] @ arm + solved[k][:3, 3] for k, arm in zip(nearest, arms)])
-    fit = fit_control(ControlPoints(stations.source, stations.names, in_solution, stations.grid_xyz),
-                      max_residual_m=cfg.control_rigid_max_residual_m, what="station", blunder="coordinate or stamp")
+    arms = [
+        (invert(pose_at(mission.odom, float(t_ref[k]))) @ pose_at(mission.odom, float(ti)))[:3, 3]
+        for k, ti in zip(nearest, t)
+    ]
+    in_solution = np.array(
+        [solved[k][:3, :3] @ arm + solved[k][:3, 3] for k, arm in zip(nearest, arms)]
+    )
+    fit = fit_control(
+        ControlPoints(stations.source, stations.names, in_solution, stations.grid_xyz),
+        max_residual_m=cfg.control_rigid_max_residual_m,
+        what="station",
+        blunder="coordinate or stamp",
+    )
     poses = {k: fit.T_grid_map @ P for k, P in enumerate(solved)}
     arm_priors = [(int(k), stations.grid_xyz[i], arms[i]) for i, k in enumerate(nearest)]
-    res = solve_graph(PoseGraph("SE3", poses, list(graph.edges), set()), cfg,
-                      position_priors=arm_priors, position_prior_sigma=cfg.control_sigma_m)
+    res = solve_graph(
+        PoseGraph("SE3", poses, list(graph.edges), set()),
+        cfg,
+        position_priors=arm_priors,
+        position_prior_sigma=cfg.control_sigma_m,
+    )
     adjusted = [res.poses[k] for k in range(len(sweeps))]
     at = trajectory_at(t, sweeps, adjusted, mission.odom, "grid").xyz
     residuals = np.linalg.norm(at - stations.grid_xyz, axis=1)

@@ -36,9 +36,13 @@ from muqi_graph.geometry import principal_spread, transform, umeyama_rigid
 
 COLUMNS = ("name", "map_x", "map_y", "map_z", "grid_x", "grid_y", "grid_z")
 STATION_COLUMNS = ("name", "stamp", "grid_x", "grid_y", "grid_z")  # muqi process --control
-DEFAULT_MAX_RESIDUAL_M = 0.10  # a control point further than this from the fit is refused (a blunder)
+DEFAULT_MAX_RESIDUAL_M = (
+    0.10  # a control point further than this from the fit is refused (a blunder)
+)
 MIN_POINTS = 4  # with 3, a rigid fit absorbs a wrong coordinate by tilting (tests' stations, 0.5 m of elevation: 3.6 mm residuals, 2.3 deg)
-MIN_SPREAD_M = 0.2  # m: std of the map points across their main direction (fixes the rotation about it)
+MIN_SPREAD_M = (
+    0.2  # m: std of the map points across their main direction (fixes the rotation about it)
+)
 # the map is level (the pose graph's roll/pitch prior) and a grid's elevation axis vertical: a fit that
 # tilts the map more than this is a wrong elevation absorbed by tilting (the tests' 5 stations over 30 m,
 # 0.3 m at one of them: 0.67-0.73 deg, every residual under 0.083 m)
@@ -81,15 +85,21 @@ class ControlFit:
 
     def apply(self, xyz: np.ndarray) -> np.ndarray:
         """Points (P, 3) of the map frame in grid coordinates."""
-        return np.asarray(xyz, dtype=np.float64) @ self.T_grid_map[:3, :3].T + self.T_grid_map[:3, 3]
+        return (
+            np.asarray(xyz, dtype=np.float64) @ self.T_grid_map[:3, :3].T + self.T_grid_map[:3, 3]
+        )
 
     def rotate(self, vectors: np.ndarray) -> np.ndarray:
         """Directions (P, 3) (normals) of the map frame in the grid's axes."""
         return np.asarray(vectors, dtype=np.float64) @ self.T_grid_map[:3, :3].T
 
     def to_dict(self) -> dict[str, Any]:
-        return {"control": self.points.source, "T_grid_map": self.T_grid_map.tolist(), "rms_m": self.rms_m,
-                "residuals_m": dict(zip(self.points.names, map(float, self.residuals_m)))}
+        return {
+            "control": self.points.source,
+            "T_grid_map": self.T_grid_map.tolist(),
+            "rms_m": self.rms_m,
+            "residuals_m": dict(zip(self.points.names, map(float, self.residuals_m))),
+        }
 
 
 def _read_rows(path: Path, columns: tuple[str, ...]) -> tuple[tuple[str, ...], np.ndarray]:
@@ -101,7 +111,9 @@ def _read_rows(path: Path, columns: tuple[str, ...]) -> tuple[tuple[str, ...], n
             header = [h.strip() for h in next(reader, [])]
             missing = [c for c in columns if c not in header]
             if missing:
-                raise InputError(f"{path}: no column {', '.join(missing)} (the header needs {', '.join(columns)})")
+                raise InputError(
+                    f"{path}: no column {', '.join(missing)} (the header needs {', '.join(columns)})"
+                )
             twice = sorted({h for h in header if h in columns and header.count(h) > 1})
             if twice:
                 raise InputError(f"{path}: column {', '.join(twice)} appears twice in the header")
@@ -126,7 +138,9 @@ def _read_rows(path: Path, columns: tuple[str, ...]) -> tuple[tuple[str, ...], n
                     except ValueError:
                         v = float("nan")
                     if not np.isfinite(v):
-                        raise InputError(f"{path}, line {line}: {c} {cell[c]!r} is not a finite number")
+                        raise InputError(
+                            f"{path}, line {line}: {c} {cell[c]!r} is not a finite number"
+                        )
                     values.append(v)
                 names.append(name)
                 rows.append(values)
@@ -157,7 +171,9 @@ def read_control_stations(path: str | Path) -> ControlStations:
     return ControlStations(str(path), names, data[:, 0], data[:, 1:])
 
 
-def _residuals(map_xyz: np.ndarray, grid_xyz: np.ndarray, fit_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _residuals(
+    map_xyz: np.ndarray, grid_xyz: np.ndarray, fit_on: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(T (4, 4), residuals (N,) m of every point) of the rigid fit made on the points ``fit_on`` (N,) bool."""
     R, t = umeyama_rigid(map_xyz[fit_on], grid_xyz[fit_on])
     return transform(R, t), np.linalg.norm(map_xyz @ R.T + t - grid_xyz, axis=1)
@@ -171,13 +187,20 @@ def tilt_deg(T: np.ndarray) -> float:
 def require_enough(n: int, source: str, what: str = "control point") -> None:
     """Refuse fewer than ``MIN_POINTS`` control points or stations (InputError naming ``source``)."""
     if n < MIN_POINTS:
-        raise InputError(f"{source}: {n} {what}(s); give at least {MIN_POINTS}, not on one line "
-                         "(with 3 a wrong coordinate tilts the fit without showing in the residuals)")
+        raise InputError(
+            f"{source}: {n} {what}(s); give at least {MIN_POINTS}, not on one line "
+            "(with 3 a wrong coordinate tilts the fit without showing in the residuals)"
+        )
 
 
-def fit_control(points: ControlPoints, max_residual_m: float = DEFAULT_MAX_RESIDUAL_M,
-                min_spread_m: float = MIN_SPREAD_M, max_tilt_deg: float = MAX_TILT_DEG,
-                what: str = "control point", blunder: str = "coordinate or a wrong pick") -> ControlFit:
+def fit_control(
+    points: ControlPoints,
+    max_residual_m: float = DEFAULT_MAX_RESIDUAL_M,
+    min_spread_m: float = MIN_SPREAD_M,
+    max_tilt_deg: float = MAX_TILT_DEG,
+    what: str = "control point",
+    blunder: str = "coordinate or a wrong pick",
+) -> ControlFit:
     """Least-squares rigid fit of the map points onto the grid points.
 
     When a point is further than ``max_residual_m`` from the fit of all, or the fit tilts the
@@ -194,18 +217,24 @@ def fit_control(points: ControlPoints, max_residual_m: float = DEFAULT_MAX_RESID
     require_enough(n, points.source, what)
     spread = principal_spread(points.map_xyz)
     if spread[1] < min_spread_m:
-        raise InputError(f"{points.source}: the {what}s lie on a line (they spread {spread[1]:.3f} m across "
-                         f"it; at least {min_spread_m:g} m fixes the rotation about it)")
+        raise InputError(
+            f"{points.source}: the {what}s lie on a line (they spread {spread[1]:.3f} m across "
+            f"it; at least {min_spread_m:g} m fixes the rotation about it)"
+        )
     T, residuals = _residuals(points.map_xyz, points.grid_xyz, np.ones(n, bool))
     if residuals.max() > max_residual_m or tilt_deg(T) > max_tilt_deg:
         best_rms, suspect, off = np.inf, 0, 0.0
-        for k in range(n):  # leave one out: the blunder is the point whose removal fits the rest best
+        for k in range(
+            n
+        ):  # leave one out: the blunder is the point whose removal fits the rest best
             others = np.arange(n) != k
             _, r = _residuals(points.map_xyz, points.grid_xyz, others)
             rms = float(np.sqrt(np.mean(r[others] ** 2)))
             if rms < best_rms:
                 best_rms, suspect, off = rms, k, float(r[k])
-        raise InputError(f"{points.source}: {what} {points.names[suspect]!r} is {off:.3f} m from the fit of the "
-                         f"other {n - 1} (the fit of all {n} misses by up to {residuals.max():.3f} m and tilts the map "
-                         f"{tilt_deg(T):.2f} deg; limits {max_residual_m:g} m, {max_tilt_deg:g} deg): a wrong {blunder}?")
+        raise InputError(
+            f"{points.source}: {what} {points.names[suspect]!r} is {off:.3f} m from the fit of the "
+            f"other {n - 1} (the fit of all {n} misses by up to {residuals.max():.3f} m and tilts the map "
+            f"{tilt_deg(T):.2f} deg; limits {max_residual_m:g} m, {max_tilt_deg:g} deg): a wrong {blunder}?"
+        )
     return ControlFit(points, T, residuals)

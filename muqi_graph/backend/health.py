@@ -67,8 +67,10 @@ def scan_gaps(t: np.ndarray) -> list[Segment]:
         return []
     d = np.diff(t)
     limit = max(SCAN_GAP_PERIODS * float(np.median(d)), SCAN_GAP_MIN_S)
-    return [Segment("scan_gap", float(t[i]), float(t[i + 1]), f"no scan for {d[i]:.2f} s")
-            for i in np.flatnonzero(d > limit)]
+    return [
+        Segment("scan_gap", float(t[i]), float(t[i + 1]), f"no scan for {d[i]:.2f} s")
+        for i in np.flatnonzero(d > limit)
+    ]
 
 
 def tilt_stalls(t: np.ndarray, angle: np.ndarray) -> list[Segment]:
@@ -83,17 +85,28 @@ def tilt_stalls(t: np.ndarray, angle: np.ndarray) -> list[Segment]:
     hold = t[ends] - t[starts]
     step = float(np.median(np.diff(t[change])))
     limit = max(STALL_STEP_INTERVALS * step, STALL_MIN_S)
-    return [Segment("tilt_stall", float(t[s]), float(t[e]), f"tilt held at {np.degrees(angle[s]):.1f} deg for "
-                    f"{h:.2f} s (steps every {step:.3f} s)")
-            for s, e, h in zip(starts, ends, hold) if h > limit]
+    return [
+        Segment(
+            "tilt_stall",
+            float(t[s]),
+            float(t[e]),
+            f"tilt held at {np.degrees(angle[s]):.1f} deg for {h:.2f} s (steps every {step:.3f} s)",
+        )
+        for s, e, h in zip(starts, ends, hold)
+        if h > limit
+    ]
 
 
 def _yaw(T: np.ndarray) -> float:
     return float(np.arctan2(T[1, 0], T[0, 0]))
 
 
-def disagreeing_pairs(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used: list[bool],
-                      hessians: list[np.ndarray] | None = None) -> list[tuple[int, np.ndarray, float, float]]:
+def disagreeing_pairs(
+    wheel: list[np.ndarray],
+    kiss: list[np.ndarray],
+    kiss_used: list[bool],
+    hessians: list[np.ndarray] | None = None,
+) -> list[tuple[int, np.ndarray, float, float]]:
     """Consecutive sweep pairs ``k`` whose wheel and KISS-ICP motions disagree: (k, translation
     difference (3,) m in sweep k's frame, distance driven m, yaw difference deg).
 
@@ -122,13 +135,24 @@ def disagreeing_pairs(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used
     return out
 
 
-def odometry_disagreement(t_ref: np.ndarray, wheel: list[np.ndarray], kiss: list[np.ndarray],
-                          kiss_used: list[bool], hessians: list[np.ndarray] | None = None) -> list[Segment]:
+def odometry_disagreement(
+    t_ref: np.ndarray,
+    wheel: list[np.ndarray],
+    kiss: list[np.ndarray],
+    kiss_used: list[bool],
+    hessians: list[np.ndarray] | None = None,
+) -> list[Segment]:
     """Sweep-to-sweep motions (``(4, 4)`` ``T_odom_base`` at ``t_ref`` (S,) s) that disagree
     (:func:`disagreeing_pairs`)."""
-    return [Segment("odometry_disagreement", float(t_ref[k]), float(t_ref[k + 1]),
-                    f"wheels and KISS-ICP differ by {np.linalg.norm(diff):.2f} m, {dyaw:.1f} deg over {dist:.2f} m")
-            for k, diff, dist, dyaw in disagreeing_pairs(wheel, kiss, kiss_used, hessians)]
+    return [
+        Segment(
+            "odometry_disagreement",
+            float(t_ref[k]),
+            float(t_ref[k + 1]),
+            f"wheels and KISS-ICP differ by {np.linalg.norm(diff):.2f} m, {dyaw:.1f} deg over {dist:.2f} m",
+        )
+        for k, diff, dist, dyaw in disagreeing_pairs(wheel, kiss, kiss_used, hessians)
+    ]
 
 
 def tilt_rereferences(mission: Any) -> list[Segment]:
@@ -143,16 +167,26 @@ def tilt_rereferences(mission: Any) -> list[Segment]:
         zeros = t[before]
         passes = zeros[np.r_[True, np.diff(zeros) > 1.0]] if len(zeros) else zeros  # one per pass
         t0 = float(passes[-1]) if len(passes) else 0.0
-        out.append(Segment("tilt_rereferenced", t0, te, f"{ev.get('steps')} steps corrected at the home switch"))
+        out.append(
+            Segment(
+                "tilt_rereferenced", t0, te, f"{ev.get('steps')} steps corrected at the home switch"
+            )
+        )
     return out
 
 
 TILT_FAULTS = ("tilt_stall", "tilt_rereferenced")  # segment kinds whose sweeps are distorted
 
 
-def distrusted_odometry(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
-                        kiss_used: list[bool], hessians: list[np.ndarray] | None,
-                        segments: list[Segment] | None = None) -> tuple[set[int], set[int]]:
+def distrusted_odometry(
+    mission: Any,
+    sweeps: list[Any],
+    wheel: list[np.ndarray],
+    kiss: list[np.ndarray],
+    kiss_used: list[bool],
+    hessians: list[np.ndarray] | None,
+    segments: list[Segment] | None = None,
+) -> tuple[set[int], set[int]]:
     """(wheel pairs, KISS-ICP pairs) whose factors the graph should loosen (module docstring).
 
     ``segments``: the mission's :func:`degraded_segments` when already found (else its tilt
@@ -180,7 +214,11 @@ def distrusted_odometry(mission: Any, sweeps: list[Any], wheel: list[np.ndarray]
     return bad_wheel, bad_kiss
 
 
-DOUBTFUL_KINDS = ("odometry_disagreement", "tilt_stall", "tilt_rereferenced")  # their sweeps' points are in doubt
+DOUBTFUL_KINDS = (
+    "odometry_disagreement",
+    "tilt_stall",
+    "tilt_rereferenced",
+)  # their sweeps' points are in doubt
 
 
 def doubtful_sweeps(sweeps: list[Any], segments: list[Segment]) -> set[int]:
@@ -189,18 +227,35 @@ def doubtful_sweeps(sweeps: list[Any], segments: list[Segment]) -> set[int]:
     that stalled, lagged or was re-referenced. Loops touching them are refused
     (``loops.judge_loops``): a distorted sweep registers to a wrong loop with a good fit."""
     bad = [s for s in segments if s.kind in DOUBTFUL_KINDS]
-    return {k for k, sw in enumerate(sweeps) if any(s.t0 <= sw.t_end and sw.t_start <= s.t1 for s in bad)}
+    return {
+        k
+        for k, sw in enumerate(sweeps)
+        if any(s.t0 <= sw.t_end and sw.t_start <= s.t1 for s in bad)
+    }
 
 
-def degraded_segments(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
-                      kiss_used: list[bool], hessians: list[np.ndarray] | None = None) -> list[Segment]:
+def degraded_segments(
+    mission: Any,
+    sweeps: list[Any],
+    wheel: list[np.ndarray],
+    kiss: list[np.ndarray],
+    kiss_used: list[bool],
+    hessians: list[np.ndarray] | None = None,
+) -> list[Segment]:
     """Every degraded segment the data shows, in time order (``hessians``: see
     :func:`disagreeing_pairs`)."""
     t_ref = np.array([s.t_ref for s in sweeps])
-    segs = scan_gaps(mission.scans.t) + tilt_stalls(mission.tilt_t, mission.tilt) + tilt_rereferences(mission)
+    segs = (
+        scan_gaps(mission.scans.t)
+        + tilt_stalls(mission.tilt_t, mission.tilt)
+        + tilt_rereferences(mission)
+    )
     segs += odometry_disagreement(t_ref, wheel, kiss, kiss_used, hessians)
-    segs += [Segment("kiss_unused", float(t_ref[k]), float(t_ref[k]), "sweep not registered by KISS-ICP")
-             for k, used in enumerate(kiss_used) if not used]
+    segs += [
+        Segment("kiss_unused", float(t_ref[k]), float(t_ref[k]), "sweep not registered by KISS-ICP")
+        for k, used in enumerate(kiss_used)
+        if not used
+    ]
     segs.sort(key=lambda s: (s.t0, s.kind))
     return segs
 
@@ -213,7 +268,12 @@ def health_report(segs: list[Segment]) -> dict[str, Any]:
     return {"degraded": bool(segs), "counts": counts, "segments": [asdict(s) for s in segs]}
 
 
-def assess_health(mission: Any, sweeps: list[Any], wheel: list[np.ndarray], kiss: list[np.ndarray],
-                  kiss_used: list[bool]) -> dict[str, Any]:
+def assess_health(
+    mission: Any,
+    sweeps: list[Any],
+    wheel: list[np.ndarray],
+    kiss: list[np.ndarray],
+    kiss_used: list[bool],
+) -> dict[str, Any]:
     """The ``health`` section of metrics.json: degraded segments in time order, and counts."""
     return health_report(degraded_segments(mission, sweeps, wheel, kiss, kiss_used))

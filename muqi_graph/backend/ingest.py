@@ -66,7 +66,9 @@ class MissionData:
     tilt: np.ndarray  # (L,) rad
     odom: PoseStream
     ground_truth: PoseStream | None
-    static_tf: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)  # (parent, child) -> 4x4
+    static_tf: dict[tuple[str, str], np.ndarray] = field(
+        default_factory=dict
+    )  # (parent, child) -> 4x4
     events: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # what the reader decided or skipped
     skipped: dict[str, int] = field(default_factory=dict)  # reason -> count
@@ -113,8 +115,9 @@ class _Rows:
         return out
 
 
-def _pose_stream(t_ns: _Rows, poses: _Rows, t0: int, frame: str, what: str,
-                 path: str, skipped: dict[str, int]) -> PoseStream:
+def _pose_stream(
+    t_ns: _Rows, poses: _Rows, t0: int, frame: str, what: str, path: str, skipped: dict[str, int]
+) -> PoseStream:
     t = t_ns.array()
     p = poses.array().reshape(-1, 7)
     order = np.argsort(t, kind="stable")
@@ -130,8 +133,9 @@ def _pose_stream(t_ns: _Rows, poses: _Rows, t0: int, frame: str, what: str,
     return PoseStream((t - t0) / 1e9, p[:, :3], q / norm[:, None], frame)
 
 
-def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
-                 memory_budget_mb: float | None = None) -> MissionData:
+def read_mission(
+    path: str | Path, cfg: IngestConfig | None = None, *, memory_budget_mb: float | None = None
+) -> MissionData:
     """Decode the mission topics of a bag; ``memory_budget_mb``: refuse up front a bag whose
     decoding would need more (None: no check; see :mod:`muqi_graph.io.limits`).
 
@@ -162,27 +166,42 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
         t0 = int(reader.start_time)
         types = {c.topic: c.msgtype for c in reader.connections}
         if cfg.scan_topic not in types:
-            raise BagError(f"{path}: topic {cfg.scan_topic}: not in the bag (topics: {', '.join(sorted(types))})")
+            raise BagError(
+                f"{path}: topic {cfg.scan_topic}: not in the bag (topics: {', '.join(sorted(types))})"
+            )
         if types[cfg.scan_topic] != rm.LASER_SCAN:
-            raise BagError(f"{path}: topic {cfg.scan_topic}: type {types[cfg.scan_topic]}, expected {rm.LASER_SCAN}")
+            raise BagError(
+                f"{path}: topic {cfg.scan_topic}: type {types[cfg.scan_topic]}, expected {rm.LASER_SCAN}"
+            )
         tilt_kind = None
         if cfg.tilt_topic is None or cfg.tilt_topic not in types:
-            notes.append("no tilt source" + (f" ({cfg.tilt_topic} not in the bag)" if cfg.tilt_topic else "") +
-                         ": 2D mode, the lidar is taken as level")
+            notes.append(
+                "no tilt source"
+                + (f" ({cfg.tilt_topic} not in the bag)" if cfg.tilt_topic else "")
+                + ": 2D mode, the lidar is taken as level"
+            )
         else:
             found = TILT_TYPES.get(types[cfg.tilt_topic])
             if found is None:
-                raise BagError(f"{path}: topic {cfg.tilt_topic}: unsupported tilt type {types[cfg.tilt_topic]} "
-                               "(use JointState, Float32, Float64 or Int32)")
+                raise BagError(
+                    f"{path}: topic {cfg.tilt_topic}: unsupported tilt type {types[cfg.tilt_topic]} "
+                    "(use JointState, Float32, Float64 or Int32)"
+                )
             if cfg.tilt_type != "auto" and cfg.tilt_type != found:
-                raise BagError(f"{path}: topic {cfg.tilt_topic}: type {types[cfg.tilt_topic]} does not match tilt_type {cfg.tilt_type}")
+                raise BagError(
+                    f"{path}: topic {cfg.tilt_topic}: type {types[cfg.tilt_topic]} does not match tilt_type {cfg.tilt_type}"
+                )
             tilt_kind = found
         odom_from_tf = cfg.odom_topic == "/tf"
         if not odom_from_tf:
             if cfg.odom_topic not in types:
-                raise BagError(f"{path}: topic {cfg.odom_topic}: not in the bag; set ingest.odom_topic (or '/tf')")
+                raise BagError(
+                    f"{path}: topic {cfg.odom_topic}: not in the bag; set ingest.odom_topic (or '/tf')"
+                )
             if types[cfg.odom_topic] != rm.ODOMETRY:
-                raise BagError(f"{path}: topic {cfg.odom_topic}: type {types[cfg.odom_topic]}, expected {rm.ODOMETRY}")
+                raise BagError(
+                    f"{path}: topic {cfg.odom_topic}: type {types[cfg.odom_topic]}, expected {rm.ODOMETRY}"
+                )
         wanted = {cfg.scan_topic, cfg.odom_topic, "/tf_static", "/muqi/events"}
         if tilt_kind:
             wanted.add(cfg.tilt_topic)
@@ -199,21 +218,32 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
                     else:
                         m = reader.deserialize(raw, conn.msgtype)
                         stamp, frame = rm.stamp_ns(m.header.stamp), m.header.frame_id
-                        meta = (m.angle_min, m.angle_max, m.angle_increment, m.time_increment, m.scan_time,
-                                m.range_min, m.range_max)
+                        meta = (
+                            m.angle_min,
+                            m.angle_max,
+                            m.angle_increment,
+                            m.time_increment,
+                            m.scan_time,
+                            m.range_min,
+                            m.range_max,
+                        )
                         ranges = np.asarray(m.ranges, dtype=np.float32)
                     if scan_meta is None:
                         scan_meta, scan_frame = meta, frame
                     beams = len(ranges) if beams is None else beams
                     if len(ranges) != beams:
-                        skipped["scan: wrong beam count"] = skipped.get("scan: wrong beam count", 0) + 1
+                        skipped["scan: wrong beam count"] = (
+                            skipped.get("scan: wrong beam count", 0) + 1
+                        )
                         continue
                     scan_t.append(stamp)
                     scan_ranges.append(ranges)
                 elif topic == cfg.tilt_topic:
                     value = _tilt_value(reader, raw, conn.msgtype, tilt_kind, cfg, fast, log_ns)
                     if value is None:
-                        skipped["tilt: joint not in message"] = skipped.get("tilt: joint not in message", 0) + 1
+                        skipped["tilt: joint not in message"] = (
+                            skipped.get("tilt: joint not in message", 0) + 1
+                        )
                         continue
                     tilt_t.append(value[0])
                     tilt_v.append(value[1])
@@ -232,7 +262,9 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
                         r, p = tr.transform.rotation, tr.transform.translation
                         key = (tr.header.frame_id, tr.child_frame_id)
                         if topic == "/tf_static":
-                            static[key] = transform(matrix_from_quat(r.x, r.y, r.z, r.w), (p.x, p.y, p.z))
+                            static[key] = transform(
+                                matrix_from_quat(r.x, r.y, r.z, r.w), (p.x, p.y, p.z)
+                            )
                         elif key == (cfg.odom_frame, cfg.base_frame):
                             odom_t.append(rm.stamp_ns(tr.header.stamp))
                             odom_p.append((p.x, p.y, p.z, r.x, r.y, r.z, r.w))
@@ -244,7 +276,9 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
         except BagError:
             raise
         except Exception as exc:  # rosbags raises many types on corrupt data
-            raise BagError(f"{path}: bag is corrupt or truncated ({type(exc).__name__}: {exc})") from None
+            raise BagError(
+                f"{path}: bag is corrupt or truncated ({type(exc).__name__}: {exc})"
+            ) from None
     if not scan_t:
         raise BagError(f"{path}: topic {cfg.scan_topic}: no LaserScan messages")
     if len(odom_t) < 2:
@@ -260,11 +294,20 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
     if (~keep).any():
         skipped["scan: duplicate stamps"] = int((~keep).sum())
     st, ranges = st[keep], ranges[keep]
-    scans = ScanArrays(t=(st - t0) / 1e9, ranges=ranges, angle_min=float(scan_meta[0]),
-                       angle_increment=float(scan_meta[2]), time_increment=float(scan_meta[3]),
-                       range_min=float(scan_meta[5]), range_max=float(scan_meta[6]), frame_id=scan_frame)
+    scans = ScanArrays(
+        t=(st - t0) / 1e9,
+        ranges=ranges,
+        angle_min=float(scan_meta[0]),
+        angle_increment=float(scan_meta[2]),
+        time_increment=float(scan_meta[3]),
+        range_min=float(scan_meta[5]),
+        range_max=float(scan_meta[6]),
+        frame_id=scan_frame,
+    )
     if scans.time_increment <= 0:
-        notes.append(f"{cfg.scan_topic}: time_increment is {scans.time_increment}: beams placed at the scan stamp")
+        notes.append(
+            f"{cfg.scan_topic}: time_increment is {scans.time_increment}: beams placed at the scan stamp"
+        )
         scans.time_increment = 0.0
     if tilt_t:
         tt = tilt_t.array()
@@ -280,7 +323,11 @@ def read_mission(path: str | Path, cfg: IngestConfig | None = None, *,
         if tilt_kind:
             notes.append(f"{cfg.tilt_topic}: no usable tilt samples: 2D mode")
     odom = _pose_stream(odom_t, odom_p, t0, odom_frame, "odometry", path, skipped)
-    gt = _pose_stream(gt_t, gt_p, t0, "world", "ground truth", path, skipped) if len(gt_t) > 1 else None
+    gt = (
+        _pose_stream(gt_t, gt_p, t0, "world", "ground truth", path, skipped)
+        if len(gt_t) > 1
+        else None
+    )
     return MissionData(path, t0, scans, tilt_s, tilt_arr, odom, gt, static, events, notes, skipped)
 
 
@@ -289,16 +336,30 @@ def _is_cdr(reader: Any) -> bool:
     return bool(getattr(reader, "is2", False))
 
 
-def _odometry(reader: Any, raw: bytes, msgtype: str, fast: bool) -> tuple[int, str, str, tuple[float, ...]]:
+def _odometry(
+    reader: Any, raw: bytes, msgtype: str, fast: bool
+) -> tuple[int, str, str, tuple[float, ...]]:
     if fast:
         return cdr.decode_odometry_pose(raw)
     m = reader.deserialize(raw, msgtype)
     p, q = m.pose.pose.position, m.pose.pose.orientation
-    return rm.stamp_ns(m.header.stamp), m.header.frame_id, m.child_frame_id, (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+    return (
+        rm.stamp_ns(m.header.stamp),
+        m.header.frame_id,
+        m.child_frame_id,
+        (p.x, p.y, p.z, q.x, q.y, q.z, q.w),
+    )
 
 
-def _tilt_value(reader: Any, raw: bytes, msgtype: str, kind: str | None, cfg: IngestConfig, fast: bool,
-                log_ns: int) -> tuple[int, float] | None:
+def _tilt_value(
+    reader: Any,
+    raw: bytes,
+    msgtype: str,
+    kind: str | None,
+    cfg: IngestConfig,
+    fast: bool,
+    log_ns: int,
+) -> tuple[int, float] | None:
     """(stamp ns, tilt rad) of one tilt message, or None when the joint is absent."""
     if kind == "joint_state":
         if fast:
@@ -315,7 +376,9 @@ def _tilt_value(reader: Any, raw: bytes, msgtype: str, kind: str | None, cfg: In
     return log_ns, value
 
 
-def extrinsics(mission: MissionData, cfg: SweepConfig, base_frame: str = "base_link") -> tuple[np.ndarray, float, str]:
+def extrinsics(
+    mission: MissionData, cfg: SweepConfig, base_frame: str = "base_link"
+) -> tuple[np.ndarray, float, str]:
     """(T_base_motor (4, 4), laser offset d (m), where they came from): /tf_static, else the config."""
     T_bm = mission.static_tf.get((base_frame, "tilt_motor"))
     T_tl = mission.static_tf.get(("tilt_link", "laser"))
@@ -323,4 +386,8 @@ def extrinsics(mission: MissionData, cfg: SweepConfig, base_frame: str = "base_l
         return T_bm, float(T_tl[2, 3]), "/tf_static"
     T = np.eye(4)
     T[:3, 3] = cfg.motor_offset
-    return T, float(cfg.laser_offset), "config (no base_link -> tilt_motor and tilt_link -> laser in /tf_static)"
+    return (
+        T,
+        float(cfg.laser_offset),
+        "config (no base_link -> tilt_motor and tilt_link -> laser in /tf_static)",
+    )

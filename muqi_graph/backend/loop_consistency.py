@@ -120,20 +120,24 @@ def consistent_set(results: list[Any], odom: OdometryCovariance, confidence: flo
     G = nx.Graph()
     G.add_nodes_from(acc)
     for x, ka in enumerate(acc):
-        for kb in acc[x + 1:]:
+        for kb in acc[x + 1 :]:
             if cycle_distance(results[ka], results[kb], odom) <= gate:
                 G.add_edge(ka, kb)
     clique, _ = nx.max_weight_clique(G, weight=None)
     return set(clique)
 
 
-def reject_inconsistent(results: list[Any], odom: OdometryCovariance, confidence: float) -> list[Any]:
+def reject_inconsistent(
+    results: list[Any], odom: OdometryCovariance, confidence: float
+) -> list[Any]:
     """Refuse (in place) the accepted loops outside :func:`consistent_set`; returns ``results``."""
     keep = consistent_set(results, odom, confidence)
     n_acc = sum(r.accepted for r in results)
     for k, r in enumerate(results):
         if r.accepted and k not in keep:
             r.accepted = False
-            r.reason = (f"pairwise inconsistent: outside the largest set of mutually consistent loops "
-                        f"({len(keep)} of {n_acc})")
+            r.reason = (
+                f"pairwise inconsistent: outside the largest set of mutually consistent loops "
+                f"({len(keep)} of {n_acc})"
+            )
     return results

@@ -85,12 +85,14 @@ from scipy.spatial.transform import Rotation
 
 from muqi_graph.backend import scan_context as sc
 from muqi_graph.backend.constraint import MIN_RANGE, marginal_eigen, valid_points  # noqa: F401 (MIN_RANGE: loops.MIN_RANGE)
+from muqi_graph.backend.settings import LoopConfig
 from muqi_graph.backend.sweeps import Sweep
 from muqi_graph.geometry import invert
-from muqi_graph.backend.settings import LoopConfig
 
 # --- settings not (yet) in LoopConfig ---------------------------------------------------------
-HEADING_DRIFT_BASE_DEG = 10.0  # heading disagreement always tolerated between estimate and loop, deg
+HEADING_DRIFT_BASE_DEG = (
+    10.0  # heading disagreement always tolerated between estimate and loop, deg
+)
 HEADING_DRIFT_DEG_PER_M = 0.2  # and its growth with the travel between the two sweeps, deg/m
 MAX_TILT_DEG = 5.0  # roll / pitch of a loop between two poses of a ground robot
 # the earlier rule (degenerate_axis="refuse"): smallest marginal translation eigenvalue per
@@ -98,21 +100,29 @@ MAX_TILT_DEG = 5.0  # roll / pitch of a loop between two poses of a ground robot
 # (and lands within 1 cm with 0.07-0.17): no threshold on this figure separates them, hence "loosen"
 MIN_TRANSLATION_CONSTRAINT = 0.07
 MIN_ROTATION_CONSTRAINT = 0.05  # m^2, smallest marginal rotation eigenvalue per correspondence
-WEAK_AXIS_SIGMA = 10.0  # m: added std along a weak translation axis ("no information", still positive definite)
+WEAK_AXIS_SIGMA = (
+    10.0  # m: added std along a weak translation axis ("no information", still positive definite)
+)
 RESIDUAL_SIGMA_FLOOR = 0.005  # m
 SIGMA_FLOOR_T = 0.02  # m, per axis
 SIGMA_FLOOR_R_DEG = 0.25  # deg, per axis
 COARSE_LEVELS = ((4.0, 8.0), (2.0, 3.0), (1.0, 1.0))  # (voxel, max correspondence) multipliers
 ICP_ITERATIONS = (20, 15, 15)
-PLANAR_MAX_RATIO = 0.15  # a neighbourhood is a plane when its smallest / middle eigenvalue is below this
-REPRODUCIBLE_STEP = 1e-9  # m and rad: a registration's result is rounded to this (:func:`reproducible`)
+PLANAR_MAX_RATIO = (
+    0.15  # a neighbourhood is a plane when its smallest / middle eigenvalue is below this
+)
+REPRODUCIBLE_STEP = (
+    1e-9  # m and rad: a registration's result is rounded to this (:func:`reproducible`)
+)
 POINT_TO_PLANE_ITERATION_FACTOR = 2  # its iterations are cheaper and take smaller steps than GICP's
 ICP_RELATIVE_CHANGE = 1e-4  # ICP stops when fitness and RMSE change less than this (relative)
 SC_KEYS = 10  # ring-key neighbours compared with the full descriptor distance
 SC_Z_MIN = 0.10  # m: the descriptor sees the vertical structure between floor and ...
 SC_Z_MAX = 2.00  # ... this height (floor and ceiling would fill every bin alike)
 SC_RING_BLUR = 2.0  # rings: Gaussian smoothing along the range axis (tolerates ~0.5 m offsets)
-SUBMAP_CACHE = 16  # submaps kept during verification (bounds memory; rebuilding one gives the same submap)
+SUBMAP_CACHE = (
+    16  # submaps kept during verification (bounds memory; rebuilding one gives the same submap)
+)
 
 
 @dataclass
@@ -164,6 +174,7 @@ class LoopResult:
 
 # --- candidates -------------------------------------------------------------------------------
 
+
 def path_lengths(poses: list[np.ndarray]) -> np.ndarray:
     """(n,) cumulative path length of the estimated positions, m."""
     p = np.array([np.asarray(T)[:3, 3] for T in poses]).reshape(-1, 3)
@@ -189,8 +200,12 @@ def sweep_descriptor(sweep: Sweep) -> np.ndarray:
     return d
 
 
-def find_candidates(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
-                    descriptors: list[np.ndarray] | None = None) -> list[LoopCandidate]:
+def find_candidates(
+    sweeps: list[Sweep],
+    poses: list[np.ndarray],
+    cfg: LoopConfig,
+    descriptors: list[np.ndarray] | None = None,
+) -> list[LoopCandidate]:
     """Loop candidates (i < j) by pose proximity and Scan Context (rules in the module docstring).
 
     ``poses`` are the current estimates of T_world_sweep (4, 4), one per sweep; ``descriptors``
@@ -206,7 +221,9 @@ def find_candidates(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfi
     s = path_lengths(list(P))
     cache: dict[int, np.ndarray] = {} if descriptors is None else dict(enumerate(descriptors))
 
-    def desc(k: int) -> np.ndarray:  # computed when first needed (one candidate per sweep needs few)
+    def desc(
+        k: int,
+    ) -> np.ndarray:  # computed when first needed (one candidate per sweep needs few)
         if k not in cache:
             cache[k] = sweep_descriptor(sweeps[k])
         return cache[k]
@@ -231,8 +248,10 @@ def find_candidates(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfi
             sc_dist = {i: sc.distance(desc(i), desc(j))[0] for i in ranked}
         # Scan Context ranks the same pairs by place similarity; a pair outside the radius is not
         # proposed, as it could never pass the consistency gate of :func:`_check_consistency`
-        by_sc = sorted((i for i in prox if sc_dist.get(i, np.inf) <= cfg.scan_context_threshold),
-                       key=lambda i: sc_dist[i])
+        by_sc = sorted(
+            (i for i in prox if sc_dist.get(i, np.inf) <= cfg.scan_context_threshold),
+            key=lambda i: sc_dist[i],
+        )
         chosen: dict[int, str] = {}
         for a, b in zip(prox, by_sc + [None] * len(prox)):
             for i, source in ((a, "proximity"), (b, "scan_context")):
@@ -244,6 +263,7 @@ def find_candidates(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfi
 
 
 # --- verification -----------------------------------------------------------------------------
+
 
 @dataclass
 class _Submap:
@@ -308,12 +328,19 @@ def _register(src: _Submap, tgt: _Submap, guess: np.ndarray, cfg: LoopConfig) ->
             continue
         max_corr = cfg.max_correspondence * corr_mult
         p2p = cfg.registration == "point_to_plane"
-        crit = reg.ICPConvergenceCriteria(relative_fitness=ICP_RELATIVE_CHANGE, relative_rmse=ICP_RELATIVE_CHANGE,
-                                          max_iteration=it * POINT_TO_PLANE_ITERATION_FACTOR if p2p else it)
+        crit = reg.ICPConvergenceCriteria(
+            relative_fitness=ICP_RELATIVE_CHANGE,
+            relative_rmse=ICP_RELATIVE_CHANGE,
+            max_iteration=it * POINT_TO_PLANE_ITERATION_FACTOR if p2p else it,
+        )
         if p2p:
-            res = reg.registration_icp(s_pc, t_pc, max_corr, T, reg.TransformationEstimationPointToPlane(), crit)
+            res = reg.registration_icp(
+                s_pc, t_pc, max_corr, T, reg.TransformationEstimationPointToPlane(), crit
+            )
         else:
-            res = reg.registration_generalized_icp(s_pc, t_pc, max_corr, T, reg.TransformationEstimationForGeneralizedICP(), crit)
+            res = reg.registration_generalized_icp(
+                s_pc, t_pc, max_corr, T, reg.TransformationEstimationForGeneralizedICP(), crit
+            )
         T_new = np.asarray(res.transformation)
         if not np.isfinite(T_new).all():  # the solver breaks down on a degenerate problem
             return np.full((4, 4), np.nan)
@@ -330,7 +357,10 @@ def reproducible(T: np.ndarray) -> np.ndarray:
     the same loops (tests/test_loops.py). A value within 1e-15 of a rounding boundary could still
     flip; at 1e-9 steps that is about one loop in a million."""
     out = np.eye(4)
-    rv = np.round(Rotation.from_matrix(T[:3, :3]).as_rotvec() / REPRODUCIBLE_STEP) * REPRODUCIBLE_STEP
+    rv = (
+        np.round(Rotation.from_matrix(T[:3, :3]).as_rotvec() / REPRODUCIBLE_STEP)
+        * REPRODUCIBLE_STEP
+    )
     out[:3, :3] = Rotation.from_rotvec(rv).as_matrix()
     out[:3, 3] = np.round(T[:3, 3] / REPRODUCIBLE_STEP) * REPRODUCIBLE_STEP
     return out
@@ -342,8 +372,17 @@ def _verify(sub_i: _Submap, sub_j: _Submap, cand: LoopCandidate, cfg: LoopConfig
     T = _register(sub_j, sub_i, cand.initial_guess, cfg)
     if not np.isfinite(T).all():
         guess = np.asarray(cand.initial_guess).copy()
-        return LoopResult(cand, False, "degenerate: registration diverged", guess, np.zeros((6, 6)),
-                          0.0, float("inf"), 0.0, {"time_s": time.perf_counter() - t0})  # T_registered: NaN
+        return LoopResult(
+            cand,
+            False,
+            "degenerate: registration diverged",
+            guess,
+            np.zeros((6, 6)),
+            0.0,
+            float("inf"),
+            0.0,
+            {"time_s": time.perf_counter() - t0},
+        )  # T_registered: NaN
     mc = cfg.max_correspondence
     src = sub_j.fine_xyz
     src_i = src @ T[:3, :3].T + T[:3, 3]
@@ -367,11 +406,15 @@ def _verify(sub_i: _Submap, sub_j: _Submap, cand: LoopCandidate, cfg: LoopConfig
     J = np.hstack([n_src, np.cross(src[plane], n_src)])
     Hn = J.T @ J / max(len(J), 1)
     details = {"inliers": float(plane.sum()), "time_s": time.perf_counter() - t0}
-    res = LoopResult(cand, False, "", T, np.zeros((6, 6)), fitness, rmse, overlap, details, Hn, T.copy())
+    res = LoopResult(
+        cand, False, "", T, np.zeros((6, 6)), fitness, rmse, overlap, details, Hn, T.copy()
+    )
     return decide(res, cfg)
 
 
-def loop_information(Hn: np.ndarray, inliers: int, rmse: float, weak_axis: np.ndarray | None = None) -> np.ndarray:
+def loop_information(
+    Hn: np.ndarray, inliers: int, rmse: float, weak_axis: np.ndarray | None = None
+) -> np.ndarray:
     """(6, 6) information of a loop, (t, r) order (module docstring), from its per-correspondence
     normal matrix ``Hn``, its number of inliers and their point-to-plane RMSE (m).
 
@@ -441,22 +484,35 @@ def decide(res: LoopResult, cfg: LoopConfig) -> LoopResult:
     elif tilt > MAX_TILT_DEG:
         reason = f"tilt {tilt:.1f} deg > {MAX_TILT_DEG} deg"
     elif cfg.degenerate_axis == "refuse" and lam_t < MIN_TRANSLATION_CONSTRAINT:
-        reason = (f"degenerate: translation along {axis_txt} "
-                  f"constraint {lam_t:.3f} < {MIN_TRANSLATION_CONSTRAINT}")
+        reason = (
+            f"degenerate: translation along {axis_txt} "
+            f"constraint {lam_t:.3f} < {MIN_TRANSLATION_CONSTRAINT}"
+        )
     elif cfg.degenerate_axis == "loosen" and lam_t2 < cfg.weak_constraint:
-        reason = (f"degenerate: two translation directions constraint {lam_t:.3f}, {lam_t2:.3f} "
-                  f"< {cfg.weak_constraint}")
+        reason = (
+            f"degenerate: two translation directions constraint {lam_t:.3f}, {lam_t2:.3f} "
+            f"< {cfg.weak_constraint}"
+        )
     elif lam_r < MIN_ROTATION_CONSTRAINT:
         reason = f"degenerate: rotation constraint {lam_r:.3f} m^2 < {MIN_ROTATION_CONSTRAINT}"
     res.accepted, res.reason, res.T_ij = reason == "ok", reason, T
     res.information = loop_information(res.hessian, inliers, res.inlier_rmse, weak)
-    res.details.update({"correction_m": correction, "tilt_deg": tilt, "translation_constraint": lam_t,
-                        "translation_constraint_2": lam_t2, "rotation_constraint": lam_r,
-                        "weak_axis": 0.0 if weak is None else 1.0})
+    res.details.update(
+        {
+            "correction_m": correction,
+            "tilt_deg": tilt,
+            "translation_constraint": lam_t,
+            "translation_constraint_2": lam_t2,
+            "rotation_constraint": lam_r,
+            "weak_axis": 0.0 if weak is None else 1.0,
+        }
+    )
     return res
 
 
-def _check_consistency(result: LoopResult, poses: list[np.ndarray], travel: float, cfg: LoopConfig) -> LoopResult:
+def _check_consistency(
+    result: LoopResult, poses: list[np.ndarray], travel: float, cfg: LoopConfig
+) -> LoopResult:
     """Refuse an accepted loop that contradicts the trajectory estimate by more than its drift.
 
     The estimate (odometry or KISS-ICP) drifts by at most ``search_radius(travel)`` in position
@@ -475,34 +531,45 @@ def _check_consistency(result: LoopResult, poses: list[np.ndarray], travel: floa
     result.details.update({"estimate_disagreement_m": dt, "estimate_disagreement_deg": dr})
     if dt > max_t or dr > max_r:
         result.accepted = False
-        result.reason = (f"inconsistent with the trajectory estimate: {dt:.2f} m / {dr:.1f} deg "
-                         f"> {max_t:.2f} m / {max_r:.1f} deg allowed after {travel:.1f} m")
+        result.reason = (
+            f"inconsistent with the trajectory estimate: {dt:.2f} m / {dr:.1f} deg "
+            f"> {max_t:.2f} m / {max_r:.1f} deg allowed after {travel:.1f} m"
+        )
     return result
 
 
-def verify_candidate(sweeps: list[Sweep], poses: list[np.ndarray], cand: LoopCandidate,
-                     cfg: LoopConfig) -> LoopResult:
+def verify_candidate(
+    sweeps: list[Sweep], poses: list[np.ndarray], cand: LoopCandidate, cfg: LoopConfig
+) -> LoopResult:
     """Register the submap around ``cand.j`` to the one around ``cand.i`` and check the result."""
     sub_i = build_submap(sweeps, poses, cand.i, cfg)
     sub_j = build_submap(sweeps, poses, cand.j, cfg)
     return _verify(sub_i, sub_j, cand, cfg)
 
 
-def open3d_information(sweeps: list[Sweep], poses: list[np.ndarray], result: LoopResult,
-                       cfg: LoopConfig) -> np.ndarray:
+def open3d_information(
+    sweeps: list[Sweep], poses: list[np.ndarray], result: LoopResult, cfg: LoopConfig
+) -> np.ndarray:
     """Open3D's point-to-point information of a result in (t, r) order, unit noise (reference)."""
     sub_i = build_submap(sweeps, poses, result.candidate.i, cfg)
     sub_j = build_submap(sweeps, poses, result.candidate.j, cfg)
-    I = np.asarray(o3d.pipelines.registration.get_information_matrix_from_point_clouds(
-        sub_j.levels[-1], sub_i.levels[-1], cfg.max_correspondence, result.T_ij))
+    I = np.asarray(
+        o3d.pipelines.registration.get_information_matrix_from_point_clouds(
+            sub_j.levels[-1], sub_i.levels[-1], cfg.max_correspondence, result.T_ij
+        )
+    )
     order = [3, 4, 5, 0, 1, 2]
     return I[np.ix_(order, order)]
 
 
-def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
-                 progress: Callable[[int, int], None] | None = None,
-                 step_covariances: list[np.ndarray] | None = None,
-                 doubtful: set[int] | None = None) -> list[LoopResult]:
+def detect_loops(
+    sweeps: list[Sweep],
+    poses: list[np.ndarray],
+    cfg: LoopConfig,
+    progress: Callable[[int, int], None] | None = None,
+    step_covariances: list[np.ndarray] | None = None,
+    doubtful: set[int] | None = None,
+) -> list[LoopResult]:
     """Candidates, then verification of each (submaps cached), then the consistency gate of each
     accepted loop against ``poses`` (the trajectory estimate); ``progress(done, total)``.
 
@@ -535,9 +602,13 @@ def detect_loops(sweeps: list[Sweep], poses: list[np.ndarray], cfg: LoopConfig,
     return judge_loops(results, poses, cfg, step_covariances, doubtful)
 
 
-def judge_loops(results: list[LoopResult], poses: list[np.ndarray], cfg: LoopConfig,
-                step_covariances: list[np.ndarray] | None = None,
-                doubtful: set[int] | None = None) -> list[LoopResult]:
+def judge_loops(
+    results: list[LoopResult],
+    poses: list[np.ndarray],
+    cfg: LoopConfig,
+    step_covariances: list[np.ndarray] | None = None,
+    doubtful: set[int] | None = None,
+) -> list[LoopResult]:
     """Judge registrations (from :func:`detect_loops`, possibly made under another config) with
     ``cfg``: :func:`decide`, the consistency gate against ``poses``, then the pairwise
     consistency (see :func:`detect_loops`). Returns new results; the inputs are not modified.
@@ -560,7 +631,9 @@ def judge_loops(results: list[LoopResult], poses: list[np.ndarray], cfg: LoopCon
             r.reason = f"sweep {c.i if c.i in doubtful else c.j} is in a degraded segment (metrics.json health)"
         out.append(r)
     if cfg.pairwise_consistency and step_covariances is not None:
-        reject_inconsistent(out, OdometryCovariance(poses, step_covariances), cfg.pairwise_confidence)
+        reject_inconsistent(
+            out, OdometryCovariance(poses, step_covariances), cfg.pairwise_confidence
+        )
     return out
 
 

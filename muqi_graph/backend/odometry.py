@@ -39,8 +39,8 @@ from typing import Literal
 
 import numpy as np
 
-from muqi_graph.backend.sweeps import Sweep
 from muqi_graph.backend.settings import KissConfig
+from muqi_graph.backend.sweeps import Sweep
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert
 
@@ -94,21 +94,35 @@ def relative_poses(poses: list[np.ndarray]) -> list[np.ndarray]:
 def kiss_config(cfg: KissConfig, *, deskew: bool):  # noqa: ANN201 - kiss_icp.config.KISSConfig
     """``kiss_icp.config.KISSConfig`` with our settings (voxel, ranges, threshold, deskew)."""
     from kiss_icp.config import KISSConfig
-    from kiss_icp.config.config import AdaptiveThresholdConfig, DataConfig, MappingConfig, RegistrationConfig
+    from kiss_icp.config.config import (
+        AdaptiveThresholdConfig,
+        DataConfig,
+        MappingConfig,
+        RegistrationConfig,
+    )
 
     return KISSConfig(
         # one thread: KISS-ICP's TBB reductions sum in a run-dependent order, which made the same
         # bag give poses differing in the last bit from run to run (tests/test_determinism.py)
         registration=RegistrationConfig(max_num_threads=1),
         data=DataConfig(max_range=cfg.max_range, min_range=cfg.min_range, deskew=deskew),
-        mapping=MappingConfig(voxel_size=cfg.voxel_size, max_points_per_voxel=cfg.max_points_per_voxel),
-        adaptive_threshold=AdaptiveThresholdConfig(initial_threshold=cfg.initial_threshold,
-                                                   min_motion_th=cfg.min_motion_th),
+        mapping=MappingConfig(
+            voxel_size=cfg.voxel_size, max_points_per_voxel=cfg.max_points_per_voxel
+        ),
+        adaptive_threshold=AdaptiveThresholdConfig(
+            initial_threshold=cfg.initial_threshold, min_motion_th=cfg.min_motion_th
+        ),
     )
 
 
-def run_kiss_icp(sweeps: list[Sweep], cfg: KissConfig, *, odometry_prior: bool | None = None,
-                 deskew: Literal["ours", "kiss"] = "ours", min_points: int = MIN_POINTS) -> IcpOdometryResult:
+def run_kiss_icp(
+    sweeps: list[Sweep],
+    cfg: KissConfig,
+    *,
+    odometry_prior: bool | None = None,
+    deskew: Literal["ours", "kiss"] = "ours",
+    min_points: int = MIN_POINTS,
+) -> IcpOdometryResult:
     """Register the sweeps in order with KISS-ICP.
 
     Args:
@@ -130,7 +144,9 @@ def run_kiss_icp(sweeps: list[Sweep], cfg: KissConfig, *, odometry_prior: bool |
     if deskew not in ("ours", "kiss"):
         raise InputError(f"run_kiss_icp: deskew must be 'ours' or 'kiss', not {deskew!r}")
     if not sweeps:
-        raise InputError("run_kiss_icp: no sweeps to register (the mission produced none, or all were skipped)")
+        raise InputError(
+            "run_kiss_icp: no sweeps to register (the mission produced none, or all were skipped)"
+        )
     prior = cfg.use_odometry_prior if odometry_prior is None else bool(odometry_prior)
     from kiss_icp.kiss_icp import KissICP
 
@@ -161,7 +177,9 @@ def run_kiss_icp(sweeps: list[Sweep], cfg: KissConfig, *, odometry_prior: bool |
             predicted = kiss.last_pose @ delta
             kiss.last_pose = predicted
             # in "kiss" mode the neighbours' KISS poses are end-of-sweep poses: keep that convention
-            raw_poses.append(predicted @ (_se3_power(delta, s_ref - 1.0) if kiss_deskew and moving else to_ref))
+            raw_poses.append(
+                predicted @ (_se3_power(delta, s_ref - 1.0) if kiss_deskew and moving else to_ref)
+            )
             out.used.append(False)
             out.fitness.append(float("nan"))
             out.sigma.append(float("nan"))
@@ -190,20 +208,26 @@ def run_kiss_icp(sweeps: list[Sweep], cfg: KissConfig, *, odometry_prior: bool |
     return out
 
 
-def _prepare(sweep: Sweep, cfg: KissConfig, with_times: bool) -> tuple[np.ndarray, np.ndarray | None, float]:
+def _prepare(
+    sweep: Sweep, cfg: KissConfig, with_times: bool
+) -> tuple[np.ndarray, np.ndarray | None, float]:
     """Valid points (finite, inside the range window), their normalised stamps and s(t_ref).
 
     Returns (points (M, 3) float64, stamps (M,) in [0, 1] or None when unusable, s_ref in [0, 1]).
     """
     pts = np.asarray(sweep.points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"run_kiss_icp: sweep {sweep.index}: points must be (N, 3), not {pts.shape}")
+        raise InputError(
+            f"run_kiss_icp: sweep {sweep.index}: points must be (N, 3), not {pts.shape}"
+        )
     keep = np.all(np.isfinite(pts), axis=1)
     times = None
     if with_times:
         times = np.asarray(sweep.times)
         if times.shape != (len(pts),):
-            raise InputError(f"run_kiss_icp: sweep {sweep.index}: {times.shape} times for {len(pts)} points")
+            raise InputError(
+                f"run_kiss_icp: sweep {sweep.index}: {times.shape} times for {len(pts)} points"
+            )
         if times.dtype.kind == "f":
             keep &= np.isfinite(times)
     r = np.linalg.norm(np.where(keep[:, None], pts, 0.0), axis=1)
@@ -215,14 +239,19 @@ def _prepare(sweep: Sweep, cfg: KissConfig, with_times: bool) -> tuple[np.ndarra
         return pts, None, s_ref
     t = times[keep]
     t0 = t.min()
-    rel = (t - t0).astype(np.float64)  # subtract first in the native dtype (int64 epoch ns stay exact)
+    rel = (t - t0).astype(
+        np.float64
+    )  # subtract first in the native dtype (int64 epoch ns stay exact)
     width = float(rel.max())
     if not np.isfinite(width) or width <= 0.0:
         return pts, None, s_ref  # all-equal stamps would abort the process inside KISS-ICP
     absolute = float(np.max(np.abs(np.asarray([t0, t.max()], dtype=np.float64)))) > _EPOCH_SCALE_S
     if absolute:
-        warnings.warn(f"sweep {sweep.index}: point times look absolute (epoch-scale), not relative to t_ref; "
-                      "normalising them per sweep", stacklevel=3)
+        warnings.warn(
+            f"sweep {sweep.index}: point times look absolute (epoch-scale), not relative to t_ref; "
+            "normalising them per sweep",
+            stacklevel=3,
+        )
     else:
         s_ref = float(np.clip(-float(t0) / width, 0.0, 1.0))  # where t = 0 (t_ref) falls
     return pts, rel / width, s_ref
@@ -254,8 +283,11 @@ def _left_jacobian(w: np.ndarray) -> np.ndarray:
     W = _hat(w)
     if theta < 1e-8:
         return np.eye(3) + 0.5 * W
-    return (np.eye(3) + (1.0 - np.cos(theta)) / theta**2 * W
-            + (theta - np.sin(theta)) / theta**3 * (W @ W))
+    return (
+        np.eye(3)
+        + (1.0 - np.cos(theta)) / theta**2 * W
+        + (theta - np.sin(theta)) / theta**3 * (W @ W)
+    )
 
 
 def _rodrigues(w: np.ndarray) -> np.ndarray:

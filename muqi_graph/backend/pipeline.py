@@ -26,10 +26,15 @@ from typing import Any
 import numpy as np
 
 from muqi_graph.backend.beams import interpolate_poses
-from muqi_graph.backend.health import degraded_segments, distrusted_odometry, doubtful_sweeps, health_report
+from muqi_graph.backend.health import (
+    degraded_segments,
+    distrusted_odometry,
+    doubtful_sweeps,
+    health_report,
+)
 from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_mission
-from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps
 from muqi_graph.backend.settings import GraphConfig
+from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps
 from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert, quats_from_matrices
@@ -60,7 +65,9 @@ class ProcessResult:
     graph_errors: tuple[float, float] = (float("nan"), float("nan"))  # initial, final
     health: dict[str, Any] = field(default_factory=dict)  # degraded segments (backend/health.py)
     frame: str = "odom"  # of every pose above but the wheel and KISS-ICP ones: "odom", or "grid" (survey control)
-    control: dict[str, Any] = field(default_factory=dict)  # the stations' residuals (backend/control.py)
+    control: dict[str, Any] = field(
+        default_factory=dict
+    )  # the stations' residuals (backend/control.py)
 
 
 def peak_memory_mb() -> float:
@@ -73,7 +80,9 @@ def _reporter(progress: Progress | None) -> Progress:
     return progress if progress is not None else (lambda stage, done, total: None)
 
 
-def _stage(timings: dict[str, float], name: str, t0: float, memory: dict[str, float] | None = None) -> float:
+def _stage(
+    timings: dict[str, float], name: str, t0: float, memory: dict[str, float] | None = None
+) -> float:
     """Record a stage's wall time (s) and the process's peak resident memory so far (MB)."""
     now = time.perf_counter()
     timings[name] = now - t0
@@ -103,9 +112,15 @@ def wheel_information(T: np.ndarray, cfg: GraphConfig) -> np.ndarray:
     return np.diag([1 / s_x**2, 1 / s_y**2, 1 / 0.1**2, 1 / 0.05**2, 1 / 0.05**2, 1 / s_yaw**2])
 
 
-def build_graph(wheel: list[np.ndarray], kiss: list[np.ndarray], kiss_used: list[bool], loops: list[Any],
-                cfg: GraphConfig, kiss_hessians: list[np.ndarray] | None = None,
-                distrust: tuple[set[int], set[int]] = (set(), set())) -> PoseGraph:
+def build_graph(
+    wheel: list[np.ndarray],
+    kiss: list[np.ndarray],
+    kiss_used: list[bool],
+    loops: list[Any],
+    cfg: GraphConfig,
+    kiss_hessians: list[np.ndarray] | None = None,
+    distrust: tuple[set[int], set[int]] = (set(), set()),
+) -> PoseGraph:
     """Pose3 graph over the sweeps: KISS-ICP and wheel-odometry between factors, verified loops
     (robust). Initial values: the KISS-ICP chain anchored at the first wheel pose.
 
@@ -145,18 +160,33 @@ def solve_graph(graph: PoseGraph, cfg: GraphConfig, **extra: Any) -> Any:
     its other keyword arguments (e.g. survey control's position priors, ``backend/control.py``)."""
     from muqi_graph.solver.pose_graph import optimize_graph
 
-    return optimize_graph(graph, robust_kernel=cfg.robust_kernel, max_iterations=cfg.max_iterations,
-                          ground_prior_sigma_rad=None if cfg.ground_prior_sigma_deg is None
-                          else float(np.deg2rad(cfg.ground_prior_sigma_deg)), **extra)
+    return optimize_graph(
+        graph,
+        robust_kernel=cfg.robust_kernel,
+        max_iterations=cfg.max_iterations,
+        ground_prior_sigma_rad=None
+        if cfg.ground_prior_sigma_deg is None
+        else float(np.deg2rad(cfg.ground_prior_sigma_deg)),
+        **extra,
+    )
 
 
 def loop_edges(loops: list[Any]) -> list[Edge]:
     """Robust edges of the accepted loops (``loops.LoopResult``)."""
-    return [Edge(lp.candidate.i, lp.candidate.j, lp.T_ij, lp.information, robust=True) for lp in loops if lp.accepted]
+    return [
+        Edge(lp.candidate.i, lp.candidate.j, lp.T_ij, lp.information, robust=True)
+        for lp in loops
+        if lp.accepted
+    ]
 
 
-def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.ndarray], odom: PoseStream,
-                  frame: str = "odom") -> PoseStream:
+def trajectory_at(
+    times: np.ndarray,
+    sweeps: list[Sweep],
+    optimized: list[np.ndarray],
+    odom: PoseStream,
+    frame: str = "odom",
+) -> PoseStream:
     """Per-time poses: wheel odometry at each time, corrected by the optimised sweep poses (in
     ``frame``: the odometry frame, or the grid of survey control).
 
@@ -166,9 +196,16 @@ def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.nda
     t_ref = np.array([s.t_ref for s in sweeps])
     corr = [T @ invert(s.T_odom_ref) for T, s in zip(optimized, sweeps)]
     corr_arr = np.array(corr)
-    cstream = PoseStream(t_ref, corr_arr[:, :3, 3], quats_from_matrices(corr_arr[:, :3, :3]), "odom")
+    cstream = PoseStream(
+        t_ref, corr_arr[:, :3, 3], quats_from_matrices(corr_arr[:, :3, :3]), "odom"
+    )
     if len(sweeps) == 1:
-        cstream = PoseStream(np.r_[t_ref, t_ref + 1.0], np.repeat(cstream.xyz, 2, 0), np.repeat(cstream.quat, 2, 0), "odom")
+        cstream = PoseStream(
+            np.r_[t_ref, t_ref + 1.0],
+            np.repeat(cstream.xyz, 2, 0),
+            np.repeat(cstream.quat, 2, 0),
+            "odom",
+        )
     Rc, pc = interpolate_poses(cstream, times)
     Ro, po = interpolate_poses(odom, times)
     R = np.einsum("pij,pjk->pik", Rc, Ro)
@@ -179,7 +216,13 @@ def trajectory_at(times: np.ndarray, sweeps: list[Sweep], optimized: list[np.nda
 def optimized_odometry(result: ProcessResult) -> PoseStream:
     """The optimised trajectory at every odometry stamp (for placing beams): wheel odometry
     corrected by the optimised sweep poses, in ``result.frame``."""
-    return trajectory_at(result.mission.odom.t, result.sweeps, result.optimized_poses, result.mission.odom, result.frame)
+    return trajectory_at(
+        result.mission.odom.t,
+        result.sweeps,
+        result.optimized_poses,
+        result.mission.odom,
+        result.frame,
+    )
 
 
 @dataclass
@@ -210,7 +253,9 @@ def odometry_step_covariances(graph: PoseGraph, n: int) -> list[np.ndarray]:
     return [np.linalg.inv(I + 1e-12 * np.eye(6)) for I in info]
 
 
-def prepare_mission(bag: str, config: MuqiConfig, progress: Progress | None = None) -> PreparedMission:
+def prepare_mission(
+    bag: str, config: MuqiConfig, progress: Progress | None = None
+) -> PreparedMission:
     """Ingest, sweeps and KISS-ICP odometry of one bag.
 
     Raises:
@@ -226,23 +271,42 @@ def prepare_mission(bag: str, config: MuqiConfig, progress: Progress | None = No
     mission = read_mission(bag, config.ingest, memory_budget_mb=config.limits.memory_budget_mb)
     t = _stage(timings, "ingest", t, memory)
     report("sweeps", 0, 1)
-    T_base_motor, laser_offset, ext_source = extrinsics(mission, config.sweeps, config.ingest.base_frame)
+    T_base_motor, laser_offset, ext_source = extrinsics(
+        mission, config.sweeps, config.ingest.base_frame
+    )
     sweeps, sweep_report = assemble_sweeps(mission, T_base_motor, laser_offset, config.sweeps)
     if len(sweeps) < 2:
-        raise InputError(f"{bag}: only {len(sweeps)} usable sweep(s) ({len(sweep_report.skipped)} skipped with "
-                         f"fewer than {config.sweeps.min_points} points); nothing to register")
+        raise InputError(
+            f"{bag}: only {len(sweeps)} usable sweep(s) ({len(sweep_report.skipped)} skipped with "
+            f"fewer than {config.sweeps.min_points} points); nothing to register"
+        )
     t = _stage(timings, "sweeps", t, memory)
     report("kiss-icp", 0, len(sweeps))
     icp = run_kiss_icp(sweeps, config.kiss)
     _stage(timings, "kiss-icp", t, memory)
     anchor = sweeps[0].T_odom_ref @ invert(icp.poses[0])
     kiss_odom = [anchor @ T for T in icp.poses]
-    return PreparedMission(mission, sweeps, sweep_report, ext_source, T_base_motor, laser_offset, icp, kiss_odom,
-                           timings, memory)
+    return PreparedMission(
+        mission,
+        sweeps,
+        sweep_report,
+        ext_source,
+        T_base_motor,
+        laser_offset,
+        icp,
+        kiss_odom,
+        timings,
+        memory,
+    )
 
 
-def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress | None = None,
-                   registrations: list[Any] | None = None, control: Any = None) -> ProcessResult:
+def finish_mission(
+    prep: PreparedMission,
+    config: MuqiConfig,
+    progress: Progress | None = None,
+    registrations: list[Any] | None = None,
+    control: Any = None,
+) -> ProcessResult:
     """Loop closures, the pose graph and the per-scan trajectory of a prepared mission.
 
     ``registrations``: the loops of an earlier finish of the same ``prep`` (``result.loops``):
@@ -273,18 +337,31 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
 
         hessians = consecutive_hessians(sweeps, kiss_odom)
     segments = degraded_segments(mission, sweeps, wheel, kiss_odom, icp.used, hessians)
-    distrust = distrusted_odometry(mission, sweeps, wheel, kiss_odom, icp.used, hessians, segments) \
-        if config.graph.distrust_factor > 1.0 else (set(), set())
+    distrust = (
+        distrusted_odometry(mission, sweeps, wheel, kiss_odom, icp.used, hessians, segments)
+        if config.graph.distrust_factor > 1.0
+        else (set(), set())
+    )
     odometry_graph = build_graph(wheel, icp.poses, icp.used, [], config.graph, hessians, distrust)
     t_odometry_graph = time.perf_counter() - t
     t = time.perf_counter()
     loops: list[Any] = []
     if config.loops.enabled:
         doubtful = doubtful_sweeps(sweeps, segments)
-        step_cov = odometry_step_covariances(odometry_graph, len(sweeps)) if config.loops.pairwise_consistency else None
+        step_cov = (
+            odometry_step_covariances(odometry_graph, len(sweeps))
+            if config.loops.pairwise_consistency
+            else None
+        )
         if registrations is None:
-            loops = detect_loops(sweeps, kiss_odom, config.loops, progress=lambda d, n: report("loops", d, n),
-                                 step_covariances=step_cov, doubtful=doubtful)
+            loops = detect_loops(
+                sweeps,
+                kiss_odom,
+                config.loops,
+                progress=lambda d, n: report("loops", d, n),
+                step_covariances=step_cov,
+                doubtful=doubtful,
+            )
         else:
             loops = judge_loops(registrations, kiss_odom, config.loops, step_cov, doubtful)
     t = _stage(timings, "loops", t, memory)
@@ -302,15 +379,37 @@ def finish_mission(prep: PreparedMission, config: MuqiConfig, progress: Progress
     timings["graph"] += t_odometry_graph
     scan_poses = trajectory_at(mission.scans.t, sweeps, optimized, mission.odom, frame)
     _stage(timings, "trajectory", t, memory)
-    return ProcessResult(mission, sweeps, prep.sweep_report, prep.extrinsics_source, prep.T_base_motor, prep.laser_offset,
-                         wheel, kiss_odom, optimized, loops, graph,
-                         scan_poses, timings, memory, (result.initial_error, result.final_error),
-                         health_report(segments)
-                         | {"graph_loosened": {"wheel_pairs": sorted(distrust[0]), "kiss_pairs": sorted(distrust[1])}},
-                         frame, control_report)
+    return ProcessResult(
+        mission,
+        sweeps,
+        prep.sweep_report,
+        prep.extrinsics_source,
+        prep.T_base_motor,
+        prep.laser_offset,
+        wheel,
+        kiss_odom,
+        optimized,
+        loops,
+        graph,
+        scan_poses,
+        timings,
+        memory,
+        (result.initial_error, result.final_error),
+        health_report(segments)
+        | {
+            "graph_loosened": {
+                "wheel_pairs": sorted(distrust[0]),
+                "kiss_pairs": sorted(distrust[1]),
+            }
+        },
+        frame,
+        control_report,
+    )
 
 
-def process_mission(bag: str, config: MuqiConfig, progress: Progress | None = None, control: Any = None) -> ProcessResult:
+def process_mission(
+    bag: str, config: MuqiConfig, progress: Progress | None = None, control: Any = None
+) -> ProcessResult:
     """Run the whole back end on one bag (:func:`prepare_mission`, then :func:`finish_mission`,
     with survey ``control`` if given).
 

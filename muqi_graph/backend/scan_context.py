@@ -30,8 +30,13 @@ MAX_RADIUS = 6.0
 MIN_RADIUS = 0.35  # drops the robot's own body and mast
 
 
-def descriptor(points: np.ndarray, num_rings: int = NUM_RINGS, num_sectors: int = NUM_SECTORS,
-               max_radius: float = MAX_RADIUS, min_radius: float = MIN_RADIUS) -> np.ndarray:
+def descriptor(
+    points: np.ndarray,
+    num_rings: int = NUM_RINGS,
+    num_sectors: int = NUM_SECTORS,
+    max_radius: float = MAX_RADIUS,
+    min_radius: float = MIN_RADIUS,
+) -> np.ndarray:
     """(num_rings, num_sectors) max-height grid of ``points`` (N, 3), m.
 
     Ring ``r`` covers horizontal distances [r, r + 1) * max_radius / num_rings; sector ``s``

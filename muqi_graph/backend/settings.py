@@ -13,30 +13,52 @@ class IngestConfig(Section):
     """How the offline side reads a bag: topic and type mapping, never assumed from our own names."""
 
     scan_topic: str = Field("/scan", description="sensor_msgs/LaserScan topic")
-    tilt_topic: str | None = Field("/tilt", description="tilt source topic; None = no tilt (2D mode)")
+    tilt_topic: str | None = Field(
+        "/tilt", description="tilt source topic; None = no tilt (2D mode)"
+    )
     tilt_type: Literal["auto", "joint_state", "float", "int32"] = Field(
-        "auto", description="JointState (by joint name), std_msgs Float32/Float64, or Int32 (deg, as hobby servos publish)")
+        "auto",
+        description="JointState (by joint name), std_msgs Float32/Float64, or Int32 (deg, as hobby servos publish)",
+    )
     tilt_joint: str = Field("tilt_joint", description="joint name in a JointState tilt source")
-    tilt_units: Literal["rad", "deg"] = Field("rad", description="units of a Float32/Float64 tilt source (Int32 is always deg)")
+    tilt_units: Literal["rad", "deg"] = Field(
+        "rad", description="units of a Float32/Float64 tilt source (Int32 is always deg)"
+    )
     tilt_interpolation: Literal["hold", "linear"] = Field(
-        "hold", description="hold: the last sample (a stepper publishing every step); linear: between samples (a servo)")
-    odom_topic: str = Field("/odom", description="nav_msgs/Odometry topic, or '/tf' to take odom_frame -> base_frame from /tf")
+        "hold",
+        description="hold: the last sample (a stepper publishing every step); linear: between samples (a servo)",
+    )
+    odom_topic: str = Field(
+        "/odom",
+        description="nav_msgs/Odometry topic, or '/tf' to take odom_frame -> base_frame from /tf",
+    )
     odom_frame: str = "odom"
     base_frame: str = "base_link"
-    ground_truth_topic: str = Field("/ground_truth/odom", description="simulator ground truth (used only for evaluation)")
+    ground_truth_topic: str = Field(
+        "/ground_truth/odom", description="simulator ground truth (used only for evaluation)"
+    )
 
 
 class SweepConfig(Section):
     """Sweep assembly: a sweep is one half-nod of the mount, or a fixed duration without nodding."""
 
-    mode: Literal["auto", "nodding", "fixed"] = Field("auto", description="auto: nodding when the tilt moves, else fixed")
+    mode: Literal["auto", "nodding", "fixed"] = Field(
+        "auto", description="auto: nodding when the tilt moves, else fixed"
+    )
     fixed_duration_s: float = Field(1.0, gt=0, description="sweep length without nodding, s")
-    min_points: int = Field(300, ge=1, description="sweeps with fewer valid points are skipped (and counted)")
+    min_points: int = Field(
+        300, ge=1, description="sweeps with fewer valid points are skipped (and counted)"
+    )
     deskew: Literal["per_beam", "none"] = Field(
-        "per_beam", description="per_beam: every beam with its own odometry pose and tilt; none: one pose per scan")
+        "per_beam",
+        description="per_beam: every beam with its own odometry pose and tilt; none: one pose per scan",
+    )
     motor_offset: tuple[float, float, float] = Field(
-        (0.0, 0.0, 0.25), description="tilt_motor in base_link when the bag has no /tf_static, m")
-    laser_offset: float = Field(0.04, description="d, laser along the motor Z axis when the bag has no /tf_static, m")
+        (0.0, 0.0, 0.25), description="tilt_motor in base_link when the bag has no /tf_static, m"
+    )
+    laser_offset: float = Field(
+        0.04, description="d, laser along the motor Z axis when the bag has no /tf_static, m"
+    )
 
 
 class KissConfig(Section):
@@ -48,59 +70,129 @@ class KissConfig(Section):
     max_points_per_voxel: int = Field(20, ge=1)
     initial_threshold: float = Field(0.5, gt=0, description="m")
     min_motion_th: float = Field(0.02, ge=0, description="m")
-    use_odometry_prior: bool = Field(True, description="initial guess of each registration from wheel odometry, not constant velocity")
+    use_odometry_prior: bool = Field(
+        True,
+        description="initial guess of each registration from wheel odometry, not constant velocity",
+    )
 
 
 class LoopConfig(Section):
     """Loop closure candidates and their verification."""
 
     enabled: bool = True
-    search_radius: float = Field(3.0, gt=0, description="candidate if the estimated poses are this close, m")
-    min_travel: float = Field(8.0, gt=0, description="only after this much travel between the two sweeps, m")
-    drift_fraction: float = Field(0.03, ge=0, description="growth of the search radius per metre travelled between the two sweeps (drift of the KISS-ICP estimate the candidates come from)")
-    max_candidates_per_sweep: int = Field(1, ge=1, description="best-ranked candidates verified per sweep (verification is the costly step)")
-    use_scan_context: bool = Field(True, description="also propose candidates by Scan Context descriptor")
-    scan_context_threshold: float = Field(0.25, gt=0, le=1, description="max descriptor distance of a candidate")
-    submap_sweeps: int = Field(0, ge=0, description="neighbouring sweeps merged on each side to make a submap (a half-nod is already a full 3D scan)")
+    search_radius: float = Field(
+        3.0, gt=0, description="candidate if the estimated poses are this close, m"
+    )
+    min_travel: float = Field(
+        8.0, gt=0, description="only after this much travel between the two sweeps, m"
+    )
+    drift_fraction: float = Field(
+        0.03,
+        ge=0,
+        description="growth of the search radius per metre travelled between the two sweeps (drift of the KISS-ICP estimate the candidates come from)",
+    )
+    max_candidates_per_sweep: int = Field(
+        1,
+        ge=1,
+        description="best-ranked candidates verified per sweep (verification is the costly step)",
+    )
+    use_scan_context: bool = Field(
+        True, description="also propose candidates by Scan Context descriptor"
+    )
+    scan_context_threshold: float = Field(
+        0.25, gt=0, le=1, description="max descriptor distance of a candidate"
+    )
+    submap_sweeps: int = Field(
+        0,
+        ge=0,
+        description="neighbouring sweeps merged on each side to make a submap (a half-nod is already a full 3D scan)",
+    )
     voxel_size: float = Field(0.05, gt=0, description="m")
     max_correspondence: float = Field(0.15, gt=0, description="m")
     registration: Literal["point_to_plane", "gicp"] = Field(
-        "point_to_plane", description="loop registration: point-to-plane ICP, or generalized ICP (biased on a nodding "
-        "lidar's sparse scan lines, backend/loops.py)")
-    min_fitness: float = Field(0.6, gt=0, le=1, description="fraction of source points with a correspondence")
+        "point_to_plane",
+        description="loop registration: point-to-plane ICP, or generalized ICP (biased on a nodding "
+        "lidar's sparse scan lines, backend/loops.py)",
+    )
+    min_fitness: float = Field(
+        0.6, gt=0, le=1, description="fraction of source points with a correspondence"
+    )
     max_rmse: float = Field(0.04, gt=0, description="point-to-plane inlier RMSE, m")
     min_overlap: float = Field(0.5, gt=0, le=1, description="mutual overlap of the two submaps")
-    max_correction: float = Field(2.0, gt=0, description="refuse a loop whose correction exceeds this, m")
+    max_correction: float = Field(
+        2.0, gt=0, description="refuse a loop whose correction exceeds this, m"
+    )
     degenerate_axis: Literal["loosen", "refuse"] = Field(
-        "loosen", description="a loop whose registration leaves one translation direction weakly constrained (a drift's "
+        "loosen",
+        description="a loop whose registration leaves one translation direction weakly constrained (a drift's "
         "axis): loosen = accept it with no information along that axis and the trajectory estimate's value there "
-        "(backend/loops.py decide); refuse = refuse it below the fixed constraint threshold (the earlier rule)")
-    weak_constraint: float = Field(0.12, gt=0, description="translation directions whose per-correspondence constraint "  # = constraint.WELL_CONSTRAINED
-                                   "(marginal eigenvalue, at most 1) is below this are weak; two weak directions: refused")
-    pairwise_consistency: bool = Field(True, description="keep only the largest set of accepted loops that agree with each "
-                                       "other and the odometry (backend/loop_consistency.py)")
-    pairwise_confidence: float = Field(0.999, gt=0, lt=1, description="chi-square confidence of the pairwise test")
+        "(backend/loops.py decide); refuse = refuse it below the fixed constraint threshold (the earlier rule)",
+    )
+    weak_constraint: float = Field(
+        0.12,
+        gt=0,
+        description="translation directions whose per-correspondence constraint "  # = constraint.WELL_CONSTRAINED
+        "(marginal eigenvalue, at most 1) is below this are weak; two weak directions: refused",
+    )
+    pairwise_consistency: bool = Field(
+        True,
+        description="keep only the largest set of accepted loops that agree with each "
+        "other and the odometry (backend/loop_consistency.py)",
+    )
+    pairwise_confidence: float = Field(
+        0.999, gt=0, lt=1, description="chi-square confidence of the pairwise test"
+    )
 
 
 class GraphConfig(Section):
     """GTSAM pose graph over the sweeps."""
 
     use_wheel_odometry: bool = True
-    wheel_sigma_along_per_m: float = Field(0.01, gt=0, description="wheel odometry std of the distance driven, per m (scale: wheel radius and slip)")
-    wheel_sigma_lateral_per_m: float = Field(0.05, gt=0, description="wheel odometry sideways std per m travelled")
-    wheel_sigma_yaw_per_rad: float = Field(0.05, gt=0, description="wheel odometry heading std per rad turned")
-    wheel_sigma_yaw_per_m: float = Field(0.02, gt=0, description="wheel odometry heading std per m travelled (slip), rad/m")
-    kiss_sigma_xyz: float = Field(0.02, gt=0, description="KISS-ICP between-sweep translation std, m")
-    kiss_sigma_rot_deg: float = Field(0.5, gt=0, description="KISS-ICP between-sweep rotation std, deg")
+    wheel_sigma_along_per_m: float = Field(
+        0.01,
+        gt=0,
+        description="wheel odometry std of the distance driven, per m (scale: wheel radius and slip)",
+    )
+    wheel_sigma_lateral_per_m: float = Field(
+        0.05, gt=0, description="wheel odometry sideways std per m travelled"
+    )
+    wheel_sigma_yaw_per_rad: float = Field(
+        0.05, gt=0, description="wheel odometry heading std per rad turned"
+    )
+    wheel_sigma_yaw_per_m: float = Field(
+        0.02, gt=0, description="wheel odometry heading std per m travelled (slip), rad/m"
+    )
+    kiss_sigma_xyz: float = Field(
+        0.02, gt=0, description="KISS-ICP between-sweep translation std, m"
+    )
+    kiss_sigma_rot_deg: float = Field(
+        0.5, gt=0, description="KISS-ICP between-sweep rotation std, deg"
+    )
     kiss_information: Literal["constant", "registration"] = Field(
-        "registration", description="constant: kiss_sigma_* in every direction; registration: looser along the directions the "
-        "sweeps' geometry leaves weakly constrained (a featureless drift), see backend/constraint.py")
-    distrust_factor: float = Field(10.0, ge=1.0, description="sigma multiplier of the odometry source judged wrong where "
-                                   "wheels and KISS-ICP disagree between two sweeps (backend/health.py); 1 = off")
+        "registration",
+        description="constant: kiss_sigma_* in every direction; registration: looser along the directions the "
+        "sweeps' geometry leaves weakly constrained (a featureless drift), see backend/constraint.py",
+    )
+    distrust_factor: float = Field(
+        10.0,
+        ge=1.0,
+        description="sigma multiplier of the odometry source judged wrong where "
+        "wheels and KISS-ICP disagree between two sweeps (backend/health.py); 1 = off",
+    )
     robust_kernel: Literal["none", "huber", "cauchy"] = "cauchy"
-    ground_prior_sigma_deg: float | None = Field(1.0, description="roll/pitch prior of a ground robot; None = off")
+    ground_prior_sigma_deg: float | None = Field(
+        1.0, description="roll/pitch prior of a ground robot; None = off"
+    )
     max_iterations: int = Field(100, ge=1)
-    control_sigma_m: float = Field(0.01, gt=0, description="std of a survey-control station's position (survey and "
-                                   "timing), m, per axis (muqi process --control)")
-    control_rigid_max_residual_m: float = Field(1.0, gt=0, description="a station further than this from the rigid fit "
-                                                "of the stations to the unadjusted solution is refused (a gross blunder), m")
+    control_sigma_m: float = Field(
+        0.01,
+        gt=0,
+        description="std of a survey-control station's position (survey and "
+        "timing), m, per axis (muqi process --control)",
+    )
+    control_rigid_max_residual_m: float = Field(
+        1.0,
+        gt=0,
+        description="a station further than this from the rigid fit "
+        "of the stations to the unadjusted solution is refused (a gross blunder), m",
+    )

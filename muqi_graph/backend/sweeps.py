@@ -46,7 +46,11 @@ class _SweepArray:
     def __get__(self, sweep: Sweep | None, owner: type | None = None) -> Any:
         if sweep is None:
             return self
-        return getattr(sweep, self.slot) if sweep._source is None else getattr(sweep._cloud(), self.name)
+        return (
+            getattr(sweep, self.slot)
+            if sweep._source is None
+            else getattr(sweep._cloud(), self.name)
+        )
 
     def __set__(self, sweep: Sweep, value: np.ndarray) -> None:
         sweep._detach()
@@ -69,10 +73,21 @@ class SweepSource:
     copied.
     """
 
-    def __init__(self, scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
-                 T_base_motor: np.ndarray, laser_offset: float, cache_size: int = SOURCE_CACHE_SWEEPS) -> None:
+    def __init__(
+        self,
+        scans: ScanArrays,
+        poses: PoseStream,
+        tilt_t: np.ndarray | None,
+        tilt: np.ndarray | None,
+        T_base_motor: np.ndarray,
+        laser_offset: float,
+        cache_size: int = SOURCE_CACHE_SWEEPS,
+    ) -> None:
         self.scans, self.poses, self.tilt_t, self.tilt = scans, poses, tilt_t, tilt
-        self.T_base_motor, self.laser_offset = np.asarray(T_base_motor, dtype=np.float64), float(laser_offset)
+        self.T_base_motor, self.laser_offset = (
+            np.asarray(T_base_motor, dtype=np.float64),
+            float(laser_offset),
+        )
         self.cache_size = max(1, int(cache_size))
         self._cache: OrderedDict[tuple[int, int], SweepCloud] = OrderedDict()
         self.placed = 0  # sweeps placed so far (cache misses), for profiling
@@ -84,8 +99,15 @@ class SweepSource:
         if hit is not None:
             self._cache.move_to_end(key)
             return hit
-        b = place_beams(self.scans, self.poses, self.tilt_t, self.tilt, self.T_base_motor, self.laser_offset,
-                        np.arange(key[0], key[1]))
+        b = place_beams(
+            self.scans,
+            self.poses,
+            self.tilt_t,
+            self.tilt,
+            self.T_base_motor,
+            self.laser_offset,
+            np.arange(key[0], key[1]),
+        )
         T_inv = invert(T_place)
         pts = b.points @ T_inv[:3, :3].T + T_inv[:3, 3]
         org = b.origins @ T_inv[:3, :3].T + T_inv[:3, 3]
@@ -117,14 +139,42 @@ class Sweep:
     pose the points are expressed against (``T_odom_ref`` unless replaced later).
     """
 
-    __slots__ = ("index", "t_ref", "t_start", "t_end", "scans", "T_odom_ref", "_points", "_origins", "_times",
-                 "_source", "_T_place")
+    __slots__ = (
+        "index",
+        "t_ref",
+        "t_start",
+        "t_end",
+        "scans",
+        "T_odom_ref",
+        "_points",
+        "_origins",
+        "_times",
+        "_source",
+        "_T_place",
+    )
 
-    def __init__(self, index: int, t_ref: float, t_start: float, t_end: float, scans: tuple[int, int],
-                 points: np.ndarray | None = None, origins: np.ndarray | None = None, times: np.ndarray | None = None,
-                 T_odom_ref: np.ndarray | None = None, *, source: SweepSource | None = None,
-                 T_place: np.ndarray | None = None) -> None:
-        self.index, self.t_ref, self.t_start, self.t_end, self.scans = index, t_ref, t_start, t_end, scans
+    def __init__(
+        self,
+        index: int,
+        t_ref: float,
+        t_start: float,
+        t_end: float,
+        scans: tuple[int, int],
+        points: np.ndarray | None = None,
+        origins: np.ndarray | None = None,
+        times: np.ndarray | None = None,
+        T_odom_ref: np.ndarray | None = None,
+        *,
+        source: SweepSource | None = None,
+        T_place: np.ndarray | None = None,
+    ) -> None:
+        self.index, self.t_ref, self.t_start, self.t_end, self.scans = (
+            index,
+            t_ref,
+            t_start,
+            t_end,
+            scans,
+        )
         self.T_odom_ref = np.eye(4) if T_odom_ref is None else T_odom_ref
         if source is None and (points is None or origins is None or times is None):
             raise ValueError("Sweep: give points, origins and times, or a source")
@@ -149,8 +199,14 @@ class Sweep:
     def replace(self, **changes: Any) -> Sweep:
         """A copy with some attributes changed (as ``dataclasses.replace``); a lazy sweep keeps its
         source and the pose its points were placed against."""
-        kw: dict[str, Any] = {"index": self.index, "t_ref": self.t_ref, "t_start": self.t_start, "t_end": self.t_end,
-                              "scans": self.scans, "T_odom_ref": self.T_odom_ref}
+        kw: dict[str, Any] = {
+            "index": self.index,
+            "t_ref": self.t_ref,
+            "t_start": self.t_start,
+            "t_end": self.t_end,
+            "scans": self.scans,
+            "T_odom_ref": self.T_odom_ref,
+        }
         if self._source is None:
             kw.update(points=self._points, origins=self._origins, times=self._times)
         else:
@@ -159,8 +215,10 @@ class Sweep:
         return Sweep(**kw)
 
     def __repr__(self) -> str:
-        return (f"Sweep(index={self.index}, t_ref={self.t_ref:.3f}, scans={self.scans}, "
-                f"{'lazy' if self._source is not None else f'{len(self._points)} points'})")
+        return (
+            f"Sweep(index={self.index}, t_ref={self.t_ref:.3f}, scans={self.scans}, "
+            f"{'lazy' if self._source is not None else f'{len(self._points)} points'})"
+        )
 
 
 @dataclass
@@ -186,8 +244,9 @@ def tilt_reversals(tilt_t: np.ndarray, tilt: np.ndarray) -> np.ndarray:
     return tilt_t[moving[flips] + 1]
 
 
-def split_scans(scan_t: np.ndarray, scan_time: float, tilt_t: np.ndarray, tilt: np.ndarray,
-                cfg: SweepConfig) -> tuple[str, list[tuple[int, int]]]:
+def split_scans(
+    scan_t: np.ndarray, scan_time: float, tilt_t: np.ndarray, tilt: np.ndarray, cfg: SweepConfig
+) -> tuple[str, list[tuple[int, int]]]:
     """Group consecutive scans into sweeps; returns (mode, [(first, last + 1), ...])."""
     reversals = tilt_reversals(tilt_t, tilt) if len(tilt) else np.zeros(0)
     moving = len(tilt) > 1 and float(np.ptp(tilt)) > np.deg2rad(5.0)
@@ -212,8 +271,14 @@ def pose_at(stream: PoseStream, t: float) -> np.ndarray:
     return T
 
 
-def assemble_sweeps(mission: MissionData, T_base_motor: np.ndarray, laser_offset: float, cfg: SweepConfig,
-                    poses: PoseStream | None = None, cache_size: int = SOURCE_CACHE_SWEEPS) -> tuple[list[Sweep], SweepReport]:
+def assemble_sweeps(
+    mission: MissionData,
+    T_base_motor: np.ndarray,
+    laser_offset: float,
+    cfg: SweepConfig,
+    poses: PoseStream | None = None,
+    cache_size: int = SOURCE_CACHE_SWEEPS,
+) -> tuple[list[Sweep], SweepReport]:
     """Cut the mission into sweeps (per-beam deskew by ``poses``, default the wheel odometry).
 
     No beam is placed here: the sweeps share one :class:`SweepSource` that places a sweep's
@@ -225,7 +290,11 @@ def assemble_sweeps(mission: MissionData, T_base_motor: np.ndarray, laser_offset
     """
     poses = mission.odom if poses is None else poses
     scans = mission.scans
-    scan_time = float(np.median(np.diff(scans.t))) if len(scans.t) > 1 else scans.time_increment * scans.ranges.shape[1]
+    scan_time = (
+        float(np.median(np.diff(scans.t)))
+        if len(scans.t) > 1
+        else scans.time_increment * scans.ranges.shape[1]
+    )
     mode, groups = split_scans(scans.t, scan_time, mission.tilt_t, mission.tilt, cfg)
     tilt_t = mission.tilt_t if len(mission.tilt_t) else None
     tilt = mission.tilt if len(mission.tilt) else None
@@ -244,7 +313,11 @@ def assemble_sweeps(mission: MissionData, T_base_motor: np.ndarray, laser_offset
             skipped.append((t0, t1, n_valid))
             continue
         t_ref = 0.5 * (t0 + t1)
-        sweeps.append(Sweep(len(sweeps), t_ref, t0, t1, (a, b), T_odom_ref=pose_at(poses, t_ref), source=source))
+        sweeps.append(
+            Sweep(
+                len(sweeps), t_ref, t0, t1, (a, b), T_odom_ref=pose_at(poses, t_ref), source=source
+            )
+        )
     return sweeps, SweepReport(mode, len(sweeps), skipped)
 
 
@@ -252,7 +325,7 @@ def valid_beam_counts(scans: ScanArrays, chunk: int = COUNT_CHUNK_SCANS) -> np.n
     """(K,) number of valid beams of each scan (as :func:`place_beams` keeps them), int64."""
     out = np.zeros(len(scans.t), dtype=np.int64)
     for s in range(0, len(scans.t), chunk):
-        out[s:s + chunk] = valid_beams(scans, scans.ranges[s:s + chunk]).sum(axis=1)
+        out[s : s + chunk] = valid_beams(scans, scans.ranges[s : s + chunk]).sum(axis=1)
     return out
 
 

@@ -28,8 +28,14 @@ class MockMount:
             emulator uses it, in the same process, to see the mount where it really is.
     """
 
-    def __init__(self, settings: StepperDriverConfig, start_steps: int = 5, switch_works: bool = True,
-                 step_deg: float = 1.0, listener: Callable[[float, float], None] | None = None) -> None:
+    def __init__(
+        self,
+        settings: StepperDriverConfig,
+        start_steps: int = 5,
+        switch_works: bool = True,
+        step_deg: float = 1.0,
+        listener: Callable[[float, float], None] | None = None,
+    ) -> None:
         self.settings = settings
         self.step_deg = step_deg
         self.listener = listener

@@ -19,13 +19,11 @@ import time
 from typing import Any
 
 from muqi_graph.config import MuqiConfig
-from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.kobuki.driver import KobukiDriver
 from muqi_graph.drivers.rplidar.driver import RPLidarDriver
 from muqi_graph.drivers.stepper import StepperTilt
-from muqi_graph.errors import ConfigError
-from muqi_graph.hardware.interface import EventReading, Reading, TiltReading
-from muqi_graph.hardware.interface import receipt_time
+from muqi_graph.errors import ConfigError, DeviceError
+from muqi_graph.hardware.interface import EventReading, Reading, TiltReading, receipt_time
 
 
 def check_tilt_spec(spec: str) -> None:
@@ -36,11 +34,15 @@ def check_tilt_spec(spec: str) -> None:
         parts = spec[5:].split(",")
         if len(parts) == 4 and all(x.strip().isdigit() and 0 <= int(x) <= 27 for x in parts):
             return
-        raise ConfigError(f"--tilt {spec}: expected gpio:STEP,DIR,ENABLE,HOME (four BCM pin numbers 0..27)")
+        raise ConfigError(
+            f"--tilt {spec}: expected gpio:STEP,DIR,ENABLE,HOME (four BCM pin numbers 0..27)"
+        )
     raise ConfigError(f"--tilt {spec}: use gpio, gpio:STEP,DIR,ENABLE,HOME, mock or none")
 
 
-def make_tilt(spec: str, config: MuqiConfig, clock: Any, mount_listener: Any = None) -> tuple[StepperTilt | None, Any]:
+def make_tilt(
+    spec: str, config: MuqiConfig, clock: Any, mount_listener: Any = None
+) -> tuple[StepperTilt | None, Any]:
     """``gpio`` (the Pi's pins), ``gpio:STEP,DIR,ENABLE,HOME`` (BCM numbers), ``mock`` (simulated
     mount on mock pins) or ``none`` (a level lidar). Returns (stepper, mock mount or None).
 
@@ -60,8 +62,12 @@ def make_tilt(spec: str, config: MuqiConfig, clock: Any, mount_listener: Any = N
             try:
                 step, dir_, en, home = (int(x) for x in spec[5:].split(","))
             except ValueError:
-                raise ConfigError(f"--tilt {spec}: expected gpio:STEP,DIR,ENABLE,HOME (four BCM pin numbers)") from None
-            s = s.model_copy(update={"step_pin": step, "dir_pin": dir_, "enable_pin": en, "home_pin": home})
+                raise ConfigError(
+                    f"--tilt {spec}: expected gpio:STEP,DIR,ENABLE,HOME (four BCM pin numbers)"
+                ) from None
+            s = s.model_copy(
+                update={"step_pin": step, "dir_pin": dir_, "enable_pin": en, "home_pin": home}
+            )
         return StepperTilt(config.tilt, s, clock=clock), None
     raise ConfigError(f"--tilt {spec}: use gpio, gpio:STEP,DIR,ENABLE,HOME, mock or none")
 
@@ -69,8 +75,14 @@ def make_tilt(spec: str, config: MuqiConfig, clock: Any, mount_listener: Any = N
 class HardwareRobot:
     """Args: config (robot, lidar, tilt, drivers sections), serial ports, tilt spec (see :func:`make_tilt`)."""
 
-    def __init__(self, config: MuqiConfig, lidar_port: str, base_port: str, tilt: str = "gpio",
-                 mount_listener: Any = None) -> None:
+    def __init__(
+        self,
+        config: MuqiConfig,
+        lidar_port: str,
+        base_port: str,
+        tilt: str = "gpio",
+        mount_listener: Any = None,
+    ) -> None:
         check_tilt_spec(tilt)
         self.mount_listener = mount_listener  # for --tilt mock: told of every step (see MockMount)
         self.config = config
@@ -99,13 +111,17 @@ class HardwareRobot:
         self.base.wait_for_feedback(1.0)
         self.base.stop()
         self.base.start_reader()
-        self.stepper, self.mount = make_tilt(self.tilt_spec, self.config, self.now, self.mount_listener)
+        self.stepper, self.mount = make_tilt(
+            self.tilt_spec, self.config, self.now, self.mount_listener
+        )
         if self.stepper is not None:
             self.stepper.home()
         self.lidar.start()
         self.lidar.start_reader()
         if self.stepper is not None:
-            self.stepper.start(self.lidar.scan_started_at + self.config.tilt.homing_s, threaded=True)
+            self.stepper.start(
+                self.lidar.scan_started_at + self.config.tilt.homing_s, threaded=True
+            )
             self._pending.extend(self.stepper.update())
         else:
             self._pending.append(TiltReading(self.now(), 0.0, 0.0))

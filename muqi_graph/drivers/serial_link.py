@@ -7,12 +7,14 @@ from collections.abc import Callable
 
 import serial
 
-from muqi_graph.drivers.errors import DeviceError
+from muqi_graph.errors import DeviceError
 
 BACKOFF_S = 0.05  # pause before attempt k is k * BACKOFF_S
 
 
-def open_port(factory: Callable[..., serial.Serial], name: str, baudrate: int, timeout: float, device: str) -> serial.Serial:
+def open_port(
+    factory: Callable[..., serial.Serial], name: str, baudrate: int, timeout: float, device: str
+) -> serial.Serial:
     """Open a serial port (non-blocking writes time out after 1 s); a failure is a one-line
     :class:`DeviceError` naming the ``device`` ("RPLidar", "Kobuki") and the port."""
     try:

@@ -26,12 +26,11 @@ from typing import Any
 
 from gpiozero import Button, DigitalOutputDevice
 
-from muqi_graph.hardware.settings import TiltConfig
-from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.settings import StepperDriverConfig
-from muqi_graph.errors import ConfigError
+from muqi_graph.errors import ConfigError, DeviceError
 from muqi_graph.hardware.interface import EventReading, TiltReading
 from muqi_graph.hardware.nodding import NoddingTilt
+from muqi_graph.hardware.settings import TiltConfig
 
 
 class StepperTilt:
@@ -45,20 +44,30 @@ class StepperTilt:
         sleep: blocking wait (homing and pulse width); injectable for tests.
     """
 
-    def __init__(self, tilt: TiltConfig, settings: StepperDriverConfig | None = None, pin_factory: Any = None,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> None:
+    def __init__(
+        self,
+        tilt: TiltConfig,
+        settings: StepperDriverConfig | None = None,
+        pin_factory: Any = None,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         self.tilt = tilt
         self.settings = s = settings or StepperDriverConfig()
         rate = tilt.speed_deg_s / tilt.step_deg
         if tilt.enabled and rate > s.max_step_rate_hz:
-            raise ConfigError(f"tilt.speed_deg_s {tilt.speed_deg_s} needs {rate:.0f} steps/s, above "
-                              f"drivers.stepper.max_step_rate_hz {s.max_step_rate_hz}")
+            raise ConfigError(
+                f"tilt.speed_deg_s {tilt.speed_deg_s} needs {rate:.0f} steps/s, above "
+                f"drivers.stepper.max_step_rate_hz {s.max_step_rate_hz}"
+            )
         self.clock = clock
         self.sleep = sleep
         kw = {"pin_factory": pin_factory}
         self.step_pin = DigitalOutputDevice(s.step_pin, **kw)
         self.dir_pin = DigitalOutputDevice(s.dir_pin, **kw)
-        self.enable_pin = DigitalOutputDevice(s.enable_pin, active_high=False, **kw)  # driver ENABLE is active low
+        self.enable_pin = DigitalOutputDevice(
+            s.enable_pin, active_high=False, **kw
+        )  # driver ENABLE is active low
         self.home_switch = Button(s.home_pin, pull_up=True, **kw)
         self.count = 0  # signed steps from home
         self.schedule: NoddingTilt | None = None
@@ -71,7 +80,9 @@ class StepperTilt:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._home_pressed = True
-        self.rereferences: list[tuple[float, int]] = []  # (mission time s, count minus true position, steps)
+        self.rereferences: list[
+            tuple[float, int]
+        ] = []  # (mission time s, count minus true position, steps)
         self._events: list[EventReading] = []
 
     @property
@@ -119,8 +130,10 @@ class StepperTilt:
         while not self.home_switch.is_pressed:
             if taken >= s.homing_max_steps:
                 self.enable_pin.off()
-                raise DeviceError(f"tilt stepper: home switch (GPIO{s.home_pin}) not reached after "
-                                  f"{s.homing_max_steps} steps; check the switch wiring and drivers.stepper.home_pin")
+                raise DeviceError(
+                    f"tilt stepper: home switch (GPIO{s.home_pin}) not reached after "
+                    f"{s.homing_max_steps} steps; check the switch wiring and drivers.stepper.home_pin"
+                )
             self._pulse(direction)
             taken += 1
             self.sleep(dt)
@@ -159,10 +172,20 @@ class StepperTilt:
             t = self.clock()
             if t - self._last_pulse < min_dt:
                 break  # the rate limit holds the rest for later
-            target = round(math.degrees(float(self.schedule.angle_at(
-                self.schedule.first_step_s + self._done * self.schedule.step_interval))) / self.tilt.step_deg)
+            target = round(
+                math.degrees(
+                    float(
+                        self.schedule.angle_at(
+                            self.schedule.first_step_s + self._done * self.schedule.step_interval
+                        )
+                    )
+                )
+                / self.tilt.step_deg
+            )
             direction = 1 if target > self.count else -1
-            t_edge = self._pulse(direction)  # the reading carries the step's own time, not the loop's
+            t_edge = self._pulse(
+                direction
+            )  # the reading carries the step's own time, not the loop's
             self._rereference(t_edge)
             self._done += 1
             self._last_pulse = t_edge
@@ -200,9 +223,15 @@ class StepperTilt:
         if out:
             self._last_pub = max(self._last_pub, out[-1].t)
         period = 1.0 / self.tilt.publish_rate_hz
-        if now - self._last_pub >= 0.75 * period:  # the control loop runs at about this period: allow its jitter
+        if (
+            now - self._last_pub >= 0.75 * period
+        ):  # the control loop runs at about this period: allow its jitter
             vel = 0.0
-            if self.schedule is not None and self.tilt.enabled and now >= self.schedule.first_step_s:
+            if (
+                self.schedule is not None
+                and self.tilt.enabled
+                and now >= self.schedule.first_step_s
+            ):
                 vel = float(self.schedule.velocity_at(now))
             out.append(TiltReading(now, angle, vel))
             self._last_pub = now

@@ -55,17 +55,27 @@ class MapAlignment:
 
     def to_dict(self) -> dict[str, Any]:
         C = self.correction()
-        return {"method": "Umeyama SE(3) fit of the trajectory's positions onto the ground truth (evo_ape -a), "
-                          "applied to the cloud and mesh: T_world_fit = T_world_odom @ T_align",
-                "T_world_fit": self.T_world_fit.tolist(), "T_align": self.T_align.tolist(),
-                "associated_poses": self.poses, "spread_m": [float(s) for s in self.spread_m],
-                "correction_rotation_deg": float(np.degrees(Rotation.from_matrix(C[:3, :3]).magnitude())),
-                "correction_yaw_deg": float(np.degrees(math.atan2(C[1, 0], C[0, 0]))),
-                "correction_translation_m": float(np.linalg.norm(C[:3, 3]))}
+        return {
+            "method": "Umeyama SE(3) fit of the trajectory's positions onto the ground truth (evo_ape -a), "
+            "applied to the cloud and mesh: T_world_fit = T_world_odom @ T_align",
+            "T_world_fit": self.T_world_fit.tolist(),
+            "T_align": self.T_align.tolist(),
+            "associated_poses": self.poses,
+            "spread_m": [float(s) for s in self.spread_m],
+            "correction_rotation_deg": float(
+                np.degrees(Rotation.from_matrix(C[:3, :3]).magnitude())
+            ),
+            "correction_yaw_deg": float(np.degrees(math.atan2(C[1, 0], C[0, 0]))),
+            "correction_translation_m": float(np.linalg.norm(C[:3, 3])),
+        }
 
 
-def fit_alignment(T_align: np.ndarray, est_xyz: np.ndarray, T_world_odom: np.ndarray | None,
-                  min_spread: float = MIN_SPREAD_M) -> MapAlignment:
+def fit_alignment(
+    T_align: np.ndarray,
+    est_xyz: np.ndarray,
+    T_world_odom: np.ndarray | None,
+    min_spread: float = MIN_SPREAD_M,
+) -> MapAlignment:
     """The map placement of a trajectory fit ``T_align`` (4, 4, odom frame) made on the associated
     estimate positions ``est_xyz`` (M, 3, odom frame, before alignment).
 
@@ -74,14 +84,17 @@ def fit_alignment(T_align: np.ndarray, est_xyz: np.ndarray, T_world_odom: np.nda
     """
     spread = principal_spread(est_xyz)
     if len(est_xyz) < 3 or spread[1] < min_spread:
-        raise InputError(f"the trajectory spans {spread[1]:.3f} m across its main direction ({len(est_xyz)} "
-                         f"associated poses; a rigid fit needs {min_spread:g} m to fix the rotation)")
+        raise InputError(
+            f"the trajectory spans {spread[1]:.3f} m across its main direction ({len(est_xyz)} "
+            f"associated poses; a rigid fit needs {min_spread:g} m to fix the rotation)"
+        )
     M = np.eye(4) if T_world_odom is None else np.asarray(T_world_odom, dtype=np.float64)
     return MapAlignment(M @ T_align, np.asarray(T_align, dtype=np.float64), M, spread, len(est_xyz))
 
 
-def trajectory_alignment(est: Any, gt_odom: Any, T_world_odom: np.ndarray | None,
-                         min_spread: float = MIN_SPREAD_M) -> MapAlignment:
+def trajectory_alignment(
+    est: Any, gt_odom: Any, T_world_odom: np.ndarray | None, min_spread: float = MIN_SPREAD_M
+) -> MapAlignment:
     """Fit estimate ``est`` onto ground truth ``gt_odom`` (both :class:`~.ape_rpe.Trajectory`, odom
     frame) with evo's association and Umeyama alignment.
 

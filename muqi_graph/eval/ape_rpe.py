@@ -61,15 +61,21 @@ class Trajectory:
         T[:, :3, 3] = self.xyz
         return T
 
-    def subset(self, idx: np.ndarray | list[int]) -> "Trajectory":
+    def subset(self, idx: np.ndarray | list[int]) -> Trajectory:
         idx = np.asarray(idx, dtype=np.int64)
         return Trajectory(self.t[idx], self.xyz[idx], self.quat[idx], self.name)
 
     def path_length(self) -> float:
-        return float(np.sum(np.linalg.norm(np.diff(self.xyz, axis=0), axis=1))) if len(self) > 1 else 0.0
+        return (
+            float(np.sum(np.linalg.norm(np.diff(self.xyz, axis=0), axis=1)))
+            if len(self) > 1
+            else 0.0
+        )
 
 
-def matching_indices(short_t: np.ndarray, long_t: np.ndarray, max_diff: float = MAX_DIFF_S) -> tuple[np.ndarray, np.ndarray]:
+def matching_indices(
+    short_t: np.ndarray, long_t: np.ndarray, max_diff: float = MAX_DIFF_S
+) -> tuple[np.ndarray, np.ndarray]:
     """Indices (short, long) of evo's nearest-time matches (see the module docstring)."""
     short_t = np.asarray(short_t, dtype=np.float64)
     long_t = np.asarray(long_t, dtype=np.float64)
@@ -91,7 +97,9 @@ def matching_indices(short_t: np.ndarray, long_t: np.ndarray, max_diff: float = 
     return np.nonzero(ok)[0], best[ok]
 
 
-def associate(ref: Trajectory, est: Trajectory, max_diff: float = MAX_DIFF_S) -> tuple[Trajectory, Trajectory]:
+def associate(
+    ref: Trajectory, est: Trajectory, max_diff: float = MAX_DIFF_S
+) -> tuple[Trajectory, Trajectory]:
     """(ref, est) reduced to their matched poses, in the order of the shorter one.
 
     Raises:
@@ -101,21 +109,32 @@ def associate(ref: Trajectory, est: Trajectory, max_diff: float = MAX_DIFF_S) ->
     short, long_ = (ref, est) if est_longer else (est, ref)
     i_s, i_l = matching_indices(short.t, long_.t, max_diff)
     if len(i_s) == 0:
-        raise InputError(f"{est.name or 'estimate'} and {ref.name or 'reference'}: no timestamps match within "
-                         f"{max_diff} s (estimate {est.t[0]:.3f}..{est.t[-1]:.3f} s, "
-                         f"reference {ref.t[0]:.3f}..{ref.t[-1]:.3f} s)")
+        raise InputError(
+            f"{est.name or 'estimate'} and {ref.name or 'reference'}: no timestamps match within "
+            f"{max_diff} s (estimate {est.t[0]:.3f}..{est.t[-1]:.3f} s, "
+            f"reference {ref.t[0]:.3f}..{ref.t[-1]:.3f} s)"
+        )
     s, lo = short.subset(i_s), long_.subset(i_l)
     return (s, lo) if est_longer else (lo, s)
 
 
 def stats(e: np.ndarray) -> dict[str, float]:
-    """evo's statistics of an error vector."""
+    """Evo's statistics of an error vector."""
     e = np.asarray(e, dtype=np.float64)
     if e.size == 0:
-        return {k: math.nan for k in ("rmse", "mean", "median", "std", "min", "max", "sse")} | {"count": 0}
-    return {"rmse": float(np.sqrt(np.mean(e ** 2))), "mean": float(np.mean(e)), "median": float(np.median(e)),
-            "std": float(np.std(e)), "min": float(np.min(e)), "max": float(np.max(e)),
-            "sse": float(np.sum(e ** 2)), "count": int(e.size)}
+        return {k: math.nan for k in ("rmse", "mean", "median", "std", "min", "max", "sse")} | {
+            "count": 0
+        }
+    return {
+        "rmse": float(np.sqrt(np.mean(e**2))),
+        "mean": float(np.mean(e)),
+        "median": float(np.median(e)),
+        "std": float(np.std(e)),
+        "min": float(np.min(e)),
+        "max": float(np.max(e)),
+        "sse": float(np.sum(e**2)),
+        "count": int(e.size),
+    }
 
 
 def _accumulated_pairs(step: np.ndarray, delta: float) -> list[tuple[int, int]]:
@@ -143,7 +162,9 @@ def rpe_pairs(est: Trajectory, delta: float, unit: str) -> list[tuple[int, int]]
     return _accumulated_pairs(step, delta)
 
 
-def rpe_errors(ref_T: np.ndarray, est_T: np.ndarray, pairs: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+def rpe_errors(
+    ref_T: np.ndarray, est_T: np.ndarray, pairs: list[tuple[int, int]]
+) -> tuple[np.ndarray, np.ndarray]:
     """Translational (m) and rotational (deg) RPE of ``pairs`` on associated (M, 4, 4) poses."""
     if not pairs:
         return np.zeros(0), np.zeros(0)
@@ -176,20 +197,35 @@ class TrajectoryEvaluation:
         ref_len = self.ref.path_length()
         return {
             "convention": "evo 1.38: nearest-time association (max_diff 0.01 s), Umeyama SE(3) alignment "
-                          "when align=se3, translation_part APE; consecutive RPE pairs on the estimate",
-            "align": self.align, "T_align": self.T_align.tolist(), "associated_poses": len(self.ref),
+            "when align=se3, translation_part APE; consecutive RPE pairs on the estimate",
+            "align": self.align,
+            "T_align": self.T_align.tolist(),
+            "associated_poses": len(self.ref),
             "reference_path_length_m": ref_len,
             "ape_m": stats(self.ape),
-            "ape_rmse_percent_of_path": 100.0 * stats(self.ape)["rmse"] / ref_len if ref_len > 0 else math.nan,
-            "rpe": {"delta": self.rpe_delta, "unit": self.rpe_unit, "pairs": len(self.rpe_pairs),
-                    "translation_m": stats(self.rpe_trans), "rotation_deg": stats(self.rpe_rot_deg)},
+            "ape_rmse_percent_of_path": 100.0 * stats(self.ape)["rmse"] / ref_len
+            if ref_len > 0
+            else math.nan,
+            "rpe": {
+                "delta": self.rpe_delta,
+                "unit": self.rpe_unit,
+                "pairs": len(self.rpe_pairs),
+                "translation_m": stats(self.rpe_trans),
+                "rotation_deg": stats(self.rpe_rot_deg),
+            },
             **self.extra,
         }
 
 
-def evaluate_trajectory(est: Trajectory, ref: Trajectory, align: str = "se3", delta: float = 1.0,
-                        delta_unit: str = "m", max_diff: float = MAX_DIFF_S,
-                        rpe_required: bool = True) -> TrajectoryEvaluation:
+def evaluate_trajectory(
+    est: Trajectory,
+    ref: Trajectory,
+    align: str = "se3",
+    delta: float = 1.0,
+    delta_unit: str = "m",
+    max_diff: float = MAX_DIFF_S,
+    rpe_required: bool = True,
+) -> TrajectoryEvaluation:
     """Associate, align (``"se3"`` or ``"none"``) and measure APE and RPE (``delta`` in m or s).
 
     With ``rpe_required=False`` a trajectory too short for one RPE pair gets empty RPE errors
@@ -214,10 +250,14 @@ def evaluate_trajectory(est: Trajectory, ref: Trajectory, align: str = "se3", de
     extra: dict[str, Any] = {}
     if not pairs:
         span = e.path_length() if delta_unit == "m" else float(e.t[-1] - e.t[0])
-        why = (f"RPE delta {delta} {delta_unit}: no pose pair that far apart (the associated estimate "
-               f"spans {span:.3f} {delta_unit})")
+        why = (
+            f"RPE delta {delta} {delta_unit}: no pose pair that far apart (the associated estimate "
+            f"spans {span:.3f} {delta_unit})"
+        )
         if rpe_required:
             raise InputError(why + "; use a smaller --delta")
         extra["rpe_not_computed"] = why
     trans, rot = rpe_errors(r.poses(), est_T, pairs)
-    return TrajectoryEvaluation(align, T_align, r, e, ape, delta, delta_unit, pairs, trans, rot, extra)
+    return TrajectoryEvaluation(
+        align, T_align, r, e, ape, delta, delta_unit, pairs, trans, rot, extra
+    )

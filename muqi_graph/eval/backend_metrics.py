@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from muqi_graph.backend.beams import interpolate_poses
-from muqi_graph.geometry import invert
 from muqi_graph.eval.trajectory import ate
+from muqi_graph.geometry import invert
 
 LOOP_TRUE_M = 0.10  # a loop is true when its relative pose is within these of the ground truth
 LOOP_TRUE_DEG = 2.0
@@ -79,7 +79,9 @@ def loop_truth(result: Any) -> list[tuple[float, float, float] | None]:
     return out
 
 
-def backend_metrics(result: Any, truths: list[tuple[float, float] | None] | None = None) -> dict[str, Any]:
+def backend_metrics(
+    result: Any, truths: list[tuple[float, float] | None] | None = None
+) -> dict[str, Any]:
     """metrics.json content of a run; ``truths`` = :func:`loop_truth` of it, if already computed."""
     m = result.mission
     accepted = [lp for lp in result.loops if lp.accepted]
@@ -109,21 +111,29 @@ def backend_metrics(result: Any, truths: list[tuple[float, float] | None] | None
         return metrics
     ref = np.array([T[:3, 3] for T in gt])
     acc: dict[str, Any] = {}
-    for name, poses in (("wheel_odometry", result.wheel_poses), ("kiss_icp", result.kiss_poses),
-                        ("optimized", result.optimized_poses)):
+    for name, poses in (
+        ("wheel_odometry", result.wheel_poses),
+        ("kiss_icp", result.kiss_poses),
+        ("optimized", result.optimized_poses),
+    ):
         acc[f"sweep_ate_{name}"] = ate(np.array([T[:3, 3] for T in poses]), ref, "se3").to_dict()
     R, p = interpolate_poses(m.ground_truth, result.scan_poses.t)
     acc["scan_ate_optimized"] = ate(result.scan_poses.xyz, p, "se3").to_dict()
     gt_len = float(np.sum(np.linalg.norm(np.diff(m.ground_truth.xyz, axis=0), axis=1)))
     acc["ground_truth_path_length_m"] = gt_len
-    acc["scan_ate_percent_of_path"] = 100.0 * acc["scan_ate_optimized"]["rmse"] / gt_len if gt_len > 0 else float("nan")
+    acc["scan_ate_percent_of_path"] = (
+        100.0 * acc["scan_ate_optimized"]["rmse"] / gt_len if gt_len > 0 else float("nan")
+    )
     if truths is None:
         truths = loop_truth(result)
     true_acc = [t for lp, t in zip(result.loops, truths) if lp.accepted and is_true_loop(t)]
     acc["loops_true"] = len(true_acc)
     acc["loops_false"] = len(accepted) - len(true_acc)
-    acc["loops_false_any_direction"] = sum(1 for lp, t in zip(result.loops, truths) if lp.accepted and t is not None
-                                           and not (t[0] <= LOOP_TRUE_M and t[1] <= LOOP_TRUE_DEG))
+    acc["loops_false_any_direction"] = sum(
+        1
+        for lp, t in zip(result.loops, truths)
+        if lp.accepted and t is not None and not (t[0] <= LOOP_TRUE_M and t[1] <= LOOP_TRUE_DEG)
+    )
     acc["loop_precision"] = len(true_acc) / len(accepted) if accepted else float("nan")
     metrics["accuracy"] = acc
     return metrics

@@ -50,18 +50,39 @@ def checks_for(world: str) -> list[Check]:
     m = 0.05  # keep off the corners
     if world == "box":
         wx, wy, h = d["wall_x"], d["wall_y"], d["height"]
-        return [Check("length", "x", -wx, wx, {"y": (-wy + m, wy - m), "z": (m, h - m)}),
-                Check("width", "y", -wy, wy, {"x": (-wx + m, wx - m), "z": (m, h - m)}),
-                Check("height", "z", 0.0, h, {"x": (-wx + m, wx - m), "y": (-wy + m, wy - m)})]
+        return [
+            Check("length", "x", -wx, wx, {"y": (-wy + m, wy - m), "z": (m, h - m)}),
+            Check("width", "y", -wy, wy, {"x": (-wx + m, wx - m), "z": (m, h - m)}),
+            Check("height", "z", 0.0, h, {"x": (-wx + m, wx - m), "y": (-wy + m, wy - m)}),
+        ]
     if world == "corridor":
         from muqi_graph.sim.worlds import _CORRIDOR_COLUMNS  # the generator's column table
 
         x0, x1, hw, h = d["x_min"], d["x_max"], d["corridor_width"] / 2, d["ceiling_height"]
-        cols = tuple(("x", xc - d["column_size"] / 2 - 0.1, xc + d["column_size"] / 2 + 0.1)
-                     for xc, _side, _p in _CORRIDOR_COLUMNS)
-        return [Check("corridor_width", "y", -hw, hw, {"x": (x0 + 0.3, x1 - 0.3), "z": (0.1, h - 0.1)}, cols),
-                Check("ceiling_height", "z", 0.0, h, {"x": (x0 + 0.3, x1 - 0.3), "y": (-hw + 0.4, hw - 0.4)}),
-                Check("corridor_length", "x", x0, x1, {"y": (-hw + 0.4, hw - 0.4), "z": (0.1, h - 0.1)})]
+        cols = tuple(
+            ("x", xc - d["column_size"] / 2 - 0.1, xc + d["column_size"] / 2 + 0.1)
+            for xc, _side, _p in _CORRIDOR_COLUMNS
+        )
+        return [
+            Check(
+                "corridor_width",
+                "y",
+                -hw,
+                hw,
+                {"x": (x0 + 0.3, x1 - 0.3), "z": (0.1, h - 0.1)},
+                cols,
+            ),
+            Check(
+                "ceiling_height",
+                "z",
+                0.0,
+                h,
+                {"x": (x0 + 0.3, x1 - 0.3), "y": (-hw + 0.4, hw - 0.4)},
+            ),
+            Check(
+                "corridor_length", "x", x0, x1, {"y": (-hw + 0.4, hw - 0.4), "z": (0.1, h - 0.1)}
+            ),
+        ]
     if world == "basement":
         H, z = d["ceiling_height"], (0.1, 2.0)  # below the beams, tray and pipe
         a_l, a_w = d["room_a_length"], d["room_a_width"] / 2
@@ -93,7 +114,9 @@ def _plane_points(points: np.ndarray, c: Check, coord: float) -> np.ndarray:
     return points[keep, ax] - coord
 
 
-def dimension_checks(points: np.ndarray, world: str) -> tuple[list[dict[str, Any]], dict[str, np.ndarray]]:
+def dimension_checks(
+    points: np.ndarray, world: str
+) -> tuple[list[dict[str, Any]], dict[str, np.ndarray]]:
     """Results of the world's checks on ``points`` (P, 3, world frame) and per-wall residuals.
 
     Returns:
@@ -106,11 +129,18 @@ def dimension_checks(points: np.ndarray, world: str) -> tuple[list[dict[str, Any
         r_lo, r_hi = _plane_points(points, c, c.lo), _plane_points(points, c, c.hi)
         res[f"{c.name}: {c.axis}={c.lo:g}"] = r_lo
         res[f"{c.name}: {c.axis}={c.hi:g}"] = r_hi
-        row: dict[str, Any] = {"name": c.name, "nominal_m": c.nominal, "points_lo": int(len(r_lo)),
-                               "points_hi": int(len(r_hi))}
+        row: dict[str, Any] = {
+            "name": c.name,
+            "nominal_m": c.nominal,
+            "points_lo": int(len(r_lo)),
+            "points_hi": int(len(r_hi)),
+        }
         if len(r_lo) < MIN_POINTS or len(r_hi) < MIN_POINTS:
-            row |= {"measured_m": None, "error_m": None,
-                    "why": f"fewer than {MIN_POINTS} cloud points on a plane (the map did not cover it)"}
+            row |= {
+                "measured_m": None,
+                "error_m": None,
+                "why": f"fewer than {MIN_POINTS} cloud points on a plane (the map did not cover it)",
+            }
         else:
             meas = (c.hi + float(np.median(r_hi))) - (c.lo + float(np.median(r_lo)))
             row |= {"measured_m": meas, "error_m": meas - c.nominal}
@@ -118,8 +148,9 @@ def dimension_checks(points: np.ndarray, world: str) -> tuple[list[dict[str, Any
     return rows, res
 
 
-def plan_dimension_checks(points: np.ndarray, world: str, height: float, thickness: float
-                          ) -> list[dict[str, Any]]:
+def plan_dimension_checks(
+    points: np.ndarray, world: str, height: float, thickness: float
+) -> list[dict[str, Any]]:
     """The world's horizontal checks measured on the plan slice only: the cloud points (P, 3,
     world frame) within ``height +- thickness / 2`` (what the 2D plan shows). Vertical checks
     (ceiling height) do not exist on a slice and are left out."""

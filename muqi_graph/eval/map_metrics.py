@@ -62,13 +62,22 @@ def distance_stats(d: np.ndarray) -> dict[str, float]:
     """RMS, mean, p50, p95, max of distances (m); NaN when empty."""
     d = np.asarray(d, dtype=np.float64)
     if d.size == 0:
-        return {k: float("nan") for k in ("rms_m", "mean_m", "p50_m", "p95_m", "max_m")} | {"count": 0}
-    return {"rms_m": float(np.sqrt(np.mean(d ** 2))), "mean_m": float(d.mean()), "p50_m": float(np.percentile(d, 50)),
-            "p95_m": float(np.percentile(d, 95)), "max_m": float(d.max()), "count": int(d.size)}
+        return {k: float("nan") for k in ("rms_m", "mean_m", "p50_m", "p95_m", "max_m")} | {
+            "count": 0
+        }
+    return {
+        "rms_m": float(np.sqrt(np.mean(d**2))),
+        "mean_m": float(d.mean()),
+        "p50_m": float(np.percentile(d, 50)),
+        "p95_m": float(np.percentile(d, 95)),
+        "max_m": float(d.max()),
+        "count": int(d.size),
+    }
 
 
-def sample_surface(vertices: np.ndarray, triangles: np.ndarray, n: int = SAMPLES,
-                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def sample_surface(
+    vertices: np.ndarray, triangles: np.ndarray, n: int = SAMPLES, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """``n`` points uniform by area on the mesh and their triangle normals: ((n, 3), (n, 3))."""
     rng = np.random.default_rng(seed)
     v, tri = np.asarray(vertices, dtype=np.float64), np.asarray(triangles)
@@ -84,9 +93,15 @@ def sample_surface(vertices: np.ndarray, triangles: np.ndarray, n: int = SAMPLES
     return samples, fn[f]
 
 
-def seen_mask(samples: np.ndarray, normals: np.ndarray, laser: np.ndarray, scene: MeshScene,
-              seen_range: float = SEEN_RANGE, max_incidence_deg: float = SEEN_MAX_INCIDENCE_DEG,
-              k: int = 16) -> np.ndarray:
+def seen_mask(
+    samples: np.ndarray,
+    normals: np.ndarray,
+    laser: np.ndarray,
+    scene: MeshScene,
+    seen_range: float = SEEN_RANGE,
+    max_incidence_deg: float = SEEN_MAX_INCIDENCE_DEG,
+    k: int = 16,
+) -> np.ndarray:
     """(n,) bool: which samples a laser position (L, 3) could see (see the module docstring)."""
     from scipy.spatial import cKDTree
 
@@ -110,7 +125,9 @@ def seen_mask(samples: np.ndarray, normals: np.ndarray, laser: np.ndarray, scene
     return seen
 
 
-def completeness(targets: np.ndarray, points: np.ndarray, tolerances: tuple[float, ...] = TOLERANCES) -> dict[str, float]:
+def completeness(
+    targets: np.ndarray, points: np.ndarray, tolerances: tuple[float, ...] = TOLERANCES
+) -> dict[str, float]:
     """Fraction of ``targets`` (n, 3) with a point of ``points`` within each tolerance (keys "0.05")."""
     from scipy.spatial import cKDTree
 
@@ -129,9 +146,15 @@ class MapEvaluation:
     mesh_to_truth: np.ndarray | None
 
 
-def evaluate_map(points: np.ndarray, truth: MeshScene, laser: np.ndarray | None = None,
-                 mesh: tuple[np.ndarray, np.ndarray] | None = None, tolerances: tuple[float, ...] = TOLERANCES,
-                 samples: int = SAMPLES, seed: int = 0) -> MapEvaluation:
+def evaluate_map(
+    points: np.ndarray,
+    truth: MeshScene,
+    laser: np.ndarray | None = None,
+    mesh: tuple[np.ndarray, np.ndarray] | None = None,
+    tolerances: tuple[float, ...] = TOLERANCES,
+    samples: int = SAMPLES,
+    seed: int = 0,
+) -> MapEvaluation:
     """Cloud-to-mesh, completeness and (with ``mesh`` = (vertices, triangles)) mesh-to-mesh figures
     of a cloud ``points`` (P, 3) in the truth's frame; ``laser`` (L, 3) positions define "seen"."""
     dc = truth.distance(points)
@@ -153,6 +176,8 @@ def evaluate_map(points: np.ndarray, truth: MeshScene, laser: np.ndarray | None 
         d_mesh = truth.distance(ms_samples)
         d_back = ms.distance(s[seen])
         fig["mesh_to_truth"] = distance_stats(d_mesh)
-        fig["mesh_completeness"] = {f"{t:g}": float(np.mean(d_back <= t)) for t in tolerances} if len(d_back) else {}
+        fig["mesh_completeness"] = (
+            {f"{t:g}": float(np.mean(d_back <= t)) for t in tolerances} if len(d_back) else {}
+        )
         fig["mesh_triangles"] = int(len(mt))
     return MapEvaluation(fig, dc, d_mesh)

@@ -68,11 +68,16 @@ def section_segments(vertices: np.ndarray, triangles: np.ndarray, z: float) -> n
     return np.stack([cut(a, b), cut(a, c)], axis=1)
 
 
-def reachable_floor(world: Any, radius: float, cell: float = FLOOR_CELL) -> tuple[np.ndarray, float, float]:
+def reachable_floor(
+    world: Any, radius: float, cell: float = FLOOR_CELL
+) -> tuple[np.ndarray, float, float]:
     """(mask (H, W) of reachable floor cells, x0, y0 of the grid's lower-left corner), world frame."""
     from scipy import ndimage
 
-    segs = [section_segments(world.vertices, world.triangles, world.floor_z + h) for h in SECTION_HEIGHTS]
+    segs = [
+        section_segments(world.vertices, world.triangles, world.floor_z + h)
+        for h in SECTION_HEIGHTS
+    ]
     segs = np.concatenate([s for s in segs if len(s)])
     length = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
     n = np.maximum(2, np.ceil(length / (cell / 3)).astype(int) + 1)
@@ -80,7 +85,7 @@ def reachable_floor(world: Any, radius: float, cell: float = FLOOR_CELL) -> tupl
     seg_of = np.repeat(np.arange(len(segs)), n)
     pts = segs[seg_of, 0] + u[:, None] * (segs[seg_of, 1] - segs[seg_of, 0])
     lo = pts.min(axis=0) - 0.5
-    W, H = (np.ceil((pts.max(axis=0) + 0.5 - lo) / cell).astype(int))
+    W, H = np.ceil((pts.max(axis=0) + 0.5 - lo) / cell).astype(int)
     wall = np.zeros((H, W), bool)
     c = ((pts - lo) / cell).astype(int)
     wall[c[:, 1], c[:, 0]] = True
@@ -112,15 +117,31 @@ def _read(bag: str | Path) -> tuple[list[tuple[float, Any]], np.ndarray]:
                     maps.append((t, m))
                 else:
                     p, q = m.pose.pose.position, m.pose.pose.orientation
-                    poses.append((t, p.x, p.y, math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))))
+                    poses.append(
+                        (
+                            t,
+                            p.x,
+                            p.y,
+                            math.atan2(
+                                2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z)
+                            ),
+                        )
+                    )
         except Exception as exc:  # rosbags raises many types on corrupt data
-            raise BagError(f"{bag}: bag is corrupt or truncated while reading {MAP_TOPIC} / {PF_POSE_TOPIC} "
-                           f"({type(exc).__name__}: {exc})") from None
+            raise BagError(
+                f"{bag}: bag is corrupt or truncated while reading {MAP_TOPIC} / {PF_POSE_TOPIC} "
+                f"({type(exc).__name__}: {exc})"
+            ) from None
     return maps, np.array(poses, dtype=np.float64).reshape(-1, 4)
 
 
-def coverage_curve(maps: list[tuple[float, Any]], t0: float, reach: tuple[np.ndarray, float, float] | None,
-                   T_world_odom: np.ndarray | None, step_s: float = CURVE_STEP_S) -> np.ndarray:
+def coverage_curve(
+    maps: list[tuple[float, Any]],
+    t0: float,
+    reach: tuple[np.ndarray, float, float] | None,
+    T_world_odom: np.ndarray | None,
+    step_s: float = CURVE_STEP_S,
+) -> np.ndarray:
     """(N, 3): t since ``t0`` s, known area m2, known fraction of the reachable floor (NaN without
     ``reach``), for map messages at least ``step_s`` apart (and the last one)."""
     keep = []
@@ -168,26 +189,39 @@ def evaluate_online(bag: str | Path, truth: Any, config: Any = None) -> OnlineEv
     start = next((e for e in events if e.get("kind") == "mission_start"), None)
     end = next((e for e in events if e.get("kind") == "mission_end"), None)
     if start is None and end is None:
-        missing["collisions"] = f"{bag}: no mission_start / mission_end events on /muqi/events (not a muqi mission)"
+        missing["collisions"] = (
+            f"{bag}: no mission_start / mission_end events on /muqi/events (not a muqi mission)"
+        )
     else:
         hits = [e for e in events if e.get("kind") == "collision"]
-        fig["collisions"] = {"count": end.get("collisions", len(hits)) if end else len(hits),
-                             "events": [{k: e.get(k) for k in ("t", "x", "y")} for e in hits]}
+        fig["collisions"] = {
+            "count": end.get("collisions", len(hits)) if end else len(hits),
+            "events": [{k: e.get(k) for k in ("t", "x", "y")} for e in hits],
+        }
         if end is None:
-            fig["collisions"]["note"] = "no mission_end event: the count is of the collision events recorded"
+            fig["collisions"]["note"] = (
+                "no mission_end event: the count is of the collision events recorded"
+            )
     explore = [e for e in events if e.get("kind") in ("explore_goal", "explore_end")]
     if explore:
         ends = [e for e in explore if e["kind"] == "explore_end"]
-        fig["exploration"] = {"goals": sum(e["kind"] == "explore_goal" for e in explore),
-                              "explore_end": ends[0].get("reason") if ends else None,
-                              "explore_end_s": ends[0].get("t") if ends else None,
-                              "known_area_m2_at_end": end.get("known_area_m2") if end else None}
+        fig["exploration"] = {
+            "goals": sum(e["kind"] == "explore_goal" for e in explore),
+            "explore_end": ends[0].get("reason") if ends else None,
+            "explore_end_s": ends[0].get("t") if ends else None,
+            "known_area_m2_at_end": end.get("known_area_m2") if end else None,
+        }
     maps, pf = _read(bag)
-    t0 = truth.trajectory.t[0] if truth is not None and truth.trajectory is not None else (
-        maps[0][0] if maps else 0.0)
+    t0 = (
+        truth.trajectory.t[0]
+        if truth is not None and truth.trajectory is not None
+        else (maps[0][0] if maps else 0.0)
+    )
     curve = np.zeros((0, 3))
     if not maps:
-        missing["coverage over time"] = f"{bag}: no {MAP_TOPIC} (an exploration bag from `muqi explore` has it)"
+        missing["coverage over time"] = (
+            f"{bag}: no {MAP_TOPIC} (an exploration bag from `muqi explore` has it)"
+        )
     else:
         reach = None
         world_name = truth.world if truth is not None else None
@@ -203,18 +237,31 @@ def evaluate_online(bag: str | Path, truth: Any, config: Any = None) -> OnlineEv
         else:
             missing["coverage of the reachable floor"] = (
                 f"the bag names no built-in world (mission_start world: {world_name!r}) or no T_world_odom: "
-                "only the known area is given")
+                "only the known area is given"
+            )
         curve = coverage_curve(maps, t0, reach, T)
         fig["coverage"] = {
             "definition": "known cells of /map; fraction of the reachable floor (5 cm cells of the world's sections "
-                          f"at floor + {', '.join(f'{h:g}' for h in SECTION_HEIGHTS)} m, farther than the collision "
-                          "radius from them, connected to the start)",
-            "final_known_area_m2": float(curve[-1, 1]), "final_fraction": float(curve[-1, 2]),
-            "reachable_floor_m2": float(reach[0].sum() * FLOOR_CELL ** 2) if reach is not None else None,
-            "curve": [[round(float(a), 2), round(float(b), 3), round(float(c), 4) if np.isfinite(c) else None]
-                      for a, b, c in curve]}
+            f"at floor + {', '.join(f'{h:g}' for h in SECTION_HEIGHTS)} m, farther than the collision "
+            "radius from them, connected to the start)",
+            "final_known_area_m2": float(curve[-1, 1]),
+            "final_fraction": float(curve[-1, 2]),
+            "reachable_floor_m2": float(reach[0].sum() * FLOOR_CELL**2)
+            if reach is not None
+            else None,
+            "curve": [
+                [
+                    round(float(a), 2),
+                    round(float(b), 3),
+                    round(float(c), 4) if np.isfinite(c) else None,
+                ]
+                for a, b, c in curve
+            ],
+        }
     if not len(pf):
-        missing["PF pose error"] = f"{bag}: no {PF_POSE_TOPIC} (an exploration bag from `muqi explore` has it)"
+        missing["PF pose error"] = (
+            f"{bag}: no {PF_POSE_TOPIC} (an exploration bag from `muqi explore` has it)"
+        )
     elif truth is None or truth.trajectory is None:
         missing["PF pose error"] = f"{bag}: no ground truth (/ground_truth/odom not in the bag)"
     else:

@@ -58,11 +58,18 @@ def _ms(s: np.ndarray) -> dict[str, float | int]:
     if len(s) == 0:
         return {"median": math.nan, "p95": math.nan, "max": math.nan, "mean": math.nan, "count": 0}
     ms = 1000.0 * np.asarray(s)
-    return {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)), "max": float(ms.max()),
-            "mean": float(ms.mean()), "count": int(len(ms))}
+    return {
+        "median": float(np.median(ms)),
+        "p95": float(np.percentile(ms, 95)),
+        "max": float(ms.max()),
+        "mean": float(ms.mean()),
+        "count": int(len(ms)),
+    }
 
 
-def replay_pf(bag: str | Path, config: Any = None, max_s: float | None = None, warmup_s: float = 0.0) -> PFReplay:
+def replay_pf(
+    bag: str | Path, config: Any = None, max_s: float | None = None, warmup_s: float = 0.0
+) -> PFReplay:
     """Run the online PF on ``bag`` (``config``: a MuqiConfig, default the defaults; ``max_s``: stop
     after that much mission time; ``warmup_s``: replay that much once first, uncounted, so that
     compilation is not timed). Figures in ``.figures`` (see the module docstring).
@@ -91,23 +98,48 @@ def replay_pf(bag: str | Path, config: Any = None, max_s: float | None = None, w
     if warmup_s > 0:
         _feed(OnlineSlam(cfg), events, m, sc, od_yaw, zeros, scan_time, warmup_s)
     slam = OnlineSlam(cfg)
-    scan_s, update_s, poses, scan_c, update_c = _feed(slam, events, m, sc, od_yaw, zeros, scan_time, max_s)
-    fed = sc.t[:len(scan_s)]
-    rep = PFReplay(np.array(scan_s), np.array(update_s), np.array(poses).reshape(-1, 4), len(scan_s),
-                   slam.updates, float(fed[-1] + scan_time - sc.t[0]) if len(fed) else 0.0)
-    rep.figures = {"bag": str(bag), "particles": cfg.pf.particles, "scan_mode": cfg.nav.scan_mode,
-                   "revolutions": rep.revolutions, "updates": rep.updates, "warmup_s": warmup_s,
-                   "update_ms": _ms(rep.update_s), "update_cpu_ms": _ms(np.array(update_c)),
-                   "scan_ms": _ms(rep.scan_s), "scan_cpu_ms": _ms(np.array(scan_c)),
-                   "pf_s_total": float(np.sum(rep.scan_s)), "pf_cpu_s_total": float(np.sum(scan_c)),
-                   "mission_s": rep.mission_s}
+    scan_s, update_s, poses, scan_c, update_c = _feed(
+        slam, events, m, sc, od_yaw, zeros, scan_time, max_s
+    )
+    fed = sc.t[: len(scan_s)]
+    rep = PFReplay(
+        np.array(scan_s),
+        np.array(update_s),
+        np.array(poses).reshape(-1, 4),
+        len(scan_s),
+        slam.updates,
+        float(fed[-1] + scan_time - sc.t[0]) if len(fed) else 0.0,
+    )
+    rep.figures = {
+        "bag": str(bag),
+        "particles": cfg.pf.particles,
+        "scan_mode": cfg.nav.scan_mode,
+        "revolutions": rep.revolutions,
+        "updates": rep.updates,
+        "warmup_s": warmup_s,
+        "update_ms": _ms(rep.update_s),
+        "update_cpu_ms": _ms(np.array(update_c)),
+        "scan_ms": _ms(rep.scan_s),
+        "scan_cpu_ms": _ms(np.array(scan_c)),
+        "pf_s_total": float(np.sum(rep.scan_s)),
+        "pf_cpu_s_total": float(np.sum(scan_c)),
+        "mission_s": rep.mission_s,
+    }
     if m.ground_truth is not None and len(rep.poses):
         rep.figures["pose_error"] = pose_error(rep.poses, m.ground_truth, m.start_event())
     return rep
 
 
-def _feed(slam: Any, events: list, m: Any, sc: Any, od_yaw: np.ndarray, zeros: np.ndarray, scan_time: float,
-          max_s: float | None) -> tuple[list, list, list, list, list]:
+def _feed(
+    slam: Any,
+    events: list,
+    m: Any,
+    sc: Any,
+    od_yaw: np.ndarray,
+    zeros: np.ndarray,
+    scan_time: float,
+    max_s: float | None,
+) -> tuple[list, list, list, list, list]:
     """Feed ``events`` (time, order, kind 0 odom / 1 tilt / 2 scan, index) up to ``max_s``: (wall s
     per revolution, wall s per update, poses (t, x, y, yaw) after used revolutions, CPU s of both)."""
     from muqi_graph.hardware.interface import OdomReading, ScanReading, TiltReading
@@ -120,10 +152,21 @@ def _feed(slam: Any, events: list, m: Any, sc: Any, od_yaw: np.ndarray, zeros: n
             slam.feed(TiltReading(t, float(m.tilt[i]), 0.0))
             continue
         if kind == 0:
-            reading = OdomReading(t, float(m.odom.xyz[i, 0]), float(m.odom.xyz[i, 1]), float(od_yaw[i]), 0.0, 0.0)
+            reading = OdomReading(
+                t, float(m.odom.xyz[i, 0]), float(m.odom.xyz[i, 1]), float(od_yaw[i]), 0.0, 0.0
+            )
         else:
-            reading = ScanReading(float(sc.t[i]), sc.ranges[i], zeros, sc.angle_min, sc.angle_increment,
-                                  sc.time_increment, scan_time, sc.range_min, sc.range_max)
+            reading = ScanReading(
+                float(sc.t[i]),
+                sc.ranges[i],
+                zeros,
+                sc.angle_min,
+                sc.angle_increment,
+                sc.time_increment,
+                scan_time,
+                sc.range_min,
+                sc.range_max,
+            )
         # a revolution is processed by the feed that completes it: its own, or the odometry reading
         # that reaches its last beam (OnlineSlam.feed)
         before = slam.updates
@@ -147,17 +190,30 @@ def pose_error(poses: np.ndarray, gt: Any, start: dict | None) -> dict[str, floa
     ground-truth PoseStream (world frame, interpolated to the poses' times)."""
     from muqi_graph.eval.sources import T_from_xyzyaw
 
-    T_ow = np.linalg.inv(T_from_xyzyaw(start["T_world_odom"])) if start and "T_world_odom" in start else np.eye(4)
+    T_ow = (
+        np.linalg.inv(T_from_xyzyaw(start["T_world_odom"]))
+        if start and "T_world_odom" in start
+        else np.eye(4)
+    )
     xyz = gt.xyz @ T_ow[:3, :3].T + T_ow[:3, 3]
     yaw = np.unwrap(_yaw(gt.quat) + math.atan2(T_ow[1, 0], T_ow[0, 0]))
     t = poses[:, 0]
     ok = (t >= gt.t[0]) & (t <= gt.t[-1])
     t, p = t[ok], poses[ok]
-    gx, gy, gyaw = np.interp(t, gt.t, xyz[:, 0]), np.interp(t, gt.t, xyz[:, 1]), np.interp(t, gt.t, yaw)
+    gx, gy, gyaw = (
+        np.interp(t, gt.t, xyz[:, 0]),
+        np.interp(t, gt.t, xyz[:, 1]),
+        np.interp(t, gt.t, yaw),
+    )
     e = np.hypot(p[:, 1] - gx, p[:, 2] - gy)
     de = np.degrees(np.angle(np.exp(1j * (p[:, 3] - gyaw))))
     if len(e) == 0:
         return {"count": 0}
-    return {"rmse_m": float(np.sqrt(np.mean(e ** 2))), "max_m": float(e.max()), "final_m": float(e[-1]),
-            "yaw_rmse_deg": float(np.sqrt(np.mean(de ** 2))), "count": int(len(e)),
-            "frame": "odom (PF map frame = odom at the first scan), no alignment"}
+    return {
+        "rmse_m": float(np.sqrt(np.mean(e**2))),
+        "max_m": float(e.max()),
+        "final_m": float(e[-1]),
+        "yaw_rmse_deg": float(np.sqrt(np.mean(de**2))),
+        "count": int(len(e)),
+        "frame": "odom (PF map frame = odom at the first scan), no alignment",
+    }

@@ -33,9 +33,14 @@ def save_png(fig: Any, path: str | Path) -> Path:
     return path
 
 
-def plot_trajectories(path: str | Path, ref_xy: np.ndarray | None, est_xy: np.ndarray, title: str = "trajectory",
-                      loops: list[tuple[np.ndarray, np.ndarray, bool | None]] | None = None,
-                      background: tuple[np.ndarray, tuple[float, float, float, float]] | None = None) -> Path:
+def plot_trajectories(
+    path: str | Path,
+    ref_xy: np.ndarray | None,
+    est_xy: np.ndarray,
+    title: str = "trajectory",
+    loops: list[tuple[np.ndarray, np.ndarray, bool | None]] | None = None,
+    background: tuple[np.ndarray, tuple[float, float, float, float]] | None = None,
+) -> Path:
     """Top view of the estimate (and reference) x-y (m); ``loops``: (xy_i, xy_j, true? or None) segments;
     ``background``: (image, (x0, x1, y0, y1)) drawn below, e.g. the plan slice."""
     plt = pyplot()
@@ -49,8 +54,14 @@ def plot_trajectories(path: str | Path, ref_xy: np.ndarray | None, est_xy: np.nd
     labelled: set[str] = set()
     for a, b, ok in loops or []:  # ok: True / False against ground truth, None when unknown
         name = {True: "true loop", False: "false loop", None: "accepted loop"}[ok]
-        ax.plot([a[0], b[0]], [a[1], b[1]], "-", color={True: "tab:green", False: "tab:red", None: "tab:orange"}[ok],
-                lw=1.5, label=None if name in labelled else name)
+        ax.plot(
+            [a[0], b[0]],
+            [a[1], b[1]],
+            "-",
+            color={True: "tab:green", False: "tab:red", None: "tab:orange"}[ok],
+            lw=1.5,
+            label=None if name in labelled else name,
+        )
         labelled.add(name)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
@@ -73,11 +84,15 @@ def plot_series(path: str | Path, t: np.ndarray, v: np.ndarray, ylabel: str, tit
     return save_png(fig, path)
 
 
-def plot_histogram(path: str | Path, values: dict[str, np.ndarray], xlabel: str, title: str, bins: int = 50) -> Path:
+def plot_histogram(
+    path: str | Path, values: dict[str, np.ndarray], xlabel: str, title: str, bins: int = 50
+) -> Path:
     """Histograms of one or more error vectors (one colour each)."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    allv = np.concatenate([np.asarray(v, float) for v in values.values()]) if values else np.zeros(0)
+    allv = (
+        np.concatenate([np.asarray(v, float) for v in values.values()]) if values else np.zeros(0)
+    )
     if allv.size:
         edges = np.linspace(0.0, float(np.percentile(allv, 99.5)) or 1e-3, bins + 1)
         for name, v in values.items():
@@ -96,12 +111,25 @@ def trajectory_plots(res: Any, out: str | Path, prefix: str = "") -> list[Path]:
     out = Path(out)
     u = res.rpe_unit
     return [
-        plot_trajectories(out / f"{prefix}trajectory.png", res.ref.xyz[:, :2], res.est.xyz[:, :2],
-                          f"estimate vs ground truth (align {res.align})"),
-        plot_series(out / f"{prefix}ape.png", res.ref.t, res.ape, "APE [m]",
-                    f"APE, rmse {np.sqrt(np.mean(res.ape ** 2)):.4f} m"),
-        plot_histogram(out / f"{prefix}rpe_hist.png", {f"per {res.rpe_delta:g} {u}": res.rpe_trans},
-                       "RPE translation [m]", f"RPE per {res.rpe_delta:g} {u}"),
+        plot_trajectories(
+            out / f"{prefix}trajectory.png",
+            res.ref.xyz[:, :2],
+            res.est.xyz[:, :2],
+            f"estimate vs ground truth (align {res.align})",
+        ),
+        plot_series(
+            out / f"{prefix}ape.png",
+            res.ref.t,
+            res.ape,
+            "APE [m]",
+            f"APE, rmse {np.sqrt(np.mean(res.ape**2)):.4f} m",
+        ),
+        plot_histogram(
+            out / f"{prefix}rpe_hist.png",
+            {f"per {res.rpe_delta:g} {u}": res.rpe_trans},
+            "RPE translation [m]",
+            f"RPE per {res.rpe_delta:g} {u}",
+        ),
     ]
 
 
@@ -118,10 +146,12 @@ def plot_wall_histograms(path: str | Path, residuals: dict[str, np.ndarray]) -> 
             ax.axvline(float(np.median(r)) * 100, color="tab:red", lw=1)
         else:
             ax.text(0.5, 0.5, "not seen", ha="center", va="center", transform=ax.transAxes)
-        ax.set_title(f"{name}  ({len(r)} pts, median {np.median(r) * 100 if len(r) else float('nan'):+.2f} cm)",
-                     fontsize=8)
+        ax.set_title(
+            f"{name}  ({len(r)} pts, median {np.median(r) * 100 if len(r) else float('nan'):+.2f} cm)",
+            fontsize=8,
+        )
         ax.tick_params(labelsize=7)
-    for ax in axes.ravel()[len(residuals):]:
+    for ax in axes.ravel()[len(residuals) :]:
         ax.axis("off")
     fig.supxlabel("residual to the nominal plane [cm]", fontsize=9)
     fig.tight_layout()
@@ -134,13 +164,17 @@ def map_plots(map_eval: Any, walls: dict[str, np.ndarray], out: str | Path) -> l
     h = {"cloud to truth": map_eval.c2m}
     if map_eval.mesh_to_truth is not None:
         h["mesh to truth"] = map_eval.mesh_to_truth
-    paths = [plot_histogram(out / "c2m_hist.png", h, "distance to the true surface [m]", "map error")]
+    paths = [
+        plot_histogram(out / "c2m_hist.png", h, "distance to the true surface [m]", "map error")
+    ]
     if walls:
         paths.append(plot_wall_histograms(out / "walls_hist.png", walls))
     return paths
 
 
-def plot_timings(path: str | Path, timings: dict[str, float], title: str = "time per stage") -> Path:
+def plot_timings(
+    path: str | Path, timings: dict[str, float], title: str = "time per stage"
+) -> Path:
     """Horizontal bars of seconds per stage."""
     plt = pyplot()
     names = list(timings)

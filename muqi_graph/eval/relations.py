@@ -32,8 +32,8 @@ from muqi_graph.io.trajectory import read_tum
 class Relations:
     t1: np.ndarray
     t2: np.ndarray
-    xyz: np.ndarray     # (K, 3)
-    rpy: np.ndarray     # (K, 3) roll pitch yaw, rad
+    xyz: np.ndarray  # (K, 3)
+    rpy: np.ndarray  # (K, 3) roll pitch yaw, rad
 
 
 def read_relations(path: str | Path) -> Relations:
@@ -42,7 +42,9 @@ def read_relations(path: str | Path) -> Relations:
     try:
         lines = p.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: cannot read relations: {getattr(exc, 'strerror', None) or exc}") from None
+        raise InputError(
+            f"{p}: cannot read relations: {getattr(exc, 'strerror', None) or exc}"
+        ) from None
     rows = []
     for n, line in enumerate(lines, 1):
         s = line.strip()
@@ -50,7 +52,9 @@ def read_relations(path: str | Path) -> Relations:
             continue
         parts = s.split()
         if len(parts) != 8:
-            raise InputError(f"{p}:{n}: expected 8 numbers (t1 t2 x y z roll pitch yaw), got {len(parts)}")
+            raise InputError(
+                f"{p}:{n}: expected 8 numbers (t1 t2 x y z roll pitch yaw), got {len(parts)}"
+            )
         try:
             v = [float(x) for x in parts]
         except ValueError:
@@ -67,8 +71,13 @@ def read_relations(path: str | Path) -> Relations:
 def write_relations(path: str | Path, rel: Relations) -> None:
     with open(path, "w", encoding="ascii") as f:
         for i in range(len(rel.t1)):
-            f.write(f"{rel.t1[i]:.6f} {rel.t2[i]:.6f} " + " ".join(f"{v:.9f}" for v in rel.xyz[i]) + " "
-                    + " ".join(f"{v:.9f}" for v in rel.rpy[i]) + "\n")
+            f.write(
+                f"{rel.t1[i]:.6f} {rel.t2[i]:.6f} "
+                + " ".join(f"{v:.9f}" for v in rel.xyz[i])
+                + " "
+                + " ".join(f"{v:.9f}" for v in rel.rpy[i])
+                + "\n"
+            )
 
 
 @dataclass
@@ -93,11 +102,13 @@ class RelationError:
         return d
 
     def text(self) -> str:
-        return (f"relations used {self.used}, skipped {self.skipped}\n"
-                f"translational error  abs {self.trans_mean:.4f} +- {self.trans_std:.4f} m   "
-                f"squared {self.trans_sq_mean:.5f} +- {self.trans_sq_std:.5f} m^2\n"
-                f"rotational error     abs {self.rot_mean_deg:.3f} +- {self.rot_std_deg:.3f} deg "
-                f"squared {self.rot_sq_mean_deg2:.3f} +- {self.rot_sq_std_deg2:.3f} deg^2")
+        return (
+            f"relations used {self.used}, skipped {self.skipped}\n"
+            f"translational error  abs {self.trans_mean:.4f} +- {self.trans_std:.4f} m   "
+            f"squared {self.trans_sq_mean:.5f} +- {self.trans_sq_std:.5f} m^2\n"
+            f"rotational error     abs {self.rot_mean_deg:.3f} +- {self.rot_std_deg:.3f} deg "
+            f"squared {self.rot_sq_mean_deg2:.3f} +- {self.rot_sq_std_deg2:.3f} deg^2"
+        )
 
 
 def _lookup(t: np.ndarray, q: float, tol: float) -> int:
@@ -110,8 +121,15 @@ def _lookup(t: np.ndarray, q: float, tol: float) -> int:
     return best if bd <= tol else -1
 
 
-def relation_errors(t: np.ndarray, xyz: np.ndarray, quat: np.ndarray, rel: Relations, tolerance: float = 0.01,
-                    interpolate: bool = False, planar: bool = True) -> RelationError:
+def relation_errors(
+    t: np.ndarray,
+    xyz: np.ndarray,
+    quat: np.ndarray,
+    rel: Relations,
+    tolerance: float = 0.01,
+    interpolate: bool = False,
+    planar: bool = True,
+) -> RelationError:
     """Errors of the relations ``rel`` on the trajectory (t (M,), xyz (M, 3), quat (M, 4) x y z w)."""
     order = np.argsort(t, kind="stable")
     t, xyz, quat = np.asarray(t)[order], np.asarray(xyz)[order], np.asarray(quat)[order]
@@ -153,11 +171,15 @@ def relation_errors(t: np.ndarray, xyz: np.ndarray, quat: np.ndarray, rel: Relat
     def ms(v: np.ndarray) -> tuple[float, float]:
         return (float(v.mean()), float(v.std())) if v.size else (math.nan, math.nan)
 
-    return RelationError(len(tr), skipped, *ms(tr), *ms(tr ** 2), *ms(ro), *ms(ro ** 2), tr, ro)
+    return RelationError(len(tr), skipped, *ms(tr), *ms(tr**2), *ms(ro), *ms(ro**2), tr, ro)
 
 
-def evaluate_relations(traj_path: str | Path, relations_path: str | Path, tolerance: float = 0.01,
-                       interpolate: bool = False) -> RelationError:
+def evaluate_relations(
+    traj_path: str | Path,
+    relations_path: str | Path,
+    tolerance: float = 0.01,
+    interpolate: bool = False,
+) -> RelationError:
     t, xyz, quat = read_tum(traj_path)
     rel = read_relations(relations_path)
     return relation_errors(t, xyz, quat, rel, tolerance, interpolate)

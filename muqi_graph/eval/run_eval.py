@@ -82,9 +82,14 @@ def loop_figures(rows: list[dict[str, str]]) -> dict[str, Any]:
 
     tp = sum(true(r) for r in acc)
     pos = sum(true(r) for r in rows)
-    out |= {"true_candidates": pos, "true_accepted": tp, "false_accepted": len(acc) - tp,
-            "precision": tp / len(acc) if acc else math.nan, "recall": tp / pos if pos else math.nan,
-            "truth_tolerance": {"m": LOOP_TRUE_M, "deg": LOOP_TRUE_DEG}}
+    out |= {
+        "true_candidates": pos,
+        "true_accepted": tp,
+        "false_accepted": len(acc) - tp,
+        "precision": tp / len(acc) if acc else math.nan,
+        "recall": tp / pos if pos else math.nan,
+        "truth_tolerance": {"m": LOOP_TRUE_M, "deg": LOOP_TRUE_DEG},
+    }
     return out
 
 
@@ -92,7 +97,9 @@ def run_frame(run: Path) -> str:
     """The frame of a run folder's poses and cloud: "odom", or "grid" when ``muqi process
     --control`` adjusted it to survey control (``metrics.json`` "frame"; older runs: "odom")."""
     try:
-        return str(json.loads((run / "metrics.json").read_text(encoding="utf-8")).get("frame", "odom"))
+        return str(
+            json.loads((run / "metrics.json").read_text(encoding="utf-8")).get("frame", "odom")
+        )
     except (OSError, ValueError, AttributeError):
         return "odom"
 
@@ -123,7 +130,9 @@ def _bag_of(run: Path, bag: Path | None) -> tuple[Path | None, str]:
     return Path(b), ""
 
 
-def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | None = None) -> RunEvaluation:
+def evaluate_run(
+    run: str | Path, bag: str | Path | None = None, samples: int | None = None
+) -> RunEvaluation:
     """Evaluate the run folder ``run`` against ``bag`` (default: the bag named in its metrics.json).
 
     Raises:
@@ -152,7 +161,9 @@ def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | 
         missing["trajectory"] = f"{bag_path}: no ground truth (/ground_truth/odom not in the bag)"
     end = truth.mission_end() if truth is not None else None
     if end is not None:  # the simulator's own account of the mission
-        fig["mission"] = {k: end[k] for k in ("collisions", "distance_m", "reason", "route_completed") if k in end}
+        fig["mission"] = {
+            k: end[k] for k in ("collisions", "distance_m", "reason", "route_completed") if k in end
+        }
     est = load_trajectory(run / "trajectory_tum.txt")
     fig["path_length_m"] = est.path_length()
     fig["duration_s"] = float(est.t[-1] - est.t[0])
@@ -171,8 +182,10 @@ def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | 
             for e_ in (ev.traj, ev.traj_time):
                 if "rpe_not_computed" in e_.extra:
                     missing[f"RPE per 1 {e_.rpe_unit}"] = e_.extra["rpe_not_computed"]
-            fig["trajectory"] = ev.traj.to_dict() | {"rpe_per_s": ev.traj_time.to_dict()["rpe"],
-                                                     "ape_unaligned_m": unaligned.to_dict()["ape_m"]}
+            fig["trajectory"] = ev.traj.to_dict() | {
+                "rpe_per_s": ev.traj_time.to_dict()["rpe"],
+                "ape_unaligned_m": unaligned.to_dict()["ape_m"],
+            }
     if (run / "loops.csv").exists():
         ev.loops = read_loops(run / "loops.csv")
         fig["loops"] = loop_figures(ev.loops)
@@ -191,17 +204,31 @@ def evaluate_run(run: str | Path, bag: str | Path | None = None, samples: int | 
             fig["online"] = ev.online.figures
             missing |= {f"online: {k}": v for k, v in ev.online.not_computed.items()}
             if "PF pose error" in ev.online.not_computed:
-                missing["online: PF pose error"] += f"; `muqi evaluate pf {bag_path}` replays the PF on the bag"
+                missing["online: PF pose error"] += (
+                    f"; `muqi evaluate pf {bag_path}` replays the PF on the bag"
+                )
     else:
-        missing["online"] = why if bag_path is None else missing.get("trajectory", "the bag could not be read")
+        missing["online"] = (
+            why if bag_path is None else missing.get("trajectory", "the bag could not be read")
+        )
     if truth is not None:
-        _map_section(run, truth, placement, ev, missing, samples, est, gt if ev.traj is not None else None)
+        _map_section(
+            run, truth, placement, ev, missing, samples, est, gt if ev.traj is not None else None
+        )
     fig["not_computed"] = missing
     return ev
 
 
-def _map_section(run: Path, truth: Any, placement: tuple[np.ndarray | None, str], ev: RunEvaluation,
-                 missing: dict[str, str], samples: int | None, est: Any = None, gt: Any = None) -> None:
+def _map_section(
+    run: Path,
+    truth: Any,
+    placement: tuple[np.ndarray | None, str],
+    ev: RunEvaluation,
+    missing: dict[str, str],
+    samples: int | None,
+    est: Any = None,
+    gt: Any = None,
+) -> None:
     """``map`` (placed by ``placement``, :func:`world_from_run`) and ``map_aligned`` (placed by the
     trajectory fit; needs the estimate ``est`` and the ground truth ``gt``, run frame) figures."""
     from muqi_graph.eval.align import trajectory_alignment
@@ -217,9 +244,12 @@ def _map_section(run: Path, truth: Any, placement: tuple[np.ndarray | None, str]
     if mesh_odom is None:
         missing["mesh-to-mesh"] = f"{run}: no mesh.ply"
     if laser is None:
-        missing["completeness of the seen surface"] = "no ground truth: completeness is of the whole surface"
-    ev.map, ev.figures["map"], ev.walls = _map_figures(pts_odom, mesh_odom, M, scene, laser, truth.world,
-                                                      samples, missing)
+        missing["completeness of the seen surface"] = (
+            "no ground truth: completeness is of the whole surface"
+        )
+    ev.map, ev.figures["map"], ev.walls = _map_figures(
+        pts_odom, mesh_odom, M, scene, laser, truth.world, samples, missing
+    )
     ev.figures["map"]["placement"] = placed
     if est is None or gt is None:
         missing["map aligned to the ground truth"] = "no trajectory evaluation (see trajectory)"
@@ -229,11 +259,14 @@ def _map_section(run: Path, truth: Any, placement: tuple[np.ndarray | None, str]
     except InputError as exc:
         missing["map aligned to the ground truth"] = str(exc)
         return
-    ev.map_aligned, fig, ev.walls_aligned = _map_figures(pts_odom, mesh_odom, al.T_world_fit, scene, laser,
-                                                         truth.world, samples, None)
+    ev.map_aligned, fig, ev.walls_aligned = _map_figures(
+        pts_odom, mesh_odom, al.T_world_fit, scene, laser, truth.world, samples, None
+    )
     ev.alignment = al
-    ev.figures["map_aligned"] = fig | {"placement": "trajectory fitted to the ground truth (SE(3), evo_ape -a)",
-                                       "alignment": al.to_dict()}
+    ev.figures["map_aligned"] = fig | {
+        "placement": "trajectory fitted to the ground truth (SE(3), evo_ape -a)",
+        "alignment": al.to_dict(),
+    }
 
 
 def _map_inputs(run: Path, truth: Any) -> tuple[np.ndarray, Any, Any, np.ndarray | None]:
@@ -250,8 +283,10 @@ def _map_inputs(run: Path, truth: Any) -> tuple[np.ndarray, Any, Any, np.ndarray
     if not (run / "cloud.ply").exists():
         raise InputError(f"{run}: no cloud.ply (processed with --no-recon?)")
     if truth.world not in BUILTIN_WORLD_NAMES:
-        raise InputError(f"the bag names no built-in world (mission_start world: {truth.world!r}); "
-                         "use `muqi evaluate map CLOUD MESH` with the world's mesh")
+        raise InputError(
+            f"the bag names no built-in world (mission_start world: {truth.world!r}); "
+            "use `muqi evaluate map CLOUD MESH` with the world's mesh"
+        )
     pts_odom = read_cloud_ply(run / "cloud.ply")[0]
     mesh_odom = read_mesh_ply(run / "mesh.ply") if (run / "mesh.ply").exists() else None
     w = build_world(truth.world, seed=truth.world_seed)
@@ -263,7 +298,9 @@ def _map_inputs(run: Path, truth: Any) -> tuple[np.ndarray, Any, Any, np.ndarray
     return pts_odom, mesh_odom, MeshScene(w.vertices, w.triangles), laser
 
 
-def evaluate_placement(run: str | Path, truth: Any, T_world_map: np.ndarray, samples: int | None = None) -> dict:
+def evaluate_placement(
+    run: str | Path, truth: Any, T_world_map: np.ndarray, samples: int | None = None
+) -> dict:
     """Map figures (as ``map`` of :func:`evaluate_run`) of run folder ``run``'s cloud and mesh
     placed in the world by ``T_world_map`` (4, 4; e.g. a control-point fit,
     :mod:`muqi_graph.backend.georeference`), against the built-in world that the mission bag's
@@ -273,12 +310,28 @@ def evaluate_placement(run: str | Path, truth: Any, T_world_map: np.ndarray, sam
         InputError: no cloud.ply, or the bag names no built-in world.
     """
     pts_odom, mesh_odom, scene, laser = _map_inputs(Path(run), truth)
-    return _map_figures(pts_odom, mesh_odom, np.asarray(T_world_map, dtype=np.float64), scene, laser, truth.world,
-                        samples, None)[1]
+    return _map_figures(
+        pts_odom,
+        mesh_odom,
+        np.asarray(T_world_map, dtype=np.float64),
+        scene,
+        laser,
+        truth.world,
+        samples,
+        None,
+    )[1]
 
 
-def _map_figures(pts_odom: np.ndarray, mesh_odom: Any, T: np.ndarray, scene: Any, laser: np.ndarray | None,
-                 world: str, samples: int | None, missing: dict[str, str] | None) -> tuple[Any, dict, dict]:
+def _map_figures(
+    pts_odom: np.ndarray,
+    mesh_odom: Any,
+    T: np.ndarray,
+    scene: Any,
+    laser: np.ndarray | None,
+    world: str,
+    samples: int | None,
+    missing: dict[str, str] | None,
+) -> tuple[Any, dict, dict]:
     """(MapEvaluation, figures, per-wall residuals) of the cloud (and mesh) moved by ``T`` (4, 4)."""
     from muqi_graph.eval.align import apply
     from muqi_graph.eval.dimensions import dimension_checks

@@ -35,7 +35,9 @@ class BagTruth:
     world: str | None
     T_world_odom: np.ndarray | None
     events: list[dict[str, Any]] = field(default_factory=list)
-    static_tf: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)  # (parent, child) -> (4, 4)
+    static_tf: dict[tuple[str, str], np.ndarray] = field(
+        default_factory=dict
+    )  # (parent, child) -> (4, 4)
     world_seed: int = 0  # the mine's roughness depends on it
 
     def mission_end(self) -> dict[str, Any] | None:
@@ -82,7 +84,10 @@ def read_bag_truth(bag: str | Path, topic: str = GROUND_TRUTH_TOPIC) -> BagTruth
                     else:
                         m = reader.deserialize(raw, conn.msgtype)
                         p, q = m.pose.pose.position, m.pose.pose.orientation
-                        stamp, pose = rm.stamp_ns(m.header.stamp), (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+                        stamp, pose = (
+                            rm.stamp_ns(m.header.stamp),
+                            (p.x, p.y, p.z, q.x, q.y, q.z, q.w),
+                        )
                     t_ns.append(stamp)
                     poses.append(pose)
                 elif conn.topic == "/tf_static":
@@ -100,7 +105,9 @@ def read_bag_truth(bag: str | Path, topic: str = GROUND_TRUTH_TOPIC) -> BagTruth
         except BagError:
             raise
         except Exception as exc:  # rosbags raises many types on corrupt data
-            raise BagError(f"{bag}: bag is corrupt or truncated while reading ({type(exc).__name__}: {exc})") from None
+            raise BagError(
+                f"{bag}: bag is corrupt or truncated while reading ({type(exc).__name__}: {exc})"
+            ) from None
     traj = None
     if t_ns:
         t = np.array(t_ns, dtype=np.int64)
@@ -119,7 +126,9 @@ def transform(traj: Trajectory, T: np.ndarray) -> Trajectory:
     return Trajectory(traj.t, P[:, :3, 3], Rotation.from_matrix(P[:, :3, :3]).as_quat(), traj.name)
 
 
-def load_trajectory(path: str | Path, topic: str = GROUND_TRUTH_TOPIC, odom_frame: bool = False) -> Trajectory:
+def load_trajectory(
+    path: str | Path, topic: str = GROUND_TRUTH_TOPIC, odom_frame: bool = False
+) -> Trajectory:
     """A TUM file, or a bag's ground truth (``topic``; with ``odom_frame`` expressed in the bag's
     odometry frame via ``T_world_odom``, as ``muqi process`` estimates are).
 

@@ -27,8 +27,14 @@ class AteResult:
     aligned: str
 
     def to_dict(self) -> dict[str, float | int | str]:
-        return {"rmse": self.rmse, "mean": self.mean, "median": self.median, "max": self.max,
-                "count": self.count, "aligned": self.aligned}
+        return {
+            "rmse": self.rmse,
+            "mean": self.mean,
+            "median": self.median,
+            "max": self.max,
+            "count": self.count,
+            "aligned": self.aligned,
+        }
 
 
 def ate(est_xyz: np.ndarray, ref_xyz: np.ndarray, align: str = "se3") -> AteResult:
@@ -44,9 +50,18 @@ def ate(est_xyz: np.ndarray, ref_xyz: np.ndarray, align: str = "se3") -> AteResu
         R, t = umeyama_rigid(est, ref)
         est = est @ R.T + t
     elif align == "se2" and len(est) >= 2:
-        R2, t2 = umeyama_rigid(np.c_[est[:, :2], np.zeros(len(est))], np.c_[ref[:, :2], np.zeros(len(ref))])
+        R2, t2 = umeyama_rigid(
+            np.c_[est[:, :2], np.zeros(len(est))], np.c_[ref[:, :2], np.zeros(len(ref))]
+        )
         est = est.copy()
         est[:, :2] = est[:, :2] @ R2[:2, :2].T + t2[:2]
         est[:, 2] += (ref[:, 2] - est[:, 2]).mean()
     e = np.linalg.norm(est - ref, axis=1)
-    return AteResult(float(np.sqrt(np.mean(e * e))), float(e.mean()), float(np.median(e)), float(e.max()), len(e), align)
+    return AteResult(
+        float(np.sqrt(np.mean(e * e))),
+        float(e.mean()),
+        float(np.median(e)),
+        float(e.max()),
+        len(e),
+        align,
+    )

@@ -75,8 +75,11 @@ class MissionMonitor:
         """The reason to stop at time ``t`` (s), or None. Checks start once the sensor has spoken."""
         if self._last_scan_t is not None and t - self._last_scan_t > self.scan_timeout_s:
             return LIDAR_SILENT
-        if (self.tilt_timeout_s is not None and self._last_tilt_change_t is not None
-                and t - self._last_tilt_change_t > self.tilt_timeout_s):
+        if (
+            self.tilt_timeout_s is not None
+            and self._last_tilt_change_t is not None
+            and t - self._last_tilt_change_t > self.tilt_timeout_s
+        ):
             return TILT_STALLED
         return None
 

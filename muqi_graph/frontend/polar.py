@@ -16,7 +16,6 @@ converges only asymptotically in heading).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,8 +33,13 @@ def _clamp(value: float, limit: float) -> float:
     return max(-limit, min(limit, value))
 
 
-def polar_command(pose: tuple[float, float, float], goal: tuple[float, float, float],
-                  ctrl: ControllerConfig, robot: RobotConfig, speed_limit: float | None = None) -> tuple[float, float]:
+def polar_command(
+    pose: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    ctrl: ControllerConfig,
+    robot: RobotConfig,
+    speed_limit: float | None = None,
+) -> tuple[float, float]:
     """(v m/s, w rad/s) that drive ``pose`` (x, y, yaw) toward ``goal`` (x, y, yaw), both in one frame."""
     dx, dy = goal[0] - pose[0], goal[1] - pose[1]
     rho = math.hypot(dx, dy)
@@ -59,7 +63,9 @@ class RouteFollower:
     ``heading_tolerance_deg``.
     """
 
-    def __init__(self, waypoints: list[Waypoint], ctrl: ControllerConfig, robot: RobotConfig) -> None:
+    def __init__(
+        self, waypoints: list[Waypoint], ctrl: ControllerConfig, robot: RobotConfig
+    ) -> None:
         self.waypoints = waypoints
         self.ctrl = ctrl
         self.robot = robot
@@ -90,7 +96,11 @@ class RouteFollower:
             self.reached.append(self.index)
             self.index += 1
             return self.command(pose)
-        if last and rho < self.ctrl.goal_tolerance and abs(_wrap(goal[2] - pose[2])) < math.radians(self.ctrl.heading_tolerance_deg):
+        if (
+            last
+            and rho < self.ctrl.goal_tolerance
+            and abs(_wrap(goal[2] - pose[2])) < math.radians(self.ctrl.heading_tolerance_deg)
+        ):
             self.reached.append(self.index)
             self.done = True
             return 0.0, 0.0

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from muqi_graph.config import MuqiConfig
+from muqi_graph.geometry import quat_from_yaw
 from muqi_graph.hardware.interface import (
     EventReading,
     GroundTruthReading,
@@ -22,7 +23,6 @@ from muqi_graph.hardware.interface import (
     ScanReading,
     TiltReading,
 )
-from muqi_graph.geometry import quat_from_yaw
 from muqi_graph.io import cdr
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import BagWriter
@@ -63,8 +63,12 @@ class MissionRecorder:
         self.config = config
         rec = config.recorder
         self.topics = {
-            "scan": rec.scan_topic, "tilt": rec.tilt_topic, "odom": rec.odom_topic,
-            "cmd_vel": rec.cmd_vel_topic, "gt": rec.ground_truth_topic, "events": rec.events_topic,
+            "scan": rec.scan_topic,
+            "tilt": rec.tilt_topic,
+            "odom": rec.odom_topic,
+            "cmd_vel": rec.cmd_vel_topic,
+            "gt": rec.ground_truth_topic,
+            "events": rec.events_topic,
         }
         self.writer = BagWriter(out, overwrite=overwrite)
         w = self.writer
@@ -96,10 +100,20 @@ class MissionRecorder:
         """The mount's extrinsics on /tf_static."""
         tilt = self.config.tilt
         stamp = self.ns(t)
-        msg = rm.tf_message([
-            rm.transform_stamped(stamp, FRAME_BASE, FRAME_MOTOR, tuple(tilt.motor_offset), (0.0, 0.0, 0.0, 1.0)),
-            rm.transform_stamped(stamp, FRAME_TILT, FRAME_LASER, (0.0, 0.0, tilt.laser_offset), (0.0, 0.0, 0.0, 1.0)),
-        ])
+        msg = rm.tf_message(
+            [
+                rm.transform_stamped(
+                    stamp, FRAME_BASE, FRAME_MOTOR, tuple(tilt.motor_offset), (0.0, 0.0, 0.0, 1.0)
+                ),
+                rm.transform_stamped(
+                    stamp,
+                    FRAME_TILT,
+                    FRAME_LASER,
+                    (0.0, 0.0, tilt.laser_offset),
+                    (0.0, 0.0, 0.0, 1.0),
+                ),
+            ]
+        )
         self._write(TF_STATIC_TOPIC, t, msg)
 
     def event(self, t: float, kind: str, data: dict[str, Any] | None = None) -> None:
@@ -114,29 +128,74 @@ class MissionRecorder:
     def record(self, reading: Reading) -> None:
         """Write one reading; flushes a chunk every ``flush_interval_s`` of mission time."""
         if isinstance(reading, ScanReading):
-            msg = rm.laser_scan(self.ns(reading.t), FRAME_LASER, reading.angle_min, reading.angle_increment,
-                                reading.time_increment, reading.scan_time, reading.range_min,
-                                reading.range_max, reading.ranges, reading.intensities)
+            msg = rm.laser_scan(
+                self.ns(reading.t),
+                FRAME_LASER,
+                reading.angle_min,
+                reading.angle_increment,
+                reading.time_increment,
+                reading.scan_time,
+                reading.range_min,
+                reading.range_max,
+                reading.ranges,
+                reading.intensities,
+            )
             log_t = reading.t + reading.scan_time
             self._write(self.topics["scan"], log_t, msg)
         elif isinstance(reading, TiltReading):
             log_t = reading.t
-            self._write_raw(self.topics["tilt"], log_t, cdr.joint_state_single(
-                self.ns(reading.t), self.config.tilt.joint_name, reading.position, reading.velocity))
+            self._write_raw(
+                self.topics["tilt"],
+                log_t,
+                cdr.joint_state_single(
+                    self.ns(reading.t),
+                    self.config.tilt.joint_name,
+                    reading.position,
+                    reading.velocity,
+                ),
+            )
         elif isinstance(reading, OdomReading):
             log_t = reading.t
             stamp = self.ns(reading.t)
             q = quat_from_yaw(reading.yaw)
-            self._write_raw(self.topics["odom"], log_t, cdr.odometry(
-                stamp, FRAME_ODOM, FRAME_BASE, (reading.x, reading.y, 0.0), q, reading.v, reading.w,
-                ODOM_POSE_COV, ODOM_TWIST_COV))
-            self._write_raw(TF_TOPIC, log_t, cdr.tf_single(stamp, FRAME_ODOM, FRAME_BASE, (reading.x, reading.y, 0.0), q))
+            self._write_raw(
+                self.topics["odom"],
+                log_t,
+                cdr.odometry(
+                    stamp,
+                    FRAME_ODOM,
+                    FRAME_BASE,
+                    (reading.x, reading.y, 0.0),
+                    q,
+                    reading.v,
+                    reading.w,
+                    ODOM_POSE_COV,
+                    ODOM_TWIST_COV,
+                ),
+            )
+            self._write_raw(
+                TF_TOPIC,
+                log_t,
+                cdr.tf_single(stamp, FRAME_ODOM, FRAME_BASE, (reading.x, reading.y, 0.0), q),
+            )
         elif isinstance(reading, GroundTruthReading):
             log_t = reading.t
             if self.config.recorder.record_ground_truth:
-                self._write_raw(self.topics["gt"], log_t, cdr.odometry(
-                    self.ns(reading.t), FRAME_WORLD, FRAME_BASE, (reading.x, reading.y, reading.z),
-                    quat_from_yaw(reading.yaw), reading.v, reading.w, ZERO_COV, ZERO_COV))
+                self._write_raw(
+                    self.topics["gt"],
+                    log_t,
+                    cdr.odometry(
+                        self.ns(reading.t),
+                        FRAME_WORLD,
+                        FRAME_BASE,
+                        (reading.x, reading.y, reading.z),
+                        quat_from_yaw(reading.yaw),
+                        reading.v,
+                        reading.w,
+                        ZERO_COV,
+                        ZERO_COV,
+                    ),
+                )
         elif isinstance(reading, EventReading):
             log_t = reading.t
             self.event(reading.t, reading.kind, reading.data)

@@ -15,9 +15,15 @@ class ControllerConfig(Section):
     k_rho: float = Field(1.0, gt=0)
     k_alpha: float = Field(3.0, gt=0)
     k_beta: float = Field(-1.5, lt=0)
-    cruise_speed: float = Field(0.1, gt=0, description="speed limit while following a survey route, m/s; 0.1 so the "
-                                "nodding lidar samples a drift's walls densely (the thesis drove at 0.3; see bench/recon_accuracy.py)")
-    waypoint_tolerance: float = Field(0.15, gt=0, description="distance at which a pass-through waypoint counts as reached, m")
+    cruise_speed: float = Field(
+        0.1,
+        gt=0,
+        description="speed limit while following a survey route, m/s; 0.1 so the "
+        "nodding lidar samples a drift's walls densely (the thesis drove at 0.3; see bench/recon_accuracy.py)",
+    )
+    waypoint_tolerance: float = Field(
+        0.15, gt=0, description="distance at which a pass-through waypoint counts as reached, m"
+    )
     goal_tolerance: float = Field(0.01, gt=0, description="final position tolerance, m")
     heading_tolerance_deg: float = Field(1.0, gt=0, description="final heading tolerance, deg")
     pose_source: Literal["ground_truth", "odometry"] = Field(
@@ -25,18 +31,33 @@ class ControllerConfig(Section):
         description="what the route follower steers on in simulation: ground_truth stands in for the "
         "localisation of the PF SLAM; odometry drives blind on the wheels (and drifts into walls)",
     )
-    stop_on_sensor_fault: bool = Field(True, description="stop while the lidar is silent or the nodding mount is "
-                                       "stalled, go on when it is back (frontend/monitor.py)")
-    scan_timeout_s: float = Field(0.5, gt=0, description="longest gap between scans before the robot stops, s")
-    tilt_timeout_s: float = Field(0.5, gt=0, description="longest time without a tilt step while nodding before the robot stops, s")
+    stop_on_sensor_fault: bool = Field(
+        True,
+        description="stop while the lidar is silent or the nodding mount is "
+        "stalled, go on when it is back (frontend/monitor.py)",
+    )
+    scan_timeout_s: float = Field(
+        0.5, gt=0, description="longest gap between scans before the robot stops, s"
+    )
+    tilt_timeout_s: float = Field(
+        0.5,
+        gt=0,
+        description="longest time without a tilt step while nodding before the robot stops, s",
+    )
 
 
 class RecorderConfig(Section):
     """Mission bag: ROS 2, MCAP storage, standard message types (design.md)."""
 
-    odom_rate_hz: float = Field(50.0, gt=0, description="wheel odometry and odom->base_link tf (Kobuki feedback rate)")
+    odom_rate_hz: float = Field(
+        50.0, gt=0, description="wheel odometry and odom->base_link tf (Kobuki feedback rate)"
+    )
     ground_truth_rate_hz: float = Field(50.0, gt=0)
-    flush_interval_s: float = Field(1.0, gt=0, description="mission seconds between chunk flushes; a killed recording loses at most this")
+    flush_interval_s: float = Field(
+        1.0,
+        gt=0,
+        description="mission seconds between chunk flushes; a killed recording loses at most this",
+    )
     scan_topic: str = "/scan"
     tilt_topic: str = "/tilt"
     odom_topic: str = "/odom"
@@ -44,4 +65,8 @@ class RecorderConfig(Section):
     ground_truth_topic: str = "/ground_truth/odom"
     events_topic: str = "/muqi/events"
     record_ground_truth: bool = True
-    start_time_ns: int = Field(1_767_225_600_000_000_000, ge=0, description="stamp of mission time 0 in the bag, ns since the epoch (fixed so the same seed gives the same bag)")
+    start_time_ns: int = Field(
+        1_767_225_600_000_000_000,
+        ge=0,
+        description="stamp of mission time 0 in the bag, ns since the epoch (fixed so the same seed gives the same bag)",
+    )

@@ -52,7 +52,9 @@ class BagWriter:
         try:
             self.tmp_root.mkdir(parents=True)
         except OSError as exc:
-            raise OutputError(f"{self.tmp_root}: cannot create bag folder: {exc.strerror}") from None
+            raise OutputError(
+                f"{self.tmp_root}: cannot create bag folder: {exc.strerror}"
+            ) from None
         self._bag_dir = self.tmp_root / self.out.name
         self._writer = Writer(self._bag_dir, version=9, storage_plugin=StoragePlugin.MCAP)
         if compress:
@@ -60,7 +62,9 @@ class BagWriter:
         try:
             self._writer.open()
         except OSError as exc:
-            raise OutputError(f"{self.tmp_root}: cannot create the bag: {exc.strerror or exc}") from None
+            raise OutputError(
+                f"{self.tmp_root}: cannot create the bag: {exc.strerror or exc}"
+            ) from None
         self._connections: dict[str, Any] = {}
         self.message_count = 0
         self.overwrite = overwrite
@@ -68,7 +72,9 @@ class BagWriter:
 
     def add_topic(self, topic: str, msgtype: str) -> None:
         """Declare a topic with its ROS 2 message type (e.g. ``sensor_msgs/msg/LaserScan``)."""
-        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=rm.typestore())
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=rm.typestore()
+        )
 
     def write(self, topic: str, t_ns: int, msg: Any) -> None:
         """Write one message object with log time ``t_ns`` (integer ns)."""
@@ -98,7 +104,8 @@ class BagWriter:
             pass
         self.broken = OutputError(
             f"{self.out}: cannot write the bag ({exc.strerror or exc}); the recording so far is in "
-            f"{self.tmp_root}: recover it with `muqi bag repair {self.tmp_root}` once there is space")
+            f"{self.tmp_root}: recover it with `muqi bag repair {self.tmp_root}` once there is space"
+        )
         return self.broken
 
     def flush(self) -> None:
@@ -168,7 +175,9 @@ def _bag_paths(path: Path) -> list[Path]:
         raise BagError(f"{path}: bag not found")
     if path.is_dir() and not (path / "metadata.yaml").exists():
         if path.name.endswith(PARTIAL_SUFFIX):
-            raise BagError(f"{path}: an unfinished recording (no metadata.yaml); run `muqi bag repair {path}`")
+            raise BagError(
+                f"{path}: an unfinished recording (no metadata.yaml); run `muqi bag repair {path}`"
+            )
         raise BagError(f"{path}: folder has no metadata.yaml; not a ROS 2 bag")
     return [path]
 
@@ -197,7 +206,9 @@ def open_bag(path: str | Path) -> Iterator[Any]:
         reader.open()
     except AnyReaderError as exc:
         raise BagError(f"{p}: cannot open bag: {_one_line(exc)}") from None
-    except Exception as exc:  # rosbags raises many types on a corrupt index (struct, zstd, MemoryError on a
+    except (
+        Exception
+    ) as exc:  # rosbags raises many types on a corrupt index (struct, zstd, MemoryError on a
         # garbled record length): all of them mean the same thing to the user
         raise BagError(f"{p}: cannot open bag: {type(exc).__name__}: {_one_line(exc)}") from None
     try:
@@ -220,5 +231,7 @@ def iter_messages(path: str | Path, topics: list[str] | None = None) -> Iterator
         except BagError:
             raise
         except Exception as exc:  # rosbags raises many types on corrupt data
-            raise BagError(f"{path}: bag is corrupt or truncated while reading "
-                           f"({type(exc).__name__}: {_one_line(exc)})") from None
+            raise BagError(
+                f"{path}: bag is corrupt or truncated while reading "
+                f"({type(exc).__name__}: {_one_line(exc)})"
+            ) from None

@@ -82,7 +82,9 @@ def repair_bag(source: str | Path, out: str | Path, *, overwrite: bool = False) 
         if not msgtype:
             raise BagError(f"{src}: channel {topic} has no schema; cannot rebuild the bag")
         if msgtype not in rm.typestore().types:
-            raise BagError(f"{src}: channel {topic}: unknown message type {msgtype!r}; cannot rebuild the bag")
+            raise BagError(
+                f"{src}: channel {topic}: unknown message type {msgtype!r}; cannot rebuild the bag"
+            )
     writer = BagWriter(out, overwrite=overwrite)
     for topic, msgtype in sorted(set(channels.values())):
         writer.add_topic(topic, msgtype)
@@ -90,5 +92,11 @@ def repair_bag(source: str | Path, out: str | Path, *, overwrite: bool = False) 
         writer.write_raw(channels[cid][0], t_ns, data)
     writer.close()
     stamps = [m[1] for m in messages]
-    return RepairReport(str(src), str(out), len(messages), len(set(channels.values())),
-                        (max(stamps) - min(stamps)) / 1e9, stopped)
+    return RepairReport(
+        str(src),
+        str(out),
+        len(messages),
+        len(set(channels.values())),
+        (max(stamps) - min(stamps)) / 1e9,
+        stopped,
+    )

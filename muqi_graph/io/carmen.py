@@ -59,7 +59,9 @@ class SkipReport:
         """JSON-ready summary: counts per reason with (the first ``max_lines``) line numbers."""
         return {
             "skipped": self.n_skipped,
-            "by_reason": {r: {"count": len(ls), "lines": ls[:max_lines]} for r, ls in self.by_reason().items()},
+            "by_reason": {
+                r: {"count": len(ls), "lines": ls[:max_lines]} for r, ls in self.by_reason().items()
+            },
             "ignored_messages": dict(self.ignored),
             "comments": self.comments,
         }
@@ -69,16 +71,16 @@ class SkipReport:
 class LaserScans:
     """N scans of B beams each. Angles in rad, in the laser frame (0 = forward, CCW positive)."""
 
-    t: np.ndarray              # (N,) ipc timestamp, s
-    logger_t: np.ndarray       # (N,) logger timestamp, s
-    ranges: np.ndarray         # (N, B) float32, m
-    start_angle: np.ndarray    # (N,) rad
-    resolution: np.ndarray     # (N,) rad between beams
-    max_range: np.ndarray      # (N,) m; ranges >= this are "no return"
-    laser_pose: np.ndarray     # (N, 3) x, y, theta of the laser in the odometry frame
-    odom_pose: np.ndarray      # (N, 3) x, y, theta of the robot (raw odometry)
-    line: np.ndarray           # (N,) line numbers in the file (1-based)
-    kind: list[str]            # (N,) "FLASER" or "ROBOTLASER1"
+    t: np.ndarray  # (N,) ipc timestamp, s
+    logger_t: np.ndarray  # (N,) logger timestamp, s
+    ranges: np.ndarray  # (N, B) float32, m
+    start_angle: np.ndarray  # (N,) rad
+    resolution: np.ndarray  # (N,) rad between beams
+    max_range: np.ndarray  # (N,) m; ranges >= this are "no return"
+    laser_pose: np.ndarray  # (N, 3) x, y, theta of the laser in the odometry frame
+    odom_pose: np.ndarray  # (N, 3) x, y, theta of the robot (raw odometry)
+    line: np.ndarray  # (N,) line numbers in the file (1-based)
+    kind: list[str]  # (N,) "FLASER" or "ROBOTLASER1"
 
     def __len__(self) -> int:
         return len(self.t)
@@ -102,11 +104,11 @@ class LaserScans:
 
 @dataclass
 class Odometry:
-    t: np.ndarray          # (M,) ipc timestamp
-    pose: np.ndarray       # (M, 3)
-    tv: np.ndarray         # (M,)
-    rv: np.ndarray         # (M,)
-    line: np.ndarray       # (M,)
+    t: np.ndarray  # (M,) ipc timestamp
+    pose: np.ndarray  # (M, 3)
+    tv: np.ndarray  # (M,)
+    rv: np.ndarray  # (M,)
+    line: np.ndarray  # (M,)
 
 
 @dataclass
@@ -151,8 +153,8 @@ def _parse_flaser(p: list[str]) -> tuple:
         raise _Bad(f"truncated or wrong beam count: {len(p)} fields, {need} expected for {n} beams")
     if len(p) > need:
         raise _Bad(f"wrong beam count: {len(p)} fields, {need} expected for {n} beams")
-    ranges = _floats(p[2:2 + n], "ranges")
-    poses = _floats(p[2 + n:8 + n], "poses")
+    ranges = _floats(p[2 : 2 + n], "ranges")
+    poses = _floats(p[2 + n : 8 + n], "poses")
     ipc = _floats([p[8 + n]], "ipc timestamp")[0]
     logger = _floats([p[10 + n]], "logger timestamp")[0]
     res = math.pi / (n - 1) if n > 1 else math.pi
@@ -171,7 +173,7 @@ def _parse_robotlaser(p: list[str]) -> tuple:
         raise _Bad(f"wrong beam count: {n}")
     if len(p) < 9 + n + 1:
         raise _Bad("truncated: ranges")
-    ranges = _floats(p[9:9 + n], "ranges")
+    ranges = _floats(p[9 : 9 + n], "ranges")
     try:
         nr = int(p[9 + n])
     except ValueError:
@@ -182,9 +184,9 @@ def _parse_robotlaser(p: list[str]) -> tuple:
     need = k + 11 + 3
     if len(p) != need:
         raise _Bad(f"truncated or wrong beam count: {len(p)} fields, {need} expected")
-    _floats(p[10 + n:k], "remissions")
-    poses = _floats(p[k:k + 6], "poses")
-    _floats(p[k + 6:k + 11], "velocities")
+    _floats(p[10 + n : k], "remissions")
+    poses = _floats(p[k : k + 6], "poses")
+    _floats(p[k + 6 : k + 11], "velocities")
     ipc = _floats([p[k + 11]], "ipc timestamp")[0]
     logger = _floats([p[k + 13]], "logger timestamp")[0]
     start, fov, res, maxr, _acc = head
@@ -218,7 +220,9 @@ def read_carmen(path: str | Path) -> CarmenLog:
     if not any(s.strip() for s in lines):
         raise InputError(f"{path}: empty CARMEN log")
     skips = SkipReport()
-    sc: dict[str, list] = {k: [] for k in ("r", "start", "res", "maxr", "lp", "op", "t", "lt", "line", "kind")}
+    sc: dict[str, list] = {
+        k: [] for k in ("r", "start", "res", "maxr", "lp", "op", "t", "lt", "line", "kind")
+    }
     od: dict[str, list] = {k: [] for k in ("pose", "tv", "rv", "t", "line")}
     n_beams: int | None = None
     last_laser_t = -math.inf
@@ -234,7 +238,9 @@ def read_carmen(path: str | Path) -> CarmenLog:
         kind = p[0]
         try:
             if kind in ("FLASER", "ROBOTLASER1"):
-                r, start, res, maxr, lp, op, t, lt = (_parse_flaser(p) if kind == "FLASER" else _parse_robotlaser(p))
+                r, start, res, maxr, lp, op, t, lt = (
+                    _parse_flaser(p) if kind == "FLASER" else _parse_robotlaser(p)
+                )
                 if any(v < 0 for v in r):
                     raise _Bad("negative range")
                 if n_beams is None:
@@ -244,8 +250,10 @@ def read_carmen(path: str | Path) -> CarmenLog:
                 if t < last_laser_t:
                     raise _Bad(f"time going backwards: {t:.6f} < {last_laser_t:.6f}")
                 last_laser_t = t
-                for k, v in zip(("r", "start", "res", "maxr", "lp", "op", "t", "lt", "line", "kind"),
-                                (r, start, res, maxr, lp, op, t, lt, n, kind)):
+                for k, v in zip(
+                    ("r", "start", "res", "maxr", "lp", "op", "t", "lt", "line", "kind"),
+                    (r, start, res, maxr, lp, op, t, lt, n, kind),
+                ):
                     sc[k].append(v)
             elif kind == "ODOM":
                 pose, tv, rv, t = _parse_odom(p)
@@ -259,7 +267,11 @@ def read_carmen(path: str | Path) -> CarmenLog:
         except _Bad as exc:
             skips.add(n, f"{kind} {exc}")
     if not sc["t"]:
-        detail = f" ({skips.n_skipped} bad laser lines, first at line {skips.skipped[0][0]})" if skips.skipped else ""
+        detail = (
+            f" ({skips.n_skipped} bad laser lines, first at line {skips.skipped[0][0]})"
+            if skips.skipped
+            else ""
+        )
         raise InputError(f"{path}: no valid laser scan (FLASER or ROBOTLASER1){detail}")
     scans = LaserScans(
         t=np.array(sc["t"], dtype=np.float64),

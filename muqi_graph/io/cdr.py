@@ -60,7 +60,7 @@ def _after_time(*strings: str, align_to: int = 8) -> bytes:
     for s in strings:
         b.string(s)
     b.align(align_to)
-    return b.bytes()[len(_HEADER) + 8:]
+    return b.bytes()[len(_HEADER) + 8 :]
 
 
 _TIME = struct.Struct("<iI")
@@ -74,19 +74,43 @@ def _doubles(vals: tuple[float, ...]) -> bytes:
     return struct.pack(f"<{len(vals)}d", *vals)
 
 
-def odometry(t_ns: int, frame_id: str, child: str, xyz: tuple[float, float, float],
-             q: tuple[float, float, float, float], v: float, w: float,
-             pose_cov: tuple[float, ...], twist_cov: tuple[float, ...]) -> bytes:
+def odometry(
+    t_ns: int,
+    frame_id: str,
+    child: str,
+    xyz: tuple[float, float, float],
+    q: tuple[float, float, float, float],
+    v: float,
+    w: float,
+    pose_cov: tuple[float, ...],
+    twist_cov: tuple[float, ...],
+) -> bytes:
     """nav_msgs/Odometry; covariances as 36 row-major values each."""
-    return b"".join((_HEADER, _time(t_ns), _after_time(frame_id, child), _D7.pack(*xyz, *q),
-                     _doubles(pose_cov), _D6.pack(v, 0.0, 0.0, 0.0, 0.0, w), _doubles(twist_cov)))
+    return b"".join(
+        (
+            _HEADER,
+            _time(t_ns),
+            _after_time(frame_id, child),
+            _D7.pack(*xyz, *q),
+            _doubles(pose_cov),
+            _D6.pack(v, 0.0, 0.0, 0.0, 0.0, w),
+            _doubles(twist_cov),
+        )
+    )
 
 
-def tf_single(t_ns: int, parent: str, child: str, xyz: tuple[float, float, float],
-              q: tuple[float, float, float, float]) -> bytes:
+def tf_single(
+    t_ns: int,
+    parent: str,
+    child: str,
+    xyz: tuple[float, float, float],
+    q: tuple[float, float, float, float],
+) -> bytes:
     """tf2_msgs/TFMessage holding one TransformStamped."""
     # sequence length 1 (4 bytes) comes before the stamp, so the stamp sits at offset 4
-    return b"".join((_HEADER, b"\x01\x00\x00\x00", _time(t_ns), _tf_tail(parent, child), _D7.pack(*xyz, *q)))
+    return b"".join(
+        (_HEADER, b"\x01\x00\x00\x00", _time(t_ns), _tf_tail(parent, child), _D7.pack(*xyz, *q))
+    )
 
 
 @lru_cache(maxsize=16)
@@ -97,7 +121,7 @@ def _tf_tail(parent: str, child: str) -> bytes:
     b.string(parent)
     b.string(child)
     b.align(8)
-    return b.bytes()[len(_HEADER) + 12:]
+    return b.bytes()[len(_HEADER) + 12 :]
 
 
 @lru_cache(maxsize=16)
@@ -109,7 +133,7 @@ def _joint_parts(name: str) -> tuple[bytes, bytes]:
     b.string(name)
     b.u32(1)
     b.align(8)
-    first = b.bytes()[len(_HEADER) + 8:]
+    first = b.bytes()[len(_HEADER) + 8 :]
     # after one double the position is 8-aligned again, so the middle part is fixed too
     mid = b"\x01\x00\x00\x00" + b"\x00" * 4
     return first, mid
@@ -118,7 +142,9 @@ def _joint_parts(name: str) -> tuple[bytes, bytes]:
 def joint_state_single(t_ns: int, name: str, position: float, velocity: float) -> bytes:
     """sensor_msgs/JointState with one joint, no effort, empty frame_id."""
     first, mid = _joint_parts(name)
-    return b"".join((_HEADER, _time(t_ns), first, _D1.pack(position), mid, _D1.pack(velocity), b"\x00" * 4))
+    return b"".join(
+        (_HEADER, _time(t_ns), first, _D1.pack(position), mid, _D1.pack(velocity), b"\x00" * 4)
+    )
 
 
 def twist(v: float, w: float) -> bytes:
@@ -156,7 +182,7 @@ class _Reader:
 
     def string(self) -> str:
         n = self.u32()
-        s = bytes(self.data[self.pos:self.pos + n - 1]).decode()
+        s = bytes(self.data[self.pos : self.pos + n - 1]).decode()
         self.pos += n
         return s
 
@@ -172,7 +198,7 @@ class _Reader:
         self.pos += 4 * n
         return vals
 
-    def f32_array(self) -> "np.ndarray":
+    def f32_array(self) -> np.ndarray:
         import numpy as np
 
         n = self.u32()
@@ -200,7 +226,7 @@ def decode_joint_state(data: bytes | memoryview) -> tuple[int, list[str], tuple[
     return t, names, r.f64s(n)
 
 
-def decode_laser_scan(data: bytes | memoryview) -> tuple[int, str, tuple[float, ...], "np.ndarray"]:
+def decode_laser_scan(data: bytes | memoryview) -> tuple[int, str, tuple[float, ...], np.ndarray]:
     """(stamp ns, frame_id, (angle_min, angle_max, angle_increment, time_increment, scan_time,
     range_min, range_max), ranges float32) of a sensor_msgs/LaserScan."""
     r = _Reader(data)

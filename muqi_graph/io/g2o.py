@@ -314,7 +314,7 @@ def _fmt(values: list[float] | np.ndarray) -> str:
 
 
 def _se3_values(T: np.ndarray) -> list[float]:
-    """x y z qx qy qz qw of a (4, 4) transform."""
+    """X y z qx qy qz qw of a (4, 4) transform."""
     return [float(v) for v in T[:3, 3]] + list(quat_from_matrix(T[:3, :3]))
 
 

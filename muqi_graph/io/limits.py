@@ -34,13 +34,18 @@ class LimitsConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     memory_budget_mb: float = Field(
-        8192.0, gt=0, description="refuse a bag or world mesh whose decoded data would need more than this, MB")
+        8192.0,
+        gt=0,
+        description="refuse a bag or world mesh whose decoded data would need more than this, MB",
+    )
 
 
 def _refuse(error: type, path: Path, need_b: float, budget_mb: float, how: str) -> None:
     if need_b > budget_mb * MB:
-        raise error(f"{path}: reading it needs about {need_b / MB:.0f} MB ({how}), over the memory budget of "
-                    f"{budget_mb:g} MB (limits.memory_budget_mb)")
+        raise error(
+            f"{path}: reading it needs about {need_b / MB:.0f} MB ({how}), over the memory budget of "
+            f"{budget_mb:g} MB (limits.memory_budget_mb)"
+        )
 
 
 # -- bags ------------------------------------------------------------------------------------------
@@ -52,7 +57,13 @@ def bag_memory_estimate(path: str | Path) -> tuple[float, str]:
     compressed here; an MCAP without summary is counted at 4 x, zstd's typical ratio on scans).
     """
     p = Path(path)
-    files = [p] if p.is_file() else sorted(f for f in p.rglob("*") if f.is_file() and f.suffix in (".mcap", ".db3", ".bag"))
+    files = (
+        [p]
+        if p.is_file()
+        else sorted(
+            f for f in p.rglob("*") if f.is_file() and f.suffix in (".mcap", ".db3", ".bag")
+        )
+    )
     total = 0.0
     hows = []
     for f in files:
@@ -110,7 +121,10 @@ def mesh_memory_estimate(path: str | Path) -> tuple[float, str]:
     if head[:3].lower() == b"ply":
         end = head.find(b"end_header")
         text = head[: end if end >= 0 else len(head)].decode("ascii", errors="replace")
-        counts = {m.group(1): int(m.group(2)) for m in re.finditer(r"^element\s+(\w+)\s+(\d+)", text, re.M)}
+        counts = {
+            m.group(1): int(m.group(2))
+            for m in re.finditer(r"^element\s+(\w+)\s+(\d+)", text, re.M)
+        }
         nv, nf = counts.get("vertex", 0), counts.get("face", 0)
         return MESH_COPIES * 24.0 * (nv + nf), f"header declares {nv} vertices, {nf} faces"
     n = struct.unpack_from("<I", head, 80)[0] if len(head) >= 84 else 0

@@ -39,7 +39,9 @@ def _t(name: str) -> Any:
 
 def stamp(t_ns: int) -> Any:
     """builtin_interfaces/Time of an integer nanosecond stamp."""
-    return _t("builtin_interfaces/msg/Time")(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+    return _t("builtin_interfaces/msg/Time")(
+        sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000)
+    )
 
 
 def stamp_ns(time_msg: Any) -> int:
@@ -60,11 +62,17 @@ def _quat(q: tuple[float, float, float, float]) -> Any:
     return _t("geometry_msgs/msg/Quaternion")(x=q[0], y=q[1], z=q[2], w=q[3])
 
 
-def transform_stamped(t_ns: int, parent: str, child: str, xyz: tuple[float, float, float],
-                      q: tuple[float, float, float, float]) -> Any:
+def transform_stamped(
+    t_ns: int,
+    parent: str,
+    child: str,
+    xyz: tuple[float, float, float],
+    q: tuple[float, float, float, float],
+) -> Any:
     """geometry_msgs/TransformStamped of ``child`` in ``parent`` (translation m, quaternion xyzw)."""
     return _t("geometry_msgs/msg/TransformStamped")(
-        header=header(t_ns, parent), child_frame_id=child,
+        header=header(t_ns, parent),
+        child_frame_id=child,
         transform=_t("geometry_msgs/msg/Transform")(translation=_vec3(*xyz), rotation=_quat(q)),
     )
 
@@ -74,16 +82,30 @@ def tf_message(transforms: list[Any]) -> Any:
     return _t(TF_MESSAGE)(transforms=transforms)
 
 
-def laser_scan(t_ns: int, frame_id: str, angle_min: float, angle_increment: float, time_increment: float,
-               scan_time: float, range_min: float, range_max: float, ranges: np.ndarray,
-               intensities: np.ndarray) -> Any:
+def laser_scan(
+    t_ns: int,
+    frame_id: str,
+    angle_min: float,
+    angle_increment: float,
+    time_increment: float,
+    scan_time: float,
+    range_min: float,
+    range_max: float,
+    ranges: np.ndarray,
+    intensities: np.ndarray,
+) -> Any:
     """sensor_msgs/LaserScan; ``angle_max`` is the bearing of the last beam (REP-103)."""
     n = len(ranges)
     return _t(LASER_SCAN)(
-        header=header(t_ns, frame_id), angle_min=float(angle_min),
-        angle_max=float(angle_min + (n - 1) * angle_increment), angle_increment=float(angle_increment),
-        time_increment=float(time_increment), scan_time=float(scan_time), range_min=float(range_min),
-        range_max=float(range_max), ranges=np.asarray(ranges, dtype=np.float32),
+        header=header(t_ns, frame_id),
+        angle_min=float(angle_min),
+        angle_max=float(angle_min + (n - 1) * angle_increment),
+        angle_increment=float(angle_increment),
+        time_increment=float(time_increment),
+        scan_time=float(scan_time),
+        range_min=float(range_min),
+        range_max=float(range_max),
+        ranges=np.asarray(ranges, dtype=np.float32),
         intensities=np.asarray(intensities, dtype=np.float32),
     )
 
@@ -91,25 +113,38 @@ def laser_scan(t_ns: int, frame_id: str, angle_min: float, angle_increment: floa
 def joint_state(t_ns: int, names: list[str], position: list[float], velocity: list[float]) -> Any:
     """sensor_msgs/JointState (position rad, velocity rad/s, no effort)."""
     return _t(JOINT_STATE)(
-        header=header(t_ns, ""), name=list(names), position=np.asarray(position, dtype=np.float64),
-        velocity=np.asarray(velocity, dtype=np.float64), effort=np.zeros(0, dtype=np.float64),
+        header=header(t_ns, ""),
+        name=list(names),
+        position=np.asarray(position, dtype=np.float64),
+        velocity=np.asarray(velocity, dtype=np.float64),
+        effort=np.zeros(0, dtype=np.float64),
     )
 
 
-def odometry(t_ns: int, frame_id: str, child: str, xyz: tuple[float, float, float],
-             q: tuple[float, float, float, float], v: float, w: float,
-             pose_cov_diag: tuple[float, ...] = (1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-3),
-             twist_cov_diag: tuple[float, ...] = (1e-4, 1e6, 1e6, 1e6, 1e6, 1e-3)) -> Any:
+def odometry(
+    t_ns: int,
+    frame_id: str,
+    child: str,
+    xyz: tuple[float, float, float],
+    q: tuple[float, float, float, float],
+    v: float,
+    w: float,
+    pose_cov_diag: tuple[float, ...] = (1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-3),
+    twist_cov_diag: tuple[float, ...] = (1e-4, 1e6, 1e6, 1e6, 1e6, 1e-3),
+) -> Any:
     """nav_msgs/Odometry of a planar base; twist in the child frame (v along x, w about z)."""
     pose_cov = np.zeros(36)
     pose_cov[::7] = pose_cov_diag
     twist_cov = np.zeros(36)
     twist_cov[::7] = twist_cov_diag
-    pose = _t("geometry_msgs/msg/Pose")(position=_t("geometry_msgs/msg/Point")(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2])),
-                                         orientation=_quat(q))
+    pose = _t("geometry_msgs/msg/Pose")(
+        position=_t("geometry_msgs/msg/Point")(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2])),
+        orientation=_quat(q),
+    )
     twist = _t("geometry_msgs/msg/Twist")(linear=_vec3(v, 0, 0), angular=_vec3(0, 0, w))
     return _t(ODOMETRY)(
-        header=header(t_ns, frame_id), child_frame_id=child,
+        header=header(t_ns, frame_id),
+        child_frame_id=child,
         pose=_t("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=pose_cov),
         twist=_t("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=twist_cov),
     )

@@ -29,11 +29,15 @@ class Waypoint:
 def parse_waypoints(items: object, source: str) -> list[Waypoint]:
     """Waypoints (world frame, yaw in rad) from a list of [x, y] or [x, y, yaw_deg]."""
     if not isinstance(items, list) or not items:
-        raise RouteError(f"{source}: 'waypoints' must be a non-empty list of [x, y] or [x, y, yaw_deg]")
+        raise RouteError(
+            f"{source}: 'waypoints' must be a non-empty list of [x, y] or [x, y, yaw_deg]"
+        )
     out: list[Waypoint] = []
     for i, item in enumerate(items):
         if not isinstance(item, (list, tuple)) or len(item) not in (2, 3):
-            raise RouteError(f"{source}: waypoint {i} must be [x, y] or [x, y, yaw_deg], got {item!r}")
+            raise RouteError(
+                f"{source}: waypoint {i} must be [x, y] or [x, y, yaw_deg], got {item!r}"
+            )
         try:
             vals = [float(v) for v in item]
         except (TypeError, ValueError):
@@ -60,5 +64,7 @@ def to_odom_frame(waypoints: list[Waypoint], start: tuple[float, float, float]) 
     out = []
     for wp in waypoints:
         dx, dy = wp.x - x0, wp.y - y0
-        out.append(Waypoint(c * dx + s * dy, -s * dx + c * dy, None if wp.yaw is None else wp.yaw - yaw0))
+        out.append(
+            Waypoint(c * dx + s * dy, -s * dx + c * dy, None if wp.yaw is None else wp.yaw - yaw0)
+        )
     return out

@@ -20,8 +20,10 @@ def write_tum(path: str | Path, t_ns: np.ndarray, xyz: np.ndarray, quat: np.ndar
     with open(path, "w", encoding="ascii") as f:
         f.write("# timestamp tx ty tz qx qy qz qw\n")
         for t, p, q in zip(t_ns, xyz, quat):
-            f.write(f"{t // 1_000_000_000}.{t % 1_000_000_000:09d} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} "
-                    f"{q[0]:.12f} {q[1]:.12f} {q[2]:.12f} {q[3]:.12f}\n")
+            f.write(
+                f"{t // 1_000_000_000}.{t % 1_000_000_000:09d} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} "
+                f"{q[0]:.12f} {q[1]:.12f} {q[2]:.12f} {q[3]:.12f}\n"
+            )
 
 
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -42,7 +44,9 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             continue
         parts = s.replace(",", " ").split()
         if len(parts) != 8:
-            raise InputError(f"{p}:{n}: expected 8 numbers (t tx ty tz qx qy qz qw), got {len(parts)}")
+            raise InputError(
+                f"{p}:{n}: expected 8 numbers (t tx ty tz qx qy qz qw), got {len(parts)}"
+            )
         try:
             rows.append([float(v) for v in parts])
         except ValueError:

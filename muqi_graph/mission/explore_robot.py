@@ -22,7 +22,6 @@ from typing import Any
 
 from muqi_graph import __version__
 from muqi_graph.config import MuqiConfig
-from muqi_graph.mission.record import DiskWatchdog
 from muqi_graph.drivers.robot import HardwareRobot
 from muqi_graph.errors import OutputError
 from muqi_graph.frontend.nav.explorer import Explorer
@@ -31,6 +30,7 @@ from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.hardware.interface import EventReading, Reading
 from muqi_graph.io.bag import partial_path
 from muqi_graph.mission.explore_sim import map_paths, write_map_files
+from muqi_graph.mission.record import DiskWatchdog
 
 
 @dataclass
@@ -93,12 +93,19 @@ class _CountingHooks:
 def _known_area(slam: OnlineSlam) -> float:
     """Known (observed) area of the PF map, m²."""
     lo, _, _ = slam.dense_map()
-    return float((lo != 0).sum()) * slam.cfg.cell ** 2
+    return float((lo != 0).sum()) * slam.cfg.cell**2
 
 
-def explore_mission(config: MuqiConfig, robot: HardwareRobot, out: str | Path, *, overwrite: bool = False,
-                    min_free_mb: float = 200.0, max_duration_s: float | None = None,
-                    progress: Callable[[float, float, float], None] | None = None) -> HardwareExploreSummary:
+def explore_mission(
+    config: MuqiConfig,
+    robot: HardwareRobot,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    min_free_mb: float = 200.0,
+    max_duration_s: float | None = None,
+    progress: Callable[[float, float, float], None] | None = None,
+) -> HardwareExploreSummary:
     """Start the robot, explore (``config.nav``), come home, record everything, close the bag.
 
     Args:
@@ -115,29 +122,57 @@ def explore_mission(config: MuqiConfig, robot: HardwareRobot, out: str | Path, *
         for p in paths.values():
             if p.exists():
                 raise OutputError(f"{p}: exists already; use --force to overwrite")
-    config = config.model_copy(update={"recorder": config.recorder.model_copy(update={"record_ground_truth": False})})
+    config = config.model_copy(
+        update={"recorder": config.recorder.model_copy(update={"record_ground_truth": False})}
+    )
     recorder = ExplorationRecorder(config, out, overwrite=overwrite)
     try:
         robot.start()
     except BaseException:
         robot.close()
-        shutil.rmtree(partial_path(out), ignore_errors=True)  # a robot that does not come up leaves no bag
+        shutil.rmtree(
+            partial_path(out), ignore_errors=True
+        )  # a robot that does not come up leaves no bag
         raise
     info = robot.lidar.info
-    lidar = {"model": info.model, "firmware": f"{info.firmware[0]}.{info.firmware[1]}", "hardware": info.hardware,
-             "serial": info.serial_hex} if info else {}
+    lidar = (
+        {
+            "model": info.model,
+            "firmware": f"{info.firmware[0]}.{info.firmware[1]}",
+            "hardware": info.hardware,
+            "serial": info.serial_hex,
+        }
+        if info
+        else {}
+    )
     hooks = _CountingHooks(recorder)
-    limit = max_duration_s if max_duration_s is not None else config.nav.time_budget_s + config.nav.return_allowance_s
+    limit = (
+        max_duration_s
+        if max_duration_s is not None
+        else config.nav.time_budget_s + config.nav.return_allowance_s
+    )
     explorer = Explorer(config, limit, hooks)
     watched = DiskWatchdog(robot, out.parent, min_free_mb)
     wall0 = time.perf_counter()
     recorder.write_static_transforms(0.0)
-    recorder.event(0.0, "mission_start", {
-        "muqi_graph_version": __version__, "robot": "hardware", "mode": "explore", "strategy": config.nav.strategy,
-        "seed": config.sim.seed, "lidar_port": robot.lidar.port_name, "base_port": robot.base.port_name,
-        "tilt": robot.tilt_spec, "lidar": lidar, "host_monotonic_start": robot.mission_start_monotonic,
-        "lidar_health": robot.lidar.health.name if robot.lidar.health else None, "config": config.to_dict(),
-    })
+    recorder.event(
+        0.0,
+        "mission_start",
+        {
+            "muqi_graph_version": __version__,
+            "robot": "hardware",
+            "mode": "explore",
+            "strategy": config.nav.strategy,
+            "seed": config.sim.seed,
+            "lidar_port": robot.lidar.port_name,
+            "base_port": robot.base.port_name,
+            "tilt": robot.tilt_spec,
+            "lidar": lidar,
+            "host_monotonic_start": robot.mission_start_monotonic,
+            "lidar_health": robot.lidar.health.name if robot.lidar.health else None,
+            "config": config.to_dict(),
+        },
+    )
     res = None
     reason = "interrupted"
     try:
@@ -154,20 +189,43 @@ def explore_mission(config: MuqiConfig, robot: HardwareRobot, out: str | Path, *
         for reading in watched.drain():
             hooks.reading(reading)
     s = explorer.slam
-    recorder.event(t_end, "mission_end", {
-        "reason": reason, "returned_home": bool(res and res.returned_home),
-        "known_area_m2": round(_known_area(explorer.slam), 3), "odom_distance_m": round(explorer.odom_distance, 4),
-        "loop_closures": explorer.loop_closures,
-    })
+    recorder.event(
+        t_end,
+        "mission_end",
+        {
+            "reason": reason,
+            "returned_home": bool(res and res.returned_home),
+            "known_area_m2": round(_known_area(explorer.slam), 3),
+            "odom_distance_m": round(explorer.odom_distance, 4),
+            "loop_closures": explorer.loop_closures,
+        },
+    )
     bag = recorder.close()
     write_map_files(paths, explorer, config)
     return HardwareExploreSummary(
-        bag=str(bag), map_files=[str(p) for p in paths.values()], strategy=config.nav.strategy, duration_s=t_end,
-        explore_end_s=res.explore_end_s if res else t_end, end_reason=reason,
-        returned_home=bool(res and res.returned_home), final_pose_map=tuple(s.pose()),
-        odom_distance_m=explorer.odom_distance, goals=explorer.goals, goals_blocked=explorer.goals_blocked,
-        local_minima=explorer.nav.status.local_minima, watchdog_scan_timeouts=explorer.watchdog.scan_timeouts,
-        watchdog_proximity_stops=explorer.watchdog.proximity_stops, known_area_m2=_known_area(s),
-        pf_updates=s.updates, pf_scans_used=s.scans_used, pf_scans_skipped=s.scans_skipped, lidar=lidar,
-        lidar_restarts=robot.lidar.restarts, lidar_resyncs=robot.lidar.parser.resyncs, base_frames=robot.base.frames,
-        wall_time_s=time.perf_counter() - wall0, events=hooks.events, messages=dict(recorder.counts))
+        bag=str(bag),
+        map_files=[str(p) for p in paths.values()],
+        strategy=config.nav.strategy,
+        duration_s=t_end,
+        explore_end_s=res.explore_end_s if res else t_end,
+        end_reason=reason,
+        returned_home=bool(res and res.returned_home),
+        final_pose_map=tuple(s.pose()),
+        odom_distance_m=explorer.odom_distance,
+        goals=explorer.goals,
+        goals_blocked=explorer.goals_blocked,
+        local_minima=explorer.nav.status.local_minima,
+        watchdog_scan_timeouts=explorer.watchdog.scan_timeouts,
+        watchdog_proximity_stops=explorer.watchdog.proximity_stops,
+        known_area_m2=_known_area(s),
+        pf_updates=s.updates,
+        pf_scans_used=s.scans_used,
+        pf_scans_skipped=s.scans_skipped,
+        lidar=lidar,
+        lidar_restarts=robot.lidar.restarts,
+        lidar_resyncs=robot.lidar.parser.resyncs,
+        base_frames=robot.base.frames,
+        wall_time_s=time.perf_counter() - wall0,
+        events=hooks.events,
+        messages=dict(recorder.counts),
+    )

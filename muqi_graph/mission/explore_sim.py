@@ -41,13 +41,15 @@ class ExploreSummary:
     collisions: int
     end_reason: str
     returned_home: bool
-    home_error_m: float          # ground truth distance of the final pose from the start pose
+    home_error_m: float  # ground truth distance of the final pose from the start pose
     goals: int
     goals_blocked: int
     local_minima: int
     watchdog_scan_timeouts: int
     watchdog_proximity_stops: int
-    sensor_stops: dict[str, int]   # stop episodes while the nodding mount was stalled (frontend/monitor.py)
+    sensor_stops: dict[
+        str, int
+    ]  # stop episodes while the nodding mount was stalled (frontend/monitor.py)
     known_area_m2: float
     pf_updates: int
     pf_scans_used: int
@@ -55,7 +57,7 @@ class ExploreSummary:
     wall_time_s: float
     realtime_factor: float
     messages: dict[str, int] = field(default_factory=dict)
-    loop_closures: int = 0         # online loop closures that corrected the PF's path and map
+    loop_closures: int = 0  # online loop closures that corrected the PF's path and map
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -111,18 +113,27 @@ def write_map_files(paths: dict[str, Path], explorer: Explorer, config: MuqiConf
             tmp.write_text(
                 f"image: {paths['pgm'].name}\nresolution: {cfg.cell}\norigin: [{ox:.6f}, {oy:.6f}, 0.0]\nnegate: 0\n"
                 f"occupied_thresh: {cfg.occupied_threshold}\nfree_thresh: {cfg.free_threshold}\nmode: trinary\n",
-                encoding="ascii")
+                encoding="ascii",
+            )
         from PIL import Image
 
         with atomic_path(paths["png"]) as tmp:
             Image.fromarray(img).save(tmp, format="PNG")
     except OSError as exc:
-        raise OutputError(f"{paths['pgm'].parent}: cannot write the map: {exc.strerror or exc}") from None
+        raise OutputError(
+            f"{paths['pgm'].parent}: cannot write the map: {exc.strerror or exc}"
+        ) from None
 
 
-def run_exploration(config: MuqiConfig, world: World, out: str | Path, *, overwrite: bool = False,
-                    progress: Callable[[float, float, float], None] | None = None,
-                    extra_hooks=None) -> tuple[ExploreSummary, Explorer, _GroundTruthTap]:
+def run_exploration(
+    config: MuqiConfig,
+    world: World,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    progress: Callable[[float, float, float], None] | None = None,
+    extra_hooks=None,
+) -> tuple[ExploreSummary, Explorer, _GroundTruthTap]:
     """Explore ``world`` autonomously and record it to the bag folder ``out``.
 
     Raises:
@@ -142,12 +153,22 @@ def run_exploration(config: MuqiConfig, world: World, out: str | Path, *, overwr
     x0, y0, yaw0 = world.start_pose
     wall0 = time.perf_counter()
     recorder.write_static_transforms(0.0)
-    recorder.event(0.0, "mission_start", {
-        "muqi_graph_version": __version__, "seed": config.sim.seed, "world": world.name,
-        "world_seed": config.world.seed, "start_pose": [x0, y0, yaw0], "floor_z": world.floor_z,
-        "T_world_odom": {"x": x0, "y": y0, "z": world.floor_z, "yaw": yaw0},
-        "mode": "explore", "strategy": config.nav.strategy, "config": config.to_dict(),
-    })
+    recorder.event(
+        0.0,
+        "mission_start",
+        {
+            "muqi_graph_version": __version__,
+            "seed": config.sim.seed,
+            "world": world.name,
+            "world_seed": config.world.seed,
+            "start_pose": [x0, y0, yaw0],
+            "floor_z": world.floor_z,
+            "T_world_odom": {"x": x0, "y": y0, "z": world.floor_z, "yaw": yaw0},
+            "mode": "explore",
+            "strategy": config.nav.strategy,
+            "config": config.to_dict(),
+        },
+    )
     try:
         res: ExplorationResult = explorer.run(robot, progress)
     except BaseException as exc:
@@ -157,24 +178,48 @@ def run_exploration(config: MuqiConfig, world: World, out: str | Path, *, overwr
     home_err = math.nan
     if tap.last_gt is not None:
         home_err = math.hypot(tap.last_gt.x - x0, tap.last_gt.y - y0)
-    recorder.event(robot.now(), "mission_end", {
-        "reason": res.end_reason, "distance_m": round(robot.distance_travelled, 4), "collisions": robot.collisions,
-        "returned_home": res.returned_home, "known_area_m2": round(res.known_area_m2, 3),
-        "loop_closures": res.loop_closures,
-    })
+    recorder.event(
+        robot.now(),
+        "mission_end",
+        {
+            "reason": res.end_reason,
+            "distance_m": round(robot.distance_travelled, 4),
+            "collisions": robot.collisions,
+            "returned_home": res.returned_home,
+            "known_area_m2": round(res.known_area_m2, 3),
+            "loop_closures": res.loop_closures,
+        },
+    )
     bag = recorder.close()
     write_map_files(paths, explorer, config)
     wall = time.perf_counter() - wall0
     s = explorer.slam
     summary = ExploreSummary(
-        bag=str(bag), map_files=[str(p) for p in paths.values()], world=world.name, seed=config.sim.seed,
-        strategy=config.nav.strategy, duration_s=res.duration_s, explore_end_s=res.explore_end_s,
-        distance_m=robot.distance_travelled, collisions=robot.collisions, end_reason=res.end_reason,
-        returned_home=res.returned_home, home_error_m=home_err, goals=res.goals, goals_blocked=res.goals_blocked,
-        local_minima=res.local_minima, watchdog_scan_timeouts=res.watchdog_scan_timeouts,
-        watchdog_proximity_stops=res.watchdog_proximity_stops, sensor_stops=res.sensor_stops, known_area_m2=res.known_area_m2,
-        pf_updates=s.updates, pf_scans_used=s.scans_used, pf_scans_skipped=s.scans_skipped, wall_time_s=wall,
-        realtime_factor=res.duration_s / wall if wall > 0 else math.inf, messages=dict(recorder.counts),
+        bag=str(bag),
+        map_files=[str(p) for p in paths.values()],
+        world=world.name,
+        seed=config.sim.seed,
+        strategy=config.nav.strategy,
+        duration_s=res.duration_s,
+        explore_end_s=res.explore_end_s,
+        distance_m=robot.distance_travelled,
+        collisions=robot.collisions,
+        end_reason=res.end_reason,
+        returned_home=res.returned_home,
+        home_error_m=home_err,
+        goals=res.goals,
+        goals_blocked=res.goals_blocked,
+        local_minima=res.local_minima,
+        watchdog_scan_timeouts=res.watchdog_scan_timeouts,
+        watchdog_proximity_stops=res.watchdog_proximity_stops,
+        sensor_stops=res.sensor_stops,
+        known_area_m2=res.known_area_m2,
+        pf_updates=s.updates,
+        pf_scans_used=s.scans_used,
+        pf_scans_skipped=s.scans_skipped,
+        wall_time_s=wall,
+        realtime_factor=res.duration_s / wall if wall > 0 else math.inf,
+        messages=dict(recorder.counts),
         loop_closures=res.loop_closures,
     )
     return summary, explorer, tap

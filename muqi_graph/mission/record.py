@@ -19,11 +19,11 @@ from typing import Any
 from muqi_graph import __version__
 from muqi_graph.config import MuqiConfig
 from muqi_graph.drivers.robot import HardwareRobot
-from muqi_graph.io.bag import partial_path
 from muqi_graph.frontend.polar import RouteFollower
-from muqi_graph.io.route import Waypoint
 from muqi_graph.frontend.recorder import MissionRecorder
 from muqi_graph.hardware.interface import EventReading, Reading
+from muqi_graph.io.bag import partial_path
+from muqi_graph.io.route import Waypoint
 from muqi_graph.mission.simulate import drive_route
 
 DISK_CHECK_S = 1.0
@@ -50,8 +50,13 @@ class RecordSummary:
 class DiskWatchdog:
     """Wraps a robot: reports it stopped once the free space under ``folder`` is below ``min_free_mb``."""
 
-    def __init__(self, robot: HardwareRobot, folder: Path, min_free_mb: float,
-                 free_bytes: Callable[[Path], int] = lambda p: shutil.disk_usage(p).free) -> None:
+    def __init__(
+        self,
+        robot: HardwareRobot,
+        folder: Path,
+        min_free_mb: float,
+        free_bytes: Callable[[Path], int] = lambda p: shutil.disk_usage(p).free,
+    ) -> None:
         self.robot = robot
         self.folder = folder
         self.min_free = min_free_mb * 1e6
@@ -86,13 +91,23 @@ class DiskWatchdog:
             if free < self.min_free:
                 self.low = True
                 self.robot.command(0.0, 0.0)
-                self._event.append(EventReading(self.robot.now(), "disk_low", {"free_mb": round(free / 1e6, 1)}))
+                self._event.append(
+                    EventReading(self.robot.now(), "disk_low", {"free_mb": round(free / 1e6, 1)})
+                )
         return self.low or self.robot.stopped()
 
 
-def record_mission(config: MuqiConfig, robot: HardwareRobot, route: list[Waypoint], out: str | Path, *,
-                   duration_s: float, overwrite: bool = False, min_free_mb: float = 200.0,
-                   progress: Callable[[float], None] | None = None) -> RecordSummary:
+def record_mission(
+    config: MuqiConfig,
+    robot: HardwareRobot,
+    route: list[Waypoint],
+    out: str | Path,
+    *,
+    duration_s: float,
+    overwrite: bool = False,
+    min_free_mb: float = 200.0,
+    progress: Callable[[float], None] | None = None,
+) -> RecordSummary:
     """Start the robot, drive ``route`` (odom frame) recording everything, close the bag.
 
     Raises:
@@ -100,29 +115,49 @@ def record_mission(config: MuqiConfig, robot: HardwareRobot, route: list[Waypoin
         DeviceError: a device could not be brought up (no bag is left then; an old one stays).
     """
     out = Path(out)
-    config = config.model_copy(update={"recorder": config.recorder.model_copy(update={"record_ground_truth": False})})
+    config = config.model_copy(
+        update={"recorder": config.recorder.model_copy(update={"record_ground_truth": False})}
+    )
     # the bag is opened first, so that the first control period follows the start-up at once
     recorder = MissionRecorder(config, out, overwrite=overwrite)
     try:
         robot.start()
     except BaseException:
         robot.close()
-        shutil.rmtree(partial_path(out), ignore_errors=True)  # a robot that does not come up leaves no bag
+        shutil.rmtree(
+            partial_path(out), ignore_errors=True
+        )  # a robot that does not come up leaves no bag
         raise
     info = robot.lidar.info
-    lidar = {"model": info.model, "firmware": f"{info.firmware[0]}.{info.firmware[1]}", "hardware": info.hardware,
-             "serial": info.serial_hex} if info else {}
+    lidar = (
+        {
+            "model": info.model,
+            "firmware": f"{info.firmware[0]}.{info.firmware[1]}",
+            "hardware": info.hardware,
+            "serial": info.serial_hex,
+        }
+        if info
+        else {}
+    )
     follower = RouteFollower(route, config.controller, config.robot)
     watched = DiskWatchdog(robot, out.parent, min_free_mb)
     recorder.write_static_transforms(0.0)
-    recorder.event(0.0, "mission_start", {
-        "muqi_graph_version": __version__, "robot": "hardware", "lidar_port": robot.lidar.port_name,
-        "base_port": robot.base.port_name, "tilt": robot.tilt_spec, "lidar": lidar,
-        "host_monotonic_start": robot.mission_start_monotonic,
-        "lidar_health": robot.lidar.health.name if robot.lidar.health else None,
-        "route": [[wp.x, wp.y] + ([wp.yaw] if wp.yaw is not None else []) for wp in route],
-        "config": config.to_dict(),
-    })
+    recorder.event(
+        0.0,
+        "mission_start",
+        {
+            "muqi_graph_version": __version__,
+            "robot": "hardware",
+            "lidar_port": robot.lidar.port_name,
+            "base_port": robot.base.port_name,
+            "tilt": robot.tilt_spec,
+            "lidar": lidar,
+            "host_monotonic_start": robot.mission_start_monotonic,
+            "lidar_health": robot.lidar.health.name if robot.lidar.health else None,
+            "route": [[wp.x, wp.y] + ([wp.yaw] if wp.yaw is not None else []) for wp in route],
+            "config": config.to_dict(),
+        },
+    )
     events: dict[str, int] = {}
     reason = "duration reached"
 
@@ -138,8 +173,15 @@ def record_mission(config: MuqiConfig, robot: HardwareRobot, route: list[Waypoin
             recorder.record(reading)
 
     try:
-        reason, _odom, _gt = drive_route(watched, follower, _Counting(), duration_s,  # type: ignore[arg-type]
-                                         config.sim.stop_at_route_end, progress, None)
+        reason, _odom, _gt = drive_route(
+            watched,
+            follower,
+            _Counting(),
+            duration_s,  # type: ignore[arg-type]
+            config.sim.stop_at_route_end,
+            progress,
+            None,
+        )
         if watched.low:
             reason = "free disk space below the limit"
     except KeyboardInterrupt:
@@ -150,10 +192,20 @@ def record_mission(config: MuqiConfig, robot: HardwareRobot, route: list[Waypoin
         robot.close()
         for reading in watched.drain():
             _Counting().record(reading)
-    recorder.event(t_end, "mission_end", {"reason": reason, "route_completed": follower.done and bool(route)})
+    recorder.event(
+        t_end, "mission_end", {"reason": reason, "route_completed": follower.done and bool(route)}
+    )
     bag = recorder.close()
     return RecordSummary(
-        bag=str(bag), duration_s=t_end, end_reason=reason, route_waypoints=len(route),
-        route_completed=follower.done and bool(route), lidar=lidar, lidar_restarts=robot.lidar.restarts,
-        lidar_resyncs=robot.lidar.parser.resyncs, base_frames=robot.base.frames, events=events,
-        messages=dict(recorder.counts))
+        bag=str(bag),
+        duration_s=t_end,
+        end_reason=reason,
+        route_waypoints=len(route),
+        route_completed=follower.done and bool(route),
+        lidar=lidar,
+        lidar_restarts=robot.lidar.restarts,
+        lidar_resyncs=robot.lidar.parser.resyncs,
+        base_frames=robot.base.frames,
+        events=events,
+        messages=dict(recorder.counts),
+    )

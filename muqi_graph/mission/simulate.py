@@ -18,10 +18,9 @@ from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import OutputError
 from muqi_graph.frontend.monitor import MissionMonitor
 from muqi_graph.frontend.polar import RouteFollower
-from muqi_graph.io.route import Waypoint
 from muqi_graph.frontend.recorder import MissionRecorder
 from muqi_graph.hardware.interface import GroundTruthReading, OdomReading, RobotInterface
-from muqi_graph.io.route import to_odom_frame
+from muqi_graph.io.route import Waypoint, to_odom_frame
 from muqi_graph.sim.simulated_robot import SimulatedRobot
 from muqi_graph.sim.world import World
 
@@ -44,28 +43,44 @@ class MissionSummary:
     bag_bytes: int
     final_odom_error_m: float
     messages: dict[str, int] = field(default_factory=dict)
-    safety_stops: dict[str, int] = field(default_factory=dict)  # stop episodes by reason (frontend/monitor.py)
-    recoveries: dict[str, int] = field(default_factory=dict)  # faults corrected on line (tilt re-references)
+    safety_stops: dict[str, int] = field(
+        default_factory=dict
+    )  # stop episodes by reason (frontend/monitor.py)
+    recoveries: dict[str, int] = field(
+        default_factory=dict
+    )  # faults corrected on line (tilt re-references)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
 def _bag_size(path: Path) -> int:
-    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else path.stat().st_size
+    return (
+        sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+        if path.is_dir()
+        else path.stat().st_size
+    )
 
 
-def _world_to_start_frame(gt: GroundTruthReading, start: tuple[float, float, float]) -> tuple[float, float, float]:
+def _world_to_start_frame(
+    gt: GroundTruthReading, start: tuple[float, float, float]
+) -> tuple[float, float, float]:
     x0, y0, yaw0 = start
     c, s = math.cos(yaw0), math.sin(yaw0)
     dx, dy = gt.x - x0, gt.y - y0
     return c * dx + s * dy, -s * dx + c * dy, gt.yaw - yaw0
 
 
-def drive_route(robot: RobotInterface, follower: RouteFollower, recorder: MissionRecorder, duration_s: float,
-                stop_at_route_end: bool, progress: Callable[[float], None] | None = None,
-                start_pose: tuple[float, float, float] | None = None,
-                monitor: MissionMonitor | None = None) -> tuple[str, OdomReading | None, GroundTruthReading | None]:
+def drive_route(
+    robot: RobotInterface,
+    follower: RouteFollower,
+    recorder: MissionRecorder,
+    duration_s: float,
+    stop_at_route_end: bool,
+    progress: Callable[[float], None] | None = None,
+    start_pose: tuple[float, float, float] | None = None,
+    monitor: MissionMonitor | None = None,
+) -> tuple[str, OdomReading | None, GroundTruthReading | None]:
     """The control loop: pose -> route follower -> monitor -> command -> robot -> readings -> bag.
 
     The follower works in the odom frame (origin at the start pose). It steers on odometry, or,
@@ -111,8 +126,15 @@ def drive_route(robot: RobotInterface, follower: RouteFollower, recorder: Missio
     return reason, last_odom, last_gt
 
 
-def run_mission(config: MuqiConfig, world: World, route: list[Waypoint] | None, out: str | Path, *,
-                overwrite: bool = False, progress: Callable[[float], None] | None = None) -> MissionSummary:
+def run_mission(
+    config: MuqiConfig,
+    world: World,
+    route: list[Waypoint] | None,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    progress: Callable[[float], None] | None = None,
+) -> MissionSummary:
     """Simulate a mission in ``world`` along ``route`` (world frame; None = the world's default)
     and record it to the bag folder ``out``.
 
@@ -124,28 +146,51 @@ def run_mission(config: MuqiConfig, world: World, route: list[Waypoint] | None, 
         route = [Waypoint(x, y) for x, y in world.route]
     robot = SimulatedRobot(config, world)
     recorder = MissionRecorder(config, out, overwrite=overwrite)
-    follower = RouteFollower(to_odom_frame(route, world.start_pose), config.controller, config.robot)
+    follower = RouteFollower(
+        to_odom_frame(route, world.start_pose), config.controller, config.robot
+    )
     ctrl = config.controller
-    monitor = MissionMonitor(ctrl.scan_timeout_s, ctrl.tilt_timeout_s if config.tilt.enabled else None) \
-        if ctrl.stop_on_sensor_fault else None
+    monitor = (
+        MissionMonitor(ctrl.scan_timeout_s, ctrl.tilt_timeout_s if config.tilt.enabled else None)
+        if ctrl.stop_on_sensor_fault
+        else None
+    )
     wall0 = time.perf_counter()
     x0, y0, yaw0 = world.start_pose
     recorder.write_static_transforms(0.0)
-    recorder.event(0.0, "mission_start", {
-        "muqi_graph_version": __version__, "seed": config.sim.seed, "world": world.name,
-        "world_seed": config.world.seed, "start_pose": [x0, y0, yaw0], "floor_z": world.floor_z,
-        "T_world_odom": {"x": x0, "y": y0, "z": world.floor_z, "yaw": yaw0},
-        "route": [[wp.x, wp.y] + ([wp.yaw] if wp.yaw is not None else []) for wp in route],
-        "config": config.to_dict(),
-    })
+    recorder.event(
+        0.0,
+        "mission_start",
+        {
+            "muqi_graph_version": __version__,
+            "seed": config.sim.seed,
+            "world": world.name,
+            "world_seed": config.world.seed,
+            "start_pose": [x0, y0, yaw0],
+            "floor_z": world.floor_z,
+            "T_world_odom": {"x": x0, "y": y0, "z": world.floor_z, "yaw": yaw0},
+            "route": [[wp.x, wp.y] + ([wp.yaw] if wp.yaw is not None else []) for wp in route],
+            "config": config.to_dict(),
+        },
+    )
     try:
         steer_start = world.start_pose if config.controller.pose_source == "ground_truth" else None
-        reason, last_odom, last_gt = drive_route(robot, follower, recorder, config.sim.duration_s,
-                                                 config.sim.stop_at_route_end, progress, steer_start, monitor)
+        reason, last_odom, last_gt = drive_route(
+            robot,
+            follower,
+            recorder,
+            config.sim.duration_s,
+            config.sim.stop_at_route_end,
+            progress,
+            steer_start,
+            monitor,
+        )
     except BaseException as exc:  # stop the robot, keep what was recorded: close the bag as aborted
         robot.command(0.0, 0.0)
         try:
-            recorder.event(robot.now(), "mission_aborted", {"reason": f"{type(exc).__name__}: {exc}"})
+            recorder.event(
+                robot.now(), "mission_aborted", {"reason": f"{type(exc).__name__}: {exc}"}
+            )
             recorder.close()
         except OutputError:  # the bag cannot be finished (disk full): its flushed part stays as
             pass  # a partial for `muqi bag repair`; the first error is the one to report
@@ -160,18 +205,34 @@ def run_mission(config: MuqiConfig, world: World, route: list[Waypoint] | None, 
     robot_sim = robot if isinstance(robot, SimulatedRobot) else None
     distance = robot_sim.distance_travelled if robot_sim else float("nan")
     collisions = robot_sim.collisions if robot_sim else 0
-    recorder.event(t_end, "mission_end", {
-        "reason": reason, "distance_m": round(distance, 4), "collisions": collisions,
-        "route_completed": follower.done and bool(route),
-        "safety_stops": dict(monitor.stops) if monitor is not None else {},
-    })
+    recorder.event(
+        t_end,
+        "mission_end",
+        {
+            "reason": reason,
+            "distance_m": round(distance, 4),
+            "collisions": collisions,
+            "route_completed": follower.done and bool(route),
+            "safety_stops": dict(monitor.stops) if monitor is not None else {},
+        },
+    )
     bag = recorder.close()
     wall = time.perf_counter() - wall0
     return MissionSummary(
-        bag=str(bag), world=world.name, seed=config.sim.seed, duration_s=t_end, distance_m=distance,
-        collisions=collisions, route_waypoints=len(route), route_completed=follower.done and bool(route),
-        end_reason=reason, wall_time_s=wall, realtime_factor=t_end / wall if wall > 0 else float("inf"),
-        bag_bytes=_bag_size(bag), final_odom_error_m=odom_err, messages=dict(recorder.counts),
+        bag=str(bag),
+        world=world.name,
+        seed=config.sim.seed,
+        duration_s=t_end,
+        distance_m=distance,
+        collisions=collisions,
+        route_waypoints=len(route),
+        route_completed=follower.done and bool(route),
+        end_reason=reason,
+        wall_time_s=wall,
+        realtime_factor=t_end / wall if wall > 0 else float("inf"),
+        bag_bytes=_bag_size(bag),
+        final_odom_error_m=odom_err,
+        messages=dict(recorder.counts),
         safety_stops=dict(monitor.stops) if monitor is not None else {},
         recoveries=dict(monitor.recoveries) if monitor is not None else {},
     )

@@ -12,8 +12,12 @@ from importlib import import_module
 from typing import Any
 
 _WHERE = {
-    "FORMATS": "outputs", "export_run": "outputs", "write_outputs": "outputs",
-    "ReconResult": "pipeline", "reconstruct": "pipeline", "reconstruct_scans": "pipeline",
+    "FORMATS": "outputs",
+    "export_run": "outputs",
+    "write_outputs": "outputs",
+    "ReconResult": "pipeline",
+    "reconstruct": "pipeline",
+    "reconstruct_scans": "pipeline",
     "ReconConfig": "settings",
 }
 

@@ -20,9 +20,9 @@ import numpy as np
 
 from muqi_graph.backend.beams import interpolate_poses
 from muqi_graph.backend.ingest import PoseStream
-from muqi_graph.voxel_keys import BITS, OFFSET, pack_keys, unpack_keys
 from muqi_graph.recon.fusion import TRIU, VoxelGrid
 from muqi_graph.recon.settings import ReconConfig
+from muqi_graph.voxel_keys import BITS, OFFSET, pack_keys, unpack_keys
 
 
 def points_in_base(points: np.ndarray, t: np.ndarray, poses: PoseStream) -> np.ndarray:
@@ -35,11 +35,20 @@ def body_mask_base(pb: np.ndarray, cfg: ReconConfig) -> np.ndarray:
     """True for base_link points (P, 3) inside the robot body (cylinder and extra boxes, grown by the margin)."""
     m = cfg.body_margin
     r = cfg.body_radius + m
-    inside = ((pb[:, 0] ** 2 + pb[:, 1] ** 2 <= r * r) & (pb[:, 2] <= cfg.body_height + m)
-              & (pb[:, 2] >= cfg.body_bottom - m))
+    inside = (
+        (pb[:, 0] ** 2 + pb[:, 1] ** 2 <= r * r)
+        & (pb[:, 2] <= cfg.body_height + m)
+        & (pb[:, 2] >= cfg.body_bottom - m)
+    )
     for x0, y0, z0, x1, y1, z1 in cfg.extra_body_boxes:
-        inside |= ((pb[:, 0] >= x0 - m) & (pb[:, 0] <= x1 + m) & (pb[:, 1] >= y0 - m) & (pb[:, 1] <= y1 + m)
-                   & (pb[:, 2] >= z0 - m) & (pb[:, 2] <= z1 + m))
+        inside |= (
+            (pb[:, 0] >= x0 - m)
+            & (pb[:, 0] <= x1 + m)
+            & (pb[:, 1] >= y0 - m)
+            & (pb[:, 1] <= y1 + m)
+            & (pb[:, 2] >= z0 - m)
+            & (pb[:, 2] <= z1 + m)
+        )
     return inside
 
 
@@ -64,8 +73,9 @@ class SurfaceFit:
 
 
 @numba.njit(cache=True)
-def _eig_min(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float
-             ) -> tuple[float, float, float, float]:  # pragma: no cover - numba
+def _eig_min(
+    a00: float, a01: float, a02: float, a11: float, a12: float, a22: float
+) -> tuple[float, float, float, float]:  # pragma: no cover - numba
     """Smallest eigenvalue and unit eigenvector of a symmetric 3x3 (closed form)."""
     q = (a00 + a11 + a22) / 3.0
     p1 = a01 * a01 + a02 * a02 + a12 * a12
@@ -74,7 +84,11 @@ def _eig_min(a00: float, a01: float, a02: float, a11: float, a12: float, a22: fl
     pp = np.sqrt(p2 / 6.0)
     if pp < 1e-300:
         return q, 0.0, 0.0, 1.0
-    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    det = (
+        b00 * (b11 * b22 - a12 * a12)
+        - a01 * (a01 * b22 - a12 * a02)
+        + a02 * (a01 * a12 - b11 * a02)
+    )
     r = det / (2.0 * pp * pp * pp)
     r = min(1.0, max(-1.0, r))
     l0 = q + 2.0 * pp * np.cos(np.arccos(r) / 3.0 + 2.0 * np.pi / 3.0)
@@ -101,15 +115,27 @@ def _eig_min(a00: float, a01: float, a02: float, a11: float, a12: float, a22: fl
 
 
 @numba.njit(cache=True)
-def _smallest_eigen_kernel(C: np.ndarray, lam: np.ndarray, vec: np.ndarray) -> None:  # pragma: no cover - numba
+def _smallest_eigen_kernel(
+    C: np.ndarray, lam: np.ndarray, vec: np.ndarray
+) -> None:  # pragma: no cover - numba
     for i in range(C.shape[0]):
-        lam[i], vec[i, 0], vec[i, 1], vec[i, 2] = _eig_min(C[i, 0, 0], C[i, 0, 1], C[i, 0, 2], C[i, 1, 1],
-                                                           C[i, 1, 2], C[i, 2, 2])
+        lam[i], vec[i, 0], vec[i, 1], vec[i, 2] = _eig_min(
+            C[i, 0, 0], C[i, 0, 1], C[i, 0, 2], C[i, 1, 1], C[i, 1, 2], C[i, 2, 2]
+        )
 
 
 @numba.njit(cache=True)
-def _fit_kernel(rel: np.ndarray, h: float, ckeys: np.ndarray, block: np.ndarray, off: np.ndarray,
-                normal: np.ndarray, lam: np.ndarray, noise: np.ndarray, sup: np.ndarray) -> None:  # pragma: no cover
+def _fit_kernel(
+    rel: np.ndarray,
+    h: float,
+    ckeys: np.ndarray,
+    block: np.ndarray,
+    off: np.ndarray,
+    normal: np.ndarray,
+    lam: np.ndarray,
+    noise: np.ndarray,
+    sup: np.ndarray,
+) -> None:  # pragma: no cover
     nc = ckeys.shape[0]
     for i in range(rel.shape[0]):
         acc = np.zeros(11)
@@ -119,12 +145,19 @@ def _fit_kernel(rel: np.ndarray, h: float, ckeys: np.ndarray, block: np.ndarray,
         for dx in range(2):
             for dy in range(2):
                 for dz in range(2):
-                    key = ((np.int64(bx) + dx + OFFSET) << (2 * BITS)) | ((np.int64(by) + dy + OFFSET) << BITS) \
+                    key = (
+                        ((np.int64(bx) + dx + OFFSET) << (2 * BITS))
+                        | ((np.int64(by) + dy + OFFSET) << BITS)
                         | (np.int64(bz) + dz + OFFSET)
+                    )
                     j = np.searchsorted(ckeys, key)
                     if j >= nc or ckeys[j] != key:
                         continue
-                    w = (fx if dx else 1.0 - fx) * (fy if dy else 1.0 - fy) * (fz if dz else 1.0 - fz)
+                    w = (
+                        (fx if dx else 1.0 - fx)
+                        * (fy if dy else 1.0 - fy)
+                        * (fz if dz else 1.0 - fz)
+                    )
                     for c in range(11):
                         acc[c] += w * block[j, c]
         W = acc[0]
@@ -136,8 +169,14 @@ def _fit_kernel(rel: np.ndarray, h: float, ckeys: np.ndarray, block: np.ndarray,
             sup[i] = 0.0
             continue
         mx, my, mz = acc[2] / W, acc[3] / W, acc[4] / W
-        l0, nx, ny, nz = _eig_min(acc[5] / W - mx * mx, acc[6] / W - mx * my, acc[7] / W - mx * mz,
-                                  acc[8] / W - my * my, acc[9] / W - my * mz, acc[10] / W - mz * mz)
+        l0, nx, ny, nz = _eig_min(
+            acc[5] / W - mx * mx,
+            acc[6] / W - mx * my,
+            acc[7] / W - mx * mz,
+            acc[8] / W - my * my,
+            acc[9] / W - my * mz,
+            acc[10] / W - mz * mz,
+        )
         off[i] = (mx - rel[i, 0]) * nx + (my - rel[i, 1]) * ny + (mz - rel[i, 2]) * nz
         normal[i, 0], normal[i, 1], normal[i, 2] = nx, ny, nz
         lam[i] = max(l0, 0.0)
@@ -173,7 +212,9 @@ def _global_moments(grid: VoxelGrid) -> np.ndarray:
     out[:, 1] = grid.count
     out[:, 2:5] = m1 + w[:, None] * c
     for k, (a, b) in enumerate(TRIU):
-        out[:, 5 + k] = grid.m2[:, k] + m1[:, a] * c[:, b] + c[:, a] * m1[:, b] + w * c[:, a] * c[:, b]
+        out[:, 5 + k] = (
+            grid.m2[:, k] + m1[:, a] * c[:, b] + c[:, a] * m1[:, b] + w * c[:, a] * c[:, b]
+        )
     return out
 
 
@@ -187,7 +228,10 @@ def _cell_sums(grid: VoxelGrid, mom: np.ndarray, h: float) -> tuple[np.ndarray, 
     cijk = np.floor((grid.centers - grid.origin) / h).astype(np.int64)
     ckeys, inv = np.unique(pack_keys(cijk), return_inverse=True)
     inv = inv.ravel()
-    sums = np.stack([np.bincount(inv, weights=mom[:, j], minlength=len(ckeys)) for j in range(mom.shape[1])], axis=1)
+    sums = np.stack(
+        [np.bincount(inv, weights=mom[:, j], minlength=len(ckeys)) for j in range(mom.shape[1])],
+        axis=1,
+    )
     ijk = unpack_keys(ckeys)
     block = np.zeros_like(sums)
     for dx in (-1, 0, 1):
@@ -200,8 +244,9 @@ def _cell_sums(grid: VoxelGrid, mom: np.ndarray, h: float) -> tuple[np.ndarray, 
     return ckeys, block
 
 
-def _tent_fit(grid: VoxelGrid, cells: tuple[np.ndarray, np.ndarray], p: np.ndarray, h: float
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _tent_fit(
+    grid: VoxelGrid, cells: tuple[np.ndarray, np.ndarray], p: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Plane fit at ``p`` (V, 3) over the block sums ``cells`` of size ``h``, blended with tent weights.
 
     Returns (offset of p to the plane along the normal (V,), normal (V, 3), lambda_min (V,),
@@ -212,12 +257,23 @@ def _tent_fit(grid: VoxelGrid, cells: tuple[np.ndarray, np.ndarray], p: np.ndarr
     off, lam, noise, sup = np.empty(V), np.empty(V), np.empty(V), np.empty(V)
     normal = np.empty((V, 3))
     if V:
-        _fit_kernel(np.ascontiguousarray(p - grid.origin), float(h), ckeys, np.ascontiguousarray(block),
-                    off, normal, lam, noise, sup)
+        _fit_kernel(
+            np.ascontiguousarray(p - grid.origin),
+            float(h),
+            ckeys,
+            np.ascontiguousarray(block),
+            off,
+            normal,
+            lam,
+            noise,
+            sup,
+        )
     return off, normal, lam, noise, sup
 
 
-def fit_surface(grid: VoxelGrid, cfg: ReconConfig, positions: np.ndarray | None = None) -> SurfaceFit:
+def fit_surface(
+    grid: VoxelGrid, cfg: ReconConfig, positions: np.ndarray | None = None
+) -> SurfaceFit:
     """Weighted plane through the beams around each voxel; project the voxel means onto it.
 
     The beams' moments are summed into cells of ``smooth_radius / 1.5`` and over each cell's
@@ -298,11 +354,19 @@ def cluster_labels(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndar
     from scipy.sparse.csgraph import connected_components
 
     origin = points.min(axis=0) - cell
-    keys, inv = np.unique(pack_keys(np.floor((points - origin) / cell).astype(np.int64)), return_inverse=True)
+    keys, inv = np.unique(
+        pack_keys(np.floor((points - origin) / cell).astype(np.int64)), return_inverse=True
+    )
     inv = inv.ravel()
     ijk = unpack_keys(keys)
     rows, cols = [], []
-    offsets = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) > (0, 0, 0)]
+    offsets = [
+        (a, b, c)
+        for a in (-1, 0, 1)
+        for b in (-1, 0, 1)
+        for c in (-1, 0, 1)
+        if (a, b, c) > (0, 0, 0)
+    ]
     for off in offsets:
         k = pack_keys(ijk + np.array(off))
         pos = np.clip(np.searchsorted(keys, k), 0, len(keys) - 1)

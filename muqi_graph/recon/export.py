@@ -25,13 +25,45 @@ import numpy as np
 from muqi_graph.errors import InputError
 from muqi_graph.io.atomic import atomic_path
 
-CLOUD_DTYPE = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
-                        ("count", "<u4")])
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
-_NP_TO_PLY = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int", "u4": "uint",
-              "f4": "float", "f8": "double"}
+CLOUD_DTYPE = np.dtype(
+    [
+        ("x", "<f8"),
+        ("y", "<f8"),
+        ("z", "<f8"),
+        ("nx", "<f4"),
+        ("ny", "<f4"),
+        ("nz", "<f4"),
+        ("count", "<u4"),
+    ]
+)
+_PLY_TYPES = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
+_NP_TO_PLY = {
+    "i1": "char",
+    "u1": "uchar",
+    "i2": "short",
+    "u2": "ushort",
+    "i4": "int",
+    "u4": "uint",
+    "f4": "float",
+    "f8": "double",
+}
 
 
 def _header(elements: list[tuple[str, int, list[str]]], comments: list[str]) -> bytes:
@@ -43,8 +75,13 @@ def _header(elements: list[tuple[str, int, list[str]]], comments: list[str]) -> 
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
-def write_cloud_ply(path: str | Path, points: np.ndarray, normals: np.ndarray | None = None,
-                    counts: np.ndarray | None = None, comments: list[str] | None = None) -> None:
+def write_cloud_ply(
+    path: str | Path,
+    points: np.ndarray,
+    normals: np.ndarray | None = None,
+    counts: np.ndarray | None = None,
+    comments: list[str] | None = None,
+) -> None:
     """Binary little-endian PLY: float64 x y z, float32 normals, uint32 count (see module doc)."""
     n = len(points)
     a = np.zeros(n, dtype=CLOUD_DTYPE)
@@ -59,15 +96,28 @@ def write_cloud_ply(path: str | Path, points: np.ndarray, normals: np.ndarray | 
         f.write(a.tobytes())
 
 
-def write_mesh_ply(path: str | Path, vertices: np.ndarray, triangles: np.ndarray, comments: list[str] | None = None) -> None:
+def write_mesh_ply(
+    path: str | Path, vertices: np.ndarray, triangles: np.ndarray, comments: list[str] | None = None
+) -> None:
     """Binary little-endian PLY mesh: float64 vertices, uchar-counted int32 triangle indices."""
     v = np.ascontiguousarray(vertices, dtype="<f8")
     faces = np.zeros(len(triangles), dtype=np.dtype([("n", "u1"), ("i", "<i4", (3,))]))
     faces["n"] = 3
     faces["i"] = triangles
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        f.write(_header([("vertex", len(v), ["property double x", "property double y", "property double z"]),
-                         ("face", len(faces), ["property list uchar int vertex_indices"])], comments or []))
+        f.write(
+            _header(
+                [
+                    (
+                        "vertex",
+                        len(v),
+                        ["property double x", "property double y", "property double z"],
+                    ),
+                    ("face", len(faces), ["property list uchar int vertex_indices"]),
+                ],
+                comments or [],
+            )
+        )
         f.write(v.tobytes())
         f.write(faces.tobytes())
 
@@ -100,9 +150,13 @@ def _read_ply_header(f, path: Path) -> tuple[list[tuple[str, int, list[tuple]]],
                     raise ValueError(words)
                 elements[-1][2].append(tuple(words[1:]))
         except (IndexError, ValueError):
-            raise InputError(f"{path}: malformed PLY header line {line.decode('ascii', 'replace').strip()[:60]!r}") from None
+            raise InputError(
+                f"{path}: malformed PLY header line {line.decode('ascii', 'replace').strip()[:60]!r}"
+            ) from None
     if fmt != "binary_little_endian":
-        raise InputError(f"{path}: PLY format {fmt}; expected binary_little_endian (as muqi writes)")
+        raise InputError(
+            f"{path}: PLY format {fmt}; expected binary_little_endian (as muqi writes)"
+        )
     return elements, f.tell()
 
 
@@ -126,7 +180,9 @@ def read_cloud_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None, np.
             dt = np.dtype([(p[1], "<" + _PLY_TYPES[p[0]]) for p in props])
             left = path.stat().st_size - f.tell()
             if n * dt.itemsize > left:  # checked before reading: a garbled count must not allocate
-                raise InputError(f"{path}: truncated PLY ({left // max(dt.itemsize, 1)} of {n} vertices)")
+                raise InputError(
+                    f"{path}: truncated PLY ({left // max(dt.itemsize, 1)} of {n} vertices)"
+                )
             data = np.fromfile(f, dtype=dt, count=n)
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc}") from None
@@ -141,7 +197,11 @@ def read_cloud_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None, np.
         raise InputError(f"{path}: PLY vertices lack x, y, z")
     with np.errstate(invalid="ignore"):  # a corrupt file's NaNs are the caller's to judge
         pts = np.stack([data["x"], data["y"], data["z"]], axis=1).astype(np.float64)
-        nrm = np.stack([data["nx"], data["ny"], data["nz"]], axis=1).astype(np.float64) if {"nx", "ny", "nz"} <= set(names) else None
+        nrm = (
+            np.stack([data["nx"], data["ny"], data["nz"]], axis=1).astype(np.float64)
+            if {"nx", "ny", "nz"} <= set(names)
+            else None
+        )
         cnt = data["count"].astype(np.int64) if "count" in names else None
     return pts, nrm, cnt
 
@@ -158,14 +218,19 @@ def read_mesh_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int32)
 
 
-def write_mesh_trimesh(path: str | Path, vertices: np.ndarray, triangles: np.ndarray, file_type: str) -> None:
+def write_mesh_trimesh(
+    path: str | Path, vertices: np.ndarray, triangles: np.ndarray, file_type: str
+) -> None:
     """OBJ (text, 9 decimals) or binary STL through trimesh."""
     import trimesh
 
-    m = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(triangles), process=False)
+    m = trimesh.Trimesh(
+        np.asarray(vertices, dtype=np.float64), np.asarray(triangles), process=False
+    )
     if file_type == "obj":
-        data = trimesh.exchange.obj.export_obj(m, include_normals=False, include_color=False, include_texture=False,
-                                               digits=9)
+        data = trimesh.exchange.obj.export_obj(
+            m, include_normals=False, include_color=False, include_texture=False, digits=9
+        )
         with atomic_path(path) as tmp:
             Path(tmp).write_text(data, encoding="ascii")
     elif file_type == "stl":
@@ -181,15 +246,21 @@ def las_header_values(points: np.ndarray, scale: float = 0.001) -> tuple[np.ndar
     return np.full(3, scale), lo
 
 
-def write_las(path: str | Path, points: np.ndarray, counts: np.ndarray | None = None,
-              normals: np.ndarray | None = None) -> None:
+def write_las(
+    path: str | Path,
+    points: np.ndarray,
+    counts: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+) -> None:
     """LAS 1.4, point format 6, 1 mm scale, offsets at floor(min); count in intensity and an extra dim."""
     import laspy
 
     header = laspy.LasHeader(point_format=6, version="1.4")
     scales, offsets = las_header_values(points)
     header.scales, header.offsets = scales, offsets
-    header.add_extra_dims([laspy.ExtraBytesParams(name="count", type=np.uint32, description="beams fused")])
+    header.add_extra_dims(
+        [laspy.ExtraBytesParams(name="count", type=np.uint32, description="beams fused")]
+    )
     las = laspy.LasData(header)
     las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
     if counts is not None:

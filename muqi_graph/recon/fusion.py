@@ -66,18 +66,37 @@ class VoxelGrid:
 
     def subset(self, keep: np.ndarray) -> VoxelGrid:
         """The voxels selected by a boolean mask or index array (order kept)."""
-        return VoxelGrid(self.origin, self.voxel_size, self.keys[keep], self.count[keep], self.weight[keep],
-                         self.m1[keep], self.m2[keep], self.origin_sum[keep])
+        return VoxelGrid(
+            self.origin,
+            self.voxel_size,
+            self.keys[keep],
+            self.count[keep],
+            self.weight[keep],
+            self.m1[keep],
+            self.m2[keep],
+            self.origin_sum[keep],
+        )
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.keys, self.count, self.weight, self.m1, self.m2, self.origin_sum))
+        return sum(
+            a.nbytes
+            for a in (self.keys, self.count, self.weight, self.m1, self.m2, self.origin_sum)
+        )
 
 
 def empty_grid(origin: np.ndarray, voxel_size: float) -> VoxelGrid:
     z = np.zeros
-    return VoxelGrid(np.asarray(origin, dtype=np.float64), float(voxel_size), z(0, np.int64), z(0, np.int64),
-                     z(0), z((0, 3)), z((0, 6)), z((0, 3)))
+    return VoxelGrid(
+        np.asarray(origin, dtype=np.float64),
+        float(voxel_size),
+        z(0, np.int64),
+        z(0, np.int64),
+        z(0),
+        z((0, 3)),
+        z((0, 6)),
+        z((0, 3)),
+    )
 
 
 def grid_origin(points: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -91,11 +110,19 @@ def _group_sum(inverse: np.ndarray, n: int, values: np.ndarray) -> np.ndarray:
     """Sum the rows of ``values`` (P,) or (P, C) into ``n`` groups."""
     if values.ndim == 1:
         return np.bincount(inverse, weights=values, minlength=n)
-    return np.stack([np.bincount(inverse, weights=values[:, c], minlength=n) for c in range(values.shape[1])], axis=1)
+    return np.stack(
+        [np.bincount(inverse, weights=values[:, c], minlength=n) for c in range(values.shape[1])],
+        axis=1,
+    )
 
 
-def fuse_points(points: np.ndarray, origins: np.ndarray, weights: np.ndarray, origin: np.ndarray,
-                voxel_size: float) -> VoxelGrid:
+def fuse_points(
+    points: np.ndarray,
+    origins: np.ndarray,
+    weights: np.ndarray,
+    origin: np.ndarray,
+    voxel_size: float,
+) -> VoxelGrid:
     """Fuse beams (end ``points`` (P, 3), sensor ``origins`` (P, 3), ``weights`` (P,)) into a grid.
 
     Args:
@@ -114,9 +141,16 @@ def fuse_points(points: np.ndarray, origins: np.ndarray, weights: np.ndarray, or
     w = np.asarray(weights, dtype=np.float64)
     wl = local * w[:, None]
     m2 = np.stack([wl[:, a] * local[:, b] for a, b in TRIU], axis=1)
-    return VoxelGrid(origin, float(voxel_size), keys, np.bincount(inverse, minlength=n).astype(np.int64),
-                     _group_sum(inverse, n, w), _group_sum(inverse, n, wl), _group_sum(inverse, n, m2),
-                     _group_sum(inverse, n, np.asarray(origins, dtype=np.float64)))
+    return VoxelGrid(
+        origin,
+        float(voxel_size),
+        keys,
+        np.bincount(inverse, minlength=n).astype(np.int64),
+        _group_sum(inverse, n, w),
+        _group_sum(inverse, n, wl),
+        _group_sum(inverse, n, m2),
+        _group_sum(inverse, n, np.asarray(origins, dtype=np.float64)),
+    )
 
 
 def merge_grids(grids: list[VoxelGrid]) -> VoxelGrid:
@@ -137,10 +171,16 @@ def merge_grids(grids: list[VoxelGrid]) -> VoxelGrid:
     def cat(name: str) -> np.ndarray:
         return np.concatenate([getattr(g, name) for g in grids])
 
-    return VoxelGrid(g0.origin, g0.voxel_size, keys,
-                     np.bincount(inverse, weights=cat("count"), minlength=n).astype(np.int64),
-                     _group_sum(inverse, n, cat("weight")), _group_sum(inverse, n, cat("m1")),
-                     _group_sum(inverse, n, cat("m2")), _group_sum(inverse, n, cat("origin_sum")))
+    return VoxelGrid(
+        g0.origin,
+        g0.voxel_size,
+        keys,
+        np.bincount(inverse, weights=cat("count"), minlength=n).astype(np.int64),
+        _group_sum(inverse, n, cat("weight")),
+        _group_sum(inverse, n, cat("m1")),
+        _group_sum(inverse, n, cat("m2")),
+        _group_sum(inverse, n, cat("origin_sum")),
+    )
 
 
 class VoxelAccumulator:
@@ -163,7 +203,9 @@ class VoxelAccumulator:
             self.origin = grid_origin(points, self.voxel_size)
         self._parts.append(fuse_points(points, origins, weights, self.origin, self.voxel_size))
         self.beams += len(points)
-        if len(self._parts) > 1 and sum(len(p) for p in self._parts[:-1]) < 4 * len(self._parts[-1]):
+        if len(self._parts) > 1 and sum(len(p) for p in self._parts[:-1]) < 4 * len(
+            self._parts[-1]
+        ):
             self._parts = [merge_grids(self._parts)]
         elif len(self._parts) > 8:
             self._parts = [merge_grids(self._parts)]
@@ -192,11 +234,15 @@ class VoxelAccumulator:
         return g
 
 
-def moments_about(grid: VoxelGrid, idx: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def moments_about(
+    grid: VoxelGrid, idx: np.ndarray, ref: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Weight (N,), first (N, 3) and second (N, 3, 3) moments of voxels ``idx`` about points ``ref`` (N, 3)."""
     w = grid.weight[idx]
     m1 = grid.m1[idx]
-    d = grid.origin + (unpack_keys(grid.keys[idx]) + 0.5) * grid.voxel_size - ref  # voxel centre - ref
+    d = (
+        grid.origin + (unpack_keys(grid.keys[idx]) + 0.5) * grid.voxel_size - ref
+    )  # voxel centre - ref
     M = np.empty((len(idx), 3, 3))
     for c, (a, b) in enumerate(TRIU):
         v = grid.m2[idx, c] + m1[:, a] * d[:, b] + d[:, a] * m1[:, b] + w * d[:, a] * d[:, b]

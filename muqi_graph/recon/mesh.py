@@ -28,17 +28,25 @@ class MeshResult:
 def poisson_depth(points: np.ndarray, cfg: ReconConfig) -> int:
     """Octree depth whose cell is at most ``mesh_resolution`` over the cloud's extent (capped)."""
     extent = float(np.max(points.max(axis=0) - points.min(axis=0))) * cfg.poisson_scale
-    return int(min(cfg.poisson_max_depth, max(5, math.ceil(math.log2(max(extent, 1e-6) / cfg.mesh_resolution)))))
+    return int(
+        min(
+            cfg.poisson_max_depth,
+            max(5, math.ceil(math.log2(max(extent, 1e-6) / cfg.mesh_resolution))),
+        )
+    )
 
 
 def _o3d_mesh(vertices: np.ndarray, triangles: np.ndarray):  # noqa: ANN202
     import open3d as o3d
 
-    return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(triangles))
+    return o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(triangles)
+    )
 
 
-def keep_large_components(vertices: np.ndarray, triangles: np.ndarray, min_fraction: float
-                          ) -> tuple[np.ndarray, np.ndarray, int, int]:
+def keep_large_components(
+    vertices: np.ndarray, triangles: np.ndarray, min_fraction: float
+) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Drop connected components with fewer than ``min_fraction`` of the triangles (keeps the largest).
 
     Returns (vertices, triangles, components before, components kept); unused vertices (those of
@@ -53,7 +61,9 @@ def keep_large_components(vertices: np.ndarray, triangles: np.ndarray, min_fract
     n = len(vertices)
     r = np.concatenate([triangles[:, 0], triangles[:, 1]])
     c = np.concatenate([triangles[:, 1], triangles[:, 2]])
-    _, vlabel = connected_components(coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(n, n)), directed=False)
+    _, vlabel = connected_components(
+        coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(n, n)), directed=False
+    )
     labels = vlabel[triangles[:, 0]]
     sizes = np.bincount(labels)
     good = sizes >= min_fraction * len(triangles)
@@ -75,12 +85,18 @@ def watertight(vertices: np.ndarray, triangles: np.ndarray) -> bool:
     """Every edge shared by exactly two triangles (and the mesh vertex-manifold)."""
     if len(triangles) == 0:
         return False
-    e = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e[:, 0].astype(np.int64) * (len(vertices) + 1) + e[:, 1], return_counts=True)
+    e = np.sort(
+        np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1
+    )
+    _, counts = np.unique(
+        e[:, 0].astype(np.int64) * (len(vertices) + 1) + e[:, 1], return_counts=True
+    )
     return bool(np.all(counts == 2))
 
 
-def _poisson_piece(points: np.ndarray, normals: np.ndarray, cfg: ReconConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+def _poisson_piece(
+    points: np.ndarray, normals: np.ndarray, cfg: ReconConfig
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """Trimmed Poisson surface of one piece: (vertices, triangles, stats); points near the origin."""
     import open3d as o3d
     from scipy.spatial import cKDTree
@@ -89,7 +105,8 @@ def _poisson_piece(points: np.ndarray, normals: np.ndarray, cfg: ReconConfig) ->
     pc.normals = o3d.utility.Vector3dVector(normals)
     depth = poisson_depth(points, cfg)
     mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-        pc, depth=depth, scale=cfg.poisson_scale, linear_fit=False)
+        pc, depth=depth, scale=cfg.poisson_scale, linear_fit=False
+    )
     v = np.asarray(mesh.vertices).copy()
     t = np.asarray(mesh.triangles).astype(np.int32)
     dens = np.asarray(dens)
@@ -116,9 +133,13 @@ def tiles(points: np.ndarray, size: float, margin: float) -> list[tuple[np.ndarr
     for ix in range(n[0]):
         for iy in range(n[1]):
             core = np.r_[lo + size * np.array([ix, iy]), lo + size * np.array([ix + 1, iy + 1])]
-            near = np.nonzero(np.all(points[:, :2] >= core[:2] - margin, axis=1)
-                              & np.all(points[:, :2] <= core[2:] + margin, axis=1))[0]
-            inside = np.all(points[near, :2] >= core[:2], axis=1) & np.all(points[near, :2] < core[2:], axis=1)
+            near = np.nonzero(
+                np.all(points[:, :2] >= core[:2] - margin, axis=1)
+                & np.all(points[:, :2] <= core[2:] + margin, axis=1)
+            )[0]
+            inside = np.all(points[near, :2] >= core[:2], axis=1) & np.all(
+                points[near, :2] < core[2:], axis=1
+            )
             if inside.sum() >= 10:
                 out.append((near, core))
     return out
@@ -138,7 +159,11 @@ def build_mesh(points: np.ndarray, normals: np.ndarray, cfg: ReconConfig) -> Mes
     import open3d as o3d
 
     if len(points) < 10:
-        return MeshResult(np.zeros((0, 3)), np.zeros((0, 3), np.int32), {"method": cfg.mesh_method, "skipped": "too few points"})
+        return MeshResult(
+            np.zeros((0, 3)),
+            np.zeros((0, 3), np.int32),
+            {"method": cfg.mesh_method, "skipped": "too few points"},
+        )
     shift = np.floor(points.mean(axis=0))
     local = points - shift
     stats: dict = {"method": cfg.mesh_method}
@@ -153,8 +178,15 @@ def build_mesh(points: np.ndarray, normals: np.ndarray, cfg: ReconConfig) -> Mes
                 stats.update(components=n_comp, components_kept=n_kept)
         else:
             vs, ts, offset = [], [], 0
-            agg = {"depth": 0, "poisson_vertices": 0, "poisson_triangles": 0, "trimmed_density": 0,
-                   "trimmed_support": 0, "components": 0, "components_kept": 0}
+            agg = {
+                "depth": 0,
+                "poisson_vertices": 0,
+                "poisson_triangles": 0,
+                "trimmed_density": 0,
+                "trimmed_support": 0,
+                "components": 0,
+                "components_kept": 0,
+            }
             parts = tiles(local, size, cfg.mesh_tile_overlap)
             for idx, core in parts:
                 pv, pt, piece = _poisson_piece(local[idx], normals[idx], cfg)
@@ -164,7 +196,12 @@ def build_mesh(points: np.ndarray, normals: np.ndarray, cfg: ReconConfig) -> Mes
                     continue
                 pv, pt, n_comp, n_kept = keep_large_components(pv, pt, cfg.min_component_fraction)
                 agg["depth"] = max(agg["depth"], piece["depth"])
-                for k in ("poisson_vertices", "poisson_triangles", "trimmed_density", "trimmed_support"):
+                for k in (
+                    "poisson_vertices",
+                    "poisson_triangles",
+                    "trimmed_density",
+                    "trimmed_support",
+                ):
                     agg[k] += piece[k]
                 agg["components"] += n_comp
                 agg["components_kept"] += n_kept

@@ -15,18 +15,27 @@ from typing import Any
 
 import numpy as np
 
+from muqi_graph.backend.georeference import ControlFit
 from muqi_graph.errors import InputError, OutputError
 from muqi_graph.io.atomic import atomic_path
-from muqi_graph.recon.export import (read_cloud_ply, read_mesh_ply, write_cloud_ply, write_las, write_mesh_ply,
-                                     write_mesh_trimesh)
-from muqi_graph.backend.georeference import ControlFit
+from muqi_graph.recon.export import (
+    read_cloud_ply,
+    read_mesh_ply,
+    write_cloud_ply,
+    write_las,
+    write_mesh_ply,
+    write_mesh_trimesh,
+)
 from muqi_graph.recon.pipeline import ReconResult
 from muqi_graph.recon.plan import make_plan, write_plan
 from muqi_graph.recon.settings import ReconConfig
 
 FORMATS: tuple[str, ...] = ("ply", "las", "obj", "stl", "plan")
 OUTPUT_NAMES: dict[str, tuple[str, ...]] = {
-    "ply": ("cloud.ply", "mesh.ply"), "las": ("cloud.las",), "obj": ("mesh.obj",), "stl": ("mesh.stl",),
+    "ply": ("cloud.ply", "mesh.ply"),
+    "las": ("cloud.las",),
+    "obj": ("mesh.obj",),
+    "stl": ("mesh.stl",),
     "plan": ("plan.pgm", "plan.yaml", "plan.png"),
 }
 CLOUD, MESH, TRAJECTORY = "cloud.ply", "mesh.ply", "trajectory_tum.txt"
@@ -38,8 +47,12 @@ def _check_formats(formats: tuple[str, ...] | list[str]) -> None:
         raise InputError(f"format {bad[0]}: not one we write (choose from {', '.join(FORMATS)})")
 
 
-def write_outputs(result: ReconResult, run_dir: str | Path, formats: tuple[str, ...] | list[str] = ("ply",),
-                  cfg: ReconConfig | None = None) -> dict[str, list[Path]]:
+def write_outputs(
+    result: ReconResult,
+    run_dir: str | Path,
+    formats: tuple[str, ...] | list[str] = ("ply",),
+    cfg: ReconConfig | None = None,
+) -> dict[str, list[Path]]:
     """Write the chosen formats of ``result`` into ``run_dir`` (each file atomically) and ``recon.json``.
 
     ``ply`` writes ``cloud.ply`` and, when there is a mesh, ``mesh.ply``; the mesh formats are
@@ -65,15 +78,21 @@ def write_outputs(result: ReconResult, run_dir: str | Path, formats: tuple[str, 
             write_las(run / "cloud.las", result.points, result.counts)
             paths.append(run / "cloud.las")
         elif fmt in ("obj", "stl") and has_mesh:
-            write_mesh_trimesh(run / f"mesh.{fmt}", result.mesh_vertices, result.mesh_triangles, fmt)
+            write_mesh_trimesh(
+                run / f"mesh.{fmt}", result.mesh_vertices, result.mesh_triangles, fmt
+            )
             paths.append(run / f"mesh.{fmt}")
         elif fmt == "plan":
             paths += write_plan(run / "plan.pgm", make_plan(result.points, cfg), cfg)
         written[fmt] = paths
-    info: dict[str, Any] = {"frame_id": result.frame_id, "points": int(len(result.points)),
-                            "mesh_vertices": int(len(result.mesh_vertices)),
-                            "mesh_triangles": int(len(result.mesh_triangles)),
-                            "stats": result.stats, "timings_s": result.timings}
+    info: dict[str, Any] = {
+        "frame_id": result.frame_id,
+        "points": int(len(result.points)),
+        "mesh_vertices": int(len(result.mesh_vertices)),
+        "mesh_triangles": int(len(result.mesh_triangles)),
+        "stats": result.stats,
+        "timings_s": result.timings,
+    }
     with atomic_path(run / "recon.json") as tmp:
         tmp.write_text(json.dumps(info, indent=2, default=_json_default) + "\n", encoding="utf-8")
     return written
@@ -102,11 +121,20 @@ def export_targets(run_dir: str | Path, fmt: str, out: str | Path | None) -> lis
     return [run / OUTPUT_NAMES[fmt][0]]
 
 
-STL_MAX_COORDINATE_M = 16384.0  # float32 (24-bit significand) steps by 2**-10 m (0.98 mm) up to 2**14 m
+STL_MAX_COORDINATE_M = (
+    16384.0  # float32 (24-bit significand) steps by 2**-10 m (0.98 mm) up to 2**14 m
+)
 
 
-def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, force: bool = False,
-               cfg: ReconConfig | None = None, control: ControlFit | None = None) -> list[Path]:
+def export_run(
+    run_dir: str | Path,
+    fmt: str,
+    out: str | Path | None = None,
+    *,
+    force: bool = False,
+    cfg: ReconConfig | None = None,
+    control: ControlFit | None = None,
+) -> list[Path]:
     """Write format ``fmt`` from ``RUN/cloud.ply`` (ply, las, plan) or ``RUN/mesh.ply`` (obj, stl).
 
     ``out`` defaults to the run folder's own name for the format (``cloud.las``, ``mesh.obj``,
@@ -127,15 +155,23 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
     run = Path(run_dir)
     _check_formats([fmt])
     if control is not None and fmt == "plan":
-        raise InputError(f"{control.points.source}: the plan is drawn in the map frame; control points apply to "
-                         "ply, las, obj and stl")
+        raise InputError(
+            f"{control.points.source}: the plan is drawn in the map frame; control points apply to "
+            "ply, las, obj and stl"
+        )
     if control is not None and out is None:
-        raise OutputError(f"{control.points.source}: give -o for the grid-coordinate file (the run folder's own "
-                          "names are map-frame files)")
+        raise OutputError(
+            f"{control.points.source}: give -o for the grid-coordinate file (the run folder's own "
+            "names are map-frame files)"
+        )
     if not run.is_dir():
         raise InputError(f"{run}: not a run folder (no such directory)")
     if not (run / CLOUD).is_file():
-        what = "run folder" if (run / TRAJECTORY).is_file() else "not a run folder (no trajectory_tum.txt) and"
+        what = (
+            "run folder"
+            if (run / TRAJECTORY).is_file()
+            else "not a run folder (no trajectory_tum.txt) and"
+        )
         raise InputError(f"{run}: {what} has no {CLOUD}; run `muqi process` first")
     source = run / (MESH if fmt in ("obj", "stl") else CLOUD)
     if not source.is_file():
@@ -146,7 +182,11 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
     for t in targets:
         if control is not None and t.resolve() == Path(control.points.source).resolve():
             raise OutputError(f"{t}: would overwrite the control points; choose another -o")
-        if t.resolve() == source.resolve() or t.resolve() == (run / CLOUD).resolve() or t.resolve() == (run / MESH).resolve():
+        if (
+            t.resolve() == source.resolve()
+            or t.resolve() == (run / CLOUD).resolve()
+            or t.resolve() == (run / MESH).resolve()
+        ):
             raise OutputError(f"{t}: would overwrite the run's source file; choose another -o")
         if t.exists() and not force:
             raise OutputError(f"{t}: exists already; use --force to overwrite")
@@ -159,8 +199,10 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
         if control is not None:
             v = control.apply(v)
         if fmt == "stl" and len(v) and float(np.abs(v).max()) > STL_MAX_COORDINATE_M:
-            raise OutputError(f"{targets[0]}: STL stores float32, which holds coordinates up to {STL_MAX_COORDINATE_M:g} m "
-                              f"to a millimetre (these reach {float(np.abs(v).max()):.0f} m); export obj or ply instead")
+            raise OutputError(
+                f"{targets[0]}: STL stores float32, which holds coordinates up to {STL_MAX_COORDINATE_M:g} m "
+                f"to a millimetre (these reach {float(np.abs(v).max()):.0f} m); export obj or ply instead"
+            )
         write_mesh_trimesh(targets[0], v, tri, fmt)
         _write_control_report(targets, control)
         return targets
@@ -173,7 +215,9 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None, *, 
     if fmt == "ply":
         comments = ["muqi_graph reconstruction (exported)"]
         if control is not None:
-            comments.append(f"grid coordinates by {len(control.points.names)} control points, rms {control.rms_m:.4f} m")
+            comments.append(
+                f"grid coordinates by {len(control.points.names)} control points, rms {control.rms_m:.4f} m"
+            )
         write_cloud_ply(targets[0], pts, nrm, cnt, comments)
     elif fmt == "las":
         write_las(targets[0], pts, cnt)
@@ -187,4 +231,7 @@ def _write_control_report(targets: list[Path], control: ControlFit | None) -> No
     """The control fit (transform, residuals) as the last target, ``<out>.control.json``."""
     if control is not None:
         with atomic_path(targets[-1]) as tmp:
-            tmp.write_text(json.dumps(control.to_dict() | {"output": str(targets[0])}, indent=2) + "\n", encoding="utf-8")
+            tmp.write_text(
+                json.dumps(control.to_dict() | {"output": str(targets[0])}, indent=2) + "\n",
+                encoding="utf-8",
+            )

@@ -35,7 +35,13 @@ import numpy as np
 from muqi_graph.backend.beams import BeamCloud, place_beams
 from muqi_graph.backend.ingest import PoseStream, ScanArrays
 from muqi_graph.errors import ConfigError
-from muqi_graph.recon.clean import body_mask, cluster_mask, fit_surface, open3d_normals, outlier_mask
+from muqi_graph.recon.clean import (
+    body_mask,
+    cluster_mask,
+    fit_surface,
+    open3d_normals,
+    outlier_mask,
+)
 from muqi_graph.recon.fusion import VoxelAccumulator, VoxelGrid
 from muqi_graph.recon.mesh import build_mesh
 from muqi_graph.recon.settings import ReconConfig, tile_max_voxels
@@ -91,7 +97,9 @@ class _Fuser:
         sigma = cfg.range_sigma(r[keep])
         self.acc.add(points[keep], origins[keep], 1.0 / (sigma * sigma))
         if cfg.memory_budget_mb > 0 and self.acc.merged:  # one part: its count is the site's so far
-            tile_max_voxels(cfg, self.acc.voxels)  # refuses as soon as the grid alone outgrows the budget
+            tile_max_voxels(
+                cfg, self.acc.voxels
+            )  # refuses as soon as the grid alone outgrows the budget
 
     def grid(self) -> VoxelGrid:
         g = self.acc.take()
@@ -100,8 +108,12 @@ class _Fuser:
         return g
 
 
-def reconstruct(beams: BeamCloud | tuple[np.ndarray, np.ndarray, np.ndarray], poses: PoseStream,
-                cfg: ReconConfig | None = None, progress: Progress | None = None) -> ReconResult:
+def reconstruct(
+    beams: BeamCloud | tuple[np.ndarray, np.ndarray, np.ndarray],
+    poses: PoseStream,
+    cfg: ReconConfig | None = None,
+    progress: Progress | None = None,
+) -> ReconResult:
     """Reconstruct from placed beams.
 
     Args:
@@ -127,14 +139,28 @@ def reconstruct(beams: BeamCloud | tuple[np.ndarray, np.ndarray, np.ndarray], po
     fuser = _Fuser(poses, cfg)
     step = cfg.chunk_beams
     for s in range(0, len(points), step):
-        fuser.add(points[s:s + step], origins[s:s + step], t[s:s + step])
+        fuser.add(points[s : s + step], origins[s : s + step], t[s : s + step])
         progress("fusion", min(s + step, len(points)), len(points))
-    return _finish(fuser.grid(), fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
+    return _finish(
+        fuser.grid(),
+        fuser.stats,
+        poses.frame_id,
+        cfg,
+        progress,
+        {"fusion": time.perf_counter() - t0},
+    )
 
 
-def reconstruct_scans(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray | None, tilt: np.ndarray | None,
-                      T_base_motor: np.ndarray, laser_offset: float, cfg: ReconConfig | None = None,
-                      progress: Progress | None = None) -> ReconResult:
+def reconstruct_scans(
+    scans: ScanArrays,
+    poses: PoseStream,
+    tilt_t: np.ndarray | None,
+    tilt: np.ndarray | None,
+    T_base_motor: np.ndarray,
+    laser_offset: float,
+    cfg: ReconConfig | None = None,
+    progress: Progress | None = None,
+) -> ReconResult:
     """Place the beams of ``scans`` with ``poses`` (as :func:`place_beams`) in chunks and reconstruct.
 
     Args:
@@ -152,22 +178,39 @@ def reconstruct_scans(scans: ScanArrays, poses: PoseStream, tilt_t: np.ndarray |
     k = len(scans.t)
     per = max(1, cfg.chunk_beams // max(1, scans.ranges.shape[1]))
     for s in range(0, k, per):
-        b = place_beams(scans, poses, tilt_t, tilt, T_base_motor, laser_offset, np.arange(s, min(k, s + per)))
+        b = place_beams(
+            scans, poses, tilt_t, tilt, T_base_motor, laser_offset, np.arange(s, min(k, s + per))
+        )
         fuser.add(b.points, b.origins, b.t)
         del b
         progress("fusion", min(k, s + per), k)
-    return _finish(fuser.grid(), fuser.stats, poses.frame_id, cfg, progress, {"fusion": time.perf_counter() - t0})
+    return _finish(
+        fuser.grid(),
+        fuser.stats,
+        poses.frame_id,
+        cfg,
+        progress,
+        {"fusion": time.perf_counter() - t0},
+    )
 
 
-def _finish(grid: VoxelGrid, stats: dict[str, Any], frame_id: str, cfg: ReconConfig, progress: Progress,
-            timings: dict[str, float]) -> ReconResult:
+def _finish(
+    grid: VoxelGrid,
+    stats: dict[str, Any],
+    frame_id: str,
+    cfg: ReconConfig,
+    progress: Progress,
+    timings: dict[str, float],
+) -> ReconResult:
     t0 = time.perf_counter()
     if len(grid) and cfg.min_voxel_count > 1:
         grid = grid.subset(grid.count >= cfg.min_voxel_count)
     stats["voxels_min_count"] = int(stats.get("voxels", 0) - len(grid))
     if len(grid) == 0:
         z = np.zeros((0, 3))
-        return ReconResult(z, z, np.zeros(0, np.int64), z, z, np.zeros((0, 3), np.int32), frame_id, stats, timings)
+        return ReconResult(
+            z, z, np.zeros(0, np.int64), z, z, np.zeros((0, 3), np.int32), frame_id, stats, timings
+        )
     progress("surface", 0, 1)
     points, normals, counts, sensors = _surface_and_outliers(grid, cfg, stats, progress)
     del grid
@@ -188,11 +231,14 @@ def _finish(grid: VoxelGrid, stats: dict[str, Any], frame_id: str, cfg: ReconCon
         stats["mesh"] = m.stats
         timings["mesh"] = time.perf_counter() - t1
         progress("mesh", 1, 1)
-    return ReconResult(points, normals, counts.astype(np.int64), sensors, mv, mt, frame_id, stats, timings)
+    return ReconResult(
+        points, normals, counts.astype(np.int64), sensors, mv, mt, frame_id, stats, timings
+    )
 
 
-def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, Any], progress: Progress
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _surface_and_outliers(
+    grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, Any], progress: Progress
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Surface fit, normals and outlier filter per xy tile (:mod:`muqi_graph.recon.tiles`).
 
     Each tile's halo (core + ``tile_margin``) is fitted and filtered; only its core's voxels are
@@ -208,9 +254,11 @@ def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, An
     projected = outliers = n_tiles = largest = done = n = 0
     for tile in xy_tiles(xy, cfg.tile_size, cfg.tile_margin, max_voxels, 2 * cfg.tile_margin):
         if cfg.memory_budget_mb > 0 and len(tile.halo) > max_voxels:
-            raise ConfigError(f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the densest "
-                              f"{tile.hi[0] - tile.lo[0]:.1f} m tile holds {len(tile.halo)} voxels, more than "
-                              f"the {max_voxels} the budget leaves room for; raise the budget or coarsen recon.voxel_size")
+            raise ConfigError(
+                f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the densest "
+                f"{tile.hi[0] - tile.lo[0]:.1f} m tile holds {len(tile.halo)} voxels, more than "
+                f"the {max_voxels} the budget leaves room for; raise the budget or coarsen recon.voxel_size"
+            )
         n_tiles += 1
         largest = max(largest, len(tile.halo))
         sub = grid.subset(tile.halo)
@@ -221,20 +269,26 @@ def _surface_and_outliers(grid: VoxelGrid, cfg: ReconConfig, stats: dict[str, An
             del fit
         else:
             points = sub.means
-            normals = fit_surface(sub, cfg).normals if cfg.normals == "moments" else np.zeros_like(points)
+            normals = (
+                fit_surface(sub, cfg).normals if cfg.normals == "moments" else np.zeros_like(points)
+            )
         keep = outlier_mask(points, cfg)
         outliers += int((~keep & tile.core).sum())
-        if cfg.normals == "open3d":  # k-NN normals over the halo's kept points, so the seams see both sides
+        if (
+            cfg.normals == "open3d"
+        ):  # k-NN normals over the halo's kept points, so the seams see both sides
             kept = np.nonzero(keep)[0]
             if len(kept) >= 3:
                 normals = np.zeros_like(points)
-                normals[kept] = open3d_normals(points[kept], sub.sensor_means[kept], cfg.normal_neighbors)
+                normals[kept] = open3d_normals(
+                    points[kept], sub.sensor_means[kept], cfg.normal_neighbors
+                )
         keep &= tile.core
         k = int(keep.sum())
-        points_out[n:n + k] = points[keep]
-        normals_out[n:n + k] = normals[keep]
-        counts_out[n:n + k] = sub.count[keep]
-        sensors_out[n:n + k] = sub.sensor_means[keep]
+        points_out[n : n + k] = points[keep]
+        normals_out[n : n + k] = normals[keep]
+        counts_out[n : n + k] = sub.count[keep]
+        sensors_out[n : n + k] = sub.sensor_means[keep]
         n += k
         del sub, points, normals, keep
         done += int(tile.core.sum())

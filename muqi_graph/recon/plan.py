@@ -76,13 +76,15 @@ def write_pgm(path: str | Path, image: np.ndarray) -> None:
 
 def map_yaml(image_name: str, plan: Plan, cfg: ReconConfig) -> str:
     """map_server YAML text for ``image_name`` (relative to the YAML's folder)."""
-    return (f"image: {image_name}\n"
-            f"mode: trinary\n"
-            f"resolution: {plan.resolution:.6f}\n"
-            f"origin: [{plan.origin[0]:.6f}, {plan.origin[1]:.6f}, 0.0]\n"
-            f"negate: 0\n"
-            f"occupied_thresh: {cfg.plan_occupied_thresh}\n"
-            f"free_thresh: {cfg.plan_free_thresh}\n")
+    return (
+        f"image: {image_name}\n"
+        f"mode: trinary\n"
+        f"resolution: {plan.resolution:.6f}\n"
+        f"origin: [{plan.origin[0]:.6f}, {plan.origin[1]:.6f}, 0.0]\n"
+        f"negate: 0\n"
+        f"occupied_thresh: {cfg.plan_occupied_thresh}\n"
+        f"free_thresh: {cfg.plan_free_thresh}\n"
+    )
 
 
 def write_plan(pgm_path: str | Path, plan: Plan, cfg: ReconConfig | None = None) -> list[Path]:

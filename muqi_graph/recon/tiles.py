@@ -34,8 +34,9 @@ def _in_box(xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.all(xy >= lo, axis=1) & np.all(xy < hi, axis=1)
 
 
-def xy_tiles(xy: np.ndarray, tile_size: float, margin: float, max_voxels: int = 0,
-             min_size: float = 0.0) -> Iterator[Tile]:
+def xy_tiles(
+    xy: np.ndarray, tile_size: float, margin: float, max_voxels: int = 0, min_size: float = 0.0
+) -> Iterator[Tile]:
     """Tiles covering the points ``xy`` (V, 2), m, each with its halo of ``margin`` m.
 
     Args:
@@ -75,8 +76,15 @@ def xy_tiles(xy: np.ndarray, tile_size: float, margin: float, max_voxels: int = 
         yield from _split(xy, lo, hi, halo, margin, max_voxels, min_size)
 
 
-def _split(xy: np.ndarray, lo: np.ndarray, hi: np.ndarray, halo: np.ndarray, margin: float, max_voxels: int,
-           min_size: float) -> Iterator[Tile]:
+def _split(
+    xy: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    halo: np.ndarray,
+    margin: float,
+    max_voxels: int,
+    min_size: float,
+) -> Iterator[Tile]:
     """The tile [lo, hi), split into quarters while its halo holds more than ``max_voxels``."""
     core = _in_box(xy[halo], lo, hi)
     if not core.any():

@@ -28,7 +28,11 @@ def render_cloud(path: str | Path, points: np.ndarray, seed: int = 0, title: str
     """Top and side views of ``points`` (P, 3) into one PNG."""
     plt = pyplot()
     rng = np.random.default_rng(seed)
-    p = points if len(points) <= MAX_POINTS else points[rng.choice(len(points), MAX_POINTS, replace=False)]
+    p = (
+        points
+        if len(points) <= MAX_POINTS
+        else points[rng.choice(len(points), MAX_POINTS, replace=False)]
+    )
     ext = np.ptp(p, axis=0) if len(p) else np.ones(3)
     wide = ext[0] > 2.5 * max(ext[1], ext[2], 1e-6)  # long drifts: one view above the other
     fig, (a, b) = plt.subplots(2 if wide else 1, 1 if wide else 2, figsize=(11, 6 if wide else 4.5))
@@ -59,15 +63,23 @@ def _decimate(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(m.vertices), np.asarray(m.triangles)
 
 
-def render_mesh(path: str | Path, vertices: np.ndarray, triangles: np.ndarray, title: str = "mesh",
-                azimuth_deg: float = 225.0, elevation_deg: float = 35.0) -> Path:
+def render_mesh(
+    path: str | Path,
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    title: str = "mesh",
+    azimuth_deg: float = 225.0,
+    elevation_deg: float = 35.0,
+) -> Path:
     """An oblique, shaded, orthographic view of a triangle mesh (see the module docstring)."""
     from matplotlib.collections import PolyCollection
 
     plt = pyplot()
     v, t = _decimate(np.asarray(vertices, float), np.asarray(triangles))
     az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
-    view = -np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])  # camera looks along
+    view = -np.array(
+        [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]
+    )  # camera looks along
     right = np.array([-np.sin(az), np.cos(az), 0.0])
     up = np.cross(right, view)
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
@@ -89,6 +101,9 @@ def render_mesh(path: str | Path, vertices: np.ndarray, triangles: np.ndarray, t
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.axis("off")
-    ax.set_title(f"{title}: {len(triangles)} triangles ({len(t)} drawn), azimuth {azimuth_deg:g} deg, "
-                 f"elevation {elevation_deg:g} deg", fontsize=9)
+    ax.set_title(
+        f"{title}: {len(triangles)} triangles ({len(t)} drawn), azimuth {azimuth_deg:g} deg, "
+        f"elevation {elevation_deg:g} deg",
+        fontsize=9,
+    )
     return save_png(fig, path)

@@ -33,8 +33,14 @@ def check_output(out: Path, overwrite: bool) -> None:
         raise OutputError(f"{out}: exists already; use --force to overwrite")
 
 
-def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, overwrite: bool = False,
-              recon: Any = None) -> dict[str, Any]:
+def write_run(
+    result: ProcessResult,
+    config: MuqiConfig,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    recon: Any = None,
+) -> dict[str, Any]:
     """Write the run folder atomically; returns the metrics written to ``metrics.json``.
 
     ``recon`` (a :class:`muqi_graph.recon.pipeline.ReconResult`) adds ``cloud.ply``, ``mesh.ply``
@@ -50,26 +56,63 @@ def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, ove
         m = result.mission
         (tmp / "config.yaml").write_text(config.to_yaml(), encoding="utf-8")
         scan_ns = m.t0_ns + np.round(result.scan_poses.t * 1e9).astype(np.int64)
-        write_tum(tmp / "trajectory_tum.txt", scan_ns, result.scan_poses.xyz, result.scan_poses.quat)
-        sweep_ns = m.t0_ns + np.round(np.array([s.t_ref for s in result.sweeps]) * 1e9).astype(np.int64)
+        write_tum(
+            tmp / "trajectory_tum.txt", scan_ns, result.scan_poses.xyz, result.scan_poses.quat
+        )
+        sweep_ns = m.t0_ns + np.round(np.array([s.t_ref for s in result.sweeps]) * 1e9).astype(
+            np.int64
+        )
         opt = result.optimized_poses
         opt_arr = np.array(opt)
-        write_tum(tmp / "sweeps_tum.txt", sweep_ns, opt_arr[:, :3, 3], quats_from_matrices(opt_arr[:, :3, :3]))
+        write_tum(
+            tmp / "sweeps_tum.txt",
+            sweep_ns,
+            opt_arr[:, :3, 3],
+            quats_from_matrices(opt_arr[:, :3, :3]),
+        )
         write_kitti(tmp / "poses_kitti.txt", opt)
         write_g2o(replace(result.graph, poses=dict(enumerate(opt))), tmp / "graph.g2o")
         truths = loop_truth(result)
         with open(tmp / "loops.csv", "w", newline="", encoding="utf-8") as f:
             w = csv.writer(f)
-            w.writerow(["i", "j", "source", "accepted", "reason", "fitness", "inlier_rmse", "overlap",
-                        "t_i", "t_j", "truth_error_m", "truth_error_deg", "truth_error_constrained_m",
-                        "weak_axis"])
+            w.writerow(
+                [
+                    "i",
+                    "j",
+                    "source",
+                    "accepted",
+                    "reason",
+                    "fitness",
+                    "inlier_rmse",
+                    "overlap",
+                    "t_i",
+                    "t_j",
+                    "truth_error_m",
+                    "truth_error_deg",
+                    "truth_error_constrained_m",
+                    "weak_axis",
+                ]
+            )
             for loop, truth in zip(result.loops, truths):
                 c = loop.candidate
-                w.writerow([c.i, c.j, c.source, int(loop.accepted), loop.reason, f"{loop.fitness:.4f}",
-                            f"{loop.inlier_rmse:.5f}", f"{loop.overlap:.4f}", f"{result.sweeps[c.i].t_ref:.3f}",
-                            f"{result.sweeps[c.j].t_ref:.3f}", "" if truth is None else f"{truth[0]:.4f}",
-                            "" if truth is None else f"{truth[1]:.3f}", "" if truth is None else f"{truth[2]:.4f}",
-                            int(loop.details.get("weak_axis", 0.0))])
+                w.writerow(
+                    [
+                        c.i,
+                        c.j,
+                        c.source,
+                        int(loop.accepted),
+                        loop.reason,
+                        f"{loop.fitness:.4f}",
+                        f"{loop.inlier_rmse:.5f}",
+                        f"{loop.overlap:.4f}",
+                        f"{result.sweeps[c.i].t_ref:.3f}",
+                        f"{result.sweeps[c.j].t_ref:.3f}",
+                        "" if truth is None else f"{truth[0]:.4f}",
+                        "" if truth is None else f"{truth[1]:.3f}",
+                        "" if truth is None else f"{truth[2]:.4f}",
+                        int(loop.details.get("weak_axis", 0.0)),
+                    ]
+                )
         metrics = backend_metrics(result, truths)
         metrics["frame"] = result.frame
         if result.control:
@@ -78,9 +121,15 @@ def write_run(result: ProcessResult, config: MuqiConfig, out: str | Path, *, ove
             from muqi_graph.recon.outputs import write_outputs
 
             write_outputs(recon, tmp, ("ply",), config.recon)
-            metrics["recon"] = {"points": int(len(recon.points)), "mesh_triangles": int(len(recon.mesh_triangles)),
-                                "timings_s": recon.timings, "frame": recon.frame_id}
-        (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float) + "\n", encoding="utf-8")
+            metrics["recon"] = {
+                "points": int(len(recon.points)),
+                "mesh_triangles": int(len(recon.mesh_triangles)),
+                "timings_s": recon.timings,
+                "frame": recon.frame_id,
+            }
+        (tmp / "metrics.json").write_text(
+            json.dumps(metrics, indent=2, default=float) + "\n", encoding="utf-8"
+        )
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)

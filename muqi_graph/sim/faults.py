@@ -30,7 +30,9 @@ from muqi_graph.hardware.nodding import NoddingTilt
 from muqi_graph.sim.settings import FaultsConfig
 
 
-def _overlap_before(t: np.ndarray, windows: list[tuple[float, ...]], fraction: list[float] | None = None) -> np.ndarray:
+def _overlap_before(
+    t: np.ndarray, windows: list[tuple[float, ...]], fraction: list[float] | None = None
+) -> np.ndarray:
     """Time (s) spent inside ``windows`` before each ``t``, each window weighted by its fraction."""
     t = np.asarray(t, dtype=np.float64)
     out = np.zeros_like(t)
@@ -49,12 +51,14 @@ class FaultyTilt:
     stalls but not missed steps.
     """
 
-    def __init__(self, tilt: "NoddingTilt", faults: FaultsConfig) -> None:
+    def __init__(self, tilt: NoddingTilt, faults: FaultsConfig) -> None:
         self.healthy = tilt
         self.config = tilt.config
         self.stuck = list(faults.tilt_stuck)
         self.slip = list(faults.tilt_slip)
-        self._rerefs: list[tuple[float, int]] = []  # (mission time, steps taken off the driver's count)
+        self._rerefs: list[
+            tuple[float, int]
+        ] = []  # (mission time, steps taken off the driver's count)
 
     def _driver_clock(self, t: np.ndarray | float) -> np.ndarray:
         return np.asarray(t, dtype=np.float64) - _overlap_before(t, self.stuck)
@@ -92,7 +96,9 @@ class FaultyTilt:
         if n == 0:
             a, v = self.healthy.state_at(float(self._driver_clock(t)))
         else:  # the driver's count minus the steps its last re-reference found missing
-            a, v = self.healthy.state_of_step(int(self.healthy.steps_done(float(self._driver_clock(t)))) - n)
+            a, v = self.healthy.state_of_step(
+                int(self.healthy.steps_done(float(self._driver_clock(t)))) - n
+            )
         if any(w[0] <= t < w[0] + w[1] for w in self.stuck):
             v = 0.0
         return a, v

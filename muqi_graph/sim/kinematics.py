@@ -15,8 +15,8 @@ import math
 import numpy as np
 
 from muqi_graph.geometry import integrate_arc
-from muqi_graph.sim.settings import OdometryNoiseConfig
 from muqi_graph.hardware.settings import RobotConfig
+from muqi_graph.sim.settings import OdometryNoiseConfig
 
 
 def _clamp(value: float, limit: float) -> float:
@@ -34,8 +34,13 @@ class DiffDriveBase:
         start: true start pose (x, y, yaw) in the world frame.
     """
 
-    def __init__(self, robot: RobotConfig, noise: OdometryNoiseConfig, rng: np.random.Generator,
-                 start: tuple[float, float, float]) -> None:
+    def __init__(
+        self,
+        robot: RobotConfig,
+        noise: OdometryNoiseConfig,
+        rng: np.random.Generator,
+        start: tuple[float, float, float],
+    ) -> None:
         self.robot = robot
         self.noise = noise
         self.rng = rng
@@ -85,14 +90,28 @@ class DiffDriveBase:
         b = self.robot.wheel_separation / 2.0
         phi_l = (v - b * w) / self.robot.wheel_radius  # wheel rates, rad/s
         phi_r = (v + b * w) / self.robot.wheel_radius
-        ground_l = phi_l * self._r_left * (1.0 - min(_clamp(self._slip[0], 0.5) + self.burst_slip[0], 0.95))
-        ground_r = phi_r * self._r_right * (1.0 - min(_clamp(self._slip[1], 0.5) + self.burst_slip[1], 0.95))
+        ground_l = (
+            phi_l
+            * self._r_left
+            * (1.0 - min(_clamp(self._slip[0], 0.5) + self.burst_slip[0], 0.95))
+        )
+        ground_r = (
+            phi_r
+            * self._r_right
+            * (1.0 - min(_clamp(self._slip[1], 0.5) + self.burst_slip[1], 0.95))
+        )
         true_v = 0.5 * (ground_r + ground_l)
         true_w = (ground_r - ground_l) / self._sep
         x, y, yaw = integrate_arc(self.x, self.y, self.yaw, true_v * dt, true_w * dt)
         return x, y, yaw, true_v, true_w
 
-    def step(self, v_cmd: float, w_cmd: float, dt: float, blocked: "callable[[float, float], bool] | None" = None) -> bool:
+    def step(
+        self,
+        v_cmd: float,
+        w_cmd: float,
+        dt: float,
+        blocked: callable[[float, float], bool] | None = None,
+    ) -> bool:
         """Advance one control step; returns False when ``blocked(x, y)`` stopped the motion."""
         self._update_slip(dt)
         v, w = self.ramp(v_cmd, w_cmd, dt)
@@ -105,7 +124,9 @@ class DiffDriveBase:
         self.x, self.y, self.yaw = x, y, yaw
         self.true_v, self.true_w = true_v, true_w
         b = self.robot.wheel_separation / 2.0
-        self._encoder_update((v - b * w) / self.robot.wheel_radius, (v + b * w) / self.robot.wheel_radius, dt)
+        self._encoder_update(
+            (v - b * w) / self.robot.wheel_radius, (v + b * w) / self.robot.wheel_radius, dt
+        )
         return True
 
     def _encoder_update(self, phi_l: float, phi_r: float, dt: float) -> None:

@@ -17,7 +17,9 @@ from muqi_graph.hardware.settings import LidarConfig, TiltConfig
 from muqi_graph.sim.world import World
 
 
-def laser_rays_in_base(bearings: np.ndarray, tilts: np.ndarray, tilt: TiltConfig) -> tuple[np.ndarray, np.ndarray]:
+def laser_rays_in_base(
+    bearings: np.ndarray, tilts: np.ndarray, tilt: TiltConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """Ray origins and unit directions in base_link, (N, 3) each.
 
     Args:
@@ -36,7 +38,9 @@ def laser_rays_in_base(bearings: np.ndarray, tilts: np.ndarray, tilt: TiltConfig
     return origins, dirs
 
 
-def body_hit_distance(origins: np.ndarray, dirs: np.ndarray, radius: float, height: float) -> np.ndarray:
+def body_hit_distance(
+    origins: np.ndarray, dirs: np.ndarray, radius: float, height: float
+) -> np.ndarray:
     """Distance (m) along each ray to the body cylinder {x^2 + y^2 <= R^2, 0 <= z <= H}; inf if missed.
 
     Rays start outside the body (above its top). Both the top disc and the side are tested.
@@ -78,8 +82,13 @@ class RPLidarSim:
         self.angle_min = -np.pi
         self.bearings = self.angle_min + self.angle_increment * np.arange(n)
 
-    def measure(self, world: World, origins_w: np.ndarray, dirs_w: np.ndarray,
-                body_distance: np.ndarray | None = None) -> np.ndarray:
+    def measure(
+        self,
+        world: World,
+        origins_w: np.ndarray,
+        dirs_w: np.ndarray,
+        body_distance: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Ranges (N,) float32 for rays in the world frame; +inf no return, -inf too close.
 
         Args:
@@ -100,7 +109,9 @@ class RPLidarSim:
         u_graze = self.rng.random(n)
         u_drop = self.rng.random(n)
         finite = np.isfinite(dist)
-        sigma = np.where(dist <= cfg.range_noise_knee, cfg.range_noise_near, cfg.range_noise_far) * np.where(finite, dist, 0.0)
+        sigma = np.where(
+            dist <= cfg.range_noise_knee, cfg.range_noise_near, cfg.range_noise_far
+        ) * np.where(finite, dist, 0.0)
         ranges = np.where(finite, dist + sigma * noise, np.inf)
         if cfg.grazing_cos > 0:
             p_graze = cfg.grazing_dropout * np.clip(1.0 - cos_inc / cfg.grazing_cos, 0.0, 1.0)

@@ -19,21 +19,35 @@ class OdometryNoiseConfig(Section):
     (separation), as UMBmark describes.
     """
 
-    left_radius_error: float = Field(0.0005, description="true/nominal - 1 of the left wheel radius")
-    right_radius_error: float = Field(-0.0005, description="true/nominal - 1 of the right wheel radius")
+    left_radius_error: float = Field(
+        0.0005, description="true/nominal - 1 of the left wheel radius"
+    )
+    right_radius_error: float = Field(
+        -0.0005, description="true/nominal - 1 of the right wheel radius"
+    )
     separation_error: float = Field(0.005, description="true/nominal - 1 of the wheel separation")
-    slip_std: float = Field(0.002, ge=0, description="std of the per-wheel slip ratio (fraction of wheel travel lost)")
-    slip_time_constant: float = Field(0.5, gt=0, description="correlation time of the slip process, s")
-    quantize_encoders: bool = Field(True, description="count whole encoder ticks as the real encoder does")
+    slip_std: float = Field(
+        0.002, ge=0, description="std of the per-wheel slip ratio (fraction of wheel travel lost)"
+    )
+    slip_time_constant: float = Field(
+        0.5, gt=0, description="correlation time of the slip process, s"
+    )
+    quantize_encoders: bool = Field(
+        True, description="count whole encoder ticks as the real encoder does"
+    )
 
 
 class WorldConfig(Section):
     """Where the robot drives: a built-in world name or a mesh file."""
 
-    name: str = Field("basement", description="built-in world (box, corridor, basement, mine) or a mesh file path")
+    name: str = Field(
+        "basement", description="built-in world (box, corridor, basement, mine) or a mesh file path"
+    )
     units: Literal["m", "cm", "mm"] = Field("m", description="units of a mesh file")
     seed: int = Field(0, description="seed of the procedural built-in worlds")
-    start_pose: tuple[float, float, float] | None = Field(None, description="(x m, y m, yaw deg); default: the world's own")
+    start_pose: tuple[float, float, float] | None = Field(
+        None, description="(x m, y m, yaw deg); default: the world's own"
+    )
 
 
 class SimConfig(Section):
@@ -41,21 +55,34 @@ class SimConfig(Section):
 
     duration_s: float = Field(300.0, gt=0, description="upper bound of simulated time, s")
     seed: int = Field(0, description="seed of every random choice of the simulation")
-    control_rate_hz: float = Field(50.0, gt=0, description="physics and control steps per second (velocities constant within a step)")
+    control_rate_hz: float = Field(
+        50.0,
+        gt=0,
+        description="physics and control steps per second (velocities constant within a step)",
+    )
     stop_at_route_end: bool = Field(True, description="end the mission when the route is done")
 
 
 class FaultsConfig(Section):
     """Faults injected by the simulator (see ``sim/faults.py``)."""
 
-    lidar_silent: list[tuple[float, float]] = Field(default_factory=list, description="[start s, duration s] windows without scans")
-    tilt_stuck: list[tuple[float, float]] = Field(default_factory=list, description="[start s, duration s] windows without tilt steps")
+    lidar_silent: list[tuple[float, float]] = Field(
+        default_factory=list, description="[start s, duration s] windows without scans"
+    )
+    tilt_stuck: list[tuple[float, float]] = Field(
+        default_factory=list, description="[start s, duration s] windows without tilt steps"
+    )
     tilt_slip: list[tuple[float, float, float]] = Field(
-        default_factory=list, description="[start s, duration s, fraction of steps missed] (published angle unaware)")
+        default_factory=list,
+        description="[start s, duration s, fraction of steps missed] (published angle unaware)",
+    )
     wheel_slip: list[tuple[float, float, float, float]] = Field(
-        default_factory=list, description="[start s, duration s, left slip, right slip] bursts")
+        default_factory=list, description="[start s, duration s, left slip, right slip] bursts"
+    )
     kidnap: list[tuple[float, float, float, float]] = Field(
-        default_factory=list, description="[time s, dx m, dy m, dyaw deg] teleports of the true pose")
+        default_factory=list,
+        description="[time s, dx m, dy m, dyaw deg] teleports of the true pose",
+    )
 
     @field_validator("lidar_silent", "tilt_stuck", "tilt_slip", "wheel_slip")
     @classmethod
@@ -78,4 +105,6 @@ class FaultsConfig(Section):
     @property
     def any(self) -> bool:
         """True when at least one fault is configured."""
-        return bool(self.lidar_silent or self.tilt_stuck or self.tilt_slip or self.wheel_slip or self.kidnap)
+        return bool(
+            self.lidar_silent or self.tilt_stuck or self.tilt_slip or self.wheel_slip or self.kidnap
+        )

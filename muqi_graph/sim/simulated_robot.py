@@ -12,6 +12,7 @@ from collections import deque
 import numpy as np
 
 from muqi_graph.config import MuqiConfig
+from muqi_graph.geometry import integrate_arc_batch
 from muqi_graph.hardware.interface import (
     EventReading,
     GroundTruthReading,
@@ -21,11 +22,10 @@ from muqi_graph.hardware.interface import (
     TiltReading,
     receipt_time,
 )
+from muqi_graph.hardware.nodding import NoddingTilt
 from muqi_graph.sim.faults import FaultSchedule, FaultyTilt
 from muqi_graph.sim.kinematics import DiffDriveBase
-from muqi_graph.geometry import integrate_arc_batch
 from muqi_graph.sim.lidar import RPLidarSim, body_hit_distance, laser_rays_in_base
-from muqi_graph.hardware.nodding import NoddingTilt
 from muqi_graph.sim.world import World
 
 COLLISION_HEIGHTS = np.array([0.05, 0.12, 0.2, 0.3, 0.45])
@@ -41,7 +41,9 @@ class SimulatedRobot:
         rng: random generator (default: seeded from ``config.sim.seed``).
     """
 
-    def __init__(self, config: MuqiConfig, world: World, rng: np.random.Generator | None = None) -> None:
+    def __init__(
+        self, config: MuqiConfig, world: World, rng: np.random.Generator | None = None
+    ) -> None:
         self.config = config
         self.world = world
         self.rng = rng if rng is not None else np.random.default_rng(config.sim.seed)
@@ -50,7 +52,9 @@ class SimulatedRobot:
         # The stepper's timer is not synchronised with the lidar. Steps are put half a beam
         # interval off the beam grid so that no beam is measured at the very instant of a step:
         # then a zero-order hold over the recorded /tilt stamps gives every beam its true tilt.
-        self.tilt = NoddingTilt(config.tilt, config.tilt.homing_s + 0.5 * config.lidar.time_increment)
+        self.tilt = NoddingTilt(
+            config.tilt, config.tilt.homing_s + 0.5 * config.lidar.time_increment
+        )
         self.lidar = RPLidarSim(config.lidar, self.rng)
         self.faults = FaultSchedule(config.faults) if config.faults.any else None
         if config.faults.tilt_stuck or config.faults.tilt_slip:
@@ -60,17 +64,23 @@ class SimulatedRobot:
         # segments of true motion: (t_start, x, y, yaw, v, w), constant (v, w) until the next one
         self._segments: deque[tuple[float, float, float, float, float, float]] = deque()
         self._next_scan = 0  # index of the next scan to emit
-        self._last_tilt_t = -1.0 / config.tilt.publish_rate_hz  # so the first tilt goes out at t = 0
+        self._last_tilt_t = (
+            -1.0 / config.tilt.publish_rate_hz
+        )  # so the first tilt goes out at t = 0
         self._at_home = True  # homed on the switch at the start
         self._blocked_since: float | None = None
         self._stopped = False
         self._collisions = 0
         self._odom_every = max(1, round(config.sim.control_rate_hz / config.recorder.odom_rate_hz))
-        self._gt_every = max(1, round(config.sim.control_rate_hz / config.recorder.ground_truth_rate_hz))
+        self._gt_every = max(
+            1, round(config.sim.control_rate_hz / config.recorder.ground_truth_rate_hz)
+        )
         self.distance_travelled = 0.0
         r = config.robot
-        self._collision_heights = COLLISION_HEIGHTS[(COLLISION_HEIGHTS >= r.collision_min_height)
-                                                    & (COLLISION_HEIGHTS <= r.collision_max_height)]
+        self._collision_heights = COLLISION_HEIGHTS[
+            (COLLISION_HEIGHTS >= r.collision_min_height)
+            & (COLLISION_HEIGHTS <= r.collision_max_height)
+        ]
         self._clear_at: tuple[float, float, float] | None = None
 
     # -- RobotInterface ---------------------------------------------------------------------
@@ -104,11 +114,18 @@ class SimulatedRobot:
             if self._blocked_since is None:
                 self._blocked_since = t0
                 self._collisions += 1
-                readings.append(EventReading(t0, "collision", {"x": round(x0, 4), "y": round(y0, 4),
-                                                                "yaw": round(yaw0, 5)}))
+                readings.append(
+                    EventReading(
+                        t0,
+                        "collision",
+                        {"x": round(x0, 4), "y": round(y0, 4), "yaw": round(yaw0, 5)},
+                    )
+                )
             elif t1 - self._blocked_since >= STUCK_AFTER_S and not self._stopped:
                 self._stopped = True
-                readings.append(EventReading(t1, "robot_stopped", {"reason": "blocked by an obstacle"}))
+                readings.append(
+                    EventReading(t1, "robot_stopped", {"reason": "blocked by an obstacle"})
+                )
         elif self._cmd != (0.0, 0.0):
             self._blocked_since = None
         readings.extend(self._tilt_readings(t0, t1))
@@ -118,8 +135,11 @@ class SimulatedRobot:
             ox, oy, oyaw = base.odom
             readings.append(OdomReading(t1, ox, oy, oyaw, base.odom_v, base.odom_w))
         if self._step_index % self._gt_every == 0:
-            readings.append(GroundTruthReading(t1, base.x, base.y, base.yaw, base.true_v, base.true_w,
-                                               self.world.floor_z))
+            readings.append(
+                GroundTruthReading(
+                    t1, base.x, base.y, base.yaw, base.true_v, base.true_w, self.world.floor_z
+                )
+            )
         readings.sort(key=receipt_time)
         return readings
 
@@ -146,7 +166,11 @@ class SimulatedRobot:
             if (x - cx) ** 2 + (y - cy) ** 2 < free * free:
                 return False
         clearance = self.world.horizontal_clearance(x, y, self._collision_heights)
-        self._clear_at = (x, y, 0.5 * (clearance - r.collision_radius)) if clearance > r.collision_radius else None
+        self._clear_at = (
+            (x, y, 0.5 * (clearance - r.collision_radius))
+            if clearance > r.collision_radius
+            else None
+        )
         return clearance < r.collision_radius
 
     def _home_switch(self, t: float) -> list[Reading]:
@@ -154,7 +178,9 @@ class SimulatedRobot:
         least two of them): when it closes, a driver that re-references resets its step count
         (only a faulty tilt can be off) and publishes the corrected angle at once."""
         tilt_cfg = self.config.tilt
-        if not (tilt_cfg.enabled and tilt_cfg.rereference_at_home and isinstance(self.tilt, FaultyTilt)):
+        if not (
+            tilt_cfg.enabled and tilt_cfg.rereference_at_home and isinstance(self.tilt, FaultyTilt)
+        ):
             return []
         at_home = abs(float(self.tilt.angle_at(t))) < 0.5 * np.deg2rad(tilt_cfg.step_deg)
         out: list[Reading] = []
@@ -192,7 +218,9 @@ class SimulatedRobot:
         seg = np.array(self._segments)
         idx = np.clip(np.searchsorted(seg[:, 0], times, side="right") - 1, 0, len(seg) - 1)
         s = seg[idx]
-        x, y, yaw = integrate_arc_batch(s[:, 1], s[:, 2], s[:, 3], s[:, 4], s[:, 5], times - s[:, 0])
+        x, y, yaw = integrate_arc_batch(
+            s[:, 1], s[:, 2], s[:, 3], s[:, 4], s[:, 5], times - s[:, 0]
+        )
         return np.stack([x, y, yaw], axis=1)
 
     def _scans_until(self, t_now: float) -> list[ScanReading]:
@@ -218,17 +246,32 @@ class SimulatedRobot:
         tilts = self.tilt.angle_at(times)
         o_b, d_b = laser_rays_in_base(self.lidar.bearings, tilts, self.config.tilt)
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        o_w = np.stack([poses[:, 0] + c * o_b[:, 0] - s * o_b[:, 1],
-                        poses[:, 1] + s * o_b[:, 0] + c * o_b[:, 1],
-                        self.world.floor_z + o_b[:, 2]], axis=1)
-        d_w = np.stack([c * d_b[:, 0] - s * d_b[:, 1], s * d_b[:, 0] + c * d_b[:, 1], d_b[:, 2]], axis=1)
+        o_w = np.stack(
+            [
+                poses[:, 0] + c * o_b[:, 0] - s * o_b[:, 1],
+                poses[:, 1] + s * o_b[:, 0] + c * o_b[:, 1],
+                self.world.floor_z + o_b[:, 2],
+            ],
+            axis=1,
+        )
+        d_w = np.stack(
+            [c * d_b[:, 0] - s * d_b[:, 1], s * d_b[:, 0] + c * d_b[:, 1], d_b[:, 2]], axis=1
+        )
         body = None
         if cfg.see_robot_body:
-            body = body_hit_distance(o_b, d_b, self.config.robot.body_radius, self.config.robot.body_height)
+            body = body_hit_distance(
+                o_b, d_b, self.config.robot.body_radius, self.config.robot.body_height
+            )
         ranges = self.lidar.measure(self.world, o_w, d_w, body)
         intensities = np.where(np.isfinite(ranges), 47.0, 0.0).astype(np.float32)
         return ScanReading(
-            t=t_scan, ranges=ranges, intensities=intensities, angle_min=self.lidar.angle_min,
-            angle_increment=self.lidar.angle_increment, time_increment=cfg.time_increment,
-            scan_time=cfg.scan_time, range_min=cfg.range_min, range_max=cfg.range_max,
+            t=t_scan,
+            ranges=ranges,
+            intensities=intensities,
+            angle_min=self.lidar.angle_min,
+            angle_increment=self.lidar.angle_increment,
+            time_increment=cfg.time_increment,
+            scan_time=cfg.scan_time,
+            range_min=cfg.range_min,
+            range_max=cfg.range_max,
         )

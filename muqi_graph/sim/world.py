@@ -70,9 +70,13 @@ class World:
         rays[:, :3] = origins
         rays[:, 3:] = directions
         out = self._scene.cast_rays(self._o3d.core.Tensor(rays))
-        return out["t_hit"].numpy().astype(np.float64), out["primitive_normals"].numpy().astype(np.float64)
+        return out["t_hit"].numpy().astype(np.float64), out["primitive_normals"].numpy().astype(
+            np.float64
+        )
 
-    def horizontal_clearance(self, x: float, y: float, heights: np.ndarray, n_rays: int = 24) -> float:
+    def horizontal_clearance(
+        self, x: float, y: float, heights: np.ndarray, n_rays: int = 24
+    ) -> float:
         """Shortest horizontal distance (m) from the vertical line at (x, y) to the world.
 
         Casts ``n_rays`` horizontal rays at each height above the floor (``heights`` in m).
@@ -80,8 +84,11 @@ class World:
         angles = np.arange(n_rays) * (2.0 * np.pi / n_rays)
         dirs = np.stack([np.cos(angles), np.sin(angles), np.zeros(n_rays)], axis=1)
         origins = np.repeat(
-            np.stack([np.full(len(heights), x), np.full(len(heights), y), self.floor_z + heights], axis=1),
-            n_rays, axis=0,
+            np.stack(
+                [np.full(len(heights), x), np.full(len(heights), y), self.floor_z + heights], axis=1
+            ),
+            n_rays,
+            axis=0,
         )
         dist, _ = self.cast(origins, np.tile(dirs, (len(heights), 1)))
         return float(dist.min())
@@ -116,9 +123,13 @@ def builtin_world(name: str, seed: int = 0) -> World:
     except ValueError as exc:
         raise WorldError(str(exc)) from None
     return World(
-        name=w.name, vertices=np.asarray(w.vertices, dtype=np.float64),
-        triangles=np.asarray(w.triangles, dtype=np.int32), start_pose=tuple(w.start_pose),
-        floor_z=0.0, route=tuple(tuple(p) for p in w.route), dimensions=dict(w.dimensions),
+        name=w.name,
+        vertices=np.asarray(w.vertices, dtype=np.float64),
+        triangles=np.asarray(w.triangles, dtype=np.int32),
+        start_pose=tuple(w.start_pose),
+        floor_z=0.0,
+        route=tuple(tuple(p) for p in w.route),
+        dimensions=dict(w.dimensions),
         description=w.description,
     )
 
@@ -138,7 +149,9 @@ def _quiet_mesh_loading() -> Iterator[None]:
         logger.setLevel(level)
 
 
-def _read_mesh_file(path: Path, units: str, memory_budget_mb: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _read_mesh_file(
+    path: Path, units: str, memory_budget_mb: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
     from muqi_graph.io.limits import check_mesh_budget
@@ -148,7 +161,9 @@ def _read_mesh_file(path: Path, units: str, memory_budget_mb: float | None = Non
     if path.is_dir():
         raise WorldError(f"{path}: is a folder, expected a mesh file")
     if path.suffix.lower() not in MESH_SUFFIXES:
-        raise WorldError(f"{path}: unsupported mesh format {path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
+        raise WorldError(
+            f"{path}: unsupported mesh format {path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
+        )
     if path.stat().st_size == 0:
         raise WorldError(f"{path}: world file is empty")
     check_mesh_budget(path, memory_budget_mb)
@@ -156,7 +171,9 @@ def _read_mesh_file(path: Path, units: str, memory_budget_mb: float | None = Non
         with _quiet_mesh_loading():
             loaded = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types on malformed files
-        raise WorldError(f"{path}: not a readable mesh ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})") from None
+        raise WorldError(
+            f"{path}: not a readable mesh ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})"
+        ) from None
     if not isinstance(loaded, trimesh.Trimesh):
         raise WorldError(f"{path}: contains no triangle mesh")
     vertices = np.asarray(loaded.vertices, dtype=np.float64) * UNIT_SCALE[units]
@@ -186,8 +203,12 @@ def _find_floor(world: World, x: float, y: float) -> float:
 
 
 def load_world(
-    name_or_path: str, *, units: str = "m", seed: int = 0,
-    start_pose: tuple[float, float, float] | None = None, memory_budget_mb: float | None = None,
+    name_or_path: str,
+    *,
+    units: str = "m",
+    seed: int = 0,
+    start_pose: tuple[float, float, float] | None = None,
+    memory_budget_mb: float | None = None,
 ) -> World:
     """Load a built-in world or a mesh file and check that the robot can be simulated in it.
 
@@ -225,7 +246,9 @@ def load_world(
             world = World(name=str(path), vertices=vertices, triangles=triangles, start_pose=start)
         except RuntimeError as exc:  # open3d refuses the triangles (its message spans lines)
             detail = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip().splitlines()
-            raise WorldError(f"{path}: the ray caster refuses the mesh ({detail[0][:160] if detail else 'no detail'})") from None
+            raise WorldError(
+                f"{path}: the ray caster refuses the mesh ({detail[0][:160] if detail else 'no detail'})"
+            ) from None
         world.floor_z = _find_floor(world, start[0], start[1])
     escaped = world.escape_fraction()
     if escaped > MAX_ESCAPE_FRACTION:

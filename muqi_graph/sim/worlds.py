@@ -174,9 +174,7 @@ def _box_shell(
     cx, cy, cz = np.meshgrid(*cent, indexing="ij")
 
     def inside(b: Box3) -> np.ndarray:
-        return (
-            (cx > b[0]) & (cx < b[1]) & (cy > b[2]) & (cy < b[3]) & (cz > b[4]) & (cz < b[5])
-        )
+        return (cx > b[0]) & (cx < b[1]) & (cy > b[2]) & (cy < b[3]) & (cz > b[4]) & (cz < b[5])
 
     mask = np.zeros(cx.shape, dtype=bool)
     for b in free:
@@ -240,9 +238,7 @@ def _cylinder(
     i = np.arange(n)
     j = (i + 1) % n
     # ring parameterisation (u, v) is right-handed about the +axis direction
-    side = np.concatenate(
-        [np.stack([i, j, n + j], 1), np.stack([i, n + j, n + i], 1)]
-    )
+    side = np.concatenate([np.stack([i, j, n + j], 1), np.stack([i, n + j, n + i], 1)])
     cap0 = np.stack([np.full(n, 2 * n), j, i], 1)
     cap1 = np.stack([np.full(n, 2 * n + 1), n + i, n + j], 1)
     return verts, np.concatenate([side, cap0, cap1]).astype(np.int32)
@@ -286,8 +282,7 @@ def _build_box(seed: int) -> BuiltinWorld:
         [],
         extra_lines=((-0.17, 0.21), (-0.09, 0.12), (0.17, 0.41)),
     )
-    dims = {"length": 2 * hx, "width": 2 * hy, "height": hz,
-            "wall_x": hx, "wall_y": hy}
+    dims = {"length": 2 * hx, "width": 2 * hy, "height": hz, "wall_x": hx, "wall_y": hy}
     desc = (
         "The thesis' box experiment: a closed box whose interior walls are at "
         "x = +-0.44 m and y = +-0.255 m (0.88 m x 0.51 m), floor z = 0 and ceiling "
@@ -303,8 +298,15 @@ def _build_box(seed: int) -> BuiltinWorld:
 
 _CORRIDOR_COLUMNS = (
     # (x centre, side +1/-1, protrusion)
-    (1.5, +1, 0.20), (5.5, +1, 0.25), (9.5, +1, 0.15), (13.5, +1, 0.30), (17.5, +1, 0.20),
-    (3.5, -1, 0.25), (7.5, -1, 0.15), (11.5, -1, 0.30), (15.5, -1, 0.20),
+    (1.5, +1, 0.20),
+    (5.5, +1, 0.25),
+    (9.5, +1, 0.15),
+    (13.5, +1, 0.30),
+    (17.5, +1, 0.20),
+    (3.5, -1, 0.25),
+    (7.5, -1, 0.15),
+    (11.5, -1, 0.30),
+    (15.5, -1, 0.20),
 )
 
 
@@ -352,9 +354,9 @@ def _build_basement(seed: int) -> BuiltinWorld:
     c_len, c_wid = 2.0, 1.4
     b_len, b_wid = 3.5, 3.0
     da, db = 1.1, 1.0
-    xa1 = a_len                      # room A: [0, 5]
-    xc0, xc1 = xa1 + wt, xa1 + wt + c_len   # corridor: [5.15, 7.15]
-    xb0 = xc1 + wt                   # room B: [7.30, 10.80]
+    xa1 = a_len  # room A: [0, 5]
+    xc0, xc1 = xa1 + wt, xa1 + wt + c_len  # corridor: [5.15, 7.15]
+    xb0 = xc1 + wt  # room B: [7.30, 10.80]
     xb1 = xb0 + b_len
     free = [
         (0.0, xa1, -a_wid / 2, a_wid / 2, 0.0, H),
@@ -369,8 +371,9 @@ def _build_basement(seed: int) -> BuiltinWorld:
     solid = [(2.3, 2.7, -0.2, 0.2, -0.5, H + 0.5)]  # pillar
     for xc in beams_a:
         solid.append((xc - bw / 2, xc + bw / 2, -a_wid / 2 - 0.5, a_wid / 2 + 0.5, H - bd, H + 0.5))
-    solid.append((beam_b - bw / 2, beam_b + bw / 2, -b_wid / 2 - 0.5, b_wid / 2 + 0.5,
-                  H - bd, H + 0.5))
+    solid.append(
+        (beam_b - bw / 2, beam_b + bw / 2, -b_wid / 2 - 0.5, b_wid / 2 + 0.5, H - bd, H + 0.5)
+    )
     solid.append((xc0, xc1, 0.3, c_wid / 2 + 0.5, 2.10, 2.18))  # cable tray
     shell = _box_shell(free, solid)
     pipe_r, pipe_y, pipe_z = 0.05, -0.45, 2.30
@@ -388,7 +391,9 @@ def _build_basement(seed: int) -> BuiltinWorld:
         + loop_a
         + loop_pillar
         + [(4.4, 0.0), (7.9, 0.0)]
-        + loop_b + loop_b + [(7.9, 0.0), (4.4, 0.0)]
+        + loop_b
+        + loop_b
+        + [(7.9, 0.0), (4.4, 0.0)]
         + [(4.3, 1.3), (0.7, 1.3), (start[0], start[1])]
     )
     dims = {
@@ -434,8 +439,8 @@ def _build_basement(seed: int) -> BuiltinWorld:
 # ---------------------------------------------------------------------------
 
 _MINE_LOOP = ((0.0, 0.0), (38.0, -4.0), (50.0, 8.0), (44.0, 26.0), (10.0, 27.0), (-3.0, 13.0))
-_MINE_J1 = (19.0, -2.0)   # midpoint of loop edge (0,0)-(38,-4)
-_MINE_J4 = (27.0, 26.5)   # midpoint of loop edge (44,26)-(10,27)
+_MINE_J1 = (19.0, -2.0)  # midpoint of loop edge (0,0)-(38,-4)
+_MINE_J4 = (27.0, 26.5)  # midpoint of loop edge (44,26)-(10,27)
 _MINE_DRIFTS = {
     "loop": _MINE_LOOP + (_MINE_LOOP[0],),
     "access": ((-3.0, 13.0), (-20.0, 15.0)),
@@ -510,11 +515,19 @@ def _fill_contour(f: np.ndarray, x0: float, y0: float, h: float, tclamp: float =
         return ids
 
     gi, gj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    hid = edge_points(f[:-1, :], f[1:, :], gi[:-1, :], gj[:-1, :], 0)   # (nx-1, ny)
-    vid = edge_points(f[:, :-1], f[:, 1:], gi[:, :-1], gj[:, :-1], 1)   # (nx, ny-1)
+    hid = edge_points(f[:-1, :], f[1:, :], gi[:-1, :], gj[:-1, :], 0)  # (nx-1, ny)
+    vid = edge_points(f[:, :-1], f[:, 1:], gi[:, :-1], gj[:, :-1], 1)  # (nx, ny-1)
     seq = np.stack(
-        [node_id[:-1, :-1], hid[:, :-1], node_id[1:, :-1], vid[1:, :],
-         node_id[1:, 1:], hid[:, 1:], node_id[:-1, 1:], vid[:-1, :]],
+        [
+            node_id[:-1, :-1],
+            hid[:, :-1],
+            node_id[1:, :-1],
+            vid[1:, :],
+            node_id[1:, 1:],
+            hid[:, 1:],
+            node_id[:-1, 1:],
+            vid[:-1, :],
+        ],
         axis=-1,
     ).reshape(-1, 8)
     valid = seq >= 0
@@ -547,16 +560,17 @@ def _fill_contour(f: np.ndarray, x0: float, y0: float, h: float, tclamp: float =
     )
 
 
-def _noise_field(rng: np.random.Generator, rms: float, lam_min: float, lam_max: float,
-                 n_modes: int = 48):
+def _noise_field(
+    rng: np.random.Generator, rms: float, lam_min: float, lam_max: float, n_modes: int = 48
+):
     """Smooth random 3D field (sum of random plane waves), RMS ``rms`` (m)."""
     dirs = rng.normal(size=(n_modes, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     lam = np.exp(rng.uniform(np.log(lam_min), np.log(lam_max), n_modes))
     k = dirs * (2.0 * np.pi / lam)[:, None]
     phase = rng.uniform(0.0, 2.0 * np.pi, n_modes)
-    amp = lam ** 0.5  # more energy at longer wavelengths
-    amp *= rms / np.sqrt(0.5 * np.sum(amp ** 2))
+    amp = lam**0.5  # more energy at longer wavelengths
+    amp *= rms / np.sqrt(0.5 * np.sum(amp**2))
 
     def f(p: np.ndarray) -> np.ndarray:
         return np.cos(p @ k.T + phase) @ amp
@@ -577,8 +591,7 @@ def _build_mine(seed: int) -> BuiltinWorld:
     hi = pts.max(axis=0) + half + 3.0
     nx = int(np.ceil((hi[0] - lo[0]) / cell)) + 1
     ny = int(np.ceil((hi[1] - lo[1]) / cell)) + 1
-    gx, gy = np.meshgrid(lo[0] + cell * np.arange(nx), lo[1] + cell * np.arange(ny),
-                         indexing="ij")
+    gx, gy = np.meshgrid(lo[0] + cell * np.arange(nx), lo[1] + cell * np.arange(ny), indexing="ij")
     # signed distance to the drift outline (negative inside): exact per drift,
     # smooth minimum across drifts (fillets at junctions), light Gaussian blur
     f = None
@@ -684,9 +697,17 @@ def _build_mine(seed: int) -> BuiltinWorld:
     L = _MINE_LOOP
     route = (
         _ahead(start),
-        L[5], L[0], _MINE_J1,
+        L[5],
+        L[0],
+        _MINE_J1,
         (round(float(south_end[0]), 6), round(float(south_end[1]), 6)),
-        _MINE_J1, L[1], L[2], L[3], _MINE_J4, L[4], L[5],
+        _MINE_J1,
+        L[1],
+        L[2],
+        L[3],
+        _MINE_J4,
+        L[4],
+        L[5],
         (start[0], start[1]),
     )
     dims = {
@@ -709,5 +730,12 @@ def _build_mine(seed: int) -> BuiltinWorld:
         f"dead end facing into the mine; the {dims['route_length']:.1f} m route drives "
         "the whole main loop once, into the south dead-end cross-cut and back to the start."
     )
-    return BuiltinWorld("mine", np.ascontiguousarray(verts, dtype=np.float64),
-                        np.ascontiguousarray(tris), start, route, dims, desc)
+    return BuiltinWorld(
+        "mine",
+        np.ascontiguousarray(verts, dtype=np.float64),
+        np.ascontiguousarray(tris),
+        start,
+        route,
+        dims,
+        desc,
+    )

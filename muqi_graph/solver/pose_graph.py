@@ -228,7 +228,7 @@ def optimize_graph(
     dim = 3 if kind == "SE2" else 6
     gauge = gtsam.noiseModel.Isotropic.Sigma(dim, _GAUGE_SIGMA)
     prior_cls = gtsam.PriorFactorPose2 if kind == "SE2" else gtsam.PriorFactorPose3
-    for vid in (sorted(graph.fixed) if position_priors else _anchors(graph)):
+    for vid in sorted(graph.fixed) if position_priors else _anchors(graph):
         fg.add(prior_cls(int(vid), _to_gtsam(kind, graph.poses[vid]), gauge))
     if position_priors:
         if kind != "SE3":
@@ -240,8 +240,14 @@ def optimize_graph(
             if vid not in graph.poses:
                 raise ValueError(f"position prior on vertex {vid}, which has no pose")
             if np.shape(xyz) != (3,) or np.shape(arm) != (3,):
-                raise ValueError(f"position prior on vertex {vid}: position and lever arm must be (3,)")
-            fg.add(gtsam.GPSFactorArm(int(vid), np.asarray(xyz, dtype=float), np.asarray(arm, dtype=float), at))
+                raise ValueError(
+                    f"position prior on vertex {vid}: position and lever arm must be (3,)"
+                )
+            fg.add(
+                gtsam.GPSFactorArm(
+                    int(vid), np.asarray(xyz, dtype=float), np.asarray(arm, dtype=float), at
+                )
+            )
 
     if ground_prior_sigma_rad is not None and kind == "SE3":
         up = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))

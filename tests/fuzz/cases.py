@@ -31,11 +31,56 @@ HANG_S = 30  # one case taking longer than this is a hang (the tests also have p
 
 #: tokens a hostile or broken text file might hold (numbers out of range, YAML syntax, tags)
 HOSTILE_TOKENS = [
-    "nan", "inf", "-inf", "-1", "0", "1e309", "", "x", "999999999999999999999", "-0", "1e-320",
-    "\x00", "\u00e9", "[", "]", "{", "}", ":", "- ", "!!python/object/apply:os.system ['true']",
-    "&a", "*a", "'", '"', "#", "\t", "NaN", "0x10", "1_0", "True", "null", "~", "%", "@", "|",
-    "> ", "2147483648", "-2147483649", "1e5", "3.5", "FIX", "VERTEX_SE2", "ODOM", "FLASER",
-    "!!binary AAAA", "..", "/", "../../etc", "\r", "\ufeff",
+    "nan",
+    "inf",
+    "-inf",
+    "-1",
+    "0",
+    "1e309",
+    "",
+    "x",
+    "999999999999999999999",
+    "-0",
+    "1e-320",
+    "\x00",
+    "\u00e9",
+    "[",
+    "]",
+    "{",
+    "}",
+    ":",
+    "- ",
+    "!!python/object/apply:os.system ['true']",
+    "&a",
+    "*a",
+    "'",
+    '"',
+    "#",
+    "\t",
+    "NaN",
+    "0x10",
+    "1_0",
+    "True",
+    "null",
+    "~",
+    "%",
+    "@",
+    "|",
+    "> ",
+    "2147483648",
+    "-2147483649",
+    "1e5",
+    "3.5",
+    "FIX",
+    "VERTEX_SE2",
+    "ODOM",
+    "FLASER",
+    "!!binary AAAA",
+    "..",
+    "/",
+    "../../etc",
+    "\r",
+    "\ufeff",
 ]
 
 
@@ -63,7 +108,9 @@ def watchdog(seconds: int) -> Iterator[None]:
         signal.signal(signal.SIGALRM, old)
 
 
-def run_reader(call: Callable[[], Any], names: list[str], what: str, place: str | None = None) -> str:
+def run_reader(
+    call: Callable[[], Any], names: list[str], what: str, place: str | None = None
+) -> str:
     """Run ``call``; ``"ok"`` or ``"error"`` (a clean MuqiError), else :class:`FuzzFailure`.
 
     ``names``: strings of which at least one must appear in the message (the file's path or
@@ -81,14 +128,18 @@ def run_reader(call: Callable[[], Any], names: list[str], what: str, place: str 
         if not msg.strip() or "\n" in msg or "\r" in msg:
             raise FuzzFailure(f"{what}: message is not one line: {msg!r}") from None
         if not any(n in msg for n in names):
-            raise FuzzFailure(f"{what}: message does not name the file ({names[0]}): {msg!r}") from None
+            raise FuzzFailure(
+                f"{what}: message does not name the file ({names[0]}): {msg!r}"
+            ) from None
         if place is not None and place not in msg:
             raise FuzzFailure(f"{what}: message does not name {place!r}: {msg!r}") from None
         return "error"
     except Exception as exc:  # the bug the fuzzing is looking for
         tb = traceback.extract_tb(exc.__traceback__)[-1]
-        raise FuzzFailure(f"{what}: {type(exc).__name__}: {str(exc)[:200]} "
-                          f"(at {Path(tb.filename).name}:{tb.lineno})") from None
+        raise FuzzFailure(
+            f"{what}: {type(exc).__name__}: {str(exc)[:200]} "
+            f"(at {Path(tb.filename).name}:{tb.lineno})"
+        ) from None
     finally:
         logging.getLogger().removeHandler(tracebacks)
         if tracebacks.records:  # a library logged a traceback: the user's terminal would show it
@@ -113,8 +164,9 @@ class _TracebackRecords(logging.Handler):
 N_BYTE_OPS = 6
 
 
-def mutate_bytes(data: bytes, op: int, pos: int, length: int, seed: int,
-                 region: tuple[int, int] | None = None) -> bytes:
+def mutate_bytes(
+    data: bytes, op: int, pos: int, length: int, seed: int, region: tuple[int, int] | None = None
+) -> bytes:
     """One byte-level mutation: 0 truncate, 1 flip bits, 2 overwrite with random bytes, 3 insert
     random bytes, 4 delete a range, 5 zero a range. ``pos`` picks the offset (modulo the region
     ``[start, end)``, default the whole data), ``length`` 1..64 bytes."""
@@ -134,12 +186,12 @@ def mutate_bytes(data: bytes, op: int, pos: int, length: int, seed: int,
             b[k] ^= 1 << (rand[k - at] % 8)
         return bytes(b)
     if op == 2:
-        return data[:at] + rand + data[at + n:]
+        return data[:at] + rand + data[at + n :]
     if op == 3:
         return data[:at] + rand + data[at:]
     if op == 4:
-        return data[:at] + data[at + n:]
-    return data[:at] + b"\x00" * n + data[at + n:]
+        return data[:at] + data[at + n :]
+    return data[:at] + b"\x00" * n + data[at + n :]
 
 
 N_TEXT_OPS = 8
@@ -173,7 +225,9 @@ def mutate_text(text: str, op: int, a: int, b: int, c: int) -> bytes:
     elif op == 6:
         return mutate_bytes(text.encode("utf-8"), b % N_BYTE_OPS, a, c, a ^ c)
     else:
-        lines[i] = " ".join(HOSTILE_TOKENS[(c + k * b) % len(HOSTILE_TOKENS)] for k in range(1 + b % 5))
+        lines[i] = " ".join(
+            HOSTILE_TOKENS[(c + k * b) % len(HOSTILE_TOKENS)] for k in range(1 + b % 5)
+        )
     return "\n".join(lines).encode("utf-8")
 
 
@@ -205,7 +259,10 @@ def make_bag_corpus(folder: Path, duration_s: float = 3.0) -> BagCorpus:
     data = mcap.read_bytes()
     with mcap.open("rb") as f:
         summary = make_reader(f).get_summary()
-    chunks = [(ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length) for ci in summary.chunk_indexes]
+    chunks = [
+        (ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length)
+        for ci in summary.chunk_indexes
+    ]
     msgs = [(m.topic, m.msgtype, m.log_time_ns, m.raw) for m in iter_messages(bag)]
     types = {t: ty for t, ty, _, _ in msgs}
     return BagCorpus(bag, data, chunks, msgs, types)
@@ -222,9 +279,9 @@ def _copy_bag_with(corpus: BagCorpus, tmp: Path, mcap_bytes: bytes) -> Path:
 
 
 def _bag_readers(bag: Path, what: str) -> Iterator[tuple[str, Callable[[], Any]]]:
+    from muqi_graph.backend.bag_info import bag_info
     from muqi_graph.backend.ingest import read_mission
     from muqi_graph.io.bag import iter_messages
-    from muqi_graph.backend.bag_info import bag_info
 
     yield f"{what} iter_messages", lambda: sum(1 for _ in iter_messages(bag))
     yield f"{what} bag_info", lambda: bag_info(bag)
@@ -238,7 +295,9 @@ def case_bag_bytes(corpus: BagCorpus, params: tuple[int, ...], tmp: Path) -> str
     from muqi_graph.io.bag_repair import repair_bag
 
     op, pos, length, seed, where = params
-    region = corpus.chunks[(where // 2) % len(corpus.chunks)] if where % 2 and corpus.chunks else None
+    region = (
+        corpus.chunks[(where // 2) % len(corpus.chunks)] if where % 2 and corpus.chunks else None
+    )
     data = mutate_bytes(corpus.mcap_bytes, op, pos, length, seed, region)
     bag = _copy_bag_with(corpus, tmp, data)
     what = f"bag bytes op={op % N_BYTE_OPS} at={pos} len={length} region={region}"
@@ -249,15 +308,25 @@ def case_bag_bytes(corpus: BagCorpus, params: tuple[int, ...], tmp: Path) -> str
         shutil.rmtree(out)
     outcomes.append(run_reader(lambda: repair_bag(mcap, out), [str(mcap)], f"{what} repair_bag"))
     if outcomes[-1] == "ok":  # a repaired bag must open and read whole
-        outcomes.append(run_reader(lambda: sum(1 for _ in iter_messages(out)), [str(out)],
-                                   f"{what} repaired bag"))
+        outcomes.append(
+            run_reader(
+                lambda: sum(1 for _ in iter_messages(out)), [str(out)], f"{what} repaired bag"
+            )
+        )
         if outcomes[-1] != "ok":
             raise FuzzFailure(f"{what}: the repaired bag does not read back")
     return "error" if "error" in outcomes else "ok"
 
 
-TOPIC_ACTIONS = ("wrong declared type", "payload of another topic", "truncated payloads", "random payloads",
-                 "empty topic", "topic removed", "non-finite values")
+TOPIC_ACTIONS = (
+    "wrong declared type",
+    "payload of another topic",
+    "truncated payloads",
+    "random payloads",
+    "empty topic",
+    "topic removed",
+    "non-finite values",
+)
 
 
 def case_bag_topics(corpus: BagCorpus, params: tuple[int, ...], tmp: Path) -> str:
@@ -293,13 +362,15 @@ def case_bag_topics(corpus: BagCorpus, params: tuple[int, ...], tmp: Path) -> st
             elif action == 2:
                 raw = raw[: int(rng.integers(0, len(raw)))]
             elif action == 3:
-                raw = rng.integers(0, 256, int(rng.integers(0, 2 * len(raw) + 8)), dtype=np.uint8).tobytes()
+                raw = rng.integers(
+                    0, 256, int(rng.integers(0, 2 * len(raw) + 8)), dtype=np.uint8
+                ).tobytes()
             elif action == 6:
                 b = bytearray(raw)
                 nan = np.array([np.nan, np.inf, -np.inf])[k % 3]
                 for _ in range(4):  # a float64 where one fits, 8-aligned after the CDR header
                     at = 4 + 8 * int(rng.integers(0, max((len(b) - 4) // 8, 1)))
-                    b[at:at + 8] = np.float64(nan).tobytes()[: len(b[at:at + 8])]
+                    b[at : at + 8] = np.float64(nan).tobytes()[: len(b[at : at + 8])]
                 raw = bytes(b)
             k += 1
         w.write_raw(t, ns, raw)
@@ -308,8 +379,10 @@ def case_bag_topics(corpus: BagCorpus, params: tuple[int, ...], tmp: Path) -> st
     # a mapped topic with the wrong declared type, or gone: read_mission must name the topic
     place = topic if action in (0, 4, 5) and topic in ("/scan", "/odom") else None
     readers = list(_bag_readers(out, what))[1:]
-    outcomes = [run_reader(fn, [str(out)], name, place if name.endswith("read_mission") else None)
-                for name, fn in readers]
+    outcomes = [
+        run_reader(fn, [str(out)], name, place if name.endswith("read_mission") else None)
+        for name, fn in readers
+    ]
     if place is not None and outcomes[-1] != "error":
         raise FuzzFailure(f"{what}: read_mission accepted it")
     return "error" if "error" in outcomes else "ok"
@@ -322,11 +395,15 @@ def carmen_corpus() -> str:
     for k in range(6):
         t = 1.0 + 0.1 * k
         r = " ".join(f"{1.0 + 0.01 * b:.2f}" for b in range(8))
-        lines.append(f"FLASER 8 {r} {0.1 * k} 0.0 0.0 {0.1 * k} 0.0 0.0 {t:.6f} host {t + 0.01:.6f}")
+        lines.append(
+            f"FLASER 8 {r} {0.1 * k} 0.0 0.0 {0.1 * k} 0.0 0.0 {t:.6f} host {t + 0.01:.6f}"
+        )
         lines.append(f"ODOM {0.1 * k} 0.0 0.0 0.1 0.0 0.0 {t + 0.05:.6f} host {t + 0.06:.6f}")
     rl = " ".join("2.00" for _ in range(8))
-    lines.append(f"ROBOTLASER1 0 -1.5708 3.1416 0.448799 30.0 0.01 0 8 {rl} 0 0.6 0 0 0.6 0 0 0.3 0.1 0.5 "
-                 f"0.2 0.0 1.7 host 1.71")
+    lines.append(
+        f"ROBOTLASER1 0 -1.5708 3.1416 0.448799 30.0 0.01 0 8 {rl} 0 0.6 0 0 0.6 0 0 0.3 0.1 0.5 "
+        f"0.2 0.0 1.7 host 1.71"
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -349,18 +426,27 @@ def case_carmen(corpus: str, params: tuple[int, ...], tmp: Path) -> str:
 
 def g2o_corpus() -> str:
     """A small valid SE(2) graph and a small SE(3) one, concatenated by the case as chosen."""
-    se2 = ["VERTEX_SE2 0 0 0 0", "VERTEX_SE2 1 1 0 0.1", "VERTEX_SE2 2 2 0.1 0.2", "FIX 0",
-           "EDGE_SE2 0 1 1 0 0.1 100 0 0 100 0 1000", "EDGE_SE2 1 2 1 0.1 0.1 100 0 0 100 0 1000",
-           "EDGE_SE2 0 2 2 0.1 0.2 50 0 0 50 0 500"]
+    se2 = [
+        "VERTEX_SE2 0 0 0 0",
+        "VERTEX_SE2 1 1 0 0.1",
+        "VERTEX_SE2 2 2 0.1 0.2",
+        "FIX 0",
+        "EDGE_SE2 0 1 1 0 0.1 100 0 0 100 0 1000",
+        "EDGE_SE2 1 2 1 0.1 0.1 100 0 0 100 0 1000",
+        "EDGE_SE2 0 2 2 0.1 0.2 50 0 0 50 0 500",
+    ]
     return "\n".join(se2) + "\n"
 
 
 def g2o_corpus_se3() -> str:
     info = " ".join("100" if r == c else "0" for r in range(6) for c in range(r, 6))
-    se3 = ["VERTEX_SE3:QUAT 0 0 0 0 0 0 0 1", "VERTEX_SE3:QUAT 1 1 0 0 0 0 0.0499792 0.9987503",
-           "VERTEX_SE3:QUAT 2 2 0.1 0 0 0 0.0998334 0.9950042",
-           f"EDGE_SE3:QUAT 0 1 1 0 0 0 0 0.0499792 0.9987503 {info}",
-           f"EDGE_SE3:QUAT 1 2 1 0.1 0 0 0 0.0499792 0.9987503 {info}"]
+    se3 = [
+        "VERTEX_SE3:QUAT 0 0 0 0 0 0 0 1",
+        "VERTEX_SE3:QUAT 1 1 0 0 0 0 0.0499792 0.9987503",
+        "VERTEX_SE3:QUAT 2 2 0.1 0 0 0 0.0998334 0.9950042",
+        f"EDGE_SE3:QUAT 0 1 1 0 0 0 0 0.0499792 0.9987503 {info}",
+        f"EDGE_SE3:QUAT 1 2 1 0.1 0 0 0 0.0499792 0.9987503 {info}",
+    ]
     return "\n".join(se3) + "\n"
 
 
@@ -387,9 +473,11 @@ def case_route(corpus: str, params: tuple[int, ...], tmp: Path) -> str:
 
 
 def config_corpus() -> str:
-    return ("sim:\n  duration_s: 30.0\n  seed: 3\nlidar:\n  rate_hz: 10.0\n  range_max: 6.0\n"
-            "tilt:\n  min_deg: -60\n  max_deg: 60\n  motor_offset: [0.0, 0.0, 0.25]\n"
-            "ingest:\n  tilt_topic: /tilt\n  tilt_units: rad\nworld:\n  name: corridor\n")
+    return (
+        "sim:\n  duration_s: 30.0\n  seed: 3\nlidar:\n  rate_hz: 10.0\n  range_max: 6.0\n"
+        "tilt:\n  min_deg: -60\n  max_deg: 60\n  motor_offset: [0.0, 0.0, 0.25]\n"
+        "ingest:\n  tilt_topic: /tilt\n  tilt_units: rad\nworld:\n  name: corridor\n"
+    )
 
 
 def case_config(corpus: str, params: tuple[int, ...], tmp: Path) -> str:
@@ -412,8 +500,10 @@ def mesh_corpus() -> dict[str, bytes]:
     m = trimesh.creation.box(extents=(4.0, 3.0, 2.5))
     m.apply_translation((0.0, 0.0, 1.25))
     return {
-        ".ply": m.export(file_type="ply"), ".obj": m.export(file_type="obj").encode(),
-        ".stl": m.export(file_type="stl"), ".ply-ascii": m.export(file_type="ply", encoding="ascii"),
+        ".ply": m.export(file_type="ply"),
+        ".obj": m.export(file_type="obj").encode(),
+        ".stl": m.export(file_type="stl"),
+        ".ply-ascii": m.export(file_type="ply", encoding="ascii"),
         ".stl-ascii": m.export(file_type="stl_ascii").encode(),
     }
 
@@ -442,7 +532,9 @@ def case_bag_metadata(corpus: BagCorpus, params: tuple[int, ...], tmp: Path) -> 
 
 def tum_corpus() -> str:
     return "# timestamp tx ty tz qx qy qz qw\n" + "".join(
-        f"{1767225600 + k}.000000000 {0.1 * k:.9f} 0.000000000 0.000000000 0.0 0.0 0.0 1.0\n" for k in range(6))
+        f"{1767225600 + k}.000000000 {0.1 * k:.9f} 0.000000000 0.000000000 0.0 0.0 0.0 1.0\n"
+        for k in range(6)
+    )
 
 
 def case_tum(corpus: str, params: tuple[int, ...], tmp: Path) -> str:

@@ -60,7 +60,9 @@ def test_corrupted_config(tmp_path: Path, capsys) -> None:
 def test_corrupted_route_g2o_and_carmen(tmp_path: Path, capsys) -> None:
     route = tmp_path / "route.yaml"
     route.write_text("waypoints:\n  - [1.0, nan]\n")
-    code, _, err = run(["simulate", "--world", "box", "--route", str(route), "-o", str(tmp_path / "b")], capsys)
+    code, _, err = run(
+        ["simulate", "--world", "box", "--route", str(route), "-o", str(tmp_path / "b")], capsys
+    )
     one_error_line(err, code, 3, f"{route}: waypoint 0")
     g2o = tmp_path / "g.g2o"
     g2o.write_text(cases.g2o_corpus().replace("EDGE_SE2 1 2 1", "EDGE_SE2 1 2 x"))
@@ -76,13 +78,31 @@ def test_corrupted_mesh_in_a_real_process(tmp_path: Path) -> None:
     """A whole `muqi` process, so that anything a library writes to the terminal is seen: this
     ASCII STL made trimesh log a traceback before the fix."""
     p = tmp_path / "room.stl"
-    p.write_bytes(cases.mutate_bytes(cases.mesh_corpus()[".stl-ascii"], 1872810737, 986416297, 790444289, 133894701))
+    p.write_bytes(
+        cases.mutate_bytes(
+            cases.mesh_corpus()[".stl-ascii"], 1872810737, 986416297, 790444289, 133894701
+        )
+    )
     broken = tmp_path / "broken.obj"
     broken.write_bytes(b"v 0 0\nv 1 0\nv 0 1\nf 1 2 3\n")
     for mesh, code in ((p, None), (broken, 3)):
-        proc = subprocess.run([sys.executable, "-m", "cli.main", "simulate", "--world", str(mesh), "--duration", "0.2",
-                               "-o", str(tmp_path / f"bag-{mesh.stem}")], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parents[2])
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "cli.main",
+                "simulate",
+                "--world",
+                str(mesh),
+                "--duration",
+                "0.2",
+                "-o",
+                str(tmp_path / f"bag-{mesh.stem}"),
+            ],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parents[2],
+        )
         assert "Traceback" not in proc.stderr and "Warning" not in proc.stderr, proc.stderr
         if code is not None:
             one_error_line(proc.stderr, proc.returncode, code, str(mesh))

@@ -24,19 +24,26 @@ pytestmark = pytest.mark.timeout(120)
 
 @settings(settings.get_profile("muqi-fuzz"))
 @given(op=SMALL, pos=INT, length=SMALL, seed=INT, where=INT)
-def test_bag_bytes_truncated_or_corrupted(bag_corpus, tmp_path: Path, op, pos, length, seed, where) -> None:
+def test_bag_bytes_truncated_or_corrupted(
+    bag_corpus, tmp_path: Path, op, pos, length, seed, where
+) -> None:
     cases.case_bag_bytes(bag_corpus, (op, pos, length, seed, where), fresh_dir(tmp_path, "b"))
 
 
 @settings(settings.get_profile("muqi-fuzz"))
 @given(topic=SMALL, action=SMALL, other=SMALL, seed=INT)
-def test_bag_topics_wrong_types_payloads_empty(bag_corpus, tmp_path: Path, topic, action, other, seed) -> None:
+def test_bag_topics_wrong_types_payloads_empty(
+    bag_corpus, tmp_path: Path, topic, action, other, seed
+) -> None:
     cases.case_bag_topics(bag_corpus, (topic, action, other, seed), fresh_dir(tmp_path, "t"))
 
 
 TEXT = dict(op=SMALL, a=INT, b=INT, c=INT)
 # the text and mesh readers are cheap: twice the examples of the bag cases
-CHEAP = settings(settings.get_profile("muqi-fuzz"), max_examples=2 * settings.get_profile("muqi-fuzz").max_examples)
+CHEAP = settings(
+    settings.get_profile("muqi-fuzz"),
+    max_examples=2 * settings.get_profile("muqi-fuzz").max_examples,
+)
 
 
 @CHEAP
@@ -89,7 +96,12 @@ def test_the_property_catches_a_bad_reader(tmp_path: Path) -> None:
     for call in (boom, two_lines, nameless):
         with pytest.raises(cases.FuzzFailure):
             cases.run_reader(call, [str(tmp_path)], "self-test")
-    assert cases.run_reader(lambda: (_ for _ in ()).throw(InputError(f"{tmp_path}: bad")), [str(tmp_path)], "t") == "error"
+    assert (
+        cases.run_reader(
+            lambda: (_ for _ in ()).throw(InputError(f"{tmp_path}: bad")), [str(tmp_path)], "t"
+        )
+        == "error"
+    )
 
 
 @settings(settings.get_profile("muqi-fuzz"))

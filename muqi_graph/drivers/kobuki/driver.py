@@ -25,14 +25,13 @@ from typing import Any
 
 import serial
 
-from muqi_graph.hardware.settings import RobotConfig
-from muqi_graph.drivers.serial_link import close_quietly, open_port, reopen
-from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.kobuki import protocol as kp
 from muqi_graph.drivers.kobuki.odometry import TickOdometry
+from muqi_graph.drivers.serial_link import close_quietly, open_port, reopen
 from muqi_graph.drivers.settings import BaseDriverConfig
+from muqi_graph.errors import DeviceError
 from muqi_graph.hardware.interface import EventReading, OdomReading
-
+from muqi_graph.hardware.settings import RobotConfig
 
 READER_TIMEOUT_S = 0.005  # the reader thread's blocking read: also its watchdog period
 OFFSET_WINDOW = 250  # frames (5 s) over which the clock offset is taken: covers crystal drift
@@ -48,9 +47,14 @@ class KobukiDriver:
         clock: mission time source, s.
     """
 
-    def __init__(self, port: str, robot: RobotConfig, settings: BaseDriverConfig | None = None,
-                 clock: Callable[[], float] = time.monotonic,
-                 serial_factory: Callable[..., Any] = serial.Serial) -> None:
+    def __init__(
+        self,
+        port: str,
+        robot: RobotConfig,
+        settings: BaseDriverConfig | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        serial_factory: Callable[..., Any] = serial.Serial,
+    ) -> None:
         self.port_name = port
         self.robot = robot
         self.settings = settings or BaseDriverConfig()
@@ -72,7 +76,9 @@ class KobukiDriver:
         self._dev_ms: int | None = None
         self._dev_s = 0.0
         self._offsets: deque[float] = deque(maxlen=OFFSET_WINDOW)
-        self._lock = threading.RLock()  # port writes and parser state: control loop vs reader thread
+        self._lock = (
+            threading.RLock()
+        )  # port writes and parser state: control loop vs reader thread
         self._reader: threading.Thread | None = None
         self._stop_reader = threading.Event()
         self._queue: list[OdomReading] = []
@@ -108,8 +114,10 @@ class KobukiDriver:
             if self.frames:
                 return
             time.sleep(0.002)
-        raise DeviceError(f"Kobuki {self.port_name}: no valid feedback within {timeout} s "
-                          f"(wrong port, baud rate {self.settings.baudrate}, or base switched off?)")
+        raise DeviceError(
+            f"Kobuki {self.port_name}: no valid feedback within {timeout} s "
+            f"(wrong port, baud rate {self.settings.baudrate}, or base switched off?)"
+        )
 
     # -- commands ----------------------------------------------------------------------------
     def _send(self, speed: int, radius: int) -> None:
@@ -130,7 +138,9 @@ class KobukiDriver:
             v = w = 0.0
         speed, radius = kp.base_control_from_twist(v, w, r.wheel_separation)
         with self._lock:
-            if self.safety is not None or self.feedback_lost:  # may have changed in the reader thread
+            if (
+                self.safety is not None or self.feedback_lost
+            ):  # may have changed in the reader thread
                 speed = radius = 0
                 v = w = 0.0
             self.commanded = (v, w)
@@ -221,7 +231,9 @@ class KobukiDriver:
             self._check_safety(basic)
             gyro = self.last_inertia.angle if self.last_inertia is not None else None
             t_frame = self._frame_time(basic.timestamp_ms, t)
-            if self.odometry.update(basic.timestamp_ms, basic.left_encoder, basic.right_encoder, gyro):
+            if self.odometry.update(
+                basic.timestamp_ms, basic.left_encoder, basic.right_encoder, gyro
+            ):
                 o = self.odometry
                 out.append(OdomReading(t_frame, o.x, o.y, o.yaw, o.v, o.w))
         if not self.feedback_lost and now - self._last_feedback > self.settings.feedback_timeout_s:
@@ -243,14 +255,30 @@ class KobukiDriver:
         return self._dev_s + min(self._offsets)
 
     def _check_safety(self, s: kp.BasicSensorData) -> None:
-        reasons = [name for name, flag in (("bumper", s.bumper), ("cliff", s.cliff), ("wheel_drop", s.wheel_drop)) if flag]
+        reasons = [
+            name
+            for name, flag in (
+                ("bumper", s.bumper),
+                ("cliff", s.cliff),
+                ("wheel_drop", s.wheel_drop),
+            )
+            if flag
+        ]
         if not reasons or self.safety is not None:
             return
         self._send(0, 0)  # first: stop the wheels
         self.commanded = (0.0, 0.0)
         self.safety = "+".join(reasons)
-        self._event("base_safety_stop", {"reason": self.safety, "bumper": s.bumper, "cliff": s.cliff,
-                                         "wheel_drop": s.wheel_drop, "timestamp_ms": s.timestamp_ms})
+        self._event(
+            "base_safety_stop",
+            {
+                "reason": self.safety,
+                "bumper": s.bumper,
+                "cliff": s.cliff,
+                "wheel_drop": s.wheel_drop,
+                "timestamp_ms": s.timestamp_ms,
+            },
+        )
 
     def _reconnect(self, why: str) -> None:
         self._event("base_disconnected", {"reason": why})
@@ -267,7 +295,9 @@ class KobukiDriver:
 
         attempt = reopen(open_and_stop, self.settings.reconnect_attempts)
         if attempt is None:
-            raise DeviceError(f"Kobuki {self.port_name}: lost ({why}); {self.settings.reconnect_attempts} reconnect attempts failed")
+            raise DeviceError(
+                f"Kobuki {self.port_name}: lost ({why}); {self.settings.reconnect_attempts} reconnect attempts failed"
+            )
         self.parser.reset()
         self._dev_ms = None  # the base may have rebooted: learn its clock offset again
         self._offsets.clear()

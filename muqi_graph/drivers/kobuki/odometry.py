@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import math
 
-from muqi_graph.hardware.settings import RobotConfig
 from muqi_graph.geometry import integrate_arc
+from muqi_graph.hardware.settings import RobotConfig
 
 
 def tick_delta(new: int, old: int) -> int:
@@ -32,7 +32,9 @@ class TickOdometry:
         self._gyro0: float | None = None
         self._gyro_last: float | None = None
 
-    def update(self, timestamp_ms: int, left: int, right: int, gyro_angle: float | None = None) -> bool:
+    def update(
+        self, timestamp_ms: int, left: int, right: int, gyro_angle: float | None = None
+    ) -> bool:
         """Add one frame; False for the first (it only sets the reference)."""
         if self._last is None:
             self._last = (timestamp_ms, left, right)

@@ -24,7 +24,7 @@ import math
 import struct
 from dataclasses import dataclass
 
-HEADER = b"\xAA\x55"
+HEADER = b"\xaa\x55"
 ID_BASIC_SENSOR = 0x01
 ID_INERTIA = 0x04
 ID_BASE_CONTROL = 0x01
@@ -72,7 +72,7 @@ def split_subpayloads(payload: bytes) -> list[tuple[int, bytes]]:
         sid, n = payload[i], payload[i + 1]
         if i + 2 + n > len(payload):
             raise ProtocolError(f"sub-payload 0x{sid:02X} of {n} bytes runs past the payload")
-        out.append((sid, bytes(payload[i + 2:i + 2 + n])))
+        out.append((sid, bytes(payload[i + 2 : i + 2 + n])))
         i += 2 + n
     return out
 
@@ -111,8 +111,19 @@ def decode_basic(data: bytes) -> BasicSensorData:
 
 def encode_basic(d: BasicSensorData) -> bytes:
     return bytes((ID_BASIC_SENSOR, LEN_BASIC_SENSOR)) + _BASIC.pack(
-        d.timestamp_ms & 0xFFFF, d.bumper, d.wheel_drop, d.cliff, d.left_encoder & 0xFFFF,
-        d.right_encoder & 0xFFFF, d.left_pwm, d.right_pwm, d.buttons, d.charger, d.battery, d.over_current)
+        d.timestamp_ms & 0xFFFF,
+        d.bumper,
+        d.wheel_drop,
+        d.cliff,
+        d.left_encoder & 0xFFFF,
+        d.right_encoder & 0xFFFF,
+        d.left_pwm,
+        d.right_pwm,
+        d.buttons,
+        d.charger,
+        d.battery,
+        d.over_current,
+    )
 
 
 @dataclass(frozen=True)
@@ -158,7 +169,9 @@ def base_control_from_twist(v: float, w: float, wheel_separation: float) -> tupl
     return _s16(speed), _s16(radius)
 
 
-def twist_from_base_control(speed_mm: int, radius_mm: int, wheel_separation: float) -> tuple[float, float]:
+def twist_from_base_control(
+    speed_mm: int, radius_mm: int, wheel_separation: float
+) -> tuple[float, float]:
     """Inverse of :func:`base_control_from_twist` (what the firmware drives): (v m/s, w rad/s)."""
     b_mm = wheel_separation * 1000.0
     if radius_mm == 0:
@@ -176,7 +189,9 @@ def _s16(x: float) -> int:
 
 def encode_base_control(speed_mm: int, radius_mm: int) -> bytes:
     """Whole frame: ``AA 55 06 01 04 speed radius xor``."""
-    return encode_frame(bytes((ID_BASE_CONTROL, LEN_BASE_CONTROL)) + struct.pack("<hh", speed_mm, radius_mm))
+    return encode_frame(
+        bytes((ID_BASE_CONTROL, LEN_BASE_CONTROL)) + struct.pack("<hh", speed_mm, radius_mm)
+    )
 
 
 def decode_base_control(data: bytes) -> tuple[int, int]:
@@ -217,7 +232,7 @@ class FrameParser:
             n = buf[2]
             if len(buf) < 3 + n + 1:
                 return out
-            body = bytes(buf[2:3 + n])
+            body = bytes(buf[2 : 3 + n])
             ok = n >= 3 and checksum(body) == buf[3 + n]
             if ok:
                 try:
@@ -230,4 +245,4 @@ class FrameParser:
                 del buf[:1]
                 continue
             out.append(body[1:])
-            del buf[:3 + n + 1]
+            del buf[: 3 + n + 1]

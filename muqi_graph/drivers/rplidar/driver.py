@@ -28,14 +28,14 @@ from typing import Any
 import numpy as np
 import serial
 
-from muqi_graph.hardware.settings import LidarConfig
-from muqi_graph.drivers.serial_link import close_quietly, open_port, reopen
-from muqi_graph.drivers.errors import DeviceError
 from muqi_graph.drivers.rplidar import protocol as p
 from muqi_graph.drivers.rplidar.parser import CapsuleEvent, Nodes, Response, StreamParser
 from muqi_graph.drivers.rplidar.turns import TurnAssembler
+from muqi_graph.drivers.serial_link import close_quietly, open_port, reopen
 from muqi_graph.drivers.settings import LidarDriverConfig
+from muqi_graph.errors import DeviceError
 from muqi_graph.hardware.interface import EventReading, ScanReading
+from muqi_graph.hardware.settings import LidarConfig
 
 STOP_SETTLE_S = 0.002  # the protocol asks for >= 1 ms after STOP before the next request
 RESET_SETTLE_S = 0.5  # RESET reboots the core; it prints a banner for a while
@@ -53,9 +53,14 @@ class RPLidarDriver:
         serial_factory: opens the port (tests can substitute).
     """
 
-    def __init__(self, port: str, lidar: LidarConfig, settings: LidarDriverConfig | None = None,
-                 clock: Callable[[], float] = time.monotonic,
-                 serial_factory: Callable[..., Any] = serial.Serial) -> None:
+    def __init__(
+        self,
+        port: str,
+        lidar: LidarConfig,
+        settings: LidarDriverConfig | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        serial_factory: Callable[..., Any] = serial.Serial,
+    ) -> None:
         self.port_name = port
         self.lidar = lidar
         self.settings = settings or LidarDriverConfig()
@@ -63,8 +68,13 @@ class RPLidarDriver:
         self._factory = serial_factory
         self._ser: Any = None
         self.parser = StreamParser()
-        self.turns = TurnAssembler(lidar.beams_per_turn, lidar.range_min, lidar.range_max,
-                                   1.0 / lidar.rate_hz, self.settings.latency_s)
+        self.turns = TurnAssembler(
+            lidar.beams_per_turn,
+            lidar.range_min,
+            lidar.range_max,
+            1.0 / lidar.rate_hz,
+            self.settings.latency_s,
+        )
         self._events: list[EventReading] = []
         self._scanning = False
         self._last_data = 0.0
@@ -94,7 +104,9 @@ class RPLidarDriver:
             DeviceError: the port cannot be opened.
         """
         timeout = READER_TIMEOUT_S if self._reader is not None else 0
-        self._ser = open_port(self._factory, self.port_name, self.settings.baudrate, timeout, "RPLidar")
+        self._ser = open_port(
+            self._factory, self.port_name, self.settings.baudrate, timeout, "RPLidar"
+        )
 
     def close(self) -> None:
         self._stop_reader.set()
@@ -161,8 +173,10 @@ class RPLidarDriver:
             for ev in self.parser.feed(data, self.clock()):
                 if isinstance(ev, Response):
                     return ev.payload
-        raise DeviceError(f"RPLidar {self.port_name}: no answer to command 0x{cmd:02X} within "
-                          f"{self.settings.response_timeout_s} s (wrong port or baud rate {self.settings.baudrate}?)")
+        raise DeviceError(
+            f"RPLidar {self.port_name}: no answer to command 0x{cmd:02X} within "
+            f"{self.settings.response_timeout_s} s (wrong port or baud rate {self.settings.baudrate}?)"
+        )
 
     def get_info(self) -> p.DeviceInfo:
         self.info = p.decode_info(self.request(p.CMD_GET_INFO))
@@ -226,8 +240,10 @@ class RPLidarDriver:
             self.reset()
             health = self.get_health()
             if health.status == p.HEALTH_ERROR:
-                raise DeviceError(f"RPLidar {self.port_name}: health error, code 0x{health.error_code:04X} "
-                                  "(still after a RESET; power-cycle the lidar)")
+                raise DeviceError(
+                    f"RPLidar {self.port_name}: health error, code 0x{health.error_code:04X} "
+                    "(still after a RESET; power-cycle the lidar)"
+                )
         if health.status == p.HEALTH_WARNING:
             self._event("lidar_health", {"status": health.name, "error_code": health.error_code})
         if self.info is None:
@@ -346,7 +362,10 @@ class RPLidarDriver:
                     got_samples = True
                     out.extend(self._capsule(ev))
         if self.parser.resyncs != before:
-            self._event("lidar_resync", {"resyncs": self.parser.resyncs, "garbage_bytes": self.parser.garbage_bytes})
+            self._event(
+                "lidar_resync",
+                {"resyncs": self.parser.resyncs, "garbage_bytes": self.parser.garbage_bytes},
+            )
         if got_samples:
             self._last_data = now
         elif now - self._last_data > self.settings.stall_timeout_s:
@@ -391,7 +410,9 @@ class RPLidarDriver:
         attempt = reopen(open_and_start, self.settings.reconnect_attempts)
         if attempt is None:
             self._scanning = False
-            raise DeviceError(f"RPLidar {self.port_name}: lost ({why}); {self.settings.reconnect_attempts} reconnect attempts failed")
+            raise DeviceError(
+                f"RPLidar {self.port_name}: lost ({why}); {self.settings.reconnect_attempts} reconnect attempts failed"
+            )
         self.reconnects += 1
         self._event("lidar_reconnected", {"attempts": attempt})
 

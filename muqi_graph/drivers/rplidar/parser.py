@@ -145,7 +145,9 @@ class StreamParser:
         if self._hunting:
             if n < HUNT_NODES:
                 return
-            a = np.frombuffer(bytes(buf[: HUNT_NODES * p.NODE_LEN]), dtype=np.uint8).reshape(-1, p.NODE_LEN)
+            a = np.frombuffer(bytes(buf[: HUNT_NODES * p.NODE_LEN]), dtype=np.uint8).reshape(
+                -1, p.NODE_LEN
+            )
             if not _valid_nodes(a).all():
                 self._drop(1)
                 return

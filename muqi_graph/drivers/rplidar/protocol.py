@@ -114,8 +114,10 @@ def decode_request(data: bytes) -> tuple[int, bytes, int]:
     for b in data[: end - 1]:
         chk ^= b
     if chk != data[end - 1]:
-        raise ProtocolError(f"request 0x{cmd:02X}: checksum 0x{data[end - 1]:02X}, expected 0x{chk:02X}")
-    return cmd, bytes(data[3:end - 1]), end
+        raise ProtocolError(
+            f"request 0x{cmd:02X}: checksum 0x{data[end - 1]:02X}, expected 0x{chk:02X}"
+        )
+    return cmd, bytes(data[3 : end - 1]), end
 
 
 def express_scan_request(working_mode: int = 0) -> bytes:
@@ -147,7 +149,9 @@ class Descriptor:
 
 def encode_descriptor(length: int, mode: int, data_type: int) -> bytes:
     """``A5 5A`` + (length | mode << 30) u32 LE + type."""
-    return bytes((SYNC, SYNC2)) + struct.pack("<IB", (length & 0x3FFFFFFF) | (mode << 30), data_type)
+    return bytes((SYNC, SYNC2)) + struct.pack(
+        "<IB", (length & 0x3FFFFFFF) | (mode << 30), data_type
+    )
 
 
 def decode_descriptor(data: bytes) -> Descriptor:
@@ -186,7 +190,9 @@ def decode_info(payload: bytes) -> DeviceInfo:
 
 
 def encode_info(info: DeviceInfo) -> bytes:
-    return bytes((info.model, info.firmware[1], info.firmware[0], info.hardware)) + info.serial[:16].ljust(16, b"\0")
+    return bytes((info.model, info.firmware[1], info.firmware[0], info.hardware)) + info.serial[
+        :16
+    ].ljust(16, b"\0")
 
 
 @dataclass(frozen=True)
@@ -260,7 +266,9 @@ def encode_node(start: bool, quality: int, angle_deg: float, distance_mm: float)
     s = 1 if start else 0
     angle_q6 = int(round(angle_deg * 64.0)) % (360 * 64)
     dist_q2 = min(int(round(distance_mm * 4.0)), 0xFFFF)
-    return struct.pack("<BHH", (min(quality, 63) << 2) | ((1 - s) << 1) | s, (angle_q6 << 1) | 1, dist_q2)
+    return struct.pack(
+        "<BHH", (min(quality, 63) << 2) | ((1 - s) << 1) | s, (angle_q6 << 1) | 1, dist_q2
+    )
 
 
 def decode_nodes(data: bytes) -> np.ndarray:
@@ -325,7 +333,9 @@ def decode_capsule(data: bytes) -> Capsule:
     return Capsule(q6 / 64.0, q6, bool(word >> 15), dist, dth)
 
 
-def encode_capsule(start_angle_deg: float, new_scan: bool, distances_mm: np.ndarray, dtheta_q3: np.ndarray) -> bytes:
+def encode_capsule(
+    start_angle_deg: float, new_scan: bool, distances_mm: np.ndarray, dtheta_q3: np.ndarray
+) -> bytes:
     """Bytes of one capsule (emulator side); 32 distances (mm, < 16384) and dtheta (0..63, q3 deg)."""
     q6 = int(round(start_angle_deg * 64.0)) % (360 * 64)
     dist = np.clip(np.asarray(distances_mm, dtype=np.int64), 0, 0x3FFF)
@@ -333,8 +343,12 @@ def encode_capsule(start_angle_deg: float, new_scan: bool, distances_mm: np.ndar
     body = bytearray(struct.pack("<H", q6 | (0x8000 if new_scan else 0)))
     for k in range(CABINS):
         i, j = 2 * k, 2 * k + 1
-        body += struct.pack("<HHB", int((dist[i] << 2) | (dth[i] >> 4)), int((dist[j] << 2) | (dth[j] >> 4)),
-                            int((dth[i] & 0xF) | ((dth[j] & 0xF) << 4)))
+        body += struct.pack(
+            "<HHB",
+            int((dist[i] << 2) | (dth[i] >> 4)),
+            int((dist[j] << 2) | (dth[j] >> 4)),
+            int((dth[i] & 0xF) | ((dth[j] & 0xF) << 4)),
+        )
     chk = 0
     for b in body:
         chk ^= b

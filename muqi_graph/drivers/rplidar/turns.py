@@ -39,7 +39,9 @@ import numpy as np
 from muqi_graph.hardware.interface import ScanReading
 
 WRAP_DEG = 180.0  # an angle drop larger than this between samples starts a new turn
-ENVELOPE_TURNS = 20  # turns whose start bounds are combined (2 s at 10 Hz: short against motor drift)
+ENVELOPE_TURNS = (
+    20  # turns whose start bounds are combined (2 s at 10 Hz: short against motor drift)
+)
 MIN_SLOPE_SPAN = 5  # the hull gives the period once its edge under the middle spans this many turns
 MAX_JUMP_DEG = 45.0  # after a silence, samples that do not continue within this much mean lost data
 
@@ -63,8 +65,15 @@ class TurnAssembler:
         latency: s subtracted from reception times (USB / driver delay; 0 by default).
     """
 
-    def __init__(self, beams: int, range_min: float, range_max: float, nominal_period: float,
-                 latency: float = 0.0, smoothing: float = 0.2) -> None:
+    def __init__(
+        self,
+        beams: int,
+        range_min: float,
+        range_max: float,
+        nominal_period: float,
+        latency: float = 0.0,
+        smoothing: float = 0.2,
+    ) -> None:
         self.beams = beams
         self.range_min = range_min
         self.range_max = range_max
@@ -90,18 +99,26 @@ class TurnAssembler:
         self._hist.clear()  # a restart begins a new rotation phase
         self._started = False
 
-    def add(self, angles_deg: np.ndarray, dist_mm: np.ndarray, quality: np.ndarray, t_rx: float) -> list[ScanReading]:
+    def add(
+        self, angles_deg: np.ndarray, dist_mm: np.ndarray, quality: np.ndarray, t_rx: float
+    ) -> list[ScanReading]:
         """Add samples (device angle deg clockwise, mm, quality) all received at host time ``t_rx``;
         return the turns they completed."""
         out: list[ScanReading] = []
         angles_deg = np.asarray(angles_deg, dtype=np.float64)
         if angles_deg.size == 0:
             return out
-        if (self._last_rx is not None and self._last_angle is not None and t_rx - self._last_rx > 0.5 * self.period
-                and (angles_deg[0] - self._last_angle) % 360.0 > MAX_JUMP_DEG):
+        if (
+            self._last_rx is not None
+            and self._last_angle is not None
+            and t_rx - self._last_rx > 0.5 * self.period
+            and (angles_deg[0] - self._last_angle) % 360.0 > MAX_JUMP_DEG
+        ):
             self.reset()  # a silence with samples lost: the turn in progress cannot be trusted
         self._last_rx = t_rx
-        prev = np.concatenate([[self._last_angle if self._last_angle is not None else angles_deg[0]], angles_deg[:-1]])
+        prev = np.concatenate(
+            [[self._last_angle if self._last_angle is not None else angles_deg[0]], angles_deg[:-1]]
+        )
         cuts = np.nonzero(prev - angles_deg > WRAP_DEG)[0]
         finished: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
         lo = 0
@@ -123,7 +140,11 @@ class TurnAssembler:
         # another a period apart, by the next turn's bound minus a period. That matters when
         # several turns arrive in one read (a backlog after a stall): their own bounds are all
         # the same late reception time.
-        bound = self._bound(np.concatenate(self._trx), np.concatenate(self._angles)) if self._angles else math.inf
+        bound = (
+            self._bound(np.concatenate(self._trx), np.concatenate(self._angles))
+            if self._angles
+            else math.inf
+        )
         starts = []
         for b_own, *_ in reversed(finished):
             bound = min(b_own, bound - self.period)
@@ -154,7 +175,9 @@ class TurnAssembler:
         if len(h) < 3:
             if len(h) == 2 and h[1][0] - h[0][0] == 1:
                 measured = h[1][1] - h[0][1]
-                if 0.5 * self.period < measured < 2.0 * self.period:  # a first guess, until the hull has one
+                if (
+                    0.5 * self.period < measured < 2.0 * self.period
+                ):  # a first guess, until the hull has one
                     self.period += self.smoothing * (measured - self.period)
             return bound
         hull: list[tuple[int, float]] = []
@@ -166,7 +189,10 @@ class TurnAssembler:
         for (i0, b0), (i1, b1) in zip(hull, hull[1:]):
             if i0 <= mid <= i1:
                 slope = (b1 - b0) / (i1 - i0)
-                if h[-1][0] - h[0][0] >= MIN_SLOPE_SPAN and 0.5 * self.period < slope < 2.0 * self.period:
+                if (
+                    h[-1][0] - h[0][0] >= MIN_SLOPE_SPAN
+                    and 0.5 * self.period < slope < 2.0 * self.period
+                ):
                     self.period = slope
                 return min(bound, b0 + slope * (self._turn - i0))
         return bound
@@ -187,7 +213,9 @@ class TurnAssembler:
         self._angles, self._dist, self._qual, self._trx = [], [], [], []
         return self._bound(trx, ang), ang, dist, qual
 
-    def _grid(self, start: float, ang: np.ndarray, dist: np.ndarray, qual: np.ndarray) -> ScanReading:
+    def _grid(
+        self, start: float, ang: np.ndarray, dist: np.ndarray, qual: np.ndarray
+    ) -> ScanReading:
         n = self.beams
         ang = np.mod(ang, 360.0)
         pos = ang * n / 360.0
@@ -203,13 +231,25 @@ class TurnAssembler:
         inten = np.zeros(n, dtype=np.float32)
         r = dist[pick] / 1000.0
         valid = r > 0
-        r_out = np.where(~valid, np.inf, np.where(r > self.range_max, np.inf, np.where(r < self.range_min, -np.inf, r)))
+        r_out = np.where(
+            ~valid,
+            np.inf,
+            np.where(r > self.range_max, np.inf, np.where(r < self.range_min, -np.inf, r)),
+        )
         ranges[j[pick]] = r_out.astype(np.float32)
         inten[j[pick]] = np.where(valid, qual[pick], 0.0).astype(np.float32)
         self.last_stats = TurnStats(int(keep.size), int(pick.size), self.period)
-        return ScanReading(t=start, ranges=ranges, intensities=inten, angle_min=0.0,
-                           angle_increment=-2.0 * math.pi / n, time_increment=self.period / n,
-                           scan_time=self.period, range_min=self.range_min, range_max=self.range_max)
+        return ScanReading(
+            t=start,
+            ranges=ranges,
+            intensities=inten,
+            angle_min=0.0,
+            angle_increment=-2.0 * math.pi / n,
+            time_increment=self.period / n,
+            scan_time=self.period,
+            range_min=self.range_min,
+            range_max=self.range_max,
+        )
 
 
 def _cross(o: tuple[int, float], a: tuple[int, float], b: tuple[int, float]) -> float:

@@ -74,9 +74,15 @@ class ExplorationResult:
     final_pose_map: tuple[float, float, float]
     known_area_m2: float
     explore_end_s: float
-    timeline: list[tuple[float, float, float]] = field(default_factory=list)  # (t, known m^2, odom distance m)
-    sensor_stops: dict[str, int] = field(default_factory=dict)  # stop episodes of the tilt monitor, by reason
-    loop_closures: int = 0  # online loop closures that corrected the map (frontend/pf/loop_closure.py)
+    timeline: list[tuple[float, float, float]] = field(
+        default_factory=list
+    )  # (t, known m^2, odom distance m)
+    sensor_stops: dict[str, int] = field(
+        default_factory=dict
+    )  # stop episodes of the tilt monitor, by reason
+    loop_closures: int = (
+        0  # online loop closures that corrected the map (frontend/pf/loop_closure.py)
+    )
 
 
 class Explorer:
@@ -88,18 +94,24 @@ class Explorer:
         hooks: callbacks (recording, benches); default none.
     """
 
-    def __init__(self, config: MuqiConfig, max_duration_s: float, hooks: ExplorerHooks | None = None) -> None:
+    def __init__(
+        self, config: MuqiConfig, max_duration_s: float, hooks: ExplorerHooks | None = None
+    ) -> None:
         self.config = config
         self.cfg = config.nav
         self.max_duration_s = max_duration_s
         self.hooks = hooks or ExplorerHooks()
         self.slam = OnlineSlam(config)
         self.nav = Navigator(self.cfg, config.controller, config.robot)
-        self.watchdog = SafetyWatchdog(self.cfg.scan_timeout_s, config.robot.body_radius + self.cfg.footprint_margin)
+        self.watchdog = SafetyWatchdog(
+            self.cfg.scan_timeout_s, config.robot.body_radius + self.cfg.footprint_margin
+        )
         # a stalled nodding mount stops the robot as on a route mission (the watchdog above owns the
         # scan timeout, so the monitor's is off): driving on would leave a hole in the 3D survey
         nodding = config.tilt.enabled and config.controller.stop_on_sensor_fault
-        self.monitor = MissionMonitor(math.inf, config.controller.tilt_timeout_s if nodding else None)
+        self.monitor = MissionMonitor(
+            math.inf, config.controller.tilt_timeout_s if nodding else None
+        )
         self.rng = np.random.default_rng(config.sim.seed)
         self.state = "startup"
         self.goal: tuple[float, float] | None = None
@@ -125,11 +137,13 @@ class Explorer:
         xs, ys = grid.center(np.arange(H)[:, None], np.arange(W)[None, :])
         m = np.zeros((H, W), bool)
         for ex, ey in self.excluded:
-            m |= (xs - ex) ** 2 + (ys - ey) ** 2 < EXCLUDE_RADIUS ** 2
+            m |= (xs - ex) ** 2 + (ys - ey) ** 2 < EXCLUDE_RADIUS**2
         return m
 
     def _frontiers(self, grid: PlanGrid, pose) -> tuple[Frontiers | None, object]:
-        s = grid.nearest_traversable(pose[0], pose[1], 0.8) or grid.nearest_traversable(pose[0], pose[1], 2.0)
+        s = grid.nearest_traversable(pose[0], pose[1], 0.8) or grid.nearest_traversable(
+            pose[0], pose[1], 2.0
+        )
         if s is None:
             return None, None
         geo = geodesic(grid, s)
@@ -161,7 +175,9 @@ class Explorer:
         home = grid.nearest_traversable(0.0, 0.0, 0.8)
         if home is not None and np.isfinite(geo.dist[home]):
             # the robot's way home from here (the factor covers the next goal's few metres farther)
-            self._return_estimate_s = RETURN_TIME_FACTOR * float(geo.dist[home]) / self.cfg.speed_open
+            self._return_estimate_s = (
+                RETURN_TIME_FACTOR * float(geo.dist[home]) / self.cfg.speed_open
+            )
             if t + self._return_estimate_s >= self.max_duration_s:
                 self._start_return(t, pose, "time budget spent (the way home needs the rest)")
                 return
@@ -173,8 +189,16 @@ class Explorer:
         self.goals += 1
         self._known_at_goal = self._known_area()
         self.nav.set_route(wps)
-        self.hooks.event(t, "explore_goal", {"x": round(self.goal[0], 3), "y": round(self.goal[1], 3),
-                                              "strategy": self.cfg.strategy, "frontier_cells": len(fr)})
+        self.hooks.event(
+            t,
+            "explore_goal",
+            {
+                "x": round(self.goal[0], 3),
+                "y": round(self.goal[1], 3),
+                "strategy": self.cfg.strategy,
+                "frontier_cells": len(fr),
+            },
+        )
 
     def _goal_still_frontier(self, t: float, pose) -> bool:
         grid = self.slam.plan_grid(t)
@@ -188,7 +212,9 @@ class Explorer:
         return bool((~grid.known[ra:rb, ca:cb]).any()) and bool(grid.traversable[r, c])
 
     def _start_return(self, t: float, pose, why: str) -> None:
-        if self.state != "return":  # a replan home (blocked on the way) does not end exploration again
+        if (
+            self.state != "return"
+        ):  # a replan home (blocked on the way) does not end exploration again
             self.explore_end_s = t
             self.hooks.event(t, "explore_end", {"reason": why})
         self.state = "return"
@@ -210,10 +236,18 @@ class Explorer:
         self._map_revision = self.slam.map_revision
         ev = self.slam.last_loop
         if ev is not None:
-            self.hooks.event(t, "loop_closure", {"scan": ev.scan, "old_scan": ev.old_scan, "score": round(ev.score, 3),
-                                                  "dx": round(float(ev.correction[0]), 3),
-                                                  "dy": round(float(ev.correction[1]), 3),
-                                                  "dyaw_deg": round(math.degrees(float(ev.correction[2])), 2)})
+            self.hooks.event(
+                t,
+                "loop_closure",
+                {
+                    "scan": ev.scan,
+                    "old_scan": ev.old_scan,
+                    "score": round(ev.score, 3),
+                    "dx": round(float(ev.correction[0]), 3),
+                    "dy": round(float(ev.correction[1]), 3),
+                    "dyaw_deg": round(math.degrees(float(ev.correction[2])), 2),
+                },
+            )
         self.excluded.clear()
         if self.state == "explore":
             self._choose(t, pose)
@@ -226,10 +260,12 @@ class Explorer:
 
     def _known_area(self) -> float:
         lo, _, _ = self.slam.dense_map()
-        return float((lo != 0).sum()) * self.slam.cfg.cell ** 2
+        return float((lo != 0).sum()) * self.slam.cfg.cell**2
 
     # -- the loop ----------------------------------------------------------------------------
-    def run(self, robot: RobotInterface, progress: Callable[[float, float, float], None] | None = None) -> ExplorationResult:
+    def run(
+        self, robot: RobotInterface, progress: Callable[[float, float, float], None] | None = None
+    ) -> ExplorationResult:
         cfg = self.cfg
         reason = "max duration reached"
         self._return_reason = ""
@@ -255,17 +291,23 @@ class Explorer:
                     if t >= cfg.time_budget_s:
                         self._start_return(t, pose, "time budget spent")
                     elif t + self._return_estimate_s >= self.max_duration_s:
-                        self._start_return(t, pose, "time budget spent (the way home needs the rest)")
+                        self._start_return(
+                            t, pose, "time budget spent (the way home needs the rest)"
+                        )
                     elif self.nav.done or self.nav.blocked:
                         if self.nav.blocked:
                             self.goals_blocked += 1
                             if self.goal is not None:
                                 self.excluded.append(self.goal)
                         elif self.goal is not None and self._goal_still_frontier(t, pose):
-                            self.excluded.append(self.goal)  # reached, and it stays a frontier: seen all there is
+                            self.excluded.append(
+                                self.goal
+                            )  # reached, and it stays a frontier: seen all there is
                         self._choose(t, pose)
                     elif t - self._last_plan >= cfg.replan_period_s:
-                        if self.cfg.strategy == "frontier" and not self._goal_still_frontier(t, pose):
+                        if self.cfg.strategy == "frontier" and not self._goal_still_frontier(
+                            t, pose
+                        ):
                             self._choose(t, pose)
                         elif self.cfg.strategy == "random":
                             fr, _ = self._frontiers(self.slam.plan_grid(t), pose)
@@ -279,7 +321,14 @@ class Explorer:
                     grid = self.slam.plan_grid(t)
                     scan = scan_obstacles
                     near = _map_obstacles_near(grid, pose, cfg.obstacle_radius)
-                    sc = scan[np.hypot(scan[:, 0] - pose[0], scan[:, 1] - pose[1]) < cfg.obstacle_radius] if len(scan) else scan
+                    sc = (
+                        scan[
+                            np.hypot(scan[:, 0] - pose[0], scan[:, 1] - pose[1])
+                            < cfg.obstacle_radius
+                        ]
+                        if len(scan)
+                        else scan
+                    )
                     obstacles = Obstacles([np.vstack([near, sc])])
                     self.nav.update(t, pose, obstacles, grid)
                 if self.state == "return" and self.nav.done:
@@ -293,9 +342,15 @@ class Explorer:
                     self.slam.feed(reading)
                 break
             v, w = self.nav.command(pose) if self.state in ("explore", "return") else (0.0, 0.0)
-            guard = np.vstack([scan_obstacles, near_obstacles]) if len(near_obstacles) else scan_obstacles
+            guard = (
+                np.vstack([scan_obstacles, near_obstacles])
+                if len(near_obstacles)
+                else scan_obstacles
+            )
             pts = points_in_base(guard, pose) if len(guard) else None
-            v, w, _ = self.watchdog.filter(t, self.slam.last_scan_t if self.slam.last_scan is not None else 0.0, v, w, pts)
+            v, w, _ = self.watchdog.filter(
+                t, self.slam.last_scan_t if self.slam.last_scan is not None else 0.0, v, w, pts
+            )
             v, w, transitions = self.monitor.filter(t, v, w)
             for tr in transitions:
                 self.hooks.event(tr.t, tr.kind, {"reason": tr.reason})
@@ -306,10 +361,14 @@ class Explorer:
                 self.monitor.observe(reading)
                 if isinstance(reading, OdomReading):
                     if self._odom_prev is not None:
-                        self.odom_distance += math.hypot(reading.x - self._odom_prev[0], reading.y - self._odom_prev[1])
+                        self.odom_distance += math.hypot(
+                            reading.x - self._odom_prev[0], reading.y - self._odom_prev[1]
+                        )
                     self._odom_prev = (reading.x, reading.y)
                 if self.slam.feed(reading):
-                    new_scan = True  # a navigation step per revolution, whether or not the PF used it
+                    new_scan = (
+                        True  # a navigation step per revolution, whether or not the PF used it
+                    )
                     if self.slam.last_used:
                         self.hooks.scan_update(reading.t, self.slam)
             tn = robot.now()
@@ -323,11 +382,20 @@ class Explorer:
         if math.isnan(self.explore_end_s):
             self.explore_end_s = robot.now()
         return ExplorationResult(
-            end_reason=reason, duration_s=robot.now(), odom_distance_m=self.odom_distance, goals=self.goals,
-            goals_blocked=self.goals_blocked, local_minima=self.nav.status.local_minima,
-            watchdog_scan_timeouts=self.watchdog.scan_timeouts, watchdog_proximity_stops=self.watchdog.proximity_stops,
-            returned_home=self.state == "done", final_pose_map=self.slam.pose(), known_area_m2=self._known_area(),
-            explore_end_s=self.explore_end_s, timeline=self.timeline, sensor_stops=dict(self.monitor.stops),
+            end_reason=reason,
+            duration_s=robot.now(),
+            odom_distance_m=self.odom_distance,
+            goals=self.goals,
+            goals_blocked=self.goals_blocked,
+            local_minima=self.nav.status.local_minima,
+            watchdog_scan_timeouts=self.watchdog.scan_timeouts,
+            watchdog_proximity_stops=self.watchdog.proximity_stops,
+            returned_home=self.state == "done",
+            final_pose_map=self.slam.pose(),
+            known_area_m2=self._known_area(),
+            explore_end_s=self.explore_end_s,
+            timeline=self.timeline,
+            sensor_stops=dict(self.monitor.stops),
             loop_closures=self.loop_closures,
         )
 

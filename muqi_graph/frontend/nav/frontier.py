@@ -34,8 +34,8 @@ _EIGHT = np.ones((3, 3), bool)
 class Geodesic:
     """Distances (m, inf = unreachable) from the robot's cell over traversable cells, with predecessors."""
 
-    dist: np.ndarray      # (H, W)
-    pred: np.ndarray      # (H*W,) flat predecessor index, -9999 = none
+    dist: np.ndarray  # (H, W)
+    pred: np.ndarray  # (H*W,) flat predecessor index, -9999 = none
     start: tuple[int, int]
     shape: tuple[int, int]
 
@@ -56,8 +56,12 @@ class Geodesic:
         return out[::-1]
 
 
-def geodesic(grid: PlanGrid, start: tuple[int, int], prefer_clearance: float = 0.6,
-             clearance_weight: float = 2.0) -> Geodesic:
+def geodesic(
+    grid: PlanGrid,
+    start: tuple[int, int],
+    prefer_clearance: float = 0.6,
+    clearance_weight: float = 2.0,
+) -> Geodesic:
     """Dijkstra over the 8-connected traversable cells from ``start`` (which must be traversable).
 
     Edge cost = length * (1 + clearance_weight * max(0, prefer_clearance - clearance) /
@@ -66,19 +70,24 @@ def geodesic(grid: PlanGrid, start: tuple[int, int], prefer_clearance: float = 0
     """
     H, W = grid.shape
     trav = grid.traversable
-    pen = 1.0 + clearance_weight * np.clip(prefer_clearance - grid.clearance, 0.0, None) / prefer_clearance
+    pen = (
+        1.0
+        + clearance_weight
+        * np.clip(prefer_clearance - grid.clearance, 0.0, None)
+        / prefer_clearance
+    )
     idx = np.arange(H * W).reshape(H, W)
     rows, cols, w = [], [], []
     for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = trav[max(0, -dr):H - max(0, dr), max(0, -dc):W - max(0, dc)]
-        b = trav[max(0, dr):H - max(0, -dr) or None, max(0, dc):W - max(0, -dc) or None]
-        ia = idx[max(0, -dr):H - max(0, dr), max(0, -dc):W - max(0, dc)]
-        ib = idx[max(0, dr):H - max(0, -dr) or None, max(0, dc):W - max(0, -dc) or None]
+        a = trav[max(0, -dr) : H - max(0, dr), max(0, -dc) : W - max(0, dc)]
+        b = trav[max(0, dr) : H - max(0, -dr) or None, max(0, dc) : W - max(0, -dc) or None]
+        ia = idx[max(0, -dr) : H - max(0, dr), max(0, -dc) : W - max(0, dc)]
+        ib = idx[max(0, dr) : H - max(0, -dr) or None, max(0, dc) : W - max(0, -dc) or None]
         ok = a & b
         rows.append(ia[ok])
         cols.append(ib[ok])
-        pa = pen[max(0, -dr):H - max(0, dr), max(0, -dc):W - max(0, dc)][ok]
-        pb = pen[max(0, dr):H - max(0, -dr) or None, max(0, dc):W - max(0, -dc) or None][ok]
+        pa = pen[max(0, -dr) : H - max(0, dr), max(0, -dc) : W - max(0, dc)][ok]
+        pb = pen[max(0, dr) : H - max(0, -dr) or None, max(0, dc) : W - max(0, -dc) or None][ok]
         w.append(grid.cell * (math.sqrt(2) if dr and dc else 1.0) * 0.5 * (pa + pb))
     r = np.concatenate(rows)
     c = np.concatenate(cols)
@@ -109,7 +118,9 @@ class Frontiers:
         return int(self.cells[j, 0]), int(self.cells[j, 1])
 
 
-def find_frontiers(grid: PlanGrid, geo: Geodesic, cfg: NavConfig, excluded: np.ndarray | None = None) -> Frontiers:
+def find_frontiers(
+    grid: PlanGrid, geo: Geodesic, cfg: NavConfig, excluded: np.ndarray | None = None
+) -> Frontiers:
     """Reachable frontier cells, scored (see module doc). ``excluded``: (H, W) bool of cells not to use."""
     reach = np.isfinite(geo.dist)
     unknown = ~grid.known
@@ -136,23 +147,31 @@ def find_frontiers(grid: PlanGrid, geo: Geodesic, cfg: NavConfig, excluded: np.n
     return Frontiers(np.column_stack([rr, cc]), scores, gains, lengths, n_kept)
 
 
-def unknown_area_near(unknown: np.ndarray, rr: np.ndarray, cc: np.ndarray, radius: float, cell: float,
-                      chunk: int = 512) -> np.ndarray:
+def unknown_area_near(
+    unknown: np.ndarray,
+    rr: np.ndarray,
+    cc: np.ndarray,
+    radius: float,
+    cell: float,
+    chunk: int = 512,
+) -> np.ndarray:
     """Unknown area (m^2) within ``radius`` m of each cell (rr[k], cc[k]) of the (H, W) mask
     ``unknown`` (a disk of whole cells; outside the grid counts as unknown): the same counts as a
     convolution of the whole mask with the disk, read at those cells."""
     k = int(math.ceil(radius / cell))
-    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
-    disk = (yy ** 2 + xx ** 2) <= k * k
+    yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
+    disk = (yy**2 + xx**2) <= k * k
     pad = np.pad(unknown, k, constant_values=True)
     win = np.lib.stride_tricks.sliding_window_view(pad, disk.shape)
     out = np.empty(len(rr))
     for a in range(0, len(rr), chunk):  # (chunk, 2k+1, 2k+1) windows at a time
-        out[a:a + chunk] = (win[rr[a:a + chunk], cc[a:a + chunk]] & disk).sum(axis=(1, 2))
-    return out * cell ** 2
+        out[a : a + chunk] = (win[rr[a : a + chunk], cc[a : a + chunk]] & disk).sum(axis=(1, 2))
+    return out * cell**2
 
 
-def random_goal(grid: PlanGrid, geo: Geodesic, cfg: NavConfig, rng: np.random.Generator) -> tuple[int, int] | None:
+def random_goal(
+    grid: PlanGrid, geo: Geodesic, cfg: NavConfig, rng: np.random.Generator
+) -> tuple[int, int] | None:
     """The thesis' strategy: a random reachable known-free cell at least ``random_min_distance`` away."""
     reach = np.isfinite(geo.dist) & (geo.dist >= cfg.random_min_distance)
     rr, cc = np.nonzero(reach)

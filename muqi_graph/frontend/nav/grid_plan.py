@@ -17,17 +17,25 @@ import numpy as np
 from scipy import ndimage
 
 SQRT2 = math.sqrt(2.0)
-_NEIGHBOURS = [(-1, -1, SQRT2), (-1, 0, 1.0), (-1, 1, SQRT2), (0, -1, 1.0), (0, 1, 1.0),
-               (1, -1, SQRT2), (1, 0, 1.0), (1, 1, SQRT2)]
+_NEIGHBOURS = [
+    (-1, -1, SQRT2),
+    (-1, 0, 1.0),
+    (-1, 1, SQRT2),
+    (0, -1, 1.0),
+    (0, 1, 1.0),
+    (1, -1, SQRT2),
+    (1, 0, 1.0),
+    (1, 1, SQRT2),
+]
 
 
 @dataclass
 class PlanGrid:
-    free: np.ndarray          # (H, W) bool
-    occupied: np.ndarray      # (H, W) bool
-    known: np.ndarray         # (H, W) bool
-    clearance: np.ndarray     # (H, W) float, distance to the nearest occupied cell centre, m
-    traversable: np.ndarray   # (H, W) bool
+    free: np.ndarray  # (H, W) bool
+    occupied: np.ndarray  # (H, W) bool
+    known: np.ndarray  # (H, W) bool
+    clearance: np.ndarray  # (H, W) float, distance to the nearest occupied cell centre, m
+    traversable: np.ndarray  # (H, W) bool
     x0: float
     y0: float
     cell: float
@@ -38,17 +46,22 @@ class PlanGrid:
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of a point (may lie outside the grid)."""
-        return int(math.floor((y - self.y0) / self.cell)), int(math.floor((x - self.x0) / self.cell))
+        return int(math.floor((y - self.y0) / self.cell)), int(
+            math.floor((x - self.x0) / self.cell)
+        )
 
     def center(self, r: int | np.ndarray, c: int | np.ndarray) -> tuple:
         """(x, y) of cell centres."""
-        return self.x0 + (np.asarray(c) + 0.5) * self.cell, self.y0 + (np.asarray(r) + 0.5) * self.cell
+        return self.x0 + (np.asarray(c) + 0.5) * self.cell, self.y0 + (
+            np.asarray(r) + 0.5
+        ) * self.cell
 
     def inside(self, r: int, c: int) -> bool:
         return 0 <= r < self.shape[0] and 0 <= c < self.shape[1]
 
-    def nearest_traversable(self, x: float, y: float, max_dist: float = 1.0,
-                            mask: np.ndarray | None = None) -> tuple[int, int] | None:
+    def nearest_traversable(
+        self, x: float, y: float, max_dist: float = 1.0, mask: np.ndarray | None = None
+    ) -> tuple[int, int] | None:
         """The traversable cell (within ``mask`` if given) nearest to (x, y), within ``max_dist`` m."""
         ok = self.traversable if mask is None else (self.traversable & mask)
         r0, c0 = self.cell_of(x, y)
@@ -67,7 +80,9 @@ class PlanGrid:
         return int(rr[j] + ra), int(cc[j] + ca)
 
 
-def logodds_classes(lo: np.ndarray, occupied_threshold: float, free_threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def logodds_classes(
+    lo: np.ndarray, occupied_threshold: float, free_threshold: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(occupied, free, known) masks of a log-odds grid; unknown cells hold exactly 0."""
     known = lo != 0
     # p > threshold  <=>  log-odds > logit(threshold): no exp over the whole grid
@@ -76,8 +91,17 @@ def logodds_classes(lo: np.ndarray, occupied_threshold: float, free_threshold: f
     return occ, free, known
 
 
-def build_plan_grid(lo: np.ndarray, x0: float, y0: float, map_cell: float, plan_cell: float, inflation: float,
-                    occupied_threshold: float = 0.65, free_threshold: float = 0.196, pad: float = 1.0) -> PlanGrid:
+def build_plan_grid(
+    lo: np.ndarray,
+    x0: float,
+    y0: float,
+    map_cell: float,
+    plan_cell: float,
+    inflation: float,
+    occupied_threshold: float = 0.65,
+    free_threshold: float = 0.196,
+    pad: float = 1.0,
+) -> PlanGrid:
     """Planning grid of a log-odds map ``lo`` (rows = y from ``y0``, cols = x from ``x0``, cells of
     ``map_cell`` m), padded with ``pad`` m of unknown so that frontiers at the map's edge exist."""
     occ, free, known = logodds_classes(lo, occupied_threshold, free_threshold)
@@ -88,7 +112,9 @@ def build_plan_grid(lo: np.ndarray, x0: float, y0: float, map_cell: float, plan_
     def pool(m: np.ndarray) -> np.ndarray:
         full = np.zeros((Hp, Wp), bool)
         full[:H, :W] = m
-        out = full[0::k, 0::k].copy()  # OR of the k*k strided views: much faster than any() over axes
+        out = full[
+            0::k, 0::k
+        ].copy()  # OR of the k*k strided views: much faster than any() over axes
         for dr in range(k):
             for dc in range(k):
                 if dr or dc:
@@ -119,8 +145,13 @@ def reachable_from(grid: PlanGrid, start: tuple[int, int]) -> np.ndarray:
     return labels == labels[start]
 
 
-def astar(grid: PlanGrid, start: tuple[int, int], goal: tuple[int, int], prefer_clearance: float = 0.6,
-          clearance_weight: float = 2.0) -> list[tuple[int, int]] | None:
+def astar(
+    grid: PlanGrid,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    prefer_clearance: float = 0.6,
+    clearance_weight: float = 2.0,
+) -> list[tuple[int, int]] | None:
     """A* over traversable cells, 8-connected; step cost = length * (1 + clearance_weight * max(0,
     prefer_clearance - clearance) / prefer_clearance), which keeps paths off the walls. Octile
     heuristic (admissible: costs are >= lengths). Returns the cells from start to goal or None.
@@ -134,7 +165,12 @@ def astar(grid: PlanGrid, start: tuple[int, int], goal: tuple[int, int], prefer_
     if not trav[start] or not trav[goal]:
         return None
     H, W = grid.shape
-    pen = 1.0 + clearance_weight * np.clip(prefer_clearance - grid.clearance, 0.0, None) / prefer_clearance
+    pen = (
+        1.0
+        + clearance_weight
+        * np.clip(prefer_clearance - grid.clearance, 0.0, None)
+        / prefer_clearance
+    )
     gr, gc = goal
 
     def h(r: int, c: int) -> float:
@@ -170,17 +206,22 @@ def astar(grid: PlanGrid, start: tuple[int, int], goal: tuple[int, int], prefer_
     return None
 
 
-def line_clear(grid: PlanGrid, a: tuple[int, int], b: tuple[int, int], min_clearance: float = 0.0) -> bool:
+def line_clear(
+    grid: PlanGrid, a: tuple[int, int], b: tuple[int, int], min_clearance: float = 0.0
+) -> bool:
     """True when every cell on the segment between cell centres a and b is traversable and at
     least ``min_clearance`` m from the nearest occupied cell."""
     n = int(max(abs(b[0] - a[0]), abs(b[1] - a[1])) * 2) + 1
     rr = np.rint(np.linspace(a[0], b[0], n + 1)).astype(int)
     cc = np.rint(np.linspace(a[1], b[1], n + 1)).astype(int)
-    return bool(grid.traversable[rr, cc].all() and (grid.clearance[rr, cc] >= min_clearance - 1e-9).all())
+    return bool(
+        grid.traversable[rr, cc].all() and (grid.clearance[rr, cc] >= min_clearance - 1e-9).all()
+    )
 
 
-def path_waypoints(grid: PlanGrid, path: list[tuple[int, int]], max_spacing: float,
-                   comfort: float = 0.45) -> list[tuple[float, float]]:
+def path_waypoints(
+    grid: PlanGrid, path: list[tuple[int, int]], max_spacing: float, comfort: float = 0.45
+) -> list[tuple[float, float]]:
     """Waypoints (x, y) m along a cell path: repeatedly the farthest cell, at most ``max_spacing`` m
     on, whose straight segment stays on traversable cells with a clearance of at least ``comfort``
     m, or of the path's own smallest clearance in between where the path is tighter (so shortcuts
@@ -193,7 +234,9 @@ def path_waypoints(grid: PlanGrid, path: list[tuple[int, int]], max_spacing: flo
     clear = np.array([grid.clearance[c] for c in path])
     while i < len(path) - 1:
         j = min(len(path) - 1, i + max_cells)
-        while j > i + 1 and not line_clear(grid, path[i], path[j], min(comfort, float(clear[i:j + 1].min()))):
+        while j > i + 1 and not line_clear(
+            grid, path[i], path[j], min(comfort, float(clear[i : j + 1].min()))
+        ):
             j -= 1
         out.append(path[j])
         i = j

@@ -25,13 +25,15 @@ from muqi_graph.io.atomic import atomic_path
 
 class LivePlot(ExplorerHooks):
     """Args:
-        folder: where the PNG frames go (created); None: no frames.
-        window: also show a matplotlib window (the caller checks that a display exists).
-        period_s: mission time between frames, s.
-        scale: pixels per map cell in the frames.
+    folder: where the PNG frames go (created); None: no frames.
+    window: also show a matplotlib window (the caller checks that a display exists).
+    period_s: mission time between frames, s.
+    scale: pixels per map cell in the frames.
     """
 
-    def __init__(self, folder: Path | None, window: bool = False, period_s: float = 5.0, scale: int = 2) -> None:
+    def __init__(
+        self, folder: Path | None, window: bool = False, period_s: float = 5.0, scale: int = 2
+    ) -> None:
         self.folder = None if folder is None else Path(folder)
         self.window = window
         self.period_s = period_s
@@ -44,7 +46,9 @@ class LivePlot(ExplorerHooks):
             try:
                 self.folder.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
-                raise OutputError(f"{self.folder}: cannot create the plot folder: {exc.strerror or exc}") from None
+                raise OutputError(
+                    f"{self.folder}: cannot create the plot folder: {exc.strerror or exc}"
+                ) from None
 
     def scan_update(self, t: float, slam) -> None:
         x, y, _ = slam.pose()
@@ -80,8 +84,11 @@ class LivePlot(ExplorerHooks):
         cx, cy = px(x, y)
         r = 0.18 / cfg.cell * s
         draw.ellipse([cx - r, cy - r, cx + r, cy + r], outline=(30, 60, 220), width=max(1, s // 2))
-        draw.line([(cx, cy), (cx + r * 1.6 * math.cos(yaw), cy - r * 1.6 * math.sin(yaw))], fill=(30, 60, 220),
-                  width=max(1, s // 2))
+        draw.line(
+            [(cx, cy), (cx + r * 1.6 * math.cos(yaw), cy - r * 1.6 * math.sin(yaw))],
+            fill=(30, 60, 220),
+            width=max(1, s // 2),
+        )
         return np.asarray(im)
 
     def _write(self, t: float, img: np.ndarray) -> None:

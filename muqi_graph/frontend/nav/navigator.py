@@ -22,12 +22,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from muqi_graph.frontend.settings import ControllerConfig
-from muqi_graph.hardware.settings import RobotConfig
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, astar
 from muqi_graph.frontend.nav.potential_field import FieldStep, Obstacles, field_step
 from muqi_graph.frontend.nav.settings import NavConfig
 from muqi_graph.frontend.polar import polar_command
+from muqi_graph.frontend.settings import ControllerConfig
+from muqi_graph.hardware.settings import RobotConfig
 
 
 def _wrap(a: float) -> float:
@@ -38,7 +38,7 @@ def _wrap(a: float) -> float:
 class NavStatus:
     """What the last navigation step did."""
 
-    mode: str = "idle"            # idle | field | escape | settle | done | blocked
+    mode: str = "idle"  # idle | field | escape | settle | done | blocked
     waypoint: int = 0
     local_minima: int = 0
     step: FieldStep | None = None
@@ -66,11 +66,15 @@ class Navigator:
         self._remaining = 0.0
 
     # -- route -------------------------------------------------------------------------------
-    def set_route(self, waypoints: list[tuple[float, float]], final_yaw: float | None = None) -> None:
+    def set_route(
+        self, waypoints: list[tuple[float, float]], final_yaw: float | None = None
+    ) -> None:
         """Drive through ``waypoints``; settle on the last one with ``final_yaw`` when given."""
         self.waypoints = list(waypoints)
         self.final_yaw = final_yaw
-        self.status = NavStatus(mode="field" if waypoints else "done", local_minima=self.status.local_minima)
+        self.status = NavStatus(
+            mode="field" if waypoints else "done", local_minima=self.status.local_minima
+        )
         self._history.clear()
         self._escape = None
         self._target = None
@@ -89,7 +93,13 @@ class Navigator:
         self._target = None
 
     # -- one navigation step -----------------------------------------------------------------
-    def update(self, t: float, pose: tuple[float, float, float], obstacles: Obstacles, grid: PlanGrid | None) -> None:
+    def update(
+        self,
+        t: float,
+        pose: tuple[float, float, float],
+        obstacles: Obstacles,
+        grid: PlanGrid | None,
+    ) -> None:
         """Recompute the intermediate goal from the pose (x, y, yaw), the obstacles and the grid."""
         st = self.status
         if st.mode in ("idle", "done", "blocked"):
@@ -114,7 +124,9 @@ class Navigator:
                 st.mode = "settle"  # close in with the polar controller alone, to the exact pose
                 self._target = (wx, wy, self.final_yaw)
                 self._speed = cfg.speed_near
-                if dist < cfg.goal_tolerance and abs(_wrap(self.final_yaw - pose[2])) < math.radians(self.ctrl.heading_tolerance_deg):
+                if dist < cfg.goal_tolerance and abs(
+                    _wrap(self.final_yaw - pose[2])
+                ) < math.radians(self.ctrl.heading_tolerance_deg):
                     st.mode = "done"
                     self._target = None
                 return
@@ -132,8 +144,10 @@ class Navigator:
         window = cfg.stall_window_s * (2.0 if self._escape is not None else 1.0)
         while self._history and t - self._history[0][0] > window:
             self._history.popleft()
-        stalled = (t - self._history[0][0] >= 0.95 * window
-                   and self._history[0][1] - progress_dist < cfg.stall_progress)
+        stalled = (
+            t - self._history[0][0] >= 0.95 * window
+            and self._history[0][1] - progress_dist < cfg.stall_progress
+        )
         flat = step.gradient_norm < cfg.min_gradient and dist > cfg.waypoint_tolerance
         if (stalled or flat) and self._escape is None:
             st.local_minima += 1
@@ -153,11 +167,17 @@ class Navigator:
             st.mode = "blocked"
             self._target = None
             return
-        heading = math.atan2(step.goal[1] - y, step.goal[0] - x) if (step.goal[0], step.goal[1]) != (x, y) else pose[2]
+        heading = (
+            math.atan2(step.goal[1] - y, step.goal[0] - x)
+            if (step.goal[0], step.goal[1]) != (x, y)
+            else pose[2]
+        )
         self._target = (step.goal[0], step.goal[1], heading)
         self._speed = step.speed
 
-    def _plan(self, grid: PlanGrid | None, a: tuple[float, float], b: tuple[float, float]) -> list[tuple[float, float]] | None:
+    def _plan(
+        self, grid: PlanGrid | None, a: tuple[float, float], b: tuple[float, float]
+    ) -> list[tuple[float, float]] | None:
         if grid is None:
             return None
         s = grid.nearest_traversable(a[0], a[1], 0.6)

@@ -78,7 +78,9 @@ def attractive_gradient(q: np.ndarray, goal: np.ndarray, zeta: float) -> np.ndar
     return zeta * (np.atleast_2d(q) - np.asarray(goal, float))
 
 
-def repulsive_potential(q: np.ndarray, obstacles: Obstacles, eta: float, q_star: float) -> np.ndarray:
+def repulsive_potential(
+    q: np.ndarray, obstacles: Obstacles, eta: float, q_star: float
+) -> np.ndarray:
     """Eq. 2.6 summed over the obstacles, at points q (M, 2) -> (M,). Inside an obstacle point (D = 0): inf."""
     d, _ = obstacles.nearest(q)
     with np.errstate(divide="ignore"):
@@ -86,7 +88,9 @@ def repulsive_potential(q: np.ndarray, obstacles: Obstacles, eta: float, q_star:
     return u.sum(axis=0) if len(u) else np.zeros(len(np.atleast_2d(q)))
 
 
-def repulsive_gradient(q: np.ndarray, obstacles: Obstacles, eta: float, q_star: float) -> np.ndarray:
+def repulsive_gradient(
+    q: np.ndarray, obstacles: Obstacles, eta: float, q_star: float
+) -> np.ndarray:
     """Eq. 2.7 summed over the obstacles, at points q (M, 2) -> (M, 2)."""
     q = np.atleast_2d(q)
     d, c = obstacles.nearest(q)
@@ -95,14 +99,15 @@ def repulsive_gradient(q: np.ndarray, obstacles: Obstacles, eta: float, q_star: 
         dk = np.maximum(d[k], 1e-9)
         inside = dk <= q_star
         grad_d = (q - c[k]) / dk[:, None]
-        mag = eta * (1.0 / q_star - 1.0 / dk) / dk ** 2
+        mag = eta * (1.0 / q_star - 1.0 / dk) / dk**2
         g += np.where(inside[:, None], mag[:, None] * grad_d, 0.0)
     return g
 
 
-def total_gradient(q: np.ndarray, goal: np.ndarray, obstacles: Obstacles, zeta: float, eta: float,
-                   q_star: float) -> np.ndarray:
-    """grad U = grad U_att + grad U_rep (eq. 2.3) at q (M, 2) -> (M, 2)."""
+def total_gradient(
+    q: np.ndarray, goal: np.ndarray, obstacles: Obstacles, zeta: float, eta: float, q_star: float
+) -> np.ndarray:
+    """Grad U = grad U_att + grad U_rep (eq. 2.3) at q (M, 2) -> (M, 2)."""
     return attractive_gradient(q, goal, zeta) + repulsive_gradient(q, obstacles, eta, q_star)
 
 
@@ -131,8 +136,13 @@ class FieldStep:
         return float(np.hypot(*self.gradient))
 
 
-def field_step(q: tuple[float, float], goal: tuple[float, float], obstacles: Obstacles, cfg: NavConfig,
-               step: float | None = None) -> FieldStep:
+def field_step(
+    q: tuple[float, float],
+    goal: tuple[float, float],
+    obstacles: Obstacles,
+    cfg: NavConfig,
+    step: float | None = None,
+) -> FieldStep:
     """The next intermediate goal from q toward ``goal``: ``step`` m down the gradient of U."""
     step = cfg.step if step is None else step
     qa = np.asarray(q, float)
@@ -150,8 +160,15 @@ def field_step(q: tuple[float, float], goal: tuple[float, float], obstacles: Obs
     return FieldStep((float(nxt[0]), float(nxt[1])), (float(g[0]), float(g[1])), clearance, speed)
 
 
-def descend(start: tuple[float, float], goal: tuple[float, float], obstacles: Obstacles, cfg: NavConfig,
-            step: float | None = None, tolerance: float = 0.05, max_steps: int = 2000) -> np.ndarray:
+def descend(
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    obstacles: Obstacles,
+    cfg: NavConfig,
+    step: float | None = None,
+    tolerance: float = 0.05,
+    max_steps: int = 2000,
+) -> np.ndarray:
     """The path of repeated field steps from ``start`` (the thesis' white dots of Fig. 3.10):
     (K, 2) positions, ending within ``tolerance`` of the goal or after ``max_steps``."""
     q = (float(start[0]), float(start[1]))

@@ -17,8 +17,8 @@ from muqi_graph.config import MuqiConfig
 from muqi_graph.frontend.nav.explorer import ExplorerHooks
 from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.frontend.recorder import FRAME_ODOM, TF_TOPIC, MissionRecorder
-from muqi_graph.hardware.interface import Reading
 from muqi_graph.geometry import quat_from_yaw
+from muqi_graph.hardware.interface import Reading
 from muqi_graph.io import cdr
 from muqi_graph.io import ros_messages as rm
 
@@ -38,8 +38,15 @@ def occupancy_values(lo: np.ndarray) -> np.ndarray:
 class ExplorationRecorder(MissionRecorder, ExplorerHooks):
     """Mission recorder that is also the explorer's hooks."""
 
-    def __init__(self, config: MuqiConfig, out: str | Path, *, overwrite: bool = False,
-                 map_topic: str = "/map", pose_topic: str = "/pf/pose") -> None:
+    def __init__(
+        self,
+        config: MuqiConfig,
+        out: str | Path,
+        *,
+        overwrite: bool = False,
+        map_topic: str = "/map",
+        pose_topic: str = "/pf/pose",
+    ) -> None:
         super().__init__(config, out, overwrite=overwrite)
         self.map_topic = map_topic
         self.pose_topic = pose_topic
@@ -50,7 +57,9 @@ class ExplorationRecorder(MissionRecorder, ExplorerHooks):
     def reading(self, reading: Reading) -> None:
         self.record(reading)
 
-    def command(self, t: float, v: float, w: float) -> None:  # same signature as MissionRecorder.command
+    def command(
+        self, t: float, v: float, w: float
+    ) -> None:  # same signature as MissionRecorder.command
         super().command(t, v, w)
 
     def event(self, t: float, kind: str, data: dict | None = None) -> None:
@@ -67,13 +76,21 @@ class ExplorationRecorder(MissionRecorder, ExplorerHooks):
         ts = rm._t
         stamp = self.ns(t)
         q = quat_from_yaw(yaw)
-        pose = ts("geometry_msgs/msg/Pose")(position=ts("geometry_msgs/msg/Point")(x=x, y=y, z=0.0),
-                                             orientation=ts("geometry_msgs/msg/Quaternion")(x=q[0], y=q[1], z=q[2], w=q[3]))
-        msg = ts(POSE_COV)(header=rm.header(stamp, FRAME_MAP),
-                           pose=ts("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=c36))
+        pose = ts("geometry_msgs/msg/Pose")(
+            position=ts("geometry_msgs/msg/Point")(x=x, y=y, z=0.0),
+            orientation=ts("geometry_msgs/msg/Quaternion")(x=q[0], y=q[1], z=q[2], w=q[3]),
+        )
+        msg = ts(POSE_COV)(
+            header=rm.header(stamp, FRAME_MAP),
+            pose=ts("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=c36),
+        )
         self._write(self.pose_topic, t, msg)
         mx, my, myaw = (float(v) for v in slam.T_map_odom)
-        self._write_raw(TF_TOPIC, t, cdr.tf_single(stamp, FRAME_MAP, FRAME_ODOM, (mx, my, 0.0), quat_from_yaw(myaw)))
+        self._write_raw(
+            TF_TOPIC,
+            t,
+            cdr.tf_single(stamp, FRAME_MAP, FRAME_ODOM, (mx, my, 0.0), quat_from_yaw(myaw)),
+        )
 
     def map_update(self, t: float, slam: OnlineSlam) -> None:
         lo, x0, y0 = slam.dense_map()
@@ -81,8 +98,16 @@ class ExplorationRecorder(MissionRecorder, ExplorerHooks):
         stamp = self.ns(t)
         H, W = lo.shape
         info = ts("nav_msgs/msg/MapMetaData")(
-            map_load_time=rm.stamp(stamp), resolution=float(slam.cfg.cell), width=int(W), height=int(H),
-            origin=ts("geometry_msgs/msg/Pose")(position=ts("geometry_msgs/msg/Point")(x=float(x0), y=float(y0), z=0.0),
-                                                orientation=ts("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0)))
-        msg = ts(OCCUPANCY_GRID)(header=rm.header(stamp, FRAME_MAP), info=info, data=occupancy_values(lo).ravel())
+            map_load_time=rm.stamp(stamp),
+            resolution=float(slam.cfg.cell),
+            width=int(W),
+            height=int(H),
+            origin=ts("geometry_msgs/msg/Pose")(
+                position=ts("geometry_msgs/msg/Point")(x=float(x0), y=float(y0), z=0.0),
+                orientation=ts("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+        )
+        msg = ts(OCCUPANCY_GRID)(
+            header=rm.header(stamp, FRAME_MAP), info=info, data=occupancy_values(lo).ravel()
+        )
         self._write(self.map_topic, t, msg)

@@ -25,8 +25,9 @@ class SafetyWatchdog:
         self.proximity_stops = 0
         self._active: str | None = None
 
-    def filter(self, t: float, last_scan_t: float, v: float, w: float,
-               points_base: np.ndarray | None) -> tuple[float, float, str | None]:
+    def filter(
+        self, t: float, last_scan_t: float, v: float, w: float, points_base: np.ndarray | None
+    ) -> tuple[float, float, str | None]:
         """(v, w, reason): the command to send and why it was cut (None = untouched).
 
         Args:

@@ -38,21 +38,34 @@ from muqi_graph.io.carmen import LaserScans
 
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
-                     math.atan2(math.sin(a[2] + b[2]), math.cos(a[2] + b[2]))])
+    return np.array(
+        [
+            a[0] + c * b[0] - s * b[1],
+            a[1] + s * b[0] + c * b[1],
+            math.atan2(math.sin(a[2] + b[2]), math.cos(a[2] + b[2])),
+        ]
+    )
 
 
 def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Pose of b in a's frame (a^-1 * b)."""
     c, s = math.cos(a[2]), math.sin(a[2])
     dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2]))])
+    return np.array(
+        [
+            c * dx + s * dy,
+            -s * dx + c * dy,
+            math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2])),
+        ]
+    )
 
 
 def transform_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Points (M, 2) of a frame at planar ``pose`` (x, y, yaw) expressed in the parent frame."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.column_stack([pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]])
+    return np.column_stack(
+        [pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]]
+    )
 
 
 def low_variance_resample(w: np.ndarray, u0: float) -> np.ndarray:
@@ -66,9 +79,9 @@ def low_variance_resample(w: np.ndarray, u0: float) -> np.ndarray:
 
 @dataclass
 class PFResult:
-    t: np.ndarray                 # (N,) scan timestamps
-    poses: np.ndarray             # (N, 3) best particle's pose at every scan
-    update_scans: np.ndarray      # indices of the scans that were filter updates
+    t: np.ndarray  # (N,) scan timestamps
+    poses: np.ndarray  # (N, 3) best particle's pose at every scan
+    update_scans: np.ndarray  # indices of the scans that were filter updates
     best: int
     maps: TileMaps
     stats: dict = field(default_factory=dict)
@@ -83,7 +96,9 @@ class ParticleFilter:
         self.maps = TileMaps(self.P, cfg.cell)
         self.poses = np.zeros((self.P, 3))
         self.logw = np.zeros(self.P)
-        self._medoid_key: bytes | None = None  # poses and weights the cached medoid was computed from
+        self._medoid_key: bytes | None = (
+            None  # poses and weights the cached medoid was computed from
+        )
         self._medoid = 0
         # log-weight summed over all updates, carried through resampling (gmapping's weightSum):
         # picks the best particle when resampling made the weights equal
@@ -121,10 +136,18 @@ class ParticleFilter:
         idx = np.nonzero(m)[0]
         fine = idx[:: cfg.match_beam_step]
         coarse = idx[:: 2 * cfg.match_beam_step]
+
         def sel(k):
-            return (np.ascontiguousarray(bx[k]), np.ascontiguousarray(by[k]),
-                    np.ascontiguousarray(ca[k]), np.ascontiguousarray(sa[k]))
-        return dict(bx=bx, by=by, hit=hit, trace=trace, fine=sel(fine), coarse=sel(coarse), n_fine=len(fine))
+            return (
+                np.ascontiguousarray(bx[k]),
+                np.ascontiguousarray(by[k]),
+                np.ascontiguousarray(ca[k]),
+                np.ascontiguousarray(sa[k]),
+            )
+
+        return dict(
+            bx=bx, by=by, hit=hit, trace=trace, fine=sel(fine), coarse=sel(coarse), n_fine=len(fine)
+        )
 
     # -- tree ----------------------------------------------------------------------------------
     def _add_nodes(self, scan: int, poses: np.ndarray, parents: np.ndarray) -> None:
@@ -150,16 +173,30 @@ class ParticleFilter:
     # -- filter --------------------------------------------------------------------------------
     def _insert(self, i: int, beams: dict) -> None:
         c = self.cfg
-        self.maps.integrate(self.poses, self.lox, self.loy, beams["bx"], beams["by"], beams["hit"], beams["trace"],
-                            c.l_occ, c.l_free, c.l_min, c.l_max, beams.get("w_occ"),
-                            beams.get("trace_frac"))
+        self.maps.integrate(
+            self.poses,
+            self.lox,
+            self.loy,
+            beams["bx"],
+            beams["by"],
+            beams["hit"],
+            beams["trace"],
+            c.l_occ,
+            c.l_free,
+            c.l_min,
+            c.l_max,
+            beams.get("w_occ"),
+            beams.get("trace_frac"),
+        )
 
     def _stationary(self, i: int) -> bool:
         """Odometry at scan i is where it was at the first scan (within 1 mm, 1 mrad)."""
         o0 = self.scans.odom_pose[self.updates[0]]
         o1 = self.scans.odom_pose[i]
-        return (math.hypot(o1[0] - o0[0], o1[1] - o0[1]) < 1e-3
-                and abs(math.atan2(math.sin(o1[2] - o0[2]), math.cos(o1[2] - o0[2]))) < 1e-3)
+        return (
+            math.hypot(o1[0] - o0[0], o1[1] - o0[1]) < 1e-3
+            and abs(math.atan2(math.sin(o1[2] - o0[2]), math.cos(o1[2] - o0[2]))) < 1e-3
+        )
 
     def _triggered(self, i: int) -> bool:
         c = self.cfg
@@ -169,7 +206,10 @@ class ParticleFilter:
             return True
         if abs(math.atan2(math.sin(o1[2] - o0[2]), math.cos(o1[2] - o0[2]))) >= c.angular_update:
             return True
-        if c.temporal_update > 0 and self.scans.t[i] - self.scans.t[self.last_update] >= c.temporal_update:
+        if (
+            c.temporal_update > 0
+            and self.scans.t[i] - self.scans.t[self.last_update] >= c.temporal_update
+        ):
             return True
         return False
 
@@ -206,19 +246,57 @@ class ParticleFilter:
         matched = np.zeros(self.P, np.bool_)
         match = np.empty((self.P, 3))
         k = c.cell * c.cell / (2 * c.sigma * c.sigma)
-        cap = ((c.window + 0.5) * c.cell) ** 2 / (2 * c.sigma ** 2)
-        cap_c = ((c.coarse_window + 0.5) * c.cell) ** 2 / (2 * c.sigma ** 2)
+        cap = ((c.window + 0.5) * c.cell) ** 2 / (2 * c.sigma**2)
+        cap_c = ((c.coarse_window + 0.5) * c.cell) ** 2 / (2 * c.sigma**2)
         m = self.maps
-        propose(self.poses, self.scans.odom_pose[self.last_update].copy(), self.scans.odom_pose[i].copy(),
-                bx, by, ux, uy, bxc, byc, uxc, uyc, m.table, m.tx0, m.ty0, m.lo, m.mx, m.my, m.inv_res,
-                c.window, c.coarse_window, k, cap, cap_c, c.step_linear, c.step_angular, c.refinements,
-                c.match_fine_levels, int(math.ceil(c.min_match_fraction * beams["n_fine"])), c.coarse_skip_fraction,
-                np.array([c.alpha1, c.alpha2, c.alpha3, c.alpha4]), c.min_trans_std, c.min_rot_std,
-                c.proposal_delta_linear, c.proposal_delta_angular, c.proposal_min_std_linear,
-                c.proposal_min_std_angular, c.weight_gain, z, new, inc, matched, match, c.match_prior)
+        propose(
+            self.poses,
+            self.scans.odom_pose[self.last_update].copy(),
+            self.scans.odom_pose[i].copy(),
+            bx,
+            by,
+            ux,
+            uy,
+            bxc,
+            byc,
+            uxc,
+            uyc,
+            m.table,
+            m.tx0,
+            m.ty0,
+            m.lo,
+            m.mx,
+            m.my,
+            m.inv_res,
+            c.window,
+            c.coarse_window,
+            k,
+            cap,
+            cap_c,
+            c.step_linear,
+            c.step_angular,
+            c.refinements,
+            c.match_fine_levels,
+            int(math.ceil(c.min_match_fraction * beams["n_fine"])),
+            c.coarse_skip_fraction,
+            np.array([c.alpha1, c.alpha2, c.alpha3, c.alpha4]),
+            c.min_trans_std,
+            c.min_rot_std,
+            c.proposal_delta_linear,
+            c.proposal_delta_angular,
+            c.proposal_min_std_linear,
+            c.proposal_min_std_angular,
+            c.weight_gain,
+            z,
+            new,
+            inc,
+            matched,
+            match,
+            c.match_prior,
+        )
         self.last_prior = self.poses.copy()  # diagnostics of the last update: poses before it,
-        self.last_match = match              # each particle's scan match, whether it was accepted,
-        self.last_matched = matched          # and its log-weight increment
+        self.last_match = match  # each particle's scan match, whether it was accepted,
+        self.last_matched = matched  # and its log-weight increment
         self.last_inc = inc
         self.last_new = new.copy()
         self.logw += inc
@@ -253,8 +331,8 @@ class ParticleFilter:
     def _params(self) -> tuple:
         c = self.cfg
         k = c.cell * c.cell / (2 * c.sigma * c.sigma)
-        cap = ((c.window + 0.5) * c.cell) ** 2 / (2 * c.sigma ** 2)
-        cap_c = ((c.coarse_window + 0.5) * c.cell) ** 2 / (2 * c.sigma ** 2)
+        cap = ((c.window + 0.5) * c.cell) ** 2 / (2 * c.sigma**2)
+        cap_c = ((c.coarse_window + 0.5) * c.cell) ** 2 / (2 * c.sigma**2)
         return k, cap, cap_c
 
     def _match_between(self, i: int) -> None:
@@ -269,10 +347,37 @@ class ParticleFilter:
         bxc, byc, uxc, uyc = beams["coarse"]
         k, cap, cap_c = self._params()
         m = self.maps
-        x, y, th, _, near = match_one(b, pred[0], pred[1], pred[2], bx, by, ux, uy, bxc, byc, uxc, uyc, m.table,
-                                      m.tx0, m.ty0, m.lo, m.mx, m.my, m.inv_res, c.window, c.coarse_window, k, cap,
-                                      cap_c, c.step_linear, c.step_angular, c.refinements, c.match_fine_levels,
-                                      c.coarse_skip_fraction)
+        x, y, th, _, near = match_one(
+            b,
+            pred[0],
+            pred[1],
+            pred[2],
+            bx,
+            by,
+            ux,
+            uy,
+            bxc,
+            byc,
+            uxc,
+            uyc,
+            m.table,
+            m.tx0,
+            m.ty0,
+            m.lo,
+            m.mx,
+            m.my,
+            m.inv_res,
+            c.window,
+            c.coarse_window,
+            k,
+            cap,
+            cap_c,
+            c.step_linear,
+            c.step_angular,
+            c.refinements,
+            c.match_fine_levels,
+            c.coarse_skip_fraction,
+        )
         if near >= c.min_match_fraction * beams["n_fine"]:
             self.between[i] = relative(self.poses[b], np.array([x, y, th]))
 
@@ -285,16 +390,43 @@ class ParticleFilter:
         """Insert one scan's beams into particle 0's map of ``maps`` at ``pose`` (3,)."""
         c = self.cfg
         from muqi_graph.frontend.pf.grid import integrate_scans
+
         m = maps
         bx, by = beams["bx"], beams["by"]
         reach = float(np.sqrt(bx[beams["hit"]] ** 2 + by[beams["hit"]] ** 2).max(initial=1.0)) + 1.0
         x, y = pose[0], pose[1]
         m.ensure_covers(x - reach, y - reach, x + reach, y + reach)
         one = np.ascontiguousarray(np.asarray(pose, np.float64).reshape(1, 3))
-        while integrate_scans(0, one, self.lox, self.loy, bx, by, beams["hit"], beams["trace"], m.inv_res,
-                              c.l_occ, c.l_free, c.l_min, c.l_max, m.table, m.tx0, m.ty0, m.lo, m.mx, m.my,
-                              m.cnt, m.refcnt, m.free_stack, m.nfree, beams.get("w_occ"),
-                              beams.get("trace_frac")) < 1:
+        while (
+            integrate_scans(
+                0,
+                one,
+                self.lox,
+                self.loy,
+                bx,
+                by,
+                beams["hit"],
+                beams["trace"],
+                m.inv_res,
+                c.l_occ,
+                c.l_free,
+                c.l_min,
+                c.l_max,
+                m.table,
+                m.tx0,
+                m.ty0,
+                m.lo,
+                m.mx,
+                m.my,
+                m.cnt,
+                m.refcnt,
+                m.free_stack,
+                m.nfree,
+                beams.get("w_occ"),
+                beams.get("trace_frac"),
+            )
+            < 1
+        ):
             m.grow_pool()
 
     def insert_one(self, maps: TileMaps, i: int, pose: np.ndarray) -> None:
@@ -391,8 +523,17 @@ class ParticleFilter:
             "update_ms_median": float(np.median(us) * 1e3),
             "update_ms_p95": float(np.percentile(us, 95) * 1e3),
             "neff_min": float(min(self.neff)) if self.neff else float(self.P),
-            "matched_fraction_mean": float(np.mean(self.matched_fraction)) if self.matched_fraction else 1.0,
+            "matched_fraction_mean": float(np.mean(self.matched_fraction))
+            if self.matched_fraction
+            else 1.0,
             "tiles_in_use": self.maps.tiles_in_use,
-            "map_memory_mb": self.maps.memory_bytes() / 2 ** 20,
+            "map_memory_mb": self.maps.memory_bytes() / 2**20,
         }
-        return PFResult(t=self.scans.t.copy(), poses=poses, update_scans=upd, best=b, maps=self.maps, stats=stats)
+        return PFResult(
+            t=self.scans.t.copy(),
+            poses=poses,
+            update_scans=upd,
+            best=b,
+            maps=self.maps,
+            stats=stats,
+        )

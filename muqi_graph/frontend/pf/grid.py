@@ -65,8 +65,33 @@ def _add_free(lo, tid, ly, lx, l_free, l_min):
 
 
 @njit(cache=True)
-def integrate_scans(start_p, poses, lox, loy, bx, by, hit, trace, inv_res, l_occ, l_free, l_min, l_max,
-                    table, tx0, ty0, lo, mx, my, cnt, refcnt, free_stack, nfree, w_occ=None, trace_frac=None):
+def integrate_scans(
+    start_p,
+    poses,
+    lox,
+    loy,
+    bx,
+    by,
+    hit,
+    trace,
+    inv_res,
+    l_occ,
+    l_free,
+    l_min,
+    l_max,
+    table,
+    tx0,
+    ty0,
+    lo,
+    mx,
+    my,
+    cnt,
+    refcnt,
+    free_stack,
+    nfree,
+    w_occ=None,
+    trace_frac=None,
+):
     """Insert one scan into the maps of particles start_p.. (robot poses ``poses`` (P, 3)).
 
     ``bx, by`` (B,): beam end points in the robot frame (m), clipped to the usable range;
@@ -99,8 +124,9 @@ def integrate_scans(start_p, poses, lox, loy, bx, by, hit, trace, inv_res, l_occ
             x1 = max(x1, ex)
             y0 = min(y0, ey)
             y1 = max(y1, ey)
-        ntiles = ((int(math.floor(x1)) >> TILE_SHIFT) - (int(math.floor(x0)) >> TILE_SHIFT) + 1) * \
-                 ((int(math.floor(y1)) >> TILE_SHIFT) - (int(math.floor(y0)) >> TILE_SHIFT) + 1)
+        ntiles = ((int(math.floor(x1)) >> TILE_SHIFT) - (int(math.floor(x0)) >> TILE_SHIFT) + 1) * (
+            (int(math.floor(y1)) >> TILE_SHIFT) - (int(math.floor(y0)) >> TILE_SHIFT) + 1
+        )
         if ntiles > nfree[0]:
             return p
         cx0 = int(math.floor(ox))
@@ -134,7 +160,9 @@ def integrate_scans(start_p, poses, lox, loy, bx, by, hit, trace, inv_res, l_occ
                     jx = (x >> TILE_SHIFT) - tx0
                     jy = (y >> TILE_SHIFT) - ty0
                     if jx != last_jx or jy != last_jy:
-                        tid = _writable(table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree)
+                        tid = _writable(
+                            table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree
+                        )
                         last_jx = jx
                         last_jy = jy
                     _add_free(lo, tid, y & TMASK, x & TMASK, l_free, l_min)
@@ -232,7 +260,7 @@ class TileMaps:
         k = int(self.nfree[0])
         fs[:k] = self.free_stack[:k]
         added = np.arange(new - 1, old - 1, -1, dtype=np.int32)
-        fs[k:k + len(added)] = added
+        fs[k : k + len(added)] = added
         self.free_stack = fs
         self.nfree = np.array([k + len(added)], np.int64)
 
@@ -248,7 +276,14 @@ class TileMaps:
         ty_lo = int(math.floor(y0 * self.inv_res)) >> TILE_SHIFT
         ty_hi = int(math.floor(y1 * self.inv_res)) >> TILE_SHIFT
         H, W = self.table.shape[1:]
-        if H and W and tx_lo >= self.tx0 and ty_lo >= self.ty0 and tx_hi < self.tx0 + W and ty_hi < self.ty0 + H:
+        if (
+            H
+            and W
+            and tx_lo >= self.tx0
+            and ty_lo >= self.ty0
+            and tx_hi < self.tx0 + W
+            and ty_hi < self.ty0 + H
+        ):
             return
         if H and W:
             tx_lo, ty_lo = min(tx_lo, self.tx0), min(ty_lo, self.ty0)
@@ -260,32 +295,79 @@ class TileMaps:
         new = np.full((self.P, ty_hi - ty_lo + 1, tx_hi - tx_lo + 1), -1, np.int32)
         if H and W:
             oy, ox = self.ty0 - ty_lo, self.tx0 - tx_lo
-            new[:, oy:oy + H, ox:ox + W] = self.table
+            new[:, oy : oy + H, ox : ox + W] = self.table
         self.table = new
         self.tx0, self.ty0 = tx_lo, ty_lo
 
     # -- operations ----------------------------------------------------------------------------
-    def integrate(self, poses: np.ndarray, lox: float, loy: float, bx: np.ndarray, by: np.ndarray,
-                  hit: np.ndarray, trace: np.ndarray, l_occ: float, l_free: float, l_min: float, l_max: float,
-                  w_occ: np.ndarray | None = None, trace_frac: np.ndarray | None = None) -> None:
+    def integrate(
+        self,
+        poses: np.ndarray,
+        lox: float,
+        loy: float,
+        bx: np.ndarray,
+        by: np.ndarray,
+        hit: np.ndarray,
+        trace: np.ndarray,
+        l_occ: float,
+        l_free: float,
+        l_min: float,
+        l_max: float,
+        w_occ: np.ndarray | None = None,
+        trace_frac: np.ndarray | None = None,
+    ) -> None:
         """Insert one scan into every particle's map (poses (P, 3) robot poses); ``w_occ`` (B,):
         per-beam weight of ``l_occ`` (None: 1); ``trace_frac`` (B,): traced fraction of each beam
         (None: all of it); see :func:`integrate_scans`."""
         poses = np.ascontiguousarray(poses, dtype=np.float64)
-        reach = float(np.sqrt(bx * bx + by * by).max(initial=0.0)) + math.hypot(lox, loy) + 2 * self.cell
-        self.ensure_covers(poses[:, 0].min() - reach, poses[:, 1].min() - reach,
-                           poses[:, 0].max() + reach, poses[:, 1].max() + reach)
+        reach = (
+            float(np.sqrt(bx * bx + by * by).max(initial=0.0))
+            + math.hypot(lox, loy)
+            + 2 * self.cell
+        )
+        self.ensure_covers(
+            poses[:, 0].min() - reach,
+            poses[:, 1].min() - reach,
+            poses[:, 0].max() + reach,
+            poses[:, 1].max() + reach,
+        )
         p = 0
         while p < self.P:
-            p = integrate_scans(p, poses, lox, loy, bx, by, hit, trace, self.inv_res, l_occ, l_free, l_min, l_max,
-                                self.table, self.tx0, self.ty0, self.lo, self.mx, self.my, self.cnt,
-                                self.refcnt, self.free_stack, self.nfree, w_occ, trace_frac)
+            p = integrate_scans(
+                p,
+                poses,
+                lox,
+                loy,
+                bx,
+                by,
+                hit,
+                trace,
+                self.inv_res,
+                l_occ,
+                l_free,
+                l_min,
+                l_max,
+                self.table,
+                self.tx0,
+                self.ty0,
+                self.lo,
+                self.mx,
+                self.my,
+                self.cnt,
+                self.refcnt,
+                self.free_stack,
+                self.nfree,
+                w_occ,
+                trace_frac,
+            )
             if p < self.P:
                 self.grow_pool()
 
     def resample(self, idx: np.ndarray) -> None:
         """Particle p takes the map of particle idx[p] (tile references are copied, not cells)."""
-        _resample_tables(self.table, np.asarray(idx, np.int64), self.refcnt, self.free_stack, self.nfree)
+        _resample_tables(
+            self.table, np.asarray(idx, np.int64), self.refcnt, self.free_stack, self.nfree
+        )
 
     def share_from(self, src: int) -> None:
         """Every particle takes particle src's map (used after the first scan)."""
@@ -312,8 +394,8 @@ class TileMaps:
         for jy, jx in zip(ys, xs):
             t = tab[jy, jx]
             r, c = (jy - jy0) * TILE, (jx - jx0) * TILE
-            lo[r:r + TILE, c:c + TILE] = self.lo[t]
-            cnt[r:r + TILE, c:c + TILE] = self.cnt[t]
+            lo[r : r + TILE, c : c + TILE] = self.lo[t]
+            cnt[r : r + TILE, c : c + TILE] = self.cnt[t]
         x0 = (self.tx0 + jx0) * TILE * self.cell
         y0 = (self.ty0 + jy0) * TILE * self.cell
         return lo, cnt, x0, y0

@@ -37,17 +37,19 @@ import numpy as np
 from numba import njit
 from scipy.ndimage import distance_transform_edt
 
-from muqi_graph.solver.pose_graph import optimize_graph
 from muqi_graph.frontend.pf.filter import ParticleFilter, relative, transform_points
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.io.g2o import Edge, PoseGraph
+from muqi_graph.solver.pose_graph import optimize_graph
 
 #: field resolution (m) and likelihood sigma (m) of the coarse and the fine search
 COARSE_RES, COARSE_SIGMA = 0.10, 0.15
 FINE_RES, FINE_SIGMA = 0.025, 0.05
 #: the fine search, two levels: +- (half m, half rad) around the previous level's best, in steps (m, rad)
-FINE_LEVELS = ((0.10, 0.02, math.radians(1.0), math.radians(0.2)),
-               (0.02, 0.005, math.radians(0.2), math.radians(0.05)))
+FINE_LEVELS = (
+    (0.10, 0.02, math.radians(1.0), math.radians(0.2)),
+    (0.02, 0.005, math.radians(0.2), math.radians(0.05)),
+)
 #: query points are thinned to one per cell of this size (m)
 QUERY_THIN = 0.10
 #: sigmas of the path's edges: per node (m, rad) plus per metre travelled and per rad turned
@@ -68,14 +70,18 @@ class LikelihoodField:
     res: float
 
     @classmethod
-    def from_points(cls, pts: np.ndarray, res: float, sigma: float, margin: float) -> "LikelihoodField":
+    def from_points(
+        cls, pts: np.ndarray, res: float, sigma: float, margin: float
+    ) -> LikelihoodField:
         """Field over the bounding box of ``pts`` (M, 2) (map frame, m) plus ``margin``."""
         x0 = float(pts[:, 0].min()) - margin
         y0 = float(pts[:, 1].min()) - margin
         W = int(math.ceil((float(pts[:, 0].max()) + margin - x0) / res)) + 1
         H = int(math.ceil((float(pts[:, 1].max()) + margin - y0) / res)) + 1
         occ = np.zeros((H, W), bool)
-        occ[((pts[:, 1] - y0) / res).astype(np.int64), ((pts[:, 0] - x0) / res).astype(np.int64)] = True
+        occ[
+            ((pts[:, 1] - y0) / res).astype(np.int64), ((pts[:, 0] - x0) / res).astype(np.int64)
+        ] = True
         d = distance_transform_edt(~occ) * res
         return cls(np.exp(-0.5 * (d / sigma) ** 2).astype(np.float32), x0, y0, res)
 
@@ -130,8 +136,12 @@ def _bilinear_scores(field, x0, y0, res, px, py, poses):
                 continue
             ax = fx - ix
             ay = fy - iy
-            acc += ((1 - ax) * (1 - ay) * field[iy, ix] + ax * (1 - ay) * field[iy, ix + 1]
-                    + (1 - ax) * ay * field[iy + 1, ix] + ax * ay * field[iy + 1, ix + 1])
+            acc += (
+                (1 - ax) * (1 - ay) * field[iy, ix]
+                + ax * (1 - ay) * field[iy, ix + 1]
+                + (1 - ax) * ay * field[iy + 1, ix]
+                + ax * ay * field[iy + 1, ix + 1]
+            )
         out[k] = acc / max(M, 1)
     return out
 
@@ -140,15 +150,21 @@ def _bilinear_scores(field, x0, y0, res, px, py, poses):
 class MatchResult:
     """The query's pose in the submap (map frame) and how sure the search is of it."""
 
-    pose: np.ndarray          # (3,) x, y, yaw of the current node
-    score: float              # fine score: mean likelihood of the query points, 0..1
+    pose: np.ndarray  # (3,) x, y, yaw of the current node
+    score: float  # fine score: mean likelihood of the query points, 0..1
     coarse_score: float
-    ambiguity: float          # best coarse score farther than the ambiguity distance / best
-    correction: np.ndarray    # (3,) the match relative to the current estimate
+    ambiguity: float  # best coarse score farther than the ambiguity distance / best
+    correction: np.ndarray  # (3,) the match relative to the current estimate
 
 
-def match_query(sub_pts: np.ndarray, query: np.ndarray, guess: np.ndarray, radius: float, angle: float,
-                ambiguity_distance: float) -> MatchResult:
+def match_query(
+    sub_pts: np.ndarray,
+    query: np.ndarray,
+    guess: np.ndarray,
+    radius: float,
+    angle: float,
+    ambiguity_distance: float,
+) -> MatchResult:
     """Correlative scan-to-submap match of ``query`` (M, 2) (current node frame) against the hits
     ``sub_pts`` (K, 2) (map frame), searched within ``radius`` (m) and ``angle`` (rad) of ``guess``
     (3,), the current node's estimated pose."""
@@ -158,12 +174,24 @@ def match_query(sub_pts: np.ndarray, query: np.ndarray, guess: np.ndarray, radiu
     n_rot = 2 * int(math.ceil(angle / dth)) + 1
     px = np.ascontiguousarray(query[:, 0])
     py = np.ascontiguousarray(query[:, 1])
-    sc = correlative_search(coarse.field, coarse.x0, coarse.y0, coarse.res, px, py, float(guess[0]), float(guess[1]),
-                            float(guess[2]), dth, n_rot, n_half)
+    sc = correlative_search(
+        coarse.field,
+        coarse.x0,
+        coarse.y0,
+        coarse.res,
+        px,
+        py,
+        float(guess[0]),
+        float(guess[1]),
+        float(guess[2]),
+        dth,
+        n_rot,
+        n_half,
+    )
     r, i, j = np.unravel_index(int(np.argmax(sc)), sc.shape)
     best = float(sc[r, i, j])
     per_t = sc.max(axis=0)
-    ii, jj = np.mgrid[0:per_t.shape[0], 0:per_t.shape[1]]
+    ii, jj = np.mgrid[0 : per_t.shape[0], 0 : per_t.shape[1]]
     far = np.hypot(ii - i, jj - j) * COARSE_RES > ambiguity_distance
     second = float(per_t[far].max()) if far.any() else 0.0
     cx = guess[0] + (j - n_half) * COARSE_RES
@@ -181,8 +209,13 @@ def match_query(sub_pts: np.ndarray, query: np.ndarray, guess: np.ndarray, radiu
         k = int(np.argmax(fs))
         pose, score = cand[k].copy(), float(fs[k])
     pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
-    return MatchResult(pose=pose, score=score, coarse_score=best,
-                       ambiguity=second / best if best > 0 else 1.0, correction=relative(guess, pose))
+    return MatchResult(
+        pose=pose,
+        score=score,
+        coarse_score=best,
+        ambiguity=second / best if best > 0 else 1.0,
+        correction=relative(guess, pose),
+    )
 
 
 def thin(points: np.ndarray, cell: float) -> np.ndarray:
@@ -198,12 +231,12 @@ def thin(points: np.ndarray, cell: float) -> np.ndarray:
 class LoopEvent:
     """One accepted loop closure (for the mission log and the benches)."""
 
-    scan: int                 # the current node's scan index
-    old_scan: int             # the old node the edge goes to
+    scan: int  # the current node's scan index
+    old_scan: int  # the old node the edge goes to
     score: float
     ambiguity: float
-    correction: np.ndarray    # (3,) m, m, rad
-    nodes: int                # nodes in the optimised path
+    correction: np.ndarray  # (3,) m, m, rad
+    nodes: int  # nodes in the optimised path
 
 
 @dataclass
@@ -216,14 +249,18 @@ class LoopCloser:
     hist_scans: list[int] = field(default_factory=list)
     hist_poses: list[np.ndarray] = field(default_factory=list)
     hist_meas: list[np.ndarray] = field(default_factory=list)
-    loops: list[tuple[int, int, np.ndarray]] = field(default_factory=list)  # (node a, node b, b in a)
+    loops: list[tuple[int, int, np.ndarray]] = field(
+        default_factory=list
+    )  # (node a, node b, b in a)
     events: list[LoopEvent] = field(default_factory=list)
     checks: int = 0
     refused_score: int = 0
     refused_ambiguous: int = 0
     consistent: int = 0
-    check_seconds: list[float] = field(default_factory=list)    # wall time of each search, s
-    closure_seconds: list[float] = field(default_factory=list)  # ... of each optimisation + map rebuild, s
+    check_seconds: list[float] = field(default_factory=list)  # wall time of each search, s
+    closure_seconds: list[float] = field(
+        default_factory=list
+    )  # ... of each optimisation + map rebuild, s
     _last_check_odom: np.ndarray | None = None
 
     # -- the path ------------------------------------------------------------------------------
@@ -254,8 +291,11 @@ class LoopCloser:
         # cheap gate first (the path is a walk over the particle tree): the odometry moved
         # loop_check_every since the last look
         o = store.odom_pose[pf.last_update]
-        if self._last_check_odom is not None and math.hypot(o[0] - self._last_check_odom[0],
-                                                           o[1] - self._last_check_odom[1]) < n.loop_check_every:
+        if (
+            self._last_check_odom is not None
+            and math.hypot(o[0] - self._last_check_odom[0], o[1] - self._last_check_odom[1])
+            < n.loop_check_every
+        ):
             return None
         self._last_check_odom = o.copy()
         scans, poses, meas = self.path(pf)
@@ -274,31 +314,64 @@ class LoopCloser:
         finally:
             self.check_seconds.append(time.perf_counter() - t0)
 
-    def _search(self, pf: ParticleFilter, store, scans: np.ndarray, poses: np.ndarray, meas: np.ndarray,
-                travel: np.ndarray, old: np.ndarray, dist: np.ndarray, cur: int) -> LoopEvent | None:
+    def _search(
+        self,
+        pf: ParticleFilter,
+        store,
+        scans: np.ndarray,
+        poses: np.ndarray,
+        meas: np.ndarray,
+        travel: np.ndarray,
+        old: np.ndarray,
+        dist: np.ndarray,
+        cur: int,
+    ) -> LoopEvent | None:
         n = self.nav
         sub = np.flatnonzero(old & (dist < n.loop_submap_radius))
-        sub_pts = thin(np.vstack([transform_points(poses[k], self.hits_of(store, int(scans[k]))) for k in sub]), 0.5 * FINE_RES)
+        sub_pts = thin(
+            np.vstack(
+                [transform_points(poses[k], self.hits_of(store, int(scans[k]))) for k in sub]
+            ),
+            0.5 * FINE_RES,
+        )
         recent = np.flatnonzero(travel >= travel[cur] - n.loop_query_travel)
-        query = thin(np.vstack([transform_points(relative(poses[cur], poses[k]), self.hits_of(store, int(scans[k])))
-                                for k in recent]), QUERY_THIN)
+        query = thin(
+            np.vstack(
+                [
+                    transform_points(
+                        relative(poses[cur], poses[k]), self.hits_of(store, int(scans[k]))
+                    )
+                    for k in recent
+                ]
+            ),
+            QUERY_THIN,
+        )
         # what the match sees: the query within loop_match_range of the robot, the submap within
         # that plus the search window (smaller fields to build)
         query = query[np.hypot(query[:, 0], query[:, 1]) < n.loop_match_range]
         reach = n.loop_match_range + n.loop_search_radius + 0.5
-        sub_pts = sub_pts[np.hypot(sub_pts[:, 0] - poses[cur, 0], sub_pts[:, 1] - poses[cur, 1]) < reach]
+        sub_pts = sub_pts[
+            np.hypot(sub_pts[:, 0] - poses[cur, 0], sub_pts[:, 1] - poses[cur, 1]) < reach
+        ]
         if len(sub_pts) < 50 or len(query) < 50:
             return None
-        m = match_query(sub_pts, query, poses[cur], n.loop_search_radius, math.radians(n.loop_search_angle_deg),
-                        n.loop_ambiguity_distance)
+        m = match_query(
+            sub_pts,
+            query,
+            poses[cur],
+            n.loop_search_radius,
+            math.radians(n.loop_search_angle_deg),
+            n.loop_ambiguity_distance,
+        )
         if m.score < n.loop_min_score:
             self.refused_score += 1
             return None
         if m.ambiguity > n.loop_max_ambiguity:
             self.refused_ambiguous += 1
             return None
-        if (math.hypot(m.correction[0], m.correction[1]) < n.loop_min_correction
-                and abs(m.correction[2]) < math.radians(n.loop_min_correction_deg)):
+        if math.hypot(m.correction[0], m.correction[1]) < n.loop_min_correction and abs(
+            m.correction[2]
+        ) < math.radians(n.loop_min_correction_deg):
             self.consistent += 1
             return None
         # the edge goes to the old node nearest the matched pose
@@ -308,8 +381,14 @@ class LoopCloser:
         new_poses = self._optimise(poses, meas)
         self._commit(pf, store, scans, new_poses, meas)
         self.closure_seconds.append(time.perf_counter() - t0)
-        ev = LoopEvent(scan=int(scans[cur]), old_scan=int(scans[k_old]), score=m.score, ambiguity=m.ambiguity,
-                       correction=m.correction, nodes=len(scans))
+        ev = LoopEvent(
+            scan=int(scans[cur]),
+            old_scan=int(scans[k_old]),
+            score=m.score,
+            ambiguity=m.ambiguity,
+            correction=m.correction,
+            nodes=len(scans),
+        )
         self.events.append(ev)
         return ev
 
@@ -318,16 +397,22 @@ class LoopCloser:
         for k in range(1, len(poses)):
             d = float(math.hypot(meas[k, 0], meas[k, 1]))
             sxy = PATH_SIGMA_XY + PATH_SIGMA_XY_PER_M * d
-            sth = PATH_SIGMA_TH + PATH_SIGMA_TH_PER_M * d + PATH_SIGMA_TH_PER_RAD * abs(float(meas[k, 2]))
-            edges.append(Edge(k - 1, k, meas[k].copy(), np.diag([sxy ** -2, sxy ** -2, sth ** -2])))
-        loop_info = np.diag([LOOP_SIGMA_XY ** -2, LOOP_SIGMA_XY ** -2, LOOP_SIGMA_TH ** -2])
+            sth = (
+                PATH_SIGMA_TH
+                + PATH_SIGMA_TH_PER_M * d
+                + PATH_SIGMA_TH_PER_RAD * abs(float(meas[k, 2]))
+            )
+            edges.append(Edge(k - 1, k, meas[k].copy(), np.diag([sxy**-2, sxy**-2, sth**-2])))
+        loop_info = np.diag([LOOP_SIGMA_XY**-2, LOOP_SIGMA_XY**-2, LOOP_SIGMA_TH**-2])
         for a, b, rel in self.loops:
             edges.append(Edge(a, b, rel.copy(), loop_info, robust=True))
         graph = PoseGraph("SE2", {k: poses[k].copy() for k in range(len(poses))}, edges, fixed={0})
         res = optimize_graph(graph)
         return np.array([res.poses[k] for k in range(len(poses))])
 
-    def _commit(self, pf: ParticleFilter, store, scans: np.ndarray, poses: np.ndarray, meas: np.ndarray) -> None:
+    def _commit(
+        self, pf: ParticleFilter, store, scans: np.ndarray, poses: np.ndarray, meas: np.ndarray
+    ) -> None:
         """The whole path becomes the committed one at ``poses``; the map is rebuilt from its scans
         and every particle restarts at its last pose."""
         self.hist_scans = [int(s) for s in scans]
@@ -341,9 +426,16 @@ class LoopCloser:
 
     def summary(self) -> dict:
         """Counts, and the wall time of the searches and of the closures (median, max; s)."""
+
         def ms(v: list[float]) -> tuple[float, float]:
             return (float(np.median(v)), float(np.max(v))) if v else (0.0, 0.0)
-        return {"loop_checks": self.checks, "loop_closures": len(self.events), "loop_refused_score": self.refused_score,
-                "loop_refused_ambiguous": self.refused_ambiguous, "loop_consistent": self.consistent,
-                "loop_check_s_median_max": ms(self.check_seconds), "loop_closure_s_median_max": ms(self.closure_seconds)}
 
+        return {
+            "loop_checks": self.checks,
+            "loop_closures": len(self.events),
+            "loop_refused_score": self.refused_score,
+            "loop_refused_ambiguous": self.refused_ambiguous,
+            "loop_consistent": self.consistent,
+            "loop_check_s_median_max": ms(self.check_seconds),
+            "loop_closure_s_median_max": ms(self.closure_seconds),
+        }

@@ -31,8 +31,14 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from muqi_graph.frontend.pf.grid import TILE, TMASK, tile_of
-from muqi_graph.frontend.pf.motion import motion_gaussian, odometry_deltas, predict, sample_motion_odometry, wrap
+from muqi_graph.frontend.pf.grid import TILE, TMASK
+from muqi_graph.frontend.pf.motion import (
+    motion_gaussian,
+    odometry_deltas,
+    predict,
+    sample_motion_odometry,
+    wrap,
+)
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
@@ -52,7 +58,9 @@ def _cell_lo(table, p, tx0, ty0, lo, t_c, jx_c, jy_c, cx, cy):
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def score_pose(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap, bound=-np.inf):
+def score_pose(
+    p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap, bound=-np.inf
+):
     """(sum of beam log-likelihoods, number of beams near a wall) of pose (x, y, th) in map p.
 
     bx, by: end points in the robot frame (m); ux, uy: unit beam directions in the robot frame.
@@ -69,7 +77,9 @@ def score_pose(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res
     W = table.shape[2]
     total = 0.0
     near = 0
-    margin = window + 3  # cells of the window plus the free-space check (1.5 cells beyond a cell's mean)
+    margin = (
+        window + 3
+    )  # cells of the window plus the free-space check (1.5 cells beyond a cell's mean)
     for b in range(bx.shape[0]):
         ex = px + (c * bx[b] - s * by[b]) * inv_res
         ey = py + (s * bx[b] + c * by[b]) * inv_res
@@ -85,7 +95,13 @@ def score_pose(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res
         best = cap
         lxc = ix & TMASK
         lyc = iy & TMASK
-        if t_c >= 0 and lxc >= margin and lyc >= margin and lxc < TILE - margin and lyc < TILE - margin:
+        if (
+            t_c >= 0
+            and lxc >= margin
+            and lyc >= margin
+            and lxc < TILE - margin
+            and lyc < TILE - margin
+        ):
             # fast path: the window and the free-space checks lie inside the centre tile
             for oy in range(-window, window + 1):
                 ly = lyc + oy
@@ -144,14 +160,45 @@ def prior_penalty(x, y, th, qx, qy, qt, Si):
     ex = x - qx
     ey = y - qy
     et = wrap(th - qt)
-    return 0.5 * (ex * (Si[0, 0] * ex + Si[0, 1] * ey + Si[0, 2] * et)
-                  + ey * (Si[1, 0] * ex + Si[1, 1] * ey + Si[1, 2] * et)
-                  + et * (Si[2, 0] * ex + Si[2, 1] * ey + Si[2, 2] * et))
+    return 0.5 * (
+        ex * (Si[0, 0] * ex + Si[0, 1] * ey + Si[0, 2] * et)
+        + ey * (Si[1, 0] * ex + Si[1, 1] * ey + Si[1, 2] * et)
+        + et * (Si[2, 0] * ex + Si[2, 1] * ey + Si[2, 2] * et)
+    )
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def _climb(p, x, y, th, best, bll, near, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap,
-           sl, sa, levels, scale, qx, qy, qt, Si):
+def _climb(
+    p,
+    x,
+    y,
+    th,
+    best,
+    bll,
+    near,
+    bx,
+    by,
+    ux,
+    uy,
+    table,
+    tx0,
+    ty0,
+    lo,
+    mx,
+    my,
+    inv_res,
+    window,
+    k,
+    cap,
+    sl,
+    sa,
+    levels,
+    scale,
+    qx,
+    qy,
+    qt,
+    Si,
+):
     """``levels`` step levels of the pattern search from (x, y, th) whose objective is ``best`` and
     log-likelihood ``bll`` (see :func:`hill_climb_prior`); returns (x, y, th, best, bll, near, sl, sa)
     with the steps of the next level."""
@@ -181,8 +228,27 @@ def _climb(p, x, y, th, best, bll, near, bx, by, ux, uy, table, tx0, ty0, lo, mx
                 nt -= sa
             pen = prior_penalty(nx, ny, nt, qx, qy, qt, Si)
             # objective = scale * ll - pen > best  <=>  ll > (best + pen) / scale (the exact early exit)
-            ll, nn = score_pose(p, nx, ny, nt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap,
-                                (best + pen) / scale)
+            ll, nn = score_pose(
+                p,
+                nx,
+                ny,
+                nt,
+                bx,
+                by,
+                ux,
+                uy,
+                table,
+                tx0,
+                ty0,
+                lo,
+                mx,
+                my,
+                inv_res,
+                window,
+                k,
+                cap,
+                (best + pen) / scale,
+            )
             sc = scale * ll - pen
             if sc > best:
                 best = sc
@@ -202,8 +268,38 @@ def _climb(p, x, y, th, best, bll, near, bx, by, ux, uy, table, tx0, ty0, lo, mx
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def hill_climb_prior(p, x, y, th, bx, by, ux, uy, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res, window,
-                     k, cap, step_l, step_a, refinements, fine_levels, qx, qy, qt, Si):
+def hill_climb_prior(
+    p,
+    x,
+    y,
+    th,
+    bx,
+    by,
+    ux,
+    uy,
+    bxh,
+    byh,
+    uxh,
+    uyh,
+    table,
+    tx0,
+    ty0,
+    lo,
+    mx,
+    my,
+    inv_res,
+    window,
+    k,
+    cap,
+    step_l,
+    step_a,
+    refinements,
+    fine_levels,
+    qx,
+    qy,
+    qt,
+    Si,
+):
     """First-improvement pattern search: try +-step on x, y, theta, move at once when the objective
     improves; after a sweep without improvement halve the steps (``refinements`` times).
 
@@ -223,26 +319,143 @@ def hill_climb_prior(p, x, y, th, bx, by, ux, uy, bxh, byh, uxh, uyh, table, tx0
     n_sub = refinements - fine_levels
     if n_sub > 0:
         scale = bx.shape[0] / max(bxh.shape[0], 1)
-        ll, near = score_pose(p, x, y, th, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+        ll, near = score_pose(
+            p, x, y, th, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap
+        )
         best = scale * ll - prior_penalty(x, y, th, qx, qy, qt, Si)
-        x, y, th, best, ll, near, sl, sa = _climb(p, x, y, th, best, ll, near, bxh, byh, uxh, uyh, table, tx0, ty0,
-                                                  lo, mx, my, inv_res, window, k, cap, sl, sa, n_sub, scale, qx, qy,
-                                                  qt, Si)
-    ll, near = score_pose(p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+        x, y, th, best, ll, near, sl, sa = _climb(
+            p,
+            x,
+            y,
+            th,
+            best,
+            ll,
+            near,
+            bxh,
+            byh,
+            uxh,
+            uyh,
+            table,
+            tx0,
+            ty0,
+            lo,
+            mx,
+            my,
+            inv_res,
+            window,
+            k,
+            cap,
+            sl,
+            sa,
+            n_sub,
+            scale,
+            qx,
+            qy,
+            qt,
+            Si,
+        )
+    ll, near = score_pose(
+        p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap
+    )
     levels = refinements - max(n_sub, 0)
     if levels > 0:
         best = ll - prior_penalty(x, y, th, qx, qy, qt, Si)
-        x, y, th, best, ll, near, sl, sa = _climb(p, x, y, th, best, ll, near, bx, by, ux, uy, table, tx0, ty0, lo,
-                                                  mx, my, inv_res, window, k, cap, sl, sa, levels, 1.0, qx, qy, qt, Si)
+        x, y, th, best, ll, near, sl, sa = _climb(
+            p,
+            x,
+            y,
+            th,
+            best,
+            ll,
+            near,
+            bx,
+            by,
+            ux,
+            uy,
+            table,
+            tx0,
+            ty0,
+            lo,
+            mx,
+            my,
+            inv_res,
+            window,
+            k,
+            cap,
+            sl,
+            sa,
+            levels,
+            1.0,
+            qx,
+            qy,
+            qt,
+            Si,
+        )
     return x, y, th, ll, near
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def hill_climb(p, x, y, th, bx, by, ux, uy, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res, window, k,
-               cap, step_l, step_a, refinements, fine_levels):
+def hill_climb(
+    p,
+    x,
+    y,
+    th,
+    bx,
+    by,
+    ux,
+    uy,
+    bxh,
+    byh,
+    uxh,
+    uyh,
+    table,
+    tx0,
+    ty0,
+    lo,
+    mx,
+    my,
+    inv_res,
+    window,
+    k,
+    cap,
+    step_l,
+    step_a,
+    refinements,
+    fine_levels,
+):
     """:func:`hill_climb_prior` on the likelihood alone (no motion prior)."""
-    return hill_climb_prior(p, x, y, th, bx, by, ux, uy, bxh, byh, uxh, uyh, table, tx0, ty0, lo, mx, my, inv_res,
-                            window, k, cap, step_l, step_a, refinements, fine_levels, x, y, th, np.zeros((3, 3)))
+    return hill_climb_prior(
+        p,
+        x,
+        y,
+        th,
+        bx,
+        by,
+        ux,
+        uy,
+        bxh,
+        byh,
+        uxh,
+        uyh,
+        table,
+        tx0,
+        ty0,
+        lo,
+        mx,
+        my,
+        inv_res,
+        window,
+        k,
+        cap,
+        step_l,
+        step_a,
+        refinements,
+        fine_levels,
+        x,
+        y,
+        th,
+        np.zeros((3, 3)),
+    )
 
 
 @njit(cache=True)
@@ -261,10 +474,51 @@ def _chol3(S):
 
 
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
-def propose(poses, o0, o1, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my, inv_res,
-            window, coarse_window, k, cap, cap_coarse, step_l, step_a, refinements, fine_levels, min_near, coarse_skip,
-            alphas, min_trans_std, min_rot_std, dl, da, min_std_l, min_std_a, gain, z, out_poses, out_logw,
-            out_matched, out_match, match_prior=False):
+def propose(
+    poses,
+    o0,
+    o1,
+    bx,
+    by,
+    ux,
+    uy,
+    bxc,
+    byc,
+    uxc,
+    uyc,
+    table,
+    tx0,
+    ty0,
+    lo,
+    mx,
+    my,
+    inv_res,
+    window,
+    coarse_window,
+    k,
+    cap,
+    cap_coarse,
+    step_l,
+    step_a,
+    refinements,
+    fine_levels,
+    min_near,
+    coarse_skip,
+    alphas,
+    min_trans_std,
+    min_rot_std,
+    dl,
+    da,
+    min_std_l,
+    min_std_a,
+    gain,
+    z,
+    out_poses,
+    out_logw,
+    out_matched,
+    out_match,
+    match_prior=False,
+):
     """New pose and log-weight increment of every particle (parallel over particles).
 
     poses (P, 3): poses at the last update; o0, o1: odometry at the last update and now;
@@ -279,8 +533,18 @@ def propose(poses, o0, o1, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, 
         y0 = poses[p, 1]
         t0 = poses[p, 2]
         px, py, pt = predict(x0, y0, t0, rot1, trans, rot2)
-        S = motion_gaussian(t0, rot1, trans, rot2, alphas[0], alphas[1], alphas[2], alphas[3],
-                            min_trans_std, min_rot_std)
+        S = motion_gaussian(
+            t0,
+            rot1,
+            trans,
+            rot2,
+            alphas[0],
+            alphas[1],
+            alphas[2],
+            alphas[3],
+            min_trans_std,
+            min_rot_std,
+        )
         # inverse of the motion covariance (3x3, symmetric positive definite)
         Si = np.linalg.inv(S)
         # the coarse beam set's log-likelihood stands for the fine one's: scaled by the count ratio
@@ -288,14 +552,74 @@ def propose(poses, o0, o1, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, 
         Sm = Si if match_prior else np.zeros((3, 3))
         # coarse pass (wider window, fewer beams) only when the prediction is far from the walls
         cx, cy, ct = px, py, pt
-        _, near0 = score_pose(p, px, py, pt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+        _, near0 = score_pose(
+            p, px, py, pt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap
+        )
         if near0 < coarse_skip * bx.shape[0]:
-            cx, cy, ct, _, _ = hill_climb_prior(p, px, py, pt, bxc, byc, uxc, uyc, bxc, byc, uxc, uyc, table, tx0,
-                                                ty0, lo, mx, my, inv_res, coarse_window, k, cap_coarse, 2.0 * step_l,
-                                                2.0 * step_a, 2, 2, px, py, pt, Sm / ratio)
-        mxp, myp, mtp, sc, near = hill_climb_prior(p, cx, cy, ct, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0,
-                                                   ty0, lo, mx, my, inv_res, window, k, cap, 0.5 * step_l,
-                                                   0.5 * step_a, refinements, fine_levels, px, py, pt, Sm)
+            cx, cy, ct, _, _ = hill_climb_prior(
+                p,
+                px,
+                py,
+                pt,
+                bxc,
+                byc,
+                uxc,
+                uyc,
+                bxc,
+                byc,
+                uxc,
+                uyc,
+                table,
+                tx0,
+                ty0,
+                lo,
+                mx,
+                my,
+                inv_res,
+                coarse_window,
+                k,
+                cap_coarse,
+                2.0 * step_l,
+                2.0 * step_a,
+                2,
+                2,
+                px,
+                py,
+                pt,
+                Sm / ratio,
+            )
+        mxp, myp, mtp, sc, near = hill_climb_prior(
+            p,
+            cx,
+            cy,
+            ct,
+            bx,
+            by,
+            ux,
+            uy,
+            bxc,
+            byc,
+            uxc,
+            uyc,
+            table,
+            tx0,
+            ty0,
+            lo,
+            mx,
+            my,
+            inv_res,
+            window,
+            k,
+            cap,
+            0.5 * step_l,
+            0.5 * step_a,
+            refinements,
+            fine_levels,
+            px,
+            py,
+            pt,
+            Sm,
+        )
         out_match[p, 0] = mxp
         out_match[p, 1] = myp
         out_match[p, 2] = mtp
@@ -311,15 +635,35 @@ def propose(poses, o0, o1, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, 
                         qx = mxp + ix * dl
                         qy = myp + iy * dl
                         qt = mtp + it * da
-                        ll, _ = score_pose(p, qx, qy, qt, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my,
-                                           inv_res, window, k, cap)
+                        ll, _ = score_pose(
+                            p,
+                            qx,
+                            qy,
+                            qt,
+                            bxc,
+                            byc,
+                            uxc,
+                            uyc,
+                            table,
+                            tx0,
+                            ty0,
+                            lo,
+                            mx,
+                            my,
+                            inv_res,
+                            window,
+                            k,
+                            cap,
+                        )
                         ll *= ratio
                         ex = qx - px
                         ey = qy - py
                         et = wrap(qt - pt)
-                        md = (ex * (Si[0, 0] * ex + Si[0, 1] * ey + Si[0, 2] * et)
-                              + ey * (Si[1, 0] * ex + Si[1, 1] * ey + Si[1, 2] * et)
-                              + et * (Si[2, 0] * ex + Si[2, 1] * ey + Si[2, 2] * et))
+                        md = (
+                            ex * (Si[0, 0] * ex + Si[0, 1] * ey + Si[0, 2] * et)
+                            + ey * (Si[1, 0] * ex + Si[1, 1] * ey + Si[1, 2] * et)
+                            + et * (Si[2, 0] * ex + Si[2, 1] * ey + Si[2, 2] * et)
+                        )
                         a[j] = ll - 0.5 * md
                         pts[j, 0] = qx
                         pts[j, 1] = qy
@@ -356,28 +700,130 @@ def propose(poses, o0, o1, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, 
             L = _chol3(C)
             out_poses[p, 0] = mu[0] + L[0, 0] * z[p, 0]
             out_poses[p, 1] = mu[1] + L[1, 0] * z[p, 0] + L[1, 1] * z[p, 1]
-            out_poses[p, 2] = wrap(mu[2] + L[2, 0] * z[p, 0] + L[2, 1] * z[p, 1] + L[2, 2] * z[p, 2])
+            out_poses[p, 2] = wrap(
+                mu[2] + L[2, 0] * z[p, 0] + L[2, 1] * z[p, 1] + L[2, 2] * z[p, 2]
+            )
             # log eta, up to a constant shared by all particles (grid volume, Gaussian normalizer)
             out_logw[p] = gain * (amax + math.log(eta) - 0.5 * math.log(np.linalg.det(S)))
         else:
             out_matched[p] = False
-            sx, sy, st = sample_motion_odometry(x0, y0, t0, rot1, trans, rot2, alphas[0], alphas[1], alphas[2],
-                                                alphas[3], min_trans_std, min_rot_std, z[p, 3], z[p, 4], z[p, 5])
+            sx, sy, st = sample_motion_odometry(
+                x0,
+                y0,
+                t0,
+                rot1,
+                trans,
+                rot2,
+                alphas[0],
+                alphas[1],
+                alphas[2],
+                alphas[3],
+                min_trans_std,
+                min_rot_std,
+                z[p, 3],
+                z[p, 4],
+                z[p, 5],
+            )
             out_poses[p, 0] = sx
             out_poses[p, 1] = sy
             out_poses[p, 2] = st
-            ll, _ = score_pose(p, sx, sy, st, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+            ll, _ = score_pose(
+                p, sx, sy, st, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap
+            )
             out_logw[p] = gain * ll
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def match_one(p, px, py, pt, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my, inv_res,
-              window, coarse_window, k, cap, cap_coarse, step_l, step_a, refinements, fine_levels, coarse_skip):
+def match_one(
+    p,
+    px,
+    py,
+    pt,
+    bx,
+    by,
+    ux,
+    uy,
+    bxc,
+    byc,
+    uxc,
+    uyc,
+    table,
+    tx0,
+    ty0,
+    lo,
+    mx,
+    my,
+    inv_res,
+    window,
+    coarse_window,
+    k,
+    cap,
+    cap_coarse,
+    step_l,
+    step_a,
+    refinements,
+    fine_levels,
+    coarse_skip,
+):
     """The scan matcher of :func:`propose` for one particle: (x, y, theta, score, near)."""
     cx, cy, ct = px, py, pt
-    _, near0 = score_pose(p, px, py, pt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap)
+    _, near0 = score_pose(
+        p, px, py, pt, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap
+    )
     if near0 < coarse_skip * bx.shape[0]:
-        cx, cy, ct, _, _ = hill_climb(p, px, py, pt, bxc, byc, uxc, uyc, bxc, byc, uxc, uyc, table, tx0, ty0, lo,
-                                      mx, my, inv_res, coarse_window, k, cap_coarse, 2.0 * step_l, 2.0 * step_a, 2, 2)
-    return hill_climb(p, cx, cy, ct, bx, by, ux, uy, bxc, byc, uxc, uyc, table, tx0, ty0, lo, mx, my, inv_res,
-                      window, k, cap, 0.5 * step_l, 0.5 * step_a, refinements, fine_levels)
+        cx, cy, ct, _, _ = hill_climb(
+            p,
+            px,
+            py,
+            pt,
+            bxc,
+            byc,
+            uxc,
+            uyc,
+            bxc,
+            byc,
+            uxc,
+            uyc,
+            table,
+            tx0,
+            ty0,
+            lo,
+            mx,
+            my,
+            inv_res,
+            coarse_window,
+            k,
+            cap_coarse,
+            2.0 * step_l,
+            2.0 * step_a,
+            2,
+            2,
+        )
+    return hill_climb(
+        p,
+        cx,
+        cy,
+        ct,
+        bx,
+        by,
+        ux,
+        uy,
+        bxc,
+        byc,
+        uxc,
+        uyc,
+        table,
+        tx0,
+        ty0,
+        lo,
+        mx,
+        my,
+        inv_res,
+        window,
+        k,
+        cap,
+        0.5 * step_l,
+        0.5 * step_a,
+        refinements,
+        fine_levels,
+    )

@@ -26,7 +26,9 @@ def wrap(a: float) -> float:
 
 
 @njit(cache=True)
-def odometry_deltas(o0x: float, o0y: float, o0t: float, o1x: float, o1y: float, o1t: float) -> tuple:
+def odometry_deltas(
+    o0x: float, o0y: float, o0t: float, o1x: float, o1y: float, o1t: float
+) -> tuple:
     """(rot1, trans, rot2) of the motion from odometry pose o0 to o1 (trans < 0: backwards)."""
     dx = o1x - o0x
     dy = o1y - o0y
@@ -42,8 +44,17 @@ def odometry_deltas(o0x: float, o0y: float, o0t: float, o1x: float, o1y: float, 
 
 
 @njit(cache=True)
-def motion_variances(rot1: float, trans: float, rot2: float, a1: float, a2: float, a3: float, a4: float,
-                     min_trans_std: float, min_rot_std: float) -> tuple:
+def motion_variances(
+    rot1: float,
+    trans: float,
+    rot2: float,
+    a1: float,
+    a2: float,
+    a3: float,
+    a4: float,
+    min_trans_std: float,
+    min_rot_std: float,
+) -> tuple:
     v1 = a1 * rot1 * rot1 + a2 * trans * trans + min_rot_std * min_rot_std
     v2 = a3 * trans * trans + a4 * (rot1 * rot1 + rot2 * rot2) + min_trans_std * min_trans_std
     v3 = a1 * rot2 * rot2 + a2 * trans * trans + min_rot_std * min_rot_std
@@ -51,9 +62,23 @@ def motion_variances(rot1: float, trans: float, rot2: float, a1: float, a2: floa
 
 
 @njit(cache=True)
-def sample_motion_odometry(x: float, y: float, th: float, rot1: float, trans: float, rot2: float,
-                           a1: float, a2: float, a3: float, a4: float, min_trans_std: float, min_rot_std: float,
-                           z0: float, z1: float, z2: float) -> tuple:
+def sample_motion_odometry(
+    x: float,
+    y: float,
+    th: float,
+    rot1: float,
+    trans: float,
+    rot2: float,
+    a1: float,
+    a2: float,
+    a3: float,
+    a4: float,
+    min_trans_std: float,
+    min_rot_std: float,
+    z0: float,
+    z1: float,
+    z2: float,
+) -> tuple:
     """Thrun table 5.6 with standard normals z0..z2 given (so callers control the randomness)."""
     v1, v2, v3 = motion_variances(rot1, trans, rot2, a1, a2, a3, a4, min_trans_std, min_rot_std)
     r1 = rot1 - math.sqrt(v1) * z0
@@ -68,8 +93,18 @@ def predict(x: float, y: float, th: float, rot1: float, trans: float, rot2: floa
 
 
 @njit(cache=True)
-def motion_gaussian(th: float, rot1: float, trans: float, rot2: float, a1: float, a2: float, a3: float,
-                    a4: float, min_trans_std: float, min_rot_std: float) -> np.ndarray:
+def motion_gaussian(
+    th: float,
+    rot1: float,
+    trans: float,
+    rot2: float,
+    a1: float,
+    a2: float,
+    a3: float,
+    a4: float,
+    min_trans_std: float,
+    min_rot_std: float,
+) -> np.ndarray:
     """3x3 covariance of the predicted pose (x, y, theta), first-order, with isotropic floors."""
     v1, v2, v3 = motion_variances(rot1, trans, rot2, a1, a2, a3, a4, 0.0, 0.0)
     c = math.cos(th + rot1)
@@ -83,13 +118,33 @@ def motion_gaussian(th: float, rot1: float, trans: float, rot2: float, a1: float
     return S
 
 
-def sample_motion_batch(pose: np.ndarray, odo0: np.ndarray, odo1: np.ndarray, alphas: tuple, rng: np.random.Generator,
-                        n: int, min_trans_std: float = 0.0, min_rot_std: float = 0.0) -> np.ndarray:
-    """n samples of the pose after the odometry motion odo0 -> odo1, starting at ``pose`` (for tests)."""
+def sample_motion_batch(
+    pose: np.ndarray,
+    odo0: np.ndarray,
+    odo1: np.ndarray,
+    alphas: tuple,
+    rng: np.random.Generator,
+    n: int,
+    min_trans_std: float = 0.0,
+    min_rot_std: float = 0.0,
+) -> np.ndarray:
+    """N samples of the pose after the odometry motion odo0 -> odo1, starting at ``pose`` (for tests)."""
     rot1, trans, rot2 = odometry_deltas(*odo0, *odo1)
     z = rng.standard_normal((n, 3))
     out = np.empty((n, 3))
     for i in range(n):
-        out[i] = sample_motion_odometry(pose[0], pose[1], pose[2], rot1, trans, rot2, *alphas,
-                                        min_trans_std, min_rot_std, z[i, 0], z[i, 1], z[i, 2])
+        out[i] = sample_motion_odometry(
+            pose[0],
+            pose[1],
+            pose[2],
+            rot1,
+            trans,
+            rot2,
+            *alphas,
+            min_trans_std,
+            min_rot_std,
+            z[i, 0],
+            z[i, 1],
+            z[i, 2],
+        )
     return out

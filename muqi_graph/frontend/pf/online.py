@@ -58,9 +58,17 @@ class ScanStore:
     def odom_pose(self) -> np.ndarray:
         return self._odom[: len(self)]
 
-    def append(self, t: float, odom: np.ndarray, points: np.ndarray, free: np.ndarray | None = None,
-               matchable: bool = True, w_occ: np.ndarray | None = None,
-               trace_frac: np.ndarray | None = None, is_hit: np.ndarray | None = None) -> int:
+    def append(
+        self,
+        t: float,
+        odom: np.ndarray,
+        points: np.ndarray,
+        free: np.ndarray | None = None,
+        matchable: bool = True,
+        w_occ: np.ndarray | None = None,
+        trace_frac: np.ndarray | None = None,
+        is_hit: np.ndarray | None = None,
+    ) -> int:
         """Add one scan; ``is_hit`` (M,) bool: the point is a return (False: the free end of a ray
         without a return, traced but neither inserted as a hit nor matched); None: all are returns."""
         n = len(self)
@@ -110,19 +118,36 @@ class OnlineParticleFilter(ParticleFilter):
         hit = ret & (r < cfg.max_range_used)
         trace = hit & self.scans.free[i] & (np.arange(r.size) % cfg.free_beam_step == 0)
         if is_hit is not None:
-            trace |= valid & ~is_hit & (r < cfg.max_range_used)  # free ends of rays without a return
+            trace |= (
+                valid & ~is_hit & (r < cfg.max_range_used)
+            )  # free ends of rays without a return
         idx = np.nonzero(ret & (r < cfg.match_max_range))[0]
         fine = idx[:: cfg.match_beam_step]
         coarse = idx[:: 2 * cfg.match_beam_step]
 
         def sel(k):
-            return (np.ascontiguousarray(bx[k]), np.ascontiguousarray(by[k]),
-                    np.ascontiguousarray(ca[k]), np.ascontiguousarray(sa[k]))
+            return (
+                np.ascontiguousarray(bx[k]),
+                np.ascontiguousarray(by[k]),
+                np.ascontiguousarray(ca[k]),
+                np.ascontiguousarray(sa[k]),
+            )
+
         def opt(name):
             v = getattr(self.scans, name)[i] if hasattr(self.scans, name) else None
             return None if v is None else np.ascontiguousarray(v, dtype=np.float64)
-        return dict(bx=bx, by=by, hit=hit, trace=trace, fine=sel(fine), coarse=sel(coarse), n_fine=len(fine),
-                    w_occ=opt("w_occ"), trace_frac=opt("trace_frac"))
+
+        return dict(
+            bx=bx,
+            by=by,
+            hit=hit,
+            trace=trace,
+            fine=sel(fine),
+            coarse=sel(coarse),
+            n_fine=len(fine),
+            w_occ=opt("w_occ"),
+            trace_frac=opt("trace_frac"),
+        )
 
 
 def range_sigma(ranges: np.ndarray, lidar) -> np.ndarray:
@@ -164,10 +189,15 @@ class OnlineSlam:
 
     def __init__(self, config: MuqiConfig, min_points: int = 30) -> None:
         self.config = config
-        over = {"match_between_updates": config.nav.pf_match_between_updates, "match_prior": config.nav.pf_match_prior,
-                "stationary_start_every": config.nav.pf_stationary_start_every}
+        over = {
+            "match_between_updates": config.nav.pf_match_between_updates,
+            "match_prior": config.nav.pf_match_prior,
+            "stationary_start_every": config.nav.pf_stationary_start_every,
+        }
         if config.nav.pf_odometry_alphas is not None:
-            over.update(zip(("alpha1", "alpha2", "alpha3", "alpha4"), config.nav.pf_odometry_alphas))
+            over.update(
+                zip(("alpha1", "alpha2", "alpha3", "alpha4"), config.nav.pf_odometry_alphas)
+            )
         if config.nav.pf_min_motion_std is not None:
             over.update(zip(("min_trans_std", "min_rot_std"), config.nav.pf_min_motion_std))
         over["estimate"] = config.nav.pf_estimate
@@ -181,20 +211,29 @@ class OnlineSlam:
         self._tilt: deque[float] = deque(maxlen=2000)
         self.T_map_odom = np.zeros(3)  # (x, y, yaw)
         self.last_scan: VirtualScan | None = None  # the latest revolution's obstacle (band) scan
-        self.pending_scan: ScanReading | None = None  # a revolution waiting for the odometry of its end
-        self._obstacle_nav = config.nav.model_copy(update={"scan_mode": "band",
-                                                           "min_horizontal_range": config.nav.obstacle_min_range})
-        self.last_scan_t = -math.inf   # receipt time of the last revolution, s
-        self.last_used = False         # whether the last revolution reached the filter
+        self.pending_scan: ScanReading | None = (
+            None  # a revolution waiting for the odometry of its end
+        )
+        self._obstacle_nav = config.nav.model_copy(
+            update={"scan_mode": "band", "min_horizontal_range": config.nav.obstacle_min_range}
+        )
+        self.last_scan_t = -math.inf  # receipt time of the last revolution, s
+        self.last_used = False  # whether the last revolution reached the filter
         self.scans_used = 0
         self.scans_skipped = 0
         self.updates = 0
-        self._recent: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=config.nav.merge_revolutions)
+        self._recent: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(
+            maxlen=config.nav.merge_revolutions
+        )
         # band endpoints of the last revolutions, for obstacles: a steeply tilted revolution alone
         # sees only what lies along the tilt axis
-        self._obstacles: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.nav.obstacle_revolutions)
+        self._obstacles: deque[tuple[np.ndarray, np.ndarray]] = deque(
+            maxlen=config.nav.obstacle_revolutions
+        )
         # ... and the near ones for longer, for the watchdog (a nod cycle can leave a close wall unseen for seconds)
-        self._near: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.nav.watchdog_revolutions)
+        self._near: deque[tuple[np.ndarray, np.ndarray]] = deque(
+            maxlen=config.nav.watchdog_revolutions
+        )
         self._grid: PlanGrid | None = None
         self._grid_t = -math.inf
         self._grid_rev = 0
@@ -242,7 +281,9 @@ class OnlineSlam:
             return np.zeros_like(t)
         tt = np.fromiter(self._tilt_t, float)
         vv = np.fromiter(self._tilt, float)
-        i = np.searchsorted(tt, t, side="right") - 1  # zero-order hold: a stepper holds between steps
+        i = (
+            np.searchsorted(tt, t, side="right") - 1
+        )  # zero-order hold: a stepper holds between steps
         return vv[np.clip(i, 0, len(vv) - 1)]
 
     def _scan(self, s: ScanReading) -> bool:
@@ -251,8 +292,20 @@ class OnlineSlam:
         od = extend_odometry(np.array(self._odom), s.t + s.scan_time)
         tilt = self.config.tilt
         tilt_at = self._tilt_at if tilt.enabled else (lambda t: np.zeros_like(t))
-        args = (s.ranges, s.t, s.angle_min, s.angle_increment, s.time_increment, s.range_min, s.range_max, tilt_at,
-                od[:, 0], od[:, 1:], tuple(tilt.motor_offset), tilt.laser_offset)
+        args = (
+            s.ranges,
+            s.t,
+            s.angle_min,
+            s.angle_increment,
+            s.time_increment,
+            s.range_min,
+            s.range_max,
+            tilt_at,
+            od[:, 0],
+            od[:, 1:],
+            tuple(tilt.motor_offset),
+            tilt.laser_offset,
+        )
         # obstacles: always the height band, whatever feeds the PF; the field's from min_horizontal_range
         # as the PF's, the watchdog's down to obstacle_min_range (it stops closer than that)
         vb = virtual_scan(*args, self._obstacle_nav)
@@ -262,18 +315,29 @@ class OnlineSlam:
         self.last_scan_t = s.t + s.scan_time
         od_vb = _odom_at(od, vb.t)
         self._obstacles.append((od_vb, field.points))
-        self._near.append((od_vb, vb.points[np.hypot(vb.points[:, 0], vb.points[:, 1]) < self.nav.watchdog_memory_radius]))
+        self._near.append(
+            (
+                od_vb,
+                vb.points[
+                    np.hypot(vb.points[:, 0], vb.points[:, 1]) < self.nav.watchdog_memory_radius
+                ],
+            )
+        )
         if len(vs.points) < self.min_points:
             self.scans_skipped += 1
             return False
         odom_ref = _odom_at(od, vs.t)
         rng = vs.ranges if vs.ranges is not None else np.hypot(vs.points[:, 0], vs.points[:, 1])
         w = hit_weights(rng, self.config.lidar, self.nav.hit_sigma_ref)
-        frac = trace_fractions(vs.points, range_sigma(rng, self.config.lidar), self.nav.free_noise_margin)
+        frac = trace_fractions(
+            vs.points, range_sigma(rng, self.config.lidar), self.nav.free_noise_margin
+        )
         op = vs.open_points if vs.open_points is not None else np.zeros((0, 2))
         self._recent.append((odom_ref, vs.points, vs.free, w, frac, op))
         pts, free, w_occ, trace_frac, is_hit = self._merged(odom_ref)
-        matchable = self.nav.scan_mode != "band" or vs.median_abs_tilt <= math.radians(self.nav.match_max_tilt_deg)
+        matchable = self.nav.scan_mode != "band" or vs.median_abs_tilt <= math.radians(
+            self.nav.match_max_tilt_deg
+        )
         i = self.store.append(vs.t, odom_ref, pts, free, matchable, w_occ, trace_frac, is_hit)
         if self.pf.step(i):
             self.updates += 1
@@ -284,8 +348,9 @@ class OnlineSlam:
         self.T_map_odom = relative_inverse(pose, odom_ref)
         return True
 
-    def _merged(self, odom_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None,
-                                                     np.ndarray | None]:
+    def _merged(
+        self, odom_ref: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
         """The points of the last ``merge_revolutions`` revolutions in the base frame at ``odom_ref``
         (returns, then the free ends of rays without a return), their free-space flags, hit weights
         and traced fractions (None when off), and which are returns (None when all are)."""
@@ -302,7 +367,13 @@ class OnlineSlam:
         w_occ = None if self.nav.hit_sigma_ref <= 0 else np.concatenate(ws)
         trace_frac = None if self.nav.free_noise_margin <= 0 else np.concatenate(fs)
         is_hit = np.concatenate(hits)
-        return np.vstack(pts), np.concatenate(free), w_occ, trace_frac, (None if is_hit.all() else is_hit)
+        return (
+            np.vstack(pts),
+            np.concatenate(free),
+            w_occ,
+            trace_frac,
+            (None if is_hit.all() else is_hit),
+        )
 
     def _pose_of(self, i: int) -> np.ndarray:
         pf = self.pf
@@ -361,8 +432,16 @@ class OnlineSlam:
         if self._grid is None or t - self._grid_t >= max_age or self._grid_rev != self.map_revision:
             lo, x0, y0 = self.dense_map()
             n = self.nav
-            self._grid = build_plan_grid(lo, x0, y0, self.cfg.cell, n.plan_cell, n.inflation,
-                                         self.cfg.occupied_threshold, n.plan_free_threshold)
+            self._grid = build_plan_grid(
+                lo,
+                x0,
+                y0,
+                self.cfg.cell,
+                n.plan_cell,
+                n.inflation,
+                self.cfg.occupied_threshold,
+                n.plan_free_threshold,
+            )
             self._grid_t = t
             self._grid_rev = self.map_revision
         return self._grid
@@ -418,5 +497,11 @@ def _odom_at(od: np.ndarray, t: float) -> np.ndarray:
 def relative_inverse(pose_map: np.ndarray, pose_odom: np.ndarray) -> np.ndarray:
     """T_map_odom = pose_map * pose_odom^-1 as (x, y, yaw)."""
     c, s = math.cos(pose_odom[2]), math.sin(pose_odom[2])
-    inv = np.array([-(c * pose_odom[0] + s * pose_odom[1]), -(-s * pose_odom[0] + c * pose_odom[1]), -pose_odom[2]])
+    inv = np.array(
+        [
+            -(c * pose_odom[0] + s * pose_odom[1]),
+            -(-s * pose_odom[0] + c * pose_odom[1]),
+            -pose_odom[2],
+        ]
+    )
     return compose(pose_map, inv)

@@ -74,7 +74,9 @@ def check_out_dir(out: Path, force: bool) -> None:
             raise OutputError(f"{out / present[0]}: exists (use --force to overwrite)")
 
 
-def write_outputs(out: Path, log: CarmenLog, res: PFResult, cfg: PFConfig, extra: dict | None = None) -> dict:
+def write_outputs(
+    out: Path, log: CarmenLog, res: PFResult, cfg: PFConfig, extra: dict | None = None
+) -> dict:
     try:
         out.mkdir(parents=True, exist_ok=True)
         t_ns = np.round(res.t * 1e9).astype(np.int64)
@@ -88,7 +90,8 @@ def write_outputs(out: Path, log: CarmenLog, res: PFResult, cfg: PFConfig, extra
             tmp.write_text(
                 f"image: map.pgm\nresolution: {cfg.cell}\norigin: [{ox:.6f}, {oy:.6f}, 0.0]\nnegate: 0\n"
                 f"occupied_thresh: {cfg.occupied_threshold}\nfree_thresh: {cfg.free_threshold}\nmode: trinary\n",
-                encoding="ascii")
+                encoding="ascii",
+            )
         from PIL import Image
 
         with atomic_path(out / "map.png") as tmp:
@@ -100,8 +103,12 @@ def write_outputs(out: Path, log: CarmenLog, res: PFResult, cfg: PFConfig, extra
             "lines": log.n_lines,
             "skipped_lines": log.skips.summary(),
             **res.stats,
-            "map": {"width": int(img.shape[1]), "height": int(img.shape[0]), "origin": [ox, oy],
-                    "resolution": cfg.cell},
+            "map": {
+                "width": int(img.shape[1]),
+                "height": int(img.shape[0]),
+                "origin": [ox, oy],
+                "resolution": cfg.cell,
+            },
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             **(extra or {}),
             "config": cfg.model_dump(),
@@ -113,8 +120,13 @@ def write_outputs(out: Path, log: CarmenLog, res: PFResult, cfg: PFConfig, extra
     return summary
 
 
-def run_slam2d(log_path: str | Path, out: str | Path, cfg: PFConfig | None = None, force: bool = False,
-               progress: Callable[[int, int], None] | None = None) -> dict:
+def run_slam2d(
+    log_path: str | Path,
+    out: str | Path,
+    cfg: PFConfig | None = None,
+    force: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
     """Run the particle filter on a CARMEN log and write the outputs; returns the summary.
 
     Raises:

@@ -23,77 +23,138 @@ class PFConfig(BaseModel):
     # -- filter -----------------------------------------------------------------------------
     particles: int = Field(30, ge=1, le=10000, description="number of particles")
     seed: int = Field(0, description="random seed (same seed -> identical outputs)")
-    resample_threshold: float = Field(0.5, gt=0, le=1, description="resample when N_eff < this * particles")
+    resample_threshold: float = Field(
+        0.5, gt=0, le=1, description="resample when N_eff < this * particles"
+    )
     estimate: Literal["best_weight", "medoid"] = Field(
-        "best_weight", description="which particle's pose and map are reported: best_weight, the highest weight "
-                                   "(gmapping); medoid, the particle nearest (Mahalanobis, under the weighted "
-                                   "covariance of the set) to the particles' weighted mean")
-    weight_gain: float = Field(0.05, gt=0, le=1,
-                               description="log-likelihoods are multiplied by this before weighting "
-                                           "(beams are not independent; gmapping tempers the same way)")
+        "best_weight",
+        description="which particle's pose and map are reported: best_weight, the highest weight "
+        "(gmapping); medoid, the particle nearest (Mahalanobis, under the weighted "
+        "covariance of the set) to the particles' weighted mean",
+    )
+    weight_gain: float = Field(
+        0.05,
+        gt=0,
+        le=1,
+        description="log-likelihoods are multiplied by this before weighting "
+        "(beams are not independent; gmapping tempers the same way)",
+    )
 
     # -- motion model (Thrun, Probabilistic Robotics, table 5.6, variance form) ------------------
     alpha1: float = Field(0.05, ge=0, description="rotation noise from rotation (rad^2/rad^2)")
     alpha2: float = Field(0.01, ge=0, description="rotation noise from translation (rad^2/m^2)")
     alpha3: float = Field(0.05, ge=0, description="translation noise from translation (m^2/m^2)")
     alpha4: float = Field(0.01, ge=0, description="translation noise from rotation (m^2/rad^2)")
-    min_trans_std: float = Field(0.005, ge=0, description="floor of the translation noise std per update, m")
-    min_rot_std: float = Field(0.003, ge=0, description="floor of each rotation noise std per update, rad")
+    min_trans_std: float = Field(
+        0.005, ge=0, description="floor of the translation noise std per update, m"
+    )
+    min_rot_std: float = Field(
+        0.003, ge=0, description="floor of each rotation noise std per update, rad"
+    )
 
     # -- update triggers -------------------------------------------------------------------
-    linear_update: float = Field(0.3, ge=0, description="update when the robot moved this far since the last update, m")
+    linear_update: float = Field(
+        0.3, ge=0, description="update when the robot moved this far since the last update, m"
+    )
     angular_update: float = Field(0.15, ge=0, description="... or turned this much, rad")
     temporal_update: float = Field(-1.0, description="... or this much time passed, s (<= 0: off)")
 
-    stationary_start_every: int = Field(0, ge=0, description="while the robot has not moved since the first scan, "
-                                                            "every this many scans go into the first map, shared by "
-                                                            "all particles (0: only the first scan)")
-    match_between_updates: bool = Field(True, description="scan-match the scans between updates against the best "
-                                                            "particle's map (else: odometry) for the trajectory")
+    stationary_start_every: int = Field(
+        0,
+        ge=0,
+        description="while the robot has not moved since the first scan, "
+        "every this many scans go into the first map, shared by "
+        "all particles (0: only the first scan)",
+    )
+    match_between_updates: bool = Field(
+        True,
+        description="scan-match the scans between updates against the best "
+        "particle's map (else: odometry) for the trajectory",
+    )
 
     # -- map ---------------------------------------------------------------------------------
     cell: float = Field(0.05, gt=0, description="grid cell size, m")
-    max_range_used: float = Field(30.0, gt=0, description="beams longer than this are not inserted, m")
-    free_beam_step: int = Field(2, ge=1, description="trace free space along every k-th beam (endpoints: every beam)")
+    max_range_used: float = Field(
+        30.0, gt=0, description="beams longer than this are not inserted, m"
+    )
+    free_beam_step: int = Field(
+        2, ge=1, description="trace free space along every k-th beam (endpoints: every beam)"
+    )
     l_occ: float = Field(0.85, gt=0, description="log-odds added to a hit cell")
     l_free: float = Field(-0.4, lt=0, description="log-odds added to a traversed cell")
     l_min: float = Field(-4.0, description="log-odds clamp, low")
     l_max: float = Field(4.0, description="log-odds clamp, high")
 
     # -- scan matcher ------------------------------------------------------------------------
-    match_beam_step: int = Field(3, ge=1, description="use every k-th beam for matching and weights")
-    match_max_range: float = Field(20.0, gt=0, description="beams longer than this are not matched, m")
+    match_beam_step: int = Field(
+        3, ge=1, description="use every k-th beam for matching and weights"
+    )
+    match_max_range: float = Field(
+        20.0, gt=0, description="beams longer than this are not matched, m"
+    )
     match_min_range: float = Field(0.05, ge=0, description="shorter beams are ignored, m")
-    sigma: float = Field(0.05, gt=0, description="std of the endpoint-to-wall distance in the likelihood field, m")
-    window: int = Field(1, ge=0, le=4, description="cells searched around each endpoint (fine pass)")
+    sigma: float = Field(
+        0.05, gt=0, description="std of the endpoint-to-wall distance in the likelihood field, m"
+    )
+    window: int = Field(
+        1, ge=0, le=4, description="cells searched around each endpoint (fine pass)"
+    )
     coarse_window: int = Field(2, ge=0, le=6, description="cells searched in the coarse pass")
-    coarse_skip_fraction: float = Field(0.8, ge=0, le=1,
-                                        description="skip the coarse pass when this fraction of the beams is already "
-                                                    "near a wall at the odometry prediction")
+    coarse_skip_fraction: float = Field(
+        0.8,
+        ge=0,
+        le=1,
+        description="skip the coarse pass when this fraction of the beams is already "
+        "near a wall at the odometry prediction",
+    )
     step_linear: float = Field(0.05, gt=0, description="initial hill-climbing step, m")
     step_angular: float = Field(0.05, gt=0, description="initial hill-climbing step, rad")
-    refinements: int = Field(4, ge=1, le=20, description="step halvings of the fine pass (the coarse pass: 2, from twice the steps; the fine pass starts at half the steps)")
-    match_fine_levels: int = Field(1, ge=0, le=20,
-                                   description="the last this many step levels of the fine pass score every matching "
-                                               "beam; the levels before score every 2nd one (large steps need only the "
-                                               "rough shape of the score); >= refinements: all levels all beams")
-    match_prior: bool = Field(True, description="the scan matcher of an update maximizes likelihood times the "
-                                                 "motion model around the odometry prediction (the target of the "
-                                                 "improved proposal), not the likelihood alone: where the scan cannot "
-                                                 "fix a direction (the axis of a featureless corridor) the match "
-                                                 "stays at the prediction instead of wandering along it (mit-csail: "
-                                                 "scan end points within 0.10 m of the map 97.7 %, 94.8 % without)")
-    min_match_fraction: float = Field(0.25, ge=0, le=1,
-                                      description="a match is accepted when this fraction of the beams lie "
-                                                  "near a wall; otherwise the motion model is the proposal")
+    refinements: int = Field(
+        4,
+        ge=1,
+        le=20,
+        description="step halvings of the fine pass (the coarse pass: 2, from twice the steps; the fine pass starts at half the steps)",
+    )
+    match_fine_levels: int = Field(
+        1,
+        ge=0,
+        le=20,
+        description="the last this many step levels of the fine pass score every matching "
+        "beam; the levels before score every 2nd one (large steps need only the "
+        "rough shape of the score); >= refinements: all levels all beams",
+    )
+    match_prior: bool = Field(
+        True,
+        description="the scan matcher of an update maximizes likelihood times the "
+        "motion model around the odometry prediction (the target of the "
+        "improved proposal), not the likelihood alone: where the scan cannot "
+        "fix a direction (the axis of a featureless corridor) the match "
+        "stays at the prediction instead of wandering along it (mit-csail: "
+        "scan end points within 0.10 m of the map 97.7 %, 94.8 % without)",
+    )
+    min_match_fraction: float = Field(
+        0.25,
+        ge=0,
+        le=1,
+        description="a match is accepted when this fraction of the beams lie "
+        "near a wall; otherwise the motion model is the proposal",
+    )
 
     # -- improved proposal (Grisetti et al. 2007) ----------------------------------------------
-    proposal_delta_linear: float = Field(0.02, gt=0, description="spacing of the sample points around the match, m")
-    proposal_delta_angular: float = Field(0.01, gt=0, description="spacing of the sample points around the match, rad")
+    proposal_delta_linear: float = Field(
+        0.02, gt=0, description="spacing of the sample points around the match, m"
+    )
+    proposal_delta_angular: float = Field(
+        0.01, gt=0, description="spacing of the sample points around the match, rad"
+    )
     proposal_min_std_linear: float = Field(0.002, ge=0, description="floor of the proposal std, m")
-    proposal_min_std_angular: float = Field(0.001, ge=0, description="floor of the proposal std, rad")
+    proposal_min_std_angular: float = Field(
+        0.001, ge=0, description="floor of the proposal std, rad"
+    )
 
     # -- outputs -------------------------------------------------------------------------------
-    map_margin: float = Field(1.0, ge=0, description="margin around the known area in the written map, m")
+    map_margin: float = Field(
+        1.0, ge=0, description="margin around the known area in the written map, m"
+    )
     occupied_threshold: float = Field(0.65, gt=0, lt=1, description="map_server occupied_thresh")
     free_threshold: float = Field(0.196, gt=0, lt=1, description="map_server free_thresh")

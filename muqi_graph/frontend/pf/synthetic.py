@@ -63,9 +63,17 @@ def _route() -> list[tuple[float, float]]:
     return [(2.0, 1.5), (10.0, 1.5), (10.0, 6.5), (2.0, 6.5), (2.0, 1.5), (6.0, 1.5)]
 
 
-def make_run(seed: int = 0, step: float = 0.15, range_noise: float = 0.01, n_beams: int = 361,
-             odom_scale_error: float = 0.02, odom_heading_drift: float = 0.004, odom_noise: float = 0.003,
-             max_range: float = 30.0, dt: float = 0.2) -> SyntheticRun:
+def make_run(
+    seed: int = 0,
+    step: float = 0.15,
+    range_noise: float = 0.01,
+    n_beams: int = 361,
+    odom_scale_error: float = 0.02,
+    odom_heading_drift: float = 0.004,
+    odom_noise: float = 0.003,
+    max_range: float = 30.0,
+    dt: float = 0.2,
+) -> SyntheticRun:
     """Drive the route (one loop around the block) in steps of ``step`` m (turning in place at the
     corners, <= 0.35 rad per scan); odometry integrates the true increments with a scale error,
     a heading drift per scan (rad) and noise."""
@@ -113,9 +121,18 @@ def make_run(seed: int = 0, step: float = 0.15, range_noise: float = 0.01, n_bea
         r[hit] += rng.normal(0, range_noise, hit.sum())
         ranges[i] = r
     t = 1000.0 + dt * np.arange(n)
-    scans = LaserScans(t=t, logger_t=t - t[0], ranges=ranges, start_angle=np.full(n, -math.pi / 2),
-                       resolution=np.full(n, math.pi / (n_beams - 1)), max_range=np.full(n, FLASER_MAX_RANGE),
-                       laser_pose=odom.copy(), odom_pose=odom, line=np.arange(1, n + 1), kind=["FLASER"] * n)
+    scans = LaserScans(
+        t=t,
+        logger_t=t - t[0],
+        ranges=ranges,
+        start_angle=np.full(n, -math.pi / 2),
+        resolution=np.full(n, math.pi / (n_beams - 1)),
+        max_range=np.full(n, FLASER_MAX_RANGE),
+        laser_pose=odom.copy(),
+        odom_pose=odom,
+        line=np.arange(1, n + 1),
+        kind=["FLASER"] * n,
+    )
     return SyntheticRun(scans, truth)
 
 
@@ -127,4 +144,6 @@ def write_clf(path, scans: LaserScans) -> None:
             r = " ".join(f"{v:.3f}" for v in scans.ranges[i])
             lp = " ".join(f"{v:.6f}" for v in scans.laser_pose[i])
             op = " ".join(f"{v:.6f}" for v in scans.odom_pose[i])
-            f.write(f"FLASER {scans.n_beams} {r} {lp} {op} {scans.t[i]:.6f} synth {scans.logger_t[i]:.6f}\n")
+            f.write(
+                f"FLASER {scans.n_beams} {r} {lp} {op} {scans.t[i]:.6f} synth {scans.logger_t[i]:.6f}\n"
+            )

@@ -57,20 +57,32 @@ class VirtualScan:
     ranges: np.ndarray | None = None
     open_points: np.ndarray | None = None  # (K, 2) free ends of no-return rays, base frame at t, m
 
-    def beyond(self, min_range: float) -> "VirtualScan":
+    def beyond(self, min_range: float) -> VirtualScan:
         """The same scan without the endpoints closer than ``min_range`` (m) to the base origin:
         what :func:`virtual_scan` gives with that ``min_horizontal_range`` (the free ends of rays
         without a return are cut at 0.5 m or more there, so they stay)."""
         far = np.hypot(self.points[:, 0], self.points[:, 1]) >= min_range
-        return replace(self, points=self.points[far], free=None if self.free is None else self.free[far],
-                       ranges=None if self.ranges is None else self.ranges[far])
+        return replace(
+            self,
+            points=self.points[far],
+            free=None if self.free is None else self.free[far],
+            ranges=None if self.ranges is None else self.ranges[far],
+        )
 
 
 NO_RETURN_NEIGHBOURS = 2  # beams either side whose returns bound a no-return ray's free length
 
 
-def no_return_lengths(r: np.ndarray, valid: np.ndarray, z0: np.ndarray, dz: np.ndarray, max_range: float,
-                      z_min: float, z_max: float, neighbours: int = NO_RETURN_NEIGHBOURS) -> np.ndarray:
+def no_return_lengths(
+    r: np.ndarray,
+    valid: np.ndarray,
+    z0: np.ndarray,
+    dz: np.ndarray,
+    max_range: float,
+    z_min: float,
+    z_max: float,
+    neighbours: int = NO_RETURN_NEIGHBOURS,
+) -> np.ndarray:
     """Free length (B,) m along every beam of a revolution that has no return (``r == +inf``; 0 for the others).
 
     Args:
@@ -110,9 +122,21 @@ def odom_at(odom_t: np.ndarray, odom_xyyaw: np.ndarray, t: np.ndarray) -> np.nda
     return np.stack([x, y, th], axis=1)
 
 
-def virtual_scan(ranges: np.ndarray, t0: float, angle_min: float, angle_increment: float, time_increment: float,
-                 range_min: float, range_max: float, tilt_at, odom_t: np.ndarray, odom_xyyaw: np.ndarray,
-                 motor_offset: tuple[float, float, float], laser_offset: float, cfg: NavConfig) -> VirtualScan:
+def virtual_scan(
+    ranges: np.ndarray,
+    t0: float,
+    angle_min: float,
+    angle_increment: float,
+    time_increment: float,
+    range_min: float,
+    range_max: float,
+    tilt_at,
+    odom_t: np.ndarray,
+    odom_xyyaw: np.ndarray,
+    motor_offset: tuple[float, float, float],
+    laser_offset: float,
+    cfg: NavConfig,
+) -> VirtualScan:
     """The virtual horizontal scan of one revolution.
 
     Args:
@@ -133,8 +157,15 @@ def virtual_scan(ranges: np.ndarray, t0: float, angle_min: float, angle_incremen
         phb = np.asarray(tilt_at(tb), np.float64)
         ab = angle_min + idx * angle_increment
         z0 = np.cos(phb) * laser_offset + motor_offset[2]  # the laser origin's height (range 0)
-        L = no_return_lengths(r, valid, z0, -np.sin(phb) * np.cos(ab), min(cfg.no_return_free_range, range_max),
-                              cfg.band_min, cfg.free_band_max)
+        L = no_return_lengths(
+            r,
+            valid,
+            z0,
+            -np.sin(phb) * np.cos(ab),
+            min(cfg.no_return_free_range, range_max),
+            cfg.band_min,
+            cfg.free_band_max,
+        )
         j = np.nonzero(L > 0)[0]
         if j.size:
             ox, oy, _ = _beam_in_base(L[j], ab[j], phb[j], laser_offset, motor_offset)
@@ -155,17 +186,36 @@ def virtual_scan(ranges: np.ndarray, t0: float, angle_min: float, angle_incremen
     else:
         keep = np.abs(phi) < math.radians(cfg.thesis_max_tilt_deg)
     if not keep.any():
-        return VirtualScan(t_ref, np.zeros((0, 2)), int(valid.sum()), np.zeros(0, bool), med_tilt, open_points=open_pts)
+        return VirtualScan(
+            t_ref,
+            np.zeros((0, 2)),
+            int(valid.sum()),
+            np.zeros(0, bool),
+            med_tilt,
+            open_points=open_pts,
+        )
     px, py, t, pz, rk = px[keep], py[keep], t[keep], pz[keep], rv[keep]
     bx, by = _deskew(px, py, t, t_ref, odom_t, odom_xyyaw)
     far = np.hypot(bx, by) >= cfg.min_horizontal_range
     free = (pz <= cfg.free_band_max) if cfg.scan_mode == "band" else np.ones(len(pz), bool)
-    return VirtualScan(t_ref, np.column_stack([bx[far], by[far]]), int(valid.sum()), free[far], med_tilt, rk[far],
-                       open_pts)
+    return VirtualScan(
+        t_ref,
+        np.column_stack([bx[far], by[far]]),
+        int(valid.sum()),
+        free[far],
+        med_tilt,
+        rk[far],
+        open_pts,
+    )
 
 
-def _beam_in_base(rng: np.ndarray, bearing: np.ndarray, tilt: np.ndarray, laser_offset: float,
-                  motor_offset: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _beam_in_base(
+    rng: np.ndarray,
+    bearing: np.ndarray,
+    tilt: np.ndarray,
+    laser_offset: float,
+    motor_offset: tuple[float, float, float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, y, z) in base_link, m, of beams of range ``rng`` (N,) m at ``bearing`` (N,) rad in the
     laser's plane, the mount tilted by ``tilt`` (N,) rad about the motor axis; the laser sits
     ``laser_offset`` m above the axis, the motor at ``motor_offset`` in base_link."""
@@ -173,8 +223,14 @@ def _beam_in_base(rng: np.ndarray, bearing: np.ndarray, tilt: np.ndarray, laser_
     return x + motor_offset[0], y + motor_offset[1], z + motor_offset[2]
 
 
-def _deskew(px: np.ndarray, py: np.ndarray, t: np.ndarray, t_ref: float, odom_t: np.ndarray,
-            odom_xyyaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _deskew(
+    px: np.ndarray,
+    py: np.ndarray,
+    t: np.ndarray,
+    t_ref: float,
+    odom_t: np.ndarray,
+    odom_xyyaw: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Points (x, y) in the base frame at their beam times t -> the base frame at t_ref (odometry)."""
     if len(odom_t) >= 2:
         poses = odom_at(odom_t, odom_xyyaw, np.append(t, t_ref))

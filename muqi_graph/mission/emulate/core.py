@@ -22,12 +22,12 @@ from collections import deque
 import numpy as np
 
 from muqi_graph.config import MuqiConfig
-from muqi_graph.hardware.interface import GroundTruthReading
-from muqi_graph.sim.kinematics import DiffDriveBase
 from muqi_graph.geometry import integrate_arc_batch
+from muqi_graph.hardware.interface import GroundTruthReading
+from muqi_graph.hardware.nodding import NoddingTilt
+from muqi_graph.sim.kinematics import DiffDriveBase
 from muqi_graph.sim.lidar import RPLidarSim, body_hit_distance, laser_rays_in_base
 from muqi_graph.sim.simulated_robot import COLLISION_HEIGHTS
-from muqi_graph.hardware.nodding import NoddingTilt
 from muqi_graph.sim.world import World
 
 KEEP_S = 2.0  # motion history kept for beam placement, s
@@ -36,7 +36,9 @@ KEEP_S = 2.0  # motion history kept for beam placement, s
 class EmulatedMuqi:
     """Physics of the emulated robot; all randomness from one seeded generator."""
 
-    def __init__(self, config: MuqiConfig, world: World, rng: np.random.Generator | None = None) -> None:
+    def __init__(
+        self, config: MuqiConfig, world: World, rng: np.random.Generator | None = None
+    ) -> None:
         self.config = config
         self.world = world
         self.rng = rng if rng is not None else np.random.default_rng(config.sim.seed)
@@ -55,14 +57,18 @@ class EmulatedMuqi:
         self.lock = threading.Lock()
         self._segments: deque[tuple[float, float, float, float, float, float]] = deque()
         # base state at each step's start: (t, left ticks, right ticks, yaw, true w)
-        self._states: deque[tuple[float, int, int, float, float]] = deque(maxlen=int(KEEP_S / self.dt) + 2)
+        self._states: deque[tuple[float, int, int, float, float]] = deque(
+            maxlen=int(KEEP_S / self.dt) + 2
+        )
         self.truth: list[GroundTruthReading] = []  # every control step's true pose
         # diagnostics (off unless a list is put here): per chunk the lidar emulator wrote, its samples'
         # (times s, bearings rad, tilts rad, true poses (N, 3) x y yaw)
         self.trace: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = None
         r = config.robot
-        self._heights = COLLISION_HEIGHTS[(COLLISION_HEIGHTS >= r.collision_min_height)
-                                          & (COLLISION_HEIGHTS <= r.collision_max_height)]
+        self._heights = COLLISION_HEIGHTS[
+            (COLLISION_HEIGHTS >= r.collision_min_height)
+            & (COLLISION_HEIGHTS <= r.collision_max_height)
+        ]
 
     def start_tilt(self, t: float) -> None:
         """Homing is done at ``t``: the nodding schedule starts ``tilt.homing_s`` later (once)."""
@@ -95,7 +101,10 @@ class EmulatedMuqi:
         self.cmd = (v, w)
 
     def _collides(self, x: float, y: float) -> bool:
-        return self.world.horizontal_clearance(x, y, self._heights) < self.config.robot.collision_radius
+        return (
+            self.world.horizontal_clearance(x, y, self._heights)
+            < self.config.robot.collision_radius
+        )
 
     def advance_to(self, t: float) -> None:
         """Compute every control step that has begun by ``t`` (s): afterwards the motion is known
@@ -110,7 +119,9 @@ class EmulatedMuqi:
             self.blocked = not moved
             self._segments.append((self.t, x0, y0, yaw0, b.true_v, b.true_w))
             self.t += self.dt
-            self.truth.append(GroundTruthReading(self.t, b.x, b.y, b.yaw, b.true_v, b.true_w, self.world.floor_z))
+            self.truth.append(
+                GroundTruthReading(self.t, b.x, b.y, b.yaw, b.true_v, b.true_w, self.world.floor_z)
+            )
             while len(self._segments) > 2 and self._segments[1][0] < self.t - KEEP_S:
                 self._segments.popleft()
 
@@ -125,7 +136,11 @@ class EmulatedMuqi:
 
     def pose_at(self, times: np.ndarray) -> np.ndarray:
         """True planar poses (N, 3) at ``times`` within the kept history (clamped to its ends)."""
-        seg = np.array(self._segments) if self._segments else np.array([[0.0, *self.base_pose(), 0.0, 0.0]])
+        seg = (
+            np.array(self._segments)
+            if self._segments
+            else np.array([[0.0, *self.base_pose(), 0.0, 0.0]])
+        )
         idx = np.clip(np.searchsorted(seg[:, 0], times, side="right") - 1, 0, len(seg) - 1)
         s = seg[idx]
         dt = np.clip(times - s[:, 0], 0.0, None)
@@ -135,7 +150,9 @@ class EmulatedMuqi:
     def base_pose(self) -> tuple[float, float, float]:
         return self.base.x, self.base.y, self.base.yaw
 
-    def measure(self, times: np.ndarray, bearings: np.ndarray, tilts: np.ndarray | None = None) -> np.ndarray:
+    def measure(
+        self, times: np.ndarray, bearings: np.ndarray, tilts: np.ndarray | None = None
+    ) -> np.ndarray:
         """Ranges (N,) float32 m of beams at ``times`` (s) and REP-103 bearings (rad) with the mount at
         ``tilts`` (rad; default :meth:`tilt_at`); +inf no return, -inf closer than range_min (the
         simulator's lidar model, noise and dropouts)."""
@@ -144,10 +161,20 @@ class EmulatedMuqi:
             tilts = self.tilt_at(times)
         o_b, d_b = laser_rays_in_base(bearings, tilts, self.config.tilt)
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        o_w = np.stack([poses[:, 0] + c * o_b[:, 0] - s * o_b[:, 1], poses[:, 1] + s * o_b[:, 0] + c * o_b[:, 1],
-                        self.world.floor_z + o_b[:, 2]], axis=1)
-        d_w = np.stack([c * d_b[:, 0] - s * d_b[:, 1], s * d_b[:, 0] + c * d_b[:, 1], d_b[:, 2]], axis=1)
+        o_w = np.stack(
+            [
+                poses[:, 0] + c * o_b[:, 0] - s * o_b[:, 1],
+                poses[:, 1] + s * o_b[:, 0] + c * o_b[:, 1],
+                self.world.floor_z + o_b[:, 2],
+            ],
+            axis=1,
+        )
+        d_w = np.stack(
+            [c * d_b[:, 0] - s * d_b[:, 1], s * d_b[:, 0] + c * d_b[:, 1], d_b[:, 2]], axis=1
+        )
         body = None
         if self.config.lidar.see_robot_body:
-            body = body_hit_distance(o_b, d_b, self.config.robot.body_radius, self.config.robot.body_height)
+            body = body_hit_distance(
+                o_b, d_b, self.config.robot.body_radius, self.config.robot.body_height
+            )
         return self.lidar.measure(self.world, o_w, d_w, body)

@@ -13,10 +13,10 @@ import math
 
 import numpy as np
 
+from muqi_graph.drivers.kobuki import protocol as kp
 from muqi_graph.mission.emulate.core import EmulatedMuqi
 from muqi_graph.mission.emulate.faults import FaultPlan
 from muqi_graph.mission.emulate.pty_port import PtyPort
-from muqi_graph.drivers.kobuki import protocol as kp
 
 FEEDBACK_PERIOD_S = 0.02
 TICK_OFFSET = 65000  # start close to the wrap
@@ -51,11 +51,18 @@ class KobukiEmulator:
                 if sid == kp.ID_BASE_CONTROL and len(body) == kp.LEN_BASE_CONTROL:
                     speed, radius = kp.decode_base_control(body)
                     self.commands.append((now, speed, radius))
-                    self.core.command(*kp.twist_from_base_control(speed, radius, self.core.config.robot.wheel_separation))
+                    self.core.command(
+                        *kp.twist_from_base_control(
+                            speed, radius, self.core.config.robot.wheel_separation
+                        )
+                    )
         while self._bumps and now >= self._bumps[0]:
             self._bumps.pop(0)
             self._bumper_until = now + BUMPER_HOLD_S
-        silent = f.base_silence_at is not None and f.base_silence_at <= now < f.base_silence_at + f.base_silence_s
+        silent = (
+            f.base_silence_at is not None
+            and f.base_silence_at <= now < f.base_silence_at + f.base_silence_s
+        )
         while now >= self._next_feedback:
             t = self._next_feedback
             self._next_feedback += FEEDBACK_PERIOD_S
@@ -67,9 +74,19 @@ class KobukiEmulator:
         left, right, yaw_t, w_t = self.core.state_at(t)
         bumper = kp.BUMPER_CENTRE if (self.core.blocked or t < self._bumper_until) else 0
         basic = kp.BasicSensorData(
-            timestamp_ms=int(round(t * 1000)) & 0xFFFF, bumper=bumper, wheel_drop=0, cliff=0,
-            left_encoder=(left + TICK_OFFSET) & 0xFFFF, right_encoder=(right + TICK_OFFSET) & 0xFFFF,
-            left_pwm=0, right_pwm=0, buttons=0, charger=0, battery=160, over_current=0)
+            timestamp_ms=int(round(t * 1000)) & 0xFFFF,
+            bumper=bumper,
+            wheel_drop=0,
+            cliff=0,
+            left_encoder=(left + TICK_OFFSET) & 0xFFFF,
+            right_encoder=(right + TICK_OFFSET) & 0xFFFF,
+            left_pwm=0,
+            right_pwm=0,
+            buttons=0,
+            charger=0,
+            battery=160,
+            over_current=0,
+        )
         yaw = math.remainder(yaw_t - self._yaw0, 2 * math.pi)
         frame = kp.encode_frame(kp.encode_basic(basic) + kp.encode_inertia(yaw, w_t))
         self.frames_sent += 1

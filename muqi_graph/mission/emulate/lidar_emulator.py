@@ -21,14 +21,16 @@ import time
 
 import numpy as np
 
+from muqi_graph.drivers.rplidar import protocol as p
 from muqi_graph.mission.emulate.core import EmulatedMuqi
 from muqi_graph.mission.emulate.faults import FaultPlan
 from muqi_graph.mission.emulate.pty_port import PtyPort
-from muqi_graph.drivers.rplidar import protocol as p
 
 INFO = p.DeviceInfo(model=0x28, firmware=(1, 29), hardware=5, serial=bytes(range(0x10, 0x20)))
 QUALITY = 47
-LOOKAHEAD_S = 0.005  # samples due within this are measured ahead (a bit more than the emulator's 2 ms tick)
+LOOKAHEAD_S = (
+    0.005  # samples due within this are measured ahead (a bit more than the emulator's 2 ms tick)
+)
 
 
 class RPLidarEmulator:
@@ -45,7 +47,10 @@ class RPLidarEmulator:
         self._t0 = 0.0
         self._k = 0  # next sample index
         self._first_capsule = True
-        self._cache: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))  # tilts, mm of samples _k...
+        self._cache: tuple[np.ndarray, np.ndarray] = (
+            np.zeros(0),
+            np.zeros(0),
+        )  # tilts, mm of samples _k...
         self.motor_pwm = 0
         self.requests: list[int] = []
         self._garbage_due = sorted(self.faults.lidar_garbage_at)
@@ -63,11 +68,18 @@ class RPLidarEmulator:
             self.mode = None
         elif cmd == p.CMD_RESET:
             self.mode = None
-            self.port.write(b"RP LIDAR System.\r\nFirmware Ver 1.29 - rtm, HW Ver 5\r\nModel: 40\r\n")
+            self.port.write(
+                b"RP LIDAR System.\r\nFirmware Ver 1.29 - rtm, HW Ver 5\r\nModel: 40\r\n"
+            )
         elif cmd == p.CMD_GET_INFO:
             self._answer(p.ANS_DEVINFO, p.encode_info(INFO))
         elif cmd == p.CMD_GET_HEALTH:
-            self._answer(p.ANS_HEALTH, p.encode_health(p.Health(self.faults.lidar_health, 0x0123 if self.faults.lidar_health else 0)))
+            self._answer(
+                p.ANS_HEALTH,
+                p.encode_health(
+                    p.Health(self.faults.lidar_health, 0x0123 if self.faults.lidar_health else 0)
+                ),
+            )
         elif cmd == p.CMD_GET_SAMPLERATE:
             us = int(round(self.dt * 1e6))
             self._answer(p.ANS_SAMPLERATE, bytes((us & 0xFF, us >> 8, us & 0xFF, us >> 8)))
@@ -79,7 +91,9 @@ class RPLidarEmulator:
             self.port.write(p.encode_descriptor(p.NODE_LEN, p.SEND_MODE_MULTI, p.ANS_MEASUREMENT))
             self._begin("scan", now)
         elif cmd == p.CMD_EXPRESS_SCAN:
-            self.port.write(p.encode_descriptor(p.CAPSULE_LEN, p.SEND_MODE_MULTI, p.ANS_MEASUREMENT_CAPSULED))
+            self.port.write(
+                p.encode_descriptor(p.CAPSULE_LEN, p.SEND_MODE_MULTI, p.ANS_MEASUREMENT_CAPSULED)
+            )
             self._begin("express", now)
 
     def _answer(self, dtype: int, payload: bytes) -> None:
@@ -114,7 +128,9 @@ class RPLidarEmulator:
         if self.mode is not None:
             self._stream(now)
 
-    def _measure(self, k0: int, k1: int, tilts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def _measure(
+        self, k0: int, k1: int, tilts: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Tilts (rad) and distances (mm) of samples k0..k1-1 (tilts: the mount's, unless given)."""
         k = np.arange(k0, k1)
         times = self._t0 + k * self.dt
@@ -147,7 +163,9 @@ class RPLidarEmulator:
         tilts, mm = tilts[:m].copy(), mm[:m].copy()
         k = np.arange(k0, k1)
         times = self._t0 + k * self.dt
-        actual = self.core.tilt_at(times)  # a coupled mount may have stepped since they were measured
+        actual = self.core.tilt_at(
+            times
+        )  # a coupled mount may have stepped since they were measured
         moved = np.nonzero(actual != tilts)[0]
         if moved.size:
             i0, i1 = int(moved[0]), int(moved[-1]) + 1
@@ -166,14 +184,24 @@ class RPLidarEmulator:
                 return
             angle, mm = self._samples(self._k, k_end)
             start = (np.arange(self._k, k_end) % self.n) == 0
-            out = b"".join(p.encode_node(bool(s), QUALITY if d > 0 else 0, a, d) for s, a, d in zip(start, angle, mm))
+            out = b"".join(
+                p.encode_node(bool(s), QUALITY if d > 0 else 0, a, d)
+                for s, a, d in zip(start, angle, mm)
+            )
             self._k = k_end
             self._write(out, self._t0 + (k_end - 1) * self.dt)
         else:
             chunks = []
             while self._k + p.SAMPLES_PER_CAPSULE <= k_end:
                 angle, mm = self._samples(self._k, self._k + p.SAMPLES_PER_CAPSULE)
-                chunks.append(p.encode_capsule(angle[0], self._first_capsule, mm, np.zeros(p.SAMPLES_PER_CAPSULE, dtype=np.int64)))
+                chunks.append(
+                    p.encode_capsule(
+                        angle[0],
+                        self._first_capsule,
+                        mm,
+                        np.zeros(p.SAMPLES_PER_CAPSULE, dtype=np.int64),
+                    )
+                )
                 self._first_capsule = False
                 self._k += p.SAMPLES_PER_CAPSULE
             if chunks:
@@ -188,7 +216,7 @@ class RPLidarEmulator:
             data = bytes(b)
         if f.lidar_drop_prob and self.rng.random() < f.lidar_drop_prob:
             i = int(self.rng.integers(len(data)))
-            data = data[:i] + data[i + 1:]
+            data = data[:i] + data[i + 1 :]
         self.port.write(data)
         if self.core.trace is not None and t_last is not None:
             self.write_log.append((time.monotonic() - self.core.t0_monotonic, t_last))
@@ -202,11 +230,19 @@ class RPLidarEmulator:
         if f.lidar_stall_at is not None and not self._stalled and now >= f.lidar_stall_at:
             self._stalled = True
             self.mode = None
-        if f.lidar_disconnect_at is not None and self._disconnected_at is None and now >= f.lidar_disconnect_at:
+        if (
+            f.lidar_disconnect_at is not None
+            and self._disconnected_at is None
+            and now >= f.lidar_disconnect_at
+        ):
             self._disconnected_at = now
             self.mode = None
             self.port.disconnect()
-        if (self._disconnected_at is not None and f.lidar_reconnect_after is not None and not self.port.connected
-                and now >= self._disconnected_at + f.lidar_reconnect_after):
+        if (
+            self._disconnected_at is not None
+            and f.lidar_reconnect_after is not None
+            and not self.port.connected
+            and now >= self._disconnected_at + f.lidar_reconnect_after
+        ):
             self.port.open()
             self._rx.clear()

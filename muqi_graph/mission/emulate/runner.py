@@ -28,7 +28,9 @@ class EmulatorSet:
         faults: what to inject.
     """
 
-    def __init__(self, config: MuqiConfig, world: World, folder: str | Path, faults: FaultPlan | None = None) -> None:
+    def __init__(
+        self, config: MuqiConfig, world: World, folder: str | Path, faults: FaultPlan | None = None
+    ) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.faults = faults or FaultPlan()
@@ -95,15 +97,22 @@ class EmulatorSet:
         path = Path(path)
         lines = []
         for g in list(self.core.truth):
-            lines.append(f"{self.t0_monotonic + g.t:.6f} {g.x:.6f} {g.y:.6f} {g.z:.6f} 0 0 "
-                         f"{math.sin(g.yaw / 2):.9f} {math.cos(g.yaw / 2):.9f}")
+            lines.append(
+                f"{self.t0_monotonic + g.t:.6f} {g.x:.6f} {g.y:.6f} {g.z:.6f} 0 0 "
+                f"{math.sin(g.yaw / 2):.9f} {math.cos(g.yaw / 2):.9f}"
+            )
         path.write_text("\n".join(lines) + "\n")
         return path
 
     def summary(self) -> dict:
-        return {"lidar_requests": [f"0x{c:02X}" for c in self.lidar.requests], "base_frames": self.base.frames_sent,
-                "base_commands": len(self.base.commands), "collisions": self.core.collisions,
-                "lidar_dropped_bytes": self.lidar_port.dropped_bytes, "base_dropped_bytes": self.base_port.dropped_bytes}
+        return {
+            "lidar_requests": [f"0x{c:02X}" for c in self.lidar.requests],
+            "base_frames": self.base.frames_sent,
+            "base_commands": len(self.base.commands),
+            "collisions": self.core.collisions,
+            "lidar_dropped_bytes": self.lidar_port.dropped_bytes,
+            "base_dropped_bytes": self.base_port.dropped_bytes,
+        }
 
     def summary_json(self) -> str:
         return json.dumps(self.summary())
