@@ -7,7 +7,7 @@ the path length), loop closures (accepted, true/false against ground truth), eac
 and the peak memory of the back-end process (its own peak RSS, in metrics.json). With --scaling it also runs 5-, 10- and 20-minute
 basement missions and reports time and memory ratios.
 
-    .venv/bin/python bench/backend_accuracy.py [--missions basement mine] [--scaling]
+    .venv/bin/python -m bench.backend_accuracy [--missions basement mine] [--scaling]
 """
 
 from __future__ import annotations
@@ -15,13 +15,11 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import git_revision, run_muqi, write_results  # noqa: E402
+from bench.common import RESULTS, git_revision, run_muqi, write_results
 
 MISSIONS = {
     # name: (world, laps, duration s)
@@ -103,7 +101,7 @@ def main() -> None:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     by = {r["mission"]: r for r in rows}  # this run only: ratios never mix runs
-    old = Path(__file__).resolve().parent / "results" / "backend_accuracy.json"
+    old = RESULTS / "backend_accuracy.json"
     if (
         old.exists()
     ):  # keep the missions not rerun this time (each row says when and at which revision it ran)

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 import json
 import os
 import platform
+import re
 import resource
+import shlex
 import socket
 import subprocess
 import sys
@@ -14,7 +18,86 @@ from datetime import date
 from pathlib import Path
 from typing import Any
 
-RESULTS = Path(__file__).resolve().parent / "results"
+ROOT = Path(__file__).resolve().parents[1]
+#: the shared data folder beside the repository, recorded as ``shared/...``
+SHARED = ROOT.parent / "shared"
+RESULTS = ROOT / "bench" / "results"
+PY = ".venv/bin/python"
+
+# an absolute path of two components or more inside a string (a recorded command, a message)
+_ABSOLUTE = re.compile(r"(?<![\w.~/])(?:/[^\s'\"`/,;:()\[\]{}=]+){2,}/?")
+#: the top folders of a machine's files: an absolute name under another (a ROS topic such as
+#: ``/pf/pose`` or ``/muqi/events``, a figure's key or value) is not a path and stays as it is
+_MACHINE_TOPS = frozenset(
+    {"tmp", "var", "work", "home", "root", "mnt", "media", "opt", "srv", "data", "scratch", "usr"}
+    | {"Users", "private", "Volumes", *ROOT.parts[1:2], *SHARED.parts[1:2], *Path.home().parts[1:2]}
+)
+
+
+def repo_path(path: str | os.PathLike[str]) -> str:
+    """``path`` as a results file records it: relative to the repository (``bench/out/x``), under
+    the shared data folder as ``shared/...``, and anywhere else (a ``/tmp`` work folder) only its
+    name: never an absolute path of the machine the bench ran on. A relative path is taken from the
+    current directory (the repository root, where the benches run)."""
+    p = Path(path).expanduser()
+    # as written first (a link inside the repository, like .venv/bin/python, stays there), then resolved
+    for candidate in (Path(os.path.abspath(p)), p.resolve()):
+        for base, prefix in ((ROOT, ""), (SHARED.resolve(), "shared")):
+            try:
+                rel = candidate.relative_to(base)
+            except ValueError:
+                continue
+            return str(Path(prefix) / rel) if prefix or rel.parts else "."
+    return p.name or str(p)
+
+
+def portable(value: Any) -> Any:
+    """``value`` (figures: dicts, lists, strings, paths) with every path made :func:`repo_path`,
+    inside strings too (a recorded command line, a message): there an absolute name is taken for a
+    path only under a top folder of a machine's files (``/tmp``, ``/home``, the repository's), so
+    that ROS topics (``/pf/pose``) stay. Dict keys are kept."""
+    if isinstance(value, os.PathLike):
+        return repo_path(value)
+    if isinstance(value, str):
+        return _ABSOLUTE.sub(
+            lambda m: repo_path(m[0]) if m[0].split("/")[1] in _MACHINE_TOPS else m[0], value
+        )
+    if isinstance(value, dict):
+        return {k: portable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [portable(v) for v in value]
+    return value
+
+
+def bench_command(name: str, argv: list[str] | None = None) -> str:
+    """The command line that ran bench ``name`` from the repository root (``argv``: its arguments,
+    default this process's), its paths made :func:`repo_path`."""
+    args = sys.argv[1:] if argv is None else argv
+    return portable(" ".join([PY, "-m", f"bench.{name}", *(shlex.quote(a) for a in args)]))
+
+
+def import_checkout(code: str | os.PathLike[str], package: str = "muqi_graph") -> Any:
+    """Import ``package`` from the checkout ``code`` (another clone's tree, to measure its revision)
+    in place of this repository's, without touching ``sys.path`` (which would also move ``bench``
+    and ``cli``): its submodules then load from ``code`` too. Call it before anything imports
+    ``package``; with ``code`` this repository it is a plain import."""
+    where = Path(code).resolve() / package
+    loaded = sys.modules.get(package)
+    if loaded is not None:
+        if Path(loaded.__file__ or "").resolve().parent != where:
+            raise RuntimeError(f"{package} is already imported from {loaded.__file__}, not {where}")
+        return loaded
+    spec = importlib.machinery.PathFinder.find_spec(package, [str(where.parent)])
+    if spec is None or spec.loader is None:
+        raise ModuleNotFoundError(f"no {package} package in {where.parent}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[package] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[package]
+        raise
+    return module
 
 
 def machine() -> dict[str, Any]:
@@ -42,19 +125,21 @@ def peak_rss_mb(children: bool = False) -> float:
 
 
 def git_revision() -> str:
+    """This checkout's short revision, "unknown" without git."""
     try:
         return subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],
             capture_output=True,
             text=True,
-            cwd=Path(__file__).resolve().parents[1],
+            cwd=ROOT,
         ).stdout.strip()
     except OSError:
         return "unknown"
 
 
 def write_results(name: str, figures: dict[str, Any]) -> Path:
-    """Write ``bench/results/<name>.json`` with the figures, the machine and the revision."""
+    """Write ``bench/results/<name>.json`` with the figures, the machine and the revision; paths in
+    the figures are recorded relative to the repository (:func:`portable`)."""
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"{name}.json"
     payload = {
@@ -62,7 +147,7 @@ def write_results(name: str, figures: dict[str, Any]) -> Path:
         "date": date.today().isoformat(),
         "revision": git_revision(),
         "machine": machine(),
-        "figures": figures,
+        "figures": portable(figures),
     }
     path.write_text(json.dumps(payload, indent=2) + "\n")
     return path
@@ -76,7 +161,7 @@ def run_muqi(args: list[str]) -> tuple[str, float]:
         [sys.executable, "-m", "cli.main", *args],
         capture_output=True,
         text=True,
-        cwd=Path(__file__).resolve().parents[1],
+        cwd=ROOT,
     )
     wall = time.perf_counter() - t0
     if proc.returncode != 0:

@@ -24,21 +24,18 @@ measured position = median coordinate; error = measured - nominal; sd = standard
 Per-plane histograms to bench/results/corridor_static_walls.png; figures to
 bench/results/corridor_static.json.
 
-    .venv/bin/python bench/corridor_static.py [--bags /tmp/recon] [--duration 70]
+    .venv/bin/python -m bench.corridor_static [--bags /tmp/recon] [--duration 70]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import RESULTS, write_results  # noqa: E402
+from bench.common import RESULTS, repo_path, write_results
 
 POSITION = (9.0, 0.0, 0.0)  # x m, y m, yaw deg (world frame): the corridor's middle, on its axis
 MOUNTS = {"thesis_servo": (-15.0, 15.0), "default": (-88.0, 88.0)}  # tilt min, max deg
@@ -158,7 +155,7 @@ def run_mount(name: str, bag: Path, dims: dict) -> tuple[dict, dict[str, np.ndar
     cols = [rw for rw in rows if rw["plane"].startswith("column")]
     fig = {
         "tilt_deg": list(MOUNTS[name]),
-        "bag": str(bag),
+        "bag": repo_path(bag),
         "duration_s": float(m.scans.t[-1] - m.scans.t[0]),
         "beams": int(r.stats["beams_in"]),
         "points": int(len(pts)),

@@ -25,7 +25,7 @@ the positions (Umeyama / Kabsch, rotation + translation, no scale); the final er
 sweeps were registered; the mean fitness; KISS-ICP's time (inside register_frame) and the whole
 loop's. Wheel odometry at the same times is scored the same way.
 
-    .venv/bin/python bench/deskew_compare.py [--bag PATH] [--duration 300] [--laps 2] [--world basement]
+    .venv/bin/python -m bench.deskew_compare [--bag PATH] [--duration 300] [--laps 2] [--world basement]
 
 Without --bag it simulates the mission into a temporary folder with ``muqi simulate``.
 """
@@ -43,12 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import peak_rss_mb, write_results  # noqa: E402
-
-from muqi_graph.geometry import umeyama_rigid  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
+from bench.common import ROOT, peak_rss_mb, repo_path, write_results
+from muqi_graph.geometry import umeyama_rigid
 
 
 def simulate(out: Path, world: str, duration: float, laps: int) -> dict:
@@ -209,7 +205,7 @@ def main() -> None:
         print("\n".join(lines))
         figures = {
             "world": args.world if args.bag is None else None,
-            "bag": str(bag) if args.bag else None,
+            "bag": repo_path(bag) if args.bag else None,
             "duration_s": args.duration if args.bag is None else None,
             "laps": args.laps if args.bag is None else None,
             "n_sweeps": len(t_ref),

@@ -7,30 +7,25 @@ the timed part is what the drivers do with them on the robot: StreamParser + cap
 decoding + TurnAssembler (lidar), FrameParser + sub-payload decoding + TickOdometry (base), fed
 in 20 ms reads. CPU time by time.process_time, on this machine (see machine in the results).
 
-    .venv/bin/python bench/driver_cpu.py [--seconds 60]
+    .venv/bin/python -m bench.driver_cpu [--seconds 60]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import write_results  # noqa: E402
-
-from muqi_graph.config import load_config  # noqa: E402
-from muqi_graph.drivers.kobuki import protocol as kp  # noqa: E402
-from muqi_graph.drivers.kobuki.odometry import TickOdometry  # noqa: E402
-from muqi_graph.drivers.rplidar import protocol as p  # noqa: E402
-from muqi_graph.drivers.rplidar.parser import CapsuleEvent, Nodes, StreamParser  # noqa: E402
-from muqi_graph.drivers.rplidar.turns import TurnAssembler  # noqa: E402
-from muqi_graph.sim.simulated_robot import SimulatedRobot  # noqa: E402
-from muqi_graph.sim.world import load_world  # noqa: E402
+from bench.common import write_results
+from muqi_graph.config import load_config
+from muqi_graph.drivers.kobuki import protocol as kp
+from muqi_graph.drivers.kobuki.odometry import TickOdometry
+from muqi_graph.drivers.rplidar import protocol as p
+from muqi_graph.drivers.rplidar.parser import CapsuleEvent, Nodes, StreamParser
+from muqi_graph.drivers.rplidar.turns import TurnAssembler
+from muqi_graph.sim.simulated_robot import SimulatedRobot
+from muqi_graph.sim.world import load_world
 
 READ_S = 0.02
 

@@ -16,7 +16,7 @@ time_increment errors, beams given the wrong tilt by the tilt stream, odometry s
 emulator's write delays), then processes ablation copies of the bag: true scan stamps, true
 odometry stamps, both. The emulated mission runs in real time, so the machine's load shows in it.
 
-    .venv/bin/python bench/emulated_mission.py [--duration 300] [--world basement] [--exact-wheels]
+    .venv/bin/python -m bench.emulated_mission [--duration 300] [--world basement] [--exact-wheels]
         [--explore [--time-budget S]] [--diagnose] [--no-sim]
 """
 
@@ -32,22 +32,19 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import write_results  # noqa: E402
-
-from muqi_graph.config import load_config  # noqa: E402
-from muqi_graph.drivers.robot import HardwareRobot  # noqa: E402
-from muqi_graph.eval.trajectory import ate  # noqa: E402
-from muqi_graph.io.bag import iter_messages  # noqa: E402
+from bench.common import ROOT, write_results
+from muqi_graph.config import load_config
+from muqi_graph.drivers.robot import HardwareRobot
+from muqi_graph.eval.trajectory import ate
+from muqi_graph.io.bag import iter_messages
 from muqi_graph.io.route import (
     Waypoint,
-    to_odom_frame,  # noqa: E402
+    to_odom_frame,
 )
-from muqi_graph.mission.emulate.runner import EmulatorSet  # noqa: E402
-from muqi_graph.mission.explore_robot import explore_mission  # noqa: E402
-from muqi_graph.mission.record import record_mission  # noqa: E402
-from muqi_graph.sim.world import load_world  # noqa: E402
+from muqi_graph.mission.emulate.runner import EmulatorSet
+from muqi_graph.mission.explore_robot import explore_mission
+from muqi_graph.mission.record import record_mission
+from muqi_graph.sim.world import load_world
 
 
 def process(bag: Path, run: Path, cfg_file: Path) -> None:
@@ -66,7 +63,7 @@ def process(bag: Path, run: Path, cfg_file: Path) -> None:
             "--force",
         ],
         check=True,
-        cwd=Path(__file__).resolve().parents[1],
+        cwd=ROOT,
         stdout=subprocess.DEVNULL,
     )
 
@@ -442,7 +439,7 @@ def run_simulator(
             "--json",
         ],
         check=True,
-        cwd=Path(__file__).resolve().parents[1],
+        cwd=ROOT,
         capture_output=True,
         text=True,
     )

@@ -16,7 +16,7 @@ default configuration and default sensor noise:
 
 Writes bench/results/explore_accuracy.json and explore_coverage.png.
 
-    PYTHONPATH=. .venv/bin/python bench/explore_accuracy.py [--worlds basement,mine] [--strategies frontier,random]
+    .venv/bin/python -m bench.explore_accuracy [--worlds basement,mine] [--strategies frontier,random]
         [--seed N] [--budget S] [--over '{"nav": {...}}'] [--name NAME]
 """
 
@@ -27,7 +27,6 @@ import json
 import math
 import operator
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -36,17 +35,13 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-# the checkout's package first: without it an editable install of another checkout is imported
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import RESULTS, peak_rss_mb, write_results  # noqa: E402
-
-from muqi_graph.config import load_config  # noqa: E402
-from muqi_graph.frontend.nav.explorer import ExplorerHooks  # noqa: E402
-from muqi_graph.frontend.nav.grid_plan import logodds_classes  # noqa: E402
-from muqi_graph.frontend.pf.filter import relative  # noqa: E402
-from muqi_graph.mission.explore_sim import run_exploration  # noqa: E402
-from muqi_graph.sim.world import load_world  # noqa: E402
+from bench.common import RESULTS, peak_rss_mb, write_results
+from muqi_graph.config import load_config
+from muqi_graph.frontend.nav.explorer import ExplorerHooks
+from muqi_graph.frontend.nav.grid_plan import logodds_classes
+from muqi_graph.frontend.pf.filter import relative
+from muqi_graph.mission.explore_sim import run_exploration
+from muqi_graph.sim.world import load_world
 
 CELL = 0.05
 #: issue 7's acceptance bars for the basement: name -> (figure of run(), comparison, bound)

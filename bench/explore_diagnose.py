@@ -1,6 +1,6 @@
 """Where does the PF pose error of an exploration grow? One run, every filter update against the truth.
 
-    .venv/bin/python bench/explore_diagnose.py [--world basement] [--strategy frontier] [--seed 1]
+    .venv/bin/python -m bench.explore_diagnose [--world basement] [--strategy frontier] [--seed 1]
                                                [--over '{"pf": {...}}'] [--top 15] [--budget S]
 
 For every filter update of the online PF (``OnlineSlam``) it records, against the simulator's
@@ -23,20 +23,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import explore_accuracy as EA  # noqa: E402
-from common import write_results  # noqa: E402
-
-from muqi_graph.frontend.pf import online  # noqa: E402
-from muqi_graph.frontend.pf.filter import relative  # noqa: E402
+from bench import explore_accuracy as EA
+from bench.common import write_results
+from muqi_graph.frontend.pf import online
+from muqi_graph.frontend.pf.filter import relative
 
 
 def _wrap(a):
@@ -110,10 +106,10 @@ def main() -> None:
         odo_err = relative(d_true, d_odo)
         pred = np.array([_compose(p, d_odo) for p in r["prior"]])
 
-        def perr(P):
+        def perr(P, T1=T1):
             return np.hypot(P[:, 0] - T1[0], P[:, 1] - T1[1])
 
-        def yerr(P):
+        def yerr(P, T1=T1):
             return np.abs(_wrap(P[:, 2] - T1[2]))
 
         e_prior = np.hypot(r["prior"][:, 0] - T0[0], r["prior"][:, 1] - T0[1])

@@ -9,7 +9,7 @@ and recall >= 0.9) and all of them.
 
 Writes bench/results/<name>.json (default ``explore_seeds``).
 
-    .venv/bin/python bench/explore_seeds.py [--world basement] [--seeds 0-23] [--over '{"nav": {...}}'] [--name NAME]
+    .venv/bin/python -m bench.explore_seeds [--world basement] [--seeds 0-23] [--over '{"nav": {...}}'] [--name NAME]
 """
 
 from __future__ import annotations
@@ -17,14 +17,11 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import explore_accuracy as EA  # noqa: E402
-from common import write_results  # noqa: E402
+from bench import explore_accuracy as EA
+from bench.common import write_results
 
 KEPT = (
     "seed",

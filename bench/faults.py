@@ -3,7 +3,7 @@ what the run marked as degraded (metrics.json ``health``), the loop closures (tr
 the ground truth) and the trajectory error, next to the fault-free mission; and what the online
 side did (the mission summary's safety stops and recoveries, frontend/monitor.py).
 
-    .venv/bin/python bench/faults.py [--world basement] [--duration 60]
+    .venv/bin/python -m bench.faults [--world basement] [--duration 60]
 """
 
 from __future__ import annotations
@@ -17,9 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))
-from common import write_results  # noqa: E402
+from bench.common import ROOT, write_results
 
 FAULTS = {
     "none": {},

@@ -6,7 +6,7 @@ failure is counted. Prints, per reader, the cases tried, how many the reader acc
 ended in a clean MuqiError, and the failures (with up to three distinct examples), and writes
 bench/results/fuzz_full.json. Exit status 1 when any case failed.
 
-    .venv/bin/python bench/fuzz_full.py [--cases 1000] [--seed 0] [--readers carmen,g2o,...]
+    .venv/bin/python -m bench.fuzz_full [--cases 1000] [--seed 0] [--readers carmen,g2o,...]
 """
 
 from __future__ import annotations
@@ -21,12 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
-from common import write_results  # noqa: E402
-
-from tests.fuzz import cases as C  # noqa: E402
+from bench.common import write_results
+from tests.fuzz import cases as C
 
 # reader -> (number of parameters, how many cases relative to --cases: the bag cases are slow)
 READERS = {

@@ -4,21 +4,16 @@ For each graph: poses, edges, GTSAM error at the initial guess and at the result
 whether it converged, and the wall time of the optimisation (reading and writing excluded).
 Writes bench/results/graph_real.json.
 
-    .venv/bin/python bench/graph_real.py [--data ../shared/data/real]
+    .venv/bin/python -m bench.graph_real [--data ../shared/data/real]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import write_results  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
+from bench.common import SHARED, write_results
 
 
 def main() -> None:
@@ -26,7 +21,7 @@ def main() -> None:
     from muqi_graph.solver.pose_graph import optimize_graph
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "real")
+    ap.add_argument("--data", type=Path, default=SHARED / "data" / "real")
     args = ap.parse_args()
     rows = []
     for name in ("manhattan", "killian"):

@@ -9,7 +9,7 @@ writes and chunk flushes too. "reached" is the last mission time the child repor
 `muqi bag repair` command and compared message by message with the uninterrupted run. Prints one
 line per kill and the summary, writes bench/results/kill_recorder.json.
 
-    .venv/bin/python bench/kill_recorder.py [--kills 20] [--seed 0] [--duration 120]
+    .venv/bin/python -m bench.kill_recorder [--kills 20] [--seed 0] [--duration 120]
 """
 
 from __future__ import annotations
@@ -17,19 +17,14 @@ from __future__ import annotations
 import argparse
 import shutil
 import statistics
-import sys
 import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
-from common import write_results  # noqa: E402
-
-from tests.kill_harness import kill_once, reference_run  # noqa: E402
+from bench.common import write_results
+from tests.kill_harness import kill_once, reference_run
 
 
 def main() -> None:

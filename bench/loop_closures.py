@@ -19,7 +19,7 @@ pairwise inconsistent, and the sweep ATE (RMSE, SE(3)-aligned) of the optimised 
 Bags (``muqi simulate``, seed 0): ``--world mine --laps 30 --duration 900`` (and ``1800``), the
 default ``--world mine`` route, ``--world basement --duration 300``.
 
-    nice -n 10 .venv/bin/python bench/loop_closures.py --bag mine-900=/tmp/soak6/bags/mine-900 \\
+    nice -n 10 .venv/bin/python -m bench.loop_closures --bag mine-900=/tmp/soak6/bags/mine-900 \\
         --bag mine-1800=/tmp/soak6/bags/mine-1800 --bag basement-300=/tmp/soak6/bags/basement-300 \\
         --bag mine=/tmp/recon/mine
 """
@@ -27,20 +27,14 @@ default ``--world mine`` route, ``--world basement --duration 300``.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(
-    0, str(Path(__file__).resolve().parents[1])
-)  # this checkout's package, not an installed one
-from common import write_results  # noqa: E402
-
-from muqi_graph.backend.pipeline import ProcessResult, finish_mission, prepare_mission  # noqa: E402
-from muqi_graph.config import MuqiConfig  # noqa: E402
-from muqi_graph.eval.backend_metrics import backend_metrics  # noqa: E402
+from bench.common import bench_command, repo_path, write_results
+from muqi_graph.backend.pipeline import ProcessResult, finish_mission, prepare_mission
+from muqi_graph.config import MuqiConfig
+from muqi_graph.eval.backend_metrics import backend_metrics
 
 
 def figures(result: ProcessResult) -> dict[str, Any]:
@@ -92,7 +86,7 @@ def main() -> None:
         before = finish_mission(prep, before_cfg, registrations=after.loops)
         row = {
             "bag": name,
-            "path": path,
+            "path": repo_path(path),
             "sweeps": len(prep.sweeps),
             "before": figures(before),
             "after": figures(after),
@@ -118,7 +112,7 @@ def main() -> None:
         path_out = write_results(
             args.name,
             {
-                "command": " ".join(sys.argv),
+                "command": bench_command("loop_closures"),
                 "default_weak_constraint": after_cfg.loops.weak_constraint,
                 "note": "timings on a shared, loaded 2-core machine",
                 "runs": runs,

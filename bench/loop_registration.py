@@ -11,29 +11,23 @@ of the optimised graph and KISS-ICP's, and the loop stage's time.
 Bags (seed 0, default survey speed): the basement lap the demo records (``muqi demo -o DIR``:
 ``DIR/mission``) and the default mine route (``muqi simulate --world mine --duration 2400``):
 
-    nice -n 10 .venv/bin/python bench/loop_registration.py --bag basement=/tmp/demo/mission \\
+    nice -n 10 .venv/bin/python -m bench.loop_registration --bag basement=/tmp/demo/mission \\
         --bag mine=/tmp/muqi-recon/mine
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(
-    0, str(Path(__file__).resolve().parents[1])
-)  # this checkout's package, not an installed one
-from common import write_results  # noqa: E402
-from loop_closures import figures  # noqa: E402
-
-from muqi_graph.backend.pipeline import finish_mission, prepare_mission  # noqa: E402
-from muqi_graph.config import MuqiConfig  # noqa: E402
-from muqi_graph.eval.backend_metrics import loop_truth  # noqa: E402
+from bench.common import bench_command, repo_path, write_results
+from bench.loop_closures import figures
+from muqi_graph.backend.pipeline import finish_mission, prepare_mission
+from muqi_graph.config import MuqiConfig
+from muqi_graph.eval.backend_metrics import loop_truth
 
 METHODS = ("gicp", "point_to_plane")
 
@@ -71,7 +65,7 @@ def main() -> None:
         if not path or not Path(path).exists():
             raise SystemExit(f"--bag {spec}: expected NAME=PATH of an existing bag")
         prep = prepare_mission(path, MuqiConfig())
-        row: dict = {"bag": name, "path": path, "sweeps": len(prep.sweeps)}
+        row: dict = {"bag": name, "path": repo_path(path), "sweeps": len(prep.sweeps)}
         for method in METHODS:
             cfg = MuqiConfig()
             cfg.loops = cfg.loops.model_copy(update={"registration": method})
@@ -96,7 +90,7 @@ def main() -> None:
         path_out = write_results(
             args.name,
             {
-                "command": " ".join(sys.argv),
+                "command": bench_command("loop_registration"),
                 "default": MuqiConfig().loops.registration,
                 "note": "timings on a shared 2-core machine",
                 "runs": runs,

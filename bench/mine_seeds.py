@@ -26,22 +26,19 @@ of the same route (sensor noise, wheel slip): the spread is what one mission say
 Writes bench/results/<name>.json (default ``mine_seeds``). ``--jobs 2`` runs two seeds at once
 (the timings in the results are then not comparable with a lone run; none are reported).
 
-    .venv/bin/python bench/mine_seeds.py [--seeds 0,1,2] [--jobs 2] [--work /tmp/muqi-mine-seeds] [--name NAME] [--reuse]
+    .venv/bin/python -m bench.mine_seeds [--seeds 0,1,2] [--jobs 2] [--work /tmp/muqi-mine-seeds] [--name NAME] [--reuse]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import run_muqi, write_results  # noqa: E402
-from explore_seeds import seed_range  # noqa: E402
+from bench.common import run_muqi, write_results
+from bench.explore_seeds import seed_range
 
 BARS = {"rms_m": 0.015, "completeness_5cm": 0.95, "mesh_p95_m": 0.05}  # issue 4's acceptance
 DURATION_S = "2400"

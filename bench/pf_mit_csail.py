@@ -1,6 +1,6 @@
 """Bench: 2D particle-filter SLAM (``muqi slam2d``) on the whole MIT CSAIL CARMEN log, default config.
 
-    .venv/bin/python bench/pf_mit_csail.py [--log PATH] [--particles N] [--threads N] [--out DIR] [--pf JSON]
+    .venv/bin/python -m bench.pf_mit_csail [--log PATH] [--particles N] [--threads N] [--out DIR] [--pf JSON]
 
 ``--pf '{"match_prior": true}'`` overrides PFConfig fields; such a variant writes ``pf_mit_csail_variant.*``.
 
@@ -28,40 +28,16 @@ import math
 import os
 import resource
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-
-def _threads_from_argv() -> str:
-    """The --threads value, read before numba is imported (its pool size is fixed at import)."""
-    argv = sys.argv[1:]
-    for i, a in enumerate(argv):
-        if a == "--threads" and i + 1 < len(argv):
-            return argv[i + 1]
-        if a.startswith("--threads="):
-            return a.split("=", 1)[1]
-    return "1"
-
-
-os.environ["NUMBA_NUM_THREADS"] = _threads_from_argv()
-
 import numpy as np
 from scipy import ndimage
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
+from bench.common import RESULTS, SHARED, repo_path, write_results
 
-from common import write_results  # noqa: E402
-
-from muqi_graph.frontend.pf.run import run_slam2d  # noqa: E402
-from muqi_graph.frontend.pf.settings import PFConfig  # noqa: E402
-from muqi_graph.io.carmen import read_carmen  # noqa: E402
-from muqi_graph.io.trajectory import read_tum  # noqa: E402
-
-LOG = ROOT.parent / "shared" / "data" / "real" / "mit-csail.clf"
+LOG = SHARED / "data" / "real" / "mit-csail.clf"
 
 
 def endpoint_consistency(
@@ -111,6 +87,13 @@ def main() -> None:
         help="PFConfig overrides, JSON (default: none, the default configuration)",
     )
     args = ap.parse_args()
+    # numba's thread pool is sized when numba is imported (by muqi_graph's filter): set it first
+    os.environ["NUMBA_NUM_THREADS"] = str(args.threads)
+    from muqi_graph.frontend.pf.run import run_slam2d
+    from muqi_graph.frontend.pf.settings import PFConfig
+    from muqi_graph.io.carmen import read_carmen
+    from muqi_graph.io.trajectory import read_tum
+
     over = json.loads(args.pf)
     if args.particles is not None:
         over["particles"] = args.particles
@@ -143,7 +126,7 @@ def main() -> None:
             ]
         )
         od_c = endpoint_consistency(log, od, tmp / "map.pgm", origin, cfg.cell, cfg.max_range_used)
-        out = args.out or ROOT / "bench" / "results"
+        out = args.out or RESULTS
         out.mkdir(parents=True, exist_ok=True)
         # a run with overrides is a variant: its own files, the default run's stay
         name = (
@@ -155,12 +138,12 @@ def main() -> None:
         from numba import get_num_threads
 
         res = {
-            "command": "python bench/pf_mit_csail.py"
+            "command": ".venv/bin/python -m bench.pf_mit_csail"
             + (f" --particles {args.particles}" if args.particles else "")
             + (f" --threads {args.threads}" if args.threads != 1 else "")
             + (f" --pf '{args.pf}'" if json.loads(args.pf) else ""),
             "numba_threads": get_num_threads(),
-            "log": str(args.log),
+            "log": repo_path(args.log),
             "data_s": log.duration,
             "scans": len(log.scans),
             "wall_s": wall,

@@ -5,24 +5,20 @@ prints settling time and final errors beside the thesis' figure (< 20 s), writes
 plot (x, v, theta, w over time, like the thesis' four panels) to bench/results/polar_fig41.png
 and the figures to bench/results/polar_fig41.json.
 
-    .venv/bin/python bench/polar_fig41.py
+    .venv/bin/python -m bench.polar_fig41
 """
 
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import RESULTS, write_results  # noqa: E402
-
-from muqi_graph.config import MuqiConfig, noise_free  # noqa: E402
+from bench.common import RESULTS, write_results
+from muqi_graph.config import MuqiConfig, noise_free
 from muqi_graph.frontend.polar import RouteFollower
 from muqi_graph.io.route import Waypoint
-from muqi_graph.sim.kinematics import DiffDriveBase  # noqa: E402
+from muqi_graph.sim.kinematics import DiffDriveBase
 
 
 def main() -> None:

@@ -15,27 +15,22 @@ thesis' simulation. Writes a three-panel plot like Fig. 3.10 ((a) attractive, (b
 (c) total field with the path) to bench/results/potential_field_fig310.png and the figures to
 bench/results/potential_field_fig310.json.
 
-    .venv/bin/python bench/potential_field_fig310.py
+    .venv/bin/python -m bench.potential_field_fig310
 """
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import RESULTS, write_results  # noqa: E402
-
-from muqi_graph.frontend.nav.potential_field import (  # noqa: E402
+from bench.common import RESULTS, write_results
+from muqi_graph.frontend.nav.potential_field import (
     Obstacles,
     attractive_gradient,
     circle_points,
     descend,
     repulsive_gradient,
 )
-from muqi_graph.frontend.nav.settings import NavConfig  # noqa: E402
+from muqi_graph.frontend.nav.settings import NavConfig
 
 START = (2.0, 18.0)
 GOAL = (10.0, 4.0)

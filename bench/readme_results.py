@@ -684,11 +684,16 @@ _BENCH_SCRIPT = re.compile(
 _ABSOLUTE = re.compile(
     r"(?P<opt>--(?P<name>[\w-]+)[ =](?:[\w.-]+=)?)?(?P<path>(?<![\w.])/[^\s'\"`]+)"
 )
+# a path option's value that is a bare name: how bench.common records a path outside the repo
+_NAME_ONLY = re.compile(
+    r"(?P<opt>--(?P<name>[\w-]+)[ =](?:[\w.-]+=)?)(?P<value>[^\s/'\"`]+)(?=\s|$)"
+)
 
 
 def portable(command: str, root: Path = ROOT) -> str:
     """``command`` as run from the repository root: a bench script as ``.venv/bin/python -m bench.NAME``,
-    paths inside the repository relative, paths outside it (one run's bags and folders) a placeholder."""
+    paths inside the repository relative, paths outside it (one run's bags and folders) a placeholder:
+    absolute ones, and the bare names a results file records for them (``--bag mine=mine-900``)."""
     m = _BENCH_SCRIPT.match(command.strip())
     if m:
         command = f"{m['nice'] or ''}{PY} -m bench.{m['name']}{m['args'] or ''}"
@@ -701,7 +706,12 @@ def portable(command: str, root: Path = ROOT) -> str:
             return (p["opt"] or "") + PLACEHOLDERS.get(p["name"] or "", "PATH")
         return (p["opt"] or "") + (str(rel) if str(rel) != "." else ".")
 
-    return _ABSOLUTE.sub(path, command)
+    def name_only(p: re.Match) -> str:
+        if p["name"] in PLACEHOLDERS and not (root / p["value"]).exists():
+            return p["opt"] + PLACEHOLDERS[p["name"]]
+        return p[0]
+
+    return _NAME_ONLY.sub(name_only, _ABSOLUTE.sub(path, command))
 
 
 def _latest(results_dir: Path, pattern: str) -> Path | None:

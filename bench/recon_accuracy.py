@@ -27,7 +27,7 @@ odom frame, mapped to the world with the bag's ``T_world_odom``), reconstructed 
 Each mission runs in its own process (peak memory is per process). Missing bags are simulated
 first with the exact commands below. Writes bench/results/recon_accuracy.json.
 
-    .venv/bin/python bench/recon_accuracy.py [--bags /tmp/muqi-recon] [--only basement,basement5,mine,basement20]
+    .venv/bin/python -m bench.recon_accuracy [--bags /tmp/muqi-recon] [--only basement,basement5,mine,basement20]
         [--run basement=runs/basement]
 
 Bags: ``muqi simulate --world basement --duration 1200 -o BAGS/basement`` (the lap ends the mission),
@@ -49,9 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import git_revision, peak_rss_mb, write_results  # noqa: E402
+from bench.common import RESULTS, ROOT, git_revision, peak_rss_mb, repo_path, write_results
+from muqi_graph.eval.map_metrics import COMPLETE_WITHIN, SAMPLES, SEEN_MAX_INCIDENCE_DEG, SEEN_RANGE
 
 MISSIONS = {
     "basement": ("basement", ["--duration", "1200"]),
@@ -64,7 +63,6 @@ MISSIONS = {
 MISSION_CONFIG = {
     "mine_thesis_speed": "controller: {cruise_speed: 0.3}\n"
 }  # written to BAGS/KEY.yaml, passed as --config
-from muqi_graph.eval.map_metrics import COMPLETE_WITHIN, SAMPLES, SEEN_MAX_INCIDENCE_DEG, SEEN_RANGE  # noqa: E402
 
 
 def _pose_stream_from_run(run: Path, mission):  # noqa: ANN001, ANN202
@@ -104,7 +102,7 @@ def child(bag: Path, world_name: str, run: Path | None) -> dict:
     r = reconstruct_scans(m.scans, poses, m.tilt_t, m.tilt, T_bm, d, cfg)
     wall = time.perf_counter() - t0
     rss_peak = peak_rss_mb()
-    pts, mv, sensors = r.points, r.mesh_vertices, r.sensors
+    pts, mv = r.points, r.mesh_vertices
     if run is not None:  # odom -> world for the comparison
         M = _world_from_odom(m)
         pts = pts @ M[:3, :3].T + M[:3, 3]
@@ -162,9 +160,9 @@ def child(bag: Path, world_name: str, run: Path | None) -> dict:
     plan_dims = plan_dimension_checks(pts, world_name, cfg.plan_height, cfg.plan_thickness)
     return {
         "plan_dimensions": plan_dims,
-        "bag": str(bag),
+        "bag": repo_path(bag),
         "world": world_name,
-        "trajectory": "ground_truth" if run is None else str(run),
+        "trajectory": "ground_truth" if run is None else repo_path(run),
         "duration_s": float(m.scans.t[-1] - m.scans.t[0]),
         "beams": int(r.stats["beams_in"]),
         "points": int(len(pts)),
@@ -204,7 +202,7 @@ def main() -> None:
         return
     runs = dict(kv.split("=", 1) for kv in args.run)
     results = {}
-    old = Path(__file__).resolve().parent / "results" / "recon_accuracy.json"
+    old = RESULTS / "recon_accuracy.json"
     if (
         old.exists()
     ):  # keep the missions not rerun this time (those that say which revision made them)
@@ -235,14 +233,20 @@ def main() -> None:
                 str(bag),
             ]
             print("simulating:", " ".join(cmd[2:]), flush=True)
-            subprocess.run(
-                cmd, check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1]
-            )
+            subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
         proc = subprocess.run(
-            [sys.executable, __file__, "--child", str(bag), world, runs.get(key, "-")],
+            [
+                sys.executable,
+                "-m",
+                "bench.recon_accuracy",
+                "--child",
+                str(bag),
+                world,
+                runs.get(key, "-"),
+            ],
             capture_output=True,
             text=True,
-            cwd=Path(__file__).resolve().parents[1],
+            cwd=ROOT,
         )
         if proc.returncode != 0:
             print(proc.stderr[-3000:], file=sys.stderr)

@@ -7,7 +7,7 @@ measured, Figs. 4.10-4.11) and of the reconstructed cloud (default :class:`Recon
 placed with the ground-truth trajectory - the robot stands still). Histograms like the thesis'
 figures go to bench/results/recon_box_walls.png; figures to bench/results/recon_box.json.
 
-    .venv/bin/python bench/recon_box.py [--bag /tmp/recon/box]
+    .venv/bin/python -m bench.recon_box [--bag /tmp/recon/box]
 
 The bag is simulated first if missing: ``muqi simulate --world box --duration 40 -o BAG``.
 """
@@ -19,9 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import RESULTS, write_results  # noqa: E402
+from bench.common import RESULTS, ROOT, repo_path, write_results
 
 THESIS = {"x-": (-0.439, 0.008), "x+": (0.445, 0.011), "y-": (-0.253, 0.003), "y+": (0.248, 0.003)}
 
@@ -30,7 +28,6 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bag", type=Path, default=Path("/tmp/recon/box"))
     args = ap.parse_args()
-    root = Path(__file__).resolve().parents[1]
     if not args.bag.exists():
         subprocess.run(
             [
@@ -47,7 +44,7 @@ def main() -> None:
             ],
             check=True,
             capture_output=True,
-            cwd=root,
+            cwd=ROOT,
         )
     import matplotlib
 
@@ -66,7 +63,7 @@ def main() -> None:
     r = reconstruct_scans(m.scans, m.ground_truth, m.tilt_t, m.tilt, T, d, ReconConfig())
     figures: dict = {
         "walls": {},
-        "bag": str(args.bag),
+        "bag": repo_path(args.bag),
         "points": int(len(r.points)),
         "beams": int(len(raw)),
     }

@@ -12,7 +12,7 @@ the bag (what the reconstruction starts from), each recon stage's own peak (a th
 ``/proc/self/statm`` every 20 ms, stage labels from the progress callback), wall time per stage,
 voxels, output points and mesh triangles, and ``(peak - after read) / output points`` in bytes.
 
-    nice -n 10 /work/main/.venv/bin/python bench/recon_memory.py --runs /tmp/soak6/bags \\
+    nice -n 10 .venv/bin/python -m bench.recon_memory --runs /tmp/soak6/bags \\
         --minutes 15,30,60 [--code /path/to/checkout] [--label main] [--name recon_memory]
 
 Results: ``bench/results/NAME.json``; with ``--merge`` the rows of other labels already in that
@@ -23,23 +23,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import RESULTS, write_results  # noqa: E402
+from bench.common import RESULTS, ROOT, bench_command, import_checkout, repo_path, write_results
 
 
 def child(bag: Path, run: Path, code: Path) -> dict:
     """Reconstruct one mission in this process (``code``'s muqi_graph) and measure it."""
-    sys.path.insert(0, str(code))
-    from soak import RssSampler  # noqa: E402
+    from bench.soak import RssSampler
 
-    import muqi_graph
+    # the muqi_graph measured is ``code``'s (another checkout), not this one's
+    muqi_graph = import_checkout(code)
     from muqi_graph.backend.ingest import PoseStream, read_mission
     from muqi_graph.io.trajectory import read_tum
     from muqi_graph.recon import ReconConfig, reconstruct_scans
@@ -76,8 +73,8 @@ def child(bag: Path, run: Path, code: Path) -> dict:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     pts = int(len(r.points))
     return {
-        "bag": str(bag),
-        "run": str(run),
+        "bag": repo_path(bag),
+        "run": repo_path(run),
         "scans": int(len(m.scans.t)),
         "read_s": read_s,
         "recon_s": recon_s,
@@ -117,7 +114,7 @@ def main() -> None:
     if args.child:
         print(json.dumps(child(Path(args.child[0]), Path(args.child[1]), Path(args.child[2]))))
         return
-    command = " ".join(["bench/recon_memory.py", *sys.argv[1:]])
+    command = bench_command("recon_memory")
     results = RESULTS / f"{args.name}.json"
     rows: list[dict] = []
     old: list[dict] = []
@@ -130,20 +127,26 @@ def main() -> None:
     for minutes in [float(x) for x in args.minutes.split(",")]:
         n = round(minutes * 60)
         bag, run = args.runs / f"mine-{n}", args.runs / f"run-mine-{n}"
-        env = dict(os.environ, PYTHONPATH=str(args.code))
         proc = subprocess.run(
-            [sys.executable, __file__, "--child", str(bag), str(run), str(args.code)],
+            [
+                sys.executable,
+                "-m",
+                "bench.recon_memory",
+                "--child",
+                str(bag),
+                str(run),
+                str(args.code),
+            ],
             capture_output=True,
             text=True,
-            cwd=args.code,
-            env=env,
+            cwd=ROOT,
         )
         if proc.returncode != 0:
             raise SystemExit(f"recon of {bag} failed: {proc.stderr[-3000:]}")
         row = {
             "label": args.label,
             "minutes": minutes,
-            "code": str(args.code),
+            "code": repo_path(args.code),
             **json.loads(proc.stdout.splitlines()[-1]),
         }
         rows.append(row)

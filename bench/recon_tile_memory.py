@@ -7,7 +7,7 @@ as one tile. The rise of the peak resident memory (``ru_maxrss`` and a 5 ms ``/p
 over the memory before, divided by the voxels, is the per-voxel working set that
 ``muqi_graph.recon.settings.TILE_BYTES_PER_VOXEL`` must cover.
 
-    nice -n 10 /work/main/.venv/bin/python bench/recon_tile_memory.py [--beams 6000000]
+    nice -n 10 .venv/bin/python -m bench.recon_tile_memory [--beams 6000000]
 """
 
 from __future__ import annotations
@@ -23,17 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import write_results  # noqa: E402
+from bench.common import ROOT, bench_command, write_results
 
 
 def make(path: Path, beams: int) -> None:
-    from test_recon_tiles import _room
-
     from muqi_graph.recon.fusion import fuse_points, grid_origin
+    from tests.test_recon_tiles import _room
 
     (pts, org, _), _ = _room(n=beams)
     g = fuse_points(pts, org, np.ones(len(pts)), grid_origin(pts, 0.015), 0.015)
@@ -52,8 +47,7 @@ def make(path: Path, beams: int) -> None:
 def measure(path: Path) -> dict:
     import gc
 
-    from soak import RssSampler
-
+    from bench.soak import RssSampler
     from muqi_graph.recon.clean import fit_surface, outlier_mask
     from muqi_graph.recon.fusion import VoxelGrid
     from muqi_graph.recon.settings import TILE_BYTES_PER_VOXEL, ReconConfig
@@ -102,10 +96,21 @@ def main() -> None:
         path = Path(d) / "grid.npz"
         # each step in its own small process: a child forked from a big parent inherits its peak (ru_maxrss)
         subprocess.run(
-            [sys.executable, __file__, "--make", str(path), "--beams", str(args.beams)], check=True
+            [
+                sys.executable,
+                "-m",
+                "bench.recon_tile_memory",
+                "--make",
+                str(path),
+                "--beams",
+                str(args.beams),
+            ],
+            check=True,
+            cwd=ROOT,
         )
         out = subprocess.run(
-            [sys.executable, __file__, "--child", str(path)],
+            [sys.executable, "-m", "bench.recon_tile_memory", "--child", str(path)],
+            cwd=ROOT,
             capture_output=True,
             text=True,
             check=True,
@@ -116,7 +121,7 @@ def main() -> None:
         f"{r['bytes_per_halo_voxel']:.0f} B per halo voxel (model {r['model_bytes_per_halo_voxel']} B)"
     )
     print(
-        f"wrote {write_results('recon_tile_memory', {'command': ' '.join(['bench/recon_tile_memory.py', *sys.argv[1:]]), **r})}"
+        f"wrote {write_results('recon_tile_memory', {'command': bench_command('recon_tile_memory'), **r})}"
     )
 
 

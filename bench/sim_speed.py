@@ -4,7 +4,7 @@ Prints the real-time factor (simulated s per wall s), bag size and peak memory, 
 bench/results/sim_speed.json. Each repetition runs in a fresh process (`muqi simulate`), so the
 wall time includes start-up, world generation and bag writing, as a user sees it.
 
-    .venv/bin/python bench/sim_speed.py [--repeats 3] [--duration 300] [--world basement]
+    .venv/bin/python -m bench.sim_speed [--repeats 3] [--duration 300] [--world basement]
 """
 
 from __future__ import annotations
@@ -19,8 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import peak_rss_mb, write_results  # noqa: E402
+from bench.common import ROOT, peak_rss_mb, write_results
 
 
 def main() -> None:
@@ -57,7 +56,7 @@ def main() -> None:
                 capture_output=True,
                 text=True,
                 check=True,
-                cwd=Path(__file__).resolve().parents[1],
+                cwd=ROOT,
             )
             wall = time.perf_counter() - t0
             s = json.loads(proc.stdout)

@@ -19,8 +19,8 @@ Bags are kept in ``--bags`` (default ``/tmp/muqi-soak``) and reused when present
 deterministic: the same command and seed give the same bag). Results: ``bench/results/soak.json``
 (rewritten after every run, so a stopped soak keeps what it measured).
 
-    nice -n 10 /work/main/.venv/bin/python bench/soak.py [--minutes 15,30,60,120] [--bags DIR]
-    /work/main/.venv/bin/python bench/soak.py --profile /tmp/muqi-soak/mine-900
+    nice -n 10 .venv/bin/python -m bench.soak [--minutes 15,30,60,120] [--bags DIR]
+    .venv/bin/python -m bench.soak --profile /tmp/muqi-soak/mine-900
 """
 
 from __future__ import annotations
@@ -34,9 +34,15 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import RESULTS, run_muqi, write_results  # noqa: E402
+from bench.common import (
+    RESULTS,
+    ROOT,
+    bench_command,
+    import_checkout,
+    repo_path,
+    run_muqi,
+    write_results,
+)
 
 
 def simulate(bags: Path, minutes: float, seed: int, laps: int) -> tuple[Path, dict]:
@@ -215,7 +221,7 @@ class RssSampler:
 
 
 def profile(bag: Path, code: Path) -> dict:
-    sys.path.insert(0, str(code))
+    import_checkout(code)  # the muqi_graph profiled is ``code``'s (another checkout)
     from muqi_graph.backend.pipeline import optimized_odometry, process_mission
     from muqi_graph.config import MuqiConfig
     from muqi_graph.recon.pipeline import reconstruct_scans
@@ -240,7 +246,7 @@ def profile(bag: Path, code: Path) -> dict:
         s.set("end")
         wall = time.perf_counter() - t0
     out = {
-        "bag": str(bag),
+        "bag": repo_path(bag),
         "wall_s": wall,
         "timings_s": result.timings,
         "recon_timings_s": recon.timings,
@@ -307,11 +313,11 @@ def main() -> None:
     if args.profile is not None:
         fig = profile(args.profile, args.code)
         print(
-            f"wrote {write_results(args.name, {'profile': fig, 'command': ' '.join(['bench/soak.py', *sys.argv[1:]])})}"
+            f"wrote {write_results(args.name, {'profile': fig, 'command': bench_command('soak')})}"
         )
         return
     args.bags.mkdir(parents=True, exist_ok=True)
-    command = " ".join(["bench/soak.py", *sys.argv[1:]])
+    command = bench_command("soak")
     results = RESULTS / f"{args.name}.json"
     rows: list[dict] = []
     lock = threading.Lock()

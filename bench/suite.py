@@ -35,7 +35,7 @@ Writes ``bench/results/<date>-<host>[-quick].json`` (via ``common.write_results`
 name ``.md`` with the markdown tables, and prints them. Results are rewritten after every
 mission, so a stopped run keeps what it measured (``complete`` false).
 
-    nice -n 10 .venv/bin/python bench/suite.py [--quick] [--only box,corridor] [--scaling [basement,mine]] [--keep DIR]
+    nice -n 10 .venv/bin/python -m bench.suite [--quick] [--only box,corridor] [--scaling [basement,mine]] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -53,8 +53,7 @@ import time
 from datetime import date
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import RESULTS, run_muqi, write_results  # noqa: E402
+from bench.common import RESULTS, ROOT, bench_command, run_muqi, write_results
 
 # name: (world, simulate arguments full, simulate arguments quick or None)
 MISSIONS: dict[str, tuple[str, list[str], list[str] | None]] = {
@@ -116,7 +115,7 @@ def run_pf(bag: Path) -> tuple[dict, float]:
         capture_output=True,
         text=True,
         env=env,
-        cwd=Path(__file__).resolve().parents[1],
+        cwd=ROOT,
     )
     if proc.returncode != 0:
         raise SystemExit(
@@ -412,7 +411,7 @@ def main() -> None:
             "scaling": scaling,
             "scaling_planned": scale_names,
             "suite_wall_s": time.perf_counter() - t0,
-            "command": " ".join(["bench/suite.py", *sys.argv[1:]]),
+            "command": bench_command("suite"),
         }
         (RESULTS / f"{name}.md").parent.mkdir(parents=True, exist_ok=True)
         (RESULTS / f"{name}.md").write_text(table(rows, scaling) + "\n", encoding="utf-8")

@@ -1,6 +1,6 @@
 """Gallery of the built-in worlds: stats table and PNG renders.
 
-Usage: python bench/worlds_gallery.py [OUT_DIR] [--seed N]
+Usage: .venv/bin/python -m bench.worlds_gallery [OUT_DIR] [--seed N]
 
 For every world prints triangle count, generation time and dimensions, and
 writes OUT_DIR/<name>_plan.png (plan view of the free floor, with start pose

@@ -2,15 +2,10 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-import corridor_static as cs  # noqa: E402
-
-from muqi_graph.sim.worlds import build_world  # noqa: E402
+from bench import corridor_static as cs
+from muqi_graph.sim.worlds import build_world
 
 
 def _plane_cloud(rng: np.random.Generator, plane: dict, offset: float, n: int = 400) -> np.ndarray:

@@ -305,6 +305,16 @@ def test_commands_are_relative_to_the_repository() -> None:
         p(f"bench/x.py --results {ROOT}/bench/results --log /work/shared/a.clf", root=ROOT)
         == ".venv/bin/python -m bench.x --results bench/results --log LOG"
     )
+    # as bench.common records them: outside the repository only the name, inside it relative
+    assert (
+        p(
+            ".venv/bin/python -m bench.loop_registration --bag mine-laps-900=mine-900 "
+            "--keep full --out bench --name laps",
+            root=ROOT,
+        )
+        == ".venv/bin/python -m bench.loop_registration --bag mine-laps-900=BAG "
+        "--keep DIR --out bench --name laps"
+    )
 
 
 def test_the_real_tables_print_no_absolute_paths() -> None:

@@ -2,13 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-import suite  # noqa: E402
+from bench import suite
 
 
 def test_scaled_arguments_multiply_laps_and_duration() -> None:
