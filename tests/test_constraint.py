@@ -66,7 +66,6 @@ def test_kiss_factor_loosened_only_along_the_drift() -> None:
     corridor = [_sweep(_corridor(rng)), _sweep(_corridor(rng) - T[:3, 3])]
     room = [_sweep(_room(rng)), _sweep(_room(rng) - T[:3, 3])]
     cfg = GraphConfig()
-    s_rot = np.deg2rad(cfg.kiss_sigma_rot_deg)
     for sweeps, (lo, hi) in (
         (corridor, (0.9 * cs.MAX_SIGMA_SCALE, 1.01 * cs.MAX_SIGMA_SCALE)),
         (room, (1.0, 2.0)),

@@ -29,9 +29,7 @@ def room_scan(pose, n=360, half=(3.0, 2.0)):
 
 def room_map():
     m = TileMaps(1, CELL)
-    for k, pose in enumerate(
-        [(0.0, 0.0, 0.0), (0.5, -0.3, 0.4), (-0.8, 0.6, -1.0), (1.2, 0.5, 2.0)]
-    ):
+    for pose in [(0.0, 0.0, 0.0), (0.5, -0.3, 0.4), (-0.8, 0.6, -1.0), (1.2, 0.5, 2.0)]:
         bx, by, _, _ = room_scan(pose)
         ones = np.ones(bx.size, np.bool_)
         m.integrate(np.array([pose], float), 0.0, 0.0, bx, by, ones, ones, 0.85, -0.4, -4.0, 4.0)

@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from muqi_graph.errors import WorldError
 from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, BuiltinWorld, build_world
 
 o3d = pytest.importorskip("open3d")
@@ -67,7 +68,7 @@ def ceiling_above(name: str, x: float, y: float) -> float:
 def test_names_and_unknown():
     assert BUILTIN_WORLD_NAMES == ("box", "corridor", "basement", "mine")
     with pytest.raises(
-        ValueError, match="unknown world 'nope'; built-in worlds: box, corridor, basement, mine"
+        WorldError, match="unknown world 'nope'; built-in worlds: box, corridor, basement, mine"
     ):
         build_world("nope")
 
@@ -313,7 +314,6 @@ def test_mine_network():
 
 def test_mine_loop_connectivity():
     """Two distinct drift paths connect loop corners (0, 0) and (44, 26): a loop."""
-    w = world("mine")
     # sample straight paths along the two halves of the loop: all points free
     halves = [
         [(0.0, 0.0), (38.0, -4.0), (50.0, 8.0), (44.0, 26.0)],

@@ -1,0 +1,1 @@
+"""Evaluation against ground truth: trajectory errors, map accuracy, dimensions, online figures."""

@@ -1,4 +1,4 @@
-"""Where a run's map lies in the world: as placed by ``T_world_odom``, or aligned as a surveyor would.
+"""Where a run's map lies in the world: placed by ``T_world_odom``, or aligned as a surveyor would.
 
 ``muqi process`` writes its cloud, mesh and trajectory in the odometry frame. The bag's
 ``mission_start`` event gives ``T_world_odom``, the odometry frame's place in the world, so a map
@@ -9,8 +9,8 @@ points instead; here the control is the ground-truth trajectory:
 
     T_world_fit = T_world_odom @ T_align
 
-where ``T_align`` (4 x 4, odom frame) is the least-squares rigid fit (Umeyama 1991, no scale) of the
-estimate's positions onto the ground truth's at the associated stamps, exactly as ``evo_ape -a``
+where ``T_align`` (4 x 4, odom frame) is the least-squares rigid fit (Umeyama 1991, no scale) of
+the estimate's positions onto the ground truth's at the associated stamps, exactly as ``evo_ape -a``
 computes it (:func:`muqi_graph.eval.ape_rpe.evaluate_trajectory`). Points ``p`` of the map in the
 odom frame go to ``T_world_fit @ p`` in the world.
 
@@ -54,10 +54,11 @@ class MapAlignment:
         return self.T_world_fit @ np.linalg.inv(self.T_world_odom)
 
     def to_dict(self) -> dict[str, Any]:
+        """The alignment as JSON for metrics.json: method, matrices, spread and the correction."""
         C = self.correction()
         return {
-            "method": "Umeyama SE(3) fit of the trajectory's positions onto the ground truth (evo_ape -a), "
-            "applied to the cloud and mesh: T_world_fit = T_world_odom @ T_align",
+            "method": "Umeyama SE(3) fit of the trajectory's positions onto the ground truth "
+            "(evo_ape -a), applied to the cloud and mesh: T_world_fit = T_world_odom @ T_align",
             "T_world_fit": self.T_world_fit.tolist(),
             "T_align": self.T_align.tolist(),
             "associated_poses": self.poses,

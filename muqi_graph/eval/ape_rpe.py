@@ -62,10 +62,12 @@ class Trajectory:
         return T
 
     def subset(self, idx: np.ndarray | list[int]) -> Trajectory:
+        """The poses at indices ``idx`` (K,), in that order, as a new trajectory."""
         idx = np.asarray(idx, dtype=np.int64)
         return Trajectory(self.t[idx], self.xyz[idx], self.quat[idx], self.name)
 
     def path_length(self) -> float:
+        """Length (m) of the polyline through the positions; 0 for fewer than two poses."""
         return (
             float(np.sum(np.linalg.norm(np.diff(self.xyz, axis=0), axis=1)))
             if len(self) > 1
@@ -194,10 +196,11 @@ class TrajectoryEvaluation:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        """The evaluation as JSON: convention, alignment, APE and RPE statistics (m, deg)."""
         ref_len = self.ref.path_length()
         return {
-            "convention": "evo 1.38: nearest-time association (max_diff 0.01 s), Umeyama SE(3) alignment "
-            "when align=se3, translation_part APE; consecutive RPE pairs on the estimate",
+            "convention": "evo 1.38: nearest-time association (max_diff 0.01 s), Umeyama SE(3) "
+            "alignment when align=se3, translation_part APE; consecutive RPE pairs on the estimate",
             "align": self.align,
             "T_align": self.T_align.tolist(),
             "associated_poses": len(self.ref),

@@ -65,7 +65,7 @@ def loop_truth(result: Any) -> list[tuple[float, float, float] | None]:
     truth, or None without ground truth."""
     times = np.array([s.t_ref for s in result.sweeps])
     gt = _gt_poses(result, times)
-    out: list[tuple[float, float] | None] = []
+    out: list[tuple[float, float, float] | None] = []
     for loop in result.loops:
         if gt is None:
             out.append(None)
@@ -80,7 +80,7 @@ def loop_truth(result: Any) -> list[tuple[float, float, float] | None]:
 
 
 def backend_metrics(
-    result: Any, truths: list[tuple[float, float] | None] | None = None
+    result: Any, truths: list[tuple[float, float, float] | None] | None = None
 ) -> dict[str, Any]:
     """metrics.json content of a run; ``truths`` = :func:`loop_truth` of it, if already computed."""
     m = result.mission

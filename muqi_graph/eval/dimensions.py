@@ -25,8 +25,8 @@ AXES = {"x": 0, "y": 1, "z": 2}
 
 @dataclass(frozen=True)
 class Check:
-    """Dimension ``name`` = distance between planes ``axis = lo`` and ``axis = hi`` inside ``region``
-    ({other axis: (min, max)})."""
+    """Dimension ``name`` = distance between planes ``axis = lo`` and ``axis = hi`` inside
+    ``region`` ({other axis: (min, max)})."""
 
     name: str
     axis: str
@@ -37,6 +37,7 @@ class Check:
 
     @property
     def nominal(self) -> float:
+        """The true dimension ``hi - lo``, m."""
         return self.hi - self.lo
 
 
@@ -139,7 +140,8 @@ def dimension_checks(
             row |= {
                 "measured_m": None,
                 "error_m": None,
-                "why": f"fewer than {MIN_POINTS} cloud points on a plane (the map did not cover it)",
+                "why": f"fewer than {MIN_POINTS} cloud points on a plane "
+                "(the map did not cover it)",
             }
         else:
             meas = (c.hi + float(np.median(r_hi))) - (c.lo + float(np.median(r_lo)))

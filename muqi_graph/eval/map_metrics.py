@@ -31,7 +31,8 @@ SAMPLES = 200_000
 
 
 class MeshScene:
-    """A triangle mesh (vertices (N, 3) m, triangles (M, 3)) ready for distance queries and ray casts."""
+    """A triangle mesh (vertices (N, 3) m, triangles (M, 3)) ready for distance queries and ray
+    casts."""
 
     def __init__(self, vertices: np.ndarray, triangles: np.ndarray) -> None:
         import open3d as o3d
@@ -41,21 +42,22 @@ class MeshScene:
         self._o3d = o3d
         self.scene = o3d.t.geometry.RaycastingScene()
         tm = o3d.t.geometry.TriangleMesh()
-        tm.vertex.positions = o3d.core.Tensor(self.vertices.astype(np.float32))
-        tm.triangle.indices = o3d.core.Tensor(self.triangles.astype(np.int32))
+        # open3d's stubs make Tensor's dtype and device required; they default from the array
+        tm.vertex.positions = o3d.core.Tensor(self.vertices.astype(np.float32))  # type: ignore[call-overload]
+        tm.triangle.indices = o3d.core.Tensor(self.triangles.astype(np.int32))  # type: ignore[call-overload]
         self.scene.add_triangles(tm)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """(P,) unsigned distance of ``points`` (P, 3) to the mesh, m."""
         if len(points) == 0:
             return np.zeros(0)
-        t = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))
+        t = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]
         return self.scene.compute_distance(t).numpy().astype(np.float64)
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """(R,) distance along unit ``dirs`` to the first hit (inf when none)."""
         rays = np.hstack([origins, dirs]).astype(np.float32)
-        return self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()
+        return self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()  # type: ignore[call-overload]
 
 
 def distance_stats(d: np.ndarray) -> dict[str, float]:
@@ -128,7 +130,8 @@ def seen_mask(
 def completeness(
     targets: np.ndarray, points: np.ndarray, tolerances: tuple[float, ...] = TOLERANCES
 ) -> dict[str, float]:
-    """Fraction of ``targets`` (n, 3) with a point of ``points`` within each tolerance (keys "0.05")."""
+    """Fraction of ``targets`` (n, 3) with a point of ``points`` within each tolerance (keys
+    "0.05")."""
     from scipy.spatial import cKDTree
 
     if len(targets) == 0 or len(points) == 0:

@@ -71,14 +71,15 @@ def section_segments(vertices: np.ndarray, triangles: np.ndarray, z: float) -> n
 def reachable_floor(
     world: Any, radius: float, cell: float = FLOOR_CELL
 ) -> tuple[np.ndarray, float, float]:
-    """(mask (H, W) of reachable floor cells, x0, y0 of the grid's lower-left corner), world frame."""
+    """(mask (H, W) of reachable floor cells, x0, y0 of the grid's lower-left corner), world
+    frame."""
     from scipy import ndimage
 
-    segs = [
+    sections = [
         section_segments(world.vertices, world.triangles, world.floor_z + h)
         for h in SECTION_HEIGHTS
     ]
-    segs = np.concatenate([s for s in segs if len(s)])
+    segs = np.concatenate([s for s in sections if len(s)])
     length = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
     n = np.maximum(2, np.ceil(length / (cell / 3)).astype(int) + 1)
     u = np.concatenate([np.linspace(0, 1, k) for k in n])
@@ -144,7 +145,7 @@ def coverage_curve(
 ) -> np.ndarray:
     """(N, 3): t since ``t0`` s, known area m2, known fraction of the reachable floor (NaN without
     ``reach``), for map messages at least ``step_s`` apart (and the last one)."""
-    keep = []
+    keep: list[int] = []
     for k, (t, _m) in enumerate(maps):
         if not keep or t - maps[keep[-1]][0] >= step_s or k == len(maps) - 1:
             keep.append(k)
@@ -236,13 +237,14 @@ def evaluate_online(bag: str | Path, truth: Any, config: Any = None) -> OnlineEv
             reach = reachable_floor(builtin_world(world_name, seed=truth.world_seed), radius)
         else:
             missing["coverage of the reachable floor"] = (
-                f"the bag names no built-in world (mission_start world: {world_name!r}) or no T_world_odom: "
-                "only the known area is given"
+                f"the bag names no built-in world (mission_start world: {world_name!r}) or no "
+                "T_world_odom: only the known area is given"
             )
         curve = coverage_curve(maps, t0, reach, T)
         fig["coverage"] = {
-            "definition": "known cells of /map; fraction of the reachable floor (5 cm cells of the world's sections "
-            f"at floor + {', '.join(f'{h:g}' for h in SECTION_HEIGHTS)} m, farther than the collision "
+            "definition": "known cells of /map; fraction of the reachable floor (5 cm cells of "
+            "the world's sections at floor + "
+            f"{', '.join(f'{h:g}' for h in SECTION_HEIGHTS)} m, farther than the collision "
             "radius from them, connected to the start)",
             "final_known_area_m2": float(curve[-1, 1]),
             "final_fraction": float(curve[-1, 2]),

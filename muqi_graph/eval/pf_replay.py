@@ -39,7 +39,8 @@ from muqi_graph.errors import BagError
 
 @dataclass
 class PFReplay:
-    """Per-revolution timings (s) and the PF poses (t s, x, y, yaw; map frame) after each used revolution."""
+    """Per-revolution timings (s) and the PF poses (t s, x, y, yaw; map frame) after each used
+    revolution."""
 
     scan_s: np.ndarray
     update_s: np.ndarray
@@ -89,7 +90,8 @@ def replay_pf(
     n_beams = sc.ranges.shape[1]
     scan_time = n_beams * sc.time_increment
     od_yaw = _yaw(m.odom.quat)
-    # (time fed, order within a time, kind, index): odometry and tilt before a revolution ending then
+    # (time fed, order within a time, kind, index): odometry and tilt before a revolution ending
+    # then
     events = [(float(t), 0, 0, i) for i, t in enumerate(m.odom.t)]
     events += [(float(t), 0, 1, i) for i, t in enumerate(m.tilt_t)]
     events += [(float(t) + scan_time, 1, 2, i) for i, t in enumerate(sc.t)]
@@ -140,11 +142,13 @@ def _feed(
     scan_time: float,
     max_s: float | None,
 ) -> tuple[list, list, list, list, list]:
-    """Feed ``events`` (time, order, kind 0 odom / 1 tilt / 2 scan, index) up to ``max_s``: (wall s
-    per revolution, wall s per update, poses (t, x, y, yaw) after used revolutions, CPU s of both)."""
+    """Feed ``events`` (time, order, kind 0 odom / 1 tilt / 2 scan, index) up to ``max_s``: (wall
+    s per revolution, wall s per update, poses (t, x, y, yaw) after used revolutions, CPU s of
+    both)."""
     from muqi_graph.hardware.interface import OdomReading, ScanReading, TiltReading
 
     scan_s, update_s, poses, scan_c, update_c = [], [], [], [], []
+    reading: OdomReading | ScanReading
     for t, _o, kind, i in events:
         if max_s is not None and t > max_s:
             break
@@ -185,7 +189,7 @@ def _feed(
     return scan_s, update_s, poses, scan_c, update_c
 
 
-def pose_error(poses: np.ndarray, gt: Any, start: dict | None) -> dict[str, float | int]:
+def pose_error(poses: np.ndarray, gt: Any, start: dict | None) -> dict[str, float | int | str]:
     """Position (m) and yaw (deg) error of PF poses (K, 4: t, x, y, yaw in the odom frame) against a
     ground-truth PoseStream (world frame, interpolated to the poses' times)."""
     from muqi_graph.eval.sources import T_from_xyzyaw

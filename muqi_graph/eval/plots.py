@@ -41,8 +41,8 @@ def plot_trajectories(
     loops: list[tuple[np.ndarray, np.ndarray, bool | None]] | None = None,
     background: tuple[np.ndarray, tuple[float, float, float, float]] | None = None,
 ) -> Path:
-    """Top view of the estimate (and reference) x-y (m); ``loops``: (xy_i, xy_j, true? or None) segments;
-    ``background``: (image, (x0, x1, y0, y1)) drawn below, e.g. the plan slice."""
+    """Top view of the estimate (and reference) x-y (m); ``loops``: (xy_i, xy_j, true? or None)
+    segments; ``background``: (image, (x0, x1, y0, y1)) drawn below, e.g. the plan slice."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 6))
     if background is not None:
@@ -147,7 +147,8 @@ def plot_wall_histograms(path: str | Path, residuals: dict[str, np.ndarray]) -> 
         else:
             ax.text(0.5, 0.5, "not seen", ha="center", va="center", transform=ax.transAxes)
         ax.set_title(
-            f"{name}  ({len(r)} pts, median {np.median(r) * 100 if len(r) else float('nan'):+.2f} cm)",
+            f"{name}  ({len(r)} pts, median "
+            f"{np.median(r) * 100 if len(r) else float('nan'):+.2f} cm)",
             fontsize=8,
         )
         ax.tick_params(labelsize=7)

@@ -1,4 +1,5 @@
-"""Relation-based SLAM error (Kuemmerle et al. 2009, "On measuring the accuracy of SLAM algorithms").
+"""Relation-based SLAM error (Kuemmerle et al. 2009, "On measuring the accuracy of SLAM
+algorithms").
 
 A relations file holds lines ``t1 t2 x y z roll pitch yaw``: the pose of the robot at time t2
 expressed in its frame at time t1 (the reference). For each relation the estimated relative pose
@@ -30,6 +31,8 @@ from muqi_graph.io.trajectory import read_tum
 
 @dataclass
 class Relations:
+    """K reference relations: pose at ``t2`` (s) in the robot's frame at ``t1`` (s), xyz m, rpy."""
+
     t1: np.ndarray
     t2: np.ndarray
     xyz: np.ndarray  # (K, 3)
@@ -69,6 +72,7 @@ def read_relations(path: str | Path) -> Relations:
 
 
 def write_relations(path: str | Path, rel: Relations) -> None:
+    """Write ``rel`` as a relations file (``t1 t2 x y z roll pitch yaw`` per line, ASCII)."""
     with open(path, "w", encoding="ascii") as f:
         for i in range(len(rel.t1)):
             f.write(
@@ -82,6 +86,8 @@ def write_relations(path: str | Path, rel: Relations) -> None:
 
 @dataclass
 class RelationError:
+    """Relation errors: statistics (translation m, m^2; rotation deg, deg^2) and per relation."""
+
     used: int
     skipped: int
     trans_mean: float
@@ -96,12 +102,14 @@ class RelationError:
     rot_errors_deg: np.ndarray
 
     def to_dict(self) -> dict:
+        """The statistics as JSON, without the per-relation error arrays."""
         d = asdict(self)
         d.pop("trans_errors")
         d.pop("rot_errors_deg")
         return d
 
     def text(self) -> str:
+        """The statistics as three lines of text for the terminal."""
         return (
             f"relations used {self.used}, skipped {self.skipped}\n"
             f"translational error  abs {self.trans_mean:.4f} +- {self.trans_std:.4f} m   "
@@ -130,7 +138,8 @@ def relation_errors(
     interpolate: bool = False,
     planar: bool = True,
 ) -> RelationError:
-    """Errors of the relations ``rel`` on the trajectory (t (M,), xyz (M, 3), quat (M, 4) x y z w)."""
+    """Errors of the relations ``rel`` on the trajectory (t (M,), xyz (M, 3), quat (M, 4) x y z
+    w)."""
     order = np.argsort(t, kind="stable")
     t, xyz, quat = np.asarray(t)[order], np.asarray(xyz)[order], np.asarray(quat)[order]
     R = Rotation.from_quat(quat)
@@ -180,6 +189,7 @@ def evaluate_relations(
     tolerance: float = 0.01,
     interpolate: bool = False,
 ) -> RelationError:
+    """Read a TUM trajectory and a relations file and compute the errors (planar, see above)."""
     t, xyz, quat = read_tum(traj_path)
     rel = read_relations(relations_path)
     return relation_errors(t, xyz, quat, rel, tolerance, interpolate)

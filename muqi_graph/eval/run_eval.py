@@ -6,9 +6,9 @@
 * loops: ``loops.csv``. A candidate is *true* when its relative pose is within
   ``LOOP_TRUE_M`` / ``LOOP_TRUE_DEG`` of the ground truth (columns ``truth_error_*``, written by
   ``muqi process`` when the bag has ground truth; translation in the directions the loop
-  constrains, ``truth_error_constrained_m``, see :mod:`muqi_graph.eval.backend_metrics`). Precision = true accepted / accepted; recall =
-  true accepted / true candidates (of the candidates the detector proposed; revisits it never
-  proposed are not counted).
+  constrains, ``truth_error_constrained_m``, see :mod:`muqi_graph.eval.backend_metrics`).
+  Precision = true accepted / accepted; recall = true accepted / true candidates (of the
+  candidates the detector proposed; revisits it never proposed are not counted).
 * map: ``cloud.ply`` (and ``mesh.ply``) compared with the built-in world the bag's
   ``mission_start`` event names (:mod:`muqi_graph.eval.map_metrics`,
   :mod:`muqi_graph.eval.dimensions`), placed in the world twice (:mod:`muqi_graph.eval.align`):
@@ -58,6 +58,7 @@ class RunEvaluation:
 
 
 def read_loops(path: Path) -> list[dict[str, str]]:
+    """The rows of a run's ``loops.csv`` as dicts of strings (InputError if unreadable)."""
     try:
         with open(path, newline="", encoding="utf-8") as f:
             return list(csv.DictReader(f))
@@ -196,6 +197,7 @@ def evaluate_run(
     if truth is not None:
         from muqi_graph.eval.online import evaluate_online
 
+        assert bag_path is not None  # the ground truth was read from it
         try:
             ev.online = evaluate_online(bag_path, truth)
         except BagError as exc:
@@ -332,7 +334,8 @@ def _map_figures(
     samples: int | None,
     missing: dict[str, str] | None,
 ) -> tuple[Any, dict, dict]:
-    """(MapEvaluation, figures, per-wall residuals) of the cloud (and mesh) moved by ``T`` (4, 4)."""
+    """(MapEvaluation, figures, per-wall residuals) of the cloud (and mesh) moved by ``T``
+    (4, 4)."""
     from muqi_graph.eval.align import apply
     from muqi_graph.eval.dimensions import dimension_checks
     from muqi_graph.eval.map_metrics import SAMPLES, evaluate_map

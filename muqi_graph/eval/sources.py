@@ -46,11 +46,13 @@ class BagTruth:
 
 
 def is_bag(path: str | Path) -> bool:
+    """True when ``path`` looks like a bag (a folder, or a .mcap, .bag or .db3 file)."""
     p = Path(path)
     return p.is_dir() or p.suffix in (".mcap", ".bag", ".db3")
 
 
 def T_from_xyzyaw(d: dict[str, float]) -> np.ndarray:
+    """(4, 4) pose from an event's {x, y, z, yaw} (m, rad; missing keys are 0): yaw about z."""
     T = np.eye(4)
     c, s = np.cos(d.get("yaw", 0.0)), np.sin(d.get("yaw", 0.0))
     T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
@@ -116,8 +118,10 @@ def read_bag_truth(bag: str | Path, topic: str = GROUND_TRUTH_TOPIC) -> BagTruth
         traj = Trajectory(t[order] / 1e9, p[order, :3], p[order, 3:], f"{bag}:{topic}")
     start = next((e for e in events if e.get("kind") == "mission_start"), None)
     world = start.get("world") if start else None
-    T = T_from_xyzyaw(start["T_world_odom"]) if start and "T_world_odom" in start else None
-    return BagTruth(traj, world, T, events, static, int(start.get("world_seed", 0)) if start else 0)
+    T_wo = T_from_xyzyaw(start["T_world_odom"]) if start and "T_world_odom" in start else None
+    return BagTruth(
+        traj, world, T_wo, events, static, int(start.get("world_seed", 0)) if start else 0
+    )
 
 
 def transform(traj: Trajectory, T: np.ndarray) -> Trajectory:

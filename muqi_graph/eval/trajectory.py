@@ -27,6 +27,7 @@ class AteResult:
     aligned: str
 
     def to_dict(self) -> dict[str, float | int | str]:
+        """The result as JSON: the statistics (m), the pose count and the alignment used."""
         return {
             "rmse": self.rmse,
             "mean": self.mean,
@@ -41,6 +42,8 @@ def ate(est_xyz: np.ndarray, ref_xyz: np.ndarray, align: str = "se3") -> AteResu
     """ATE of positions ``est_xyz`` against ``ref_xyz`` (both (M, 3), m, already associated).
 
     Args:
+        est_xyz: (M, 3) estimated positions, m.
+        ref_xyz: (M, 3) reference positions at the same times, m.
         align: "se3" (best rigid fit, as ``evo_ape -a``), "se2" (rotation about z and x, y shift
             only: for planar robots), or "none" (both already in one frame).
     """

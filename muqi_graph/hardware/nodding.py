@@ -1,9 +1,10 @@
 """The nodding mount's stepper: a staircase of whole steps in the pattern 0 -> min -> max -> min ...
 
 The motor is homed on its switch at 0 deg when the mission starts; its first step happens at
-``first_step_s`` and then one every ``step_deg / speed_deg_s`` seconds. Between steps the angle holds (a stepper does not move between
-steps), so the tilt of any beam is the angle of the last step before the beam's time. Every step
-is published when it happens, so a zero-order hold over the recorded /tilt stream is exact.
+``first_step_s`` and then one every ``step_deg / speed_deg_s`` seconds. Between steps the angle
+holds (a stepper does not move between steps), so the tilt of any beam is the angle of the last
+step before the beam's time. Every step is published when it happens, so a zero-order hold over
+the recorded /tilt stream is exact.
 """
 
 from __future__ import annotations

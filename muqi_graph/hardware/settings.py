@@ -88,8 +88,9 @@ class LidarConfig(Section):
 class TiltConfig(Section):
     """Nodding mount: a stepper turns the lidar about the motor's Y axis (thesis 3.1.3).
 
-    ``T_base_motor`` is a pure translation ``motor_offset``; ``T_motor_laser(phi) = R_y(phi) T_z(d)``
-    with ``d = laser_offset``. Pattern after homing at 0: 0 -> min -> max -> min -> ...
+    ``T_base_motor`` is a pure translation ``motor_offset``;
+    ``T_motor_laser(phi) = R_y(phi) T_z(d)`` with ``d = laser_offset``.
+    Pattern after homing at 0: 0 -> min -> max -> min -> ...
     """
 
     enabled: bool = Field(True, description="False keeps the lidar level (a 2D robot)")

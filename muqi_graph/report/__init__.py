@@ -1,0 +1,1 @@
+"""Reports of a run: the HTML report, its figures, and the run folder."""

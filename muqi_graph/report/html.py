@@ -27,7 +27,8 @@ SECTIONS = ("summary", "trajectory", "plan", "views", "errors", "evaluation", "t
 _CSS = (
     "body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;color:#222}"
     "h1{border-bottom:2px solid #456}h2{color:#345;border-bottom:1px solid #ccd;margin-top:1.6em}"
-    "table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbc;padding:3px 8px;text-align:right}"
+    "table{border-collapse:collapse;margin:.5em 0}"
+    "td,th{border:1px solid #bbc;padding:3px 8px;text-align:right}"
     "td:first-child,th:first-child{text-align:left}img{max-width:100%;display:block;margin:.6em 0}"
     "pre{background:#f4f4f8;padding:.6em;overflow:auto;font-size:12px}.missing{color:#a33}"
 )
@@ -102,7 +103,8 @@ def build_report(
     out: str | Path | None = None,
     samples: int = 100_000,
 ) -> tuple[Path, dict[str, Any]]:
-    """Write the report of run folder ``run`` (default ``RUN/report.html``); returns (path, figures).
+    """Write the report of run folder ``run`` (default ``RUN/report.html``); returns (path,
+    figures).
 
     Raises:
         InputError: ``run`` is not a run folder.
@@ -140,7 +142,8 @@ def build_report(
             ("sweeps", _fmt(metrics.get("sweeps"))),
             (
                 "loop closures accepted",
-                f"{metrics.get('loops_accepted', 'n/a')} of {metrics.get('loop_candidates', 'n/a')}",
+                f"{metrics.get('loops_accepted', 'n/a')} of "
+                f"{metrics.get('loop_candidates', 'n/a')}",
             ),
         ]
         for k, v in fig.get("mission", {}).items():
@@ -157,7 +160,8 @@ def build_report(
             rows.append(
                 (
                     f"coverage: surface of world {m['world']} seen / mapped within 5 cm",
-                    f"{_fmt(m.get('seen_fraction'), 100, 1)} % / {_fmt(m['completeness'].get('0.05'), 100, 1)} %",
+                    f"{_fmt(m.get('seen_fraction'), 100, 1)} % / "
+                    f"{_fmt(m['completeness'].get('0.05'), 100, 1)} %",
                 )
             )
         if pts is not None:
@@ -190,7 +194,10 @@ def build_report(
             from PIL import Image
 
             Image.fromarray(plan.image).save(tmp / "plan.png")
-            pl += f"<p>plan slice, {plan.resolution * 100:g} cm per pixel (black occupied, white free, grey unknown)</p>"
+            pl += (
+                f"<p>plan slice, {plan.resolution * 100:g} cm per pixel "
+                "(black occupied, white free, grey unknown)</p>"
+            )
             pl += _img(
                 tmp / "plan.png",
                 "plan slice",
@@ -273,8 +280,10 @@ def build_report(
     }
     body = "".join(f'<section id="{k}"><h2>{titles[k]}</h2>{parts[k]}</section>' for k in SECTIONS)
     doc = (
-        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>muqi report: {html.escape(run.name)}</title>"
-        f"<style>{_CSS}</style></head><body><h1>Survey report: {html.escape(str(run))}</h1>{body}</body></html>"
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>"
+        f"<title>muqi report: {html.escape(run.name)}</title>"
+        f"<style>{_CSS}</style></head><body>"
+        f"<h1>Survey report: {html.escape(str(run))}</h1>{body}</body></html>"
     )
     out = Path(out) if out is not None else run / "report.html"
     with atomic_path(out) as tmpf:
@@ -361,12 +370,16 @@ def _evaluation_html(fig: dict[str, Any]) -> str:
             ),
         ]
         s += "<h3>Trajectory</h3>" + _table(rows, ("", "rmse", "mean", "median", "max"))
-        s += f"<p>APE rmse {_fmt(t['ape_rmse_percent_of_path'], 1, 3)} % of the {t['reference_path_length_m']:.1f} m path.</p>"
+        s += (
+            f"<p>APE rmse {_fmt(t['ape_rmse_percent_of_path'], 1, 3)} % of the "
+            f"{t['reference_path_length_m']:.1f} m path.</p>"
+        )
     if "loops" in fig and "precision" in fig["loops"]:
         lp = fig["loops"]
         s += (
             f"<h3>Loop closures</h3><p>{lp['accepted']} accepted of {lp['candidates']} candidates; "
-            f"{lp['true_accepted']} true, {lp['false_accepted']} false; precision {_fmt(lp['precision'])}, "
+            f"{lp['true_accepted']} true, {lp['false_accepted']} false; "
+            f"precision {_fmt(lp['precision'])}, "
             f"recall {_fmt(lp['recall'])} (of {lp['true_candidates']} true candidates).</p>"
         )
     if "online" in fig:
@@ -391,7 +404,8 @@ def _evaluation_html(fig: dict[str, Any]) -> str:
             rows.append(
                 (
                     "PF pose error (/pf/pose, odom frame, no alignment)",
-                    f"rmse {_fmt(e['rmse_m'], 100, 2)} cm, max {_fmt(e['max_m'], 100, 2)} cm, yaw rmse "
+                    f"rmse {_fmt(e['rmse_m'], 100, 2)} cm, max {_fmt(e['max_m'], 100, 2)} cm, "
+                    "yaw rmse "
                     f"{_fmt(e['yaw_rmse_deg'], 1, 2)} deg",
                 )
             )

@@ -95,7 +95,8 @@ def render_mesh(
     tri2d = np.stack([np.c_[x @ right, x @ up] for x in (a, b, c)], axis=1)[order]
     colours = plt.get_cmap("bone")(0.25 + 0.7 * shade[order])
     fig, ax = plt.subplots(figsize=(8, 6))
-    ax.add_collection(PolyCollection(tri2d, facecolors=colours, edgecolors="none"))
+    # matplotlib's stubs want a Sequence of polygons; an (N, 3, 2) array is accepted at runtime
+    ax.add_collection(PolyCollection(tri2d, facecolors=colours, edgecolors="none"))  # type: ignore[arg-type]
     lo, hi = tri2d.reshape(-1, 2).min(axis=0), tri2d.reshape(-1, 2).max(axis=0)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])

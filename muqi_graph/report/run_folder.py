@@ -1,9 +1,10 @@
 """The run folder ``muqi process`` leaves: written whole into a temporary sibling, then renamed.
 
 Contents: ``config.yaml`` (resolved), ``trajectory_tum.txt`` (one pose per scan, evo's TUM format,
-odom frame, or the grid of survey control: ``metrics.json`` "frame"), ``sweeps_tum.txt`` (optimised sweep poses), ``poses_kitti.txt`` (optimised sweep
-poses, KITTI), ``graph.g2o`` (the pose graph with optimised vertices), ``loops.csv`` (every
-candidate with its verdict), ``metrics.json`` (counts, timings, accuracy where ground truth exists).
+odom frame, or the grid of survey control: ``metrics.json`` "frame"), ``sweeps_tum.txt``
+(optimised sweep poses), ``poses_kitti.txt`` (optimised sweep poses, KITTI), ``graph.g2o`` (the
+pose graph with optimised vertices), ``loops.csv`` (every candidate with its verdict),
+``metrics.json`` (counts, timings, accuracy where ground truth exists).
 """
 
 from __future__ import annotations

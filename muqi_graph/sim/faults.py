@@ -1,6 +1,7 @@
 """Sensor and robot faults the simulator can inject, to test that the offline side copes.
 
-Configured in the ``faults`` section (:class:`~muqi_graph.sim.settings.FaultsConfig`) (all empty by default: no fault). Times are mission time, s.
+Configured in the ``faults`` section (:class:`~muqi_graph.sim.settings.FaultsConfig`) (all
+empty by default: no fault). Times are mission time, s.
 
 * ``lidar_silent``: ``[start, duration]`` windows in which the lidar publishes no scan (a USB
   hiccup, a driver restart). Scans whose revolution overlaps a window are dropped.
@@ -23,6 +24,7 @@ The truth of what was injected is in the bag: the mission_start event holds the 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -31,7 +33,9 @@ from muqi_graph.sim.settings import FaultsConfig
 
 
 def _overlap_before(
-    t: np.ndarray, windows: list[tuple[float, ...]], fraction: list[float] | None = None
+    t: np.ndarray | float,
+    windows: Sequence[tuple[float, ...]],
+    fraction: Sequence[float] | None = None,
 ) -> np.ndarray:
     """Time (s) spent inside ``windows`` before each ``t``, each window weighted by its fraction."""
     t = np.asarray(t, dtype=np.float64)

@@ -11,6 +11,7 @@ it drifts from the truth by the configured errors. Velocities are constant withi
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -110,7 +111,7 @@ class DiffDriveBase:
         v_cmd: float,
         w_cmd: float,
         dt: float,
-        blocked: callable[[float, float], bool] | None = None,
+        blocked: Callable[[float, float], bool] | None = None,
     ) -> bool:
         """Advance one control step; returns False when ``blocked(x, y)`` stopped the motion."""
         self._update_slip(dt)

@@ -41,9 +41,10 @@ def laser_rays_in_base(
 def body_hit_distance(
     origins: np.ndarray, dirs: np.ndarray, radius: float, height: float
 ) -> np.ndarray:
-    """Distance (m) along each ray to the body cylinder {x^2 + y^2 <= R^2, 0 <= z <= H}; inf if missed.
+    """Distance (m) along each ray to the body cylinder; inf if missed.
 
-    Rays start outside the body (above its top). Both the top disc and the side are tested.
+    The body is {x^2 + y^2 <= R^2, 0 <= z <= H}. Rays start outside the body (above its top).
+    Both the top disc and the side are tested.
     """
     n = origins.shape[0]
     best = np.full(n, np.inf)
@@ -93,7 +94,8 @@ class RPLidarSim:
 
         Args:
             world: what the beams hit.
-            origins_w, dirs_w: (N, 3) ray origins and unit directions, world frame.
+            origins_w: (N, 3) ray origins, world frame, m.
+            dirs_w: (N, 3) unit ray directions, world frame.
             body_distance: (N,) distance to the robot's own body along each ray, or None.
         """
         cfg = self.config

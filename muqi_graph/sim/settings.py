@@ -1,4 +1,4 @@
-"""Settings of the simulator: the world, the mission, the wheel odometry's errors, injected faults."""
+"""Settings of the simulator: the world, the mission, the wheel odometry's errors, the faults."""
 
 from __future__ import annotations
 

@@ -52,7 +52,7 @@ class SimulatedRobot:
         # The stepper's timer is not synchronised with the lidar. Steps are put half a beam
         # interval off the beam grid so that no beam is measured at the very instant of a step:
         # then a zero-order hold over the recorded /tilt stamps gives every beam its true tilt.
-        self.tilt = NoddingTilt(
+        self.tilt: NoddingTilt | FaultyTilt = NoddingTilt(
             config.tilt, config.tilt.homing_s + 0.5 * config.lidar.time_increment
         )
         self.lidar = RPLidarSim(config.lidar, self.rng)
@@ -85,12 +85,15 @@ class SimulatedRobot:
 
     # -- RobotInterface ---------------------------------------------------------------------
     def now(self) -> float:
+        """Mission time, s."""
         return self._step_index * self.dt
 
     def command(self, v: float, w: float) -> None:
+        """Set the commanded linear (m/s) and angular (rad/s) velocity."""
         self._cmd = (float(v), float(w))
 
     def stopped(self) -> bool:
+        """True when the robot can no longer move (a collision stopped it)."""
         return self._stopped
 
     @property
@@ -99,6 +102,7 @@ class SimulatedRobot:
         return self._collisions
 
     def spin(self) -> list[Reading]:
+        """Advance one control period and return the readings produced in it, in time order."""
         t0 = self.now()
         t1 = (self._step_index + 1) * self.dt
         readings: list[Reading] = []

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -54,8 +55,9 @@ class World:
 
         self._scene = o3d.t.geometry.RaycastingScene()
         mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor(self.vertices.astype(np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(self.triangles.astype(np.int32))
+        # open3d's stubs make Tensor's dtype and device required; they default from the array
+        mesh.vertex.positions = o3d.core.Tensor(self.vertices.astype(np.float32))  # type: ignore[call-overload]
+        mesh.triangle.indices = o3d.core.Tensor(self.triangles.astype(np.int32))  # type: ignore[call-overload]
         self._scene.add_triangles(mesh)
         self._o3d = o3d
 
@@ -69,7 +71,8 @@ class World:
         rays = np.empty((origins.shape[0], 6), dtype=np.float32)
         rays[:, :3] = origins
         rays[:, 3:] = directions
-        out = self._scene.cast_rays(self._o3d.core.Tensor(rays))
+        # open3d's stubs make Tensor's dtype and device required; they default from the array
+        out = self._scene.cast_rays(self._o3d.core.Tensor(rays))  # type: ignore[call-overload]
         return out["t_hit"].numpy().astype(np.float64), out["primitive_normals"].numpy().astype(
             np.float64
         )
@@ -118,17 +121,14 @@ def builtin_world(name: str, seed: int = 0) -> World:
     """A built-in world by name (box, corridor, basement, mine)."""
     from muqi_graph.sim import worlds
 
-    try:
-        w = worlds.build_world(name, seed=seed)
-    except ValueError as exc:
-        raise WorldError(str(exc)) from None
+    w = worlds.build_world(name, seed=seed)  # WorldError for an unknown name
     return World(
         name=w.name,
         vertices=np.asarray(w.vertices, dtype=np.float64),
         triangles=np.asarray(w.triangles, dtype=np.int32),
-        start_pose=tuple(w.start_pose),
+        start_pose=cast(tuple[float, float, float], tuple(w.start_pose)),
         floor_z=0.0,
-        route=tuple(tuple(p) for p in w.route),
+        route=tuple(cast(tuple[float, float], tuple(p)) for p in w.route),
         dimensions=dict(w.dimensions),
         description=w.description,
     )
@@ -162,7 +162,8 @@ def _read_mesh_file(
         raise WorldError(f"{path}: is a folder, expected a mesh file")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise WorldError(
-            f"{path}: unsupported mesh format {path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
+            f"{path}: unsupported mesh format {path.suffix!r}; "
+            f"use one of {', '.join(MESH_SUFFIXES)}"
         )
     if path.stat().st_size == 0:
         raise WorldError(f"{path}: world file is empty")
@@ -171,9 +172,8 @@ def _read_mesh_file(
         with _quiet_mesh_loading():
             loaded = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types on malformed files
-        raise WorldError(
-            f"{path}: not a readable mesh ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})"
-        ) from None
+        first = str(exc).splitlines()[0] if str(exc) else "no detail"
+        raise WorldError(f"{path}: not a readable mesh ({type(exc).__name__}: {first})") from None
     if not isinstance(loaded, trimesh.Trimesh):
         raise WorldError(f"{path}: contains no triangle mesh")
     vertices = np.asarray(loaded.vertices, dtype=np.float64) * UNIT_SCALE[units]
@@ -222,8 +222,8 @@ def load_world(
             see :mod:`muqi_graph.io.limits`).
 
     Raises:
-        WorldError: unknown name, missing/empty/unreadable file, over the memory budget, or a world not closed enough
-            for ray casting around the start.
+        WorldError: unknown name, missing/empty/unreadable file, over the memory budget, or a
+            world not closed enough for ray casting around the start.
     """
     from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES
 
@@ -237,7 +237,8 @@ def load_world(
         path = Path(name_or_path)
         if path.suffix == "" and not path.exists():
             raise WorldError(
-                f"unknown world {name_or_path!r}; built-in worlds: {', '.join(BUILTIN_WORLD_NAMES)}, or give a mesh file"
+                f"unknown world {name_or_path!r}; "
+                f"built-in worlds: {', '.join(BUILTIN_WORLD_NAMES)}, or give a mesh file"
             )
         vertices, triangles = _read_mesh_file(path, units, memory_budget_mb)
         lo, hi = vertices.min(axis=0), vertices.max(axis=0)
@@ -246,14 +247,14 @@ def load_world(
             world = World(name=str(path), vertices=vertices, triangles=triangles, start_pose=start)
         except RuntimeError as exc:  # open3d refuses the triangles (its message spans lines)
             detail = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip().splitlines()
-            raise WorldError(
-                f"{path}: the ray caster refuses the mesh ({detail[0][:160] if detail else 'no detail'})"
-            ) from None
+            first = detail[0][:160] if detail else "no detail"
+            raise WorldError(f"{path}: the ray caster refuses the mesh ({first})") from None
         world.floor_z = _find_floor(world, start[0], start[1])
     escaped = world.escape_fraction()
     if escaped > MAX_ESCAPE_FRACTION:
         raise WorldError(
-            f"{world.name}: not closed enough to ray-cast: {100 * escaped:.1f} % of rays from the start "
-            f"hit nothing (at most {100 * MAX_ESCAPE_FRACTION:.0f} % allowed)"
+            f"{world.name}: not closed enough to ray-cast: "
+            f"{100 * escaped:.1f} % of rays from the start hit nothing "
+            f"(at most {100 * MAX_ESCAPE_FRACTION:.0f} % allowed)"
         )
     return world

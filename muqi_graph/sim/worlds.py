@@ -88,6 +88,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from muqi_graph.errors import WorldError
+
 __all__ = ["BuiltinWorld", "BUILTIN_WORLD_NAMES", "build_world"]
 
 
@@ -126,7 +128,7 @@ def build_world(name: str, seed: int = 0) -> BuiltinWorld:
     """Generate the built-in world ``name`` (deterministic for a given ``seed``).
 
     Raises:
-        ValueError: for an unknown name.
+        WorldError: for an unknown name.
     """
     builders = {
         "box": _build_box,
@@ -135,7 +137,7 @@ def build_world(name: str, seed: int = 0) -> BuiltinWorld:
         "mine": _build_mine,
     }
     if name not in builders:
-        raise ValueError(
+        raise WorldError(
             f"unknown world {name!r}; built-in worlds: {', '.join(BUILTIN_WORLD_NAMES)}"
         )
     return builders[name](int(seed))
@@ -165,11 +167,10 @@ def _box_shell(
         (vertices (N, 3) float64 m, triangles (M, 3) int32).
     """
     boxes = list(free) + list(solid)
-    coords = []
+    coords: list[np.ndarray] = []
     for a in range(3):
-        c = [b[2 * a] for b in boxes] + [b[2 * a + 1] for b in boxes] + list(extra_lines[a])
-        c = np.unique(np.round(np.asarray(c, dtype=np.float64), 9))
-        coords.append(c)
+        lines = [b[2 * a] for b in boxes] + [b[2 * a + 1] for b in boxes] + list(extra_lines[a])
+        coords.append(np.unique(np.round(np.asarray(lines, dtype=np.float64), 9)))
     cent = [0.5 * (c[:-1] + c[1:]) for c in coords]
     cx, cy, cz = np.meshgrid(*cent, indexing="ij")
 
