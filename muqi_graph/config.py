@@ -74,7 +74,8 @@ class MuqiConfig(Section):
 
 
 def noise_free(config: MuqiConfig) -> MuqiConfig:
-    """Copy of ``config`` with every sensor and odometry error switched off (for exactness tests)."""
+    """Copy of ``config`` with every sensor and odometry error switched off (for exactness
+    tests)."""
     data = config.to_dict()
     data["odometry"].update(
         left_radius_error=0.0,

@@ -13,9 +13,8 @@ class ExitCode(IntEnum):
     """Exit codes of the ``muqi`` command (documented in the README)."""
 
     OK = 0
-    ESTIMATION = (
-        1  # the work could not be done on this data (EstimationError, or another MuqiError)
-    )
+    # the work could not be done on this data (EstimationError, or another MuqiError)
+    ESTIMATION = 1
     USAGE = 2  # click: an unknown option or a bad argument
     INPUT = 3  # a file, bag, world or route is missing, unreadable or malformed
     OUTPUT = 4  # an output cannot be written

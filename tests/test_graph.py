@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from muqi_graph.errors import InputError
 from muqi_graph.geometry import wrap_angle
 from muqi_graph.io.g2o import Edge, PoseGraph, read_g2o
 from muqi_graph.solver.pose_graph import chi2_per_edge, optimize_graph
@@ -135,7 +136,7 @@ def test_bad_arguments() -> None:
         optimize_graph(graph, robust_kernel="tukey")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="ground_prior"):
         optimize_graph(graph, ground_prior_sigma_rad=0.0)
-    with pytest.raises(ValueError, match="refers to a vertex"):
+    with pytest.raises(InputError, match="refers to a vertex"):
         optimize_graph(
             PoseGraph("SE2", {0: np.zeros(3)}, [Edge(0, 1, np.zeros(3), np.eye(3))], set())
         )
@@ -313,7 +314,7 @@ def test_bad_information_is_refused() -> None:
         np.full((3, 3), np.nan),
     ):
         graph = PoseGraph("SE2", poses, [Edge(0, 1, np.array([1.0, 0, 0]), info)], set())
-        with pytest.raises(ValueError, match="symmetric positive definite"):
+        with pytest.raises(InputError, match="symmetric positive definite"):
             optimize_graph(graph)
-        with pytest.raises(ValueError, match="symmetric positive definite"):
+        with pytest.raises(InputError, match="symmetric positive definite"):
             chi2_per_edge(graph)

@@ -65,6 +65,7 @@ class BagInfo:
     events: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        """The report as nested plain dicts and lists (for ``--json``)."""
         return asdict(self)
 
 
@@ -167,7 +168,7 @@ def bag_info(path: str | Path, ingest: IngestConfig | None = None) -> BagInfo:
         and present[tilt_topic] in TILT_SCALAR_TYPES
     ):
         mapping.tilt = tilt_topic
-        unit = "deg" if present[tilt_topic] == rm.INT32 else ingest.tilt_units
+        unit: str = "deg" if present[tilt_topic] == rm.INT32 else ingest.tilt_units
         mapping.tilt_kind = f"{present[tilt_topic].split('/')[-1]} ({unit})"
     joint_topics = [t for t, ty in present.items() if ty == rm.JOINT_STATE]
     for t in sorted(joint_topics, key=lambda x: x != tilt_topic):
@@ -188,7 +189,8 @@ def bag_info(path: str | Path, ingest: IngestConfig | None = None) -> BagInfo:
         )
     if mapping.scan is not None and mapping.scan != scan_topic:
         problems.append(
-            f"scans found on {mapping.scan}, not on the configured {scan_topic}: pass --scan-topic {mapping.scan}"
+            f"scans found on {mapping.scan}, not on the configured {scan_topic}: pass "
+            f"--scan-topic {mapping.scan}"
         )
     if mapping.odometry is None and "/tf" in present:
         mapping.odometry = "/tf"
@@ -197,7 +199,8 @@ def bag_info(path: str | Path, ingest: IngestConfig | None = None) -> BagInfo:
         mapping.mode = "unusable"
     elif mapping.tilt is None:
         problems.append(
-            "no tilt source (JointState with the tilt joint, or a Float32/Float64/Int32 tilt topic): 2D only"
+            "no tilt source (JointState with the tilt joint, or a Float32/Float64/Int32 tilt "
+            "topic): 2D only"
         )
         mapping.mode = "2D"
     else:

@@ -109,7 +109,8 @@ def place_beams(
     Args:
         scans: the scans; invalid beams (non-finite or outside [range_min, range_max]) are dropped.
         poses: base_link poses over time (odometry or an optimised trajectory).
-        tilt_t, tilt: the tilt stream (s, rad); None for a fixed, level lidar.
+        tilt_t: (L,) times of the tilt stream, s; None for a fixed, level lidar.
+        tilt: (L,) tilt angles at ``tilt_t``, rad; None for a fixed, level lidar.
         T_base_motor: (4, 4) motor frame in base_link.
         laser_offset: d, the laser origin along the motor's Z axis, m.
         scan_indices: which scans (default all).
@@ -144,7 +145,8 @@ def _place(
     bi: np.ndarray,
     t: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(points (P, 3), origins (P, 3)) of beams of range ``r`` (P,), beam index ``bi`` and time ``t``."""
+    """(points (P, 3), origins (P, 3)) of beams of range ``r`` (P,), beam index ``bi`` and time
+    ``t``."""
     a = scans.angle_min + bi * scans.angle_increment
     phi = (
         tilt_hold(tilt_t, tilt, t)

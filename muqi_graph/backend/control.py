@@ -47,6 +47,7 @@ class ControlAdjustment:
     final_error: float
 
     def report(self, stations: ControlStations) -> dict[str, Any]:
+        """The adjustment for ``metrics.json``: stations, their residuals (m), fit RMS, error."""
         return {
             "control": stations.source,
             "stations": len(stations.names),

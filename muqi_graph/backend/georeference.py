@@ -36,22 +36,23 @@ from muqi_graph.geometry import principal_spread, transform, umeyama_rigid
 
 COLUMNS = ("name", "map_x", "map_y", "map_z", "grid_x", "grid_y", "grid_z")
 STATION_COLUMNS = ("name", "stamp", "grid_x", "grid_y", "grid_z")  # muqi process --control
-DEFAULT_MAX_RESIDUAL_M = (
-    0.10  # a control point further than this from the fit is refused (a blunder)
-)
-MIN_POINTS = 4  # with 3, a rigid fit absorbs a wrong coordinate by tilting (tests' stations, 0.5 m of elevation: 3.6 mm residuals, 2.3 deg)
-MIN_SPREAD_M = (
-    0.2  # m: std of the map points across their main direction (fixes the rotation about it)
-)
-# the map is level (the pose graph's roll/pitch prior) and a grid's elevation axis vertical: a fit that
-# tilts the map more than this is a wrong elevation absorbed by tilting (the tests' 5 stations over 30 m,
-# 0.3 m at one of them: 0.67-0.73 deg, every residual under 0.083 m)
+# m: a control point further than this from the fit is refused (a blunder)
+DEFAULT_MAX_RESIDUAL_M = 0.10
+# with 3, a rigid fit absorbs a wrong coordinate by tilting (docs/hardening.md, "Figures behind
+# the code")
+MIN_POINTS = 4
+# m: std of the map points across their main direction (fixes the rotation about it)
+MIN_SPREAD_M = 0.2
+# the map is level (the pose graph's roll/pitch prior) and a grid's elevation axis vertical: a fit
+# that tilts the map more than this is a wrong elevation absorbed by tilting (docs/hardening.md,
+# "Figures behind the code")
 MAX_TILT_DEG = 0.25
 
 
 @dataclass(frozen=True)
 class ControlPoints:
-    """Named pairs: ``map_xyz`` (N, 3) in the run's frame, ``grid_xyz`` (N, 3) in the survey's, m."""
+    """Named pairs: ``map_xyz`` (N, 3) in the run's frame, ``grid_xyz`` (N, 3) in the survey's,
+    m."""
 
     source: str
     names: tuple[str, ...]
@@ -81,6 +82,7 @@ class ControlFit:
 
     @property
     def rms_m(self) -> float:
+        """RMS of the control points' residuals, m."""
         return float(np.sqrt(np.mean(self.residuals_m**2)))
 
     def apply(self, xyz: np.ndarray) -> np.ndarray:
@@ -94,6 +96,7 @@ class ControlFit:
         return np.asarray(vectors, dtype=np.float64) @ self.T_grid_map[:3, :3].T
 
     def to_dict(self) -> dict[str, Any]:
+        """The fit as JSON-ready values: source file, ``T_grid_map``, RMS and residuals (m)."""
         return {
             "control": self.points.source,
             "T_grid_map": self.T_grid_map.tolist(),
@@ -112,7 +115,8 @@ def _read_rows(path: Path, columns: tuple[str, ...]) -> tuple[tuple[str, ...], n
             missing = [c for c in columns if c not in header]
             if missing:
                 raise InputError(
-                    f"{path}: no column {', '.join(missing)} (the header needs {', '.join(columns)})"
+                    f"{path}: no column {', '.join(missing)} (the header needs "
+                    f"{', '.join(columns)})"
                 )
             twice = sorted({h for h in header if h in columns and header.count(h) > 1})
             if twice:
@@ -164,8 +168,9 @@ def read_control_points(path: str | Path) -> ControlPoints:
 
 
 def read_control_stations(path: str | Path) -> ControlStations:
-    """Read a station file: ``name,stamp,grid_x,grid_y,grid_z`` (``stamp``: the bag's clock, s, as in
-    ``trajectory_tum.txt``: the moment the robot's ``base_link`` origin was at the surveyed point).
+    """Read a station file: ``name,stamp,grid_x,grid_y,grid_z`` (``stamp``: the bag's clock, s, as
+    in ``trajectory_tum.txt``: the moment the robot's ``base_link`` origin was at the surveyed
+    point).
     The same rules and errors as :func:`read_control_points`."""
     names, data = _read_rows(Path(path), STATION_COLUMNS)
     return ControlStations(str(path), names, data[:, 0], data[:, 1:])
@@ -174,7 +179,8 @@ def read_control_stations(path: str | Path) -> ControlStations:
 def _residuals(
     map_xyz: np.ndarray, grid_xyz: np.ndarray, fit_on: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(T (4, 4), residuals (N,) m of every point) of the rigid fit made on the points ``fit_on`` (N,) bool."""
+    """(T (4, 4), residuals (N,) m of every point) of the rigid fit made on the points ``fit_on``
+    (N,) bool."""
     R, t = umeyama_rigid(map_xyz[fit_on], grid_xyz[fit_on])
     return transform(R, t), np.linalg.norm(map_xyz @ R.T + t - grid_xyz, axis=1)
 
@@ -185,7 +191,8 @@ def tilt_deg(T: np.ndarray) -> float:
 
 
 def require_enough(n: int, source: str, what: str = "control point") -> None:
-    """Refuse fewer than ``MIN_POINTS`` control points or stations (InputError naming ``source``)."""
+    """Refuse fewer than ``MIN_POINTS`` control points or stations (InputError naming
+    ``source``)."""
     if n < MIN_POINTS:
         raise InputError(
             f"{source}: {n} {what}(s); give at least {MIN_POINTS}, not on one line "
@@ -234,7 +241,9 @@ def fit_control(
                 best_rms, suspect, off = rms, k, float(r[k])
         raise InputError(
             f"{points.source}: {what} {points.names[suspect]!r} is {off:.3f} m from the fit of the "
-            f"other {n - 1} (the fit of all {n} misses by up to {residuals.max():.3f} m and tilts the map "
-            f"{tilt_deg(T):.2f} deg; limits {max_residual_m:g} m, {max_tilt_deg:g} deg): a wrong {blunder}?"
+            f"other {n - 1} (the fit of all {n} misses by up to {residuals.max():.3f} m and tilts "
+            "the map "
+            f"{tilt_deg(T):.2f} deg; limits {max_residual_m:g} m, {max_tilt_deg:g} deg): a wrong "
+            f"{blunder}?"
         )
     return ControlFit(points, T, residuals)

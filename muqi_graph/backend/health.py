@@ -12,11 +12,8 @@ bag's start, as every time of the offline side) and what was seen.
   by more than ``DISAGREE_M`` + ``DISAGREE_PER_M`` x distance, or ``DISAGREE_DEG``: wheel slip,
   a kidnapped robot, or a registration that went wrong. Given the pair's registration normal
   matrix, only the translation directions the two sweeps constrain well count: along a
-  featureless drift KISS-ICP slides (wheels and KISS-ICP differ by 3.5 cm per sweep, up to 9 cm,
-  on the fault-free default mine route) and cannot tell slipping wheels from its own slide; in
-  the basement the fault-free disagreement is at most
-  1.5 cm over 0.87 m, a 3 s burst of 50 % slip at the survey speed 11 cm (measured with the
-  default configuration on the demo's lap and on a 60 s basement mission with that burst).
+  featureless drift KISS-ICP slides and cannot tell slipping wheels from its own slide (the
+  disagreements measured with and without slip: docs/hardening.md, "Figures behind the code").
 * ``tilt_rereferenced``: the tilt driver found missed steps when the mount passed its home switch
   (a ``tilt_rereferenced`` event): the published tilt was wrong since the previous pass of 0 deg.
 * ``kiss_unused``: a sweep KISS-ICP could not register (too few points); wheel odometry bridges.
@@ -149,7 +146,8 @@ def odometry_disagreement(
             "odometry_disagreement",
             float(t_ref[k]),
             float(t_ref[k + 1]),
-            f"wheels and KISS-ICP differ by {np.linalg.norm(diff):.2f} m, {dyaw:.1f} deg over {dist:.2f} m",
+            f"wheels and KISS-ICP differ by {np.linalg.norm(diff):.2f} m, {dyaw:.1f} deg over "
+            f"{dist:.2f} m",
         )
         for k, diff, dist, dyaw in disagreeing_pairs(wheel, kiss, kiss_used, hessians)
     ]
@@ -222,8 +220,9 @@ DOUBTFUL_KINDS = (
 
 
 def doubtful_sweeps(sweeps: list[Any], segments: list[Segment]) -> set[int]:
-    """Indices of the sweeps whose time span ``[t_start, t_end]`` overlaps a segment of ``DOUBTFUL_KINDS``:
-    deskewed by wheels that disagree with the scan matcher (slip, a kidnap) or placed with a tilt
+    """Indices of the sweeps whose time span ``[t_start, t_end]`` overlaps a segment of
+    ``DOUBTFUL_KINDS``: deskewed by wheels that disagree with the scan matcher (slip, a kidnap) or
+    placed with a tilt
     that stalled, lagged or was re-referenced. Loops touching them are refused
     (``loops.judge_loops``): a distorted sweep registers to a wrong loop with a good fit."""
     bad = [s for s in segments if s.kind in DOUBTFUL_KINDS]
@@ -261,7 +260,8 @@ def degraded_segments(
 
 
 def health_report(segs: list[Segment]) -> dict[str, Any]:
-    """The ``health`` section of metrics.json from :func:`degraded_segments`: the segments and counts."""
+    """The ``health`` section of metrics.json from :func:`degraded_segments`: the segments and
+    counts."""
     counts: dict[str, int] = {}
     for s in segs:
         counts[s.kind] = counts.get(s.kind, 0) + 1

@@ -47,7 +47,8 @@ class ScanArrays:
 
 @dataclass
 class PoseStream:
-    """Timed poses: ``t`` (M,) s, ``xyz`` (M, 3) m, ``quat`` (M, 4) x, y, z, w; child in ``frame_id``."""
+    """Timed poses: ``t`` (M,) s, ``xyz`` (M, 3) m, ``quat`` (M, 4) x, y, z, w; child in
+    ``frame_id``."""
 
     t: np.ndarray
     xyz: np.ndarray
@@ -140,8 +141,8 @@ def read_mission(
     decoding would need more (None: no check; see :mod:`muqi_graph.io.limits`).
 
     Raises:
-        BagError: over the memory budget, the scan or odometry topic is missing or empty, the tilt topic has an
-            unsupported type, scans disagree in beam count, or the bag is corrupt.
+        BagError: over the memory budget, the scan or odometry topic is missing or empty, the tilt
+            topic has an unsupported type, scans disagree in beam count, or the bag is corrupt.
     """
     cfg = cfg or IngestConfig()
     path = str(path)
@@ -167,11 +168,13 @@ def read_mission(
         types = {c.topic: c.msgtype for c in reader.connections}
         if cfg.scan_topic not in types:
             raise BagError(
-                f"{path}: topic {cfg.scan_topic}: not in the bag (topics: {', '.join(sorted(types))})"
+                f"{path}: topic {cfg.scan_topic}: not in the bag (topics: "
+                f"{', '.join(sorted(types))})"
             )
         if types[cfg.scan_topic] != rm.LASER_SCAN:
             raise BagError(
-                f"{path}: topic {cfg.scan_topic}: type {types[cfg.scan_topic]}, expected {rm.LASER_SCAN}"
+                f"{path}: topic {cfg.scan_topic}: type {types[cfg.scan_topic]}, expected "
+                f"{rm.LASER_SCAN}"
             )
         tilt_kind = None
         if cfg.tilt_topic is None or cfg.tilt_topic not in types:
@@ -184,26 +187,30 @@ def read_mission(
             found = TILT_TYPES.get(types[cfg.tilt_topic])
             if found is None:
                 raise BagError(
-                    f"{path}: topic {cfg.tilt_topic}: unsupported tilt type {types[cfg.tilt_topic]} "
+                    f"{path}: topic {cfg.tilt_topic}: unsupported tilt type "
+                    f"{types[cfg.tilt_topic]} "
                     "(use JointState, Float32, Float64 or Int32)"
                 )
             if cfg.tilt_type != "auto" and cfg.tilt_type != found:
                 raise BagError(
-                    f"{path}: topic {cfg.tilt_topic}: type {types[cfg.tilt_topic]} does not match tilt_type {cfg.tilt_type}"
+                    f"{path}: topic {cfg.tilt_topic}: type {types[cfg.tilt_topic]} does not match "
+                    f"tilt_type {cfg.tilt_type}"
                 )
             tilt_kind = found
         odom_from_tf = cfg.odom_topic == "/tf"
         if not odom_from_tf:
             if cfg.odom_topic not in types:
                 raise BagError(
-                    f"{path}: topic {cfg.odom_topic}: not in the bag; set ingest.odom_topic (or '/tf')"
+                    f"{path}: topic {cfg.odom_topic}: not in the bag; set ingest.odom_topic (or "
+                    "'/tf')"
                 )
             if types[cfg.odom_topic] != rm.ODOMETRY:
                 raise BagError(
-                    f"{path}: topic {cfg.odom_topic}: type {types[cfg.odom_topic]}, expected {rm.ODOMETRY}"
+                    f"{path}: topic {cfg.odom_topic}: type {types[cfg.odom_topic]}, expected "
+                    f"{rm.ODOMETRY}"
                 )
         wanted = {cfg.scan_topic, cfg.odom_topic, "/tf_static", "/muqi/events"}
-        if tilt_kind:
+        if tilt_kind and cfg.tilt_topic is not None:
             wanted.add(cfg.tilt_topic)
         if types.get(cfg.ground_truth_topic) == rm.ODOMETRY:
             wanted.add(cfg.ground_truth_topic)
@@ -306,7 +313,8 @@ def read_mission(
     )
     if scans.time_increment <= 0:
         notes.append(
-            f"{cfg.scan_topic}: time_increment is {scans.time_increment}: beams placed at the scan stamp"
+            f"{cfg.scan_topic}: time_increment is {scans.time_increment}: beams placed at the "
+            "scan stamp"
         )
         scans.time_increment = 0.0
     if tilt_t:
@@ -366,7 +374,7 @@ def _tilt_value(
             stamp, names, pos = cdr.decode_joint_state(raw)
         else:
             m = reader.deserialize(raw, msgtype)
-            stamp, names, pos = rm.stamp_ns(m.header.stamp), list(m.name), list(m.position)
+            stamp, names, pos = rm.stamp_ns(m.header.stamp), list(m.name), tuple(m.position)
         if cfg.tilt_joint not in names or names.index(cfg.tilt_joint) >= len(pos):
             return None
         return stamp, float(pos[names.index(cfg.tilt_joint)])
@@ -379,7 +387,8 @@ def _tilt_value(
 def extrinsics(
     mission: MissionData, cfg: SweepConfig, base_frame: str = "base_link"
 ) -> tuple[np.ndarray, float, str]:
-    """(T_base_motor (4, 4), laser offset d (m), where they came from): /tf_static, else the config."""
+    """(T_base_motor (4, 4), laser offset d (m), where they came from): /tf_static, else the
+    config."""
     T_bm = mission.static_tf.get((base_frame, "tilt_motor"))
     T_tl = mission.static_tf.get(("tilt_link", "laser"))
     if T_bm is not None and T_tl is not None:

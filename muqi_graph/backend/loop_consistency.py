@@ -75,7 +75,8 @@ class OdometryCovariance:
         self.C = C
 
     def relative(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """(T_a_b (4, 4), its covariance (6, 6)) of the odometry from sweep a to sweep b (either order)."""
+        """(T_a_b (4, 4), its covariance (6, 6)) of the odometry from sweep a to sweep b (either
+        order)."""
         lo, hi = min(a, b), max(a, b)
         X = invert(self.poses[lo]) @ self.poses[hi]
         cov = self.C[hi] - _transport(self.C[lo], invert(X))
@@ -87,7 +88,8 @@ class OdometryCovariance:
 
 
 def cycle_distance(a: Any, b: Any, odom: OdometryCovariance) -> float:
-    """Squared Mahalanobis norm of the cycle of loops ``a`` and ``b`` (LoopResults) through the odometry."""
+    """Squared Mahalanobis norm of the cycle of loops ``a`` and ``b`` (LoopResults) through the
+    odometry."""
     parts: list[tuple[np.ndarray, np.ndarray]] = []
     parts.append((a.T_ij, np.linalg.inv(a.information)))
     parts.append(odom.relative(a.candidate.j, b.candidate.j))

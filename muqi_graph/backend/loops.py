@@ -1,32 +1,18 @@
 """Loop closures between sweeps: candidates (pose proximity, Scan Context), then verification.
 
-Candidates (:func:`find_candidates`), for every later sweep ``j`` and earlier sweep ``i``:
-
-*   only pairs at least ``cfg.min_travel`` apart along the estimated path;
-*   **proximity**: the estimated positions are closer than the drift-aware radius
-    ``r(i, j) = cfg.search_radius + cfg.drift_fraction * travel(i, j)``, where ``travel`` is the
-    path length between the two sweeps: the error of the estimate the candidates come from
-    (KISS-ICP) grows with the distance driven between them. Nearest first (relative to the
-    radius); initial guess: ``poses[i]^-1 poses[j]``;
-*   **scan_context**: among the same pairs, the ones with the smallest Scan Context distance
-    (below ``cfg.scan_context_threshold``), taken alternately with the nearest ones; the initial
-    guess is the same. Scan Context does not propose pairs outside the radius: the consistency
-    gate would refuse them anyway, and in self-similar mine drifts its distances are below 0.01
-    for places 15 m apart;
-*   at most ``cfg.max_candidates_per_sweep`` candidates per sweep ``j``.
+Candidates (:func:`find_candidates`), for every later sweep ``j`` and earlier sweep ``i`` at least
+``cfg.min_travel`` apart along the estimated path: **proximity**, the estimated positions closer
+than ``r(i, j) = cfg.search_radius + cfg.drift_fraction * travel(i, j)`` (KISS-ICP's error grows
+with the distance driven), nearest first; **scan_context**, among the same pairs, the smallest
+Scan Context distances (below ``cfg.scan_context_threshold``), taken alternately with the nearest.
+The initial guess is ``poses[i]^-1 poses[j]``; at most ``cfg.max_candidates_per_sweep`` per ``j``.
 
 Verification (:func:`verify_candidate`): submaps of ``2 * cfg.submap_sweeps + 1`` sweeps around
-``i`` and ``j`` (built with ``poses`` in the centre sweep's frame), voxel filtered, registered
-source ``j`` -> target ``i`` from the initial guess, coarse to fine (voxels 4x, 2x, 1x
-``cfg.voxel_size``; correspondences up to 8x, 3x, 1x ``cfg.max_correspondence``), by
-point-to-plane ICP (``cfg.registration``, default) or generalized ICP. Point-to-plane because
-GICP is biased on these sweeps: a nodding lidar samples a wall along sparse lines, so the
-5 cm neighbourhoods GICP models as planes on both sides are elongated, and on the basement's
-survey lap it moved 10 of 27 loops 4-10 cm away from the truth, to a point-to-plane RMSE of
-0.030-0.040 m where the truth has 0.020-0.025 m; point-to-plane ICP from the same guesses
-stayed within 0.6 cm on 25 of them (README "Loop registration"; ``bench/loop_registration.py``
-compares the two on whole missions).
-A loop is accepted only if all of these hold (the first failure is the reason):
+``i`` and ``j``, voxel filtered, registered source ``j`` -> target ``i`` coarse to fine (voxels
+4x, 2x, 1x ``cfg.voxel_size``; correspondences 8x, 3x, 1x ``cfg.max_correspondence``) by
+point-to-plane ICP (default) or generalized ICP (``cfg.registration``; GICP is biased on a
+nodding lidar's sparse scan lines, docs/decisions/loop-registration.md). A loop is accepted only
+if all of these hold (the first failure is the reason):
 
 1. fitness (fraction of source points within ``max_correspondence``) >= ``cfg.min_fitness``;
 2. inlier RMSE <= ``cfg.max_rmse``;
@@ -34,41 +20,25 @@ A loop is accepted only if all of these hold (the first failure is the reason):
    other) >= ``cfg.min_overlap``;
 4. correction ``||translation(guess^-1 T_ij)|| <= cfg.max_correction``;
 5. a ground robot's loop is level: roll and pitch of ``T_ij`` <= ``MAX_TILT_DEG``;
-6. not degenerate (``cfg.degenerate_axis``). The constraint of a direction is an eigenvalue of
-   the translation block of the point-to-plane information per correspondence, after
-   marginalising rotation (Schur complement; 1/3 for normals spread evenly, 0 along a
-   featureless drift; :func:`~muqi_graph.backend.constraint.marginal_eigen`).
+6. not degenerate (``cfg.degenerate_axis``), judged on the translation constraint per
+   correspondence after marginalising rotation
+   (:func:`~muqi_graph.backend.constraint.marginal_eigen`): ``"loosen"`` (default) refuses two
+   directions below ``cfg.weak_constraint`` and accepts one, remapped to the initial guess along
+   it (:func:`remap_along`) with ``WEAK_AXIS_SIGMA`` more covariance there; ``"refuse"`` refuses
+   below ``MIN_TRANSLATION_CONSTRAINT``. Both refuse a rotation constraint (m^2) below
+   ``MIN_ROTATION_CONSTRAINT``.
 
-   * ``"loosen"`` (default): translation directions below ``cfg.weak_constraint`` are weak. Two
-     weak directions: refused. One (a drift's axis): accepted, but along that axis the answer of
-     registration is where it slid to (0.15-1.5 m on repeated mine laps, with fitness and RMSE as
-     good as a true loop's), not a measurement: the solution is remapped to the initial guess along it
-     (:func:`remap_along`) and the covariance gets ``WEAK_AXIS_SIGMA`` more along it, so the loop
-     constrains only the other five directions;
-   * ``"refuse"`` (the earlier rule): refused when the smallest constraint is below
-     ``MIN_TRANSLATION_CONSTRAINT``; slid loops just above it were accepted as they were.
-
-   In both, refused when the rotation constraint (m^2) < ``MIN_ROTATION_CONSTRAINT``.
-
-Then (:func:`judge_loops`): the consistency gate against the trajectory estimate
-(:func:`_check_consistency`) and, given the odometry's covariances, the pairwise consistency of
-the accepted loops with each other (:mod:`~muqi_graph.backend.loop_consistency`): aliasing
-between places that look alike is caught there, as two wrong-place loops rarely agree with the
-odometry between them the way two right ones do.
+Then (:func:`judge_loops`): the consistency gate against the trajectory estimate and the pairwise
+consistency of the accepted loops (:mod:`~muqi_graph.backend.loop_consistency`), which catches
+aliasing between places that look alike.
 
 Information matrix, in g2o / GTSAM order (translation x, y, z, rotation x, y, z), for a right
-perturbation ``T_ij exp(xi)`` (tangent space in sweep j's frame): the point-to-plane normal
-equations ``sum J^T J`` over the inlier correspondences whose target neighbourhood is a plane
-(smallest / middle covariance eigenvalue < ``PLANAR_MAX_RATIO``: a sparse scan line's "normal"
-is arbitrary; counting those let a basement loop 4.3 cm off through), with ``J = [n^T, (p x n)^T]``
-(``p`` the source point and ``n`` the target normal, both in sweep j's frame), divided by the mean
-squared point-to-plane residual of those correspondences (independent residuals of that
-variance, floored at ``RESIDUAL_SIGMA_FLOOR``), then a systematic floor covariance (``SIGMA_FLOOR_T`` m,
-``SIGMA_FLOOR_R_DEG`` per axis: deskew and extrinsic errors that no amount of points averages
-away) is added to its inverse. We do not use Open3D's ``get_information_matrix_from_point_clouds``
-as the result: it is point-to-point, so its translation block is ``N * I`` whatever the geometry
-and it would be confident along a featureless drift; it is returned only for reference by
-:func:`open3d_information`.
+perturbation ``T_ij exp(xi)`` in sweep j's frame: the point-to-plane normal equations
+``sum J^T J``, ``J = [n^T, (p x n)^T]``, over the inlier correspondences whose target
+neighbourhood is planar (``PLANAR_MAX_RATIO``), divided by their mean squared residual (floored at
+``RESIDUAL_SIGMA_FLOOR``); a systematic floor covariance (``SIGMA_FLOOR_T`` m,
+``SIGMA_FLOOR_R_DEG`` per axis) is added to its inverse. Open3D's point-to-point information
+(:func:`open3d_information`) is for reference only: it is confident along a featureless drift.
 """
 
 from __future__ import annotations
@@ -90,39 +60,34 @@ from muqi_graph.backend.sweeps import Sweep
 from muqi_graph.geometry import invert
 
 # --- settings not (yet) in LoopConfig ---------------------------------------------------------
-HEADING_DRIFT_BASE_DEG = (
-    10.0  # heading disagreement always tolerated between estimate and loop, deg
-)
+# heading disagreement always tolerated between estimate and loop, deg
+HEADING_DRIFT_BASE_DEG = 10.0
 HEADING_DRIFT_DEG_PER_M = 0.2  # and its growth with the travel between the two sweeps, deg/m
 MAX_TILT_DEG = 5.0  # roll / pitch of a loop between two poses of a ground robot
 # the earlier rule (degenerate_axis="refuse"): smallest marginal translation eigenvalue per
-# correspondence below this refused. On repeated mine laps the registration also slides 0.15-0.3 m with 0.07-0.11
-# (and lands within 1 cm with 0.07-0.17): no threshold on this figure separates them, hence "loosen"
+# correspondence below this refused. No threshold on this figure separates slid loops from good
+# ones on repeated mine laps, hence "loosen" (docs/decisions/loop-acceptance.md)
 MIN_TRANSLATION_CONSTRAINT = 0.07
 MIN_ROTATION_CONSTRAINT = 0.05  # m^2, smallest marginal rotation eigenvalue per correspondence
-WEAK_AXIS_SIGMA = (
-    10.0  # m: added std along a weak translation axis ("no information", still positive definite)
-)
+# m: added std along a weak translation axis ("no information", still positive definite)
+WEAK_AXIS_SIGMA = 10.0
 RESIDUAL_SIGMA_FLOOR = 0.005  # m
 SIGMA_FLOOR_T = 0.02  # m, per axis
 SIGMA_FLOOR_R_DEG = 0.25  # deg, per axis
 COARSE_LEVELS = ((4.0, 8.0), (2.0, 3.0), (1.0, 1.0))  # (voxel, max correspondence) multipliers
 ICP_ITERATIONS = (20, 15, 15)
-PLANAR_MAX_RATIO = (
-    0.15  # a neighbourhood is a plane when its smallest / middle eigenvalue is below this
-)
-REPRODUCIBLE_STEP = (
-    1e-9  # m and rad: a registration's result is rounded to this (:func:`reproducible`)
-)
+# a neighbourhood is a plane when its smallest / middle eigenvalue is below this
+PLANAR_MAX_RATIO = 0.15
+# m and rad: a registration's result is rounded to this (:func:`reproducible`)
+REPRODUCIBLE_STEP = 1e-9
 POINT_TO_PLANE_ITERATION_FACTOR = 2  # its iterations are cheaper and take smaller steps than GICP's
 ICP_RELATIVE_CHANGE = 1e-4  # ICP stops when fitness and RMSE change less than this (relative)
 SC_KEYS = 10  # ring-key neighbours compared with the full descriptor distance
 SC_Z_MIN = 0.10  # m: the descriptor sees the vertical structure between floor and ...
 SC_Z_MAX = 2.00  # ... this height (floor and ceiling would fill every bin alike)
 SC_RING_BLUR = 2.0  # rings: Gaussian smoothing along the range axis (tolerates ~0.5 m offsets)
-SUBMAP_CACHE = (
-    16  # submaps kept during verification (bounds memory; rebuilding one gives the same submap)
-)
+# submaps kept during verification (bounds memory; rebuilding one gives the same submap)
+SUBMAP_CACHE = 16
 
 
 @dataclass
@@ -221,9 +186,8 @@ def find_candidates(
     s = path_lengths(list(P))
     cache: dict[int, np.ndarray] = {} if descriptors is None else dict(enumerate(descriptors))
 
-    def desc(
-        k: int,
-    ) -> np.ndarray:  # computed when first needed (one candidate per sweep needs few)
+    # computed when first needed (one candidate per sweep needs few)
+    def desc(k: int) -> np.ndarray:
         if k not in cache:
             cache[k] = sweep_descriptor(sweeps[k])
         return cache[k]
@@ -236,7 +200,7 @@ def find_candidates(
         if not allowed.any():
             continue
         dist = np.linalg.norm(xyz[:j] - xyz[j], axis=1)
-        radius = search_radius(cfg, s[j] - s[:j])
+        radius = np.asarray(search_radius(cfg, s[j] - s[:j]))
         near = np.nonzero(earlier & (dist <= radius))[0]
         # proximity pairs nearest first: Scan Context cannot rank them in self-similar drifts
         # (descriptor distances < 0.01 for places 15 m apart in the mine world)
@@ -277,7 +241,8 @@ class _Submap:
 def _cloud(xyz: np.ndarray, voxel: float) -> tuple[o3d.geometry.PointCloud, np.ndarray]:
     """Voxel-filtered cloud with the neighbourhood covariances GICP needs and the normals
     point-to-plane ICP needs (their smallest principal axes: one neighbourhood search and one
-    eigendecomposition for both, sign irrelevant here), and which points are planar (:func:`_planar`)."""
+    eigendecomposition for both, sign irrelevant here), and which points are planar
+    (:func:`_planar`)."""
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     pc = pc.voxel_down_sample(voxel)
     pc.estimate_covariances(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * voxel, max_nn=30))
@@ -352,10 +317,10 @@ def reproducible(T: np.ndarray) -> np.ndarray:
     """``T`` (4, 4) rounded to ``REPRODUCIBLE_STEP`` in translation (m) and rotation vector (rad).
 
     Open3D's ICP sums its normal equations over threads in whatever order they finish, so the
-    last bits of a registration vary from run to run (up to 4e-15 measured); everything after it
-    (gates, information, the graph) is deterministic, so rounding here makes the same input give
-    the same loops (tests/test_loops.py). A value within 1e-15 of a rounding boundary could still
-    flip; at 1e-9 steps that is about one loop in a million."""
+    last bits of a registration vary from run to run (docs/hardening.md, "Determinism");
+    everything after it (gates, information, the graph) is deterministic, so rounding here makes
+    the same input give the same loops (tests/test_loops.py). A value within 1e-15 of a rounding
+    boundary could still flip; at 1e-9 steps that is about one loop in a million."""
     out = np.eye(4)
     rv = (
         np.round(Rotation.from_matrix(T[:3, :3]).as_rotvec() / REPRODUCIBLE_STEP)
@@ -553,13 +518,13 @@ def open3d_information(
     """Open3D's point-to-point information of a result in (t, r) order, unit noise (reference)."""
     sub_i = build_submap(sweeps, poses, result.candidate.i, cfg)
     sub_j = build_submap(sweeps, poses, result.candidate.j, cfg)
-    I = np.asarray(
+    info = np.asarray(
         o3d.pipelines.registration.get_information_matrix_from_point_clouds(
             sub_j.levels[-1], sub_i.levels[-1], cfg.max_correspondence, result.T_ij
         )
     )
     order = [3, 4, 5, 0, 1, 2]
-    return I[np.ix_(order, order)]
+    return info[np.ix_(order, order)]
 
 
 def detect_loops(
@@ -628,7 +593,10 @@ def judge_loops(
         r = _check_consistency(r, poses, float(travel[c.j] - travel[c.i]), cfg)
         if r.accepted and doubtful and (c.i in doubtful or c.j in doubtful):
             r.accepted = False
-            r.reason = f"sweep {c.i if c.i in doubtful else c.j} is in a degraded segment (metrics.json health)"
+            r.reason = (
+                f"sweep {c.i if c.i in doubtful else c.j} is in a degraded segment "
+                "(metrics.json health)"
+            )
         out.append(r)
     if cfg.pairwise_consistency and step_covariances is not None:
         reject_inconsistent(

@@ -62,7 +62,8 @@ class IcpOdometryResult:
             predicted (wheel odometry with the prior, else KISS-ICP's constant velocity).
         fitness: fraction (0..1) of the registered (downsampled) sweep points that lie within
             ``cfg.voxel_size`` of a point of the local map as it was before this sweep was added:
-            an overlap / inlier ratio. NaN for the first registered sweep (empty map) and skipped ones.
+            an overlap / inlier ratio. NaN for the first registered sweep (empty map) and skipped
+            ones.
         seconds: wall time of the whole loop (KISS-ICP plus the fitness queries), s.
         kiss_seconds: the part of ``seconds`` spent inside ``KissICP.register_frame``, s.
         sigma: KISS-ICP's adaptive threshold used for each registration, m (correspondences were
@@ -130,8 +131,9 @@ def run_kiss_icp(
             points not motion-compensated (each in base_link at its beam time), ``times`` per point.
         cfg: voxel size, range window (m, from the sweep origin), points per voxel, initial
             threshold and minimum motion of KISS-ICP's adaptive threshold.
-        odometry_prior: the initial guess of sweep k is the last pose times the wheel-odometry motion
-            ``inv(T_odom_ref[k-1]) @ T_odom_ref[k]`` (written into KISS-ICP's ``last_delta``, so in
+        odometry_prior: the initial guess of sweep k is the last pose times the wheel-odometry
+            motion ``inv(T_odom_ref[k-1]) @ T_odom_ref[k]`` (written into KISS-ICP's ``last_delta``,
+            so in
             ``"kiss"`` mode it also drives the deskew); False: KISS-ICP's own constant-velocity
             model. Default ``cfg.use_odometry_prior``.
         deskew: see the module docstring.
@@ -162,16 +164,17 @@ def run_kiss_icp(
             if k > 0:
                 kiss.last_delta = invert(sweeps[k - 1].T_odom_ref) @ sweep.T_odom_ref
             elif kiss_deskew and len(sweeps) > 1:
-                # the first sweep has no predecessor: deskew it with the motion towards the next one,
-                # scaled to its own duration (the first half-nod is often shorter); the map is empty,
-                # so this delta only shapes the deskew, and the output is re-anchored anyway
+                # the first sweep has no predecessor: deskew it with the motion towards the next
+                # one, scaled to its own duration (the first half-nod is often shorter); the map is
+                # empty, so this delta only shapes the deskew, and the output is re-anchored anyway
                 gap = sweeps[1].t_ref - sweep.t_ref
                 frac = (sweep.t_end - sweep.t_start) / gap if gap > 0 else 1.0
                 kiss.last_delta = _se3_power(invert(sweep.T_odom_ref) @ sweeps[1].T_odom_ref, frac)
         delta = np.array(kiss.last_delta, dtype=float)
         moving = not np.allclose(delta, np.eye(4), atol=1e-12)
         use_stamps = kiss_deskew and stamps is not None and moving
-        # KISS-ICP poses refer to the frame of the last stamp when it deskews, else to the points' frame
+        # KISS-ICP poses refer to the frame of the last stamp when it deskews, else to the points'
+        # frame
         to_ref = _se3_power(delta, s_ref - 1.0) if use_stamps else np.eye(4)
         if len(points) < min_points:
             predicted = kiss.last_pose @ delta

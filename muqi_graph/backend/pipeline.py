@@ -64,10 +64,11 @@ class ProcessResult:
     peak_memory_mb: dict[str, float] = field(default_factory=dict)  # peak RSS after each stage
     graph_errors: tuple[float, float] = (float("nan"), float("nan"))  # initial, final
     health: dict[str, Any] = field(default_factory=dict)  # degraded segments (backend/health.py)
-    frame: str = "odom"  # of every pose above but the wheel and KISS-ICP ones: "odom", or "grid" (survey control)
-    control: dict[str, Any] = field(
-        default_factory=dict
-    )  # the stations' residuals (backend/control.py)
+    # the frame of every pose above but the wheel and KISS-ICP ones: "odom", or "grid" (survey
+    # control)
+    frame: str = "odom"
+    # the stations' residuals (backend/control.py)
+    control: dict[str, Any] = field(default_factory=dict)
 
 
 def peak_memory_mb() -> float:
@@ -250,7 +251,7 @@ def odometry_step_covariances(graph: PoseGraph, n: int) -> list[np.ndarray]:
     for e in graph.edges:
         if e.j == e.i + 1 and not e.robust:
             info[e.i] = info[e.i] + np.asarray(e.information)
-    return [np.linalg.inv(I + 1e-12 * np.eye(6)) for I in info]
+    return [np.linalg.inv(inf + 1e-12 * np.eye(6)) for inf in info]
 
 
 def prepare_mission(

@@ -10,7 +10,8 @@ from muqi_graph.hardware.settings import Section
 
 
 class IngestConfig(Section):
-    """How the offline side reads a bag: topic and type mapping, never assumed from our own names."""
+    """How the offline side reads a bag: topic and type mapping, never assumed from our own
+    names."""
 
     scan_topic: str = Field("/scan", description="sensor_msgs/LaserScan topic")
     tilt_topic: str | None = Field(
@@ -18,7 +19,8 @@ class IngestConfig(Section):
     )
     tilt_type: Literal["auto", "joint_state", "float", "int32"] = Field(
         "auto",
-        description="JointState (by joint name), std_msgs Float32/Float64, or Int32 (deg, as hobby servos publish)",
+        description="JointState (by joint name), std_msgs Float32/Float64, or Int32 (deg, as hobby "
+        "servos publish)",
     )
     tilt_joint: str = Field("tilt_joint", description="joint name in a JointState tilt source")
     tilt_units: Literal["rad", "deg"] = Field(
@@ -26,7 +28,8 @@ class IngestConfig(Section):
     )
     tilt_interpolation: Literal["hold", "linear"] = Field(
         "hold",
-        description="hold: the last sample (a stepper publishing every step); linear: between samples (a servo)",
+        description="hold: the last sample (a stepper publishing every step); linear: between "
+        "samples (a servo)",
     )
     odom_topic: str = Field(
         "/odom",
@@ -51,7 +54,8 @@ class SweepConfig(Section):
     )
     deskew: Literal["per_beam", "none"] = Field(
         "per_beam",
-        description="per_beam: every beam with its own odometry pose and tilt; none: one pose per scan",
+        description="per_beam: every beam with its own odometry pose and tilt; none: one pose per "
+        "scan",
     )
     motor_offset: tuple[float, float, float] = Field(
         (0.0, 0.0, 0.25), description="tilt_motor in base_link when the bag has no /tf_static, m"
@@ -89,7 +93,8 @@ class LoopConfig(Section):
     drift_fraction: float = Field(
         0.03,
         ge=0,
-        description="growth of the search radius per metre travelled between the two sweeps (drift of the KISS-ICP estimate the candidates come from)",
+        description="growth of the search radius per metre travelled between the two sweeps (drift "
+        "of the KISS-ICP estimate)",
     )
     max_candidates_per_sweep: int = Field(
         1,
@@ -105,14 +110,15 @@ class LoopConfig(Section):
     submap_sweeps: int = Field(
         0,
         ge=0,
-        description="neighbouring sweeps merged on each side to make a submap (a half-nod is already a full 3D scan)",
+        description="neighbouring sweeps merged on each side to make a submap (a half-nod is "
+        "already a full 3D scan)",
     )
     voxel_size: float = Field(0.05, gt=0, description="m")
     max_correspondence: float = Field(0.15, gt=0, description="m")
     registration: Literal["point_to_plane", "gicp"] = Field(
         "point_to_plane",
-        description="loop registration: point-to-plane ICP, or generalized ICP (biased on a nodding "
-        "lidar's sparse scan lines, backend/loops.py)",
+        description="loop registration: point-to-plane ICP, or generalized ICP (biased on a "
+        "nodding lidar's sparse scan lines, backend/loops.py)",
     )
     min_fitness: float = Field(
         0.6, gt=0, le=1, description="fraction of source points with a correspondence"
@@ -124,14 +130,14 @@ class LoopConfig(Section):
     )
     degenerate_axis: Literal["loosen", "refuse"] = Field(
         "loosen",
-        description="a loop whose registration leaves one translation direction weakly constrained (a drift's "
-        "axis): loosen = accept it with no information along that axis and the trajectory estimate's value there "
-        "(backend/loops.py decide); refuse = refuse it below the fixed constraint threshold (the earlier rule)",
+        description="a loop with one weakly constrained translation direction: loosen = accept it "
+        "with no information along it (backend/loops.py); refuse = refuse it",
     )
+    # = constraint.WELL_CONSTRAINED
     weak_constraint: float = Field(
         0.12,
         gt=0,
-        description="translation directions whose per-correspondence constraint "  # = constraint.WELL_CONSTRAINED
+        description="translation directions whose per-correspondence constraint "
         "(marginal eigenvalue, at most 1) is below this are weak; two weak directions: refused",
     )
     pairwise_consistency: bool = Field(
@@ -151,7 +157,8 @@ class GraphConfig(Section):
     wheel_sigma_along_per_m: float = Field(
         0.01,
         gt=0,
-        description="wheel odometry std of the distance driven, per m (scale: wheel radius and slip)",
+        description="wheel odometry std of the distance driven, per m (scale: wheel radius and "
+        "slip)",
     )
     wheel_sigma_lateral_per_m: float = Field(
         0.05, gt=0, description="wheel odometry sideways std per m travelled"
@@ -170,8 +177,8 @@ class GraphConfig(Section):
     )
     kiss_information: Literal["constant", "registration"] = Field(
         "registration",
-        description="constant: kiss_sigma_* in every direction; registration: looser along the directions the "
-        "sweeps' geometry leaves weakly constrained (a featureless drift), see backend/constraint.py",
+        description="constant: kiss_sigma_* in every direction; registration: looser along the "
+        "directions the sweeps' geometry leaves weak (backend/constraint.py)",
     )
     distrust_factor: float = Field(
         10.0,
@@ -181,7 +188,7 @@ class GraphConfig(Section):
     )
     robust_kernel: Literal["none", "huber", "cauchy"] = "cauchy"
     ground_prior_sigma_deg: float | None = Field(
-        1.0, description="roll/pitch prior of a ground robot; None = off"
+        1.0, gt=0, description="roll/pitch prior of a ground robot; None = off"
     )
     max_iterations: int = Field(100, ge=1)
     control_sigma_m: float = Field(

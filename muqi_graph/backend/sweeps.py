@@ -10,8 +10,9 @@ sweep, only its times, scan range and reference pose; a sweep's points are place
 mission's scans when first asked for (``sweep.points``) by its :class:`SweepSource`, which keeps
 the last ``SOURCE_CACHE_SWEEPS`` placed sweeps. The stages that walk the sweeps (KISS-ICP, the
 registration Hessians, loop verification) therefore hold a few sweeps' points at a time, never
-the whole mission's (a 32-minute mine mission held 3.1 GB of placed beams before this). Placing
-a sweep again gives the same arrays bit for bit, so the cache changes the speed, not the result.
+the whole mission's (whose placed beams grew with its length: docs/hardening.md, "Figures
+behind the code"). Placing a sweep again gives the same arrays bit for bit, so the cache changes
+the speed, not the result.
 """
 
 from __future__ import annotations
@@ -93,7 +94,8 @@ class SweepSource:
         self.placed = 0  # sweeps placed so far (cache misses), for profiling
 
     def cloud(self, scans: tuple[int, int], t_ref: float, T_place: np.ndarray) -> SweepCloud:
-        """The beams of scans ``[scans[0], scans[1])`` in base_link at ``t_ref`` (pose ``T_place``)."""
+        """The beams of scans ``[scans[0], scans[1])`` in base_link at ``t_ref`` (pose
+        ``T_place``)."""
         key = (int(scans[0]), int(scans[1]))
         hit = self._cache.get(key)
         if hit is not None:
@@ -217,7 +219,7 @@ class Sweep:
     def __repr__(self) -> str:
         return (
             f"Sweep(index={self.index}, t_ref={self.t_ref:.3f}, scans={self.scans}, "
-            f"{'lazy' if self._source is not None else f'{len(self._points)} points'})"
+            f"{'lazy' if self._source is not None else f'{len(self.points)} points'})"
         )
 
 

@@ -32,7 +32,8 @@ def points_in_base(points: np.ndarray, t: np.ndarray, poses: PoseStream) -> np.n
 
 
 def body_mask_base(pb: np.ndarray, cfg: ReconConfig) -> np.ndarray:
-    """True for base_link points (P, 3) inside the robot body (cylinder and extra boxes, grown by the margin)."""
+    """True for base_link points (P, 3) inside the robot body (cylinder and extra boxes, grown by
+    the margin)."""
     m = cfg.body_margin
     r = cfg.body_radius + m
     inside = (
@@ -53,7 +54,8 @@ def body_mask_base(pb: np.ndarray, cfg: ReconConfig) -> np.ndarray:
 
 
 def body_mask(points: np.ndarray, t: np.ndarray, poses: PoseStream, cfg: ReconConfig) -> np.ndarray:
-    """True for beams (end ``points`` (P, 3) in the frame of ``poses``, times ``t``) that hit the robot."""
+    """True for beams (end ``points`` (P, 3) in the frame of ``poses``, times ``t``) that hit the
+    robot."""
     if not cfg.body_filter or len(points) == 0:
         return np.zeros(len(points), dtype=bool)
     return body_mask_base(points_in_base(points, t, poses), cfg)
@@ -63,7 +65,8 @@ def body_mask(points: np.ndarray, t: np.ndarray, poses: PoseStream, cfg: ReconCo
 class SurfaceFit:
     """Per voxel: ``points`` (V, 3) the output position, ``normals`` (V, 3) unit, toward the sensor,
     ``projected`` (V,) whether the voxel mean was moved onto the fitted plane, ``residual`` (V,) rms
-    distance of the neighbouring beams to the plane (m), ``support`` (V,) tent-weighted beam count."""
+    distance of the neighbouring beams to the plane (m), ``support`` (V,) tent-weighted beam
+    count."""
 
     points: np.ndarray
     normals: np.ndarray
@@ -247,7 +250,8 @@ def _cell_sums(grid: VoxelGrid, mom: np.ndarray, h: float) -> tuple[np.ndarray, 
 def _tent_fit(
     grid: VoxelGrid, cells: tuple[np.ndarray, np.ndarray], p: np.ndarray, h: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Plane fit at ``p`` (V, 3) over the block sums ``cells`` of size ``h``, blended with tent weights.
+    """Plane fit at ``p`` (V, 3) over the block sums ``cells`` of size ``h``, blended with tent
+    weights.
 
     Returns (offset of p to the plane along the normal (V,), normal (V, 3), lambda_min (V,),
     expected noise variance (V,), beam support (V,)).
@@ -279,8 +283,9 @@ def fit_surface(
     The beams' moments are summed into cells of ``smooth_radius / 1.5`` and over each cell's
     3 x 3 x 3 block (+-``smooth_radius``); at each voxel mean the eight blocks whose centres
     surround it are blended with trilinear (tent) weights, so the neighbourhood is about
-    +-``smooth_radius`` (tapering to +-1.7 ``smooth_radius``) and varies smoothly from voxel to voxel. The
-    plane is the weighted least-squares one (smallest eigenvector of the weighted covariance).
+    +-``smooth_radius`` (tapering to +-1.7 ``smooth_radius``) and varies smoothly from voxel to
+    voxel. The plane is the weighted least-squares one (smallest eigenvector of the weighted
+    covariance).
     A fit is accepted when the neighbourhood has ``smooth_min_beams`` beams and the rms
     distance of its beams to the plane exceeds their expected range noise by less than
     ``smooth_max_residual``. Where the beams are too sparse for that (far ceilings), the fit is

@@ -19,6 +19,7 @@ Every file goes through :func:`muqi_graph.io.atomic.atomic_path`.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -90,7 +91,7 @@ def write_cloud_ply(
         a["nx"], a["ny"], a["nz"] = np.asarray(normals, dtype=np.float32).T
     if counts is not None:
         a["count"] = np.clip(np.asarray(counts), 0, np.iinfo(np.uint32).max).astype(np.uint32)
-    props = [f"property {_NP_TO_PLY[CLOUD_DTYPE[f].str[1:]]} {f}" for f in CLOUD_DTYPE.names]
+    props = [f"property {_NP_TO_PLY[CLOUD_DTYPE[f].str[1:]]} {f}" for f in CLOUD_DTYPE.names or ()]
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(_header([("vertex", n, props)], comments or []))
         f.write(a.tobytes())
@@ -151,7 +152,8 @@ def _read_ply_header(f, path: Path) -> tuple[list[tuple[str, int, list[tuple]]],
                 elements[-1][2].append(tuple(words[1:]))
         except (IndexError, ValueError):
             raise InputError(
-                f"{path}: malformed PLY header line {line.decode('ascii', 'replace').strip()[:60]!r}"
+                f"{path}: malformed PLY header line "
+                f"{line.decode('ascii', 'replace').strip()[:60]!r}"
             ) from None
     if fmt != "binary_little_endian":
         raise InputError(
@@ -161,7 +163,8 @@ def _read_ply_header(f, path: Path) -> tuple[list[tuple[str, int, list[tuple]]],
 
 
 def read_cloud_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Read a binary little-endian PLY point cloud: (points (P, 3) float64, normals or None, counts or None).
+    """Read a binary little-endian PLY point cloud: (points (P, 3) float64, normals or None, counts
+    or None).
 
     Reads any binary little-endian vertex element of scalar properties (ours, or open3d's).
 
@@ -207,12 +210,16 @@ def read_cloud_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None, np.
 
 
 def read_mesh_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a triangle mesh PLY (any PLY trimesh reads): (vertices (N, 3) float64, triangles (M, 3) int32)."""
+    """Read a triangle mesh PLY (any PLY trimesh reads): (vertices (N, 3) float64, triangles (M, 3)
+    int32)."""
     import trimesh
 
     path = Path(path)
     try:
-        m = trimesh.load(str(path), file_type="ply", process=False, force="mesh")
+        # force="mesh" makes trimesh return a Trimesh (its stubs say Geometry)
+        m = cast(
+            trimesh.Trimesh, trimesh.load(str(path), file_type="ply", process=False, force="mesh")
+        )
     except Exception as exc:  # trimesh raises many kinds
         raise InputError(f"{path}: cannot read mesh: {exc}") from None
     return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int32)
@@ -241,7 +248,8 @@ def write_mesh_trimesh(
 
 
 def las_header_values(points: np.ndarray, scale: float = 0.001) -> tuple[np.ndarray, np.ndarray]:
-    """(scales (3,), offsets (3,)) of a LAS file for mm precision: offsets at floor(min), in whole m."""
+    """(scales (3,), offsets (3,)) of a LAS file for mm precision: offsets at floor(min), in whole
+    m."""
     lo = np.floor(points.min(axis=0)) if len(points) else np.zeros(3)
     return np.full(3, scale), lo
 
@@ -252,7 +260,8 @@ def write_las(
     counts: np.ndarray | None = None,
     normals: np.ndarray | None = None,
 ) -> None:
-    """LAS 1.4, point format 6, 1 mm scale, offsets at floor(min); count in intensity and an extra dim."""
+    """LAS 1.4, point format 6, 1 mm scale, offsets at floor(min); count in intensity and an extra
+    dim."""
     import laspy
 
     header = laspy.LasHeader(point_format=6, version="1.4")

@@ -79,6 +79,7 @@ class VoxelGrid:
 
     @property
     def nbytes(self) -> int:
+        """Bytes held by the per-voxel arrays (keys, counts, weights, moments, origins)."""
         return sum(
             a.nbytes
             for a in (self.keys, self.count, self.weight, self.m1, self.m2, self.origin_sum)
@@ -86,6 +87,7 @@ class VoxelGrid:
 
 
 def empty_grid(origin: np.ndarray, voxel_size: float) -> VoxelGrid:
+    """A grid with no voxels at ``origin`` (3,) m with ``voxel_size`` m (arrays of length 0)."""
     z = np.zeros
     return VoxelGrid(
         np.asarray(origin, dtype=np.float64),
@@ -123,9 +125,12 @@ def fuse_points(
     origin: np.ndarray,
     voxel_size: float,
 ) -> VoxelGrid:
-    """Fuse beams (end ``points`` (P, 3), sensor ``origins`` (P, 3), ``weights`` (P,)) into a grid.
+    """Fuse beams into a sparse voxel grid.
 
     Args:
+        points: beam end points (P, 3), m, in the frame of ``origin``.
+        origins: sensor origin of each beam (P, 3), m.
+        weights: weight of each beam (P,), 1/m^2 (inverse range variance).
         origin: grid origin (3,), m (use the same for every chunk of one mission).
         voxel_size: m.
     """
@@ -197,6 +202,7 @@ class VoxelAccumulator:
         self.beams = 0
 
     def add(self, points: np.ndarray, origins: np.ndarray, weights: np.ndarray) -> None:
+        """Fuse a chunk of beams (end points (P, 3), sensor origins (P, 3), weights (P,))."""
         if len(points) == 0:
             return
         if self.origin is None:
@@ -228,7 +234,8 @@ class VoxelAccumulator:
         return self._parts[0]
 
     def take(self) -> VoxelGrid:
-        """The merged grid, handed over: the accumulator forgets it (so it can be freed by the taker)."""
+        """The merged grid, handed over: the accumulator forgets it (so it can be freed by the
+        taker)."""
         g = self.result()
         self._parts = []
         return g
@@ -237,7 +244,8 @@ class VoxelAccumulator:
 def moments_about(
     grid: VoxelGrid, idx: np.ndarray, ref: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Weight (N,), first (N, 3) and second (N, 3, 3) moments of voxels ``idx`` about points ``ref`` (N, 3)."""
+    """Weight (N,), first (N, 3) and second (N, 3, 3) moments of voxels ``idx`` about points ``ref``
+    (N, 3)."""
     w = grid.weight[idx]
     m1 = grid.m1[idx]
     d = (

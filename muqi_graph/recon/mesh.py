@@ -18,7 +18,8 @@ from muqi_graph.recon.settings import ReconConfig
 
 @dataclass
 class MeshResult:
-    """``vertices`` (N, 3) float64 m, ``triangles`` (M, 3) int32, ``stats`` (depth, trimmed counts, watertight)."""
+    """``vertices`` (N, 3) float64 m, ``triangles`` (M, 3) int32, ``stats`` (depth, trimmed counts,
+    watertight)."""
 
     vertices: np.ndarray
     triangles: np.ndarray
@@ -47,7 +48,8 @@ def _o3d_mesh(vertices: np.ndarray, triangles: np.ndarray):  # noqa: ANN202
 def keep_large_components(
     vertices: np.ndarray, triangles: np.ndarray, min_fraction: float
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """Drop connected components with fewer than ``min_fraction`` of the triangles (keeps the largest).
+    """Drop connected components with fewer than ``min_fraction`` of the triangles (keeps the
+    largest).
 
     Returns (vertices, triangles, components before, components kept); unused vertices (those of
     trimmed triangles too) removed, so the input need not be compacted first.
@@ -57,7 +59,8 @@ def keep_large_components(
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    # components through shared vertices (scipy; open3d's cluster_connected_triangles took ~10x longer)
+    # components through shared vertices (scipy; open3d's cluster_connected_triangles took ~10x
+    # longer)
     n = len(vertices)
     r = np.concatenate([triangles[:, 0], triangles[:, 1]])
     c = np.concatenate([triangles[:, 1], triangles[:, 2]])
@@ -97,7 +100,8 @@ def watertight(vertices: np.ndarray, triangles: np.ndarray) -> bool:
 def _poisson_piece(
     points: np.ndarray, normals: np.ndarray, cfg: ReconConfig
 ) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Trimmed Poisson surface of one piece: (vertices, triangles, stats); points near the origin."""
+    """Trimmed Poisson surface of one piece: (vertices, triangles, stats); points near the
+    origin."""
     import open3d as o3d
     from scipy.spatial import cKDTree
 
@@ -109,12 +113,12 @@ def _poisson_piece(
     )
     v = np.asarray(mesh.vertices).copy()
     t = np.asarray(mesh.triangles).astype(np.int32)
-    dens = np.asarray(dens)
-    del mesh, pc
+    density = np.asarray(dens, dtype=np.float64)
+    del mesh, pc, dens
     stats = {"depth": depth, "poisson_vertices": len(v), "poisson_triangles": len(t)}
     drop = np.zeros(len(v), dtype=bool)
-    if cfg.density_trim_quantile > 0 and len(dens):
-        drop |= dens < np.quantile(dens, cfg.density_trim_quantile)
+    if cfg.density_trim_quantile > 0 and len(density):
+        drop |= density < np.quantile(density, cfg.density_trim_quantile)
     stats["trimmed_density"] = int(drop.sum())
     # support: distance from each vertex to the nearest cloud point
     dist, _ = cKDTree(points).query(v, k=1, distance_upper_bound=cfg.support_distance * 1.001)

@@ -53,7 +53,8 @@ def write_outputs(
     formats: tuple[str, ...] | list[str] = ("ply",),
     cfg: ReconConfig | None = None,
 ) -> dict[str, list[Path]]:
-    """Write the chosen formats of ``result`` into ``run_dir`` (each file atomically) and ``recon.json``.
+    """Write the chosen formats of ``result`` into ``run_dir`` (each file atomically) and
+    ``recon.json``.
 
     ``ply`` writes ``cloud.ply`` and, when there is a mesh, ``mesh.ply``; the mesh formats are
     skipped without a mesh. Existing files are replaced (the caller owns the run folder).
@@ -200,8 +201,10 @@ def export_run(
             v = control.apply(v)
         if fmt == "stl" and len(v) and float(np.abs(v).max()) > STL_MAX_COORDINATE_M:
             raise OutputError(
-                f"{targets[0]}: STL stores float32, which holds coordinates up to {STL_MAX_COORDINATE_M:g} m "
-                f"to a millimetre (these reach {float(np.abs(v).max()):.0f} m); export obj or ply instead"
+                f"{targets[0]}: STL stores float32, which holds coordinates up to "
+                f"{STL_MAX_COORDINATE_M:g} m "
+                f"to a millimetre (these reach {float(np.abs(v).max()):.0f} m); export obj or ply "
+                "instead"
             )
         write_mesh_trimesh(targets[0], v, tri, fmt)
         _write_control_report(targets, control)
@@ -216,7 +219,8 @@ def export_run(
         comments = ["muqi_graph reconstruction (exported)"]
         if control is not None:
             comments.append(
-                f"grid coordinates by {len(control.points.names)} control points, rms {control.rms_m:.4f} m"
+                f"grid coordinates by {len(control.points.names)} control points, rms "
+                f"{control.rms_m:.4f} m"
             )
         write_cloud_ply(targets[0], pts, nrm, cnt, comments)
     elif fmt == "las":

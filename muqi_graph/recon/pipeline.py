@@ -161,15 +161,22 @@ def reconstruct_scans(
     cfg: ReconConfig | None = None,
     progress: Progress | None = None,
 ) -> ReconResult:
-    """Place the beams of ``scans`` with ``poses`` (as :func:`place_beams`) in chunks and reconstruct.
+    """Place the beams of ``scans`` with ``poses`` (as :func:`place_beams`) in chunks and
+    reconstruct.
+
+    The scan and mount arguments are those of :func:`muqi_graph.backend.beams.place_beams`.
 
     Args:
-        scans, tilt_t, tilt, T_base_motor, laser_offset: as for
-            :func:`muqi_graph.backend.beams.place_beams` (from ``read_mission``: ``m.scans``,
-            ``m.tilt_t``, ``m.tilt``, ``m.static_tf[("base_link", "tilt_motor")]``,
-            ``m.static_tf[("tilt_link", "laser")][2, 3]``).
+        scans: the scans (``read_mission``'s ``m.scans``).
         poses: base_link trajectory (odom frame from the back end, or world-frame ground truth).
-        cfg, progress: as for :func:`reconstruct`.
+        tilt_t: (L,) tilt stream times, s (``m.tilt_t``); None for a fixed, level lidar.
+        tilt: (L,) tilt angles, rad (``m.tilt``); None for a fixed, level lidar.
+        T_base_motor: (4, 4) motor frame in base_link (``m.static_tf[("base_link",
+            "tilt_motor")]``).
+        laser_offset: laser origin along the motor's Z axis, m (``m.static_tf[("tilt_link",
+            "laser")][2, 3]``).
+        cfg: settings (default :class:`ReconConfig`), as for :func:`reconstruct`.
+        progress: ``progress(stage, done, total)``, as for :func:`reconstruct`.
     """
     cfg = cfg or ReconConfig()
     progress = progress or _noop
@@ -247,7 +254,8 @@ def _surface_and_outliers(
     """
     max_voxels = tile_max_voxels(cfg, len(grid))
     xy = grid.centers[:, :2].copy()  # voxel centres' xy, m (the copy lets the (V, 3) centres go)
-    # the outputs are filled in place (no per-tile pieces to concatenate: that would briefly double them)
+    # the outputs are filled in place (no per-tile pieces to concatenate: that would briefly double
+    # them)
     V = len(grid)
     points_out, normals_out = np.empty((V, 3)), np.empty((V, 3))
     counts_out, sensors_out = np.empty(V, np.int32), np.empty((V, 3))
@@ -257,7 +265,8 @@ def _surface_and_outliers(
             raise ConfigError(
                 f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the densest "
                 f"{tile.hi[0] - tile.lo[0]:.1f} m tile holds {len(tile.halo)} voxels, more than "
-                f"the {max_voxels} the budget leaves room for; raise the budget or coarsen recon.voxel_size"
+                f"the {max_voxels} the budget leaves room for; raise the budget or coarsen "
+                "recon.voxel_size"
             )
         n_tiles += 1
         largest = max(largest, len(tile.halo))

@@ -1,4 +1,5 @@
-"""2D plan: a horizontal slice of the cloud as an occupancy image (PNG, and PGM + YAML for map_server).
+"""2D plan: a horizontal slice of the cloud as an occupancy image (PNG, and PGM + YAML for
+map_server).
 
 Cells (``plan_resolution``) holding a cloud point within ``plan_height +- plan_thickness / 2`` are
 occupied; cells whose floor was seen (a point below ``plan_floor_max_z``) and that are not
@@ -28,7 +29,8 @@ OCCUPIED, FREE, UNKNOWN = 0, 254, 205
 
 @dataclass
 class Plan:
-    """``image`` (H, W) uint8 (row 0 = top), ``origin`` (x, y) m of the lower-left corner, ``resolution`` m/pixel."""
+    """``image`` (H, W) uint8 (row 0 = top), ``origin`` (x, y) m of the lower-left corner,
+    ``resolution`` m/pixel."""
 
     image: np.ndarray
     origin: tuple[float, float]

@@ -13,7 +13,7 @@ the field name ends in ``_deg``. The defaults are physical, not fitted to a grou
   projects where the neighbourhood is flat: the beams' rms distance to the plane may exceed their
   range noise by at most 5 mm (``smooth_max_residual``, the noise of one beam at 1 m), so edges,
   corners and pipes keep their raw, unbiased voxel means instead of being pulled onto a plane
-  fitted across the corner (that bias was 0.5 mm on the box walls with 1 cm).
+  fitted across the corner (figures: docs/decisions/bounded-reconstruction-memory.md).
 """
 
 from __future__ import annotations
@@ -28,7 +28,9 @@ class ReconConfig(BaseModel):
 
     # -- fusion ----------------------------------------------------------------------------
     voxel_size: float = Field(
-        0.015, gt=0, description="edge of the fusion voxel, m; one output point per occupied voxel"
+        0.015,
+        gt=0,
+        description="edge of the fusion voxel, m; one output point per occupied voxel",
     )
     range_noise_near: float = Field(
         0.005, ge=0, description="range std / range below the knee (RPLidar A2); weights 1/sigma^2"
@@ -57,7 +59,8 @@ class ReconConfig(BaseModel):
     body_margin: float = Field(
         0.01,
         ge=0,
-        description="grow the cylinder by this for the noise of close beams (sigma ~1 mm at 0.2 m), m",
+        description="grow the cylinder by this for the noise of close beams (sigma ~1 mm at "
+        "0.2 m), m",
     )
     extra_body_boxes: list[tuple[float, float, float, float, float, float]] = Field(
         default_factory=list,
@@ -68,9 +71,8 @@ class ReconConfig(BaseModel):
     min_voxel_count: int = Field(1, ge=1, description="voxels with fewer beams are dropped")
     statistical_outlier: bool = Field(
         False,
-        description="open3d statistical outlier removal; off by default: it judges by "
-        "neighbour distance, so it removes the real but sparse far ceilings of a nodding "
-        "lidar (completeness 99.7 -> 94.5 % in the basement)",
+        description="open3d statistical outlier removal; off by default: judging by neighbour "
+        "distance, it removes the real but sparse far ceilings of a nodding lidar",
     )
     statistical_neighbors: int = Field(20, ge=2, description="neighbours of the statistical filter")
     statistical_std_ratio: float = Field(
@@ -102,8 +104,8 @@ class ReconConfig(BaseModel):
     smooth_max_residual: float = Field(
         0.005,
         gt=0,
-        description="project only where the beams' rms distance to the fitted plane, "
-        "beyond what their range noise explains, is below this (no projection at edges, corners, pipes), m",
+        description="project only where the beams' rms distance to the fitted plane, beyond "
+        "their range noise, is below this (not at edges, corners, pipes), m",
     )
     smooth_iterations: int = Field(
         2, ge=1, le=10, description="plane fits per voxel, each at the previous projection"
@@ -114,7 +116,8 @@ class ReconConfig(BaseModel):
     normals: str = Field(
         "moments",
         pattern="^(moments|open3d)$",
-        description="moments: weighted PCA of the beams (the plane fit); open3d: estimate_normals on the voxel cloud",
+        description="moments: weighted PCA of the beams (the plane fit); open3d: "
+        "estimate_normals on the voxel cloud",
     )
     normal_neighbors: int = Field(30, ge=3, description="k of open3d's normal estimation")
 
@@ -122,8 +125,8 @@ class ReconConfig(BaseModel):
     tile_size: float = Field(
         20.0,
         ge=0,
-        description="surface fit, normals and outlier filter per xy tile of this edge, m, "
-        "each tile with its halo and freed before the next (memory follows the tile, not the site); 0 = one piece",
+        description="surface fit, normals and outlier filter per xy tile of this edge, m, each "
+        "with its halo and freed before the next; 0 = one piece",
     )
     tile_margin: float = Field(
         0.5,
@@ -134,15 +137,14 @@ class ReconConfig(BaseModel):
     tile_max_voxels: int = Field(
         1_000_000,
         ge=1000,
-        description="a tile whose halo holds more voxels is split in four "
-        "(down to 2 x tile_margin): where laps pile up, a tile's work stays ~0.5 GB (494 B per halo voxel)",
+        description="a tile whose halo holds more voxels is split in four (down to 2 x "
+        "tile_margin), so a tile's work stays bounded where laps pile up",
     )
     memory_budget_mb: float = Field(
         0.0,
         ge=0,
-        description="peak memory the reconstruction may use beyond the mission's beams, MB: "
-        "sets the most voxels per tile (a denser tile is split in four) and refuses with a "
-        "clear error when the site's voxels alone cannot fit; 0 = no budget",
+        description="peak memory beyond the mission's beams, MB: caps the voxels per tile and "
+        "refuses when the site's voxels alone cannot fit; 0 = no budget",
     )
 
     # -- mesh ------------------------------------------------------------------------------
@@ -163,7 +165,8 @@ class ReconConfig(BaseModel):
     mesh_tile_size: float = Field(
         20.0,
         ge=0,
-        description="Poisson per xy tile of this edge, m (bounds the octree by the tile, not the site); 0 = one piece",
+        description="Poisson per xy tile of this edge, m (bounds the octree by the tile, not the "
+        "site); 0 = one piece",
     )
     mesh_tile_overlap: float = Field(
         1.0, ge=0, description="points from this far around a tile join its Poisson solve, m"
@@ -191,7 +194,8 @@ class ReconConfig(BaseModel):
     # -- plan ------------------------------------------------------------------------------
     plan_height: float = Field(
         1.0,
-        description="height of the horizontal slice above the floor (z = 0 of the cloud's frame), m",
+        description="height of the horizontal slice above the floor (z = 0 of the cloud's "
+        "frame), m",
     )
     plan_thickness: float = Field(
         0.10, gt=0, description="full thickness of the slice (1.0 m +- 5 cm), m"
@@ -233,14 +237,13 @@ class ReconConfig(BaseModel):
         return np.maximum(s, self.range_noise_floor)
 
 
-# Memory model of the tiled reconstruction, bytes (measured with bench/recon_memory.py; see README).
-GRID_BYTES_PER_VOXEL = (
-    120  # the fused grid: keys, count, weight, m1 (3), m2 (6), origin sum (3), 8 B each
-)
+# Memory model of the tiled reconstruction, bytes (measured with bench/recon_memory.py; see
+# docs/decisions/bounded-reconstruction-memory.md).
+# the fused grid: keys, count, weight, m1 (3), m2 (6), origin sum (3), 8 B each
+GRID_BYTES_PER_VOXEL = 120
 POINT_BYTES = 80  # one output point: xyz, normal, sensor (float64), count (int32)
-TILE_BYTES_PER_VOXEL = (
-    800  # working set of one tile per halo voxel (bench/recon_tile_memory.py measured 494 B)
-)
+# working set of one tile per halo voxel (bench/recon_tile_memory.py measured 494 B)
+TILE_BYTES_PER_VOXEL = 800
 BASE_MB = 300.0  # interpreter, numpy, open3d, numba
 
 
@@ -260,6 +263,7 @@ def tile_max_voxels(cfg: ReconConfig, voxels: int) -> int:
         raise ConfigError(
             f"recon.memory_budget_mb {cfg.memory_budget_mb:g}: the site's {voxels} voxels need "
             f"{fixed / 2**20:.0f} MB before any tile ({BASE_MB:g} MB + "
-            f"{GRID_BYTES_PER_VOXEL + POINT_BYTES} B per voxel); raise the budget or coarsen recon.voxel_size"
+            f"{GRID_BYTES_PER_VOXEL + POINT_BYTES} B per voxel); raise the budget or coarsen "
+            "recon.voxel_size"
         )
     return int(min(cfg.tile_max_voxels, room // TILE_BYTES_PER_VOXEL))

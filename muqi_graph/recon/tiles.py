@@ -22,7 +22,8 @@ import numpy as np
 @dataclass
 class Tile:
     """One tile: ``lo``/``hi`` (2,) xy corners of its core, m; ``halo`` (H,) sorted indices of the
-    voxels within ``margin`` of the core (core included); ``core`` (H,) bool: which of them are the core's."""
+    voxels within ``margin`` of the core (core included); ``core`` (H,) bool: which of them are the
+    core's."""
 
     lo: np.ndarray
     hi: np.ndarray
@@ -40,6 +41,7 @@ def xy_tiles(
     """Tiles covering the points ``xy`` (V, 2), m, each with its halo of ``margin`` m.
 
     Args:
+        xy: (V, 2) voxel centres' xy, m.
         tile_size: edge of the first-level tiles, m (``<= 0``: one tile holding everything).
         margin: halo width, m (must be below ``tile_size``: halos come from the 8 neighbour tiles).
         max_voxels: split a tile into four while its halo holds more (0: never split).

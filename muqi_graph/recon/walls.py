@@ -22,7 +22,8 @@ def wall_points(
     half_extent: tuple[float, float] = (0.44, 0.255),
     z_range: tuple[float, float] = (0.0, 0.60),
 ) -> np.ndarray:
-    """Coordinates along ``axis`` of the points within ``band`` of the wall ``coord``, away from its edges by ``edge``."""
+    """Coordinates along ``axis`` of the points within ``band`` of the wall ``coord``, away from its
+    edges by ``edge``."""
     other = 1 - axis
     sel = (
         (np.abs(points[:, axis] - coord) < band)

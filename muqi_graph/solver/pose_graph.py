@@ -24,11 +24,13 @@ from typing import Literal
 import gtsam
 import numpy as np
 
+from muqi_graph.errors import EstimationError, InputError
 from muqi_graph.io.g2o import Edge, PoseGraph
 
 RobustKernel = Literal["none", "huber", "cauchy"]
 
-#: sigma (m and rad) of the priors that fix the gauge; tight enough to hold, loose enough for Cholesky
+#: sigma (m and rad) of the priors that fix the gauge; tight enough to hold, loose enough for
+#: Cholesky
 _GAUGE_SIGMA = 1e-6
 #: g2o (tx, ty, tz, rx, ry, rz) -> GTSAM Pose3 tangent (rx, ry, rz, tx, ty, tz)
 _G2O_TO_GTSAM_SE3 = np.array([3, 4, 5, 0, 1, 2])
@@ -65,8 +67,8 @@ def _to_gtsam(kind: str, pose: np.ndarray) -> gtsam.Pose2 | gtsam.Pose3:
 
 
 def _from_gtsam(kind: str, pose: gtsam.Pose2 | gtsam.Pose3) -> np.ndarray:
-    """(3,) ``(x, y, theta)`` of a Pose2 or (4, 4) matrix of a Pose3."""
-    if kind == "SE2":
+    """(3,) ``(x, y, theta)`` of a Pose2 (``kind`` "SE2") or (4, 4) matrix of a Pose3."""
+    if isinstance(pose, gtsam.Pose2):
         return np.array([pose.x(), pose.y(), pose.theta()])
     return np.array(pose.matrix(), dtype=float)
 
@@ -88,29 +90,31 @@ def _values(kind: str, poses: dict[int, np.ndarray]) -> gtsam.Values:
 
 def _between_factor(kind: str, edge: Edge, model: gtsam.noiseModel.Base) -> gtsam.NonlinearFactor:
     meas = _to_gtsam(kind, edge.measurement)
-    cls = gtsam.BetweenFactorPose2 if kind == "SE2" else gtsam.BetweenFactorPose3
-    return cls(int(edge.i), int(edge.j), meas, model)
+    if isinstance(meas, gtsam.Pose2):
+        return gtsam.BetweenFactorPose2(int(edge.i), int(edge.j), meas, model)
+    return gtsam.BetweenFactorPose3(int(edge.i), int(edge.j), meas, model)
 
 
 def _check_graph(graph: PoseGraph, poses: dict[int, np.ndarray]) -> None:
-    """Raise ValueError for an in-memory graph that cannot be optimised as given."""
+    """Raise InputError for a graph (e.g. read from g2o) that cannot be optimised as given."""
     if graph.kind not in ("SE2", "SE3"):
-        raise ValueError(f"unknown graph kind {graph.kind!r}")
+        raise InputError(f"unknown graph kind {graph.kind!r}")
     if not poses:
-        raise ValueError("the graph has no poses")
+        raise InputError("the graph has no poses")
     shape = (3,) if graph.kind == "SE2" else (4, 4)
     for vid, pose in poses.items():
         if np.shape(pose) != shape:
-            raise ValueError(
+            raise InputError(
                 f"vertex {vid}: pose shape {np.shape(pose)}, expected {shape} for {graph.kind}"
             )
     n = 3 if graph.kind == "SE2" else 6
     for k, e in enumerate(graph.edges):
         if e.i not in poses or e.j not in poses:
-            raise ValueError(f"edge {k} ({e.i} -> {e.j}) refers to a vertex without a pose")
+            raise InputError(f"edge {k} ({e.i} -> {e.j}) refers to a vertex without a pose")
         if np.shape(e.measurement) != shape or np.shape(e.information) != (n, n):
-            raise ValueError(
-                f"edge {k} ({e.i} -> {e.j}): wrong measurement or information shape for {graph.kind}"
+            raise InputError(
+                f"edge {k} ({e.i} -> {e.j}): wrong measurement or information shape for "
+                f"{graph.kind}"
             )
     if graph.edges:
         info = np.stack([np.asarray(e.information, dtype=float) for e in graph.edges])
@@ -121,12 +125,12 @@ def _check_graph(graph: PoseGraph, poses: dict[int, np.ndarray]) -> None:
         if not ok.all():
             k = int(np.flatnonzero(~ok)[0])
             e = graph.edges[k]
-            raise ValueError(
+            raise InputError(
                 f"edge {k} ({e.i} -> {e.j}): information is not symmetric positive definite"
             )
     for vid in graph.fixed:
         if vid not in poses:
-            raise ValueError(f"fixed vertex {vid} has no pose")
+            raise InputError(f"fixed vertex {vid} has no pose")
 
 
 def _anchors(graph: PoseGraph) -> list[int]:
@@ -185,9 +189,9 @@ def optimize_graph(
     Every edge becomes a ``BetweenFactorPose2`` / ``BetweenFactorPose3`` with a Gaussian noise
     model from its information. ``robust_kernel`` ("huber", "cauchy" or "none") with parameter
     ``robust_k`` (in whitened units, i.e. sigmas) wraps the edges marked ``robust`` when
-    ``loop_kernel_only``, otherwise every edge. The gauge is fixed by tight priors (sigma 1e-6) at the
-    initial poses of ``graph.fixed``; when none is fixed, on the lowest id (and on the lowest id of
-    any connected component without a fixed vertex).
+    ``loop_kernel_only``, otherwise every edge. The gauge is fixed by tight priors (sigma 1e-6) at
+    the initial poses of ``graph.fixed``; when none is fixed, on the lowest id (and on the lowest id
+    of any connected component without a fixed vertex).
 
     ``ground_prior_sigma_rad`` (SE(3) only; SE(2) graphs are planar already and ignore it): adds to
     every pose a GTSAM ``AttitudeFactorPose3`` that keeps the body +Z axis along world +Z with that
@@ -200,8 +204,12 @@ def optimize_graph(
     them only ``graph.fixed`` is held: the priors fix the gauge (3 or more not on a line).
 
     Stops after ``max_iterations`` or when the relative error decrease drops below
-    ``relative_error_tol`` (or the absolute one below GTSAM's default 1e-5). Raises ValueError for
-    bad arguments or an inconsistent graph.
+    ``relative_error_tol`` (or the absolute one below GTSAM's default 1e-5).
+
+    Raises:
+        ValueError: bad arguments (a programming error; the settings are validated before).
+        InputError: a malformed or inconsistent graph (e.g. from a g2o file).
+        EstimationError: GTSAM gave up on the optimisation (e.g. an indeterminant system).
     """
     if robust_kernel not in ("none", "huber", "cauchy"):
         raise ValueError(
@@ -220,16 +228,21 @@ def optimize_graph(
 
     fg = gtsam.NonlinearFactorGraph()
     for e in graph.edges:
-        model = gtsam.noiseModel.Gaussian.Information(_gtsam_information(kind, e.information))
+        model: gtsam.noiseModel.Base = gtsam.noiseModel.Gaussian.Information(
+            _gtsam_information(kind, e.information)
+        )
         if e.robust or not loop_kernel_only:
             model = _robust_model(robust_kernel, robust_k, model)
         fg.add(_between_factor(kind, e, model))
 
     dim = 3 if kind == "SE2" else 6
     gauge = gtsam.noiseModel.Isotropic.Sigma(dim, _GAUGE_SIGMA)
-    prior_cls = gtsam.PriorFactorPose2 if kind == "SE2" else gtsam.PriorFactorPose3
     for vid in sorted(graph.fixed) if position_priors else _anchors(graph):
-        fg.add(prior_cls(int(vid), _to_gtsam(kind, graph.poses[vid]), gauge))
+        held = _to_gtsam(kind, graph.poses[vid])
+        if isinstance(held, gtsam.Pose2):
+            fg.add(gtsam.PriorFactorPose2(int(vid), held, gauge))
+        else:
+            fg.add(gtsam.PriorFactorPose3(int(vid), held, gauge))
     if position_priors:
         if kind != "SE3":
             raise ValueError("position priors need an SE3 graph")
@@ -269,7 +282,7 @@ def optimize_graph(
         try:
             optimizer.iterate()
         except RuntimeError as exc:
-            raise RuntimeError(f"pose-graph optimisation failed: {exc}") from exc
+            raise EstimationError(f"pose-graph optimisation failed: {exc}") from exc
         current = float(optimizer.error())
         if not np.isfinite(current):
             break
