@@ -1,4 +1,5 @@
-"""``muqi emulate``: an emulated muqi (RPLidar A2 + Kobuki on pseudo-terminals) in a simulated world."""
+"""``muqi emulate``: an emulated muqi (RPLidar A2 + Kobuki on pseudo-terminals) in a simulated
+world."""
 
 from __future__ import annotations
 
@@ -101,7 +102,8 @@ def emulate(
     )
     emu = EmulatorSet(cfg, world, folder, faults)
     click.echo(
-        f"lidar  {emu.lidar_path} -> {emu.lidar_port.slave_name}  (RPLidar A2, {cfg.lidar.rate_hz:g} Hz, "
+        f"lidar  {emu.lidar_path} -> {emu.lidar_port.slave_name}  (RPLidar A2, "
+        f"{cfg.lidar.rate_hz:g} Hz, "
         f"{cfg.lidar.beams_per_turn} samples/turn)"
     )
     click.echo(f"base   {emu.base_path} -> {emu.base_port.slave_name}  (Kobuki, 50 Hz feedback)")

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import click
 
@@ -19,7 +20,7 @@ def _fmt(v: Any, scale: float = 1.0, digits: int = 4) -> str:
     return "n/a"
 
 
-def _table(rows: list[tuple[str, ...]]) -> str:
+def _table(rows: Sequence[tuple[str, ...]]) -> str:
     widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]
     return "\n".join(
         "  ".join(c.ljust(w) if k == 0 else c.rjust(w) for k, (c, w) in enumerate(zip(r, widths)))
@@ -29,7 +30,9 @@ def _table(rows: list[tuple[str, ...]]) -> str:
 
 def traj_table(d: dict[str, Any]) -> str:
     """Terminal table of a trajectory evaluation's dict."""
-    rows = [("metric", "rmse", "mean", "median", "std", "min", "max", "count")]
+    rows: list[tuple[str, ...]] = [
+        ("metric", "rmse", "mean", "median", "std", "min", "max", "count")
+    ]
     for name, s in (
         ("APE [m]", d["ape_m"]),
         (f"RPE trans [m] / {d['rpe']['delta']:g} {d['rpe']['unit']}", d["rpe"]["translation_m"]),
@@ -44,7 +47,8 @@ def traj_table(d: dict[str, Any]) -> str:
         )
     extra = (
         f"align {d['align']}, {d['associated_poses']} associated poses, reference path "
-        f"{d['reference_path_length_m']:.2f} m, APE rmse {_fmt(d['ape_rmse_percent_of_path'], 1, 3)} % of path"
+        f"{d['reference_path_length_m']:.2f} m, APE rmse "
+        f"{_fmt(d['ape_rmse_percent_of_path'], 1, 3)} % of path"
     )
     return _table(rows) + "\n" + extra
 
@@ -64,7 +68,8 @@ def _write_json(path: Path, payload: dict[str, Any]) -> None:
     type=click.Choice(["se3", "none"]),
     default="se3",
     show_default=True,
-    help="se3: best rigid fit of the estimate onto the ground truth (evo_ape -a); none: as they are.",
+    help="se3: best rigid fit of the estimate onto the ground truth (evo_ape -a); "
+    "none: as they are.",
 )
 @click.option(
     "--delta",
@@ -135,8 +140,10 @@ def map_table(d: dict[str, Any]) -> str:
     """Terminal lines of a map evaluation's figures."""
     c = d["cloud_to_mesh"]
     lines = [
-        f"cloud to mesh   {d['points']} points: rms {_fmt(c['rms_m'], 100, 2)} cm, mean {_fmt(c['mean_m'], 100, 2)}, "
-        f"p50 {_fmt(c['p50_m'], 100, 2)}, p95 {_fmt(c['p95_m'], 100, 2)}, max {_fmt(c['max_m'], 100, 1)} cm",
+        f"cloud to mesh   {d['points']} points: rms {_fmt(c['rms_m'], 100, 2)} cm, mean "
+        f"{_fmt(c['mean_m'], 100, 2)}, "
+        f"p50 {_fmt(c['p50_m'], 100, 2)}, p95 {_fmt(c['p95_m'], 100, 2)}, max "
+        f"{_fmt(c['max_m'], 100, 1)} cm",
         f"completeness    ({d['completeness_of']}) "
         + ", ".join(
             f"{_fmt(v, 100, 1)} % within {float(k) * 100:g} cm"
@@ -181,15 +188,16 @@ def map_table(d: dict[str, Any]) -> str:
     "--bag",
     type=click.Path(path_type=Path),
     default=None,
-    help="Mission bag: its T_world_odom takes the cloud (odom frame) into the world, its ground truth "
-    "gives the laser positions for the seen surface.",
+    help="Mission bag: its T_world_odom takes the cloud (odom frame) into the world, its ground "
+    "truth gives the laser positions for the seen surface.",
 )
 @click.option(
     "--traj",
     "traj_path",
     type=click.Path(path_type=Path),
     default=None,
-    help="The run's trajectory (TUM, odom frame): with --bag, place the cloud and mesh by the SE(3) fit "
+    help="The run's trajectory (TUM, odom frame): with --bag, place the cloud and mesh by the "
+    "SE(3) fit "
     "of this trajectory onto the bag's ground truth (evo_ape -a) instead of by T_world_odom.",
 )
 @click.option(
@@ -331,15 +339,17 @@ def _read_mesh(path: Path) -> tuple[Any, Any]:
     try:
         import trimesh
 
-        tm = trimesh.load(path, force="mesh")
+        tm = cast(trimesh.Trimesh, trimesh.load(path, force="mesh"))
     except Exception as exc:  # trimesh raises many types on bad files
         raise InputError(f"{path}: cannot read mesh: {exc}") from None
     return tm.vertices, tm.faces
 
 
-def run_table(d: dict[str, Any]) -> str:
+def _run_table(d: dict[str, Any]) -> str:
+    """The human-readable report of one run's figures (the dict of ``muqi evaluate --json``)."""
     lines = [
-        f"run {d['run']}  (bag {d['bag'] or 'none'}): {d['duration_s']:.1f} s, {d['path_length_m']:.1f} m"
+        f"run {d['run']}  (bag {d['bag'] or 'none'}): {d['duration_s']:.1f} s, "
+        f"{d['path_length_m']:.1f} m"
     ]
     if "mission" in d:
         lines.append("simulator       " + ", ".join(f"{k} {v}" for k, v in d["mission"].items()))
@@ -358,7 +368,8 @@ def run_table(d: dict[str, Any]) -> str:
         s = f"loops           {lp['accepted']} accepted of {lp['candidates']} candidates"
         if "precision" in lp:
             s += (
-                f"; true {lp['true_accepted']}, false {lp['false_accepted']}, precision {_fmt(lp['precision'], 1, 3)}, "
+                f"; true {lp['true_accepted']}, false {lp['false_accepted']}, precision "
+                f"{_fmt(lp['precision'], 1, 3)}, "
                 f"recall {_fmt(lp['recall'], 1, 3)} (of {lp['true_candidates']} true candidates)"
             )
         lines += ["", s]
@@ -375,7 +386,8 @@ def run_table(d: dict[str, Any]) -> str:
         if "exploration" in o:
             x = o["exploration"]
             lines.append(
-                f"exploration     {x['goals']} goals, explore end: {x['explore_end']} at {x['explore_end_s']} s"
+                f"exploration     {x['goals']} goals, explore end: {x['explore_end']} at "
+                f"{x['explore_end_s']} s"
             )
         if "coverage" in o:
             c = o["coverage"]
@@ -385,7 +397,8 @@ def run_table(d: dict[str, Any]) -> str:
             )
             lines.append(
                 f"coverage        known {c['final_known_area_m2']:.1f} m2, reachable floor known "
-                f"{_fmt(c['final_fraction'], 100, 1)} % of {_fmt(c['reachable_floor_m2'], 1, 1)} m2; over time: "
+                f"{_fmt(c['final_fraction'], 100, 1)} % of {_fmt(c['reachable_floor_m2'], 1, 1)} "
+                "m2; over time: "
                 + ", ".join(
                     f"{t:.0f} s {_fmt(fr, 100, 1) if fr is not None else f'{a:.1f} m2'}"
                     + ("%" if fr is not None else "")
@@ -395,21 +408,24 @@ def run_table(d: dict[str, Any]) -> str:
         if "pf_error" in o:
             e = o["pf_error"]
             lines.append(
-                f"PF pose error   rmse {_fmt(e['rmse_m'], 100, 2)} cm, max {_fmt(e['max_m'], 100, 2)} cm, yaw rmse "
-                f"{_fmt(e['yaw_rmse_deg'], 1, 2)} deg ({e['count']} poses of /pf/pose, odom frame, no alignment)"
+                f"PF pose error   rmse {_fmt(e['rmse_m'], 100, 2)} cm, max "
+                f"{_fmt(e['max_m'], 100, 2)} cm, yaw rmse "
+                f"{_fmt(e['yaw_rmse_deg'], 1, 2)} deg ({e['count']} poses of /pf/pose, odom frame, "
+                "no alignment)"
             )
     if "map" in d:
         lines += [
             "",
-            f"map (world {d['map']['world']}) as placed by {d['map'].get('placement', 'T_world_odom')}",
+            f"map (world {d['map']['world']}) as placed by "
+            f"{d['map'].get('placement', 'T_world_odom')}",
             map_table(d["map"]),
         ]
     if "map_aligned" in d:
         a = d["map_aligned"]["alignment"]
         lines += [
             "",
-            f"map (world {d['map_aligned']['world']}) aligned: trajectory fitted to the ground truth "
-            f"(SE(3), evo_ape -a; correction {a['correction_rotation_deg']:.3f} deg, "
+            f"map (world {d['map_aligned']['world']}) aligned: trajectory fitted to the ground "
+            f"truth (SE(3), evo_ape -a; correction {a['correction_rotation_deg']:.3f} deg, "
             f"{a['correction_translation_m'] * 100:.1f} cm)",
             map_table(d["map_aligned"]),
         ]
@@ -444,8 +460,9 @@ def run_table(d: dict[str, Any]) -> str:
 def evaluate_run(
     run_dir: Path, bag: Path | None, samples: int, out: Path | None, as_json: bool
 ) -> None:
-    """Evaluate everything a run folder has: trajectory vs the bag's ground truth, loop precision and
-    recall, the map vs the built-in world the bag names. Says what cannot be computed and why."""
+    """Evaluate everything a run folder has: trajectory vs the bag's ground truth, loop precision
+    and recall, the map vs the built-in world the bag names. Says what cannot be computed and
+    why."""
     from muqi_graph.eval.plots import coverage_plot, map_plots, trajectory_plots
     from muqi_graph.eval.run_eval import evaluate_run as run_eval
 
@@ -462,7 +479,7 @@ def evaluate_run(
     ev.figures["plots"] = [str(p) for p in plots]
     _write_json(out / "evaluation.json", ev.figures)
     click.echo(
-        json.dumps(ev.figures, indent=2, default=float) if as_json else run_table(ev.figures)
+        json.dumps(ev.figures, indent=2, default=float) if as_json else _run_table(ev.figures)
     )
     if not as_json:
         click.echo(f"wrote {out / 'evaluation.json'} and {len(plots)} plots")
@@ -521,7 +538,8 @@ def pf_table(d: dict[str, Any]) -> str:
     type=click.FloatRange(min=0),
     default=15.0,
     show_default=True,
-    help="Replay this much once first, uncounted (numba compiles the filter's kernels on first use).",
+    help="Replay this much once first, uncounted "
+    "(numba compiles the filter's kernels on first use).",
 )
 @click.option(
     "--one-core", is_flag=True, help="Pin this process to one CPU core (set OMP_NUM_THREADS=1 too)."

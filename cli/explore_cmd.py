@@ -1,6 +1,7 @@
 """``muqi explore``: autonomous exploration of a simulated world, recorded as a mission bag.
 
-Register in ``cli/main.py`` with ``cli.add_command(explore)`` (``from cli.explore_cmd import explore``).
+Register in ``cli/main.py`` with ``cli.add_command(explore)``
+(``from cli.explore_cmd import explore``).
 """
 
 from __future__ import annotations
@@ -44,13 +45,15 @@ import click
     "--time-budget",
     type=click.FloatRange(min=0, min_open=True),
     default=None,
-    help="Exploration time, simulated s, then the robot drives home (default from config: 3000; it ends earlier when no reachable frontier is left).",
+    help="Exploration time, simulated s, then the robot drives home (default from config: 3000; it "
+    "ends earlier when no reachable frontier is left).",
 )
 @click.option(
     "--scan-mode",
     type=click.Choice(["band", "thesis"]),
     default=None,
-    help="PF input: band = beams of every tilted scan in a height band; thesis = only scans at tilt ~0.",
+    help="PF input: band = beams of every tilted scan in a height band; "
+    "thesis = only scans at tilt ~0.",
 )
 @click.option(
     "--seed", type=int, default=None, help="Seed of every random choice (default from config: 0)."
@@ -90,7 +93,8 @@ def explore(
     quiet: bool,
     as_json: bool,
 ) -> None:
-    """Explore a world autonomously (PF SLAM + frontier explorer + potential field), come home, record it.
+    """Explore a world autonomously (PF SLAM + frontier explorer + potential field), come home,
+    record it.
 
     Writes the bag OUT (same topics as `muqi simulate`, plus /map, /pf/pose and map -> odom on /tf)
     and the PF map beside it as OUT-stem_map.pgm + .yaml (map_server) and .png.
@@ -150,7 +154,8 @@ def explore(
     click.echo(f"map               {', '.join(Path(p).name for p in s.map_files)}")
     click.echo(f"world, seed       {s.world}, {s.seed}; strategy {s.strategy}")
     click.echo(
-        f"simulated         {s.duration_s:.1f} s (exploring until {s.explore_end_s:.1f} s), {s.distance_m:.2f} m driven"
+        f"simulated         {s.duration_s:.1f} s (exploring until {s.explore_end_s:.1f} s), "
+        f"{s.distance_m:.2f} m driven"
     )
     click.echo(
         f"end               {s.end_reason}; home: {'yes' if s.returned_home else 'no'} "
@@ -165,11 +170,13 @@ def explore(
 
     stalls = s.sensor_stops.get(TILT_STALLED, 0)
     click.echo(
-        f"watchdog          {s.watchdog_proximity_stops} proximity stops, {s.watchdog_scan_timeouts} scan timeouts, "
+        f"watchdog          {s.watchdog_proximity_stops} proximity stops, "
+        f"{s.watchdog_scan_timeouts} scan timeouts, "
         f"{stalls} stops for a stalled nodding mount"
     )
     click.echo(
-        f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, {s.pf_scans_skipped} skipped, "
+        f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, "
+        f"{s.pf_scans_skipped} skipped, "
         f"{s.loop_closures} loop closures"
     )
     click.echo(

@@ -1,4 +1,5 @@
-"""``muqi export RUN --format ply|las|obj|stl|plan [-o PATH] [--force] [--control CSV [--max-residual M]]``.
+"""``muqi export RUN --format ply|las|obj|stl|plan`` (options ``-o PATH``, ``--force``,
+``--control CSV [--max-residual M]``).
 
 Reads ``RUN/cloud.ply`` (ply, las, plan) or ``RUN/mesh.ply`` (obj, stl), which ``muqi process``
 writes, and writes the other formats. Register with ``cli.add_command(export)`` in ``cli/main.py``
@@ -27,15 +28,16 @@ import click
     "--out",
     type=click.Path(path_type=Path),
     default=None,
-    help="Output file (default: RUN/cloud.las, RUN/mesh.obj, RUN/mesh.stl, RUN/plan.pgm; ply needs -o).",
+    help="Output file "
+    "(default: RUN/cloud.las, RUN/mesh.obj, RUN/mesh.stl, RUN/plan.pgm; ply needs -o).",
 )
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 @click.option(
     "--control",
     type=click.Path(path_type=Path),
     default=None,
-    help="Control points (CSV: name,map_x,map_y,map_z,grid_x,grid_y,grid_z): write grid coordinates, "
-    "placed by their rigid fit.",
+    help="Control points (CSV: name,map_x,map_y,map_z,grid_x,grid_y,grid_z): write grid "
+    "coordinates, placed by their rigid fit.",
 )
 @click.option(
     "--max-residual",

@@ -11,11 +11,14 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from muqi_graph.errors import ExitCode, MuqiError
+
+if TYPE_CHECKING:
+    from muqi_graph.solver.pose_graph import RobustKernel
 
 
 class _Context:
@@ -154,7 +157,8 @@ def _simulate(
     waypoints = waypoints * laps
     if not waypoints:
         click.echo(
-            f"note: {world_obj.name} has no default route; the robot stands still for {cfg.sim.duration_s:g} s",
+            f"note: {world_obj.name} has no default route; the robot stands still for "
+            f"{cfg.sim.duration_s:g} s",
             err=True,
         )
     from cli.progress import MissionBar
@@ -175,7 +179,8 @@ def _print_summary(summary: Any) -> None:
         f"simulated         {s.duration_s:.1f} s, {s.distance_m:.2f} m driven, end: {s.end_reason}"
     )
     click.echo(
-        f"route             {s.route_waypoints} waypoints, completed: {'yes' if s.route_completed else 'no'}"
+        f"route             {s.route_waypoints} waypoints, completed: "
+        f"{'yes' if s.route_completed else 'no'}"
     )
     click.echo(f"collisions        {s.collisions}")
     if s.safety_stops or s.recoveries:
@@ -393,7 +398,8 @@ def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
         f"{metrics['path_length_m']:.1f} m by odometry"
     )
     click.echo(
-        f"sweeps            {metrics['sweeps']} ({metrics['sweep_mode']}), {metrics['sweeps_skipped']} skipped; "
+        f"sweeps            {metrics['sweeps']} ({metrics['sweep_mode']}), "
+        f"{metrics['sweeps_skipped']} skipped; "
         f"extrinsics from {metrics['extrinsics']}"
     )
     for note in metrics["ingest_notes"]:
@@ -401,10 +407,12 @@ def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
     for what, n in metrics["ingest_skipped"].items():
         click.echo(f"skipped           {n} x {what}")
     click.echo(
-        f"loop closures     {metrics['loops_accepted']} accepted of {metrics['loop_candidates']} candidates"
+        f"loop closures     {metrics['loops_accepted']} accepted of {metrics['loop_candidates']} "
+        "candidates"
     )
     click.echo(
-        f"graph error       {metrics['graph_error_initial']:.3g} -> {metrics['graph_error_final']:.3g}"
+        f"graph error       {metrics['graph_error_initial']:.3g} -> "
+        f"{metrics['graph_error_final']:.3g}"
     )
     if metrics.get("control"):
         c = metrics["control"]
@@ -418,7 +426,8 @@ def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
     if "recon" in metrics:
         r = metrics["recon"]
         click.echo(
-            f"reconstruction    {r['points']} cloud points, {r['mesh_triangles']} mesh triangles ({r['frame']} frame); "
+            f"reconstruction    {r['points']} cloud points, {r['mesh_triangles']} mesh triangles "
+            f"({r['frame']} frame); "
             + ", ".join(f"{k} {v:.1f} s" for k, v in r["timings_s"].items())
         )
     acc = metrics["accuracy"]
@@ -483,7 +492,8 @@ def _print_bag_info(info: Any) -> None:
     )
     for t in info.topics:
         click.echo(
-            f"{t.topic:22s} {t.msgtype:28s} {t.count:7d} {t.rate_hz:8.2f} {t.max_gap_s:9.3f} {t.gaps:5d}"
+            f"{t.topic:22s} {t.msgtype:28s} {t.count:7d} {t.rate_hz:8.2f} {t.max_gap_s:9.3f} "
+            f"{t.gaps:5d}"
         )
     m = info.mapping
     click.echo(
@@ -547,8 +557,8 @@ def bag_repair_cmd(partial: Path, out: Path | None, force: bool) -> None:
         )
     report = repair_bag(partial, out, overwrite=force)
     click.echo(
-        f"repaired {report.source} -> {report.out}: {report.messages} messages on {report.topics} topics, "
-        f"{report.span_s:.2f} s ({report.stopped_because})"
+        f"repaired {report.source} -> {report.out}: {report.messages} messages on {report.topics} "
+        f"topics, {report.span_s:.2f} s ({report.stopped_because})"
     )
 
 
@@ -565,8 +575,8 @@ def bag_repair_cmd(partial: Path, out: Path | None, force: bool) -> None:
     "--control",
     type=click.Path(path_type=Path),
     default=None,
-    help="Survey stations (CSV: name,stamp,grid_x,grid_y,grid_z): adjust the pose graph to them and write "
-    "everything in grid coordinates.",
+    help="Survey stations (CSV: name,stamp,grid_x,grid_y,grid_z): adjust the pose graph to them "
+    "and write everything in grid coordinates.",
 )
 @_with_mapping
 @click.pass_obj
@@ -584,7 +594,8 @@ def process(
     tilt_units: str | None,
     odom_topic: str | None,
 ) -> None:
-    """Turn a mission bag into an optimised 3D trajectory, a cleaned cloud and a mesh in run folder OUT."""
+    """Turn a mission bag into an optimised 3D trajectory, a cleaned cloud and a mesh in run
+    folder OUT."""
     metrics = _run_process(
         obj,
         bag_path,
@@ -621,7 +632,9 @@ def graph() -> None:
 )
 @click.option("--iterations", type=click.IntRange(min=1), default=100, show_default=True)
 @click.option("--force", is_flag=True, help="Overwrite an existing output.")
-def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, force: bool) -> None:
+def graph_optimize(
+    g2o_file: Path, out: Path, robust: RobustKernel, iterations: int, force: bool
+) -> None:
     """Optimise a 2D or 3D g2o pose graph with GTSAM (Levenberg-Marquardt) and write it as g2o."""
     import time
     from dataclasses import replace
@@ -638,15 +651,16 @@ def graph_optimize(g2o_file: Path, out: Path, robust: str, iterations: int, forc
     dt = time.perf_counter() - t0
     write_g2o(replace(g, poses=res.poses), out, overwrite=force)
     click.echo(
-        f"{g2o_file}: {g.kind}, {len(g.poses)} poses, {len(g.edges)} edges; error {res.initial_error:.6g} -> "
-        f"{res.final_error:.6g} in {res.iterations} iterations ({'converged' if res.converged else 'not converged'}, "
+        f"{g2o_file}: {g.kind}, {len(g.poses)} poses, {len(g.edges)} edges; "
+        f"error {res.initial_error:.6g} -> {res.final_error:.6g} in {res.iterations} iterations "
+        f"({'converged' if res.converged else 'not converged'}, "
         f"{dt:.2f} s); wrote {out}"
     )
 
 
 # -- demo -------------------------------------------------------------------------------------
 DEMO_LAP_BOUND_S = 1800.0
-"""Upper bound of the demo's one-lap mission, s (the basement lap took 498.5 s of mission)."""
+"""Upper bound of the demo's one-lap mission, s (well above the basement lap: docs/commands.md)."""
 
 
 @cli.command()
@@ -668,8 +682,9 @@ DEMO_LAP_BOUND_S = 1800.0
 )
 @click.pass_obj
 def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float | None) -> None:
-    """The main job on the embedded default: simulate one survey lap of the basement at the survey
-    speed, check the bag, and process it into an optimised trajectory, a cloud, a mesh and a report."""
+    """The main job on the embedded default: simulate one survey lap of the basement at the
+    survey speed, check the bag, and process it into an optimised trajectory, a cloud, a mesh and
+    a report."""
     from muqi_graph.backend.bag_info import bag_info
 
     bag_path = out / "mission"
@@ -699,7 +714,8 @@ def demo(obj: _Context, out: Path, world_name: str, seed: int, duration: float |
     click.echo("")
     click.echo(f"mission bag: {bag_path}")
     click.echo(
-        f"run folder:  {run_path}  (trajectory_tum.txt, poses_kitti.txt, graph.g2o, loops.csv, metrics.json)"
+        f"run folder:  {run_path}  (trajectory_tum.txt, poses_kitti.txt, graph.g2o, loops.csv, "
+        "metrics.json)"
     )
     click.echo(f"cloud:       {run_path / 'cloud.ply'}")
     click.echo(f"mesh:        {run_path / 'mesh.ply'}")
@@ -764,7 +780,8 @@ def main(argv: list[str] | None = None) -> None:
             raise
         first = str(exc).splitlines()[0] if str(exc) else ""
         click.echo(
-            f"muqi: internal error: {type(exc).__name__}: {first} (run with --debug for the traceback)",
+            f"muqi: internal error: {type(exc).__name__}: {first} (run with --debug for the "
+            "traceback)",
             err=True,
         )
         sys.exit(ExitCode.INTERNAL)

@@ -26,14 +26,18 @@ class MissionBar:
         self._last = 0.0
 
     def route(self, t: float) -> None:
+        """Advance the bar to mission time ``t`` (s), at most once per mission second."""
         if t - self._last >= 1.0:
             self.bar.update(t - self._last)
             self._last = t
 
     def exploring(self, t: float, known_m2: float, distance_m: float) -> None:
+        """Advance the bar to ``t`` (s), showing the known map area (m2) and the distance driven
+        (m)."""
         self.bar.set_postfix_str(f"map {known_m2:.1f} m2, {distance_m:.1f} m driven", refresh=False)
         self.bar.update(t - self._last)
         self._last = t
 
     def close(self) -> None:
+        """Close the bar."""
         self.bar.close()

@@ -33,7 +33,8 @@ from cli.progress import MissionBar
     "--world",
     "world_name",
     default=None,
-    help="Use this built-in world's survey route, re-expressed in the start frame (for `muqi emulate`).",
+    help="Use this built-in world's survey route, re-expressed in the start frame "
+    "(for `muqi emulate`).",
 )
 @click.option("--laps", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option(
@@ -46,7 +47,8 @@ from cli.progress import MissionBar
 @click.option(
     "--explore",
     is_flag=True,
-    help="Explore autonomously (PF SLAM + explorer, as `muqi explore`) instead of following a route.",
+    help="Explore autonomously (PF SLAM + explorer, as `muqi explore`) "
+    "instead of following a route.",
 )
 @click.option(
     "--strategy",
@@ -64,7 +66,8 @@ from cli.progress import MissionBar
     "--scan-mode",
     type=click.Choice(["band", "thesis"]),
     default=None,
-    help="--explore: PF input (band = beams of every tilted scan in a height band; thesis = tilt ~0 only).",
+    help="--explore: PF input "
+    "(band = beams of every tilted scan in a height band; thesis = tilt ~0 only).",
 )
 @click.option(
     "--seed",
@@ -174,11 +177,13 @@ def record(
     click.echo(f"mission bag       {s.bag}")
     click.echo(f"recorded          {s.duration_s:.1f} s, end: {s.end_reason}")
     click.echo(
-        f"route             {s.route_waypoints} waypoints, completed: {'yes' if s.route_completed else 'no'}"
+        f"route             {s.route_waypoints} waypoints, completed: "
+        f"{'yes' if s.route_completed else 'no'}"
     )
     if s.lidar:
         click.echo(
-            f"lidar             model 0x{s.lidar['model']:02X}, firmware {s.lidar['firmware']}, serial {s.lidar['serial']}"
+            f"lidar             model 0x{s.lidar['model']:02X}, firmware {s.lidar['firmware']}, "
+            f"serial {s.lidar['serial']}"
         )
     _print_hardware_counts(s)
 
@@ -229,17 +234,20 @@ def _explore(
     click.echo(f"mission bag       {s.bag}")
     click.echo(f"map               {', '.join(Path(p).name for p in s.map_files)}")
     click.echo(
-        f"recorded          {s.duration_s:.1f} s (exploring {s.explore_end_s:.1f} s), end: {s.end_reason}"
+        f"recorded          {s.duration_s:.1f} s (exploring {s.explore_end_s:.1f} s), end: "
+        f"{s.end_reason}"
     )
     click.echo(
-        f"explored          {s.known_area_m2:.1f} m2 known, {s.goals} goals ({s.goals_blocked} blocked), "
-        f"{s.odom_distance_m:.1f} m driven (odometry)"
+        f"explored          {s.known_area_m2:.1f} m2 known, {s.goals} goals ({s.goals_blocked} "
+        f"blocked), {s.odom_distance_m:.1f} m driven (odometry)"
     )
     x, y, yaw = s.final_pose_map
     click.echo(
-        f"home              {'yes' if s.returned_home else 'no'}; final PF pose ({x:.3f}, {y:.3f}) m"
+        f"home              {'yes' if s.returned_home else 'no'}; "
+        f"final PF pose ({x:.3f}, {y:.3f}) m"
     )
     click.echo(
-        f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, {s.pf_scans_skipped} skipped"
+        f"PF                {s.pf_updates} updates, {s.pf_scans_used} scans used, "
+        f"{s.pf_scans_skipped} skipped"
     )
     _print_hardware_counts(s)

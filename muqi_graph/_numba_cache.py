@@ -2,10 +2,10 @@
 
 Numba's ``cache=True`` validates a cached function against its own source file only, not against
 the files of the ``inline="always"`` helpers compiled into it. A long-lived checkout therefore ran
-stale compiled code after a helper changed in another file (found at the seventh stop: the same
-source gave basement occupied precision 0.916 with the old cache and 0.743 with a fresh one). Keying
-the cache directory on a hash of every ``.py`` file of the package makes any source change start a
-fresh cache. Runs only when numba has not been imported yet and ``NUMBA_CACHE_DIR`` is not set.
+stale compiled code after a helper changed in another file (how it showed: docs/commands.md).
+Keying the cache directory on a hash of every ``.py`` file of the package makes any source change
+start a fresh cache. Runs only when numba has not been imported yet and ``NUMBA_CACHE_DIR`` is not
+set.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from pathlib import Path
 
 
 def source_hash(root: Path) -> str:
-    """sha1 (16 hex digits) of the relative paths and contents of every ``.py`` file under ``root``."""
+    """sha1 (16 hex digits) of the relative paths and contents of every ``.py`` file under
+    ``root``."""
     h = hashlib.sha1()
     for p in sorted(root.rglob("*.py")):
         h.update(str(p.relative_to(root)).encode())
@@ -26,6 +27,7 @@ def source_hash(root: Path) -> str:
 
 
 def configure() -> None:
+    """Set ``NUMBA_CACHE_DIR`` to ``<user cache>/muqi_graph/numba/<source hash>`` (see above)."""
     if "numba" in sys.modules or "NUMBA_CACHE_DIR" in os.environ:
         return
     root = Path(__file__).resolve().parent

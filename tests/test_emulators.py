@@ -11,7 +11,7 @@ from muqi_graph.config import load_config, noise_free
 from muqi_graph.drivers.kobuki.driver import KobukiDriver
 from muqi_graph.drivers.rplidar.driver import RPLidarDriver
 from muqi_graph.drivers.settings import LidarDriverConfig
-from muqi_graph.errors import DeviceError
+from muqi_graph.errors import DeviceError, ExitCode
 from muqi_graph.mission.emulate.faults import FaultPlan
 from muqi_graph.mission.emulate.runner import EmulatorSet
 from muqi_graph.sim.world import load_world
@@ -305,5 +305,5 @@ def test_muqi_emulate_bad_fault_plan(tmp_path, capsys) -> None:
                 str(faults),
             ]
         )
-    assert ex.value.code == 2
+    assert ex.value.code == ExitCode.CONFIG
     assert capsys.readouterr().err.startswith(f"muqi: error: {faults}: field lidar_corrupt_prob:")

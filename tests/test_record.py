@@ -11,6 +11,7 @@ from cli.main import main
 from muqi_graph.backend.bag_info import bag_info
 from muqi_graph.config import load_config
 from muqi_graph.drivers.robot import HardwareRobot
+from muqi_graph.errors import ExitCode
 from muqi_graph.io.bag import iter_messages
 from muqi_graph.io.route import Waypoint
 from muqi_graph.mission.emulate.faults import FaultPlan
@@ -221,5 +222,5 @@ def test_sigterm_ends_the_recording_cleanly(corridor, tmp_path) -> None:
 def test_bad_tilt_spec_is_a_config_error(tmp_path, capsys, spec) -> None:
     with pytest.raises(SystemExit) as ex:
         main(["record", "--lidar", "x", "--base", "y", "--tilt", spec, "-o", str(tmp_path / "bag")])
-    assert ex.value.code == 2
+    assert ex.value.code == ExitCode.CONFIG
     assert capsys.readouterr().err.startswith(f"muqi: error: --tilt {spec}:")

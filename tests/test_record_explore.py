@@ -15,6 +15,7 @@ from cli.main import main
 from muqi_graph.backend.bag_info import bag_info
 from muqi_graph.config import load_config
 from muqi_graph.drivers.robot import HardwareRobot
+from muqi_graph.errors import ExitCode
 from muqi_graph.io.bag import iter_messages
 from muqi_graph.mission.emulate.runner import EmulatorSet
 from muqi_graph.mission.explore_robot import explore_mission
@@ -94,7 +95,7 @@ def test_explore_options_are_checked(tmp_path, capsys, args, word) -> None:
                 str(tmp_path / "bag"),
             ]
         )
-    assert ex.value.code == 2
+    assert ex.value.code == ExitCode.CONFIG
     err = capsys.readouterr().err
     assert err.startswith("muqi: error:") and word in err and "Traceback" not in err
 

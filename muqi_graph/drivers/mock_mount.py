@@ -68,6 +68,7 @@ class MockMount:
             self.listener(time.monotonic(), math.radians(self.pos * self.step_deg))
 
     def update_switch(self) -> None:
+        """Drive the home pin as the switch would be at the current position."""
         home = self.factory.pin(self.settings.home_pin)
         if self.switch_works and self.pos <= 0:
             home.drive_low()  # switch to ground with the pull-up: closed = low = pressed

@@ -27,7 +27,8 @@ from muqi_graph.hardware.interface import EventReading, Reading, TiltReading, re
 
 
 def check_tilt_spec(spec: str) -> None:
-    """Raises ConfigError for a spec :func:`make_tilt` would refuse (checked before any device opens)."""
+    """Raises ConfigError for a spec :func:`make_tilt` would refuse (checked before any device
+    opens)."""
     if spec in ("none", "mock", "gpio"):
         return
     if spec.startswith("gpio:"):
@@ -73,7 +74,8 @@ def make_tilt(
 
 
 class HardwareRobot:
-    """Args: config (robot, lidar, tilt, drivers sections), serial ports, tilt spec (see :func:`make_tilt`)."""
+    """Args: config (robot, lidar, tilt, drivers sections), serial ports, tilt spec (see
+    :func:`make_tilt`)."""
 
     def __init__(
         self,
@@ -119,6 +121,7 @@ class HardwareRobot:
         self.lidar.start()
         self.lidar.start_reader()
         if self.stepper is not None:
+            assert self.lidar.scan_started_at is not None  # set by lidar.start()
             self.stepper.start(
                 self.lidar.scan_started_at + self.config.tilt.homing_s, threaded=True
             )
@@ -128,6 +131,7 @@ class HardwareRobot:
         self._k = int(self.now() / self.dt) + 1
 
     def close(self) -> None:
+        """Close the base, the lidar and the stepper, ignoring device errors."""
         for dev in (self.base, self.lidar):
             try:
                 dev.close()
@@ -138,9 +142,12 @@ class HardwareRobot:
 
     # -- RobotInterface ---------------------------------------------------------------------
     def now(self) -> float:
+        """Mission time, s since :meth:`start`."""
         return time.monotonic() - self._t0
 
     def command(self, v: float, w: float) -> None:
+        """Command ``v`` m/s and ``w`` rad/s to the base (zero once stopped); a failure stops the
+        mission."""
         if self._stopped:
             v = w = 0.0
         try:
@@ -149,9 +156,12 @@ class HardwareRobot:
             self._stop(str(exc))
 
     def stopped(self) -> bool:
+        """Whether a device failure or a safety stop ended the mission."""
         return self._stopped
 
     def spin(self) -> list[Reading]:
+        """Wait for the next control period and return the readings that arrived since the last
+        call."""
         due = self._k * self.dt
         wait = due - self.now()
         if wait > 0:

@@ -3,9 +3,9 @@ pattern of the simulator, step-rate limits, the tilt angle as JointState reading
 
 One STEP pulse turns the mount by ``tilt.step_deg``; the angle is the signed step count times
 that (open loop, as in the thesis; the home switch defines 0). The pattern and its timing are
-the simulator's (:class:`muqi_graph.hardware.nodding.NoddingTilt`): 0 -> min -> max -> min ..., first
-step ``first_step_s`` after homing, one step every ``step_deg / speed_deg_s`` s. The pulses are
-issued from :meth:`StepperTilt.update`, called by the control loop; when it falls behind, the
+the simulator's (:class:`muqi_graph.hardware.nodding.NoddingTilt`): 0 -> min -> max -> min ...,
+first step ``first_step_s`` after homing, one step every ``step_deg / speed_deg_s`` s. The pulses
+are issued from :meth:`StepperTilt.update`, called by the control loop; when it falls behind, the
 late steps go out at once but never faster than ``max_step_rate_hz``, and each reading carries
 the time the pulse was actually issued.
 
@@ -91,6 +91,7 @@ class StepperTilt:
         return math.radians(self.count * self.tilt.step_deg)
 
     def close(self) -> None:
+        """Stop the stepping thread, disable the driver and release the pins."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2)
@@ -132,7 +133,8 @@ class StepperTilt:
                 self.enable_pin.off()
                 raise DeviceError(
                     f"tilt stepper: home switch (GPIO{s.home_pin}) not reached after "
-                    f"{s.homing_max_steps} steps; check the switch wiring and drivers.stepper.home_pin"
+                    f"{s.homing_max_steps} steps; "
+                    "check the switch wiring and drivers.stepper.home_pin"
                 )
             self._pulse(direction)
             taken += 1
@@ -212,7 +214,8 @@ class StepperTilt:
         return out
 
     def update(self) -> list[TiltReading]:
-        """Issue the steps due by now; return a reading per step plus heartbeats at the publish rate."""
+        """Issue the steps due by now; return a reading per step plus heartbeats at the publish
+        rate."""
         with self._lock:  # the pulse thread steps under the lock: time and angle are read together
             if self._thread is not None:
                 out, self._queue = self._queue, []

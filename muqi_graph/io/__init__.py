@@ -1,0 +1,2 @@
+"""Files in and out: rosbag2 bags, CDR messages, g2o graphs, CARMEN logs, routes, trajectories,
+YAML."""

@@ -104,7 +104,8 @@ class BagWriter:
             pass
         self.broken = OutputError(
             f"{self.out}: cannot write the bag ({exc.strerror or exc}); the recording so far is in "
-            f"{self.tmp_root}: recover it with `muqi bag repair {self.tmp_root}` once there is space"
+            f"{self.tmp_root}: recover it with `muqi bag repair {self.tmp_root}` once there is "
+            "space"
         )
         return self.broken
 
@@ -206,10 +207,9 @@ def open_bag(path: str | Path) -> Iterator[Any]:
         reader.open()
     except AnyReaderError as exc:
         raise BagError(f"{p}: cannot open bag: {_one_line(exc)}") from None
-    except (
-        Exception
-    ) as exc:  # rosbags raises many types on a corrupt index (struct, zstd, MemoryError on a
-        # garbled record length): all of them mean the same thing to the user
+    # rosbags raises many types on a corrupt index (struct, zstd, MemoryError on a garbled
+    # record length): all of them mean the same thing to the user
+    except Exception as exc:
         raise BagError(f"{p}: cannot open bag: {type(exc).__name__}: {_one_line(exc)}") from None
     try:
         yield reader

@@ -2,9 +2,9 @@
 
 Message formats (CARMEN logger, as written in the header of every ``.clf``):
 
-- ``FLASER num r1 .. rn x y theta odom_x odom_y odom_theta ipc_timestamp hostname logger_timestamp``:
-  front laser, 180 deg field of view starting at -90 deg (resolution ``pi / (num - 1)``);
-  ``x y theta`` is the laser's pose, ``odom_*`` the robot's raw odometry pose.
+- ``FLASER num r1 .. rn x y theta odom_x odom_y odom_theta ipc_timestamp hostname
+  logger_timestamp``: front laser, 180 deg field of view starting at -90 deg (resolution
+  ``pi / (num - 1)``); ``x y theta`` is the laser's pose, ``odom_*`` the robot's raw odometry pose.
 - ``ROBOTLASER1 laser_type start_angle fov resolution max_range accuracy remission_mode num
   r1 .. rn num_remissions [remissions] laser_x laser_y laser_theta robot_x robot_y robot_theta
   tv rv forward_safety_dist side_safety_dist turn_axis ipc_timestamp hostname logger_timestamp``.
@@ -43,13 +43,16 @@ class SkipReport:
     comments: int = 0
 
     def add(self, line: int, reason: str) -> None:
+        """Record that ``line`` was skipped for ``reason`` (``kind: detail``)."""
         self.skipped.append((line, reason))
 
     @property
     def n_skipped(self) -> int:
+        """Number of skipped lines."""
         return len(self.skipped)
 
     def by_reason(self) -> dict[str, list[int]]:
+        """Skipped line numbers per kind of reason (the part before the first colon)."""
         out: dict[str, list[int]] = {}
         for n, r in self.skipped:
             out.setdefault(r.split(":")[0], []).append(n)
@@ -87,9 +90,11 @@ class LaserScans:
 
     @property
     def n_beams(self) -> int:
+        """Number of beams per scan."""
         return self.ranges.shape[1]
 
     def angles(self, i: int = 0) -> np.ndarray:
+        """Beam bearings (n_beams,), rad, of scan ``i`` in the laser frame."""
         return self.start_angle[i] + self.resolution[i] * np.arange(self.n_beams)
 
     def laser_offset(self, i: int = 0) -> np.ndarray:
@@ -104,6 +109,9 @@ class LaserScans:
 
 @dataclass
 class Odometry:
+    """Odometry messages (ODOM) of a CARMEN log: ipc time, pose (x m, y m, theta rad), velocities,
+    line numbers."""
+
     t: np.ndarray  # (M,) ipc timestamp
     pose: np.ndarray  # (M, 3)
     tv: np.ndarray  # (M,)
@@ -113,6 +121,8 @@ class Odometry:
 
 @dataclass
 class CarmenLog:
+    """A parsed CARMEN log: laser scans, odometry and the lines skipped."""
+
     path: Path
     scans: LaserScans
     odom: Odometry
@@ -121,6 +131,7 @@ class CarmenLog:
 
     @property
     def duration(self) -> float:
+        """Time from the first to the last scan, s (0 without scans)."""
         return float(self.scans.t[-1] - self.scans.t[0]) if len(self.scans) else 0.0
 
 

@@ -1,8 +1,8 @@
 """Fast CDR (little-endian XCDR1) encoders for the high-rate fixed-layout messages we record.
 
-rosbags builds a dataclass tree per message and walks it to serialise; at 50 Hz on five topics
-that was ~40 % of the simulator's time (profiled with pyinstrument). These encoders write the same
-bytes with ``struct`` directly; ``tests/test_cdr.py`` checks them byte for byte against
+rosbags builds a dataclass tree per message and walks it to serialise, too slow for the
+simulator's high-rate topics (profile in docs/commands.md). These encoders write the same bytes
+with ``struct`` directly; ``tests/test_cdr.py`` checks them byte for byte against
 ``rosbags``' ``serialize_cdr``, which stays the reference (and is used for every other type).
 """
 
@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import struct
 from functools import lru_cache
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 _HEADER = b"\x00\x01\x00\x00"  # CDR little-endian encapsulation
 
@@ -153,8 +157,8 @@ def twist(v: float, w: float) -> bytes:
 
 
 # -- decoding -------------------------------------------------------------------------------------
-# Reading a 5-minute mission decodes ~50k Odometry/JointState/LaserScan messages; rosbags'
-# generic deserialiser builds a dataclass tree for each (~3 s, profiled). These read just the
+# rosbags' generic deserialiser builds a dataclass tree for each message, slow over a mission's
+# Odometry/JointState/LaserScan messages (profile in docs/commands.md). These read just the
 # fields the back end needs from CDR bytes; tests/test_cdr.py compares them with rosbags.
 
 

@@ -14,8 +14,8 @@ for SE(3). An SE(3) vertex ``T_world_body`` is stored as a (4, 4) transform, an 
 measurement as ``T_i_j`` (pose of vertex ``j`` in the frame of vertex ``i``).
 
 A file holds either SE(2) or SE(3) poses, not both; landmark vertices and edges (``VERTEX_XY``,
-``EDGE_SE2_XY``, ...) are refused. Every problem in a file raises :class:`InputError` with a one-line
-message ``"<file>:<line>: <what is wrong>"``.
+``EDGE_SE2_XY``, ...) are refused. Every problem in a file raises :class:`InputError` with a
+one-line message ``"<file>:<line>: <what is wrong>"``.
 
 Writing uses the shortest decimal form that reads back as the same double (``repr``), so an SE(2)
 graph round-trips bit for bit. SE(3) rotations go through a quaternion, so they round-trip to
@@ -182,13 +182,13 @@ def _read_lines(src: str | Path | IO[str]) -> tuple[str, list[str]]:
     if hasattr(src, "read"):
         name = str(getattr(src, "name", "<stream>"))
         try:
-            text = src.read()  # type: ignore[union-attr]
+            text = src.read()
         except (OSError, UnicodeDecodeError) as exc:
             raise InputError(f"{name}: cannot read g2o file: {exc}") from None
         if isinstance(text, bytes):
             return _decode(name, text)
         return name, text.splitlines()
-    p = Path(src)  # type: ignore[arg-type]
+    p = Path(src)
     try:
         data = p.read_bytes()
     except FileNotFoundError:
@@ -214,9 +214,10 @@ def read_g2o(path: str | Path | IO[str]) -> PoseGraph:
 
     Returns a :class:`PoseGraph` whose poses, edges and fixed ids are in file order. Raises
     :class:`InputError` (``"<file>:<line>: ..."``) for unreadable files, unknown or landmark tags,
-    wrong value counts, non-numeric or non-finite values, quaternions far from unit norm, information
-    matrices that are not positive definite, duplicate vertex ids, edges or ``FIX`` lines naming
-    missing vertices, self-loop edges, files mixing SE(2) and SE(3), and files without vertices.
+    wrong value counts, non-numeric or non-finite values, quaternions far from unit norm,
+    information matrices that are not positive definite, duplicate vertex ids, edges or ``FIX``
+    lines naming missing vertices, self-loop edges, files mixing SE(2) and SE(3), and files without
+    vertices.
     """
     source, lines = _read_lines(path)
     kind: Kind | None = None
@@ -241,7 +242,8 @@ def read_g2o(path: str | Path | IO[str]) -> PoseGraph:
                 kind, kind_line = line_kind, lineno
             elif line_kind != kind:
                 raise lp.fail(
-                    f"{tag} in an {kind} file (line {kind_line} is {kind}); mixing SE2 and SE3 is not supported"
+                    f"{tag} in an {kind} file (line {kind_line} is {kind}); "
+                    "mixing SE2 and SE3 is not supported"
                 )
             if len(lp.tokens) != n:
                 raise lp.fail(f"{tag} needs {n} numbers, got {len(lp.tokens)}")
@@ -287,7 +289,8 @@ def read_g2o(path: str | Path | IO[str]) -> PoseGraph:
             )
         else:
             raise lp.fail(
-                f"unknown tag {tag!r} (expected VERTEX_SE2, EDGE_SE2, VERTEX_SE3:QUAT, EDGE_SE3:QUAT or FIX)"
+                f"unknown tag {tag!r} "
+                "(expected VERTEX_SE2, EDGE_SE2, VERTEX_SE3:QUAT, EDGE_SE3:QUAT or FIX)"
             )
 
     if kind is None or not poses:
@@ -296,7 +299,8 @@ def read_g2o(path: str | Path | IO[str]) -> PoseGraph:
         for v in (e.i, e.j):
             if v not in poses:
                 raise InputError(
-                    f"{source}:{lineno}: edge {e.i} -> {e.j} refers to vertex {v}, which is not defined"
+                    f"{source}:{lineno}: edge {e.i} -> {e.j} refers to vertex {v}, "
+                    "which is not defined"
                 )
     _check_information(source, kind, edges, edge_lines)
     for v, lineno in fixed.items():
@@ -319,7 +323,7 @@ def _se3_values(T: np.ndarray) -> list[float]:
 
 
 def format_g2o(graph: PoseGraph) -> str:
-    """The g2o text of ``graph``: vertices (in dict order), ``FIX`` lines (sorted), edges (list order).
+    """The g2o text of ``graph``: vertices (dict order), ``FIX`` lines (sorted), edges (list order).
 
     Information matrices are written as their upper triangle. Raises ``ValueError`` if an array
     has the wrong shape for ``graph.kind``.
@@ -361,9 +365,9 @@ def write_g2o(graph: PoseGraph, path: str | Path | IO[str], *, overwrite: bool =
     """
     text = format_g2o(graph)
     if hasattr(path, "write"):
-        path.write(text)  # type: ignore[union-attr]
+        path.write(text)
         return
-    p = Path(path)  # type: ignore[arg-type]
+    p = Path(path)
     if p.is_dir():
         raise OutputError(f"{p}: is a folder, cannot write a g2o file there")
     if p.exists() and not overwrite:

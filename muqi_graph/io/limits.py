@@ -43,8 +43,8 @@ class LimitsConfig(BaseModel):
 def _refuse(error: type, path: Path, need_b: float, budget_mb: float, how: str) -> None:
     if need_b > budget_mb * MB:
         raise error(
-            f"{path}: reading it needs about {need_b / MB:.0f} MB ({how}), over the memory budget of "
-            f"{budget_mb:g} MB (limits.memory_budget_mb)"
+            f"{path}: reading it needs about {need_b / MB:.0f} MB ({how}), over the memory budget "
+            f"of {budget_mb:g} MB (limits.memory_budget_mb)"
         )
 
 
@@ -100,7 +100,8 @@ def _mcap_declared(f: Path) -> tuple[int, int] | None:
 
 
 def check_bag_budget(path: str | Path, budget_mb: float | None) -> None:
-    """Raise :class:`BagError` when decoding the bag would need more than ``budget_mb`` (None: no check)."""
+    """Raise :class:`BagError` when decoding the bag would need more than ``budget_mb`` MB
+    (None: no check)."""
     if budget_mb is None:
         return
     need, how = bag_memory_estimate(path)
@@ -136,7 +137,8 @@ def mesh_memory_estimate(path: str | Path) -> tuple[float, str]:
 
 
 def check_mesh_budget(path: str | Path, budget_mb: float | None) -> None:
-    """Raise :class:`WorldError` when loading the mesh would need more than ``budget_mb`` (None: no check)."""
+    """Raise :class:`WorldError` when loading the mesh would need more than ``budget_mb`` MB
+    (None: no check)."""
     if budget_mb is None:
         return
     need, how = mesh_memory_estimate(path)

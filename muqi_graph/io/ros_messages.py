@@ -69,7 +69,8 @@ def transform_stamped(
     xyz: tuple[float, float, float],
     q: tuple[float, float, float, float],
 ) -> Any:
-    """geometry_msgs/TransformStamped of ``child`` in ``parent`` (translation m, quaternion xyzw)."""
+    """geometry_msgs/TransformStamped of ``child`` in ``parent`` (translation m, quaternion
+    xyzw)."""
     return _t("geometry_msgs/msg/TransformStamped")(
         header=header(t_ns, parent),
         child_frame_id=child,

@@ -19,7 +19,8 @@ from muqi_graph.io.yaml_file import read_yaml
 
 @dataclass
 class Waypoint:
-    """A route point in the controller's frame: (x, y) m, heading rad or None (= along the route)."""
+    """A route point in the controller's frame: (x, y) m, heading rad or None (= along the
+    route)."""
 
     x: float
     y: float

@@ -2,13 +2,14 @@
 recorder (:mod:`muqi_graph.frontend.nav`) on a :class:`HardwareRobot`, with the free-disk
 watchdog of :mod:`muqi_graph.mission.record`.
 
-The explorer only sees the robot interface, so this is :func:`muqi_graph.mission.explore_sim.run_exploration`
-with the hardware robot in place of the simulated one and no ground truth. The bag has the
-topics of ``muqi record`` plus ``/map``, ``/pf/pose`` and ``map -> odom`` on ``/tf``; the PF map
-is written beside it (``<bag stem>_map.pgm/.yaml/.png``). The mission ends when the explorer is
-home, at ``nav.time_budget_s + nav.return_allowance_s`` (or ``max_duration_s``), when the robot
-stops (safety stop, device lost), when the disk fills, or on Ctrl-C / SIGTERM; the bag is closed
-whole with a ``mission_end`` event in every case.
+The explorer only sees the robot interface, so this is
+:func:`muqi_graph.mission.explore_sim.run_exploration` with the hardware robot in place of the
+simulated one and no ground truth. The bag has the topics of ``muqi record`` plus ``/map``,
+``/pf/pose`` and ``map -> odom`` on ``/tf``; the PF map is written beside it
+(``<bag stem>_map.pgm/.yaml/.png``). The mission ends when the explorer is home, at
+``nav.time_budget_s + nav.return_allowance_s`` (or ``max_duration_s``), when the robot stops
+(safety stop, device lost), when the disk fills, or on Ctrl-C / SIGTERM; the bag is closed whole
+with a ``mission_end`` event in every case.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from muqi_graph import __version__
 from muqi_graph.config import MuqiConfig
 from muqi_graph.drivers.robot import HardwareRobot
 from muqi_graph.errors import OutputError
-from muqi_graph.frontend.nav.explorer import Explorer
+from muqi_graph.frontend.nav.explorer import Explorer, ExplorerHooks
 from muqi_graph.frontend.nav.recording import ExplorationRecorder
 from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.hardware.interface import EventReading, Reading
@@ -35,6 +36,8 @@ from muqi_graph.mission.record import DiskWatchdog
 
 @dataclass
 class HardwareExploreSummary:
+    """What ``muqi explore --robot`` did: the bag, map files, how and when exploring ended."""
+
     bag: str
     map_files: list[str]
     strategy: str
@@ -62,10 +65,11 @@ class HardwareExploreSummary:
     messages: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        """The summary as a JSON-ready dict."""
         return asdict(self)
 
 
-class _CountingHooks:
+class _CountingHooks(ExplorerHooks):
     """The recorder as the explorer's hooks, counting the events that pass through it."""
 
     def __init__(self, recorder: ExplorationRecorder) -> None:
@@ -109,8 +113,15 @@ def explore_mission(
     """Start the robot, explore (``config.nav``), come home, record everything, close the bag.
 
     Args:
-        max_duration_s: hard end of the mission, s (default ``nav.time_budget_s + nav.return_allowance_s``).
-        progress: called with (mission time s, known map area m², odometry distance m) once per map update.
+        config: resolved configuration (navigation, SLAM, recording).
+        robot: the hardware robot, not started yet; it is started here and closed at the end.
+        out: path of the bag folder to write; the map files go next to it.
+        overwrite: replace an existing bag and map files instead of refusing them.
+        min_free_mb: stop the mission (and come to rest) once less disk space than this is free, MB.
+        max_duration_s: hard end of the mission, s (default
+            ``nav.time_budget_s + nav.return_allowance_s``).
+        progress: called with (mission time s, known map area m², odometry distance m) once per
+            map update.
 
     Raises:
         OutputError: the bag or a map file exists and ``overwrite`` is False.
@@ -210,7 +221,7 @@ def explore_mission(
         explore_end_s=res.explore_end_s if res else t_end,
         end_reason=reason,
         returned_home=bool(res and res.returned_home),
-        final_pose_map=tuple(s.pose()),
+        final_pose_map=s.pose(),
         odom_distance_m=explorer.odom_distance,
         goals=explorer.goals,
         goals_blocked=explorer.goals_blocked,

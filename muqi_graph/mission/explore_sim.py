@@ -1,4 +1,5 @@
-"""A simulated autonomous exploration: the explorer drives the simulated robot, everything is recorded.
+"""A simulated autonomous exploration: the explorer drives the simulated robot, everything is
+recorded.
 
 ``run_exploration`` = one bag (same topics as ``muqi simulate`` plus /map, /pf/pose, map -> odom)
 and, beside it, the PF map as map_server PGM + YAML and a PNG (``<bag stem>_map.*``). The
@@ -14,12 +15,12 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from muqi_graph import __version__
 from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import OutputError
-from muqi_graph.frontend.nav.explorer import ExplorationResult, Explorer
+from muqi_graph.frontend.nav.explorer import ExplorationResult, Explorer, ExplorerHooks
 from muqi_graph.frontend.nav.recording import ExplorationRecorder
 from muqi_graph.frontend.pf.run import map_image, write_pgm
 from muqi_graph.hardware.interface import GroundTruthReading, Reading
@@ -27,9 +28,15 @@ from muqi_graph.io.atomic import atomic_path
 from muqi_graph.sim.simulated_robot import SimulatedRobot
 from muqi_graph.sim.world import World
 
+if TYPE_CHECKING:
+    from muqi_graph.frontend.pf.filter import PFResult
+
 
 @dataclass
 class ExploreSummary:
+    """What a simulated ``muqi explore`` did: the bag, map files, world, how and when exploring
+    ended."""
+
     bag: str
     map_files: list[str]
     world: str
@@ -60,15 +67,17 @@ class ExploreSummary:
     loop_closures: int = 0  # online loop closures that corrected the PF's path and map
 
     def to_dict(self) -> dict[str, Any]:
+        """The summary as a JSON-ready dict."""
         return asdict(self)
 
 
 def map_paths(bag: Path) -> dict[str, Path]:
+    """Paths of the occupancy map files next to ``bag`` by extension (pgm, yaml, png)."""
     stem = bag.name[: -len(bag.suffix)] if bag.suffix else bag.name
     return {ext: bag.parent / f"{stem}_map.{ext}" for ext in ("pgm", "yaml", "png")}
 
 
-class _GroundTruthTap:
+class _GroundTruthTap(ExplorerHooks):
     """Wraps the recorder's hooks to keep the last ground-truth pose (and optional extra hooks)."""
 
     def __init__(self, recorder: ExplorationRecorder, extra=None) -> None:
@@ -103,16 +112,21 @@ class _GroundTruthTap:
 
 
 def write_map_files(paths: dict[str, Path], explorer: Explorer, config: MuqiConfig) -> None:
+    """Write the explorer's best particle map as PGM + YAML (map_server) and PNG at ``paths``."""
     cfg = config.pf
     pf = explorer.slam.pf
-    img, ox, oy = map_image(SimpleNamespace(maps=pf.maps, best=pf.best()), cfg)
+    # map_image reads only .maps and .best of a PF result
+    res = cast("PFResult", SimpleNamespace(maps=pf.maps, best=pf.best()))
+    img, ox, oy = map_image(res, cfg)
     try:
         with atomic_path(paths["pgm"]) as tmp:
             write_pgm(tmp, img)
         with atomic_path(paths["yaml"]) as tmp:
             tmp.write_text(
-                f"image: {paths['pgm'].name}\nresolution: {cfg.cell}\norigin: [{ox:.6f}, {oy:.6f}, 0.0]\nnegate: 0\n"
-                f"occupied_thresh: {cfg.occupied_threshold}\nfree_thresh: {cfg.free_threshold}\nmode: trinary\n",
+                f"image: {paths['pgm'].name}\nresolution: {cfg.cell}\n"
+                f"origin: [{ox:.6f}, {oy:.6f}, 0.0]\nnegate: 0\n"
+                f"occupied_thresh: {cfg.occupied_threshold}\nfree_thresh: {cfg.free_threshold}\n"
+                "mode: trinary\n",
                 encoding="ascii",
             )
         from PIL import Image

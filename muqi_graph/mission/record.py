@@ -31,6 +31,8 @@ DISK_CHECK_S = 1.0
 
 @dataclass
 class RecordSummary:
+    """What ``muqi record`` did: the bag, its duration, why it ended and per-device counts."""
+
     bag: str
     duration_s: float
     end_reason: str
@@ -44,11 +46,13 @@ class RecordSummary:
     messages: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        """The summary as a JSON-ready dict."""
         return asdict(self)
 
 
 class DiskWatchdog:
-    """Wraps a robot: reports it stopped once the free space under ``folder`` is below ``min_free_mb``."""
+    """Wraps a robot: reports it stopped once the free space under ``folder`` is below
+    ``min_free_mb`` MB."""
 
     def __init__(
         self,
@@ -66,12 +70,15 @@ class DiskWatchdog:
         self._event: list[Reading] = []
 
     def now(self) -> float:
+        """Mission time of the wrapped robot, s."""
         return self.robot.now()
 
     def command(self, v: float, w: float) -> None:
+        """Pass ``v`` m/s and ``w`` rad/s on, or zero once the disk is low."""
         self.robot.command(0.0, 0.0) if self.low else self.robot.command(v, w)
 
     def spin(self) -> list[Reading]:
+        """The wrapped robot's readings, plus the disk-low event once."""
         out = self.robot.spin()
         if self._event:
             out.extend(self._event)
@@ -84,6 +91,7 @@ class DiskWatchdog:
         return out + self.robot.drain()
 
     def stopped(self) -> bool:
+        """Whether the wrapped robot stopped or the disk is low (checked every ``DISK_CHECK_S``)."""
         t = time.monotonic()
         if not self.low and t >= self._next:
             self._next = t + DISK_CHECK_S
@@ -177,7 +185,7 @@ def record_mission(
             watched,
             follower,
             _Counting(),
-            duration_s,  # type: ignore[arg-type]
+            duration_s,
             config.sim.stop_at_route_end,
             progress,
             None,

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from muqi_graph import __version__
 from muqi_graph.config import MuqiConfig
@@ -19,7 +19,7 @@ from muqi_graph.errors import OutputError
 from muqi_graph.frontend.monitor import MissionMonitor
 from muqi_graph.frontend.polar import RouteFollower
 from muqi_graph.frontend.recorder import MissionRecorder
-from muqi_graph.hardware.interface import GroundTruthReading, OdomReading, RobotInterface
+from muqi_graph.hardware.interface import GroundTruthReading, OdomReading, Reading, RobotInterface
 from muqi_graph.io.route import Waypoint, to_odom_frame
 from muqi_graph.sim.simulated_robot import SimulatedRobot
 from muqi_graph.sim.world import World
@@ -51,6 +51,7 @@ class MissionSummary:
     )  # faults corrected on line (tilt re-references)
 
     def to_dict(self) -> dict[str, Any]:
+        """The summary as a JSON-ready dict."""
         return asdict(self)
 
 
@@ -71,10 +72,23 @@ def _world_to_start_frame(
     return c * dx + s * dy, -s * dx + c * dy, gt.yaw - yaw0
 
 
+class RouteRecorder(Protocol):
+    """What :func:`drive_route` writes to: a :class:`MissionRecorder`, or a wrapper of one."""
+
+    def event(self, t: float, kind: str, data: dict[str, Any] | None = None) -> None:
+        """Record a mission event ``kind`` at mission time ``t`` (s) with its JSON data."""
+
+    def command(self, t: float, v: float, w: float) -> None:
+        """Record the command sent at mission time ``t`` (s): ``v`` m/s, ``w`` rad/s."""
+
+    def record(self, reading: Reading) -> None:
+        """Record one reading the robot delivered."""
+
+
 def drive_route(
     robot: RobotInterface,
     follower: RouteFollower,
-    recorder: MissionRecorder,
+    recorder: RouteRecorder,
     duration_s: float,
     stop_at_route_end: bool,
     progress: Callable[[float], None] | None = None,

@@ -86,10 +86,12 @@ class KobukiDriver:
         self.commanded = (0.0, 0.0)
 
     def open(self) -> None:
+        """Open the serial port at the configured baud rate."""
         self._ser = open_port(self._factory, self.port_name, self.settings.baudrate, 0, "Kobuki")
         self._last_feedback = time.monotonic()
 
     def close(self) -> None:
+        """Stop the reader thread, command zero speed (best effort) and close the port."""
         self._stop_reader.set()
         if self._reader is not None:
             self._reader.join(timeout=1.0)
@@ -150,11 +152,13 @@ class KobukiDriver:
                 self._reconnect(str(exc))
 
     def stop(self) -> None:
+        """Command zero speed now."""
         with self._lock:
             self.commanded = (0.0, 0.0)
             self._send(0, 0)
 
     def clear_safety(self) -> None:
+        """Forget the last safety stop (bumper, cliff or wheel drop) so commands pass again."""
         self.safety = None
 
     # -- feedback ----------------------------------------------------------------------------
@@ -192,7 +196,8 @@ class KobukiDriver:
                 return
 
     def poll(self) -> list[OdomReading]:
-        """Odometry for every complete frame since the last call (read here, or by the reader thread)."""
+        """Odometry for every complete frame since the last call (read here, or by the reader
+        thread)."""
         if self._reader is not None:
             with self._lock:
                 out, self._queue = self._queue, []
@@ -210,7 +215,8 @@ class KobukiDriver:
         return self._process(data, time.monotonic(), self.clock())
 
     def _process(self, data: bytes, now: float, t: float) -> list[OdomReading]:
-        """Parse ``data`` received at host time ``now`` (mission time ``t``); safety and watchdog."""
+        """Parse ``data`` received at host time ``now`` (mission time ``t``); safety and
+        watchdog."""
         out: list[OdomReading] = []
         self.bytes_read += len(data)
         for payload in self.parser.feed(data) if data else []:
@@ -296,7 +302,8 @@ class KobukiDriver:
         attempt = reopen(open_and_stop, self.settings.reconnect_attempts)
         if attempt is None:
             raise DeviceError(
-                f"Kobuki {self.port_name}: lost ({why}); {self.settings.reconnect_attempts} reconnect attempts failed"
+                f"Kobuki {self.port_name}: lost ({why}); "
+                f"{self.settings.reconnect_attempts} reconnect attempts failed"
             )
         self.parser.reset()
         self._dev_ms = None  # the base may have rebooted: learn its clock offset again
@@ -307,6 +314,8 @@ class KobukiDriver:
         self._events.append(EventReading(self.clock(), kind, {"port": self.port_name, **data}))
 
     def take_events(self) -> list[EventReading]:
+        """Events (feedback lost or restored, disconnects, reconnects) since the last call, oldest
+        first."""
         with self._lock:
             out, self._events = self._events, []
         return out

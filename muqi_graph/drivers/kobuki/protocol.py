@@ -96,6 +96,7 @@ class BasicSensorData:
 
     @property
     def battery_v(self) -> float:
+        """Battery voltage, V (the field is in 0.1 V)."""
         return self.battery / 10.0
 
 
@@ -104,12 +105,14 @@ _INERTIA = struct.Struct("<hh3s")
 
 
 def decode_basic(data: bytes) -> BasicSensorData:
+    """Basic Sensor Data of its 15-byte sub-payload (without id and length)."""
     if len(data) != LEN_BASIC_SENSOR:
         raise ProtocolError(f"basic sensor data: {len(data)} bytes, expected {LEN_BASIC_SENSOR}")
     return BasicSensorData(*_BASIC.unpack(data))
 
 
 def encode_basic(d: BasicSensorData) -> bytes:
+    """Basic Sensor Data sub-payload with its id and length (emulator side)."""
     return bytes((ID_BASIC_SENSOR, LEN_BASIC_SENSOR)) + _BASIC.pack(
         d.timestamp_ms & 0xFFFF,
         d.bumper,
@@ -135,6 +138,7 @@ class Inertia:
 
 
 def decode_inertia(data: bytes) -> Inertia:
+    """Inertia (angle, rate in rad, rad/s) of its 7-byte sub-payload (without id and length)."""
     if len(data) != LEN_INERTIA:
         raise ProtocolError(f"inertia: {len(data)} bytes, expected {LEN_INERTIA}")
     a, r, _ = _INERTIA.unpack(data)
@@ -142,6 +146,8 @@ def decode_inertia(data: bytes) -> Inertia:
 
 
 def encode_inertia(angle: float, rate: float) -> bytes:
+    """Inertia sub-payload with its id and length of ``angle`` rad and ``rate`` rad/s (emulator
+    side)."""
     a = (math.degrees(angle) + 180.0) % 360.0 - 180.0
     r = max(-32768, min(32767, int(round(math.degrees(rate) * 100))))
     return bytes((ID_INERTIA, LEN_INERTIA)) + _INERTIA.pack(int(round(a * 100)), r, b"\0\0\0")
@@ -195,6 +201,7 @@ def encode_base_control(speed_mm: int, radius_mm: int) -> bytes:
 
 
 def decode_base_control(data: bytes) -> tuple[int, int]:
+    """(speed mm/s, radius mm) of a Base Control payload (emulator side)."""
     if len(data) != LEN_BASE_CONTROL:
         raise ProtocolError(f"base control: {len(data)} bytes, expected {LEN_BASE_CONTROL}")
     return struct.unpack("<hh", data)
@@ -211,9 +218,11 @@ class FrameParser:
         self.bad_frames = 0
 
     def reset(self) -> None:
+        """Drop the buffered bytes (after a reconnect)."""
         self._buf.clear()
 
     def feed(self, data: bytes) -> list[bytes]:
+        """Valid frame payloads (without header, length and checksum) completed by ``data``."""
         self._buf += data
         buf = self._buf
         out: list[bytes] = []

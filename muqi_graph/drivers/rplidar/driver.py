@@ -109,6 +109,7 @@ class RPLidarDriver:
         )
 
     def close(self) -> None:
+        """Stop the reader thread, stop the scan if one runs (best effort) and close the port."""
         self._stop_reader.set()
         if self._reader is not None:
             self._reader.join(timeout=1.0)
@@ -175,21 +176,26 @@ class RPLidarDriver:
                     return ev.payload
         raise DeviceError(
             f"RPLidar {self.port_name}: no answer to command 0x{cmd:02X} within "
-            f"{self.settings.response_timeout_s} s (wrong port or baud rate {self.settings.baudrate}?)"
+            f"{self.settings.response_timeout_s} s "
+            f"(wrong port or baud rate {self.settings.baudrate}?)"
         )
 
     def get_info(self) -> p.DeviceInfo:
+        """GET_INFO: model, firmware, hardware and serial number (kept in ``info``)."""
         self.info = p.decode_info(self.request(p.CMD_GET_INFO))
         return self.info
 
     def get_health(self) -> p.Health:
+        """GET_HEALTH: status and error code (kept in ``health``)."""
         self.health = p.decode_health(self.request(p.CMD_GET_HEALTH))
         return self.health
 
     def get_samplerate(self) -> tuple[int, int]:
+        """GET_SAMPLERATE: (standard, express) time per sample, microseconds."""
         return p.decode_samplerate(self.request(p.CMD_GET_SAMPLERATE))
 
     def get_acc_board_flag(self) -> int:
+        """GET_ACC_BOARD_FLAG: the accessory board's flags (bit 0: motor PWM control)."""
         return p.decode_acc_board_flag(self.request(p.CMD_GET_ACC_BOARD_FLAG, b"\0\0\0\0"))
 
     def stop(self) -> None:
@@ -411,7 +417,8 @@ class RPLidarDriver:
         if attempt is None:
             self._scanning = False
             raise DeviceError(
-                f"RPLidar {self.port_name}: lost ({why}); {self.settings.reconnect_attempts} reconnect attempts failed"
+                f"RPLidar {self.port_name}: lost ({why}); "
+                f"{self.settings.reconnect_attempts} reconnect attempts failed"
             )
         self.reconnects += 1
         self._event("lidar_reconnected", {"attempts": attempt})
@@ -421,5 +428,6 @@ class RPLidarDriver:
         self._events.append(EventReading(self.clock(), kind, {"port": self.port_name, **data}))
 
     def take_events(self) -> list[EventReading]:
+        """Events (health, restarts, disconnects, reconnects) since the last call, oldest first."""
         out, self._events = self._events, []
         return out

@@ -30,7 +30,8 @@ class Response:
 
 @dataclass(frozen=True)
 class Nodes:
-    """Consecutive legacy SCAN nodes (N, 4) [start, quality, angle deg cw, distance mm], received at ``t``.
+    """Consecutive legacy SCAN nodes (N, 4) [start, quality, angle deg cw, distance mm], received
+    at ``t``.
 
     ``contiguous`` is False when bytes were dropped between the previous node and these.
     """
@@ -67,7 +68,8 @@ class StreamParser:
         self.resyncs = 0  # times a scan stream lost and regained its alignment
 
     def expect(self, cmd: int) -> None:
-        """A request ``cmd`` was just sent: wait for its descriptor (or nothing, if it has no answer)."""
+        """A request ``cmd`` was just sent: wait for its descriptor (or nothing, if it has no
+        answer)."""
         self._expected = p.EXPECTED_ANSWER.get(cmd)
         self._state = "descriptor" if self._expected is not None else "idle"
         self._hunting = False
@@ -80,6 +82,7 @@ class StreamParser:
 
     @property
     def state(self) -> str:
+        """What the parser waits for: idle, descriptor, payload, nodes or capsules."""
         return self._state
 
     def _drop(self, n: int) -> None:

@@ -121,7 +121,8 @@ def decode_request(data: bytes) -> tuple[int, bytes, int]:
 
 
 def express_scan_request(working_mode: int = 0) -> bytes:
-    """EXPRESS_SCAN with its 5-byte payload: working mode u8 (0 = legacy express) + u16 + u16 reserved."""
+    """EXPRESS_SCAN with its 5-byte payload: working mode u8 (0 = legacy express) + u16 + u16
+    reserved."""
     return encode_request(CMD_EXPRESS_SCAN, struct.pack("<BHH", working_mode, 0, 0))
 
 
@@ -140,7 +141,8 @@ def acc_board_flag_request() -> bytes:
 # -- response descriptors ----------------------------------------------------------------------
 @dataclass(frozen=True)
 class Descriptor:
-    """A response descriptor: ``length`` bytes per response, ``mode`` single/multi, ``data_type``."""
+    """A response descriptor: ``length`` bytes per response, ``mode`` single/multi,
+    ``data_type``."""
 
     length: int
     mode: int
@@ -178,6 +180,7 @@ class DeviceInfo:
 
     @property
     def serial_hex(self) -> str:
+        """Serial number as upper-case hex (32 characters)."""
         return self.serial.hex().upper()
 
 
@@ -190,6 +193,7 @@ def decode_info(payload: bytes) -> DeviceInfo:
 
 
 def encode_info(info: DeviceInfo) -> bytes:
+    """GET_INFO response payload of ``info`` (emulator side)."""
     return bytes((info.model, info.firmware[1], info.firmware[0], info.hardware)) + info.serial[
         :16
     ].ljust(16, b"\0")
@@ -204,6 +208,7 @@ class Health:
 
     @property
     def name(self) -> str:
+        """Status name: good, warning or error."""
         return HEALTH_NAMES.get(self.status, f"unknown status {self.status}")
 
 
@@ -216,6 +221,7 @@ def decode_health(payload: bytes) -> Health:
 
 
 def encode_health(health: Health) -> bytes:
+    """GET_HEALTH response payload of ``health`` (emulator side)."""
     return struct.pack("<BH", health.status, health.error_code)
 
 
@@ -236,7 +242,8 @@ def decode_acc_board_flag(payload: bytes) -> int:
 # -- SCAN measurement nodes --------------------------------------------------------------------
 @dataclass(frozen=True)
 class ScanNode:
-    """One legacy SCAN sample: new turn flag, quality 0..63, angle deg (clockwise), distance mm (0 = none)."""
+    """One legacy SCAN sample: new turn flag, quality 0..63, angle deg (clockwise), distance mm
+    (0 = none)."""
 
     start: bool
     quality: int
@@ -263,6 +270,8 @@ def decode_node(data: bytes) -> ScanNode:
 
 
 def encode_node(start: bool, quality: int, angle_deg: float, distance_mm: float) -> bytes:
+    """Legacy SCAN node (5 bytes) of one sample: angle in degrees, distance in mm (emulator
+    side)."""
     s = 1 if start else 0
     angle_q6 = int(round(angle_deg * 64.0)) % (360 * 64)
     dist_q2 = min(int(round(distance_mm * 4.0)), 0xFFFF)
@@ -272,7 +281,8 @@ def encode_node(start: bool, quality: int, angle_deg: float, distance_mm: float)
 
 
 def decode_nodes(data: bytes) -> np.ndarray:
-    """Vectorised decode of whole, already checked nodes: (N, 4) float [start, quality, angle deg, mm]."""
+    """Vectorised decode of whole, already checked nodes: (N, 4) float [start, quality, angle deg,
+    mm]."""
     a = np.frombuffer(data, dtype=np.uint8).reshape(-1, NODE_LEN)
     start = (a[:, 0] & 1).astype(np.float64)
     quality = (a[:, 0] >> 2).astype(np.float64)
@@ -336,7 +346,8 @@ def decode_capsule(data: bytes) -> Capsule:
 def encode_capsule(
     start_angle_deg: float, new_scan: bool, distances_mm: np.ndarray, dtheta_q3: np.ndarray
 ) -> bytes:
-    """Bytes of one capsule (emulator side); 32 distances (mm, < 16384) and dtheta (0..63, q3 deg)."""
+    """Bytes of one capsule (emulator side); 32 distances (mm, < 16384) and dtheta (0..63, q3
+    deg)."""
     q6 = int(round(start_angle_deg * 64.0)) % (360 * 64)
     dist = np.clip(np.asarray(distances_mm, dtype=np.int64), 0, 0x3FFF)
     dth = np.asarray(dtheta_q3, dtype=np.int64) & 0x3F

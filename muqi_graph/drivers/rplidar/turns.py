@@ -122,7 +122,7 @@ class TurnAssembler:
         cuts = np.nonzero(prev - angles_deg > WRAP_DEG)[0]
         finished: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
         lo = 0
-        for c in list(cuts) + [angles_deg.size]:
+        for c in cuts.tolist() + [angles_deg.size]:
             if c > lo:
                 self._angles.append(angles_deg[lo:c])
                 self._dist.append(np.asarray(dist_mm[lo:c], dtype=np.float64))

@@ -7,11 +7,12 @@ soon as the clock reaches ``t``, so the true motion of every instant up to now i
 lidar emulator measures a sample (no extrapolation past the last step), and the Kobuki emulator
 reports the encoders and gyro of the step's start (:meth:`EmulatedMuqi.state_at`). The motion is
 kept as (t, x, y, yaw, v, w) segments, so the lidar emulator can place every beam at its own
-time. A blocked step (collision) presses the emulated bumper. The tilt follows the simulator's nodding schedule,
-starting when the lidar emulator receives its first scan request: the host starts its stepper
-then too (see :class:`muqi_graph.drivers.robot.HardwareRobot`), within the emulator's 2 ms tick.
-When the host's mock mount runs in the same process, :meth:`EmulatedMuqi.mount_step` can be
-given to it instead: the lidar then sees the mount at the angle of its last actual step.
+time. A blocked step (collision) presses the emulated bumper. The tilt follows the simulator's
+nodding schedule, starting when the lidar emulator receives its first scan request: the host
+starts its stepper then too (see :class:`muqi_graph.drivers.robot.HardwareRobot`), within the
+emulator's 2 ms tick. When the host's mock mount runs in the same process,
+:meth:`EmulatedMuqi.mount_step` can be given to it instead: the lidar then sees the mount at the
+angle of its last actual step.
 """
 
 from __future__ import annotations
@@ -61,8 +62,8 @@ class EmulatedMuqi:
             maxlen=int(KEEP_S / self.dt) + 2
         )
         self.truth: list[GroundTruthReading] = []  # every control step's true pose
-        # diagnostics (off unless a list is put here): per chunk the lidar emulator wrote, its samples'
-        # (times s, bearings rad, tilts rad, true poses (N, 3) x y yaw)
+        # diagnostics (off unless a list is put here): per chunk the lidar emulator wrote, its
+        # samples' (times s, bearings rad, tilts rad, true poses (N, 3) x y yaw)
         self.trace: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = None
         r = config.robot
         self._heights = COLLISION_HEIGHTS[
@@ -80,11 +81,14 @@ class EmulatedMuqi:
         self.mount_coupled = True
 
     def mount_step(self, t_monotonic: float, angle: float) -> None:
-        """A step of the coupled mount happened at host time ``t_monotonic``; now at ``angle`` rad."""
+        """A step of the coupled mount happened at host time ``t_monotonic``; now at ``angle``
+        rad."""
         self._mount_t.append(t_monotonic - self.t0_monotonic)
         self._mount_a.append(angle)
 
     def tilt_at(self, times: np.ndarray) -> np.ndarray:
+        """Mount tilt (rad) at mission ``times`` (s): the coupled mount's steps, else the
+        schedule."""
         if self.mount_coupled:
             n = len(self._mount_t)  # a snapshot: the stepper thread appends concurrently
             if n == 0:
@@ -98,6 +102,7 @@ class EmulatedMuqi:
         return self.tilt.angle_at(times)
 
     def command(self, v: float, w: float) -> None:
+        """Set the commanded velocity: ``v`` m/s, ``w`` rad/s."""
         self.cmd = (v, w)
 
     def _collides(self, x: float, y: float) -> bool:
@@ -148,14 +153,15 @@ class EmulatedMuqi:
         return np.stack([x, y, yaw], axis=1)
 
     def base_pose(self) -> tuple[float, float, float]:
+        """True base pose now: x m, y m, yaw rad in the world frame."""
         return self.base.x, self.base.y, self.base.yaw
 
     def measure(
         self, times: np.ndarray, bearings: np.ndarray, tilts: np.ndarray | None = None
     ) -> np.ndarray:
-        """Ranges (N,) float32 m of beams at ``times`` (s) and REP-103 bearings (rad) with the mount at
-        ``tilts`` (rad; default :meth:`tilt_at`); +inf no return, -inf closer than range_min (the
-        simulator's lidar model, noise and dropouts)."""
+        """Ranges (N,) float32 m of beams at ``times`` (s) and REP-103 bearings (rad) with the
+        mount at ``tilts`` (rad; default :meth:`tilt_at`); +inf no return, -inf closer than
+        range_min (the simulator's lidar model, noise and dropouts)."""
         poses = self.pose_at(times)
         if tilts is None:
             tilts = self.tilt_at(times)

@@ -24,6 +24,8 @@ BUMPER_HOLD_S = 0.2
 
 
 class KobukiEmulator:
+    """A Kobuki on a pty: answers Base Control with feedback frames from the emulated robot."""
+
     def __init__(self, core: EmulatedMuqi, port: PtyPort, faults: FaultPlan | None = None) -> None:
         self.core = core
         self.port = port
@@ -40,6 +42,8 @@ class KobukiEmulator:
         self._garbage = sorted(self.faults.base_garbage_at)
 
     def pump(self, now: float) -> None:
+        """Read the driver's commands and send the feedback frames due at ``now`` (s), with
+        faults."""
         f = self.faults
         if f.base_disconnect_at is not None and now >= f.base_disconnect_at:
             self.port.disconnect()

@@ -8,10 +8,10 @@ its node (SCAN) or its capsule of 32 samples (EXPRESS_SCAN) is complete. Distanc
 no return and closer than range_min are both 0 mm, as the device reports them.
 
 "As soon as" matters: the host stamps turns by reception time, so a capsule written late makes
-its turn's stamp late. Ray casting 32 samples takes about a millisecond, so the samples due in
-the next ``LOOKAHEAD_S`` are measured ahead of time (the emulated base's motion is known up to the
-end of the control step in progress) and written the moment they are due. A sample whose tilt
-changed in between (a coupled mount stepped) is measured again at write time.
+its turn's stamp late. Ray casting a capsule's samples takes time (docs/robot.md), so the samples
+due in the next ``LOOKAHEAD_S`` are measured ahead of time (the emulated base's motion is known up
+to the end of the control step in progress) and written the moment they are due. A sample whose
+tilt changed in between (a coupled mount stepped) is measured again at write time.
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ LOOKAHEAD_S = (
 
 
 class RPLidarEmulator:
+    """An RPLidar A2 on a pty: answers requests and streams scans of the emulated world."""
+
     def __init__(self, core: EmulatedMuqi, port: PtyPort, faults: FaultPlan | None = None) -> None:
         self.core = core
         self.port = port
@@ -56,7 +58,8 @@ class RPLidarEmulator:
         self._garbage_due = sorted(self.faults.lidar_garbage_at)
         self._disconnected_at: float | None = None
         self._stalled = False
-        # diagnostics (with core.trace on): (emulator time of the write, time of the last sample written)
+        # diagnostics (with core.trace on): (emulator time of the write, time of the last sample
+        # written)
         self.write_log: list[tuple[float, float]] = []
         if self.faults.lidar_stale_scan:
             self._begin("scan", 0.0, start_tilt=False)

@@ -15,6 +15,8 @@ from pathlib import Path
 
 
 class PtyPort:
+    """A pty behind the symlink ``link``; the emulator's end is ``master`` (non-blocking)."""
+
     def __init__(self, link: str | Path) -> None:
         self.link = Path(link)
         self.master = -1
@@ -24,6 +26,7 @@ class PtyPort:
         self.open()
 
     def open(self) -> None:
+        """Make a new raw pty and point the link at its slave (atomically)."""
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
         os.set_blocking(self.master, False)
@@ -36,9 +39,11 @@ class PtyPort:
 
     @property
     def slave_name(self) -> str:
+        """Device path of the pty the link points at (``/dev/pts/N``)."""
         return os.readlink(self.link)
 
     def disconnect(self) -> None:
+        """Close both ends, as an unplugged USB device (the driver's reads fail)."""
         if not self.connected:
             return
         for fd in (self.master, self._slave):
@@ -51,9 +56,12 @@ class PtyPort:
             self.link.unlink()
 
     def close(self) -> None:
+        """Close the port (same as :meth:`disconnect`)."""
         self.disconnect()
 
     def write(self, data: bytes) -> None:
+        """Write ``data`` to the driver; bytes that do not fit the pty buffer are counted as
+        dropped."""
         if not self.connected or not data:
             return
         try:
@@ -65,6 +73,7 @@ class PtyPort:
         self.dropped_bytes += len(data) - n
 
     def read(self) -> bytes:
+        """Bytes the driver wrote (up to 4096), empty when none or disconnected."""
         if not self.connected:
             return b""
         try:

@@ -46,16 +46,20 @@ class EmulatorSet:
 
     @property
     def lidar_path(self) -> str:
+        """Path of the lidar's pty link."""
         return str(self.folder / "lidar")
 
     @property
     def base_path(self) -> str:
+        """Path of the base's pty link."""
         return str(self.folder / "base")
 
     def now(self) -> float:
+        """Emulator time, s since :meth:`start`."""
         return time.monotonic() - self.t0_monotonic
 
     def step(self, now: float) -> None:
+        """Advance the emulated robot to ``now`` (s) and serve both devices."""
         with self.core.lock:
             self.core.advance_to(now)
             self.base.pump(now)
@@ -84,6 +88,7 @@ class EmulatorSet:
         return self
 
     def stop(self) -> None:
+        """Stop serving and close both ports."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
@@ -91,7 +96,8 @@ class EmulatorSet:
         self.base_port.close()
 
     def write_truth(self, path: str | Path) -> Path:
-        """The true trajectory as TUM text (host monotonic time, x y z qx qy qz qw), for evaluation."""
+        """The true trajectory as TUM text (host monotonic time, x y z qx qy qz qw), for
+        evaluation."""
         import math
 
         path = Path(path)
@@ -105,6 +111,8 @@ class EmulatorSet:
         return path
 
     def summary(self) -> dict:
+        """JSON-ready counts of what happened: requests, frames, commands, collisions, dropped
+        bytes."""
         return {
             "lidar_requests": [f"0x{c:02X}" for c in self.lidar.requests],
             "base_frames": self.base.frames_sent,
@@ -115,4 +123,5 @@ class EmulatorSet:
         }
 
     def summary_json(self) -> str:
+        """The :meth:`summary` as JSON text."""
         return json.dumps(self.summary())
