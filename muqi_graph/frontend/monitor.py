@@ -1,4 +1,4 @@
-"""Online fault handling of a survey mission: stop while a survey sensor fails, go on when it is back.
+"""Online fault handling of a survey mission: stop while a sensor fails, go on when it is back.
 
 A route mission records what the offline side needs; driving on while the lidar is silent or the
 nodding mount is jammed leaves a hole in the survey that no processing can fill, and driving
@@ -58,7 +58,7 @@ class MissionMonitor:
     _stopped_for: str | None = None
 
     def observe(self, reading: object) -> None:
-        """Take note of a reading from the robot (scans, tilt, re-reference events; others are ignored)."""
+        """Note a reading from the robot (scans, tilt, re-reference events; others are ignored)."""
         if isinstance(reading, EventReading):
             if reading.kind == "tilt_rereferenced":
                 self.recoveries[reading.kind] = self.recoveries.get(reading.kind, 0) + 1
@@ -72,7 +72,7 @@ class MissionMonitor:
                 self._last_tilt_change_t = reading.t
 
     def fault(self, t: float) -> str | None:
-        """The reason to stop at time ``t`` (s), or None. Checks start once the sensor has spoken."""
+        """Reason to stop at time ``t`` (s), or None; checks start once the sensor has spoken."""
         if self._last_scan_t is not None and t - self._last_scan_t > self.scan_timeout_s:
             return LIDAR_SILENT
         if (

@@ -40,7 +40,7 @@ def polar_command(
     robot: RobotConfig,
     speed_limit: float | None = None,
 ) -> tuple[float, float]:
-    """(v m/s, w rad/s) that drive ``pose`` (x, y, yaw) toward ``goal`` (x, y, yaw), both in one frame."""
+    """(v m/s, w rad/s) that drive ``pose`` (x, y, yaw) toward ``goal`` (x, y, yaw), one frame."""
     dx, dy = goal[0] - pose[0], goal[1] - pose[1]
     rho = math.hypot(dx, dy)
     limit = ctrl.cruise_speed if speed_limit is None else speed_limit

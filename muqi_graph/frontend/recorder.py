@@ -51,7 +51,7 @@ ZERO_COV = (0.0,) * 36
 
 
 class MissionRecorder:
-    """Writes readings into a bag as they arrive; closes the bag whole or leaves a repairable partial.
+    """Writes readings into a bag as they arrive; closes it whole or leaves a repairable partial.
 
     Args:
         config: resolved configuration (topics, rates, extrinsics); recorded in the start event.
@@ -100,10 +100,11 @@ class MissionRecorder:
         """The mount's extrinsics on /tf_static."""
         tilt = self.config.tilt
         stamp = self.ns(t)
+        mx, my, mz = tilt.motor_offset
         msg = rm.tf_message(
             [
                 rm.transform_stamped(
-                    stamp, FRAME_BASE, FRAME_MOTOR, tuple(tilt.motor_offset), (0.0, 0.0, 0.0, 1.0)
+                    stamp, FRAME_BASE, FRAME_MOTOR, (mx, my, mz), (0.0, 0.0, 0.0, 1.0)
                 ),
                 rm.transform_stamped(
                     stamp,
@@ -206,5 +207,5 @@ class MissionRecorder:
             self._last_flush = log_t
 
     def close(self) -> Path:
-        """Finish the bag, with the resolved ``config.yaml`` beside its data, and move it into place."""
+        """Finish the bag, with the resolved ``config.yaml`` beside its data; move it into place."""
         return self.writer.close({"config.yaml": self.config.to_yaml()})

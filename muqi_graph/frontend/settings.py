@@ -10,7 +10,7 @@ from muqi_graph.hardware.settings import Section
 
 
 class ControllerConfig(Section):
-    """Polar (Siegwart) controller: v = k_rho rho, w = k_alpha alpha + k_beta beta (thesis 2.2.2)."""
+    """Siegwart polar controller: v = k_rho rho, w = k_alpha alpha + k_beta beta; thesis 2.2.2."""
 
     k_rho: float = Field(1.0, gt=0)
     k_alpha: float = Field(3.0, gt=0)
@@ -18,8 +18,8 @@ class ControllerConfig(Section):
     cruise_speed: float = Field(
         0.1,
         gt=0,
-        description="speed limit while following a survey route, m/s; 0.1 so the "
-        "nodding lidar samples a drift's walls densely (the thesis drove at 0.3; see bench/recon_accuracy.py)",
+        description="speed limit on a survey route, m/s; 0.1 so the nodding lidar samples a "
+        "drift's walls densely (the thesis drove at 0.3; see bench/recon_accuracy.py)",
     )
     waypoint_tolerance: float = Field(
         0.15, gt=0, description="distance at which a pass-through waypoint counts as reached, m"
@@ -28,8 +28,8 @@ class ControllerConfig(Section):
     heading_tolerance_deg: float = Field(1.0, gt=0, description="final heading tolerance, deg")
     pose_source: Literal["ground_truth", "odometry"] = Field(
         "ground_truth",
-        description="what the route follower steers on in simulation: ground_truth stands in for the "
-        "localisation of the PF SLAM; odometry drives blind on the wheels (and drifts into walls)",
+        description="what the route follower steers on in simulation: ground_truth (stands in "
+        "for the PF SLAM's pose) or odometry (blind on the wheels, drifts into walls)",
     )
     stop_on_sensor_fault: bool = Field(
         True,
@@ -68,5 +68,6 @@ class RecorderConfig(Section):
     start_time_ns: int = Field(
         1_767_225_600_000_000_000,
         ge=0,
-        description="stamp of mission time 0 in the bag, ns since the epoch (fixed so the same seed gives the same bag)",
+        description="stamp of mission time 0 in the bag, ns since the epoch (fixed so the same "
+        "seed gives the same bag)",
     )

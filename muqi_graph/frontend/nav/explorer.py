@@ -1,4 +1,6 @@
-"""The explorer: frontier (or the thesis' random) goals on the PF map, driven by the navigator, home at the end.
+"""The explorer: frontier (or the thesis' random) goals on the PF map, driven by the navigator.
+
+It drives home at the end.
 
 The closed loop, one control period at a time, against any
 :class:`~muqi_graph.hardware.interface.RobotInterface` (simulated or real)::
@@ -32,7 +34,13 @@ import numpy as np
 
 from muqi_graph.config import MuqiConfig
 from muqi_graph.frontend.monitor import MissionMonitor
-from muqi_graph.frontend.nav.frontier import Frontiers, find_frontiers, geodesic, random_goal
+from muqi_graph.frontend.nav.frontier import (
+    Frontiers,
+    Geodesic,
+    find_frontiers,
+    geodesic,
+    random_goal,
+)
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, path_waypoints
 from muqi_graph.frontend.nav.navigator import Navigator
 from muqi_graph.frontend.nav.potential_field import Obstacles
@@ -41,21 +49,27 @@ from muqi_graph.frontend.pf.online import OnlineSlam
 from muqi_graph.hardware.interface import OdomReading, Reading, RobotInterface
 
 EXCLUDE_RADIUS = 0.5  # m around a failed or exhausted goal
-RETURN_TIME_FACTOR = 1.5  # the way home takes this times its geodesic cost at the open speed (slowdowns near walls, turns)
+# the way home takes this times its geodesic cost at the open speed (slowdowns near walls, turns)
+RETURN_TIME_FACTOR = 1.5
 
 
 class ExplorerHooks:
     """Callbacks of the loop (all optional): what a recorder or a bench wants to see."""
 
-    def reading(self, reading: Reading) -> None: ...
+    def reading(self, reading: Reading) -> None:
+        """Called with every reading the robot delivered, before the SLAM sees it."""
 
-    def command(self, t: float, v: float, w: float) -> None: ...
+    def command(self, t: float, v: float, w: float) -> None:
+        """Called with every command sent at mission time ``t`` (s): ``v`` m/s, ``w`` rad/s."""
 
-    def scan_update(self, t: float, slam: OnlineSlam) -> None: ...
+    def scan_update(self, t: float, slam: OnlineSlam) -> None:
+        """Called after the SLAM integrated a scan at mission time ``t`` (s)."""
 
-    def map_update(self, t: float, slam: OnlineSlam) -> None: ...
+    def map_update(self, t: float, slam: OnlineSlam) -> None:
+        """Called every ``nav.map_period_s`` (mission time ``t``, s) with the SLAM and its map."""
 
-    def event(self, t: float, kind: str, data: dict) -> None: ...
+    def event(self, t: float, kind: str, data: dict) -> None:
+        """Called with a mission event ``kind`` (goal, blocked, return, ...) and its JSON data."""
 
 
 @dataclass
@@ -86,7 +100,9 @@ class ExplorationResult:
 
 
 class Explorer:
-    """Runs the closed loop. ``cfg.nav`` selects the strategy and budgets; ``seed`` the random goals.
+    """Runs the closed loop.
+
+    ``cfg.nav`` selects the strategy and budgets; ``seed`` the random goals.
 
     Args:
         config: resolved configuration.
@@ -140,25 +156,26 @@ class Explorer:
             m |= (xs - ex) ** 2 + (ys - ey) ** 2 < EXCLUDE_RADIUS**2
         return m
 
-    def _frontiers(self, grid: PlanGrid, pose) -> tuple[Frontiers | None, object]:
+    def _frontiers(self, grid: PlanGrid, pose) -> tuple[Frontiers, Geodesic] | None:
         s = grid.nearest_traversable(pose[0], pose[1], 0.8) or grid.nearest_traversable(
             pose[0], pose[1], 2.0
         )
         if s is None:
-            return None, None
+            return None
         geo = geodesic(grid, s)
         return find_frontiers(grid, geo, self.cfg, self._excluded_mask(grid)), geo
 
     def _choose(self, t: float, pose) -> None:
         """Pick the next goal and route, or switch to ``return``."""
         grid = self.slam.plan_grid(t, 0.0)
-        fr, geo = self._frontiers(grid, pose)
+        found = self._frontiers(grid, pose)
         self._last_plan = t
-        if fr is None:
+        if found is None:
             # no traversable cell near the robot (a first map too small, or a space narrower than
             # the inflated robot): nothing can be planned; go home
             self._start_return(t, pose, "no traversable space around the robot")
             return
+        fr, geo = found
         if not len(fr):
             self._start_return(t, pose, "no reachable frontier left")
             return
@@ -168,6 +185,7 @@ class Explorer:
             cell = random_goal(grid, geo, self.cfg, self.rng)
             if cell is None:
                 cell = fr.best()
+        assert cell is not None  # fr holds at least one frontier cell
         path = geo.path_to(cell)
         if path is None:
             self._start_return(t, pose, "no path")
@@ -183,7 +201,8 @@ class Explorer:
                 return
         wps = path_waypoints(grid, path, self.cfg.waypoint_spacing)
         if not wps:
-            self.excluded.append(tuple(float(v) for v in grid.center(*cell)))
+            cx, cy = grid.center(*cell)
+            self.excluded.append((float(cx), float(cy)))
             return
         self.goal = wps[-1]
         self.goals += 1
@@ -256,6 +275,7 @@ class Explorer:
 
     @property
     def loop_closures(self) -> int:
+        """Online loop closures that corrected the map so far (the SLAM's map revision)."""
         return self.slam.map_revision
 
     def _known_area(self) -> float:
@@ -266,6 +286,13 @@ class Explorer:
     def run(
         self, robot: RobotInterface, progress: Callable[[float, float, float], None] | None = None
     ) -> ExplorationResult:
+        """Explore with ``robot`` until the mission is done or ``max_duration_s`` is reached.
+
+        Args:
+            robot: the robot (simulated or real) to read and command.
+            progress: optional callback every ``map_period_s``: mission time s, known area m^2,
+                odometry distance m.
+        """
         cfg = self.cfg
         reason = "max duration reached"
         self._return_reason = ""
@@ -310,9 +337,9 @@ class Explorer:
                         ):
                             self._choose(t, pose)
                         elif self.cfg.strategy == "random":
-                            fr, _ = self._frontiers(self.slam.plan_grid(t), pose)
+                            found = self._frontiers(self.slam.plan_grid(t), pose)
                             self._last_plan = t
-                            if fr is not None and not len(fr):
+                            if found is not None and not len(found[0]):
                                 self._start_return(t, pose, "no reachable frontier left")
                 if self.state == "return" and self.nav.blocked:
                     # replan home from here
@@ -401,8 +428,10 @@ class Explorer:
 
 
 def _map_obstacles_near(grid: PlanGrid, pose, radius: float) -> np.ndarray:
-    """Centres (M, 2) of the grid's occupied cells within ``radius`` m of the pose (x, y, ...), map frame;
-    only the window around the pose is searched, not the whole grid."""
+    """Centres (M, 2) of the grid's occupied cells within ``radius`` m of the pose, map frame, m.
+
+    ``pose`` is (x, y, ...); only the window around the pose is searched, not the whole grid.
+    """
     r0, c0 = grid.cell_of(pose[0], pose[1])
     k = int(math.ceil(radius / grid.cell)) + 1
     ra, rb = max(r0 - k, 0), min(r0 + k + 1, grid.shape[0])

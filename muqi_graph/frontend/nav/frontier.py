@@ -32,7 +32,10 @@ _EIGHT = np.ones((3, 3), bool)
 
 @dataclass
 class Geodesic:
-    """Distances (m, inf = unreachable) from the robot's cell over traversable cells, with predecessors."""
+    """Distances (m, inf = unreachable) from the robot's cell over traversable cells.
+
+    ``pred`` holds the Dijkstra predecessors, so :meth:`path_to` can walk a path back.
+    """
 
     dist: np.ndarray  # (H, W)
     pred: np.ndarray  # (H*W,) flat predecessor index, -9999 = none
@@ -112,6 +115,7 @@ class Frontiers:
         return len(self.cells)
 
     def best(self) -> tuple[int, int] | None:
+        """(row, col) of the highest-scoring frontier cell, or None when there are none."""
         if not len(self.cells):
             return None
         j = int(np.argmax(self.scores))
@@ -121,7 +125,10 @@ class Frontiers:
 def find_frontiers(
     grid: PlanGrid, geo: Geodesic, cfg: NavConfig, excluded: np.ndarray | None = None
 ) -> Frontiers:
-    """Reachable frontier cells, scored (see module doc). ``excluded``: (H, W) bool of cells not to use."""
+    """Reachable frontier cells, scored (see module doc).
+
+    ``excluded``: (H, W) bool of cells not to use.
+    """
     reach = np.isfinite(geo.dist)
     unknown = ~grid.known
     near_unknown = ndimage.binary_dilation(unknown, structure=_EIGHT)
@@ -172,7 +179,7 @@ def unknown_area_near(
 def random_goal(
     grid: PlanGrid, geo: Geodesic, cfg: NavConfig, rng: np.random.Generator
 ) -> tuple[int, int] | None:
-    """The thesis' strategy: a random reachable known-free cell at least ``random_min_distance`` away."""
+    """The thesis' strategy: a random reachable free cell at least ``random_min_distance`` away."""
     reach = np.isfinite(geo.dist) & (geo.dist >= cfg.random_min_distance)
     rr, cc = np.nonzero(reach)
     if rr.size == 0:

@@ -31,6 +31,8 @@ _NEIGHBOURS = [
 
 @dataclass
 class PlanGrid:
+    """Planning grid: (H, W) masks of the cell classes and the clearance (m) of every cell."""
+
     free: np.ndarray  # (H, W) bool
     occupied: np.ndarray  # (H, W) bool
     known: np.ndarray  # (H, W) bool
@@ -42,6 +44,7 @@ class PlanGrid:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """(H, W) = (rows along y, cols along x)."""
         return self.free.shape
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
@@ -57,12 +60,13 @@ class PlanGrid:
         ) * self.cell
 
     def inside(self, r: int, c: int) -> bool:
+        """True when cell (row, col) lies on the grid."""
         return 0 <= r < self.shape[0] and 0 <= c < self.shape[1]
 
     def nearest_traversable(
         self, x: float, y: float, max_dist: float = 1.0, mask: np.ndarray | None = None
     ) -> tuple[int, int] | None:
-        """The traversable cell (within ``mask`` if given) nearest to (x, y), within ``max_dist`` m."""
+        """Traversable cell (within ``mask`` if given) nearest to (x, y), within ``max_dist`` m."""
         ok = self.traversable if mask is None else (self.traversable & mask)
         r0, c0 = self.cell_of(x, y)
         k = int(math.ceil(max_dist / self.cell))
@@ -137,7 +141,7 @@ def build_plan_grid(
 
 
 def reachable_from(grid: PlanGrid, start: tuple[int, int]) -> np.ndarray:
-    """Traversable cells 8-connected to ``start`` (bool (H, W)); empty if start is not traversable."""
+    """Traversable cells 8-connected to ``start``, bool (H, W); empty if it is not traversable."""
     out = np.zeros(grid.shape, bool)
     if not grid.inside(*start) or not grid.traversable[start]:
         return out
@@ -240,7 +244,7 @@ def path_waypoints(
             j -= 1
         out.append(path[j])
         i = j
-    return [tuple(float(v) for v in grid.center(r, c)) for r, c in out]
+    return [(float(x), float(y)) for x, y in (grid.center(r, c) for r, c in out)]
 
 
 def path_length(grid: PlanGrid, path: list[tuple[int, int]]) -> float:

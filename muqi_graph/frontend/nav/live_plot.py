@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 from types import SimpleNamespace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +22,11 @@ from muqi_graph.errors import OutputError
 from muqi_graph.frontend.nav.explorer import ExplorerHooks
 from muqi_graph.frontend.pf.run import map_image
 from muqi_graph.io.atomic import atomic_path
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from muqi_graph.frontend.pf.online import OnlineSlam
 
 
 class LivePlot(ExplorerHooks):
@@ -41,7 +47,7 @@ class LivePlot(ExplorerHooks):
         self.frames: list[Path] = []
         self._last = -math.inf
         self._path: list[tuple[float, float]] = []
-        self._fig = None
+        self._fig: Figure | None = None
         if self.folder is not None:
             try:
                 self.folder.mkdir(parents=True, exist_ok=True)
@@ -50,11 +56,13 @@ class LivePlot(ExplorerHooks):
                     f"{self.folder}: cannot create the plot folder: {exc.strerror or exc}"
                 ) from None
 
-    def scan_update(self, t: float, slam) -> None:
+    def scan_update(self, t: float, slam: OnlineSlam) -> None:
+        """Append the SLAM's pose (x, y) m, map frame, to the drawn path."""
         x, y, _ = slam.pose()
         self._path.append((x, y))
 
-    def map_update(self, t: float, slam) -> None:
+    def map_update(self, t: float, slam: OnlineSlam) -> None:
+        """Render a frame (file and/or window) when ``period_s`` has passed since the last one."""
         if t - self._last < self.period_s:
             return
         self._last = t
@@ -64,7 +72,7 @@ class LivePlot(ExplorerHooks):
         if self.window:
             self._show(t, img)
 
-    def render(self, slam) -> np.ndarray:
+    def render(self, slam: OnlineSlam) -> np.ndarray:
         """RGB image (H, W, 3) uint8 of the map with the path and the robot, row 0 = top."""
         from PIL import Image, ImageDraw
 
@@ -72,7 +80,7 @@ class LivePlot(ExplorerHooks):
         gray, ox, oy = map_image(SimpleNamespace(maps=slam.pf.maps, best=slam.pf.best()), cfg)
         H, W = gray.shape
         s = self.scale
-        im = Image.fromarray(gray).convert("RGB").resize((W * s, H * s), Image.NEAREST)
+        im = Image.fromarray(gray).convert("RGB").resize((W * s, H * s), Image.Resampling.NEAREST)
         draw = ImageDraw.Draw(im)
 
         def px(x: float, y: float) -> tuple[float, float]:
@@ -94,6 +102,7 @@ class LivePlot(ExplorerHooks):
     def _write(self, t: float, img: np.ndarray) -> None:
         from PIL import Image
 
+        assert self.folder is not None  # frames are written only with a folder
         path = self.folder / f"frame_{int(round(t * 10)):05d}.png"
         try:
             with atomic_path(path) as tmp:

@@ -1,4 +1,4 @@
-"""Driving a list of waypoints with the potential field and the polar controller; A* out of local minima.
+"""Driving waypoints with the potential field and the polar controller; A* out of local minima.
 
 Every navigation step (one per scan, ~10 Hz) the potential field (:mod:`.potential_field`) takes
 one step from the robot toward the current waypoint over the obstacles of the current scan and
@@ -81,13 +81,16 @@ class Navigator:
 
     @property
     def done(self) -> bool:
+        """True when the route is finished (or none was set)."""
         return self.status.mode in ("done", "idle")
 
     @property
     def blocked(self) -> bool:
+        """True when the route was given up: no path out of a local minimum, or stuck on it."""
         return self.status.mode == "blocked"
 
     def stop(self) -> None:
+        """Drop the route and the intermediate goal; :meth:`command` gives (0, 0) until the next."""
         self.waypoints = []
         self.status.mode = "idle"
         self._target = None
@@ -131,7 +134,8 @@ class Navigator:
                     self._target = None
                 return
         goal = (wx, wy)
-        progress_dist = dist  # what must shrink: the distance to the waypoint, or what is left of the escape path
+        # what must shrink: the distance to the waypoint, or what is left of the escape path
+        progress_dist = dist
         if self._escape is not None:
             goal = self._carrot(x, y)
             if self._escape is not None:
@@ -140,7 +144,8 @@ class Navigator:
         st.step = step
         # local-minimum test
         self._history.append((t, progress_dist))
-        # on the escape path the robot may first have to turn round and back out slowly: twice the window
+        # on the escape path the robot may first have to turn round and back out slowly: twice the
+        # window
         window = cfg.stall_window_s * (2.0 if self._escape is not None else 1.0)
         while self._history and t - self._history[0][0] > window:
             self._history.popleft()
@@ -191,7 +196,8 @@ class Navigator:
         return list(zip(xs.tolist(), ys.tolist())) + [b]
 
     def _carrot(self, x: float, y: float) -> tuple[float, float]:
-        """The point ``escape_lookahead`` m along the escape path past its point nearest to (x, y)."""
+        """The point ``escape_lookahead`` m along the escape path past its point nearest (x, y)."""
+        assert self._escape is not None  # only called on an escape path
         p = np.asarray(self._escape)
         j = int(np.argmin(np.hypot(p[:, 0] - x, p[:, 1] - y)))
         # drop what is behind
@@ -209,12 +215,13 @@ class Navigator:
 
     # -- control -----------------------------------------------------------------------------
     def command(self, pose: tuple[float, float, float]) -> tuple[float, float]:
-        """(v, w) toward the current intermediate goal with the polar controller; (0, 0) without one."""
+        """(v, w) toward the intermediate goal with the polar controller; (0, 0) without one."""
         if self._target is None:
             return 0.0, 0.0
         if self.status.mode == "settle":
             return polar_command(pose, self._target, self.ctrl, self.robot, speed_limit=self._speed)
-        # pass-through target: aim at it, no final heading (as RouteFollower does for pass-through waypoints)
+        # pass-through target: aim at it, no final heading (as RouteFollower does for pass-through
+        # waypoints)
         tx, ty, th = self._target
         ctrl = self.ctrl
         if math.hypot(tx - pose[0], ty - pose[1]) < ctrl.goal_tolerance:

@@ -49,7 +49,7 @@ class Obstacles:
         return len(self.sets)
 
     def nearest(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per obstacle: distances D (K, M) and nearest points (K, M, 2) of query points q (M, 2)."""
+        """Per obstacle: distances D (K, M) and nearest points (K, M, 2) of query points (M, 2)."""
         q = np.atleast_2d(q)
         if not self.trees:
             return np.full((0, len(q)), np.inf), np.zeros((0, len(q), 2))
@@ -81,7 +81,10 @@ def attractive_gradient(q: np.ndarray, goal: np.ndarray, zeta: float) -> np.ndar
 def repulsive_potential(
     q: np.ndarray, obstacles: Obstacles, eta: float, q_star: float
 ) -> np.ndarray:
-    """Eq. 2.6 summed over the obstacles, at points q (M, 2) -> (M,). Inside an obstacle point (D = 0): inf."""
+    """Eq. 2.6 summed over the obstacles, at points q (M, 2) -> (M,).
+
+    Inside an obstacle point (D = 0): inf.
+    """
     d, _ = obstacles.nearest(q)
     with np.errstate(divide="ignore"):
         u = np.where(d <= q_star, 0.5 * eta * (1.0 / d - 1.0 / q_star) ** 2, 0.0)
@@ -133,6 +136,7 @@ class FieldStep:
 
     @property
     def gradient_norm(self) -> float:
+        """|grad U| at q (a vanishing one away from the waypoint marks a local minimum)."""
         return float(np.hypot(*self.gradient))
 
 

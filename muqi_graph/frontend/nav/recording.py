@@ -55,17 +55,21 @@ class ExplorationRecorder(MissionRecorder, ExplorerHooks):
 
     # -- ExplorerHooks -------------------------------------------------------------------------
     def reading(self, reading: Reading) -> None:
+        """Record every robot reading on its topic, as a route mission does."""
         self.record(reading)
 
     def command(
         self, t: float, v: float, w: float
     ) -> None:  # same signature as MissionRecorder.command
+        """Record the command sent at ``t`` (``v`` m/s, ``w`` rad/s) on the command topic."""
         super().command(t, v, w)
 
     def event(self, t: float, kind: str, data: dict | None = None) -> None:
+        """Record an explorer event (goal, loop closure, stop, ...) as JSON on the events topic."""
         super().event(t, kind, data)
 
     def scan_update(self, t: float, slam: OnlineSlam) -> None:
+        """Write the PF pose with its covariance (frame map) and ``map -> odom`` on /tf at ``t``."""
         x, y, yaw = slam.pose()
         cov = slam.covariance()
         c36 = np.zeros(36)
@@ -93,6 +97,7 @@ class ExplorationRecorder(MissionRecorder, ExplorerHooks):
         )
 
     def map_update(self, t: float, slam: OnlineSlam) -> None:
+        """Write the best particle's map as an OccupancyGrid (frame map) at mission time ``t``."""
         lo, x0, y0 = slam.dense_map()
         ts = rm._t
         stamp = self.ns(t)

@@ -31,7 +31,10 @@ class SafetyWatchdog:
         """(v, w, reason): the command to send and why it was cut (None = untouched).
 
         Args:
-            t: now, s; last_scan_t: receipt time of the last scan, s.
+            t: now, s.
+            last_scan_t: receipt time of the last scan, s.
+            v: commanded linear velocity, m/s.
+            w: commanded angular velocity, rad/s (never cut by an obstacle: the robot is round).
             points_base: (M, 2) obstacle points in base_link, m (None = none known).
         """
         if t - last_scan_t > self.scan_timeout_s:

@@ -13,11 +13,12 @@ Each particle is a robot pose, a path (a node of a shared ancestry tree) and an 
 3. the scan is inserted into every particle's map at its new pose.
 
 The first scan is inserted once and shared by all particles; so is every
-``stationary_start_every``-th scan until the robot first moves (its pose is exactly the start pose). Scans between updates are not
-used by the filter; the trajectory gives them the best particle's pose at the last update
-composed with the odometry motion since. The best particle is the one with the highest weight
-after the last update; on ties (all weights are equal after resampling) the one whose path has
-the highest log-weight summed over all updates (gmapping's ``weightSum``), not an arbitrary copy.
+``stationary_start_every``-th scan until the robot first moves (its pose is exactly the start
+pose). Scans between updates are not used by the filter; the trajectory gives them the best
+particle's pose at the last update composed with the odometry motion since. The best particle is
+the one with the highest weight after the last update; on ties (all weights are equal after
+resampling) the one whose path has the highest log-weight summed over all updates (gmapping's
+``weightSum``), not an arbitrary copy.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol, cast
 
 import numpy as np
 
@@ -36,7 +38,29 @@ from muqi_graph.geometry import wrap_angle
 from muqi_graph.io.carmen import LaserScans
 
 
+class ScanSource(Protocol):
+    """What the filter reads of its scans outside :meth:`ParticleFilter._beams`: a CARMEN log's
+    :class:`LaserScans`, or the online side's store of virtual scans."""
+
+    @property
+    def t(self) -> np.ndarray:
+        """Timestamps (N,) of the scans, s."""
+
+    @property
+    def odom_pose(self) -> np.ndarray:
+        """Odometry poses (N, 3) (x m, y m, yaw rad) of the robot at the scans."""
+
+    def __len__(self) -> int: ...
+
+    def laser_offset(self, i: int = 0) -> np.ndarray:
+        """Pose (3,) (x m, y m, yaw rad) of the laser in the base frame at scan i."""
+
+    def angles(self, i: int = 0) -> np.ndarray:
+        """Beam bearings (B,) of scan i in the laser frame, rad."""
+
+
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar pose a * b (x, y, yaw): pose b, given in a's frame, in a's parent frame."""
     c, s = math.cos(a[2]), math.sin(a[2])
     return np.array(
         [
@@ -79,6 +103,8 @@ def low_variance_resample(w: np.ndarray, u0: float) -> np.ndarray:
 
 @dataclass
 class PFResult:
+    """A finished run: the trajectory of every scan, the updates, and the particles' maps."""
+
     t: np.ndarray  # (N,) scan timestamps
     poses: np.ndarray  # (N, 3) best particle's pose at every scan
     update_scans: np.ndarray  # indices of the scans that were filter updates
@@ -88,7 +114,9 @@ class PFResult:
 
 
 class ParticleFilter:
-    def __init__(self, cfg: PFConfig, scans: LaserScans) -> None:
+    """The filter over a log's ``scans`` (see module doc); :meth:`step` takes them one by one."""
+
+    def __init__(self, cfg: PFConfig, scans: ScanSource) -> None:
         self.cfg = cfg
         self.scans = scans
         self.P = cfg.particles
@@ -124,10 +152,11 @@ class ParticleFilter:
     # -- beams -------------------------------------------------------------------------------
     def _beams(self, i: int) -> dict:
         cfg = self.cfg
-        r = self.scans.ranges[i].astype(np.float64)
-        a = self.scans.start_angle[i] + self.scans.resolution[i] * np.arange(r.size) + self.lot
+        scans = cast(LaserScans, self.scans)  # the beams of a log; subclasses read other sources
+        r = scans.ranges[i].astype(np.float64)
+        a = scans.start_angle[i] + scans.resolution[i] * np.arange(r.size) + self.lot
         ca, sa = np.cos(a), np.sin(a)
-        valid = np.isfinite(r) & (r > cfg.match_min_range) & (r < self.scans.max_range[i])
+        valid = np.isfinite(r) & (r > cfg.match_min_range) & (r < scans.max_range[i])
         hit = valid & (r < cfg.max_range_used)
         trace = hit & (np.arange(r.size) % cfg.free_beam_step == 0)
         bx = self.lox + r * ca
@@ -442,10 +471,11 @@ class ParticleFilter:
         self.poses = np.tile(np.asarray(pose, float), (self.P, 1))
         self.logw = np.zeros(self.P)
         self.logw_total = np.zeros(self.P)
+        assert self.last_update is not None  # a loop closure follows an update
         self._add_nodes(self.last_update, self.poses, np.full(self.P, -1, np.int64))
 
     def best(self) -> int:
-        """The reported particle (``pf.estimate``): the highest weight, or the medoid (:meth:`medoid`).
+        """The reported particle (``pf.estimate``): highest weight, or the medoid (:meth:`medoid`).
 
         Called many times per scan (pose, map, planning); the medoid is recomputed only when the
         poses or weights changed (compared by content: callers and tests may set them directly)."""
@@ -471,8 +501,7 @@ class ParticleFilter:
         When the scans cannot tell the particles apart (a drift's axis, a nodding lidar's steep
         revolutions that see only the side walls) their weights differ by noise and the highest
         is any particle of the spread; the one at its centre is a consistent pose and map near the
-        posterior mean. (Against a position + 3 m x heading distance, in closed-loop basement
-        explorations, seeds 0-23: 14 and 11 of the 24 runs met every bar of the bench.)"""
+        posterior mean. (Why the Mahalanobis distance: docs/decisions/pf-motion-model.md.)"""
         ref = self.best_weight()
         w = np.exp(self.logw - self.logw.max())
         w /= w.sum()
@@ -487,6 +516,7 @@ class ParticleFilter:
         return int(np.argmax(np.where(near, self.logw_total, -np.inf)))
 
     def run(self, progress: Callable[[int], None] | None = None) -> PFResult:
+        """Step through every scan (``progress(i)`` after scan i) and return the result."""
         t_start = time.perf_counter()
         n = len(self.scans)
         for i in range(n):
@@ -496,6 +526,11 @@ class ParticleFilter:
         return self.result(time.perf_counter() - t_start)
 
     def result(self, wall: float = 0.0) -> PFResult:
+        """The best particle's trajectory at every scan, its update scans, maps and run statistics.
+
+        Scans between updates get the update's pose composed with their match (``between``) or
+        with the odometry since; ``wall`` is the run's wall time, s.
+        """
         b = self.best()
         upd, up_poses = self.path_of(b)
         n = len(self.scans)

@@ -27,6 +27,7 @@ TMASK = TILE - 1
 
 @njit(cache=True, inline="always")
 def tile_of(table, p, tx0, ty0, ix, iy):
+    """Tile id of cell (ix, iy) in particle p's table (first tile (tx0, ty0)); -1: none."""
     jx = (ix >> TILE_SHIFT) - tx0
     jy = (iy >> TILE_SHIFT) - ty0
     if jx < 0 or jy < 0 or jy >= table.shape[1] or jx >= table.shape[2]:
@@ -239,13 +240,16 @@ class TileMaps:
 
     @property
     def capacity(self) -> int:
+        """Number of tiles the pool has room for (used and free)."""
         return self.lo.shape[0]
 
     @property
     def tiles_in_use(self) -> int:
+        """Number of pool tiles referenced by some particle."""
         return int(self.capacity - self.nfree[0])
 
     def grow_pool(self) -> None:
+        """Double the pool's capacity, keeping every tile's id and contents."""
         old = self.capacity
         new = old * 2
         for name in ("lo", "mx", "my", "cnt"):
@@ -374,6 +378,7 @@ class TileMaps:
         self.resample(np.full(self.P, src, np.int64))
 
     def unique_tiles(self) -> int:
+        """Number of distinct tiles referenced by all particles' tables."""
         t = self.table[self.table >= 0]
         return int(np.unique(t).size)
 

@@ -18,9 +18,9 @@ front end:
    matches itself shifted along its axis and is refused).
 4. An accepted match whose correction exceeds ``loop_min_correction`` / ``..._deg`` becomes a loop
    edge; the path (consecutive relative poses as the filter measured them) and all loop edges are
-   optimised with GTSAM (:func:`muqi_graph.solver.pose_graph.optimize_graph`), the map is rebuilt from
-   the path's scans at the optimised poses and every particle restarts from the corrected pose with
-   that map (:meth:`ParticleFilter.reset`).
+   optimised with GTSAM (:func:`muqi_graph.solver.pose_graph.optimize_graph`), the map is rebuilt
+   from the path's scans at the optimised poses and every particle restarts from the corrected pose
+   with that map (:meth:`ParticleFilter.reset`).
 
 Frames: everything is in the filter's ``map`` frame; node poses are base poses (x, y, yaw) in m,
 m, rad. The path before the last reset is kept here (its poses corrected by each optimisation);
@@ -37,6 +37,7 @@ import numpy as np
 from numba import njit
 from scipy.ndimage import distance_transform_edt
 
+from muqi_graph.frontend.nav.settings import NavConfig
 from muqi_graph.frontend.pf.filter import ParticleFilter, relative, transform_points
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.io.g2o import Edge, PoseGraph
@@ -45,7 +46,8 @@ from muqi_graph.solver.pose_graph import optimize_graph
 #: field resolution (m) and likelihood sigma (m) of the coarse and the fine search
 COARSE_RES, COARSE_SIGMA = 0.10, 0.15
 FINE_RES, FINE_SIGMA = 0.025, 0.05
-#: the fine search, two levels: +- (half m, half rad) around the previous level's best, in steps (m, rad)
+#: the fine search, two levels: +- (half m, half rad) around the previous level's best, in steps
+#: (m, rad)
 FINE_LEVELS = (
     (0.10, 0.02, math.radians(1.0), math.radians(0.2)),
     (0.02, 0.005, math.radians(0.2), math.radians(0.05)),
@@ -89,9 +91,9 @@ class LikelihoodField:
 @njit(cache=True)
 def correlative_search(field, x0, y0, res, px, py, cx, cy, th0, dth, n_rot, n_half):
     """Score (n_rot, 2 n_half + 1, 2 n_half + 1) of the query points (px, py) (M,) in the query
-    frame placed at every pose (cx + (j - n_half) res, cy + (i - n_half) res, th0 + (r - (n_rot - 1) / 2) dth):
-    the mean field value at the points (0 outside the field). Translations step by whole cells,
-    so each point is looked up without interpolation."""
+    frame placed at every pose (cx + (j - n_half) res, cy + (i - n_half) res,
+    th0 + (r - (n_rot - 1) / 2) dth): the mean field value at the points (0 outside the field).
+    Translations step by whole cells, so each point is looked up without interpolation."""
     H, W = field.shape
     M = px.shape[0]
     n = 2 * n_half + 1
@@ -245,7 +247,7 @@ class LoopCloser:
 
     ``nav``: the :class:`~muqi_graph.frontend.nav.settings.NavConfig` (its ``loop_*`` fields)."""
 
-    nav: object
+    nav: NavConfig
     hist_scans: list[int] = field(default_factory=list)
     hist_poses: list[np.ndarray] = field(default_factory=list)
     hist_meas: list[np.ndarray] = field(default_factory=list)

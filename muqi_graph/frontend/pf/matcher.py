@@ -17,9 +17,9 @@ or drift, and a climb on it wanders along the axis as far as noise in the map le
 Proposal: the likelihood and the motion-model Gaussian are evaluated on the 3 x 3 x 3 grid of
 poses around the match; their product, normalized, gives the mean and covariance of a Gaussian
 that the new pose is drawn from, and its sum eta multiplies the weight (Grisetti 2007,
-eqs. 9-16); the weight uses ``eta ** weight_gain`` (tempered: beams are not independent). When too few beams lie near walls (fraction below
-``min_match_fraction``) the motion model is the proposal and the likelihood at the sample the
-weight.
+eqs. 9-16); the weight uses ``eta ** weight_gain`` (tempered: beams are not independent). When
+too few beams lie near walls (fraction below ``min_match_fraction``) the motion model is the
+proposal and the likelihood at the sample the weight.
 
 All randomness comes in as pre-drawn standard normals, so results do not depend on threads.
 """
@@ -129,8 +129,8 @@ def score_pose(
             cy = iy + oy
             for ox in range(-window, window + 1):
                 cx = ix + ox
-                t, l = _cell_lo(table, p, tx0, ty0, lo, t_c, jx_c, jy_c, cx, cy)
-                if t < 0 or l <= 0.0:
+                t, cell_lo = _cell_lo(table, p, tx0, ty0, lo, t_c, jx_c, jy_c, cx, cy)
+                if t < 0 or cell_lo <= 0.0:
                     continue
                 ly = cy & TMASK
                 lx = cx & TMASK
@@ -200,8 +200,8 @@ def _climb(
     Si,
 ):
     """``levels`` step levels of the pattern search from (x, y, th) whose objective is ``best`` and
-    log-likelihood ``bll`` (see :func:`hill_climb_prior`); returns (x, y, th, best, bll, near, sl, sa)
-    with the steps of the next level."""
+    log-likelihood ``bll`` (see :func:`hill_climb_prior`); returns
+    (x, y, th, best, bll, near, sl, sa) with the steps of the next level."""
     r = 0
     it = 0
     last = -1  # the move that undoes the last accepted one is not tried
@@ -227,7 +227,8 @@ def _climb(
             else:
                 nt -= sa
             pen = prior_penalty(nx, ny, nt, qx, qy, qt, Si)
-            # objective = scale * ll - pen > best  <=>  ll > (best + pen) / scale (the exact early exit)
+            # objective = scale * ll - pen > best  <=>  ll > (best + pen) / scale (the exact early
+            # exit)
             ll, nn = score_pose(
                 p,
                 nx,
@@ -523,8 +524,8 @@ def propose(
 
     poses (P, 3): poses at the last update; o0, o1: odometry at the last update and now;
     (bx, by, ux, uy): fine beams, (bxc, byc, uxc, uyc): coarse beams; z (P, 6) standard normals.
-    match_prior: the scan matcher maximizes likelihood times motion model (:func:`hill_climb_prior`),
-    else the likelihood alone.
+    match_prior: the scan matcher maximizes likelihood times motion model
+    (:func:`hill_climb_prior`), else the likelihood alone.
     """
     P = poses.shape[0]
     rot1, trans, rot2 = odometry_deltas(o0[0], o0[1], o0[2], o1[0], o1[1], o1[2])

@@ -22,6 +22,7 @@ from numba import njit
 
 @njit(cache=True)
 def wrap(a: float) -> float:
+    """Angle ``a`` (rad) wrapped into [-pi, pi]."""
     return math.atan2(math.sin(a), math.cos(a))
 
 
@@ -55,6 +56,7 @@ def motion_variances(
     min_trans_std: float,
     min_rot_std: float,
 ) -> tuple:
+    """Variances of the (rot1, trans, rot2) noises (Thrun table 5.6, variance form), with floors."""
     v1 = a1 * rot1 * rot1 + a2 * trans * trans + min_rot_std * min_rot_std
     v2 = a3 * trans * trans + a4 * (rot1 * rot1 + rot2 * rot2) + min_trans_std * min_trans_std
     v3 = a1 * rot2 * rot2 + a2 * trans * trans + min_rot_std * min_rot_std
@@ -89,6 +91,7 @@ def sample_motion_odometry(
 
 @njit(cache=True)
 def predict(x: float, y: float, th: float, rot1: float, trans: float, rot2: float) -> tuple:
+    """Noise-free pose (x, y, theta) after the motion (rot1, trans, rot2) from (x, y, th)."""
     return x + trans * math.cos(th + rot1), y + trans * math.sin(th + rot1), wrap(th + rot1 + rot2)
 
 
@@ -122,13 +125,13 @@ def sample_motion_batch(
     pose: np.ndarray,
     odo0: np.ndarray,
     odo1: np.ndarray,
-    alphas: tuple,
+    alphas: tuple[float, float, float, float],
     rng: np.random.Generator,
     n: int,
     min_trans_std: float = 0.0,
     min_rot_std: float = 0.0,
 ) -> np.ndarray:
-    """N samples of the pose after the odometry motion odo0 -> odo1, starting at ``pose`` (for tests)."""
+    """N samples of the pose after the odometry motion odo0 -> odo1 from ``pose`` (for tests)."""
     rot1, trans, rot2 = odometry_deltas(*odo0, *odo1)
     z = rng.standard_normal((n, 3))
     out = np.empty((n, 3))

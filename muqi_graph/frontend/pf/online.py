@@ -29,7 +29,8 @@ from muqi_graph.frontend.pf.loop_closure import LoopCloser, LoopEvent
 from muqi_graph.frontend.pf.virtual_scan import VirtualScan, odom_at, virtual_scan
 from muqi_graph.hardware.interface import OdomReading, Reading, ScanReading, TiltReading
 
-#: longest gap (s) after the newest odometry reading that a revolution's last beams are extrapolated over
+#: longest gap (s) after the newest odometry reading that a revolution's last beams are
+#: extrapolated over
 MAX_EXTRAPOLATION_S = 0.05
 
 
@@ -52,10 +53,12 @@ class ScanStore:
 
     @property
     def t(self) -> np.ndarray:
+        """Reference times (N,) of the stored scans (their last beams), s."""
         return self._t[: len(self)]
 
     @property
     def odom_pose(self) -> np.ndarray:
+        """Odometry poses (N, 3) (x m, y m, yaw rad) of the base at the scans' reference times."""
         return self._odom[: len(self)]
 
     def append(
@@ -70,7 +73,8 @@ class ScanStore:
         is_hit: np.ndarray | None = None,
     ) -> int:
         """Add one scan; ``is_hit`` (M,) bool: the point is a return (False: the free end of a ray
-        without a return, traced but neither inserted as a hit nor matched); None: all are returns."""
+        without a return, traced but neither inserted as a hit nor matched); None: all are
+        returns."""
         n = len(self)
         if n == len(self._t):
             self._t = np.concatenate([self._t, np.zeros(n)])
@@ -87,15 +91,19 @@ class ScanStore:
 
     # what ParticleFilter.__init__ asks of a scan source: the beams start at the base origin
     def laser_offset(self, i: int = 0) -> np.ndarray:
+        """Pose (3,) of the beams' origin in the base frame: zero (points are base-frame)."""
         return np.zeros(3)
 
     def angles(self, i: int = 0) -> np.ndarray:
+        """No fixed bearings (empty): a virtual scan's beams are its endpoints."""
         return np.zeros(0)
 
 
 class OnlineParticleFilter(ParticleFilter):
     """:class:`ParticleFilter` whose beams are endpoints (x, y) in the base frame; scans marked
     not matchable are neither updates nor matched between updates."""
+
+    scans: ScanStore
 
     def _triggered(self, i: int) -> bool:
         return self.scans.matchable[i] and super()._triggered(i)
@@ -168,8 +176,9 @@ def trace_fractions(points: np.ndarray, sigma: np.ndarray, margin: float) -> np.
 
 def hit_weights(ranges: np.ndarray, lidar, sigma_ref: float) -> np.ndarray | None:
     """Weights (M,) of the hits' log-odds: ``min(1, sigma_ref / sigma(r))`` with the lidar's range
-    noise std ``sigma(r) = range_noise_near * r`` up to ``range_noise_knee``, ``range_noise_far * r``
-    beyond (``lidar``: a :class:`~muqi_graph.config.LidarConfig`); None when ``sigma_ref`` is 0.
+    noise std ``sigma(r) = range_noise_near * r`` up to ``range_noise_knee``,
+    ``range_noise_far * r`` beyond (``lidar``: a :class:`~muqi_graph.config.LidarConfig`); None
+    when ``sigma_ref`` is 0.
 
     A return with std sigma lands in any one of about 2 sigma / cell cells around the wall; full
     weight for each would mark them all occupied, so a wall seen only from far would be several
@@ -183,13 +192,14 @@ class OnlineSlam:
     """PF SLAM fed by robot readings.
 
     Args:
-        config: the resolved configuration (``pf``, ``nav`` for the virtual scan, ``tilt`` for the mount).
+        config: the resolved configuration (``pf``, ``nav`` for the virtual scan, ``tilt`` for
+            the mount).
         min_points: revolutions whose virtual scan has fewer endpoints are not given to the filter.
     """
 
     def __init__(self, config: MuqiConfig, min_points: int = 30) -> None:
         self.config = config
-        over = {
+        over: dict[str, object] = {
             "match_between_updates": config.nav.pf_match_between_updates,
             "match_prior": config.nav.pf_match_prior,
             "stationary_start_every": config.nav.pf_stationary_start_every,
@@ -222,15 +232,24 @@ class OnlineSlam:
         self.scans_used = 0
         self.scans_skipped = 0
         self.updates = 0
-        self._recent: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(
-            maxlen=config.nav.merge_revolutions
-        )
+        # (odometry, points, free flags, hit weights, traced fractions, free ends of open rays)
+        self._recent: deque[
+            tuple[
+                np.ndarray,
+                np.ndarray,
+                np.ndarray | None,
+                np.ndarray | None,
+                np.ndarray | None,
+                np.ndarray,
+            ]
+        ] = deque(maxlen=config.nav.merge_revolutions)
         # band endpoints of the last revolutions, for obstacles: a steeply tilted revolution alone
         # sees only what lies along the tilt axis
         self._obstacles: deque[tuple[np.ndarray, np.ndarray]] = deque(
             maxlen=config.nav.obstacle_revolutions
         )
-        # ... and the near ones for longer, for the watchdog (a nod cycle can leave a close wall unseen for seconds)
+        # ... and the near ones for longer, for the watchdog (a nod cycle can leave a close wall
+        # unseen for seconds)
         self._near: deque[tuple[np.ndarray, np.ndarray]] = deque(
             maxlen=config.nav.watchdog_revolutions
         )
@@ -273,6 +292,7 @@ class OnlineSlam:
 
     def _process_pending(self) -> bool:
         scan, self.pending_scan = self.pending_scan, None
+        assert scan is not None  # called only with a revolution pending
         self.last_used = self._scan(scan)
         return True
 
@@ -303,11 +323,12 @@ class OnlineSlam:
             tilt_at,
             od[:, 0],
             od[:, 1:],
-            tuple(tilt.motor_offset),
+            (*tilt.motor_offset,),
             tilt.laser_offset,
         )
-        # obstacles: always the height band, whatever feeds the PF; the field's from min_horizontal_range
-        # as the PF's, the watchdog's down to obstacle_min_range (it stops closer than that)
+        # obstacles: always the height band, whatever feeds the PF; the field's from
+        # min_horizontal_range as the PF's, the watchdog's down to obstacle_min_range (it stops
+        # closer than that)
         vb = virtual_scan(*args, self._obstacle_nav)
         field = vb.beyond(self.nav.min_horizontal_range)
         vs = field if self.nav.scan_mode == "band" else virtual_scan(*args, self.nav)
@@ -351,9 +372,10 @@ class OnlineSlam:
     def _merged(
         self, odom_ref: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
-        """The points of the last ``merge_revolutions`` revolutions in the base frame at ``odom_ref``
-        (returns, then the free ends of rays without a return), their free-space flags, hit weights
-        and traced fractions (None when off), and which are returns (None when all are)."""
+        """The points of the last ``merge_revolutions`` revolutions in the base frame at
+        ``odom_ref`` (returns, then the free ends of rays without a return), their free-space
+        flags, hit weights and traced fractions (None when off), and which are returns (None when
+        all are)."""
         pts, free, ws, fs, hits = [], [], [], [], []
         for od, p, f, w, fr, op in self._recent:
             rel = relative(odom_ref, od)  # older base frame in the newest one
@@ -394,6 +416,7 @@ class OnlineSlam:
 
     @property
     def last_loop(self) -> LoopEvent | None:
+        """The latest online loop closure, or None when there was none (or loops are off)."""
         return self.loops.events[-1] if self.loops is not None and self.loops.events else None
 
     def pose(self) -> tuple[float, float, float]:
@@ -425,6 +448,7 @@ class OnlineSlam:
             lo, _, x0, y0 = self.pf.maps.dense(self.pf.best())
             self._dense = (lo, x0, y0)
             self._dense_key = key
+        assert self._dense is not None  # set with its key
         return self._dense
 
     def plan_grid(self, t: float, max_age: float = 1.0) -> PlanGrid:
@@ -447,12 +471,13 @@ class OnlineSlam:
         return self._grid
 
     def scan_points_map(self) -> np.ndarray:
-        """Band endpoints of the last ``nav.obstacle_revolutions`` revolutions in the map frame (M, 2)."""
+        """Band endpoints (M, 2) of the last ``nav.obstacle_revolutions`` revolutions, map frame."""
         return self._points_map(self._obstacles)
 
     def near_points_map(self) -> np.ndarray:
         """Band endpoints within ``nav.watchdog_memory_radius`` of the robot of the last
-        ``nav.watchdog_revolutions`` revolutions, in the map frame (M, 2): what the watchdog checks."""
+        ``nav.watchdog_revolutions`` revolutions, in the map frame (M, 2): what the watchdog
+        checks."""
         return self._points_map(self._near)
 
     def _points_map(self, revolutions) -> np.ndarray:
@@ -472,8 +497,7 @@ def extend_odometry(od: np.ndarray, t_end: float) -> np.ndarray:
     A revolution is complete at its last beam, up to one odometry period (20 ms at 50 Hz) after
     the newest odometry reading; holding the pose there misplaces the last beams and the
     revolution's reference pose by that period times the turn rate: 2 deg at 100 deg/s, the
-    rate of the explorer's turns in place (mine, bench/explore_diagnose.py: odometry increments
-    of the filter updates erred by up to 0.9 deg, alternating in sign)."""
+    rate of the explorer's turns in place (the mine diagnosis: docs/exploration.md)."""
     gap = t_end - od[-1, 0]
     if gap <= 0.0 or len(od) < 2:
         return od

@@ -1,13 +1,11 @@
 """Settings of the 2D Rao-Blackwellized particle filter SLAM (:class:`PFConfig`).
 
-Units are SI, angles in rad. Defaults were chosen on the MIT CSAIL CARMEN log (1988 scans, 424 s;
-the robot drives about 0.19 m and turns about 4.5 deg between scans): ``linear_update`` 0.3 m /
-``angular_update`` 0.15 rad make about 1050 of the 1988 scans filter updates (every scan in which
-the robot moved would be 1853), which keeps 30 particles inside the 10x-real-time budget on a
-2-core machine; a scan in between is matched once against the map of the then best particle
-(from its pose composed with the odometry; ``match_between_updates``), which costs one particle's
-matching, so its pose is as good as an update's.
-gmapping's own defaults (1.0 m / 0.5 rad) would use about a quarter of the scans.
+Units are SI, angles in rad. The update triggers (``linear_update`` / ``angular_update``) are
+tighter than gmapping's 1.0 m / 0.5 rad so that more scans become filter updates while 30
+particles stay within the real-time budget (figures: docs/exploration.md). A scan in between is
+matched once against the map of the then best particle (from its pose composed with the odometry;
+``match_between_updates``), which costs one particle's matching, so its pose is as good as an
+update's.
 """
 
 from __future__ import annotations
@@ -18,6 +16,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 
 class PFConfig(BaseModel):
+    """Particle filter, motion model, update triggers, map, scan matcher and proposal settings."""
+
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     # -- filter -----------------------------------------------------------------------------
@@ -28,9 +28,8 @@ class PFConfig(BaseModel):
     )
     estimate: Literal["best_weight", "medoid"] = Field(
         "best_weight",
-        description="which particle's pose and map are reported: best_weight, the highest weight "
-        "(gmapping); medoid, the particle nearest (Mahalanobis, under the weighted "
-        "covariance of the set) to the particles' weighted mean",
+        description="the reported particle (pose and map): best_weight, the highest weight "
+        "(gmapping); medoid, the one nearest the weighted mean (ParticleFilter.medoid)",
     )
     weight_gain: float = Field(
         0.05,
@@ -113,24 +112,20 @@ class PFConfig(BaseModel):
         4,
         ge=1,
         le=20,
-        description="step halvings of the fine pass (the coarse pass: 2, from twice the steps; the fine pass starts at half the steps)",
+        description="step halvings of the fine pass (it starts at half the steps; the coarse "
+        "pass: 2, from twice the steps)",
     )
     match_fine_levels: int = Field(
         1,
         ge=0,
         le=20,
-        description="the last this many step levels of the fine pass score every matching "
-        "beam; the levels before score every 2nd one (large steps need only the "
-        "rough shape of the score); >= refinements: all levels all beams",
+        description="the last this many step levels of the fine pass score every matching beam, "
+        "earlier ones every 2nd (matcher.py); >= refinements: all levels all beams",
     )
     match_prior: bool = Field(
         True,
-        description="the scan matcher of an update maximizes likelihood times the "
-        "motion model around the odometry prediction (the target of the "
-        "improved proposal), not the likelihood alone: where the scan cannot "
-        "fix a direction (the axis of a featureless corridor) the match "
-        "stays at the prediction instead of wandering along it (mit-csail: "
-        "scan end points within 0.10 m of the map 97.7 %, 94.8 % without)",
+        description="the update's matcher maximizes likelihood times the motion model (the "
+        "improved proposal's target): a direction the scan cannot fix stays at odometry",
     )
     min_match_fraction: float = Field(
         0.25,

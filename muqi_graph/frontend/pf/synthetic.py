@@ -17,6 +17,7 @@ BLOCK = np.array([[4, 3], [8, 3], [8, 5], [4, 5]], float)
 
 
 def wall_segments() -> np.ndarray:
+    """Walls of the room and the block as segments (S, 4): (x0, y0, x1, y1), m."""
     segs = []
     for poly in (ROOM, BLOCK):
         for i in range(len(poly)):
@@ -55,6 +56,8 @@ def point_wall_distance(p: np.ndarray, segs: np.ndarray | None = None) -> np.nda
 
 @dataclass
 class SyntheticRun:
+    """Scans with drifting odometry (:func:`make_run`) and the true poses they were cast from."""
+
     scans: LaserScans
     truth: np.ndarray  # (N, 3)
 
@@ -145,5 +148,6 @@ def write_clf(path, scans: LaserScans) -> None:
             lp = " ".join(f"{v:.6f}" for v in scans.laser_pose[i])
             op = " ".join(f"{v:.6f}" for v in scans.odom_pose[i])
             f.write(
-                f"FLASER {scans.n_beams} {r} {lp} {op} {scans.t[i]:.6f} synth {scans.logger_t[i]:.6f}\n"
+                f"FLASER {scans.n_beams} {r} {lp} {op} {scans.t[i]:.6f} "
+                f"synth {scans.logger_t[i]:.6f}\n"
             )

@@ -45,9 +45,10 @@ from muqi_graph.geometry import tilted_beam_in_motor
 
 @dataclass(frozen=True)
 class VirtualScan:
-    """Endpoints (M, 2) in base_link at time ``t`` (s), m; ``free`` (M,) bool: trace free space along
-    the beam (its endpoint is low enough); ``n_beams`` valid beams of the revolution; ``ranges``
-    (M,): the measured (3D, slanted) range of each kept beam, m (its noise grows with it)."""
+    """Endpoints (M, 2) in base_link at time ``t`` (s), m; ``free`` (M,) bool: trace free space
+    along the beam (its endpoint is low enough); ``n_beams`` valid beams of the revolution;
+    ``ranges`` (M,): the measured (3D, slanted) range of each kept beam, m (its noise grows with
+    it)."""
 
     t: float
     points: np.ndarray
@@ -83,18 +84,22 @@ def no_return_lengths(
     z_max: float,
     neighbours: int = NO_RETURN_NEIGHBOURS,
 ) -> np.ndarray:
-    """Free length (B,) m along every beam of a revolution that has no return (``r == +inf``; 0 for the others).
+    """Free length (B,) m along every beam of a revolution without a return (``r == +inf``).
+
+    The other beams get 0. The length is the shortest of ``max_range``, where the ray leaves
+    [z_min, z_max], and the range of any beam within ``neighbours`` indices (a returning neighbour
+    bounds it; a too-close or invalid neighbour makes it 0).
 
     Args:
         r: (B,) measured ranges, m (+inf: no return, -inf: too close, NaN: invalid).
         valid: (B,) bool, the beams with a usable return.
-        z0, dz: (B,) height of the laser origin above the floor, m, and the vertical component of
-            each beam's unit direction.
-        max_range: longest free length, m; z_min, z_max: the free height band, m.
-
-    The length is the shortest of ``max_range``, where the ray leaves [z_min, z_max], and the range
-    of any beam within ``neighbours`` indices (a returning neighbour bounds it; a too-close or
-    invalid neighbour makes it 0)."""
+        z0: (B,) height of the laser origin above the floor, m.
+        dz: (B,) vertical component of each beam's unit direction.
+        max_range: longest free length, m.
+        z_min: bottom of the free height band, m.
+        z_max: top of the free height band, m.
+        neighbours: beams either side whose ranges bound a no-return ray's length.
+    """
     n = r.size
     L = np.zeros(n)
     open_ = np.isposinf(r)
@@ -140,10 +145,20 @@ def virtual_scan(
     """The virtual horizontal scan of one revolution.
 
     Args:
-        ranges: (B,) m, beam i at time ``t0 + i * time_increment``, bearing ``angle_min + i * angle_increment``.
+        ranges: (B,) m, beam i at time ``t0 + i * time_increment``, bearing
+            ``angle_min + i * angle_increment``.
+        t0: time of the first beam, s.
+        angle_min: bearing of the first beam in the laser frame, rad.
+        angle_increment: bearing step between beams, rad.
+        time_increment: time step between beams, s.
+        range_min: shortest valid range, m.
+        range_max: longest valid range, m.
         tilt_at: callable, times (N,) s -> tilt (N,) rad.
-        odom_t, odom_xyyaw: recent odometry, (K,) s and (K, 3) (x, y, yaw) in the odom frame, K >= 1.
-        motor_offset: tilt_motor origin in base_link, m; laser_offset: d, m.
+        odom_t: recent odometry times (K,), s, K >= 1.
+        odom_xyyaw: recent odometry poses (K, 3) (x, y, yaw) in the odom frame.
+        motor_offset: tilt_motor origin in base_link, m.
+        laser_offset: d, the laser origin along the motor's Z axis, m.
+        cfg: navigation settings (scan mode, height bands, ranges; module doc).
     """
     r = np.asarray(ranges, np.float64)
     n = r.size
@@ -231,7 +246,7 @@ def _deskew(
     odom_t: np.ndarray,
     odom_xyyaw: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Points (x, y) in the base frame at their beam times t -> the base frame at t_ref (odometry)."""
+    """Points (x, y) in the base frame at their beam times t -> the base frame at t_ref (odom)."""
     if len(odom_t) >= 2:
         poses = odom_at(odom_t, odom_xyyaw, np.append(t, t_ref))
     else:
