@@ -6,7 +6,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 source "$ROOT/scripts/bootstrap.sh"
 cd "$ROOT"
 echo "[lint] ruff check" >&2
-ruff check muqi_graph cli
+ruff check muqi_graph cli tests bench
 echo "[lint] ruff format --check" >&2
 ruff format --check muqi_graph cli tests bench
 echo "[lint] mypy" >&2

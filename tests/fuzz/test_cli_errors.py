@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from cli.main import main
+from muqi_graph.errors import ExitCode
 
 from . import cases
 
@@ -51,10 +52,10 @@ def test_corrupted_config(tmp_path: Path, capsys) -> None:
     p = tmp_path / "muqi.yaml"
     p.write_text("lidar:\n  rate_hz: [1, 2\n")
     code, _, err = run(["--config", str(p), "config", "dump"], capsys)
-    one_error_line(err, code, 2, f"{p}: not valid YAML at line")
+    one_error_line(err, code, ExitCode.CONFIG, f"{p}: not valid YAML at line")
     p.write_text("lidar:\n  rate_hz: -3\n")
     code, _, err = run(["--config", str(p), "config", "dump"], capsys)
-    one_error_line(err, code, 2, "field lidar.rate_hz")
+    one_error_line(err, code, ExitCode.CONFIG, "field lidar.rate_hz")
 
 
 def test_corrupted_route_g2o_and_carmen(tmp_path: Path, capsys) -> None:
