@@ -1,11 +1,11 @@
-"""``muqi slam2d LOG.clf -o OUT``: 2D particle-filter SLAM of a CARMEN log.
+"""``muqi slam2d LOG -o OUT``: 2D particle-filter SLAM of a CARMEN log or a ROS bag's LaserScan.
 
-Register in ``cli/main.py`` with ``cli.add_command(slam2d)`` (``from cli.slam2d_cmd import slam2d``).
 Errors are raised as :class:`muqi_graph.errors.MuqiError` subclasses; ``cli.main`` prints them.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -15,6 +15,18 @@ import click
 @click.command("slam2d")
 @click.argument("log", type=click.Path(path_type=Path))
 @click.option("-o", "--out", type=click.Path(path_type=Path), required=True, help="Output folder.")
+@click.option(
+    "--scan-topic",
+    default="/scan",
+    show_default=True,
+    help="A bag's sensor_msgs/LaserScan topic (CARMEN logs: ignored).",
+)
+@click.option(
+    "--odom-topic",
+    default="/odom",
+    show_default=True,
+    help="A bag's nav_msgs/Odometry topic, or /tf for its odom -> base transforms.",
+)
 @click.option(
     "--particles",
     type=click.IntRange(1, 10000),
@@ -30,16 +42,20 @@ import click
 def slam2d(
     log: Path,
     out: Path,
+    scan_topic: str,
+    odom_topic: str,
     particles: int | None,
     seed: int | None,
     force: bool,
     quiet: bool,
     as_json: bool,
 ) -> None:
-    """Map a CARMEN log (FLASER / ROBOTLASER1 / ODOM) with a Rao-Blackwellized particle filter.
+    """Map a 2D laser log with a Rao-Blackwellized particle filter.
 
-    Writes OUT/trajectory.tum (a pose per scan), OUT/map.pgm + map.yaml (map_server), OUT/map.png
-    and OUT/summary.json.
+    LOG is a CARMEN log (FLASER / ROBOTLASER1 / ODOM) or a bag (ROS 1 .bag, ROS 2 folder or
+    .mcap) with a LaserScan topic, odometry and, where present, the laser's mounting on
+    /tf_static. Writes OUT/trajectory.tum (a pose per scan), OUT/map.pgm + map.yaml
+    (map_server), OUT/map.png and OUT/summary.json.
     """
     import json
 
@@ -66,7 +82,15 @@ def slam2d(
         bar.update(1)
 
     try:
-        summary = run_slam2d(log, out, cfg, force=force, progress=progress)
+        summary = run_slam2d(
+            log,
+            out,
+            cfg,
+            force=force,
+            progress=progress,
+            scan_topic=scan_topic,
+            odom_topic=odom_topic,
+        )
     finally:
         if bar is not None:
             bar.close()
@@ -75,8 +99,19 @@ def slam2d(
         return
     sk = summary["skipped_lines"]
     click.echo(
-        f"log               {summary['log']} ({summary['scans']} scans, {summary['duration_s']:.1f} s)"
+        f"log               {summary['log']} "
+        f"({summary['scans']} scans, {summary['duration_s']:.1f} s)"
     )
+    scan = summary.get("scan")
+    if scan:
+        click.echo(
+            f"scan              {scan['topic']}: {scan['n_beams']} beams from "
+            f"{math.degrees(scan['angle_min']):.1f} deg by "
+            f"{math.degrees(scan['angle_increment']):.3f} deg, "
+            f"{scan['range_min']:g}-{scan['range_max']:g} m; laser at "
+            f"{', '.join(f'{v:g}' for v in scan['mount_xy_yaw'])} (x m, y m, yaw rad; "
+            f"{scan['mount_source']}); odometry {summary['odometry']}"
+        )
     click.echo(
         f"skipped lines     {sk['skipped']}"
         + (

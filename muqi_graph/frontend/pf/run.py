@@ -18,34 +18,52 @@ import math
 import resource
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from muqi_graph.errors import OutputError
 from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult
+from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.settings import PFConfig
 from muqi_graph.io.atomic import atomic_path
 from muqi_graph.io.carmen import CarmenLog, read_carmen
+from muqi_graph.io.laser_bag import is_laser_bag, read_laser_bag
 from muqi_graph.io.trajectory import write_tum
 
 OUTPUT_FILES = ("trajectory.tum", "map.pgm", "map.yaml", "map.png", "summary.json")
 
 
+class MapSource(Protocol):
+    """What :func:`map_image` reads: a :class:`PFResult`, or those two fields of a live filter."""
+
+    @property
+    def maps(self) -> TileMaps:
+        """The particles' shared tile maps."""
+
+    @property
+    def best(self) -> int:
+        """Index of the particle whose map is drawn."""
+
+
 def yaw_to_quat(yaw: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) as (x, y, z, w) of rotations by ``yaw`` (N,) rad about z."""
     q = np.zeros((len(yaw), 4))
     q[:, 2] = np.sin(np.asarray(yaw) / 2)
     q[:, 3] = np.cos(np.asarray(yaw) / 2)
     return q
 
 
-def map_image(res: PFResult, cfg: PFConfig) -> tuple[np.ndarray, float, float]:
+def map_image(res: MapSource, cfg: PFConfig) -> tuple[np.ndarray, float, float]:
     """The best particle's map as a map_server image (uint8, row 0 = top = highest y) and the
     (x, y) of its lower-left corner, cropped to the known cells plus ``map_margin``."""
     lo, cnt, x0, y0 = res.maps.dense(res.best)
     known = lo != 0
     if not known.any():
-        img = np.full((1, 1), 205, np.uint8)
+        img: npt.NDArray[np.uint8] = np.full((1, 1), 205, np.uint8)
         return img, x0, y0
     rows, cols = np.nonzero(known)
     m = int(round(cfg.map_margin / cfg.cell))
@@ -60,12 +78,14 @@ def map_image(res: PFResult, cfg: PFConfig) -> tuple[np.ndarray, float, float]:
 
 
 def write_pgm(path: Path, img: np.ndarray) -> None:
+    """Write a uint8 image (H, W), row 0 = top, as a binary 8-bit PGM (P5)."""
     with open(path, "wb") as f:
         f.write(f"P5\n# muqi slam2d\n{img.shape[1]} {img.shape[0]}\n255\n".encode("ascii"))
         f.write(img.tobytes())
 
 
 def check_out_dir(out: Path, force: bool) -> None:
+    """Raise :class:`OutputError` when ``out`` is a file, or holds an output and not ``force``."""
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: exists and is not a folder")
     if out.exists() and not force:
@@ -77,6 +97,8 @@ def check_out_dir(out: Path, force: bool) -> None:
 def write_outputs(
     out: Path, log: CarmenLog, res: PFResult, cfg: PFConfig, extra: dict | None = None
 ) -> dict:
+    """Write trajectory, map and summary of ``res`` into ``out`` (see module doc); returns the
+    summary (``extra`` merged into it)."""
     try:
         out.mkdir(parents=True, exist_ok=True)
         t_ns = np.round(res.t * 1e9).astype(np.int64)
@@ -88,8 +110,10 @@ def write_outputs(
             write_pgm(tmp, img)
         with atomic_path(out / "map.yaml") as tmp:
             tmp.write_text(
-                f"image: map.pgm\nresolution: {cfg.cell}\norigin: [{ox:.6f}, {oy:.6f}, 0.0]\nnegate: 0\n"
-                f"occupied_thresh: {cfg.occupied_threshold}\nfree_thresh: {cfg.free_threshold}\nmode: trinary\n",
+                f"image: map.pgm\nresolution: {cfg.cell}\n"
+                f"origin: [{ox:.6f}, {oy:.6f}, 0.0]\nnegate: 0\n"
+                f"occupied_thresh: {cfg.occupied_threshold}\nfree_thresh: {cfg.free_threshold}\n"
+                "mode: trinary\n",
                 encoding="ascii",
             )
         from PIL import Image
@@ -126,22 +150,30 @@ def run_slam2d(
     cfg: PFConfig | None = None,
     force: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    scan_topic: str = "/scan",
+    odom_topic: str = "/odom",
 ) -> dict:
-    """Run the particle filter on a CARMEN log and write the outputs; returns the summary.
+    """Run the particle filter on a CARMEN log or a bag's LaserScan topic (``scan_topic``, with
+    ``odom_topic``: an Odometry topic or ``/tf``) and write the outputs; returns the summary.
 
     Raises:
-        InputError: the log is missing, empty or holds no scan.
+        InputError: the log is missing, empty or holds no scan (a bag: :class:`BagError`).
         OutputError: an output exists (without ``force``) or cannot be written.
     """
     cfg = cfg or PFConfig()
     out = Path(out)
     check_out_dir(out, force)
     t0 = time.perf_counter()
-    log = read_carmen(log_path)
+    extra: dict = {}
+    if is_laser_bag(log_path):
+        log, geometry = read_laser_bag(log_path, scan_topic, odom_topic)
+        extra = {"scan": asdict(geometry), "odometry": odom_topic}
+    else:
+        log = read_carmen(log_path)
     pf = ParticleFilter(cfg, log.scans)
     n = len(log.scans)
     res = pf.run(None if progress is None else (lambda i: progress(i, n)))
     wall = time.perf_counter() - t0
     res.stats["wall_s"] = wall
     res.stats["x_real_time"] = log.duration / wall if wall > 0 else math.inf
-    return write_outputs(out, log, res, cfg)
+    return write_outputs(out, log, res, cfg, extra)
