@@ -298,6 +298,31 @@ def pf_csail(f: dict) -> Rows:
     ]
 
 
+def slam2d_real(f: dict) -> Rows:
+    rows: Rows = []
+    for key, entry in (f.get("spread") or {}).items():
+        log, backend = key.split("/")
+        seeds = sorted({r["seed"] for r in f.get("rows", []) if r["log"] == log})
+        ref = entry.get("published_m")
+        who = "gmapping" if backend == "pf" else "Cartographer"
+        score = (
+            f"relation error over seeds {seeds}: median {val(entry['median_trans_mean_m'], '.3f', 'm')}, "
+            f"worst {val(entry['worst_trans_mean_m'], '.3f', 'm')}"
+            + (f" (published {who} {ref[0]:.3f} m)" if ref else "")
+            if "median_trans_mean_m" in entry
+            else "relations held back"
+        )
+        rows.append(
+            Row(
+                f"`muqi slam2d --backend {backend}` on {log}",
+                f"{score}; {val(entry.get('worst_x_real_time_cpu'), '.1f', '×')} real time "
+                "(CPU, one thread) at worst",
+                headline=log == "aces",
+            )
+        )
+    return rows
+
+
 def explore(f: dict) -> Rows:
     rows: Rows = []
     for r in f.get("runs") or []:
@@ -617,6 +642,13 @@ SOURCES: tuple[Source, ...] = (
         pf_csail,
         bench("pf_mit_csail"),
         "2D PF SLAM on mit-csail",
+        headline=True,
+    ),
+    Source(
+        "slam2d_real.json",
+        slam2d_real,
+        bench("slam2d_real", "--jobs 2"),
+        "2D SLAM on the real logs",
         headline=True,
     ),
     Source(

@@ -1,16 +1,18 @@
 """Bench: ``muqi slam2d`` on the real 2D logs (Intel and ACES bags, the MIT CSAIL log), over seeds.
 
     .venv/bin/python -m bench.slam2d_real [--logs intel,aces,mit-csail] [--seeds 0,1,2,3]
-                                          [--pf JSON] [--threads N]
+                                          [--pf JSON] [--threads N] [--jobs N]
 
 Each log is read as ``muqi slam2d LOG`` reads it (a bag: LaserScan ``/scan``, Odometry ``/odom``,
-the mounting from ``/tf_static``), mapped with the default configuration (``--pf`` overrides
-PFConfig fields; such a variant writes ``slam2d_real_variant.json``) and scored with the
+the mounting from ``/tf_static``), mapped by the particle filter with the default configuration (``--pf`` overrides
+PFConfig fields; such a variant writes ``slam2d_real_variant.json``), then by the graph pass on
+its trajectory (``muqi slam2d --backend graph``), each scored with the
 benchmark's relations (Kuemmerle et al. 2009: translational mean +- std, m; rotational, deg;
-CSAIL's relations are held back, so it has times only). Prints one row per log and seed, then per
-log the spread over the seeds (median, worst) and the published gmapping figure; writes
-``bench/results/slam2d_real.json``. Runs on one numba thread by default
-(``--threads``), so that the wall times of the rows compare.
+CSAIL's relations are held back, so it has times only). Prints one row per log, seed and back
+end, then per log and back end the spread over the seeds (median, worst) and the published figure
+(gmapping for the filter, Cartographer for the graph); writes ``bench/results/slam2d_real.json``.
+Each run has one numba thread (``--threads``); CPU times (the graph's include the filter's) are
+per process, so ``--jobs 2`` keeps them comparable on two cores.
 """
 
 from __future__ import annotations
@@ -19,9 +21,11 @@ import argparse
 import json
 import os
 import statistics
-import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+import numpy as np
 
 from bench.common import SHARED, bench_command, write_results
 
@@ -33,41 +37,64 @@ LOGS = {
 }
 # published relation errors (translational mean, std, m), ../shared/data/README.md
 GMAPPING = {"intel": (0.070, 0.083), "aces": (0.060, 0.049), "mit-csail": (0.049, 0.049)}
+CARTOGRAPHER = {"intel": (0.0229, 0.0239), "aces": (0.0375, 0.0426), "mit-csail": (0.0319, 0.0363)}
 
 
-def run_one(name: str, seed: int, over: dict) -> dict:
-    """Map one log with one seed; its relation errors (None without relations) and times."""
-    from muqi_graph.eval.relations import evaluate_relations
-    from muqi_graph.frontend.pf.run import run_slam2d
+def _score(log, poses: np.ndarray, relations: Path) -> dict:
+    """Relation errors of per-scan poses (N, 3) against a relations file (None: held back)."""
+    from muqi_graph.eval.relations import read_relations, relation_errors
+
+    if not relations.exists():
+        return {"trans_mean_m": None, "trans_std_m": None, "rot_mean_deg": None}
+    z = np.zeros(len(poses))
+    xyz = np.column_stack([poses[:, 0], poses[:, 1], z])
+    quat = np.column_stack([z, z, np.sin(poses[:, 2] / 2), np.cos(poses[:, 2] / 2)])
+    err = relation_errors(log.scans.t, xyz, quat, read_relations(relations), 0.01, False)
+    return {
+        "trans_mean_m": err.trans_mean,
+        "trans_std_m": err.trans_std,
+        "rot_mean_deg": err.rot_mean_deg,
+    }
+
+
+def run_one(name: str, seed: int, over: dict) -> list[dict]:
+    """Map one log with one seed: the particle filter, then the graph pass on its trajectory;
+    a row per back end with its relation errors (None without relations) and times."""
+    from muqi_graph.frontend.pf.filter import ParticleFilter
+    from muqi_graph.frontend.pf.run import graph_pass, read_log
     from muqi_graph.frontend.pf.settings import PFConfig
 
     cfg = PFConfig(**{**over, "seed": seed})
     relations = DATA / f"{name}.relations"
-    with tempfile.TemporaryDirectory(prefix="slam2d_real_") as tmp:
-        cpu0 = time.process_time()
-        t0 = time.perf_counter()
-        summary = run_slam2d(LOGS[name], Path(tmp), cfg, force=True)
-        wall = time.perf_counter() - t0
-        cpu = time.process_time() - cpu0
-        err = (
-            evaluate_relations(Path(tmp) / "trajectory.tum", relations)
-            if relations.exists()
-            else None
-        )
-    return {
-        "log": name,
-        "seed": seed,
-        "trans_mean_m": None if err is None else err.trans_mean,
-        "trans_std_m": None if err is None else err.trans_std,
-        "rot_mean_deg": None if err is None else err.rot_mean_deg,
-        "relations_used": 0 if err is None else err.used,
-        "wall_s": wall,
-        "cpu_s": cpu,
-        "scans": summary["scans"],
-        "updates": summary["updates"],
-        "resamplings": summary["resamplings"],
-        "duration_s": summary["duration_s"],
-    }
+    log, _ = read_log(LOGS[name])
+    cpu0 = time.process_time()
+    t0 = time.perf_counter()
+    pf = ParticleFilter(cfg, log.scans).run()
+    pf_wall, pf_cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    cpu0 = time.process_time()
+    t0 = time.perf_counter()
+    graph = graph_pass(log, pf, cfg)
+    g_wall, g_cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    common = {"log": name, "seed": seed, "duration_s": log.duration, "scans": len(log.scans)}
+    return [
+        {
+            **common,
+            "backend": "pf",
+            **_score(log, pf.poses, relations),
+            "wall_s": pf_wall,
+            "cpu_s": pf_cpu,
+            "updates": len(pf.update_scans),
+        },
+        {
+            **common,
+            "backend": "graph",
+            **_score(log, graph.poses, relations),
+            # the graph pass runs after the filter: its times include the filter's
+            "wall_s": pf_wall + g_wall,
+            "cpu_s": pf_cpu + g_cpu,
+            **{k: v for k, v in graph.stats["graph"].items() if k != "wall_s"},
+        },
+    ]
 
 
 def main() -> None:
@@ -79,6 +106,7 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds")
     ap.add_argument("--pf", default="{}", help="PFConfig overrides, JSON (default: none)")
     ap.add_argument("--threads", type=int, default=1, help="numba threads (default 1)")
+    ap.add_argument("--jobs", type=int, default=1, help="logs and seeds run at once (default 1)")
     args = ap.parse_args()
     os.environ["NUMBA_NUM_THREADS"] = str(args.threads)  # before numba is imported
     over = json.loads(args.pf)
@@ -90,39 +118,47 @@ def main() -> None:
     missing = [n for n in logs if not LOGS[n].exists()]
     if missing:
         raise SystemExit(f"slam2d_real: {LOGS[missing[0]]}: not found")
+    tasks = [(name, seed) for name in logs for seed in seeds]
+    print(f"{'log':9} {'seed':>4} {'back end':8} {'trans m':>16} {'rot deg':>8} {'cpu s':>7}")
     rows = []
-    print(f"{'log':6} {'seed':>4} {'trans m':>16} {'rot deg':>8} {'wall s':>7} {'cpu s':>7}")
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        futures = [pool.submit(run_one, name, seed, over) for name, seed in tasks]
+        for fut in futures:
+            for r in fut.result():
+                rows.append(r)
+                score = (
+                    f"{r['trans_mean_m']:7.3f} +- {r['trans_std_m']:5.3f} {r['rot_mean_deg']:8.2f}"
+                    if r["trans_mean_m"] is not None
+                    else f"{'(relations held back)':>25}"
+                )
+                print(
+                    f"{r['log']:9} {r['seed']:>4} {r['backend']:8} {score} {r['cpu_s']:7.1f}",
+                    flush=True,
+                )
+    spread: dict[str, dict] = {}
     for name in logs:
-        for seed in seeds:
-            r = run_one(name, seed, over)
-            rows.append(r)
-            score = (
-                f"{r['trans_mean_m']:7.3f} +- {r['trans_std_m']:5.3f} {r['rot_mean_deg']:8.2f}"
-                if r["trans_mean_m"] is not None
-                else f"{'(relations held back)':>25}"
-            )
-            print(f"{name:6} {seed:>4} {score} {r['wall_s']:7.1f} {r['cpu_s']:7.1f}", flush=True)
-    spread = {}
-    for name in logs:
-        x_real = [r["duration_s"] / r["cpu_s"] for r in rows if r["log"] == name]
-        means = [r["trans_mean_m"] for r in rows if r["log"] == name and r["trans_mean_m"]]
-        if not means:
-            print(f"{name}: {min(x_real):.1f}x real time (CPU) at worst; no relations here")
-            spread[name] = {"worst_x_real_time_cpu": min(x_real)}
-            continue
-        spread[name] = {
-            "worst_x_real_time_cpu": min(x_real),
-            "median_trans_mean_m": statistics.median(means),
-            "worst_trans_mean_m": max(means),
-            "best_trans_mean_m": min(means),
-            "gmapping_published_m": GMAPPING.get(name),
-        }
-        g = GMAPPING.get(name)
-        print(
-            f"{name}: trans mean over {len(means)} seeds median {statistics.median(means):.3f} m, "
-            f"worst {max(means):.3f}, best {min(means):.3f}; {min(x_real):.1f}x real time (CPU)"
-            + (f"; published gmapping {g[0]:.3f} +- {g[1]:.3f}" if g else "")
-        )
+        for backend in ("pf", "graph"):
+            mine = [r for r in rows if r["log"] == name and r["backend"] == backend]
+            x_real = min(r["duration_s"] / r["cpu_s"] for r in mine)
+            means = [r["trans_mean_m"] for r in mine if r["trans_mean_m"] is not None]
+            entry: dict = {"worst_x_real_time_cpu": x_real}
+            line = f"{name} {backend}: {x_real:.1f}x real time (CPU) at worst"
+            if means:
+                entry |= {
+                    "median_trans_mean_m": statistics.median(means),
+                    "worst_trans_mean_m": max(means),
+                    "best_trans_mean_m": min(means),
+                }
+                line += (
+                    f"; trans mean over {len(means)} seeds median {statistics.median(means):.3f}"
+                    f" m, worst {max(means):.3f}, best {min(means):.3f}"
+                )
+            ref = (GMAPPING if backend == "pf" else CARTOGRAPHER).get(name)
+            if ref:
+                line += f"; published {'gmapping' if backend == 'pf' else 'Cartographer'} {ref}"
+                entry["published_m"] = ref
+            spread[f"{name}/{backend}"] = entry
+            print(line)
     name = "slam2d_real_variant" if over else "slam2d_real"
     path = write_results(
         name,
@@ -130,6 +166,7 @@ def main() -> None:
             "command": bench_command("slam2d_real"),
             "pf_overrides": over,
             "threads": args.threads,
+            "jobs": args.jobs,
             "rows": rows,
             "spread": spread,
         },

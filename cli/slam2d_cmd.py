@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Literal
 
 import click
 
@@ -28,6 +30,14 @@ import click
     help="A bag's nav_msgs/Odometry topic, or /tf for its odom -> base transforms.",
 )
 @click.option(
+    "--backend",
+    type=click.Choice(["pf", "graph"]),
+    default="pf",
+    show_default=True,
+    help="pf: the particle filter's trajectory; graph: then a pose graph with loop closures "
+    "found by correlative matching, optimised with GTSAM (post-processing).",
+)
+@click.option(
     "--particles",
     type=click.IntRange(1, 10000),
     default=None,
@@ -44,6 +54,7 @@ def slam2d(
     out: Path,
     scan_topic: str,
     odom_topic: str,
+    backend: Literal["pf", "graph"],
     particles: int | None,
     seed: int | None,
     force: bool,
@@ -73,13 +84,21 @@ def slam2d(
     ctx_obj = click.get_current_context().find_root().obj
     cfg = load_config(getattr(ctx_obj, "config_path", None), {"pf": kw}).pf
     check_out_dir(out, force)
-    bar = None
+    bars: dict[str, tqdm] = {}
 
-    def progress(i: int, n: int) -> None:
-        nonlocal bar
-        if bar is None:
-            bar = tqdm(total=n, unit="scan", file=sys.stderr, disable=quiet or None, desc="slam2d")
-        bar.update(1)
+    def bar_of(desc: str, unit: str) -> Callable[[int, int], None]:
+        def progress(i: int, n: int) -> None:
+            if desc not in bars:
+                bars[desc] = tqdm(
+                    total=n, unit=unit, file=sys.stderr, disable=quiet or None, desc=desc
+                )
+            bar = bars[desc]
+            if bar.total != n:  # a new round of loop candidates
+                bar.reset(total=n)
+            bar.n = i
+            bar.refresh()
+
+        return progress
 
     try:
         summary = run_slam2d(
@@ -87,12 +106,14 @@ def slam2d(
             out,
             cfg,
             force=force,
-            progress=progress,
+            progress=bar_of("slam2d", "scan"),
+            graph_progress=bar_of("loops", "candidate"),
+            backend=backend,
             scan_topic=scan_topic,
             odom_topic=odom_topic,
         )
     finally:
-        if bar is not None:
+        for bar in bars.values():
             bar.close()
     if as_json:
         click.echo(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2))
@@ -136,4 +157,11 @@ def slam2d(
         f"map               {summary['map']['width']} x {summary['map']['height']} cells of "
         f"{summary['map']['resolution']} m, {summary['map_memory_mb']:.1f} MB of tiles"
     )
+    g = summary.get("graph")
+    if g:
+        click.echo(
+            f"graph             {g['keyframes']} keyframes, {g['loops']} loops accepted of "
+            f"{g['loop_candidates']} candidates, largest correction {g['largest_correction_m']:.2f}"
+            f" m, {g['wall_s']:.1f} s"
+        )
     click.echo(f"outputs           {out}/trajectory.tum map.pgm map.yaml map.png summary.json")

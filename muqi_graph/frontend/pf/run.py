@@ -20,17 +20,18 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from muqi_graph.errors import OutputError
+from muqi_graph.frontend.graph2d import Graph2D
 from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.settings import PFConfig
 from muqi_graph.io.atomic import atomic_path
-from muqi_graph.io.carmen import CarmenLog, read_carmen
+from muqi_graph.io.carmen import CarmenLog, LaserScans, read_carmen
 from muqi_graph.io.laser_bag import is_laser_bag, read_laser_bag
 from muqi_graph.io.trajectory import write_tum
 
@@ -144,6 +145,71 @@ def write_outputs(
     return summary
 
 
+def render_map(scans: LaserScans, poses: np.ndarray, cfg: PFConfig) -> TileMaps:
+    """One occupancy map (a single-particle :class:`TileMaps`) of every scan at ``poses`` (N, 3),
+    with the filter's insertion rules (hits shorter than ``max_range_used``, free space along every
+    ``free_beam_step``-th beam)."""
+    maps = TileMaps(1, cfg.cell)
+    for i in range(len(scans)):
+        r = scans.ranges[i].astype(np.float64)
+        lox, loy, lot = scans.laser_offset(i)
+        a = scans.angles(i) + lot
+        valid = np.isfinite(r) & (r > cfg.match_min_range) & (r < scans.max_range[i])
+        hit = valid & (r < cfg.max_range_used)
+        trace = hit & (np.arange(r.size) % cfg.free_beam_step == 0)
+        maps.integrate(
+            poses[i : i + 1],
+            lox,
+            loy,
+            np.where(valid, lox + r * np.cos(a), 0.0),
+            np.where(valid, loy + r * np.sin(a), 0.0),
+            hit,
+            trace,
+            cfg.l_occ,
+            cfg.l_free,
+            cfg.l_min,
+            cfg.l_max,
+        )
+    return maps
+
+
+def graph_pass(
+    log: CarmenLog,
+    res: PFResult,
+    cfg: PFConfig,
+    progress: Callable[[int, int], None] | None = None,
+) -> PFResult:
+    """The pose-graph back end (:mod:`muqi_graph.frontend.graph2d`) over the filter's trajectory:
+    the optimised per-scan poses with the map rendered from them; its figures in ``stats``."""
+    t0 = time.perf_counter()
+    g = Graph2D(cfg.graph, log.scans, res.poses).run(progress)
+    maps = render_map(log.scans, g.poses, cfg)
+    corrections = np.hypot(*(g.poses[:, :2] - res.poses[:, :2]).T)
+    stats = {
+        **res.stats,
+        "graph": {
+            "keyframes": len(g.keyframes),
+            "loop_candidates": g.candidates,
+            "loops": len(g.loops),
+            "largest_correction_m": float(corrections.max(initial=0.0)),
+            "wall_s": time.perf_counter() - t0,
+            **g.stats,
+        },
+    }
+    return PFResult(res.t, g.poses, res.update_scans, 0, maps, stats)
+
+
+def read_log(
+    log_path: str | Path, scan_topic: str = "/scan", odom_topic: str = "/odom"
+) -> tuple[CarmenLog, dict]:
+    """A CARMEN log, or a bag's LaserScan and odometry as one (:mod:`muqi_graph.io.laser_bag`),
+    and what the summary says of its source."""
+    if is_laser_bag(log_path):
+        log, geometry = read_laser_bag(log_path, scan_topic, odom_topic)
+        return log, {"scan": asdict(geometry), "odometry": odom_topic}
+    return read_carmen(log_path), {}
+
+
 def run_slam2d(
     log_path: str | Path,
     out: str | Path,
@@ -152,9 +218,12 @@ def run_slam2d(
     progress: Callable[[int, int], None] | None = None,
     scan_topic: str = "/scan",
     odom_topic: str = "/odom",
+    backend: Literal["pf", "graph"] = "pf",
+    graph_progress: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Run the particle filter on a CARMEN log or a bag's LaserScan topic (``scan_topic``, with
-    ``odom_topic``: an Odometry topic or ``/tf``) and write the outputs; returns the summary.
+    ``odom_topic``: an Odometry topic or ``/tf``), with ``backend="graph"`` the pose-graph pass
+    after it, and write the outputs; returns the summary.
 
     Raises:
         InputError: the log is missing, empty or holds no scan (a bag: :class:`BagError`).
@@ -164,15 +233,14 @@ def run_slam2d(
     out = Path(out)
     check_out_dir(out, force)
     t0 = time.perf_counter()
-    extra: dict = {}
-    if is_laser_bag(log_path):
-        log, geometry = read_laser_bag(log_path, scan_topic, odom_topic)
-        extra = {"scan": asdict(geometry), "odometry": odom_topic}
-    else:
-        log = read_carmen(log_path)
+    log, source = read_log(log_path, scan_topic, odom_topic)
+    extra = {"backend": backend, **source}
     pf = ParticleFilter(cfg, log.scans)
     n = len(log.scans)
-    res = pf.run(None if progress is None else (lambda i: progress(i, n)))
+    res = pf.run(None if progress is None else (lambda i: progress(i + 1, n)))
+    res.stats["pf_wall_s"] = time.perf_counter() - t0
+    if backend == "graph":
+        res = graph_pass(log, res, cfg, graph_progress)
     wall = time.perf_counter() - t0
     res.stats["wall_s"] = wall
     res.stats["x_real_time"] = log.duration / wall if wall > 0 else math.inf

@@ -15,6 +15,75 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 
+class Graph2DConfig(BaseModel):
+    """The 2D pose-graph back end of ``muqi slam2d --backend graph`` (:mod:`..graph2d`)."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    keyframe_distance: float = Field(0.5, gt=0, description="a keyframe after this travel, m")
+    keyframe_angle: float = Field(0.35, gt=0, description="... or this turn, rad")
+    max_range: float = Field(30.0, gt=0, description="scan end points used up to this range, m")
+    thin_cell: float = Field(0.1, gt=0, description="one point per square of this side, m")
+    submap_keyframes: int = Field(
+        5, ge=0, description="a reference field holds this many keyframes each side of its own"
+    )
+    query_keyframes: int = Field(
+        2, ge=0, description="a query holds this many keyframes each side of its own"
+    )
+    submap_radius: float = Field(
+        15.0, gt=0, description="reference and query points within this of their keyframe, m"
+    )
+    query_radius: float = Field(
+        12.0, gt=0, description="query points within this of their keyframe (< submap_radius), m"
+    )
+    min_points: int = Field(30, ge=1, description="fewer points: no match tried")
+    min_overlap: float = Field(
+        0.5,
+        gt=0,
+        le=1,
+        description="a pose scores only if this share of the query lands where the reference saw",
+    )
+    loop_min_path: float = Field(
+        10.0, gt=0, description="a loop joins keyframes at least this far apart along the path, m"
+    )
+    loop_radius: float = Field(
+        4.0, gt=0, description="... and at most this far apart by the current estimate, m"
+    )
+    candidate_stride: int = Field(1, ge=1, description="verify every k-th candidate")
+    search_xy: float = Field(2.0, gt=0, description="half width of the match window, m")
+    search_angle: float = Field(0.35, gt=0, description="half width of the match window, rad")
+    coarse_step_xy: float = Field(0.1, gt=0, description="coarse grid of the window, m")
+    coarse_step_angle: float = Field(0.0175, gt=0, description="coarse grid of the window, rad")
+    field_cell: float = Field(0.05, gt=0, description="likelihood field cell, m")
+    field_sigma: float = Field(0.15, gt=0, description="likelihood field std, m")
+    min_score: float = Field(
+        0.55, gt=0, le=1, description="a loop's mean field value at its best pose at least this"
+    )
+    max_spread: float = Field(
+        0.15,
+        gt=0,
+        description="a loop's score peak is at most this wide in its narrowest direction, m",
+    )
+    free_spread: float = Field(
+        0.4,
+        gt=0,
+        description="a direction of a loop's peak wider than this is left unconstrained, m",
+    )
+    spread_tau: float = Field(
+        0.02, gt=0, description="the peak's shape: window weights exp((score - best) / this)"
+    )
+    odom_sigma_xy: float = Field(0.02, gt=0, description="keyframe-to-keyframe std, m")
+    odom_sigma_xy_per_m: float = Field(0.05, ge=0, description="... plus this per m travelled")
+    odom_sigma_angle: float = Field(0.005, gt=0, description="keyframe-to-keyframe std, rad")
+    odom_sigma_angle_per_rad: float = Field(0.05, ge=0, description="... plus this per rad")
+    loop_sigma_xy: float = Field(0.05, gt=0, description="added to a loop's std from its peak, m")
+    loop_sigma_angle: float = Field(
+        0.01, gt=0, description="added to a loop's std from its peak, rad"
+    )
+    robust_k: float = Field(1.0, gt=0, description="Cauchy kernel width on the loops, sigmas")
+    rounds: int = Field(2, ge=1, description="search-and-optimise rounds")
+
+
 class PFConfig(BaseModel):
     """Particle filter, motion model, update triggers, map, scan matcher and proposal settings."""
 
@@ -153,3 +222,7 @@ class PFConfig(BaseModel):
     )
     occupied_threshold: float = Field(0.65, gt=0, lt=1, description="map_server occupied_thresh")
     free_threshold: float = Field(0.196, gt=0, lt=1, description="map_server free_thresh")
+
+    graph: Graph2DConfig = Field(
+        default_factory=Graph2DConfig, description="the graph back end (slam2d --backend graph)"
+    )

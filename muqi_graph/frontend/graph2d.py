@@ -1,0 +1,416 @@
+"""2D pose-graph back end for ``muqi slam2d --backend graph``: keyframes, loops, GTSAM.
+
+The particle filter's trajectory is locally accurate but, once its particles share one ancestry,
+it cannot close a loop it drifted away from (a corridor mapped twice, side by side). This pass
+post-processes it as graph SLAM does:
+
+1. keyframes where the trajectory moved ``keyframe_distance`` or turned ``keyframe_angle``;
+   consecutive keyframes are tied by the trajectory's relative pose (sigmas growing with the step);
+2. loop candidates: keyframe pairs further apart along the path than ``loop_min_path`` and closer
+   than ``loop_radius`` by the current estimate; each is verified by a correlative scan match
+   (exhaustive over ``search_xy`` x ``search_angle``, then finer around the best, as in Olson's
+   real-time correlative matching) of the later keyframe's local scans against a likelihood field
+   of the earlier one's; accepted when the score is high,
+   with an information from the shape of the scores around the peak (a corridor's axis is a
+   ridge: it constrains only across it);
+3. Levenberg-Marquardt on the SE(2) graph with a Cauchy kernel on the loops (``solver/``), then a
+   second search from the optimised poses;
+4. every scan's pose: its keyframe's optimised pose composed with the trajectory's motion since.
+
+Poses are (x, y, theta) in m, m, rad, in the odometry frame of the log.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+from scipy import ndimage
+
+from muqi_graph.frontend.pf.settings import Graph2DConfig
+from muqi_graph.geometry import wrap_angle
+from muqi_graph.io.carmen import LaserScans
+from muqi_graph.io.g2o import Edge, PoseGraph
+from muqi_graph.solver.pose_graph import optimize_graph
+
+Array = npt.NDArray[np.float64]
+
+
+def compose(a: Array, b: Array) -> Array:
+    """Planar pose a * b, each (3,) (x, y, theta)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array(
+        [a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2])]
+    )
+
+
+def relative(a: Array, b: Array) -> Array:
+    """Pose b in the frame of pose a, (3,)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
+
+
+def transform_points(pose: Array, pts: Array) -> Array:
+    """Points (M, 2) of a frame at ``pose`` into the frame the pose is in."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.column_stack(
+        [pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]]
+    )
+
+
+def scan_points(scans: LaserScans, i: int, max_range: float) -> Array:
+    """End points (M, 2) of scan ``i``'s returns shorter than ``max_range``, in the robot frame."""
+    r = scans.ranges[i].astype(np.float64)
+    ok = np.isfinite(r) & (r < min(max_range, float(scans.max_range[i]))) & (r > 0.05)
+    lox, loy, lot = scans.laser_offset(i)
+    a = scans.angles(i)[ok] + lot
+    return np.column_stack([lox + r[ok] * np.cos(a), loy + r[ok] * np.sin(a)])
+
+
+def thin(pts: Array, cell: float) -> Array:
+    """One point per ``cell`` square (the first), so that dense walls do not outvote the rest."""
+    if len(pts) == 0:
+        return pts
+    keys = np.floor(pts / cell).astype(np.int64)
+    _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
+    return pts[np.sort(first)]
+
+
+@njit(cache=True)
+def _correlate(
+    field, known, inv_cell, pts, cx, cy, cth, n_xy, step_xy, n_th, step_th, min_overlap
+):  # pragma: no cover
+    """Two score volumes (2 n_th + 1, 2 n_xy + 1, 2 n_xy + 1) of ``pts`` placed at
+    (cx + i step_xy, cy + j step_xy, cth + k step_th): the mean field value over all points (0 off
+    what the reference saw), and over the points on what it saw (free of the reference's edge); both
+    0 where fewer than ``min_overlap`` of them land on cells the reference saw (``known``)."""
+    nt, nx = 2 * n_th + 1, 2 * n_xy + 1
+    out = np.zeros((nt, nx, nx))
+    seen = np.zeros((nt, nx, nx))
+    h, w = field.shape
+    m = pts.shape[0]
+    need = min_overlap * m
+    rx = np.empty(m)
+    ry = np.empty(m)
+    for k in range(nt):
+        th = cth + (k - n_th) * step_th
+        c, s = math.cos(th), math.sin(th)
+        for q in range(m):
+            rx[q] = c * pts[q, 0] - s * pts[q, 1]
+            ry[q] = s * pts[q, 0] + c * pts[q, 1]
+        for j in range(nx):
+            ty = cy + (j - n_xy) * step_xy
+            for i in range(nx):
+                tx = cx + (i - n_xy) * step_xy
+                acc = 0.0
+                cnt = 0
+                for q in range(m):
+                    col = int(math.floor((rx[q] + tx) * inv_cell))
+                    row = int(math.floor((ry[q] + ty) * inv_cell))
+                    if 0 <= row < h and 0 <= col < w and known[row, col]:
+                        acc += field[row, col]
+                        cnt += 1
+                if cnt >= need and cnt > 0:
+                    out[k, j, i] = acc / m
+                    seen[k, j, i] = acc / cnt
+    return out, seen
+
+
+@dataclass
+class LikelihoodField:
+    """exp(-d^2 / 2 sigma^2) of the distance d to the nearest reference point, and which cells the
+    reference scans saw (their polygons, grown by ``sigma``), on a grid whose cell (0, 0) has its
+    corner at ``origin`` (m) in the reference keyframe's frame."""
+
+    values: npt.NDArray[np.float32]
+    known: npt.NDArray[np.bool_]
+    origin: Array
+    cell: float
+
+    @classmethod
+    def of(
+        cls, pts: Array, views: list[tuple[Array, Array]], cell: float, sigma: float, margin: float
+    ) -> LikelihoodField:
+        """The field of reference points (M, 2), ``margin`` m around their bounding box; ``views``:
+        each reference scan's origin (2,) and end points (K, 2), whose polygon it saw."""
+        from PIL import Image, ImageDraw
+
+        lo = pts.min(axis=0) - margin
+        shape = np.ceil((pts.max(axis=0) + margin - lo) / cell).astype(int) + 1
+        occ = np.ones((shape[1], shape[0]), bool)
+        idx = np.floor((pts - lo) / cell).astype(int)
+        occ[idx[:, 1], idx[:, 0]] = False
+        d = ndimage.distance_transform_edt(occ) * cell
+        seen = Image.new("1", (int(shape[0]), int(shape[1])), 0)
+        draw = ImageDraw.Draw(seen)
+        for origin, ends in views:
+            if len(ends) >= 2:
+                poly = (np.vstack([origin, ends]) - lo) / cell
+                draw.polygon([tuple(v) for v in poly.tolist()], fill=1, outline=1)
+        known = ndimage.binary_dilation(np.array(seen, bool), iterations=int(sigma / cell) + 1)
+        return cls(np.exp(-0.5 * (d / sigma) ** 2).astype(np.float32), known, lo, cell)
+
+    def match(
+        self,
+        pts: Array,
+        guess: Array,
+        half_xy: float,
+        step_xy: float,
+        half_th: float,
+        step_th: float,
+        min_overlap: float,
+    ) -> tuple[Array, Array, Array]:
+        """The two score volumes of query points (M, 2) over the window around ``guess`` (pose of
+        the query frame in the reference frame; see :func:`_correlate`) and its axes (theta, y, x
+        offsets)."""
+        n_xy = int(round(half_xy / step_xy))
+        n_th = int(round(half_th / step_th))
+        vol, seen = _correlate(
+            self.values,
+            self.known,
+            1.0 / self.cell,
+            np.ascontiguousarray(pts),
+            guess[0] - self.origin[0],
+            guess[1] - self.origin[1],
+            guess[2],
+            n_xy,
+            step_xy,
+            n_th,
+            step_th,
+            min_overlap,
+        )
+        axes = np.array([n_th, n_xy, step_th, step_xy])
+        return vol, seen, axes
+
+
+def _peak(vol: Array, axes: Array, guess: Array) -> tuple[Array, float]:
+    """The best pose of a score volume around ``guess`` and its score."""
+    n_th, n_xy, step_th, step_xy = axes
+    k, j, i = np.unravel_index(int(np.argmax(vol)), vol.shape)
+    pose = guess + np.array([(i - n_xy) * step_xy, (j - n_xy) * step_xy, (k - n_th) * step_th])
+    return pose, float(vol[k, j, i])
+
+
+def _moments(vol: Array, axes: Array, score: float, tau: float) -> tuple[Array, Array]:
+    """Mean offset (3,) and covariance (3, 3) of (x, y, theta) over the window, weighted by
+    exp((score - best) / tau): a corridor's ridge spreads along its axis and constrains only
+    across it; its mean stays where the guess put it along the axis (Olson 2009)."""
+    n_th, n_xy, step_th, step_xy = axes
+    w = np.exp((vol - score) / tau)
+    th = (np.arange(vol.shape[0]) - n_th) * step_th
+    off = (np.arange(vol.shape[1]) - n_xy) * step_xy
+    gt, gy, gx = np.meshgrid(th, off, off, indexing="ij")
+    g = np.stack([gx.ravel(), gy.ravel(), gt.ravel()])
+    wr = w.ravel() / w.sum()
+    mean = g @ wr
+    d = g - mean[:, None]
+    return mean, (d * wr) @ d.T
+
+
+@dataclass
+class LoopClosure:
+    """An accepted loop: keyframe ``j``'s pose in keyframe ``i``'s frame, its score and its
+    information (3, 3) from the shape of the score around the peak."""
+
+    i: int
+    j: int
+    measurement: Array
+    score: float
+    information: Array
+
+
+@dataclass
+class GraphResult:
+    """Per-scan poses (N, 3) after the graph, the keyframes and the loops."""
+
+    poses: Array
+    keyframes: npt.NDArray[np.int64]
+    loops: list[LoopClosure]
+    candidates: int
+    stats: dict = field(default_factory=dict)
+
+
+def select_keyframes(poses: Array, distance: float, angle: float) -> npt.NDArray[np.int64]:
+    """Scan indices of keyframes: the first, then each scan that moved ``distance`` m or turned
+    ``angle`` rad from the last keyframe."""
+    keys = [0]
+    for k in range(1, len(poses)):
+        d = relative(poses[keys[-1]], poses[k])
+        if math.hypot(d[0], d[1]) >= distance or abs(d[2]) >= angle:
+            keys.append(k)
+    return np.array(keys, np.int64)
+
+
+class Graph2D:
+    """The graph over a log's scans and an initial per-scan trajectory (see module doc)."""
+
+    def __init__(self, cfg: Graph2DConfig, scans: LaserScans, poses: Array) -> None:
+        self.cfg = cfg
+        self.scans = scans
+        self.init = np.asarray(poses, np.float64)
+        self.keys = select_keyframes(self.init, cfg.keyframe_distance, cfg.keyframe_angle)
+        self.points = [
+            thin(scan_points(scans, int(k), cfg.max_range), cfg.thin_cell) for k in self.keys
+        ]
+        steps = np.diff(self.init[self.keys, :2], axis=0)
+        self.path = np.concatenate([[0.0], np.cumsum(np.hypot(steps[:, 0], steps[:, 1]))])
+        self.estimate = self.init[self.keys].copy()
+        self._fields: OrderedDict[int, LikelihoodField | None] = OrderedDict()
+
+    def _local(self, f: int, half: int) -> tuple[Array, list[tuple[Array, Array]]]:
+        """Points (M, 2) of keyframes f - half .. f + half in keyframe f's frame (by the initial
+        trajectory: locally it is accurate), and each one's (origin, end points) there."""
+        out = []
+        views = []
+        for g in range(max(0, f - half), min(len(self.keys), f + half + 1)):
+            rel = relative(self.init[self.keys[f]], self.init[self.keys[g]])
+            ends = transform_points(rel, self.points[g])
+            out.append(ends)
+            views.append((rel[:2], ends))
+        pts = thin(np.concatenate(out), self.cfg.thin_cell) if out else np.zeros((0, 2))
+        return pts, views
+
+    def _field(self, f: int) -> LikelihoodField | None:
+        """Keyframe f's likelihood field (None: too few points); the last few are kept."""
+        if f in self._fields:
+            self._fields.move_to_end(f)
+            return self._fields[f]
+        cfg = self.cfg
+        pts, views = self._local(f, cfg.submap_keyframes)
+        pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < cfg.submap_radius]
+        lf = (
+            LikelihoodField.of(pts, views, cfg.field_cell, cfg.field_sigma, cfg.search_xy)
+            if len(pts) >= cfg.min_points
+            else None
+        )
+        self._fields[f] = lf
+        if len(self._fields) > 64:
+            self._fields.popitem(last=False)
+        return lf
+
+    def candidates(self, done: set[tuple[int, int]]) -> list[tuple[int, int]]:
+        """Keyframe pairs (i, j), i < j, to verify: for every j the nearest earlier keyframe (by
+        the current estimate) within ``loop_radius`` that lies ``loop_min_path`` back along the
+        path; pairs in ``done`` are left out."""
+        cfg = self.cfg
+        xy = self.estimate[:, :2]
+        out = []
+        for j in range(len(self.keys)):
+            far_back = np.nonzero(self.path <= self.path[j] - cfg.loop_min_path)[0]
+            if far_back.size == 0:
+                continue
+            d = np.hypot(*(xy[far_back] - xy[j]).T)
+            near = far_back[d < cfg.loop_radius]
+            if near.size == 0:
+                continue
+            i = int(near[np.argmin(np.hypot(*(xy[near] - xy[j]).T))])
+            if (i, j) not in done:
+                out.append((i, j))
+        return out[:: cfg.candidate_stride] if cfg.candidate_stride > 1 else out
+
+    def verify(self, i: int, j: int) -> LoopClosure | None:
+        """Correlative match of keyframe j's local scans against keyframe i's field (see module
+        doc); the loop when the match is good and unique."""
+        cfg = self.cfg
+        ref = self._field(i)
+        query, _ = self._local(j, cfg.query_keyframes)
+        query = query[np.hypot(query[:, 0], query[:, 1]) < cfg.query_radius]
+        if ref is None or len(query) < cfg.min_points:
+            return None
+        guess = relative(self.estimate[i], self.estimate[j])
+        vol, seen, axes = ref.match(
+            query,
+            guess,
+            cfg.search_xy,
+            cfg.coarse_step_xy,
+            cfg.search_angle,
+            cfg.coarse_step_angle,
+            cfg.min_overlap,
+        )
+        # the scores free of the reference's edge give the match's mean and shape: along a
+        # corridor's axis the edge alone would make a peak
+        mean, cov = _moments(seen, axes, float(seen.max()), cfg.spread_tau)
+        coarse = guess + mean
+        fine_vol, _, fine_axes = ref.match(
+            query,
+            coarse,
+            cfg.coarse_step_xy,
+            cfg.coarse_step_xy / 5,
+            cfg.coarse_step_angle,
+            cfg.coarse_step_angle / 5,
+            cfg.min_overlap,
+        )
+        best, score = _peak(fine_vol, fine_axes, coarse)
+        # the narrowest direction must be narrow: a match that fixes nothing is no loop
+        if score < cfg.min_score or np.sqrt(np.linalg.eigvalsh(cov[:2, :2]).min()) > cfg.max_spread:
+            return None
+        # a direction the window cannot bound (a ridge across it) is left free, not capped
+        vals, vecs = np.linalg.eigh(cov[:2, :2])
+        vals = np.where(np.sqrt(vals) > cfg.free_spread, 1e6, vals)
+        cov[:2, :2] = vecs @ np.diag(vals) @ vecs.T
+        cov[:2, :2] += cfg.loop_sigma_xy**2 * np.eye(2)
+        cov[2, 2] += cfg.loop_sigma_angle**2
+        # GTSAM's between error is in the measured pose's frame: rotate the window's xy into it
+        c, s_ = math.cos(best[2]), math.sin(best[2])
+        rot = np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])
+        information = np.linalg.inv(rot @ cov @ rot.T)
+        return LoopClosure(i, j, best, score, information)
+
+    def _graph(self, loops: list[LoopClosure]) -> PoseGraph:
+        cfg = self.cfg
+        poses = {f: self.estimate[f].copy() for f in range(len(self.keys))}
+        edges = []
+        for f in range(len(self.keys) - 1):
+            rel = relative(self.init[self.keys[f]], self.init[self.keys[f + 1]])
+            step = math.hypot(rel[0], rel[1])
+            s_xy = cfg.odom_sigma_xy + cfg.odom_sigma_xy_per_m * step
+            s_th = cfg.odom_sigma_angle + cfg.odom_sigma_angle_per_rad * abs(rel[2])
+            info = np.diag([1 / s_xy**2, 1 / s_xy**2, 1 / s_th**2])
+            edges.append(Edge(f, f + 1, rel, info))
+        edges += [Edge(lc.i, lc.j, lc.measurement, lc.information, robust=True) for lc in loops]
+        return PoseGraph("SE2", poses, edges, {0})
+
+    def run(self, progress: Callable[[int, int], None] | None = None) -> GraphResult:
+        """Search, verify and optimise for ``cfg.rounds`` rounds; per-scan poses."""
+        cfg = self.cfg
+        loops: list[LoopClosure] = []
+        done: set[tuple[int, int]] = set()
+        n_candidates = 0
+        iterations = 0
+        for _ in range(cfg.rounds):
+            pairs = self.candidates(done)
+            n_candidates += len(pairs)
+            for n, (i, j) in enumerate(pairs):
+                done.add((i, j))
+                lc = self.verify(i, j)
+                if lc is not None:
+                    loops.append(lc)
+                if progress is not None:
+                    progress(n + 1, len(pairs))
+            if not loops:
+                break
+            res = optimize_graph(self._graph(loops), robust_kernel="cauchy", robust_k=cfg.robust_k)
+            iterations += res.iterations
+            self.estimate = np.array([res.poses[f] for f in range(len(self.keys))])
+        return GraphResult(
+            self.per_scan(),
+            self.keys,
+            loops,
+            n_candidates,
+            {"iterations": iterations},
+        )
+
+    def per_scan(self) -> Array:
+        """Every scan's pose: its keyframe's estimate composed with the initial motion since."""
+        owner = np.searchsorted(self.keys, np.arange(len(self.init)), side="right") - 1
+        out = np.empty_like(self.init)
+        for k, f in enumerate(owner):
+            kf = self.keys[f]
+            out[k] = compose(self.estimate[f], relative(self.init[kf], self.init[k]))
+        return out

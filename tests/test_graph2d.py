@@ -1,0 +1,105 @@
+"""The 2D pose-graph back end (``muqi slam2d --backend graph``) on worlds with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from muqi_graph.frontend.graph2d import Graph2D, compose, relative
+from muqi_graph.frontend.pf.settings import Graph2DConfig
+from muqi_graph.frontend.pf.synthetic import make_run, raycast
+from muqi_graph.io.carmen import LaserScans
+
+
+def drifted(truth: np.ndarray, yaw_per_scan: float) -> np.ndarray:
+    """The true trajectory re-integrated from its increments with a heading bias per scan."""
+    out = [truth[0]]
+    for a, b in zip(truth[:-1], truth[1:]):
+        inc = relative(a, b)
+        inc[2] += yaw_per_scan
+        out.append(compose(out[-1], inc))
+    return np.array(out)
+
+
+def position_rms(poses: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((poses[:, :2] - truth[:, :2]) ** 2, axis=1))))
+
+
+def test_loop_around_the_block_undoes_the_drift() -> None:
+    run = make_run(seed=2)
+    start = drifted(run.truth, 0.001)
+    before = position_rms(start, run.truth)
+    res = Graph2D(Graph2DConfig(), run.scans, start).run()
+    after = position_rms(res.poses, run.truth)
+    assert before > 0.3  # the drift is real
+    assert len(res.loops) >= 3
+    assert after < 0.3 * before, (before, after)
+    assert res.poses.shape == run.truth.shape
+
+
+def test_a_featureless_corridor_constrains_only_across_it() -> None:
+    """Down a 200 m corridor and back: a revisit matches anywhere along the axis, so its loop holds
+    the robot across the corridor and its heading only; a true trajectory stays true."""
+    segs = np.array([[-100.0, -1.0, 100.0, -1.0], [-100.0, 1.0, 100.0, 1.0]])
+    out = [(x, 0.0, 0.0) for x in np.arange(0.0, 20.0, 0.2)]
+    turn = [(20.0, 0.0, a) for a in np.linspace(0.0, math.pi, 10)[1:]]
+    back = [(x, 0.0, math.pi) for x in np.arange(20.0, 0.0, -0.2)]
+    truth = np.array(out + turn + back)
+    n, beams = len(truth), 181
+    angles = -math.pi / 2 + math.pi / (beams - 1) * np.arange(beams)
+    rng = np.random.default_rng(0)
+    ranges = np.array(
+        [raycast(p, angles, segs, 30.0) + rng.normal(0, 0.01, beams) for p in truth], np.float32
+    )
+    t = 0.2 * np.arange(n)
+    scans = LaserScans(
+        t=t,
+        logger_t=t,
+        ranges=ranges,
+        start_angle=np.full(n, -math.pi / 2),
+        resolution=np.full(n, math.pi / (beams - 1)),
+        max_range=np.full(n, 81.91),
+        laser_pose=truth.copy(),
+        odom_pose=truth.copy(),
+        line=np.arange(1, n + 1),
+        kind=["FLASER"] * n,
+    )
+    res = Graph2D(Graph2DConfig(), scans, truth).run()
+    assert res.candidates > 10 and res.loops
+    for lc in res.loops:
+        # in the measured pose's frame (facing back along the corridor): x along the axis
+        sigma = np.sqrt(np.diag(np.linalg.inv(lc.information)))
+        assert sigma[0] > 2 * sigma[1], sigma
+    # a loop is measured on the fine grid of the window (0.02 m): across, it holds to about that
+    np.testing.assert_allclose(res.poses[:, 1], truth[:, 1], atol=0.03)
+    # along the axis only the revisits near the corridor's known end bound it (docs: 0.75 m)
+    np.testing.assert_allclose(res.poses[:, 0], truth[:, 0], atol=1.0)
+    assert np.abs(np.angle(np.exp(1j * (res.poses[:, 2] - truth[:, 2])))).max() < 0.01
+
+
+def test_slam2d_backend_graph_end_to_end(tmp_path) -> None:
+    """``muqi slam2d LOG --backend graph``: per-scan trajectory, map and the graph's figures."""
+    import json
+
+    from click.testing import CliRunner
+
+    from cli.slam2d_cmd import slam2d
+    from muqi_graph.frontend.pf.synthetic import write_clf
+    from muqi_graph.io.trajectory import read_tum
+
+    run = make_run(seed=4)
+    write_clf(tmp_path / "block.clf", run.scans)
+    out = tmp_path / "out"
+    r = CliRunner().invoke(
+        slam2d,
+        [str(tmp_path / "block.clf"), "-o", str(out), "--backend", "graph", "--particles", "4"],
+    )
+    assert r.exit_code == 0, r.output
+    assert "loops accepted" in r.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["backend"] == "graph" and summary["graph"]["loops"] >= 1
+    t, xyz, _ = read_tum(out / "trajectory.tum")
+    assert len(t) == len(run.scans)
+    assert position_rms(np.column_stack([xyz[:, :2], np.zeros(len(t))]), run.truth) < 0.1
+    assert (out / "map.png").stat().st_size > 0
