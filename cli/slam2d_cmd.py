@@ -13,6 +13,10 @@ from typing import Literal
 
 import click
 
+# a graph correction this large (after a rigid fit) means the filter's own map is likely
+# inconsistent there (ACES seed 2's doubled corridor: 4.55 m before the fit)
+BROKEN_CORRECTION_M = 1.0
+
 
 @click.command("slam2d")
 @click.argument("log", type=click.Path(path_type=Path))
@@ -164,4 +168,12 @@ def slam2d(
             f"{g['loop_candidates']} candidates, largest correction {g['largest_correction_m']:.2f}"
             f" m, {g['wall_s']:.1f} s"
         )
+        if g["largest_correction_m"] > BROKEN_CORRECTION_M:
+            click.echo(
+                "warning: the loops moved the filter's trajectory by "
+                f"{g['largest_correction_m']:.2f} m after a rigid fit "
+                f"({g['largest_correction_at_s']:.0f} s into the log): the filter's own map "
+                "(--backend pf) is likely inconsistent there",
+                err=True,
+            )
     click.echo(f"outputs           {out}/trajectory.tum map.pgm map.yaml map.png summary.json")

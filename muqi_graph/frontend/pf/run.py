@@ -30,6 +30,7 @@ from muqi_graph.frontend.graph2d import Graph2D
 from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.settings import PFConfig
+from muqi_graph.geometry import umeyama_rigid
 from muqi_graph.io.atomic import atomic_path
 from muqi_graph.io.carmen import CarmenLog, LaserScans, read_carmen
 from muqi_graph.io.laser_bag import is_laser_bag, read_laser_bag
@@ -173,6 +174,11 @@ def render_map(scans: LaserScans, poses: np.ndarray, cfg: PFConfig) -> TileMaps:
     return maps
 
 
+def _xyz(poses: np.ndarray) -> np.ndarray:
+    """Planar poses (N, 3) as points (N, 3) at z = 0."""
+    return np.column_stack([poses[:, :2], np.zeros(len(poses))])
+
+
 def graph_pass(
     log: CarmenLog,
     res: PFResult,
@@ -184,7 +190,11 @@ def graph_pass(
     t0 = time.perf_counter()
     g = Graph2D(cfg.graph, log.scans, res.poses).run(progress)
     maps = render_map(log.scans, g.poses, cfg)
-    corrections = np.hypot(*(g.poses[:, :2] - res.poses[:, :2]).T)
+    # how far the loops moved the filter's trajectory, after the best rigid fit of one onto the
+    # other: a turn of the whole map about its start is no correction of its shape
+    R, t = umeyama_rigid(_xyz(res.poses), _xyz(g.poses))
+    fitted = _xyz(res.poses) @ R.T + t
+    corrections = np.hypot(*(g.poses[:, :2] - fitted[:, :2]).T)
     stats = {
         **res.stats,
         "graph": {
@@ -192,6 +202,9 @@ def graph_pass(
             "loop_candidates": g.candidates,
             "loops": len(g.loops),
             "largest_correction_m": float(corrections.max(initial=0.0)),
+            "largest_correction_at_s": float(
+                log.scans.t[int(np.argmax(corrections))] - log.scans.t[0]
+            ),
             "wall_s": time.perf_counter() - t0,
             **g.stats,
         },
