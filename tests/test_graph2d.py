@@ -103,3 +103,8 @@ def test_slam2d_backend_graph_end_to_end(tmp_path) -> None:
     assert len(t) == len(run.scans)
     assert position_rms(np.column_stack([xyz[:, :2], np.zeros(len(t))]), run.truth) < 0.1
     assert (out / "map.png").stat().st_size > 0
+    # deterministic: the same seed gives the same trajectory, byte for byte
+    again = tmp_path / "again"
+    args = [str(tmp_path / "block.clf"), "--backend", "graph", "--particles", "4", "--quiet"]
+    assert CliRunner().invoke(slam2d, [*args, "-o", str(again)]).exit_code == 0
+    assert (again / "trajectory.tum").read_bytes() == (out / "trajectory.tum").read_bytes()
