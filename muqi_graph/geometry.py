@@ -72,6 +72,31 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def compose_planar(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar pose a * b (3,) (x m, y m, yaw rad): b, given in a's frame, in a's parent frame."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array(
+        [
+            a[0] + c * b[0] - s * b[1],
+            a[1] + s * b[0] + c * b[1],
+            math.atan2(math.sin(a[2] + b[2]), math.cos(a[2] + b[2])),
+        ]
+    )
+
+
+def relative_planar(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar pose of b in a's frame (a^-1 * b), (3,) (x m, y m, yaw rad)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array(
+        [
+            c * dx + s * dy,
+            -s * dx + c * dy,
+            math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2])),
+        ]
+    )
+
+
 def tilted_beam_in_motor(
     rng: np.ndarray,
     bearing: np.ndarray,

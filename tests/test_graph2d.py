@@ -6,9 +6,11 @@ import math
 
 import numpy as np
 
-from muqi_graph.frontend.graph2d import Graph2D, compose, relative
+from muqi_graph.frontend.graph2d import Graph2D
 from muqi_graph.frontend.pf.settings import Graph2DConfig
 from muqi_graph.frontend.pf.synthetic import make_run, raycast
+from muqi_graph.geometry import compose_planar as compose
+from muqi_graph.geometry import relative_planar as relative
 from muqi_graph.io.carmen import LaserScans
 
 

@@ -32,36 +32,15 @@ import numpy.typing as npt
 from numba import njit
 from scipy import ndimage
 
+from muqi_graph.frontend.pf.filter import transform_points
 from muqi_graph.frontend.pf.settings import Graph2DConfig
-from muqi_graph.geometry import wrap_angle
+from muqi_graph.geometry import compose_planar as compose
+from muqi_graph.geometry import relative_planar as relative
 from muqi_graph.io.carmen import LaserScans
 from muqi_graph.io.g2o import Edge, PoseGraph
 from muqi_graph.solver.pose_graph import optimize_graph
 
 Array = npt.NDArray[np.float64]
-
-
-def compose(a: Array, b: Array) -> Array:
-    """Planar pose a * b, each (3,) (x, y, theta)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array(
-        [a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2])]
-    )
-
-
-def relative(a: Array, b: Array) -> Array:
-    """Pose b in the frame of pose a, (3,)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
-
-
-def transform_points(pose: Array, pts: Array) -> Array:
-    """Points (M, 2) of a frame at ``pose`` into the frame the pose is in."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.column_stack(
-        [pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]]
-    )
 
 
 def scan_points(scans: LaserScans, i: int, max_range: float) -> Array:

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from muqi_graph.errors import BagError
+from muqi_graph.geometry import compose_planar
 from muqi_graph.io.bag import open_bag
 from muqi_graph.io.carmen import CarmenLog, LaserScans, Odometry, SkipReport
 from muqi_graph.io.ros_messages import LASER_SCAN as SCAN_TYPE
@@ -71,12 +72,6 @@ def _planar(tf: Any) -> np.ndarray:
     return np.array([tf.translation.x, tf.translation.y, _yaw(tf.rotation)])
 
 
-def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Planar pose a * b, each (x, y, yaw)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
-
-
 def _strip(frame: str) -> str:
     """A frame id without the leading slash ROS 1 bags often carry."""
     return frame.lstrip("/")
@@ -119,7 +114,7 @@ def _mounting(static: list[Any], laser_frame: str, base_frame: str) -> np.ndarra
         if frame not in parent:
             break
         up, rel = parent[frame]
-        pose = _compose(rel, pose)
+        pose = compose_planar(rel, pose)
         frame = up
     return None
 
@@ -269,7 +264,7 @@ def read_laser_bag(
             mount_xy_yaw=(float(mount[0]), float(mount[1]), float(mount[2])),
             mount_source=f"/tf_static {base} -> {geometry.frame_id}",
         )
-    laser_pose = np.array([_compose(p, mount) for p in at_scan]).reshape(-1, 3)
+    laser_pose = np.array([compose_planar(p, mount) for p in at_scan]).reshape(-1, 3)
     n = len(t_scan)
     scans = LaserScans(
         t=t_scan,

@@ -34,7 +34,7 @@ import numpy as np
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.matcher import match_one, propose
 from muqi_graph.frontend.pf.settings import PFConfig
-from muqi_graph.geometry import wrap_angle
+from muqi_graph.geometry import compose_planar, relative_planar, wrap_angle
 from muqi_graph.io.carmen import LaserScans
 
 
@@ -59,29 +59,9 @@ class ScanSource(Protocol):
         """Beam bearings (B,) of scan i in the laser frame, rad."""
 
 
-def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Planar pose a * b (x, y, yaw): pose b, given in a's frame, in a's parent frame."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array(
-        [
-            a[0] + c * b[0] - s * b[1],
-            a[1] + s * b[0] + c * b[1],
-            math.atan2(math.sin(a[2] + b[2]), math.cos(a[2] + b[2])),
-        ]
-    )
-
-
-def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pose of b in a's frame (a^-1 * b)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array(
-        [
-            c * dx + s * dy,
-            -s * dx + c * dy,
-            math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2])),
-        ]
-    )
+# the planar pose algebra lives in geometry; these names are the filter's callers'
+compose = compose_planar
+relative = relative_planar
 
 
 def transform_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
