@@ -23,7 +23,12 @@ def _quat(yaw: float) -> tuple[float, float, float, float]:
 
 
 def write_bag(
-    out: Path, n: int = 40, odom: str = "topic", range_max: float = 25.0, bad: bool = False
+    out: Path,
+    n: int = 40,
+    odom: str = "topic",
+    range_max: float = 25.0,
+    bad: bool = False,
+    mount_topic: str = "/tf_static",
 ) -> tuple:
     """A ROS 2 bag of the synthetic block run: /scan at 5 Hz, odometry at twice that rate
     (every scan's pose half-way between two messages), the laser mounted at MOUNT."""
@@ -40,9 +45,11 @@ def write_bag(
     w.add_topic(
         "/odom" if odom == "topic" else "/tf", rm.ODOMETRY if odom == "topic" else rm.TF_MESSAGE
     )
+    if mount_topic == "/tf" and odom == "topic":
+        w.add_topic("/tf", rm.TF_MESSAGE)
     t0 = int(s.t[0] * 1e9)
     w.write(
-        "/tf_static",
+        mount_topic,
         t0,
         rm.tf_message(
             [
@@ -124,6 +131,13 @@ def test_scans_odometry_and_mounting_come_from_the_messages(tmp_path: Path, odom
     assert (log.scans.max_range == 25.0).all()
     finite = np.isfinite(ranges) & (ranges >= 0.05)
     np.testing.assert_allclose(r[finite], ranges[finite])
+
+
+def test_the_mounting_from_tf_when_tf_static_lacks_it(tmp_path: Path) -> None:
+    write_bag(tmp_path / "run", n=5, mount_topic="/tf")
+    log, geometry = read_laser_bag(tmp_path / "run")
+    np.testing.assert_allclose(log.scans.laser_offset(2), MOUNT, atol=1e-6)
+    assert geometry.mount_source == "/tf base_link -> laser"
 
 
 def test_missing_or_wrong_topics_are_named(tmp_path: Path) -> None:

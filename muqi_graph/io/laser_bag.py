@@ -2,12 +2,13 @@
 
 A ``sensor_msgs/LaserScan`` topic gives the scans; an ``nav_msgs/Odometry`` topic, or ``/tf``
 (odom -> base), the raw odometry, interpolated at each scan's header stamp (one pose per scan, as
-in a CARMEN log); ``/tf_static`` the laser's mounting on the base (else the base origin). Every
-scan's geometry (beam count, angle_min, angle_increment, range_min, range_max) is read from its
-message. Ranges below range_min or NaN become NaN (no reading); inf or at least range_max become
-range_max (no return within range). Scans that cannot be used (a beam count other than the first
-scan's, a stamp not after the scan before, outside the odometry's time span) are skipped and
-reported with their message index, as a CARMEN log's bad lines are.
+in a CARMEN log); ``/tf_static`` the laser's mounting on the base (else the first messages of
+``/tf``, else the base origin). Every scan's geometry (beam count, angle_min, angle_increment,
+range_min, range_max) is read from its message. Ranges below range_min or NaN become NaN (no
+reading); inf or at least range_max become range_max (no return within range). Scans that cannot
+be used (a beam count other than the first scan's, a stamp not after the scan before, outside the
+odometry's time span) are skipped and reported with their message index, as a CARMEN log's bad
+lines are.
 
 rosbags reads the bag (its typestore also decodes ROS 1 messages); only the shaping into arrays
 is ours.
@@ -117,6 +118,18 @@ def _mounting(static: list[Any], laser_frame: str, base_frame: str) -> np.ndarra
         pose = compose_planar(rel, pose)
         frame = up
     return None
+
+
+def _first_tf(reader: Any, limit: int = 500) -> list[Any]:
+    """The first ``limit`` messages of ``/tf``: bags of older drivers publish the laser's mounting
+    there, at a rate, rather than on ``/tf_static``."""
+    conns = [c for c in reader.connections if c.topic == "/tf" and c.msgtype == TF_TYPE]
+    out = []
+    for conn, _, raw in reader.messages(connections=conns):
+        out.append(reader.deserialize(raw, conn.msgtype))
+        if len(out) >= limit:
+            break
+    return out
 
 
 def _odometry_from_topic(
@@ -242,6 +255,14 @@ def read_laser_bag(
                 ("index", index),
             ):
                 rows[key].append(value)
+        base = base or "base_link"
+        mount_topic = "/tf_static"
+        mount_found = None
+        if geometry is not None:
+            mount_found = _mounting(static, geometry.frame_id, base)
+            if mount_found is None:
+                mount_topic = "/tf"
+                mount_found = _mounting(static + _first_tf(reader), geometry.frame_id, base)
     if geometry is None:
         raise BagError(f"{path}: scan topic {scan_topic}: no message")
     if not rows["t"]:
@@ -254,15 +275,12 @@ def read_laser_bag(
     t_scan = np.asarray(rows["t"], dtype=np.float64)
     at_scan = _interpolate_poses(t_odom, odom_pose, t_scan)
     at_scan[:, 2] = np.arctan2(np.sin(at_scan[:, 2]), np.cos(at_scan[:, 2]))
-    base = base or "base_link"
-    mount = _mounting(static, geometry.frame_id, base)
-    if mount is None:
-        mount = np.zeros(3)
-    else:
+    mount = np.zeros(3) if mount_found is None else mount_found
+    if mount_found is not None:
         geometry = replace(
             geometry,
             mount_xy_yaw=(float(mount[0]), float(mount[1]), float(mount[2])),
-            mount_source=f"/tf_static {base} -> {geometry.frame_id}",
+            mount_source=f"{mount_topic} {base} -> {geometry.frame_id}",
         )
     laser_pose = np.array([compose_planar(p, mount) for p in at_scan]).reshape(-1, 3)
     n = len(t_scan)
