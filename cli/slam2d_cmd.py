@@ -161,6 +161,15 @@ def slam2d(
         f"map               {summary['map']['width']} x {summary['map']['height']} cells of "
         f"{summary['map']['resolution']} m, {summary['map_memory_mb']:.1f} MB of tiles"
     )
+    h = summary.get("health", {})
+    if "largest_step_vs_odometry_m" in h:
+        click.echo(
+            f"health            poor matches in {100 * h['poor_match_share']:.1f} % of updates, "
+            f"N_eff min {h.get('neff_min', float('nan')):.1f} "
+            f"at {h.get('neff_min_at_s', 0):.0f} s, "
+            f"largest step against odometry {h['largest_step_vs_odometry_m']:.2f} m at "
+            f"{h['largest_step_at_s']:.0f} s"
+        )
     g = summary.get("graph")
     if g:
         click.echo(

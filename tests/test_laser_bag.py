@@ -200,6 +200,9 @@ def test_slam2d_maps_a_bag(tmp_path: Path) -> None:
     np.testing.assert_allclose(t, s.t[:30], atol=1e-6)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["scan"]["range_max"] == 25.0 and summary["odometry"] == "/odom"
+    health = summary["health"]
+    assert 0 <= health["poor_match_share"] <= 1 and health["largest_step_vs_odometry_m"] >= 0
+    assert "health" in r.output
     r = CliRunner().invoke(
         slam2d, [str(tmp_path / "run"), "-o", str(tmp_path / "o2"), "--odom-topic", "/wheels"]
     )

@@ -505,6 +505,38 @@ class ParticleFilter:
                 progress(i)
         return self.result(time.perf_counter() - t_start)
 
+    def _health(self, upd: np.ndarray, up_poses: np.ndarray) -> dict:
+        """The filter's own health over the run: the share of updates whose particles mostly had
+        no good match, where N_eff was lowest, and the largest step of the reported path against
+        the odometry's between two updates (m, s from the first scan)."""
+        t0 = float(self.scans.t[0])
+        poor = [f < 0.5 for f in self.matched_fraction]
+        out: dict = {"poor_match_share": float(np.mean(poor)) if poor else 0.0}
+        if self.neff:
+            k = int(np.argmin(self.neff))
+            out |= {
+                "neff_min": float(self.neff[k]),
+                "neff_min_at_s": float(self.scans.t[self.updates[k + 1]]) - t0,
+            }
+        steps = [
+            float(
+                np.hypot(
+                    *(
+                        relative(up_poses[k - 1], up_poses[k])
+                        - relative(self.scans.odom_pose[upd[k - 1]], self.scans.odom_pose[upd[k]])
+                    )[:2]
+                )
+            )
+            for k in range(1, len(upd))
+        ]
+        if steps:
+            k = int(np.argmax(steps))
+            out |= {
+                "largest_step_vs_odometry_m": steps[k],
+                "largest_step_at_s": float(self.scans.t[upd[k + 1]]) - t0,
+            }
+        return out
+
     def result(self, wall: float = 0.0) -> PFResult:
         """The best particle's trajectory at every scan, its update scans, maps and run statistics.
 
@@ -543,6 +575,7 @@ class ParticleFilter:
             else 1.0,
             "tiles_in_use": self.maps.tiles_in_use,
             "map_memory_mb": self.maps.memory_bytes() / 2**20,
+            "health": self._health(upd, up_poses),
         }
         return PFResult(
             t=self.scans.t.copy(),
