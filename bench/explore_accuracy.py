@@ -39,7 +39,7 @@ from bench.common import RESULTS, peak_rss_mb, write_results
 from muqi_graph.config import load_config
 from muqi_graph.frontend.nav.explorer import ExplorerHooks
 from muqi_graph.frontend.nav.grid_plan import logodds_classes
-from muqi_graph.frontend.pf.filter import relative
+from muqi_graph.geometry import relative_planar as relative
 from muqi_graph.mission.explore_sim import run_exploration
 from muqi_graph.sim.world import load_world
 

@@ -32,7 +32,7 @@ import numpy as np
 from bench import explore_accuracy as EA
 from bench.common import write_results
 from muqi_graph.frontend.pf import online
-from muqi_graph.frontend.pf.filter import relative
+from muqi_graph.geometry import relative_planar as relative
 
 
 def _wrap(a):

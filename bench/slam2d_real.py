@@ -23,7 +23,6 @@ import os
 import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 
@@ -40,16 +39,15 @@ GMAPPING = {"intel": (0.070, 0.083), "aces": (0.060, 0.049), "mit-csail": (0.049
 CARTOGRAPHER = {"intel": (0.0229, 0.0239), "aces": (0.0375, 0.0426), "mit-csail": (0.0319, 0.0363)}
 
 
-def _score(log, poses: np.ndarray, relations: Path) -> dict:
-    """Relation errors of per-scan poses (N, 3) against a relations file (None: held back)."""
-    from muqi_graph.eval.relations import read_relations, relation_errors
+def _score(log, poses: np.ndarray, relations) -> dict:
+    """Relation errors of per-scan poses (N, 3) against the log's relations (None: held back)."""
+    from muqi_graph.eval.relations import relation_errors
+    from muqi_graph.frontend.pf.run import yaw_to_quat
 
-    if not relations.exists():
+    if relations is None:
         return {"trans_mean_m": None, "trans_std_m": None, "rot_mean_deg": None}
-    z = np.zeros(len(poses))
-    xyz = np.column_stack([poses[:, 0], poses[:, 1], z])
-    quat = np.column_stack([z, z, np.sin(poses[:, 2] / 2), np.cos(poses[:, 2] / 2)])
-    err = relation_errors(log.scans.t, xyz, quat, read_relations(relations), 0.01, False)
+    xyz = np.column_stack([poses[:, :2], np.zeros(len(poses))])
+    err = relation_errors(log.scans.t, xyz, yaw_to_quat(poses[:, 2]), relations, 0.01, False)
     return {
         "trans_mean_m": err.trans_mean,
         "trans_std_m": err.trans_std,
@@ -65,7 +63,10 @@ def run_one(name: str, seed: int, over: dict) -> list[dict]:
     from muqi_graph.frontend.pf.settings import PFConfig
 
     cfg = PFConfig(**{**over, "seed": seed})
-    relations = DATA / f"{name}.relations"
+    from muqi_graph.eval.relations import read_relations
+
+    path = DATA / f"{name}.relations"
+    relations = read_relations(path) if path.exists() else None
     log, _ = read_log(LOGS[name])
     cpu0 = time.process_time()
     t0 = time.perf_counter()

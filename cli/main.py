@@ -311,38 +311,6 @@ def _ingest_overrides(
     return {"ingest": ing} if ing else {}
 
 
-class _StageBars:
-    """One tqdm bar per back-end stage, on stderr."""
-
-    def __init__(self, quiet: bool) -> None:
-        self.quiet = quiet
-        self.bar: Any = None
-        self.stage = ""
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        from tqdm import tqdm
-
-        if stage != self.stage:
-            self.close()
-            self.stage = stage
-            self.bar = tqdm(
-                total=max(total, 1),
-                desc=f"{stage:9s}",
-                file=sys.stderr,
-                disable=self.quiet or None,
-                leave=False,
-            )
-        if self.bar is not None:
-            self.bar.total = max(total, 1)
-            self.bar.n = done
-            self.bar.refresh()
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
-
-
 def _run_process(
     obj: _Context,
     bag_path: Path,
@@ -366,7 +334,9 @@ def _run_process(
         require_enough(
             len(stations.names), stations.source, "station"
         )  # before minutes of back end; the rest after
-    bars = _StageBars(quiet)
+    from cli.progress import StageBars
+
+    bars = StageBars(quiet)
     recon = None
     try:
         result = process_mission(str(bag_path), cfg, progress=bars, control=stations)

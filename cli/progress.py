@@ -1,8 +1,10 @@
-"""The progress bar over mission time that simulate, explore and record show on stderr."""
+"""Progress bars on stderr: mission time (simulate, explore, record) and the stages of a long job
+(process, slam2d)."""
 
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 from tqdm import tqdm
 
@@ -41,3 +43,36 @@ class MissionBar:
     def close(self) -> None:
         """Close the bar."""
         self.bar.close()
+
+
+class StageBars:
+    """One tqdm bar per stage of a long job (``bars(stage, done, total)``), on stderr; a new stage
+    closes the bar before."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.bar: Any = None
+        self.stage = ""
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        """Show ``done`` of ``total`` for ``stage`` (a new bar when the stage changes)."""
+        if stage != self.stage:
+            self.close()
+            self.stage = stage
+            self.bar = tqdm(
+                total=max(total, 1),
+                desc=f"{stage:9s}",
+                file=sys.stderr,
+                disable=self.quiet or None,
+                leave=False,
+            )
+        if self.bar is not None:
+            self.bar.total = max(total, 1)
+            self.bar.n = done
+            self.bar.refresh()
+
+    def close(self) -> None:
+        """Close the current bar."""
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None

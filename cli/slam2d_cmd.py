@@ -6,8 +6,6 @@ Errors are raised as :class:`muqi_graph.errors.MuqiError` subclasses; ``cli.main
 from __future__ import annotations
 
 import math
-import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
@@ -74,8 +72,7 @@ def slam2d(
     """
     import json
 
-    from tqdm import tqdm
-
+    from cli.progress import StageBars
     from muqi_graph.config import load_config
     from muqi_graph.frontend.pf.run import check_out_dir, run_slam2d
 
@@ -88,37 +85,21 @@ def slam2d(
     ctx_obj = click.get_current_context().find_root().obj
     cfg = load_config(getattr(ctx_obj, "config_path", None), {"pf": kw}).pf
     check_out_dir(out, force)
-    bars: dict[str, tqdm] = {}
-
-    def bar_of(desc: str, unit: str) -> Callable[[int, int], None]:
-        def progress(i: int, n: int) -> None:
-            if desc not in bars:
-                bars[desc] = tqdm(
-                    total=n, unit=unit, file=sys.stderr, disable=quiet or None, desc=desc
-                )
-            bar = bars[desc]
-            if bar.total != n:  # a new round of loop candidates
-                bar.reset(total=n)
-            bar.n = i
-            bar.refresh()
-
-        return progress
-
+    bars = StageBars(quiet)
     try:
         summary = run_slam2d(
             log,
             out,
             cfg,
             force=force,
-            progress=bar_of("slam2d", "scan"),
-            graph_progress=bar_of("loops", "candidate"),
+            progress=lambda i, n: bars("slam2d", i, n),
+            graph_progress=lambda i, n: bars("loops", i, n),
             backend=backend,
             scan_topic=scan_topic,
             odom_topic=odom_topic,
         )
     finally:
-        for bar in bars.values():
-            bar.close()
+        bars.close()
     if as_json:
         click.echo(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2))
         return

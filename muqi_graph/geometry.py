@@ -97,6 +97,24 @@ def relative_planar(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def transform_planar(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Points (M, 2) of a frame at planar ``pose`` (x, y, yaw) expressed in the parent frame."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.column_stack(
+        [pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]]
+    )
+
+
+def interpolate_planar(t_src: np.ndarray, poses: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Planar poses (N, 3) at times ``t`` (N,) from poses (M, 3) at ``t_src`` (M,): linear in x, y
+    and the unwrapped yaw, clamped at the ends (the yaw stays unwrapped)."""
+    yaw = np.unwrap(poses[:, 2])
+    x = np.interp(t, t_src, poses[:, 0])
+    y = np.interp(t, t_src, poses[:, 1])
+    th = np.interp(t, t_src, yaw)
+    return np.stack([x, y, th], axis=1)
+
+
 def tilted_beam_in_motor(
     rng: np.ndarray,
     bearing: np.ndarray,

@@ -11,8 +11,8 @@ import pytest
 from muqi_graph.errors import BagError
 from muqi_graph.frontend.pf.synthetic import make_run
 from muqi_graph.io import ros_messages as rm
-from muqi_graph.io.bag import BagWriter
-from muqi_graph.io.laser_bag import is_laser_bag, read_laser_bag
+from muqi_graph.io.bag import BagWriter, is_bag
+from muqi_graph.io.laser_bag import read_laser_bag
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "freiburg-benchmark"
 MOUNT = (0.12, -0.03, 0.05)  # laser in base_link: x, y (m), yaw (rad)
@@ -165,8 +165,8 @@ def test_bad_scans_are_skipped_and_counted(tmp_path: Path) -> None:
 
 def test_bag_paths_are_told_from_carmen_logs(tmp_path: Path) -> None:
     write_bag(tmp_path / "run", n=3)
-    assert is_laser_bag(tmp_path / "run") and is_laser_bag(tmp_path / "x.bag")
-    assert not is_laser_bag(tmp_path / "x.clf")
+    assert is_bag(tmp_path / "run") and is_bag(tmp_path / "x.bag")
+    assert not is_bag(tmp_path / "x.clf")
 
 
 @pytest.mark.skipif(

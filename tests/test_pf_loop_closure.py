@@ -7,11 +7,12 @@ import math
 import numpy as np
 
 from muqi_graph.config import MuqiConfig
-from muqi_graph.frontend.pf.filter import compose, relative
-from muqi_graph.frontend.pf.filter import transform_points as transform
 from muqi_graph.frontend.pf.loop_closure import LoopCloser, match_query
 from muqi_graph.frontend.pf.online import OnlineParticleFilter, ScanStore
 from muqi_graph.frontend.pf.synthetic import make_run, raycast, wall_segments
+from muqi_graph.geometry import compose_planar as compose
+from muqi_graph.geometry import relative_planar as relative
+from muqi_graph.geometry import transform_planar as transform
 
 ANGLES = np.linspace(-math.pi, math.pi, 721, endpoint=False)
 

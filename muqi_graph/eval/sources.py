@@ -20,6 +20,7 @@ from muqi_graph.errors import BagError, InputError
 from muqi_graph.eval.ape_rpe import Trajectory
 from muqi_graph.io import cdr
 from muqi_graph.io import ros_messages as rm
+from muqi_graph.io.bag import is_bag
 from muqi_graph.io.trajectory import read_tum
 
 GROUND_TRUTH_TOPIC = "/ground_truth/odom"
@@ -43,12 +44,6 @@ class BagTruth:
     def mission_end(self) -> dict[str, Any] | None:
         """The simulator's mission_end event (collisions, distance_m, reason), if any."""
         return next((e for e in self.events if e.get("kind") == "mission_end"), None)
-
-
-def is_bag(path: str | Path) -> bool:
-    """True when ``path`` looks like a bag (a folder, or a .mcap, .bag or .db3 file)."""
-    p = Path(path)
-    return p.is_dir() or p.suffix in (".mcap", ".bag", ".db3")
 
 
 def T_from_xyzyaw(d: dict[str, float]) -> np.ndarray:

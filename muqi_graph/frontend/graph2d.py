@@ -32,10 +32,10 @@ import numpy.typing as npt
 from numba import njit
 from scipy import ndimage
 
-from muqi_graph.frontend.pf.filter import transform_points
 from muqi_graph.frontend.pf.settings import Graph2DConfig
 from muqi_graph.geometry import compose_planar as compose
 from muqi_graph.geometry import relative_planar as relative
+from muqi_graph.geometry import transform_planar as transform_points
 from muqi_graph.io.carmen import LaserScans
 from muqi_graph.io.g2o import Edge, PoseGraph
 from muqi_graph.solver.pose_graph import optimize_graph
@@ -285,10 +285,10 @@ class Graph2D:
             if far_back.size == 0:
                 continue
             d = np.hypot(*(xy[far_back] - xy[j]).T)
-            near = far_back[d < cfg.loop_radius]
-            if near.size == 0:
+            k = int(np.argmin(d))
+            if d[k] >= cfg.loop_radius:
                 continue
-            i = int(near[np.argmin(np.hypot(*(xy[near] - xy[j]).T))])
+            i = int(far_back[k])
             if (i, j) not in done:
                 out.append((i, j))
         return out[:: cfg.candidate_stride] if cfg.candidate_stride > 1 else out

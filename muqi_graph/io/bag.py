@@ -171,6 +171,12 @@ class BagMessage:
         return rm.deserialize(self.raw, self.msgtype)
 
 
+def is_bag(path: str | Path) -> bool:
+    """True when ``path`` looks like a bag (a folder, or a .mcap, .bag or .db3 file)."""
+    p = Path(path)
+    return p.is_dir() or p.suffix in (".mcap", ".bag", ".db3")
+
+
 def _bag_paths(path: Path) -> list[Path]:
     if not path.exists():
         raise BagError(f"{path}: bag not found")

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from muqi_graph.errors import BagError
-from muqi_graph.geometry import compose_planar
+from muqi_graph.geometry import compose_planar, interpolate_planar
 from muqi_graph.io.bag import open_bag
 from muqi_graph.io.carmen import CarmenLog, LaserScans, Odometry, SkipReport
 from muqi_graph.io.ros_messages import LASER_SCAN as SCAN_TYPE
@@ -32,6 +32,7 @@ from muqi_graph.io.ros_messages import ODOMETRY as ODOM_TYPE
 from muqi_graph.io.ros_messages import TF_MESSAGE as TF_TYPE
 
 BASE_FRAMES = ("base_link", "base_footprint", "base")
+FIRST_TF_MESSAGES = 500
 
 
 @dataclass(frozen=True)
@@ -50,12 +51,6 @@ class ScanGeometry:
     scan_time: float
     mount_xy_yaw: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mount_source: str = "none in the bag: the base origin"
-
-
-def is_laser_bag(path: str | Path) -> bool:
-    """True when ``path`` looks like a bag (``.bag``, ``.mcap``, ``.db3`` or a ROS 2 bag folder)."""
-    p = Path(path)
-    return p.suffix in (".bag", ".mcap", ".db3") or (p.is_dir() and (p / "metadata.yaml").exists())
 
 
 def _stamp(msg: Any) -> float:
@@ -120,56 +115,18 @@ def _mounting(static: list[Any], laser_frame: str, base_frame: str) -> np.ndarra
     return None
 
 
-def _first_tf(reader: Any, limit: int = 500) -> list[Any]:
-    """The first ``limit`` messages of ``/tf``: bags of older drivers publish the laser's mounting
-    there, at a rate, rather than on ``/tf_static``."""
-    conns = [c for c in reader.connections if c.topic == "/tf" and c.msgtype == TF_TYPE]
-    out = []
-    for conn, _, raw in reader.messages(connections=conns):
-        out.append(reader.deserialize(raw, conn.msgtype))
-        if len(out) >= limit:
-            break
-    return out
-
-
-def _odometry_from_topic(
-    reader: Any, conns: list[Any]
-) -> tuple[list[float], list[np.ndarray], str]:
-    """Header stamps (s), (x, y, yaw) poses and the child frame of an Odometry topic."""
-    t: list[float] = []
-    poses: list[np.ndarray] = []
-    child = ""
-    for conn, _, raw in reader.messages(connections=conns):
-        msg = reader.deserialize(raw, conn.msgtype)
+def _odometry_pose(msg: Any, from_tf: bool, base: str) -> tuple[float, np.ndarray, str] | None:
+    """(stamp s, (x, y, yaw), base frame) of an Odometry message, or of the odom -> base transform
+    in a ``/tf`` message (None when it holds none)."""
+    if not from_tf:
         p = msg.pose.pose
-        t.append(_stamp(msg))
-        poses.append(np.array([p.position.x, p.position.y, _yaw(p.orientation)]))
-        child = child or _strip(msg.child_frame_id)
-    return t, poses, child
-
-
-def _odometry_from_tf(reader: Any, conns: list[Any]) -> tuple[list[float], list[np.ndarray], str]:
-    """Stamps, poses and base frame of the odom -> base transforms on ``/tf``."""
-    t: list[float] = []
-    poses: list[np.ndarray] = []
-    base = ""
-    for conn, _, raw in reader.messages(connections=conns):
-        for tr in reader.deserialize(raw, conn.msgtype).transforms:
-            child = _strip(tr.child_frame_id)
-            if _strip(tr.header.frame_id) == "odom" and (child == base or child in BASE_FRAMES):
-                base = child
-                t.append(_stamp(tr))
-                poses.append(_planar(tr.transform))
-    return t, poses, base
-
-
-def _interpolate_poses(t_odom: np.ndarray, poses: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Odometry (M, 3) at times ``t`` (N,), linear in x, y and the unwrapped yaw."""
-    yaw = np.unwrap(poses[:, 2])
-    out = np.empty((len(t), 3))
-    for k, col in enumerate((poses[:, 0], poses[:, 1], yaw)):
-        out[:, k] = np.interp(t, t_odom, col)
-    return out
+        pose = np.array([p.position.x, p.position.y, _yaw(p.orientation)])
+        return _stamp(msg), pose, base or _strip(msg.child_frame_id)
+    for tr in msg.transforms:
+        child = _strip(tr.child_frame_id)
+        if _strip(tr.header.frame_id) == "odom" and (child == base or child in BASE_FRAMES):
+            return _stamp(tr), _planar(tr.transform), child
+    return None
 
 
 def read_laser_bag(
@@ -192,88 +149,102 @@ def read_laser_bag(
     """
     path = Path(path)
     skips = SkipReport()
+    from_tf = odom_topic == "/tf"
+    t_od: list[float] = []
+    od_poses: list[np.ndarray] = []
+    base = ""
+    static: list[Any] = []
+    # older drivers publish the laser's mounting on /tf, at a rate: its first messages are kept
+    first_tf: list[Any] = []
+    scans_read: list[tuple[int, int, Any]] = []  # (message index, log time ns, message)
     with open_bag(path) as reader:
         scan_conns = _connections(reader, path, scan_topic, SCAN_TYPE, "scan")
-        if odom_topic == "/tf":
-            tf_conns = _connections(reader, path, "/tf", TF_TYPE, "odometry")
-            t_od, od_poses, base = _odometry_from_tf(reader, tf_conns)
-        else:
-            odom_conns = _connections(reader, path, odom_topic, ODOM_TYPE, "odometry")
-            t_od, od_poses, base = _odometry_from_topic(reader, odom_conns)
-        if len(t_od) < 2:
-            raise BagError(f"{path}: odometry topic {odom_topic}: fewer than 2 poses")
+        odom_conns = (
+            _connections(reader, path, "/tf", TF_TYPE, "odometry")
+            if from_tf
+            else _connections(reader, path, odom_topic, ODOM_TYPE, "odometry")
+        )
+        tf_conns = [c for c in reader.connections if c.topic == "/tf" and c.msgtype == TF_TYPE]
         static_conns = [c for c in reader.connections if c.topic == "/tf_static"]
-        static = [
-            reader.deserialize(raw, c.msgtype)
-            for c, _, raw in reader.messages(connections=static_conns)
-        ]
-        rows: dict[str, list[Any]] = {k: [] for k in ("r", "start", "res", "maxr", "t", "lt")}
-        rows["index"] = []
-        geometry: ScanGeometry | None = None
-        last_t = -math.inf
-        n_messages = 0
-        for index, (conn, log_ns, raw) in enumerate(
-            reader.messages(connections=scan_conns), start=1
-        ):
-            n_messages = index
+        conns = {id(c): c for c in scan_conns + odom_conns + tf_conns + static_conns}
+        # one pass over the bag, in log-time order
+        for conn, log_ns, raw in reader.messages(connections=list(conns.values())):
+            topic = conn.topic
+            if topic == "/tf" and not from_tf and len(first_tf) >= FIRST_TF_MESSAGES:
+                continue
             msg = reader.deserialize(raw, conn.msgtype)
-            r = np.asarray(msg.ranges, dtype=np.float32)
-            if geometry is None:
-                geometry = ScanGeometry(
-                    scan_topic,
-                    _strip(msg.header.frame_id),
-                    int(r.size),
-                    float(msg.angle_min),
-                    float(msg.angle_increment),
-                    float(msg.range_min),
-                    float(msg.range_max),
-                    float(msg.time_increment),
-                    float(msg.scan_time),
-                )
-            t = _stamp(msg)
-            if r.size != geometry.n_beams:
-                skips.add(
-                    index, f"wrong beam count: {r.size}, the first scan has {geometry.n_beams}"
-                )
-                continue
-            if t <= last_t:
-                skips.add(index, f"stamp not after the scan before: {t:.6f} <= {last_t:.6f}")
-                continue
-            if not (t_od[0] <= t <= t_od[-1]):
-                skips.add(index, "outside the odometry's time span")
-                continue
-            last_t = t
-            r = np.where(np.isnan(r) | (r < msg.range_min), np.nan, r)
-            r = np.where(np.isnan(r), r, np.minimum(r, np.float32(msg.range_max)))
-            for key, value in (
-                ("r", r),
-                ("start", float(msg.angle_min)),
-                ("res", float(msg.angle_increment)),
-                ("maxr", float(msg.range_max)),
-                ("t", t),
-                ("lt", 1e-9 * log_ns),
-                ("index", index),
-            ):
-                rows[key].append(value)
-        base = base or "base_link"
-        mount_topic = "/tf_static"
-        mount_found = None
-        if geometry is not None:
-            mount_found = _mounting(static, geometry.frame_id, base)
-            if mount_found is None:
-                mount_topic = "/tf"
-                mount_found = _mounting(static + _first_tf(reader), geometry.frame_id, base)
-    if geometry is None:
+            if topic == scan_topic:
+                scans_read.append((len(scans_read) + 1, int(log_ns), msg))
+            elif topic == "/tf_static":
+                static.append(msg)
+            if topic == odom_topic:
+                odo = _odometry_pose(msg, from_tf, base)
+                if odo is not None:
+                    t_od.append(odo[0])
+                    od_poses.append(odo[1])
+                    base = odo[2]
+            if topic == "/tf" and len(first_tf) < FIRST_TF_MESSAGES:
+                first_tf.append(msg)
+    if len(t_od) < 2:
+        raise BagError(f"{path}: odometry topic {odom_topic}: fewer than 2 poses")
+    if not scans_read:
         raise BagError(f"{path}: scan topic {scan_topic}: no message")
+    first = scans_read[0][2]
+    geometry = ScanGeometry(
+        scan_topic,
+        _strip(first.header.frame_id),
+        len(first.ranges),
+        float(first.angle_min),
+        float(first.angle_increment),
+        float(first.range_min),
+        float(first.range_max),
+        float(first.time_increment),
+        float(first.scan_time),
+    )
+    rows: dict[str, list[Any]] = {k: [] for k in ("r", "start", "res", "maxr", "t", "lt", "index")}
+    last_t = -math.inf
+    t_first, t_last = min(t_od), max(t_od)
+    for index, log_ns, msg in scans_read:
+        r = np.asarray(msg.ranges, dtype=np.float32)
+        t = _stamp(msg)
+        if r.size != geometry.n_beams:
+            skips.add(index, f"wrong beam count: {r.size}, the first scan has {geometry.n_beams}")
+            continue
+        if t <= last_t:
+            skips.add(index, f"stamp not after the scan before: {t:.6f} <= {last_t:.6f}")
+            continue
+        if not (t_first <= t <= t_last):
+            skips.add(index, "outside the odometry's time span")
+            continue
+        last_t = t
+        r = np.where(np.isnan(r) | (r < msg.range_min), np.nan, r)
+        r = np.where(np.isnan(r), r, np.minimum(r, np.float32(msg.range_max)))
+        for key, value in (
+            ("r", r),
+            ("start", float(msg.angle_min)),
+            ("res", float(msg.angle_increment)),
+            ("maxr", float(msg.range_max)),
+            ("t", t),
+            ("lt", 1e-9 * log_ns),
+            ("index", index),
+        ):
+            rows[key].append(value)
     if not rows["t"]:
         raise BagError(
             f"{path}: scan topic {scan_topic}: no usable scan ({skips.n_skipped} skipped)"
         )
+    base = base or "base_link"
+    mount_topic = "/tf_static"
+    mount_found = _mounting(static, geometry.frame_id, base)
+    if mount_found is None:
+        mount_topic = "/tf"
+        mount_found = _mounting(static + first_tf, geometry.frame_id, base)
+    n_messages = len(scans_read)
     order = np.argsort(np.asarray(t_od), kind="stable")
     t_odom = np.asarray(t_od)[order]
     odom_pose = np.asarray(od_poses).reshape(-1, 3)[order]
     t_scan = np.asarray(rows["t"], dtype=np.float64)
-    at_scan = _interpolate_poses(t_odom, odom_pose, t_scan)
+    at_scan = interpolate_planar(t_odom, odom_pose, t_scan)
     at_scan[:, 2] = np.arctan2(np.sin(at_scan[:, 2]), np.cos(at_scan[:, 2]))
     mount = np.zeros(3) if mount_found is None else mount_found
     if mount_found is not None:
@@ -282,7 +253,16 @@ def read_laser_bag(
             mount_xy_yaw=(float(mount[0]), float(mount[1]), float(mount[2])),
             mount_source=f"{mount_topic} {base} -> {geometry.frame_id}",
         )
-    laser_pose = np.array([compose_planar(p, mount) for p in at_scan]).reshape(-1, 3)
+    # every scan's odometry pose composed with the mounting (compose_planar, for all scans)
+    c, s_ = np.cos(at_scan[:, 2]), np.sin(at_scan[:, 2])
+    yaw = at_scan[:, 2] + mount[2]
+    laser_pose = np.column_stack(
+        [
+            at_scan[:, 0] + c * mount[0] - s_ * mount[1],
+            at_scan[:, 1] + s_ * mount[0] + c * mount[1],
+            np.arctan2(np.sin(yaw), np.cos(yaw)),
+        ]
+    )
     n = len(t_scan)
     scans = LaserScans(
         t=t_scan,

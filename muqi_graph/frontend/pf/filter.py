@@ -34,7 +34,9 @@ import numpy as np
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.matcher import match_one, propose
 from muqi_graph.frontend.pf.settings import PFConfig
-from muqi_graph.geometry import compose_planar, relative_planar, wrap_angle
+from muqi_graph.geometry import compose_planar as compose
+from muqi_graph.geometry import relative_planar as relative
+from muqi_graph.geometry import wrap_angle
 from muqi_graph.io.carmen import LaserScans
 
 
@@ -59,17 +61,34 @@ class ScanSource(Protocol):
         """Beam bearings (B,) of scan i in the laser frame, rad."""
 
 
-# the planar pose algebra lives in geometry; these names are the filter's callers'
-compose = compose_planar
-relative = relative_planar
-
-
-def transform_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Points (M, 2) of a frame at planar ``pose`` (x, y, yaw) expressed in the parent frame."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.column_stack(
-        [pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]]
-    )
+def scan_beams(
+    scans: LaserScans, i: int, cfg: PFConfig, laser_offset: tuple[float, float, float]
+) -> dict[str, np.ndarray]:
+    """Scan ``i``'s beams as the filter inserts them, with the laser at ``laser_offset`` (x m,
+    y m, yaw rad) on the base: ranges ``r`` (B,), bearings' cos ``ca`` and sin ``sa`` in the base
+    frame, ``valid`` (a return within the scan's range limits), ``hit`` (valid and shorter than
+    ``max_range_used``), ``trace`` (every ``free_beam_step``-th hit) and end points ``bx``, ``by``
+    (m, base frame; a beam without a reading ends at the laser)."""
+    lox, loy, lot = laser_offset
+    r = scans.ranges[i].astype(np.float64)
+    a = scans.start_angle[i] + scans.resolution[i] * np.arange(r.size) + lot
+    ca, sa = np.cos(a), np.sin(a)
+    valid = np.isfinite(r) & (r > cfg.match_min_range) & (r < scans.max_range[i])
+    hit = valid & (r < cfg.max_range_used)
+    trace = hit & (np.arange(r.size) % cfg.free_beam_step == 0)
+    reach = np.where(np.isnan(r), 0.0, r)  # a NaN (no reading, from a bag) must not reach the map
+    bx = lox + reach * ca
+    by = loy + reach * sa
+    return {
+        "r": r,
+        "ca": ca,
+        "sa": sa,
+        "valid": valid,
+        "hit": hit,
+        "trace": trace,
+        "bx": bx,
+        "by": by,
+    }
 
 
 def low_variance_resample(w: np.ndarray, u0: float) -> np.ndarray:
@@ -133,14 +152,8 @@ class ParticleFilter:
     def _beams(self, i: int) -> dict:
         cfg = self.cfg
         scans = cast(LaserScans, self.scans)  # the beams of a log; subclasses read other sources
-        r = scans.ranges[i].astype(np.float64)
-        a = scans.start_angle[i] + scans.resolution[i] * np.arange(r.size) + self.lot
-        ca, sa = np.cos(a), np.sin(a)
-        valid = np.isfinite(r) & (r > cfg.match_min_range) & (r < scans.max_range[i])
-        hit = valid & (r < cfg.max_range_used)
-        trace = hit & (np.arange(r.size) % cfg.free_beam_step == 0)
-        bx = self.lox + r * ca
-        by = self.loy + r * sa
+        b = scan_beams(scans, i, cfg, (self.lox, self.loy, self.lot))
+        r, ca, sa, valid, bx, by = b["r"], b["ca"], b["sa"], b["valid"], b["bx"], b["by"]
         m = valid & (r < cfg.match_max_range)
         idx = np.nonzero(m)[0]
         fine = idx[:: cfg.match_beam_step]
@@ -155,7 +168,13 @@ class ParticleFilter:
             )
 
         return dict(
-            bx=bx, by=by, hit=hit, trace=trace, fine=sel(fine), coarse=sel(coarse), n_fine=len(fine)
+            bx=bx,
+            by=by,
+            hit=b["hit"],
+            trace=b["trace"],
+            fine=sel(fine),
+            coarse=sel(coarse),
+            n_fine=len(fine),
         )
 
     # -- tree ----------------------------------------------------------------------------------

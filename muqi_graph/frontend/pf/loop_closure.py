@@ -38,8 +38,10 @@ from numba import njit
 from scipy.ndimage import distance_transform_edt
 
 from muqi_graph.frontend.nav.settings import NavConfig
-from muqi_graph.frontend.pf.filter import ParticleFilter, relative, transform_points
+from muqi_graph.frontend.pf.filter import ParticleFilter
 from muqi_graph.frontend.pf.grid import TileMaps
+from muqi_graph.geometry import relative_planar as relative
+from muqi_graph.geometry import transform_planar as transform_points
 from muqi_graph.io.g2o import Edge, PoseGraph
 from muqi_graph.solver.pose_graph import optimize_graph
 

@@ -24,9 +24,13 @@ import numpy as np
 
 from muqi_graph.config import MuqiConfig
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, build_plan_grid
-from muqi_graph.frontend.pf.filter import ParticleFilter, compose, relative, transform_points
+from muqi_graph.frontend.pf.filter import ParticleFilter
 from muqi_graph.frontend.pf.loop_closure import LoopCloser, LoopEvent
-from muqi_graph.frontend.pf.virtual_scan import VirtualScan, odom_at, virtual_scan
+from muqi_graph.frontend.pf.virtual_scan import VirtualScan, virtual_scan
+from muqi_graph.geometry import compose_planar as compose
+from muqi_graph.geometry import interpolate_planar
+from muqi_graph.geometry import relative_planar as relative
+from muqi_graph.geometry import transform_planar as transform_points
 from muqi_graph.hardware.interface import OdomReading, Reading, ScanReading, TiltReading
 
 #: longest gap (s) after the newest odometry reading that a revolution's last beams are
@@ -512,8 +516,8 @@ def extend_odometry(od: np.ndarray, t_end: float) -> np.ndarray:
 
 def _odom_at(od: np.ndarray, t: float) -> np.ndarray:
     """Planar odometry pose (3,) = (x, y, yaw in (-pi, pi]) at time ``t`` from samples ``od`` (K, 4)
-    (t, x, y, yaw): :func:`virtual_scan.odom_at`'s interpolation, clamped at the ends."""
-    pose = odom_at(od[:, 0], od[:, 1:], np.array([t]))[0]
+    (t, x, y, yaw): :func:`muqi_graph.geometry.interpolate_planar`, clamped at the ends."""
+    pose = interpolate_planar(od[:, 0], od[:, 1:], np.array([t]))[0]
     pose[2] = math.atan2(math.sin(pose[2]), math.cos(pose[2]))
     return pose
 

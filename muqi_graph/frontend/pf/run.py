@@ -27,13 +27,14 @@ import numpy.typing as npt
 
 from muqi_graph.errors import OutputError
 from muqi_graph.frontend.graph2d import Graph2D
-from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult
+from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult, scan_beams
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.settings import PFConfig
 from muqi_graph.geometry import umeyama_rigid
 from muqi_graph.io.atomic import atomic_path
+from muqi_graph.io.bag import is_bag
 from muqi_graph.io.carmen import CarmenLog, LaserScans, read_carmen
-from muqi_graph.io.laser_bag import is_laser_bag, read_laser_bag
+from muqi_graph.io.laser_bag import read_laser_bag
 from muqi_graph.io.trajectory import write_tum
 
 OUTPUT_FILES = ("trajectory.tum", "map.pgm", "map.yaml", "map.png", "summary.json")
@@ -152,20 +153,16 @@ def render_map(scans: LaserScans, poses: np.ndarray, cfg: PFConfig) -> TileMaps:
     ``free_beam_step``-th beam)."""
     maps = TileMaps(1, cfg.cell)
     for i in range(len(scans)):
-        r = scans.ranges[i].astype(np.float64)
         lox, loy, lot = scans.laser_offset(i)
-        a = scans.angles(i) + lot
-        valid = np.isfinite(r) & (r > cfg.match_min_range) & (r < scans.max_range[i])
-        hit = valid & (r < cfg.max_range_used)
-        trace = hit & (np.arange(r.size) % cfg.free_beam_step == 0)
+        b = scan_beams(scans, i, cfg, (lox, loy, lot))
         maps.integrate(
             poses[i : i + 1],
             lox,
             loy,
-            np.where(valid, lox + r * np.cos(a), 0.0),
-            np.where(valid, loy + r * np.sin(a), 0.0),
-            hit,
-            trace,
+            b["bx"],
+            b["by"],
+            b["hit"],
+            b["trace"],
             cfg.l_occ,
             cfg.l_free,
             cfg.l_min,
@@ -217,7 +214,7 @@ def read_log(
 ) -> tuple[CarmenLog, dict]:
     """A CARMEN log, or a bag's LaserScan and odometry as one (:mod:`muqi_graph.io.laser_bag`),
     and what the summary says of its source."""
-    if is_laser_bag(log_path):
+    if is_bag(log_path):
         log, geometry = read_laser_bag(log_path, scan_topic, odom_topic)
         return log, {"scan": asdict(geometry), "odometry": odom_topic}
     return read_carmen(log_path), {}

@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from muqi_graph.frontend.nav.settings import NavConfig
-from muqi_graph.geometry import tilted_beam_in_motor
+from muqi_graph.geometry import interpolate_planar, tilted_beam_in_motor
 
 
 @dataclass(frozen=True)
@@ -116,15 +116,6 @@ def no_return_lengths(
     inside = (z0 >= z_min) & (z0 <= z_max)
     L = np.where(open_ & inside, np.minimum(np.minimum(max_range, nb), np.minimum(up, down)), 0.0)
     return np.maximum(L, 0.0)
-
-
-def odom_at(odom_t: np.ndarray, odom_xyyaw: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Planar odometry poses (N, 3) at times t by linear interpolation (yaw unwrapped), clamped."""
-    yaw = np.unwrap(odom_xyyaw[:, 2])
-    x = np.interp(t, odom_t, odom_xyyaw[:, 0])
-    y = np.interp(t, odom_t, odom_xyyaw[:, 1])
-    th = np.interp(t, odom_t, yaw)
-    return np.stack([x, y, th], axis=1)
 
 
 def virtual_scan(
@@ -248,7 +239,7 @@ def _deskew(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Points (x, y) in the base frame at their beam times t -> the base frame at t_ref (odom)."""
     if len(odom_t) >= 2:
-        poses = odom_at(odom_t, odom_xyyaw, np.append(t, t_ref))
+        poses = interpolate_planar(odom_t, odom_xyyaw, np.append(t, t_ref))
     else:
         poses = np.repeat(np.asarray(odom_xyyaw, float).reshape(1, 3), len(t) + 1, axis=0)
     ref = poses[-1]
