@@ -11,6 +11,10 @@ LDCONFIG="$(command -v ldconfig || echo /sbin/ldconfig)"
 # open3d loads libusb-1.0 (and OpenMP) at import time; a fresh Debian lacks libusb.
 "$LDCONFIG" -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need_apt+=(libusb-1.0-0)
 "$LDCONFIG" -p 2>/dev/null | grep -q 'libgomp.so.1' || need_apt+=(libgomp1)
+# The tests open report.html's 3D viewer in a real headless browser (scripts/test.sh asks).
+if [ "${MUQI_BOOTSTRAP_BROWSER:-0}" = 1 ] && [ ! -x /usr/bin/chromium ]; then
+  need_apt+=(chromium)
+fi
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "[bootstrap] installing Debian packages: ${need_apt[*]}" >&2
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"

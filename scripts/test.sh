@@ -3,6 +3,6 @@
 # (e.g. `-m slow` for the long tests, `-k transform`).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-source "$ROOT/scripts/bootstrap.sh"
+MUQI_BOOTSTRAP_BROWSER=1 source "$ROOT/scripts/bootstrap.sh"
 cd "$ROOT"
 exec python -m pytest "$@"

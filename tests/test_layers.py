@@ -28,8 +28,9 @@ MAY_IMPORT: dict[str, set[str]] = {
     "mission": {"solver", "sim", "drivers", "frontend"},
     "backend": {"solver"},
     "recon": {"solver", "backend"},
+    "survey": {"solver", "backend", "recon"},
     "eval": {"solver", "sim", "frontend", "backend", "recon"},
-    "report": {"solver", "sim", "frontend", "backend", "recon", "eval"},
+    "report": {"solver", "sim", "frontend", "backend", "recon", "eval", "survey"},
     "cli": {
         "solver",
         "sim",
@@ -38,6 +39,7 @@ MAY_IMPORT: dict[str, set[str]] = {
         "mission",
         "backend",
         "recon",
+        "survey",
         "eval",
         "report",
         "settings",

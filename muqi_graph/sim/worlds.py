@@ -579,7 +579,52 @@ def _noise_field(
     return f
 
 
-def _build_mine(seed: int) -> BuiltinWorld:
+@dataclass(frozen=True)
+class MineChange:
+    """Excavation and convergence between two surveys of the built-in mine (for change tests).
+
+    Attributes:
+        face_advance_m: the south cross-cut's dead-end face moved this far along the drift, m.
+        wall_shift_m: one wall moved this far into the void (convergence), m.
+        wall_span_m: length of wall moved by the full ``wall_shift_m`` (cosine ramps of 1 m on
+            either side), centred on the loop edge (38, -4) -> (50, 8), on its outer (south-east)
+            side.
+    """
+
+    face_advance_m: float = 0.0
+    wall_shift_m: float = 0.0
+    wall_span_m: float = 10.0
+
+
+MINE_MOVED_WALL = ((38.0, -4.0), (50.0, 8.0))  # the loop edge whose outer wall MineChange moves
+
+
+def mine_wall_shift(xy: np.ndarray, change: MineChange) -> np.ndarray:
+    """Convergence of MineChange at (N, 2) points, m (0 away from the moved wall), as a weight.
+
+    Returns (N,) the shift into the void in metres: ``wall_shift_m`` on the outer side of
+    ``MINE_MOVED_WALL`` within ``wall_span_m`` about its midpoint, ramping to 0 over 1 m.
+    """
+    a, b = (np.asarray(p, dtype=float) for p in MINE_MOVED_WALL)
+    length = float(np.linalg.norm(b - a))
+    u = (b - a) / length
+    n_left = np.array([-u[1], u[0]])
+    rel = np.asarray(xy, dtype=float) - a
+    along = rel @ u - 0.5 * length
+    side = rel @ n_left
+    half = 0.5 * change.wall_span_m
+    over = np.clip((np.abs(along) - half) / 1.0, 0.0, 1.0)
+    w = 0.5 * (1.0 + np.cos(np.pi * over))
+    w[(side > -0.5) | (side < -3.0)] = 0.0
+    return change.wall_shift_m * w
+
+
+def build_mine(seed: int = 0, change: MineChange | None = None) -> BuiltinWorld:
+    """The built-in mine, optionally as resurveyed after ``change`` (same rock roughness)."""
+    return _build_mine(int(seed), change)
+
+
+def _build_mine(seed: int, change: MineChange | None = None) -> BuiltinWorld:
     rng = np.random.default_rng(seed)
     width, wall_h, crown = 4.0, 3.5, 4.2
     half = 0.5 * width
@@ -588,15 +633,20 @@ def _build_mine(seed: int) -> BuiltinWorld:
     n_levels = 12
 
     pts = np.concatenate([np.asarray(p) for p in _MINE_DRIFTS.values()])
-    lo = pts.min(axis=0) - half - 3.0
+    lo = pts.min(axis=0) - half - 3.0  # of the unchanged drifts: a change keeps the same grid
     hi = pts.max(axis=0) + half + 3.0
+    drifts = dict(_MINE_DRIFTS)
+    if change is not None and change.face_advance_m:
+        j1, end = (np.asarray(p, dtype=float) for p in _MINE_DRIFTS["south_crosscut"])
+        new_end = end + change.face_advance_m * (end - j1) / np.linalg.norm(end - j1)
+        drifts["south_crosscut"] = (_MINE_J1, (float(new_end[0]), float(new_end[1])))
     nx = int(np.ceil((hi[0] - lo[0]) / cell)) + 1
     ny = int(np.ceil((hi[1] - lo[1]) / cell)) + 1
     gx, gy = np.meshgrid(lo[0] + cell * np.arange(nx), lo[1] + cell * np.arange(ny), indexing="ij")
     # signed distance to the drift outline (negative inside): exact per drift,
     # smooth minimum across drifts (fillets at junctions), light Gaussian blur
     f = None
-    for poly in _MINE_DRIFTS.values():
+    for poly in drifts.values():
         d = _dist_to_polyline(gx, gy, poly) - half
         f = d if f is None else _smin(f, d, 1.5)
     from scipy import ndimage  # only the mine needs it; importing scipy costs 0.3 s of start-up
@@ -660,6 +710,12 @@ def _build_mine(seed: int) -> BuiltinWorld:
         ramp = ramp * ramp * (3.0 - 2.0 * ramp)
         p[:, :2] += vn * (noise_h(p) * ramp)[:, None]
         levels.append(p)
+    if change is not None and change.wall_shift_m:  # after the roughness: the same rock, moved
+        move = vn * mine_wall_shift(bxy, change)[:, None]
+        for p in levels:
+            p[:, :2] -= move
+        xy = xy.copy()
+        xy[bverts] -= move  # the wall foot on the floor moves with the wall
     roof[bverts] = levels[-1]
 
     floor = np.column_stack([xy, np.zeros(n_f)])
@@ -682,7 +738,7 @@ def _build_mine(seed: int) -> BuiltinWorld:
         wall_tris.append(np.stack([a0, b1, b0], axis=1))
     tris = np.concatenate([ftri, ftri[:, ::-1] + n_f] + wall_tris).astype(np.int32)
 
-    drift_length = sum(_polyline_length(p) for p in _MINE_DRIFTS.values())
+    drift_length = sum(_polyline_length(p) for p in drifts.values())
     loop_length = _polyline_length(_MINE_DRIFTS["loop"])
 
     # route: access dead end -> whole loop (with the south dead end) -> back
