@@ -343,7 +343,10 @@ def test_mine_change_moves_one_wall_and_the_south_face_only() -> None:
     w = mine_wall_shift(before.vertices[moved > 0, :2], MineChange(wall_shift_m=0.05))
     assert np.all(w > 0)  # nothing moved outside the wall's stretch
     advanced = build_mine(0, MineChange(face_advance_m=2.0))
-    vol = [abs(trimesh.Trimesh(m.vertices, m.triangles, process=False).volume) for m in (before, advanced)]
+    vol = [
+        abs(trimesh.Trimesh(m.vertices, m.triangles, process=False).volume)
+        for m in (before, advanced)
+    ]
     # 2 m of a 4 m wide drift: 4 x 3.5 m of walls and a half ellipse 0.7 m high, 16.2 m2
     assert 2.0 * 15.5 < vol[1] - vol[0] < 2.0 * 17.0
     assert np.array_equal(build_mine(0).vertices, before.vertices)
