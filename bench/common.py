@@ -172,3 +172,63 @@ def run_muqi(args: list[str]) -> tuple[str, float]:
             f"muqi {' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}"
         )
     return proc.stdout, wall
+
+
+class StageFailed(Exception):
+    """A command ended with an error (its error line is the message)."""
+
+
+class Runner:
+    """Runs ``muqi`` commands under nice, logs them, records each one's wall time and outcome."""
+
+    def __init__(self, work: Path, reuse: bool, nice: int = 10) -> None:
+        self.work = work
+        self.nice = nice
+        self.reuse = reuse
+        self.logs = work / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.n = 0
+        self.commands: list[dict[str, Any]] = []
+
+    def muqi(self, args: list[str], label: str, output: Path | None = None) -> str:
+        """Run ``muqi ARGS``; return its stdout. With ``--reuse`` and ``output`` present, skip it
+        (returns the stdout logged by the earlier run). Raises :class:`StageFailed`."""
+        self.n += 1
+        log = self.logs / f"{self.n:02d}-{label}"
+        # paths inside the work folder shown as WORK/...
+        shown = ("muqi " + " ".join(args)).replace(str(self.work), "WORK")
+        if self.reuse and output is not None and output.exists():
+            print(f"  [{time.strftime('%H:%M:%S')}] reuse  {shown}", flush=True)
+            old = log.with_suffix(".out")
+            self.commands.append({"command": shown, "reused": True})
+            return old.read_text() if old.exists() else ""
+        print(f"  [{time.strftime('%H:%M:%S')}] run    {shown}", flush=True)
+        t0 = time.perf_counter()
+        proc = subprocess.run(
+            ["nice", "-n", str(self.nice), sys.executable, "-m", "cli.main", *args],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
+        wall = time.perf_counter() - t0
+        log.with_suffix(".out").write_text(proc.stdout)
+        log.with_suffix(".err").write_text(proc.stderr)
+        entry = {"command": shown, "rc": proc.returncode, "wall_s": round(wall, 1)}
+        self.commands.append(entry)
+        print(f"             {wall:6.1f} s, exit {proc.returncode}", flush=True)
+        if proc.returncode != 0:
+            lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+            errs = [ln for ln in lines if "error" in ln.lower()]
+            line = (errs or lines or [f"exit {proc.returncode}, no message"])[-1].strip()
+            entry["error"] = line
+            print(f"             FAILED: {line}", flush=True)
+            raise StageFailed(f"{shown}: {line}")
+        return proc.stdout
+
+
+def json_out(text: str) -> dict[str, Any]:
+    """The JSON document a ``--json`` command printed (progress lines before it are skipped)."""
+    start = text.find("{")
+    if start < 0:
+        raise StageFailed(f"no JSON in the output: {text.strip()[-200:]!r}")
+    return json.loads(text[start:])

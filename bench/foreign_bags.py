@@ -49,18 +49,23 @@ import json
 import math
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import ROOT, bench_command, repo_path, write_results
+from bench.common import (
+    Runner,
+    StageFailed,
+    bench_command,
+    json_out,
+    repo_path,
+    write_results,
+)
 
 NAME = "foreign_bags"
 WORLD = "basement"
-NICE = ["nice", "-n", "10"]
 LASER_OFFSET_TRUE = 0.040  # m, the simulated mount's d (the default config's)
 TILT_LAG_TRUE = 0.040  # s, the --delay given to /tilt
 TARGETS = {
@@ -80,65 +85,6 @@ CASES = {
 }
 
 
-class StageFailed(Exception):
-    """A command ended with an error (its error line is the message)."""
-
-
-class Runner:
-    """Runs ``muqi`` commands under nice, logs them, records each one's wall time and outcome."""
-
-    def __init__(self, work: Path, reuse: bool) -> None:
-        self.work = work
-        self.reuse = reuse
-        self.logs = work / "logs"
-        self.logs.mkdir(parents=True, exist_ok=True)
-        self.n = 0
-        self.commands: list[dict[str, Any]] = []
-
-    def muqi(self, args: list[str], label: str, output: Path | None = None) -> str:
-        """Run ``muqi ARGS``; return its stdout. With ``--reuse`` and ``output`` present, skip it
-        (returns the stdout logged by the earlier run). Raises :class:`StageFailed`."""
-        self.n += 1
-        log = self.logs / f"{self.n:02d}-{label}"
-        # paths inside the work folder shown as WORK/...
-        shown = ("muqi " + " ".join(args)).replace(str(self.work), "WORK")
-        if self.reuse and output is not None and output.exists():
-            print(f"  [{time.strftime('%H:%M:%S')}] reuse  {shown}", flush=True)
-            old = log.with_suffix(".out")
-            self.commands.append({"command": shown, "reused": True})
-            return old.read_text() if old.exists() else ""
-        print(f"  [{time.strftime('%H:%M:%S')}] run    {shown}", flush=True)
-        t0 = time.perf_counter()
-        proc = subprocess.run(
-            [*NICE, sys.executable, "-m", "cli.main", *args],
-            capture_output=True,
-            text=True,
-            cwd=ROOT,
-        )
-        wall = time.perf_counter() - t0
-        log.with_suffix(".out").write_text(proc.stdout)
-        log.with_suffix(".err").write_text(proc.stderr)
-        entry = {"command": shown, "rc": proc.returncode, "wall_s": round(wall, 1)}
-        self.commands.append(entry)
-        print(f"             {wall:6.1f} s, exit {proc.returncode}", flush=True)
-        if proc.returncode != 0:
-            lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-            errs = [ln for ln in lines if "error" in ln.lower()]
-            line = (errs or lines or [f"exit {proc.returncode}, no message"])[-1].strip()
-            entry["error"] = line
-            print(f"             FAILED: {line}", flush=True)
-            raise StageFailed(f"{shown}: {line}")
-        return proc.stdout
-
-
-def _json_out(text: str) -> dict[str, Any]:
-    """The JSON document a ``--json`` command printed (progress lines before it are skipped)."""
-    start = text.find("{")
-    if start < 0:
-        raise StageFailed(f"no JSON in the output: {text.strip()[-200:]!r}")
-    return json.loads(text[start:])
-
-
 def _process_and_evaluate(
     r: Runner,
     bag: Path,
@@ -156,7 +102,7 @@ def _process_and_evaluate(
     wall = time.perf_counter() - t0
     m = json.loads((run / "metrics.json").read_text())
     acc = m.get("accuracy") if isinstance(m.get("accuracy"), dict) else {}
-    ev = _json_out(
+    ev = json_out(
         r.muqi(
             ["evaluate", "map", str(run / "cloud.ply"), WORLD, "--bag", str(truth_bag), "--json"]
             + (["-o", str(eval_out)] if eval_out is not None else []),
@@ -213,7 +159,7 @@ def _seed(r: Runner, seed: int, duration: float, static_duration: float) -> dict
     print(f"seed {seed}: the {WORLD} mission", flush=True)
     sim = attempt(
         "mission",
-        lambda: _json_out(
+        lambda: json_out(
             r.muqi(
                 [
                     "simulate",
@@ -280,7 +226,7 @@ def _seed(r: Runner, seed: int, duration: float, static_duration: float) -> dict
                 f"s{seed}-filter-lag",
                 lag,
             )
-            cal = _json_out(
+            cal = json_out(
                 r.muqi(
                     [
                         "--config",
@@ -342,7 +288,7 @@ def _seed(r: Runner, seed: int, duration: float, static_duration: float) -> dict
                 f"s{seed}-filter-int32",
                 intb,
             )
-            cal = _json_out(
+            cal = json_out(
                 r.muqi(
                     [
                         "calibrate",
@@ -386,7 +332,7 @@ def _static(r: Runner, w: Path, seed: int, duration: float) -> dict[str, Any]:
     sim_cfg = w / "stand_sim.yaml"
     sim_cfg.write_text("sim: {stop_at_route_end: false}\n")
     bag, drop = w / "static", w / "static_no_odom"
-    sim = _json_out(
+    sim = json_out(
         r.muqi(
             [
                 "--config",
