@@ -1,10 +1,10 @@
-"""``muqi export RUN --format ply|las|obj|stl|plan`` (options ``-o PATH``, ``--force``,
+"""``muqi export RUN --format ply|las|laz|e57|obj|stl|dxf|plan`` (options ``-o PATH``, ``--force``,
 ``--control CSV [--max-residual M]``).
 
-Reads ``RUN/cloud.ply`` (ply, las, plan) or ``RUN/mesh.ply`` (obj, stl), which ``muqi process``
-writes, and writes the other formats. Register with ``cli.add_command(export)`` in ``cli/main.py``
-(the error handling of ``cli.main.main`` turns the InputError / OutputError raised here into one
-line and exit code 3 / 4).
+Reads ``RUN/cloud.ply`` (ply, las, laz, e57, plan) or ``RUN/mesh.ply`` (obj, stl, dxf), which
+``muqi process`` writes, and writes the other formats. Register with ``cli.add_command(export)``
+in ``cli/main.py`` (the error handling of ``cli.main.main`` turns the InputError / OutputError
+raised here into one line and exit code 3 / 4).
 """
 
 from __future__ import annotations
@@ -21,15 +21,16 @@ import click
     "fmt",
     required=True,
     metavar="FORMAT",
-    help="ply (copy of the cloud), las (LAS 1.4, 1 mm), obj, stl (mesh), plan (PGM + YAML + PNG).",
+    help="Cloud: ply (copy), las (LAS 1.4, 1 mm), laz (compressed LAS), e57 (local coordinates "
+    "+ origin pose). Mesh: obj, stl, dxf (MESH entity, metres). plan (PGM + YAML + PNG).",
 )
 @click.option(
     "-o",
     "--out",
     type=click.Path(path_type=Path),
     default=None,
-    help="Output file "
-    "(default: RUN/cloud.las, RUN/mesh.obj, RUN/mesh.stl, RUN/plan.pgm; ply needs -o).",
+    help="Output file (default: RUN/cloud.las, .laz, .e57, RUN/mesh.obj, .stl, .dxf, "
+    "RUN/plan.pgm; ply needs -o).",
 )
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 @click.option(

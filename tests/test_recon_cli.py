@@ -65,7 +65,7 @@ def test_bad_input_one_line(
     elif case == "no_cloud":
         (run / "cloud.ply").unlink()
     elif case == "bad_format":
-        fmt = "e57"
+        fmt = "xyz"
     elif case == "no_mesh":
         (run / "mesh.ply").unlink()
         fmt = "obj"

@@ -12,6 +12,7 @@
 * LAS 1.4 (point format 6) via laspy: scale 0.001 m (1 mm) and offsets at the floor of the
   cloud's minimum, so every coordinate is an exact multiple of 1 mm from the offset; the beam
   count goes to the ``intensity`` field (clipped to 65535) and to an extra ``count`` dimension.
+* LAZ: the same LAS data compressed losslessly by laspy's lazrs backend (:func:`write_laz`).
 
 Every file goes through :func:`muqi_graph.io.atomic.atomic_path`.
 """
@@ -19,11 +20,11 @@ Every file goes through :func:`muqi_graph.io.atomic.atomic_path`.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
-from muqi_graph.errors import InputError
+from muqi_graph.errors import InputError, OutputError
 from muqi_graph.io.atomic import atomic_path
 
 CLOUD_DTYPE = np.dtype(
@@ -254,6 +255,54 @@ def las_header_values(points: np.ndarray, scale: float = 0.001) -> tuple[np.ndar
     return np.full(3, scale), lo
 
 
+def _las_data(
+    points: np.ndarray,
+    counts: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+) -> Any:
+    """The ``laspy.LasData`` that :func:`write_las` and :func:`write_laz` write.
+
+    LAS 1.4, point format 6, scale 1 mm, offsets at floor(min) (:func:`las_header_values`: a
+    zero offset overflows the int32 records at grid coordinates, survey.md §2). ``counts`` (N,)
+    go to ``intensity`` (clipped to 65535) and to an extra uint32 dimension ``count``;
+    ``normals`` (N, 3), when given, to extra float32 dimensions ``nx ny nz``.
+
+    Raises:
+        InputError: points not (N, 3) finite, or counts / normals of another length.
+    """
+    import laspy
+
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"LAS points: expected an (N, 3) array, got {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise InputError("LAS points: have NaN or infinite coordinates")
+    if counts is not None and np.shape(counts) != (len(pts),):
+        raise InputError(f"LAS counts: expected ({len(pts)},), got {np.shape(counts)}")
+    if normals is not None and np.shape(normals) != pts.shape:
+        raise InputError(f"LAS normals: expected {pts.shape}, got {np.shape(normals)}")
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    scales, offsets = las_header_values(pts)
+    header.scales, header.offsets = scales, offsets
+    extra = [laspy.ExtraBytesParams(name="count", type=np.uint32, description="beams fused")]
+    if normals is not None:
+        extra += [
+            laspy.ExtraBytesParams(name=n, type=np.float32, description=f"normal {n[1]}")
+            for n in ("nx", "ny", "nz")
+        ]
+    header.add_extra_dims(extra)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
+    if counts is not None:
+        c = np.asarray(counts)
+        las.intensity = np.clip(c, 0, 65535).astype(np.uint16)
+        las.count = np.clip(c, 0, np.iinfo(np.uint32).max).astype(np.uint32)
+    if normals is not None:
+        n = np.asarray(normals, dtype=np.float32)
+        las.nx, las.ny, las.nz = n[:, 0], n[:, 1], n[:, 2]
+    return las
+
+
 def write_las(
     path: str | Path,
     points: np.ndarray,
@@ -261,19 +310,54 @@ def write_las(
     normals: np.ndarray | None = None,
 ) -> None:
     """LAS 1.4, point format 6, 1 mm scale, offsets at floor(min); count in intensity and an extra
-    dim."""
+    dim, normals (if given) in extra dims ``nx ny nz`` (:func:`_las_data`)."""
+    las = _las_data(points, counts, normals)
+    with atomic_path(path) as tmp:
+        las.write(str(tmp), do_compress=False)
+
+
+def write_laz(
+    path: str | Path,
+    points: np.ndarray,
+    counts: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+) -> None:
+    """LAZ: the LAS of :func:`write_las` (same header, 1 mm integers from floor(min)) compressed
+    by the lazrs backend (lossless, so the precision is the LAS's: within 0.5 mm).
+
+    Args:
+        path: the ``.laz`` file (written atomically).
+        points: (N, 3) float64, m, in the frame wanted in the file (map frame or grid).
+        counts: (N,) beams fused per point, or None.
+        normals: (N, 3) unit normals, or None.
+
+    Raises:
+        InputError: bad arrays (:func:`_las_data`).
+        OutputError: no LAZ backend (lazrs) is installed.
+    """
     import laspy
 
-    header = laspy.LasHeader(point_format=6, version="1.4")
-    scales, offsets = las_header_values(points)
-    header.scales, header.offsets = scales, offsets
-    header.add_extra_dims(
-        [laspy.ExtraBytesParams(name="count", type=np.uint32, description="beams fused")]
-    )
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
-    if counts is not None:
-        las.intensity = np.clip(counts, 0, 65535).astype(np.uint16)
-        las.count = np.clip(counts, 0, np.iinfo(np.uint32).max).astype(np.uint32)
+    backends = laspy.LazBackend.detect_available()
+    if laspy.LazBackend.Lazrs not in backends:
+        raise OutputError(f"{path}: cannot write LAZ: the lazrs package is not installed")
+    las = _las_data(points, counts, normals)
     with atomic_path(path) as tmp:
-        las.write(str(tmp))
+        las.write(str(tmp), do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
+
+
+def read_las(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Read a LAS or LAZ file: (points (N, 3) float64 m, counts (N,) int64 or None).
+
+    Raises:
+        InputError: not a readable LAS/LAZ file.
+    """
+    import laspy
+
+    try:
+        las = laspy.read(str(path))
+    except (OSError, laspy.errors.LaspyException) as exc:
+        raise InputError(f"{path}: cannot read LAS/LAZ: {exc}") from None
+    pts = np.stack([las.x, las.y, las.z], axis=1).astype(np.float64)
+    names = set(las.point_format.extra_dimension_names)
+    cnt = np.asarray(las.count, dtype=np.int64) if "count" in names else None
+    return pts, cnt

@@ -3,8 +3,9 @@
 :func:`write_outputs` is what ``muqi process`` calls; :func:`export_run` is ``muqi export``.
 
 Run folder files (names fixed, :data:`OUTPUT_NAMES`): ``cloud.ply`` (float64 cloud with normals
-and counts), ``mesh.ply``, ``cloud.las``, ``mesh.obj``, ``mesh.stl``, ``plan.pgm`` + ``plan.yaml``
-+ ``plan.png``, and ``recon.json`` (stats and timings of the reconstruction).
+and counts), ``mesh.ply``, ``cloud.las``, ``cloud.laz``, ``cloud.e57``, ``mesh.obj``,
+``mesh.stl``, ``mesh.dxf``, ``plan.pgm`` + ``plan.yaml`` + ``plan.png``, and ``recon.json``
+(stats and timings of the reconstruction).
 """
 
 from __future__ import annotations
@@ -18,11 +19,14 @@ import numpy as np
 from muqi_graph.backend.georeference import ControlFit
 from muqi_graph.errors import InputError, OutputError
 from muqi_graph.io.atomic import atomic_path
+from muqi_graph.recon.dxf import write_dxf
+from muqi_graph.recon.e57 import write_e57
 from muqi_graph.recon.export import (
     read_cloud_ply,
     read_mesh_ply,
     write_cloud_ply,
     write_las,
+    write_laz,
     write_mesh_ply,
     write_mesh_trimesh,
 )
@@ -30,14 +34,18 @@ from muqi_graph.recon.pipeline import ReconResult
 from muqi_graph.recon.plan import make_plan, write_plan
 from muqi_graph.recon.settings import ReconConfig
 
-FORMATS: tuple[str, ...] = ("ply", "las", "obj", "stl", "plan")
+FORMATS: tuple[str, ...] = ("ply", "las", "laz", "e57", "obj", "stl", "dxf", "plan")
 OUTPUT_NAMES: dict[str, tuple[str, ...]] = {
     "ply": ("cloud.ply", "mesh.ply"),
     "las": ("cloud.las",),
+    "laz": ("cloud.laz",),
+    "e57": ("cloud.e57",),
     "obj": ("mesh.obj",),
     "stl": ("mesh.stl",),
+    "dxf": ("mesh.dxf",),
     "plan": ("plan.pgm", "plan.yaml", "plan.png"),
 }
+MESH_FORMATS: tuple[str, ...] = ("obj", "stl", "dxf")  # made from mesh.ply; the rest from cloud.ply
 CLOUD, MESH, TRAJECTORY = "cloud.ply", "mesh.ply", "trajectory_tum.txt"
 
 
@@ -78,11 +86,20 @@ def write_outputs(
         elif fmt == "las":
             write_las(run / "cloud.las", result.points, result.counts)
             paths.append(run / "cloud.las")
+        elif fmt == "laz":
+            write_laz(run / "cloud.laz", result.points, result.counts)
+            paths.append(run / "cloud.laz")
+        elif fmt == "e57":
+            write_e57(run / "cloud.e57", result.points, intensity=result.counts)
+            paths.append(run / "cloud.e57")
         elif fmt in ("obj", "stl") and has_mesh:
             write_mesh_trimesh(
                 run / f"mesh.{fmt}", result.mesh_vertices, result.mesh_triangles, fmt
             )
             paths.append(run / f"mesh.{fmt}")
+        elif fmt == "dxf" and has_mesh:
+            write_dxf(run / "mesh.dxf", mesh=(result.mesh_vertices, result.mesh_triangles))
+            paths.append(run / "mesh.dxf")
         elif fmt == "plan":
             paths += write_plan(run / "plan.pgm", make_plan(result.points, cfg), cfg)
         written[fmt] = paths
@@ -136,10 +153,13 @@ def export_run(
     cfg: ReconConfig | None = None,
     control: ControlFit | None = None,
 ) -> list[Path]:
-    """Write format ``fmt`` from ``RUN/cloud.ply`` (ply, las, plan) or ``RUN/mesh.ply`` (obj, stl).
+    """Write format ``fmt`` from ``RUN/cloud.ply`` (ply, las, laz, e57, plan) or ``RUN/mesh.ply``
+    (obj, stl, dxf).
 
-    ``out`` defaults to the run folder's own name for the format (``cloud.las``, ``mesh.obj``,
-    ``mesh.stl``, ``plan.pgm``); ``ply`` needs ``out`` (a copy of the cloud, e.g. elsewhere).
+    ``out`` defaults to the run folder's own name for the format (``cloud.las``, ``cloud.laz``,
+    ``cloud.e57``, ``mesh.obj``, ``mesh.stl``, ``mesh.dxf``, ``plan.pgm``); ``ply`` needs
+    ``out`` (a copy of the cloud, e.g. elsewhere). E57 holds float32 coordinates: it is written
+    as local coordinates with the local origin as the scan's pose (:mod:`muqi_graph.recon.e57`).
     ``control`` (:func:`~muqi_graph.backend.georeference.fit_control`): write the points (and
     normals) or mesh vertices in the control's grid coordinates instead of the map frame, to
     ``out`` (required: the run folder's names stay map-frame files) and the fit beside it as
@@ -150,7 +170,8 @@ def export_run(
         InputError: ``run_dir`` is not a run folder (no cloud.ply / trajectory), the format is
             not one we write, the source file is missing or unreadable; ``plan`` with ``control``.
         OutputError: an output exists and ``force`` is False, or it would overwrite the source;
-            an STL whose grid coordinates float32 cannot hold to a millimetre.
+            an STL whose grid coordinates float32 cannot hold to a millimetre (likewise an E57
+            whose local coordinates reach beyond 16 km).
     """
     cfg = cfg or ReconConfig()
     run = Path(run_dir)
@@ -158,7 +179,7 @@ def export_run(
     if control is not None and fmt == "plan":
         raise InputError(
             f"{control.points.source}: the plan is drawn in the map frame; control points apply to "
-            "ply, las, obj and stl"
+            + ", ".join(f for f in FORMATS if f != "plan")
         )
     if control is not None and out is None:
         raise OutputError(
@@ -174,7 +195,7 @@ def export_run(
             else "not a run folder (no trajectory_tum.txt) and"
         )
         raise InputError(f"{run}: {what} has no {CLOUD}; run `muqi process` first")
-    source = run / (MESH if fmt in ("obj", "stl") else CLOUD)
+    source = run / (MESH if fmt in MESH_FORMATS else CLOUD)
     if not source.is_file():
         raise InputError(f"{source}: missing; the run has no mesh (recon.mesh was off?)")
     targets = export_targets(run, fmt, out)
@@ -193,7 +214,7 @@ def export_run(
             raise OutputError(f"{t}: exists already; use --force to overwrite")
         if t.exists() and t.is_dir():
             raise OutputError(f"{t}: is a directory")
-    if fmt in ("obj", "stl"):
+    if fmt in MESH_FORMATS:
         v, tri = read_mesh_ply(source)
         if len(tri) == 0:
             raise InputError(f"{source}: mesh has no triangles")
@@ -206,7 +227,10 @@ def export_run(
                 f"to a millimetre (these reach {float(np.abs(v).max()):.0f} m); export obj or ply "
                 "instead"
             )
-        write_mesh_trimesh(targets[0], v, tri, fmt)
+        if fmt == "dxf":
+            write_dxf(targets[0], mesh=(v, tri))
+        else:
+            write_mesh_trimesh(targets[0], v, tri, fmt)
         _write_control_report(targets, control)
         return targets
     pts, nrm, cnt = read_cloud_ply(source)
@@ -225,6 +249,10 @@ def export_run(
         write_cloud_ply(targets[0], pts, nrm, cnt, comments)
     elif fmt == "las":
         write_las(targets[0], pts, cnt)
+    elif fmt == "laz":
+        write_laz(targets[0], pts, cnt)
+    elif fmt == "e57":
+        write_e57(targets[0], pts, intensity=cnt)
     else:
         write_plan(targets[0], make_plan(pts, cfg), cfg)
     _write_control_report(targets, control)
