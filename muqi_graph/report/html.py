@@ -2,7 +2,8 @@
 
 Sections: mission summary, trajectory (estimate vs ground truth, loop closures, on the plan
 slice), plan slice and PF map (when the run has ``map.png``), rendered views of the cloud and the
-mesh, error histograms, evaluation figures (with what could not be computed and why), time per
+mesh, an interactive 3D viewer of both (WebGL, inlined: :mod:`muqi_graph.report.viewer`), error
+histograms, evaluation figures (with what could not be computed and why), time per
 stage, and the configuration used. Everything comes from the run folder and, for ground truth,
 the mission bag (:func:`muqi_graph.eval.run_eval.evaluate_run`).
 """
@@ -23,7 +24,17 @@ from muqi_graph.eval import plots
 from muqi_graph.eval.backend_metrics import LOOP_TRUE_DEG, LOOP_TRUE_M
 from muqi_graph.io.atomic import atomic_path
 
-SECTIONS = ("summary", "trajectory", "plan", "views", "errors", "evaluation", "timings", "config")
+SECTIONS = (
+    "summary",
+    "trajectory",
+    "plan",
+    "views",
+    "viewer",
+    "errors",
+    "evaluation",
+    "timings",
+    "config",
+)
 _CSS = (
     "body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;color:#222}"
     "h1{border-bottom:2px solid #456}h2{color:#345;border-bottom:1px solid #ccd;margin-top:1.6em}"
@@ -102,9 +113,13 @@ def build_report(
     bag: str | Path | None = None,
     out: str | Path | None = None,
     samples: int = 100_000,
+    viewer_scalars: dict[str, np.ndarray] | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Write the report of run folder ``run`` (default ``RUN/report.html``); returns (path,
     figures).
+
+    ``viewer_scalars`` (name -> (P,) float, one value per point of ``RUN/cloud.ply``, e.g. the
+    change or the over/under break in m) adds colourings to the interactive 3D viewer.
 
     Raises:
         InputError: ``run`` is not a run folder.
@@ -114,6 +129,7 @@ def build_report(
     from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply
     from muqi_graph.recon.plan import FREE, make_plan
     from muqi_graph.report.render import render_cloud, render_mesh
+    from muqi_graph.report.viewer import viewer_html
 
     run = Path(run)
     ev = evaluate_run(run, bag, samples)
@@ -217,11 +233,20 @@ def build_report(
         vw = ""
         if pts is not None:
             vw += _img(render_cloud(tmp / "cloud.png", pts), "cloud views")
+        mesh = None
         if (run / "mesh.ply").exists():
             mv, mt = read_mesh_ply(run / "mesh.ply")
             if len(mt):
+                mesh = (mv, mt)
                 vw += _img(render_mesh(tmp / "mesh.png", mv, mt), "mesh view")
         parts["views"] = vw or '<p class="missing">no cloud.ply / mesh.ply in the run folder</p>'
+        # -- interactive 3D viewer (WebGL, inlined: works offline)
+        if (pts is not None and len(pts)) or mesh is not None:
+            parts["viewer"] = viewer_html(
+                pts if pts is not None else np.zeros((0, 3)), mesh, scalars=viewer_scalars
+            )
+        else:
+            parts["viewer"] = '<p class="missing">no cloud.ply / mesh.ply: nothing to view</p>'
         # -- error histograms
         er = ""
         if ev.traj is not None:
@@ -273,6 +298,7 @@ def build_report(
         "trajectory": "Trajectory",
         "plan": "Plan slice and PF map",
         "views": "Cloud and mesh",
+        "viewer": "3D viewer",
         "errors": "Error histograms",
         "evaluation": "Accuracy",
         "timings": "Time per stage",
