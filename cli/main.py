@@ -834,6 +834,7 @@ def evaluate() -> None:
 
 
 def _register_commands() -> None:
+    from cli.batch_cmd import batch
     from cli.calibrate_cmd import calibrate
     from cli.emulate_cmd import emulate
     from cli.evaluate_cmd import evaluate_map, evaluate_pf, evaluate_run, traj
@@ -845,6 +846,7 @@ def _register_commands() -> None:
     from cli.slam2d_cmd import slam2d
 
     cli.add_command(slam2d)
+    cli.add_command(batch)
     cli.add_command(export)
     cli.add_command(report)
     cli.add_command(emulate)
