@@ -235,6 +235,18 @@ def test_dxf_named_layers(tmp_path: Path) -> None:
     assert read_dxf(tmp_path / "l.dxf")[1] is None
 
 
+def test_dxf_open_polylines(tmp_path: Path) -> None:
+    import ezdxf
+
+    secs = _sections()
+    line = np.array([[512345.678, 7012345.678, 1234.567], [512350.0, 7012346.0, 1234.6]])
+    write_dxf(tmp_path / "c.dxf", secs, open_polylines=[line], open_layer="CENTRELINE")
+    layers = read_dxf_layers(tmp_path / "c.dxf")
+    assert np.abs(layers["CENTRELINE"][0] - line).max() < 1e-9
+    closed = {e.dxf.layer: e.is_closed for e in ezdxf.readfile(tmp_path / "c.dxf").modelspace()}
+    assert closed == {"SECTIONS": True, "CENTRELINE": False}
+
+
 @pytest.mark.parametrize(
     "kwargs",
     [

@@ -70,8 +70,10 @@ def write_dxf(
     mesh_layer: str = "MESH",
     mesh_entity: str = "mesh",
     origin: np.ndarray | None = None,
+    open_polylines: Iterable[np.ndarray] = (),
+    open_layer: str = "CENTRELINE",
 ) -> None:
-    """Write a DXF (R2010, metres) of closed 3D polylines and/or one triangle mesh.
+    """Write a DXF (R2010, metres) of closed and open 3D polylines and/or one triangle mesh.
 
     Args:
         path: the ``.dxf`` file (written atomically).
@@ -89,6 +91,9 @@ def write_dxf(
         origin: (3,) float64 m or None: recorded as the drawing's base point (``$INSBASE``),
             e.g. the local origin a caller used elsewhere; the coordinates are always written
             as given (absolute), never shifted.
+        open_polylines: (P, 3) float64 arrays, m, written as open 3D POLYLINEs (a centreline)
+            on ``open_layer``.
+        open_layer: layer name of the open polylines.
 
     Raises:
         InputError: a polyline or the mesh has the wrong shape, non-finite values or bad
@@ -112,6 +117,9 @@ def write_dxf(
         for p in group:
             layers[name].append(_polyline_array(p, k))
             k += 1
+    opens = [_polyline_array(p, k + i) for i, p in enumerate(open_polylines)]
+    if opens:
+        _check_layer(open_layer)
     if mesh is not None:
         _check_layer(mesh_layer)
     doc = ezdxf.new(DXF_VERSION, units=INSUNITS_METRES)
@@ -122,13 +130,14 @@ def write_dxf(
             raise InputError(f"DXF origin: expected 3 finite numbers, got {o.shape}")
         doc.header["$INSBASE"] = (float(o[0]), float(o[1]), float(o[2]))
     msp = doc.modelspace()
-    for name, lines in layers.items():
+    drawn = [(name, lines, True) for name, lines in layers.items()]
+    for name, lines, closed in [*drawn, (open_layer, opens, False)]:
         if lines and name not in doc.layers:
             doc.layers.add(name)
         for a in lines:
             # a 3D POLYLINE at full precision; never LWPOLYLINE (planar, z read as width)
             msp.add_polyline3d(
-                [tuple(map(float, p)) for p in a], close=True, dxfattribs={"layer": name}
+                [tuple(map(float, p)) for p in a], close=closed, dxfattribs={"layer": name}
             )
     if mesh is not None:
         v, f = _mesh_arrays(mesh)
