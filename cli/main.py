@@ -844,9 +844,11 @@ def _register_commands() -> None:
     from cli.relations_cmd import relations
     from cli.report_cmd import report
     from cli.slam2d_cmd import slam2d
+    from cli.survey_cmd import survey
 
     cli.add_command(slam2d)
     cli.add_command(batch)
+    cli.add_command(survey)
     cli.add_command(export)
     cli.add_command(report)
     cli.add_command(emulate)
