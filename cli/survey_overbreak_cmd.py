@@ -2,7 +2,7 @@
 
 Compares the run's as-built mesh (``RUN_DIR/mesh.ply``) with a design (YAML profile or a design
 solid, see :mod:`muqi_graph.survey.design`) at stations every ``--step`` m along the drive's
-centreline, and writes into OUT_DIR (default RUN_DIR):
+centreline, and writes into OUT_DIR (default RUN_DIR/survey, beside ``muqi survey sections``):
 
 - ``overbreak.csv``: one row per station (areas m2, deviation %, per-wall overbreak m);
 - ``overbreak.json``: totals (m3), the overall deviation and the per-wall means;
@@ -52,7 +52,7 @@ SHEET_NAME = "overbreak_sections.png"
     "out_dir",
     type=click.Path(path_type=Path),
     default=None,
-    help="Output folder (default RUN_DIR).",
+    help="Output folder (default RUN_DIR/survey).",
 )
 @click.option("--force", is_flag=True, help="Overwrite existing outputs.")
 @click.option(
@@ -81,7 +81,7 @@ def overbreak_cmd(
     from muqi_graph.survey.sections import cut_sections
     from muqi_graph.survey.sheets import write_section_sheets
 
-    out = run_dir if out_dir is None else out_dir
+    out = run_dir / "survey" if out_dir is None else out_dir
     targets = [out / n for n in OUTPUT_NAMES]
     targets += sorted(out.glob(SHEET_NAME.replace(".png", "_*.png"))) if out.is_dir() else []
     for target in targets:
@@ -98,6 +98,7 @@ def overbreak_cmd(
     pts = run.cloud if len(run.cloud) else run.V  # no cloud: the mesh's vertices
     sd = signed_distance_cloud(pts, rings, stations)
 
+    out.mkdir(parents=True, exist_ok=True)
     csv_p, json_p, ply_p = (out / n for n in OUTPUT_NAMES)
     write_overbreak_csv(csv_p, rows)
     write_overbreak_json(

@@ -340,7 +340,6 @@ def _fake_run(tmp_path: Path, width: float = 4.0, length: float = 10.0) -> Path:
 
 
 def test_mesh_design_cut_like_the_as_built(tmp_path: Path) -> None:
-    pytest.importorskip("muqi_graph.survey.sections")
     from muqi_graph.recon.export import write_mesh_ply
     from muqi_graph.survey.sections import cut_sections
 
@@ -366,8 +365,6 @@ def test_mesh_design_cut_like_the_as_built(tmp_path: Path) -> None:
 
 
 def test_cli_on_a_tiny_run(tmp_path: Path) -> None:
-    for mod in ("sections", "centreline", "run_inputs"):
-        pytest.importorskip(f"muqi_graph.survey.{mod}")
     from click.testing import CliRunner
 
     from cli.survey_overbreak_cmd import overbreak_cmd
@@ -377,15 +374,16 @@ def test_cli_on_a_tiny_run(tmp_path: Path) -> None:
     (tmp_path / "design.yaml").write_text(DESIGN_YAML)
     args = [str(run), "--design", str(tmp_path / "design.yaml"), "--step", "1.0"]
     res = CliRunner().invoke(overbreak_cmd, args)
+    out = run / "survey"  # the default, beside muqi survey sections
     assert res.exit_code == 0, res.output + repr(res.exception)
     assert "overbreak" in res.output and "wrote" in res.output
-    doc = json.loads((run / "overbreak.json").read_text())
+    doc = json.loads((out / "overbreak.json").read_text())
     assert doc["left_mean_overbreak_m"] == pytest.approx(0.2, abs=0.01)
     assert doc["right_mean_overbreak_m"] == pytest.approx(0.2, abs=0.01)
     per_m = _arched(4.0).area() - _arched(3.6).area()
     assert doc["overbreak_m3"] == pytest.approx(per_m * doc["length_m"], rel=0.02)
     assert doc["underbreak_m3"] == pytest.approx(0.0, abs=0.01)
-    with open(run / "overbreak.csv", newline="") as f:
+    with open(out / "overbreak.csv", newline="") as f:
         assert len(list(csv.DictReader(f))) == doc["sections"]
     from muqi_graph.recon.export import read_cloud_ply
     from muqi_graph.survey.centreline import centreline_from_mesh
@@ -393,9 +391,9 @@ def test_cli_on_a_tiny_run(tmp_path: Path) -> None:
     from muqi_graph.survey.sections import cut_sections
     from muqi_graph.survey.volumes import volume_by_sections
 
-    pts, _, _ = read_cloud_ply(run / "overbreak_cloud.ply")
+    pts, _, _ = read_cloud_ply(out / "overbreak_cloud.ply")
     assert len(pts) > 100
-    assert [p.name for p in run.glob("overbreak_sections_*.png")] == ["overbreak_sections_01.png"]
+    assert [p.name for p in out.glob("overbreak_sections_*.png")] == ["overbreak_sections_01.png"]
     # the as-built volume integrates like survey.volumes does
     ri = read_run(run)
     st = centreline_from_mesh(ri.V, ri.F, ri.trajectory).stations(1.0)
@@ -404,15 +402,14 @@ def test_cli_on_a_tiny_run(tmp_path: Path) -> None:
     assert doc["length_m"] == pytest.approx(vol.length_m)
     again = CliRunner().invoke(overbreak_cmd, args)
     assert isinstance(again.exception, OutputError)
-    forced = CliRunner().invoke(overbreak_cmd, [*args, "--force", "-o", str(run), "--no-sheets"])
+    forced = CliRunner().invoke(overbreak_cmd, [*args, "--force", "-o", str(out), "--no-sheets"])
     assert forced.exit_code == 0, forced.output + repr(forced.exception)
-    assert not list(run.glob("overbreak_sections_*.png"))  # the old sheet went with --force
+    assert not list(out.glob("overbreak_sections_*.png"))  # the old sheet went with --force
 
 
 @pytest.mark.slow
 def test_builtin_mine_against_a_narrower_design() -> None:
     """The built-in mine (4.0 m wide, 6 cm rms rock) against a 3.6 m design: 0.2 m per wall."""
-    pytest.importorskip("muqi_graph.survey.sections")
     from muqi_graph.sim.worlds import build_mine
     from muqi_graph.survey.centreline import centreline_from_mesh
     from muqi_graph.survey.sections import cut_sections

@@ -170,7 +170,8 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 def test_viewer_draws_and_measures_in_headless_chromium(served: str) -> None:
     if not CHROMIUM.exists():
         pytest.skip("/usr/bin/chromium absent (MUQI_BOOTSTRAP_BROWSER=1 scripts/bootstrap.sh)")
-    sync_api = pytest.importorskip("playwright.sync_api")
+    from playwright import sync_api  # a test dependency (pyproject: test extra)
+
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(
             executable_path=str(CHROMIUM),
