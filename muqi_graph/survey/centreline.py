@@ -548,6 +548,79 @@ def _floor_z(
     return out
 
 
+def _free_raster(
+    seg: np.ndarray,
+    traj_xy: np.ndarray | None,
+    cell: float,
+    max_gap: float,
+    max_reach: float,
+) -> tuple[np.ndarray, float, float]:
+    """Free space of a plan slice as a boolean raster (nx, ny) with its lower-left corner (m).
+
+    ``seg`` (S, 2, 2) wall segments (m). Walls are dilated by half ``max_gap`` so that gaps up to
+    it close; the free space is grown from the cells the trajectory (T, 2) crossed, around the
+    walls, up to ``max_reach`` along the way (a larger hole or an open dead end lets it out
+    only that far; without a trajectory: the regions not touching the raster's border), then
+    grown back to the walls and into the corners that
+    the dilation rounded (a leak through a gap stops ``max_gap`` beyond it).
+    """
+    from scipy import ndimage
+
+    ends = seg.reshape(-1, 2)
+    lo = ends.min(axis=0) - 3 * cell
+    hi = ends.max(axis=0) + 3 * cell
+    nx, ny = (np.ceil((hi - lo) / cell).astype(int) + 1).tolist()
+    length = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+    n = np.maximum(1, np.ceil(length / (0.5 * cell)).astype(int)) + 1
+    k = np.repeat(np.arange(len(seg)), n)
+    t = np.concatenate([np.linspace(0.0, 1.0, m) for m in n])
+    p = seg[k, 0] + t[:, None] * (seg[k, 1] - seg[k, 0])
+    ij = np.rint((p - lo) / cell).astype(int)  # cell (i, j) is centred on lo + (i, j) cell
+    wall = np.zeros((nx, ny), dtype=bool)
+    wall[ij[:, 0], ij[:, 1]] = True
+    r = max(1, int(np.ceil(0.5 * max_gap / cell)))
+    disk = np.hypot(*np.mgrid[-r : r + 1, -r : r + 1]) <= r
+    closed = ndimage.binary_dilation(wall, structure=disk)
+    if traj_xy is not None:
+        tij = np.rint((traj_xy - lo) / cell).astype(int)
+        inside = (tij >= 0).all(axis=1) & (tij[:, 0] < nx) & (tij[:, 1] < ny)
+        tij = tij[inside]
+        driven = np.zeros((nx, ny), dtype=bool)
+        driven[tij[:, 0], tij[:, 1]] = True
+        # grown from the path around the walls, not through them: a hole or an open end lets it
+        # out only as far as max_reach along the way
+        step = np.hypot(*np.mgrid[-2:3, -2:3]) <= 2.0
+        n_grow = int(np.ceil(max_reach / (2.0 * cell)))
+        free = ndimage.binary_dilation(
+            driven & ~closed, structure=step, iterations=n_grow, mask=~closed
+        )
+    else:
+        labels, _ = ndimage.label(~closed)
+        border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+        keep = np.setdiff1d(np.unique(labels), border)
+        free = np.isin(labels, keep[keep > 0])
+    # back to the walls and into the corners, in 4-connected steps (which cannot slip through
+    # the 8-connected line of a wall's cells)
+    free = ndimage.binary_dilation(free, iterations=2 * r, mask=~wall)
+    return free, float(lo[0]), float(lo[1])
+
+
+def _raster_polygon(img: np.ndarray, x0: float, y0: float, cell: float) -> object:
+    """The union of the raster's True cells (centred on x0 + i cell, y0 + j cell) as a shapely
+    geometry: one box per run of cells along y, merged."""
+    import shapely
+
+    pad = np.zeros((img.shape[0], img.shape[1] + 2), dtype=np.int8)
+    pad[:, 1:-1] = img
+    d = np.diff(pad, axis=1)
+    si, sj = np.nonzero(d == 1)
+    ei, ej = np.nonzero(d == -1)  # row-major order: starts and ends pair up
+    # cell edges computed once, so that neighbouring boxes share them bit for bit (no slivers)
+    ex = x0 + (np.arange(img.shape[0] + 1) - 0.5) * cell
+    ey = y0 + (np.arange(img.shape[1] + 1) - 0.5) * cell
+    return shapely.unary_union(shapely.box(ex[si], ey[sj], ex[ei + 1], ey[ej]))
+
+
 def centreline_from_mesh(
     V: np.ndarray,
     F: np.ndarray,
@@ -558,6 +631,8 @@ def centreline_from_mesh(
     smooth_m: float = 2.0,
     min_branch_m: float = 3.0,
     max_gap_m: float = 0.5,
+    max_reach_m: float = 4.0,
+    min_driven_share: float = 0.9,
 ) -> Centreline:
     """The centreline of a void mesh (world m, z up).
 
@@ -565,7 +640,12 @@ def centreline_from_mesh(
     chained into rings (gaps up to ``max_gap_m`` closed) and made a free-space polygon (shapely
     ``build_area``: nested rings become holes, e.g. the pillar inside a loop); where
     ``trajectory_xyz`` (T, 3) is given, only the polygons the robot drove through are kept; the
-    polygon rasterised at ``cell_m`` and thinned to a skeleton; branches between junctions and
+    polygon rasterised at ``cell_m`` and thinned to a skeleton. A reconstructed mesh has holes,
+    so its slice seldom chains into closed rings: where the polygons hold less than
+    ``min_driven_share`` of the trajectory, the free space is found on a raster instead (walls
+    dilated to close gaps up to ``max_gap_m``, the regions the robot drove through, within
+    ``max_reach_m`` of its path around the walls: :func:`_free_raster`); branches between
+    junctions and
     ends; spurs shorter than ``min_branch_m`` pruned; each branch smoothed over ``smooth_m`` and
     resampled at 0.1 m; z set to the mesh floor under each point.
 
@@ -590,18 +670,28 @@ def centreline_from_mesh(
     pts, keys, _ = plane_segments(V, F, np.arange(len(F)), np.array([0, 0, z_cut]), _UP)
     loops = [lp for lp in chain_segments(pts, keys, max_gap_m) if lp[1]]
     rings = [shapely.LinearRing(lp[0][:, :2]) for lp in loops if len(lp[0]) >= 3]
-    if not rings:
+    traj_xy = None
+    if trajectory_xyz is not None and len(trajectory_xyz):
+        traj_xy = np.asarray(trajectory_xyz, dtype=np.float64)[:, :2]
+    free = None
+    if rings:
+        area = shapely.build_area(shapely.GeometryCollection([shapely.Polygon(r) for r in rings]))
+        polys = list(getattr(area, "geoms", [area]))
+        if traj_xy is not None:
+            tr = shapely.points(traj_xy)
+            driven = [p for p in polys if shapely.intersects(p, tr).any()]
+            polys = driven or polys
+        free = shapely.unary_union(polys)
+        if traj_xy is not None and shapely.contains_xy(free, *traj_xy.T).mean() < min_driven_share:
+            free = None  # open outlines (holes in the walls): the raster below
+    if free is None and len(pts) and traj_xy is not None:
+        img_r, rx, ry = _free_raster(pts[:, :, :2], traj_xy, cell_m, max_gap_m, max_reach_m)
+        free = _raster_polygon(img_r, rx, ry, cell_m) if img_r.any() else None
+    if free is None:
         raise EstimationError(
             f"mesh: no closed drift outline in the plan slice at z = {z_cut:.2f} m "
             f"(floor {floor:.2f} m + {slice_height_m} m); is this a drift mesh?"
         )
-    area = shapely.build_area(shapely.GeometryCollection([shapely.Polygon(r) for r in rings]))
-    polys = list(getattr(area, "geoms", [area]))
-    if trajectory_xyz is not None and len(trajectory_xyz):
-        tr = shapely.points(np.asarray(trajectory_xyz, dtype=np.float64)[:, :2])
-        driven = [p for p in polys if shapely.intersects(p, tr).any()]
-        polys = driven or polys
-    free = shapely.unary_union(polys)
     if free.is_empty or free.area <= 0:
         raise EstimationError("mesh: the plan slice encloses no free space")
     x0, y0, x1, y1 = free.bounds

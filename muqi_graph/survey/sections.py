@@ -46,8 +46,12 @@ class Section:
         ring: (P, 2) float64 closed outline (first point not repeated), section coordinates
             (u right, v up) m from the station origin; (0, 2) when not complete.
         area: m^2 (shoelace, absolute); NaN when not complete.
-        width: max u - min u, m; height: max v - min v, m (NaN when not complete).
-        floor_rl, back_rl: world z of the lowest / highest ring point, m (NaN when not complete).
+        width: max u - min u (wall to wall), m; height: floor to back on the centreline (the
+            ring's chord along v at u = 0, as a drive's height is given), m (NaN when not
+            complete).
+        floor_rl, back_rl: world z of the floor and the back on the centreline, m (NaN when not
+            complete). On the centreline rather than the ring's lowest / highest point: those
+            extremes pick up the noise of a floor seen at grazing angles (2 cm on the mine).
         complete: the cut gave one closed loop around the point 0.5 m above the origin.
     """
 
@@ -277,6 +281,19 @@ def _incomplete(k: int, stations: Stations) -> Section:
     )
 
 
+def _centre_chord(ring: np.ndarray) -> tuple[float, float]:
+    """(v of the floor, v of the back), m: the lowest and highest crossings of the closed ring
+    (P, 2) with the centreline u = 0 (its extremes in v where it never crosses)."""
+    u, v = ring[:, 0], ring[:, 1]
+    u2, v2 = np.roll(u, -1), np.roll(v, -1)
+    cross = (u <= 0.0) != (u2 <= 0.0)
+    if cross.sum() < 2:
+        return float(v.min()), float(v.max())
+    t = -u[cross] / (u2[cross] - u[cross])
+    vc = v[cross] + t * (v2[cross] - v[cross])
+    return float(vc.min()), float(vc.max())
+
+
 def cut_sections(
     V: np.ndarray,
     F: np.ndarray,
@@ -353,7 +370,7 @@ def cut_sections(
         if best is None:
             out.append(_incomplete(k, stations))
             continue
-        zw = o[2] + best[:, 0] * r[2] + best[:, 1] * u[2]
+        v_floor, v_back = _centre_chord(best)
         out.append(
             Section(
                 station=k,
@@ -362,9 +379,9 @@ def cut_sections(
                 ring=best,
                 area=float(best_area),
                 width=float(np.ptp(best[:, 0])),
-                height=float(np.ptp(best[:, 1])),
-                floor_rl=float(zw.min()),
-                back_rl=float(zw.max()),
+                height=v_back - v_floor,
+                floor_rl=float(o[2] + v_floor * u[2]),
+                back_rl=float(o[2] + v_back * u[2]),
                 complete=True,
             )
         )
