@@ -48,3 +48,22 @@ def test_box_walls_within_a_few_mm(box_noisy: Path, tmp_path: Path) -> None:
     # normals point into the box (toward the sensor)
     on_xp = np.abs(pts[:, 0] - 0.44) < 0.01
     assert np.median(nrm[on_xp, 0]) < -0.9
+
+
+def test_scans_path_drops_the_same_body_hits_as_placed_beams(box_noisy: Path) -> None:
+    """reconstruct_scans tests the body in base_link from the scan geometry (short beams only);
+    reconstruct from the trajectory: the same beams dropped, the same cloud."""
+    from muqi_graph.backend.beams import place_beams
+    from muqi_graph.recon import reconstruct
+
+    m = read_mission(box_noisy)
+    T = m.static_tf[("base_link", "tilt_motor")]
+    d = float(m.static_tf[("tilt_link", "laser")][2, 3])
+    cfg = ReconConfig(mesh=False)
+    a = reconstruct_scans(m.scans, m.ground_truth, m.tilt_t, m.tilt, T, d, cfg)
+    b = reconstruct(
+        place_beams(m.scans, m.ground_truth, m.tilt_t, m.tilt, T, d), m.ground_truth, cfg
+    )
+    assert a.stats["beams_body"] > 1000
+    assert a.stats["beams_body"] == b.stats["beams_body"]
+    assert np.array_equal(a.points, b.points) and np.array_equal(a.normals, b.normals)

@@ -86,3 +86,49 @@ def test_small_isolated_clusters_removed() -> None:
     small = rng.uniform(0, 0.02, size=(20, 3)) + [3, 3, 3]
     keep = cluster_mask(np.vstack([big, small]), ReconConfig(cluster_min_points=100))
     assert keep[:5000].all() and not keep[5000:].any()
+
+
+def test_beams_in_base_are_the_placed_beams_brought_back() -> None:
+    from muqi_graph.backend.beams import place_beams
+    from muqi_graph.backend.ingest import ScanArrays
+    from muqi_graph.recon.clean import beams_in_base, points_in_base
+
+    rng = np.random.default_rng(3)
+    k, n = 40, 120
+    scans = ScanArrays(
+        t=np.arange(k) * 0.1,
+        ranges=rng.uniform(0.1, 5.0, (k, n)).astype(np.float32),
+        angle_min=-np.pi,
+        angle_increment=2 * np.pi / n,
+        time_increment=0.1 / n,
+        range_min=0.15,
+        range_max=6.0,
+        frame_id="laser",
+    )
+    scans.ranges[3, 5] = np.nan  # invalid beams are skipped by both
+    poses = _moving_poses()
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]
+    T[:3, 3] = [0.1, 0.0, 0.25]
+    tilt_t = np.linspace(0.0, 4.0, 300)
+    tilt = 0.6 * np.sin(tilt_t)
+    for tt, tl in ((tilt_t, tilt), (None, None)):
+        b = place_beams(scans, poses, tt, tl, T, 0.05, np.arange(5, 30))
+        got = beams_in_base(scans, tt, tl, T, 0.05, b)
+        assert got.shape == b.points.shape and len(got) > 2000
+        assert np.allclose(got, points_in_base(b.points, b.t, poses), atol=1e-12)
+
+
+def test_body_reach_bounds_every_body_point() -> None:
+    from muqi_graph.recon.clean import body_mask_base, body_reach
+
+    cfg = ReconConfig(extra_body_boxes=[(-0.5, -0.1, 0.0, -0.2, 0.1, 0.4)])
+    rng = np.random.default_rng(4)
+    pb = rng.uniform(-0.7, 0.7, (200000, 3))
+    inside = body_mask_base(pb, cfg)
+    assert inside.sum() > 1000
+    d = np.linalg.norm(pb[inside], axis=1)
+    assert d.max() <= body_reach(cfg)
+    # and the bound is tight to a few centimetres (the box's far corner)
+    assert body_reach(cfg) - d.max() < 0.05
+    assert np.isclose(body_reach(ReconConfig()), np.hypot(0.187, 0.13))

@@ -131,3 +131,65 @@ def test_cell_sums_equal_the_bincount_and_shifted_lookups_they_replace() -> None
                 ref[hit] += sums[pos[hit]]
     np.testing.assert_array_equal(ckeys, rk)
     np.testing.assert_array_equal(block, ref)  # bit for bit: the same additions in the same order
+
+
+def test_near_mask_is_the_kd_tree_answer() -> None:
+    from scipy.spatial import cKDTree
+
+    from muqi_graph.recon.mesh import near_mask
+
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-1.0, 1.0, (20000, 3)) * [3.0, 2.0, 0.5] + [7.0e3, -3.0e3, 50.0]
+    q = pts[rng.integers(0, len(pts), 30000)] + rng.normal(0.0, 0.04, (30000, 3))
+    q[:50] = pts[:50] + [0.04, 0.0, 0.0]  # on the radius (up to the rounding of the subtraction)
+    d, _ = cKDTree(pts).query(q, k=1, distance_upper_bound=0.04 * 1.001)
+    want = np.isfinite(d) & (d <= 0.04)
+    got = near_mask(q, pts, 0.04)
+    assert 0.2 < want.mean() < 0.9  # both answers occur
+    assert np.array_equal(got, want)
+    assert not near_mask(q, pts[:0], 0.04).any() and len(near_mask(q[:0], pts, 0.04)) == 0
+
+
+def test_keep_large_components_keeps_the_big_ones_and_compacts() -> None:
+    from muqi_graph.recon.mesh import keep_large_components
+
+    # three strips of 2 n triangles: the 100-triangle and 60-triangle ones, and a 4-triangle one;
+    # vertex numbering interleaved so components are not contiguous index ranges
+    def strip(n: int, y: float) -> tuple[np.ndarray, np.ndarray]:
+        v = np.array([[x, y + dy, 0.0] for x in range(n + 1) for dy in (0.0, 1.0)])
+        t = np.array([[2 * i, 2 * i + 2, 2 * i + 1] for i in range(n)])
+        t = np.r_[t, [[2 * i + 1, 2 * i + 2, 2 * i + 3] for i in range(n)]]
+        return v, t
+
+    parts = [strip(50, 0.0), strip(2, 5.0), strip(30, 10.0)]
+    verts = np.concatenate([p[0] for p in parts])
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts])[:-1]
+    tris = np.concatenate([p[1] + o for p, o in zip(parts, offsets, strict=True)])
+    perm = np.random.default_rng(1).permutation(len(verts))  # new index of each old vertex
+    v2 = np.empty_like(verts)
+    v2[perm] = verts
+    t2 = perm[tris]
+    v, t, n_comp, n_kept = keep_large_components(v2, t2, 0.05)
+    assert (n_comp, n_kept) == (3, 2)
+    assert len(t) == 160 and len(v) == 102 + 62
+    assert set(np.unique(v[:, 1])) == {0.0, 1.0, 10.0, 11.0}
+    # every kept triangle is one of the input's, in input order
+    kept = v[t].reshape(len(t), -1)
+    src = v2[t2].reshape(len(t2), -1)
+    big = np.isin(src[:, 1], [0.0, 1.0, 10.0, 11.0])
+    assert np.array_equal(kept, src[big])
+    # the largest is kept even above the fraction
+    assert keep_large_components(v2, t2, 0.9)[3] == 1
+
+
+def test_watertight_needs_every_edge_twice() -> None:
+    import trimesh
+
+    from muqi_graph.recon.mesh import watertight
+
+    s = trimesh.creation.icosphere(2)
+    v, t = np.asarray(s.vertices), np.asarray(s.faces)
+    assert watertight(v, t)
+    assert not watertight(v, t[1:])  # a hole
+    assert not watertight(v, np.r_[t, t[:1]])  # an edge shared by three (and a duplicate face)
+    assert not watertight(v, t[:0])

@@ -19,9 +19,16 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from muqi_graph.backend.beams import interpolate_poses
-from muqi_graph.backend.ingest import PoseStream
+from muqi_graph.backend.beams import (
+    BeamCloud,
+    interpolate_poses,
+    resolve_interpolation,
+    tilt_at,
+)
+from muqi_graph.backend.ingest import PoseStream, ScanArrays
+from muqi_graph.geometry import tilted_beam_in_motor
 from muqi_graph.recon.fusion import TRIU, VoxelGrid
+from muqi_graph.recon.mesh import _slot, key_table
 from muqi_graph.recon.settings import ReconConfig
 from muqi_graph.voxel_keys import BITS, MASK, OFFSET, pack_keys, unpack_keys
 
@@ -52,6 +59,49 @@ def body_mask_base(pb: np.ndarray, cfg: ReconConfig) -> np.ndarray:
             & (pb[:, 2] <= z1 + m)
         )
     return inside
+
+
+def beams_in_base(
+    scans: ScanArrays,
+    tilt_t: np.ndarray | None,
+    tilt: np.ndarray | None,
+    T_base_motor: np.ndarray,
+    laser_offset: float,
+    beams: BeamCloud,
+    idx: np.ndarray | None = None,
+) -> np.ndarray:
+    """(P, 3) end points of placed ``beams`` (of those at ``idx``, default all) in base_link, m,
+    from the scan geometry alone.
+
+    The same arithmetic as :func:`muqi_graph.backend.beams.place_beams` up to base_link (range,
+    bearing, the tilt at the beam's time, the motor mount), so no trajectory is interpolated:
+    :func:`points_in_base` on placed beams slerps the trajectory at every beam a second time
+    (2.0 of the 6.4 s of the basement's fusion stage when profiled). The scan and mount arguments
+    are those of ``place_beams``; ``beams`` what it returned for them.
+    """
+    sel = slice(None) if idx is None else idx
+    si, bi, t = beams.scan_index[sel], beams.beam_index[sel], beams.t[sel]
+    r = scans.ranges[si, bi].astype(np.float64)
+    a = scans.angle_min + bi * scans.angle_increment
+    if tilt_t is not None and tilt is not None and len(tilt_t):
+        phi = tilt_at(tilt_t, tilt, t, resolve_interpolation(tilt_t, "auto"))
+    else:
+        phi = np.zeros_like(t)
+    c, s = np.cos(phi), np.sin(phi)
+    pm = np.stack(tilted_beam_in_motor(r, a, c, s, laser_offset), axis=1)
+    return pm @ T_base_motor[:3, :3].T + T_base_motor[:3, 3]
+
+
+def body_reach(cfg: ReconConfig) -> float:
+    """Farthest a point of the robot body (cylinder and extra boxes, grown by the margin) lies
+    from base_link's origin, m."""
+    m = cfg.body_margin
+    z = max(abs(cfg.body_bottom - m), abs(cfg.body_height + m))
+    reach = float(np.hypot(cfg.body_radius + m, z))
+    for x0, y0, z0, x1, y1, z1 in cfg.extra_body_boxes:
+        corner = [max(abs(a - m), abs(b + m)) for a, b in ((x0, x1), (y0, y1), (z0, z1))]
+        reach = max(reach, float(np.linalg.norm(corner)))
+    return reach
 
 
 def body_mask(points: np.ndarray, t: np.ndarray, poses: PoseStream, cfg: ReconConfig) -> np.ndarray:
@@ -132,7 +182,8 @@ def _smallest_eigen_kernel(
 def _fit_kernel(
     rel: np.ndarray,
     h: float,
-    ckeys: np.ndarray,
+    table: np.ndarray,
+    index: np.ndarray,
     block: np.ndarray,
     off: np.ndarray,
     normal: np.ndarray,
@@ -140,7 +191,6 @@ def _fit_kernel(
     noise: np.ndarray,
     sup: np.ndarray,
 ) -> None:  # pragma: no cover
-    nc = ckeys.shape[0]
     for i in range(rel.shape[0]):
         acc = np.zeros(11)
         ux, uy, uz = rel[i, 0] / h - 0.5, rel[i, 1] / h - 0.5, rel[i, 2] / h - 0.5
@@ -148,15 +198,14 @@ def _fit_kernel(
         fx, fy, fz = ux - bx, uy - by, uz - bz
         for dx in range(2):
             for dy in range(2):
-                # the two cells along z are consecutive keys: one search finds both
                 key0 = (
-                    ((np.int64(bx) + dx + OFFSET) << (2 * BITS))
-                    | ((np.int64(by) + dy + OFFSET) << BITS)
-                    | (np.int64(bz) + OFFSET)
+                    ((int(bx) + dx + OFFSET) << (2 * BITS))
+                    | ((int(by) + dy + OFFSET) << BITS)
+                    | (int(bz) + OFFSET)
                 )
-                j = np.searchsorted(ckeys, key0)
                 for dz in range(2):
-                    if j >= nc or ckeys[j] != key0 + dz:
+                    j = index[_slot(table, key0 + dz)]
+                    if j < 0:
                         continue
                     w = (
                         (fx if dx else 1.0 - fx)
@@ -165,7 +214,6 @@ def _fit_kernel(
                     )
                     for c in range(11):
                         acc[c] += w * block[j, c]
-                    j += 1
         W = acc[0]
         if W <= 0.0:
             off[i] = 0.0
@@ -292,10 +340,14 @@ def _tent_fit(
     off, lam, noise, sup = np.empty(V), np.empty(V), np.empty(V), np.empty(V)
     normal = np.empty((V, 3))
     if V:
+        # a hash table of the cells: 8 lookups per voxel instead of 4 binary searches over the
+        # cells (which took most of the kernel's time on the mine's million voxels)
+        table, index = key_table(ckeys)
         _fit_kernel(
             np.ascontiguousarray(p - grid.origin),
             float(h),
-            ckeys,
+            table,
+            index,
             np.ascontiguousarray(block),
             off,
             normal,

@@ -59,35 +59,56 @@ def _o3d_mesh(vertices: np.ndarray, triangles: np.ndarray):  # noqa: ANN202
     )
 
 
+@numba.njit(cache=True, nogil=True)
+def _root(parent: np.ndarray, i: int) -> int:  # pragma: no cover - numba
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]  # path halving
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _component_roots(n: int, triangles: np.ndarray) -> np.ndarray:  # pragma: no cover - numba
+    """Per vertex (n,), the smallest vertex index of its component through shared triangles
+    (union-find, the smaller root kept)."""
+    parent = np.arange(n)
+    for t in range(triangles.shape[0]):
+        a = _root(parent, triangles[t, 0])
+        for c in range(1, 3):
+            b = _root(parent, triangles[t, c])
+            if a < b:
+                parent[b] = a
+            elif b < a:
+                parent[a] = b
+                a = b
+    for i in range(n):
+        parent[i] = _root(parent, i)
+    return parent
+
+
 def keep_large_components(
     vertices: np.ndarray, triangles: np.ndarray, min_fraction: float
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Drop connected components with fewer than ``min_fraction`` of the triangles (keeps the
-    largest).
+    largest; of equally large ones, the one with the lowest vertex index).
 
     Returns (vertices, triangles, components before, components kept); unused vertices (those of
-    trimmed triangles too) removed, so the input need not be compacted first.
+    trimmed triangles too) removed, so the input need not be compacted first. Components are
+    joined through shared vertices by a union-find in numba (scipy's connected_components on the
+    vertex graph took 5x longer, most of it building the sparse matrix; open3d's
+    cluster_connected_triangles 10x longer still).
     """
     if len(triangles) == 0:
         return vertices, triangles, 0, 0
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    # components through shared vertices (scipy; open3d's cluster_connected_triangles took ~10x
-    # longer)
-    n = len(vertices)
-    r = np.concatenate([triangles[:, 0], triangles[:, 1]])
-    c = np.concatenate([triangles[:, 1], triangles[:, 2]])
-    _, vlabel = connected_components(
-        coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(n, n)), directed=False
-    )
-    labels = vlabel[triangles[:, 0]]
-    sizes = np.bincount(labels)
-    good = sizes >= min_fraction * len(triangles)
+    root = _component_roots(len(vertices), np.ascontiguousarray(triangles, dtype=np.int64))
+    sizes = np.bincount(root[triangles[:, 0]], minlength=len(vertices))
+    labels = root[triangles[:, 0]]
+    present = sizes > 0
+    good = present & (sizes >= min_fraction * len(triangles))
     good[np.argmax(sizes)] = True
     tri = triangles[good[labels]]
     v, t = compact(vertices, tri)
-    return v, t, int(len(sizes)), int(good.sum())
+    return v, t, int(present.sum()), int(good.sum())
 
 
 def compact(vertices: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -99,16 +120,21 @@ def compact(vertices: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np
 
 
 def watertight(vertices: np.ndarray, triangles: np.ndarray) -> bool:
-    """Every edge shared by exactly two triangles (and the mesh vertex-manifold)."""
+    """Every edge shared by exactly two triangles."""
     if len(triangles) == 0:
         return False
-    e = np.sort(
-        np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1
+    t = np.asarray(triangles)
+    u = t.ravel()  # the edges (0, 1), (1, 2), (2, 0) of each triangle: from u to w
+    w = t[:, [1, 2, 0]].ravel()
+    k = np.minimum(u, w).astype(np.int64)  # undirected edge key, built in place
+    k *= len(vertices) + 1
+    k += np.maximum(u, w)
+    del w
+    k.sort()
+    # every key exactly twice: sorted, equal pairs (0, 1), (2, 3), ... and no pair equals the next
+    return bool(
+        len(k) % 2 == 0 and np.array_equal(k[0::2], k[1::2]) and np.all(k[2::2] != k[1:-1:2])
     )
-    _, counts = np.unique(
-        e[:, 0].astype(np.int64) * (len(vertices) + 1) + e[:, 1], return_counts=True
-    )
-    return bool(np.all(counts == 2))
 
 
 def _poisson_piece(
@@ -117,7 +143,6 @@ def _poisson_piece(
     """Trimmed Poisson surface of one piece: (vertices, triangles, stats); points near the
     origin."""
     import open3d as o3d
-    from scipy.spatial import cKDTree
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pc.normals = o3d.utility.Vector3dVector(normals)
@@ -134,9 +159,8 @@ def _poisson_piece(
     if cfg.density_trim_quantile > 0 and len(density):
         drop |= density < np.quantile(density, cfg.density_trim_quantile)
     stats["trimmed_density"] = int(drop.sum())
-    # support: distance from each vertex to the nearest cloud point
-    dist, _ = cKDTree(points).query(v, k=1, distance_upper_bound=cfg.support_distance * 1.001)
-    far = ~np.isfinite(dist) | (dist > cfg.support_distance)
+    # support: no cloud point within support_distance of the vertex
+    far = ~near_mask(v, points, cfg.support_distance)
     stats["trimmed_support"] = int((far & ~drop).sum())
     drop |= far
     return v, t[~drop[t].any(axis=1)], stats
@@ -279,12 +303,35 @@ def splat(u: np.ndarray, normals: np.ndarray, s: int) -> tuple[np.ndarray, np.nd
     k = np.concatenate(key_parts)
     a = np.concatenate(acc_parts)
     del key_parts, acc_parts
-    uk, inverse = np.unique(k, return_inverse=True)  # a corner reached from two blocks: summed
-    inverse = inverse.ravel()
-    sums = np.stack(
-        [np.bincount(inverse, weights=a[:, q], minlength=len(uk)) for q in range(5)], axis=1
-    )
+    # a corner reached from two blocks: summed. Each block's keys ascend, so the stable sort
+    # (timsort) merges runs; the sums add in the input's order, as np.bincount did (bit for bit).
+    order = np.argsort(k, kind="stable")
+    sk = k[order]
+    n = int(np.count_nonzero(sk[1:] != sk[:-1])) + 1 if len(sk) else 0
+    del sk
+    uk, sums = np.empty(n, np.int64), np.empty((n, 5))
+    _sum_sorted(k, a, order, uk, sums)
     return uk, sums
+
+
+@numba.njit(cache=True, nogil=True)
+def _sum_sorted(
+    k: np.ndarray, a: np.ndarray, order: np.ndarray, uk: np.ndarray, sums: np.ndarray
+) -> int:  # pragma: no cover - numba
+    """Rows of ``a`` (N, C) summed per key of ``k`` (N,) in the order ``order`` (a stable
+    argsort of ``k``), each sum from 0.0 in input order; the keys into ``uk``, the sums into
+    ``sums``. Returns the number of keys."""
+    n = -1
+    for i in range(len(order)):
+        o = order[i]
+        if n < 0 or k[o] != uk[n]:
+            n += 1
+            uk[n] = k[o]
+            for q in range(a.shape[1]):
+                sums[n, q] = 0.0
+        for q in range(a.shape[1]):
+            sums[n, q] += a[o, q]
+    return n + 1
 
 
 @numba.njit(cache=True, nogil=True)
@@ -414,6 +461,18 @@ def _quads_kernel(
     return nt
 
 
+def key_table(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Open-addressing hash table of distinct int64 ``keys`` (K,): (table, index), each of a
+    power-of-two length at least 2 K, -1 where empty; ``index[_slot(table, key)]`` is the
+    position of ``key`` in ``keys``, or -1 where it is absent."""
+    cap = 16
+    while cap < 2 * len(keys):
+        cap <<= 1
+    table, index = np.full(cap, -1, np.int64), np.full(cap, -1, np.int64)
+    _fill_table(np.ascontiguousarray(keys, dtype=np.int64), table, index)
+    return table, index
+
+
 def surface_nets(
     keys: np.ndarray, f: np.ndarray, own: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -428,11 +487,7 @@ def surface_nets(
         (vertex cell keys (V,) ascending, vertex positions (V, 3) in grid cells, triangles
         (T, 3) int64 into the vertices).
     """
-    cap = 16
-    while cap < 2 * len(keys):
-        cap <<= 1
-    table, index = np.full(cap, -1, np.int64), np.full(cap, -1, np.int64)
-    _fill_table(keys, table, index)
+    table, index = key_table(keys)
     vid = np.full(len(keys), -1, np.int64)
     vpos = np.empty((len(keys), 3))
     nv = _vertices_kernel(keys, f, table, index, vid, vpos)
@@ -440,6 +495,80 @@ def surface_nets(
     tri = np.empty((6 * nv, 3), np.int64)
     nt = _quads_kernel(keys, f, own, table, index, vid, tri)
     return keys[vid >= 0], vpos[:nv].copy(), tri[:nt].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_kernel(
+    q: np.ndarray,
+    p: np.ndarray,
+    lo: np.ndarray,
+    cell: float,
+    ckeys: np.ndarray,
+    starts: np.ndarray,
+    radius: float,
+    near: np.ndarray,
+) -> None:  # pragma: no cover - numba
+    """``near[i]``: some point of ``p`` (P, 3), sorted by cell (cell c's points
+    ``starts[c]:starts[c + 1]``, its key ``ckeys[c]`` ascending, cells of edge ``cell`` about
+    ``lo``), lies within ``radius`` (<= ``cell``) of ``q[i]``. The distance is the square root of
+    (dx^2 + dy^2) + dz^2, as scipy's cKDTree computes it. The own cell is searched first."""
+    nc = ckeys.shape[0]
+    for i in range(q.shape[0]):
+        x = int(np.floor((q[i, 0] - lo[0]) / cell))
+        y = int(np.floor((q[i, 1] - lo[1]) / cell))
+        z = int(np.floor((q[i, 2] - lo[2]) / cell))
+        found = False
+        for t in range(28):  # t = 0: the own cell; then the 27 of the block, the own skipped
+            o = 13 if t == 0 else t - 1
+            if t > 0 and o == 13:
+                continue
+            key = _pack(x + o // 9 - 1, y + (o // 3) % 3 - 1, z + o % 3 - 1)
+            c = np.searchsorted(ckeys, key)
+            if c >= nc or ckeys[c] != key:
+                continue
+            for j in range(starts[c], starts[c + 1]):
+                d0 = p[j, 0] - q[i, 0]
+                d1 = p[j, 1] - q[i, 1]
+                d2 = p[j, 2] - q[i, 2]
+                if np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) <= radius:
+                    found = True
+                    break
+            if found:
+                break
+        near[i] = found
+
+
+def near_mask(queries: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
+    """True for the ``queries`` (Q, 3), m, with a point of ``points`` (P, 3), m, within
+    ``radius`` m (distance <= radius).
+
+    The same answer as ``cKDTree(points).query(queries, distance_upper_bound=...)`` compared with
+    ``radius`` (the same distance arithmetic), found by binning the points in cells a little
+    larger than the radius and searching a query's cell and the 26 around it until one point is
+    near enough: building the k-d tree and querying it was a third of each mesh tile's time.
+    """
+    near = np.zeros(len(queries), dtype=bool)
+    if len(queries) == 0 or len(points) == 0:
+        return near
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    cell = float(radius) * 1.001  # a neighbour within the radius is at most one cell away
+    lo = p.min(axis=0) - cell
+    keys = pack_keys(np.floor((p - lo) / cell).astype(np.int64))
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    first = np.r_[True, sk[1:] != sk[:-1]]
+    starts = np.r_[np.nonzero(first)[0], len(sk)].astype(np.int64)
+    _near_kernel(
+        np.ascontiguousarray(queries, dtype=np.float64),
+        p[order],
+        lo,
+        cell,
+        sk[first],
+        starts,
+        float(radius),
+        near,
+    )
+    return near
 
 
 def _sdf_piece(
@@ -463,8 +592,6 @@ def _sdf_piece(
         with their triangles; a vertex is named by its cell, so the same cell in two pieces
         (same points around it) is the same vertex.
     """
-    from scipy.spatial import cKDTree
-
     h = cfg.mesh_resolution
     keys, acc = splat(points / h, np.asarray(normals, dtype=np.float64), cfg.mesh_kernel_cells)
     ijk = unpack_keys(keys)
@@ -480,10 +607,7 @@ def _sdf_piece(
     v = vpos * h
     stats = {"grid_vertices": int(len(v)), "grid_triangles": int(len(tri)), "trimmed_support": 0}
     if len(tri):
-        dist, _ = cKDTree(points).query(
-            v, k=1, distance_upper_bound=cfg.support_distance * 1.001, workers=-1
-        )
-        far = ~np.isfinite(dist) | (dist > cfg.support_distance)
+        far = ~near_mask(v, points, cfg.support_distance)
         stats["trimmed_support"] = int(far.sum())
         tri = tri[~far[tri].any(axis=1)]
     used = np.zeros(len(v), dtype=bool)

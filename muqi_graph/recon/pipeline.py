@@ -36,7 +36,10 @@ from muqi_graph.backend.beams import BeamCloud, place_beams
 from muqi_graph.backend.ingest import PoseStream, ScanArrays
 from muqi_graph.errors import ConfigError
 from muqi_graph.recon.clean import (
+    beams_in_base,
     body_mask,
+    body_mask_base,
+    body_reach,
     cluster_mask,
     fit_surface,
     open3d_normals,
@@ -84,14 +87,33 @@ class _Fuser:
         self.acc = VoxelAccumulator(cfg.voxel_size)
         self.stats = {"beams_in": 0, "beams_range": 0, "beams_body": 0}
 
-    def add(self, points: np.ndarray, origins: np.ndarray, t: np.ndarray) -> None:
+    def add(
+        self,
+        points: np.ndarray,
+        origins: np.ndarray,
+        t: np.ndarray,
+        base: Callable[[np.ndarray], np.ndarray] | None = None,
+        reach: float = np.inf,
+    ) -> None:
+        """Fuse beams: end ``points`` (P, 3) and laser ``origins`` (P, 3) m in the frame of the
+        poses, times ``t`` (P,) s. With ``base``, the body filter takes the end points in
+        base_link at each beam's time from ``base(indices into the P beams)`` (else from the
+        poses), and only for the beams shorter than ``reach`` m (no beam beyond the body's
+        farthest point from the laser can end on it)."""
         cfg = self.cfg
         self.stats["beams_in"] += len(points)
         r = np.linalg.norm(points - origins, axis=1)
         ok = (r >= cfg.min_range) & (r <= cfg.max_range) & np.all(np.isfinite(points), axis=1)
         self.stats["beams_range"] += int((~ok).sum())
+        kept = np.nonzero(ok)[0]
         points, origins, t, r = points[ok], origins[ok], t[ok], r[ok]
-        body = body_mask(points, t, self.poses, cfg)
+        if base is not None and cfg.body_filter and len(points):
+            body = np.zeros(len(points), dtype=bool)
+            near = np.nonzero(r <= reach)[0]
+            if len(near):
+                body[near] = body_mask_base(base(kept[near]), cfg)
+        else:
+            body = body_mask(points, t, self.poses, cfg)
         self.stats["beams_body"] += int(body.sum())
         keep = ~body
         sigma = cfg.range_sigma(r[keep])
@@ -182,14 +204,20 @@ def reconstruct_scans(
     progress = progress or _noop
     t0 = time.perf_counter()
     fuser = _Fuser(poses, cfg)
+    # the laser lies within |motor origin| + laser_offset of base_link's origin; 1 um for rounding
+    reach = body_reach(cfg) + float(np.linalg.norm(T_base_motor[:3, 3])) + abs(laser_offset) + 1e-6
     k = len(scans.t)
     per = max(1, cfg.chunk_beams // max(1, scans.ranges.shape[1]))
     for s in range(0, k, per):
         b = place_beams(
             scans, poses, tilt_t, tilt, T_base_motor, laser_offset, np.arange(s, min(k, s + per))
         )
-        fuser.add(b.points, b.origins, b.t)
-        del b
+
+        def base(i: np.ndarray, b: BeamCloud = b) -> np.ndarray:
+            return beams_in_base(scans, tilt_t, tilt, T_base_motor, laser_offset, b, i)
+
+        fuser.add(b.points, b.origins, b.t, base, reach)
+        del b, base
         progress("fusion", min(k, s + per), k)
     return _finish(
         fuser.grid(),

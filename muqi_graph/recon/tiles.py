@@ -32,7 +32,9 @@ class Tile:
 
 
 def _in_box(xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    return np.all(xy >= lo, axis=1) & np.all(xy < hi, axis=1)
+    # column by column: np.all over the (N, 2) comparisons' rows took most of the tiling's time
+    x, y = xy[:, 0], xy[:, 1]
+    return (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1])
 
 
 def xy_tiles(
