@@ -28,6 +28,15 @@ def position_rms(poses: np.ndarray, truth: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((poses[:, :2] - truth[:, :2]) ** 2, axis=1))))
 
 
+def step_rms(poses: np.ndarray, truth: np.ndarray) -> float:
+    """RMS error (m) of the relative translations between consecutive scans (as relations)."""
+    err = [
+        relative(poses[k], poses[k + 1])[:2] - relative(truth[k], truth[k + 1])[:2]
+        for k in range(len(poses) - 1)
+    ]
+    return float(np.sqrt(np.mean(np.sum(np.square(err), axis=1))))
+
+
 def test_loop_around_the_block_undoes_the_drift() -> None:
     run = make_run(seed=2)
     start = drifted(run.truth, 0.001)
@@ -110,3 +119,36 @@ def test_slam2d_backend_graph_end_to_end(tmp_path) -> None:
     args = [str(tmp_path / "block.clf"), "--backend", "graph", "--particles", "4", "--quiet"]
     assert CliRunner().invoke(slam2d, [*args, "-o", str(again)]).exit_code == 0
     assert (again / "trajectory.tum").read_bytes() == (out / "trajectory.tum").read_bytes()
+
+
+def test_icp_recovers_a_scan_pair_to_millimetres() -> None:
+    """Point-to-line ICP of one scan onto another 0.45 m back finds their true relative pose from
+    a guess 6 cm and 1 degree off; its information is positive definite."""
+    from muqi_graph.frontend.graph2d import scan_points
+    from muqi_graph.frontend.scan_refine import LineMap, icp
+
+    run = make_run(seed=2)
+    a, b = 10, 13
+    lines = LineMap.of([scan_points(run.scans, a, 30.0)])
+    true = relative(run.truth[a], run.truth[b])
+    m = icp(lines, scan_points(run.scans, b, 30.0), true + np.array([0.05, -0.04, 0.02]))
+    assert np.hypot(*(m.pose[:2] - true[:2])) < 0.005, (m.pose, true)
+    assert abs(m.pose[2] - true[2]) < 0.002
+    assert m.inliers > 0.5
+    assert np.linalg.eigvalsh(m.information).min() > 0
+
+
+def test_refinement_undoes_grid_jitter_between_keyframes() -> None:
+    """The filter's per-scan poses sit on its 5 cm grid: true poses jittered by up to 2.5 cm and
+    0.01 rad come back from the sub-cell matching closer to the truth, interpolation does not."""
+    run = make_run(seed=3)
+    rng = np.random.default_rng(0)
+    jitter = rng.uniform(-1, 1, run.truth.shape) * np.array([0.025, 0.025, 0.01])
+    start = run.truth + jitter
+    off = Graph2D(Graph2DConfig(refine=False), run.scans, start).run()
+    on = Graph2D(Graph2DConfig(), run.scans, start).run()
+    assert on.stats["refined_scans"] > 0.9 * len(start)
+    before = step_rms(off.poses, run.truth)
+    after = step_rms(on.poses, run.truth)
+    assert before > 0.01
+    assert after < 0.5 * before, (before, after)

@@ -17,6 +17,13 @@ post-processes it as graph SLAM does:
    second search from the optimised poses;
 4. every scan's pose: its keyframe's optimised pose composed with the trajectory's motion since.
 
+With ``refine`` (the default) the filter's grid-resolution precision is replaced by sub-cell
+matching (:mod:`.scan_refine`, point-to-line ICP): each keyframe's scan is matched to the next
+``icp_span`` keyframes' and each match is an edge with the information of its Gauss-Newton
+Hessian (a corridor constrains only across it), beside the filter's relative pose; after the
+graph, every other scan is matched against the four keyframes around it at their optimised poses,
+from its interpolated pose (kept where the match fails).
+
 Poses are (x, y, theta) in m, m, rad, in the odometry frame of the log.
 """
 
@@ -33,6 +40,7 @@ from numba import njit
 from scipy import ndimage
 
 from muqi_graph.frontend.pf.settings import Graph2DConfig
+from muqi_graph.frontend.scan_refine import LineMap, icp
 from muqi_graph.geometry import compose_planar as compose
 from muqi_graph.geometry import relative_planar as relative
 from muqi_graph.geometry import transform_planar as transform_points
@@ -241,6 +249,12 @@ class Graph2D:
         self.path = np.concatenate([[0.0], np.cumsum(np.hypot(steps[:, 0], steps[:, 1]))])
         self.estimate = self.init[self.keys].copy()
         self._fields: OrderedDict[int, LikelihoodField | None] = OrderedDict()
+        self._icp_edges: list[Edge] = []
+        self._full: list[Array] = (
+            [scan_points(scans, k, cfg.icp_max_range) for k in range(len(self.init))]
+            if cfg.refine
+            else []
+        )
 
     def _local(self, f: int, half: int) -> tuple[Array, list[tuple[Array, Array]]]:
         """Points (M, 2) of keyframes f - half .. f + half in keyframe f's frame (by the initial
@@ -352,6 +366,7 @@ class Graph2D:
             s_th = cfg.odom_sigma_angle + cfg.odom_sigma_angle_per_rad * abs(rel[2])
             info = np.diag([1 / s_xy**2, 1 / s_xy**2, 1 / s_th**2])
             edges.append(Edge(f, f + 1, rel, info))
+        edges += self._icp_edges
         edges += [Edge(lc.i, lc.j, lc.measurement, lc.information, robust=True) for lc in loops]
         return PoseGraph("SE2", poses, edges, {0})
 
@@ -362,6 +377,8 @@ class Graph2D:
         done: set[tuple[int, int]] = set()
         n_candidates = 0
         iterations = 0
+        if cfg.refine and cfg.icp_span > 0:
+            self._icp_edges = self.keyframe_edges()
         for _ in range(cfg.rounds):
             pairs = self.candidates(done)
             n_candidates += len(pairs)
@@ -372,18 +389,85 @@ class Graph2D:
                     loops.append(lc)
                 if progress is not None:
                     progress(n + 1, len(pairs))
-            if not loops:
+            if not loops and not self._icp_edges:
                 break
             res = optimize_graph(self._graph(loops), robust_kernel="cauchy", robust_k=cfg.robust_k)
             iterations += res.iterations
             self.estimate = np.array([res.poses[f] for f in range(len(self.keys))])
-        return GraphResult(
-            self.per_scan(),
-            self.keys,
-            loops,
-            n_candidates,
-            {"iterations": iterations},
-        )
+        poses, refined = self.refined_scans() if cfg.refine else (self.per_scan(), 0)
+        stats = {"iterations": iterations, "icp_edges": len(self._icp_edges)}
+        if cfg.refine:
+            stats["refined_scans"] = refined
+        return GraphResult(poses, self.keys, loops, n_candidates, stats)
+
+    def _icp(self, lines: LineMap, k: int, guess: Array) -> tuple[Array, Array] | None:
+        """Scan k's pose (3,) in ``lines``' frame by ICP from ``guess`` and its information
+        (3, 3) in the measured pose's frame (GTSAM's between error); None when the match fails
+        (too few points on a line, or it moved too far)."""
+        cfg = self.cfg
+        if len(self._full[k]) < cfg.min_points or len(lines.points) < cfg.min_points:
+            return None
+        m = icp(lines, self._full[k], guess)
+        if (
+            m.inliers < cfg.icp_min_inliers
+            or math.hypot(*(m.pose[:2] - guess[:2])) > cfg.icp_max_shift
+        ):
+            return None
+        cov = np.linalg.inv(m.information + 1e-6 * np.eye(3)) * cfg.icp_cov_scale
+        cov += np.diag([cfg.icp_floor_xy**2, cfg.icp_floor_xy**2, cfg.icp_floor_angle**2])
+        c, s_ = math.cos(m.pose[2]), math.sin(m.pose[2])
+        rot = np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])
+        return m.pose, np.linalg.inv(rot @ cov @ rot.T)
+
+    def keyframe_edges(self) -> list[Edge]:
+        """Edges from each keyframe to the next ``icp_span`` ones: ICP of the later keyframe's
+        scan onto the earlier one's, from the filter's relative pose."""
+        edges = []
+        n = len(self.keys)
+        for f in range(n - 1):
+            lines = LineMap.of([self._full[self.keys[f]]])
+            for g in range(f + 1, min(n, f + 1 + self.cfg.icp_span)):
+                guess = relative(self.init[self.keys[f]], self.init[self.keys[g]])
+                match = self._icp(lines, int(self.keys[g]), guess)
+                if match is not None:
+                    edges.append(Edge(f, g, *match))
+        return edges
+
+    def refined_scans(self) -> tuple[Array, int]:
+        """Every scan's pose (N, 3): keyframes at their estimate, the others matched by ICP
+        against keyframes f - 1 .. f + 2 around them (f: the last keyframe before the scan) from
+        their interpolated pose (kept where the match fails); and how many were matched."""
+        out = self.per_scan()
+        n, refined = len(self.keys), 0
+        ends = np.append(self.keys[1:], len(self.init))
+        if self.cfg.refine_keyframes:
+            # keyframes first, each against the two on either side of it; the others then
+            # against the matched keyframes
+            moved = self.estimate.copy()
+            for f in range(n):
+                ids = [h for h in range(max(0, f - 2), min(n, f + 3)) if h != f]
+                lines = LineMap.of(
+                    [transform_points(self.estimate[h], self._full[self.keys[h]]) for h in ids]
+                )
+                match = self._icp(lines, int(self.keys[f]), self.estimate[f])
+                if match is not None:
+                    moved[f] = match[0]
+                    out[self.keys[f]] = match[0]
+                    refined += 1
+            self.estimate = moved
+        for f in range(n):
+            if ends[f] - self.keys[f] <= 1:
+                continue
+            ids = list(range(max(0, f - 1), min(n, f + 3)))
+            lines = LineMap.of(
+                [transform_points(self.estimate[h], self._full[self.keys[h]]) for h in ids]
+            )
+            for k in range(int(self.keys[f]) + 1, int(ends[f])):
+                match = self._icp(lines, k, out[k])
+                if match is not None:
+                    out[k] = match[0]
+                    refined += 1
+        return out, refined
 
     def per_scan(self) -> Array:
         """Every scan's pose: its keyframe's estimate composed with the initial motion since."""

@@ -82,6 +82,30 @@ class Graph2DConfig(BaseModel):
     )
     robust_k: float = Field(1.0, gt=0, description="Cauchy kernel width on the loops, sigmas")
     rounds: int = Field(2, ge=1, description="search-and-optimise rounds")
+    # -- sub-cell refinement (point-to-line ICP, muqi_graph.frontend.scan_refine) ---------------
+    refine: bool = Field(
+        True,
+        description="tie keyframes by ICP of their scans and match every scan against its "
+        "keyframes after the graph (else: the filter's relative poses, interpolated scans)",
+    )
+    icp_span: int = Field(
+        0, ge=0, description="each keyframe is tied by ICP to this many keyframes after it"
+    )
+    refine_keyframes: bool = Field(
+        True, description="match each keyframe against its neighbours before the other scans"
+    )
+    icp_max_range: float = Field(30.0, gt=0, description="ICP uses end points up to this, m")
+    icp_min_inliers: float = Field(
+        0.3, ge=0, le=1, description="an ICP match needs this share of its points on a line"
+    )
+    icp_max_shift: float = Field(
+        0.3, gt=0, description="an ICP match moving the guess further than this is refused, m"
+    )
+    icp_cov_scale: float = Field(
+        4.0, gt=0, description="an ICP edge's covariance: its Gauss-Newton one times this ..."
+    )
+    icp_floor_xy: float = Field(0.005, gt=0, description="... plus this std squared, m")
+    icp_floor_angle: float = Field(0.001, gt=0, description="... and this one, rad")
 
 
 class PFConfig(BaseModel):
