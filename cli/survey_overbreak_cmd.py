@@ -14,8 +14,8 @@ centreline, and writes into OUT_DIR (default RUN_DIR/survey, beside ``muqi surve
 The cloud (``cloud.ply``) and trajectory (``trajectory_tum.txt``) are used when the run has them:
 without a cloud the mesh's vertices are coloured.
 
-Register in the ``survey`` group of ``cli/main.py``: ``survey.add_command(overbreak_cmd)``; its
-error handling turns the InputError / OutputError / EstimationError raised here into one line.
+A command of the ``muqi survey`` group (``cli/survey_cmd.py``); ``cli.main.main`` turns the
+InputError / OutputError / EstimationError raised here into one line.
 """
 
 from __future__ import annotations

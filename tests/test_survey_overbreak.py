@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from muqi_graph.errors import EstimationError, InputError
+from muqi_graph.survey.centreline import Stations as _Stations
 from muqi_graph.survey.design import (
     Design,
     DesignProfile,
@@ -35,25 +36,6 @@ from muqi_graph.survey.overbreak import (
 
 WALL, CROWN = 3.5, 4.2
 DESIGN_YAML = "profile: {width: 3.6, wall_height: 3.5, back_height: 4.2, shape: arched}\n"
-
-
-try:  # helper A1's Stations; the same fields here while it is being written
-    from muqi_graph.survey.centreline import Stations as _Stations
-except ImportError:  # pragma: no cover
-
-    @dataclass(frozen=True)
-    class _Stations:  # type: ignore[no-redef]
-        """The Stations contract of survey.centreline."""
-
-        drift: np.ndarray
-        chainage: np.ndarray
-        origin: np.ndarray
-        tangent: np.ndarray
-        right: np.ndarray
-        up: np.ndarray
-
-        def __len__(self) -> int:
-            return len(self.chainage)
 
 
 @dataclass(frozen=True)
@@ -292,7 +274,7 @@ def test_csv_and_json_outputs(tmp_path: Path) -> None:
     assert doc["design"] == "d.yaml" and doc["overbreak_m3"] > 4.5
 
 
-# -- with survey.sections / centreline / run_inputs (helper A1) --------------------------------
+# -- with survey.sections / centreline / run_inputs --------------------------------
 
 
 def _tube(width: float, length: float, step: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
