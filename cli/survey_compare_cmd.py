@@ -1,19 +1,21 @@
-"""``muqi survey compare RUN_A RUN_B [-o OUT_DIR] [--force] [--max-distance M]``: change between
-two surveys (muqi_graph/survey/registration.py, change.py).
+"""``muqi survey compare RUN_A RUN_B [-o OUT_DIR] [--force] [--max-distance M] [--tile M]``:
+change between two surveys (muqi_graph/survey/registration.py, change.py, local_change.py).
 
 Reads ``cloud.ply``, ``trajectory_tum.txt`` and ``metrics.json`` ("frame") of both run folders
 (as ``muqi process`` writes them), aligns B onto A (identity when both are in one grid frame of
-survey control, else robust ICP), measures M3C2 change at core points of A and the face advance,
+survey control, else robust ICP), registers it again tile by tile (``--tile``), measures M3C2
+change at core points of A and the face advance,
 and writes ``change.json``, ``change.csv``, ``change_histogram.png`` and ``change_cloud.ply`` into
-OUT_DIR (default RUN_B/compare). Register with ``survey.add_command(compare_cmd)`` under the
-``survey`` group in ``cli/main.py``; its error handling turns the InputError / OutputError /
-EstimationError raised here into one line and exit code 3 / 4 / 1.
+OUT_DIR (default RUN_B/compare). A command of the ``muqi survey`` group; ``cli.main.main``
+turns the InputError / OutputError / EstimationError raised here into one line and exit code
+3 / 4 / 1.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import click
 import numpy as np
@@ -63,8 +65,16 @@ def _read_run(run: Path) -> tuple[np.ndarray, np.ndarray | None, str]:
     show_default=True,
     help="Largest change M3C2 looks for, m (half-length of its cylinder).",
 )
+@click.option(
+    "--tile",
+    type=click.FloatRange(min=0),
+    default=15.0,
+    show_default=True,
+    help="Register B to A again in plan tiles of this size, m, against the maps' own slow "
+    "distortions (0: one registration for the whole).",
+)
 def compare_cmd(
-    run_a: Path, run_b: Path, out: Path | None, force: bool, max_distance: float
+    run_a: Path, run_b: Path, out: Path | None, force: bool, max_distance: float, tile: float
 ) -> None:
     """Change from survey RUN_A to the resurvey RUN_B: alignment, M3C2 distances (negative:
     convergence into the void), face advance (m) and excavated volume (m3)."""
@@ -86,13 +96,26 @@ def compare_cmd(
         click.echo(f"{run_a}: no trajectory_tum.txt; normals face the cloud's centroid", err=True)
     alignment = align_surveys(cloud_b, cloud_a, frames=(frame_b, frame_a))
     b_in_a = alignment.apply(cloud_b)
-    change = m3c2_change(
-        cloud_a,
-        b_in_a,
-        max_distance_m=max_distance,
-        registration_error_m=alignment.rms_m,
-        void_axis=traj_a,
-    )
+    tiles: list[Any] = []
+    if tile > 0:  # registered again tile by tile: the two maps' own slow distortions
+        from muqi_graph.survey.local_change import m3c2_change_tiled
+
+        change, tiles = m3c2_change_tiled(
+            cloud_a,
+            b_in_a,
+            tile_m=tile,
+            max_distance_m=max_distance,
+            global_rms_m=alignment.rms_m,
+            void_axis=traj_a,
+        )
+    else:
+        change = m3c2_change(
+            cloud_a,
+            b_in_a,
+            max_distance_m=max_distance,
+            registration_error_m=alignment.rms_m,
+            void_axis=traj_a,
+        )
     faces = face_advance(cloud_a, b_in_a, void_axis=traj_a)
     written = write_change_outputs(
         out,
@@ -101,6 +124,7 @@ def compare_cmd(
         faces,
         b_in_a,
         sources={"run_a": str(run_a), "run_b": str(run_b), "frames": [frame_a, frame_b]},
+        tiles=[t.to_dict() for t in tiles],
     )
     st = change.stats()
     click.echo(

@@ -270,3 +270,29 @@ def test_builtin_mine_change():
     fa = face_advance(a, b_in_a, void_axis=traj)
     assert abs(fa.regions[0].advance_m - 2.0) < 0.15
     assert abs(fa.regions[0].volume_m3 - 33.1) < 0.05 * 33.1
+
+
+def test_tiled_registration_removes_a_slow_map_distortion():
+    """B's map bends sideways along a 45 m drift, 6 cm at the ends (a SLAM map's slow distortion):
+    one rigid registration leaves part of it in the change of the moved wall, tiles do not."""
+    from muqi_graph.survey.local_change import m3c2_change_tiled
+
+    a = box_drift(45.0, spacing=0.08, seed=3)
+    b = box_drift(45.0, spacing=0.08, seed=4, moved=(33.0, 39.0, 0.05))
+    b[:, 1] += 0.06 * ((b[:, 0] - 22.5) / 22.5) ** 2  # a bend no rigid fit can take out
+    traj = centreline(45.0)
+    moved = lambda core: (  # noqa: E731
+        (core[:, 0] > 34.0) & (core[:, 0] < 38.0) & (core[:, 1] > 1.5) & (core[:, 2] > 0.5)
+    )
+    al = align_surveys(b, a)
+    whole = m3c2_change(a, al.apply(b), void_axis=traj, registration_error_m=al.rms_m)
+    tiled, tiles = m3c2_change_tiled(a, al.apply(b), void_axis=traj, global_rms_m=al.rms_m)
+    err_whole = abs(np.nanmedian(whole.distance[moved(whole.core)]) + 0.05)
+    err_tiled = abs(np.nanmedian(tiled.distance[moved(tiled.core)]) + 0.05)
+    assert err_tiled < 0.006  # measured 4.2 mm: the bend's curvature within a tile
+    assert err_whole > 0.015  # measured 4.3 cm: the bend shows without the tiles
+    assert len(tiles) >= 3 and all(t.core_points > 0 for t in tiles)
+    assert sum(t.core_points for t in tiles) == len(tiled.core)
+    # away from the moved wall, no change beyond 2 cm on 95 % of the core points
+    rest = np.isfinite(tiled.distance) & ~moved(tiled.core) & (tiled.core[:, 0] < 43.0)
+    assert np.mean(np.abs(tiled.distance[rest]) < 0.02) > 0.95

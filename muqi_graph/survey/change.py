@@ -467,8 +467,10 @@ def write_change_outputs(
     *,
     sources: dict[str, object] | None = None,
     colour_radius_m: float = 0.5,
+    tiles: list[dict[str, object]] | None = None,
 ) -> list[Path]:
     """Write ``CHANGE_FILES`` into ``out_dir`` (each atomically) and return their paths.
+    ``tiles``: the per-tile registrations (``TileRegistration.to_dict``), kept in change.json.
 
     - ``change.json``: alignment (T, rms, inliers, method), distance stats, face advance and
       volume per region, ``sources`` (e.g. the two run folders).
@@ -495,6 +497,7 @@ def write_change_outputs(
             "alignment": alignment.to_dict(),
             "stats": change.stats(),
             "face_advance": faces.to_dict(),
+            "tiles": tiles or [],
             "sources": sources or {},
         }
         with atomic_path(paths[0]) as tmp:
