@@ -296,3 +296,13 @@ def test_tiled_registration_removes_a_slow_map_distortion():
     # away from the moved wall, no change beyond 2 cm on 95 % of the core points
     rest = np.isfinite(tiled.distance) & ~moved(tiled.core) & (tiled.core[:, 0] < 43.0)
     assert np.mean(np.abs(tiled.distance[rest]) < 0.02) > 0.95
+
+
+def test_face_advance_not_from_coverage():
+    """B saw a stretch of wall that A's survey missed: new points, but no face of A gone behind
+    them, so no advance."""
+    b = box_drift(20.0, seed=5)
+    a = box_drift(20.0, seed=6)
+    gap = (a[:, 1] < -1.9) & (a[:, 0] > 8.0) & (a[:, 0] < 12.0) & (a[:, 2] > 1.0)
+    faces = face_advance(a[~gap], b, void_axis=centreline(20.0))
+    assert faces.regions == () and faces.advance_m == 0.0

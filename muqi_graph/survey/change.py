@@ -344,6 +344,7 @@ def face_advance(
     min_points: int = 50,
     window_m: float = 5.0,
     quantile: float = 99.0,
+    min_old_face_points: int = 20,
 ) -> FaceAdvance:
     """Regions excavated between the surveys, their advance (m) and volume (m3).
 
@@ -365,8 +366,11 @@ def face_advance(
        straight advance of a convex section (a rectangular or arched drift); an overestimate
        for a concave section, and the hull assumes the advance does not bend.
 
-    A new cluster whose advance comes out <= 0 (B surface in front of A's: e.g. a fall of
-    ground in the void) is not an excavation and is left out.
+    A new cluster with fewer than ``min_old_face_points`` gone points of A in its footprint is not
+    an advance: B saw further there than A did (on the mine bench: three such regions, 17.7 m3
+    in all, beside the true face), or A never saw that face. A new cluster whose advance comes
+    out <= 0 (B surface in front of A's: e.g. a fall of ground in the void) is not an excavation
+    either. Both are left out.
 
     Args:
         cloud_a: (N, 3) reference survey, m.
@@ -378,6 +382,7 @@ def face_advance(
         min_points: smallest region, downsampled points.
         window_m: length of trajectory about the region used for its direction, m.
         quantile: percentile (0-100) along d that marks a face.
+        min_old_face_points: gone points of A (downsampled) that a region needs behind it.
 
     Returns:
         :class:`FaceAdvance`, regions largest volume first (none when nothing was excavated).
@@ -410,13 +415,11 @@ def face_advance(
         s_gone = (gone - c) @ d
         lat_gone = np.linalg.norm((gone - c) - np.outer(s_gone, d), axis=1)
         mine = (lat_gone <= lat_new.max()) & (s_gone >= s_new.min() - 1.0) & (s_gone <= s_new.max())
+        if mine.sum() < min_old_face_points:
+            # no face of A gone there: B saw further (coverage), or A never saw that face
+            continue
         after = float(np.percentile(s_new, quantile))
-        # without old-face points (A never saw the face) the new points start threshold_m past it
-        before = (
-            float(np.percentile(s_gone[mine], quantile))
-            if mine.sum() >= 3
-            else float(s_new.min() - threshold_m)
-        )
+        before = float(np.percentile(s_gone[mine], quantile))
         adv = after - before
         if adv <= 0:
             continue
