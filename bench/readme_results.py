@@ -257,6 +257,29 @@ def box(f: dict) -> Rows:
     ]
 
 
+def survey(f: dict) -> Rows:
+    """The survey deliverables on the mine against the true mesh (issue 21's bars)."""
+    s, o, c = (f.get(k) or {} for k in ("sections", "overbreak", "change"))
+    verdicts = f.get("verdicts") or {}
+    met = sum(1 for v in verdicts.values() if v is True)
+    return [
+        Row(
+            "survey deliverables, mine network (`muqi survey`), against the true mesh",
+            f"sections at 1 m: area error median {pct(s.get('area_error_median'), '.2f')}, p95 "
+            f"{pct(s.get('area_error_p95'), '.2f')}, width {cm(s.get('width_error_median_m'))}, "
+            f"height {cm(s.get('height_error_median_m'))}; volume by sections "
+            f"{pct(s.get('volume_error'), '.2f')} off; overbreak per wall (0.2 m) "
+            f"{val(o.get('overbreak_median_left_m'), '.3f', 'm')} / "
+            f"{val(o.get('overbreak_median_right_m'), '.3f', 'm')}, m3 "
+            f"{pct(o.get('overbreak_m3_error'), '.2f')} off; M3C2 on the moved wall (-5 cm) "
+            f"{cm(c.get('moved_wall_median_m'))}, elsewhere within 2 cm "
+            f"{pct(c.get('stable_share_within_2cm'))}; face advance (2 m, "
+            f"{val(f.get('true_advance_m3'), '.1f', 'm3')}) {val(c.get('advance_m'), '.2f', 'm')}, "
+            f"{val(c.get('advance_m3'), '.1f', 'm3')}; {met} of {len(verdicts)} bars met",
+        )
+    ]
+
+
 def corridor(f: dict) -> Rows:
     rows: Rows = []
     for name, m in (f.get("mounts") or {}).items():
@@ -635,6 +658,7 @@ SOURCES: tuple[Source, ...] = (
         "mine survey end to end, many seeds",
         headline=True,
     ),
+    Source("survey.json", survey, bench("survey"), "survey deliverables, mine", headline=True),
     Source("recon_box.json", box, bench("recon_box"), "thesis box"),
     Source("corridor_static.json", corridor, bench("corridor_static"), "corridor, static nodding"),
     Source(
