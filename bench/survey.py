@@ -37,6 +37,7 @@ from bench.common import ROOT, Runner, StageFailed, bench_command, write_results
 
 NAME = "survey"
 ROUTE = ROOT / "data" / "routes" / "mine_network.yaml"
+ROUTE_STOP_M = 0.5  # the route's cross-cut waypoints stand this far before a drift's end
 DURATION_S = 3600
 CHANGE = {"face_advance_m": 2.0, "wall_shift_m": 0.05}
 DESIGN_WIDTH_M = 3.6  # the built-in drift is 4.0 m wide: 0.2 m of overbreak on each wall
@@ -58,14 +59,14 @@ TARGETS = {
 
 def _resurvey_route(path: Path) -> Path:
     """The network route with the south dead end's waypoint moved on with the face (a resurvey
-    drives to 3 m from the face as it is now), written to ``path``."""
+    drives as close to the face as it is now), written to ``path``."""
     import yaml
 
     from muqi_graph.sim.worlds import _MINE_DRIFTS
 
     a, b = (np.asarray(p, dtype=float) for p in _MINE_DRIFTS["south_crosscut"])
     u = (b - a) / np.linalg.norm(b - a)
-    old_end = b - 3.0 * u  # the route's dead-end waypoint, 3 m from the face
+    old_end = b - ROUTE_STOP_M * u  # the route's dead-end waypoint
     points = yaml.safe_load(ROUTE.read_text())["waypoints"]
     moved = []
     for p in points:
@@ -74,7 +75,7 @@ def _resurvey_route(path: Path) -> Path:
             q = q + CHANGE["face_advance_m"] * u
         moved.append([round(float(q[0]), 3), round(float(q[1]), 3)])
     if moved == points:
-        raise StageFailed(f"{ROUTE}: no waypoint 3 m from the south face to move")
+        raise StageFailed(f"{ROUTE}: no waypoint {ROUTE_STOP_M} m before the south end to move")
     path.write_text(yaml.safe_dump({"waypoints": moved}, default_flow_style=None))
     return path
 
