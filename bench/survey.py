@@ -116,6 +116,8 @@ def _placed(run: Path, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def _section_figures(V: np.ndarray, F: np.ndarray, traj: np.ndarray, true_world: Any) -> dict:
+    from dataclasses import replace
+
     from muqi_graph.survey.centreline import centreline_from_mesh
     from muqi_graph.survey.sections import cut_sections
     from muqi_graph.survey.volumes import closed_mesh_volume, volume_by_sections
@@ -132,6 +134,14 @@ def _section_figures(V: np.ndarray, F: np.ndarray, traj: np.ndarray, true_world:
     height = np.array([abs(g.height - t.height) for g, t in both])
     vol_got = volume_by_sections(got, stations)
     vol_true = volume_by_sections(true, stations)
+    # like for like: both integrated over the sections complete in both, the rest bridged alike
+    ok = [g.complete and t.complete for g, t in zip(got, true, strict=True)]
+    same_got = volume_by_sections(
+        [g if k else replace(g, complete=False) for g, k in zip(got, ok, strict=True)], stations
+    )
+    same_true = volume_by_sections(
+        [t if k else replace(t, complete=False) for t, k in zip(true, ok, strict=True)], stations
+    )
     closed_true = closed_mesh_volume(true_world.vertices, true_world.triangles)
     closed_got = closed_mesh_volume(V, F)
     return {
@@ -146,7 +156,11 @@ def _section_figures(V: np.ndarray, F: np.ndarray, traj: np.ndarray, true_world:
         "height_error_median_m": float(np.median(height)),
         "volume_by_sections_m3": round(vol_got.volume_m3, 2),
         "true_volume_by_sections_m3": round(vol_true.volume_m3, 2),
-        "volume_error": abs(vol_got.volume_m3 - vol_true.volume_m3) / vol_true.volume_m3,
+        "volume_error": abs(same_got.volume_m3 - same_true.volume_m3) / same_true.volume_m3,
+        "volume_by_sections_same_m3": round(same_got.volume_m3, 2),
+        "true_volume_by_sections_same_m3": round(same_true.volume_m3, 2),
+        "volume_error_each_as_cut": abs(vol_got.volume_m3 - vol_true.volume_m3)
+        / vol_true.volume_m3,
         "volume_error_vs_true_closed": (
             abs(vol_got.volume_m3 - closed_true) / closed_true if closed_true else None
         ),
