@@ -105,9 +105,9 @@ def _placements(run: Path, bag: Path) -> dict[str, np.ndarray]:
 
 def _placed(run: Path, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run folder's mesh (V, F) and trajectory in the world frame, moved by ``T`` (4, 4)."""
-    from muqi_graph.survey.run_inputs import read_run
+    from muqi_graph.survey.run_inputs import MESH, TRAJECTORY, read_run
 
-    r = read_run(run)
+    r = read_run(run, require=(MESH, TRAJECTORY), read=(MESH, TRAJECTORY))
 
     def move(p: np.ndarray) -> np.ndarray:
         return np.asarray(p, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]

@@ -13,38 +13,10 @@ turns the InputError / OutputError / EstimationError raised here into one line a
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
-
-
-def _read_run(run: Path) -> tuple[np.ndarray, np.ndarray | None, str]:
-    """(cloud (N, 3) float64 m, trajectory xyz (T, 3) m or None when absent, frame name) of a run
-    folder. Raises InputError: no folder, no or bad cloud.ply, bad trajectory or metrics."""
-    from muqi_graph.errors import InputError
-    from muqi_graph.io.trajectory import read_tum
-    from muqi_graph.recon.export import read_cloud_ply
-
-    if not run.is_dir():
-        raise InputError(f"{run}: not a run folder")
-    cloud = run / "cloud.ply"
-    if not cloud.is_file():
-        raise InputError(f"{cloud}: not found (run `muqi process` with the reconstruction)")
-    points, _, _ = read_cloud_ply(cloud)
-    traj_path = run / "trajectory_tum.txt"
-    traj = read_tum(traj_path)[1] if traj_path.is_file() else None
-    frame = "odom"
-    metrics = run / "metrics.json"
-    if metrics.is_file():
-        try:
-            doc = json.loads(metrics.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"{metrics}: cannot read: {exc}") from None
-        frame = str(doc.get("frame", "odom")) if isinstance(doc, dict) else "odom"
-    return points, traj, frame
 
 
 @click.command("compare")
@@ -90,8 +62,12 @@ def compare_cmd(
     out = run_b / "compare" if out is None else out
     if out.exists() and not force and any((out / n).exists() for n in CHANGE_FILES):
         raise OutputError(f"{out}: change outputs exist already; use --force to overwrite")
-    cloud_a, traj_a, frame_a = _read_run(run_a)
-    cloud_b, _, frame_b = _read_run(run_b)
+    from muqi_graph.survey.run_inputs import CLOUD, TRAJECTORY, read_run
+
+    a = read_run(run_a, require=(CLOUD,), read=(CLOUD, TRAJECTORY))
+    b = read_run(run_b, require=(CLOUD,), read=(CLOUD,))
+    cloud_a, frame_a, cloud_b, frame_b = a.cloud, a.frame, b.cloud, b.frame
+    traj_a = a.trajectory if len(a.trajectory) else None
     if traj_a is None:
         click.echo(f"{run_a}: no trajectory_tum.txt; normals face the cloud's centroid", err=True)
     alignment = align_surveys(cloud_b, cloud_a, frames=(frame_b, frame_a))

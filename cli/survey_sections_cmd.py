@@ -29,10 +29,10 @@ CENTRELINE_LAYER = "CENTRELINE"
 
 def _cut(run: Path, step: float) -> tuple[RunInputs, Centreline, Stations, list[Section]]:
     from muqi_graph.survey.centreline import centreline_from_mesh
-    from muqi_graph.survey.run_inputs import MESH, read_run
+    from muqi_graph.survey.run_inputs import MESH, TRAJECTORY, read_run
     from muqi_graph.survey.sections import cut_sections
 
-    inputs = read_run(run, require=(MESH,))
+    inputs = read_run(run, require=(MESH,), read=(MESH, TRAJECTORY))
     traj = inputs.trajectory if len(inputs.trajectory) else None
     cl = centreline_from_mesh(inputs.V, inputs.F, traj)
     st = cl.stations(step)

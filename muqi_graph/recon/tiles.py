@@ -31,7 +31,8 @@ class Tile:
     core: np.ndarray
 
 
-def _in_box(xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def in_box(xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points (N, >=2) whose x, y lie in [lo, hi) (2,) m."""
     # column by column: np.all over the (N, 2) comparisons' rows took most of the tiling's time
     x, y = xy[:, 0], xy[:, 1]
     return (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1])
@@ -76,7 +77,7 @@ def xy_tiles(
                 if b > a:
                     parts.append(order[a:b])
         cand = np.sort(np.concatenate(parts))
-        halo = cand[_in_box(xy[cand], lo - margin, hi + margin)]
+        halo = cand[in_box(xy[cand], lo - margin, hi + margin)]
         yield from _split(xy, lo, hi, halo, margin, max_voxels, min_size)
 
 
@@ -90,7 +91,7 @@ def _split(
     min_size: float,
 ) -> Iterator[Tile]:
     """The tile [lo, hi), split into quarters while its halo holds more than ``max_voxels``."""
-    core = _in_box(xy[halo], lo, hi)
+    core = in_box(xy[halo], lo, hi)
     if not core.any():
         return
     half = (hi - lo) / 2
@@ -101,5 +102,5 @@ def _split(
         for dy in (0, 1):
             clo = lo + half * np.array([dx, dy])
             chi = clo + half
-            sub = halo[_in_box(xy[halo], clo - margin, chi + margin)]
+            sub = halo[in_box(xy[halo], clo - margin, chi + margin)]
             yield from _split(xy, clo, chi, sub, margin, max_voxels, min_size)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from muqi_graph.errors import EstimationError
+from muqi_graph.recon.tiles import in_box
 from muqi_graph.survey.change import ChangeResult, m3c2_change, voxel_downsample
 from muqi_graph.survey.registration import align_surveys
 
@@ -45,10 +46,6 @@ class TileRegistration:
             "inlier_fraction": self.inlier_fraction,
             "core_points": self.core_points,
         }
-
-
-def _in_box(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    return (p[:, 0] >= lo[0]) & (p[:, 0] < hi[0]) & (p[:, 1] >= lo[1]) & (p[:, 1] < hi[1])
 
 
 def m3c2_change_tiled(
@@ -83,7 +80,7 @@ def m3c2_change_tiled(
         core = core_all[inverse.ravel() == i]
         corner = origin + key * tile_m
         lo, hi = corner - margin_m, corner + tile_m + margin_m
-        a_loc, b_loc = a[_in_box(a, lo, hi)], b[_in_box(b, lo, hi)]
+        a_loc, b_loc = a[in_box(a, lo, hi)], b[in_box(b, lo, hi)]
         T, rms, inliers = np.eye(4), float("nan"), float("nan")
         if len(a_loc) >= min_points and len(b_loc) >= min_points:
             try:

@@ -229,29 +229,11 @@ def integrate_along(
     branch_length_m: Mapping[int, float] | None = None,
 ) -> float:
     """Trapezoid integral of ``values`` (K,) over ``chainage`` (K,) m, drift by drift (``drift``
-    (K,) ids); value x m (m2 -> m3).
+    (K,) ids); value x m (m2 -> m3): :func:`muqi_graph.survey.volumes.integrate_chainage`, the
+    ends carried all the way to the drift's ends given by ``branch_length_m``."""
+    from muqi_graph.survey.volumes import integrate_chainage
 
-    The rule of :func:`muqi_graph.survey.volumes.volume_by_sections` (written out here because
-    that one integrates ``Section.area`` only): NaN values are skipped and the trapezoid spans
-    their finite neighbours; where ``branch_length_m`` gives a drift's length, its first and last
-    finite values are carried (constant) to chainage 0 and to the drift's end.
-    """
-    d = np.asarray(drift)
-    c = np.asarray(chainage, dtype=np.float64)
-    v = np.asarray(values, dtype=np.float64)
-    lengths = branch_length_m or {}
-    total = 0.0
-    for did in np.unique(d):
-        idx = np.flatnonzero((d == did) & np.isfinite(v))
-        if len(idx) == 0:
-            continue
-        idx = idx[np.argsort(c[idx], kind="stable")]
-        ci, vi = c[idx], v[idx]
-        total += float(np.sum(0.5 * (vi[1:] + vi[:-1]) * np.diff(ci)))
-        end = lengths.get(int(did))
-        if end is not None:
-            total += float(vi[0] * max(ci[0], 0.0) + vi[-1] * max(end - ci[-1], 0.0))
-    return total
+    return integrate_chainage(drift, chainage, values, branch_length_m)[0]
 
 
 def branch_lengths(stations: StationsLike) -> dict[int, float] | None:

@@ -39,9 +39,14 @@ class RunInputs:
 
 
 def read_run(
-    run_dir: str | Path, *, require: Iterable[str] = (MESH, CLOUD, TRAJECTORY)
+    run_dir: str | Path,
+    *,
+    require: Iterable[str] = (MESH, CLOUD, TRAJECTORY),
+    read: Iterable[str] = (MESH, CLOUD, TRAJECTORY),
 ) -> RunInputs:
-    """Read a run folder. Files named in ``require`` must exist; the others are read when there.
+    """Read a run folder. Files named in ``require`` must exist; those named in ``read`` are read
+    when there (a verb that needs no cloud does not load millions of points); the rest are left
+    empty.
 
     Raises:
         InputError: the folder or a required file is missing, or a file is unreadable (the
@@ -54,19 +59,20 @@ def read_run(
     if not run.is_dir():
         raise InputError(f"{run}: not a run folder")
     need = set(require)
+    wanted = need | set(read)
     for name in sorted(need):
         if not (run / name).is_file():
             raise InputError(f"{run / name}: missing (the run folder needs it)")
     V = np.zeros((0, 3))
     F = np.zeros((0, 3), dtype=np.int64)
-    if (run / MESH).is_file():
+    if MESH in wanted and (run / MESH).is_file():
         V, F = read_mesh_ply(run / MESH)
         V = np.asarray(V, dtype=np.float64)
     cloud = np.zeros((0, 3))
-    if (run / CLOUD).is_file():
+    if CLOUD in wanted and (run / CLOUD).is_file():
         cloud = np.asarray(read_cloud_ply(run / CLOUD)[0], dtype=np.float64)
     traj = np.zeros((0, 3))
-    if (run / TRAJECTORY).is_file():
+    if TRAJECTORY in wanted and (run / TRAJECTORY).is_file():
         traj = np.asarray(read_tum(run / TRAJECTORY)[1], dtype=np.float64).reshape(-1, 3)
     frame = "odom"
     if (run / METRICS).is_file():

@@ -9,6 +9,7 @@ surveyor sees when the mesh is not a clean closed void (mXrap treats > 5 % as su
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -39,8 +40,46 @@ class VolumeBySections:
     n_skipped: int
 
 
+def integrate_chainage(
+    drift: np.ndarray,
+    chainage: np.ndarray,
+    values: np.ndarray,
+    branch_length_m: Mapping[int, float] | None = None,
+    end_share: Mapping[int, tuple[float, float]] | None = None,
+) -> tuple[float, float]:
+    """(integral of ``values`` (K,) over ``chainage`` (K,) m, length integrated m), branch by
+    branch (``drift`` (K,) ids), by the trapezoid rule: value x m (m2 -> m3).
+
+    NaN values are skipped and the trapezoid spans their finite neighbours. Where
+    ``branch_length_m`` gives a branch's length, its first and last finite values are carried
+    (constant) towards chainage 0 and the branch's end, over ``end_share`` (start, end) of the way
+    (default all of it).
+    """
+    d = np.asarray(drift)
+    c = np.asarray(chainage, dtype=np.float64)
+    v = np.asarray(values, dtype=np.float64)
+    lengths = branch_length_m or {}
+    shares = end_share or {}
+    total = span = 0.0
+    for did in np.unique(d):
+        idx = np.flatnonzero((d == did) & np.isfinite(v))
+        if len(idx) == 0:
+            continue
+        idx = idx[np.argsort(c[idx], kind="stable")]
+        ci, vi = c[idx], v[idx]
+        total += float(np.sum(0.5 * (vi[1:] + vi[:-1]) * np.diff(ci)))
+        span += float(ci[-1] - ci[0])
+        end = lengths.get(int(did))
+        if end is not None:
+            s0, s1 = shares.get(int(did), (1.0, 1.0))
+            g0, g1 = s0 * max(ci[0], 0.0), s1 * max(end - ci[-1], 0.0)
+            total += float(vi[0] * g0 + vi[-1] * g1)
+            span += g0 + g1
+    return total, span
+
+
 def volume_by_sections(sections: list[Section], stations: Stations) -> VolumeBySections:
-    """Integrate section area over chainage per branch (trapezoid rule).
+    """Integrate section area over chainage per branch (:func:`integrate_chainage`).
 
     Incomplete sections are skipped; the trapezoid then spans their complete neighbours. Where
     ``stations.branch_length_m`` is known, the first and last complete sections of a branch are
@@ -49,13 +88,7 @@ def volume_by_sections(sections: list[Section], stations: Stations) -> VolumeByS
     the other drifts meeting there carry the rest. The half is a heuristic: on the built-in mine
     (4 junctions) full carrying gave +8.9 % against the closed mesh, none -9.0 %, half -0.1 %.
     """
-    by: dict[int, list[tuple[float, float]]] = {}
-    skipped = 0
-    for s in sections:
-        if s.complete and np.isfinite(s.area):
-            by.setdefault(s.drift, []).append((s.chainage, s.area))
-        else:
-            skipped += 1
+    ok = [s for s in sections if s.complete and np.isfinite(s.area)]
     blen: dict[int, float] = {}
     share: dict[int, tuple[float, float]] = {}
     if stations.branch_length_m is not None:
@@ -64,24 +97,18 @@ def volume_by_sections(sections: list[Section], stations: Stations) -> VolumeByS
     if stations.at_junction is not None:
         for d, (j0, j1) in zip(stations.drift.tolist(), stations.at_junction.tolist()):
             share[int(d)] = (JUNCTION_SHARE if j0 else 1.0, JUNCTION_SHARE if j1 else 1.0)
-    vol = 0.0
-    length = 0.0
-    for d, rows in by.items():
-        c, a = np.array(sorted(rows)).T
-        v = float(np.sum(0.5 * (a[1:] + a[:-1]) * np.diff(c)))
-        span = float(c[-1] - c[0])
-        if d in blen:
-            s0, s1 = share.get(d, (1.0, 1.0))
-            g0, g1 = s0 * max(c[0], 0.0), s1 * max(blen[d] - c[-1], 0.0)
-            v += a[0] * g0 + a[-1] * g1
-            span += g0 + g1
-        vol += v
-        length += span
+    vol, length = integrate_chainage(
+        np.array([s.drift for s in ok], dtype=np.int64),
+        np.array([s.chainage for s in ok], dtype=np.float64),
+        np.array([s.area for s in ok], dtype=np.float64),
+        blen,
+        share,
+    )
     return VolumeBySections(
         volume_m3=vol,
         length_m=length,
-        n_sections=sum(len(r) for r in by.values()),
-        n_skipped=skipped,
+        n_sections=len(ok),
+        n_skipped=len(sections) - len(ok),
     )
 
 
