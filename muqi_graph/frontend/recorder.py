@@ -60,6 +60,22 @@ NOT_PROVIDED_COV = (-1.0,) + (0.0,) * 8  # REP 145 / sensor_msgs/Imu: "no estima
 ANGLE_LSB_RAD = math.radians(0.01)  # the Kobuki's Inertia fields: angle 0.01 deg, rate 0.01 deg/s
 
 
+def _quat_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Quaternion (x, y, z, w) of R_z(yaw) R_y(pitch) R_x(roll), rad; level: exactly
+    :func:`quat_from_yaw` (so that a flat world's ground truth is as it was)."""
+    if roll == 0.0 and pitch == 0.0:
+        return quat_from_yaw(yaw)
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )
+
+
 def gyro_yaw_variance(gyro: Any, t: float) -> float:
     """Variance (rad^2) of a yaw gyro's heading ``t`` s after power-on: residual bias, bias walk,
     angle random walk and quantisation (the scale error is left out: it depends on the path
@@ -251,7 +267,7 @@ class MissionRecorder:
                         FRAME_WORLD,
                         FRAME_BASE,
                         (reading.x, reading.y, reading.z),
-                        quat_from_yaw(reading.yaw),
+                        _quat_from_rpy(reading.roll, reading.pitch, reading.yaw),
                         reading.v,
                         reading.w,
                         ZERO_COV,

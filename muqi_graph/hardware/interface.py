@@ -30,7 +30,12 @@ class OdomReading:
 
 @dataclass(frozen=True)
 class GroundTruthReading:
-    """True pose of base_link in the world frame (simulator only)."""
+    """True pose of base_link in the world frame (simulator only), full SE(3).
+
+    Position (x, y, z) m; orientation R_z(yaw) R_y(pitch) R_x(roll), rad (REP-103: a nose-up
+    pitch is negative; level floors give roll = pitch = 0); ``v`` m/s along and ``w`` rad/s about
+    base_link's own x and z axes.
+    """
 
     t: float
     x: float
@@ -39,6 +44,8 @@ class GroundTruthReading:
     v: float
     w: float
     z: float = 0.0
+    roll: float = 0.0
+    pitch: float = 0.0
 
 
 @dataclass(frozen=True)

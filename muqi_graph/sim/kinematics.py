@@ -9,6 +9,13 @@ which senses the true turn rate) and ``use_gyro_heading``, odometry takes its he
 from the gyro's reported angle instead of the encoders' difference, as the Kobuki driver does
 (``drivers/kobuki/odometry.py``). Velocities are constant within one control step
 (the Kobuki's own controller runs at 50 Hz), and each step moves along an exact arc.
+
+On a slope (``pitch``, ``roll`` of the body, set by the simulator from the floor) the wheels
+still roll ``v dt`` along the ground and the body still turns ``w dt`` about its own z axis, so
+the encoders and the gyro see what they see on the flat; the planar motion of the true pose is
+the body's projected onto the horizontal: forward ``v cos(pitch)`` along the heading, heading rate
+``w / (cos(pitch) cos(roll))`` (the yaw rate of R_z R_y R_x whose body z rate is ``w``, the roll
+and pitch rates neglected). Level, both are exactly v and w.
 """
 
 from __future__ import annotations
@@ -58,6 +65,10 @@ class DiffDriveBase:
         self.w = 0.0
         self.true_v = 0.0  # true body speeds during the last step
         self.true_w = 0.0
+        self.planar_v = 0.0  # horizontal speed along the heading and heading rate, last step
+        self.planar_w = 0.0
+        self.roll = 0.0  # the body's tilt on the floor (rad), set by the simulator
+        self.pitch = 0.0
         self._r_left = robot.wheel_radius * (1.0 + noise.left_radius_error)
         self._r_right = robot.wheel_radius * (1.0 + noise.right_radius_error)
         self._sep = robot.wheel_separation * (1.0 + noise.separation_error)
@@ -114,8 +125,14 @@ class DiffDriveBase:
         )
         true_v = 0.5 * (ground_r + ground_l)
         true_w = (ground_r - ground_l) / self._sep
-        x, y, yaw = integrate_arc(self.x, self.y, self.yaw, true_v * dt, true_w * dt)
+        planar_v, planar_w = self._planar_speeds(true_v, true_w)
+        x, y, yaw = integrate_arc(self.x, self.y, self.yaw, planar_v * dt, planar_w * dt)
         return x, y, yaw, true_v, true_w
+
+    def _planar_speeds(self, true_v: float, true_w: float) -> tuple[float, float]:
+        """(horizontal speed m/s, heading rate rad/s) of body speeds on the current tilt."""
+        cp = math.cos(self.pitch)
+        return true_v * cp, true_w / (cp * math.cos(self.roll))
 
     def step(
         self,
@@ -123,13 +140,20 @@ class DiffDriveBase:
         w_cmd: float,
         dt: float,
         blocked: Callable[[float, float], bool] | None = None,
+        blocked_pose: Callable[[float, float, float], bool] | None = None,
     ) -> bool:
-        """Advance one control step; returns False when ``blocked(x, y)`` stopped the motion."""
+        """Advance one control step; returns False when ``blocked(x, y)`` or
+        ``blocked_pose(x, y, yaw)`` (the candidate true pose, m and rad) stopped the motion."""
         self._update_slip(dt)
         v, w = self.ramp(v_cmd, w_cmd, dt)
         x, y, yaw, true_v, true_w = self.predict(v, w, dt)
-        if blocked is not None and (v != 0.0 or w != 0.0) and blocked(x, y):
+        moving = v != 0.0 or w != 0.0
+        if moving and (
+            (blocked is not None and blocked(x, y))
+            or (blocked_pose is not None and blocked_pose(x, y, yaw))
+        ):
             self.v = self.w = self.true_v = self.true_w = 0.0
+            self.planar_v = self.planar_w = 0.0
             if self.gyro is not None:
                 self.gyro.advance(0.0, dt)
             self._encoder_update(0.0, 0.0, dt)
@@ -137,6 +161,7 @@ class DiffDriveBase:
         self.v, self.w = v, w
         self.x, self.y, self.yaw = x, y, yaw
         self.true_v, self.true_w = true_v, true_w
+        self.planar_v, self.planar_w = self._planar_speeds(true_v, true_w)
         if self.gyro is not None:
             self.gyro.advance(true_w, dt)
         b = self.robot.wheel_separation / 2.0

@@ -90,6 +90,39 @@ class GyroConfig(Section):
     )
 
 
+class TerrainConfig(Section):
+    """How the simulated base rests on an uneven floor (``muqi_graph/sim/terrain.py``).
+
+    Caster positions: the Kobuki's URDF (kobuki_description: ``caster_front_joint`` at x = 0.115 m,
+    ``caster_back_joint`` at x = -0.135 m); the step: the Kobuki data sheet's "maximum climbing:
+    12 mm or lower (e.g. carpet, thresholds)". The data sheet gives no slope; ``max_slope_deg`` is
+    an assumption above the 15 deg that mine declines (about 1:7, 8 deg) and ramps call for.
+    """
+
+    enabled: bool = Field(
+        True,
+        description="rest the base on the world's mesh (z, roll, pitch from the floor under its "
+        "wheels and casters; steps and drop-offs stop it); off: drive on the plane z = floor_z",
+    )
+    caster_front_x: float = Field(0.115, gt=0, description="front caster on base_link's x, m")
+    caster_back_x: float = Field(-0.135, lt=0, description="back caster on base_link's x, m")
+    max_step: float = Field(
+        0.012, gt=0, description="highest step up or down under a contact that the base drives, m"
+    )
+    max_slope_deg: float = Field(
+        20.0,
+        gt=0,
+        lt=60,
+        description="steepest drivable slope, deg: a steeper rise counts toward a step, a body "
+        "tilted further stops",
+    )
+    probe_height: float = Field(
+        0.15,
+        gt=0,
+        description="the floor below a contact is sought from this far above the base, m",
+    )
+
+
 class SimConfig(Section):
     """The mission: how long, with which seed, at which control rate."""
 
@@ -102,6 +135,7 @@ class SimConfig(Section):
     )
     stop_at_route_end: bool = Field(True, description="end the mission when the route is done")
     gyro: GyroConfig = GyroConfig()
+    terrain: TerrainConfig = TerrainConfig()
 
 
 class FaultsConfig(Section):

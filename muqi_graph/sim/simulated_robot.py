@@ -7,6 +7,12 @@ short while so that each lidar beam is placed with the exact pose at its own tim
 The base carries the Kobuki's yaw gyro (``sim.gyro``, :mod:`muqi_graph.sim.gyro`): an
 :class:`ImuReading` goes out with every odometry reading, and with ``sim.gyro.use_for_heading``
 the odometry's heading comes from it, as ``drivers.base.use_gyro_heading`` does on the real base.
+
+The base rests on the world's floor (``sim.terrain``, :mod:`muqi_graph.sim.terrain`): every
+control step that moves it finds the floor under its wheels and casters, gives base_link its z,
+roll and pitch (interpolated within the step for the lidar's beams), and stops it at a step or a
+drop-off as at a wall. The collision fan and the nodding mount ride on the tilted body. On a level
+floor everything is bit for bit the planar model's.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from muqi_graph.sim.faults import FaultSchedule, FaultyTilt
 from muqi_graph.sim.gyro import YawGyro
 from muqi_graph.sim.kinematics import DiffDriveBase
 from muqi_graph.sim.lidar import RPLidarSim, body_hit_distance, laser_rays_in_base
+from muqi_graph.sim.terrain import Stance, Terrain, base_to_world, fan_clearance, tilt_frame
 from muqi_graph.sim.world import World
 
 COLLISION_HEIGHTS = np.array([0.05, 0.12, 0.2, 0.3, 0.45])
@@ -76,8 +83,10 @@ class SimulatedRobot:
             self.tilt = FaultyTilt(self.tilt, config.faults)
         self._step_index = 0
         self._cmd = (0.0, 0.0)
-        # segments of true motion: (t_start, x, y, yaw, v, w), constant (v, w) until the next one
-        self._segments: deque[tuple[float, float, float, float, float, float]] = deque()
+        # segments of true motion: (t_start, x, y, yaw, v, w, z0, roll0, pitch0, z1, roll1,
+        # pitch1): the planar pose moves along an arc at constant horizontal (v, w) until the next
+        # one; z, roll, pitch go linearly from their values at the start (0) to the end (1)
+        self._segments: deque[tuple[float, ...]] = deque()
         self._next_scan = 0  # index of the next scan to emit
         self._last_tilt_t = (
             -1.0 / config.tilt.publish_rate_hz
@@ -96,7 +105,13 @@ class SimulatedRobot:
             (COLLISION_HEIGHTS >= r.collision_min_height)
             & (COLLISION_HEIGHTS <= r.collision_max_height)
         ]
-        self._clear_at: tuple[float, float, float] | None = None
+        self._clear_at: tuple[float, float, float, float, float, float] | None = None
+        x, y, yaw = world.start_pose
+        self.terrain = Terrain(world, r, config.sim.terrain) if config.sim.terrain.enabled else None
+        self.stance = self._stance_here(x, y, yaw)
+        self._candidate: Stance | None = None
+        self._block_cause: str | None = None
+        self._apply_stance()
 
     # -- RobotInterface ---------------------------------------------------------------------
     def now(self) -> float:
@@ -125,21 +140,44 @@ class SimulatedRobot:
         if self.faults is not None:
             self._inject_faults(t0, t1)
         x0, y0, yaw0 = base.x, base.y, base.yaw
-        moved = base.step(self._cmd[0], self._cmd[1], self.dt, blocked=self._collides)
-        self._segments.append((t0, x0, y0, yaw0, base.true_v, base.true_w))
+        st0 = self.stance
+        self._block_cause = None
+        moved = base.step(self._cmd[0], self._cmd[1], self.dt, blocked_pose=self._blocked)
+        if moved and self._candidate is not None:
+            self.stance = self._candidate
+            self._apply_stance()
+        self._candidate = None
+        st1 = self.stance
+        self._segments.append(
+            (
+                t0,
+                x0,
+                y0,
+                yaw0,
+                base.planar_v,
+                base.planar_w,
+                st0.z,
+                st0.roll,
+                st0.pitch,
+                st1.z,
+                st1.roll,
+                st1.pitch,
+            )
+        )
         self._step_index += 1
         self.distance_travelled += abs(base.true_v) * self.dt
         if not moved:
             if self._blocked_since is None:
                 self._blocked_since = t0
                 self._collisions += 1
-                readings.append(
-                    EventReading(
-                        t0,
-                        "collision",
-                        {"x": round(x0, 4), "y": round(y0, 4), "yaw": round(yaw0, 5)},
-                    )
-                )
+                where: dict[str, object] = {
+                    "x": round(x0, 4),
+                    "y": round(y0, 4),
+                    "yaw": round(yaw0, 5),
+                }
+                if self._block_cause is not None:  # the floor, not a wall (sim.terrain)
+                    where["cause"] = self._block_cause
+                readings.append(EventReading(t0, "collision", where))
             elif t1 - self._blocked_since >= STUCK_AFTER_S and not self._stopped:
                 self._stopped = True
                 readings.append(
@@ -158,7 +196,15 @@ class SimulatedRobot:
         if self._step_index % self._gt_every == 0:
             readings.append(
                 GroundTruthReading(
-                    t1, base.x, base.y, base.yaw, base.true_v, base.true_w, self.world.floor_z
+                    t1,
+                    base.x,
+                    base.y,
+                    base.yaw,
+                    base.true_v,
+                    base.true_w,
+                    st1.z,
+                    st1.roll,
+                    st1.pitch,
                 )
             )
         readings.sort(key=receipt_time)
@@ -174,21 +220,56 @@ class SimulatedRobot:
             self.base.y += dy
             self.base.yaw += dyaw
             self._clear_at = None
+            self.stance = self._stance_here(self.base.x, self.base.y, self.base.yaw)
+            self._apply_stance()
 
-    def _collides(self, x: float, y: float) -> bool:
-        """Footprint test by horizontal ray fans at several heights.
+    def _stance_here(self, x: float, y: float, yaw: float) -> Stance:
+        """The base standing at (x, y, yaw) with no history (the start, a kidnap)."""
+        if self.terrain is None:
+            zero = (0.0,) * 4
+            return Stance(self.world.floor_z, 0.0, 0.0, zero, [(0.0, 0.0)] * 4, zero, zero)
+        return self.terrain.stance(x, y, yaw, self.world.floor_z)
+
+    def _apply_stance(self) -> None:
+        """The base's tilt follows the committed stance (its planar motion depends on it)."""
+        self.base.roll, self.base.pitch = self.stance.roll, self.stance.pitch
+
+    def _blocked(self, x: float, y: float, yaw: float) -> bool:
+        """Whether the base cannot move to the true pose (x, y, yaw): a step, a drop-off or too
+        steep a floor under it (sim.terrain), or the world within its footprint. Leaves the stance
+        it would have there in ``self._candidate``."""
+        stance = self.stance
+        if self.terrain is not None:
+            stance = self.terrain.advance(self.stance, x, y, yaw)
+            if stance.cause is not None:
+                self._block_cause = stance.cause
+                return True
+            self._candidate = stance
+        return self._collides(x, y, stance)
+
+    def _collides(self, x: float, y: float, stance: Stance) -> bool:
+        """Footprint test by ray fans at several heights in the body's plane (horizontal on a
+        level floor).
 
         A test at (x, y) with clearance c also clears every position within half of
-        (c - radius) of it, so in the open the fan is cast only every few steps.
+        (c - radius) of it, less what the body's change of z and tilt since then can move the
+        fan's rays (its top ray's shift: ``h_max`` times the tilt change, plus the z change), so
+        in the open the fan is cast only every few steps (on a level floor the margin is exactly
+        the planar one).
         """
         r = self.config.robot
+        z, roll, pitch = stance.z, stance.roll, stance.pitch
         if self._clear_at is not None:
-            cx, cy, free = self._clear_at
-            if (x - cx) ** 2 + (y - cy) ** 2 < free * free:
+            cx, cy, free, cz, croll, cpitch = self._clear_at
+            h_max = float(self._collision_heights[-1]) if len(self._collision_heights) else 0.0
+            free = free - h_max * (abs(roll - croll) + abs(pitch - cpitch)) - abs(z - cz)
+            if free > 0.0 and (x - cx) ** 2 + (y - cy) ** 2 < free * free:
                 return False
-        clearance = self.world.horizontal_clearance(x, y, self._collision_heights)
+        clearance = fan_clearance(
+            self.world, (x, y, z), tilt_frame(roll, pitch, 0.0), self._collision_heights
+        )
         self._clear_at = (
-            (x, y, 0.5 * (clearance - r.collision_radius))
+            (x, y, 0.5 * (clearance - r.collision_radius), z, roll, pitch)
             if clearance > r.collision_radius
             else None
         )
@@ -236,13 +317,19 @@ class SimulatedRobot:
 
     def pose_at(self, times: np.ndarray) -> np.ndarray:
         """True planar poses (N, 3) = (x, y, yaw) at mission times (N,) within the kept segments."""
+        return self.body_pose_at(times)[:, :3]
+
+    def body_pose_at(self, times: np.ndarray) -> np.ndarray:
+        """True poses (N, 6) = (x, y, yaw, z, roll, pitch) of base_link in the world (m, rad) at
+        mission times (N,) s within the kept segments."""
         seg = np.array(self._segments)
         idx = np.clip(np.searchsorted(seg[:, 0], times, side="right") - 1, 0, len(seg) - 1)
         s = seg[idx]
-        x, y, yaw = integrate_arc_batch(
-            s[:, 1], s[:, 2], s[:, 3], s[:, 4], s[:, 5], times - s[:, 0]
-        )
-        return np.stack([x, y, yaw], axis=1)
+        dt = times - s[:, 0]
+        x, y, yaw = integrate_arc_batch(s[:, 1], s[:, 2], s[:, 3], s[:, 4], s[:, 5], dt)
+        f = np.clip(dt / self.dt, 0.0, 1.0)
+        tilt = s[:, 6:9] + (s[:, 9:12] - s[:, 6:9]) * f[:, None]
+        return np.column_stack([x, y, yaw, tilt])
 
     def _scans_until(self, t_now: float) -> list[ScanReading]:
         cfg = self.config.lidar
@@ -263,21 +350,10 @@ class SimulatedRobot:
         cfg = self.config.lidar
         n = cfg.beams_per_turn
         times = t_scan + np.arange(n) * cfg.time_increment
-        poses = self.pose_at(times)
+        poses = self.body_pose_at(times)
         tilts = self.tilt.angle_at(times)
         o_b, d_b = laser_rays_in_base(self.lidar.bearings, tilts, self.config.tilt)
-        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        o_w = np.stack(
-            [
-                poses[:, 0] + c * o_b[:, 0] - s * o_b[:, 1],
-                poses[:, 1] + s * o_b[:, 0] + c * o_b[:, 1],
-                self.world.floor_z + o_b[:, 2],
-            ],
-            axis=1,
-        )
-        d_w = np.stack(
-            [c * d_b[:, 0] - s * d_b[:, 1], s * d_b[:, 0] + c * d_b[:, 1], d_b[:, 2]], axis=1
-        )
+        o_w, d_w = base_to_world(poses, o_b, d_b)
         body = None
         if cfg.see_robot_body:
             body = body_hit_distance(
