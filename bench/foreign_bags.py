@@ -25,9 +25,10 @@ On the default configuration (no tuning), for each seed (``--seeds``, default 0)
    ``muqi --config stand.yaml simulate --world basement --route stand.yaml --start X Y YAW
    --duration 60 --seed S -o ST``; then ``--drop /odom,/tf``, ``muqi process`` and
    ``muqi evaluate map ... --bag ST --json -o EVAL``. Target: every wall within 1 cm RMS.
-   ``muqi evaluate map`` gives no per-wall RMS (the per-wall residuals only as the histograms of
-   ``EVAL/walls_hist.png``, and the dimension checks' wall-to-wall errors): the bench reports the
-   overall RMS as placed and the dimension checks, and checks the overall RMS against 1 cm.
+   The per-wall RMS is ``muqi evaluate map``'s ``planes`` (the cloud's points grouped by the
+   plane of their nearest true triangle, ``eval/map_metrics.py``; walls with at least 500 points):
+   the bench checks the worst wall's (``worst_wall_rms_m``) against 1 cm and reports every wall,
+   the overall RMS as placed and the dimension checks.
 
 Commands run under ``nice`` from the repository root; each one's stdout and stderr are kept in
 ``WORK/logs/``. A failing command is reported with its error line (the stages that need its
@@ -132,6 +133,12 @@ def _process_and_evaluate(
         "cloud_points": ev.get("points"),
         "cloud_rms_m": c["rms_m"],
         "cloud_p95_m": c["p95_m"],
+        "worst_wall_rms_m": ev.get("worst_wall_rms_m"),
+        "walls": [
+            {k: pl.get(k) for k in ("normal", "offset_m", "points", "rms_m")}
+            for pl in ev.get("planes", [])
+            if pl.get("kind") == "wall"
+        ],
         "completeness": ev.get("completeness"),
         "dimensions": [
             {k: d.get(k) for k in ("name", "nominal_m", "measured_m", "error_m", "why")}
@@ -372,8 +379,6 @@ def _static(r: Runner, w: Path, seed: int, duration: float) -> dict[str, Any]:
         "stand_pose": [x, y, math.degrees(yaw)],
         "duration_s": sim.get("duration_s"),
         "distance_m": sim.get("distance_m"),
-        "per_wall_rms": "not given by muqi evaluate map: only the per-wall residual histograms "
-        "(walls_hist.png with -o) and the dimension checks' wall-to-wall errors",
         "walls_hist": ev_dir / "walls_hist.png",
     }
 
@@ -397,7 +402,7 @@ def _checks(s: dict[str, Any]) -> list[dict[str, Any]]:
     lag = _get(s, "calibration", "tilt_lag_s")
     l_rms = _get(s, "calibration", "run", "cloud_rms_m")
     z = _get(s, "int32", "tilt_zero_deg")
-    st = _get(s, "static", "cloud_rms_m")
+    st = _get(s, "static", "worst_wall_rms_m")
 
     def ratio(x: Any, y: Any) -> float | None:
         return None if x is None or y is None or y == 0 else x / y
@@ -463,7 +468,7 @@ def _checks(s: dict[str, Any]) -> list[dict[str, Any]]:
             z is not None and abs(z - 90.0) <= T["int32_zero_tol_deg"],
         ),
         row(
-            "static, no /odom,/tf: cloud RMS (overall; per wall not given)",
+            "static, no /odom,/tf: the worst wall's RMS",
             st,
             f"{100 * (st or 0):.2f} cm",
             "<= 1 cm",
@@ -534,8 +539,14 @@ def _print_seed(seed: int, s: dict[str, Any]) -> None:
     if "cloud_rms_m" in st:
         print(
             f"static: {st.get('duration_s')} s standing at {st['stand_pose']}, "
-            f"{st.get('distance_m')} m driven; per-wall RMS: {st['per_wall_rms']}"
+            f"{st.get('distance_m')} m driven; cloud RMS {_cm(st['cloud_rms_m'])} cm"
         )
+        for wl in st.get("walls", []):
+            n = ", ".join(f"{x:+.2f}" for x in wl["normal"])
+            print(
+                f"    wall n=({n}) offset {wl['offset_m']:+.2f} m: {wl['points']} points, "
+                f"RMS {_cm(wl['rms_m'])} cm"
+            )
         for d in st.get("dimensions", []):
             err = "not seen" if d.get("error_m") is None else f"error {100 * d['error_m']:+.2f} cm"
             print(f"    {d['name']:16s} nominal {d['nominal_m']:.3f} m  {err}")

@@ -9,7 +9,7 @@ import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import click
 
@@ -150,6 +150,12 @@ def map_table(d: dict[str, Any]) -> str:
             for k, v in d["completeness"].items()
         ),
     ]
+    if d.get("planes"):
+        walls = [p for p in d["planes"] if p.get("kind") == "wall"]
+        lines.append(
+            f"planes          {len(d['planes'])} of the true mesh with points, {len(walls)} walls: "
+            f"worst wall rms {_fmt(d['worst_wall_rms_m'], 100, 2)} cm"
+        )
     if "mesh_to_truth" in d:
         m = d["mesh_to_truth"]
         lines.append(
@@ -247,7 +253,7 @@ def evaluate_map(
     from muqi_graph.eval.plots import map_plots
     from muqi_graph.eval.sources import read_bag_truth
     from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply
-    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, build_world
+    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, WORLD_NAMES, build_world
 
     if not cloud.exists():
         raise InputError(f"{cloud}: not found")
@@ -288,14 +294,14 @@ def evaluate_map(
             alignment = trajectory_alignment(load_trajectory(traj_path), gt, bt.T_world_odom)
             M = alignment.T_world_fit
             placement = "trajectory fitted to the ground truth (SE(3), evo_ape -a)"
-    if truth in BUILTIN_WORLD_NAMES:
+    if truth in WORLD_NAMES:
         w = build_world(truth, seed=world_seed)  # the bag's world seed (the mine's roughness)
         tv, tt = w.vertices, w.triangles
     elif Path(truth).exists():
         tv, tt = read_mesh_ply(truth) if truth.endswith(".ply") else _read_mesh(Path(truth))
     else:
         raise InputError(
-            f"{truth}: neither a built-in world ({', '.join(BUILTIN_WORLD_NAMES)}) nor a mesh file"
+            f"{truth}: neither a built-in world ({', '.join(WORLD_NAMES)}) nor a mesh file"
         )
     pts = read_cloud_ply(cloud)[0] @ M[:3, :3].T + M[:3, 3]
     m = None
@@ -334,15 +340,13 @@ def evaluate_map(
 
 
 def _read_mesh(path: Path) -> tuple[Any, Any]:
-    from muqi_graph.errors import InputError
+    """A truth mesh file (any world format, the unit a COLLADA file states), or a YAML of tiles
+    (their union without the end caps)."""
+    from muqi_graph.sim.world import load_world, read_mesh_file
 
-    try:
-        import trimesh
-
-        tm = cast(trimesh.Trimesh, trimesh.load(path, force="mesh"))
-    except Exception as exc:  # trimesh raises many types on bad files
-        raise InputError(f"{path}: cannot read mesh: {exc}") from None
-    return tm.vertices, tm.faces
+    if path.suffix.lower() in (".yaml", ".yml"):
+        return load_world(str(path)).surface()
+    return read_mesh_file(path)
 
 
 def _run_table(d: dict[str, Any]) -> str:

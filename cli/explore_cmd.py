@@ -19,14 +19,16 @@ import click
     "world_name",
     default="basement",
     show_default=True,
-    help="Built-in world (box, corridor, basement, mine) or a mesh file.",
+    help="Built-in world (box, corridor, basement, mine, ramp), a mesh file (PLY, OBJ, STL, "
+    "GLB/GLTF, OFF, COLLADA DAE) or a YAML of tiles.",
 )
 @click.option(
     "--units",
-    type=click.Choice(["m", "cm", "mm"]),
-    default="m",
+    type=click.Choice(["auto", "m", "cm", "mm"]),
+    default="auto",
     show_default=True,
-    help="Units of a mesh file.",
+    help="Units of a mesh file: auto takes the unit a COLLADA file states (else metres); "
+    "m, cm or mm override it.",
 )
 @click.option(
     "-o",

@@ -11,6 +11,11 @@ All geometry is in the ground truth's (world) frame, metres. Definitions (shared
   A2's 6 m), clear line of sight (a ray from it reaches the sample within 1 cm; up to 16 nearest
   positions tried) and incidence below ``SEEN_MAX_INCIDENCE_DEG`` (the simulator's grazing
   dropout). Without them every sample counts (``of`` = "surface" rather than "seen").
+* **per plane**: the cloud points grouped by the plane of their nearest true triangle (triangles
+  whose unit normals agree within ``PLANE_ANGLE_DEG`` and whose offsets agree within
+  ``PLANE_OFFSET_M`` are one plane, e.g. one wall of a room), the RMS of their distances per
+  plane with at least ``PLANE_MIN_POINTS`` points; "wall" where the normal is within
+  ``WALL_MAX_NZ`` of horizontal.
 * **mesh-to-mesh**: distance of ``SAMPLES`` points sampled on the reconstructed mesh to the truth
   (RMS, p50, p95, max: accuracy), and of the seen truth samples to the reconstructed mesh
   (completeness of the mesh at each tolerance).
@@ -28,6 +33,10 @@ SEEN_MAX_INCIDENCE_DEG = 80.0
 COMPLETE_WITHIN = 0.05
 TOLERANCES = (0.02, 0.05, 0.10)
 SAMPLES = 200_000
+PLANE_ANGLE_DEG = 2.0
+PLANE_OFFSET_M = 0.02
+PLANE_MIN_POINTS = 500
+WALL_MAX_NZ = 0.1
 
 
 class MeshScene:
@@ -53,6 +62,18 @@ class MeshScene:
             return np.zeros(0)
         t = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]
         return self.scene.compute_distance(t).numpy().astype(np.float64)
+
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest point on the mesh (P, 3) m and its triangle's index (P,) for ``points``
+        (P, 3)."""
+        if len(points) == 0:
+            return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+        t = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]
+        ans = self.scene.compute_closest_points(t)
+        return (
+            ans["points"].numpy().astype(np.float64),
+            ans["primitive_ids"].numpy().astype(np.int64),
+        )
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """(R,) distance along unit ``dirs`` to the first hit (inf when none)."""
@@ -140,6 +161,80 @@ def completeness(
     return {f"{t:g}": float(np.mean(d <= t)) for t in tolerances}
 
 
+def triangle_planes(
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    angle_deg: float = PLANE_ANGLE_DEG,
+    offset_m: float = PLANE_OFFSET_M,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The planes of a mesh: (plane index of every triangle (M,), unit normals (Q, 3), offsets
+    (Q,) m with ``normal . x = offset`` on the plane). Triangles are joined greedily, largest
+    first: a triangle joins the first plane whose normal is within ``angle_deg`` of its own (the
+    sign ignored) and whose offset is within ``offset_m``. Degenerate triangles get plane -1."""
+    v, tri = np.asarray(vertices, dtype=np.float64), np.asarray(triangles)
+    a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
+    cr = np.cross(b - a, c - a)
+    area = np.linalg.norm(cr, axis=1)
+    n = cr / np.maximum(area, 1e-18)[:, None]
+    cos_max = np.cos(np.radians(angle_deg))
+    label = np.full(len(tri), -1, dtype=np.int64)
+    normals: list[np.ndarray] = []
+    offsets: list[float] = []
+    for i in np.argsort(-area):
+        if area[i] <= 1e-12:
+            continue
+        ni = n[i]
+        di = float(ni @ a[i])
+        for q, (nq, dq) in enumerate(zip(normals, offsets)):
+            sign = 1.0 if ni @ nq >= 0 else -1.0
+            if sign * (ni @ nq) >= cos_max and abs(sign * di - dq) <= offset_m:
+                label[i] = q
+                break
+        else:
+            label[i] = len(normals)
+            normals.append(ni)
+            offsets.append(di)
+    return label, np.asarray(normals).reshape(-1, 3), np.asarray(offsets)
+
+
+def plane_rms(
+    points: np.ndarray, truth: MeshScene, min_points: int = PLANE_MIN_POINTS
+) -> list[dict[str, Any]]:
+    """Per plane of the truth (:func:`triangle_planes`), the points of ``points`` (P, 3, the
+    truth's frame, m) whose nearest triangle lies on it: one dict per plane with at least
+    ``min_points`` of them (``normal`` (3,), ``offset_m``, ``kind`` "wall", "floor" or "ceiling"
+    (a horizontal plane below or above the cloud's median height), ``points``, and
+    :func:`distance_stats` of their distances), largest first."""
+    label, normals, offsets = triangle_planes(truth.vertices, truth.triangles)
+    if len(points) == 0 or len(normals) == 0:
+        return []
+    closest, tri = truth.closest(points)
+    plane = label[tri]
+    d = np.linalg.norm(points - closest, axis=1)
+    z_mid = float(np.median(points[:, 2]))
+    out: list[dict[str, Any]] = []
+    for q in np.unique(plane[plane >= 0]):
+        sel = plane == q
+        if sel.sum() < min_points:
+            continue
+        nq = normals[q]
+        if abs(nq[2]) < WALL_MAX_NZ:
+            kind = "wall"
+        else:
+            kind = "floor" if offsets[q] / nq[2] < z_mid else "ceiling"
+        out.append(
+            {
+                "normal": [float(x) for x in nq],
+                "offset_m": float(offsets[q]),
+                "kind": kind,
+                "points": int(sel.sum()),
+            }
+            | distance_stats(d[sel])
+        )
+    out.sort(key=lambda e: -e["points"])
+    return out
+
+
 @dataclass
 class MapEvaluation:
     """Figures of one map against the truth; ``c2m`` keeps the per-point distances for plots."""
@@ -162,6 +257,10 @@ def evaluate_map(
     of a cloud ``points`` (P, 3) in the truth's frame; ``laser`` (L, 3) positions define "seen"."""
     dc = truth.distance(points)
     fig: dict[str, Any] = {"points": int(len(points)), "cloud_to_mesh": distance_stats(dc)}
+    planes = plane_rms(points, truth)
+    walls = [p["rms_m"] for p in planes if p["kind"] == "wall"]
+    fig["planes"] = planes
+    fig["worst_wall_rms_m"] = float(max(walls)) if walls else float("nan")
     s, n = sample_surface(truth.vertices, truth.triangles, samples, seed)
     if laser is not None and len(laser):
         seen = seen_mask(s, n, laser, truth)

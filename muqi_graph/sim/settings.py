@@ -43,7 +43,11 @@ class WorldConfig(Section):
     name: str = Field(
         "basement", description="built-in world (box, corridor, basement, mine) or a mesh file path"
     )
-    units: Literal["m", "cm", "mm"] = Field("m", description="units of a mesh file")
+    units: Literal["auto", "m", "cm", "mm"] = Field(
+        "auto",
+        description="units of a mesh file: auto (the unit a COLLADA file states, else metres), "
+        "or m, cm, mm overriding it",
+    )
     seed: int = Field(0, description="seed of the procedural built-in worlds")
     start_pose: tuple[float, float, float] | None = Field(
         None, description="(x m, y m, yaw deg); default: the world's own"

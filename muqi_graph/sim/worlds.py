@@ -78,7 +78,21 @@ top of its nominal dimensions).
     The route starts at the access dead end, drives the whole main loop once,
     into and out of the south dead-end cross-cut, and back to the start.
 
-``seed`` only affects the mine's roughness; box, corridor and basement are
+``ramp``
+    Two flat levels of a straight drift joined by an 8 deg ramp (a mine decline runs about
+    1:7): drift 4.0 m wide (``drift_width``; walls y = -2.0 and y = +2.0), 3.0 m from floor to
+    the flat roof everywhere (``drift_height``; walls and roof follow the floor). Lower level:
+    floor z = 0 (``lower_floor_z``) for x in [0, 10.0] (``lower_length``); ramp: x in
+    [10.0, 24.2330] (``ramp_x0``, ``ramp_x1``; ``ramp_length`` 14.2330 m horizontally, 14.3711 m
+    along the slope, ``ramp_slope_length``) rising 2.0 m (``ramp_rise``) at 8 deg
+    (``ramp_angle_deg``): floor z = (x - 10) tan 8 deg; upper level: floor z = 2.0
+    (``upper_floor_z``) for x in [24.2330, 34.2330] (``upper_length`` 10.0, ``total_length``
+    34.2330). End walls at x = 0 and x = 34.2330. Start (2.0, 0, 0) on the lower level facing
+    +x (``start_floor_z`` 0); the route drives up to (31.0, 0) on the upper level and back to
+    the start. The only built-in world whose floor is not flat (kept out of
+    ``BUILTIN_WORLD_NAMES``, the flat ones, for now; ``WORLD_NAMES`` has it).
+
+``seed`` only affects the mine's roughness; box, corridor, basement and ramp are
 identical for every seed.
 """
 
@@ -90,7 +104,13 @@ import numpy as np
 
 from muqi_graph.errors import WorldError
 
-__all__ = ["BuiltinWorld", "BUILTIN_WORLD_NAMES", "build_world"]
+__all__ = [
+    "BuiltinWorld",
+    "BUILTIN_WORLD_NAMES",
+    "TERRAIN_WORLD_NAMES",
+    "WORLD_NAMES",
+    "build_world",
+]
 
 
 @dataclass(frozen=True)
@@ -122,6 +142,10 @@ class BuiltinWorld:
 
 
 BUILTIN_WORLD_NAMES: tuple[str, ...] = ("box", "corridor", "basement", "mine")
+#: built-in worlds whose floor is not flat at z = 0
+TERRAIN_WORLD_NAMES: tuple[str, ...] = ("ramp",)
+#: every built-in world
+WORLD_NAMES: tuple[str, ...] = BUILTIN_WORLD_NAMES + TERRAIN_WORLD_NAMES
 
 
 def build_world(name: str, seed: int = 0) -> BuiltinWorld:
@@ -135,11 +159,10 @@ def build_world(name: str, seed: int = 0) -> BuiltinWorld:
         "corridor": _build_corridor,
         "basement": _build_basement,
         "mine": _build_mine,
+        "ramp": _build_ramp,
     }
     if name not in builders:
-        raise WorldError(
-            f"unknown world {name!r}; built-in worlds: {', '.join(BUILTIN_WORLD_NAMES)}"
-        )
+        raise WorldError(f"unknown world {name!r}; built-in worlds: {', '.join(WORLD_NAMES)}")
     return builders[name](int(seed))
 
 
@@ -796,3 +819,108 @@ def _build_mine(seed: int, change: MineChange | None = None) -> BuiltinWorld:
         dims,
         desc,
     )
+
+
+# ---------------------------------------------------------------------------
+# ramp
+# ---------------------------------------------------------------------------
+
+RAMP_ANGLE_DEG = 8.0
+
+
+def _build_ramp(seed: int) -> BuiltinWorld:
+    """Two flat levels joined by an 8 deg ramp (see the module docstring)."""
+    width, height, rise = 4.0, 3.0, 2.0
+    lower_len, upper_len = 10.0, 10.0
+    tan_a = float(np.tan(np.radians(RAMP_ANGLE_DEG)))
+    ramp_len = rise / tan_a
+    x0, x1 = lower_len, lower_len + ramp_len
+    x_end = x1 + upper_len
+    hw = 0.5 * width
+
+    def floor_z(x: np.ndarray) -> np.ndarray:
+        return np.clip((x - x0) * tan_a, 0.0, rise)
+
+    step = 0.5  # m between mesh lines (the kinks x0, x1 are lines)
+    xs = np.unique(np.round(np.concatenate([np.arange(0.0, x_end, step), [x0, x1, x_end]]), 9))
+    ys = np.linspace(-hw, hw, int(round(width / step)) + 1)
+    fs = np.linspace(0.0, 1.0, int(round(height / step)) + 1)  # fraction of the height, walls
+    verts: dict[tuple[float, float, float], int] = {}
+    tris: list[tuple[int, int, int]] = []
+
+    def vid(p: tuple[float, float, float]) -> int:
+        key = (round(p[0], 9), round(p[1], 9), round(p[2], 9))
+        if key not in verts:
+            verts[key] = len(verts)
+        return verts[key]
+
+    def quad(a, b, c, d) -> None:  # corners in order, right-hand normal into the free space
+        ia, ib, ic, id_ = vid(a), vid(b), vid(c), vid(d)
+        tris.append((ia, ib, ic))
+        tris.append((ia, ic, id_))
+
+    fz = floor_z(xs)
+    for i in range(len(xs) - 1):
+        xa, xb, za, zb = xs[i], xs[i + 1], fz[i], fz[i + 1]
+        for j in range(len(ys) - 1):
+            ya, yb = ys[j], ys[j + 1]
+            quad((xa, ya, za), (xb, ya, zb), (xb, yb, zb), (xa, yb, za))  # floor, normal up
+            ha, hb = za + height, zb + height
+            quad((xa, ya, ha), (xa, yb, ha), (xb, yb, hb), (xb, ya, hb))  # roof, normal down
+        for k in range(len(fs) - 1):
+            fa, fb = fs[k], fs[k + 1]
+            # wall y = -hw, normal +y; wall y = +hw, normal -y
+            quad(
+                (xa, -hw, za + fa * height),
+                (xa, -hw, za + fb * height),
+                (xb, -hw, zb + fb * height),
+                (xb, -hw, zb + fa * height),
+            )
+            quad(
+                (xa, hw, za + fa * height),
+                (xb, hw, zb + fa * height),
+                (xb, hw, zb + fb * height),
+                (xa, hw, za + fb * height),
+            )
+    for j in range(len(ys) - 1):
+        ya, yb = ys[j], ys[j + 1]
+        for k in range(len(fs) - 1):
+            za, zb = fs[k] * height, fs[k + 1] * height
+            quad((0.0, ya, za), (0.0, yb, za), (0.0, yb, zb), (0.0, ya, zb))  # x = 0, normal +x
+            quad(  # x = x_end, normal -x
+                (x_end, ya, rise + za),
+                (x_end, ya, rise + zb),
+                (x_end, yb, rise + zb),
+                (x_end, yb, rise + za),
+            )
+    v = np.array(list(verts), dtype=np.float64)
+    t = np.array(tris, dtype=np.int32)
+    start = (2.0, 0.0, 0.0)
+    route = (_ahead(start), (31.0, 0.0), (start[0], start[1]))
+    dims = {
+        "drift_width": width,
+        "drift_height": height,
+        "lower_floor_z": 0.0,
+        "upper_floor_z": rise,
+        "ramp_rise": rise,
+        "ramp_angle_deg": RAMP_ANGLE_DEG,
+        "lower_length": lower_len,
+        "ramp_x0": x0,
+        "ramp_x1": x1,
+        "ramp_length": ramp_len,
+        "ramp_slope_length": float(np.hypot(ramp_len, rise)),
+        "upper_length": upper_len,
+        "total_length": x_end,
+        "start_floor_z": 0.0,
+        "route_length": _route_length(start, route),
+    }
+    desc = (
+        "A straight 4.0 m wide drift on two levels joined by an 8 deg ramp: the lower level "
+        f"(floor z = 0) for x in [0, {x0:.1f}], the ramp rising 2.0 m over {ramp_len:.2f} m "
+        f"(x {x0:.1f}..{x1:.2f}, floor z = (x - {x0:.0f}) tan 8 deg), the upper level (floor "
+        f"z = 2.0) for x in [{x1:.2f}, {x_end:.2f}]; walls y = +-2.0, flat roof 3.0 m above the "
+        "floor everywhere, end walls at both ends. The robot starts on the lower level at "
+        f"(2, 0) facing +x; the {dims['route_length']:.1f} m route drives up to (31, 0) on the "
+        "upper level and back."
+    )
+    return BuiltinWorld("ramp", v, t, start, route, dims, desc)

@@ -1,0 +1,50 @@
+"""Per-plane RMS of a cloud against a true mesh (eval/map_metrics.py), for the standing rig's
+"every wall within 1 cm" (docs/foreign-bags.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from muqi_graph.eval.map_metrics import MeshScene, evaluate_map, plane_rms, triangle_planes
+
+
+def _box(lx: float, ly: float, lz: float) -> tuple[np.ndarray, np.ndarray]:
+    """A closed box [0, lx] x [0, ly] x [0, lz]: 8 vertices, 12 triangles."""
+    v = np.array([[x, y, z] for x in (0, lx) for y in (0, ly) for z in (0, lz)], dtype=float)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    tri = [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]
+    return v, np.asarray(tri)
+
+
+def test_a_box_has_six_planes() -> None:
+    label, normals, offsets = triangle_planes(*_box(5.0, 4.0, 2.5))
+    assert len(normals) == 6 and sorted(np.bincount(label).tolist()) == [2] * 6
+    assert np.allclose(np.sort(np.abs(offsets)), [0, 0, 0, 2.5, 4.0, 5.0])
+
+
+def test_each_wall_gets_its_own_rms() -> None:
+    rng = np.random.default_rng(0)
+    v, tri = _box(5.0, 4.0, 2.5)
+    scene = MeshScene(v, tri)
+    n = 2000
+    y, z = rng.uniform(0.5, 3.5, n), rng.uniform(0.5, 2.0, n)
+    x, z2 = rng.uniform(0.5, 4.5, n), rng.uniform(0.5, 2.0, n)
+    west = np.c_[rng.normal(0.0, 0.003, n), y, z]  # x = 0, 3 mm
+    east = np.c_[5.0 + rng.normal(0.0, 0.02, n), y, z]  # x = 5, 2 cm
+    south = np.c_[x, rng.normal(0.0, 0.005, n), z2]  # y = 0, 5 mm
+    floor = np.c_[x, y, rng.normal(0.0, 0.001, n)]
+    pts = np.concatenate([west, east, south, floor])
+    planes = plane_rms(pts, scene, min_points=500)
+    assert len(planes) == 4
+    by = {
+        (p["kind"], round(abs(p["offset_m"]), 1), int(np.argmax(np.abs(p["normal"])))): p
+        for p in planes
+    }
+    assert abs(by[("wall", 0.0, 0)]["rms_m"] - 0.003) < 0.0005
+    assert abs(by[("wall", 5.0, 0)]["rms_m"] - 0.02) < 0.002
+    assert abs(by[("wall", 0.0, 1)]["rms_m"] - 0.005) < 0.0007
+    assert by[("floor", 0.0, 2)]["points"] == n
+    fig = evaluate_map(pts, scene, samples=2000).figures
+    assert abs(fig["worst_wall_rms_m"] - 0.02) < 0.002
+    # too few points on a plane: not reported
+    assert plane_rms(west[:100], scene, min_points=500) == []
