@@ -30,6 +30,12 @@ from muqi_graph.geometry import invert, quats_from_matrices, se3_exp, se3_log
 
 MIN_POINTS = 100
 """A sweep with fewer valid points is not registered: its poses are the prediction."""
+LIDAR_GYRO = True
+"""Without an IMU, the heading from the lidar's slices (backend/lidar_gyro.py) stands in for the
+gyro's rotation."""
+LIDAR_GYRO_RATE_SIGMA_DEG = 0.5
+"""deg per knot: how fast the lidar gyro's rotation may need correcting (the IMU's:
+``cfg.gyro_rate_sigma_deg``); its yaw is interpolated over the nod's blind ends."""
 
 
 def voxel_keep(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -193,6 +199,15 @@ def _sweep_input(sweep: Sweep, cfg: LidarMotionConfig) -> tuple[np.ndarray, np.n
     return pts[sel], np.clip((t[sel] - sweep.t_start) / span, 0.0, 1.0)
 
 
+def _rotated(
+    points: np.ndarray, s: np.ndarray, sweep: Sweep, rotation: PoseStream
+) -> tuple[np.ndarray, np.ndarray]:
+    """A standing sweep's input (:func:`_sweep_input`) turned by ``rotation`` at each beam's
+    time: the placeholder the gyro would have given."""
+    R, _ = interpolate_poses(rotation, sweep.t_start + s * (sweep.t_end - sweep.t_start))
+    return np.einsum("nij,nj->ni", R, points), s
+
+
 def _knot_count(sweep: Sweep, cfg: LidarMotionConfig) -> int:
     """Segments of a sweep: one per ``cfg.knot_s`` of its duration, at least one."""
     return max(1, int(round((sweep.t_end - sweep.t_start) / cfg.knot_s)))
@@ -260,6 +275,15 @@ def lidar_motion_stream(
         ``T_start_base`` at the knots ((M,) times, s), or with ``rotation`` at its times (thinned
         to ``cfg.output_step_s``); base_link at the first beam is the origin.
     """
+    inputs = [_sweep_input(sw, cfg) for sw in standing]
+    if rotation is None and LIDAR_GYRO:
+        from muqi_graph.backend.lidar_gyro import lidar_heading
+
+        heading = lidar_heading(standing)
+        if heading.sighted.sum() >= 2:
+            rotation = heading.rotation(frame)
+            inputs = [_rotated(pts, s, sw, rotation) for (pts, s), sw in zip(inputs, standing)]
+            cfg = cfg.model_copy(update={"gyro_rate_sigma_deg": LIDAR_GYRO_RATE_SIGMA_DEG})
     if rotation is not None:
         cfg = cfg.model_copy(
             update={
@@ -268,7 +292,6 @@ def lidar_motion_stream(
                 "rotation_rate_sigma_deg": cfg.gyro_rate_sigma_deg,
             }
         )
-    inputs = [_sweep_input(sw, cfg) for sw in standing]
     n = len(standing)
     # a warm-up over the first sweeps gives the speed the first sweep is placed with: taken as
     # standing, a sweep the base drove through smears the map that the next ones register to
