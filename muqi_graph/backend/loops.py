@@ -22,11 +22,17 @@ if all of these hold (the first failure is the reason):
 5. a ground robot's loop is level: roll and pitch of ``T_ij`` <= ``MAX_TILT_DEG``;
 6. not degenerate (``cfg.degenerate_axis``), judged on the translation constraint per
    correspondence after marginalising rotation
-   (:func:`~muqi_graph.backend.constraint.marginal_eigen`): ``"loosen"`` (default) refuses two
-   directions below ``cfg.weak_constraint`` and accepts one, remapped to the initial guess along
-   it (:func:`remap_along`) with ``WEAK_AXIS_SIGMA`` more covariance there; ``"refuse"`` refuses
-   below ``MIN_TRANSLATION_CONSTRAINT``. Both refuse a rotation constraint (m^2) below
-   ``MIN_ROTATION_CONSTRAINT``.
+   (:func:`~muqi_graph.backend.constraint.marginal_eigen`): ``"loosen"`` (default) accepts up to
+   ``cfg.max_weak_directions`` directions below ``cfg.weak_constraint``, each remapped to the
+   initial guess along it (:func:`remap_along`) with ``WEAK_AXIS_SIGMA`` more covariance there,
+   and refuses more; ``"refuse"`` refuses below ``MIN_TRANSLATION_CONSTRAINT``. Both refuse a
+   rotation constraint (m^2) below ``MIN_ROTATION_CONSTRAINT``.
+
+   Two weak directions are what a wide, low cave gives: floor and ceiling take most of the
+   correspondences (the per-correspondence eigenvalues sum to at most 1), so both horizontal
+   directions fall below ``cfg.weak_constraint`` even where rock walls fix them (loops within
+   1-9 cm of the truth at 0.05-0.11 on a SubT cave). Loosened in both, such a loop still holds
+   z, roll, pitch and, above all, the heading: the map's heading as placed.
 
 Then (:func:`judge_loops`): the consistency gate against the trajectory estimate and the pairwise
 consistency of the accepted loops (:mod:`~muqi_graph.backend.loop_consistency`), which catches
@@ -383,17 +389,19 @@ def loop_information(
     """(6, 6) information of a loop, (t, r) order (module docstring), from its per-correspondence
     normal matrix ``Hn``, its number of inliers and their point-to-plane RMSE (m).
 
-    ``weak_axis`` (3,): a translation direction (sweep j's frame) the registration does not
-    constrain; the covariance gets ``WEAK_AXIS_SIGMA**2`` more along it, so the loop says nothing
-    there (not zero information: GTSAM's Gaussian model needs a positive definite matrix)."""
+    ``weak_axis`` (3,) or (k, 3): translation directions (unit, sweep j's frame) the
+    registration does not constrain; the covariance gets ``WEAK_AXIS_SIGMA**2`` more along each,
+    so the loop says nothing there (not zero information: GTSAM's Gaussian model needs a
+    positive definite matrix)."""
     sigma2 = max(rmse**2 if np.isfinite(rmse) else 0.0, RESIDUAL_SIGMA_FLOOR**2)
     info_raw = Hn * max(inliers, 1) / sigma2
     floor = np.diag([SIGMA_FLOOR_T**2] * 3 + [np.radians(SIGMA_FLOOR_R_DEG) ** 2] * 3)
     try:
         cov = np.linalg.inv(info_raw + 1e-9 * np.eye(6)) + floor
         if weak_axis is not None:
-            v = np.concatenate([weak_axis, np.zeros(3)])
-            cov = cov + WEAK_AXIS_SIGMA**2 * np.outer(v, v)
+            for a in np.asarray(weak_axis, dtype=float).reshape(-1, 3):
+                v = np.concatenate([a, np.zeros(3)])
+                cov = cov + WEAK_AXIS_SIGMA**2 * np.outer(v, v)
         info = np.linalg.inv(cov)
     except np.linalg.LinAlgError:
         info = np.zeros((6, 6))
@@ -424,13 +432,17 @@ def decide(res: LoopResult, cfg: LoopConfig) -> LoopResult:
     inliers = int(res.details.get("inliers", 0))
     if inliers >= 6:
         wt, vt, wr, _ = marginal_eigen(res.hessian)
-        lam_t, lam_t2, axis_t, lam_r = float(wt[0]), float(wt[1]), vt[:, 0], float(wr[0])
     else:
-        lam_t, lam_t2, axis_t, lam_r = 0.0, 0.0, np.array([1.0, 0.0, 0.0]), 0.0
-    weak = None
-    if cfg.degenerate_axis == "loosen" and lam_t < cfg.weak_constraint <= lam_t2:
-        weak = axis_t
-        T = remap_along(T, cand.initial_guess, axis_t)
+        wt, vt, wr = np.zeros(3), np.eye(3), np.zeros(3)
+    lam3 = np.asarray(wt, dtype=float)
+    lam_t, lam_t2, axis_t, lam_r = float(wt[0]), float(wt[1]), vt[:, 0], float(wr[0])
+    weak = np.zeros((0, 3))
+    if cfg.degenerate_axis == "loosen":
+        n_weak = int(np.sum(lam3 < cfg.weak_constraint))
+        if 1 <= n_weak <= cfg.max_weak_directions:
+            weak = vt[:, :n_weak].T
+            for axis in weak:  # orthogonal axes: each remapping keeps the others' components
+                T = remap_along(T, cand.initial_guess, axis)
     corr = invert(cand.initial_guess) @ T
     correction = float(np.linalg.norm(corr[:3, 3]))
     tilt = _relative_tilt_deg(T)
@@ -453,15 +465,19 @@ def decide(res: LoopResult, cfg: LoopConfig) -> LoopResult:
             f"degenerate: translation along {axis_txt} "
             f"constraint {lam_t:.3f} < {MIN_TRANSLATION_CONSTRAINT}"
         )
-    elif cfg.degenerate_axis == "loosen" and lam_t2 < cfg.weak_constraint:
+    elif cfg.degenerate_axis == "loosen" and lam3[cfg.max_weak_directions] < cfg.weak_constraint:
+        k = cfg.max_weak_directions + 1
         reason = (
-            f"degenerate: two translation directions constraint {lam_t:.3f}, {lam_t2:.3f} "
-            f"< {cfg.weak_constraint}"
+            f"degenerate: {k} translation directions constraint "
+            + ", ".join(f"{v:.3f}" for v in lam3[:k])
+            + f" < {cfg.weak_constraint}"
         )
     elif lam_r < MIN_ROTATION_CONSTRAINT:
         reason = f"degenerate: rotation constraint {lam_r:.3f} m^2 < {MIN_ROTATION_CONSTRAINT}"
     res.accepted, res.reason, res.T_ij = reason == "ok", reason, T
-    res.information = loop_information(res.hessian, inliers, res.inlier_rmse, weak)
+    res.information = loop_information(
+        res.hessian, inliers, res.inlier_rmse, weak if len(weak) else None
+    )
     res.details.update(
         {
             "correction_m": correction,
@@ -469,7 +485,8 @@ def decide(res: LoopResult, cfg: LoopConfig) -> LoopResult:
             "translation_constraint": lam_t,
             "translation_constraint_2": lam_t2,
             "rotation_constraint": lam_r,
-            "weak_axis": 0.0 if weak is None else 1.0,
+            "translation_constraint_3": float(lam3[2]),
+            "weak_axis": float(len(weak)),  # how many directions were loosened (0, 1, 2)
         }
     )
     return res
@@ -608,3 +625,40 @@ def judge_loops(
 def rotation_angle_deg(T: np.ndarray) -> float:
     """Angle of the rotation part of a (4, 4) transform, deg."""
     return float(np.degrees(Rotation.from_matrix(np.asarray(T)[:3, :3]).magnitude()))
+
+
+#: the check a refusal's ``reason`` comes from, by the reason's first words (:func:`decide`,
+#: :func:`_check_consistency`, :func:`judge_loops`, ``loop_consistency.reject_inconsistent``)
+REJECTION_KINDS = (
+    ("fitness", "fitness"),
+    ("rmse", "rmse"),
+    ("overlap", "overlap"),
+    ("correction", "correction"),
+    ("tilt", "tilt"),
+    ("degenerate: registration diverged", "diverged"),
+    ("degenerate: rotation", "degenerate rotation"),
+    ("degenerate", "degenerate translation"),
+    ("inconsistent with the trajectory estimate", "inconsistent with the estimate"),
+    ("pairwise inconsistent", "pairwise inconsistent"),
+    ("sweep", "degraded segment"),
+)
+
+
+def rejection_kind(reason: str) -> str:
+    """The check (a short key of :data:`REJECTION_KINDS`) that refused a loop with ``reason``;
+    "other" for a reason none of them writes."""
+    for prefix, kind in REJECTION_KINDS:
+        if reason.startswith(prefix):
+            return kind
+    return "other"
+
+
+def rejection_counts(results: list[LoopResult]) -> dict[str, int]:
+    """How many refused loops each check refused (:func:`rejection_kind`), most first; the
+    accepted ones are not counted."""
+    counts: dict[str, int] = {}
+    for r in results:
+        if not r.accepted:
+            kind = rejection_kind(r.reason)
+            counts[kind] = counts.get(kind, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))

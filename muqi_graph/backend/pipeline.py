@@ -156,11 +156,22 @@ def build_graph(
     return PoseGraph("SE3", poses, edges, {0})
 
 
-def solve_graph(graph: PoseGraph, cfg: GraphConfig, **extra: Any) -> Any:
+def solve_graph(graph: PoseGraph, cfg: GraphConfig, attitude: Any = None, **extra: Any) -> Any:
     """``graph.optimize_graph`` with the kernel, iterations and ground prior of ``cfg``; ``extra``:
-    its other keyword arguments (e.g. survey control's position priors, ``backend/control.py``)."""
+    its other keyword arguments (e.g. survey control's position priors, ``backend/control.py``).
+
+    ``attitude`` (``floor_prior.AttitudePriors``, one per vertex): the per-sweep roll/pitch
+    priors in place of ``cfg.ground_prior_sigma_deg`` on every pose."""
     from muqi_graph.solver.pose_graph import optimize_graph
 
+    if attitude is not None:
+        return optimize_graph(
+            graph,
+            robust_kernel=cfg.robust_kernel,
+            max_iterations=cfg.max_iterations,
+            attitude_priors=attitude.priors(),
+            **extra,
+        )
     return optimize_graph(
         graph,
         robust_kernel=cfg.robust_kernel,
@@ -170,6 +181,25 @@ def solve_graph(graph: PoseGraph, cfg: GraphConfig, **extra: Any) -> Any:
         else float(np.deg2rad(cfg.ground_prior_sigma_deg)),
         **extra,
     )
+
+
+def mission_attitude_priors(
+    mission: MissionData, sweeps: list[Sweep], poses: list[np.ndarray], cfg: GraphConfig
+) -> Any:
+    """The per-sweep roll/pitch priors (``floor_prior.AttitudePriors``) of a mission: gravity
+    where its IMU has an accelerometer, else from each sweep's floor (``backend/floor_prior.py``);
+    ``poses``: the trajectory estimate (4, 4) ``T_odom_base`` of each sweep."""
+    from muqi_graph.backend.floor_prior import attitude_priors, gravity_up, has_accelerometer
+
+    gravity = None
+    accel = getattr(mission.imu, "accel", None)  # (M, 3) m/s^2, where ingest reads it
+    if mission.imu is not None and has_accelerometer(accel):
+        t_ref = np.array([s.t_ref for s in sweeps])
+        half = 0.5 * float(np.median([s.t_end - s.t_start for s in sweeps]))
+        gravity = gravity_up(t_ref, mission.imu.t, np.asarray(accel), half)
+    need_points = gravity is None and cfg.ground_prior == "floor"
+    points = [s.points if need_points else np.zeros((0, 3)) for s in sweeps]
+    return attitude_priors(points, [np.asarray(T)[:3, :3] for T in poses], cfg, gravity)
 
 
 def loop_edges(loops: list[Any]) -> list[Edge]:
@@ -421,7 +451,10 @@ def finish_mission(
             loops = judge_loops(registrations, kiss_odom, config.loops, step_cov, doubtful)
     t = _stage(timings, "loops", t, memory)
     graph = replace(odometry_graph, edges=odometry_graph.edges + loop_edges(loops))
-    result = solve_graph(graph, g)
+    attitude = mission_attitude_priors(
+        mission, sweeps, [odometry_graph.poses[k] for k in range(len(sweeps))], g
+    )
+    result = solve_graph(graph, g, attitude)
     optimized = [result.poses[k] for k in range(len(sweeps))]
     frame, control_report = "odom", {}
     if control is not None:
@@ -454,7 +487,8 @@ def finish_mission(
             "graph_loosened": {
                 "wheel_pairs": sorted(distrust[0]),
                 "kiss_pairs": sorted(distrust[1]),
-            }
+            },
+            "ground_prior": attitude.summary(g),
         },
         frame,
         control_report,

@@ -210,12 +210,21 @@ class LoopConfig(Section):
         description="a loop with one weakly constrained translation direction: loosen = accept it "
         "with no information along it (backend/loops.py); refuse = refuse it",
     )
+    max_weak_directions: int = Field(
+        2,
+        ge=1,
+        le=2,
+        description="degenerate_axis loosen: at most this many weak translation directions are "
+        "loosened, more refused (2: a wide, low cave's floor and ceiling leave both horizontal "
+        "directions weak per correspondence; 1: the earlier rule)",
+    )
     # = constraint.WELL_CONSTRAINED
     weak_constraint: float = Field(
         0.12,
         gt=0,
         description="translation directions whose per-correspondence constraint "
-        "(marginal eigenvalue, at most 1) is below this are weak; two weak directions: refused",
+        "(marginal eigenvalue, at most 1) is below this are weak; more than max_weak_directions: "
+        "refused",
     )
     pairwise_consistency: bool = Field(
         True,
@@ -265,7 +274,27 @@ class GraphConfig(Section):
     )
     robust_kernel: Literal["none", "huber", "cauchy"] = "cauchy"
     ground_prior_sigma_deg: float | None = Field(
-        1.0, gt=0, description="roll/pitch prior of a ground robot; None = off"
+        1.0, gt=0, description="roll/pitch prior of a ground robot on a level floor; None = off"
+    )
+    ground_prior: Literal["floor", "constant"] = Field(
+        "floor",
+        description="floor: each sweep's prior only as strong as the floor under the robot "
+        "allows (widened on a slope or rough ground, none without a floor; "
+        "backend/floor_prior.py); constant: ground_prior_sigma_deg on every sweep",
+    )
+    floor_level_tolerance_deg: float = Field(
+        2.0,
+        gt=0,
+        description="a floor tilted less than this (against the base and in the odometry "
+        "frame) is level, deg",
+    )
+    floor_rough_tolerance_m: float = Field(
+        0.02, gt=0, description="a floor whose plane fits within this RMS is planar, m"
+    )
+    gravity_sigma_deg: float = Field(
+        0.5,
+        gt=0,
+        description="roll/pitch prior from an IMU's accelerometer (where the bag has one), deg",
     )
     max_iterations: int = Field(100, ge=1)
     control_sigma_m: float = Field(

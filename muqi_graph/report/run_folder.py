@@ -4,7 +4,8 @@ Contents: ``config.yaml`` (resolved), ``trajectory_tum.txt`` (one pose per scan,
 odom frame, or the grid of survey control: ``metrics.json`` "frame"), ``sweeps_tum.txt``
 (optimised sweep poses), ``poses_kitti.txt`` (optimised sweep poses, KITTI), ``graph.g2o`` (the
 pose graph with optimised vertices), ``loops.csv`` (every candidate with its verdict),
-``metrics.json`` (counts, timings, accuracy where ground truth exists).
+``metrics.json`` (counts, timings, accuracy where ground truth exists; ``loops_rejected``: the
+refused loop candidates counted by the check that refused them).
 """
 
 from __future__ import annotations
@@ -114,7 +115,11 @@ def write_run(
                         int(loop.details.get("weak_axis", 0.0)),
                     ]
                 )
+        from muqi_graph.backend.loops import rejection_counts  # open3d: only when writing a run
+
         metrics = backend_metrics(result, truths)
+        # the refused candidates by the check that refused them (backend/loops.py)
+        metrics["loops_rejected"] = rejection_counts(result.loops)
         metrics["frame"] = result.frame
         if result.control:
             metrics["control"] = result.control

@@ -183,6 +183,7 @@ def optimize_graph(
     ground_prior_sigma_rad: float | None = None,
     position_priors: list[tuple[int, np.ndarray, np.ndarray]] | None = None,
     position_prior_sigma: float = 0.01,
+    attitude_priors: list[tuple[int, np.ndarray, float]] | None = None,
 ) -> OptimizeResult:
     """Optimise ``graph`` with Levenberg-Marquardt, starting from ``graph.poses``.
 
@@ -197,6 +198,12 @@ def optimize_graph(
     every pose a GTSAM ``AttitudeFactorPose3`` that keeps the body +Z axis along world +Z with that
     sigma (rad) on each of the two tilt directions, i.e. roll and pitch near 0, while yaw, x, y and
     z stay free. It needs no mean pose, so it does not depend on the initial estimate.
+
+    ``attitude_priors`` (SE(3) only): (vertex id, direction (3,) in the vertex's body frame,
+    sigma rad), each a GTSAM ``AttitudeFactorPose3`` that holds that body direction along world
+    +Z with the sigma on each of the two tilt directions: a per-pose roll/pitch prior (the body's
+    +Z for a level floor, the accelerometer's up for gravity; ``backend/floor_prior.py``). Given
+    with ``ground_prior_sigma_rad``, both apply.
 
     ``position_priors`` (SE(3) only): (vertex id, position (3,) m, lever arm (3,) m in the
     vertex's body frame), each a GTSAM ``GPSFactorArm``: the point ``T_vertex * arm`` is at the
@@ -267,6 +274,19 @@ def optimize_graph(
         tilt = gtsam.noiseModel.Isotropic.Sigma(2, float(ground_prior_sigma_rad))
         for vid in graph.poses:
             fg.add(gtsam.AttitudeFactorPose3(int(vid), up, tilt, up))
+
+    if attitude_priors and kind == "SE3":
+        nav_up = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
+        for vid, body_up, sigma in attitude_priors:
+            if vid not in graph.poses:
+                raise ValueError(f"attitude prior on vertex {vid}, which has no pose")
+            if np.shape(body_up) != (3,) or not sigma > 0:
+                raise ValueError(
+                    f"attitude prior on vertex {vid}: direction must be (3,), sigma positive"
+                )
+            model_up = gtsam.noiseModel.Isotropic.Sigma(2, float(sigma))
+            b = gtsam.Unit3(np.asarray(body_up, dtype=float))
+            fg.add(gtsam.AttitudeFactorPose3(int(vid), nav_up, model_up, b))
 
     initial = _values(kind, graph.poses)
     params = gtsam.LevenbergMarquardtParams()
