@@ -65,15 +65,16 @@ def config_dump(obj: _Context) -> None:
 # -- worlds -----------------------------------------------------------------------------------
 @cli.group()
 def world() -> None:
-    """Built-in worlds: list them, export their ground-truth meshes."""
+    """Built-in worlds (the ramp's floor is not flat): list them, export their ground-truth
+    meshes."""
 
 
 @world.command("list")
 def world_list() -> None:
     """List the built-in worlds with their sizes."""
-    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, build_world
+    from muqi_graph.sim.worlds import WORLD_NAMES, build_world
 
-    for name in BUILTIN_WORLD_NAMES:
+    for name in WORLD_NAMES:
         w = build_world(name)
         lo, hi = w.vertices.min(axis=0), w.vertices.max(axis=0)
         size = " x ".join(f"{v:.2f}" for v in hi - lo)
@@ -393,6 +394,11 @@ def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
         f"loop closures     {metrics['loops_accepted']} accepted of {metrics['loop_candidates']} "
         "candidates"
     )
+    if metrics.get("loops_rejected"):
+        click.echo(
+            "loops refused     "
+            + ", ".join(f"{n} x {why}" for why, n in metrics["loops_rejected"].items())
+        )
     click.echo(
         f"graph error       {metrics['graph_error_initial']:.3g} -> "
         f"{metrics['graph_error_final']:.3g}"

@@ -65,8 +65,13 @@ def adjust_to_control(
     mission: MissionData,
     stations: ControlStations,
     cfg: GraphConfig,
+    attitude: Any = None,
 ) -> ControlAdjustment:
     """Re-solve the sweep graph ``graph`` (solution ``solved``, odom frame) with the stations.
+
+    ``attitude``: the per-sweep roll/pitch priors of the solution without control
+    (``floor_prior.AttitudePriors``; the grid is level, so they hold there too); None: the
+    constant ground prior of ``cfg``.
 
     Raises:
         InputError: a station outside the mission's time, the rigid fit's refusals (too few
@@ -103,6 +108,7 @@ def adjust_to_control(
     res = solve_graph(
         PoseGraph("SE3", poses, list(graph.edges), set()),
         cfg,
+        attitude,
         position_priors=arm_priors,
         position_prior_sigma=cfg.control_sigma_m,
     )

@@ -60,11 +60,14 @@ class PoseStream:
 
 @dataclass
 class ImuStream:
-    """An IMU's rates: ``t`` (M,) s, ``gyro`` (M, 3) rad/s about base_link's axes; ``topic``."""
+    """An IMU's rates: ``t`` (M,) s, ``gyro`` (M, 3) rad/s about base_link's axes; ``topic``;
+    ``accel`` (M, 3) m/s^2 its linear accelerations (specific force; all zero where the IMU
+    does not measure them, REP-145's "not provided", as the Kobuki's yaw gyro)."""
 
     t: np.ndarray
     gyro: np.ndarray
     topic: str
+    accel: np.ndarray | None = None
 
     def rotation(self) -> PoseStream:
         """The gyro's rates integrated (first order on SO(3)) from the identity at ``t[0]``:
@@ -190,6 +193,7 @@ def read_mission(
     gt_t = _Rows(np.int64)
     imu_t = _Rows(np.int64)
     imu_w = _Rows(np.float64)
+    imu_a = _Rows(np.float64)
     gt_p = _Rows(np.float64)
     static: dict[tuple[str, str], np.ndarray] = {}
     events: list[dict[str, Any]] = []
@@ -303,13 +307,15 @@ def read_mission(
                             odom_p.append((p.x, p.y, p.z, r.x, r.y, r.z, r.w))
                 elif topic == imu_topic:
                     if fast:
-                        stamp, _f, _q, rate, _acc = cdr.decode_imu(raw)
+                        stamp, _f, _q, rate, acc = cdr.decode_imu(raw)
                     else:
                         m = reader.deserialize(raw, conn.msgtype)
-                        w = m.angular_velocity
+                        w, a = m.angular_velocity, m.linear_acceleration
                         stamp, rate = rm.stamp_ns(m.header.stamp), (w.x, w.y, w.z)
+                        acc = (a.x, a.y, a.z)
                     imu_t.append(stamp)
                     imu_w.append(rate)
+                    imu_a.append(acc)
                 elif topic == "/muqi/events":
                     try:
                         events.append(json.loads(reader.deserialize(raw, conn.msgtype).data))
@@ -382,12 +388,19 @@ def read_mission(
     imu = None
     if imu_topic is not None and len(imu_t) > 1:
         it, iw = imu_t.array(), imu_w.array().reshape(-1, 3)
+        ia = imu_a.array().reshape(-1, 3)
         order = np.argsort(it, kind="stable")
-        it, iw = it[order], iw[order]
+        it, iw, ia = it[order], iw[order], ia[order]
         keep = np.concatenate([[True], np.diff(it) > 0]) & np.all(np.isfinite(iw), axis=1)
         if (~keep).any():
             skipped["imu: duplicate, unsorted or non-finite"] = int((~keep).sum())
-        imu = ImuStream((it[keep] - t0) / 1e9, iw[keep], imu_topic)
+        acc = ia[keep]
+        imu = ImuStream(
+            (it[keep] - t0) / 1e9,
+            iw[keep],
+            imu_topic,
+            np.where(np.isfinite(acc), acc, 0.0),
+        )
     return MissionData(
         path,
         t0,

@@ -460,7 +460,7 @@ def finish_mission(
     if control is not None:
         from muqi_graph.backend.control import adjust_to_control
 
-        adjusted = adjust_to_control(graph, optimized, sweeps, mission, control, g)
+        adjusted = adjust_to_control(graph, optimized, sweeps, mission, control, g, attitude)
         optimized, frame, control_report = adjusted.poses, "grid", adjusted.report(control)
     t = _stage(timings, "graph", t, memory)
     timings["graph"] += t_odometry_graph
