@@ -1,12 +1,14 @@
 """Bench: ``muqi slam2d`` on the real 2D logs (Intel and ACES bags, the MIT CSAIL log), over seeds.
 
     .venv/bin/python -m bench.slam2d_real [--logs intel,aces,mit-csail] [--seeds 0,1,2,3]
-                                          [--pf JSON] [--threads N] [--jobs N]
+                                          [--pf JSON] [--backends pf,graph] [--threads N]
+                                          [--jobs N]
 
 Each log is read as ``muqi slam2d LOG`` reads it (a bag: LaserScan ``/scan``, Odometry ``/odom``,
-the mounting from ``/tf_static``), mapped by the particle filter with the default configuration (``--pf`` overrides
-PFConfig fields; such a variant writes ``slam2d_real_variant.json``), then by the graph pass on
-its trajectory (``muqi slam2d --backend graph``), each scored with the
+the mounting from ``/tf_static``), mapped by the particle filter with the default configuration
+(``--pf`` overrides PFConfig fields; such a variant writes ``slam2d_real_variant.json``), then by
+the graph pass on its trajectory (``muqi slam2d --backend graph``; ``--backends pf``: the filter
+only, written with ``_pf`` added to the name), each scored with the
 benchmark's relations (Kuemmerle et al. 2009: translational mean +- std, m; rotational, deg;
 CSAIL's relations are held back, so it has times only). Prints one row per log, seed and back
 end, then per log and back end the spread over the seeds (median, worst) and the published figure
@@ -55,9 +57,12 @@ def _score(log, poses: np.ndarray, relations) -> dict:
     }
 
 
-def run_one(name: str, seed: int, over: dict) -> list[dict]:
-    """Map one log with one seed: the particle filter, then the graph pass on its trajectory;
-    a row per back end with its relation errors (None without relations) and times."""
+def run_one(
+    name: str, seed: int, over: dict, backends: tuple[str, ...] = ("pf", "graph")
+) -> list[dict]:
+    """Map one log with one seed: the particle filter, then (``"graph"`` in ``backends``) the graph
+    pass on its trajectory; a row per back end with its relation errors (None without relations),
+    times and the filter's health."""
     from muqi_graph.frontend.pf.filter import ParticleFilter
     from muqi_graph.frontend.pf.run import graph_pass, read_log
     from muqi_graph.frontend.pf.settings import PFConfig
@@ -72,20 +77,28 @@ def run_one(name: str, seed: int, over: dict) -> list[dict]:
     t0 = time.perf_counter()
     pf = ParticleFilter(cfg, log.scans).run()
     pf_wall, pf_cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    common = {"log": name, "seed": seed, "duration_s": log.duration, "scans": len(log.scans)}
+    pf_row = {
+        **common,
+        "backend": "pf",
+        **_score(log, pf.poses, relations),
+        "wall_s": pf_wall,
+        "cpu_s": pf_cpu,
+        "updates": len(pf.update_scans),
+        "resamplings": pf.stats["resamplings"],
+        "neff_min": pf.stats["neff_min"],
+        "matched_fraction_mean": pf.stats["matched_fraction_mean"],
+        "update_ms_median": pf.stats["update_ms_median"],
+        "update_ms_p95": pf.stats["update_ms_p95"],
+    }
+    if "graph" not in backends:
+        return [pf_row]
     cpu0 = time.process_time()
     t0 = time.perf_counter()
     graph = graph_pass(log, pf, cfg)
     g_wall, g_cpu = time.perf_counter() - t0, time.process_time() - cpu0
-    common = {"log": name, "seed": seed, "duration_s": log.duration, "scans": len(log.scans)}
     return [
-        {
-            **common,
-            "backend": "pf",
-            **_score(log, pf.poses, relations),
-            "wall_s": pf_wall,
-            "cpu_s": pf_cpu,
-            "updates": len(pf.update_scans),
-        },
+        pf_row,
         {
             **common,
             "backend": "graph",
@@ -106,6 +119,9 @@ def main() -> None:
     )
     ap.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds")
     ap.add_argument("--pf", default="{}", help="PFConfig overrides, JSON (default: none)")
+    ap.add_argument(
+        "--backends", default="pf,graph", help="comma-separated: pf, graph (graph runs on pf's)"
+    )
     ap.add_argument("--threads", type=int, default=1, help="numba threads (default 1)")
     ap.add_argument("--jobs", type=int, default=1, help="logs and seeds run at once (default 1)")
     args = ap.parse_args()
@@ -119,11 +135,14 @@ def main() -> None:
     missing = [n for n in logs if not LOGS[n].exists()]
     if missing:
         raise SystemExit(f"slam2d_real: {LOGS[missing[0]]}: not found")
+    backends = tuple(b for b in args.backends.split(",") if b)
+    if not backends or any(b not in ("pf", "graph") for b in backends):
+        raise SystemExit(f"slam2d_real: --backends: {args.backends!r}: pf and/or graph")
     tasks = [(name, seed) for name in logs for seed in seeds]
     print(f"{'log':9} {'seed':>4} {'back end':8} {'trans m':>16} {'rot deg':>8} {'cpu s':>7}")
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = [pool.submit(run_one, name, seed, over) for name, seed in tasks]
+        futures = [pool.submit(run_one, name, seed, over, backends) for name, seed in tasks]
         for fut in futures:
             for r in fut.result():
                 rows.append(r)
@@ -138,7 +157,7 @@ def main() -> None:
                 )
     spread: dict[str, dict] = {}
     for name in logs:
-        for backend in ("pf", "graph"):
+        for backend in backends:
             mine = [r for r in rows if r["log"] == name and r["backend"] == backend]
             x_real = min(r["duration_s"] / r["cpu_s"] for r in mine)
             means = [r["trans_mean_m"] for r in mine if r["trans_mean_m"] is not None]
@@ -160,7 +179,8 @@ def main() -> None:
                 entry["published_m"] = ref
             spread[f"{name}/{backend}"] = entry
             print(line)
-    name = "slam2d_real_variant" if over else "slam2d_real"
+    # the filter alone does not replace the full results (both back ends)
+    name = "slam2d_real" + ("_variant" if over else "") + ("" if "graph" in backends else "_pf")
     path = write_results(
         name,
         {
@@ -168,6 +188,7 @@ def main() -> None:
             "pf_overrides": over,
             "threads": args.threads,
             "jobs": args.jobs,
+            "backends": list(backends),
             "rows": rows,
             "spread": spread,
         },

@@ -321,6 +321,7 @@ class ParticleFilter:
             matched,
             match,
             c.match_prior,
+            c.proposal_covariance == "laplace",
         )
         self.last_prior = self.poses.copy()  # diagnostics of the last update: poses before it,
         self.last_match = match  # each particle's scan match, whether it was accepted,

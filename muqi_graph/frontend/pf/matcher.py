@@ -16,10 +16,11 @@ or drift, and a climb on it wanders along the axis as far as noise in the map le
 
 Proposal: the likelihood and the motion-model Gaussian are evaluated on the 3 x 3 x 3 grid of
 poses around the match; their product, normalized, gives the mean and covariance of a Gaussian
-that the new pose is drawn from, and its sum eta multiplies the weight (Grisetti 2007,
-eqs. 9-16); the weight uses ``eta ** weight_gain`` (tempered: beams are not independent). When
-too few beams lie near walls (fraction below ``min_match_fraction``) the motion model is the
-proposal and the likelihood at the sample the weight.
+that the new pose is drawn from (``laplace``: the covariance from the product's curvature fitted
+on the grid instead, which the grid's extent does not truncate), and its sum eta multiplies the
+weight (Grisetti 2007, eqs. 9-16); the weight uses ``eta ** weight_gain`` (tempered: beams are
+not independent). When too few beams lie near walls (fraction below ``min_match_fraction``) the
+motion model is the proposal and the likelihood at the sample the weight.
 
 All randomness comes in as pre-drawn standard normals, so results do not depend on threads.
 """
@@ -474,6 +475,68 @@ def _chol3(S):
     return L
 
 
+@njit(cache=True)
+def _quadratic_fit_matrix():
+    """(10, 27) least-squares operator: values on the 3 x 3 x 3 grid of offsets (ix, iy, it) in
+    {-1, 0, 1} (the order of :func:`propose`'s loops) -> coefficients of c + g . v +
+    sum_i q_ii v_i^2 + q_01 v0 v1 + q_02 v0 v2 + q_12 v1 v2 (grid units)."""
+    A = np.empty((27, 10))
+    j = 0
+    for ix in range(-1, 2):
+        for iy in range(-1, 2):
+            for it in range(-1, 2):
+                v0 = float(ix)
+                v1 = float(iy)
+                v2 = float(it)
+                A[j, 0] = 1.0
+                A[j, 1] = v0
+                A[j, 2] = v1
+                A[j, 3] = v2
+                A[j, 4] = v0 * v0
+                A[j, 5] = v1 * v1
+                A[j, 6] = v2 * v2
+                A[j, 7] = v0 * v1
+                A[j, 8] = v0 * v2
+                A[j, 9] = v1 * v2
+                j += 1
+    return np.linalg.solve(A.T @ A, A.T)
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _grid_hessian(a, fit, dl, da):
+    """Negative Hessian (3, 3) of the values ``a`` (27,) on the proposal grid (spacing dl m,
+    da rad), by a least-squares quadratic fit; (x, y, theta) units m and rad."""
+    q = fit @ a
+    H = np.empty((3, 3))
+    H[0, 0] = -2.0 * q[4]
+    H[1, 1] = -2.0 * q[5]
+    H[2, 2] = -2.0 * q[6]
+    H[0, 1] = H[1, 0] = -q[7]
+    H[0, 2] = H[2, 0] = -q[8]
+    H[1, 2] = H[2, 1] = -q[9]
+    s = np.array([1.0 / dl, 1.0 / dl, 1.0 / da])
+    for i in range(3):
+        for j in range(3):
+            H[i, j] *= s[i] * s[j]
+    return H
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _laplace_covariance(a, fit, dl, da, Si):
+    """Covariance (3, 3) of the proposal from the target's values ``a`` (27,) on the grid
+    (log-likelihood minus half the motion model's Mahalanobis distance): the likelihood's
+    information (the fitted curvature less the motion model's ``Si``, its negative directions
+    clipped to zero: a likelihood never adds uncertainty) plus ``Si``, inverted."""
+    Hl = _grid_hessian(a, fit, dl, da) - Si
+    Hl = 0.5 * (Hl + Hl.T)
+    ev, V = np.linalg.eigh(Hl)
+    for i in range(3):
+        if ev[i] < 0.0:
+            ev[i] = 0.0
+    Lam = (V * ev) @ V.T + Si
+    return np.linalg.inv(0.5 * (Lam + Lam.T))
+
+
 @njit(cache=True, parallel=True, fastmath=True, error_model="numpy")
 def propose(
     poses,
@@ -519,6 +582,7 @@ def propose(
     out_matched,
     out_match,
     match_prior=False,
+    laplace=False,
 ):
     """New pose and log-weight increment of every particle (parallel over particles).
 
@@ -526,9 +590,14 @@ def propose(
     (bx, by, ux, uy): fine beams, (bxc, byc, uxc, uyc): coarse beams; z (P, 6) standard normals.
     match_prior: the scan matcher maximizes likelihood times motion model
     (:func:`hill_climb_prior`), else the likelihood alone.
+    laplace: the proposal's covariance is the inverse of the target's information (the
+    likelihood's curvature on the 3 x 3 x 3 grid, :func:`_grid_hessian`, plus the motion model's),
+    so a direction the scan fixes poorly spreads towards the motion model's width; else the grid's
+    weighted covariance (truncated by the grid's extent, one spacing each way).
     """
     P = poses.shape[0]
     rot1, trans, rot2 = odometry_deltas(o0[0], o0[1], o0[2], o1[0], o1[1], o1[2])
+    fit = _quadratic_fit_matrix()
     for p in prange(P):
         x0 = poses[p, 0]
         y0 = poses[p, 1]
@@ -695,6 +764,8 @@ def propose(
             C[1, 0] = C[0, 1]
             C[2, 0] = C[0, 2]
             C[2, 1] = C[1, 2]
+            if laplace:
+                C = _laplace_covariance(a, fit, dl, da, Si)
             C[0, 0] += min_std_l * min_std_l
             C[1, 1] += min_std_l * min_std_l
             C[2, 2] += min_std_a * min_std_a

@@ -235,6 +235,13 @@ class PFConfig(BaseModel):
     proposal_delta_angular: float = Field(
         0.01, gt=0, description="spacing of the sample points around the match, rad"
     )
+    proposal_covariance: Literal["grid", "laplace"] = Field(
+        "grid",
+        description="the proposal's covariance: grid, the weighted spread of the 3 x 3 x 3 sample "
+        "grid (truncated by its extent, one spacing each way); laplace, the inverse of the "
+        "likelihood's curvature fitted on that grid plus the motion model's information "
+        "(wider: copies of a particle keep room to differ; docs/decisions/pf-proposal.md)",
+    )
     proposal_min_std_linear: float = Field(0.002, ge=0, description="floor of the proposal std, m")
     proposal_min_std_angular: float = Field(
         0.001, ge=0, description="floor of the proposal std, rad"
