@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import shutil
 import statistics
 import subprocess
@@ -36,6 +37,7 @@ def main() -> None:
     try:
         for i in range(args.repeats):
             out = tmp / f"mission{i}"
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             proc = subprocess.run(
                 [
@@ -59,10 +61,15 @@ def main() -> None:
                 cwd=ROOT,
             )
             wall = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
             s = json.loads(proc.stdout)
             runs.append(
                 {
                     "process_wall_s": wall,
+                    # user + system CPU time of the process: steadier than wall time on a
+                    # machine that others load
+                    "process_cpu_s": cpu,
                     "loop_wall_s": s["wall_time_s"],
                     "sim_s": s["duration_s"],
                     "bag_mb": s["bag_bytes"] / 1e6,
@@ -73,7 +80,8 @@ def main() -> None:
             )
             print(
                 f"run {i}: {s['duration_s']:.0f} sim s in {wall:.2f} s wall (process) -> "
-                f"{s['duration_s'] / wall:.1f} x real time; mission loop alone {s['realtime_factor']:.1f} x; "
+                f"{s['duration_s'] / wall:.1f} x real time ({s['duration_s'] / cpu:.1f} x per CPU s); "
+                f"mission loop alone {s['realtime_factor']:.1f} x; "
                 f"bag {s['bag_bytes'] / 1e6:.2f} MB; {s['distance_m']:.1f} m; collisions {s['collisions']}"
             )
     finally:
@@ -86,6 +94,9 @@ def main() -> None:
         "runs": runs,
         "realtime_factor_process_median": statistics.median(rtf),
         "realtime_factor_process_min": min(rtf),
+        "realtime_factor_process_cpu_median": statistics.median(
+            r["sim_s"] / r["process_cpu_s"] for r in runs
+        ),
         "realtime_factor_loop_median": statistics.median(
             r["sim_s"] / r["loop_wall_s"] for r in runs
         ),
@@ -95,7 +106,8 @@ def main() -> None:
     }
     path = write_results(f"sim_speed-{args.world}", figures)
     print(
-        f"median {figures['realtime_factor_process_median']:.1f} x real time (whole process), "
+        f"median {figures['realtime_factor_process_median']:.1f} x real time (whole process; "
+        f"{figures['realtime_factor_process_cpu_median']:.1f} x per CPU s), "
         f"{figures['realtime_factor_loop_median']:.1f} x (mission loop); bag {figures['bag_mb']:.2f} MB "
         f"({figures['bag_mb_per_min']:.2f} MB/min); peak RSS {figures['peak_rss_mb_children']:.0f} MB -> {path}"
     )

@@ -260,3 +260,31 @@ def test_a_level_floor_gives_exactly_the_planar_model() -> None:
         np.array_equal(a, b) for a, b in zip(scans_t, scans_f, strict=True)
     )
     assert np.array_equal(gt_t, gt_f) and np.all(gt_t[:, 3:] == 0.0)
+
+
+@pytest.mark.parametrize("angle", [0.0, 8.0])
+def test_the_recorded_odom_origin_is_at_the_start_stance(tmp_path, angle: float) -> None:
+    """mission_start's T_world_odom z is base_link's height at the start: the floor under the
+    wheels on a slope, exactly world.floor_z on a level floor."""
+    import json
+
+    from muqi_graph.io.bag import iter_messages
+    from muqi_graph.io.ros_messages import deserialize
+    from muqi_graph.mission.simulate import run_mission
+
+    rise = math.tan(math.radians(angle))
+    # the start (x = -1.5) is 1 m up a slope that begins at x = -2.5
+    world = profile_world([(-3.0, 0.0), (-2.5, 0.0), (0.0, 2.5 * rise), (WALL_X, 2.5 * rise)])
+    cfg = noise_free(MuqiConfig())
+    cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"duration_s": 0.2})})
+    run_mission(cfg, world, [], tmp_path / "bag")
+    start = next(
+        json.loads(deserialize(m.raw, m.msgtype).data)
+        for m in iter_messages(tmp_path / "bag", ["/muqi/events"])
+    )
+    assert start["kind"] == "mission_start"
+    z = start["T_world_odom"]["z"]
+    if angle == 0.0:
+        assert z == world.floor_z == 0.0
+    else:
+        assert z == pytest.approx(1.0 * rise, abs=1e-9) and z != world.floor_z

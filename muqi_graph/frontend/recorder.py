@@ -142,18 +142,29 @@ class MissionRecorder:
         w.add_topic(rec.events_topic, rm.STRING)
         w.add_topic(IMU_TOPIC, rm.IMU)
         self._last_flush = 0.0
+        self._flush_interval = rec.flush_interval_s
+        self._start_ns = rec.start_time_ns
         self.counts: dict[str, int] = {}
+        # one writer per reading type (the readings are distinct classes)
+        self._recorders: dict[type, Any] = {
+            TiltReading: self._record_tilt,
+            OdomReading: self._record_odom,
+            ImuReading: self._record_imu,
+            GroundTruthReading: self._record_ground_truth,
+            ScanReading: self._record_scan,
+            EventReading: self._record_event,
+        }
 
     def ns(self, t: float) -> int:
         """Bag stamp (ns) of mission time ``t`` (s)."""
-        return self.config.recorder.start_time_ns + int(round(t * 1e9))
+        return self._start_ns + int(round(t * 1e9))
 
     def _write(self, topic: str, t: float, msg: Any) -> None:
         self.writer.write(topic, self.ns(t), msg)
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def _write_raw(self, topic: str, t: float, data: bytes) -> None:
-        self.writer.write_raw(topic, self.ns(t), data)
+        self.writer.write_raw(topic, self._start_ns + int(round(t * 1e9)), data)
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def write_static_transforms(self, t: float = 0.0) -> None:
@@ -188,100 +199,112 @@ class MissionRecorder:
 
     def record(self, reading: Reading) -> None:
         """Write one reading; flushes a chunk every ``flush_interval_s`` of mission time."""
-        if isinstance(reading, ScanReading):
-            msg = rm.laser_scan(
-                self.ns(reading.t),
-                FRAME_LASER,
-                reading.angle_min,
-                reading.angle_increment,
-                reading.time_increment,
-                reading.scan_time,
-                reading.range_min,
-                reading.range_max,
-                reading.ranges,
-                reading.intensities,
-            )
-            log_t = reading.t + reading.scan_time
-            self._write(self.topics["scan"], log_t, msg)
-        elif isinstance(reading, TiltReading):
-            log_t = reading.t
-            self._write_raw(
-                self.topics["tilt"],
-                log_t,
-                cdr.joint_state_single(
-                    self.ns(reading.t),
-                    self.config.tilt.joint_name,
-                    reading.position,
-                    reading.velocity,
-                ),
-            )
-        elif isinstance(reading, OdomReading):
-            log_t = reading.t
-            stamp = self.ns(reading.t)
-            q = quat_from_yaw(reading.yaw)
-            self._write_raw(
-                self.topics["odom"],
-                log_t,
-                cdr.odometry(
-                    stamp,
-                    FRAME_ODOM,
-                    FRAME_BASE,
-                    (reading.x, reading.y, 0.0),
-                    q,
-                    reading.v,
-                    reading.w,
-                    ODOM_POSE_COV,
-                    ODOM_TWIST_COV,
-                ),
-            )
-            self._write_raw(
-                TF_TOPIC,
-                log_t,
-                cdr.tf_single(stamp, FRAME_ODOM, FRAME_BASE, (reading.x, reading.y, 0.0), q),
-            )
-        elif isinstance(reading, ImuReading):
-            log_t = reading.t
-            o_cov, w_cov = imu_covariances(self.config, reading.t)
-            self._write_raw(
-                IMU_TOPIC,
-                log_t,
-                cdr.imu(
-                    self.ns(reading.t),
-                    FRAME_BASE,
-                    quat_from_yaw(reading.yaw),
-                    (0.0, 0.0, reading.rate),
-                    (0.0, 0.0, 0.0),
-                    o_cov,
-                    w_cov,
-                    NOT_PROVIDED_COV,
-                ),
-            )
-        elif isinstance(reading, GroundTruthReading):
-            log_t = reading.t
-            if self.config.recorder.record_ground_truth:
-                self._write_raw(
-                    self.topics["gt"],
-                    log_t,
-                    cdr.odometry(
-                        self.ns(reading.t),
-                        FRAME_WORLD,
-                        FRAME_BASE,
-                        (reading.x, reading.y, reading.z),
-                        _quat_from_rpy(reading.roll, reading.pitch, reading.yaw),
-                        reading.v,
-                        reading.w,
-                        ZERO_COV,
-                        ZERO_COV,
-                    ),
-                )
-        elif isinstance(reading, EventReading):
-            log_t = reading.t
-            self.event(reading.t, reading.kind, reading.data)
-        else:  # pragma: no cover - the Reading union is closed
+        write = self._recorders.get(type(reading))
+        if write is None:  # a subclass of a reading type
+            write = next((f for c, f in self._recorders.items() if isinstance(reading, c)), None)
+        if write is None:  # pragma: no cover - the Reading union is closed
             raise TypeError(f"unknown reading {type(reading).__name__}")
-        if log_t - self._last_flush >= self.config.recorder.flush_interval_s:
+        log_t = write(reading)
+        if log_t - self._last_flush >= self._flush_interval:
             self.writer.flush()
             self._last_flush = log_t
+
+    # each _record_* writes its reading and returns its log time (s)
+    def _record_scan(self, reading: ScanReading) -> float:
+        msg = rm.laser_scan(
+            self.ns(reading.t),
+            FRAME_LASER,
+            reading.angle_min,
+            reading.angle_increment,
+            reading.time_increment,
+            reading.scan_time,
+            reading.range_min,
+            reading.range_max,
+            reading.ranges,
+            reading.intensities,
+        )
+        log_t = reading.t + reading.scan_time
+        self._write(self.topics["scan"], log_t, msg)
+        return log_t
+
+    def _record_tilt(self, reading: TiltReading) -> float:
+        self._write_raw(
+            self.topics["tilt"],
+            reading.t,
+            cdr.joint_state_single(
+                self.ns(reading.t),
+                self.config.tilt.joint_name,
+                reading.position,
+                reading.velocity,
+            ),
+        )
+        return reading.t
+
+    def _record_odom(self, reading: OdomReading) -> float:
+        stamp = self.ns(reading.t)
+        q = quat_from_yaw(reading.yaw)
+        self._write_raw(
+            self.topics["odom"],
+            reading.t,
+            cdr.odometry(
+                stamp,
+                FRAME_ODOM,
+                FRAME_BASE,
+                (reading.x, reading.y, 0.0),
+                q,
+                reading.v,
+                reading.w,
+                ODOM_POSE_COV,
+                ODOM_TWIST_COV,
+            ),
+        )
+        self._write_raw(
+            TF_TOPIC,
+            reading.t,
+            cdr.tf_single(stamp, FRAME_ODOM, FRAME_BASE, (reading.x, reading.y, 0.0), q),
+        )
+        return reading.t
+
+    def _record_imu(self, reading: ImuReading) -> float:
+        o_cov, w_cov = imu_covariances(self.config, reading.t)
+        self._write_raw(
+            IMU_TOPIC,
+            reading.t,
+            cdr.imu(
+                self.ns(reading.t),
+                FRAME_BASE,
+                quat_from_yaw(reading.yaw),
+                (0.0, 0.0, reading.rate),
+                (0.0, 0.0, 0.0),
+                o_cov,
+                w_cov,
+                NOT_PROVIDED_COV,
+            ),
+        )
+        return reading.t
+
+    def _record_ground_truth(self, reading: GroundTruthReading) -> float:
+        if self.config.recorder.record_ground_truth:
+            self._write_raw(
+                self.topics["gt"],
+                reading.t,
+                cdr.odometry(
+                    self.ns(reading.t),
+                    FRAME_WORLD,
+                    FRAME_BASE,
+                    (reading.x, reading.y, reading.z),
+                    _quat_from_rpy(reading.roll, reading.pitch, reading.yaw),
+                    reading.v,
+                    reading.w,
+                    ZERO_COV,
+                    ZERO_COV,
+                ),
+            )
+        return reading.t
+
+    def _record_event(self, reading: EventReading) -> float:
+        self.event(reading.t, reading.kind, reading.data)
+        return reading.t
 
     def close(self) -> Path:
         """Finish the bag, with the resolved ``config.yaml`` beside its data; move it into place."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import struct
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -20,6 +21,12 @@ from muqi_graph.errors import BagError, OutputError
 from muqi_graph.io import ros_messages as rm
 
 PARTIAL_SUFFIX = ".partial"
+
+# An MCAP Message record (op 0x05): record length, channel id, sequence (0, as rosbags writes),
+# log time, publish time (= log time), then the data: 1 + 8 + 22 bytes before the data.
+_MCAP_MESSAGE = struct.Struct("<BQHIQQ")
+_MCAP_MESSAGE_FIELDS = 22  # the record's bytes before the data, after its length
+_MCAP_CHUNK_LIMIT = 2**20  # rosbags' McapWriter closes the chunk in progress beyond this size
 
 
 def partial_path(out: Path) -> Path:
@@ -66,6 +73,7 @@ class BagWriter:
                 f"{self.tmp_root}: cannot create the bag: {exc.strerror or exc}"
             ) from None
         self._connections: dict[str, Any] = {}
+        self._mcap = self._mcap_storage()
         self.message_count = 0
         self.overwrite = overwrite
         self.broken: OutputError | None = None  # set by the first failed write
@@ -80,16 +88,76 @@ class BagWriter:
         """Write one message object with log time ``t_ns`` (integer ns)."""
         self.write_raw(topic, t_ns, rm.serialize(msg))
 
+    def _mcap_storage(self) -> Any:
+        """The MCAP storage writer of rosbags when :meth:`write_raw` may append to it directly (the
+        attributes it keeps up are all there and messages are not compressed one by one), else
+        None (then every message goes through ``Writer.write``)."""
+        from rosbags.rosbag2.enums import CompressionMode
+        from rosbags.rosbag2.storage_mcap import McapWriter
+
+        storage = getattr(self._writer, "storage", None)
+        chunk = getattr(storage, "chunk", None)
+        if (
+            type(storage) is not McapWriter
+            or self._writer.compression_mode == CompressionMode.MESSAGE
+            or not all(
+                hasattr(self._writer, a) for a in ("counts", "min_timestamp", "max_timestamp")
+            )
+            or not all(
+                hasattr(storage, a)
+                for a in ("channel_stats", "message_start_time", "message_end_time", "close_chunk")
+            )
+            or not all(
+                hasattr(chunk, a) for a in ("bio", "msgs", "message_start_time", "message_end_time")
+            )
+        ):
+            return None
+        return storage
+
     def write_raw(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
         """Write one already serialised (CDR) message with log time ``t_ns``.
+
+        With MCAP storage the message record is appended to the chunk in progress here, with the
+        statistics and index entries ``rosbags``' ``Writer.write`` and ``McapWriter.write`` keep,
+        in one ``struct`` call: the same bytes (``tests/test_bag_writer.py``) at a fraction of the
+        per-message cost.
 
         Raises:
             OutputError: the disk is full or the file cannot be written (see :meth:`_failed`).
         """
         if self.broken is not None:
             raise self.broken
+        conn = self._connections[topic]
+        ts = int(t_ns)
         try:
-            self._writer.write(self._connections[topic], int(t_ns), data)
+            st = self._mcap
+            if st is None:
+                self._writer.write(conn, ts, data)
+            else:
+                cid = conn.id
+                w = self._writer
+                w.counts[cid] += 1
+                st.channel_stats[cid] += 1
+                if ts < w.min_timestamp:
+                    w.min_timestamp = ts
+                if ts > w.max_timestamp:
+                    w.max_timestamp = ts
+                if ts < st.message_start_time:
+                    st.message_start_time = ts
+                if ts > st.message_end_time:
+                    st.message_end_time = ts
+                chunk = st.chunk
+                if ts < chunk.message_start_time:
+                    chunk.message_start_time = ts
+                if ts > chunk.message_end_time:
+                    chunk.message_end_time = ts
+                bio = chunk.bio
+                chunk.msgs[cid].append((ts, bio.tell()))
+                n = len(data) if isinstance(data, bytes) else memoryview(data).nbytes
+                bio.write(_MCAP_MESSAGE.pack(0x05, _MCAP_MESSAGE_FIELDS + n, cid, 0, ts, ts))
+                bio.write(data)
+                if bio.tell() > _MCAP_CHUNK_LIMIT:
+                    st.close_chunk()
         except OSError as exc:
             raise self._failed(exc) from None
         self.message_count += 1
@@ -98,6 +166,7 @@ class BagWriter:
         """The error of a failed write (disk full, I/O error). The chunks flushed before it are
         complete on disk in the partial folder, which is left for ``muqi bag repair``; the
         writer is closed for good (a later :meth:`close` raises the same error)."""
+        self._mcap = None
         try:  # close the file (its descriptor would keep the disk busy); what is buffered is lost
             self._writer.abort()
         except OSError:
@@ -141,6 +210,7 @@ class BagWriter:
         """
         if self.broken is not None:
             raise self.broken
+        self._mcap = None  # later writes go through rosbags, which refuses them
         try:
             self._writer.close()
             for name, text in (extra_files or {}).items():

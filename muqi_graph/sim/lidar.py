@@ -68,6 +68,56 @@ def body_hit_distance(
     return np.where(side_ok & (t_side < best), t_side, best)
 
 
+class BeamTable:
+    """The beams of one revolution in base_link for every whole tilt step, computed once.
+
+    A stepper's tilt is always ``k * step`` (k an integer), so the rays in base_link and the
+    distances to the robot's body of a revolution only take ``(number of steps) x (beams)``
+    values: :meth:`lookup` gathers them instead of recomputing them for every scan. Every entry
+    is what :func:`laser_rays_in_base` and :func:`body_hit_distance` give for that beam (the same
+    element-wise operations), so a scan is bit for bit what the direct computation gives; a tilt
+    that is not on the table (a faulty mount) makes :meth:`lookup` return None.
+
+    Args:
+        bearings: (B,) beam angles in the laser plane, rad.
+        tilt: the mount (extrinsics, step size and limits).
+        body_radius, body_height: the body cylinder (m); ``body_height <= 0``: no body.
+    """
+
+    def __init__(
+        self, bearings: np.ndarray, tilt: TiltConfig, body_radius: float, body_height: float
+    ) -> None:
+        step = np.deg2rad(tilt.step_deg)
+        k_min = int(np.floor(tilt.min_deg / tilt.step_deg)) - 1
+        k_max = int(np.ceil(tilt.max_deg / tilt.step_deg)) + 1
+        k = np.arange(k_min, k_max + 1, dtype=np.int64)
+        self.step = step
+        self.k_min = k_min
+        self.angles = k * step  # as NoddingTilt computes them: (whole steps) * step
+        n_tilt, n_beam = len(k), len(bearings)
+        o, d = laser_rays_in_base(np.tile(bearings, n_tilt), np.repeat(self.angles, n_beam), tilt)
+        self.origins = o.reshape(n_tilt, n_beam, 3)
+        self.dirs = d.reshape(n_tilt, n_beam, 3)
+        self.body = body_hit_distance(o, d, body_radius, body_height).reshape(n_tilt, n_beam)
+        self._beam = np.arange(n_beam)
+
+    def lookup(self, tilts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(origins (B, 3), directions (B, 3) in base_link, body distances (B,) m) of one
+        revolution whose beam i has tilt ``tilts[i]`` (rad); None unless every tilt is a whole
+        step on the table."""
+        tilts = np.ascontiguousarray(tilts, dtype=np.float64)
+        if tilts.shape != self._beam.shape or not np.isfinite(tilts).all():
+            return None
+        j = np.rint(tilts / self.step).astype(np.int64) - self.k_min
+        if j.min() < 0 or j.max() >= len(self.angles):
+            return None
+        # bit for bit (a -0.0 is not 0.0 here: its sine's sign would differ)
+        if not np.array_equal(self.angles[j].view(np.int64), tilts.view(np.int64)):
+            return None
+        b = self._beam
+        return self.origins[j, b], self.dirs[j, b], self.body[j, b]
+
+
 class RPLidarSim:
     """Turns beam geometry into LaserScan ranges with the A2's noise, limits and dropouts.
 
@@ -103,8 +153,9 @@ class RPLidarSim:
         cos_inc = np.abs(np.einsum("ij,ij->i", normals, dirs_w))
         if body_distance is not None:
             on_body = body_distance < dist
-            dist = np.where(on_body, body_distance, dist)
-            cos_inc = np.where(on_body, 1.0, cos_inc)
+            if on_body.any():
+                dist = np.where(on_body, body_distance, dist)
+                cos_inc[on_body] = 1.0
         n = dist.shape[0]
         # draw every random number for every beam, so the stream does not depend on the hits
         noise = self.rng.standard_normal(n)
@@ -120,7 +171,6 @@ class RPLidarSim:
         else:
             p_graze = np.zeros(n)
         lost = (u_graze < p_graze) | (u_drop < cfg.random_dropout)
-        ranges = np.where(lost, np.inf, ranges)
-        ranges = np.where(ranges > cfg.range_max, np.inf, ranges)
-        ranges = np.where(ranges < cfg.range_min, -np.inf, ranges)
+        ranges[lost | (ranges > cfg.range_max)] = np.inf
+        ranges[ranges < cfg.range_min] = -np.inf
         return ranges.astype(np.float32)

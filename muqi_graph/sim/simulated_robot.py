@@ -17,6 +17,7 @@ floor everything is bit for bit the planar model's.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -37,7 +38,7 @@ from muqi_graph.hardware.nodding import NoddingTilt
 from muqi_graph.sim.faults import FaultSchedule, FaultyTilt
 from muqi_graph.sim.gyro import YawGyro
 from muqi_graph.sim.kinematics import DiffDriveBase
-from muqi_graph.sim.lidar import RPLidarSim, body_hit_distance, laser_rays_in_base
+from muqi_graph.sim.lidar import BeamTable, RPLidarSim, body_hit_distance, laser_rays_in_base
 from muqi_graph.sim.terrain import Stance, Terrain, base_to_world, fan_clearance, tilt_frame
 from muqi_graph.sim.world import World
 
@@ -78,6 +79,11 @@ class SimulatedRobot:
             config.tilt, config.tilt.homing_s + 0.5 * config.lidar.time_increment
         )
         self.lidar = RPLidarSim(config.lidar, self.rng)
+        # a revolution's beams: their time offsets, and their rays per whole tilt step
+        self._beam_offsets = np.arange(config.lidar.beams_per_turn) * config.lidar.time_increment
+        self._beams = BeamTable(
+            self.lidar.bearings, config.tilt, config.robot.body_radius, config.robot.body_height
+        )
         self.faults = FaultSchedule(config.faults) if config.faults.any else None
         if config.faults.tilt_stuck or config.faults.tilt_slip:
             self.tilt = FaultyTilt(self.tilt, config.faults)
@@ -298,7 +304,7 @@ class SimulatedRobot:
     def _tilt_readings(self, t0: float, t1: float) -> list[TiltReading]:
         """Every step in [t0, t1), plus a heartbeat whenever a publish period passes without one."""
         period = 1.0 / self.config.tilt.publish_rate_hz
-        steps = self.tilt.step_times_between(t0, t1)
+        steps = self._step_times(t0, t1)
         out: list[TiltReading] = []
         last, i = self._last_tilt_t, 0
         while True:
@@ -315,6 +321,18 @@ class SimulatedRobot:
         self._last_tilt_t = last
         return out
 
+    def _step_times(self, t0: float, t1: float) -> list[float]:
+        """The stepper's step times in [t0, t1) (s): :meth:`NoddingTilt.step_times_between`,
+        for a healthy mount in scalar arithmetic (the same operations on the same doubles, without
+        numpy's per-call cost on the one or no step of a control period)."""
+        tilt = self.tilt
+        if type(tilt) is not NoddingTilt or not tilt.config.enabled:
+            return [float(t) for t in tilt.step_times_between(t0, t1)]
+        first, dt = tilt.first_step_s, tilt.step_interval
+        k0 = max(math.ceil((t0 - first) / dt - 1e-9), 0)
+        k1 = max(math.ceil((t1 - first) / dt - 1e-9), 0)
+        return [first + j * dt for j in range(k0, k1)]
+
     def pose_at(self, times: np.ndarray) -> np.ndarray:
         """True planar poses (N, 3) = (x, y, yaw) at mission times (N,) within the kept segments."""
         return self.body_pose_at(times)[:, :3]
@@ -322,14 +340,28 @@ class SimulatedRobot:
     def body_pose_at(self, times: np.ndarray) -> np.ndarray:
         """True poses (N, 6) = (x, y, yaw, z, roll, pitch) of base_link in the world (m, rad) at
         mission times (N,) s within the kept segments."""
-        seg = np.array(self._segments)
-        idx = np.clip(np.searchsorted(seg[:, 0], times, side="right") - 1, 0, len(seg) - 1)
-        s = seg[idx]
-        dt = times - s[:, 0]
-        x, y, yaw = integrate_arc_batch(s[:, 1], s[:, 2], s[:, 3], s[:, 4], s[:, 5], dt)
+        return np.column_stack(self._poses_at(times))
+
+    def _poses_at(self, times: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(x, y, yaw, z, roll, pitch), each (N,), of base_link at mission times (N,) s (m, rad);
+        on a level stretch (every kept segment with roll = pitch = 0) roll and pitch are zeros."""
+        seg = np.array(self._segments).T  # (12, S): one row per field of the segments
+        t0 = seg[0]
+        idx = np.clip(np.searchsorted(t0, times, side="right") - 1, 0, len(t0) - 1)
+        dt = times - t0[idx]
+        x, y, yaw = integrate_arc_batch(
+            seg[1][idx], seg[2][idx], seg[3][idx], seg[4][idx], seg[5][idx], dt
+        )
         f = np.clip(dt / self.dt, 0.0, 1.0)
-        tilt = s[:, 6:9] + (s[:, 9:12] - s[:, 6:9]) * f[:, None]
-        return np.column_stack([x, y, yaw, tilt])
+        z0 = seg[6][idx]
+        z = z0 + (seg[9][idx] - z0) * f
+        if not (seg[7:9].any() or seg[10:12].any()):
+            zero = np.zeros_like(z)
+            return x, y, yaw, z, zero, zero
+        roll0, pitch0 = seg[7][idx], seg[8][idx]
+        roll = roll0 + (seg[10][idx] - roll0) * f
+        pitch = pitch0 + (seg[11][idx] - pitch0) * f
+        return x, y, yaw, z, roll, pitch
 
     def _scans_until(self, t_now: float) -> list[ScanReading]:
         cfg = self.config.lidar
@@ -348,18 +380,23 @@ class SimulatedRobot:
 
     def _make_scan(self, t_scan: float) -> ScanReading:
         cfg = self.config.lidar
-        n = cfg.beams_per_turn
-        times = t_scan + np.arange(n) * cfg.time_increment
-        poses = self.body_pose_at(times)
+        times = t_scan + self._beam_offsets
+        poses = np.column_stack(self._poses_at(times))
         tilts = self.tilt.angle_at(times)
-        o_b, d_b = laser_rays_in_base(self.lidar.bearings, tilts, self.config.tilt)
-        o_w, d_w = base_to_world(poses, o_b, d_b)
-        body = None
-        if cfg.see_robot_body:
-            body = body_hit_distance(
-                o_b, d_b, self.config.robot.body_radius, self.config.robot.body_height
+        beams = self._beams.lookup(tilts)  # whole steps: gathered, not recomputed (same bits)
+        if beams is None:
+            o_b, d_b = laser_rays_in_base(self.lidar.bearings, tilts, self.config.tilt)
+            body: np.ndarray | None = (
+                body_hit_distance(
+                    o_b, d_b, self.config.robot.body_radius, self.config.robot.body_height
+                )
+                if cfg.see_robot_body
+                else None
             )
-        ranges = self.lidar.measure(self.world, o_w, d_w, body)
+        else:
+            o_b, d_b, body = beams
+        o_w, d_w = base_to_world(poses, o_b, d_b)
+        ranges = self.lidar.measure(self.world, o_w, d_w, body if cfg.see_robot_body else None)
         intensities = np.where(np.isfinite(ranges), 47.0, 0.0).astype(np.float32)
         return ScanReading(
             t=t_scan,

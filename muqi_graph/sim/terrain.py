@@ -122,6 +122,17 @@ def base_to_world(
     With roll = pitch = 0 the result is bit for bit the planar transform
     (x + c o_x - s o_y, y + s o_x + c o_y, z + o_z).
     """
+    if not pose[:, 4:6].any():  # level: the same products and sums without the zero terms
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        o_w = np.empty_like(o_b)
+        d_w = np.empty_like(d_b)
+        o_w[:, 0] = pose[:, 0] + c * o_b[:, 0] - s * o_b[:, 1]
+        o_w[:, 1] = pose[:, 1] + s * o_b[:, 0] + c * o_b[:, 1]
+        o_w[:, 2] = pose[:, 3] + o_b[:, 2]
+        d_w[:, 0] = c * d_b[:, 0] - s * d_b[:, 1]
+        d_w[:, 1] = s * d_b[:, 0] + c * d_b[:, 1]
+        d_w[:, 2] = d_b[:, 2]
+        return o_w, d_w
     R = rotation_rpy(pose[:, 2], pose[:, 5], pose[:, 4])
     o_w = np.empty_like(o_b)
     d_w = np.empty_like(d_b)
@@ -234,6 +245,8 @@ class Terrain:
         self._planes: dict[int, tuple[float, float, float, float, float] | None] = {}
         self._rays = np.zeros((4, 6), dtype=np.float32)
         self._rays[:, 5] = -1.0
+        # open3d's view of the same memory: filling _rays fills the tensor the scene casts
+        self._rays_t = world._o3d.core.Tensor.from_numpy(self._rays)
         self._caps = getattr(world, "cap_mask", None)
 
     def footprints(self, x: float, y: float, yaw: float) -> list[tuple[float, float]]:
@@ -262,8 +275,7 @@ class Terrain:
         rays = self._rays
         rays[:, :2] = p
         rays[:, 2] = z_top
-        world = self.world
-        out = world._scene.cast_rays(world._o3d.core.Tensor(rays))
+        out = self.world._scene.cast_rays(self._rays_t)
         t_hit = out["t_hit"].numpy().tolist()
         ids = out["primitive_ids"].numpy().tolist()
         h = []
