@@ -43,3 +43,17 @@ def test_joint_state(name: str) -> None:
 
 def test_twist() -> None:
     assert cdr.twist(0.3, -1.2) == bytes(rm.serialize(rm.twist(0.3, -1.2)))
+
+
+@pytest.mark.parametrize("t_ns", STAMPS)
+@pytest.mark.parametrize("frame", ["laser", "a", "ab", "abc", "laser_link"])
+@pytest.mark.parametrize("n", [0, 1, 360])
+def test_laser_scan(t_ns: int, frame: str, n: int) -> None:
+    rng = np.random.default_rng(n)
+    ranges = rng.uniform(0.1, 12.0, n).astype(np.float32)
+    ranges[::7] = np.inf
+    intensities = np.where(np.isfinite(ranges), 47.0, 0.0).astype(np.float32)
+    a0, da = -3.1, 2 * np.pi / 360
+    msg = rm.laser_scan(t_ns, frame, a0, da, 1 / 3600, 0.1, 0.15, 12.0, ranges, intensities)
+    meta = (a0, a0 + (n - 1) * da, da, 1 / 3600, 0.1, 0.15, 12.0)
+    assert cdr.laser_scan(t_ns, frame, meta, ranges, intensities) == bytes(rm.serialize(msg))

@@ -211,20 +211,22 @@ class MissionRecorder:
 
     # each _record_* writes its reading and returns its log time (s)
     def _record_scan(self, reading: ScanReading) -> float:
-        msg = rm.laser_scan(
-            self.ns(reading.t),
-            FRAME_LASER,
-            reading.angle_min,
-            reading.angle_increment,
-            reading.time_increment,
-            reading.scan_time,
-            reading.range_min,
-            reading.range_max,
-            reading.ranges,
-            reading.intensities,
+        n = len(reading.ranges)
+        # the float32 fields as rosbags would write them (angle_max: REP-103, the last beam)
+        meta = (
+            float(reading.angle_min),
+            float(reading.angle_min + (n - 1) * reading.angle_increment),
+            float(reading.angle_increment),
+            float(reading.time_increment),
+            float(reading.scan_time),
+            float(reading.range_min),
+            float(reading.range_max),
+        )
+        data = cdr.laser_scan(
+            self.ns(reading.t), FRAME_LASER, meta, reading.ranges, reading.intensities
         )
         log_t = reading.t + reading.scan_time
-        self._write(self.topics["scan"], log_t, msg)
+        self._write_raw(self.topics["scan"], log_t, data)
         return log_t
 
     def _record_tilt(self, reading: TiltReading) -> float:

@@ -106,6 +106,39 @@ def odometry(
     )
 
 
+_F7 = struct.Struct("<7f")
+_U32 = struct.Struct("<I")
+
+
+def laser_scan(
+    t_ns: int,
+    frame_id: str,
+    meta: tuple[float, float, float, float, float, float, float],
+    ranges: np.ndarray,
+    intensities: np.ndarray,
+) -> bytes:
+    """sensor_msgs/LaserScan; ``meta`` = (angle_min, angle_max, angle_increment, time_increment,
+    scan_time, range_min, range_max), written as float32; ``ranges``, ``intensities`` (N,)
+    written as float32 sequences (the header's string leaves the offset 4-aligned, so the
+    floats and the sequence lengths need no padding after it)."""
+    import numpy as np
+
+    r = np.ascontiguousarray(ranges, dtype="<f4")
+    i = np.ascontiguousarray(intensities, dtype="<f4")
+    return b"".join(
+        (
+            _HEADER,
+            _time(t_ns),
+            _after_time(frame_id, align_to=4),
+            _F7.pack(*meta),
+            _U32.pack(len(r)),
+            r.tobytes(),
+            _U32.pack(len(i)),
+            i.tobytes(),
+        )
+    )
+
+
 def tf_single(
     t_ns: int,
     parent: str,
