@@ -5,25 +5,30 @@ cave_straight_80m, cave_L_20m, cave_3way_20m, tunnel_tile_1; skipped, saying so,
 is absent), the composed cave ``data/worlds/subt_cave_150m.yaml`` (237 m of centre line), and the
 built-in ``ramp`` world. For each, every stage a ``muqi`` command in its own process:
 
-1. ``muqi explore --world W -o BAG --json`` (default configuration; ``--time-budget`` only where
-   the bench is given one): collisions, home error (ground truth), the known area. The share of
-   the *traversable floor* observed is not in the explore summary: the bench computes it from
-   the bag's last ``/map`` (cells not unknown, placed in the world by the bag's ``T_world_odom``,
-   so the PF's own drift is not corrected) over the world's traversable floor: 5 cm cells where
-   :meth:`World.floor_heights` finds a floor with 0.5 m of headroom, sloping at most 15 deg
-   (over 10 cm), farther than the robot's collision radius from any other cell, connected to
-   the start.
+1. Caves: ``muqi explore --world W -o BAG --json`` (default configuration; ``--time-budget`` only
+   where the bench is given one): collisions, home error (ground truth), the known area; then the
+   share of the *traversable floor* observed, as ``muqi evaluate explore BAG`` gives it
+   (:func:`muqi_graph.eval.online.evaluate_online`, called here in process): the bag's last
+   ``/map`` (cells not unknown, placed in the world by the bag's ``T_world_odom``, so the PF's own
+   drift is not corrected) over the world's traversable floor
+   (:func:`muqi_graph.eval.online.traversable_floor`: 5 cm cells with a floor, the robot's
+   height free above it, slope <= 15 deg, no step over 12 mm beyond that slope, beyond the
+   collision radius, connected to the start).
+   The ramp: ``muqi simulate --world ramp --duration 1200 -o BAG --json``, the world's route up
+   to the upper level and back (the survey the back end is judged on; the route ends the
+   mission, about 580 s): collisions, whether the route was completed.
 2. ``muqi process BAG -o RUN``: the sweep ATE (``RUN/metrics.json`` accuracy, SE(3)-aligned).
 3. ``muqi evaluate map RUN/cloud.ply TRUTH --bag BAG --json`` (TRUTH: the world's surface
    without its end caps, written by :meth:`World.save`): cloud-to-mesh RMS as placed by the
    bag's ``T_world_odom``, completeness of the seen surface within 5 cm.
 4. The ramp only: each level's floor height from the cloud as placed (the median z of the
-   points within 0.3 m of the level's true floor, 1 m inside its ends and 0.5 m off the walls)
+   points within 1 m of the level's true floor, 1 m inside its ends and 0.5 m off the walls)
    against the true height (``ramp`` dimensions ``lower_floor_z``, ``upper_floor_z``).
 
 Targets (issue 20): caves: 0 collisions, >= 95 % of the traversable floor observed, home within
-0.2 m, cloud RMS as placed <= 2 cm, completeness >= 90 % within 5 cm; ramp: ATE <= 3 cm, each
-level's floor within 2 cm. A failing command is recorded with its error line and the stages
+0.2 m, cloud RMS as placed <= 2 cm, completeness >= 90 % within 5 cm; ramp: 0 collisions, the
+route completed, cloud RMS and completeness as the caves, sweep ATE <= 3 cm, each level's floor
+within 2 cm. A failing command is recorded with its error line and the stages
 that need its output are skipped; the bench carries on with the next case and always writes
 ``bench/results/rough_ground.json`` (atomically; ``--name`` changes the file name).
 
@@ -60,9 +65,10 @@ TARGETS = {
     "ramp_ate_max_m": 0.03,
     "ramp_level_error_max_m": 0.02,
 }
-CELL = 0.05  # m, the traversable-floor grid (the same as muqi_graph.eval.online's)
-HEADROOM = 0.5  # m
-MAX_SLOPE_DEG = 15.0
+RAMP_DURATION_S = 1200.0  # an upper bound: the route's end ends the mission
+# a level's floor points: within this of its true height (the roof is 3 m above it; a map whose
+# upper level sits 0.4 m low still has its floor measured)
+LEVEL_WINDOW_M = 1.0
 
 
 def _world_arg(case: str) -> list[str]:
@@ -73,66 +79,23 @@ def _world_arg(case: str) -> list[str]:
     return ["--world", case]
 
 
-def traversable_floor(world: Any, radius: float) -> tuple[np.ndarray, float, float]:
-    """(mask (H, W) bool of traversable 5 cm cells, x0, y0 of the grid's lower-left corner m),
-    world frame: floor found, :data:`HEADROOM` free above it, slope <= :data:`MAX_SLOPE_DEG`,
-    farther than ``radius`` from any other cell, 8-connected to the start."""
-    from scipy import ndimage
-
-    lo, hi = world.bounds()
-    x0, y0 = float(lo[0]) - 0.5, float(lo[1]) - 0.5
-    W = int(np.ceil((hi[0] + 0.5 - x0) / CELL))
-    H = int(np.ceil((hi[1] + 0.5 - y0) / CELL))
-    cx = x0 + (np.arange(W) + 0.5) * CELL
-    cy = y0 + (np.arange(H) + 0.5) * CELL
-    X, Y = np.meshgrid(cx, cy)
-    xy = np.column_stack([X.ravel(), Y.ravel()])
-    z = world.floor_heights(xy)
-    ok = np.isfinite(z)
-    head = np.zeros(len(z))
-    if ok.any():
-        up, _ = world.cast(
-            np.column_stack([xy[ok], z[ok] + 0.01]), np.tile([0.0, 0.0, 1.0], (int(ok.sum()), 1))
-        )
-        head[ok] = up + 0.01
-    z = z.reshape(H, W)
-    good = ok.reshape(H, W) & (head.reshape(H, W) >= HEADROOM)
-    zf = np.where(np.isfinite(z), z, 0.0)
-    gy, gx = np.gradient(zf, CELL)
-    slope = np.degrees(np.arctan(np.hypot(gx, gy)))
-    good &= slope <= MAX_SLOPE_DEG
-    good &= ndimage.distance_transform_edt(good, sampling=CELL) > radius
-    labels, _ = ndimage.label(good, structure=np.ones((3, 3), int))
-    sx, sy, _ = world.start_pose
-    r, c = int((sy - y0) / CELL), int((sx - x0) / CELL)
-    start = labels[r, c] if 0 <= r < H and 0 <= c < W else 0
-    if start == 0:  # the start itself too near a wall: the component nearest to it
-        rr, cc = np.nonzero(labels)
-        if not len(rr):
-            return np.zeros_like(good), x0, y0
-        k = int(np.argmin((rr - r) ** 2 + (cc - c) ** 2))
-        start = labels[rr[k], cc[k]]
-    return labels == start, x0, y0
-
-
-def floor_observed(bag: Path, world: Any, radius: float) -> dict[str, Any]:
-    """The share of the traversable floor known in the bag's last /map (see the docstring)."""
-    from muqi_graph.eval.online import _read, coverage_curve  # the bag's /map messages
+def floor_observed(bag: Path, world: Any) -> dict[str, Any]:
+    """The share of the traversable floor known in the bag's last /map, as ``muqi evaluate
+    explore BAG`` gives it (see the module docstring)."""
+    from muqi_graph.config import load_config
+    from muqi_graph.eval.online import evaluate_online
     from muqi_graph.eval.sources import read_bag_truth
 
-    truth = read_bag_truth(bag)
-    maps, _ = _read(bag)
-    if not maps or truth.T_world_odom is None:
-        return {"not_computed": "no /map or no T_world_odom in the bag"}
-    reach = traversable_floor(world, radius)
-    curve = coverage_curve(maps, maps[0][0], reach, truth.T_world_odom, step_s=1e9)
+    ev = evaluate_online(bag, read_bag_truth(bag), load_config(), world)
+    c = ev.figures.get("coverage") or {}
+    if not np.isfinite(c.get("final_fraction", math.nan)):
+        return {"not_computed": ev.not_computed}
     return {
-        "traversable_floor_m2": float(reach[0].sum() * CELL * CELL),
-        "known_area_m2": float(curve[-1, 1]),
-        "floor_observed": float(curve[-1, 2]),
-        "definition": "known cells of the last /map (placed by T_world_odom) over the world's "
-        f"traversable 5 cm floor cells (headroom {HEADROOM} m, slope <= {MAX_SLOPE_DEG:g} deg, "
-        "beyond the collision radius, connected to the start)",
+        "traversable_floor_m2": c["reachable_floor_m2"],
+        "known_area_m2": c["final_known_area_m2"],
+        "floor_observed": c["final_fraction"],
+        "floor": c["floor"],
+        "definition": c["definition"],
     }
 
 
@@ -154,7 +117,7 @@ def ramp_levels(cloud: Path, bag: Path, dims: dict[str, float]) -> dict[str, Any
             (p[:, 0] >= xa)
             & (p[:, 0] <= xb)
             & (np.abs(p[:, 1]) <= hw)
-            & (np.abs(p[:, 2] - z_true) <= 0.3)
+            & (np.abs(p[:, 2] - z_true) <= LEVEL_WINDOW_M)
         )
         z = float(np.median(p[sel, 2])) if sel.sum() >= 30 else math.nan
         out[level] = {
@@ -168,43 +131,64 @@ def ramp_levels(cloud: Path, bag: Path, dims: dict[str, float]) -> dict[str, Any
 
 def run_case(r: Runner, case: str, time_budget: float | None) -> dict[str, Any]:
     """All the stages of one case; a failed command is recorded, the stages after it skipped."""
-    from muqi_graph.config import load_config
     from muqi_graph.sim.world import load_world
 
     w = r.work / case
     w.mkdir(parents=True, exist_ok=True)
     res: dict[str, Any] = {"case": case, "errors": []}
     world_args = _world_arg(case)
-    bag = w / "explore"
-    try:
-        args = ["explore", *world_args, "-o", str(bag), "--json", "--force", "--quiet"]
-        if time_budget is not None:
-            args += ["--time-budget", f"{time_budget:g}"]
-        s = json_out(r.muqi(args, f"{case}-explore", bag))
-        res["explore"] = {
-            k: s.get(k)
-            for k in (
-                "duration_s",
-                "explore_end_s",
-                "distance_m",
-                "collisions",
-                "end_reason",
-                "returned_home",
-                "home_error_m",
-                "known_area_m2",
-                "goals",
-                "loop_closures",
-                "wall_time_s",
-            )
-        }
-    except StageFailed as exc:
-        res["errors"].append({"stage": "explore", "error": str(exc)})
-        return res
+    bag = w / ("survey" if case == "ramp" else "explore")
     world = load_world(world_args[1])
-    try:
-        res["floor"] = floor_observed(bag, world, load_config().robot.collision_radius)
-    except Exception as exc:  # a figure the bench computes itself: record, do not stop
-        res["errors"].append({"stage": "floor_observed", "error": f"{type(exc).__name__}: {exc}"})
+    if case == "ramp":
+        try:
+            args = ["simulate", *world_args, "--duration", f"{RAMP_DURATION_S:g}", "-o", str(bag)]
+            s = json_out(r.muqi([*args, "--json", "--force"], f"{case}-simulate", bag))
+            res["simulate"] = {
+                k: s.get(k)
+                for k in (
+                    "duration_s",
+                    "distance_m",
+                    "collisions",
+                    "route_completed",
+                    "end_reason",
+                    "final_odom_error_m",
+                    "wall_time_s",
+                )
+            }
+        except StageFailed as exc:
+            res["errors"].append({"stage": "simulate", "error": str(exc)})
+            return res
+    else:
+        try:
+            args = ["explore", *world_args, "-o", str(bag), "--json", "--force", "--quiet"]
+            if time_budget is not None:
+                args += ["--time-budget", f"{time_budget:g}"]
+            s = json_out(r.muqi(args, f"{case}-explore", bag))
+            res["explore"] = {
+                k: s.get(k)
+                for k in (
+                    "duration_s",
+                    "explore_end_s",
+                    "distance_m",
+                    "collisions",
+                    "end_reason",
+                    "returned_home",
+                    "home_error_m",
+                    "known_area_m2",
+                    "goals",
+                    "loop_closures",
+                    "wall_time_s",
+                )
+            }
+        except StageFailed as exc:
+            res["errors"].append({"stage": "explore", "error": str(exc)})
+            return res
+        try:
+            res["floor"] = floor_observed(bag, world)
+        except Exception as exc:  # a figure computed here: record, do not stop
+            res["errors"].append(
+                {"stage": "floor_observed", "error": f"{type(exc).__name__}: {exc}"}
+            )
     run = w / "run"
     try:
         r.muqi(["process", str(bag), "-o", str(run), "--force"], f"{case}-process", run)
@@ -271,29 +255,31 @@ def checks(res: dict[str, Any]) -> list[dict[str, Any]]:
         good = None if value is None or (isinstance(value, float) and math.isnan(value)) else ok
         return {"name": name, "value": value, "target": target, "ok": good}
 
-    col = _get(res, "explore", "collisions")
+    ramp = res["case"] == "ramp"
+    col = _get(res, "simulate" if ramp else "explore", "collisions")
     home = _get(res, "explore", "home_error_m")
     seen = _get(res, "floor", "floor_observed")
     rms = _get(res, "map", "cloud_rms_m")
     comp = _get(res, "map", "completeness_5cm")
-    rows = [
-        row("collisions", col, f"== {T['collisions']}", col == T["collisions"]),
-        row(
-            "home error m",
-            home,
-            f"<= {T['home_error_max_m']}",
-            (home or 0) <= T["home_error_max_m"],
-        ),
-    ]
-    if res["case"] != "ramp":
-        rows.append(
+    rows = [row("collisions", col, f"== {T['collisions']}", col == T["collisions"])]
+    if ramp:
+        done = _get(res, "simulate", "route_completed")
+        rows.append(row("route completed", done, "== True", done is True))
+    else:
+        rows += [
+            row(
+                "home error m",
+                home,
+                f"<= {T['home_error_max_m']}",
+                (home or 0) <= T["home_error_max_m"],
+            ),
             row(
                 "floor observed",
                 seen,
                 f">= {T['floor_observed_min']}",
                 (seen or 0) >= T["floor_observed_min"],
-            )
-        )
+            ),
+        ]
     rows += [
         row(
             "cloud RMS as placed m",

@@ -1,4 +1,5 @@
-"""``muqi evaluate traj|map|run``: accuracy of a trajectory, a map, or a whole run folder.
+"""``muqi evaluate traj|map|run|pf|explore``: accuracy of a trajectory, a map, a whole run
+folder, the replayed PF, or an exploration's online side.
 
 Registered in ``cli/main.py`` under the ``evaluate`` group (next to ``relations``).
 """
@@ -487,6 +488,106 @@ def evaluate_run(
     )
     if not as_json:
         click.echo(f"wrote {out / 'evaluation.json'} and {len(plots)} plots")
+
+
+def explore_table(d: dict[str, Any]) -> str:
+    """The human-readable report of ``muqi evaluate explore``'s figures."""
+    lines = [f"bag {d['bag']}  (world {d['world']})"]
+    if "collisions" in d:
+        c = d["collisions"]
+        lines.append(
+            f"collisions      {c['count']}"
+            + "".join(f"; at {e['t']} s ({e['x']}, {e['y']})" for e in c["events"][:5])
+        )
+    if "exploration" in d:
+        x = d["exploration"]
+        lines.append(
+            f"exploration     {x['goals']} goals, explore end: {x['explore_end']} at "
+            f"{x['explore_end_s']} s"
+        )
+    if "coverage" in d:
+        c = d["coverage"]
+        lines.append(
+            f"floor observed  {_fmt(c['final_fraction'], 100, 1)} % of "
+            f"{_fmt(c['reachable_floor_m2'], 1, 1)} m2 of {c['floor']} (known "
+            f"{c['final_known_area_m2']:.1f} m2 of the last /map, placed by T_world_odom)"
+        )
+    if "pf_error" in d:
+        e = d["pf_error"]
+        lines.append(
+            f"PF pose error   rmse {_fmt(e['rmse_m'], 100, 2)} cm, max {_fmt(e['max_m'], 100, 2)} "
+            f"cm ({e['count']} poses of /pf/pose, odom frame, no alignment)"
+        )
+    for what, why in d["not_computed"].items():
+        lines.append(f"not computed: {what}: {why}")
+    return "\n".join(lines)
+
+
+@click.command("explore")
+@click.argument("bag", type=click.Path(path_type=Path))
+@click.option(
+    "--world",
+    "world_name",
+    default=None,
+    help="The world the bag was recorded in: a built-in name, a mesh file or a YAML of tiles "
+    "(default: the one its mission_start event names).",
+)
+@click.option(
+    "--units",
+    type=click.Choice(["auto", "m", "cm", "mm"]),
+    default=None,
+    help="Units of a --world mesh file (default: as the bag's recorded configuration says).",
+)
+@click.option(
+    "-o",
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Folder for evaluation.json and coverage.png.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+def evaluate_explore(
+    bag: Path, world_name: str | None, units: str | None, out: Path | None, as_json: bool
+) -> None:
+    """The online side of an exploration bag (`muqi explore`): collisions, the share of the
+    world's reachable floor known in the PF's map over time (each /map placed by the bag's
+    T_world_odom), and the PF pose error. Says what cannot be computed and why.
+
+    Reachable floor: on the flat built-in worlds, 5 cm cells of the world's sections 0.05-0.35 m
+    above the floor; on any other world (the ramp, mesh files, tiles) the traversable floor: 5 cm
+    cells with a floor, the robot's height free above it, slope at most 15 deg, no step over
+    12 mm beyond that slope; both beyond the collision radius and connected to the start."""
+    from muqi_graph.config import load_config
+    from muqi_graph.errors import InputError
+    from muqi_graph.eval.online import evaluate_online, recorded_world_units
+    from muqi_graph.eval.plots import coverage_plot
+    from muqi_graph.eval.sources import read_bag_truth
+
+    if not bag.exists():
+        raise InputError(f"{bag}: not found")
+    cfg = load_config(getattr(click.get_current_context().find_root().obj, "config_path", None))
+    truth = read_bag_truth(bag)
+    world = None
+    if world_name is not None:
+        from muqi_graph.sim.world import load_world
+
+        world = load_world(
+            world_name, units=units or recorded_world_units(truth), seed=truth.world_seed
+        )
+    ev = evaluate_online(bag, truth, cfg, world)
+    d = {
+        "bag": str(bag),
+        "world": world_name or truth.world,
+        **ev.figures,
+        "not_computed": ev.not_computed,
+    }
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        d["plots"] = (
+            [str(coverage_plot(out / "coverage.png", ev.curve))] if len(ev.curve) > 1 else []
+        )
+        _write_json(out / "evaluation.json", d)
+    click.echo(json.dumps(d, indent=2, default=float) if as_json else explore_table(d))
 
 
 def pf_table(d: dict[str, Any]) -> str:

@@ -845,7 +845,7 @@ def _register_commands() -> None:
     from cli.batch_cmd import batch
     from cli.calibrate_cmd import calibrate
     from cli.emulate_cmd import emulate
-    from cli.evaluate_cmd import evaluate_map, evaluate_pf, evaluate_run, traj
+    from cli.evaluate_cmd import evaluate_explore, evaluate_map, evaluate_pf, evaluate_run, traj
     from cli.explore_cmd import explore
     from cli.export_cmd import export
     from cli.record_cmd import record
@@ -864,7 +864,7 @@ def _register_commands() -> None:
     cli.add_command(explore)
     cli.add_command(calibrate)
     evaluate.add_command(relations)
-    for cmd in (traj, evaluate_map, evaluate_run, evaluate_pf):
+    for cmd in (traj, evaluate_map, evaluate_run, evaluate_pf, evaluate_explore):
         evaluate.add_command(cmd)
 
 

@@ -146,11 +146,11 @@ def record(
         waypoints = load_route(route)
     elif world_name is not None:
         from muqi_graph.sim.world import builtin_world
-        from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES
+        from muqi_graph.sim.worlds import WORLD_NAMES
 
-        if world_name not in BUILTIN_WORLD_NAMES:
+        if world_name not in WORLD_NAMES:
             raise ConfigError(
-                f"--world {world_name}: not a built-in world ({', '.join(BUILTIN_WORLD_NAMES)})"
+                f"--world {world_name}: not a built-in world ({', '.join(WORLD_NAMES)})"
             )
         w = builtin_world(world_name, seed=cfg.world.seed)
         waypoints = to_odom_frame([Waypoint(x, y) for x, y in w.route], w.start_pose)

@@ -28,7 +28,17 @@ def test_config_dump_prints_the_defaults(capsys) -> None:
 
 def test_world_list_and_export(tmp_path: Path, capsys) -> None:
     code, out, _ = run(["world", "list"], capsys)
-    assert code == 0 and all(w in out for w in ("box", "corridor", "basement", "mine"))
+    assert code == 0
+    assert [line.split()[0] for line in out.splitlines()] == [
+        "box",
+        "corridor",
+        "basement",
+        "mine",
+        "ramp",
+    ]
+    ramp = tmp_path / "ramp.ply"
+    code, out, _ = run(["world", "export", "ramp", "-o", str(ramp)], capsys)
+    assert code == 0 and ramp.exists()
     mesh = tmp_path / "basement.ply"
     code, out, _ = run(["world", "export", "basement", "-o", str(mesh)], capsys)
     assert code == 0 and mesh.exists()
@@ -163,7 +173,7 @@ def test_real_process_exit_and_debug_traceback(tmp_path: Path) -> None:
         cmd, capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1]
     )
     assert proc.returncode == 3 and proc.stderr.strip() == (
-        "muqi: error: unknown world 'atlantis'; built-in worlds: box, corridor, basement, mine, or give a mesh file"
+        "muqi: error: unknown world 'atlantis'; built-in worlds: box, corridor, basement, mine, ramp, or give a mesh file"
     )
     proc = subprocess.run(
         [*cmd[:3], "--debug", *cmd[3:]],

@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 
 from muqi_graph.eval.online import (
+    FLOOR_CELL,
     coverage_curve,
     evaluate_online,
     reachable_floor,
     section_segments,
+    traversable_floor,
 )
 from muqi_graph.eval.sources import read_bag_truth
 
@@ -37,6 +39,78 @@ def test_sections_and_reachable_floor_of_a_box_room() -> None:
     mask, x0, y0 = reachable_floor(w, 0.18)
     area = mask.sum() * 0.05**2
     assert area == pytest.approx((4 - 0.36) * (2 - 0.36), rel=0.08)  # cells 5 cm: the edge rounds
+
+
+RADIUS, HEADROOM, STEP = 0.18, 0.45, 0.012  # the default robot's and simulator's
+
+
+def _cells_at(mask_x0_y0: tuple[np.ndarray, float, float], xy: list[tuple[float, float]]) -> list:
+    mask, x0, y0 = mask_x0_y0
+    return [bool(mask[int((y - y0) // FLOOR_CELL), int((x - x0) // FLOOR_CELL)]) for x, y in xy]
+
+
+def test_traversable_floor_of_the_ramp_covers_both_levels() -> None:
+    from muqi_graph.sim.world import builtin_world
+
+    w = builtin_world("ramp")
+    d = w.dimensions
+    reach = traversable_floor(w, RADIUS, HEADROOM, STEP)
+    area = reach[0].sum() * FLOOR_CELL**2
+    # the whole drift less the collision radius along its walls and ends
+    true = (d["total_length"] - 2 * RADIUS) * (d["drift_width"] - 2 * RADIUS)
+    assert area == pytest.approx(true, rel=0.03)
+    assert _cells_at(reach, [(5.0, 0.0), (17.0, 1.0), (30.0, -1.0)]) == [True] * 3
+    # the same ramp at 20 deg (z stretched): only the lower level, up to the foot of the slope
+    steep = builtin_world("ramp")
+    k = np.tan(np.radians(20.0)) / np.tan(np.radians(8.0))
+    steep.vertices[:, 2] *= k
+    from muqi_graph.sim.world import World
+
+    steep = World("steep", steep.vertices, steep.triangles, steep.start_pose)
+    reach = traversable_floor(steep, RADIUS, HEADROOM, STEP)
+    assert _cells_at(reach, [(5.0, 0.0), (17.0, 1.0), (30.0, -1.0)]) == [True, False, False]
+    mask, x0, _ = reach
+    x_max = x0 + (np.nonzero(mask.any(axis=0))[0].max() + 1) * FLOOR_CELL
+    assert d["ramp_x0"] - RADIUS - 2 * FLOOR_CELL <= x_max <= d["ramp_x0"] + 0.1
+
+
+@pytest.mark.parametrize(("rise", "crossed"), [(0.006, True), (0.05, False)])
+def test_traversable_floor_stops_at_a_step(rise: float, crossed: bool) -> None:
+    """A 4 x 2 m room whose floor rises by ``rise`` at x = 2: a step under the simulator's 12 mm
+    is driven over, a 5 cm one is not (the far side is not connected to the start)."""
+    from muqi_graph.sim.world import World
+    from muqi_graph.sim.worlds import _box_shell
+
+    v, t = _box_shell([(0, 2, 0, 2, 0, 2.5), (2, 4, 0, 2, rise, 2.5)], [])
+    w = World("step", v, t, (1.0, 1.0, 0.0))
+    reach = traversable_floor(w, RADIUS, HEADROOM, STEP)
+    assert _cells_at(reach, [(1.0, 1.0), (3.0, 1.0)]) == [True, crossed]
+    area = reach[0].sum() * FLOOR_CELL**2
+    # not crossed: the step is a wall at x = 2 (its cells on both sides fail)
+    free_x = 4.0 if crossed else 2.0 - FLOOR_CELL
+    assert area == pytest.approx((free_x - 2 * RADIUS) * (2.0 - 2 * RADIUS), rel=0.05)
+
+
+def test_traversable_floor_needs_headroom() -> None:
+    """A beam 0.3 m above the floor across the room: the robot (0.45 m) cannot pass under it."""
+    from muqi_graph.sim.world import World
+    from muqi_graph.sim.worlds import _box_shell
+
+    v, t = _box_shell([(0, 4, 0, 2, 0, 2.5)], [(1.9, 2.1, 0, 2, 0.3, 2.5)])
+    reach = traversable_floor(World("beam", v, t, (1.0, 1.0, 0.0)), RADIUS, HEADROOM, STEP)
+    assert _cells_at(reach, [(1.0, 1.0), (3.0, 1.0)]) == [True, False]
+
+
+@pytest.mark.parametrize("name", ["corridor", "basement"])
+def test_traversable_floor_of_a_flat_world_is_its_reachable_floor(name: str) -> None:
+    """On one flat floor the two definitions agree (walls as the sections at robot height cut
+    them; the columns and the drum as steps)."""
+    from muqi_graph.sim.world import builtin_world
+
+    w = builtin_world(name)
+    a = reachable_floor(w, RADIUS)[0].sum() * FLOOR_CELL**2
+    b = traversable_floor(w, RADIUS, HEADROOM, STEP)[0].sum() * FLOOR_CELL**2
+    assert b == pytest.approx(a, rel=0.05)
 
 
 def _grid(
@@ -117,12 +191,46 @@ def test_online_figures_of_an_exploration(explore_bag: Path) -> None:
     # without ground truth: the PF error cannot be computed and says why; coverage and collisions still are
     ev = evaluate_online(explore_bag, dataclasses.replace(truth, trajectory=None))
     assert "no ground truth" in ev.not_computed["PF pose error"] and "coverage" in ev.figures
-    # no built-in world named: the known area only
+    # a world that is neither built in nor found: the known area only
     ev = evaluate_online(explore_bag, dataclasses.replace(truth, world="elsewhere.ply"))
-    assert "no built-in world" in ev.not_computed["coverage of the reachable floor"]
+    assert (
+        "no built-in world and no file found" in ev.not_computed["coverage of the reachable floor"]
+    )
     assert (
         ev.figures["coverage"]["final_fraction"] != ev.figures["coverage"]["final_fraction"]
     )  # NaN
+
+
+@pytest.mark.slow  # the 12 s exploration above
+def test_evaluate_explore_on_the_corridor_as_a_mesh_file(explore_bag: Path, tmp_path: Path) -> None:
+    """The same exploration against the corridor as a mesh file (the traversable floor, from its
+    floor heights) and as the built-in world (its sections): nearly the same share of the floor."""
+    from click.testing import CliRunner
+
+    from cli.evaluate_cmd import evaluate_explore
+    from muqi_graph.sim.world import builtin_world
+
+    mesh = tmp_path / "corridor.ply"
+    builtin_world("corridor").save(mesh)
+    truth = read_bag_truth(explore_bag)
+    flat = evaluate_online(explore_bag, truth).figures["coverage"]
+    ev = evaluate_online(explore_bag, dataclasses.replace(truth, world=str(mesh)))
+    c = ev.figures["coverage"]
+    assert flat["floor"] == "flat sections" and c["floor"] == "traversable floor (floor heights)"
+    assert c["final_fraction"] == pytest.approx(flat["final_fraction"], abs=0.04)
+    assert c["reachable_floor_m2"] == pytest.approx(flat["reachable_floor_m2"], rel=0.05)
+    out = tmp_path / "eval"
+    r = CliRunner().invoke(
+        evaluate_explore, [str(explore_bag), "--world", str(mesh), "-o", str(out), "--json"]
+    )
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert d["coverage"]["final_fraction"] == pytest.approx(c["final_fraction"])
+    assert json.loads((out / "evaluation.json").read_text())["world"] == str(mesh)
+    r = CliRunner().invoke(evaluate_explore, [str(explore_bag)])
+    assert r.exit_code == 0 and "floor observed" in r.output and "flat sections" in r.output
+    r = CliRunner().invoke(evaluate_explore, [str(tmp_path / "none.mcap")])
+    assert r.exit_code != 0 and "not found" in str(r.exception)
 
 
 def test_online_figures_of_a_survey_bag_say_what_is_missing(corridor_bag) -> None:  # noqa: ANN001

@@ -288,3 +288,18 @@ def test_the_recorded_odom_origin_is_at_the_start_stance(tmp_path, angle: float)
         assert z == world.floor_z == 0.0
     else:
         assert z == pytest.approx(1.0 * rise, abs=1e-9) and z != world.floor_z
+
+
+@pytest.mark.parametrize("angle", [8.0, 15.0])
+def test_driving_down_a_ramp_is_not_a_collision(angle: float) -> None:
+    """The collision fan lies in the body's plane for any heading (it once ignored the heading:
+    facing downhill, its rays dipped into the ramp and stopped the base)."""
+    world = ramp_world(angle)
+    world.start_pose = (5.0, 0.0, math.pi)  # on the upper level, facing down the ramp
+    world.floor_z = 2.0 * math.tan(math.radians(angle))  # the start's floor
+    _, readings = drive(world, 30.0)
+    gt = truth(readings)
+    assert not collisions(readings)
+    assert gt[-1, 0] < -0.5  # came all the way down
+    on = (gt[:, 0] > 0.2) & (gt[:, 0] < 1.8)
+    assert np.degrees(np.abs(gt[on, 5] - math.radians(angle))).max() < 0.2  # nose down: > 0

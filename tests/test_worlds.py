@@ -1,4 +1,7 @@
-"""Tests for the procedurally generated built-in worlds (muqi_graph.sim.worlds)."""
+"""Tests for the procedurally generated built-in worlds (muqi_graph.sim.worlds).
+
+Heights are above the floor under the point (``floor_z``: World.floor_heights), so the ramp's
+upper level is tested as the flat worlds are."""
 
 from __future__ import annotations
 
@@ -9,14 +12,20 @@ import numpy as np
 import pytest
 
 from muqi_graph.errors import WorldError
-from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, BuiltinWorld, build_world
+from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, WORLD_NAMES, BuiltinWorld, build_world
 
 o3d = pytest.importorskip("open3d")
 
 # required horizontal clearance (m) of every route segment from walls/obstacles
-ROUTE_CLEARANCE = {"corridor": 0.45, "basement": 0.40, "mine": 0.80}
-MAX_TRIANGLES = {"box": 20_000, "corridor": 20_000, "basement": 20_000, "mine": 250_000}
-MAX_SECONDS = {"box": 1.0, "corridor": 1.0, "basement": 1.0, "mine": 2.0}
+ROUTE_CLEARANCE = {"corridor": 0.45, "basement": 0.40, "mine": 0.80, "ramp": 1.5}
+MAX_TRIANGLES = {
+    "box": 20_000,
+    "corridor": 20_000,
+    "basement": 20_000,
+    "mine": 250_000,
+    "ramp": 20_000,
+}
+MAX_SECONDS = {"box": 1.0, "corridor": 1.0, "basement": 1.0, "mine": 2.0, "ramp": 1.0}
 
 
 @functools.cache
@@ -35,6 +44,20 @@ def scene(name: str):
     return s
 
 
+@functools.cache
+def sim_world(name: str):  # noqa: ANN201 (muqi_graph.sim.world.World)
+    from muqi_graph.sim.world import builtin_world
+
+    return builtin_world(name)
+
+
+def floor_z(name: str, pts_xy: np.ndarray) -> np.ndarray:
+    """(N,) height of the floor under each (x, y), m (0 on the flat worlds)."""
+    z = sim_world(name).floor_heights(np.asarray(pts_xy, dtype=np.float64).reshape(-1, 2))
+    assert np.isfinite(z).all(), "a test point without a floor under it"
+    return z
+
+
 def cast(name: str, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
     ans = scene(name).cast_rays(o3d.core.Tensor(rays))
@@ -42,10 +65,11 @@ def cast(name: str, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
 
 
 def horizontal_clearance(name: str, pts_xy: np.ndarray, z: float = 0.3, n_rays: int = 72):
-    """Min hit distance (m) of n horizontal rays from each (x, y, z) point."""
+    """Min hit distance (m) of n horizontal rays from each point (x, y) at ``z`` m above the
+    floor under it."""
     ang = 2 * np.pi * np.arange(n_rays) / n_rays
     d = np.stack([np.cos(ang), np.sin(ang), np.zeros(n_rays)], axis=1)
-    o = np.column_stack([pts_xy, np.full(len(pts_xy), z)])
+    o = np.column_stack([pts_xy, floor_z(name, pts_xy) + z])
     origins = np.repeat(o, n_rays, axis=0)
     dirs = np.tile(d, (len(o), 1))
     return cast(name, origins, dirs).reshape(len(o), n_rays).min(axis=1)
@@ -57,7 +81,9 @@ def random_dirs(n: int, seed: int = 1) -> np.ndarray:
 
 
 def ceiling_above(name: str, x: float, y: float) -> float:
-    return float(cast(name, np.array([[x, y, 0.05]]), np.array([[0.0, 0.0, 1.0]]))[0]) + 0.05
+    """Height of the ceiling above the floor at (x, y), m."""
+    z0 = float(floor_z(name, np.array([[x, y]]))[0]) + 0.05
+    return float(cast(name, np.array([[x, y, z0]]), np.array([[0.0, 0.0, 1.0]]))[0]) + 0.05
 
 
 # ---------------------------------------------------------------------------
@@ -66,14 +92,16 @@ def ceiling_above(name: str, x: float, y: float) -> float:
 
 
 def test_names_and_unknown():
-    assert BUILTIN_WORLD_NAMES == ("box", "corridor", "basement", "mine")
+    assert BUILTIN_WORLD_NAMES == ("box", "corridor", "basement", "mine")  # the flat ones
+    assert WORLD_NAMES == (*BUILTIN_WORLD_NAMES, "ramp")
     with pytest.raises(
-        WorldError, match="unknown world 'nope'; built-in worlds: box, corridor, basement, mine"
+        WorldError,
+        match="unknown world 'nope'; built-in worlds: box, corridor, basement, mine, ramp$",
     ):
         build_world("nope")
 
 
-@pytest.mark.parametrize("name", BUILTIN_WORLD_NAMES)
+@pytest.mark.parametrize("name", WORLD_NAMES)
 def test_deterministic_shapes_and_budget(name):
     t0 = time.perf_counter()
     w2 = build_world(name, seed=0)
@@ -92,11 +120,11 @@ def test_deterministic_shapes_and_budget(name):
     assert isinstance(w.description, str) and len(w.description) > 50
     assert all(isinstance(v, float) for v in w.dimensions.values())
     assert len(w.start_pose) == 3
-    # floor at z = 0: nothing below it
+    # floor at z = 0 (the ramp: its lower level): nothing below it
     assert w.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-12)
 
 
-@pytest.mark.parametrize("name", BUILTIN_WORLD_NAMES)
+@pytest.mark.parametrize("name", WORLD_NAMES)
 def test_non_degenerate_closed_and_oriented(name):
     w = world(name)
     v, t = w.vertices, w.triangles
@@ -115,7 +143,7 @@ def test_non_degenerate_closed_and_oriented(name):
 
 
 def test_seed_changes_only_mine():
-    for name in ("box", "corridor", "basement"):
+    for name in ("box", "corridor", "basement", "ramp"):
         assert np.array_equal(build_world(name, seed=3).vertices, world(name).vertices)
     m3 = build_world("mine", seed=3)
     assert m3.triangles.shape == world("mine").triangles.shape
@@ -127,7 +155,7 @@ def test_seed_changes_only_mine():
 # ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", BUILTIN_WORLD_NAMES)
+@pytest.mark.parametrize("name", WORLD_NAMES)
 @pytest.mark.parametrize("height", [0.3, 1.0])
 def test_rays_from_start_all_hit(name, height):
     w = world(name)
@@ -135,20 +163,21 @@ def test_rays_from_start_all_hit(name, height):
     if height >= ceiling_above(name, x, y):
         pytest.skip("ceiling lower than the test height")
     d = random_dirs(2000)
-    t = cast(name, np.tile([x, y, height], (len(d), 1)), d)
+    z = float(floor_z(name, np.array([[x, y]]))[0]) + height
+    t = cast(name, np.tile([x, y, z], (len(d), 1)), d)
     assert np.isfinite(t).all()
     assert (t > 0).all()
     if name == "basement":
         assert t.max() <= 12.0
 
 
-@pytest.mark.parametrize("name", BUILTIN_WORLD_NAMES)
+@pytest.mark.parametrize("name", WORLD_NAMES)
 def test_rays_from_route_points_all_hit(name):
     w = world(name)
     pts = np.array([w.start_pose[:2], *w.route])
     d = random_dirs(500, seed=2)
-    for x, y in pts:
-        rays = np.concatenate([np.tile([x, y, 0.3], (len(d), 1)), d], axis=1)
+    for (x, y), z in zip(pts, floor_z(name, pts) + 0.3):
+        rays = np.concatenate([np.tile([x, y, z], (len(d), 1)), d], axis=1)
         ans = scene(name).cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
         assert np.isfinite(ans["t_hit"].numpy()).all()
         # the first surface hit faces the free space (no folds, consistent orientation)
@@ -156,7 +185,7 @@ def test_rays_from_route_points_all_hit(name):
         assert ((normals * d).sum(axis=1) < 0).all()
 
 
-@pytest.mark.parametrize("name", BUILTIN_WORLD_NAMES)
+@pytest.mark.parametrize("name", WORLD_NAMES)
 def test_start_pose_free(name):
     w = world(name)
     c = horizontal_clearance(name, np.array([w.start_pose[:2]]))[0]
@@ -165,7 +194,7 @@ def test_start_pose_free(name):
     assert w.start_pose[0:2] == tuple(float(a) for a in w.start_pose[0:2])
 
 
-@pytest.mark.parametrize("name", ["corridor", "basement", "mine"])
+@pytest.mark.parametrize("name", ["corridor", "basement", "mine", "ramp"])
 def test_route_endpoints_and_clearance(name):
     w = world(name)
     sx, sy, _ = w.start_pose

@@ -280,11 +280,11 @@ def _map_inputs(run: Path, truth: Any) -> tuple[np.ndarray, Any, Any, np.ndarray
         InputError: no cloud.ply, or the bag names no built-in world."""
     from muqi_graph.eval.map_metrics import MeshScene
     from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply
-    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, build_world
+    from muqi_graph.sim.worlds import WORLD_NAMES, build_world
 
     if not (run / "cloud.ply").exists():
         raise InputError(f"{run}: no cloud.ply (processed with --no-recon?)")
-    if truth.world not in BUILTIN_WORLD_NAMES:
+    if truth.world not in WORLD_NAMES:  # the ramp too: nothing here needs a flat floor
         raise InputError(
             f"the bag names no built-in world (mission_start world: {truth.world!r}); "
             "use `muqi evaluate map CLOUD MESH` with the world's mesh"

@@ -111,7 +111,7 @@ class SimulatedRobot:
             (COLLISION_HEIGHTS >= r.collision_min_height)
             & (COLLISION_HEIGHTS <= r.collision_max_height)
         ]
-        self._clear_at: tuple[float, float, float, float, float, float] | None = None
+        self._clear_at: tuple[float, float, float, float, float, float, float] | None = None
         x, y, yaw = world.start_pose
         self.terrain = Terrain(world, r, config.sim.terrain) if config.sim.terrain.enabled else None
         self.stance = self._stance_here(x, y, yaw)
@@ -251,31 +251,33 @@ class SimulatedRobot:
                 self._block_cause = stance.cause
                 return True
             self._candidate = stance
-        return self._collides(x, y, stance)
+        return self._collides(x, y, yaw, stance)
 
-    def _collides(self, x: float, y: float, stance: Stance) -> bool:
+    def _collides(self, x: float, y: float, yaw: float, stance: Stance) -> bool:
         """Footprint test by ray fans at several heights in the body's plane (horizontal on a
         level floor).
 
         A test at (x, y) with clearance c also clears every position within half of
         (c - radius) of it, less what the body's change of z and tilt since then can move the
-        fan's rays (its top ray's shift: ``h_max`` times the tilt change, plus the z change), so
-        in the open the fan is cast only every few steps (on a level floor the margin is exactly
-        the planar one).
+        fan's rays (its top ray's shift: ``h_max`` times the tilt change, the body's tilt times
+        the heading change on a slope, plus the z change), so in the open the fan is cast only
+        every few steps (on a level floor the margin is exactly the planar one).
         """
         r = self.config.robot
         z, roll, pitch = stance.z, stance.roll, stance.pitch
         if self._clear_at is not None:
-            cx, cy, free, cz, croll, cpitch = self._clear_at
+            cx, cy, free, cz, croll, cpitch, cyaw = self._clear_at
             h_max = float(self._collision_heights[-1]) if len(self._collision_heights) else 0.0
-            free = free - h_max * (abs(roll - croll) + abs(pitch - cpitch)) - abs(z - cz)
+            turn = (abs(roll) + abs(pitch)) * abs(yaw - cyaw) if roll or pitch else 0.0
+            free = free - h_max * (abs(roll - croll) + abs(pitch - cpitch) + turn) - abs(z - cz)
             if free > 0.0 and (x - cx) ** 2 + (y - cy) ** 2 < free * free:
                 return False
+        # the body's roll and pitch are about its own axes: the fan's plane depends on the heading
         clearance = fan_clearance(
-            self.world, (x, y, z), tilt_frame(roll, pitch, 0.0), self._collision_heights
+            self.world, (x, y, z), tilt_frame(roll, pitch, yaw), self._collision_heights
         )
         self._clear_at = (
-            (x, y, 0.5 * (clearance - r.collision_radius), z, roll, pitch)
+            (x, y, 0.5 * (clearance - r.collision_radius), z, roll, pitch, yaw)
             if clearance > r.collision_radius
             else None
         )

@@ -571,8 +571,7 @@ def load_world(
         if path.suffix == "" and not path.exists():
             raise WorldError(
                 f"unknown world {name_or_path!r}; "
-                # (the flat ones: tests/test_cli.py holds this line; ramp joins when it does)
-                f"built-in worlds: {', '.join(BUILTIN_WORLD_NAMES)}, or give a mesh file"
+                f"built-in worlds: {', '.join(WORLD_NAMES)}, or give a mesh file"
             )
         if path.suffix.lower() in COMPOSITION_SUFFIXES:
             from muqi_graph.sim.tiles import load_composition

@@ -3,9 +3,10 @@
 Every world is a single closed triangle mesh that bounds the free space the
 robot moves in (floor, walls and ceiling/roof are all present), so any ray
 cast from a free point hits a surface.  All coordinates are in the world
-frame, in metres, z up, with the floor the robot drives on flat at z = 0.
-Triangle normals (right-hand rule on the vertex order) point into the free
-space.  Closed obstacles that stand inside the free space (pipes, drums) are
+frame, in metres, z up, with the floor the robot drives on flat at z = 0
+(except the ramp's, which rises from z = 0 to a second level).  Triangle
+normals (right-hand rule on the vertex order) point into the free space.
+Closed obstacles that stand inside the free space (pipes, drums) are
 separate closed components whose normals point into the free space too.
 
 The numbers below are the ground truth that accuracy benchmarks compare
@@ -89,8 +90,13 @@ top of its nominal dimensions).
     (``upper_floor_z``) for x in [24.2330, 34.2330] (``upper_length`` 10.0, ``total_length``
     34.2330). End walls at x = 0 and x = 34.2330. Start (2.0, 0, 0) on the lower level facing
     +x (``start_floor_z`` 0); the route drives up to (31.0, 0) on the upper level and back to
-    the start. The only built-in world whose floor is not flat (kept out of
-    ``BUILTIN_WORLD_NAMES``, the flat ones, for now; ``WORLD_NAMES`` has it).
+    the start. The only built-in world whose floor is not flat.
+
+``WORLD_NAMES`` is every built-in world (what ``muqi world list/export``, ``muqi simulate
+--world``, ``muqi record --world`` and ``muqi evaluate map`` take); ``BUILTIN_WORLD_NAMES`` holds
+only the flat ones (one floor at z = 0, the ramp left out: ``TERRAIN_WORLD_NAMES``), for the code
+that relies on that floor (a start pose's floor, the plan-slice dimension checks, the reachable
+floor cut in horizontal sections).
 
 ``seed`` only affects the mine's roughness; box, corridor, basement and ramp are
 identical for every seed.
@@ -118,9 +124,9 @@ class BuiltinWorld:
     """A built-in ground-truth world.
 
     Attributes:
-        name: world name (one of ``BUILTIN_WORLD_NAMES``).
+        name: world name (one of ``WORLD_NAMES``).
         vertices: (N, 3) float64 vertex positions, world frame, metres, z up,
-            floor at z = 0.
+            floor at z = 0 (the ramp: its lower level; nothing lies below z = 0).
         triangles: (M, 3) int32 vertex indices; normals (right-hand rule) point
             into the free space.
         start_pose: (x m, y m, yaw rad) of the robot's base on the floor.
@@ -141,6 +147,7 @@ class BuiltinWorld:
     description: str = ""
 
 
+#: the built-in worlds with one flat floor at z = 0
 BUILTIN_WORLD_NAMES: tuple[str, ...] = ("box", "corridor", "basement", "mine")
 #: built-in worlds whose floor is not flat at z = 0
 TERRAIN_WORLD_NAMES: tuple[str, ...] = ("ramp",)
