@@ -37,6 +37,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numba
 import numpy as np
 
 from muqi_graph.backend.settings import KissConfig
@@ -192,14 +193,14 @@ def run_kiss_icp(
             continue
         guess = kiss.last_pose @ delta
         sigma = float(kiss.adaptive_threshold.get_threshold())
-        tree = _map_tree(kiss)
+        map_points = _map_points(kiss)
         tic = time.perf_counter()
         _frame, source = kiss.register_frame(points, stamps if use_stamps else empty)
         out.kiss_seconds += time.perf_counter() - tic
         pose = np.array(kiss.last_pose, dtype=float)
         raw_poses.append(pose @ to_ref)
         out.used.append(True)
-        out.fitness.append(_fitness(tree, source, pose, cfg.voxel_size))
+        out.fitness.append(_fitness(map_points, source, pose, cfg.voxel_size))
         out.sigma.append(sigma)
         out.correction.append(float(np.linalg.norm((invert(guess) @ pose)[:3, 3])))
         out.points.append(len(points))
@@ -260,17 +261,155 @@ def _prepare(
     return pts, rel / width, s_ref
 
 
-def _map_tree(kiss):  # noqa: ANN001, ANN202 - a cKDTree of the local map, or None when empty
+GRID_MAX_CELLS = 1 << 24
+"""The most cells (16.8 M, 134 MB of cell starts) of the dense grid :func:`near_fraction` bins the
+map in; a wider map (a much longer ``max_range``) is searched with a k-d tree instead."""
+
+_CELL_MARGIN = 1.0 + 1e-6
+"""Grid cells are this much wider than the radius, so that a point closer than the radius on an
+axis is never two cells away there after rounding (the division's error is ~1e-16 relative)."""
+
+
+def _map_points(kiss) -> np.ndarray | None:  # noqa: ANN001 - KISS-ICP's local map, (M, 3) m
+    """The local map's points (KISS frame, m) before the next sweep is added, None when empty."""
     if kiss.local_map.empty():
         return None
-    from scipy.spatial import cKDTree
-
-    return cKDTree(kiss.local_map.point_cloud())
+    return np.ascontiguousarray(kiss.local_map.point_cloud(), dtype=np.float64)
 
 
-def _fitness(tree, source: np.ndarray, pose: np.ndarray, radius: float) -> float:  # noqa: ANN001
-    if tree is None or len(source) == 0:
+def near_fraction(reference: np.ndarray, query: np.ndarray, radius: float) -> float:
+    """Fraction (0..1) of the ``query`` points with a ``reference`` point closer than ``radius``.
+
+    The same figure as a k-d tree's ``query(query, k=1, distance_upper_bound=radius)`` counted
+    finite (strictly closer, the squared distance summed x, y, z and compared with
+    ``radius**2``), found on a dense grid of cells a little wider than ``radius``: the reference
+    points are bucketed by cell (a counting sort), and each query point looks at the 27 cells
+    around its own and stops at the first point close enough. About ten times cheaper than
+    building a k-d tree of KISS-ICP's whole local map for every sweep (which cost 14 % of the
+    KISS-ICP stage); a map too wide for the grid (:data:`GRID_MAX_CELLS`) uses the k-d tree.
+
+    Args:
+        reference: (M, 3) float64, m.
+        query: (N, 3) float64, the same frame, m.
+        radius: m, > 0.
+
+    Returns:
+        The fraction, NaN when ``query`` or ``reference`` is empty.
+    """
+    ref = np.ascontiguousarray(reference, dtype=np.float64)
+    q = np.ascontiguousarray(query, dtype=np.float64)
+    if len(ref) == 0 or len(q) == 0:
+        return float("nan")
+    cell = float(radius) * _CELL_MARGIN
+    lo, hi = _bounds(ref, q)
+    # +1 on each side for the neighbours of the first and last cells, +1 for rounding
+    dims = np.floor((hi - lo) / cell).astype(np.int64) + 3
+    if float(np.prod(dims.astype(np.float64))) > GRID_MAX_CELLS:
+        from scipy.spatial import cKDTree
+
+        dist, _ = cKDTree(ref).query(q, k=1, distance_upper_bound=radius, workers=-1)
+        return float(np.mean(np.isfinite(dist)))
+    hits = _near_count(ref, q, lo, cell, int(dims[0]), int(dims[1]), int(dims[2]), radius**2)
+    return hits / len(q)
+
+
+_ORDER = np.array(
+    sorted(
+        ((i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)),
+        key=lambda o: (abs(o[0]) + abs(o[1]) + abs(o[2]), o),
+    ),
+    dtype=np.int64,
+)
+"""The 27 cells around a query's, its own first, then faces, edges, corners."""
+
+_GAP2 = (1.0 / _CELL_MARGIN) ** 2 * (1.0 + 1e-9)
+"""Squared gap (cell units) beyond which a neighbour cell holds no point within the radius; the
+1e-9 keeps a point at the radius up to rounding (the gap is a lower bound of its distance)."""
+
+
+@numba.njit(cache=True)
+def _bounds(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+    """Per-axis minimum and maximum (3,) over the rows of two (N, 3) arrays, in one pass each."""
+    lo = a[0].copy()
+    hi = a[0].copy()
+    for arr in (a, b):
+        for i in range(arr.shape[0]):
+            for d in range(3):
+                v = arr[i, d]
+                if v < lo[d]:
+                    lo[d] = v
+                if v > hi[d]:
+                    hi[d] = v
+    return lo, hi
+
+
+@numba.njit(cache=True)
+def _near_count(
+    ref: np.ndarray,
+    q: np.ndarray,
+    lo: np.ndarray,
+    cell: float,
+    nx: int,
+    ny: int,
+    nz: int,
+    r2: float,
+) -> int:  # pragma: no cover - numba
+    """How many rows of ``q`` have a row of ``ref`` at squared distance < ``r2`` (see
+    :func:`near_fraction`; cells of ``cell`` m from ``lo``, indices shifted by one)."""
+    m = ref.shape[0]
+    start = np.zeros(nx * ny * nz + 1, dtype=np.int64)
+    key = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        ix = int(np.floor((ref[i, 0] - lo[0]) / cell)) + 1
+        iy = int(np.floor((ref[i, 1] - lo[1]) / cell)) + 1
+        iz = int(np.floor((ref[i, 2] - lo[2]) / cell)) + 1
+        k = (ix * ny + iy) * nz + iz
+        key[i] = k
+        start[k + 1] += 1
+    for k in range(nx * ny * nz):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    pts = np.empty((m, 3), dtype=np.float64)
+    for i in range(m):
+        j = fill[key[i]]
+        fill[key[i]] = j + 1
+        pts[j, 0], pts[j, 1], pts[j, 2] = ref[i, 0], ref[i, 1], ref[i, 2]
+    hits = 0
+    for n in range(q.shape[0]):
+        x, y, z = q[n, 0], q[n, 1], q[n, 2]
+        fx, fy, fz = (x - lo[0]) / cell, (y - lo[1]) / cell, (z - lo[2]) / cell
+        cx, cy, cz = int(np.floor(fx)), int(np.floor(fy)), int(np.floor(fz))
+        # the query's own cell first (where a hit is likeliest), then the other 26, skipping a
+        # cell whose nearest face is already farther than the radius (in cell units, with margin)
+        ux, uy, uz = fx - cx, fy - cy, fz - cz
+        found = False
+        for o in range(27):
+            ox, oy, oz = _ORDER[o, 0], _ORDER[o, 1], _ORDER[o, 2]
+            gx = 0.0 if ox == 0 else (ux if ox < 0 else 1.0 - ux)
+            gy = 0.0 if oy == 0 else (uy if oy < 0 else 1.0 - uy)
+            gz = 0.0 if oz == 0 else (uz if oz < 0 else 1.0 - uz)
+            if gx * gx + gy * gy + gz * gz > _GAP2:
+                continue
+            k = ((cx + 1 + ox) * ny + (cy + 1 + oy)) * nz + (cz + 1 + oz)
+            for j in range(start[k], start[k + 1]):
+                dx = x - pts[j, 0]
+                dy = y - pts[j, 1]
+                dz = z - pts[j, 2]
+                if dx * dx + dy * dy + dz * dz < r2:
+                    found = True
+                    break
+            if found:
+                break
+        if found:
+            hits += 1
+    return hits
+
+
+def _fitness(
+    map_points: np.ndarray | None, source: np.ndarray, pose: np.ndarray, radius: float
+) -> float:
+    """:func:`near_fraction` of the registered ``source`` (KISS frame via ``pose``) in the map."""
+    if map_points is None or len(source) == 0:
         return float("nan")
     world = np.asarray(source) @ pose[:3, :3].T + pose[:3, 3]
-    dist, _ = tree.query(world, k=1, distance_upper_bound=radius, workers=-1)
-    return float(np.mean(np.isfinite(dist)))
+    return near_fraction(map_points, world, radius)
