@@ -177,7 +177,9 @@ def run_exploration(
             "world_seed": config.world.seed,
             "start_pose": [x0, y0, yaw0],
             "floor_z": world.floor_z,
-            "T_world_odom": {"x": x0, "y": y0, "z": world.floor_z, "yaw": yaw0},
+            # odom's origin is base_link at the start: on uneven ground its z is the start
+            # stance's (the floor under the wheels), on a level floor world.floor_z exactly
+            "T_world_odom": {"x": x0, "y": y0, "z": robot.stance.z, "yaw": yaw0},
             "mode": "explore",
             "strategy": config.nav.strategy,
             "config": config.to_dict(),

@@ -51,6 +51,8 @@ from muqi_graph.hardware.interface import OdomReading, Reading, RobotInterface
 EXCLUDE_RADIUS = 0.5  # m around a failed or exhausted goal
 # the way home takes this times its geodesic cost at the open speed (slowdowns near walls, turns)
 RETURN_TIME_FACTOR = 1.5
+# below this odometry distance from the start, an empty first map waits for a whole nod (m)
+FIRST_NOD_DISTANCE = 1.0
 
 
 class ExplorerHooks:
@@ -169,7 +171,19 @@ class Explorer:
         """Pick the next goal and route, or switch to ``return``."""
         grid = self.slam.plan_grid(t, 0.0)
         found = self._frontiers(grid, pose)
+        if found is None or not len(found[0]):
+            # no frontier in the occupancy map: a space wider than the lidar's range has walls
+            # nowhere in the band; the traversability grid's known floor has its frontier
+            floor_grid = self.slam.floor_plan_grid(t)
+            floor_found = self._frontiers(floor_grid, pose)
+            if floor_found is not None and len(floor_found[0]):
+                grid, found = floor_grid, floor_found
         self._last_plan = t
+        if (found is None or not len(found[0])) and self._first_nod_pending(t):
+            # a first map from less than a whole nod: in a space wider than the lidar's range it
+            # holds no wall and only part of the floor; wait for the rest before going home
+            self.nav.stop()
+            return
         if found is None:
             # no traversable cell near the robot (a first map too small, or a space narrower than
             # the inflated robot): nothing can be planned; go home
@@ -218,6 +232,15 @@ class Explorer:
                 "frontier_cells": len(fr),
             },
         )
+
+    def _first_nod_pending(self, t: float) -> bool:
+        """True while the robot, not yet 1 m from where it started, has seen less than one whole
+        nod cycle (the tilt from one end to the other and back) since the startup."""
+        tilt = self.config.tilt
+        if not tilt.enabled or self.odom_distance >= FIRST_NOD_DISTANCE:
+            return False
+        cycle = 2.0 * (tilt.max_deg - tilt.min_deg) / tilt.speed_deg_s
+        return t < self.cfg.startup_s + cycle
 
     def _goal_still_frontier(self, t: float, pose) -> bool:
         grid = self.slam.plan_grid(t)
@@ -300,6 +323,7 @@ class Explorer:
         obstacles = Obstacles([])
         scan_obstacles = np.zeros((0, 2))  # band endpoints of the last revolutions, map frame
         near_obstacles = np.zeros((0, 2))  # ... near the robot, remembered longer (the watchdog's)
+        terrain = np.zeros((0, 2))  # traversability obstacles and drops near the robot, map frame
         while robot.now() < self.max_duration_s - 1e-9:
             t = robot.now()
             if robot.stopped():
@@ -310,6 +334,10 @@ class Explorer:
                 new_scan = False
                 scan_obstacles = self.slam.scan_points_map()
                 near_obstacles = self.slam.near_points_map()
+                # low rocks, steps and drop-offs the height band does not see
+                terrain = self.slam.terrain_obstacles_map(
+                    pose[0], pose[1], cfg.obstacle_radius, self.slam.plan_grid(t)
+                )
                 if self.slam.map_revision != self._map_revision:
                     self._after_loop_closure(t, pose)
                 if self.state == "startup" and t >= cfg.startup_s:
@@ -356,7 +384,7 @@ class Explorer:
                         if len(scan)
                         else scan
                     )
-                    obstacles = Obstacles([np.vstack([near, sc])])
+                    obstacles = Obstacles([np.vstack([near, sc, terrain])])
                     self.nav.update(t, pose, obstacles, grid)
                 if self.state == "return" and self.nav.done:
                     self.state = "done"
@@ -369,11 +397,7 @@ class Explorer:
                     self.slam.feed(reading)
                 break
             v, w = self.nav.command(pose) if self.state in ("explore", "return") else (0.0, 0.0)
-            guard = (
-                np.vstack([scan_obstacles, near_obstacles])
-                if len(near_obstacles)
-                else scan_obstacles
-            )
+            guard = np.vstack([scan_obstacles, near_obstacles, terrain])
             pts = points_in_base(guard, pose) if len(guard) else None
             v, w, _ = self.watchdog.filter(
                 t, self.slam.last_scan_t if self.slam.last_scan is not None else 0.0, v, w, pts

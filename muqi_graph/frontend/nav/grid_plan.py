@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from muqi_graph.frontend.nav.traversability import DROP, FREE, OBSTACLE, UNKNOWN, TraversabilityGrid
+
 SQRT2 = math.sqrt(2.0)
 _NEIGHBOURS = [
     (-1, -1, SQRT2),
@@ -138,6 +140,93 @@ def build_plan_grid(
         clearance = np.full(occ_p.shape, np.inf)
     trav = free_p & (clearance > inflation)
     return PlanGrid(free_p, occ_p, known_p, clearance, trav, x0 - n * cell, y0 - n * cell, cell)
+
+
+def merge_traversability(
+    grid: PlanGrid,
+    trav: TraversabilityGrid,
+    inflation: float,
+    wall_margin: float = 0.15,
+    pad: float = 1.0,
+    floor_free: bool = True,
+) -> PlanGrid:
+    """The planning grid with the traversability grid's cells added (both in the map frame).
+
+    The grid grows to hold every known traversability cell (and ``pad`` m of unknown round
+    them). Known floor (FREE) is known free space where the occupancy map has none (a cavern
+    wider than the lidar's range shows its floor before any wall); OBSTACLE cells farther than
+    ``wall_margin`` m from an occupied cell and not tall (:meth:`TraversabilityGrid.tall`: the
+    height band sees those), and every DROP cell, become occupied. Clearance and
+    traversable cells (farther than ``inflation`` m from every occupied cell) follow. With
+    ``floor_free`` False only the obstacles and drops are added (the grid keeps its extent).
+    """
+    cls, tx0, ty0 = trav.classes()
+    seen = (cls != UNKNOWN) if floor_free else (cls >= OBSTACLE)
+    if not seen.any():
+        return grid
+    tr, tc = np.nonzero(seen)
+    tcell = trav.cell
+    cell = grid.cell
+    H, W = grid.shape
+    # the union of both extents, on the planning grid's lattice
+    pad = pad if floor_free else 0.0
+    lo_x = min(grid.x0, tx0 + tc.min() * tcell - pad)
+    hi_x = max(grid.x0 + W * cell, tx0 + (tc.max() + 1) * tcell + pad)
+    lo_y = min(grid.y0, ty0 + tr.min() * tcell - pad)
+    hi_y = max(grid.y0 + H * cell, ty0 + (tr.max() + 1) * tcell + pad)
+    c_lo = int(math.floor((lo_x - grid.x0) / cell + 1e-9))
+    r_lo = int(math.floor((lo_y - grid.y0) / cell + 1e-9))
+    Wn = int(math.ceil((hi_x - grid.x0) / cell - 1e-9)) - c_lo
+    Hn = int(math.ceil((hi_y - grid.y0) / cell - 1e-9)) - r_lo
+    dr, dc = -r_lo, -c_lo
+
+    def grown(a: np.ndarray, fill) -> np.ndarray:
+        out = np.full((Hn, Wn), fill, a.dtype)
+        out[dr : dr + H, dc : dc + W] = a
+        return out
+
+    free, occ, known = (
+        grown(grid.free, False),
+        grown(grid.occupied, False),
+        grown(grid.known, False),
+    )
+    # new cells lie >= pad from every occupied cell of the old grid
+    clearance = grown(grid.clearance, max(pad, float(np.max(grid.clearance, initial=0.0))))
+    x0, y0 = grid.x0 + c_lo * cell, grid.y0 + r_lo * cell
+    # the traversability class at every planning cell's centre (within the grid's seen box)
+    ra, rb = tr.min(), tr.max() + 1
+    ca, cb = tc.min(), tc.max() + 1
+    ys = y0 + (np.arange(Hn) + 0.5) * cell
+    xs = x0 + (np.arange(Wn) + 0.5) * cell
+    ir = np.floor((ys - ty0) / tcell).astype(int)
+    ic = np.floor((xs - tx0) / tcell).astype(int)
+    rows = np.nonzero((ir >= ra) & (ir < rb))[0]
+    cols = np.nonzero((ic >= ca) & (ic < cb))[0]
+    if not (rows.size and cols.size):
+        return grid
+    sub = cls[np.ix_(ir[rows], ic[cols])]
+    win = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+    low = ~trav.tall()[np.ix_(ir[rows], ic[cols])]  # tall obstacles are the occupancy map's
+    blocked = (sub == DROP) | ((sub == OBSTACLE) & low & (clearance[win] > wall_margin))
+    if floor_free:
+        known[win] |= sub != UNKNOWN
+        free[win] |= (sub == FREE) & ~occ[win]
+    else:
+        known[win] |= blocked
+    if blocked.any():
+        occ[win] |= blocked
+        free[win] &= ~blocked
+        # clearance: the nearer of the old occupied cells and the new ones, near the new ones
+        br, bc = np.nonzero(blocked)
+        m = int(math.ceil(max(inflation, 0.6) / cell)) + 2
+        pr0, pr1 = max(rows[0] + br.min() - m, 0), min(rows[0] + br.max() + m + 1, Hn)
+        pc0, pc1 = max(cols[0] + bc.min() - m, 0), min(cols[0] + bc.max() + m + 1, Wn)
+        newb = np.zeros((pr1 - pr0, pc1 - pc0), bool)
+        newb[rows[0] + br - pr0, cols[0] + bc - pc0] = True
+        d = ndimage.distance_transform_edt(~newb, sampling=cell)
+        clearance[pr0:pr1, pc0:pc1] = np.minimum(clearance[pr0:pr1, pc0:pc1], d)
+    trav_ok = free & (clearance > inflation)
+    return PlanGrid(free, occ, known, clearance, trav_ok, x0, y0, cell)
 
 
 def reachable_from(grid: PlanGrid, start: tuple[int, int]) -> np.ndarray:

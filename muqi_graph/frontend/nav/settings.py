@@ -293,6 +293,50 @@ class NavConfig(BaseModel):
         ),
     )
 
+    # -- traversability from the nodding lidar's 3D points (frontend/nav/traversability.py) -------
+    traversability: bool = Field(
+        True,
+        description=(
+            "keep a floor-height grid from every revolution's 3D points: steps, slopes, rough "
+            "ground and drop-offs become obstacles; its known floor is free space for planning"
+        ),
+    )
+    trav_cell: float = Field(0.10, gt=0, description="cell of the traversability grid, m")
+    trav_max_step: float = Field(
+        0.012, gt=0, description="highest step the base climbs (Kobuki data sheet: 12 mm), m"
+    )
+    trav_max_slope_deg: float = Field(
+        15.0, gt=0, lt=90, description="steepest slope the base drives, deg"
+    )
+    trav_max_roughness: float = Field(
+        0.015, gt=0, description="largest std of a cell's point heights on drivable ground, m"
+    )
+    trav_min_points: int = Field(3, ge=1, description="points a traversability cell needs")
+    trav_max_range: float = Field(
+        4.0, gt=0, description="points farther than this horizontally are not binned, m"
+    )
+    trav_drop_range: float = Field(
+        3.0,
+        gt=0,
+        description="rays going below the floor are drop-off evidence within this distance, m",
+    )
+    trav_wall_margin: float = Field(
+        0.15,
+        ge=0,
+        description=(
+            "traversability obstacles this close to an occupied map cell are left to the "
+            "occupancy map (a wall's foot would thicken it), m"
+        ),
+    )
+    trav_floor_deadband: float = Field(
+        0.02,
+        ge=0,
+        description=(
+            "the height band follows the floor near the robot where it lies more than this off "
+            "the base's plane, m"
+        ),
+    )
+
     # -- online loop closure (frontend/pf/loop_closure.py) ----------------------------------------
     loop_closure: bool = Field(
         True,

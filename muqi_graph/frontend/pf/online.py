@@ -23,10 +23,11 @@ from collections import deque
 import numpy as np
 
 from muqi_graph.config import MuqiConfig
-from muqi_graph.frontend.nav.grid_plan import PlanGrid, build_plan_grid
+from muqi_graph.frontend.nav.grid_plan import PlanGrid, build_plan_grid, merge_traversability
+from muqi_graph.frontend.nav.traversability import TerrainLimits, TraversabilityGrid
 from muqi_graph.frontend.pf.filter import ParticleFilter
 from muqi_graph.frontend.pf.loop_closure import LoopCloser, LoopEvent
-from muqi_graph.frontend.pf.virtual_scan import VirtualScan, virtual_scan
+from muqi_graph.frontend.pf.virtual_scan import VirtualScan, revolution_rays, virtual_scan
 from muqi_graph.geometry import compose_planar as compose
 from muqi_graph.geometry import interpolate_planar
 from muqi_graph.geometry import relative_planar as relative
@@ -263,6 +264,11 @@ class OnlineSlam:
         self._dense_key: tuple | None = None
         self._dense: tuple[np.ndarray, float, float] | None = None
         self.loops = LoopCloser(config.nav) if config.nav.loop_closure else None
+        self.trav: TraversabilityGrid | None = None
+        if config.nav.traversability:
+            self.trav = TraversabilityGrid(config.nav.trav_cell, terrain_limits(config))
+        self._trav_rev = 0  # the map revision the traversability grid was built in
+        self.floor_offset = 0.0  # the height band's shift: the floor near the robot, m
 
     # -- readings ----------------------------------------------------------------------------
     def feed(self, reading: Reading) -> bool:
@@ -333,9 +339,22 @@ class OnlineSlam:
         # obstacles: always the height band, whatever feeds the PF; the field's from
         # min_horizontal_range as the PF's, the watchdog's down to obstacle_min_range (it stops
         # closer than that)
-        vb = virtual_scan(*args, self._obstacle_nav)
+        if self.trav is not None:
+            self._add_terrain(od, args)
+        ob_nav, pf_nav = self._obstacle_nav, self.nav
+        if self.floor_offset != 0.0:  # the band follows the floor near the robot
+            ob_nav, pf_nav = (
+                c.model_copy(
+                    update={
+                        k: getattr(c, k) + self.floor_offset
+                        for k in ("band_min", "band_max", "free_band_max")
+                    }
+                )
+                for c in (ob_nav, pf_nav)
+            )
+        vb = virtual_scan(*args, ob_nav)
         field = vb.beyond(self.nav.min_horizontal_range)
-        vs = field if self.nav.scan_mode == "band" else virtual_scan(*args, self.nav)
+        vs = field if self.nav.scan_mode == "band" else virtual_scan(*args, pf_nav)
         self.last_scan = vb
         self.last_scan_t = s.t + s.scan_time
         od_vb = _odom_at(od, vb.t)
@@ -372,6 +391,53 @@ class OnlineSlam:
         pose = self._pose_of(i)
         self.T_map_odom = relative_inverse(pose, odom_ref)
         return True
+
+    def _add_terrain(self, od: np.ndarray, args: tuple) -> None:
+        """This revolution's rays into the traversability grid (map frame by the current
+        ``T_map_odom``); the floor near the robot sets the height band's shift."""
+        assert self.trav is not None  # called only with the grid on
+        if self._trav_rev != self.map_revision:
+            # a loop closure moved the map: the grid's cells were placed with the old poses
+            self.trav = TraversabilityGrid(self.nav.trav_cell, terrain_limits(self.config))
+            self._trav_rev = self.map_revision
+        o_b, e_b, hit = revolution_rays(*args)
+        if not len(e_b):
+            return
+        t_ref = args[1] + (len(args[0]) - 1) * args[4]
+        pose = compose(self.T_map_odom, _odom_at(od, t_ref))
+        c, s_ = math.cos(pose[2]), math.sin(pose[2])
+        R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        t3 = np.array([pose[0], pose[1], 0.0])
+        floor = self.floor_offset
+        self.trav.add(o_b @ R.T + t3, e_b @ R.T + t3, hit, (pose[0], pose[1]), floor)
+        self.trav.mark_driven(pose[0], pose[1], self.config.robot.body_radius)
+        f = self.trav.floor_near(pose[0], pose[1], 0.6)
+        dead = self.nav.trav_floor_deadband
+        self.floor_offset = f if f is not None and abs(f) > dead else 0.0
+
+    def terrain_obstacles_map(
+        self, x: float, y: float, radius: float, grid: PlanGrid | None = None
+    ) -> np.ndarray:
+        """Points (M, 2), map frame, m, of the traversability grid's obstacle and drop cells
+        within ``radius`` m of (x, y): each cell's centre and corners (a cell's edge is half a
+        cell nearer than its centre). Obstacle cells within ``nav.trav_wall_margin`` of an
+        occupied cell of ``grid`` are left out (the occupancy map has them); drops never."""
+        if self.trav is None:
+            return np.zeros((0, 2))
+        pts, drop = self.trav.blocked_near(x, y, radius)
+        if len(pts) and grid is not None and self.nav.trav_wall_margin > 0:
+            r = np.floor((pts[:, 1] - grid.y0) / grid.cell).astype(int)
+            c = np.floor((pts[:, 0] - grid.x0) / grid.cell).astype(int)
+            H, W = grid.shape
+            ok = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+            clear = np.full(len(pts), np.inf)
+            clear[ok] = grid.clearance[r[ok], c[ok]]
+            pts = pts[drop | (clear > self.nav.trav_wall_margin)]
+        if not len(pts):
+            return pts
+        h = 0.5 * self.trav.cell
+        offs = np.array([[0.0, 0.0], [-h, -h], [-h, h], [h, -h], [h, h]])
+        return (pts[:, None, :] + offs[None]).reshape(-1, 2)
 
     def _merged(
         self, odom_ref: np.ndarray
@@ -455,8 +521,19 @@ class OnlineSlam:
         assert self._dense is not None  # set with its key
         return self._dense
 
+    def floor_plan_grid(self, t: float) -> PlanGrid:
+        """The planning grid with the traversability grid's known floor as free space as well
+        (:func:`merge_traversability`): for a space whose walls the height band does not reach."""
+        grid = self.plan_grid(t, 0.0)
+        if self.trav is None:
+            return grid
+        return merge_traversability(
+            grid, self.trav, self.nav.inflation, self.nav.trav_wall_margin, floor_free=True
+        )
+
     def plan_grid(self, t: float, max_age: float = 1.0) -> PlanGrid:
-        """The planning grid of the current map, rebuilt when older than ``max_age`` s."""
+        """The planning grid of the current map, rebuilt when older than ``max_age`` s; the
+        traversability grid's obstacles and drops are occupied cells in it."""
         if self._grid is None or t - self._grid_t >= max_age or self._grid_rev != self.map_revision:
             lo, x0, y0 = self.dense_map()
             n = self.nav
@@ -470,6 +547,10 @@ class OnlineSlam:
                 self.cfg.occupied_threshold,
                 n.plan_free_threshold,
             )
+            if self.trav is not None and self._trav_rev == self.map_revision:
+                self._grid = merge_traversability(
+                    self._grid, self.trav, n.inflation, n.trav_wall_margin, floor_free=False
+                )
             self._grid_t = t
             self._grid_rev = self.map_revision
         return self._grid
@@ -491,6 +572,23 @@ class OnlineSlam:
                 continue
             pts.append(transform_points(compose(self.T_map_odom, odom), p))
         return np.vstack(pts) if pts else np.zeros((0, 2))
+
+
+def terrain_limits(config: MuqiConfig) -> TerrainLimits:
+    """The traversability grid's limits from the robot (``config.robot``) and ``config.nav``."""
+    n, rb = config.nav, config.robot
+    return TerrainLimits(
+        max_step=n.trav_max_step,
+        max_slope=math.radians(n.trav_max_slope_deg),
+        max_roughness=n.trav_max_roughness,
+        min_points=n.trav_min_points,
+        robot_height=rb.collision_max_height,
+        drop_range=n.trav_drop_range,
+        min_range=rb.body_radius + 0.12,
+        max_range=n.trav_max_range,
+        # obstacles reaching 0.1 m into the height band are surely in the occupancy map
+        tall=n.band_min + 0.10,
+    )
 
 
 def extend_odometry(od: np.ndarray, t_end: float) -> np.ndarray:

@@ -215,6 +215,50 @@ def virtual_scan(
     )
 
 
+def revolution_rays(
+    ranges: np.ndarray,
+    t0: float,
+    angle_min: float,
+    angle_increment: float,
+    time_increment: float,
+    range_min: float,
+    range_max: float,
+    tilt_at,
+    odom_t: np.ndarray,
+    odom_xyyaw: np.ndarray,
+    motor_offset: tuple[float, float, float],
+    laser_offset: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every ray of one revolution in 3D, in base_link at the revolution's last beam (per-beam
+    deskew by odometry, as :func:`virtual_scan`), for the traversability grid.
+
+    Arguments as :func:`virtual_scan`. Returns ``(origins (N, 3), ends (N, 3), hit (N,) bool)``,
+    m: the laser origin of each ray, its endpoint (a valid return), or for a ray without a return
+    (``+inf``) the point at ``range_max`` along it (``hit`` False). Too close and invalid beams
+    are left out. The base is taken as level (planar odometry): z is above its floor plane.
+    """
+    r = np.asarray(ranges, np.float64)
+    n = r.size
+    valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
+    keep = valid | np.isposinf(r)
+    if not keep.any():
+        z = np.zeros((0, 3))
+        return z, z, np.zeros(0, bool)
+    i = np.nonzero(keep)[0]
+    t = t0 + i * time_increment
+    t_ref = t0 + (n - 1) * time_increment
+    a = angle_min + i * angle_increment
+    phi = np.asarray(tilt_at(t), np.float64)
+    rr = np.where(valid[i], r[i], range_max)
+    ex, ey, ez = _beam_in_base(rr, a, phi, laser_offset, motor_offset)
+    ox, oy, oz = _beam_in_base(np.zeros_like(rr), a, phi, laser_offset, motor_offset)
+    bx, by = _deskew(np.r_[ex, ox], np.r_[ey, oy], np.r_[t, t], t_ref, odom_t, odom_xyyaw)
+    m = len(i)
+    ends = np.column_stack([bx[:m], by[:m], ez])
+    origins = np.column_stack([bx[m:], by[m:], oz])
+    return origins, ends, valid[i]
+
+
 def _beam_in_base(
     rng: np.ndarray,
     bearing: np.ndarray,
