@@ -43,7 +43,7 @@ BROKEN_CORRECTION_M = 1.0
     "--particles",
     type=click.IntRange(1, 10000),
     default=None,
-    help="Number of particles (default 30).",
+    help="Number of particles (default 60, pf.particles).",
 )
 @click.option(
     "--seed", type=int, default=None, help="Random seed (default 0); same seed, same outputs."

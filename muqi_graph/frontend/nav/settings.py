@@ -209,6 +209,22 @@ class NavConfig(BaseModel):
             "update (pf.min_trans_std, pf.min_rot_std); None: the pf section's"
         ),
     )
+    pf_particles: int = Field(
+        30,
+        ge=1,
+        le=10000,
+        description=(
+            "online PF: number of particles (pf.particles, 60 offline): 30 keep an update within "
+            "the control loop's budget (docs/exploration.md)"
+        ),
+    )
+    pf_proposal_covariance: Literal["grid", "laplace"] = Field(
+        "grid",
+        description=(
+            "online PF: the proposal's covariance (pf.proposal_covariance, laplace offline; "
+            "docs/decisions/pf-proposal.md): grid, as every exploration figure was measured"
+        ),
+    )
     pf_estimate: Literal["best_weight", "medoid"] = Field(
         "medoid",
         description=(

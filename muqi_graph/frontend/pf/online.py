@@ -216,6 +216,8 @@ class OnlineSlam:
         if config.nav.pf_min_motion_std is not None:
             over.update(zip(("min_trans_std", "min_rot_std"), config.nav.pf_min_motion_std))
         over["estimate"] = config.nav.pf_estimate
+        over["particles"] = config.nav.pf_particles
+        over["proposal_covariance"] = config.nav.pf_proposal_covariance
         self.cfg = config.pf.model_copy(update=over)
         self.nav = config.nav
         self.store = ScanStore()

@@ -114,7 +114,12 @@ class PFConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     # -- filter -----------------------------------------------------------------------------
-    particles: int = Field(30, ge=1, le=10000, description="number of particles")
+    particles: int = Field(
+        60,
+        ge=1,
+        le=10000,
+        description="number of particles (the online PF's: nav.pf_particles)",
+    )
     seed: int = Field(0, description="random seed (same seed -> identical outputs)")
     resample_threshold: float = Field(
         0.5, gt=0, le=1, description="resample when N_eff < this * particles"
@@ -236,7 +241,7 @@ class PFConfig(BaseModel):
         0.01, gt=0, description="spacing of the sample points around the match, rad"
     )
     proposal_covariance: Literal["grid", "laplace"] = Field(
-        "grid",
+        "laplace",
         description="the proposal's covariance: grid, the weighted spread of the 3 x 3 x 3 sample "
         "grid (truncated by its extent, one spacing each way); laplace, the inverse of the "
         "likelihood's curvature fitted on that grid plus the motion model's information "
