@@ -77,14 +77,24 @@ def test_prior_strong_on_level_floor_weak_on_8_deg_slope() -> None:
     base = np.radians(cfg.ground_prior_sigma_deg)
     level = _room_sweep(0.0, 0.0, seed=1)
     sloped = _room_sweep(0.0, 8.0, seed=2)  # the floor 8 deg from the base (a level estimate)
+    grade = _room_sweep(0.0, 3.0, seed=4)  # 3 deg: a gentle grade, or the estimate's drift
     eye = np.eye(3)
-    a = fp.attitude_priors([level, sloped], [eye, eye], cfg)
+    a = fp.attitude_priors([level, sloped, grade], [eye, eye, eye], cfg)
     assert a.source == "floor"
     assert a.sigma[0] == pytest.approx(base)  # level and planar: today's prior
-    assert np.degrees(a.sigma[1]) > 7.5  # 8 deg of slope: the prior allows about that much
+    # 8 deg of slope (more than floor_slope_free_deg): a ramp, no level prior at all
+    assert cfg.floor_slope_free_deg < 8.0
+    assert not np.isfinite(a.sigma[1]) and np.degrees(a.tilt[1]) == pytest.approx(8.0, abs=0.3)
+    # 3 deg: widened to about the slope
+    assert np.degrees(a.sigma[2]) == pytest.approx(np.hypot(1.0, 3.0), abs=0.3)
     # a base resting on the ramp: level in its own frame, pitched 8 deg in the estimate
     b = fp.attitude_priors([level], [_rot(0.0, 8.0)], cfg)
-    assert np.degrees(b.sigma[0]) > 7.5
+    assert not np.isfinite(b.sigma[0])
+    # the earlier rule (a prior widened to the slope) where the threshold is raised
+    wide = fp.attitude_priors(
+        [level], [_rot(0.0, 8.0)], cfg.model_copy(update={"floor_slope_free_deg": 20.0})
+    )
+    assert np.degrees(wide.sigma[0]) > 7.5
     # a rough floor weakens it too; the earlier constant rule does not look
     rough = fp.attitude_priors([_room_sweep(0.0, 0.0, seed=3, rough=0.04)], [eye], cfg)
     assert rough.sigma[0] > 3 * base
@@ -94,7 +104,8 @@ def test_prior_strong_on_level_floor_weak_on_8_deg_slope() -> None:
     none = fp.attitude_priors([level[level[:, 2] > 0.25]], [eye], cfg)
     assert not np.isfinite(none.sigma[0]) and none.priors() == []
     s = a.summary(cfg)
-    assert s["sweeps_with_floor"] == 2 and s["weakened"] == 1 and s["without_prior"] == 0
+    assert s["sweeps_with_floor"] == 3 and s["weakened"] == 1 and s["without_prior"] == 1
+    assert s["on_slope_without_prior"] == 1
 
 
 def test_gravity_replaces_the_floor_where_an_accelerometer_is() -> None:
@@ -243,3 +254,91 @@ def test_metrics_list_refused_loops_by_reason(tmp_path: Path) -> None:
     gp = on_disk["health"]["ground_prior"]
     assert gp["source"] == "floor" and gp["sweeps"] == n
     assert gp["sweeps_with_floor"] == n and gp["weakened"] == 0  # a flat corridor
+
+
+def _planar_stream(n: int = 201, speed: float = 0.1, yaw_rate: float = 0.0):  # noqa: ANN202
+    """A planar odometry PoseStream: 10 Hz, straight (or turning) at ``speed`` m/s."""
+    from muqi_graph.backend.ingest import PoseStream
+    from muqi_graph.geometry import integrate_arc
+
+    t = np.arange(n) * 0.1
+    xyz, yaw = np.zeros((n, 3)), np.zeros(n)
+    x = y = h = 0.0
+    for i in range(1, n):
+        x, y, h = integrate_arc(x, y, h, speed * 0.1, yaw_rate * 0.1)
+        xyz[i, :2], yaw[i] = (x, y), h
+    quat = Rotation.from_euler("z", yaw[:, None]).as_quat()
+    return PoseStream(t, xyz, quat, "odom")
+
+
+def test_lifted_odometry_climbs_the_slope_and_keeps_level_ground() -> None:
+    from muqi_graph.backend.slope_odometry import lift_odometry, roll_pitch
+
+    odom = _planar_stream(yaw_rate=0.05)
+    t_att = np.array([0.0, 20.0])
+    level = lift_odometry(odom, t_att, np.stack([np.eye(3)] * 2))
+    assert np.allclose(level.xyz, odom.xyz, atol=1e-12)  # level attitude: the planar stream
+    assert np.allclose(np.abs(np.sum(level.quat * odom.quat, axis=1)), 1.0, atol=1e-12)
+    # nose up 8 deg all along (REP-103: negative pitch climbs when driving along +x)
+    straight = _planar_stream()
+    up = lift_odometry(straight, t_att, np.stack([_rot(0.0, -8.0)] * 2))
+    dist = 0.1 * 20.0  # m rolled along the slope
+    assert up.xyz[-1, 2] == pytest.approx(dist * np.sin(np.radians(8.0)), rel=1e-9)
+    assert up.xyz[-1, 0] == pytest.approx(dist * np.cos(np.radians(8.0)), rel=1e-9)
+    R = Rotation.from_quat(up.quat).as_matrix()
+    assert np.degrees(roll_pitch(R)[1]) == pytest.approx(-8.0, abs=1e-9)
+
+    # the body-frame increments are the planar odometry's
+    def T(s, i: int) -> np.ndarray:  # noqa: ANN001 - a PoseStream
+        out = np.eye(4)
+        out[:3, :3], out[:3, 3] = Rotation.from_quat(s.quat[i]).as_matrix(), s.xyz[i]
+        return out
+
+    for i in (10, 150):
+        d_lift = invert(T(up, i)) @ T(up, i + 1)
+        d_odom = invert(T(straight, i)) @ T(straight, i + 1)
+        assert np.allclose(d_lift[:3, 3], d_odom[:3, 3], atol=1e-12)
+
+
+def test_wheel_factors_free_in_z_and_tilt_next_to_a_ramp() -> None:
+    from muqi_graph.backend.pipeline import uneven_pairs, wheel_information
+
+    cfg = GraphConfig()
+    level = _room_sweep(0.0, 0.0, seed=1)
+    eye, ramp = np.eye(3), _rot(0.0, 8.0)
+    a = fp.attitude_priors([level] * 5, [eye, eye, ramp, ramp, eye], cfg)
+    assert uneven_pairs(a, cfg) == {1, 2, 3}
+    const = fp.attitude_priors(
+        [level] * 3, [eye, ramp, eye], cfg.model_copy(update={"ground_prior": "constant"})
+    )
+    assert uneven_pairs(const, cfg) == set()
+    T = np.eye(4)
+    T[0, 3] = 0.9
+    flat, free = wheel_information(T, cfg), wheel_information(T, cfg, uneven=True)
+    assert np.allclose(np.diag(flat)[[0, 1, 5]], np.diag(free)[[0, 1, 5]])  # x, y, yaw kept
+    assert np.all(np.diag(free)[2:5] < 0.02 * np.diag(flat)[2:5])  # z, roll, pitch let go
+
+
+def test_gauge_leaves_the_first_pose_tilt_to_the_priors_when_asked() -> None:
+    """A base that starts rolled 10 deg (its odometry's first pose level): with the gauge's tilt
+    free, the priors tilt the first pose as they tilt the second; the default holds it level."""
+    from muqi_graph.solver.pose_graph import optimize_graph
+
+    T1 = np.eye(4)
+    T1[0, 3] = 1.0
+    info = np.diag([1e4] * 6)  # the two poses rigidly joined
+    graph = PoseGraph("SE3", {0: np.eye(4), 1: T1}, [Edge(0, 1, T1, info)], {0})
+    up = _rot(10.0, 0.0).T @ np.array([0.0, 0.0, 1.0])  # world up seen from a rolled base
+    priors = [(0, up, 0.01), (1, up, 0.01)]
+    held = optimize_graph(graph, attitude_priors=priors)
+    free = optimize_graph(graph, attitude_priors=priors, gauge_tilt_free=True)
+    assert loops._relative_tilt_deg(held.poses[0]) < 1e-3
+    assert loops._relative_tilt_deg(free.poses[0]) == pytest.approx(10.0, abs=0.1)
+    assert np.allclose(free.poses[0][:3, 3], 0.0, atol=1e-4)  # position and yaw still held
+    assert abs(np.arctan2(free.poses[0][1, 0], free.poses[0][0, 0])) < 1e-3
+    cfg = GraphConfig()
+    level, rolled = _room_sweep(0.0, 0.0, seed=1), _room_sweep(0.0, 0.0, seed=5)
+    a = fp.attitude_priors([level, rolled], [np.eye(3), _rot(10.0, 0.0)], cfg)
+    assert not a.first_uneven(cfg)
+    b = fp.attitude_priors([rolled, level], [_rot(10.0, 0.0), np.eye(3)], cfg)
+    assert b.first_uneven(cfg)

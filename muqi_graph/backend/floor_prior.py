@@ -16,7 +16,12 @@ that prior fights the truth. So each sweep gets its own prior:
   one widens it to ``hypot(sigma, tau)`` (the base may be tilted by as much as the floor is), a
   rough one (RMS above the tolerance) further by ``atan(rms / FOOTPRINT_HALF_M)`` (as much as the
   wheels' footprint rocks on that roughness). A sweep that sees no floor under the robot gets no
-  prior.
+  prior, nor does one on a ramp: a floor sloped more than ``floor_slope_free_deg`` in the
+  odometry frame. There "level" is simply false, and any level prior, however wide, pulls the
+  climb flatter (measured on the ``ramp`` world, 8 deg: with ``hypot(sigma, tau)`` the optimised
+  ramp came out 6.1-6.5 deg and the upper level 41 cm low). Below that slope the widened prior
+  stays: the estimate's own drift tilts level floors by up to 2.6 deg (mine, 900 s), and there
+  the prior is what holds it.
 
 Angles: rad unless named ``_deg``. Frames: base_link of each sweep, odometry frame (REP-105).
 """
@@ -179,6 +184,16 @@ class AttitudePriors:
         """(sweep index, up in base_link (3,), sigma rad) of every sweep with a prior."""
         return [(k, self.up_body[k], float(s)) for k, s in enumerate(self.sigma) if np.isfinite(s)]
 
+    def first_uneven(self, cfg: GraphConfig) -> bool:
+        """Whether the first sweep (the graph's gauge) is not on a level, planar floor: its prior
+        is gravity's, widened or none (the base may start tilted; its planar odometry's first
+        pose is level all the same)."""
+        if not len(self.sigma) or self.source in ("constant", "none"):
+            return False
+        if self.source == "gravity":
+            return True
+        return not self.sigma[0] <= np.radians(cfg.ground_prior_sigma_deg or 0.0) * (1 + 1e-9)
+
     def summary(self, cfg: GraphConfig) -> dict[str, object]:
         """Counts for metrics.json: sweeps with a floor, level / sloped / rough ones, no prior,
         and the median and largest prior sigma (deg)."""
@@ -189,6 +204,13 @@ class AttitudePriors:
             "sweeps": int(len(self.sigma)),
             "without_prior": int(np.sum(~np.isfinite(self.sigma))),
             "weakened": int(np.sum(s > base * (1 + 1e-9))),
+            "on_slope_without_prior": int(
+                np.sum(
+                    ~np.isfinite(self.sigma) & (self.tilt > np.radians(cfg.floor_slope_free_deg))
+                )
+            )
+            if self.source == "floor"
+            else 0,
             "sigma_deg_median": float(np.degrees(np.median(s))) if len(s) else None,
             "sigma_deg_max": float(np.degrees(s.max())) if len(s) else None,
         }
@@ -250,5 +272,7 @@ def attitude_priors(
         n_odom = np.asarray(R, dtype=float) @ f.normal
         slope = float(np.arccos(np.clip(n_odom[2], -1.0, 1.0)))
         tilt[i] = max(f.tilt, slope)
+        if slope > np.radians(cfg.floor_slope_free_deg):
+            continue  # a ramp: "level" is no prior there, only a pull off the slope
         sigma[i] = floor_sigma(tilt[i], f.rms, cfg)
     return AttitudePriors(ez, sigma, "floor", floors, tilt)

@@ -97,20 +97,30 @@ def between_information(T: np.ndarray, sigma_xyz: float, sigma_rot: float) -> np
     return np.diag([1 / sigma_xyz**2] * 3 + [1 / sigma_rot**2] * 3)
 
 
-def wheel_information(T: np.ndarray, cfg: GraphConfig) -> np.ndarray:
+WHEEL_PLANAR_SIGMAS = (0.1, 0.05)
+"""(z m, roll/pitch rad) sigmas of a wheel increment on level ground: the wheels measure none
+of the three, but between two sweeps on one level floor the base neither climbs nor tilts."""
+WHEEL_UNEVEN_SIGMAS = (1.0, 0.5)
+"""(z m, roll/pitch rad) sigmas where the floor is not level (a ramp at either end of the pair):
+free in effect. Measured on the ``ramp`` world: with the level sigmas the four pairs that enter or
+leave the 8 deg ramp each held 7.1-7.5 deg of pitch change at 2.5-2.6 sigma."""
+
+
+def wheel_information(T: np.ndarray, cfg: GraphConfig, uneven: bool = False) -> np.ndarray:
     """Information of a wheel-odometry increment ``T``: planar, uncertainty growing with motion.
 
     x (along the base's heading): ``wheel_sigma_along_per_m`` of the distance; y (sideways):
     ``wheel_sigma_lateral_per_m``; yaw: ``wheel_sigma_yaw_per_rad`` of the turn plus
     ``wheel_sigma_yaw_per_m`` of the distance (slip); z, roll, pitch: loose (wheels do not
-    measure them).
+    measure them): :data:`WHEEL_PLANAR_SIGMAS`, or :data:`WHEEL_UNEVEN_SIGMAS` where ``uneven``.
     """
     dist = float(np.linalg.norm(T[:2, 3]))
     dyaw = abs(float(np.arctan2(T[1, 0], T[0, 0])))
     s_x = max(cfg.wheel_sigma_along_per_m * dist, 0.002)
     s_y = max(cfg.wheel_sigma_lateral_per_m * dist, 0.002)
     s_yaw = max(cfg.wheel_sigma_yaw_per_rad * dyaw + cfg.wheel_sigma_yaw_per_m * dist, 0.002)
-    return np.diag([1 / s_x**2, 1 / s_y**2, 1 / 0.1**2, 1 / 0.05**2, 1 / 0.05**2, 1 / s_yaw**2])
+    s_z, s_tilt = WHEEL_UNEVEN_SIGMAS if uneven else WHEEL_PLANAR_SIGMAS
+    return np.diag([1 / s_x**2, 1 / s_y**2, 1 / s_z**2, 1 / s_tilt**2, 1 / s_tilt**2, 1 / s_yaw**2])
 
 
 def build_graph(
@@ -121,9 +131,13 @@ def build_graph(
     cfg: GraphConfig,
     kiss_hessians: list[np.ndarray] | None = None,
     distrust: tuple[set[int], set[int]] = (set(), set()),
+    uneven: set[int] | None = None,
 ) -> PoseGraph:
     """Pose3 graph over the sweeps: KISS-ICP and wheel-odometry between factors, verified loops
     (robust). Initial values: the KISS-ICP chain anchored at the first wheel pose.
+
+    ``uneven``: the pairs (k, k + 1) whose wheel factor leaves z, roll and pitch free
+    (:func:`wheel_information`; :func:`uneven_pairs`).
 
     ``kiss_hessians`` (one per consecutive pair, :func:`constraint.consecutive_hessians`): when
     given, each KISS-ICP factor is loosened along the directions its sweeps constrain weakly.
@@ -148,7 +162,7 @@ def build_graph(
             edges.append(Edge(k, k + 1, T, info))
         if cfg.use_wheel_odometry or not (kiss_used[k] and kiss_used[k + 1]):
             T = invert(wheel[k]) @ wheel[k + 1]
-            info = wheel_information(T, cfg)
+            info = wheel_information(T, cfg, uneven is not None and k in uneven)
             if k in distrust[0]:
                 info = info / cfg.distrust_factor**2
             edges.append(Edge(k, k + 1, T, info))
@@ -170,6 +184,7 @@ def solve_graph(graph: PoseGraph, cfg: GraphConfig, attitude: Any = None, **extr
             robust_kernel=cfg.robust_kernel,
             max_iterations=cfg.max_iterations,
             attitude_priors=attitude.priors(),
+            gauge_tilt_free=attitude.first_uneven(cfg),
             **extra,
         )
     return optimize_graph(
@@ -200,6 +215,17 @@ def mission_attitude_priors(
     need_points = gravity is None and cfg.ground_prior == "floor"
     points = [s.points if need_points else np.zeros((0, 3)) for s in sweeps]
     return attitude_priors(points, [np.asarray(T)[:3, :3] for T in poses], cfg, gravity)
+
+
+def uneven_pairs(attitude: Any, cfg: GraphConfig) -> set[int]:
+    """The pairs (k, k + 1) of sweeps with either one on a ramp: its floor sloped more than
+    ``cfg.floor_slope_free_deg`` in the odometry frame (``attitude``: ``floor_prior.
+    AttitudePriors``; none but with the floor's prior)."""
+    if attitude.source != "floor":
+        return set()
+    ramp = np.nan_to_num(attitude.tilt, nan=0.0) > np.radians(cfg.floor_slope_free_deg)
+    ramp &= ~np.isfinite(attitude.sigma)
+    return {k for k in range(len(ramp) - 1) if ramp[k] or ramp[k + 1]}
 
 
 def loop_edges(loops: list[Any]) -> list[Edge]:
@@ -329,9 +355,24 @@ def prepare_mission(
         t = _stage(timings, "lidar motion", t, memory)
     report("kiss-icp", 0, len(sweeps))
     icp = run_kiss_icp(sweeps, config.kiss)
-    _stage(timings, "kiss-icp", t, memory)
     anchor = sweeps[0].T_odom_ref @ invert(icp.poses[0])
     kiss_odom = [anchor @ T for T in icp.poses]
+    lifted = slope_attitudes(mission, sweeps, kiss_odom, config.graph)
+    if lifted is not None:
+        from muqi_graph.backend.slope_odometry import lift_odometry
+
+        report("kiss-icp", 0, len(sweeps))
+        odom = lift_odometry(mission.odom, np.array([s.t_ref for s in sweeps]), lifted)
+        mission = replace(mission, odom=odom)
+        mission.notes.append(
+            "slopes: the wheel odometry lifted onto the estimated roll and pitch "
+            "(backend/slope_odometry.py); sweeps and KISS-ICP run again on it"
+        )
+        sweeps, sweep_report = assemble_sweeps(mission, T_base_motor, laser_offset, config.sweeps)
+        icp = run_kiss_icp(sweeps, config.kiss)
+        anchor = sweeps[0].T_odom_ref @ invert(icp.poses[0])
+        kiss_odom = [anchor @ T for T in icp.poses]
+    _stage(timings, "kiss-icp", t, memory)
     return PreparedMission(
         mission,
         sweeps,
@@ -344,6 +385,55 @@ def prepare_mission(
         timings,
         memory,
     )
+
+
+def slope_attitudes(
+    mission: MissionData, sweeps: list[Sweep], kiss_odom: list[np.ndarray], cfg: GraphConfig
+) -> np.ndarray | None:
+    """(K, 3, 3) the attitude each sweep's wheel odometry is lifted onto
+    (``backend/slope_odometry.py``), or None where nothing is lifted: without wheel odometry,
+    with ``cfg.slope_odometry`` off, a prior other than the floor's, or no sweep on a ramp.
+
+    A sweep on a ramp (its floor sloped more than ``cfg.floor_slope_free_deg`` in the odometry
+    frame by KISS-ICP's estimate ``kiss_odom``, (4, 4) each) gets KISS-ICP's rotation; one on a
+    level floor the base's tilt relative to that floor; one without a floor none (level, as the
+    planar odometry). The floors are only fitted when KISS-ICP tilts some sweep that much."""
+    from muqi_graph.backend.floor_prior import FloorPlane
+    from muqi_graph.backend.slope_odometry import roll_pitch
+
+    if not (mission.wheel_odometry and cfg.slope_odometry and cfg.ground_prior == "floor"):
+        return None
+    R = np.array([np.asarray(T)[:3, :3] for T in kiss_odom])
+    free = np.radians(cfg.floor_slope_free_deg)
+    if not np.any(np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0)) > free):
+        return None
+    attitude = mission_attitude_priors(mission, sweeps, kiss_odom, cfg)
+    if attitude.source != "floor":
+        return None
+    ramp = (np.nan_to_num(attitude.tilt, nan=0.0) > free) & ~np.isfinite(attitude.sigma)
+    if not ramp.any():
+        return None
+    out = np.tile(np.eye(3), (len(sweeps), 1, 1))
+    for k, f in enumerate(attitude.floors):
+        if ramp[k]:
+            rp = roll_pitch(R[k])
+            roll, pitch = float(rp[0]), float(rp[1])
+        elif isinstance(f, FloorPlane):
+            roll, pitch = f.roll, f.pitch
+        else:
+            continue
+        out[k] = _rot_y(pitch) @ _rot_x(roll)
+    return out
+
+
+def _rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def lidar_motion(
@@ -427,7 +517,11 @@ def finish_mission(
     g = config.graph
     if not mission.wheel_odometry:  # its "wheel" chain is an earlier KISS-ICP pass: not data
         g = g.model_copy(update={"use_wheel_odometry": False})
-    odometry_graph = build_graph(wheel, icp.poses, icp.used, [], g, hessians, distrust)
+    # the roll/pitch priors from the initial estimate (the graph's initial values: kiss_odom)
+    attitude = mission_attitude_priors(mission, sweeps, kiss_odom, g)
+    odometry_graph = build_graph(
+        wheel, icp.poses, icp.used, [], g, hessians, distrust, uneven_pairs(attitude, g)
+    )
     t_odometry_graph = time.perf_counter() - t
     t = time.perf_counter()
     loops: list[Any] = []
@@ -451,9 +545,15 @@ def finish_mission(
             loops = judge_loops(registrations, kiss_odom, config.loops, step_cov, doubtful)
     t = _stage(timings, "loops", t, memory)
     graph = replace(odometry_graph, edges=odometry_graph.edges + loop_edges(loops))
-    attitude = mission_attitude_priors(
-        mission, sweeps, [odometry_graph.poses[k] for k in range(len(sweeps))], g
-    )
+    if attitude.first_uneven(g):
+        # the base starts tilted: the estimate's frame is tilted with it, and so is every
+        # slope measured in it. First a solve with every floor's prior (widened, none left out
+        # as a ramp) and the gauge's tilt free, then the priors again on that solution.
+        wide = g.model_copy(update={"floor_slope_free_deg": 180.0})
+        first = solve_graph(graph, wide, mission_attitude_priors(mission, sweeps, kiss_odom, wide))
+        levelled = [first.poses[k] for k in range(len(sweeps))]
+        attitude = mission_attitude_priors(mission, sweeps, levelled, g)
+        graph = replace(graph, poses=dict(enumerate(levelled)))
     result = solve_graph(graph, g, attitude)
     optimized = [result.poses[k] for k in range(len(sweeps))]
     frame, control_report = "odom", {}

@@ -291,6 +291,19 @@ class GraphConfig(Section):
     floor_rough_tolerance_m: float = Field(
         0.02, gt=0, description="a floor whose plane fits within this RMS is planar, m"
     )
+    floor_slope_free_deg: float = Field(
+        4.0,
+        gt=0,
+        description="a floor sloped more than this in the odometry frame (by the trajectory "
+        "estimate) is a ramp: its sweeps get no level prior, deg (below it, down to "
+        "floor_level_tolerance_deg, the prior widens: a gentle grade or the estimate's drift)",
+    )
+    slope_odometry: bool = Field(
+        True,
+        description="on a mission where some sweep is on a ramp (floor_slope_free_deg), lift the "
+        "planar wheel odometry onto the estimated roll and pitch and run the sweeps and KISS-ICP "
+        "again on it (backend/slope_odometry.py); level missions are not touched",
+    )
     gravity_sigma_deg: float = Field(
         0.5,
         gt=0,

@@ -32,6 +32,7 @@ RobustKernel = Literal["none", "huber", "cauchy"]
 #: sigma (m and rad) of the priors that fix the gauge; tight enough to hold, loose enough for
 #: Cholesky
 _GAUGE_SIGMA = 1e-6
+_GAUGE_TILT_SIGMA = 1.0  # rad: the gauge's tilt left free (``gauge_tilt_free``)
 #: g2o (tx, ty, tz, rx, ry, rz) -> GTSAM Pose3 tangent (rx, ry, rz, tx, ty, tz)
 _G2O_TO_GTSAM_SE3 = np.array([3, 4, 5, 0, 1, 2])
 
@@ -184,6 +185,7 @@ def optimize_graph(
     position_priors: list[tuple[int, np.ndarray, np.ndarray]] | None = None,
     position_prior_sigma: float = 0.01,
     attitude_priors: list[tuple[int, np.ndarray, float]] | None = None,
+    gauge_tilt_free: bool = False,
 ) -> OptimizeResult:
     """Optimise ``graph`` with Levenberg-Marquardt, starting from ``graph.poses``.
 
@@ -209,6 +211,11 @@ def optimize_graph(
     vertex's body frame), each a GTSAM ``GPSFactorArm``: the point ``T_vertex * arm`` is at the
     position, ``position_prior_sigma`` (m) per axis (survey control, ``backend/control.py``). With
     them only ``graph.fixed`` is held: the priors fix the gauge (3 or more not on a line).
+
+    ``gauge_tilt_free`` (SE(3) with attitude priors only): the gauge priors hold position and
+    yaw but leave the two tilt directions (body x, y rotations) to the attitude priors: a base
+    that starts tilted on uneven ground, its planar odometry's first pose level, is not held
+    level.
 
     Stops after ``max_iterations`` or when the relative error decrease drops below
     ``relative_error_tol`` (or the absolute one below GTSAM's default 1e-5).
@@ -243,7 +250,11 @@ def optimize_graph(
         fg.add(_between_factor(kind, e, model))
 
     dim = 3 if kind == "SE2" else 6
-    gauge = gtsam.noiseModel.Isotropic.Sigma(dim, _GAUGE_SIGMA)
+    gauge: gtsam.noiseModel.Base = gtsam.noiseModel.Isotropic.Sigma(dim, _GAUGE_SIGMA)
+    if gauge_tilt_free and kind == "SE3" and attitude_priors:
+        # Pose3's tangent: rotation (x, y, z) first, then translation
+        free = np.array([_GAUGE_TILT_SIGMA, _GAUGE_TILT_SIGMA] + [_GAUGE_SIGMA] * 4)
+        gauge = gtsam.noiseModel.Diagonal.Sigmas(free)
     for vid in sorted(graph.fixed) if position_priors else _anchors(graph):
         held = _to_gtsam(kind, graph.poses[vid])
         if isinstance(held, gtsam.Pose2):
