@@ -132,15 +132,22 @@ def _section_figures(V: np.ndarray, F: np.ndarray, traj: np.ndarray, true_world:
     area = np.array([abs(g.area - t.area) / t.area for g, t in both])
     width = np.array([abs(g.width - t.width) for g, t in both])
     height = np.array([abs(g.height - t.height) for g, t in both])
-    vol_got = volume_by_sections(got, stations)
-    vol_true = volume_by_sections(true, stations)
-    # like for like: both integrated over the sections complete in both, the rest bridged alike
-    ok = [g.complete and t.complete for g, t in zip(got, true, strict=True)]
+    # volumes: each section's part in its branch's plan cell
+    vst, vgot, vtrue = stations, got, true
+    vol_got = volume_by_sections(vgot, vst)
+    vol_true = volume_by_sections(vtrue, vst)
+    # like for like: both integrated over the sections whose cell part is had in both, the rest
+    # bridged alike
+    nan = float("nan")
+    ok = [
+        bool(np.isfinite(g.cell_area) and np.isfinite(t.cell_area))
+        for g, t in zip(vgot, vtrue, strict=True)
+    ]
     same_got = volume_by_sections(
-        [g if k else replace(g, complete=False) for g, k in zip(got, ok, strict=True)], stations
+        [g if k else replace(g, cell_area=nan) for g, k in zip(vgot, ok, strict=True)], vst
     )
     same_true = volume_by_sections(
-        [t if k else replace(t, complete=False) for t, k in zip(true, ok, strict=True)], stations
+        [t if k else replace(t, cell_area=nan) for t, k in zip(vtrue, ok, strict=True)], vst
     )
     closed_true = closed_mesh_volume(true_world.vertices, true_world.triangles)
     closed_got = closed_mesh_volume(V, F)
@@ -150,6 +157,8 @@ def _section_figures(V: np.ndarray, F: np.ndarray, traj: np.ndarray, true_world:
         "sections_compared": len(both),
         "incomplete_recon": sum(not g.complete for g in got),
         "incomplete_true": sum(not t.complete for t in true),
+        "cell_missing_recon": sum(not np.isfinite(g.cell_area) for g in vgot),
+        "cell_missing_true": sum(not np.isfinite(t.cell_area) for t in vtrue),
         "area_error_median": float(np.median(area)),
         "area_error_p95": float(np.percentile(area, 95)),
         "width_error_median_m": float(np.median(width)),
@@ -168,6 +177,12 @@ def _section_figures(V: np.ndarray, F: np.ndarray, traj: np.ndarray, true_world:
         "true_closed_mesh_volume_m3": closed_true,
         "true_sections_vs_closed": (
             abs(vol_true.volume_m3 - closed_true) / closed_true if closed_true else None
+        ),
+        "signed_vs_true_closed": (
+            (vol_got.volume_m3 - closed_true) / closed_true if closed_true else None
+        ),
+        "true_signed_vs_closed": (
+            (vol_true.volume_m3 - closed_true) / closed_true if closed_true else None
         ),
         "wall_s": round(wall, 1),
     }
@@ -190,15 +205,29 @@ def _overbreak_figures(V: np.ndarray, F: np.ndarray, true_world: Any) -> dict:
     rings = design_rings(design, stations)
     got = cut_sections(V, F, stations)
     true = cut_sections(true_world.vertices, true_world.triangles, stations)
+    # a section counts where it is complete in both meshes (its cell part: where that is had)
     both = [g.complete and t.complete for g, t in zip(got, true, strict=True)]
-    got = [x if ok else replace(x, complete=False) for x, ok in zip(got, both, strict=True)]
-    true = [x if ok else replace(x, complete=False) for x, ok in zip(true, both, strict=True)]
+    cell = [
+        bool(np.isfinite(g.cell_area) and np.isfinite(t.cell_area))
+        for g, t in zip(got, true, strict=True)
+    ]
+    nan = float("nan")
+
+    def keep(x: Any, full: bool, part: bool) -> Any:
+        return replace(x, complete=x.complete and full, cell_area=x.cell_area if part else nan)
+
+    got = [keep(x, a, b) for x, a, b in zip(got, both, cell, strict=True)]
+    true = [keep(x, a, b) for x, a, b in zip(true, both, cell, strict=True)]
     lengths = branch_lengths(stations)
-    g, t = (overbreak_totals(overbreak_rows(c, rings), lengths) for c in (got, true))
+    g, t = (
+        overbreak_totals(overbreak_rows(c, rings, stations.cell), lengths, stations)
+        for c in (got, true)
+    )
     return {
         "design_width_m": DESIGN_WIDTH_M,
         "stations": len(stations),
         "sections_compared": int(sum(both)),
+        "cell_parts_compared": int(sum(cell)),
         "overbreak_median_left_m": g.left_median_overbreak_m,
         "overbreak_median_right_m": g.right_median_overbreak_m,
         "overbreak_mean_left_m": g.left_mean_overbreak_m,

@@ -93,8 +93,8 @@ def overbreak_cmd(
     stations = centreline_from_mesh(run.V, run.F, traj).stations(step)
     sections = cut_sections(run.V, run.F, stations)
     rings = design_rings(design, stations)
-    rows = overbreak_rows(sections, rings)
-    totals = overbreak_totals(rows, branch_lengths(stations))
+    rows = overbreak_rows(sections, rings, stations.cell)
+    totals = overbreak_totals(rows, branch_lengths(stations), stations)
     pts = run.cloud if len(run.cloud) else run.V  # no cloud: the mesh's vertices
     sd = signed_distance_cloud(pts, rings, stations)
 

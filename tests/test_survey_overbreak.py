@@ -404,3 +404,35 @@ def test_builtin_mine_against_a_narrower_design() -> None:
     assert np.median([r.left_overbreak_m for r in good]) == pytest.approx(0.2, abs=0.02)
     assert np.median([r.right_overbreak_m for r in good]) == pytest.approx(0.2, abs=0.02)
     assert np.median([r.underbreak_area_m2 for r in good]) < 0.1
+
+
+def test_cell_areas_cut_the_design_and_the_as_built_to_the_branch_cell() -> None:
+    # a section with its cell part (u <= 1 m: another branch beyond) against the design cut alike
+    from dataclasses import replace
+
+    import shapely
+
+    from muqi_graph.survey.sections import Section
+
+    st = _straight_stations(4.0, 1.0)
+    full = design_ring(_arched(4.0))
+    part = np.asarray(
+        shapely.intersection(shapely.Polygon(full), shapely.box(-5, -1, 1.0, 9)).exterior.coords
+    )[:-1]
+    base = Section(
+        0, 0, 0.0, full, 16.2, 4.0, 4.2, 0.0, 4.2, True, part, shapely.Polygon(part).area
+    )
+    secs = [replace(base, station=k, chainage=float(k)) for k in range(len(st.chainage))]
+    cells = np.tile([-np.inf, 1.0], (len(st.chainage), 1))
+    rows = overbreak_rows(secs, design_rings(_design(), st), cells)
+    r = rows[0]
+    box = shapely.box(-5, -1, 1.0, 9)
+    des = shapely.intersection(shapely.Polygon(design_ring(_arched(3.6))), box).area
+    assert r.cell_design_area_m2 == pytest.approx(des, rel=1e-9)
+    assert r.cell_actual_area_m2 == pytest.approx(shapely.Polygon(part).area, rel=1e-9)
+    # only the left wall's 0.2 m (and the arch's share) is overbreak in the cell
+    assert r.cell_overbreak_area_m2 == pytest.approx(r.cell_actual_area_m2 - des, rel=1e-6)
+    assert r.overbreak_area_m2 > 1.5 * r.cell_overbreak_area_m2  # the whole section: both walls
+    tot = overbreak_totals(rows, None, st)
+    assert tot.actual_m3 == pytest.approx(4.0 * r.cell_actual_area_m2, rel=1e-6)
+    assert "cell_moments" not in CSV_FIELDS and "cell_overbreak_area_m2" in CSV_FIELDS

@@ -67,10 +67,14 @@ def test_arched_profile_matches_the_mine_arch():
 def test_curved_drift_sections_square_to_the_curve(step):
     V, F, true_cl = curved_drift(30.0, 60.0, 5.0, 5.0)
     st = centreline_from_polylines([true_cl]).stations(step)
-    assert np.allclose(np.diff(st.chainage), step)
+    length = 30.0 * np.deg2rad(60.0)
+    # every step, and one more at the branch's end (off the step)
+    assert np.allclose(np.diff(st.chainage[:-1]), step)
+    assert st.chainage[-1] == pytest.approx(length, rel=1e-5)  # the polyline's chord length
+    assert len(st.chainage) == int(length // step) + 2
     secs = cut_sections(V, F, st)
     ok = _complete(secs)
-    assert len(ok) >= len(secs) - 1
+    assert len(ok) >= len(secs) - 2  # the stations on the two end caps may be incomplete
     for s in ok:
         assert s.area == pytest.approx(25.0, rel=0.005)
         assert abs(s.width - 5.0) < 0.01 and abs(s.height - 5.0) < 0.01
@@ -176,9 +180,11 @@ def test_mine_centreline_length_and_sections():
     assert len(areas) > 0.75 * len(secs)
     # the mine's arch (4 m wide, walls 3.5 m, crown 4.2 m), rough walls: median within 1 %
     assert np.median(areas) == pytest.approx(arched_area(4.0, 3.5, 4.2), rel=0.01)
-    # junction stubs carried half way: the two volumes agree within 2 % (measured -0.06 %)
+    # every section's part in its branch's cell is had but at the 4 faces (and one more)
+    assert sum(not np.isfinite(s.cell_area) for s in secs) <= 6
+    # each junction counted once, bends swept by the slab rule: measured +0.05 % (1 m steps)
     v = void_volumes(w.vertices, w.triangles, secs, st)
-    assert v["mesh_m3"] is not None and abs(v["difference_pct"]) < 2.0
+    assert v["mesh_m3"] is not None and abs(v["difference_pct"]) < 0.5
 
 
 def test_csv_and_sheets(tmp_path):
@@ -253,3 +259,42 @@ def test_read_run_names_the_missing_file(tmp_path):
         read_run(run)
     r = read_run(run, require=("mesh.ply",))
     assert len(r.F) > 0 and r.trajectory.shape == (30, 3) and r.frame == "odom"
+
+
+def test_branch_cells_split_a_junction_by_nearest_branch():
+    # a T: "main" ends on the node where "left" goes on and "side" leaves square to it
+    cl = centreline_from_polylines(
+        {"main": [(0.0, 0.0), (10.0, 0.0)], "on": [(10.0, 0.0), (20.0, 0.0)],
+         "side": [(10.0, 0.0), (10.0, 10.0)]}
+    )  # fmt: skip
+    st = cl.stations(1.0)
+    assert st.cell is not None and st.cell.shape == (len(st), 2)
+    k = int(np.flatnonzero((st.drift == 0) & np.isclose(st.chainage, 8.0))[0])
+    # main's right is -y: the side drift (+y) is on its left; the bisector is 2 m away there
+    assert st.cell[k, 0] == pytest.approx(-2.0, abs=0.03) and st.cell[k, 1] == np.inf
+    k0 = int(np.flatnonzero((st.drift == 2) & (st.chainage == 0.0))[0])
+    assert abs(st.cell[k0, 1] - st.cell[k0, 0]) < 0.03  # the side's start: a cell of no width
+    far = int(np.flatnonzero((st.drift == 2) & np.isclose(st.chainage, 8.0))[0])
+    assert np.isinf(st.cell[far]).all()
+
+
+def test_slab_integral_takes_the_fanning_of_a_bend():
+    from muqi_graph.survey.sections import Section
+    from muqi_graph.survey.volumes import ring_moments
+
+    # a 90 degree left bend of radius 10 m; the sections (2 x 3 m) lie 0..2 m to the right of
+    # the centreline, outside the bend: their centroids sweep 11 m x pi/2 (Pappus)
+    ang = np.linspace(0.0, np.pi / 2, 400)
+    arc = np.column_stack([10.0 * np.sin(ang), 10.0 - 10.0 * np.cos(ang)])
+    st = centreline_from_polylines([arc]).stations(1.0)
+    ring = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 3.0], [0.0, 3.0]])
+    assert ring_moments(ring) == pytest.approx((6.0, 6.0, 9.0))
+    secs = [
+        Section(k, 0, float(st.chainage[k]), ring, 6.0, 2.0, 3.0, 0.0, 3.0, True, ring, 6.0)
+        for k in range(len(st))
+    ]
+    exact = 6.0 * 11.0 * np.pi / 2
+    # (the end stations' tangents are chords over 0.5 m, not square to the arc: 0.3 %)
+    assert volume_by_sections(secs, st).volume_m3 == pytest.approx(exact, rel=5e-3)
+    # the trapezoid rule on chainage would give 6 x 10 x pi / 2: 9 % short
+    assert 6.0 * st.branch_length_m[0] < 0.92 * exact

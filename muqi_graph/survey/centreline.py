@@ -21,6 +21,9 @@ import numpy as np
 from muqi_graph.errors import EstimationError, InputError
 
 RESAMPLE_M = 0.1  # spacing of the points of a branch from a mesh, m
+CELL_REACH_M = 8.0  # how far along a station's line its branch's plan cell is looked for, m
+END_REFINE_M = 3.0  # with ``end_step_m``, stations are that dense within this of a branch end, m
+CELL_STEP_M = 0.02  # spacing of the samples along that line (and of the branch points), m
 _UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -40,6 +43,11 @@ class Stations:
             sections out to the ends of the branch.
         at_junction: (K, 2) bool, whether the start / the end of each station's branch meets
             another branch (a junction) rather than being a dead end, or None (unknown).
+        cell: (K, 2) float64 m, the interval ``[u_lo, u_hi]`` of the station's line (origin +
+            u right) that lies in its branch's plan cell: the plan points nearer (2D) to that
+            branch than to any other, a Voronoi partition of the plan by branch, so that sections
+            clipped to their cells count every cubic metre of a junction once; -inf / +inf where
+            no other branch bounds it within :data:`CELL_REACH_M`; None (unbounded) when unknown.
     """
 
     drift: np.ndarray
@@ -50,6 +58,7 @@ class Stations:
     up: np.ndarray
     branch_length_m: np.ndarray | None = None
     at_junction: np.ndarray | None = None
+    cell: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.chainage)
@@ -116,13 +125,21 @@ class Centreline:
         np.fill_diagonal(d, False)
         return d.any(axis=1).reshape(-1, 2)
 
-    def stations(self, step_m: float = 1.0) -> Stations:
-        """Stations every ``step_m`` along each branch, chainage 0 at each branch start.
+    def stations(
+        self, step_m: float = 1.0, *, ends: bool = True, end_step_m: float | None = None
+    ) -> Stations:
+        """Stations every ``step_m`` along each branch, chainage 0 at each branch start, and (with
+        ``ends``) one more at each branch's end where that is not on the step, so that the
+        integrals over chainage (volumes, over/underbreak totals) reach every branch's end.
+        With ``end_step_m`` (< ``step_m``), stations are that dense within :data:`END_REFINE_M`
+        of each branch end, where a branch's share of a junction grows from nothing at the node
+        (its plan cell is a wedge there) and the trapezoid on 1 m steps falls short.
 
         The tangent at a station is the chord of the branch over +-0.5 m (so a corner of a known
         polyline gets the bisecting direction). Stations near junctions are emitted too: the
         section there is flagged incomplete by :func:`~muqi_graph.survey.sections.cut_sections`
-        when it runs into the other drift.
+        when it runs into the other drift (its part in the branch's plan cell, ``cell``, is
+        still had).
 
         Raises:
             InputError: ``step_m`` is not positive.
@@ -137,6 +154,18 @@ class Centreline:
             if length <= 0:
                 continue
             c = np.arange(0.0, length + 1e-9, step_m)
+            if ends and length - c[-1] > 1e-3:
+                c = np.append(c, length)
+            if end_step_m is not None and end_step_m < step_m:
+                near = np.concatenate(
+                    [
+                        np.arange(end_step_m, END_REFINE_M, end_step_m),
+                        length - np.arange(end_step_m, END_REFINE_M, end_step_m),
+                    ]
+                )
+                near = near[(near > 0) & (near < length)]
+                far = np.min(np.abs(near[:, None] - c[None]), axis=1) > 1e-3
+                c = np.unique(np.concatenate([c, near[far]]))
             h = min(0.5, 0.5 * length)
             a = _interp(b, s, np.clip(c - h, 0.0, length))
             e = _interp(b, s, np.clip(c + h, 0.0, length))
@@ -150,7 +179,15 @@ class Centreline:
         if not drift:
             z = np.zeros((0, 3))
             return Stations(
-                np.zeros(0, int), np.zeros(0), z, z, z, z, np.zeros(0), np.zeros((0, 2), bool)
+                np.zeros(0, int),
+                np.zeros(0),
+                z,
+                z,
+                z,
+                z,
+                np.zeros(0),
+                np.zeros((0, 2), bool),
+                np.zeros((0, 2)),
             )
         t = np.concatenate(tan)
         r = np.cross(t, _UP)
@@ -159,16 +196,79 @@ class Centreline:
         r = np.where(rn > 1e-9, r / np.maximum(rn, 1e-12), np.array([1.0, 0.0, 0.0]))
         u = np.cross(r, t)
         u /= np.linalg.norm(u, axis=1, keepdims=True)
+        d_all, o_all = np.concatenate(drift), np.concatenate(org)
         return Stations(
-            drift=np.concatenate(drift),
+            drift=d_all,
             chainage=np.concatenate(chain),
-            origin=np.concatenate(org),
+            origin=o_all,
             tangent=t,
             right=r,
             up=u,
             branch_length_m=np.concatenate(blen),
             at_junction=np.concatenate(junc),
+            cell=branch_cells(self.branches, d_all, o_all, r),
         )
+
+
+def branch_cells(
+    branches: list[np.ndarray],
+    drift: np.ndarray,
+    origin: np.ndarray,
+    right: np.ndarray,
+    reach_m: float = CELL_REACH_M,
+    step_m: float = CELL_STEP_M,
+) -> np.ndarray:
+    """Each station's interval of its line in its branch's plan cell (see ``Stations.cell``).
+
+    Args:
+        branches: (N_i, 2|3) polylines, world m (only x, y are used).
+        drift: (K,) branch id of each station.
+        origin: (K, 3) world m, the stations' origins.
+        right: (K, 3) unit, the stations' right axes (the lines run along them).
+        reach_m: the line is searched out to +-this, m.
+        step_m: the sample spacing along the line and along the branches, m.
+
+    Returns:
+        (K, 2) float64 ``[u_lo, u_hi]`` m (u along ``right`` from the origin): the connected
+        run of the line around u = 0 where the plan distance to the own branch is at most that
+        to every other branch (ties to the own branch), its ends interpolated between samples;
+        -inf / +inf where it reaches ``reach_m``.
+    """
+    from scipy.spatial import cKDTree
+
+    k = len(drift)
+    out = np.tile([-np.inf, np.inf], (k, 1))
+    if len(branches) < 2 or k == 0:
+        return out
+    trees = []
+    for b in branches:
+        p = np.asarray(b, dtype=np.float64)[:, :2]
+        s = _cumlen(p)
+        n = max(int(np.ceil(s[-1] / step_m)), 1)
+        trees.append(cKDTree(_interp(p, s, np.linspace(0.0, s[-1], n + 1))))
+    m = int(np.ceil(reach_m / step_m))
+    us = step_m * np.arange(-m, m + 1)
+    pts = origin[:, None, :2] + us[None, :, None] * right[:, None, :2]  # (K, L, 2)
+    flat = pts.reshape(-1, 2)
+    dist = np.stack([t.query(flat)[0] for t in trees]).reshape(len(trees), k, len(us))
+    own = dist[np.asarray(drift, dtype=np.int64), np.arange(k)]  # (K, L)
+    dist[np.asarray(drift, dtype=np.int64), np.arange(k)] = np.inf
+    f = own - dist.min(axis=0)  # <= 0 inside the own cell
+    inside = f <= 1e-9
+    for i in range(k):
+        fi, ins = f[i], inside[i]
+        for side, rng in ((0, range(m, -1, -1)), (1, range(m, len(us)))):
+            last = None
+            for j in rng:
+                if not ins[j]:
+                    if last is None:  # u = 0 itself outside (a sampling tie): a point cell
+                        out[i, side] = 0.0
+                    else:  # f crosses 0 between samples last (<= 0) and j (> 0)
+                        w = fi[last] / (fi[last] - fi[j]) if fi[j] != fi[last] else 0.0
+                        out[i, side] = us[last] + min(max(w, 0.0), 1.0) * (us[j] - us[last])
+                    break
+                last = j
+    return out
 
 
 def centreline_from_polylines(

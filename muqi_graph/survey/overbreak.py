@@ -10,10 +10,11 @@ section coordinates (``u`` to the right of the centreline, ``v`` up from the sta
 - left / right wall overbreak = the mean horizontal offset of the as-built wall from the design
   wall over the design wall's straight part, m (positive: the wall is outside the design).
 
-Volumes (m3) integrate the areas over chainage with the trapezoid rule between consecutive stations
-of one drift (:func:`integrate_along`). :func:`signed_distance_cloud` gives every cloud point its
-signed distance to the design surface (positive outside the design: overbreak), and
-:func:`write_signed_cloud_ply` writes the cloud coloured by it.
+Volumes (m3) integrate each section's part in its branch's plan cell (``cell_*`` areas: a
+junction counted once) over chainage as the void volume does (:func:`overbreak_totals`).
+:func:`signed_distance_cloud` gives every cloud point its signed distance to the design
+surface (positive outside the design: overbreak), and :func:`write_signed_cloud_ply` writes the
+cloud coloured by it.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import csv
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -87,6 +88,14 @@ class OverbreakRow:
     left_overbreak_m: float
     right_overbreak_m: float
     complete: bool
+    cell_design_area_m2: float = math.nan
+    cell_actual_area_m2: float = math.nan
+    cell_overbreak_area_m2: float = math.nan
+    cell_underbreak_area_m2: float = math.nan
+    # first moments (int u dA, int v dA), m3, of the four cell areas above, for the slab integral
+    cell_moments: tuple[tuple[float, float], ...] = field(
+        default=(), repr=False, compare=False, metadata={"csv": False}
+    )
 
 
 @dataclass(frozen=True)
@@ -192,24 +201,68 @@ def compare_section(actual_ring: np.ndarray, design_ring: np.ndarray) -> dict[st
     }
 
 
+def _cell_values(
+    s: SectionLike, design_ring: np.ndarray, cell: tuple[float, float] | None
+) -> dict[str, Any]:
+    """The four ``cell_*`` areas (m2) and their first moments of one section: its part in its
+    branch's plan cell (``cell_ring``, see :class:`muqi_graph.survey.sections.Section`) against
+    the design ring cut to the same strip ``u_lo <= u <= u_hi`` (``cell``; None: uncut). A
+    section without cell attributes counts whole when complete; NaN where not known."""
+    nan = {f"cell_{n}_area_m2": math.nan for n in _CELL}
+    ring = getattr(s, "cell_ring", None)
+    c_area = float(getattr(s, "cell_area", math.nan))
+    if ring is None:  # a plain section: the whole of it
+        ring, c_area = (s.ring, 1.0) if s.complete else (np.zeros((0, 2)), math.nan)
+    ring = np.asarray(ring, dtype=np.float64)
+    if not math.isfinite(c_area):
+        return nan
+    lo, hi = cell if cell is not None else (-math.inf, math.inf)
+    big = 1e6
+    strip = shapely.box(max(lo, -big), -big, min(hi, big), big)
+    des = shapely.intersection(_polygon(design_ring, "design section"), strip)
+    act = _polygon(ring, "as-built section") if len(ring) >= 3 else shapely.Polygon()
+    parts = {
+        "design": des,
+        "actual": act,
+        "overbreak": shapely.difference(act, des),
+        "underbreak": shapely.difference(des, act),
+    }
+    out: dict[str, Any] = {}
+    moments = []
+    for n, g in parts.items():
+        a = float(g.area)
+        out[f"cell_{n}_area_m2"] = a
+        c = g.centroid if a > 0 else None
+        moments.append((a * c.x, a * c.y) if c is not None else (0.0, 0.0))
+    out["cell_moments"] = tuple(moments)
+    return out
+
+
 def overbreak_rows(
-    sections: Sequence[SectionLike], rings: Mapping[int, np.ndarray]
+    sections: Sequence[SectionLike],
+    rings: Mapping[int, np.ndarray],
+    cells: np.ndarray | None = None,
 ) -> list[OverbreakRow]:
     """One :class:`OverbreakRow` per section whose station has a design ring, in the sections'
     order. ``rings`` maps station index -> (Q, 2) design ring (see :func:`design_rings`). An
     incomplete section (or one with fewer than 3 ring points) is kept as a row with
-    ``complete=False`` and NaN for everything measured on the as-built."""
+    ``complete=False`` and NaN for everything measured on the as-built. ``cells`` (K, 2)
+    (``Stations.cell``) gives the ``cell_*`` areas, the sections' parts in their branch's cells,
+    that :func:`overbreak_totals` integrates as the void volume does (each junction once)."""
     rows = []
     for s in sections:
         k = int(s.station)
         if k not in rings:
             continue
         ring = np.asarray(s.ring, dtype=np.float64)
+        vals: dict[str, Any]
         if s.complete and len(ring) >= 3:
-            vals = compare_section(ring, np.asarray(rings[k]))
+            vals = dict(compare_section(ring, np.asarray(rings[k])))
         else:  # an open or missing cut: nothing of the as-built can be measured
             vals = dict.fromkeys(_MEASURED, math.nan)
             vals["design_area_m2"] = float(_polygon(rings[k], "design section").area)
+        cell = None if cells is None else (float(cells[k][0]), float(cells[k][1]))
+        vals.update(_cell_values(s, np.asarray(rings[k]), cell))
         rows.append(
             OverbreakRow(
                 station=k,
@@ -245,46 +298,62 @@ def branch_lengths(stations: StationsLike) -> dict[int, float] | None:
 
 
 def overbreak_totals(
-    rows: Sequence[OverbreakRow], branch_length_m: Mapping[int, float] | None = None
+    rows: Sequence[OverbreakRow],
+    branch_length_m: Mapping[int, float] | None = None,
+    stations: Any = None,
 ) -> OverbreakTotals:
-    """Integrate the complete rows over chainage (:func:`integrate_along`; incomplete rows are
-    bridged by their complete neighbours, and with ``branch_length_m`` (see
-    :func:`branch_lengths`) the end rows are carried to the drift ends, as the void volume is).
+    """Volumes of the rows' cell areas (``cell_*``: each section's part in its branch's cell, so
+    that a junction counts once) integrated over chainage as the void volume is: with
+    ``stations`` (the :class:`~muqi_graph.survey.centreline.Stations` the rows were cut at) by
+    :func:`muqi_graph.survey.volumes.slab_integral` (the fanning of the planes at bends taken
+    in), else by the trapezoid rule (:func:`integrate_along`); rows without a cell area are
+    bridged by their neighbours, and the end rows carried to the drift ends (``branch_length_m``,
+    see :func:`branch_lengths`; or the stations' own). The wall offsets are the mean and median
+    over the complete rows.
 
     Raises:
-        EstimationError: no complete section, so nothing can be integrated.
+        EstimationError: no section with a cell area, so nothing can be integrated.
     """
-    good = [r for r in rows if r.complete and math.isfinite(r.actual_area_m2)]
+    from muqi_graph.survey.volumes import slab_integral
+
+    good = [r for r in rows if math.isfinite(r.cell_actual_area_m2)]
     if not good:
         raise EstimationError("overbreak: no complete as-built section matched a design section")
+    full = [r for r in rows if r.complete and math.isfinite(r.actual_area_m2)]
     drift = np.array([r.drift for r in good])
     ch = np.array([r.chainage_m for r in good])
+    st_idx = np.array([r.station for r in good], dtype=np.int64)
 
-    def vol(name: str) -> float:
-        vals = np.array([getattr(r, name) for r in good], dtype=np.float64)
-        return integrate_along(drift, ch, vals, branch_length_m)
+    def vol(i: int, name: str) -> float:
+        vals = np.array([getattr(r, f"cell_{name}_area_m2") for r in good], dtype=np.float64)
+        if stations is None:
+            return integrate_along(drift, ch, vals, branch_length_m)
+        m = np.array(
+            [r.cell_moments[i] if r.cell_moments else (0.0, 0.0) for r in good], dtype=np.float64
+        ).reshape(-1, 2)
+        return slab_integral(stations, st_idx, vals, m[:, 0], m[:, 1])[0]
 
-    design, actual = vol("design_area_m2"), vol("actual_area_m2")
-    left = np.array([r.left_overbreak_m for r in good])
-    right = np.array([r.right_overbreak_m for r in good])
+    design, actual = vol(0, "design"), vol(1, "actual")
+    left = np.array([r.left_overbreak_m for r in full])
+    right = np.array([r.right_overbreak_m for r in full])
+
+    def stat(f: Any, x: np.ndarray) -> float:
+        return float(f(x)) if np.isfinite(x).any() else math.nan
+
     return OverbreakTotals(
         design_m3=design,
         actual_m3=actual,
-        overbreak_m3=vol("overbreak_area_m2"),
-        underbreak_m3=vol("underbreak_area_m2"),
+        overbreak_m3=vol(2, "overbreak"),
+        underbreak_m3=vol(3, "underbreak"),
         deviation_pct=100.0 * (actual - design) / design if design > 0 else math.nan,
-        left_mean_overbreak_m=float(np.nanmean(left)) if np.isfinite(left).any() else math.nan,
-        right_mean_overbreak_m=float(np.nanmean(right)) if np.isfinite(right).any() else math.nan,
+        left_mean_overbreak_m=stat(np.nanmean, left),
+        right_mean_overbreak_m=stat(np.nanmean, right),
         # the median: sections at junctions open into the side drift and inflate the mean
-        left_median_overbreak_m=(
-            float(np.nanmedian(left)) if np.isfinite(left).any() else math.nan
-        ),
-        right_median_overbreak_m=(
-            float(np.nanmedian(right)) if np.isfinite(right).any() else math.nan
-        ),
+        left_median_overbreak_m=stat(np.nanmedian, left),
+        right_median_overbreak_m=stat(np.nanmedian, right),
         length_m=integrate_along(drift, ch, np.ones(len(good)), branch_length_m),
         sections=len(rows),
-        incomplete_sections=len(rows) - len(good),
+        incomplete_sections=len(rows) - len(full),
     )
 
 
@@ -399,8 +468,9 @@ def write_signed_cloud_ply(
         f.write(a.tobytes())
 
 
-CSV_FIELDS = tuple(f.name for f in fields(OverbreakRow))
-_MEASURED = CSV_FIELDS[3:-1]
+CSV_FIELDS = tuple(f.name for f in fields(OverbreakRow) if f.metadata.get("csv", True))
+_MEASURED = CSV_FIELDS[3 : CSV_FIELDS.index("complete")]
+_CELL = ("design", "actual", "overbreak", "underbreak")
 
 
 def _cell(v: Any) -> Any:

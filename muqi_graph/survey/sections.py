@@ -18,7 +18,7 @@ picks its own axes (``/work/shared/docs/survey.md`` §3).
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -53,6 +53,14 @@ class Section:
             complete). On the centreline rather than the ring's lowest / highest point: those
             extremes pick up the noise of a floor seen at grazing angles (2 cm on the mine).
         complete: the cut gave one closed loop around the point 0.5 m above the origin.
+        cell_ring: (Q, 2) float64 section coordinates, the part of the section inside the
+            station's branch cell (``Stations.cell``: u in ``[u_lo, u_hi]``), closed along the
+            cell's bounds where it is cut there; the ring itself where the cell holds all of it.
+            At a junction the full section runs into the side drift (incomplete) while its part
+            in the cell still closes. (0, 2) when it cannot be had.
+        cell_area: m^2 of ``cell_ring`` (0 for a cell of no width, a branch starting on another
+            branch's centreline); NaN when it cannot be had. Volumes and over/underbreak totals
+            integrate this, so that every cubic metre of a junction is counted once.
     """
 
     station: int
@@ -65,6 +73,8 @@ class Section:
     floor_rl: float
     back_rl: float
     complete: bool
+    cell_ring: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    cell_area: float = float("nan")
 
     def ring_world(self, stations: Stations) -> np.ndarray:
         """(P, 3) float64 world m of the ring (for DXF 3D polylines)."""
@@ -265,8 +275,11 @@ def _mesh_arrays(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def _incomplete(k: int, stations: Stations) -> Section:
+def _incomplete(
+    k: int, stations: Stations, cell: tuple[np.ndarray, float] | None = None
+) -> Section:
     nan = float("nan")
+    c_ring, c_area = cell if cell is not None else (np.zeros((0, 2)), nan)
     return Section(
         k,
         int(stations.drift[k]),
@@ -278,6 +291,8 @@ def _incomplete(k: int, stations: Stations) -> Section:
         nan,
         nan,
         False,
+        c_ring,
+        c_area,
     )
 
 
@@ -292,6 +307,72 @@ def _centre_chord(ring: np.ndarray) -> tuple[float, float]:
     t = -u[cross] / (u2[cross] - u[cross])
     vc = v[cross] + t * (v2[cross] - v[cross])
     return float(vc.min()), float(vc.max())
+
+
+def _on_face(ring: np.ndarray, g_uv: np.ndarray, g_len: np.ndarray) -> bool:
+    """Whether more than :data:`FACE_FRACTION` of the ring's (P, 2) perimeter lies on face
+    triangles: ``g_uv`` (G, 2) midpoints and ``g_len`` (G,) m lengths of the cut's segments on
+    triangles square to the drift, counted within the ring's bounding box."""
+    if len(g_len) == 0:
+        return False
+    lo, hi = ring.min(axis=0) - 0.01, ring.max(axis=0) + 0.01
+    inb = (g_uv >= lo).all(axis=1) & (g_uv <= hi).all(axis=1)
+    perim = np.linalg.norm(ring - np.roll(ring, -1, axis=0), axis=1).sum()
+    return bool(g_len[inb].sum() > FACE_FRACTION * perim)
+
+
+def _cell_part(
+    chains: list[tuple[np.ndarray, bool]],
+    ring: np.ndarray | None,
+    ring_area: float,
+    lo: float,
+    hi: float,
+    g_uv: np.ndarray,
+    g_len: np.ndarray,
+) -> tuple[np.ndarray, float]:
+    """(ring (Q, 2), area m2) of the section's part with u in [lo, hi] (its branch cell).
+
+    Where the cell holds the whole (complete) ``ring``, that ring. Otherwise the cut's chains
+    (section coordinates, (n, 2), closed or not) are clipped to the cell's strip, the strip's
+    bounds added as lines, and the face of their planar arrangement around the point
+    (0, :data:`INSIDE_V_M`) is the part: closed along the bounds where the full section runs
+    on into another drift. ((0, 2), NaN) where no such face is found or it lies on a face.
+    """
+    import shapely
+
+    none = (np.zeros((0, 2)), float("nan"))
+    if hi - lo < 1e-6:
+        return np.zeros((0, 2)), 0.0  # a cell of no width: a branch starting on another's line
+    if ring is not None and ring[:, 0].min() >= lo and ring[:, 0].max() <= hi:
+        return ring, float(ring_area)
+    if not (np.isfinite(lo) or np.isfinite(hi)) or not chains:
+        return none
+    allp = np.concatenate([q for q, _ in chains])
+    vlo, vhi = float(allp[:, 1].min()) - 1.0, float(allp[:, 1].max()) + 1.0
+    ulo = max(lo, float(allp[:, 0].min()) - 1.0)
+    uhi = min(hi, float(allp[:, 0].max()) + 1.0)
+    if not ulo <= 0.0 <= uhi:
+        return none
+    strip = shapely.box(ulo, vlo, uhi, vhi)
+    lines = []
+    for q, is_closed in chains:
+        if len(q) < 2:
+            continue
+        line = shapely.LineString(np.vstack([q, q[:1]]) if is_closed else q)
+        lines.append(shapely.intersection(line, strip))
+    for b in (lo, hi):
+        if np.isfinite(b):
+            lines.append(shapely.LineString([(b, vlo), (b, vhi)]))
+    faces = shapely.get_parts(shapely.polygonize(shapely.get_parts(shapely.union_all(lines))))
+    px = min(max(0.0, lo + 1e-4), hi - 1e-4)
+    probe = shapely.Point(px, INSIDE_V_M)
+    for face in faces:
+        if face.contains(probe):
+            q = np.asarray(face.exterior.coords)[:-1]
+            if _on_face(q, g_uv, g_len):
+                return none
+            return q, abs(_shoelace(q))  # holes (a pillar's outline) not taken out
+    return none
 
 
 def cut_sections(
@@ -346,29 +427,33 @@ def cut_sections(
             graze = pts[np.abs(normals[seg_tri] @ t) > FACE_COS]
         else:
             graze = pts
+        chains = [
+            (np.column_stack([(loop - o) @ r, (loop - o) @ u]), is_closed)
+            for loop, is_closed in chain_segments(pts, keys, max_gap_m)
+        ]
+        if len(graze):
+            mid = 0.5 * (graze[:, 0] + graze[:, 1]) - o
+            g_uv = np.column_stack([mid @ r, mid @ u])
+            g_len = np.linalg.norm(graze[:, 1] - graze[:, 0], axis=1)
+        else:
+            g_uv, g_len = np.zeros((0, 2)), np.zeros(0)
         best: np.ndarray | None = None
         best_area = np.inf
-        for loop, is_closed in chain_segments(pts, keys, max_gap_m):
-            if not is_closed or len(loop) < 3:
+        for q, is_closed in chains:
+            if not is_closed or len(q) < 3:
                 continue
-            q = np.column_stack([(loop - o) @ r, (loop - o) @ u])
             if not _contains(q, 0.0, INSIDE_V_M):
                 continue
             a = abs(_shoelace(q))
             if a < best_area:
                 best, best_area = q, a
-        if best is not None and len(graze):
+        if best is not None and _on_face(best, g_uv, g_len):
             # the plane runs along a face (a dead end or an end cap): no section of the drift
-            mid = 0.5 * (graze[:, 0] + graze[:, 1]) - o
-            mu, mv = mid @ r, mid @ u
-            lo, hi = best.min(axis=0) - 0.01, best.max(axis=0) + 0.01
-            inb = (mu >= lo[0]) & (mu <= hi[0]) & (mv >= lo[1]) & (mv <= hi[1])
-            g_len = np.linalg.norm(graze[inb, 1] - graze[inb, 0], axis=1).sum()
-            perim = np.linalg.norm(best - np.roll(best, -1, axis=0), axis=1).sum()
-            if g_len > FACE_FRACTION * perim:
-                best = None
+            best = None
+        lo_c, hi_c = stations.cell[k] if stations.cell is not None else (-np.inf, np.inf)
+        cell = _cell_part(chains, best, best_area, float(lo_c), float(hi_c), g_uv, g_len)
         if best is None:
-            out.append(_incomplete(k, stations))
+            out.append(_incomplete(k, stations, cell))
             continue
         v_floor, v_back = _centre_chord(best)
         out.append(
@@ -383,6 +468,8 @@ def cut_sections(
                 floor_rl=float(o[2] + v_floor * u[2]),
                 back_rl=float(o[2] + v_back * u[2]),
                 complete=True,
+                cell_ring=cell[0],
+                cell_area=cell[1],
             )
         )
     return out
