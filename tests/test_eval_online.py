@@ -270,7 +270,7 @@ def test_cli_evaluate_pf(corridor_bag, tmp_path: Path, capsys) -> None:  # noqa:
     r = CliRunner().invoke(cli, ["evaluate", "pf", str(bag), "--max-s", "3", "--warmup-s", "0"])
     assert r.exit_code == 0 and "update, CPU" in r.output and "PF pose vs ground truth" in r.output
     cfg = tmp_path / "ten.yaml"
-    cfg.write_text("pf:\n  particles: 10\n")  # --config reaches the replayed filter
+    cfg.write_text("nav:\n  pf_particles: 10\n")  # --config reaches the replayed online filter
     r = CliRunner().invoke(
         cli,
         [

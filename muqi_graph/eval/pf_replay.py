@@ -114,7 +114,7 @@ def replay_pf(
     )
     rep.figures = {
         "bag": str(bag),
-        "particles": cfg.nav.pf_particles,
+        "particles": slam.cfg.particles,  # the online filter's (nav.pf_particles)
         "scan_mode": cfg.nav.scan_mode,
         "revolutions": rep.revolutions,
         "updates": rep.updates,
