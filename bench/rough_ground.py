@@ -255,60 +255,37 @@ def checks(res: dict[str, Any]) -> list[dict[str, Any]]:
         good = None if value is None or (isinstance(value, float) and math.isnan(value)) else ok
         return {"name": name, "value": value, "target": target, "ok": good}
 
+    def at_most(name: str, value: Any, key: str) -> dict[str, Any]:
+        return row(name, value, f"<= {T[key]}", (value or 0) <= T[key])
+
+    def at_least(name: str, value: Any, key: str) -> dict[str, Any]:
+        return row(name, value, f">= {T[key]}", (value or 0) >= T[key])
+
     ramp = res["case"] == "ramp"
     col = _get(res, "simulate" if ramp else "explore", "collisions")
-    home = _get(res, "explore", "home_error_m")
-    seen = _get(res, "floor", "floor_observed")
-    rms = _get(res, "map", "cloud_rms_m")
-    comp = _get(res, "map", "completeness_5cm")
     rows = [row("collisions", col, f"== {T['collisions']}", col == T["collisions"])]
     if ramp:
         done = _get(res, "simulate", "route_completed")
         rows.append(row("route completed", done, "== True", done is True))
     else:
-        rows += [
-            row(
-                "home error m",
-                home,
-                f"<= {T['home_error_max_m']}",
-                (home or 0) <= T["home_error_max_m"],
-            ),
-            row(
-                "floor observed",
-                seen,
-                f">= {T['floor_observed_min']}",
-                (seen or 0) >= T["floor_observed_min"],
-            ),
-        ]
-    rows += [
-        row(
-            "cloud RMS as placed m",
-            rms,
-            f"<= {T['cloud_rms_max_m']}",
-            (rms or 0) <= T["cloud_rms_max_m"],
-        ),
-        row(
-            "completeness 5 cm",
-            comp,
-            f">= {T['completeness_5cm_min']}",
-            (comp or 0) >= T["completeness_5cm_min"],
-        ),
-    ]
-    if res["case"] == "ramp":
-        ate = _get(res, "process", "sweep_ate_m")
         rows.append(
-            row("sweep ATE m", ate, f"<= {T['ramp_ate_max_m']}", (ate or 0) <= T["ramp_ate_max_m"])
+            at_most("home error m", _get(res, "explore", "home_error_m"), "home_error_max_m")
         )
+        rows.append(
+            at_least("floor observed", _get(res, "floor", "floor_observed"), "floor_observed_min")
+        )
+    rows.append(
+        at_most("cloud RMS as placed m", _get(res, "map", "cloud_rms_m"), "cloud_rms_max_m")
+    )
+    rows.append(
+        at_least("completeness 5 cm", _get(res, "map", "completeness_5cm"), "completeness_5cm_min")
+    )
+    if ramp:
+        rows.append(at_most("sweep ATE m", _get(res, "process", "sweep_ate_m"), "ramp_ate_max_m"))
+        limit = T["ramp_level_error_max_m"]
         for level in ("lower", "upper"):
             e = _get(res, "levels", level, "error_m")
-            rows.append(
-                row(
-                    f"{level} floor error m",
-                    e,
-                    f"|e| <= {T['ramp_level_error_max_m']}",
-                    abs(e or 0) <= T["ramp_level_error_max_m"],
-                )
-            )
+            rows.append(row(f"{level} floor error m", e, f"|e| <= {limit}", abs(e or 0) <= limit))
     return rows
 
 

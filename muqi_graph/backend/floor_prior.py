@@ -240,6 +240,7 @@ def attitude_priors(
     attitudes: list[np.ndarray],
     cfg: GraphConfig,
     gravity: np.ndarray | None = None,
+    floors: list[FloorPlane | None] | None = None,
 ) -> AttitudePriors:
     """Per-sweep roll/pitch priors (module docstring).
 
@@ -248,7 +249,9 @@ def attitude_priors(
     odometry frame from the trajectory estimate (for the floor's slope there). ``gravity``:
     (K, 3) up in base_link from an accelerometer (:func:`gravity_up`), or None.
     ``cfg.ground_prior`` "constant" gives ``cfg.ground_prior_sigma_deg`` on every sweep (the
-    earlier rule); ``cfg.ground_prior_sigma_deg`` None: no prior (but gravity's, where given)."""
+    earlier rule); ``cfg.ground_prior_sigma_deg`` None: no prior (but gravity's, where given).
+    ``floors``: the sweeps' floor planes fitted before (an earlier result's ``floors``: they
+    depend on the points only, not on ``attitudes``), in place of fitting them again."""
     k = len(attitudes)
     ez = np.tile([0.0, 0.0, 1.0], (k, 1))
     none = np.full(k, np.nan)
@@ -262,11 +265,10 @@ def attitude_priors(
     if cfg.ground_prior == "constant":
         sigma = np.full(k, np.radians(cfg.ground_prior_sigma_deg))
         return AttitudePriors(ez, sigma, "constant", [], none.copy())
-    floors: list[FloorPlane | None] = []
+    if floors is None:
+        floors = [floor_plane(pts, seed=i) for i, pts in enumerate(sweep_points)]
     sigma, tilt = none.copy(), none.copy()
-    for i, (pts, R) in enumerate(zip(sweep_points, attitudes)):
-        f = floor_plane(pts, seed=i)
-        floors.append(f)
+    for i, (f, R) in enumerate(zip(floors, attitudes)):
         if f is None:
             continue
         n_odom = np.asarray(R, dtype=float) @ f.normal

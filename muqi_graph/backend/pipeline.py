@@ -199,11 +199,16 @@ def solve_graph(graph: PoseGraph, cfg: GraphConfig, attitude: Any = None, **extr
 
 
 def mission_attitude_priors(
-    mission: MissionData, sweeps: list[Sweep], poses: list[np.ndarray], cfg: GraphConfig
+    mission: MissionData,
+    sweeps: list[Sweep],
+    poses: list[np.ndarray],
+    cfg: GraphConfig,
+    earlier: Any = None,
 ) -> Any:
     """The per-sweep roll/pitch priors (``floor_prior.AttitudePriors``) of a mission: gravity
     where its IMU has an accelerometer, else from each sweep's floor (``backend/floor_prior.py``);
-    ``poses``: the trajectory estimate (4, 4) ``T_odom_base`` of each sweep."""
+    ``poses``: the trajectory estimate (4, 4) ``T_odom_base`` of each sweep. ``earlier``: the
+    priors of the same sweeps on another estimate, whose fitted floors are reused."""
     from muqi_graph.backend.floor_prior import attitude_priors, gravity_up, has_accelerometer
 
     gravity = None
@@ -213,8 +218,9 @@ def mission_attitude_priors(
         half = 0.5 * float(np.median([s.t_end - s.t_start for s in sweeps]))
         gravity = gravity_up(t_ref, mission.imu.t, np.asarray(accel), half)
     need_points = gravity is None and cfg.ground_prior == "floor"
-    points = [s.points if need_points else np.zeros((0, 3)) for s in sweeps]
-    return attitude_priors(points, [np.asarray(T)[:3, :3] for T in poses], cfg, gravity)
+    floors = earlier.floors if earlier is not None and earlier.source == "floor" else None
+    points = [s.points if need_points and floors is None else np.zeros((0, 3)) for s in sweeps]
+    return attitude_priors(points, [np.asarray(T)[:3, :3] for T in poses], cfg, gravity, floors)
 
 
 def uneven_pairs(attitude: Any, cfg: GraphConfig) -> set[int]:
@@ -550,9 +556,11 @@ def finish_mission(
         # slope measured in it. First a solve with every floor's prior (widened, none left out
         # as a ramp) and the gauge's tilt free, then the priors again on that solution.
         wide = g.model_copy(update={"floor_slope_free_deg": 180.0})
-        first = solve_graph(graph, wide, mission_attitude_priors(mission, sweeps, kiss_odom, wide))
+        first = solve_graph(
+            graph, wide, mission_attitude_priors(mission, sweeps, kiss_odom, wide, attitude)
+        )
         levelled = [first.poses[k] for k in range(len(sweeps))]
-        attitude = mission_attitude_priors(mission, sweeps, levelled, g)
+        attitude = mission_attitude_priors(mission, sweeps, levelled, g, attitude)
         graph = replace(graph, poses=dict(enumerate(levelled)))
     result = solve_graph(graph, g, attitude)
     optimized = [result.poses[k] for k in range(len(sweeps))]

@@ -52,38 +52,43 @@ def contact_offsets(robot: RobotConfig, terrain: TerrainConfig) -> np.ndarray:
     )
 
 
+def triangle_plane(world: World, tid: int) -> tuple[float, float, float, float, float] | None:
+    """(v0x, v0y, v0z m, dz/dx, dz/dy) of triangle ``tid``'s plane in float64 from the mesh's
+    vertices; None where the triangle is vertical."""
+    v0, v1, v2 = (world.vertices[i] for i in world.triangles[tid])
+    ax, ay, az = (float(v) for v in v1 - v0)
+    bx, by, bz = (float(v) for v in v2 - v0)
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    if abs(nz) > 1e-9 * math.sqrt(nx * nx + ny * ny + nz * nz):
+        return (float(v0[0]), float(v0[1]), float(v0[2]), -nx / nz, -ny / nz)
+    return None
+
+
+def plane_height(plane: tuple[float, float, float, float, float], x: float, y: float) -> float:
+    """Height (m) of ``plane`` (:func:`triangle_plane`) at (x, y)."""
+    x0, y0, z0, gx, gy = plane
+    # + 0.0: a -0.0 becomes 0.0 (a level floor's z must be the flat model's, sign too)
+    return z0 + (gx * (x - x0) + gy * (y - y0)) + 0.0
+
+
 def floor_heights(world: World, xy: np.ndarray, z_top: float) -> np.ndarray:
     """Exact floor heights (N,) m under the points ``xy`` (N, 2), world frame.
 
     A ray is cast straight down from ``z_top`` (m) at each point; the height is that of the plane
-    of the triangle it hits at (x, y), in float64 from the mesh's vertices (the ray's float32
-    distance where the triangle is vertical). ``-inf`` where nothing is below.
+    of the triangle it hits at (x, y) (:func:`plane_height`; the ray's float32 distance where the
+    triangle is vertical). ``-inf`` where nothing is below.
     """
     n = xy.shape[0]
-    rays = np.zeros((n, 6), dtype=np.float32)
-    rays[:, :2] = xy
-    rays[:, 2] = z_top
-    rays[:, 5] = -1.0
-    # World.cast returns no triangle ids, so the world's own scene is cast here
-    out = world._scene.cast_rays(world._o3d.core.Tensor(rays))
+    out = world._cast_raw(
+        np.column_stack([xy, np.full(n, float(z_top))]), np.tile([0.0, 0.0, -1.0], (n, 1))
+    )
     t_hit = out["t_hit"].numpy().astype(np.float64)
-    ids = out["primitive_ids"].numpy().astype(np.int64)
-    hit = np.isfinite(t_hit)
+    ids = out["primitive_ids"].numpy()
     z = np.full(n, -np.inf)
-    if not hit.any():
-        return z
-    tri = world.vertices[world.triangles[ids[hit]]]  # (K, 3, 3)
-    v0 = tri[:, 0]
-    nrm = np.cross(tri[:, 1] - v0, tri[:, 2] - v0)
-    p = xy[hit]
-    flat_enough = np.abs(nrm[:, 2]) > 1e-9 * np.linalg.norm(nrm, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z_plane = (
-            v0[:, 2]
-            - (nrm[:, 0] * (p[:, 0] - v0[:, 0]) + nrm[:, 1] * (p[:, 1] - v0[:, 1])) / nrm[:, 2]
-        )
-    # + 0.0 turns a -0.0 into 0.0 (a recorded z must not differ from the flat model's by its sign)
-    z[hit] = np.where(flat_enough, z_plane, float(z_top) - t_hit[hit]) + 0.0
+    for k in np.nonzero(np.isfinite(t_hit))[0]:
+        plane = triangle_plane(world, int(ids[k]))
+        x, y = float(xy[k, 0]), float(xy[k, 1])
+        z[k] = float(z_top) - t_hit[k] if plane is None else plane_height(plane, x, y)
     return z
 
 
@@ -258,14 +263,8 @@ class Terrain:
         """(v0x, v0y, v0z, dz/dx, dz/dy) of triangle ``tid``; None when vertical or an end cap."""
         if tid in self._planes:
             return self._planes[tid]
-        plane = None
-        if self._caps is None or not self._caps[tid]:
-            v0, v1, v2 = (self.world.vertices[i] for i in self.world.triangles[tid])
-            ax, ay, az = (float(v) for v in v1 - v0)
-            bx, by, bz = (float(v) for v in v2 - v0)
-            nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-            if abs(nz) > 1e-9 * math.sqrt(nx * nx + ny * ny + nz * nz):
-                plane = (float(v0[0]), float(v0[1]), float(v0[2]), -nx / nz, -ny / nz)
+        capped = self._caps is not None and self._caps[tid]
+        plane = None if capped else triangle_plane(self.world, tid)
         self._planes[tid] = plane
         return plane
 
@@ -290,9 +289,7 @@ class Terrain:
                 else:
                     h.append(float(z_top) - t_hit[i])
                 continue
-            x0, y0, z0, gx, gy = plane
-            # + 0.0: a -0.0 becomes 0.0 (a level floor's z must be the flat model's, sign too)
-            h.append(z0 + (gx * (p[i][0] - x0) + gy * (p[i][1] - y0)) + 0.0)
+            h.append(plane_height(plane, p[i][0], p[i][1]))
         return h
 
     def pose_from_heights(self, h: list[float]) -> tuple[float, float, float]:
