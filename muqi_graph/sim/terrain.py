@@ -79,11 +79,9 @@ def floor_heights(world: World, xy: np.ndarray, z_top: float) -> np.ndarray:
     triangle is vertical). ``-inf`` where nothing is below.
     """
     n = xy.shape[0]
-    out = world._cast_raw(
+    t_hit, ids = world.cast_hits(
         np.column_stack([xy, np.full(n, float(z_top))]), np.tile([0.0, 0.0, -1.0], (n, 1))
     )
-    t_hit = out["t_hit"].numpy().astype(np.float64)
-    ids = out["primitive_ids"].numpy()
     z = np.full(n, -np.inf)
     for k in np.nonzero(np.isfinite(t_hit))[0]:
         plane = triangle_plane(world, int(ids[k]))

@@ -126,13 +126,25 @@ class World:
             origins: (N, 3) world frame, m.
             directions: (N, 3) unit vectors, world frame.
         """
-        out = self._cast_raw(origins, directions)
-        t = out["t_hit"].numpy().astype(np.float64)
+        t, ids = self.cast_hits(origins, directions)
         hit = np.isfinite(t)
         if self.cap_mask is not None:
-            ids = out["primitive_ids"].numpy().astype(np.int64)
             hit[hit] &= ~self.cap_mask[ids[hit]]
         return np.where(hit, t, np.nan)
+
+    def cast_hits(
+        self, origins: np.ndarray, directions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Cast rays; returns (distance (N,) float64 m, inf where nothing is hit; index (N,) int64
+        of the triangle hit, meaningless where nothing is).
+
+        Args:
+            origins: (N, 3) world frame, m.
+            directions: (N, 3) unit vectors, world frame.
+        """
+        out = self._cast_raw(origins, directions)
+        t_hit = out["t_hit"].numpy().astype(np.float64)
+        return t_hit, out["primitive_ids"].numpy().astype(np.int64)
 
     def floor_heights(self, xy: np.ndarray, z_from: float | np.ndarray | None = None) -> np.ndarray:
         """Height of the floor under points: (N,) float64 m, world frame; NaN where there is none.
