@@ -16,8 +16,8 @@ Both are processed by ``muqi process`` with the default configuration, then:
 * ``muqi survey compare runA runB``: the M3C2 change on the moved wall (true -5 cm) and elsewhere
   (true 0), the face advance in m and m3 against the truth of the two true meshes.
 
-``python -m bench.survey [--work DIR] [--reuse]`` prints the figures and writes
-``bench/results/survey.json``. About 60 minutes on 2 cores, most of it ``muqi process``.
+``python -m bench.survey [--work DIR] [--reuse] [--seed N]`` prints the figures and writes
+``bench/results/survey.json`` (``survey_seedN.json`` for A's seed N, B's N + 1). About 60 minutes on 2 cores, most of it ``muqi process``.
 """
 
 from __future__ import annotations
@@ -297,7 +297,9 @@ def _verdicts(f: dict[str, Any]) -> dict[str, bool]:
         "area_p95": s["area_error_p95"] <= t["area_error_p95"],
         "width_height": max(s["width_error_median_m"], s["height_error_median_m"])
         <= t["width_height_error_median_m"],
-        "volume": s["volume_error"] <= t["volume_error"],
+        # like for like and against the true mesh's closed solid (the stricter reading)
+        "volume": max(s["volume_error"], s["volume_error_vs_true_closed"] or 0.0)
+        <= t["volume_error"],
         "overbreak_per_wall": max(
             abs(o["overbreak_median_left_m"] - 0.2), abs(o["overbreak_median_right_m"] - 0.2)
         )
@@ -319,6 +321,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=None, help="work folder (default: a temp dir)")
     ap.add_argument("--reuse", action="store_true", help="reuse bags and runs in --work")
+    ap.add_argument(
+        "--seed", type=int, default=0, help="survey A's seed; B's is the next (default 0)"
+    )
     args = ap.parse_args(argv)
     work = args.work or Path(tempfile.mkdtemp(prefix="muqi-survey-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -335,7 +340,17 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         r.muqi(
-            ["simulate", "--world", "mine", "--route", str(ROUTE), "--seed", "0", "-o", str(bag_a)]
+            [
+                "simulate",
+                "--world",
+                "mine",
+                "--route",
+                str(ROUTE),
+                "--seed",
+                str(args.seed),
+                "-o",
+                str(bag_a),
+            ]
             + common,
             "simA",
             bag_a,
@@ -343,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
         r.muqi(
             [
                 "simulate", "--world", str(mesh_b), "--start", str(x), str(y),
-                str(np.degrees(yaw)), "--route", str(route_b), "--seed", "1", "-o", str(bag_b),
+                str(np.degrees(yaw)), "--route", str(route_b), "--seed", str(args.seed + 1), "-o", str(bag_b),
                 *common,
             ],
             "simB",
@@ -371,6 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         "overbreak_as_placed": _overbreak_figures(V, F, world_a),
         "change": _change_figures(work / "compare", bag_a),
         "true_advance_m3": _true_advance_m3(),
+        "seeds": {"A": args.seed, "B": args.seed + 1},
         "missions": {
             n: json.loads((run / "metrics.json").read_text()).get("duration_s")
             for n, run in (("A", run_a), ("B", run_b))
@@ -379,7 +395,8 @@ def main(argv: list[str] | None = None) -> int:
     figures["verdicts"] = _verdicts(figures)
     figures["wall_s"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(figures, indent=2, default=float))
-    write_results(NAME, {"command": bench_command(NAME, argv), "targets": TARGETS, **figures})
+    name = NAME if args.seed == 0 else f"{NAME}_seed{args.seed}"
+    write_results(name, {"command": bench_command(NAME, argv), "targets": TARGETS, **figures})
     return 0 if all(figures["verdicts"].values()) else 1
 
 
