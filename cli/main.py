@@ -542,7 +542,8 @@ def bag_info_cmd(
     imu_topic: str | None,
 ) -> None:
     """Topics, rates, gaps of BAG, the topic mapping `muqi process` would use, candidates for
-    each role, the proposed `muqi process` command line, and a verdict."""
+    each role, the proposed command line (`muqi process`, or `muqi slam2d` for a planar lidar), and
+    a verdict."""
     from muqi_graph.backend.bag_info import bag_info
 
     cfg = _load_config(

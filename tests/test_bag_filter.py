@@ -353,10 +353,10 @@ def test_bag_info_ranks_candidates_of_another_rig(tmp_path: Path, capsys) -> Non
     # 2D when told so
     code, out, _ = run(["bag", "info", str(bag), "--tilt-topic", "none", "--json"], capsys)
     data = json.loads(out)
-    assert (
-        code == 0
-        and "--tilt-topic none --odom-topic /wheel/odometry" in (data["proposal"]["command"])
+    assert code == 0 and data["proposal"]["command"] == (
+        f"muqi slam2d {bag} -o runs/rig --scan-topic /laser --odom-topic /wheel/odometry"
     )
+    assert "--tilt-topic none --odom-topic /wheel/odometry" in data["proposal"]["process_command"]
     assert (
         data["verdict"] == "READY for 2D processing only (no tilt source) with the proposed options"
     )

@@ -163,6 +163,29 @@ def test_bad_scans_are_skipped_and_counted(tmp_path: Path) -> None:
     assert "90, the first scan has 91" in log.skips.skipped[0][1]
 
 
+def test_bag_info_proposes_slam2d_for_a_planar_lidar_and_it_runs(tmp_path: Path) -> None:
+    """A bag without a tilt source: `muqi bag info` proposes `muqi slam2d`, and that exact
+    command maps the bag."""
+    import shlex
+
+    from click.testing import CliRunner
+
+    from cli.main import cli
+    from muqi_graph.backend.bag_info import bag_info
+
+    write_bag(tmp_path / "run", n=30)
+    p = bag_info(tmp_path / "run").proposal
+    assert p.args[:2] == ["muqi", "slam2d"] and p.command is not None
+    assert "--tilt-topic none" in (p.process_command or "")
+    args = shlex.split(p.command)[1:]
+    args[args.index("-o") + 1] = str(tmp_path / "map")
+    r = CliRunner().invoke(cli, [*args, "--particles", "4", "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "map" / "trajectory.tum").exists() and (
+        tmp_path / "map" / "map.pgm"
+    ).exists()
+
+
 def test_bag_paths_are_told_from_carmen_logs(tmp_path: Path) -> None:
     write_bag(tmp_path / "run", n=3)
     assert is_bag(tmp_path / "run") and is_bag(tmp_path / "x.bag")

@@ -96,10 +96,13 @@ class Candidate:
 
 @dataclass
 class Proposal:
-    """The mapping made of the best candidates, and the ``muqi process`` command that uses it.
+    """The mapping made of the best candidates, and the command that uses it.
 
     ``odom_topic`` None: no wheel odometry (``--odom-topic none``); ``tilt_topic`` None: 2D.
-    ``command`` is None when the bag cannot be processed (no LaserScan).
+    ``command`` is ``muqi process`` for a tilting lidar; for a planar one with odometry it is
+    ``muqi slam2d`` (a 2D map, with loop closures), and ``process_command`` the ``muqi process``
+    that would take the lidar as level. ``command`` is None when the bag cannot be processed (no
+    LaserScan).
     """
 
     scan_topic: str | None = None
@@ -111,6 +114,7 @@ class Proposal:
     mode: str = "unusable"
     args: list[str] = field(default_factory=list)
     command: str | None = None
+    process_command: str | None = None
     notes: list[str] = field(default_factory=list)
 
 
@@ -506,7 +510,17 @@ def _propose(path: Path, candidates: dict[str, list[Candidate]], ingest: IngestC
             args += ["--tilt-units", tilt.units]
     args += ["--odom-topic", odom.topic if odom else "none"]
     p.args = ["muqi", "process", str(path), "-o", run, *args]
-    p.command = " ".join(shlex.quote(a) for a in p.args)
+    p.command = p.process_command = " ".join(shlex.quote(a) for a in p.args)
+    if p.mode == "2D" and odom is not None:
+        # a building or drift seen by a planar lidar: the 2D SLAM's map, not a level "3D" cloud
+        # whose sweeps are single scans (KISS-ICP and the 3D loop check are made for 3D sweeps)
+        p.args = ["muqi", "slam2d", str(path), "-o", run]
+        p.args += ["--scan-topic", scan.topic, "--odom-topic", odom.topic]
+        p.command = " ".join(shlex.quote(a) for a in p.args)
+        p.notes.append(
+            "no tilt source: a planar lidar, mapped in 2D by `muqi slam2d` (add --backend graph "
+            "for loop closures by a pose graph); as a level lidar in 3D: " + p.process_command
+        )
     return p
 
 
