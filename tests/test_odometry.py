@@ -351,3 +351,16 @@ def test_corridor_mission_beats_wheel_odometry(corridor_mission) -> None:  # noq
     )
     print(msg)
     assert kiss_err[-1] < odom_err[-1], msg
+
+
+def test_kiss_config_carries_our_settings_one_thread_and_the_convergence() -> None:
+    """The KISS-ICP configuration: one thread (determinism), our map and range settings, and
+    ``KISS_CONVERGENCE`` as its stopping criterion."""
+    from muqi_graph.backend import odometry
+
+    cfg = KissConfig(voxel_size=0.07, max_points_per_voxel=13, max_range=5.5)
+    k = odometry.kiss_config(cfg, deskew=False)
+    assert k.registration.max_num_threads == 1
+    assert k.registration.convergence_criterion == odometry.KISS_CONVERGENCE
+    assert (k.mapping.voxel_size, k.mapping.max_points_per_voxel) == (0.07, 13)
+    assert (k.data.max_range, k.data.deskew) == (5.5, False)

@@ -217,3 +217,43 @@ def test_default_settings_place_our_bags_as_before(corridor_bag) -> None:
     b = place_beams(m.scans, m.odom, m.tilt_t, m.tilt, T, d, np.arange(*s.scans), "hold")
     T_inv = invert(s.T_odom_ref)
     assert np.array_equal(s.points, b.points @ T_inv[:3, :3].T + T_inv[:3, 3])
+
+
+def test_the_source_places_each_sweep_once_within_its_byte_bound(corridor_bag) -> None:
+    """Read twice over, in order and back: each sweep is placed once while they all fit in the
+    byte bound, and again (identically) after :func:`release_points`; with room for one sweep only,
+    every other read places again, and the cache never holds more than its bound (but always the
+    sweep just read)."""
+    from muqi_graph.backend.sweeps import release_points
+
+    bag, _ = corridor_bag
+    m = read_mission(bag)
+    T_bm = m.static_tf[("base_link", "tilt_motor")]
+    d = float(m.static_tf[("tilt_link", "laser")][2, 3])
+    sweeps, _ = assemble_sweeps(m, T_bm, d, SweepConfig(min_points=1))
+    n = len(sweeps)
+    assert n >= 2
+    source = sweeps[0]._source
+    assert source is not None
+    first = [s.points for s in sweeps]
+    for s in reversed(sweeps):
+        s.points  # noqa: B018 - read again
+    assert source.placed == n and len(source._cache) == n
+    sizes = [sum(a.nbytes for a in source._cache[s.scans]) for s in sweeps]
+    assert source._cached_bytes == sum(sizes) == sum(56 * len(a) for a in first)
+    release_points(sweeps)
+    assert len(source._cache) == 0 and source._cached_bytes == 0
+    assert all(np.array_equal(a, s.points) for a, s in zip(first, sweeps))  # placed again
+    assert source.placed == 2 * n
+
+    tight, _ = assemble_sweeps(m, T_bm, d, SweepConfig(min_points=1))
+    small = tight[0]._source
+    assert small is not None
+    small.cache_bytes = float(max(sizes))  # the largest sweep fits, no two do
+    for s in tight + tight:
+        assert len(s.points) and len(small._cache) == 1
+        assert small._cached_bytes <= small.cache_bytes
+    assert small.placed == 2 * n
+    assert all(np.array_equal(a, s.points) for a, s in zip(first, tight))
+    small.cache_bytes = 0.0  # smaller than any sweep: the one just read is still kept
+    assert len(tight[0].points) and len(small._cache) == 1

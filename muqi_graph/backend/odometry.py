@@ -48,6 +48,11 @@ from muqi_graph.geometry import invert, se3_power
 MIN_POINTS = 100
 """Sweeps with fewer valid points (finite, inside the range window) are not registered."""
 
+KISS_CONVERGENCE = 1.0e-4
+"""KISS-ICP's convergence criterion (the norm of its last Gauss-Newton step, m and rad mixed): its
+own default. Its registrations of our sweeps take many iterations to get there; docs/speed.md
+has what a coarser criterion costs and gains."""
+
 _EPOCH_SCALE_S = 1.0e5
 """Per-point times larger than this (s, about a day) cannot be relative to the sweep's t_ref."""
 
@@ -106,7 +111,7 @@ def kiss_config(cfg: KissConfig, *, deskew: bool):  # noqa: ANN201 - kiss_icp.co
     return KISSConfig(
         # one thread: KISS-ICP's TBB reductions sum in a run-dependent order, which made the same
         # bag give poses differing in the last bit from run to run (tests/test_determinism.py)
-        registration=RegistrationConfig(max_num_threads=1),
+        registration=RegistrationConfig(max_num_threads=1, convergence_criterion=KISS_CONVERGENCE),
         data=DataConfig(max_range=cfg.max_range, min_range=cfg.min_range, deskew=deskew),
         mapping=MappingConfig(
             voxel_size=cfg.voxel_size, max_points_per_voxel=cfg.max_points_per_voxel

@@ -9,9 +9,10 @@ mission started). The core never prints: progress goes through the ``progress`` 
 Memory: what grows with the mission's length is what the bag holds -- the ranges (float32, 4 B
 per beam), the odometry, tilt and ground-truth streams -- plus a few hundred bytes per sweep
 (times, pose, Scan Context descriptor). Beams are never placed for the whole mission at once:
-sweeps place theirs on demand (:class:`~muqi_graph.backend.sweeps.SweepSource`, a few kept),
-the registration Hessians walk the sweeps two at a time, loop verification keeps a bounded
-cache of submaps, and the reconstruction places and fuses ``ReconConfig.chunk_beams`` at a time.
+sweeps place theirs on demand (:class:`~muqi_graph.backend.sweeps.SweepSource`),
+the placed ones are kept up to ``sweeps.SOURCE_CACHE_MB`` (and dropped once the graph is
+solved), loop verification keeps a bounded cache of submaps, and the reconstruction places and
+fuses ``ReconConfig.chunk_beams`` at a time.
 ``bench/soak.py`` measures it on long missions.
 """
 
@@ -34,7 +35,7 @@ from muqi_graph.backend.health import (
 )
 from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_mission
 from muqi_graph.backend.settings import GraphConfig
-from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps
+from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps, release_points
 from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert, quats_from_matrices
@@ -573,6 +574,8 @@ def finish_mission(
     t = _stage(timings, "graph", t, memory)
     timings["graph"] += t_odometry_graph
     scan_poses = trajectory_at(mission.scans.t, sweeps, optimized, mission.odom, frame)
+    # the placed sweeps were cached for the stages above; the reconstruction places its own beams
+    release_points(sweeps)
     _stage(timings, "trajectory", t, memory)
     return ProcessResult(
         mission,

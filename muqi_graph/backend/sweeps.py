@@ -8,11 +8,14 @@ sweep's reference time ``t_ref`` (the middle of the sweep), with per-point times
 Memory: :func:`assemble_sweeps` places no beam. It cuts the mission into sweeps and keeps, per
 sweep, only its times, scan range and reference pose; a sweep's points are placed from the
 mission's scans when first asked for (``sweep.points``) by its :class:`SweepSource`, which keeps
-the last ``SOURCE_CACHE_SWEEPS`` placed sweeps. The stages that walk the sweeps (KISS-ICP, the
-registration Hessians, loop verification) therefore hold a few sweeps' points at a time, never
-the whole mission's (whose placed beams grew with its length: docs/hardening.md, "Figures
-behind the code"). Placing a sweep again gives the same arrays bit for bit, so the cache changes
-the speed, not the result.
+the placed sweeps most recently read up to ``SOURCE_CACHE_MB`` of arrays. The stages that walk
+the sweeps (KISS-ICP, the registration Hessians, the floor priors, loop verification) read each
+sweep several times: within that bound each is placed once (a 300 s basement mission: 35
+placements instead of 173), and past it the least recently used are placed again, so the
+memory does not grow with the mission's length (whose placed beams grew with it:
+docs/hardening.md, "Figures behind the code"). :func:`release_points` empties the cache once the
+back end is done with the points. Placing a sweep again gives the same arrays bit for bit, so
+the cache changes the speed, not the result.
 
 Tilt: the sweeps are cut and placed on the mount's true angle, the reading corrected by
 ``SweepConfig.tilt_lag_s``, ``tilt_zero_deg`` and ``tilt_sign`` (:func:`~muqi_graph.backend.beams.
@@ -40,9 +43,15 @@ from muqi_graph.backend.ingest import MissionData, PoseStream, ScanArrays
 from muqi_graph.backend.settings import SweepConfig
 from muqi_graph.geometry import invert
 
-SOURCE_CACHE_SWEEPS = 8
-"""Placed sweeps a :class:`SweepSource` keeps (least recently used dropped): consecutive pairs for
-KISS-ICP's odometry prior and the registration Hessians; about 1 MB per sweep of 15 000 beams."""
+SOURCE_CACHE_SWEEPS: int | None = None
+"""Placed sweeps a :class:`SweepSource` keeps at most (least recently used dropped); None: as many
+as :data:`SOURCE_CACHE_MB` holds."""
+
+SOURCE_CACHE_MB = 256.0
+"""MB of placed sweeps' arrays a :class:`SweepSource` keeps (56 B per beam: points, origins and
+times in float64; about 1.5 MB for a basement sweep of 27 000 beams, so a 500 s mission's 58
+sweeps take 90 MB and stay placed, while a longer one's oldest are dropped); at least one sweep
+is kept whatever its size."""
 
 COUNT_CHUNK_SCANS = 20_000
 """Scans whose valid beams are counted at a time (a float64 copy of 20 000 x 360 ranges: 58 MB)."""
@@ -84,8 +93,9 @@ class SweepSource:
 
     ``tilt_t``, ``tilt``: the true tilt's samples (:func:`~muqi_graph.backend.beams.true_tilt`),
     read between samples by ``interpolation`` (``"hold"``, ``"linear"`` or ``"auto"``).
-    ``cache_size`` placed sweeps are kept (LRU). The scans, tilt and poses are referenced, not
-    copied.
+    The placed sweeps read most recently are kept (LRU), at most ``cache_size`` of them (None: no
+    bound on the count) and at most ``cache_mb`` MB of arrays (at least one sweep). The scans, tilt
+    and poses are referenced, not copied.
     """
 
     def __init__(
@@ -96,8 +106,9 @@ class SweepSource:
         tilt: np.ndarray | None,
         T_base_motor: np.ndarray,
         laser_offset: float,
-        cache_size: int = SOURCE_CACHE_SWEEPS,
+        cache_size: int | None = SOURCE_CACHE_SWEEPS,
         interpolation: str = "auto",
+        cache_mb: float = SOURCE_CACHE_MB,
     ) -> None:
         self.scans, self.poses, self.tilt_t, self.tilt = scans, poses, tilt_t, tilt
         self.interpolation = resolve_interpolation(tilt_t, interpolation)
@@ -105,9 +116,16 @@ class SweepSource:
             np.asarray(T_base_motor, dtype=np.float64),
             float(laser_offset),
         )
-        self.cache_size = max(1, int(cache_size))
+        self.cache_size = None if cache_size is None else max(1, int(cache_size))
+        self.cache_bytes = max(0.0, float(cache_mb)) * 2**20
         self._cache: OrderedDict[tuple[int, int], SweepCloud] = OrderedDict()
+        self._cached_bytes = 0
         self.placed = 0  # sweeps placed so far (cache misses), for profiling
+
+    def clear(self) -> None:
+        """Drop every placed sweep (they are placed again, identically, when next read)."""
+        self._cache.clear()
+        self._cached_bytes = 0
 
     def cloud(self, scans: tuple[int, int], t_ref: float, T_place: np.ndarray) -> SweepCloud:
         """The beams of scans ``[scans[0], scans[1])`` in base_link at ``t_ref`` (pose
@@ -134,10 +152,45 @@ class SweepSource:
         for a in out:
             a.setflags(write=False)
         self._cache[key] = out
-        if len(self._cache) > self.cache_size:
-            self._cache.popitem(last=False)
+        self._cached_bytes += _nbytes(out)
+        while len(self._cache) > 1 and (
+            (self.cache_size is not None and len(self._cache) > self.cache_size)
+            or self._cached_bytes > self.cache_bytes
+        ):
+            _, dropped = self._cache.popitem(last=False)
+            self._cached_bytes -= _nbytes(dropped)
         self.placed += 1
         return out
+
+
+def _nbytes(cloud: SweepCloud) -> int:
+    """Bytes of a placed sweep's arrays."""
+    return sum(a.nbytes for a in cloud)
+
+
+def release_points(sweeps: list[Sweep]) -> None:
+    """Empty the caches of the sources the ``sweeps`` place their points from (the points are
+    placed again, identically, if read later): once the back end has done with them, so that the
+    reconstruction's peak does not carry them."""
+    for source in {id(s._source): s._source for s in sweeps if s._source is not None}.values():
+        source.clear()
+    _return_freed_memory()
+
+
+def _return_freed_memory() -> None:
+    """Hand the heap's free pages back to the system (glibc's ``malloc_trim``; nothing elsewhere).
+
+    The placed sweeps' arrays (0.2-1 MB each) come from the heap once glibc has raised its mmap
+    threshold, and freeing them leaves them resident: measured on a 300 s basement mission,
+    RSS 173 MB with its 35 sweeps placed, still 173 MB after they were dropped, 100 MB after the
+    trim; without it the reconstruction's peak was 35 MB higher."""
+    import ctypes
+
+    try:
+        trim = ctypes.CDLL(None).malloc_trim  # the process's own symbols: libc's where glibc
+    except (OSError, AttributeError):
+        return
+    trim(0)
 
 
 class Sweep:
@@ -330,12 +383,13 @@ def assemble_sweeps(
     laser_offset: float,
     cfg: SweepConfig,
     poses: PoseStream | None = None,
-    cache_size: int = SOURCE_CACHE_SWEEPS,
+    cache_size: int | None = SOURCE_CACHE_SWEEPS,
 ) -> tuple[list[Sweep], SweepReport]:
     """Cut the mission into sweeps (per-beam deskew by ``poses``, default the wheel odometry).
 
     No beam is placed here: the sweeps share one :class:`SweepSource` that places a sweep's
-    beams when its points are first read (``cache_size`` placed sweeps kept). A sweep with fewer
+    beams when its points are first read (:class:`SweepSource`'s cache, bounded by
+    ``cache_size`` sweeps where given and by :data:`SOURCE_CACHE_MB`). A sweep with fewer
     than ``cfg.min_points`` valid beams is skipped (counted from the ranges alone).
 
     With ``cfg.deskew == "none"`` every beam of a scan gets the pose and tilt of the scan's first
