@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from scipy.linalg import expm
+from scipy.stats import chi2  # the reference for the gate the module computes without it
 
 from muqi_graph.backend import loop_consistency as lc
 from muqi_graph.geometry import invert, rot_z, transform
@@ -93,7 +94,7 @@ def test_relative_covariance_matches_chaining() -> None:
 def test_true_loops_agree_aliased_loop_does_not() -> None:
     w = _laps()
     odom = lc.OdometryCovariance(w.est, w.step_cov)
-    gate = lc.chi2.ppf(0.999, 6)
+    gate = chi2.ppf(0.999, 6)
     true = [_loop(w, i, i + w.lap) for i in (3, 4, 5, 6, 20, 21)]
     for x, a in enumerate(true):
         for b in true[x + 1 :]:
@@ -120,7 +121,7 @@ def test_largest_consistent_set_rejects_aliased_loops() -> None:
     )
     results.append(refused)
     aliased = {2, 6}
-    assert lc.cycle_distance(results[2], results[6], odom) < lc.chi2.ppf(
+    assert lc.cycle_distance(results[2], results[6], odom) < chi2.ppf(
         0.999, 6
     )  # they agree: a clique of 2
     lc.reject_inconsistent(results, odom, 0.999)

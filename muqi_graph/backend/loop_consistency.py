@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from muqi_graph.geometry import invert
 
@@ -118,7 +118,9 @@ def consistent_set(results: list[Any], odom: OdometryCovariance, confidence: flo
     acc = [k for k, r in enumerate(results) if r.accepted]
     if len(acc) < 2:
         return set(acc)
-    gate = float(chi2.ppf(confidence, 6))
+    # the chi-square quantile with 6 degrees of freedom, 2 P^-1(3, q): scipy.stats' chi2.ppf gives
+    # the same values, but importing scipy.stats costs 0.5 s CPU per run (docs/speed.md)
+    gate = float(2.0 * gammaincinv(3.0, confidence))
     G = nx.Graph()
     G.add_nodes_from(acc)
     for x, ka in enumerate(acc):
