@@ -83,3 +83,43 @@ def test_scans_before_the_first_motion_build_the_first_map(synth):
     # once it moves the filter updates as before
     pf = runs[3][1]
     assert any(pf.step(i) for i in range(10, 20))
+
+
+def _local_error(poses: np.ndarray, truth: np.ndarray, k: int = 10) -> float:
+    """Mean translational error (m) of the relative motion over k scans."""
+    from muqi_graph.geometry import relative_planar
+
+    d = [
+        relative_planar(poses[i], poses[i + k]) - relative_planar(truth[i], truth[i + k])
+        for i in range(len(poses) - k)
+    ]
+    return float(np.mean(np.hypot(*np.array(d)[:, :2].T)))
+
+
+def test_trajectory_at_the_match_reports_the_matches_and_leaves_the_filter_alone(synth):
+    runs = {}
+    for tp in ("sample", "match"):
+        pf = ParticleFilter(PFConfig(particles=4, seed=2, trajectory_pose=tp), synth.scans)
+        runs[tp] = (pf, pf.run())
+    (pf_s, res_s), (pf_m, res_m) = runs["sample"], runs["match"]
+    # the filter itself is the same: same particles, same sampled path of the best one
+    np.testing.assert_array_equal(pf_s.poses, pf_m.poses)
+    assert res_s.best == res_m.best
+    upd, sampled = pf_m.path_of(res_m.best)
+    _, matched = pf_m.path_of(res_m.best, reported=True)
+    np.testing.assert_allclose(res_s.poses[upd], sampled, atol=1e-9)
+    np.testing.assert_allclose(res_m.poses[upd[1:]], matched[1:], atol=1e-9)
+    # the matches are not the samples (the proposal's draws), but near them (its spread)
+    gap = np.hypot(*(matched[1:] - sampled[1:])[:, :2].T)
+    assert gap.max() > 1e-4 and np.median(gap) < 0.03
+
+
+def test_the_trajectory_at_the_matches_is_locally_more_precise_than_at_the_samples(synth):
+    pf = ParticleFilter(PFConfig(particles=8, seed=3, match_between_updates=False), synth.scans)
+    pf.run()
+    errs = {}
+    for pose in ("sample", "match"):
+        pf.cfg.trajectory_pose = pose
+        errs[pose] = _local_error(pf.result().poses, synth.truth)
+    # the proposal's draws add their noise to every sampled pose; the matches do not carry it
+    assert errs["match"] < 0.95 * errs["sample"], errs

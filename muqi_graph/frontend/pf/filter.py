@@ -14,11 +14,13 @@ Each particle is a robot pose, a path (a node of a shared ancestry tree) and an 
 
 The first scan is inserted once and shared by all particles; so is every
 ``stationary_start_every``-th scan until the robot first moves (its pose is exactly the start
-pose). Scans between updates are not used by the filter; the trajectory gives them the best
-particle's pose at the last update composed with the odometry motion since. The best particle is
-the one with the highest weight after the last update; on ties (all weights are equal after
-resampling) the one whose path has the highest log-weight summed over all updates (gmapping's
-``weightSum``), not an arbitrary copy.
+pose). Scans between updates are not used by the filter. The trajectory is the best particle's
+path: at an update scan its scan match (``trajectory_pose: match``, the proposal's mode, free of
+the draw's noise; its sample where the match was refused) or its sampled pose, and at a scan in
+between that pose composed with the odometry since (or its single match,
+``match_between_updates``). The best particle is the one with the highest weight after the last
+update; on ties (all weights are equal after resampling) the one whose path has the highest
+log-weight summed over all updates (gmapping's ``weightSum``), not an arbitrary copy.
 """
 
 from __future__ import annotations
@@ -132,6 +134,7 @@ class ParticleFilter:
         self.logw_total = np.zeros(self.P)
         # ancestry tree of the paths: node -> (scan index, pose, parent)
         self._node_pose: list[np.ndarray] = []
+        self._node_out: list[np.ndarray] = []  # the scan matches (pf.trajectory_pose: match)
         self._node_parent: list[np.ndarray] = []
         self._node_scan: list[int] = []
         self.node = np.zeros(self.P, np.int64)
@@ -178,22 +181,27 @@ class ParticleFilter:
         )
 
     # -- tree ----------------------------------------------------------------------------------
-    def _add_nodes(self, scan: int, poses: np.ndarray, parents: np.ndarray) -> None:
+    def _add_nodes(
+        self, scan: int, poses: np.ndarray, parents: np.ndarray, out: np.ndarray | None = None
+    ) -> None:
         self._node_pose.append(poses.copy())
+        self._node_out.append(poses.copy() if out is None else out.copy())
         self._node_parent.append(parents.copy())
         self._node_scan.append(scan)
         base = self._n_nodes
         self._n_nodes += self.P
         self.node = np.arange(base, base + self.P, dtype=np.int64)
 
-    def path_of(self, p: int) -> tuple[np.ndarray, np.ndarray]:
-        """(update scan indices, poses) of particle p's path, oldest first."""
+    def path_of(self, p: int, reported: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(update scan indices, poses (K, 3)) of particle p's path, oldest first: its sampled
+        poses, or with ``reported`` its scan matches (the sample where a match was refused)."""
+        nodes = self._node_out if reported else self._node_pose
         poses = []
         scans = []
         n = int(self.node[p])
         while n >= 0:
             level, k = divmod(n, self.P)
-            poses.append(self._node_pose[level][k])
+            poses.append(nodes[level][k])
             scans.append(self._node_scan[level])
             n = int(self._node_parent[level][k])
         return np.array(scans[::-1]), np.array(poses[::-1])
@@ -334,7 +342,9 @@ class ParticleFilter:
         self.logw_total -= self.logw_total.max()
         parents = self.node.copy()
         self.poses = new
-        self._add_nodes(i, self.poses, parents)
+        at_match = np.where(matched[:, None], match, new)  # the mode; the sample where refused
+        at_match[:, 2] = wrap_angle(at_match[:, 2])
+        self._add_nodes(i, self.poses, parents, at_match)
         w = np.exp(self.logw)
         w /= w.sum()
         neff = 1.0 / float(np.sum(w * w))
@@ -560,11 +570,13 @@ class ParticleFilter:
     def result(self, wall: float = 0.0) -> PFResult:
         """The best particle's trajectory at every scan, its update scans, maps and run statistics.
 
-        Scans between updates get the update's pose composed with their match (``between``) or
+        Update scans get the path's reported poses (``trajectory_pose``); scans between updates
+        the sampled pose composed with their match (``between``), else the reported pose composed
         with the odometry since; ``wall`` is the run's wall time, s.
         """
         b = self.best()
         upd, up_poses = self.path_of(b)
+        _, up_out = self.path_of(b, reported=self.cfg.trajectory_pose == "match")
         n = len(self.scans)
         poses = np.empty((n, 3))
         k = 0
@@ -576,9 +588,11 @@ class ParticleFilter:
                 continue
             j = upd[k]
             delta = self.between.get(i) if i != j else None
-            if delta is None:
-                delta = relative(self.scans.odom_pose[j], self.scans.odom_pose[i])
-            poses[i] = compose(up_poses[k], delta)
+            if delta is not None:  # matched against the map, relative to the sampled pose
+                poses[i] = compose(up_poses[k], delta)
+            else:  # the update's reported pose and the odometry since
+                odo = relative(self.scans.odom_pose[j], self.scans.odom_pose[i])
+                poses[i] = compose(up_out[k], odo)
         us = np.array(self.update_seconds) if self.update_seconds else np.zeros(1)
         stats = {
             "scans": n,

@@ -4,8 +4,9 @@ Units are SI, angles in rad. The update triggers (``linear_update`` / ``angular_
 tighter than gmapping's 1.0 m / 0.5 rad so that more scans become filter updates while 30
 particles stay within the real-time budget (figures: docs/exploration.md). A scan in between is
 matched once against the map of the then best particle (from its pose composed with the odometry;
-``match_between_updates``), which costs one particle's matching, so its pose is as good as an
-update's.
+``match_between_updates``), which costs one particle's matching; off, it takes the last update's
+reported pose (``trajectory_pose``) composed with the odometry since
+(docs/decisions/pf-proposal.md).
 """
 
 from __future__ import annotations
@@ -165,8 +166,9 @@ class PFConfig(BaseModel):
     )
     match_between_updates: bool = Field(
         True,
-        description="scan-match the scans between updates against the best "
-        "particle's map (else: odometry) for the trajectory",
+        description="scan-match the scans between updates against the best particle's map "
+        "(else: the update's reported pose and the odometry since) for the trajectory "
+        "(off: locally more precise on ACES, but see docs/decisions/pf-proposal.md)",
     )
 
     # -- map ---------------------------------------------------------------------------------
@@ -246,6 +248,13 @@ class PFConfig(BaseModel):
         "grid (truncated by its extent, one spacing each way); laplace, the inverse of the "
         "likelihood's curvature fitted on that grid plus the motion model's information "
         "(wider: copies of a particle keep room to differ; docs/decisions/pf-proposal.md)",
+    )
+    trajectory_pose: Literal["sample", "match"] = Field(
+        "sample",
+        description="the reported pose of an update scan: sample, the particle's pose drawn from "
+        "the proposal; match, its scan match (the proposal's mode; the motion sample where the "
+        "match was refused): the trajectory without the proposal's sampling noise, the filter "
+        "unchanged (docs/decisions/pf-proposal.md)",
     )
     proposal_min_std_linear: float = Field(0.002, ge=0, description="floor of the proposal std, m")
     proposal_min_std_angular: float = Field(
