@@ -123,3 +123,47 @@ def test_the_trajectory_at_the_matches_is_locally_more_precise_than_at_the_sampl
         errs[pose] = _local_error(pf.result().poses, synth.truth)
     # the proposal's draws add their noise to every sampled pose; the matches do not carry it
     assert errs["match"] < 0.95 * errs["sample"], errs
+
+
+def test_bridged_odometry_ends_at_the_next_update_and_follows_the_truth_better():
+    # odometry whose heading drifts 0.02 rad per scan (as a real robot's does in a fast turn):
+    # composed forward from an update it drifts until the next one, then jumps to it
+    run = make_run(seed=1, odom_heading_drift=0.02)
+    cfg = PFConfig(
+        particles=8,
+        seed=3,
+        match_between_updates=False,
+        trajectory_pose="match",
+        linear_update=0.6,
+        angular_update=0.3,
+    )
+    pf = ParticleFilter(cfg, run.scans)
+    pf.run()
+    res = {}
+    for mode in ("forward", "bridged"):
+        pf.cfg.between_odometry = mode
+        res[mode] = pf.result()
+    upd, reported = pf.path_of(res["bridged"].best, reported=True)
+    assert len(upd) > 5 and np.mean(np.diff(upd) > 2) > 0.5  # scans between the updates
+    for r in res.values():  # both end exactly on the reported update poses
+        np.testing.assert_allclose(r.poses[upd], reported, atol=1e-9)
+
+    def jump_at_updates(poses):
+        """Largest gap (m) at an update between its pose and the scan before composed with the
+        odometry step."""
+        from muqi_graph.geometry import compose_planar, relative_planar
+
+        o = run.scans.odom_pose
+        return max(
+            float(
+                np.hypot(
+                    *(compose_planar(poses[j - 1], relative_planar(o[j - 1], o[j])) - poses[j])[:2]
+                )
+            )
+            for j in upd[1:]
+        )
+
+    # measured: 0.020 m against 0.047 m (what is left is the last step's share of the gap)
+    assert jump_at_updates(res["bridged"].poses) < 0.6 * jump_at_updates(res["forward"].poses)
+    err = {m: _local_error(r.poses, run.truth, k=3) for m, r in res.items()}  # 0.010 vs 0.023 m
+    assert err["bridged"] < 0.9 * err["forward"], err

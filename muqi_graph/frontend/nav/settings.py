@@ -184,8 +184,9 @@ class NavConfig(BaseModel):
     pf_match_between_updates: bool = Field(
         False,
         description=(
-            "online PF: match the scans between updates too (slam2d's default); off: the pose "
-            "between updates is the last update composed with odometry"
+            "online PF: match the scans between updates too; off (as slam2d, which bridges the "
+            "odometry onto the next update afterwards): the pose between updates is the last "
+            "update composed with odometry"
         ),
     )
     pf_match_prior: bool = Field(

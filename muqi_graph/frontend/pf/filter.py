@@ -18,9 +18,11 @@ pose). Scans between updates are not used by the filter. The trajectory is the b
 path: at an update scan its scan match (``trajectory_pose: match``, the proposal's mode, free of
 the draw's noise; its sample where the match was refused) or its sampled pose, and at a scan in
 between that pose composed with the odometry since (or its single match,
-``match_between_updates``). The best particle is the one with the highest weight after the last
-update; on ties (all weights are equal after resampling) the one whose path has the highest
-log-weight summed over all updates (gmapping's ``weightSum``), not an arbitrary copy.
+``match_between_updates``), with ``between_odometry: bridged`` corrected to end at the next
+update's pose (the odometry's drift over the interval spread over its scans). The best
+particle is the one with the highest weight after the last update; on ties (all weights are
+equal after resampling) the one whose path has the highest log-weight summed over all updates
+(gmapping's ``weightSum``), not an arbitrary copy.
 """
 
 from __future__ import annotations
@@ -567,12 +569,53 @@ class ParticleFilter:
             }
         return out
 
+    def _bridge(self, poses: np.ndarray, upd: np.ndarray, up_out: np.ndarray) -> None:
+        """Correct, in place, the odometry-composed poses (n, 3) of the scans between each two
+        consecutive updates ``upd`` (reported poses ``up_out`` (K, 3)) so that they end at the
+        next update's pose: the gap between the odometry's motion over the interval and the
+        reported one (in the first update's frame: x, y in m, heading in rad) is added in
+        proportion to the odometry's accumulated |rotation| (heading) and path length (x, y)
+        since the first update (each falling back to the other, then to the time, where the
+        interval has none). Scans with a single match (``between``) keep it."""
+        odom, t = self.scans.odom_pose, self.scans.t
+        for k in range(len(upd) - 1):
+            j, j2 = int(upd[k]), int(upd[k + 1])
+            if j2 - j < 2:
+                continue
+            seg = odom[j : j2 + 1]
+            step = np.diff(seg, axis=0)
+            rot = np.concatenate([[0.0], np.cumsum(np.abs(wrap_angle(step[:, 2])))])
+            path = np.concatenate([[0.0], np.cumsum(np.hypot(step[:, 0], step[:, 1]))])
+            span = t[j : j2 + 1] - t[j]
+            progs = []
+            for first, second in ((path, rot), (rot, path)):
+                for p in (first, second, span):
+                    if p[-1] > 1e-9:
+                        progs.append(p / p[-1])
+                        break
+                else:
+                    progs.append(np.zeros_like(p))
+            s_xy, s_th = progs
+            # the gap, in the first update's frame, between the reported and odometry motions
+            rel_odo = relative(seg[0], seg[-1])
+            rel_out = relative(up_out[k], up_out[k + 1])
+            g = rel_out - rel_odo
+            g[2] = wrap_angle(g[2])
+            for m in range(1, j2 - j):
+                i = j + m
+                if i in self.between:
+                    continue
+                r = relative(seg[0], seg[m])
+                r = r + np.array([s_xy[m] * g[0], s_xy[m] * g[1], s_th[m] * g[2]])
+                poses[i] = compose(up_out[k], r)
+
     def result(self, wall: float = 0.0) -> PFResult:
         """The best particle's trajectory at every scan, its update scans, maps and run statistics.
 
         Update scans get the path's reported poses (``trajectory_pose``); scans between updates
         the sampled pose composed with their match (``between``), else the reported pose composed
-        with the odometry since; ``wall`` is the run's wall time, s.
+        with the odometry since (``between_odometry: bridged``: and bridged to the next update,
+        :meth:`_bridge`); ``wall`` is the run's wall time, s.
         """
         b = self.best()
         upd, up_poses = self.path_of(b)
@@ -593,6 +636,8 @@ class ParticleFilter:
             else:  # the update's reported pose and the odometry since
                 odo = relative(self.scans.odom_pose[j], self.scans.odom_pose[i])
                 poses[i] = compose(up_out[k], odo)
+        if self.cfg.between_odometry == "bridged":
+            self._bridge(poses, upd, up_out)
         us = np.array(self.update_seconds) if self.update_seconds else np.zeros(1)
         stats = {
             "scans": n,

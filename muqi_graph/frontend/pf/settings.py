@@ -3,10 +3,10 @@
 Units are SI, angles in rad. The update triggers (``linear_update`` / ``angular_update``) are
 tighter than gmapping's 1.0 m / 0.5 rad so that more scans become filter updates while 30
 particles stay within the real-time budget (figures: docs/exploration.md). A scan in between is
-matched once against the map of the then best particle (from its pose composed with the odometry;
-``match_between_updates``), which costs one particle's matching; off, it takes the last update's
-reported pose (``trajectory_pose``) composed with the odometry since
-(docs/decisions/pf-proposal.md).
+given the last update's reported pose (``trajectory_pose``, the particle's scan match) composed
+with the odometry since, bridged to end at the next update's pose (``between_odometry``); or,
+``match_between_updates``, matched once against the map of the then best particle, which costs
+one particle's matching and is locally less precise (docs/decisions/pf-proposal.md).
 """
 
 from __future__ import annotations
@@ -165,10 +165,18 @@ class PFConfig(BaseModel):
         "all particles (0: only the first scan)",
     )
     match_between_updates: bool = Field(
-        True,
+        False,
         description="scan-match the scans between updates against the best particle's map "
         "(else: the update's reported pose and the odometry since) for the trajectory "
-        "(off: locally more precise on ACES, but see docs/decisions/pf-proposal.md)",
+        "(off: locally more precise; docs/decisions/pf-proposal.md)",
+    )
+    between_odometry: Literal["forward", "bridged"] = Field(
+        "bridged",
+        description="a scan between updates without a match: forward, the last update's "
+        "reported pose and the odometry since; bridged, that corrected to end at the next "
+        "update's reported pose, the correction spread over the scans by the odometry's "
+        "rotation (heading) and path length (position) since the last update (offline: the "
+        "next update is known; the tail after the last update stays forward)",
     )
 
     # -- map ---------------------------------------------------------------------------------
@@ -250,7 +258,7 @@ class PFConfig(BaseModel):
         "(wider: copies of a particle keep room to differ; docs/decisions/pf-proposal.md)",
     )
     trajectory_pose: Literal["sample", "match"] = Field(
-        "sample",
+        "match",
         description="the reported pose of an update scan: sample, the particle's pose drawn from "
         "the proposal; match, its scan match (the proposal's mode; the motion sample where the "
         "match was refused): the trajectory without the proposal's sampling noise, the filter "
