@@ -152,3 +152,38 @@ def test_refinement_undoes_grid_jitter_between_keyframes() -> None:
     after = step_rms(on.poses, run.truth)
     assert before > 0.01
     assert after < 0.5 * before, (before, after)
+
+
+def test_local_bundle_takes_the_corridor_axis_from_odometry() -> None:
+    """Down a featureless corridor no scan match fixes the axis: the filter's poses jittered by
+    up to 4 cm along it come back from the local bundle and the scans' matches (guess: the raw
+    odometry, here true) with steps close to the truth; interpolating the filter's does not."""
+    segs = np.array([[-100.0, -1.0, 100.0, -1.0], [-100.0, 1.0, 100.0, 1.0]])
+    truth = np.array([(x, 0.0, 0.0) for x in np.arange(0.0, 15.0, 0.15)])
+    n, beams = len(truth), 181
+    angles = -math.pi / 2 + math.pi / (beams - 1) * np.arange(beams)
+    rng = np.random.default_rng(1)
+    ranges = np.array(
+        [raycast(p, angles, segs, 30.0) + rng.normal(0, 0.01, beams) for p in truth], np.float32
+    )
+    t = 0.2 * np.arange(n)
+    scans = LaserScans(
+        t=t,
+        logger_t=t,
+        ranges=ranges,
+        start_angle=np.full(n, -math.pi / 2),
+        resolution=np.full(n, math.pi / (beams - 1)),
+        max_range=np.full(n, 81.91),
+        laser_pose=truth.copy(),
+        odom_pose=truth.copy(),
+        line=np.arange(1, n + 1),
+        kind=["FLASER"] * n,
+    )
+    start = truth.copy()
+    start[:, 0] += rng.uniform(-0.04, 0.04, n)
+    off = Graph2D(Graph2DConfig(refine=False), scans, start).run()
+    on = Graph2D(Graph2DConfig(), scans, start).run()
+    before, after = step_rms(off.poses, truth), step_rms(on.poses, truth)
+    assert before > 0.02
+    # the keyframes keep part of their jitter (the bundle holds them about the graph's poses)
+    assert after < 0.5 * before, (before, after)

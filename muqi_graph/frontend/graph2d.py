@@ -18,11 +18,13 @@ post-processes it as graph SLAM does:
 4. every scan's pose: its keyframe's optimised pose composed with the trajectory's motion since.
 
 With ``refine`` (the default) the filter's grid-resolution precision is replaced by sub-cell
-matching (:mod:`.scan_refine`, point-to-line ICP): each keyframe's scan is matched to the next
-``icp_span`` keyframes' and each match is an edge with the information of its Gauss-Newton
-Hessian (a corridor constrains only across it), beside the filter's relative pose; after the
-graph, every other scan is matched against the four keyframes around it at their optimised poses,
-from its interpolated pose (kept where the match fails).
+matching (:mod:`.scan_refine`, point-to-line ICP) after the graph: a local bundle of the keyframes
+(ICP edges to the next ``BUNDLE_SPAN`` keyframes, the raw odometry between consecutive ones, each
+keyframe held about its graph pose; :meth:`Graph2D.local_bundle`), then every other scan matched
+against the four keyframes around it from its keyframe's pose composed with the raw odometry since
+(kept where the match fails). Along a corridor no scan match fixes the axis; over a few metres the
+wheel odometry does (relations under 30 s, seed 0: raw odometry 0.035 m on Intel, 0.034 m on
+ACES; the graph's poses before any refinement 0.046 and 0.062 m).
 
 Poses are (x, y, theta) in m, m, rad, in the odometry frame of the log.
 """
@@ -49,6 +51,14 @@ from muqi_graph.io.g2o import Edge, PoseGraph
 from muqi_graph.solver.pose_graph import optimize_graph
 
 Array = npt.NDArray[np.float64]
+
+# The local bundle of the keyframes after the graph (see :meth:`Graph2D.local_bundle`); to move
+# into Graph2DConfig (muqi_graph/frontend/pf/settings.py) as fields.
+BUNDLE_SPAN = 2  # each keyframe tied by ICP to this many keyframes after it
+BUNDLE_PRIOR = (0.02, 0.005)  # std of each keyframe about its graph pose: m, rad
+# raw odometry between consecutive keyframes: std m + m per m travelled, rad + rad per rad turned
+BUNDLE_ODOM = (0.01, 0.02, 0.005, 0.02)
+SCAN_PRIOR = (0.02, 0.01)  # a scan's ICP prior about its odometry guess: m, rad
 
 
 def scan_points(scans: LaserScans, i: int, max_range: float) -> Array:
@@ -400,14 +410,16 @@ class Graph2D:
             stats["refined_scans"] = refined
         return GraphResult(poses, self.keys, loops, n_candidates, stats)
 
-    def _icp(self, lines: LineMap, k: int, guess: Array) -> tuple[Array, Array] | None:
-        """Scan k's pose (3,) in ``lines``' frame by ICP from ``guess`` and its information
-        (3, 3) in the measured pose's frame (GTSAM's between error); None when the match fails
-        (too few points on a line, or it moved too far)."""
+    def _icp(
+        self, lines: LineMap, k: int, guess: Array, prior: tuple[float, float] = (0.1, 0.05)
+    ) -> tuple[Array, Array] | None:
+        """Scan k's pose (3,) in ``lines``' frame by ICP from ``guess`` (prior std about it: m,
+        rad) and its information (3, 3) in the measured pose's frame (GTSAM's between error); None
+        when the match fails (too few points on a line, or it moved too far)."""
         cfg = self.cfg
         if len(self._full[k]) < cfg.min_points or len(lines.points) < cfg.min_points:
             return None
-        m = icp(lines, self._full[k], guess)
+        m = icp(lines, self._full[k], guess, prior=prior)
         if (
             m.inliers < cfg.icp_min_inliers
             or math.hypot(*(m.pose[:2] - guess[:2])) > cfg.icp_max_shift
@@ -433,28 +445,54 @@ class Graph2D:
                     edges.append(Edge(f, g, *match))
         return edges
 
-    def refined_scans(self) -> tuple[Array, int]:
-        """Every scan's pose (N, 3): keyframes at their estimate, the others matched by ICP
-        against keyframes f - 1 .. f + 2 around them (f: the last keyframe before the scan) from
-        their interpolated pose (kept where the match fails); and how many were matched."""
-        out = self.per_scan()
-        n, refined = len(self.keys), 0
-        ends = np.append(self.keys[1:], len(self.init))
-        if self.cfg.refine_keyframes:
-            # keyframes first, each against the two on either side of it; the others then
-            # against the matched keyframes
-            moved = self.estimate.copy()
-            for f in range(n):
-                ids = [h for h in range(max(0, f - 2), min(n, f + 3)) if h != f]
-                lines = LineMap.of(
-                    [transform_points(self.estimate[h], self._full[self.keys[h]]) for h in ids]
-                )
-                match = self._icp(lines, int(self.keys[f]), self.estimate[f])
+    def local_bundle(self) -> tuple[Array, int]:
+        """The keyframes (K, 3) optimised locally, from their graph poses: ICP edges from each
+        keyframe to the next ``BUNDLE_SPAN`` (at the graph's relative pose, with their Gauss-Newton
+        information), the raw odometry between consecutive keyframes (``BUNDLE_ODOM``: along a
+        corridor, where a scan match is free, odometry is the better measure over a few metres),
+        and a prior holding each keyframe about its graph pose (``BUNDLE_PRIOR``: the loops' global
+        shape stays); and how many ICP edges held."""
+        n, od, est = len(self.keys), self.scans.odom_pose, self.estimate
+        edges = []
+        for f in range(n - 1):
+            lines = LineMap.of([self._full[self.keys[f]]])
+            for h in range(f + 1, min(n, f + 1 + BUNDLE_SPAN)):
+                match = self._icp(lines, int(self.keys[h]), relative(est[f], est[h]))
                 if match is not None:
-                    moved[f] = match[0]
-                    out[self.keys[f]] = match[0]
-                    refined += 1
-            self.estimate = moved
+                    edges.append(Edge(f, h, *match))
+        n_icp = len(edges)
+        s0, s_m, a0, a_rad = BUNDLE_ODOM
+        for f in range(n - 1):
+            rel = relative(od[self.keys[f]], od[self.keys[f + 1]])
+            s_xy, s_th = s0 + s_m * math.hypot(rel[0], rel[1]), a0 + a_rad * abs(rel[2])
+            edges.append(Edge(f, f + 1, rel, np.diag([s_xy**-2, s_xy**-2, s_th**-2])))
+        # the prior: a fixed copy n + f of each keyframe, tied to it by the identity
+        poses = {f: est[f].copy() for f in range(n)} | {n + f: est[f].copy() for f in range(n)}
+        info = np.diag([BUNDLE_PRIOR[0] ** -2, BUNDLE_PRIOR[0] ** -2, BUNDLE_PRIOR[1] ** -2])
+        edges += [Edge(n + f, f, np.zeros(3), info) for f in range(n)]
+        fixed = set(range(n, 2 * n))
+        res = optimize_graph(PoseGraph("SE2", poses, edges, fixed), robust_kernel="none")
+        return np.array([res.poses[f] for f in range(n)]), n_icp
+
+    def refined_scans(self) -> tuple[Array, int]:
+        """Every scan's pose (N, 3): keyframes from the local bundle (:meth:`local_bundle`, with
+        ``refine_keyframes``) else at their estimate; each other scan matched by ICP against
+        keyframes f - 1 .. f + 2 around it (f: the last keyframe before the scan) from its
+        keyframe's pose composed with the raw odometry since (kept where the match fails); and
+        how many scans were matched."""
+        n, refined = len(self.keys), 0
+        if self.cfg.refine_keyframes and n > 1:
+            self.estimate, _ = self.local_bundle()
+            refined = n
+        od = self.scans.odom_pose
+        owner = np.searchsorted(self.keys, np.arange(len(self.init)), side="right") - 1
+        out = np.array(
+            [
+                compose(self.estimate[f], relative(od[self.keys[f]], od[k]))
+                for k, f in enumerate(owner)
+            ]
+        ).reshape(-1, 3)
+        ends = np.append(self.keys[1:], len(self.init))
         for f in range(n):
             if ends[f] - self.keys[f] <= 1:
                 continue
@@ -463,7 +501,7 @@ class Graph2D:
                 [transform_points(self.estimate[h], self._full[self.keys[h]]) for h in ids]
             )
             for k in range(int(self.keys[f]) + 1, int(ends[f])):
-                match = self._icp(lines, k, out[k])
+                match = self._icp(lines, k, out[k], SCAN_PRIOR)
                 if match is not None:
                     out[k] = match[0]
                     refined += 1
