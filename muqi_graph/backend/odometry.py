@@ -48,10 +48,12 @@ from muqi_graph.geometry import invert, se3_power
 MIN_POINTS = 100
 """Sweeps with fewer valid points (finite, inside the range window) are not registered."""
 
-KISS_CONVERGENCE = 1.0e-4
-"""KISS-ICP's convergence criterion (the norm of its last Gauss-Newton step, m and rad mixed): its
-own default. Its registrations of our sweeps take many iterations to get there; docs/speed.md
-has what a coarser criterion costs and gains."""
+KISS_CONVERGENCE = 3.0e-4
+"""KISS-ICP's convergence criterion (the norm of its last Gauss-Newton step, m and rad mixed).
+KISS-ICP's default, 1e-4, took 24 steps per basement sweep and 56 per mine sweep (point-to-point
+ICP creeps towards its fixed point, each step ~0.8x the last); 3e-4 stops 1/3 to 2/5 of those
+steps earlier with the per-scan ATE, loops and basement maps unchanged on four 300 s missions
+(docs/speed.md), for 30-45 % less KISS-ICP CPU."""
 
 _EPOCH_SCALE_S = 1.0e5
 """Per-point times larger than this (s, about a day) cannot be relative to the sweep's t_ref."""
