@@ -262,9 +262,11 @@ def survey(f: dict) -> Rows:
     s, o, c = (f.get(k) or {} for k in ("sections", "overbreak", "change"))
     verdicts = f.get("verdicts") or {}
     met = sum(1 for v in verdicts.values() if v is True)
+    seeds = f.get("seeds") or {"A": 0, "B": 1}
     return [
         Row(
-            "survey deliverables, mine network (`muqi survey`), against the true mesh",
+            "survey deliverables, mine network (`muqi survey`), against the true mesh, surveys of "
+            f"seeds {seeds.get('A')} / {seeds.get('B')}",
             f"sections at 1 m: area error median {pct(s.get('area_error_median'), '.2f')}, p95 "
             f"{pct(s.get('area_error_p95'), '.2f')}, width {cm(s.get('width_error_median_m'))}, "
             f"height {cm(s.get('height_error_median_m'))}; volume by sections "
@@ -275,7 +277,12 @@ def survey(f: dict) -> Rows:
             f"{cm(c.get('moved_wall_median_m'))}, elsewhere within 2 cm "
             f"{pct(c.get('stable_share_within_2cm'))}; face advance (2 m, "
             f"{val(f.get('true_advance_m3'), '.1f', 'm3')}) {val(c.get('advance_m'), '.2f', 'm')}, "
-            f"{val(c.get('advance_m3'), '.1f', 'm3')}; {met} of {len(verdicts)} bars met",
+            f"{val(c.get('advance_m3'), '.1f', 'm3')}; {met} of {len(verdicts)} bars met"
+            + (
+                " (missed: " + ", ".join(k for k, v in verdicts.items() if v is not True) + ")"
+                if met < len(verdicts)
+                else ""
+            ),
         )
     ]
 
@@ -659,6 +666,13 @@ SOURCES: tuple[Source, ...] = (
         headline=True,
     ),
     Source("survey.json", survey, bench("survey"), "survey deliverables, mine", headline=True),
+    Source(
+        "survey_seed2.json",
+        survey,
+        bench("survey", "--seed 2"),
+        "survey deliverables, mine, seeds 2/3",
+        headline=True,
+    ),
     Source("recon_box.json", box, bench("recon_box"), "thesis box"),
     Source("corridor_static.json", corridor, bench("corridor_static"), "corridor, static nodding"),
     Source(
