@@ -37,6 +37,30 @@ def step_rms(poses: np.ndarray, truth: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(np.square(err), axis=1))))
 
 
+def _corridor_scans(segs: np.ndarray, truth: np.ndarray, rng: np.random.Generator) -> LaserScans:
+    """Scans of the walls ``segs`` (W, 4: x0, y0, x1, y1, m) from the poses ``truth`` (N, 3: x, y,
+    yaw), 0.2 s apart: 181 beams over 180 deg, 1 cm range noise drawn from ``rng``; the odometry
+    and the laser poses are the truth."""
+    n, beams = len(truth), 181
+    angles = -math.pi / 2 + math.pi / (beams - 1) * np.arange(beams)
+    ranges = np.array(
+        [raycast(p, angles, segs, 30.0) + rng.normal(0, 0.01, beams) for p in truth], np.float32
+    )
+    t = 0.2 * np.arange(n)
+    return LaserScans(
+        t=t,
+        logger_t=t,
+        ranges=ranges,
+        start_angle=np.full(n, -math.pi / 2),
+        resolution=np.full(n, math.pi / (beams - 1)),
+        max_range=np.full(n, 81.91),
+        laser_pose=truth.copy(),
+        odom_pose=truth.copy(),
+        line=np.arange(1, n + 1),
+        kind=["FLASER"] * n,
+    )
+
+
 def test_loop_around_the_block_undoes_the_drift() -> None:
     run = make_run(seed=2)
     start = drifted(run.truth, 0.001)
@@ -57,25 +81,7 @@ def test_a_featureless_corridor_constrains_only_across_it() -> None:
     turn = [(20.0, 0.0, a) for a in np.linspace(0.0, math.pi, 10)[1:]]
     back = [(x, 0.0, math.pi) for x in np.arange(20.0, 0.0, -0.2)]
     truth = np.array(out + turn + back)
-    n, beams = len(truth), 181
-    angles = -math.pi / 2 + math.pi / (beams - 1) * np.arange(beams)
-    rng = np.random.default_rng(0)
-    ranges = np.array(
-        [raycast(p, angles, segs, 30.0) + rng.normal(0, 0.01, beams) for p in truth], np.float32
-    )
-    t = 0.2 * np.arange(n)
-    scans = LaserScans(
-        t=t,
-        logger_t=t,
-        ranges=ranges,
-        start_angle=np.full(n, -math.pi / 2),
-        resolution=np.full(n, math.pi / (beams - 1)),
-        max_range=np.full(n, 81.91),
-        laser_pose=truth.copy(),
-        odom_pose=truth.copy(),
-        line=np.arange(1, n + 1),
-        kind=["FLASER"] * n,
-    )
+    scans = _corridor_scans(segs, truth, np.random.default_rng(0))
     res = Graph2D(Graph2DConfig(), scans, truth).run()
     assert res.candidates > 10 and res.loops
     for lc in res.loops:
@@ -160,27 +166,10 @@ def test_local_bundle_takes_the_corridor_axis_from_odometry() -> None:
     odometry, here true) with steps close to the truth; interpolating the filter's does not."""
     segs = np.array([[-100.0, -1.0, 100.0, -1.0], [-100.0, 1.0, 100.0, 1.0]])
     truth = np.array([(x, 0.0, 0.0) for x in np.arange(0.0, 15.0, 0.15)])
-    n, beams = len(truth), 181
-    angles = -math.pi / 2 + math.pi / (beams - 1) * np.arange(beams)
     rng = np.random.default_rng(1)
-    ranges = np.array(
-        [raycast(p, angles, segs, 30.0) + rng.normal(0, 0.01, beams) for p in truth], np.float32
-    )
-    t = 0.2 * np.arange(n)
-    scans = LaserScans(
-        t=t,
-        logger_t=t,
-        ranges=ranges,
-        start_angle=np.full(n, -math.pi / 2),
-        resolution=np.full(n, math.pi / (beams - 1)),
-        max_range=np.full(n, 81.91),
-        laser_pose=truth.copy(),
-        odom_pose=truth.copy(),
-        line=np.arange(1, n + 1),
-        kind=["FLASER"] * n,
-    )
+    scans = _corridor_scans(segs, truth, rng)
     start = truth.copy()
-    start[:, 0] += rng.uniform(-0.04, 0.04, n)
+    start[:, 0] += rng.uniform(-0.04, 0.04, len(truth))
     off = Graph2D(Graph2DConfig(refine=False), scans, start).run()
     on = Graph2D(Graph2DConfig(), scans, start).run()
     before, after = step_rms(off.poses, truth), step_rms(on.poses, truth)
