@@ -19,7 +19,7 @@ post-processes it as graph SLAM does:
 
 With ``refine`` (the default) the filter's grid-resolution precision is replaced by sub-cell
 matching (:mod:`.scan_refine`, point-to-line ICP) after the graph: a local bundle of the keyframes
-(ICP edges to the next ``BUNDLE_SPAN`` keyframes, the raw odometry between consecutive ones, each
+(ICP edges to the next ``bundle_span`` keyframes, the raw odometry between consecutive ones, each
 keyframe held about its graph pose; :meth:`Graph2D.local_bundle`), then every other scan matched
 against the four keyframes around it from its keyframe's pose composed with the raw odometry since
 (kept where the match fails). Along a corridor no scan match fixes the axis; over a few metres the
@@ -51,14 +51,6 @@ from muqi_graph.io.g2o import Edge, PoseGraph
 from muqi_graph.solver.pose_graph import optimize_graph
 
 Array = npt.NDArray[np.float64]
-
-# The local bundle of the keyframes after the graph (see :meth:`Graph2D.local_bundle`); to move
-# into Graph2DConfig (muqi_graph/frontend/pf/settings.py) as fields.
-BUNDLE_SPAN = 2  # each keyframe tied by ICP to this many keyframes after it
-BUNDLE_PRIOR = (0.02, 0.005)  # std of each keyframe about its graph pose: m, rad
-# raw odometry between consecutive keyframes: std m + m per m travelled, rad + rad per rad turned
-BUNDLE_ODOM = (0.01, 0.02, 0.005, 0.02)
-SCAN_PRIOR = (0.02, 0.01)  # a scan's ICP prior about its odometry guess: m, rad
 
 
 def scan_points(scans: LaserScans, i: int, max_range: float) -> Array:
@@ -446,29 +438,31 @@ class Graph2D:
         return edges
 
     def local_bundle(self) -> tuple[Array, int]:
-        """The keyframes (K, 3) optimised locally, from their graph poses: ICP edges from each
-        keyframe to the next ``BUNDLE_SPAN`` (at the graph's relative pose, with their Gauss-Newton
-        information), the raw odometry between consecutive keyframes (``BUNDLE_ODOM``: along a
-        corridor, where a scan match is free, odometry is the better measure over a few metres),
-        and a prior holding each keyframe about its graph pose (``BUNDLE_PRIOR``: the loops' global
-        shape stays); and how many ICP edges held."""
+        """The keyframes (K, 3) optimised locally, from their graph poses, and how many ICP edges
+        held. The bundle: ICP edges from each keyframe to the next ``cfg.bundle_span`` (at the
+        graph's relative pose, with their Gauss-Newton information); the raw odometry between
+        consecutive keyframes (``cfg.bundle_odom_*``: along a corridor, where a scan match is
+        free, odometry is the better measure over a few metres); a prior holding each keyframe
+        about its graph pose (``cfg.bundle_prior_*``: the loops' global shape stays)."""
         n, od, est = len(self.keys), self.scans.odom_pose, self.estimate
         edges = []
         for f in range(n - 1):
             lines = LineMap.of([self._full[self.keys[f]]])
-            for h in range(f + 1, min(n, f + 1 + BUNDLE_SPAN)):
+            for h in range(f + 1, min(n, f + 1 + self.cfg.bundle_span)):
                 match = self._icp(lines, int(self.keys[h]), relative(est[f], est[h]))
                 if match is not None:
                     edges.append(Edge(f, h, *match))
         n_icp = len(edges)
-        s0, s_m, a0, a_rad = BUNDLE_ODOM
+        c = self.cfg
+        s0, s_m = c.bundle_odom_xy, c.bundle_odom_xy_per_m
+        a0, a_rad = c.bundle_odom_angle, c.bundle_odom_angle_per_rad
         for f in range(n - 1):
             rel = relative(od[self.keys[f]], od[self.keys[f + 1]])
             s_xy, s_th = s0 + s_m * math.hypot(rel[0], rel[1]), a0 + a_rad * abs(rel[2])
             edges.append(Edge(f, f + 1, rel, np.diag([s_xy**-2, s_xy**-2, s_th**-2])))
         # the prior: a fixed copy n + f of each keyframe, tied to it by the identity
         poses = {f: est[f].copy() for f in range(n)} | {n + f: est[f].copy() for f in range(n)}
-        info = np.diag([BUNDLE_PRIOR[0] ** -2, BUNDLE_PRIOR[0] ** -2, BUNDLE_PRIOR[1] ** -2])
+        info = np.diag([c.bundle_prior_xy**-2, c.bundle_prior_xy**-2, c.bundle_prior_angle**-2])
         edges += [Edge(n + f, f, np.zeros(3), info) for f in range(n)]
         fixed = set(range(n, 2 * n))
         res = optimize_graph(PoseGraph("SE2", poses, edges, fixed), robust_kernel="none")
@@ -501,7 +495,9 @@ class Graph2D:
                 [transform_points(self.estimate[h], self._full[self.keys[h]]) for h in ids]
             )
             for k in range(int(self.keys[f]) + 1, int(ends[f])):
-                match = self._icp(lines, k, out[k], SCAN_PRIOR)
+                match = self._icp(
+                    lines, k, out[k], (self.cfg.scan_prior_xy, self.cfg.scan_prior_angle)
+                )
                 if match is not None:
                     out[k] = match[0]
                     refined += 1

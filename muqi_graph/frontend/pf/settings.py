@@ -93,8 +93,29 @@ class Graph2DConfig(BaseModel):
         0, ge=0, description="each keyframe is tied by ICP to this many keyframes after it"
     )
     refine_keyframes: bool = Field(
-        True, description="match each keyframe against its neighbours before the other scans"
+        True,
+        description="a local bundle of the keyframes (ICP to the next bundle_span, the raw "
+        "odometry, a prior at the graph pose) before the other scans are matched",
     )
+    bundle_span: int = Field(
+        2,
+        ge=1,
+        description="in the local bundle, each keyframe is tied by ICP to this many after it",
+    )
+    bundle_prior_xy: float = Field(
+        0.02, gt=0, description="the bundle holds each keyframe about its graph pose: std, m"
+    )
+    bundle_prior_angle: float = Field(0.005, gt=0, description="... and rad")
+    bundle_odom_xy: float = Field(
+        0.01, gt=0, description="raw odometry between consecutive keyframes: std, m, ..."
+    )
+    bundle_odom_xy_per_m: float = Field(0.02, ge=0, description="... plus this per m travelled")
+    bundle_odom_angle: float = Field(0.005, gt=0, description="... and rad ...")
+    bundle_odom_angle_per_rad: float = Field(0.02, ge=0, description="... plus this per rad turned")
+    scan_prior_xy: float = Field(
+        0.02, gt=0, description="a non-keyframe scan's ICP prior about its odometry guess: std, m"
+    )
+    scan_prior_angle: float = Field(0.01, gt=0, description="... and rad")
     icp_max_range: float = Field(30.0, gt=0, description="ICP uses end points up to this, m")
     icp_min_inliers: float = Field(
         0.3, ge=0, le=1, description="an ICP match needs this share of its points on a line"
