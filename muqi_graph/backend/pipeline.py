@@ -292,7 +292,9 @@ def optimized_odometry(result: ProcessResult) -> PoseStream:
 @dataclass
 class PreparedMission:
     """The stages before loop closure (:func:`prepare_mission`): what :func:`finish_mission` needs.
-    ``kiss_odom``: the KISS-ICP poses (4, 4) anchored at the first wheel pose (odom frame)."""
+    ``kiss_odom``: the KISS-ICP poses (4, 4) anchored at the first wheel pose (odom frame);
+    ``floor_priors``: the sweeps' floor priors where :func:`slope_attitudes` fitted them on these
+    sweeps (their floors are reused by the graph), else None."""
 
     mission: MissionData
     sweeps: list[Sweep]
@@ -304,6 +306,7 @@ class PreparedMission:
     kiss_odom: list[np.ndarray]
     timings: dict[str, float] = field(default_factory=dict)
     peak_memory_mb: dict[str, float] = field(default_factory=dict)
+    floor_priors: Any = None  # floor_prior.AttitudePriors fitted on these sweeps, or None
 
 
 def odometry_step_covariances(graph: PoseGraph, n: int) -> list[np.ndarray]:
@@ -364,7 +367,7 @@ def prepare_mission(
     icp = run_kiss_icp(sweeps, config.kiss)
     anchor = sweeps[0].T_odom_ref @ invert(icp.poses[0])
     kiss_odom = [anchor @ T for T in icp.poses]
-    lifted = slope_attitudes(mission, sweeps, kiss_odom, config.graph)
+    lifted, floor_priors = slope_attitudes(mission, sweeps, kiss_odom, config.graph)
     if lifted is not None:
         from muqi_graph.backend.slope_odometry import lift_odometry
 
@@ -376,6 +379,7 @@ def prepare_mission(
             "(backend/slope_odometry.py); sweeps and KISS-ICP run again on it"
         )
         sweeps, sweep_report = assemble_sweeps(mission, T_base_motor, laser_offset, config.sweeps)
+        floor_priors = None  # sweeps placed anew: their floors are fitted again
         icp = run_kiss_icp(sweeps, config.kiss)
         anchor = sweeps[0].T_odom_ref @ invert(icp.poses[0])
         kiss_odom = [anchor @ T for T in icp.poses]
@@ -391,15 +395,17 @@ def prepare_mission(
         kiss_odom,
         timings,
         memory,
+        floor_priors,
     )
 
 
 def slope_attitudes(
     mission: MissionData, sweeps: list[Sweep], kiss_odom: list[np.ndarray], cfg: GraphConfig
-) -> np.ndarray | None:
+) -> tuple[np.ndarray | None, Any]:
     """(K, 3, 3) the attitude each sweep's wheel odometry is lifted onto
     (``backend/slope_odometry.py``), or None where nothing is lifted: without wheel odometry,
-    with ``cfg.slope_odometry`` off, a prior other than the floor's, or no sweep on a ramp.
+    with ``cfg.slope_odometry`` off, a prior other than the floor's, or no sweep on a ramp; and
+    the floor priors it fitted on the way (``floor_prior.AttitudePriors``, None if none).
 
     A sweep on a ramp (its floor sloped more than ``cfg.floor_slope_free_deg`` in the odometry
     frame by KISS-ICP's estimate ``kiss_odom``, (4, 4) each) gets KISS-ICP's rotation; one on a
@@ -409,17 +415,17 @@ def slope_attitudes(
     from muqi_graph.backend.slope_odometry import roll_pitch
 
     if not (mission.wheel_odometry and cfg.slope_odometry and cfg.ground_prior == "floor"):
-        return None
+        return None, None
     R = np.array([np.asarray(T)[:3, :3] for T in kiss_odom])
     free = np.radians(cfg.floor_slope_free_deg)
     if not np.any(np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0)) > free):
-        return None
+        return None, None
     attitude = mission_attitude_priors(mission, sweeps, kiss_odom, cfg)
     if attitude.source != "floor":
-        return None
+        return None, None
     ramp = (np.nan_to_num(attitude.tilt, nan=0.0) > free) & ~np.isfinite(attitude.sigma)
     if not ramp.any():
-        return None
+        return None, attitude
     out = np.tile(np.eye(3), (len(sweeps), 1, 1))
     for k, f in enumerate(attitude.floors):
         if ramp[k]:
@@ -430,7 +436,7 @@ def slope_attitudes(
         else:
             continue
         out[k] = _rot_y(pitch) @ _rot_x(roll)
-    return out
+    return out, attitude
 
 
 def _rot_x(a: float) -> np.ndarray:
@@ -525,7 +531,7 @@ def finish_mission(
     if not mission.wheel_odometry:  # its "wheel" chain is an earlier KISS-ICP pass: not data
         g = g.model_copy(update={"use_wheel_odometry": False})
     # the roll/pitch priors from the initial estimate (the graph's initial values: kiss_odom)
-    attitude = mission_attitude_priors(mission, sweeps, kiss_odom, g)
+    attitude = mission_attitude_priors(mission, sweeps, kiss_odom, g, prep.floor_priors)
     odometry_graph = build_graph(
         wheel, icp.poses, icp.used, [], g, hessians, distrust, uneven_pairs(attitude, g)
     )
