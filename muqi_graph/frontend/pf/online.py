@@ -27,7 +27,12 @@ from muqi_graph.frontend.nav.grid_plan import PlanGrid, build_plan_grid, merge_t
 from muqi_graph.frontend.nav.traversability import TerrainLimits, TraversabilityGrid
 from muqi_graph.frontend.pf.filter import ParticleFilter
 from muqi_graph.frontend.pf.loop_closure import LoopCloser, LoopEvent
-from muqi_graph.frontend.pf.virtual_scan import VirtualScan, revolution_rays, virtual_scan
+from muqi_graph.frontend.pf.virtual_scan import (
+    RevolutionBeams,
+    VirtualScan,
+    revolution_beams,
+    virtual_scan,
+)
 from muqi_graph.geometry import compose_planar as compose
 from muqi_graph.geometry import interpolate_planar
 from muqi_graph.geometry import relative_planar as relative
@@ -341,8 +346,9 @@ class OnlineSlam:
         # obstacles: always the height band, whatever feeds the PF; the field's from
         # min_horizontal_range as the PF's, the watchdog's down to obstacle_min_range (it stops
         # closer than that)
+        beams = revolution_beams(*args)  # placed once for the grid and every virtual scan
         if self.trav is not None:
-            self._add_terrain(od, args)
+            self._add_terrain(od, beams)
         ob_nav, pf_nav = self._obstacle_nav, self.nav
         if self.floor_offset != 0.0:  # the band follows the floor near the robot
             ob_nav, pf_nav = (
@@ -354,9 +360,9 @@ class OnlineSlam:
                 )
                 for c in (ob_nav, pf_nav)
             )
-        vb = virtual_scan(*args, ob_nav)
+        vb = virtual_scan(*args, ob_nav, beams)
         field = vb.beyond(self.nav.min_horizontal_range)
-        vs = field if self.nav.scan_mode == "band" else virtual_scan(*args, pf_nav)
+        vs = field if self.nav.scan_mode == "band" else virtual_scan(*args, pf_nav, beams)
         self.last_scan = vb
         self.last_scan_t = s.t + s.scan_time
         od_vb = _odom_at(od, vb.t)
@@ -394,7 +400,7 @@ class OnlineSlam:
         self.T_map_odom = relative_inverse(pose, odom_ref)
         return True
 
-    def _add_terrain(self, od: np.ndarray, args: tuple) -> None:
+    def _add_terrain(self, od: np.ndarray, beams: RevolutionBeams) -> None:
         """This revolution's rays into the traversability grid (map frame by the current
         ``T_map_odom``); the floor near the robot sets the height band's shift."""
         assert self.trav is not None  # called only with the grid on
@@ -402,11 +408,10 @@ class OnlineSlam:
             # a loop closure moved the map: the grid's cells were placed with the old poses
             self.trav = TraversabilityGrid(self.nav.trav_cell, terrain_limits(self.config))
             self._trav_rev = self.map_revision
-        o_b, e_b, hit = revolution_rays(*args)
+        o_b, e_b, hit = beams.rays()
         if not len(e_b):
             return
-        t_ref = args[1] + (len(args[0]) - 1) * args[4]
-        pose = compose(self.T_map_odom, _odom_at(od, t_ref))
+        pose = compose(self.T_map_odom, _odom_at(od, beams.t_ref))
         c, s_ = math.cos(pose[2]), math.sin(pose[2])
         R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
         t3 = np.array([pose[0], pose[1], 0.0])

@@ -132,6 +132,7 @@ def virtual_scan(
     motor_offset: tuple[float, float, float],
     laser_offset: float,
     cfg: NavConfig,
+    beams: RevolutionBeams | None = None,
 ) -> VirtualScan:
     """The virtual horizontal scan of one revolution.
 
@@ -150,6 +151,8 @@ def virtual_scan(
         motor_offset: tilt_motor origin in base_link, m.
         laser_offset: d, the laser origin along the motor's Z axis, m.
         cfg: navigation settings (scan mode, height bands, ranges; module doc).
+        beams: this revolution's :func:`revolution_beams` (the same arguments), so that its beams
+            are placed and deskewed once for every virtual scan of it (default: placed here).
     """
     r = np.asarray(ranges, np.float64)
     n = r.size
@@ -180,13 +183,26 @@ def virtual_scan(
             open_pts = np.column_stack([bxo[keep_o], byo[keep_o]])
     if not valid.any():
         return VirtualScan(t_ref, np.zeros((0, 2)), 0, np.zeros(0, bool), open_points=open_pts)
-    i = idx[valid]
-    rv = r[valid]
-    t = t0 + i * time_increment
-    a = angle_min + i * angle_increment
-    phi = np.asarray(tilt_at(t), np.float64)
+    if beams is None:
+        beams = revolution_beams(
+            r,
+            t0,
+            angle_min,
+            angle_increment,
+            time_increment,
+            range_min,
+            range_max,
+            tilt_at,
+            odom_t,
+            odom_xyyaw,
+            motor_offset,
+            laser_offset,
+        )
+    rv = beams.ranges[beams.valid]
+    phi = beams.tilt[beams.valid]
     med_tilt = float(np.median(np.abs(phi)))
-    px, py, pz = _beam_in_base(rv, a, phi, laser_offset, motor_offset)
+    px, py, pz = beams.ends[beams.valid].T
+    bxy = beams.ends_ref[beams.valid]
     if cfg.scan_mode == "band":
         keep = (pz >= cfg.band_min) & (pz <= cfg.band_max)
     else:
@@ -200,8 +216,8 @@ def virtual_scan(
             med_tilt,
             open_points=open_pts,
         )
-    px, py, t, pz, rk = px[keep], py[keep], t[keep], pz[keep], rv[keep]
-    bx, by = _deskew(px, py, t, t_ref, odom_t, odom_xyyaw)
+    pz, rk = pz[keep], rv[keep]
+    bx, by = bxy[keep, 0], bxy[keep, 1]
     far = np.hypot(bx, by) >= cfg.min_horizontal_range
     free = (pz <= cfg.free_band_max) if cfg.scan_mode == "band" else np.ones(len(pz), bool)
     return VirtualScan(
@@ -215,7 +231,30 @@ def virtual_scan(
     )
 
 
-def revolution_rays(
+@dataclass(frozen=True)
+class RevolutionBeams:
+    """The beams of one revolution that have a valid return or none (``+inf``), in beam order,
+    placed once for both the virtual scan and the traversability grid: ``t_ref`` s (the last
+    beam's time), ``valid`` (N,) bool (a valid return), ``ranges`` (N,) m (``range_max`` where
+    there is no return), ``tilt`` (N,) rad, ``ends`` (N, 3) m in base_link at each beam's own time,
+    ``ends_ref`` and ``origins_ref`` (N, 3) m: the endpoints and the laser origins in base_link at
+    ``t_ref`` (per-beam deskew by odometry; the base taken as level, z above its floor plane)."""
+
+    t_ref: float
+    valid: np.ndarray
+    ranges: np.ndarray
+    tilt: np.ndarray
+    ends: np.ndarray
+    ends_ref: np.ndarray
+    origins_ref: np.ndarray
+
+    def rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(origins (N, 3), ends (N, 3), hit (N,) bool)`` at ``t_ref``, for the traversability
+        grid: a ray without a return ends at ``range_max`` along it (``hit`` False)."""
+        return self.origins_ref, self.ends_ref, self.valid
+
+
+def revolution_beams(
     ranges: np.ndarray,
     t0: float,
     angle_min: float,
@@ -228,35 +267,34 @@ def revolution_rays(
     odom_xyyaw: np.ndarray,
     motor_offset: tuple[float, float, float],
     laser_offset: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every ray of one revolution in 3D, in base_link at the revolution's last beam (per-beam
-    deskew by odometry, as :func:`virtual_scan`), for the traversability grid.
+) -> RevolutionBeams:
+    """Every beam of one revolution with a valid return or none, in 3D (:class:`RevolutionBeams`).
 
-    Arguments as :func:`virtual_scan`. Returns ``(origins (N, 3), ends (N, 3), hit (N,) bool)``,
-    m: the laser origin of each ray, its endpoint (a valid return), or for a ray without a return
-    (``+inf``) the point at ``range_max`` along it (``hit`` False). Too close and invalid beams
-    are left out. The base is taken as level (planar odometry): z is above its floor plane.
+    Arguments as :func:`virtual_scan`. Too close and invalid beams are left out.
     """
     r = np.asarray(ranges, np.float64)
     n = r.size
     valid = np.isfinite(r) & (r >= range_min) & (r <= range_max)
     keep = valid | np.isposinf(r)
-    if not keep.any():
-        z = np.zeros((0, 3))
-        return z, z, np.zeros(0, bool)
+    t_ref = t0 + (n - 1) * time_increment
     i = np.nonzero(keep)[0]
     t = t0 + i * time_increment
-    t_ref = t0 + (n - 1) * time_increment
     a = angle_min + i * angle_increment
-    phi = np.asarray(tilt_at(t), np.float64)
+    phi = np.asarray(tilt_at(t), np.float64) if len(i) else np.zeros(0)
     rr = np.where(valid[i], r[i], range_max)
     ex, ey, ez = _beam_in_base(rr, a, phi, laser_offset, motor_offset)
     ox, oy, oz = _beam_in_base(np.zeros_like(rr), a, phi, laser_offset, motor_offset)
     bx, by = _deskew(np.r_[ex, ox], np.r_[ey, oy], np.r_[t, t], t_ref, odom_t, odom_xyyaw)
     m = len(i)
-    ends = np.column_stack([bx[:m], by[:m], ez])
-    origins = np.column_stack([bx[m:], by[m:], oz])
-    return origins, ends, valid[i]
+    return RevolutionBeams(
+        t_ref,
+        valid[i],
+        rr,
+        phi,
+        np.column_stack([ex, ey, ez]),
+        np.column_stack([bx[:m], by[:m], ez]),
+        np.column_stack([bx[m:], by[m:], oz]),
+    )
 
 
 def _beam_in_base(
