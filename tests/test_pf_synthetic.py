@@ -103,3 +103,15 @@ def test_deterministic_and_cli_outputs(tmp_path, synth):
         slam2d, [str(log), "-o", str(tmp_path / "o3"), "--particles", "4", "--seed", "6", "--quiet"]
     )
     assert r.exit_code == 0
+
+
+def test_beams_are_chosen_by_bearing_spacing_not_by_count():
+    """A 0.5 deg lidar is matched and traced on beams as far apart in bearing as a 1 deg one: the
+    same number of matching beams and traced rays, so a finer lidar does not cost twice as much."""
+    fine = ParticleFilter(PFConfig(particles=1), make_run(seed=0, n_beams=361).scans)
+    coarse = ParticleFilter(PFConfig(particles=1), make_run(seed=0, n_beams=181).scans)
+    b_fine, b_coarse = fine._beams(0), coarse._beams(0)
+    assert abs(b_fine["n_fine"] - b_coarse["n_fine"]) <= 1
+    assert abs(int(b_fine["trace"].sum()) - int(b_coarse["trace"].sum())) <= 1
+    # beams 3 deg apart: 181 beams over 180 deg give about 61
+    assert 55 <= b_coarse["n_fine"] <= 62

@@ -65,21 +65,28 @@ class ScanSource(Protocol):
         """Beam bearings (B,) of scan i in the laser frame, rad."""
 
 
+def beam_step(spacing_deg: float, resolution: float) -> int:
+    """Every how many beams of a scan with ``resolution`` (rad between beams) lie ``spacing_deg``
+    (deg) apart in bearing: at least 1."""
+    return max(1, round(math.radians(spacing_deg) / max(abs(float(resolution)), 1e-9)))
+
+
 def scan_beams(
     scans: LaserScans, i: int, cfg: PFConfig, laser_offset: tuple[float, float, float]
 ) -> dict[str, np.ndarray]:
     """Scan ``i``'s beams as the filter inserts them, with the laser at ``laser_offset`` (x m,
     y m, yaw rad) on the base: ranges ``r`` (B,), bearings' cos ``ca`` and sin ``sa`` in the base
     frame, ``valid`` (a return within the scan's range limits), ``hit`` (valid and shorter than
-    ``max_range_used``), ``trace`` (every ``free_beam_step``-th hit) and end points ``bx``, ``by``
-    (m, base frame; a beam without a reading ends at the laser)."""
+    ``max_range_used``), ``trace`` (the hits ``free_beam_spacing_deg`` apart) and end points
+    ``bx``, ``by`` (m, base frame; a beam without a reading ends at the laser)."""
     lox, loy, lot = laser_offset
     r = scans.ranges[i].astype(np.float64)
     a = scans.start_angle[i] + scans.resolution[i] * np.arange(r.size) + lot
     ca, sa = np.cos(a), np.sin(a)
     valid = np.isfinite(r) & (r > cfg.match_min_range) & (r < scans.max_range[i])
     hit = valid & (r < cfg.max_range_used)
-    trace = hit & (np.arange(r.size) % cfg.free_beam_step == 0)
+    step = beam_step(cfg.free_beam_spacing_deg, scans.resolution[i])
+    trace = hit & (np.arange(r.size) % step == 0)
     reach = np.where(np.isnan(r), 0.0, r)  # a NaN (no reading, from a bag) must not reach the map
     bx = lox + reach * ca
     by = loy + reach * sa
@@ -161,8 +168,9 @@ class ParticleFilter:
         r, ca, sa, valid, bx, by = b["r"], b["ca"], b["sa"], b["valid"], b["bx"], b["by"]
         m = valid & (r < cfg.match_max_range)
         idx = np.nonzero(m)[0]
-        fine = idx[:: cfg.match_beam_step]
-        coarse = idx[:: 2 * cfg.match_beam_step]
+        step = beam_step(cfg.match_beam_spacing_deg, scans.resolution[i])
+        fine = idx[::step]
+        coarse = idx[:: 2 * step]
 
         def sel(k):
             return (

@@ -149,8 +149,8 @@ def write_outputs(
 
 def render_map(scans: LaserScans, poses: np.ndarray, cfg: PFConfig) -> TileMaps:
     """One occupancy map (a single-particle :class:`TileMaps`) of every scan at ``poses`` (N, 3),
-    with the filter's insertion rules (hits shorter than ``max_range_used``, free space along every
-    ``free_beam_step``-th beam)."""
+    with the filter's insertion rules (hits shorter than ``max_range_used``, free space along the
+    hits ``free_beam_spacing_deg`` apart)."""
     maps = TileMaps(1, cfg.cell)
     for i in range(len(scans)):
         lox, loy, lot = scans.laser_offset(i)

@@ -206,7 +206,16 @@ class PFConfig(BaseModel):
         30.0, gt=0, description="beams longer than this are not inserted, m"
     )
     free_beam_step: int = Field(
-        2, ge=1, description="trace free space along every k-th beam (endpoints: every beam)"
+        2,
+        ge=1,
+        description="trace free space along every k-th point of an online virtual scan "
+        "(endpoints: every point; a log's scans use free_beam_spacing_deg)",
+    )
+    free_beam_spacing_deg: float = Field(
+        2.0,
+        gt=0,
+        description="a log's scans: trace free space along beams this far apart in bearing, deg "
+        "(every k-th beam, k from the scan's angular resolution; endpoints: every beam)",
     )
     l_occ: float = Field(0.85, gt=0, description="log-odds added to a hit cell")
     l_free: float = Field(-0.4, lt=0, description="log-odds added to a traversed cell")
@@ -215,7 +224,17 @@ class PFConfig(BaseModel):
 
     # -- scan matcher ------------------------------------------------------------------------
     match_beam_step: int = Field(
-        3, ge=1, description="use every k-th beam for matching and weights"
+        3,
+        ge=1,
+        description="use every k-th point of an online virtual scan for matching and weights "
+        "(a log's scans use match_beam_spacing_deg)",
+    )
+    match_beam_spacing_deg: float = Field(
+        3.0,
+        gt=0,
+        description="a log's scans: match and weigh beams this far apart in bearing, deg (every "
+        "k-th beam, k from the scan's angular resolution: a 0.5 deg lidar costs what a 1 deg "
+        "one does)",
     )
     match_max_range: float = Field(
         20.0, gt=0, description="beams longer than this are not matched, m"
