@@ -176,3 +176,31 @@ def test_local_bundle_takes_the_corridor_axis_from_odometry() -> None:
     assert before > 0.02
     # the keyframes keep part of their jitter (the bundle holds them about the graph's poses)
     assert after < 0.5 * before, (before, after)
+
+
+def test_loop_poses_refined_below_the_window_grid() -> None:
+    """A loop's correlative pose lies on the window's fine grid (2 cm, 0.2 deg); the ICP of the
+    later keyframe's scan onto the earlier keyframes (``loop_icp_span``) brings it to millimetres
+    of the true relative pose (the true trajectory in, so every loop has a known answer)."""
+    run = make_run(seed=2)
+
+    def loop_errors(cfg: Graph2DConfig) -> np.ndarray:
+        g = Graph2D(cfg, run.scans, run.truth)
+        res = g.run()
+        assert len(res.loops) >= 3
+        return np.array(
+            [
+                np.hypot(
+                    *(
+                        lc.measurement[:2]
+                        - relative(run.truth[g.keys[lc.i]], run.truth[g.keys[lc.j]])[:2]
+                    )
+                )
+                for lc in res.loops
+            ]
+        )
+
+    grid = loop_errors(Graph2DConfig(loop_icp_span=-1))
+    refined = loop_errors(Graph2DConfig())
+    assert np.median(refined) < 0.005, np.median(refined)
+    assert np.median(refined) < 0.5 * np.median(grid), (np.median(refined), np.median(grid))

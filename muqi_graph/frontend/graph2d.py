@@ -12,7 +12,9 @@ post-processes it as graph SLAM does:
    real-time correlative matching) of the later keyframe's local scans against a likelihood field
    of the earlier one's; accepted when the score is high,
    with an information from the shape of the scores around the peak (a corridor's axis is a
-   ridge: it constrains only across it);
+   ridge: it constrains only across it); with ``refine``, the loop's pose (on the window's 2 cm
+   grid) is then refined by ICP of the later keyframe's scan onto the earlier keyframe and its
+   ``loop_icp_span`` neighbours (:mod:`.scan_refine`), its information kept;
 3. Levenberg-Marquardt on the SE(2) graph with a Cauchy kernel on the loops (``solver/``), then a
    second search from the optimised poses;
 4. every scan's pose: its keyframe's optimised pose composed with the trajectory's motion since.
@@ -42,7 +44,7 @@ from numba import njit
 from scipy import ndimage
 
 from muqi_graph.frontend.pf.settings import Graph2DConfig
-from muqi_graph.frontend.scan_refine import LineMap, icp
+from muqi_graph.frontend.scan_refine import LineMap, icp, line_normals
 from muqi_graph.geometry import compose_planar as compose
 from muqi_graph.geometry import relative_planar as relative
 from muqi_graph.geometry import transform_planar as transform_points
@@ -111,6 +113,58 @@ def _correlate(
     return out, seen
 
 
+@njit(cache=True)
+def _correlate_cells(
+    masked, known, width, inv_cell, pts, cx, cy, cth, n_xy, shift, n_th, step_th, min_overlap
+):  # pragma: no cover
+    """:func:`_correlate` for a window whose xy step is ``shift`` whole cells: a point's cell at
+    each offset is its cell at the window's centre moved by whole cells, so each point and row of
+    the window reads one contiguous run of the field (no rounding and no bounds check per pose).
+    ``masked`` (shift, H, W / shift): the field (``width`` W columns) where the reference saw, 0
+    elsewhere, its columns split by their remainder modulo ``shift`` (``masked[p, r, c]`` is cell
+    (r, c shift + p)); ``known`` likewise, 1 where the reference saw. The sums run over the
+    points in the same order as :func:`_correlate`'s: the same volumes."""
+    nt, nx = 2 * n_th + 1, 2 * n_xy + 1
+    out = np.zeros((nt, nx, nx))
+    seen = np.zeros((nt, nx, nx))
+    h = masked.shape[1]
+    m = pts.shape[0]
+    need = min_overlap * m
+    col0 = np.empty(m, np.int64)
+    row0 = np.empty(m, np.int64)
+    acc = np.empty(nx)
+    cnt = np.empty(nx, np.int64)
+    for k in range(nt):
+        th = cth + (k - n_th) * step_th
+        c, s = math.cos(th), math.sin(th)
+        for q in range(m):
+            col0[q] = int(math.floor((c * pts[q, 0] - s * pts[q, 1] + cx) * inv_cell))
+            row0[q] = int(math.floor((s * pts[q, 0] + c * pts[q, 1] + cy) * inv_cell))
+        for j in range(nx):
+            acc[:] = 0.0
+            cnt[:] = 0
+            for q in range(m):
+                row = row0[q] + (j - n_xy) * shift
+                if row < 0 or row >= h:
+                    continue
+                base = col0[q] - n_xy * shift  # the point's column at i = 0
+                p, b0 = base % shift, base // shift
+                lo = max(0, -b0)
+                hi = min(nx - 1, (width - 1 - base) // shift)
+                if hi < lo:
+                    continue
+                mr = masked[p, row, b0 + lo : b0 + hi + 1]
+                kr = known[p, row, b0 + lo : b0 + hi + 1]
+                for t in range(hi + 1 - lo):
+                    acc[lo + t] += mr[t]
+                    cnt[lo + t] += kr[t]
+            for i in range(nx):
+                if cnt[i] >= need and cnt[i] > 0:
+                    out[k, j, i] = acc[i] / m
+                    seen[k, j, i] = acc[i] / cnt[i]
+    return out, seen
+
+
 @dataclass
 class LikelihoodField:
     """exp(-d^2 / 2 sigma^2) of the distance d to the nearest reference point, and which cells the
@@ -121,6 +175,24 @@ class LikelihoodField:
     known: npt.NDArray[np.bool_]
     origin: Array
     cell: float
+    _splits: dict = field(default_factory=dict, repr=False)
+
+    def _split(self, shift: int) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8]]:
+        """The field where the reference saw (0 elsewhere) and the seen mask (1 where it saw),
+        each (shift, H, ceil(W / shift)): columns split by their remainder modulo ``shift``,
+        zero-padded (for :func:`_correlate_cells`)."""
+        if shift not in self._splits:
+            h, w = self.values.shape
+            wide = -(-w // shift) * shift
+            masked = np.zeros((h, wide), np.float32)
+            known = np.zeros((h, wide), np.uint8)
+            masked[:, :w] = np.where(self.known, self.values, np.float32(0.0))
+            known[:, :w] = self.known
+            self._splits[shift] = (
+                np.ascontiguousarray(masked.reshape(h, -1, shift).transpose(2, 0, 1)),
+                np.ascontiguousarray(known.reshape(h, -1, shift).transpose(2, 0, 1)),
+            )
+        return self._splits[shift]
 
     @classmethod
     def of(
@@ -160,6 +232,24 @@ class LikelihoodField:
         offsets)."""
         n_xy = int(round(half_xy / step_xy))
         n_th = int(round(half_th / step_th))
+        shift = step_xy / self.cell
+        if abs(shift - round(shift)) < 1e-9 and round(shift) >= 1:
+            split = self._split(int(round(shift)))
+            vol, seen = _correlate_cells(
+                *split,
+                self.values.shape[1],
+                1.0 / self.cell,
+                np.ascontiguousarray(pts),
+                guess[0] - self.origin[0],
+                guess[1] - self.origin[1],
+                guess[2],
+                n_xy,
+                int(round(shift)),
+                n_th,
+                step_th,
+                min_overlap,
+            )
+            return vol, seen, np.array([n_th, n_xy, step_th, step_xy])
         vol, seen = _correlate(
             self.values,
             self.known,
@@ -257,6 +347,24 @@ class Graph2D:
             if cfg.refine
             else []
         )
+        self._normals: dict[int, tuple[Array, npt.NDArray[np.bool_]]] = {}
+
+    def _lines(self, ids: list[int], poses: Array | None = None) -> LineMap:
+        """The line map of scans ``ids``, at ``poses`` (len(ids), 3) or in their own frame (one
+        scan); each scan's normals are computed once, in its own frame, and turned with it."""
+        scans, parts = [], []
+        for n, k in enumerate(ids):
+            if k not in self._normals:
+                self._normals[k] = line_normals(self._full[k])
+            normals, good = self._normals[k]
+            if poses is None:
+                scans.append(self._full[k])
+                parts.append((normals, good))
+                continue
+            c, s_ = math.cos(poses[n][2]), math.sin(poses[n][2])
+            scans.append(transform_points(poses[n], self._full[k]))
+            parts.append((normals @ np.array([[c, s_], [-s_, c]]), good))
+        return LineMap.of(scans, parts)
 
     def _local(self, f: int, half: int) -> tuple[Array, list[tuple[Array, Array]]]:
         """Points (M, 2) of keyframes f - half .. f + half in keyframe f's frame (by the initial
@@ -345,6 +453,20 @@ class Graph2D:
         # the narrowest direction must be narrow: a match that fixes nothing is no loop
         if score < cfg.min_score or np.sqrt(np.linalg.eigvalsh(cov[:2, :2]).min()) > cfg.max_spread:
             return None
+        if cfg.refine and cfg.loop_icp_span >= 0:
+            # sub-cell: keyframe j's scan by ICP onto keyframes i - span .. i + span from the
+            # correlative pose (kept where the ICP fails)
+            ids = range(
+                max(0, i - cfg.loop_icp_span), min(len(self.keys), i + cfg.loop_icp_span + 1)
+            )
+            ref_i = self.init[self.keys[i]]
+            lines = self._lines(
+                [int(self.keys[h]) for h in ids],
+                np.array([relative(ref_i, self.init[self.keys[h]]) for h in ids]),
+            )
+            match = self._icp(lines, int(self.keys[j]), best)
+            if match is not None:
+                best = match[0]
         # a direction the window cannot bound (a ridge across it) is left free, not capped
         vals, vecs = np.linalg.eigh(cov[:2, :2])
         vals = np.where(np.sqrt(vals) > cfg.free_spread, 1e6, vals)
@@ -429,7 +551,7 @@ class Graph2D:
         edges = []
         n = len(self.keys)
         for f in range(n - 1):
-            lines = LineMap.of([self._full[self.keys[f]]])
+            lines = self._lines([int(self.keys[f])])
             for g in range(f + 1, min(n, f + 1 + self.cfg.icp_span)):
                 guess = relative(self.init[self.keys[f]], self.init[self.keys[g]])
                 match = self._icp(lines, int(self.keys[g]), guess)
@@ -447,7 +569,7 @@ class Graph2D:
         n, od, est = len(self.keys), self.scans.odom_pose, self.estimate
         edges = []
         for f in range(n - 1):
-            lines = LineMap.of([self._full[self.keys[f]]])
+            lines = self._lines([int(self.keys[f])])
             for h in range(f + 1, min(n, f + 1 + self.cfg.bundle_span)):
                 match = self._icp(lines, int(self.keys[h]), relative(est[f], est[h]))
                 if match is not None:
@@ -491,9 +613,7 @@ class Graph2D:
             if ends[f] - self.keys[f] <= 1:
                 continue
             ids = list(range(max(0, f - 1), min(n, f + 3)))
-            lines = LineMap.of(
-                [transform_points(self.estimate[h], self._full[self.keys[h]]) for h in ids]
-            )
+            lines = self._lines([int(self.keys[h]) for h in ids], self.estimate[ids])
             for k in range(int(self.keys[f]) + 1, int(ends[f])):
                 match = self._icp(
                     lines, k, out[k], (self.cfg.scan_prior_xy, self.cfg.scan_prior_angle)

@@ -64,10 +64,14 @@ class LineMap:
     tree: cKDTree
 
     @classmethod
-    def of(cls, scans: list[Array]) -> LineMap:
+    def of(
+        cls, scans: list[Array], parts: list[tuple[Array, npt.NDArray[np.bool_]]] | None = None
+    ) -> LineMap:
         """The map of reference scans' end points (each (K_i, 2), all in the map's frame), each
-        scan's normals from its own points (:func:`line_normals`)."""
-        parts = [line_normals(p) for p in scans]
+        scan's normals from its own points (:func:`line_normals`; ``parts``: those normals and
+        flags, already computed and in the map's frame)."""
+        if parts is None:
+            parts = [line_normals(p) for p in scans]
         pts = np.concatenate(scans) if scans else np.zeros((0, 2))
         normals = np.concatenate([n for n, _ in parts]) if parts else np.zeros((0, 2))
         good = np.concatenate([g for _, g in parts]) if parts else np.zeros(0, bool)

@@ -89,6 +89,12 @@ class Graph2DConfig(BaseModel):
         description="tie keyframes by ICP of their scans and match every scan against its "
         "keyframes after the graph (else: the filter's relative poses, interpolated scans)",
     )
+    loop_icp_span: int = Field(
+        1,
+        ge=-1,
+        description="a loop's pose refined by ICP of its later keyframe's scan onto the earlier "
+        "keyframe and this many on each side of it (-1: the correlative match's pose)",
+    )
     icp_span: int = Field(
         0, ge=0, description="each keyframe is tied by ICP to this many keyframes after it"
     )
