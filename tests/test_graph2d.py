@@ -204,3 +204,37 @@ def test_loop_poses_refined_below_the_window_grid() -> None:
     refined = loop_errors(Graph2DConfig())
     assert np.median(refined) < 0.005, np.median(refined)
     assert np.median(refined) < 0.5 * np.median(grid), (np.median(refined), np.median(grid))
+
+
+def test_scan_chain_smooths_the_corridor_axis_with_odometry() -> None:
+    """Down a featureless corridor the scans' matches leave the axis to their guesses; the chain
+    of consecutive scans' odometry (here true) makes the steps between nearby scans the
+    odometry's: closer to the truth than without the chain."""
+    segs = np.array([[-100.0, -1.0, 100.0, -1.0], [-100.0, 1.0, 100.0, 1.0]])
+    truth = np.array([(x, 0.0, 0.0) for x in np.arange(0.0, 15.0, 0.15)])
+    rng = np.random.default_rng(1)
+    scans = _corridor_scans(segs, truth, rng)
+    start = truth.copy()
+    start[:, 0] += rng.uniform(-0.04, 0.04, len(truth))
+    off = Graph2D(Graph2DConfig(scan_chain=False), scans, start).run()
+    on = Graph2D(Graph2DConfig(), scans, start).run()
+    before, after = step_rms(off.poses, truth), step_rms(on.poses, truth)
+    assert after < 0.7 * before, (before, after)
+
+
+def test_scan_chain_ignores_an_odometry_slip() -> None:
+    """Where the odometry jumps (a 20 cm slip at a keyframe), the chain of consecutive scans'
+    odometry, under its robust kernel, spreads none of it: the steps near the slip and overall
+    are no worse than without the chain."""
+    run = make_run(seed=3)
+    scans = run.scans
+    g = Graph2D(Graph2DConfig(), scans, run.truth)
+    k0 = int(g.keys[len(g.keys) // 2])
+    scans.odom_pose[k0:, 0] += 0.2
+    off = Graph2D(Graph2DConfig(scan_chain=False), scans, run.truth).run()
+    on = Graph2D(Graph2DConfig(), scans, run.truth).run()
+    near = slice(k0 - 5, k0 + 5)
+    err_on = step_rms(on.poses[near], run.truth[near])
+    err_off = step_rms(off.poses[near], run.truth[near])
+    assert err_on < err_off + 0.005, (err_on, err_off)
+    assert step_rms(on.poses, run.truth) < 1.1 * step_rms(off.poses, run.truth)

@@ -24,9 +24,11 @@ matching (:mod:`.scan_refine`, point-to-line ICP) after the graph: a local bundl
 (ICP edges to the next ``bundle_span`` keyframes, the raw odometry between consecutive ones, each
 keyframe held about its graph pose; :meth:`Graph2D.local_bundle`), then every other scan matched
 against the four keyframes around it from its keyframe's pose composed with the raw odometry since
-(kept where the match fails). Along a corridor no scan match fixes the axis; over a few metres the
-wheel odometry does (relations under 30 s, seed 0: raw odometry 0.035 m on Intel, 0.034 m on
-ACES; the graph's poses before any refinement 0.046 and 0.062 m).
+(kept where the match fails); finally, with ``scan_chain``, all scans in one solve: the raw
+odometry between consecutive scans (Cauchy kernel), each matched scan held at its match with its
+ICP information and each keyframe at its bundled pose (:meth:`Graph2D.scan_chain`), so that
+neighbouring scans do not carry separate match noise. Along a corridor no scan match fixes the
+axis; over a few metres the wheel odometry does (docs/decisions/slam2d-graph-backend.md).
 
 Poses are (x, y, theta) in m, m, rad, in the odometry frame of the log.
 """
@@ -609,6 +611,7 @@ class Graph2D:
             ]
         ).reshape(-1, 3)
         ends = np.append(self.keys[1:], len(self.init))
+        infos: dict[int, Array] = {}
         for f in range(n):
             if ends[f] - self.keys[f] <= 1:
                 continue
@@ -620,8 +623,46 @@ class Graph2D:
                 )
                 if match is not None:
                     out[k] = match[0]
+                    infos[k] = match[1]
                     refined += 1
+        if self.cfg.scan_chain and len(out) > 1:
+            out = self.scan_chain(out, infos)
         return out, refined
+
+    def scan_chain(self, poses: Array, infos: dict[int, Array]) -> Array:
+        """Every scan's pose (N, 3) smoothed along the log: the raw odometry between consecutive
+        scans (``cfg.chain_odom_*``, under a Cauchy kernel of ``cfg.chain_robust_k`` sigmas: a
+        log's odometry may slip or lag), each matched scan held about its ICP pose with the
+        match's information (``infos``, scan -> (3, 3) in its frame, times
+        ``cfg.chain_match_gain``), each keyframe about its
+        bundle pose (``cfg.chain_keyframe_*``); scans whose match failed follow the odometry.
+        Between scans a few tenths of a second apart the odometry is the better measure where a
+        scan match is weak (ACES' corridors) and the kernel lets the matches win where it is not."""
+        c, od, n = self.cfg, self.scans.odom_pose, len(poses)
+        edges = []
+        s0, s_m = c.chain_odom_xy, c.chain_odom_xy_per_m
+        a0, a_rad = c.chain_odom_angle, c.chain_odom_angle_per_rad
+        for k in range(n - 1):
+            rel = relative(od[k], od[k + 1])
+            s_xy, s_th = s0 + s_m * math.hypot(rel[0], rel[1]), a0 + a_rad * abs(rel[2])
+            info = np.diag([s_xy**-2, s_xy**-2, s_th**-2])
+            edges.append(Edge(k, k + 1, rel, info, robust=True))
+        key_info = np.diag([c.chain_keyframe_xy**-2] * 2 + [c.chain_keyframe_angle**-2])
+        held = {int(k): key_info for k in self.keys} | {
+            k: c.chain_match_gain * info for k, info in infos.items()
+        }
+        # the priors: a fixed copy n + k of each held scan, tied to it by the identity
+        poses_in = {k: poses[k].copy() for k in range(n)}
+        for k, info in held.items():
+            poses_in[n + k] = poses[k].copy()
+            edges.append(Edge(n + k, k, np.zeros(3), info))
+        fixed = {n + k for k in held}
+        res = optimize_graph(
+            PoseGraph("SE2", poses_in, edges, fixed),
+            robust_kernel="cauchy",
+            robust_k=c.chain_robust_k,
+        )
+        return np.array([res.poses[k] for k in range(n)])
 
     def per_scan(self) -> Array:
         """Every scan's pose: its keyframe's estimate composed with the initial motion since."""

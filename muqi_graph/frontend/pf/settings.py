@@ -122,6 +122,30 @@ class Graph2DConfig(BaseModel):
         0.02, gt=0, description="a non-keyframe scan's ICP prior about its odometry guess: std, m"
     )
     scan_prior_angle: float = Field(0.01, gt=0, description="... and rad")
+    scan_chain: bool = Field(
+        True,
+        description="after the scans' matches, every scan smoothed along the log: the raw odometry "
+        "between consecutive scans (robust), each match's pose and information, the keyframes",
+    )
+    chain_odom_xy: float = Field(
+        0.005, gt=0, description="the chain's odometry between consecutive scans: std, m, ..."
+    )
+    chain_odom_xy_per_m: float = Field(0.02, ge=0, description="... plus this per m travelled")
+    chain_odom_angle: float = Field(0.005, gt=0, description="... and rad ...")
+    chain_odom_angle_per_rad: float = Field(0.02, ge=0, description="... plus this per rad turned")
+    chain_robust_k: float = Field(
+        2.0, gt=0, description="Cauchy kernel width on the chain's odometry, sigmas"
+    )
+    chain_keyframe_xy: float = Field(
+        0.005, gt=0, description="the chain holds each keyframe about its bundle pose: std, m"
+    )
+    chain_keyframe_angle: float = Field(0.002, gt=0, description="... and rad")
+    chain_match_gain: float = Field(
+        4.0,
+        gt=0,
+        description="the chain holds a matched scan with its ICP edge's information (inverse "
+        "of icp_cov_scale x the Gauss-Newton covariance + the floors) times this",
+    )
     icp_max_range: float = Field(30.0, gt=0, description="ICP uses end points up to this, m")
     icp_min_inliers: float = Field(
         0.3, ge=0, le=1, description="an ICP match needs this share of its points on a line"
