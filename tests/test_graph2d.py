@@ -160,16 +160,23 @@ def test_refinement_undoes_grid_jitter_between_keyframes() -> None:
     assert after < 0.5 * before, (before, after)
 
 
-def test_local_bundle_takes_the_corridor_axis_from_odometry() -> None:
-    """Down a featureless corridor no scan match fixes the axis: the filter's poses jittered by
-    up to 4 cm along it come back from the local bundle and the scans' matches (guess: the raw
-    odometry, here true) with steps close to the truth; interpolating the filter's does not."""
+def _jittered_corridor() -> tuple[LaserScans, np.ndarray, np.ndarray]:
+    """Scans of a featureless 2 m wide corridor driven 15 m from a true trajectory (N, 3), and
+    that trajectory with its positions jittered by up to 4 cm along the axis (the filter's)."""
     segs = np.array([[-100.0, -1.0, 100.0, -1.0], [-100.0, 1.0, 100.0, 1.0]])
     truth = np.array([(x, 0.0, 0.0) for x in np.arange(0.0, 15.0, 0.15)])
     rng = np.random.default_rng(1)
     scans = _corridor_scans(segs, truth, rng)
     start = truth.copy()
     start[:, 0] += rng.uniform(-0.04, 0.04, len(truth))
+    return scans, truth, start
+
+
+def test_local_bundle_takes_the_corridor_axis_from_odometry() -> None:
+    """Down a featureless corridor no scan match fixes the axis: the filter's poses jittered by
+    up to 4 cm along it come back from the local bundle and the scans' matches (guess: the raw
+    odometry, here true) with steps close to the truth; interpolating the filter's does not."""
+    scans, truth, start = _jittered_corridor()
     off = Graph2D(Graph2DConfig(refine=False), scans, start).run()
     on = Graph2D(Graph2DConfig(), scans, start).run()
     before, after = step_rms(off.poses, truth), step_rms(on.poses, truth)
@@ -210,12 +217,7 @@ def test_scan_chain_smooths_the_corridor_axis_with_odometry() -> None:
     """Down a featureless corridor the scans' matches leave the axis to their guesses; the chain
     of consecutive scans' odometry (here true) makes the steps between nearby scans the
     odometry's: closer to the truth than without the chain."""
-    segs = np.array([[-100.0, -1.0, 100.0, -1.0], [-100.0, 1.0, 100.0, 1.0]])
-    truth = np.array([(x, 0.0, 0.0) for x in np.arange(0.0, 15.0, 0.15)])
-    rng = np.random.default_rng(1)
-    scans = _corridor_scans(segs, truth, rng)
-    start = truth.copy()
-    start[:, 0] += rng.uniform(-0.04, 0.04, len(truth))
+    scans, truth, start = _jittered_corridor()
     off = Graph2D(Graph2DConfig(scan_chain=False), scans, start).run()
     on = Graph2D(Graph2DConfig(), scans, start).run()
     before, after = step_rms(off.poses, truth), step_rms(on.poses, truth)
