@@ -22,7 +22,7 @@ import resource
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +40,9 @@ from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import InputError
 from muqi_graph.geometry import invert, quats_from_matrices
 from muqi_graph.io.g2o import Edge, PoseGraph
+
+if TYPE_CHECKING:  # at run time floor_prior is imported where it is used, as elsewhere here
+    from muqi_graph.backend.floor_prior import AttitudePriors
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
@@ -306,7 +309,7 @@ class PreparedMission:
     kiss_odom: list[np.ndarray]
     timings: dict[str, float] = field(default_factory=dict)
     peak_memory_mb: dict[str, float] = field(default_factory=dict)
-    floor_priors: Any = None  # floor_prior.AttitudePriors fitted on these sweeps, or None
+    floor_priors: AttitudePriors | None = None  # fitted on these sweeps, or None
 
 
 def odometry_step_covariances(graph: PoseGraph, n: int) -> list[np.ndarray]:
@@ -401,7 +404,7 @@ def prepare_mission(
 
 def slope_attitudes(
     mission: MissionData, sweeps: list[Sweep], kiss_odom: list[np.ndarray], cfg: GraphConfig
-) -> tuple[np.ndarray | None, Any]:
+) -> tuple[np.ndarray | None, AttitudePriors | None]:
     """(K, 3, 3) the attitude each sweep's wheel odometry is lifted onto
     (``backend/slope_odometry.py``), or None where nothing is lifted: without wheel odometry,
     with ``cfg.slope_odometry`` off, a prior other than the floor's, or no sweep on a ramp; and

@@ -39,6 +39,7 @@ import math
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -234,40 +235,26 @@ class LikelihoodField:
         offsets)."""
         n_xy = int(round(half_xy / step_xy))
         n_th = int(round(half_th / step_th))
-        shift = step_xy / self.cell
-        if abs(shift - round(shift)) < 1e-9 and round(shift) >= 1:
-            split = self._split(int(round(shift)))
-            vol, seen = _correlate_cells(
-                *split,
-                self.values.shape[1],
-                1.0 / self.cell,
-                np.ascontiguousarray(pts),
-                guess[0] - self.origin[0],
-                guess[1] - self.origin[1],
-                guess[2],
-                n_xy,
-                int(round(shift)),
-                n_th,
-                step_th,
-                min_overlap,
-            )
-            return vol, seen, np.array([n_th, n_xy, step_th, step_xy])
-        vol, seen = _correlate(
-            self.values,
-            self.known,
+        cells = step_xy / self.cell
+        shift = int(round(cells))
+        # the query frame in the field's grid: scale, points, and the window's centre
+        at = (
             1.0 / self.cell,
             np.ascontiguousarray(pts),
             guess[0] - self.origin[0],
             guess[1] - self.origin[1],
             guess[2],
             n_xy,
-            step_xy,
-            n_th,
-            step_th,
-            min_overlap,
         )
-        axes = np.array([n_th, n_xy, step_th, step_xy])
-        return vol, seen, axes
+        if abs(cells - shift) < 1e-9 and shift >= 1:
+            vol, seen = _correlate_cells(
+                *self._split(shift), self.values.shape[1], *at, shift, n_th, step_th, min_overlap
+            )
+        else:
+            vol, seen = _correlate(
+                self.values, self.known, *at, step_xy, n_th, step_th, min_overlap
+            )
+        return vol, seen, np.array([n_th, n_xy, step_th, step_xy])
 
 
 def _peak(vol: Array, axes: Array, guess: Array) -> tuple[Array, float]:
@@ -315,6 +302,38 @@ class GraphResult:
     loops: list[LoopClosure]
     candidates: int
     stats: dict = field(default_factory=dict)
+
+
+def step_information(
+    rel: Array, xy: float, xy_per_m: float, angle: float, angle_per_rad: float
+) -> Array:
+    """Information (3, 3) of a relative pose ``rel`` (x m, y m, theta rad) measured by odometry:
+    std ``xy`` m plus ``xy_per_m`` per m of its length, ``angle`` rad plus ``angle_per_rad`` per
+    rad of its turn."""
+    s_xy = xy + xy_per_m * math.hypot(rel[0], rel[1])
+    s_th = angle + angle_per_rad * abs(rel[2])
+    return np.diag([s_xy**-2, s_xy**-2, s_th**-2])
+
+
+def solve_held(
+    poses: Array,
+    edges: list[Edge],
+    held: dict[int, Array],
+    kernel: Literal["none", "huber", "cauchy"],
+    robust_k: float = 1.0,
+) -> Array:
+    """Poses (N, 3) of vertices 0 .. N-1 after optimising ``edges`` from ``poses`` (N, 3), each
+    vertex k in ``held`` held about its start pose with that information (3, 3): a prior, as a
+    fixed copy N + k tied to it by the identity; ``kernel`` / ``robust_k`` on the robust edges."""
+    n = len(poses)
+    start = {k: poses[k].copy() for k in range(n)} | {n + k: poses[k].copy() for k in held}
+    priors = [Edge(n + k, k, np.zeros(3), info) for k, info in held.items()]
+    res = optimize_graph(
+        PoseGraph("SE2", start, edges + priors, {n + k for k in held}),
+        robust_kernel=kernel,
+        robust_k=robust_k,
+    )
+    return np.array([res.poses[k] for k in range(n)])
 
 
 def select_keyframes(poses: Array, distance: float, angle: float) -> npt.NDArray[np.int64]:
@@ -578,19 +597,13 @@ class Graph2D:
                     edges.append(Edge(f, h, *match))
         n_icp = len(edges)
         c = self.cfg
-        s0, s_m = c.bundle_odom_xy, c.bundle_odom_xy_per_m
-        a0, a_rad = c.bundle_odom_angle, c.bundle_odom_angle_per_rad
         for f in range(n - 1):
             rel = relative(od[self.keys[f]], od[self.keys[f + 1]])
-            s_xy, s_th = s0 + s_m * math.hypot(rel[0], rel[1]), a0 + a_rad * abs(rel[2])
-            edges.append(Edge(f, f + 1, rel, np.diag([s_xy**-2, s_xy**-2, s_th**-2])))
-        # the prior: a fixed copy n + f of each keyframe, tied to it by the identity
-        poses = {f: est[f].copy() for f in range(n)} | {n + f: est[f].copy() for f in range(n)}
+            odo = (c.bundle_odom_xy, c.bundle_odom_xy_per_m)
+            info = step_information(rel, *odo, c.bundle_odom_angle, c.bundle_odom_angle_per_rad)
+            edges.append(Edge(f, f + 1, rel, info))
         info = np.diag([c.bundle_prior_xy**-2, c.bundle_prior_xy**-2, c.bundle_prior_angle**-2])
-        edges += [Edge(n + f, f, np.zeros(3), info) for f in range(n)]
-        fixed = set(range(n, 2 * n))
-        res = optimize_graph(PoseGraph("SE2", poses, edges, fixed), robust_kernel="none")
-        return np.array([res.poses[f] for f in range(n)]), n_icp
+        return solve_held(est, edges, {f: info for f in range(n)}, "none"), n_icp
 
     def refined_scans(self) -> tuple[Array, int]:
         """Every scan's pose (N, 3): keyframes from the local bundle (:meth:`local_bundle`, with
@@ -638,31 +651,18 @@ class Graph2D:
         bundle pose (``cfg.chain_keyframe_*``); scans whose match failed follow the odometry.
         Between scans a few tenths of a second apart the odometry is the better measure where a
         scan match is weak (ACES' corridors) and the kernel lets the matches win where it is not."""
-        c, od, n = self.cfg, self.scans.odom_pose, len(poses)
+        c, od = self.cfg, self.scans.odom_pose
         edges = []
-        s0, s_m = c.chain_odom_xy, c.chain_odom_xy_per_m
-        a0, a_rad = c.chain_odom_angle, c.chain_odom_angle_per_rad
-        for k in range(n - 1):
+        for k in range(len(poses) - 1):
             rel = relative(od[k], od[k + 1])
-            s_xy, s_th = s0 + s_m * math.hypot(rel[0], rel[1]), a0 + a_rad * abs(rel[2])
-            info = np.diag([s_xy**-2, s_xy**-2, s_th**-2])
+            odo = (c.chain_odom_xy, c.chain_odom_xy_per_m)
+            info = step_information(rel, *odo, c.chain_odom_angle, c.chain_odom_angle_per_rad)
             edges.append(Edge(k, k + 1, rel, info, robust=True))
         key_info = np.diag([c.chain_keyframe_xy**-2] * 2 + [c.chain_keyframe_angle**-2])
         held = {int(k): key_info for k in self.keys} | {
             k: c.chain_match_gain * info for k, info in infos.items()
         }
-        # the priors: a fixed copy n + k of each held scan, tied to it by the identity
-        poses_in = {k: poses[k].copy() for k in range(n)}
-        for k, info in held.items():
-            poses_in[n + k] = poses[k].copy()
-            edges.append(Edge(n + k, k, np.zeros(3), info))
-        fixed = {n + k for k in held}
-        res = optimize_graph(
-            PoseGraph("SE2", poses_in, edges, fixed),
-            robust_kernel="cauchy",
-            robust_k=c.chain_robust_k,
-        )
-        return np.array([res.poses[k] for k in range(n)])
+        return solve_held(poses, edges, held, "cauchy", c.chain_robust_k)
 
     def per_scan(self) -> Array:
         """Every scan's pose: its keyframe's estimate composed with the initial motion since."""
