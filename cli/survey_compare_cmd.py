@@ -40,7 +40,7 @@ import click
 @click.option(
     "--tile",
     type=click.FloatRange(min=0),
-    default=15.0,
+    default=10.0,
     show_default=True,
     help="Register B to A again in plan tiles of this size, m, against the maps' own slow "
     "distortions (0: one registration for the whole).",
