@@ -1,9 +1,7 @@
 # The whole built-in mine network (muqi simulate --world mine --route data/routes/mine_network.yaml
-# --duration 3600): every drift once or more, each dead end to 0.5 m from the end of its
-# centreline (2.5 m from the face: a face must be surveyed to measure its advance), the access
-# drift's first (the robot starts 6 m from its face, as far as the A2 reaches); world frame, m.
+# --duration 3600): every drift once or more, each cross-cut to 0.5 m from the end of its centreline
+# (2.5 m from the face: a face must be surveyed to measure its advance); world frame, m.
 waypoints:
-  - [-19.503, 14.942]
   - [-3.0, 13.0]
   - [0.0, 0.0]
   - [19.0, -2.0]
