@@ -503,14 +503,16 @@ class Graph2D:
     def _graph(self, loops: list[LoopClosure]) -> PoseGraph:
         cfg = self.cfg
         poses = {f: self.estimate[f].copy() for f in range(len(self.keys))}
+        noise = (
+            cfg.odom_sigma_xy,
+            cfg.odom_sigma_xy_per_m,
+            cfg.odom_sigma_angle,
+            cfg.odom_sigma_angle_per_rad,
+        )
         edges = []
         for f in range(len(self.keys) - 1):
             rel = relative(self.init[self.keys[f]], self.init[self.keys[f + 1]])
-            step = math.hypot(rel[0], rel[1])
-            s_xy = cfg.odom_sigma_xy + cfg.odom_sigma_xy_per_m * step
-            s_th = cfg.odom_sigma_angle + cfg.odom_sigma_angle_per_rad * abs(rel[2])
-            info = np.diag([1 / s_xy**2, 1 / s_xy**2, 1 / s_th**2])
-            edges.append(Edge(f, f + 1, rel, info))
+            edges.append(Edge(f, f + 1, rel, step_information(rel, *noise)))
         edges += self._icp_edges
         edges += [Edge(lc.i, lc.j, lc.measurement, lc.information, robust=True) for lc in loops]
         return PoseGraph("SE2", poses, edges, {0})
@@ -597,11 +599,15 @@ class Graph2D:
                     edges.append(Edge(f, h, *match))
         n_icp = len(edges)
         c = self.cfg
+        noise = (
+            c.bundle_odom_xy,
+            c.bundle_odom_xy_per_m,
+            c.bundle_odom_angle,
+            c.bundle_odom_angle_per_rad,
+        )
         for f in range(n - 1):
             rel = relative(od[self.keys[f]], od[self.keys[f + 1]])
-            odo = (c.bundle_odom_xy, c.bundle_odom_xy_per_m)
-            info = step_information(rel, *odo, c.bundle_odom_angle, c.bundle_odom_angle_per_rad)
-            edges.append(Edge(f, f + 1, rel, info))
+            edges.append(Edge(f, f + 1, rel, step_information(rel, *noise)))
         info = np.diag([c.bundle_prior_xy**-2, c.bundle_prior_xy**-2, c.bundle_prior_angle**-2])
         return solve_held(est, edges, {f: info for f in range(n)}, "none"), n_icp
 
@@ -652,12 +658,16 @@ class Graph2D:
         Between scans a few tenths of a second apart the odometry is the better measure where a
         scan match is weak (ACES' corridors) and the kernel lets the matches win where it is not."""
         c, od = self.cfg, self.scans.odom_pose
+        noise = (
+            c.chain_odom_xy,
+            c.chain_odom_xy_per_m,
+            c.chain_odom_angle,
+            c.chain_odom_angle_per_rad,
+        )
         edges = []
         for k in range(len(poses) - 1):
             rel = relative(od[k], od[k + 1])
-            odo = (c.chain_odom_xy, c.chain_odom_xy_per_m)
-            info = step_information(rel, *odo, c.chain_odom_angle, c.chain_odom_angle_per_rad)
-            edges.append(Edge(k, k + 1, rel, info, robust=True))
+            edges.append(Edge(k, k + 1, rel, step_information(rel, *noise), robust=True))
         key_info = np.diag([c.chain_keyframe_xy**-2] * 2 + [c.chain_keyframe_angle**-2])
         held = {int(k): key_info for k in self.keys} | {
             k: c.chain_match_gain * info for k, info in infos.items()
