@@ -48,3 +48,21 @@ def test_each_wall_gets_its_own_rms() -> None:
     assert abs(fig["worst_wall_rms_m"] - 0.02) < 0.002
     # too few points on a plane: not reported
     assert plane_rms(west[:100], scene, min_points=500) == []
+
+
+def test_a_rock_surface_stops_at_the_plane_cap() -> None:
+    # a rough height field: every triangle its own plane; the search stops at max_planes and
+    # leaves the rest unlabelled (the mine's truth took hours before the cap)
+    rng = np.random.default_rng(1)
+    n = 60
+    gx, gy = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+    v = np.c_[gx.ravel() * 0.1, gy.ravel() * 0.1, rng.normal(0, 0.05, n * n)]
+    i = (gy[:-1, :-1] * n + gx[:-1, :-1]).astype(int).ravel()
+    tri = np.concatenate([np.c_[i, i + 1, i + n + 1], np.c_[i, i + n + 1, i + n]])
+    label, normals, _ = triangle_planes(v, tri, max_planes=50)
+    assert len(normals) == 50
+    assert (label == -1).sum() > len(tri) // 2
+    assert set(np.unique(label[label >= 0])) == set(range(50))
+    # the cap keeps the first planes as they are without it
+    full, _, _ = triangle_planes(v, tri, max_planes=100000)
+    assert np.array_equal(label[label >= 0], full[label >= 0])

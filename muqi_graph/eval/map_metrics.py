@@ -36,6 +36,7 @@ SAMPLES = 200_000
 PLANE_ANGLE_DEG = 2.0
 PLANE_OFFSET_M = 0.02
 PLANE_MIN_POINTS = 500
+PLANE_MAX = 2000  # planes looked for in a truth mesh (a room has tens)
 WALL_MAX_NZ = 0.1
 
 
@@ -166,34 +167,42 @@ def triangle_planes(
     triangles: np.ndarray,
     angle_deg: float = PLANE_ANGLE_DEG,
     offset_m: float = PLANE_OFFSET_M,
+    max_planes: int = PLANE_MAX,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The planes of a mesh: (plane index of every triangle (M,), unit normals (Q, 3), offsets
     (Q,) m with ``normal . x = offset`` on the plane). Triangles are joined greedily, largest
     first: a triangle joins the first plane whose normal is within ``angle_deg`` of its own (the
-    sign ignored) and whose offset is within ``offset_m``. Degenerate triangles get plane -1."""
+    sign ignored) and whose offset is within ``offset_m``. Degenerate triangles get plane -1, and
+    so does every triangle left once ``max_planes`` planes exist (a rock surface is no set of
+    planes; before this cap, its hundreds of thousands of one-triangle planes took hours).
+
+    Each new plane takes every unlabelled triangle that matches it at once: the triangles larger
+    than its seed are labelled already, so each triangle still joins the first plane (in order
+    of creation) that matches it, as one triangle at a time would.
+    """
     v, tri = np.asarray(vertices, dtype=np.float64), np.asarray(triangles)
     a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
     cr = np.cross(b - a, c - a)
     area = np.linalg.norm(cr, axis=1)
     n = cr / np.maximum(area, 1e-18)[:, None]
+    d = np.einsum("ij,ij->i", n, a)
     cos_max = np.cos(np.radians(angle_deg))
     label = np.full(len(tri), -1, dtype=np.int64)
     normals: list[np.ndarray] = []
     offsets: list[float] = []
-    for i in np.argsort(-area):
-        if area[i] <= 1e-12:
-            continue
-        ni = n[i]
-        di = float(ni @ a[i])
-        for q, (nq, dq) in enumerate(zip(normals, offsets)):
-            sign = 1.0 if ni @ nq >= 0 else -1.0
-            if sign * (ni @ nq) >= cos_max and abs(sign * di - dq) <= offset_m:
-                label[i] = q
-                break
-        else:
-            label[i] = len(normals)
-            normals.append(ni)
-            offsets.append(di)
+    todo = np.argsort(-area)
+    todo = todo[area[todo] > 1e-12]  # largest first
+    while len(todo) and len(normals) < max_planes:
+        seed = todo[0]
+        nq, dq = n[seed], float(d[seed])
+        dots = n[todo] @ nq
+        sign = np.where(dots >= 0, 1.0, -1.0)
+        join = (sign * dots >= cos_max) & (np.abs(sign * d[todo] - dq) <= offset_m)
+        join[0] = True
+        label[todo[join]] = len(normals)
+        normals.append(nq)
+        offsets.append(dq)
+        todo = todo[~join]
     return label, np.asarray(normals).reshape(-1, 3), np.asarray(offsets)
 
 
