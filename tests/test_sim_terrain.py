@@ -303,3 +303,20 @@ def test_driving_down_a_ramp_is_not_a_collision(angle: float) -> None:
     assert gt[-1, 0] < -0.5  # came all the way down
     on = (gt[:, 0] > 0.2) & (gt[:, 0] < 1.8)
     assert np.degrees(np.abs(gt[on, 5] - math.radians(angle))).max() < 0.2  # nose down: > 0
+
+
+def test_the_flat_built_in_worlds_skip_the_contact_rays_and_the_ramp_does_not() -> None:
+    # a level floor gives exactly the planar model (the test above), so the flat built-in worlds
+    # need no terrain; the ramp and every mesh file keep it
+    from muqi_graph.sim.world import builtin_world
+    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES
+
+    cfg = MuqiConfig()
+    for name in BUILTIN_WORLD_NAMES:
+        world = builtin_world(name)
+        assert world.flat_floor
+        assert SimulatedRobot(cfg, world).terrain is None
+    ramp = builtin_world("ramp")
+    assert not ramp.flat_floor
+    assert SimulatedRobot(cfg, ramp).terrain is not None
+    assert not profile_world([(-3.0, 0.0), (WALL_X, 0.0)]).flat_floor

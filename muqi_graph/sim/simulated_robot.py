@@ -12,7 +12,8 @@ The base rests on the world's floor (``sim.terrain``, :mod:`muqi_graph.sim.terra
 control step that moves it finds the floor under its wheels and casters, gives base_link its z,
 roll and pitch (interpolated within the step for the lidar's beams), and stops it at a step or a
 drop-off as at a wall. The collision fan and the nodding mount ride on the tilted body. On a level
-floor everything is bit for bit the planar model's.
+floor everything is bit for bit the planar model's, so the flat built-in worlds
+(``World.flat_floor``) skip the floor's rays altogether.
 """
 
 from __future__ import annotations
@@ -113,7 +114,9 @@ class SimulatedRobot:
         ]
         self._clear_at: tuple[float, float, float, float, float, float, float] | None = None
         x, y, yaw = world.start_pose
-        self.terrain = Terrain(world, r, config.sim.terrain) if config.sim.terrain.enabled else None
+        # on a flat floor every contact stands at floor_z: the stance is level without a ray
+        uneven = config.sim.terrain.enabled and not world.flat_floor
+        self.terrain = Terrain(world, r, config.sim.terrain) if uneven else None
         self.stance = self._stance_here(x, y, yaw)
         self._candidate: Stance | None = None
         self._block_cause: str | None = None

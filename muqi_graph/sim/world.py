@@ -71,6 +71,8 @@ class World:
         description: one paragraph on the world.
         cap_mask: (M,) bool, True for the triangles of end caps (not surface; see the module
             docstring), or None when there are none.
+        flat_floor: the floor is one plane at ``floor_z`` wherever the base can go (the flat
+            built-in worlds), so the simulator need not cast its contacts' rays.
     """
 
     name: str
@@ -82,6 +84,7 @@ class World:
     dimensions: dict[str, float] = field(default_factory=dict)
     description: str = ""
     cap_mask: np.ndarray | None = None
+    flat_floor: bool = False
 
     def __post_init__(self) -> None:
         import open3d as o3d
@@ -291,6 +294,7 @@ def builtin_world(name: str, seed: int = 0) -> World:
         route=tuple(cast(tuple[float, float], tuple(p)) for p in w.route),
         dimensions=dict(w.dimensions),
         description=w.description,
+        flat_floor=name in worlds.BUILTIN_WORLD_NAMES,
     )
 
 
