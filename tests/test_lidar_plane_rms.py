@@ -52,7 +52,7 @@ def test_each_wall_gets_its_own_rms() -> None:
 
 def test_a_rock_surface_stops_at_the_plane_cap() -> None:
     # a rough height field: every triangle its own plane; the search stops at max_planes and
-    # leaves the rest unlabelled (the mine's truth took hours before the cap)
+    # leaves the rest unlabelled (the mine's rough truth ran 18 min and more without the cap)
     rng = np.random.default_rng(1)
     n = 60
     gx, gy = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))

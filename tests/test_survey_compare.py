@@ -306,3 +306,13 @@ def test_face_advance_not_from_coverage():
     gap = (a[:, 1] < -1.9) & (a[:, 0] > 8.0) & (a[:, 0] < 12.0) & (a[:, 2] > 1.0)
     faces = face_advance(a[~gap], b, void_axis=centreline(20.0))
     assert faces.regions == () and faces.advance_m == 0.0
+
+
+def test_the_cli_tile_default_is_the_library_default():
+    # the CLI states its default without importing the survey layer at start-up: keep the two equal
+    import inspect
+
+    from muqi_graph.survey.local_change import m3c2_change_tiled
+
+    option = next(p for p in compare_cmd.params if p.name == "tile")
+    assert option.default == inspect.signature(m3c2_change_tiled).parameters["tile_m"].default

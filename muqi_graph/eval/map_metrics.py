@@ -174,7 +174,7 @@ def triangle_planes(
     first: a triangle joins the first plane whose normal is within ``angle_deg`` of its own (the
     sign ignored) and whose offset is within ``offset_m``. Degenerate triangles get plane -1, and
     so does every triangle left once ``max_planes`` planes exist (a rock surface is no set of
-    planes; before this cap, its hundreds of thousands of one-triangle planes took hours).
+    planes: one plane per triangle would make the search quadratic in the triangles).
 
     Each new plane takes every unlabelled triangle that matches it at once: the triangles larger
     than its seed are labelled already, so each triangle still joins the first plane (in order

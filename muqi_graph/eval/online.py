@@ -8,7 +8,7 @@ simulator writes ``collision`` and ``mission_end`` events on ``/muqi/events``):
   (a built-in name, or a world file the ``mission_start`` event names that is found from here) and
   ``T_world_odom``, also the fraction of the *reachable floor* that is known:
 
-  - the flat built-in worlds (``BUILTIN_WORLD_NAMES``, one floor at z = 0): 5 cm cells of the
+  - the flat built-in worlds (``World.flat_floor``, one floor at z = 0): 5 cm cells of the
     world's horizontal sections at ``floor_z`` + 0.05 / 0.20 / 0.35 m that are farther than the
     robot's ``collision_radius`` from every section segment and 8-connected to the start
     (:func:`reachable_floor`; their published figures are of this definition);
@@ -414,14 +414,12 @@ def evaluate_online(
             f"{bag}: no {MAP_TOPIC} (an exploration bag from `muqi explore` has it)"
         )
     else:
-        from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES
-
         reach = None
         T = truth.T_world_odom if truth is not None else None
         why = None
         if world is None:
             world, why = _bag_world(truth)
-        flat = world is not None and world.name in BUILTIN_WORLD_NAMES
+        flat = world is not None and world.flat_floor
         if world is not None and T is not None:
             from muqi_graph.config import load_config
 

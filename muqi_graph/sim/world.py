@@ -573,14 +573,14 @@ def load_world(
         WorldError: unknown name, missing/empty/unreadable file, bad composition, over the memory
             budget, or a world not closed enough for ray casting around the start.
     """
-    from muqi_graph.sim.worlds import BUILTIN_WORLD_NAMES, WORLD_NAMES
+    from muqi_graph.sim.worlds import WORLD_NAMES
 
     check_units(units)
     if name_or_path in WORLD_NAMES:
         world = builtin_world(name_or_path, seed=seed)
         if start_pose is not None:
             world.start_pose = start_pose
-            if name_or_path not in BUILTIN_WORLD_NAMES:  # those have one flat floor at z = 0
+            if not world.flat_floor:  # else one floor at z = 0
                 world.floor_z = _find_floor(world, start_pose[0], start_pose[1])
     else:
         path = Path(name_or_path)
