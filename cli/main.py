@@ -394,6 +394,11 @@ def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
         f"loop closures     {metrics['loops_accepted']} accepted of {metrics['loop_candidates']} "
         "candidates"
     )
+    if metrics.get("near_pairs"):
+        click.echo(
+            f"near edges        {metrics['near_edges']} accepted of {metrics['near_pairs']} pairs "
+            "(x, y, heading)"
+        )
     if metrics.get("loops_rejected"):
         click.echo(
             "loops refused     "

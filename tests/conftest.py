@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -63,3 +64,17 @@ def corridor_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Missio
     """Default noise, 8 s along the corridor."""
     out = tmp_path_factory.mktemp("corridor") / "bag"
     return out, run_mission(short_config(8.0), load_world("corridor"), None, out)
+
+
+def simulated_sweeps(cfg: MuqiConfig, world: str, out: Path) -> tuple[Any, list[Any]]:
+    """Simulate ``world`` (a built-in name) with ``cfg`` into the bag folder ``out``; its mission
+    (``backend.ingest.MissionData``) and its sweeps, assembled as ``muqi process`` does."""
+    from muqi_graph.backend.ingest import read_mission
+    from muqi_graph.backend.sweeps import assemble_sweeps
+
+    run_mission(cfg, load_world(world), None, out)
+    m = read_mission(out)
+    T_bm = m.static_tf[("base_link", "tilt_motor")]
+    d = m.static_tf[("tilt_link", "laser")][2, 3]
+    sweeps, _ = assemble_sweeps(m, T_bm, d, cfg.sweeps)
+    return m, sweeps

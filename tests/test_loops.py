@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,13 +9,10 @@ import pytest
 
 from muqi_graph.backend import loops
 from muqi_graph.backend import scan_context as sc
-from muqi_graph.backend.ingest import read_mission
 from muqi_graph.backend.settings import LoopConfig
-from muqi_graph.backend.sweeps import Sweep, assemble_sweeps, invert, pose_at
+from muqi_graph.backend.sweeps import Sweep, invert, pose_at
 from muqi_graph.geometry import planar_pose, rot_z, transform
-from muqi_graph.mission.simulate import run_mission
-from muqi_graph.sim.world import load_world
-from tests.conftest import short_config
+from tests.conftest import short_config, simulated_sweeps
 
 
 def _errors(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
@@ -34,12 +30,7 @@ def _sweep(points: np.ndarray, index: int = 0) -> Sweep:
 def basement(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
     """150 s of the basement route (room A twice around): sweeps, odometry and true poses."""
     cfg = short_config(150.0)
-    out = tmp_path_factory.mktemp("loops_basement") / "bag"
-    run_mission(cfg, load_world("basement"), None, out)
-    m = read_mission(Path(out))
-    T_bm = m.static_tf[("base_link", "tilt_motor")]
-    d = m.static_tf[("tilt_link", "laser")][2, 3]
-    sweeps, _ = assemble_sweeps(m, T_bm, d, cfg.sweeps)
+    m, sweeps = simulated_sweeps(cfg, "basement", tmp_path_factory.mktemp("loops_basement") / "bag")
     start = next(e for e in m.events if e.get("kind") == "mission_start")["start_pose"]
     T_wo = planar_pose(*start)
     odom = [T_wo @ s.T_odom_ref for s in sweeps]

@@ -562,7 +562,19 @@ def detect_loops(
     (see :func:`judge_loops`)."""
     if not cfg.enabled:
         return []
-    cands = find_candidates(sweeps, poses, cfg)
+    results = register_pairs(sweeps, poses, find_candidates(sweeps, poses, cfg), cfg, progress)
+    return judge_loops(results, poses, cfg, step_covariances, doubtful)
+
+
+def register_pairs(
+    sweeps: list[Sweep],
+    poses: list[np.ndarray],
+    cands: list[LoopCandidate],
+    cfg: LoopConfig,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[LoopResult]:
+    """Verification of each candidate (:func:`verify_candidate`, submaps built once while they
+    are cached, from ``poses``), in order; ``progress(done, total)``."""
     # least recently used submaps are dropped: candidates come in order of j, so j's submap is
     # reused while the i's vary; a submap is a few MB (three voxel levels with covariances)
     cache: OrderedDict[int, _Submap] = OrderedDict()
@@ -581,7 +593,7 @@ def detect_loops(
         results.append(_verify(sub(cand.i), sub(cand.j), cand, cfg))
         if progress is not None:
             progress(k + 1, len(cands))
-    return judge_loops(results, poses, cfg, step_covariances, doubtful)
+    return results
 
 
 def judge_loops(

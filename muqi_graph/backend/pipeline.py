@@ -73,6 +73,8 @@ class ProcessResult:
     frame: str = "odom"
     # the stations' residuals (backend/control.py)
     control: dict[str, Any] = field(default_factory=dict)
+    # every near pair's registration (``loops.LoopResult``, backend/near_edges.py), as ``loops``
+    near_edges: list[Any] = field(default_factory=list)
 
 
 def peak_memory_mb() -> float:
@@ -511,7 +513,8 @@ def finish_mission(
 
     Raises:
         InputError: survey control that cannot be used (``backend/control.py``)."""
-    from muqi_graph.backend.loops import detect_loops, judge_loops
+    from muqi_graph.backend.loops import find_candidates, judge_loops
+    from muqi_graph.backend.near_edges import detect_near_edges, register_with_loops
 
     report = _reporter(progress)
     mission, sweeps, icp, kiss_odom = prep.mission, prep.sweeps, prep.icp, prep.kiss_odom
@@ -541,6 +544,7 @@ def finish_mission(
     t_odometry_graph = time.perf_counter() - t
     t = time.perf_counter()
     loops: list[Any] = []
+    near: list[Any] = []
     if config.loops.enabled:
         doubtful = doubtful_sweeps(sweeps, segments)
         step_cov = (
@@ -548,19 +552,28 @@ def finish_mission(
             if config.loops.pairwise_consistency
             else None
         )
-        if registrations is None:
-            loops = detect_loops(
+        if registrations is None:  # loops and near pairs in one pass (submaps built once)
+            registrations, near = register_with_loops(
                 sweeps,
                 kiss_odom,
+                find_candidates(sweeps, kiss_odom, config.loops),
                 config.loops,
                 progress=lambda d, n: report("loops", d, n),
-                step_covariances=step_cov,
                 doubtful=doubtful,
             )
         else:
-            loops = judge_loops(registrations, kiss_odom, config.loops, step_cov, doubtful)
+            near = detect_near_edges(
+                sweeps,
+                kiss_odom,
+                config.loops,
+                progress=lambda d, n: report("near", d, n),
+                doubtful=doubtful,
+            )
+        loops = judge_loops(registrations, kiss_odom, config.loops, step_cov, doubtful)
     t = _stage(timings, "loops", t, memory)
-    graph = replace(odometry_graph, edges=odometry_graph.edges + loop_edges(loops))
+    graph = replace(
+        odometry_graph, edges=odometry_graph.edges + loop_edges(loops) + loop_edges(near)
+    )
     if attitude.first_uneven(g):
         # the base starts tilted: the estimate's frame is tilted with it, and so is every
         # slope measured in it. First a solve with every floor's prior (widened, none left out
@@ -612,6 +625,7 @@ def finish_mission(
         },
         frame,
         control_report,
+        near,
     )
 
 

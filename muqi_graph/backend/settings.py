@@ -234,6 +234,13 @@ class LoopConfig(Section):
     pairwise_confidence: float = Field(
         0.999, gt=0, lt=1, description="chi-square confidence of the pairwise test"
     )
+    near_span: int = Field(
+        1,
+        ge=1,
+        description="each sweep is also registered to the sweeps 2 .. near_span after it, for "
+        "x, y and heading (backend/near_edges.py); 1 = none (2 helps the mine and hurts the "
+        "ramp's placement: docs/results.md, 'Near edges')",
+    )
 
 
 class GraphConfig(Section):

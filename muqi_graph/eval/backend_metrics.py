@@ -99,6 +99,8 @@ def backend_metrics(
         "ingest_skipped": m.skipped,
         "loop_candidates": len(result.loops),
         "loops_accepted": len(accepted),
+        "near_edges": sum(1 for e in result.near_edges if e.accepted),
+        "near_pairs": len(result.near_edges),
         "graph_error_initial": result.graph_errors[0],
         "graph_error_final": result.graph_errors[1],
         "timings_s": result.timings,
