@@ -46,7 +46,7 @@ MAY_IMPORT: dict[str, set[str]] = {
     },
 }
 OPEN_TO_ALL = {"floor", "config"}  # config: the assembled settings, data only
-FLOOR_MODULES = {"errors", "geometry", "voxel_keys", "_numba_cache", "io", "hardware"}
+FLOOR_MODULES = {"errors", "geometry", "libm", "voxel_keys", "_numba_cache", "io", "hardware"}
 
 
 def layer_of(module: str) -> str:

@@ -46,6 +46,7 @@ import numpy.typing as npt
 from numba import njit
 from scipy import ndimage
 
+from muqi_graph import libm
 from muqi_graph.frontend.pf.settings import Graph2DConfig
 from muqi_graph.frontend.scan_refine import LineMap, icp, line_normals
 from muqi_graph.geometry import compose_planar as compose
@@ -218,7 +219,7 @@ class LikelihoodField:
                 poly = (np.vstack([origin, ends]) - lo) / cell
                 draw.polygon([tuple(v) for v in poly.tolist()], fill=1, outline=1)
         known = ndimage.binary_dilation(np.array(seen, bool), iterations=int(sigma / cell) + 1)
-        return cls(np.exp(-0.5 * (d / sigma) ** 2).astype(np.float32), known, lo, cell)
+        return cls(libm.exp(-0.5 * (d / sigma) ** 2).astype(np.float32), known, lo, cell)
 
     def match(
         self,
@@ -270,7 +271,7 @@ def _moments(vol: Array, axes: Array, score: float, tau: float) -> tuple[Array, 
     exp((score - best) / tau): a corridor's ridge spreads along its axis and constrains only
     across it; its mean stays where the guess put it along the axis (Olson 2009)."""
     n_th, n_xy, step_th, step_xy = axes
-    w = np.exp((vol - score) / tau)
+    w = libm.exp((vol - score) / tau)
     th = (np.arange(vol.shape[0]) - n_th) * step_th
     off = (np.arange(vol.shape[1]) - n_xy) * step_xy
     gt, gy, gx = np.meshgrid(th, off, off, indexing="ij")

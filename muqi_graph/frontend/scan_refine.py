@@ -22,6 +22,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from muqi_graph import libm
+
 Array = npt.NDArray[np.float64]
 
 
@@ -43,7 +45,7 @@ def line_normals(
     syy = np.mean(c[..., 1] ** 2, axis=1)
     sxy = np.mean(c[..., 0] * c[..., 1], axis=1)
     # closed-form eigen-decomposition of the 2 x 2 covariance: the major axis' angle
-    phi = 0.5 * np.arctan2(2 * sxy, sxx - syy)
+    phi = 0.5 * libm.atan2(2 * sxy, sxx - syy)
     tr, det = sxx + syy, sxx * syy - sxy**2
     root = np.sqrt(np.maximum(0.25 * tr**2 - det, 0.0))
     major, minor = 0.5 * tr + root, np.maximum(0.5 * tr - root, 0.0)

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from muqi_graph import libm
 from muqi_graph.errors import BagError
 from muqi_graph.geometry import compose_planar, interpolate_planar
 from muqi_graph.io.bag import open_bag
@@ -245,7 +246,7 @@ def read_laser_bag(
     odom_pose = np.asarray(od_poses).reshape(-1, 3)[order]
     t_scan = np.asarray(rows["t"], dtype=np.float64)
     at_scan = interpolate_planar(t_odom, odom_pose, t_scan)
-    at_scan[:, 2] = np.arctan2(np.sin(at_scan[:, 2]), np.cos(at_scan[:, 2]))
+    at_scan[:, 2] = libm.atan2(np.sin(at_scan[:, 2]), np.cos(at_scan[:, 2]))
     mount = np.zeros(3) if mount_found is None else mount_found
     if mount_found is not None:
         geometry = replace(
@@ -260,7 +261,7 @@ def read_laser_bag(
         [
             at_scan[:, 0] + c * mount[0] - s_ * mount[1],
             at_scan[:, 1] + s_ * mount[0] + c * mount[1],
-            np.arctan2(np.sin(yaw), np.cos(yaw)),
+            libm.atan2(np.sin(yaw), np.cos(yaw)),
         ]
     )
     n = len(t_scan)

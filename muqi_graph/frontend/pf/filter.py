@@ -35,6 +35,7 @@ from typing import Protocol, cast
 
 import numpy as np
 
+from muqi_graph import libm
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.matcher import match_one, propose
 from muqi_graph.frontend.pf.settings import PFConfig
@@ -355,7 +356,7 @@ class ParticleFilter:
         at_match = np.where(matched[:, None], match, new)  # the mode; the sample where refused
         at_match[:, 2] = wrap_angle(at_match[:, 2])
         self._add_nodes(i, self.poses, parents, at_match)
-        w = np.exp(self.logw)
+        w = libm.exp(self.logw)
         w /= w.sum()
         neff = 1.0 / float(np.sum(w * w))
         self.neff.append(neff)
@@ -523,7 +524,7 @@ class ParticleFilter:
         is any particle of the spread; the one at its centre is a consistent pose and map near the
         posterior mean. (Why the Mahalanobis distance: docs/decisions/pf-motion-model.md.)"""
         ref = self.best_weight()
-        w = np.exp(self.logw - self.logw.max())
+        w = libm.exp(self.logw - self.logw.max())
         w /= w.sum()
         d = self.poses - self.poses[ref]
         d[:, 2] = wrap_angle(d[:, 2])

@@ -37,6 +37,7 @@ import numpy as np
 from numba import njit
 from scipy.ndimage import distance_transform_edt
 
+from muqi_graph import libm
 from muqi_graph.frontend.nav.settings import NavConfig
 from muqi_graph.frontend.pf.filter import ParticleFilter
 from muqi_graph.frontend.pf.grid import TileMaps
@@ -87,7 +88,7 @@ class LikelihoodField:
             ((pts[:, 1] - y0) / res).astype(np.int64), ((pts[:, 0] - x0) / res).astype(np.int64)
         ] = True
         d = distance_transform_edt(~occ) * res
-        return cls(np.exp(-0.5 * (d / sigma) ** 2).astype(np.float32), x0, y0, res)
+        return cls(libm.exp(-0.5 * (d / sigma) ** 2).astype(np.float32), x0, y0, res)
 
 
 @njit(cache=True)

@@ -22,6 +22,7 @@ from collections import deque
 
 import numpy as np
 
+from muqi_graph import libm
 from muqi_graph.config import MuqiConfig
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, build_plan_grid, merge_traversability
 from muqi_graph.frontend.nav.traversability import TerrainLimits, TraversabilityGrid
@@ -506,11 +507,11 @@ class OnlineSlam:
 
     def covariance(self) -> np.ndarray:
         """Weighted covariance (3, 3) of the particles' poses (x, y, yaw) after the last update."""
-        w = np.exp(self.pf.logw - self.pf.logw.max())
+        w = libm.exp(self.pf.logw - self.pf.logw.max())
         w /= w.sum()
         p = self.pf.poses.copy()
         b = self.pf.best()
-        p[:, 2] = p[b, 2] + np.arctan2(np.sin(p[:, 2] - p[b, 2]), np.cos(p[:, 2] - p[b, 2]))
+        p[:, 2] = p[b, 2] + libm.atan2(np.sin(p[:, 2] - p[b, 2]), np.cos(p[:, 2] - p[b, 2]))
         mu = (w[:, None] * p).sum(axis=0)
         d = p - mu
         return (w[:, None, None] * np.einsum("ni,nj->nij", d, d)).sum(axis=0)

@@ -25,6 +25,7 @@ from typing import Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from muqi_graph import libm
 from muqi_graph.errors import OutputError
 from muqi_graph.frontend.graph2d import Graph2D
 from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult, scan_beams
@@ -73,7 +74,7 @@ def map_image(res: MapSource, cfg: PFConfig) -> tuple[np.ndarray, float, float]:
     r0, r1 = max(rows.min() - m, 0), min(rows.max() + m + 1, lo.shape[0])
     c0, c1 = max(cols.min() - m, 0), min(cols.max() + m + 1, lo.shape[1])
     lo = lo[r0:r1, c0:c1]
-    p = 1.0 - 1.0 / (1.0 + np.exp(lo.astype(np.float64)))
+    p = 1.0 - 1.0 / (1.0 + libm.exp(lo.astype(np.float64)))
     img = np.full(lo.shape, 205, np.uint8)
     img[(lo != 0) & (p > cfg.occupied_threshold)] = 0
     img[(lo != 0) & (p < cfg.free_threshold)] = 254
