@@ -879,6 +879,9 @@ _register_commands()
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the CLI, turning MuqiError into one line and an exit code."""
+    from cli import lean_open3d
+
+    lean_open3d.install()
     debug = "--debug" in (argv if argv is not None else sys.argv[1:])
     try:
         cli.main(args=argv, prog_name="muqi", standalone_mode=False)
