@@ -31,8 +31,10 @@ def test_libm_is_the_c_library_element_by_element() -> None:
 
 
 def _has_avx512_kernels() -> bool:
-    from numpy._core._multiarray_umath import __cpu_features__
-
+    try:  # numpy's own table of the CPU features it dispatches on (private, numpy 2)
+        from numpy._core._multiarray_umath import __cpu_features__
+    except ImportError:
+        return False
     return bool(__cpu_features__.get("AVX512F"))
 
 
