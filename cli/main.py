@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
+from cli import lean_open3d
 from muqi_graph.errors import ExitCode, MuqiError
 
 if TYPE_CHECKING:
@@ -879,8 +880,6 @@ _register_commands()
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the CLI, turning MuqiError into one line and an exit code."""
-    from cli import lean_open3d
-
     lean_open3d.install()
     debug = "--debug" in (argv if argv is not None else sys.argv[1:])
     try:

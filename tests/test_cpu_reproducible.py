@@ -13,7 +13,8 @@ import pytest
 
 from muqi_graph import libm
 
-ACES = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "freiburg-benchmark"
+ROOT = Path(__file__).resolve().parents[1]
+ACES = ROOT.parent / "shared" / "data" / "real" / "freiburg-benchmark"
 ACES_BAG = ACES / "aces.bag"
 # numpy's AVX-512 kernels (its arctan2, exp and log differ from the C library's there)
 AVX512_KERNELS = "X86_V4 AVX512_ICL"
@@ -45,11 +46,9 @@ from muqi_graph.frontend.graph2d import Graph2D
 from muqi_graph.frontend.pf.filter import ParticleFilter
 from muqi_graph.frontend.pf.run import read_log
 from muqi_graph.frontend.pf.settings import PFConfig
-from muqi_graph.io.carmen import LaserScans
+from tests.test_pf_real import prefix
 log, _ = read_log(sys.argv[1])
-s = log.scans
-n = 700
-scans = LaserScans(**{k: getattr(s, k)[:n] for k in s.__dataclass_fields__})
+scans = prefix(log.scans, 700)
 cfg = PFConfig(particles=8, seed=1)
 pf = ParticleFilter(cfg, scans).run()
 g = Graph2D(cfg.graph, scans, pf.poses).run()
@@ -67,6 +66,7 @@ def test_aces_prefix_reads_filters_and_optimises_alike_with_and_without_avx512()
         env = {**os.environ, "NUMBA_NUM_THREADS": "1", **env_extra}
         out = subprocess.run(
             [sys.executable, "-c", _CHAIN, str(ACES_BAG)],
+            cwd=ROOT,  # tests.test_pf_real's prefix, importable from the repository's root
             env=env,
             capture_output=True,
             text=True,

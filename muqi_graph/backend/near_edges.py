@@ -58,6 +58,15 @@ def planar_information(info: np.ndarray) -> np.ndarray:
     return 0.5 * (out + out.T)
 
 
+def _near_pairs(
+    n: int, poses: list[np.ndarray], cfg: LoopConfig, doubtful: set[int] | None
+) -> list[LoopCandidate]:
+    """:func:`near_candidates` of ``cfg.near_span``; none when it is below 2 or loops are off."""
+    if not cfg.enabled or cfg.near_span < 2:
+        return []
+    return near_candidates(n, poses, cfg.near_span, doubtful)
+
+
 def _planar(results: list[LoopResult]) -> list[LoopResult]:
     """Near pairs' registrations, the accepted ones' information made planar and scaled."""
     for r in results:
@@ -76,10 +85,8 @@ def detect_near_edges(
     """Every near pair's registration (``LoopResult``, as ``loops`` lists its candidates; the
     accepted ones with planar information times ``INFORMATION_SCALE``); none when
     ``cfg.near_span`` < 2 or loops are off."""
-    if not cfg.enabled or cfg.near_span < 2:
-        return []
-    cands = near_candidates(len(sweeps), poses, cfg.near_span, doubtful)
-    return _planar(register_pairs(sweeps, poses, cands, cfg, progress))
+    cands = _near_pairs(len(sweeps), poses, cfg, doubtful)
+    return _planar(register_pairs(sweeps, poses, cands, cfg, progress)) if cands else []
 
 
 def register_with_loops(
@@ -93,9 +100,7 @@ def register_with_loops(
     """The loop candidates' registrations (in their order, to be judged) and the near pairs', as
     :func:`detect_near_edges` gives them: registered in one pass in order of j, so that a sweep's
     submap is built once for its loops and its near pairs."""
-    near: list[LoopCandidate] = []
-    if cfg.enabled and cfg.near_span >= 2:
-        near = near_candidates(len(sweeps), poses, cfg.near_span, doubtful)
+    near = _near_pairs(len(sweeps), poses, cfg, doubtful)
     # a stable sort: the loop candidates (in order of j already) keep their order
     merged = sorted(list(loop_candidates) + near, key=lambda c: c.j)
     results = register_pairs(sweeps, poses, merged, cfg, progress)
