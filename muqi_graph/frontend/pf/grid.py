@@ -25,21 +25,15 @@ TILE = 1 << TILE_SHIFT
 TMASK = TILE - 1
 
 
-@njit(cache=True, inline="always")
-def tile_of(table, p, tx0, ty0, ix, iy):
-    """Tile id of cell (ix, iy) in particle p's table (first tile (tx0, ty0)); -1: none."""
-    jx = (ix >> TILE_SHIFT) - tx0
-    jy = (iy >> TILE_SHIFT) - ty0
-    if jx < 0 or jy < 0 or jy >= table.shape[1] or jx >= table.shape[2]:
-        return -1
-    return table[p, jy, jx]
-
-
 @njit(cache=True)
-def _writable(table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree):
+def _copy_on_write(table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree):
+    """Give particle p a tile of its own at (jy, jx): a fresh zero tile or a copy of the shared
+    one; returns its id.
+
+    Callers test ``tid < 0 or refcnt[tid] != 1`` themselves and call this only then: a call per
+    cell (LLVM does not inline a function that copies tiles) cost twice the whole update
+    (docs/speed.md)."""
     tid = table[p, jy, jx]
-    if tid >= 0 and refcnt[tid] == 1:
-        return tid
     k = nfree[0] - 1
     new = free_stack[k]
     nfree[0] = k
@@ -57,12 +51,6 @@ def _writable(table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree):
     refcnt[new] = 1
     table[p, jy, jx] = new
     return new
-
-
-@njit(cache=True)
-def _add_free(lo, tid, ly, lx, l_free, l_min):
-    v = lo[tid, ly, lx] + l_free
-    lo[tid, ly, lx] = v if v > l_min else l_min
 
 
 @njit(cache=True)
@@ -161,12 +149,15 @@ def integrate_scans(
                     jx = (x >> TILE_SHIFT) - tx0
                     jy = (y >> TILE_SHIFT) - ty0
                     if jx != last_jx or jy != last_jy:
-                        tid = _writable(
-                            table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree
-                        )
+                        tid = table[p, jy, jx]
+                        if tid < 0 or refcnt[tid] != 1:
+                            tid = _copy_on_write(
+                                table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree
+                            )
                         last_jx = jx
                         last_jy = jy
-                    _add_free(lo, tid, y & TMASK, x & TMASK, l_free, l_min)
+                    v = lo[tid, y & TMASK, x & TMASK] + l_free
+                    lo[tid, y & TMASK, x & TMASK] = v if v > l_min else l_min
                     e2 = 2 * err
                     if e2 >= dy:
                         err += dy
@@ -177,7 +168,11 @@ def integrate_scans(
             if hit[b]:
                 jx = (cx1 >> TILE_SHIFT) - tx0
                 jy = (cy1 >> TILE_SHIFT) - ty0
-                tid = _writable(table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree)
+                tid = table[p, jy, jx]
+                if tid < 0 or refcnt[tid] != 1:
+                    tid = _copy_on_write(
+                        table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree
+                    )
                 ly = cy1 & TMASK
                 lx = cx1 & TMASK
                 if w_occ is None:
