@@ -58,6 +58,33 @@ def _cell_lo(table, p, tx0, ty0, lo, t_c, jx_c, jy_c, cx, cy):
     return t, lo[t, cy & TMASK, cx & TMASK]
 
 
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def _window_best(lo, mx, my, t, lxc, lyc, ix, iy, ex, ey, dxu, dyu, k, best, window):
+    """min(best, k * squared distance (cells) from the end point (ex, ey) to the hit mean of each
+    occupied cell within ``window`` cells of cell (ix, iy) that has a free cell 1.5 cells before
+    it along the beam (dxu, dyu)); every cell lies in tile t, where (ix, iy) is (lxc, lyc).
+
+    Inlined into :func:`score_pose`, which passes the usual windows as constants: LLVM then unrolls
+    loops of known length (docs/speed.md)."""
+    for oy in range(-window, window + 1):
+        ly = lyc + oy
+        for ox in range(-window, window + 1):
+            lx = lxc + ox
+            if lo[t, ly, lx] <= 0.0:
+                continue
+            qx = ix + ox + mx[t, ly, lx]
+            qy = iy + oy + my[t, ly, lx]
+            d2 = ((ex - qx) * (ex - qx) + (ey - qy) * (ey - qy)) * k
+            if d2 >= best:
+                continue
+            fx = int(math.floor(qx - dxu)) - ix + lxc
+            fy = int(math.floor(qy - dyu)) - iy + lyc
+            if lo[t, fy, fx] >= 0.0:
+                continue
+            best = d2
+    return best
+
+
 @njit(cache=True, fastmath=True, error_model="numpy")
 def score_pose(
     p, x, y, th, bx, by, ux, uy, table, tx0, ty0, lo, mx, my, inv_res, window, k, cap, bound=-np.inf
@@ -104,22 +131,14 @@ def score_pose(
             and lyc < TILE - margin
         ):
             # fast path: the window and the free-space checks lie inside the centre tile
-            for oy in range(-window, window + 1):
-                ly = lyc + oy
-                for ox in range(-window, window + 1):
-                    lx = lxc + ox
-                    if lo[t_c, ly, lx] <= 0.0:
-                        continue
-                    qx = ix + ox + mx[t_c, ly, lx]
-                    qy = iy + oy + my[t_c, ly, lx]
-                    d2 = ((ex - qx) * (ex - qx) + (ey - qy) * (ey - qy)) * k
-                    if d2 >= best:
-                        continue
-                    fx = int(math.floor(qx - dxu)) - ix + lxc
-                    fy = int(math.floor(qy - dyu)) - iy + lyc
-                    if lo[t_c, fy, fx] >= 0.0:
-                        continue
-                    best = d2
+            if window == 1:
+                best = _window_best(lo, mx, my, t_c, lxc, lyc, ix, iy, ex, ey, dxu, dyu, k, best, 1)
+            elif window == 2:
+                best = _window_best(lo, mx, my, t_c, lxc, lyc, ix, iy, ex, ey, dxu, dyu, k, best, 2)
+            else:
+                best = _window_best(
+                    lo, mx, my, t_c, lxc, lyc, ix, iy, ex, ey, dxu, dyu, k, best, window
+                )
             total -= best
             if best < cap:
                 near += 1
