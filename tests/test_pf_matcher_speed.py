@@ -1,11 +1,13 @@
-"""The matcher's speed-ups keep its answers: the exact early exit of score_pose, the beam subset
-of the large hill-climbing steps; and the noise-weighted hits of the online map."""
+"""The matcher's speed-ups keep its answers: the exact early exit of score_pose, its constant
+windows against a plain reference, the beam subset of the large hill-climbing steps; and the
+noise-weighted hits of the online map."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pytest
 
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.matcher import hill_climb, score_pose
@@ -53,6 +55,53 @@ def test_score_pose_bound_is_exact():
     assert score_pose(0, 0.1, 0.2, 0.3, bx, by, ux, uy, *P, good - 1.0) == (good, near)
     early, _ = score_pose(0, 0.25, 0.2, 0.35, bx, by, ux, uy, *P, good)
     assert early < good and early >= bad
+
+
+def reference_score(m, x, y, th, bx, by, ux, uy, window, k, cap):
+    """score_pose written plainly (per beam, per window cell, the map read cell by cell)."""
+
+    def cell(cx, cy):
+        jx, jy = (cx >> 6) - m.tx0, (cy >> 6) - m.ty0
+        if not (0 <= jy < m.table.shape[1] and 0 <= jx < m.table.shape[2]):
+            return None
+        t = m.table[0, jy, jx]
+        return None if t < 0 else (t, cy & 63, cx & 63)
+
+    c, s = math.cos(th), math.sin(th)
+    total, near = 0.0, 0
+    for b in range(bx.size):
+        ex = (x + c * bx[b] - s * by[b]) * m.inv_res
+        ey = (y + s * bx[b] + c * by[b]) * m.inv_res
+        du = (1.5 * (c * ux[b] - s * uy[b]), 1.5 * (s * ux[b] + c * uy[b]))
+        ix, iy = math.floor(ex), math.floor(ey)
+        best = cap
+        for oy in range(-window, window + 1):
+            for ox in range(-window, window + 1):
+                here = cell(ix + ox, iy + oy)
+                if here is None or m.lo[here] <= 0.0:
+                    continue
+                qx, qy = ix + ox + float(m.mx[here]), iy + oy + float(m.my[here])
+                d2 = ((ex - qx) ** 2 + (ey - qy) ** 2) * k
+                free = cell(math.floor(qx - du[0]), math.floor(qy - du[1]))
+                if d2 < best and free is not None and m.lo[free] < 0.0:
+                    best = d2
+        total -= best
+        near += best < cap
+    return total, near
+
+
+def test_score_pose_windows_match_the_plain_reference():
+    # windows 1 and 2 take score_pose's constant-window branches, 3 the general one
+    m = room_map()
+    bx, by, ux, uy = (np.ascontiguousarray(v[::2]) for v in room_scan((0.1, 0.2, 0.3)))
+    for window in (1, 2, 3):
+        P = params(m, window)
+        k, cap = P[-2], P[-1]
+        for pose in [(0.1, 0.2, 0.3), (0.13, 0.17, 0.32), (-0.4, 0.9, 0.1)]:
+            got = score_pose(0, *pose, bx, by, ux, uy, *P)
+            want = reference_score(m, *pose, bx, by, ux, uy, window, k, cap)
+            assert got[1] == want[1]
+            assert got[0] == pytest.approx(want[0], rel=1e-9, abs=1e-9)
 
 
 def test_hill_climb_beam_subset_finds_the_pose():
