@@ -30,9 +30,9 @@ def _copy_on_write(table, p, jy, jx, lo, mx, my, cnt, refcnt, free_stack, nfree)
     """Give particle p a tile of its own at (jy, jx): a fresh zero tile or a copy of the shared
     one; returns its id.
 
-    Callers test ``tid < 0 or refcnt[tid] != 1`` themselves and call this only then: a call per
-    cell (LLVM does not inline a function that copies tiles) cost twice the whole update
-    (docs/speed.md)."""
+    Callers test ``tid < 0 or refcnt[tid] != 1`` themselves and call this only then: calling it
+    for every cell (LLVM does not inline a function that copies tiles) made the insertion take
+    twice as long (docs/speed.md)."""
     tid = table[p, jy, jx]
     k = nfree[0] - 1
     new = free_stack[k]
