@@ -1,4 +1,5 @@
-"""arctan2 and exp computed by the C library, the same to the bit on every x86-64 CPU.
+"""arctan2, exp and angle wrapping computed by the C library, the same to the bit on every x86-64
+CPU.
 
 numpy picks its SIMD kernels at run time: on a CPU with AVX-512 its float64 arctan2, exp, log,
 tan and power differ from the C library's (and from its own kernels elsewhere) in the last bit.
@@ -31,6 +32,13 @@ def _exp(x: float) -> float:
 def atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``np.arctan2(y, x)`` (rad; y and x broadcast, float64) by the C library's atan2."""
     return np.asarray(_atan2(np.asarray(y, np.float64), np.asarray(x, np.float64)))
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    """Angles a (rad, any shape) wrapped to [-pi, pi] as ``atan2(sin a, cos a)`` by the C
+    library (``geometry.wrap_angle``'s arithmetic differs from it in the last bit)."""
+    a = np.asarray(a, np.float64)
+    return atan2(np.sin(a), np.cos(a))
 
 
 def exp(x: np.ndarray) -> np.ndarray:

@@ -246,7 +246,7 @@ def read_laser_bag(
     odom_pose = np.asarray(od_poses).reshape(-1, 3)[order]
     t_scan = np.asarray(rows["t"], dtype=np.float64)
     at_scan = interpolate_planar(t_odom, odom_pose, t_scan)
-    at_scan[:, 2] = libm.atan2(np.sin(at_scan[:, 2]), np.cos(at_scan[:, 2]))
+    at_scan[:, 2] = libm.wrap(at_scan[:, 2])
     mount = np.zeros(3) if mount_found is None else mount_found
     if mount_found is not None:
         geometry = replace(
@@ -261,7 +261,7 @@ def read_laser_bag(
         [
             at_scan[:, 0] + c * mount[0] - s_ * mount[1],
             at_scan[:, 1] + s_ * mount[0] + c * mount[1],
-            libm.atan2(np.sin(yaw), np.cos(yaw)),
+            libm.wrap(yaw),
         ]
     )
     n = len(t_scan)

@@ -511,7 +511,7 @@ class OnlineSlam:
         w /= w.sum()
         p = self.pf.poses.copy()
         b = self.pf.best()
-        p[:, 2] = p[b, 2] + libm.atan2(np.sin(p[:, 2] - p[b, 2]), np.cos(p[:, 2] - p[b, 2]))
+        p[:, 2] = p[b, 2] + libm.wrap(p[:, 2] - p[b, 2])
         mu = (w[:, None] * p).sum(axis=0)
         d = p - mu
         return (w[:, None, None] * np.einsum("ni,nj->nij", d, d)).sum(axis=0)
