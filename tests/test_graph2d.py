@@ -240,3 +240,29 @@ def test_scan_chain_ignores_an_odometry_slip() -> None:
     err_off = step_rms(off.poses[near], run.truth[near])
     assert err_on < err_off + 0.005, (err_on, err_off)
     assert step_rms(on.poses, run.truth) < 1.1 * step_rms(off.poses, run.truth)
+
+
+def test_scan_chain_takes_the_steps_from_the_scans_where_the_odometry_lags() -> None:
+    """Where the odometry cannot referee the steps between scans (here every other reading is
+    the one before, as where several of a log's scans share one stamp) and each scan's match
+    carries its own 2 cm of noise, the chain's ICP of each scan onto its next ones
+    (``chain_scan_span``) gives the steps between nearby scans to millimetres; without it they
+    keep the matches' noise."""
+    run = make_run(seed=3)
+    for poses_of_scans in (run.scans.odom_pose, run.scans.laser_pose):
+        poses_of_scans[1::2] = poses_of_scans[0:-1:2]
+    g = Graph2D(Graph2DConfig(), run.scans, run.truth)
+    keys = [int(k) for k in g.keys]
+    rng = np.random.default_rng(0)
+    matched = run.truth + rng.uniform(-1, 1, run.truth.shape) * np.array([0.02, 0.02, 0.01])
+    matched[keys] = run.truth[keys]
+    info = np.diag([0.012**-2, 0.012**-2, 0.006**-2])
+    infos = {i: info for i in range(len(matched)) if i not in set(keys)}
+
+    def steps_error(span: int) -> float:
+        g.cfg = Graph2DConfig(chain_scan_span=span)
+        return step_rms(g.scan_chain(matched, infos), run.truth)
+
+    alone, tied = steps_error(0), steps_error(3)
+    assert alone > 0.01, alone
+    assert tied < 0.3 * alone, (tied, alone)

@@ -25,10 +25,11 @@ matching (:mod:`.scan_refine`, point-to-line ICP) after the graph: a local bundl
 keyframe held about its graph pose; :meth:`Graph2D.local_bundle`), then every other scan matched
 against the four keyframes around it from its keyframe's pose composed with the raw odometry since
 (kept where the match fails); finally, with ``scan_chain``, all scans in one solve: the raw
-odometry between consecutive scans (Cauchy kernel), each matched scan held at its match with its
-ICP information and each keyframe at its bundled pose (:meth:`Graph2D.scan_chain`), so that
-neighbouring scans do not carry separate match noise. Along a corridor no scan match fixes the
-axis; over a few metres the wheel odometry does (docs/decisions/slam2d-graph-backend.md).
+odometry between consecutive scans and each scan's ICP onto the next few (Cauchy kernel), each
+matched scan held at its match with its ICP information and each keyframe at its bundled pose
+(:meth:`Graph2D.scan_chain`), so that neighbouring scans do not carry separate match noise.
+Along a corridor no scan match fixes the axis; over a few metres the wheel odometry does
+(docs/decisions/slam2d-graph-backend.md).
 
 Poses are (x, y, theta) in m, m, rad, in the odometry frame of the log.
 """
@@ -655,7 +656,9 @@ class Graph2D:
         log's odometry may slip or lag), each matched scan held about its ICP pose with the
         match's information (``infos``, scan -> (3, 3) in its frame, times
         ``cfg.chain_match_gain``), each keyframe about its
-        bundle pose (``cfg.chain_keyframe_*``); scans whose match failed follow the odometry.
+        bundle pose (``cfg.chain_keyframe_*``), each scan tied to its next neighbours by their
+        own ICP (:meth:`scan_to_scan_edges`, robust); scans whose match failed follow the odometry
+        and their neighbours.
         Between scans a few tenths of a second apart the odometry is the better measure where a
         scan match is weak (ACES' corridors) and the kernel lets the matches win where it is not."""
         c, od = self.cfg, self.scans.odom_pose
@@ -669,11 +672,27 @@ class Graph2D:
         for k in range(len(poses) - 1):
             rel = relative(od[k], od[k + 1])
             edges.append(Edge(k, k + 1, rel, step_information(rel, *noise), robust=True))
+        edges += self.scan_to_scan_edges(poses)
         key_info = np.diag([c.chain_keyframe_xy**-2] * 2 + [c.chain_keyframe_angle**-2])
         held = {int(k): key_info for k in self.keys} | {
             k: c.chain_match_gain * info for k, info in infos.items()
         }
         return solve_held(poses, edges, held, "cauchy", c.chain_robust_k)
+
+    def scan_to_scan_edges(self, poses: Array) -> list[Edge]:
+        """Robust edges from each scan to the next ``cfg.chain_scan_span``: ICP of the later scan
+        onto the earlier one's lines, from their relative pose in ``poses`` (N, 3), its
+        information times ``cfg.chain_scan_gain``. Unlike a match onto the keyframes' map, a
+        scan's match onto its neighbours does not jump with the map, and unlike a log's odometry
+        it does not lag where several scans share one stamp."""
+        c, n, edges = self.cfg, len(poses), []
+        for k in range(n - 1 if c.chain_scan_span > 0 else 0):
+            lines = self._lines([k])
+            for h in range(k + 1, min(n, k + 1 + c.chain_scan_span)):
+                match = self._icp(lines, h, relative(poses[k], poses[h]))
+                if match is not None:
+                    edges.append(Edge(k, h, match[0], c.chain_scan_gain * match[1], robust=True))
+        return edges
 
     def per_scan(self) -> Array:
         """Every scan's pose: its keyframe's estimate composed with the initial motion since."""

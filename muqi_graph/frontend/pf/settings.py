@@ -146,6 +146,14 @@ class Graph2DConfig(BaseModel):
         description="the chain holds a matched scan with its ICP edge's information (inverse "
         "of icp_cov_scale x the Gauss-Newton covariance + the floors) times this",
     )
+    chain_scan_span: int = Field(
+        3,
+        ge=0,
+        description="the chain ties each scan by ICP to this many scans after it (robust; 0: none)",
+    )
+    chain_scan_gain: float = Field(
+        2.0, gt=0, description="... with that ICP edge's information times this"
+    )
     icp_max_range: float = Field(30.0, gt=0, description="ICP uses end points up to this, m")
     icp_min_inliers: float = Field(
         0.3, ge=0, le=1, description="an ICP match needs this share of its points on a line"
