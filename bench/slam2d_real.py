@@ -60,11 +60,12 @@ def _score(log, poses: np.ndarray, relations) -> dict:
 def run_one(
     name: str, seed: int, over: dict, backends: tuple[str, ...] = ("pf", "graph")
 ) -> list[dict]:
-    """Map one log with one seed: the particle filter, then (``"graph"`` in ``backends``) the graph
-    pass on its trajectory; a row per back end with its relation errors (None without relations),
+    """Map one log with one seed: the particle filter and its smoothed trajectory (``--backend
+    pf``), then (``"graph"`` in ``backends``) the graph pass on the filter's trajectory; a row per
+    back end with its relation errors (None without relations; the pf row also the filter's own),
     times and the filter's health."""
     from muqi_graph.frontend.pf.filter import ParticleFilter
-    from muqi_graph.frontend.pf.run import graph_pass, read_log
+    from muqi_graph.frontend.pf.run import graph_pass, read_log, smooth_pass
     from muqi_graph.frontend.pf.settings import PFConfig
 
     cfg = PFConfig(**{**over, "seed": seed})
@@ -77,13 +78,18 @@ def run_one(
     t0 = time.perf_counter()
     pf = ParticleFilter(cfg, log.scans).run()
     pf_wall, pf_cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    # --backend pf's trajectory: the filter's, smoothed; the graph pass starts from the filter's
+    smoothed = smooth_pass(log, pf, cfg)
+    sm_wall, sm_cpu = time.perf_counter() - t0, time.process_time() - cpu0
     common = {"log": name, "seed": seed, "duration_s": log.duration, "scans": len(log.scans)}
     pf_row = {
         **common,
         "backend": "pf",
-        **_score(log, pf.poses, relations),
-        "wall_s": pf_wall,
-        "cpu_s": pf_cpu,
+        **_score(log, smoothed.poses, relations),
+        "filter_only": _score(log, pf.poses, relations),
+        "filter_cpu_s": pf_cpu,
+        "wall_s": sm_wall,
+        "cpu_s": sm_cpu,
         "updates": len(pf.update_scans),
         "resamplings": pf.stats["resamplings"],
         "neff_min": pf.stats["neff_min"],
@@ -93,10 +99,10 @@ def run_one(
     }
     if "graph" not in backends:
         return [pf_row]
-    cpu0 = time.process_time()
-    t0 = time.perf_counter()
+    cpu1 = time.process_time()
+    t1 = time.perf_counter()
     graph = graph_pass(log, pf, cfg)
-    g_wall, g_cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    g_wall, g_cpu = time.perf_counter() - t1, time.process_time() - cpu1
     return [
         pf_row,
         {

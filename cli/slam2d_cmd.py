@@ -94,6 +94,7 @@ def slam2d(
             force=force,
             progress=lambda i, n: bars("slam2d", i, n),
             graph_progress=lambda i, n: bars("loops", i, n),
+            smooth_progress=lambda i, n: bars("smooth", i, n),
             backend=backend,
             scan_topic=scan_topic,
             odom_topic=odom_topic,
@@ -150,6 +151,12 @@ def slam2d(
             f"at {h.get('neff_min_at_s', 0):.0f} s, "
             f"largest step against odometry {h['largest_step_vs_odometry_m']:.2f} m at "
             f"{h['largest_step_at_s']:.0f} s"
+        )
+    sm = summary.get("smooth")
+    if sm:
+        click.echo(
+            f"smoothing         {sm['scan_edges']} scan-to-scan matches with the odometry, "
+            f"{sm['wall_s']:.1f} s"
         )
     g = summary.get("graph")
     if g:

@@ -266,3 +266,18 @@ def test_scan_chain_takes_the_steps_from_the_scans_where_the_odometry_lags() -> 
     alone, tied = steps_error(0), steps_error(3)
     assert alone > 0.01, alone
     assert tied < 0.3 * alone, (tied, alone)
+
+
+def test_smoothed_filter_trajectory_has_steps_closer_to_the_truth() -> None:
+    """The filter's per-scan poses carry grid-level jitter (here up to 2.5 cm and 0.01 rad about
+    the truth); smoothing them along the log (``Graph2D.smoothed``: the odometry, each scan's ICP
+    onto the next, each scan held about its pose) brings the steps between scans closer to the
+    truth without moving the trajectory as a whole."""
+    run = make_run(seed=3)
+    rng = np.random.default_rng(0)
+    start = run.truth + rng.uniform(-1, 1, run.truth.shape) * np.array([0.025, 0.025, 0.01])
+    out, n_edges = Graph2D(Graph2DConfig(), run.scans, start).smoothed(1, 0.03, 0.02)
+    assert n_edges > 0.9 * (len(start) - 1)
+    before, after = step_rms(start, run.truth), step_rms(out, run.truth)
+    assert after < 0.5 * before, (before, after)
+    assert position_rms(out, run.truth) < position_rms(start, run.truth)

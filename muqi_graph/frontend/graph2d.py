@@ -365,11 +365,9 @@ class Graph2D:
         self.estimate = self.init[self.keys].copy()
         self._fields: OrderedDict[int, LikelihoodField | None] = OrderedDict()
         self._icp_edges: list[Edge] = []
-        self._full: list[Array] = (
-            [scan_points(scans, k, cfg.icp_max_range) for k in range(len(self.init))]
-            if cfg.refine
-            else []
-        )
+        self._full: list[Array] = [
+            scan_points(scans, k, cfg.icp_max_range) for k in range(len(self.init))
+        ]
         self._normals: dict[int, tuple[Array, npt.NDArray[np.bool_]]] = {}
 
     def _lines(self, ids: list[int], poses: Array | None = None) -> LineMap:
@@ -661,6 +659,35 @@ class Graph2D:
         and their neighbours.
         Between scans a few tenths of a second apart the odometry is the better measure where a
         scan match is weak (ACES' corridors) and the kernel lets the matches win where it is not."""
+        c = self.cfg
+        edges = self.odometry_chain() + self.scan_to_scan_edges(poses, c.chain_scan_span)
+        key_info = np.diag([c.chain_keyframe_xy**-2] * 2 + [c.chain_keyframe_angle**-2])
+        held = {int(k): key_info for k in self.keys} | {
+            k: c.chain_match_gain * info for k, info in infos.items()
+        }
+        return solve_held(poses, edges, held, "cauchy", c.chain_robust_k)
+
+    def smoothed(
+        self,
+        span: int,
+        hold_xy: float,
+        hold_angle: float,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> tuple[Array, int]:
+        """The initial trajectory (N, 3) smoothed along the log, without loops or keyframes (the
+        particle filter's, for ``muqi slam2d --backend pf``): the chain's odometry and each scan's
+        ICP onto its next ``span`` scans (as in :meth:`scan_chain`), every scan held about its
+        initial pose (std ``hold_xy`` m, ``hold_angle`` rad); and how many ICP edges held."""
+        scan_edges = self.scan_to_scan_edges(self.init, span, progress)
+        info = np.diag([hold_xy**-2, hold_xy**-2, hold_angle**-2])
+        held = {k: info for k in range(len(self.init))}
+        edges = self.odometry_chain() + scan_edges
+        return solve_held(self.init, edges, held, "cauchy", self.cfg.chain_robust_k), len(
+            scan_edges
+        )
+
+    def odometry_chain(self) -> list[Edge]:
+        """Robust edges between consecutive scans from the raw odometry (``cfg.chain_odom_*``)."""
         c, od = self.cfg, self.scans.odom_pose
         noise = (
             c.chain_odom_xy,
@@ -669,29 +696,28 @@ class Graph2D:
             c.chain_odom_angle_per_rad,
         )
         edges = []
-        for k in range(len(poses) - 1):
+        for k in range(len(od) - 1):
             rel = relative(od[k], od[k + 1])
             edges.append(Edge(k, k + 1, rel, step_information(rel, *noise), robust=True))
-        edges += self.scan_to_scan_edges(poses)
-        key_info = np.diag([c.chain_keyframe_xy**-2] * 2 + [c.chain_keyframe_angle**-2])
-        held = {int(k): key_info for k in self.keys} | {
-            k: c.chain_match_gain * info for k, info in infos.items()
-        }
-        return solve_held(poses, edges, held, "cauchy", c.chain_robust_k)
+        return edges
 
-    def scan_to_scan_edges(self, poses: Array) -> list[Edge]:
-        """Robust edges from each scan to the next ``cfg.chain_scan_span``: ICP of the later scan
-        onto the earlier one's lines, from their relative pose in ``poses`` (N, 3), its
-        information times ``cfg.chain_scan_gain``. Unlike a match onto the keyframes' map, a
-        scan's match onto its neighbours does not jump with the map, and unlike a log's odometry
-        it does not lag where several scans share one stamp."""
+    def scan_to_scan_edges(
+        self, poses: Array, span: int, progress: Callable[[int, int], None] | None = None
+    ) -> list[Edge]:
+        """Robust edges from each scan to the next ``span``: ICP of the later scan onto the
+        earlier one's lines, from their relative pose in ``poses`` (N, 3), its information times
+        ``cfg.chain_scan_gain``. Unlike a match onto the keyframes' map, a scan's match onto its
+        neighbours does not jump with the map, and unlike a log's odometry it does not lag where
+        several scans share one stamp."""
         c, n, edges = self.cfg, len(poses), []
-        for k in range(n - 1 if c.chain_scan_span > 0 else 0):
+        for k in range(n - 1 if span > 0 else 0):
             lines = self._lines([k])
-            for h in range(k + 1, min(n, k + 1 + c.chain_scan_span)):
+            for h in range(k + 1, min(n, k + 1 + span)):
                 match = self._icp(lines, h, relative(poses[k], poses[h]))
                 if match is not None:
                     edges.append(Edge(k, h, match[0], c.chain_scan_gain * match[1], robust=True))
+            if progress is not None and (k % 100 == 99 or k == n - 2):
+                progress(k + 1, n - 1)
         return edges
 
     def per_scan(self) -> Array:

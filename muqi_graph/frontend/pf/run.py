@@ -210,6 +210,28 @@ def graph_pass(
     return PFResult(res.t, g.poses, res.update_scans, 0, maps, stats)
 
 
+def smooth_pass(
+    log: CarmenLog,
+    res: PFResult,
+    cfg: PFConfig,
+    progress: Callable[[int, int], None] | None = None,
+) -> PFResult:
+    """The filter's per-scan trajectory smoothed along the log (:meth:`Graph2D.smoothed`: the
+    odometry and each scan's ICP onto its next ``cfg.smooth_scan_span``, each scan held about the
+    filter's pose), the filter's map kept; unchanged with a span of 0."""
+    if cfg.smooth_scan_span == 0 or len(res.poses) < 2:
+        return res
+    t0 = time.perf_counter()
+    poses, n_edges = Graph2D(cfg.graph, log.scans, res.poses).smoothed(
+        cfg.smooth_scan_span, cfg.smooth_hold_xy, cfg.smooth_hold_angle, progress
+    )
+    stats = {
+        **res.stats,
+        "smooth": {"scan_edges": n_edges, "wall_s": time.perf_counter() - t0},
+    }
+    return PFResult(res.t, poses, res.update_scans, res.best, res.maps, stats)
+
+
 def read_log(
     log_path: str | Path, scan_topic: str = "/scan", odom_topic: str = "/odom"
 ) -> tuple[CarmenLog, dict]:
@@ -231,10 +253,12 @@ def run_slam2d(
     odom_topic: str = "/odom",
     backend: Literal["pf", "graph"] = "pf",
     graph_progress: Callable[[int, int], None] | None = None,
+    smooth_progress: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Run the particle filter on a CARMEN log or a bag's LaserScan topic (``scan_topic``, with
-    ``odom_topic``: an Odometry topic or ``/tf``), with ``backend="graph"`` the pose-graph pass
-    after it, and write the outputs; returns the summary.
+    ``odom_topic``: an Odometry topic or ``/tf``), then with ``backend="graph"`` the pose-graph
+    pass, else the smoothing of its trajectory (:func:`smooth_pass`), and write the outputs;
+    returns the summary.
 
     Raises:
         InputError: the log is missing, empty or holds no scan (a bag: :class:`BagError`).
@@ -252,6 +276,8 @@ def run_slam2d(
     res.stats["pf_wall_s"] = time.perf_counter() - t0
     if backend == "graph":
         res = graph_pass(log, res, cfg, graph_progress)
+    else:
+        res = smooth_pass(log, res, cfg, smooth_progress)
     wall = time.perf_counter() - t0
     res.stats["wall_s"] = wall
     res.stats["x_real_time"] = log.duration / wall if wall > 0 else math.inf

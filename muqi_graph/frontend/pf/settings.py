@@ -348,6 +348,17 @@ class PFConfig(BaseModel):
     )
 
     # -- outputs -------------------------------------------------------------------------------
+    smooth_scan_span: int = Field(
+        1,
+        ge=0,
+        description="--backend pf: the filter's per-scan trajectory smoothed by the graph's "
+        "chain (graph.chain_*: the odometry, each scan's ICP onto this many scans after it), "
+        "each scan held about the filter's pose (0: the filter's poses as they are)",
+    )
+    smooth_hold_xy: float = Field(
+        0.03, gt=0, description="... the hold about the filter's pose: std, m"
+    )
+    smooth_hold_angle: float = Field(0.02, gt=0, description="... and rad")
     map_margin: float = Field(
         1.0, ge=0, description="margin around the known area in the written map, m"
     )
