@@ -127,6 +127,39 @@ def test_slam2d_backend_graph_end_to_end(tmp_path) -> None:
     assert (again / "trajectory.tum").read_bytes() == (out / "trajectory.tum").read_bytes()
 
 
+def test_slam2d_backend_pf_smooths_the_filter_trajectory(tmp_path) -> None:
+    """``muqi slam2d LOG`` (``--backend pf``): the summary says how many scan-to-scan matches the
+    smoothing used; with ``pf.smooth_scan_span: 0`` the trajectory is the filter's own, and the
+    smoothed one differs from it by millimetres, not metres."""
+    import json
+
+    from click.testing import CliRunner
+
+    from cli.slam2d_cmd import slam2d
+    from muqi_graph.frontend.pf.synthetic import write_clf
+    from muqi_graph.io.trajectory import read_tum
+
+    run = make_run(seed=4)
+    write_clf(tmp_path / "block.clf", run.scans)
+    (tmp_path / "raw.yaml").write_text("pf: {smooth_scan_span: 0}\n")
+    base = [str(tmp_path / "block.clf"), "--particles", "4", "--quiet"]
+    r = CliRunner().invoke(slam2d, [*base, "-o", str(tmp_path / "smooth")])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "smooth" / "summary.json").read_text())
+    assert summary["smooth"]["scan_edges"] > 0.9 * (len(run.scans) - 1)
+    from cli.main import cli
+
+    r = CliRunner().invoke(
+        cli, ["--config", str(tmp_path / "raw.yaml"), "slam2d", *base, "-o", str(tmp_path / "raw")]
+    )
+    assert r.exit_code == 0, r.output
+    assert "smooth" not in json.loads((tmp_path / "raw" / "summary.json").read_text())
+    _, smooth, _ = read_tum(tmp_path / "smooth" / "trajectory.tum")
+    _, raw, _ = read_tum(tmp_path / "raw" / "trajectory.tum")
+    moved = np.hypot(*(smooth[:, :2] - raw[:, :2]).T)
+    assert 0 < moved.max() < 0.1, moved.max()
+
+
 def test_icp_recovers_a_scan_pair_to_millimetres() -> None:
     """Point-to-line ICP of one scan onto another 0.45 m back finds their true relative pose from
     a guess 6 cm and 1 degree off; its information is positive definite."""
