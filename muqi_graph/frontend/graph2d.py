@@ -682,9 +682,8 @@ class Graph2D:
         info = np.diag([hold_xy**-2, hold_xy**-2, hold_angle**-2])
         held = {k: info for k in range(len(self.init))}
         edges = self.odometry_chain() + scan_edges
-        return solve_held(self.init, edges, held, "cauchy", self.cfg.chain_robust_k), len(
-            scan_edges
-        )
+        poses = solve_held(self.init, edges, held, "cauchy", self.cfg.chain_robust_k)
+        return poses, len(scan_edges)
 
     def odometry_chain(self) -> list[Edge]:
         """Robust edges between consecutive scans from the raw odometry (``cfg.chain_odom_*``)."""
@@ -710,7 +709,9 @@ class Graph2D:
         neighbours does not jump with the map, and unlike a log's odometry it does not lag where
         several scans share one stamp."""
         c, n, edges = self.cfg, len(poses), []
-        for k in range(n - 1 if span > 0 else 0):
+        if span == 0:
+            return edges
+        for k in range(n - 1):
             lines = self._lines([k])
             for h in range(k + 1, min(n, k + 1 + span)):
                 match = self._icp(lines, h, relative(poses[k], poses[h]))
