@@ -57,6 +57,24 @@ def _score(log, poses: np.ndarray, relations) -> dict:
     }
 
 
+def warm_up() -> None:
+    """The filter's, the smoothing's and the graph's numba kernels compiled (or loaded from the
+    cache) on a synthetic loop before any run is timed: else the first run after a source change
+    carries the compilation in its CPU time."""
+    from muqi_graph.frontend.graph2d import Graph2D
+    from muqi_graph.frontend.pf.filter import ParticleFilter
+    from muqi_graph.frontend.pf.run import render_map
+    from muqi_graph.frontend.pf.settings import PFConfig
+    from muqi_graph.frontend.pf.synthetic import make_run
+
+    cfg = PFConfig(particles=4)
+    scans = make_run(seed=0).scans
+    poses = ParticleFilter(cfg, scans).run().poses
+    g = Graph2D(cfg.graph, scans, poses)
+    g.smoothed(cfg.smooth_scan_span, cfg.smooth_hold_xy, cfg.smooth_hold_angle)
+    render_map(scans, g.run().poses, cfg)
+
+
 def run_one(
     name: str, seed: int, over: dict, backends: tuple[str, ...] = ("pf", "graph")
 ) -> list[dict]:
@@ -148,6 +166,8 @@ def main() -> None:
     print(f"{'log':9} {'seed':>4} {'back end':8} {'trans m':>16} {'rot deg':>8} {'cpu s':>7}")
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        # one worker compiles; the others (--jobs > 1) load its cache when their first run starts
+        pool.submit(warm_up).result()
         futures = [pool.submit(run_one, name, seed, over, backends) for name, seed in tasks]
         for fut in futures:
             for r in fut.result():
