@@ -708,7 +708,8 @@ class Graph2D:
         ``cfg.chain_scan_gain``. Unlike a match onto the keyframes' map, a scan's match onto its
         neighbours does not jump with the map, and unlike a log's odometry it does not lag where
         several scans share one stamp."""
-        c, n, edges = self.cfg, len(poses), []
+        c, n = self.cfg, len(poses)
+        edges: list[Edge] = []
         if span == 0:
             return edges
         for k in range(n - 1):
