@@ -713,7 +713,9 @@ class Graph2D:
         if span == 0:
             return edges
         for k in range(n - 1):
-            lines = self._lines([k])
+            # each scan is a reference once: its normals are not kept (``_lines`` keeps the
+            # keyframes', which are reused; every scan's would grow with the log)
+            lines = LineMap.of([self._full[k]])
             for h in range(k + 1, min(n, k + 1 + span)):
                 match = self._icp(lines, h, relative(poses[k], poses[h]))
                 if match is not None:
