@@ -8,7 +8,11 @@ the pose to a few mm, with no grid. The reference's line directions come from th
 of each reference point's nearest neighbours.
 
 Why hand-written: the pinned libraries have no 2D point-to-line ICP with a Hessian out (Open3D's
-registration is 3D point-to-plane, not installed here); the nearest neighbours are scipy's cKDTree.
+registration is 3D point-to-plane, not installed here). It is compiled (numba): a scan's match
+against one or a few scans is a few hundred points, where numpy's and cKDTree's per-call overhead
+was most of the cost (docs/speed.md); the nearest neighbours, of the ICP and of the normals, come
+from a grid of ``GRID_CELL`` m cells over the reference points (exact: every cell within reach is
+searched).
 
 Poses are (x, y, theta) in m, m, rad; points (M, 2) in m.
 """
@@ -20,11 +24,112 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import cKDTree
-
-from muqi_graph import libm
+from numba import njit
 
 Array = npt.NDArray[np.float64]
+
+GRID_CELL = 0.1  # m: the nearest-neighbour grid's cell (the ICP's final gate)
+MAX_GATE = 0.3  # m: the widest ICP gate the grid's margin allows
+_REACH = int(math.ceil(MAX_GATE / GRID_CELL))  # cells: the widest search each way
+_MARGIN = 2 * _REACH  # cells round the points (LineMap.of, _nearest)
+
+
+def _grid(pts: Array) -> tuple[Array, int, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """The grid of ``GRID_CELL`` m cells over points (K, 2), ``_MARGIN`` cells round them:
+    (origin (2,), rows, start, order), column-major with ``rows`` cells a column, the points of
+    cell ``c`` being ``order[start[c]:start[c + 1]]``."""
+    if len(pts) == 0:
+        return np.zeros(2), 1, np.zeros(2, np.int64), np.zeros(0, np.int64)
+    origin = pts.min(axis=0) - _MARGIN * GRID_CELL
+    cells = np.floor((pts - origin) / GRID_CELL).astype(np.int64)
+    cols, rows = cells.max(axis=0) + _MARGIN + 1
+    keys = cells[:, 0] * rows + cells[:, 1]
+    start = np.zeros(cols * rows + 1, np.int64)
+    np.cumsum(np.bincount(keys, minlength=cols * rows), out=start[1:])
+    return origin.astype(np.float64), int(rows), start, np.argsort(keys, kind="stable")
+
+
+@njit(cache=True)
+def _normals_kernel(
+    pts: Array,
+    ox: float,
+    oy: float,
+    rows: int,
+    start: npt.NDArray[np.int64],
+    order: npt.NDArray[np.int64],
+    k: int,
+    max_spread: float,
+    max_gap: float,
+) -> tuple[Array, npt.NDArray[np.bool_]]:
+    """:func:`line_normals` on the points' grid: each point's ``k`` nearest (itself included) by
+    rings of cells until the k-th is nearer than the rings searched, or ``max_gap`` is reached."""
+    n = pts.shape[0]
+    cols = (len(start) - 1) // rows
+    normals = np.zeros((n, 2))
+    good = np.zeros(n, np.bool_)
+    bd = np.empty(k)
+    bi = np.empty(k, np.int64)
+    rings = int(math.ceil(max_gap / GRID_CELL))
+    for q in range(n):
+        qx, qy = pts[q, 0], pts[q, 1]
+        cx = int(math.floor((qx - ox) / GRID_CELL))
+        cy = int(math.floor((qy - oy) / GRID_CELL))
+        found = 0
+        for r in range(rings + 1):
+            for dx in range(-r, r + 1):
+                x = cx + dx
+                if x < 0 or x >= cols:
+                    continue
+                step = 1 if abs(dx) == r else 2 * r  # inside the ring only its two end cells
+                for dy in range(-r, r + 1, max(step, 1)):
+                    y = cy + dy
+                    if y < 0 or y >= rows:
+                        continue
+                    c = x * rows + y
+                    for j in range(start[c], start[c + 1]):
+                        i = order[j]
+                        ex, ey = pts[i, 0] - qx, pts[i, 1] - qy
+                        d2 = ex * ex + ey * ey
+                        if found == k and d2 >= bd[k - 1]:
+                            continue
+                        m = found if found < k else k - 1
+                        while m > 0 and bd[m - 1] > d2:  # insertion into the sorted best k
+                            bd[m] = bd[m - 1]
+                            bi[m] = bi[m - 1]
+                            m -= 1
+                        bd[m] = d2
+                        bi[m] = i
+                        if found < k:
+                            found += 1
+            # every point within r cells' distance lies in the rings searched
+            if found == k and bd[k - 1] <= (r * GRID_CELL) ** 2:
+                break
+        if found < k or math.sqrt(bd[k - 1]) >= max_gap:
+            continue
+        mx, my = 0.0, 0.0
+        for m in range(k):
+            mx += pts[bi[m], 0]
+            my += pts[bi[m], 1]
+        mx /= k
+        my /= k
+        sxx, syy, sxy = 0.0, 0.0, 0.0
+        for m in range(k):
+            ex, ey = pts[bi[m], 0] - mx, pts[bi[m], 1] - my
+            sxx += ex * ex
+            syy += ey * ey
+            sxy += ex * ey
+        sxx /= k
+        syy /= k
+        sxy /= k
+        # closed-form eigen-decomposition of the 2 x 2 covariance: the major axis' angle
+        phi = 0.5 * math.atan2(2 * sxy, sxx - syy)
+        tr, det = sxx + syy, sxx * syy - sxy * sxy
+        root = math.sqrt(max(0.25 * tr * tr - det, 0.0))
+        major, minor = 0.5 * tr + root, max(0.5 * tr - root, 0.0)
+        normals[q, 0] = -math.sin(phi)
+        normals[q, 1] = math.cos(phi)
+        good[q] = math.sqrt(minor) < max_spread * math.sqrt(major)
+    return normals, good
 
 
 def line_normals(
@@ -34,36 +139,29 @@ def line_normals(
     the normal is the minor axis of the point's ``neighbours`` nearest points in the same scan (in
     another scan's points of the same wall they would be a blob, not a line); a point is on a line
     when the minor axis' std is below ``max_spread`` times the major one's and its neighbours lie
-    within ``max_gap`` m."""
+    within ``max_gap`` m. A point not on a line has a zero normal."""
     k = min(neighbours, len(pts))
     if k < 3:
         return np.zeros((len(pts), 2)), np.zeros(len(pts), bool)
-    d, idx = cKDTree(pts).query(pts, k=k)
-    nb = pts[idx]
-    c = nb - nb.mean(axis=1, keepdims=True)
-    sxx = np.mean(c[..., 0] ** 2, axis=1)
-    syy = np.mean(c[..., 1] ** 2, axis=1)
-    sxy = np.mean(c[..., 0] * c[..., 1], axis=1)
-    # closed-form eigen-decomposition of the 2 x 2 covariance: the major axis' angle
-    phi = 0.5 * libm.atan2(2 * sxy, sxx - syy)
-    tr, det = sxx + syy, sxx * syy - sxy**2
-    root = np.sqrt(np.maximum(0.25 * tr**2 - det, 0.0))
-    major, minor = 0.5 * tr + root, np.maximum(0.5 * tr - root, 0.0)
-    normals = np.column_stack([-np.sin(phi), np.cos(phi)])
-    good = (np.sqrt(minor) < max_spread * np.sqrt(major)) & (d[:, -1] < max_gap)
-    return normals, good
+    pts = np.ascontiguousarray(pts, np.float64)
+    origin, rows, start, order = _grid(pts)
+    return _normals_kernel(pts, origin[0], origin[1], rows, start, order, k, max_spread, max_gap)
 
 
 @dataclass
 class LineMap:
-    """Reference points (K, 2), their unit normals (K, 2) and a tree over them, in one frame;
+    """Reference points (K, 2), their unit normals (K, 2) and a grid over them, in one frame;
     ``good`` (K,) marks the points whose scan neighbours lie on a line (corners and clutter have
-    none)."""
+    none). The grid has ``GRID_CELL`` m cells counted from ``origin`` (2,), m, column-major with
+    ``rows`` cells a column: the points of cell ``c`` are ``order[start[c]:start[c + 1]]``."""
 
     points: Array
     normals: Array
     good: npt.NDArray[np.bool_]
-    tree: cKDTree
+    origin: Array
+    rows: int
+    start: npt.NDArray[np.int64]
+    order: npt.NDArray[np.int64]
 
     @classmethod
     def of(
@@ -74,10 +172,19 @@ class LineMap:
         flags, already computed and in the map's frame)."""
         if parts is None:
             parts = [line_normals(p) for p in scans]
-        pts = np.concatenate(scans) if scans else np.zeros((0, 2))
+        pts = np.ascontiguousarray(np.concatenate(scans) if scans else np.zeros((0, 2)))
         normals = np.concatenate([n for n, _ in parts]) if parts else np.zeros((0, 2))
         good = np.concatenate([g for _, g in parts]) if parts else np.zeros(0, bool)
-        return cls(pts, normals, good, cKDTree(pts))
+        origin, rows, start, order = _grid(pts)
+        return cls(
+            pts,
+            np.ascontiguousarray(normals, np.float64),
+            np.ascontiguousarray(good, np.bool_),
+            origin,
+            rows,
+            start,
+            order,
+        )
 
 
 @dataclass
@@ -90,6 +197,116 @@ class Match:
     information: Array
     inliers: float
     rms: float
+
+
+@njit(cache=True)
+def _nearest(
+    qx: float,
+    qy: float,
+    pts: Array,
+    ox: float,
+    oy: float,
+    rows: int,
+    start: npt.NDArray[np.int64],
+    order: npt.NDArray[np.int64],
+    gate: float,
+) -> int:
+    """Index of the reference point nearest to (qx, qy) within ``gate`` m (<= ``MAX_GATE``), -1
+    when none: the cells within ``gate`` of the query's, each column of them one run of
+    ``order``."""
+    cx = int(math.floor((qx - ox) / GRID_CELL))
+    cy = int(math.floor((qy - oy) / GRID_CELL))
+    cols = (len(start) - 1) // rows
+    if cx < _REACH or cy < _REACH or cx >= cols - _REACH or cy >= rows - _REACH:
+        return -1  # the outer half of the grid's margin: no point within MAX_GATE
+    reach = int(math.ceil(gate / GRID_CELL))
+    best, best_d2 = -1, gate * gate
+    for dx in range(-reach, reach + 1):
+        col = (cx + dx) * rows
+        for j in range(start[col + cy - reach], start[col + cy + reach + 1]):
+            k = order[j]
+            ex, ey = pts[k, 0] - qx, pts[k, 1] - qy
+            d2 = ex * ex + ey * ey
+            # below the gate, not at it (cKDTree's distance_upper_bound); the lower index on a tie
+            if d2 < best_d2 or (d2 == best_d2 and best >= 0 and k < best):
+                best, best_d2 = k, d2
+    return best
+
+
+@njit(cache=True)
+def _icp_loop(
+    pts: Array,
+    normals: Array,
+    good: npt.NDArray[np.bool_],
+    ox: float,
+    oy: float,
+    rows: int,
+    start: npt.NDArray[np.int64],
+    order: npt.NDArray[np.int64],
+    query: Array,
+    guess: Array,
+    iterations: int,
+    gate: float,
+    final_gate: float,
+    huber: float,
+    sigma: float,
+    prior_xy: float,
+    prior_angle: float,
+) -> tuple[Array, Array, float, float, bool]:
+    """:func:`icp`'s iterations: (pose (3,), information (3, 3), inlier share, RMS, ok)."""
+    p_inv = np.array([prior_xy**-2, prior_xy**-2, prior_angle**-2])
+    pose = guess.copy()
+    info = np.zeros((3, 3))
+    inl, rms = 0.0, math.inf
+    m = query.shape[0]
+    s2 = sigma * sigma
+    for it in range(iterations):
+        g = gate + (final_gate - gate) * min(1.0, it / max(1, iterations // 2))
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        h = np.zeros((3, 3))
+        b = np.zeros(3)
+        n_ok, sq = 0, 0.0
+        for q in range(m):
+            px = c * query[q, 0] - s * query[q, 1]
+            py = s * query[q, 0] + c * query[q, 1]
+            wx, wy = px + pose[0], py + pose[1]
+            j = _nearest(wx, wy, pts, ox, oy, rows, start, order, g)
+            if j < 0 or not good[j]:
+                continue
+            nx, ny = normals[j, 0], normals[j, 1]
+            r = nx * (wx - pts[j, 0]) + ny * (wy - pts[j, 1])
+            # d(R p)/d theta = (-py, px) for the rotated point (px, py)
+            jac0, jac1, jac2 = nx, ny, -nx * py + ny * px
+            a = abs(r)
+            w = 1.0 if a <= huber else huber / max(a, 1e-12)
+            h[0, 0] += w * jac0 * jac0
+            h[0, 1] += w * jac0 * jac1
+            h[0, 2] += w * jac0 * jac2
+            h[1, 1] += w * jac1 * jac1
+            h[1, 2] += w * jac1 * jac2
+            h[2, 2] += w * jac2 * jac2
+            b[0] += w * jac0 * r
+            b[1] += w * jac1 * r
+            b[2] += w * jac2 * r
+            n_ok += 1
+            sq += r * r
+        if n_ok < 10:
+            return pose, np.zeros((3, 3)), 0.0, math.inf, False
+        h[1, 0], h[2, 0], h[2, 1] = h[0, 1], h[0, 2], h[1, 2]
+        h /= s2
+        b /= s2
+        a_mat = h.copy()
+        for d in range(3):
+            b[d] += p_inv[d] * (pose[d] - guess[d])
+            a_mat[d, d] += p_inv[d]
+        step = -np.linalg.solve(a_mat, b)
+        pose += step
+        info = h
+        inl = n_ok / m
+        rms = math.sqrt(sq / n_ok)
+        if it >= iterations // 2 and abs(step[0]) + abs(step[1]) < 1e-5 and abs(step[2]) < 1e-6:
+            break
+    return pose, info, inl, rms, True
 
 
 def icp(
@@ -110,40 +327,29 @@ def icp(
     guess (std ``prior``: m, rad) so that a direction the lines do not fix (a corridor's axis)
     stays at the guess. The information is the last step's J^T W J / ``sigma``^2, without the
     prior."""
-    g0 = np.asarray(guess, np.float64)
-    p_inv = np.diag([prior[0] ** -2, prior[0] ** -2, prior[1] ** -2])
-    pose = g0.copy()
-    info = np.zeros((3, 3))
-    inl, rms = 0.0, math.inf
-    m = len(query)
-    for it in range(iterations):
-        g = gate + (final_gate - gate) * min(1.0, it / max(1, iterations // 2))
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        px = c * query[:, 0] - s * query[:, 1]
-        py = s * query[:, 0] + c * query[:, 1]
-        w_pts = np.column_stack([px + pose[0], py + pose[1]])
-        d, j = lines.tree.query(w_pts, k=1, distance_upper_bound=g)
-        ok = np.isfinite(d)
-        j = np.where(ok, j, 0)
-        ok &= lines.good[j]
-        if ok.sum() < 10:
-            return Match(pose, np.zeros((3, 3)), 0.0, math.inf)
-        n = lines.normals[j[ok]]
-        r = np.sum(n * (w_pts[ok] - lines.points[j[ok]]), axis=1)
-        # d(R p)/d theta = (-py, px) for the rotated point (px, py)
-        jac = np.column_stack([n[:, 0], n[:, 1], -n[:, 0] * py[ok] + n[:, 1] * px[ok]])
-        a = np.abs(r)
-        w = np.where(a <= huber, 1.0, huber / np.maximum(a, 1e-12))
-        h = (jac * w[:, None]).T @ jac / sigma**2
-        b = (jac * w[:, None]).T @ r / sigma**2 + p_inv @ (pose - g0)
-        try:
-            step = -np.linalg.solve(h + p_inv, b)
-        except np.linalg.LinAlgError:
-            return Match(pose, np.zeros((3, 3)), 0.0, math.inf)
-        pose += step
-        info = h
-        inl = float(ok.sum()) / m
-        rms = float(np.sqrt(np.mean(r**2)))
-        if it >= iterations // 2 and abs(step[0]) + abs(step[1]) < 1e-5 and abs(step[2]) < 1e-6:
-            break
-    return Match(pose, info, inl, rms)
+    if max(gate, final_gate) > MAX_GATE:
+        raise ValueError(f"icp: gate {max(gate, final_gate)} m is wider than MAX_GATE {MAX_GATE} m")
+    if len(lines.points) == 0:
+        return Match(np.asarray(guess, np.float64).copy(), np.zeros((3, 3)), 0.0, math.inf)
+    pose, info, inl, rms, ok = _icp_loop(
+        lines.points,
+        lines.normals,
+        lines.good,
+        float(lines.origin[0]),
+        float(lines.origin[1]),
+        lines.rows,
+        lines.start,
+        lines.order,
+        np.ascontiguousarray(query, np.float64),
+        np.array(guess, np.float64),
+        iterations,
+        gate,
+        final_gate,
+        huber,
+        sigma,
+        prior[0],
+        prior[1],
+    )
+    if not ok:
+        return Match(pose, np.zeros((3, 3)), 0.0, math.inf)
+    return Match(pose, info, float(inl), float(rms))
