@@ -130,6 +130,24 @@ def test_disconnected_components_are_anchored() -> None:
     assert np.allclose(res.poses[6], [3.8, 3, 0], atol=1e-5)
 
 
+def test_pose_priors_weigh_against_the_edges_and_anchor_their_component() -> None:
+    """Two vertices 1 m apart by their edge, each held about a pose 1.2 m apart with the same
+    information: the optimum lies between them (1 + 0.2 / 3 m), the mean position stays where the
+    priors put it (no gauge prior pins vertex 0); a component without a prior is anchored."""
+    info = np.eye(3) * 100.0
+    poses = {0: np.zeros(3), 1: np.array([1.2, 0, 0]), 5: np.array([3.0, 3, 0]), 6: np.zeros(3)}
+    edges = [Edge(0, 1, np.array([1.0, 0, 0]), info), Edge(5, 6, np.array([0.8, 0, 0]), info)]
+    priors = {0: (np.zeros(3), info), 1: (np.array([1.2, 0, 0]), info)}
+    res = optimize_graph(PoseGraph("SE2", poses, edges, set()), pose_priors=priors)
+    assert res.converged
+    assert np.allclose(res.poses[1][0] - res.poses[0][0], 1.0 + 0.2 / 3, atol=1e-6)
+    assert np.allclose(0.5 * (res.poses[0][0] + res.poses[1][0]), 0.6, atol=1e-6)
+    assert np.allclose(res.poses[5], [3.0, 3, 0], atol=1e-5)
+    assert np.allclose(res.poses[6], [3.8, 3, 0], atol=1e-5)
+    with pytest.raises(ValueError, match="no pose"):
+        optimize_graph(PoseGraph("SE2", poses, edges, set()), pose_priors={9: priors[0]})
+
+
 def test_bad_arguments() -> None:
     graph = PoseGraph("SE2", {0: np.zeros(3)}, [], set())
     with pytest.raises(ValueError, match="robust_kernel"):

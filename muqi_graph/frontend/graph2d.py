@@ -325,15 +325,14 @@ def solve_held(
     robust_k: float = 1.0,
 ) -> Array:
     """Poses (N, 3) of vertices 0 .. N-1 after optimising ``edges`` from ``poses`` (N, 3), each
-    vertex k in ``held`` held about its start pose with that information (3, 3): a prior, as a
-    fixed copy N + k tied to it by the identity; ``kernel`` / ``robust_k`` on the robust edges."""
+    vertex k in ``held`` held about its start pose with that information (3, 3): a prior;
+    ``kernel`` / ``robust_k`` on the robust edges."""
     n = len(poses)
-    start = {k: poses[k].copy() for k in range(n)} | {n + k: poses[k].copy() for k in held}
-    priors = [Edge(n + k, k, np.zeros(3), info) for k, info in held.items()]
     res = optimize_graph(
-        PoseGraph("SE2", start, edges + priors, {n + k for k in held}),
+        PoseGraph("SE2", {k: poses[k].copy() for k in range(n)}, edges, set()),
         robust_kernel=kernel,
         robust_k=robust_k,
+        pose_priors={k: (poses[k].copy(), info) for k, info in held.items()},
     )
     return np.array([res.poses[k] for k in range(n)])
 

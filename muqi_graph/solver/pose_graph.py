@@ -134,9 +134,10 @@ def _check_graph(graph: PoseGraph, poses: dict[int, np.ndarray]) -> None:
             raise InputError(f"fixed vertex {vid} has no pose")
 
 
-def _anchors(graph: PoseGraph) -> list[int]:
+def _anchors(graph: PoseGraph, priors: set[int] | frozenset[int] = frozenset()) -> list[int]:
     """Vertices that get a gauge prior: the fixed ones, plus the lowest id of every connected
-    component that holds no fixed vertex (so disconnected pieces cannot drift)."""
+    component that holds no fixed vertex and none of ``priors`` (the vertices with a pose prior;
+    so disconnected pieces cannot drift)."""
     parent = {v: v for v in graph.poses}
 
     def root(v: int) -> int:
@@ -149,7 +150,7 @@ def _anchors(graph: PoseGraph) -> list[int]:
         a, b = root(e.i), root(e.j)
         if a != b:
             parent[max(a, b)] = min(a, b)
-    held = {root(v) for v in graph.fixed}
+    held = {root(v) for v in graph.fixed} | {root(v) for v in priors}
     lowest: dict[int, int] = {}
     for v in graph.poses:
         r = root(v)
@@ -186,6 +187,7 @@ def optimize_graph(
     position_prior_sigma: float = 0.01,
     attitude_priors: list[tuple[int, np.ndarray, float]] | None = None,
     gauge_tilt_free: bool = False,
+    pose_priors: dict[int, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> OptimizeResult:
     """Optimise ``graph`` with Levenberg-Marquardt, starting from ``graph.poses``.
 
@@ -216,6 +218,11 @@ def optimize_graph(
     yaw but leave the two tilt directions (body x, y rotations) to the attitude priors: a base
     that starts tilted on uneven ground, its planar odometry's first pose level, is not held
     level.
+
+    ``pose_priors`` (SE(2) only): vertex id -> (pose (3,), information (3, 3) in the pose's
+    frame), each a GTSAM ``PriorFactorPose2`` holding the vertex about that pose (not robust); the
+    gauge priors then go only to the fixed vertices and to the connected components without a
+    prior.
 
     Stops after ``max_iterations`` or when the relative error decrease drops below
     ``relative_error_tol`` (or the absolute one below GTSAM's default 1e-5).
@@ -255,7 +262,16 @@ def optimize_graph(
         # Pose3's tangent: rotation (x, y, z) first, then translation
         free = np.array([_GAUGE_TILT_SIGMA, _GAUGE_TILT_SIGMA] + [_GAUGE_SIGMA] * 4)
         gauge = gtsam.noiseModel.Diagonal.Sigmas(free)
-    for vid in sorted(graph.fixed) if position_priors else _anchors(graph):
+    if pose_priors and kind != "SE2":
+        raise ValueError("pose priors need an SE2 graph")
+    for vid, (pose, info) in (pose_priors or {}).items():
+        if vid not in graph.poses:
+            raise ValueError(f"pose prior on vertex {vid}, which has no pose")
+        noise = gtsam.noiseModel.Gaussian.Information(_gtsam_information(kind, info))
+        p2 = np.asarray(pose, dtype=float)
+        fg.add(gtsam.PriorFactorPose2(int(vid), gtsam.Pose2(*map(float, p2)), noise))
+    anchored = sorted(graph.fixed) if position_priors else _anchors(graph, set(pose_priors or {}))
+    for vid in anchored:
         held = _to_gtsam(kind, graph.poses[vid])
         if isinstance(held, gtsam.Pose2):
             fg.add(gtsam.PriorFactorPose2(int(vid), held, gauge))
