@@ -71,6 +71,8 @@ def test_loop_around_the_block_undoes_the_drift() -> None:
     assert len(res.loops) >= 3
     assert after < 0.3 * before, (before, after)
     assert res.poses.shape == run.truth.shape
+    # the search stops at the first round that finds no new loop, before the most it may run
+    assert 2 <= res.stats["rounds"] < Graph2DConfig().rounds
 
 
 def test_a_featureless_corridor_constrains_only_across_it() -> None:

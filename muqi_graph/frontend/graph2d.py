@@ -517,17 +517,22 @@ class Graph2D:
         return PoseGraph("SE2", poses, edges, {0})
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> GraphResult:
-        """Search, verify and optimise for ``cfg.rounds`` rounds; per-scan poses."""
+        """Search, verify and optimise, round after round until one finds no new loop (at most
+        ``cfg.rounds``: each round's solve moves the estimate, and candidates it brought within
+        reach are verified by the next); per-scan poses."""
         cfg = self.cfg
         loops: list[LoopClosure] = []
         done: set[tuple[int, int]] = set()
         n_candidates = 0
         iterations = 0
+        rounds = 0
         if cfg.refine and cfg.icp_span > 0:
             self._icp_edges = self.keyframe_edges()
-        for _ in range(cfg.rounds):
+        for r in range(cfg.rounds):
             pairs = self.candidates(done)
             n_candidates += len(pairs)
+            rounds += 1
+            before = len(loops)
             for n, (i, j) in enumerate(pairs):
                 done.add((i, j))
                 lc = self.verify(i, j)
@@ -535,13 +540,13 @@ class Graph2D:
                     loops.append(lc)
                 if progress is not None:
                     progress(n + 1, len(pairs))
-            if not loops and not self._icp_edges:
-                break
+            if (not loops and not self._icp_edges) or (r > 0 and len(loops) == before):
+                break  # nothing to solve, or the same graph as the last round's
             res = optimize_graph(self._graph(loops), robust_kernel="cauchy", robust_k=cfg.robust_k)
             iterations += res.iterations
             self.estimate = np.array([res.poses[f] for f in range(len(self.keys))])
         poses, refined = self.refined_scans() if cfg.refine else (self.per_scan(), 0)
-        stats = {"iterations": iterations, "icp_edges": len(self._icp_edges)}
+        stats = {"iterations": iterations, "icp_edges": len(self._icp_edges), "rounds": rounds}
         if cfg.refine:
             stats["refined_scans"] = refined
         return GraphResult(poses, self.keys, loops, n_candidates, stats)

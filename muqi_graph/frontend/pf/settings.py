@@ -82,7 +82,11 @@ class Graph2DConfig(BaseModel):
         0.01, gt=0, description="added to a loop's std from its peak, rad"
     )
     robust_k: float = Field(1.0, gt=0, description="Cauchy kernel width on the loops, sigmas")
-    rounds: int = Field(2, ge=1, description="search-and-optimise rounds")
+    rounds: int = Field(
+        4,
+        ge=1,
+        description="search-and-optimise rounds at most; they stop after one that found no loop",
+    )
     # -- sub-cell refinement (point-to-line ICP, muqi_graph.frontend.scan_refine) ---------------
     refine: bool = Field(
         True,
