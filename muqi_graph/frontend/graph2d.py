@@ -525,13 +525,11 @@ class Graph2D:
         done: set[tuple[int, int]] = set()
         n_candidates = 0
         iterations = 0
-        rounds = 0
         if cfg.refine and cfg.icp_span > 0:
             self._icp_edges = self.keyframe_edges()
-        for r in range(cfg.rounds):
+        for rounds in range(1, cfg.rounds + 1):
             pairs = self.candidates(done)
             n_candidates += len(pairs)
-            rounds += 1
             before = len(loops)
             for n, (i, j) in enumerate(pairs):
                 done.add((i, j))
@@ -540,7 +538,7 @@ class Graph2D:
                     loops.append(lc)
                 if progress is not None:
                     progress(n + 1, len(pairs))
-            if (not loops and not self._icp_edges) or (r > 0 and len(loops) == before):
+            if (not loops and not self._icp_edges) or (rounds > 1 and len(loops) == before):
                 break  # nothing to solve, or the same graph as the last round's
             res = optimize_graph(self._graph(loops), robust_kernel="cauchy", robust_k=cfg.robust_k)
             iterations += res.iterations
@@ -718,8 +716,8 @@ class Graph2D:
             return edges
         for k in range(n - 1):
             # each scan is a reference once: its normals are not kept (``_lines`` keeps the
-            # keyframes', which are reused; every scan's would grow with the log)
-            lines = LineMap.of([self._full[k]])
+            # keyframes', which are reused here; every scan's would grow with the log)
+            lines = LineMap.of([self._full[k]], [self._normals[k]] if k in self._normals else None)
             for h in range(k + 1, min(n, k + 1 + span)):
                 match = self._icp(lines, h, relative(poses[k], poses[h]))
                 if match is not None:

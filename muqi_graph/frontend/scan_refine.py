@@ -34,7 +34,10 @@ _REACH = int(math.ceil(MAX_GATE / GRID_CELL))  # cells: the widest search each w
 _MARGIN = 2 * _REACH  # cells round the points (LineMap.of, _nearest)
 
 
-def _grid(pts: Array) -> tuple[Array, int, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+Grid = tuple[Array, int, npt.NDArray[np.int64], npt.NDArray[np.int64]]  # origin, rows, start, order
+
+
+def _grid(pts: Array) -> Grid:
     """The grid of ``GRID_CELL`` m cells over points (K, 2), ``_MARGIN`` cells round them:
     (origin (2,), rows, start, order), column-major with ``rows`` cells a column, the points of
     cell ``c`` being ``order[start[c]:start[c + 1]]``."""
@@ -133,18 +136,23 @@ def _normals_kernel(
 
 
 def line_normals(
-    pts: Array, neighbours: int = 5, max_spread: float = 0.3, max_gap: float = 1.0
+    pts: Array,
+    neighbours: int = 5,
+    max_spread: float = 0.3,
+    max_gap: float = 1.0,
+    grid: Grid | None = None,
 ) -> tuple[Array, npt.NDArray[np.bool_]]:
     """Unit normals (K, 2) of one scan's end points (K, 2) and which of them lie on a line (K,):
     the normal is the minor axis of the point's ``neighbours`` nearest points in the same scan (in
     another scan's points of the same wall they would be a blob, not a line); a point is on a line
     when the minor axis' std is below ``max_spread`` times the major one's and its neighbours lie
-    within ``max_gap`` m. A point not on a line has a zero normal."""
+    within ``max_gap`` m. A point not on a line has a zero normal. ``grid``: ``_grid(pts)``,
+    when the caller has it already."""
     k = min(neighbours, len(pts))
     if k < 3:
         return np.zeros((len(pts), 2)), np.zeros(len(pts), bool)
     pts = np.ascontiguousarray(pts, np.float64)
-    origin, rows, start, order = _grid(pts)
+    origin, rows, start, order = _grid(pts) if grid is None else grid
     return _normals_kernel(pts, origin[0], origin[1], rows, start, order, k, max_spread, max_gap)
 
 
@@ -170,12 +178,18 @@ class LineMap:
         """The map of reference scans' end points (each (K_i, 2), all in the map's frame), each
         scan's normals from its own points (:func:`line_normals`; ``parts``: those normals and
         flags, already computed and in the map's frame)."""
+        pts = np.ascontiguousarray(np.concatenate(scans) if scans else np.zeros((0, 2)), np.float64)
+        grid = _grid(pts)
         if parts is None:
-            parts = [line_normals(p) for p in scans]
-        pts = np.ascontiguousarray(np.concatenate(scans) if scans else np.zeros((0, 2)))
+            # a one-scan map's grid is its scan's: its normals' neighbours come from it
+            parts = (
+                [line_normals(pts, grid=grid)]
+                if len(scans) == 1
+                else list(map(line_normals, scans))
+            )
         normals = np.concatenate([n for n, _ in parts]) if parts else np.zeros((0, 2))
         good = np.concatenate([g for _, g in parts]) if parts else np.zeros(0, bool)
-        origin, rows, start, order = _grid(pts)
+        origin, rows, start, order = grid
         return cls(
             pts,
             np.ascontiguousarray(normals, np.float64),

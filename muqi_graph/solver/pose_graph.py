@@ -19,7 +19,7 @@ Vertex ids are used directly as GTSAM keys.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import gtsam
 import numpy as np
@@ -268,8 +268,7 @@ def optimize_graph(
         if vid not in graph.poses:
             raise ValueError(f"pose prior on vertex {vid}, which has no pose")
         noise = gtsam.noiseModel.Gaussian.Information(_gtsam_information(kind, info))
-        p2 = np.asarray(pose, dtype=float)
-        fg.add(gtsam.PriorFactorPose2(int(vid), gtsam.Pose2(*map(float, p2)), noise))
+        fg.add(gtsam.PriorFactorPose2(int(vid), cast(gtsam.Pose2, _to_gtsam(kind, pose)), noise))
     anchored = sorted(graph.fixed) if position_priors else _anchors(graph, set(pose_priors or {}))
     for vid in anchored:
         held = _to_gtsam(kind, graph.poses[vid])
