@@ -83,7 +83,7 @@ def run_one(
     back end with its relation errors (None without relations; the pf row also the filter's own),
     times and the filter's health."""
     from muqi_graph.frontend.pf.filter import ParticleFilter
-    from muqi_graph.frontend.pf.run import graph_pass, read_log, smooth_pass
+    from muqi_graph.frontend.pf.run import graph_pass, pf_backend_pass, read_log
     from muqi_graph.frontend.pf.settings import PFConfig
 
     cfg = PFConfig(**{**over, "seed": seed})
@@ -96,8 +96,9 @@ def run_one(
     t0 = time.perf_counter()
     pf = ParticleFilter(cfg, log.scans).run()
     pf_wall, pf_cpu = time.perf_counter() - t0, time.process_time() - cpu0
-    # --backend pf's trajectory: the filter's, smoothed; the graph pass starts from the filter's
-    smoothed = smooth_pass(log, pf, cfg)
+    # --backend pf's trajectory: the filter's, checked for loops and smoothed; the graph pass
+    # starts from the filter's
+    smoothed = pf_backend_pass(log, pf, cfg)
     sm_wall, sm_cpu = time.perf_counter() - t0, time.process_time() - cpu0
     common = {"log": name, "seed": seed, "duration_s": log.duration, "scans": len(log.scans)}
     pf_row = {
@@ -114,6 +115,7 @@ def run_one(
         "matched_fraction_mean": pf.stats["matched_fraction_mean"],
         "update_ms_median": pf.stats["update_ms_median"],
         "update_ms_p95": pf.stats["update_ms_p95"],
+        "loop_check": smoothed.stats.get("loop_check"),
     }
     if "graph" not in backends:
         return [pf_row]
@@ -163,7 +165,10 @@ def main() -> None:
     if not backends or any(b not in ("pf", "graph") for b in backends):
         raise SystemExit(f"slam2d_real: --backends: {args.backends!r}: pf and/or graph")
     tasks = [(name, seed) for name in logs for seed in seeds]
-    print(f"{'log':9} {'seed':>4} {'back end':8} {'trans m':>16} {'rot deg':>8} {'cpu s':>7}")
+    print(
+        f"{'log':9} {'seed':>4} {'back end':8} {'trans m':>16} {'rot deg':>8} {'cpu s':>7} "
+        "loops move it (m)"
+    )
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         # one worker compiles; the others (--jobs > 1) load its cache when their first run starts
@@ -177,8 +182,16 @@ def main() -> None:
                     if r["trans_mean_m"] is not None
                     else f"{'(relations held back)':>25}"
                 )
+                check = r.get("loop_check") or r  # pf: the loop check; graph: its own loops
+                moved = check.get("largest_correction_m")
+                verdict = (
+                    ""
+                    if moved is None
+                    else f" {moved:6.2f}" + (" likely broken" if check["likely_broken"] else "")
+                )
                 print(
-                    f"{r['log']:9} {r['seed']:>4} {r['backend']:8} {score} {r['cpu_s']:7.1f}",
+                    f"{r['log']:9} {r['seed']:>4} {r['backend']:8} {score} {r['cpu_s']:7.1f}"
+                    + verdict,
                     flush=True,
                 )
     spread: dict[str, dict] = {}

@@ -11,10 +11,6 @@ from typing import Literal
 
 import click
 
-# a graph correction this large (after a rigid fit) means the filter's own map is likely
-# inconsistent there (ACES seed 2's doubled corridor: 4.55 m before the fit)
-BROKEN_CORRECTION_M = 1.0
-
 
 @click.command("slam2d")
 @click.argument("log", type=click.Path(path_type=Path))
@@ -152,6 +148,21 @@ def slam2d(
             f"largest step against odometry {h['largest_step_vs_odometry_m']:.2f} m at "
             f"{h['largest_step_at_s']:.0f} s"
         )
+    lc = summary.get("loop_check")
+    if lc:
+        click.echo(
+            f"loop check        {lc['loops']} loops accepted of {lc['candidates']} candidates "
+            "from the filter's trajectory; solved, they move it by "
+            f"{lc['largest_correction_m']:.2f} m at most, {lc['wall_s']:.1f} s"
+        )
+        if lc["likely_broken"]:
+            click.echo(
+                "warning: loops the filter did not close would move its trajectory by "
+                f"{lc['largest_correction_m']:.2f} m after a rigid fit "
+                f"({lc['largest_correction_at_s']:.0f} s into the log): its map is likely "
+                "inconsistent there (--backend graph closes them)",
+                err=True,
+            )
     sm = summary.get("smooth")
     if sm:
         click.echo(
@@ -165,7 +176,7 @@ def slam2d(
             f"{g['loop_candidates']} candidates, largest correction {g['largest_correction_m']:.2f}"
             f" m, {g['wall_s']:.1f} s"
         )
-        if g["largest_correction_m"] > BROKEN_CORRECTION_M:
+        if g["likely_broken"]:
             click.echo(
                 "warning: the loops moved the filter's trajectory by "
                 f"{g['largest_correction_m']:.2f} m after a rigid fit "

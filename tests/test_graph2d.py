@@ -75,6 +75,25 @@ def test_loop_around_the_block_undoes_the_drift() -> None:
     assert 2 <= res.stats["rounds"] < Graph2DConfig().rounds
 
 
+def test_loop_check_tells_a_trajectory_that_did_not_close_its_loop() -> None:
+    """The check solves a sample of the loops a trajectory implies without changing it: the true
+    trajectory barely moves; one that drifted 1 m (RMS) round the block moves past the bar."""
+    run = make_run(seed=2)
+    cfg = Graph2DConfig()
+    true = Graph2D(cfg, run.scans, run.truth).loop_check(cfg.check_pairs)
+    g = Graph2D(cfg, run.scans, drifted(run.truth, 0.002))
+    start = g.estimate.copy()
+    off = g.loop_check(cfg.check_pairs)
+    assert true.loops >= 3 and off.loops >= 3
+    assert true.largest_correction_m < 0.05, true
+    assert off.largest_correction_m > cfg.broken_correction_m, off
+    assert 0 <= off.at_scan < len(run.scans)
+    np.testing.assert_array_equal(g.estimate, start)
+    # a sample of the candidates, evenly along the log
+    few = Graph2D(cfg, run.scans, run.truth).loop_check(4)
+    assert few.candidates == 4
+
+
 def test_a_featureless_corridor_constrains_only_across_it() -> None:
     """Down a 200 m corridor and back: a revisit matches anywhere along the axis, so its loop holds
     the robot across the corridor and its heading only; a true trajectory stays true."""
@@ -149,6 +168,8 @@ def test_slam2d_backend_pf_smooths_the_filter_trajectory(tmp_path) -> None:
     assert r.exit_code == 0, r.output
     summary = json.loads((tmp_path / "smooth" / "summary.json").read_text())
     assert summary["smooth"]["scan_edges"] > 0.9 * (len(run.scans) - 1)
+    check = summary["loop_check"]
+    assert check["loops"] >= 1 and not check["likely_broken"], check
     from cli.main import cli
 
     r = CliRunner().invoke(
@@ -156,6 +177,15 @@ def test_slam2d_backend_pf_smooths_the_filter_trajectory(tmp_path) -> None:
     )
     assert r.exit_code == 0, r.output
     assert "smooth" not in json.loads((tmp_path / "raw" / "summary.json").read_text())
+    # a bar no run passes: the summary says the map is likely broken and the command warns
+    (tmp_path / "strict.yaml").write_text("pf: {graph: {broken_correction_m: 0.000001}}\n")
+    r = CliRunner().invoke(
+        cli,
+        ["--config", str(tmp_path / "strict.yaml"), "slam2d", *base, "-o", str(tmp_path / "b")],
+    )
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "b" / "summary.json").read_text())["loop_check"]["likely_broken"]
+    assert "warning: loops the filter did not close" in r.output
     _, smooth, _ = read_tum(tmp_path / "smooth" / "trajectory.tum")
     _, raw, _ = read_tum(tmp_path / "raw" / "trajectory.tum")
     moved = np.hypot(*(smooth[:, :2] - raw[:, :2]).T)

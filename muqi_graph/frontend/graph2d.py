@@ -53,6 +53,7 @@ from muqi_graph.frontend.scan_refine import LineMap, icp, line_normals
 from muqi_graph.geometry import compose_planar as compose
 from muqi_graph.geometry import relative_planar as relative
 from muqi_graph.geometry import transform_planar as transform_points
+from muqi_graph.geometry import umeyama_rigid
 from muqi_graph.io.carmen import LaserScans
 from muqi_graph.io.g2o import Edge, PoseGraph
 from muqi_graph.solver.pose_graph import optimize_graph
@@ -296,6 +297,18 @@ class LoopClosure:
 
 
 @dataclass
+class LoopCheck:
+    """A sample of the loops that a trajectory's own poses imply, verified and solved without
+    changing it: ``candidates`` verified, ``loops`` accepted, and how far they would move its
+    keyframes (m, after the best rigid fit) at most, at scan ``at_scan`` (-1: no loop)."""
+
+    candidates: int
+    loops: int
+    largest_correction_m: float
+    at_scan: int
+
+
+@dataclass
 class GraphResult:
     """Per-scan poses (N, 3) after the graph, the keyframes and the loops."""
 
@@ -335,6 +348,18 @@ def solve_held(
         pose_priors={k: (poses[k].copy(), info) for k, info in held.items()},
     )
     return np.array([res.poses[k] for k in range(n)])
+
+
+def largest_correction(before: Array, after: Array) -> tuple[float, int]:
+    """How far ``after`` (N, 3) moved the positions of ``before`` (N, 3) at most, m, after the
+    best rigid fit of one onto the other (a turn of the whole map about its start is no
+    correction of its shape), and at which pose."""
+    a = np.column_stack([before[:, :2], np.zeros(len(before))])
+    b = np.column_stack([after[:, :2], np.zeros(len(after))])
+    R, t = umeyama_rigid(a, b)
+    moved = np.hypot(*((a @ R.T + t)[:, :2] - b[:, :2]).T)
+    k = int(np.argmax(moved))
+    return float(moved[k]), k
 
 
 def select_keyframes(poses: Array, distance: float, angle: float) -> npt.NDArray[np.int64]:
@@ -498,6 +523,23 @@ class Graph2D:
         rot = np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])
         information = np.linalg.inv(rot @ cov @ rot.T)
         return LoopClosure(i, j, best, score, information)
+
+    def loop_check(self, max_pairs: int) -> LoopCheck:
+        """The first round's loop candidates from the initial trajectory, at most ``max_pairs`` of
+        them evenly along the log, verified and optimised on the keyframes alone; the estimate is
+        left as it was. A trajectory whose map is consistent barely moves; one that came back to
+        a place beside where it had mapped it moves by that offset."""
+        pairs = self.candidates(set())
+        if len(pairs) > max_pairs:
+            pairs = [pairs[int(k)] for k in np.linspace(0, len(pairs) - 1, max_pairs).round()]
+        loops = [lc for lc in (self.verify(i, j) for i, j in pairs) if lc is not None]
+        self._fields.clear()  # the check's reference fields are not needed after it
+        if not loops:
+            return LoopCheck(len(pairs), 0, 0.0, -1)
+        res = optimize_graph(self._graph(loops), robust_kernel="cauchy", robust_k=self.cfg.robust_k)
+        after = np.array([res.poses[f] for f in range(len(self.keys))])
+        moved, f = largest_correction(self.estimate, after)
+        return LoopCheck(len(pairs), len(loops), moved, int(self.keys[f]))
 
     def _graph(self, loops: list[LoopClosure]) -> PoseGraph:
         cfg = self.cfg

@@ -27,11 +27,10 @@ import numpy.typing as npt
 
 from muqi_graph import libm
 from muqi_graph.errors import OutputError
-from muqi_graph.frontend.graph2d import Graph2D
+from muqi_graph.frontend.graph2d import Graph2D, largest_correction
 from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult, scan_beams
 from muqi_graph.frontend.pf.grid import TileMaps
 from muqi_graph.frontend.pf.settings import PFConfig
-from muqi_graph.geometry import umeyama_rigid
 from muqi_graph.io.atomic import atomic_path
 from muqi_graph.io.bag import is_bag
 from muqi_graph.io.carmen import CarmenLog, LaserScans, read_carmen
@@ -172,9 +171,16 @@ def render_map(scans: LaserScans, poses: np.ndarray, cfg: PFConfig) -> TileMaps:
     return maps
 
 
-def _xyz(poses: np.ndarray) -> np.ndarray:
-    """Planar poses (N, 3) as points (N, 3) at z = 0."""
-    return np.column_stack([poses[:, :2], np.zeros(len(poses))])
+def _correction(log: CarmenLog, moved: float, at_scan: int, cfg: PFConfig) -> dict:
+    """How far loops moved (or would move) the filter's trajectory at most (m, after a rigid fit),
+    when (s from the first scan; None: no loop) and whether its map is therefore likely broken."""
+    return {
+        "largest_correction_m": moved,
+        "largest_correction_at_s": (
+            float(log.scans.t[at_scan] - log.scans.t[0]) if at_scan >= 0 else None
+        ),
+        "likely_broken": moved > cfg.graph.broken_correction_m,
+    }
 
 
 def graph_pass(
@@ -188,21 +194,14 @@ def graph_pass(
     t0 = time.perf_counter()
     g = Graph2D(cfg.graph, log.scans, res.poses).run(progress)
     maps = render_map(log.scans, g.poses, cfg)
-    # how far the loops moved the filter's trajectory, after the best rigid fit of one onto the
-    # other: a turn of the whole map about its start is no correction of its shape
-    R, t = umeyama_rigid(_xyz(res.poses), _xyz(g.poses))
-    fitted = _xyz(res.poses) @ R.T + t
-    corrections = np.hypot(*(g.poses[:, :2] - fitted[:, :2]).T)
+    moved, at = largest_correction(res.poses, g.poses)
     stats = {
         **res.stats,
         "graph": {
             "keyframes": len(g.keyframes),
             "loop_candidates": g.candidates,
             "loops": len(g.loops),
-            "largest_correction_m": float(corrections.max(initial=0.0)),
-            "largest_correction_at_s": float(
-                log.scans.t[int(np.argmax(corrections))] - log.scans.t[0]
-            ),
+            **_correction(log, moved, at, cfg),
             "wall_s": time.perf_counter() - t0,
             **g.stats,
         },
@@ -210,19 +209,43 @@ def graph_pass(
     return PFResult(res.t, g.poses, res.update_scans, 0, maps, stats)
 
 
+def check_pass(
+    log: CarmenLog, res: PFResult, cfg: PFConfig, graph: Graph2D | None = None
+) -> PFResult:
+    """The filter's result with ``stats["loop_check"]``: :meth:`Graph2D.loop_check` of its
+    trajectory (``cfg.graph.check_pairs`` candidates; on ``graph`` where given, a Graph2D of
+    ``res.poses``); unchanged with 0 pairs."""
+    if cfg.graph.check_pairs == 0 or len(res.poses) < 2:
+        return res
+    t0 = time.perf_counter()
+    c = (graph or Graph2D(cfg.graph, log.scans, res.poses)).loop_check(cfg.graph.check_pairs)
+    stats = {
+        **res.stats,
+        "loop_check": {
+            "candidates": c.candidates,
+            "loops": c.loops,
+            **_correction(log, c.largest_correction_m, c.at_scan, cfg),
+            "wall_s": time.perf_counter() - t0,
+        },
+    }
+    return PFResult(res.t, res.poses, res.update_scans, res.best, res.maps, stats)
+
+
 def smooth_pass(
     log: CarmenLog,
     res: PFResult,
     cfg: PFConfig,
     progress: Callable[[int, int], None] | None = None,
+    graph: Graph2D | None = None,
 ) -> PFResult:
     """The filter's per-scan trajectory smoothed along the log (:meth:`Graph2D.smoothed`: the
     odometry and each scan's ICP onto its next ``cfg.smooth_scan_span``, each scan held about the
-    filter's pose), the filter's map kept; unchanged with a span of 0."""
+    filter's pose; on ``graph`` where given, a Graph2D of ``res.poses``), the filter's map kept;
+    unchanged with a span of 0."""
     if cfg.smooth_scan_span == 0 or len(res.poses) < 2:
         return res
     t0 = time.perf_counter()
-    poses, n_edges = Graph2D(cfg.graph, log.scans, res.poses).smoothed(
+    poses, n_edges = (graph or Graph2D(cfg.graph, log.scans, res.poses)).smoothed(
         cfg.smooth_scan_span, cfg.smooth_hold_xy, cfg.smooth_hold_angle, progress
     )
     stats = {
@@ -230,6 +253,18 @@ def smooth_pass(
         "smooth": {"scan_edges": n_edges, "wall_s": time.perf_counter() - t0},
     }
     return PFResult(res.t, poses, res.update_scans, res.best, res.maps, stats)
+
+
+def pf_backend_pass(
+    log: CarmenLog,
+    res: PFResult,
+    cfg: PFConfig,
+    progress: Callable[[int, int], None] | None = None,
+) -> PFResult:
+    """``--backend pf`` after the filter: the loop check of its trajectory (:func:`check_pass`),
+    then the smoothing (:func:`smooth_pass`, ``progress``), on one Graph2D of its poses."""
+    graph = Graph2D(cfg.graph, log.scans, res.poses)
+    return smooth_pass(log, check_pass(log, res, cfg, graph), cfg, progress, graph)
 
 
 def read_log(
@@ -277,7 +312,7 @@ def run_slam2d(
     if backend == "graph":
         res = graph_pass(log, res, cfg, graph_progress)
     else:
-        res = smooth_pass(log, res, cfg, smooth_progress)
+        res = pf_backend_pass(log, res, cfg, smooth_progress)
     wall = time.perf_counter() - t0
     res.stats["wall_s"] = wall
     res.stats["x_real_time"] = log.duration / wall if wall > 0 else math.inf

@@ -87,6 +87,18 @@ class Graph2DConfig(BaseModel):
         ge=1,
         description="search-and-optimise rounds at most; they stop after one that found no loop",
     )
+    check_pairs: int = Field(
+        40,
+        ge=0,
+        description="--backend pf: this many of the loop candidates that the filter's trajectory "
+        "implies, evenly along the log, are verified and solved to check its map (0: no check)",
+    )
+    broken_correction_m: float = Field(
+        1.0,
+        gt=0,
+        description="loops that would move the filter's trajectory this far (after a rigid fit) "
+        "mean that its map is likely inconsistent there (the summary says so)",
+    )
     # -- sub-cell refinement (point-to-line ICP, muqi_graph.frontend.scan_refine) ---------------
     refine: bool = Field(
         True,
