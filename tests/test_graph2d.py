@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from muqi_graph.frontend.graph2d import Graph2D, largest_correction
+from muqi_graph.frontend.graph2d import Graph2D
 from muqi_graph.frontend.pf.settings import Graph2DConfig
 from muqi_graph.frontend.pf.synthetic import make_run, raycast
 from muqi_graph.geometry import compose_planar as compose
@@ -79,8 +79,7 @@ def test_loop_check_tells_a_trajectory_that_did_not_close_its_loop() -> None:
     """The check solves a sample of the loops a trajectory implies without changing it: the true
     trajectory barely moves; one that drifted 1 m (RMS) round the block moves past the bar."""
     run = make_run(seed=2)
-    # the block's loop is 33 m round: a correction counts over 2 m of path here, not 10
-    cfg = Graph2DConfig(correction_path_m=2.0)
+    cfg = Graph2DConfig()
     true = Graph2D(cfg, run.scans, run.truth).loop_check(cfg.check_pairs)
     g = Graph2D(cfg, run.scans, drifted(run.truth, 0.002))
     start = g.estimate.copy()
@@ -93,22 +92,6 @@ def test_loop_check_tells_a_trajectory_that_did_not_close_its_loop() -> None:
     # a sample of the candidates, evenly along the log
     few = Graph2D(cfg, run.scans, run.truth).loop_check(4)
     assert few.candidates == 4
-
-
-def test_a_correction_counts_as_far_as_it_holds_along_the_path() -> None:
-    """A stretch of the path moved sideways is a correction of the map; a few poses at one place
-    moved as far (a turn on the spot bent) are not, once the window is longer than the place."""
-    x = np.arange(0.0, 20.0, 0.1)
-    before = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
-    spot = before.copy()
-    spot[100:105, 1] += 2.0
-    stretch = before.copy()
-    stretch[100:, 1] += np.minimum(x[100:] - 10.0, 1.0) * 1.5  # 1.5 m aside within a metre
-    assert largest_correction(before, spot, 0.01)[0] > 1.8
-    bend, _ = largest_correction(before, spot, 2.0)
-    assert bend < 0.1  # what is left: the rigid fit shares out 5 poses of 200
-    moved, _ = largest_correction(before, stretch, 2.0)  # the fit moves both halves
-    assert moved > 0.4 and moved > 5 * bend, (moved, bend)
 
 
 def test_a_featureless_corridor_constrains_only_across_it() -> None:

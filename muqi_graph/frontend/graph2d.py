@@ -300,8 +300,7 @@ class LoopClosure:
 class LoopCheck:
     """A sample of the loops that a trajectory's own poses imply, verified and solved without
     changing it: ``candidates`` verified, ``loops`` accepted, and how far they would move its
-    keyframes at most (m, after the best rigid fit, held over ``correction_path_m`` of path), at
-    scan ``at_scan`` (-1: no loop)."""
+    keyframes (m, after the best rigid fit) at most, at scan ``at_scan`` (-1: no loop)."""
 
     candidates: int
     loops: int
@@ -351,22 +350,16 @@ def solve_held(
     return np.array([res.poses[k] for k in range(n)])
 
 
-def largest_correction(before: Array, after: Array, window: float) -> tuple[float, int]:
-    """How far ``after`` (N, 3) moved the positions of ``before`` (N, 3), m, after the best rigid
-    fit of one onto the other (a turn of the whole map about its start is no correction of its
-    shape): the largest distance held over ``window`` m of ``before``'s path around a pose (a
-    stretch of the map moved, not one place where the trajectory bends), and at which pose."""
+def largest_correction(before: Array, after: Array) -> tuple[float, int]:
+    """How far ``after`` (N, 3) moved the positions of ``before`` (N, 3) at most, m, after the
+    best rigid fit of one onto the other (a turn of the whole map about its start is no
+    correction of its shape), and at which pose."""
     a = np.column_stack([before[:, :2], np.zeros(len(before))])
     b = np.column_stack([after[:, :2], np.zeros(len(after))])
     R, t = umeyama_rigid(a, b)
     moved = np.hypot(*((a @ R.T + t)[:, :2] - b[:, :2]).T)
-    steps = np.hypot(*np.diff(before[:, :2], axis=0).T)
-    path = np.concatenate([[0.0], np.cumsum(steps)])
-    lo = np.searchsorted(path, path - 0.5 * window, side="left")
-    hi = np.searchsorted(path, path + 0.5 * window, side="right")
-    held = np.array([moved[i:j].min() for i, j in zip(lo, hi, strict=True)])
-    k = int(np.argmax(held))
-    return float(held[k]), k
+    k = int(np.argmax(moved))
+    return float(moved[k]), k
 
 
 def select_keyframes(poses: Array, distance: float, angle: float) -> npt.NDArray[np.int64]:
@@ -545,7 +538,7 @@ class Graph2D:
             return LoopCheck(len(pairs), 0, 0.0, -1)
         res = optimize_graph(self._graph(loops), robust_kernel="cauchy", robust_k=self.cfg.robust_k)
         after = np.array([res.poses[f] for f in range(len(self.keys))])
-        moved, f = largest_correction(self.estimate, after, self.cfg.correction_path_m)
+        moved, f = largest_correction(self.estimate, after)
         return LoopCheck(len(pairs), len(loops), moved, int(self.keys[f]))
 
     def _graph(self, loops: list[LoopClosure]) -> PoseGraph:

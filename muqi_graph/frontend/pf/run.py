@@ -194,7 +194,7 @@ def graph_pass(
     t0 = time.perf_counter()
     g = Graph2D(cfg.graph, log.scans, res.poses).run(progress)
     maps = render_map(log.scans, g.poses, cfg)
-    moved, at = largest_correction(res.poses, g.poses, cfg.graph.correction_path_m)
+    moved, at = largest_correction(res.poses, g.poses)
     stats = {
         **res.stats,
         "graph": {

@@ -99,12 +99,6 @@ class Graph2DConfig(BaseModel):
         description="loops that would move the filter's trajectory this far (after a rigid fit) "
         "mean that its map is likely inconsistent there (the summary says so)",
     )
-    correction_path_m: float = Field(
-        10.0,
-        gt=0,
-        description="a correction of the filter's trajectory counts as far as it holds over this "
-        "much of its path (a stretch of the map moved, not one place where the path bends), m",
-    )
     # -- sub-cell refinement (point-to-line ICP, muqi_graph.frontend.scan_refine) ---------------
     refine: bool = Field(
         True,
