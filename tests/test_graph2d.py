@@ -186,6 +186,14 @@ def test_slam2d_backend_pf_smooths_the_filter_trajectory(tmp_path) -> None:
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "b" / "summary.json").read_text())["loop_check"]["likely_broken"]
     assert "warning: loops the filter did not close" in r.output
+    # and map.png marks the place and time in red; the run that is not broken has no red
+    from PIL import Image
+
+    def red(folder: str) -> int:
+        px = np.asarray(Image.open(tmp_path / folder / "map.png")).astype(int)
+        return int(np.sum((px[..., 0] > 150) & (px[..., 1] < 80) & (px[..., 2] < 80)))
+
+    assert red("b") > 20 and red("smooth") == 0
     _, smooth, _ = read_tum(tmp_path / "smooth" / "trajectory.tum")
     _, raw, _ = read_tum(tmp_path / "raw" / "trajectory.tum")
     moved = np.hypot(*(smooth[:, :2] - raw[:, :2]).T)

@@ -94,7 +94,20 @@ def test_deterministic_and_cli_outputs(tmp_path, synth):
     assert summ["scans"] == n and summ["skipped_lines"]["skipped"] == 0 and summ["particles"] == 4
     yaml_txt = (outs[0] / "map.yaml").read_text()
     assert "image: map.pgm" in yaml_txt and "resolution: 0.05" in yaml_txt
-    assert (outs[0] / "map.png").stat().st_size > 0
+    # map.png: the map (as map.pgm) with the health strips under it, one value per update
+    from PIL import Image
+
+    series = summ["health"]["series"]
+    assert len(series["t_s"]) == len(series["neff"]) == summ["updates"] - 1
+    assert len(series["matched_fraction"]) == len(series["beams_on_walls"]) == len(series["t_s"])
+    assert len(series["step_t_s"]) == len(series["step_vs_odometry_m"]) == summ["updates"] - 1
+    assert (
+        all(0 <= v <= 1 for v in series["beams_on_walls"]) and max(series["beams_on_walls"]) > 0.5
+    )
+    assert all(0 < v <= 4 for v in series["neff"])
+    pgm_h = int((outs[0] / "map.pgm").read_bytes().split(b"\n")[2].split()[1])
+    png = np.asarray(Image.open(outs[0] / "map.png"))
+    assert png.shape[0] > pgm_h and png.shape[2] == 3
     # without --force the existing outputs are kept
     r = runner.invoke(slam2d, [str(log), "-o", str(outs[0]), "--quiet"])
     assert isinstance(r.exception, OutputError)

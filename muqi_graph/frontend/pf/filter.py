@@ -31,13 +31,13 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol, cast
+from typing import Any, Protocol, cast
 
 import numpy as np
 
 from muqi_graph import libm
 from muqi_graph.frontend.pf.grid import TileMaps
-from muqi_graph.frontend.pf.matcher import match_one, propose
+from muqi_graph.frontend.pf.matcher import match_one, propose, score_pose
 from muqi_graph.frontend.pf.settings import PFConfig
 from muqi_graph.geometry import compose_planar as compose
 from muqi_graph.geometry import relative_planar as relative
@@ -156,6 +156,8 @@ class ParticleFilter:
         self.update_seconds: list[float] = []
         self.neff: list[float] = []
         self.matched_fraction: list[float] = []
+        self.beams_on_walls: list[float] = []  # per update: the favoured particle's match
+        self.health_scans: list[int] = []  # per update: the scan of neff, matched_fraction, ...
         self.between: dict[int, np.ndarray] = {}  # scan -> pose relative to the last update's pose
         off = scans.laser_offset(0)
         self.lox, self.loy, self.lot = float(off[0]), float(off[1]), float(off[2])
@@ -361,6 +363,30 @@ class ParticleFilter:
         neff = 1.0 / float(np.sum(w * w))
         self.neff.append(neff)
         self.matched_fraction.append(float(matched.mean()))
+        # the share of beams near a wall at the match of the particle this update favoured
+        b = int(np.argmax(self.logw))
+        _, near = score_pose(
+            b,
+            match[b, 0],
+            match[b, 1],
+            match[b, 2],
+            bx,
+            by,
+            ux,
+            uy,
+            m.table,
+            m.tx0,
+            m.ty0,
+            m.lo,
+            m.mx,
+            m.my,
+            m.inv_res,
+            c.window,
+            k,
+            cap,
+        )
+        self.beams_on_walls.append(near / max(beams["n_fine"], 1))
+        self.health_scans.append(i)
         if neff < c.resample_threshold * self.P:
             idx = low_variance_resample(w, u0)
             self.maps.resample(idx)
@@ -549,7 +575,10 @@ class ParticleFilter:
     def _health(self, upd: np.ndarray, up_poses: np.ndarray) -> dict:
         """The filter's own health over the run: the share of updates whose particles mostly had
         no good match, where N_eff was lowest, and the largest step of the reported path against
-        the odometry's between two updates (m, s from the first scan)."""
+        the odometry's between two updates (m, s from the first scan); ``series``, per update
+        (s from the first scan): N_eff, the share of particles whose match held, the share of the
+        favoured particle's beams near a wall, and the reported path's step against the
+        odometry's since the update before (m)."""
         t0 = float(self.scans.t[0])
         poor = [f < 0.5 for f in self.matched_fraction]
         out: dict = {"poor_match_share": float(np.mean(poor)) if poor else 0.0}
@@ -576,6 +605,18 @@ class ParticleFilter:
                 "largest_step_vs_odometry_m": steps[k],
                 "largest_step_at_s": float(self.scans.t[upd[k + 1]]) - t0,
             }
+
+        def when(scans: Any) -> list[float]:
+            return [round(float(self.scans.t[j]) - t0, 3) for j in scans]
+
+        out["series"] = {
+            "t_s": when(self.health_scans),
+            "neff": [round(v, 2) for v in self.neff],
+            "matched_fraction": [round(v, 4) for v in self.matched_fraction],
+            "beams_on_walls": [round(v, 4) for v in self.beams_on_walls],
+            "step_t_s": when(upd[1:]),
+            "step_vs_odometry_m": [round(v, 4) for v in steps],
+        }
         return out
 
     def _bridge(self, poses: np.ndarray, upd: np.ndarray, up_out: np.ndarray) -> None:

@@ -4,7 +4,8 @@ Outputs in the folder ``out``:
 
 - ``trajectory.tum``: a pose for every scan of the log, at its ipc timestamp (z = 0);
 - ``map.pgm`` + ``map.yaml`` (ROS map_server format: 0 occupied, 254 free, 205 unknown; origin is
-  the lower-left corner) and ``map.png`` (the same image);
+  the lower-left corner) and ``map.png``, the same map with the filter's health over time under it
+  (:mod:`.map_sheet`) and, where the run is likely broken, a red mark at the place and time;
 - ``summary.json``: counts of scans, skipped lines (with line numbers), updates, resamplings,
   timing, memory, and the resolved configuration.
 
@@ -30,6 +31,7 @@ from muqi_graph.errors import OutputError
 from muqi_graph.frontend.graph2d import Graph2D, largest_correction
 from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult, scan_beams
 from muqi_graph.frontend.pf.grid import TileMaps
+from muqi_graph.frontend.pf.map_sheet import map_sheet
 from muqi_graph.frontend.pf.settings import PFConfig
 from muqi_graph.io.atomic import atomic_path
 from muqi_graph.io.bag import is_bag
@@ -97,6 +99,22 @@ def check_out_dir(out: Path, force: bool) -> None:
             raise OutputError(f"{out / present[0]}: exists (use --force to overwrite)")
 
 
+def _broken_mark(
+    log: CarmenLog, res: PFResult, cfg: PFConfig, ox: float, oy: float, rows: int
+) -> tuple[tuple[float, float] | None, float | None]:
+    """Where (map image column, row) and when (s from the first scan) the loop check or the graph
+    says the map is likely broken, or (None, None); ``ox``, ``oy``: the image's lower-left corner
+    (m), ``rows`` its height."""
+    for key in ("loop_check", "graph"):
+        e = res.stats.get(key) or {}
+        at = e.get("largest_correction_at_s")
+        if e.get("likely_broken") and at is not None:
+            i = min(int(np.searchsorted(log.scans.t - log.scans.t[0], at)), len(res.poses) - 1)
+            x, y = res.poses[i, :2]
+            return ((x - ox) / cfg.cell, rows - 1 - (y - oy) / cfg.cell), float(at)
+    return None, None
+
+
 def write_outputs(
     out: Path, log: CarmenLog, res: PFResult, cfg: PFConfig, extra: dict | None = None
 ) -> dict:
@@ -121,8 +139,12 @@ def write_outputs(
             )
         from PIL import Image
 
+        mark_px, mark_t = _broken_mark(log, res, cfg, ox, oy, img.shape[0])
+        sheet = map_sheet(
+            img, res.stats.get("health", {}).get("series"), log.duration, mark_px, mark_t
+        )
         with atomic_path(out / "map.png") as tmp:
-            Image.fromarray(img).save(tmp, format="PNG")
+            Image.fromarray(sheet).save(tmp, format="PNG")
         summary = {
             "log": str(log.path),
             "scans": len(log.scans),
