@@ -12,7 +12,8 @@ only, written with ``_pf`` added to the name), each scored with the
 benchmark's relations (Kuemmerle et al. 2009: translational mean +- std, m; rotational, deg;
 CSAIL's relations are held back, so it has times only). Prints one row per log, seed and back
 end, then per log and back end the spread over the seeds (median, worst) and the published figure
-(gmapping for the filter, Cartographer for the graph); writes ``bench/results/slam2d_real.json``.
+(gmapping for the filter, Cartographer for the graph); writes ``bench/results/slam2d_real.json``
+and the runs' ``map.png`` (seed 0, and every run that says it is likely broken) beside it.
 Each run has one numba thread (``--threads``); CPU times (the graph's include the filter's) are
 per process, so ``--jobs 2`` keeps them comparable on two cores.
 """
@@ -75,6 +76,25 @@ def warm_up() -> None:
     render_map(scans, g.run().poses, cfg)
 
 
+def _map_png(name: str, seed: int, backend: str, log, res, cfg, over: dict) -> str | None:
+    """``map.png`` of one run (the map with the filter's health under it) into the results as
+    ``slam2d_real_LOG_BACKEND_sSEED.png``, for seed 0 and for every run that says it is likely
+    broken (not for ``--pf`` variants); its file name, else None."""
+    from PIL import Image
+
+    from bench.common import RESULTS
+    from muqi_graph.frontend.pf.run import map_png
+    from muqi_graph.io.atomic import atomic_path
+
+    check = res.stats.get("loop_check" if backend == "pf" else "graph") or {}
+    if over or (seed != 0 and not check.get("likely_broken")):
+        return None
+    path = RESULTS / f"slam2d_real_{name}_{backend}_s{seed}.png"
+    with atomic_path(path) as tmp:
+        Image.fromarray(map_png(log, res, cfg)).save(tmp, format="PNG")
+    return path.name
+
+
 def run_one(
     name: str, seed: int, over: dict, backends: tuple[str, ...] = ("pf", "graph")
 ) -> list[dict]:
@@ -116,6 +136,7 @@ def run_one(
         "update_ms_median": pf.stats["update_ms_median"],
         "update_ms_p95": pf.stats["update_ms_p95"],
         "loop_check": smoothed.stats.get("loop_check"),
+        "map_png": _map_png(name, seed, "pf", log, smoothed, cfg, over),
     }
     if "graph" not in backends:
         return [pf_row]
@@ -133,6 +154,7 @@ def run_one(
             "wall_s": pf_wall + g_wall,
             "cpu_s": pf_cpu + g_cpu,
             **{k: v for k, v in graph.stats["graph"].items() if k != "wall_s"},
+            "map_png": _map_png(name, seed, "graph", log, graph, cfg, over),
         },
     ]
 

@@ -115,6 +115,20 @@ def _broken_mark(
     return None, None
 
 
+def map_png(
+    log: CarmenLog,
+    res: PFResult,
+    cfg: PFConfig,
+    image: tuple[np.ndarray, float, float] | None = None,
+) -> np.ndarray:
+    """The image of ``map.png`` (RGB uint8): the map (``image``, as :func:`map_image` gives it,
+    else computed) with the health strips and the likely-broken mark (:func:`map_sheet`)."""
+    img, ox, oy = image if image is not None else map_image(res, cfg)
+    mark_px, mark_t = _broken_mark(log, res, cfg, ox, oy, img.shape[0])
+    series = res.stats.get("health", {}).get("series")
+    return map_sheet(img, series, log.duration, mark_px, mark_t)
+
+
 def write_outputs(
     out: Path, log: CarmenLog, res: PFResult, cfg: PFConfig, extra: dict | None = None
 ) -> dict:
@@ -139,12 +153,8 @@ def write_outputs(
             )
         from PIL import Image
 
-        mark_px, mark_t = _broken_mark(log, res, cfg, ox, oy, img.shape[0])
-        sheet = map_sheet(
-            img, res.stats.get("health", {}).get("series"), log.duration, mark_px, mark_t
-        )
         with atomic_path(out / "map.png") as tmp:
-            Image.fromarray(sheet).save(tmp, format="PNG")
+            Image.fromarray(map_png(log, res, cfg, (img, ox, oy))).save(tmp, format="PNG")
         summary = {
             "log": str(log.path),
             "scans": len(log.scans),
