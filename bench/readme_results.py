@@ -342,11 +342,25 @@ def slam2d_real(f: dict) -> Rows:
             if "median_trans_mean_m" in entry
             else "relations held back"
         )
+        mine = [r for r in f.get("rows", []) if r["log"] == log and r["backend"] == backend]
+        checks = [r.get("loop_check") or r for r in mine]  # pf: its loop check; graph: its loops
+        flagged = [r["seed"] for r, c in zip(mine, checks, strict=True) if c.get("likely_broken")]
+        if backend == "pf":
+            yes, no = (
+                f"seeds {flagged} say their map is likely broken",
+                "no seed says its map is likely broken",
+            )
+        else:
+            yes = f"on seeds {flagged} its loops moved the filter's trajectory past the bar"
+            no = "on no seed did its loops move the filter's trajectory past the bar"
+        said = ""
+        if checks and "likely_broken" in checks[0]:
+            said = "; " + (yes if flagged else no)
         rows.append(
             Row(
                 f"`muqi slam2d --backend {backend}` on {log}",
                 f"{score}; {val(entry.get('worst_x_real_time_cpu'), '.1f', '×')} real time "
-                "(CPU, one thread) at worst",
+                f"(CPU, one thread) at worst{said}",
                 headline=log == "aces",
             )
         )
