@@ -149,7 +149,9 @@ def slam2d(
             f"{h['largest_step_at_s']:.0f} s"
         )
     lc = summary.get("loop_check")
-    if lc:
+    if lc and "error" in lc:
+        click.echo(f"loop check        not done: {lc['error']}")
+    elif lc:
         click.echo(
             f"loop check        {lc['loops']} loops accepted of {lc['candidates']} candidates "
             "from the filter's trajectory; solved, they move it by "
@@ -158,9 +160,9 @@ def slam2d(
         if lc["likely_broken"]:
             click.echo(
                 "warning: loops the filter did not close would move its trajectory by "
-                f"{lc['largest_correction_m']:.2f} m after a rigid fit "
-                f"({lc['largest_correction_at_s']:.0f} s into the log): its map is likely "
-                "inconsistent there (--backend graph closes them)",
+                f"{lc['largest_correction_m']:.2f} m after a rigid fit, the most "
+                f"{lc['largest_correction_at_s']:.0f} s into the log: its map is likely "
+                "inconsistent (--backend graph closes such loops)",
                 err=True,
             )
     sm = summary.get("smooth")
@@ -180,8 +182,8 @@ def slam2d(
             click.echo(
                 "warning: the loops moved the filter's trajectory by "
                 f"{g['largest_correction_m']:.2f} m after a rigid fit "
-                f"({g['largest_correction_at_s']:.0f} s into the log): the filter's own map "
-                "(--backend pf) is likely inconsistent there",
+                f"(the most {g['largest_correction_at_s']:.0f} s into the log): the filter's own "
+                "map (--backend pf) is likely inconsistent",
                 err=True,
             )
     click.echo(f"outputs           {out}/trajectory.tum map.pgm map.yaml map.png summary.json")

@@ -89,6 +89,10 @@ def test_loop_check_tells_a_trajectory_that_did_not_close_its_loop() -> None:
     assert off.largest_correction_m > cfg.broken_correction_m, off
     assert 0 <= off.at_scan < len(run.scans)
     np.testing.assert_array_equal(g.estimate, start)
+    # the smoothing after the check is the smoothing without it (the graph's caches are shared)
+    args = (1, 0.03, 0.02)
+    fresh = Graph2D(cfg, run.scans, drifted(run.truth, 0.002)).smoothed(*args)[0]
+    np.testing.assert_array_equal(g.smoothed(*args)[0], fresh)
     # a sample of the candidates, evenly along the log
     few = Graph2D(cfg, run.scans, run.truth).loop_check(4)
     assert few.candidates == 4
@@ -189,15 +193,45 @@ def test_slam2d_backend_pf_smooths_the_filter_trajectory(tmp_path) -> None:
     # and map.png marks the place and time in red; the run that is not broken has no red
     from PIL import Image
 
-    def red(folder: str) -> int:
-        px = np.asarray(Image.open(tmp_path / folder / "map.png")).astype(int)
+    def red(folder: str, rows: slice) -> int:
+        px = np.asarray(Image.open(tmp_path / folder / "map.png")).astype(int)[rows]
         return int(np.sum((px[..., 0] > 150) & (px[..., 1] < 80) & (px[..., 2] < 80)))
 
-    assert red("b") > 20 and red("smooth") == 0
+    pgm = (tmp_path / "b" / "map.pgm").read_bytes().split(b"\n")
+    map_rows = slice(0, int(pgm[2].split()[1]))  # the ring lies on the map, the line under it
+    assert red("b", map_rows) > 20 and red("b", slice(map_rows.stop, None)) > 20
+    assert red("smooth", slice(None)) == 0
     _, smooth, _ = read_tum(tmp_path / "smooth" / "trajectory.tum")
     _, raw, _ = read_tum(tmp_path / "raw" / "trajectory.tum")
     moved = np.hypot(*(smooth[:, :2] - raw[:, :2]).T)
     assert 0 < moved.max() < 0.1, moved.max()
+
+
+def test_a_loop_check_that_cannot_solve_does_not_cost_the_run(tmp_path, monkeypatch) -> None:
+    """The solver failing in the check: the run's outputs are written, the summary and the
+    command say the check was not done."""
+    import json
+
+    from click.testing import CliRunner
+
+    from cli.slam2d_cmd import slam2d
+    from muqi_graph.errors import EstimationError
+    from muqi_graph.frontend.pf.synthetic import write_clf
+
+    def fails(self, max_pairs):
+        raise EstimationError("pose-graph optimisation failed: indeterminant system")
+
+    monkeypatch.setattr(Graph2D, "loop_check", fails)
+    run = make_run(seed=4)
+    write_clf(tmp_path / "block.clf", run.scans)
+    r = CliRunner().invoke(
+        slam2d, [str(tmp_path / "block.clf"), "--particles", "4", "-o", str(tmp_path / "o")]
+    )
+    assert r.exit_code == 0, r.output
+    assert "loop check        not done: pose-graph optimisation failed" in r.output
+    check = json.loads((tmp_path / "o" / "summary.json").read_text())["loop_check"]
+    assert "indeterminant" in check["error"] and not check["likely_broken"]
+    assert (tmp_path / "o" / "trajectory.tum").exists()
 
 
 def test_icp_recovers_a_scan_pair_to_millimetres() -> None:

@@ -69,7 +69,8 @@ def map_sheet(
     mark_t: float | None = None,
 ) -> np.ndarray:
     """The map image ``img`` (H, W) uint8 with the health strips of ``series`` under it, over
-    ``span`` s: (H + strips, max(W, MIN_WIDTH), 3) uint8 RGB."""
+    ``span`` s: (H + 4 * STRIP_H + 14, max(W, MIN_WIDTH), 3) uint8 RGB (just the map, in RGB,
+    without ``series``)."""
     h, w = img.shape
     width = max(w, MIN_WIDTH)
     n = len(STRIPS) if series else 0

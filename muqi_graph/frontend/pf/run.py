@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from muqi_graph import libm
-from muqi_graph.errors import OutputError
+from muqi_graph.errors import EstimationError, OutputError
 from muqi_graph.frontend.graph2d import Graph2D, largest_correction
 from muqi_graph.frontend.pf.filter import ParticleFilter, PFResult, scan_beams
 from muqi_graph.frontend.pf.grid import TileMaps
@@ -107,9 +107,8 @@ def _broken_mark(
     (m), ``rows`` its height."""
     for key in ("loop_check", "graph"):
         e = res.stats.get(key) or {}
-        at = e.get("largest_correction_at_s")
-        if e.get("likely_broken") and at is not None:
-            i = min(int(np.searchsorted(log.scans.t - log.scans.t[0], at)), len(res.poses) - 1)
+        at, i = e.get("largest_correction_at_s"), e.get("largest_correction_at_scan")
+        if e.get("likely_broken") and at is not None and i is not None:
             x, y = res.poses[i, :2]
             return ((x - ox) / cfg.cell, rows - 1 - (y - oy) / cfg.cell), float(at)
     return None, None
@@ -211,6 +210,7 @@ def _correction(log: CarmenLog, moved: float, at_scan: int, cfg: PFConfig) -> di
         "largest_correction_at_s": (
             float(log.scans.t[at_scan] - log.scans.t[0]) if at_scan >= 0 else None
         ),
+        "largest_correction_at_scan": at_scan if at_scan >= 0 else None,
         "likely_broken": moved > cfg.graph.broken_correction_m,
     }
 
@@ -246,20 +246,20 @@ def check_pass(
 ) -> PFResult:
     """The filter's result with ``stats["loop_check"]``: :meth:`Graph2D.loop_check` of its
     trajectory (``cfg.graph.check_pairs`` candidates; on ``graph`` where given, a Graph2D of
-    ``res.poses``); unchanged with 0 pairs."""
+    ``res.poses``), or the solver's ``error`` where it failed; unchanged with 0 pairs."""
     if cfg.graph.check_pairs == 0 or len(res.poses) < 2:
         return res
     t0 = time.perf_counter()
-    c = (graph or Graph2D(cfg.graph, log.scans, res.poses)).loop_check(cfg.graph.check_pairs)
-    stats = {
-        **res.stats,
-        "loop_check": {
+    try:
+        c = (graph or Graph2D(cfg.graph, log.scans, res.poses)).loop_check(cfg.graph.check_pairs)
+        check = {
             "candidates": c.candidates,
             "loops": c.loops,
             **_correction(log, c.largest_correction_m, c.at_scan, cfg),
-            "wall_s": time.perf_counter() - t0,
-        },
-    }
+        }
+    except EstimationError as exc:  # a check that cannot solve does not cost the run its outputs
+        check = {"error": str(exc), "likely_broken": False}
+    stats = {**res.stats, "loop_check": {**check, "wall_s": time.perf_counter() - t0}}
     return PFResult(res.t, res.poses, res.update_scans, res.best, res.maps, stats)
 
 
@@ -295,7 +295,8 @@ def pf_backend_pass(
 ) -> PFResult:
     """``--backend pf`` after the filter: the loop check of its trajectory (:func:`check_pass`),
     then the smoothing (:func:`smooth_pass`, ``progress``), on one Graph2D of its poses."""
-    graph = Graph2D(cfg.graph, log.scans, res.poses)
+    needed = len(res.poses) >= 2 and (cfg.graph.check_pairs > 0 or cfg.smooth_scan_span > 0)
+    graph = Graph2D(cfg.graph, log.scans, res.poses) if needed else None
     return smooth_pass(log, check_pass(log, res, cfg, graph), cfg, progress, graph)
 
 
