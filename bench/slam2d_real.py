@@ -83,11 +83,10 @@ def _map_png(name: str, seed: int, backend: str, log, res, cfg, over: dict) -> s
     from PIL import Image
 
     from bench.common import RESULTS
-    from muqi_graph.frontend.pf.run import map_png
+    from muqi_graph.frontend.pf.run import map_png, map_verdict
     from muqi_graph.io.atomic import atomic_path
 
-    check = res.stats.get("loop_check" if backend == "pf" else "graph") or {}
-    if over or (seed != 0 and not check.get("likely_broken")):
+    if over or (seed != 0 and not map_verdict(res.stats).get("likely_broken")):
         return None
     path = RESULTS / f"slam2d_real_{name}_{backend}_s{seed}.png"
     with atomic_path(path) as tmp:

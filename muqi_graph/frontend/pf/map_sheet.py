@@ -25,12 +25,12 @@ RED = (200, 30, 30)
 LINE = (30, 60, 150)
 GRID = (200, 200, 200)
 
-# (series key, label, fixed upper bound or None: the series' own maximum)
+# (series key, its times' key, label, fixed upper bound or None: the series' own maximum)
 STRIPS = (
-    ("neff", "N_eff", None),
-    ("matched_fraction", "particles whose match held", 1.0),
-    ("beams_on_walls", "beams near a wall, favoured particle", 1.0),
-    ("step_vs_odometry_m", "step against odometry, m", None),
+    ("neff", "t_s", "N_eff", None),
+    ("matched_fraction", "t_s", "particles whose match held", 1.0),
+    ("beams_on_walls", "t_s", "beams near a wall, favoured particle", 1.0),
+    ("step_vs_odometry_m", "step_t_s", "step against odometry, m", None),
 )
 
 
@@ -83,9 +83,9 @@ def map_sheet(
         draw.ellipse([c - rad, r - rad, c + rad, r + rad], outline=RED, width=3)
     if not series:
         return np.asarray(sheet)
-    for k, (key, label, hi) in enumerate(STRIPS):
-        t = np.asarray(series["step_t_s" if key == "step_vs_odometry_m" else "t_s"], float)
-        _strip(draw, h + k * STRIP_H, width, t, np.asarray(series[key], float), label, hi, span)
+    for k, (key, t_key, label, hi) in enumerate(STRIPS):
+        t, v = np.asarray(series[t_key], float), np.asarray(series[key], float)
+        _strip(draw, h + k * STRIP_H, width, t, v, label, hi, span)
     bottom = h + n * STRIP_H
     draw.text((MARGIN, bottom), "0 s", fill=(0, 0, 0))
     draw.text((width - MARGIN - 60, bottom), f"{span:.0f} s", fill=(0, 0, 0))

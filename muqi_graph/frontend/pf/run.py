@@ -99,19 +99,24 @@ def check_out_dir(out: Path, force: bool) -> None:
             raise OutputError(f"{out / present[0]}: exists (use --force to overwrite)")
 
 
+def map_verdict(stats: dict) -> dict:
+    """The entry of a run's ``stats`` that judges its map: the graph's (its loops' correction of
+    the filter) where the graph ran, else the pf back end's ``loop_check``; {} when neither ran."""
+    return stats.get("graph") or stats.get("loop_check") or {}
+
+
 def _broken_mark(
     log: CarmenLog, res: PFResult, cfg: PFConfig, ox: float, oy: float, rows: int
 ) -> tuple[tuple[float, float] | None, float | None]:
-    """Where (map image column, row) and when (s from the first scan) the loop check or the graph
-    says the map is likely broken, or (None, None); ``ox``, ``oy``: the image's lower-left corner
-    (m), ``rows`` its height."""
-    for key in ("loop_check", "graph"):
-        e = res.stats.get(key) or {}
-        at, i = e.get("largest_correction_at_s"), e.get("largest_correction_at_scan")
-        if e.get("likely_broken") and at is not None and i is not None:
-            x, y = res.poses[i, :2]
-            return ((x - ox) / cfg.cell, rows - 1 - (y - oy) / cfg.cell), float(at)
-    return None, None
+    """Where (map image column, row) and when (s from the first scan) the run says its map is
+    likely broken (:func:`map_verdict`), or (None, None); ``ox``, ``oy``: the image's lower-left
+    corner (m), ``rows`` its height."""
+    e = map_verdict(res.stats)
+    at, i = e.get("largest_correction_at_s"), e.get("largest_correction_at_scan")
+    if not e.get("likely_broken") or at is None or i is None:
+        return None, None
+    x, y = res.poses[i, :2]
+    return ((x - ox) / cfg.cell, rows - 1 - (y - oy) / cfg.cell), float(at)
 
 
 def map_png(
