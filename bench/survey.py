@@ -11,7 +11,7 @@ Both are processed by ``muqi process`` with the default configuration, then:
   against the true mesh's closed solid);
 * over/underbreak of A's mesh and of the true mesh against a design 0.2 m narrower than the
   drift (3.6 m for 4.0 m) laid along the drifts' design centrelines: the median overbreak per
-  wall and the m3 against the true mesh's; A placed by the rigid fit of its trajectory to the
+  wall and the m3 against the true mesh's (its rough walls: not exactly the nominal 0.2 m); A placed by the rigid fit of its trajectory to the
   truth (as a tie to survey control places it), and as placed by the start pose alone;
 * ``muqi survey compare runA runB``: the M3C2 change on the moved wall (true -5 cm) and elsewhere
   (true 0), the face advance in m and m3 against the truth of the two true meshes.
@@ -300,8 +300,11 @@ def _verdicts(f: dict[str, Any]) -> dict[str, bool]:
         # like for like and against the true mesh's closed solid (the stricter reading)
         "volume": max(s["volume_error"], s["volume_error_vs_true_closed"] or 0.0)
         <= t["volume_error"],
+        # against the true mesh's walls at the same stations, as the areas and volumes are: the
+        # rough rock of this mine stands 3-6 mm outside the nominal 0.2 m (docs/survey.md)
         "overbreak_per_wall": max(
-            abs(o["overbreak_median_left_m"] - 0.2), abs(o["overbreak_median_right_m"] - 0.2)
+            abs(o["overbreak_median_left_m"] - o["true_overbreak_median_left_m"]),
+            abs(o["overbreak_median_right_m"] - o["true_overbreak_median_right_m"]),
         )
         <= t["overbreak_per_wall_tol_m"],
         "overbreak_m3": o["overbreak_m3_error"] <= t["overbreak_m3_error"],
