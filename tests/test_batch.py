@@ -42,7 +42,9 @@ def _summary(runs: Path) -> dict[str, dict[str, str]]:
         return {run_name(Path(r["bag"])): r for r in csv.DictReader(f)}
 
 
-def _check_batch(box_bags: list[Path], tmp_path: Path, capsys, extra: list[str]) -> None:
+def _check_batch(
+    box_bags: list[Path], tmp_path: Path, capsys, monkeypatch, extra: list[str]
+) -> None:
     bad = tmp_path / "x.mcap"
     bad.write_text("not a bag\n")
     missing = tmp_path / "nowhere"
@@ -63,9 +65,11 @@ def _check_batch(box_bags: list[Path], tmp_path: Path, capsys, extra: list[str])
     for bag in box_bags:
         row = rows[bag.name]
         assert row["status"] == "ok" and row["error"] == ""
-        # the same mission through `muqi process`, in this process: the same run folder
+        # the same mission through `muqi process`, in this process, the bag named relative to
+        # the working folder (the batch hands its workers absolute paths): the same run folder
         seq = tmp_path / "seq" / bag.name
-        code, _, perr = run(["process", str(bag), "-o", str(seq), *extra], capsys)
+        monkeypatch.chdir(bag.parent)
+        code, _, perr = run(["process", bag.name, "-o", str(seq), *extra], capsys)
         assert code == 0, perr
         got, want = run_fingerprint(runs / bag.name), run_fingerprint(seq)
         assert "metrics.json" in got and got == want
@@ -83,14 +87,16 @@ def _check_batch(box_bags: list[Path], tmp_path: Path, capsys, extra: list[str])
 
 
 def test_batch_no_recon_matches_process_and_isolates_failures(
-    box_bags: list[Path], tmp_path: Path, capsys
+    box_bags: list[Path], tmp_path: Path, capsys, monkeypatch
 ) -> None:
-    _check_batch(box_bags, tmp_path, capsys, ["--no-recon"])
+    _check_batch(box_bags, tmp_path, capsys, monkeypatch, ["--no-recon"])
 
 
 @pytest.mark.slow
-def test_batch_with_recon_matches_process(box_bags: list[Path], tmp_path: Path, capsys) -> None:
-    _check_batch(box_bags, tmp_path, capsys, [])
+def test_batch_with_recon_matches_process(
+    box_bags: list[Path], tmp_path: Path, capsys, monkeypatch
+) -> None:
+    _check_batch(box_bags, tmp_path, capsys, monkeypatch, [])
 
 
 def test_duplicate_and_existing_run_folders_are_refused_before_any_work(tmp_path: Path) -> None:

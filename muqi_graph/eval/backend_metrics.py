@@ -14,6 +14,7 @@ there cannot pull the graph and is not counted; the full translation error is re
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -86,7 +87,9 @@ def backend_metrics(
     m = result.mission
     accepted = [lp for lp in result.loops if lp.accepted]
     metrics: dict[str, Any] = {
-        "bag": m.path,
+        # absolute, as `muqi batch` hands it to its workers: the run folder is the same however
+        # the bag was named on the command line
+        "bag": str(Path(m.path).absolute()),
         "duration_s": float(m.scans.t[-1] - m.scans.t[0]),
         "scans": int(len(m.scans.t)),
         "sweeps": len(result.sweeps),
