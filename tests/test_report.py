@@ -140,3 +140,20 @@ def test_report_renders_in_headless_chromium(run_folder: tuple[Path, Path], tmp_
         timeout=120,
     ).stdout
     assert all(f'id="{s}"' in dom for s in SECTIONS)
+
+
+def test_report_viewer_offers_the_survey_colourings(run_folder: tuple[Path, Path]) -> None:
+    from muqi_graph.recon.export import read_cloud_ply
+    from muqi_graph.report.survey_scalars import OVERBREAK_NAME
+    from muqi_graph.survey.overbreak import write_signed_cloud_ply
+    from tests.test_viewer import _data, _f32
+
+    run, _ = run_folder
+    pts = read_cloud_ply(run / "cloud.ply")[0]
+    (run / "survey").mkdir()
+    write_signed_cloud_ply(run / "survey" / "overbreak_cloud.ply", pts, pts[:, 0] - pts[:, 0].min())
+    path, _ = build_report(run, samples=20_000)
+    scalars = _data(path.read_text(encoding="utf-8"))["scalars"]
+    assert [s["name"] for s in scalars] == ["height (z, m)", OVERBREAK_NAME]
+    vals = _f32(scalars[1]["data"])
+    assert len(vals) == len(pts) and vals.min() >= 0.0 and vals.max() > 0.1  # every point found

@@ -119,16 +119,19 @@ def build_report(
     figures).
 
     ``viewer_scalars`` (name -> (P,) float, one value per point of ``RUN/cloud.ply``, e.g. the
-    change or the over/under break in m) adds colourings to the interactive 3D viewer.
+    change or the over/under break in m) adds colourings to the interactive 3D viewer; None: those
+    of the survey outputs in the run folder (``survey/overbreak_cloud.ply``,
+    ``compare/change.csv``; :func:`muqi_graph.report.survey_scalars.survey_scalars`).
 
     Raises:
-        InputError: ``run`` is not a run folder.
+        InputError: ``run`` is not a run folder, or a survey output in it cannot be read.
     """
     from muqi_graph.eval.run_eval import evaluate_run
     from muqi_graph.io.trajectory import read_tum
     from muqi_graph.recon.export import read_cloud_ply, read_mesh_ply
     from muqi_graph.recon.plan import FREE, make_plan
     from muqi_graph.report.render import render_cloud, render_mesh
+    from muqi_graph.report.survey_scalars import survey_scalars
     from muqi_graph.report.viewer import viewer_html
 
     run = Path(run)
@@ -242,6 +245,8 @@ def build_report(
         parts["views"] = vw or '<p class="missing">no cloud.ply / mesh.ply in the run folder</p>'
         # -- interactive 3D viewer (WebGL, inlined: works offline)
         if (pts is not None and len(pts)) or mesh is not None:
+            if viewer_scalars is None and pts is not None:
+                viewer_scalars = survey_scalars(run, pts)
             parts["viewer"] = viewer_html(
                 pts if pts is not None else np.zeros((0, 3)), mesh, scalars=viewer_scalars
             )

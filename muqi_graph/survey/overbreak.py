@@ -468,6 +468,39 @@ def write_signed_cloud_ply(
         f.write(a.tobytes())
 
 
+def read_signed_cloud_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 3) float64 m and signed distances (N,) float64 m (NaN where unknown) of a cloud
+    written by :func:`write_signed_cloud_ply` (that writer's layout only).
+
+    Raises:
+        InputError: the file is missing, or not such a PLY (header, properties or size).
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the signed cloud: {exc.strerror}") from None
+    end = raw.find(b"end_header\n")
+    head = raw[: max(end, 0)].decode("ascii", "replace").splitlines()
+    props = [ln.split()[-1] for ln in head if ln.startswith("property ")]
+    count = [ln.split()[-1] for ln in head if ln.startswith("element vertex ")]
+    if (
+        end < 0
+        or "format binary_little_endian 1.0" not in head
+        or props != list(_SIGNED_CLOUD_DTYPE.names or ())
+        or len(count) != 1
+        or not count[0].isdigit()
+    ):
+        raise InputError(f"{path}: not a signed-distance cloud of muqi survey overbreak")
+    n = int(count[0])
+    body = raw[end + len(b"end_header\n") :]
+    if len(body) != n * _SIGNED_CLOUD_DTYPE.itemsize:
+        raise InputError(f"{path}: {n} points in the header, {len(body)} bytes after it")
+    a = np.frombuffer(body, dtype=_SIGNED_CLOUD_DTYPE, count=n)
+    pts = np.column_stack([a["x"], a["y"], a["z"]]).astype(np.float64)
+    return pts, a["distance"].astype(np.float64)
+
+
 CSV_FIELDS = tuple(f.name for f in fields(OverbreakRow) if f.metadata.get("csv", True))
 _MEASURED = CSV_FIELDS[3 : CSV_FIELDS.index("complete")]
 _CELL = ("design", "actual", "overbreak", "underbreak")
