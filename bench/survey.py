@@ -11,8 +11,9 @@ Both are processed by ``muqi process`` with the default configuration, then:
   against the true mesh's closed solid);
 * over/underbreak of A's mesh and of the true mesh against a design 0.2 m narrower than the
   drift (3.6 m for 4.0 m) laid along the drifts' design centrelines: the median overbreak per
-  wall and the m3 against the true mesh's (its rough walls: not exactly the nominal 0.2 m); A placed by the rigid fit of its trajectory to the
-  truth (as a tie to survey control places it), and as placed by the start pose alone;
+  wall and the m3 against the true mesh's (its rough walls: not exactly the nominal 0.2 m); A
+  placed by the rigid fit of its trajectory to the truth (as a tie to survey control places it),
+  and as placed by the start pose alone;
 * ``muqi survey compare runA runB``: the M3C2 change on the moved wall (true -5 cm) and elsewhere
   (true 0), the face advance in m and m3 against the truth of the two true meshes.
 
