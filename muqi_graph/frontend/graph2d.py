@@ -336,16 +336,19 @@ def solve_held(
     held: dict[int, Array],
     kernel: Literal["none", "huber", "cauchy"],
     robust_k: float = 1.0,
+    relative_error_tol: float = 1e-5,
 ) -> Array:
     """Poses (N, 3) of vertices 0 .. N-1 after optimising ``edges`` from ``poses`` (N, 3), each
     vertex k in ``held`` held about its start pose with that information (3, 3): a prior;
-    ``kernel`` / ``robust_k`` on the robust edges."""
+    ``kernel`` / ``robust_k`` on the robust edges; Levenberg-Marquardt stops when an iteration
+    lowers the error by less than ``relative_error_tol`` of it."""
     n = len(poses)
     res = optimize_graph(
         PoseGraph("SE2", {k: poses[k].copy() for k in range(n)}, edges, set()),
         robust_kernel=kernel,
         robust_k=robust_k,
         pose_priors={k: (poses[k].copy(), info) for k, info in held.items()},
+        relative_error_tol=relative_error_tol,
     )
     return np.array([res.poses[k] for k in range(n)])
 
@@ -717,16 +720,20 @@ class Graph2D:
         hold_xy: float,
         hold_angle: float,
         progress: Callable[[int, int], None] | None = None,
+        relative_error_tol: float = 1e-5,
     ) -> tuple[Array, int]:
         """The initial trajectory (N, 3) smoothed along the log, without loops or keyframes (the
         particle filter's, for ``muqi slam2d --backend pf``): the chain's odometry and each scan's
         ICP onto its next ``span`` scans (as in :meth:`scan_chain`), every scan held about its
-        initial pose (std ``hold_xy`` m, ``hold_angle`` rad); and how many ICP edges held."""
+        initial pose (std ``hold_xy`` m, ``hold_angle`` rad), solved to ``relative_error_tol``
+        (:func:`solve_held`); and how many ICP edges held."""
         scan_edges = self.scan_to_scan_edges(self.init, span, progress)
         info = np.diag([hold_xy**-2, hold_xy**-2, hold_angle**-2])
         held = {k: info for k in range(len(self.init))}
         edges = self.odometry_chain() + scan_edges
-        poses = solve_held(self.init, edges, held, "cauchy", self.cfg.chain_robust_k)
+        poses = solve_held(
+            self.init, edges, held, "cauchy", self.cfg.chain_robust_k, relative_error_tol
+        )
         return poses, len(scan_edges)
 
     def odometry_chain(self) -> list[Edge]:

@@ -283,7 +283,11 @@ def smooth_pass(
         return res
     t0 = time.perf_counter()
     poses, n_edges = (graph or Graph2D(cfg.graph, log.scans, res.poses)).smoothed(
-        cfg.smooth_scan_span, cfg.smooth_hold_xy, cfg.smooth_hold_angle, progress
+        cfg.smooth_scan_span,
+        cfg.smooth_hold_xy,
+        cfg.smooth_hold_angle,
+        progress,
+        cfg.smooth_relative_error_tol,
     )
     stats = {
         **res.stats,

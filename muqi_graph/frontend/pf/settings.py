@@ -375,6 +375,13 @@ class PFConfig(BaseModel):
         0.03, gt=0, description="... the hold about the filter's pose: std, m"
     )
     smooth_hold_angle: float = Field(0.02, gt=0, description="... and rad")
+    smooth_relative_error_tol: float = Field(
+        1e-3,
+        gt=0,
+        lt=1,
+        description="... its solve stops when an iteration lowers the error by less than this "
+        "fraction (docs/decisions/pf-proposal.md)",
+    )
     map_margin: float = Field(
         1.0, ge=0, description="margin around the known area in the written map, m"
     )
