@@ -470,7 +470,8 @@ def write_signed_cloud_ply(
 
 def read_signed_cloud_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Points (N, 3) float64 m and signed distances (N,) float64 m (NaN where unknown) of a cloud
-    written by :func:`write_signed_cloud_ply` (that writer's layout only).
+    written by :func:`write_signed_cloud_ply` (that writer's layout only: open3d's reader drops
+    the ``distance`` field, and no PLY library with custom fields is a dependency).
 
     Raises:
         InputError: the file is missing, or not such a PLY (header, properties or size).
