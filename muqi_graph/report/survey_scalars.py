@@ -7,7 +7,8 @@
   run's alignment onto A (``alignment.T``, 4 x 4).
 
 Each is carried onto the points the viewer shows (``RUN/cloud.ply``, the run's own frame) from the
-nearest of its points within a radius; a point with none near gets NaN (drawn grey).
+nearest of its points within a radius (the change: as ``muqi survey compare`` colours
+``change_cloud.ply``); a point with none near gets NaN (drawn grey).
 """
 
 from __future__ import annotations
@@ -18,26 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from muqi_graph.errors import InputError
+from muqi_graph.survey.change import COLOUR_RADIUS_M, values_at_nearest
 from muqi_graph.survey.overbreak import read_signed_cloud_ply
 
 OVERBREAK_NAME = "over/under break against the design (m)"
 CHANGE_NAME = "change since the earlier survey (m)"
 OVERBREAK_RADIUS_M = 0.1  # the overbreak cloud is the run's own cloud: its points coincide
-CHANGE_RADIUS_M = 0.5  # as muqi survey compare colours change_cloud.ply
-
-
-def _nearest(src: np.ndarray, values: np.ndarray, query: np.ndarray, radius_m: float) -> np.ndarray:
-    """At each query point (Q, 3): the value (of values (S,)) of the nearest src point (S, 3)
-    within radius_m, else NaN; (Q,) float64."""
-    from scipy.spatial import cKDTree
-
-    out = np.full(len(query), np.nan)
-    if len(src) == 0 or len(query) == 0:
-        return out
-    dist, j = cKDTree(src).query(query, k=1, distance_upper_bound=radius_m)
-    hit = np.isfinite(dist)
-    out[hit] = values[j[hit]]
-    return out
 
 
 def _change_at(folder: Path, points: np.ndarray) -> np.ndarray:
@@ -53,7 +40,7 @@ def _change_at(folder: Path, points: np.ndarray) -> np.ndarray:
             f"{folder}: change.json's alignment or change.csv's columns are not as written"
         )
     in_a = points @ T[:3, :3].T + T[:3, 3]  # this run's points in the earlier survey's frame
-    return _nearest(table[:, :3], table[:, 3], in_a, CHANGE_RADIUS_M)
+    return values_at_nearest(table[:, :3], table[:, 3], in_a, COLOUR_RADIUS_M)
 
 
 def survey_scalars(run: str | Path, points: np.ndarray) -> dict[str, np.ndarray]:
@@ -69,7 +56,7 @@ def survey_scalars(run: str | Path, points: np.ndarray) -> dict[str, np.ndarray]
     overbreak = run / "survey" / "overbreak_cloud.ply"
     if overbreak.exists():
         src, sd = read_signed_cloud_ply(overbreak)
-        out[OVERBREAK_NAME] = _nearest(src, sd, pts, OVERBREAK_RADIUS_M)
+        out[OVERBREAK_NAME] = values_at_nearest(src, sd, pts, OVERBREAK_RADIUS_M)
     compare = run / "compare"
     if (compare / "change.csv").exists():
         out[CHANGE_NAME] = _change_at(compare, pts)

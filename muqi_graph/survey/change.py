@@ -449,6 +449,23 @@ def face_advance(
 
 
 CHANGE_FILES = ("change.json", "change.csv", "change_histogram.png", "change_cloud.ply")
+COLOUR_RADIUS_M = 0.5  # a point of B takes the change of the nearest core point this near
+
+
+def values_at_nearest(
+    src: np.ndarray, values: np.ndarray, query: np.ndarray, radius_m: float
+) -> np.ndarray:
+    """At each query point (Q, 3): the value (of ``values`` (S,)) of the nearest ``src`` point
+    (S, 3) within ``radius_m`` m, else NaN; (Q,) float64."""
+    from scipy.spatial import cKDTree
+
+    out = np.full(len(query), np.nan)
+    if len(src) == 0 or len(query) == 0:
+        return out
+    dist, j = cKDTree(src).query(query, k=1, distance_upper_bound=radius_m)
+    hit = np.isfinite(dist)
+    out[hit] = np.asarray(values)[j[hit]]
+    return out
 
 
 def _colours(d: np.ndarray, range_m: float) -> np.ndarray:
@@ -469,7 +486,7 @@ def write_change_outputs(
     cloud_b_aligned: np.ndarray,
     *,
     sources: dict[str, object] | None = None,
-    colour_radius_m: float = 0.5,
+    colour_radius_m: float = COLOUR_RADIUS_M,
     tiles: list[dict[str, object]] | None = None,
 ) -> list[Path]:
     """Write ``CHANGE_FILES`` into ``out_dir`` (each atomically) and return their paths.
@@ -487,8 +504,6 @@ def write_change_outputs(
         OutputError: a file cannot be written.
     """
     import json
-
-    from scipy.spatial import cKDTree
 
     out = Path(out_dir)
     paths = [out / n for n in CHANGE_FILES]
@@ -530,9 +545,7 @@ def write_change_outputs(
         with atomic_path(paths[2]) as tmp:
             fig.savefig(tmp, format="png")
         b = np.asarray(cloud_b_aligned, dtype=np.float64)
-        dist, j = cKDTree(change.core).query(b, k=1, distance_upper_bound=colour_radius_m)
-        db = np.full(len(b), np.nan)
-        db[np.isfinite(dist)] = change.distance[j[np.isfinite(dist)]]
+        db = values_at_nearest(change.core, change.distance, b, colour_radius_m)
         range_m = max(0.05, float(np.percentile(np.abs(d), 95))) if len(d) else 0.05
         import open3d as o3d
 

@@ -157,7 +157,6 @@ class ParticleFilter:
         self.neff: list[float] = []
         self.matched_fraction: list[float] = []
         self.beams_on_walls: list[float] = []  # per update: the favoured particle's match
-        self.health_scans: list[int] = []  # per update: the scan of neff, matched_fraction, ...
         self.between: dict[int, np.ndarray] = {}  # scan -> pose relative to the last update's pose
         off = scans.laser_offset(0)
         self.lox, self.loy, self.lot = float(off[0]), float(off[1]), float(off[2])
@@ -386,7 +385,6 @@ class ParticleFilter:
             cap,
         )
         self.beams_on_walls.append(near / max(beams["n_fine"], 1))
-        self.health_scans.append(i)
         if neff < c.resample_threshold * self.P:
             idx = low_variance_resample(w, u0)
             self.maps.resample(idx)
@@ -610,7 +608,7 @@ class ParticleFilter:
             return [round(float(self.scans.t[j]) - t0, 3) for j in scans]
 
         out["series"] = {
-            "t_s": when(self.health_scans),
+            "t_s": when(self.updates[1:]),  # the first update has no match, no weights
             "neff": [round(v, 2) for v in self.neff],
             "matched_fraction": [round(v, 4) for v in self.matched_fraction],
             "beams_on_walls": [round(v, 4) for v in self.beams_on_walls],

@@ -106,7 +106,7 @@ def map_verdict(stats: dict) -> dict:
 
 
 def _broken_mark(
-    log: CarmenLog, res: PFResult, cfg: PFConfig, ox: float, oy: float, rows: int
+    res: PFResult, cfg: PFConfig, ox: float, oy: float, rows: int
 ) -> tuple[tuple[float, float] | None, float | None]:
     """Where (map image column, row) and when (s from the first scan) the run says its map is
     likely broken (:func:`map_verdict`), or (None, None); ``ox``, ``oy``: the image's lower-left
@@ -128,7 +128,7 @@ def map_png(
     """The image of ``map.png`` (RGB uint8): the map (``image``, as :func:`map_image` gives it,
     else computed) with the health strips and the likely-broken mark (:func:`map_sheet`)."""
     img, ox, oy = image if image is not None else map_image(res, cfg)
-    mark_px, mark_t = _broken_mark(log, res, cfg, ox, oy, img.shape[0])
+    mark_px, mark_t = _broken_mark(res, cfg, ox, oy, img.shape[0])
     series = res.stats.get("health", {}).get("series")
     return map_sheet(img, series, log.duration, mark_px, mark_t)
 
