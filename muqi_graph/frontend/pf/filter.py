@@ -37,7 +37,7 @@ import numpy as np
 
 from muqi_graph import libm
 from muqi_graph.frontend.pf.grid import TileMaps
-from muqi_graph.frontend.pf.matcher import match_one, propose, score_pose
+from muqi_graph.frontend.pf.matcher import match_one, propose
 from muqi_graph.frontend.pf.settings import PFConfig
 from muqi_graph.geometry import compose_planar as compose
 from muqi_graph.geometry import relative_planar as relative
@@ -293,6 +293,7 @@ class ParticleFilter:
         inc = np.empty(self.P)
         matched = np.zeros(self.P, np.bool_)
         match = np.empty((self.P, 3))
+        near = np.empty(self.P, np.int64)
         k = c.cell * c.cell / (2 * c.sigma * c.sigma)
         cap = ((c.window + 0.5) * c.cell) ** 2 / (2 * c.sigma**2)
         cap_c = ((c.coarse_window + 0.5) * c.cell) ** 2 / (2 * c.sigma**2)
@@ -342,6 +343,7 @@ class ParticleFilter:
             match,
             c.match_prior,
             c.proposal_covariance == "laplace",
+            near,
         )
         self.last_prior = self.poses.copy()  # diagnostics of the last update: poses before it,
         self.last_match = match  # each particle's scan match, whether it was accepted,
@@ -363,28 +365,7 @@ class ParticleFilter:
         self.neff.append(neff)
         self.matched_fraction.append(float(matched.mean()))
         # the share of beams near a wall at the match of the particle this update favoured
-        b = int(np.argmax(self.logw))
-        _, near = score_pose(
-            b,
-            match[b, 0],
-            match[b, 1],
-            match[b, 2],
-            bx,
-            by,
-            ux,
-            uy,
-            m.table,
-            m.tx0,
-            m.ty0,
-            m.lo,
-            m.mx,
-            m.my,
-            m.inv_res,
-            c.window,
-            k,
-            cap,
-        )
-        self.beams_on_walls.append(near / max(beams["n_fine"], 1))
+        self.beams_on_walls.append(int(near[np.argmax(self.logw)]) / max(beams["n_fine"], 1))
         if neff < c.resample_threshold * self.P:
             idx = low_variance_resample(w, u0)
             self.maps.resample(idx)

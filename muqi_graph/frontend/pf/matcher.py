@@ -602,6 +602,7 @@ def propose(
     out_match,
     match_prior=False,
     laplace=False,
+    out_near=None,
 ):
     """New pose and log-weight increment of every particle (parallel over particles).
 
@@ -613,6 +614,7 @@ def propose(
     likelihood's curvature on the 3 x 3 x 3 grid, :func:`_grid_hessian`, plus the motion model's),
     so a direction the scan fixes poorly spreads towards the motion model's width; else the grid's
     weighted covariance (truncated by the grid's extent, one spacing each way).
+    out_near (P,) int64 or None: each particle's number of fine beams near a wall at its match.
     """
     P = poses.shape[0]
     rot1, trans, rot2 = odometry_deltas(o0[0], o0[1], o0[2], o1[0], o1[1], o1[2])
@@ -710,6 +712,8 @@ def propose(
             Sm,
         )
         out_match[p, 0] = mxp
+        if out_near is not None:
+            out_near[p] = near
         out_match[p, 1] = myp
         out_match[p, 2] = mtp
         if near >= min_near:
