@@ -298,6 +298,12 @@ def lidar_motion_stream(
     warm = min(n, cfg.warmup_sweeps)
     _, velocity = _chain(standing[:warm], inputs[:warm], np.zeros(6), cfg)
     knots, _ = _chain(standing, inputs, velocity, cfg, progress)
+    if rotation is not None and cfg.refine_passes > 0:
+        # the refinement's smoothness and rate priors are on the correction of the rotation,
+        # small only where a gyro (or the lidar's heading) gives it
+        from muqi_graph.backend.lidar_motion_refine import refine_knots
+
+        knots = refine_knots(standing, inputs, knots, cfg)
     times = np.concatenate(
         [np.linspace(sw.t_start, sw.t_end, len(kn)) for sw, kn in zip(standing, knots)]
     )

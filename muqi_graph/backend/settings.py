@@ -142,6 +142,26 @@ class LidarMotionConfig(Section):
     rotation_rate_sigma_deg: float | None = Field(
         None, description="deg per knot, likewise without a gyro (None: no such prior)"
     )
+    refine_passes: int = Field(
+        30,
+        ge=0,
+        description="at most this many passes that optimise every sweep's knots at once after the "
+        "chain, each on the neighbours' map placed by the pass before "
+        "(backend/lidar_motion_refine.py; 0: none)",
+    )
+    refine_iterations: int = Field(1, ge=1, description="Gauss-Newton steps of one such pass")
+    refine_stop_m: float = Field(
+        0.001, gt=0, description="m: the passes stop once 95 % of the knots move less in one"
+    )
+    refine_window_sweeps: int = Field(
+        4, ge=1, description="sweeps before and after a sweep whose points it is registered to"
+    )
+    refine_correspondence_m: float = Field(
+        0.15, gt=0, description="m, the farthest map point a point is paired with in a pass"
+    )
+    refine_smooth_sigma_m: float = Field(
+        0.01, gt=0, description="m: the path's second difference from knot to knot in a pass"
+    )
     warmup_sweeps: int = Field(
         4, ge=2, description="sweeps of a first pass that gives the first sweep's speed"
     )
