@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 from muqi_graph.backend.ingest import PoseStream
 from muqi_graph.backend.settings import LidarMotionConfig
 from muqi_graph.backend.sweeps import Sweep
-from muqi_graph.geometry import quats_from_matrices, se3_exp
+from muqi_graph.geometry import invert, quats_from_matrices, se3_exp
 
 NORMAL_NEIGHBOURS = 10
 """Points of a sweep's own cloud that give each point's normal (a half-nod is a full 3D scan)."""
@@ -210,6 +210,7 @@ def refine_knots(
     chain registered them. ``cfg.refine_passes`` passes, each with the neighbours' map placed on
     the knots so far. Returns the knots in the same layout."""
     chain = _Knots(sweeps, knots)
+    first = chain.T[0].copy()
     n = len(sweeps)
     t_pts = [sw.t_start + s * (sw.t_end - sw.t_start) for sw, (_, s) in zip(sweeps, inputs)]
     segments = [_segments(chain.t, t) for t in t_pts]
@@ -264,4 +265,8 @@ def refine_knots(
             progress(p + 1, cfg.refine_passes)
         if np.percentile(moved, 95) < cfg.refine_stop_m:
             break
+    # the stream's origin is base_link at the first beam (the bag's T_world_odom places the
+    # cloud by it): the whole trajectory moved back so that the first knot is the chain's
+    anchor = first @ invert(chain.T[0])
+    chain.T = np.einsum("ij,njk->nik", anchor, chain.T)
     return chain.per_sweep()
