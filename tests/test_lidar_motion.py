@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from muqi_graph.backend.ingest import read_mission
+from muqi_graph.backend.ingest import PoseStream, read_mission
 from muqi_graph.backend.lidar_motion import voxel_keep
 from muqi_graph.backend.pipeline import process_mission
 from muqi_graph.backend.settings import IngestConfig
@@ -106,3 +106,31 @@ def test_a_missing_imu_topic_on_the_command_line_is_one_line(
     code, _, err = run(cmd, capsys)
     assert code == 3 and "topic /nope: not in the bag" in err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+def _turning_gyro() -> PoseStream:
+    """A rotation stream: yaw 0 until 4 s, then a quarter turn by 6 s, held to 10 s."""
+    t = np.linspace(0.0, 10.0, 201)
+    yaw = np.clip((t - 4.0) / 2.0, 0.0, 1.0) * np.pi / 2
+    q = np.c_[np.zeros((len(t), 2)), np.sin(yaw / 2), np.cos(yaw / 2)]
+    return PoseStream(t, np.zeros((len(t), 3)), q, "odom")
+
+
+def test_the_prediction_drives_forward_through_the_gyros_turn() -> None:
+    from types import SimpleNamespace
+
+    from muqi_graph.backend.lidar_motion import _predict, _velocity
+
+    sweep = SimpleNamespace(t_start=0.0, t_end=10.0)
+    gyro = _turning_gyro()
+    velocity = np.r_[0.2, 0.0, 0.0, 0.0, 0.0, 0.0]  # 0.2 m/s forward in base_link
+    knots = _predict(np.eye(4), velocity, sweep, 10, gyro)  # type: ignore[arg-type]
+    # 4 s along x, the turn's 2 s on a quarter circle, 4 s along y
+    assert np.allclose(knots[4][:3, 3], [0.8, 0.0, 0.0], atol=1e-6)
+    arc = 0.4 * 2 / np.pi  # the quarter circle's radius: 0.4 m of arc
+    assert np.allclose(knots[10][:3, 3], [0.8 + arc, arc + 0.8, 0.0], atol=2e-3)
+    # without the gyro the same velocity is the correction's own twist: straight on
+    straight = _predict(np.eye(4), velocity, sweep, 10)  # type: ignore[arg-type]
+    assert np.allclose(straight[10][:3, 3], [2.0, 0.0, 0.0], atol=1e-9)
+    # and the velocity read back from the knots is the one they were made with
+    assert np.allclose(_velocity(knots, sweep, gyro), velocity, atol=1e-3)  # type: ignore[arg-type]

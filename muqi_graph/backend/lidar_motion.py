@@ -213,19 +213,61 @@ def _knot_count(sweep: Sweep, cfg: LidarMotionConfig) -> int:
     return max(1, int(round((sweep.t_end - sweep.t_start) / cfg.knot_s)))
 
 
-def _predict(start: np.ndarray, velocity: np.ndarray, sweep: Sweep, m: int) -> list[np.ndarray]:
-    """``m + 1`` knots over ``sweep`` from ``start`` (4, 4) at the body ``velocity`` (6,) per s."""
+def _turned(rotation: PoseStream, t0: float, t1: float) -> np.ndarray:
+    """The integral (3, 3, s) of the placeholder's rotation over [t0, t1] s: what a velocity in
+    base_link (3,) m/s becomes as a displacement, before the correction's rotation."""
+    n = max(2, int(np.ceil(abs(t1 - t0) / 0.05)) + 1)
+    tau = np.linspace(t0, t1, n)
+    R, _ = interpolate_poses(rotation, tau)
+    return np.einsum("n,nij->ij", np.diff(tau), 0.5 * (R[1:] + R[:-1]))
+
+
+def _predict(
+    start: np.ndarray,
+    velocity: np.ndarray,
+    sweep: Sweep,
+    m: int,
+    rotation: PoseStream | None = None,
+) -> list[np.ndarray]:
+    """``m + 1`` knots over ``sweep`` from ``start`` (4, 4) at ``velocity`` (6,) per s: the
+    correction's body twist; with a ``rotation`` (a gyro's) the translation part is the base's
+    velocity in base_link instead, turned as the gyro turns (the base drives forward through a
+    turn; a world-frame speed carried over a turn had it drive on the old heading)."""
     span = sweep.t_end - sweep.t_start
-    return [start @ se3_exp(velocity * span * j / m) for j in range(m + 1)]
+    if rotation is None:
+        return [start @ se3_exp(velocity * span * j / m) for j in range(m + 1)]
+    out = []
+    for j in range(m + 1):
+        T = start @ se3_exp(np.r_[0.0, 0.0, 0.0, velocity[3:] * span * j / m])
+        T[:3, 3] = (
+            start[:3, 3]
+            + start[:3, :3]
+            @ _turned(rotation, sweep.t_start, sweep.t_start + span * j / m)
+            @ velocity[:3]
+        )
+        out.append(T)
+    return out
 
 
-def _velocity(knots: list[np.ndarray], sweep: Sweep) -> np.ndarray:
-    """The body twist (6,) per s of a sweep, between its inner knots where it has them: the
-    first and last knot are held by the few scans at the nod's ends only."""
+def _velocity(
+    knots: list[np.ndarray], sweep: Sweep, rotation: PoseStream | None = None
+) -> np.ndarray:
+    """The velocity (6,) per s of a sweep as :func:`_predict` takes it, between its inner knots
+    where it has them: the first and last knot are held by the few scans at the nod's ends."""
     m = len(knots) - 1
     a, b = (1, m - 1) if m >= 4 else (0, m)
     span = max((sweep.t_end - sweep.t_start) * (b - a) / m, 1e-9)
-    return se3_log(invert(knots[a]) @ knots[b]) / span
+    twist = se3_log(invert(knots[a]) @ knots[b]) / span
+    if rotation is None:
+        return twist
+    ta = sweep.t_start + (sweep.t_end - sweep.t_start) * a / m
+    M = knots[a][:3, :3] @ _turned(rotation, ta, ta + span)
+    sv = np.linalg.svd(M, compute_uv=False)
+    step = knots[b][:3, 3] - knots[a][:3, 3]
+    if sv[-1] < 0.2 * span:  # turned half round in between: the heading at the end decides
+        Rb = knots[b][:3, :3] @ interpolate_poses(rotation, np.array([ta + span]))[0][0]
+        return np.r_[Rb.T @ step / span, twist[3:]]
+    return np.r_[np.linalg.solve(M, step), twist[3:]]
 
 
 def _chain(
@@ -234,27 +276,48 @@ def _chain(
     start_velocity: np.ndarray,
     cfg: LidarMotionConfig,
     progress: Callable[[int, int], None] | None = None,
-) -> tuple[list[list[np.ndarray]], np.ndarray]:
+    rotation: PoseStream | None = None,
+) -> tuple[list[list[np.ndarray]], np.ndarray, float]:
     """Every sweep registered to the map of those before it, the first placed at
-    ``start_velocity`` (body twist (6,) per s) from the origin. Returns (the knots of every
-    sweep, the last sweep's body twist per s)."""
+    ``start_velocity`` (6,: :func:`_predict`'s) from the origin. Returns (the knots of every
+    sweep, the last sweep's velocity, the mean share of the registered sweeps' points that lie
+    on the map before them: :func:`_on_map`)."""
     first = sweeps[0]
-    knots = [_predict(np.eye(4), start_velocity, first, _knot_count(first, cfg))]
+    knots = [_predict(np.eye(4), start_velocity, first, _knot_count(first, cfg), rotation)]
     knots += [[np.eye(4)] * (_knot_count(sw, cfg) + 1) for sw in sweeps[1:]]
     local = LocalMap(cfg.map_voxel_m, cfg.map_radius_m)
     local.add(_placed(*inputs[0], knots[0]), knots[0][-1][:3, 3])
     velocity = start_velocity
+    fits = []
     for k in range(1, len(sweeps)):
         pts, s = inputs[k]
-        guess = _predict(knots[k - 1][-1], velocity, sweeps[k], len(knots[k]) - 1)
+        guess = _predict(knots[k - 1][-1], velocity, sweeps[k], len(knots[k]) - 1, rotation)
         knots[k] = guess
         if len(pts) >= MIN_POINTS and local.tree is not None:
             knots[k] = register_sweep(pts, s, local, guess, cfg)
+            fits.append(_on_map(_placed(pts, s, knots[k]), local))
         local.add(_placed(pts, s, knots[k]), knots[k][-1][:3, 3])
-        velocity = _velocity(knots[k], sweeps[k])
+        velocity = _velocity(knots[k], sweeps[k], rotation)
         if progress is not None:
             progress(k, len(sweeps) - 1)
-    return knots, velocity
+    return knots, velocity, float(np.mean(fits)) if fits else 0.0
+
+
+ON_MAP_M = 0.05
+"""m: a placed point this close to the plane of its nearest map point (within 0.3 m) is on it."""
+WARMUP_SPEEDS_M_S = (0.0, 0.1, 0.2, 0.4, 0.8)
+"""m/s forward (base_link's x): the speeds the warm-up starts from; the one whose sweeps lie
+best on their map is kept (from rest alone, a base at 0.3 m/s was placed 1.6 m short after the
+first sweep, docs/foreign-bags.md)."""
+
+
+def _on_map(points: np.ndarray, local: LocalMap) -> float:
+    """The share of ``points`` (N, 3) within ``ON_MAP_M`` of ``local``'s planes."""
+    assert local.tree is not None
+    dist, idx = local.tree.query(points, k=1, distance_upper_bound=0.3)
+    ok = np.isfinite(dist)
+    r = np.einsum("ij,ij->i", local.normals[idx[ok]], points[ok] - local.points[idx[ok]])
+    return float(np.count_nonzero(np.abs(r) < ON_MAP_M)) / max(len(points), 1)
 
 
 def lidar_motion_stream(
@@ -296,8 +359,14 @@ def lidar_motion_stream(
     # a warm-up over the first sweeps gives the speed the first sweep is placed with: taken as
     # standing, a sweep the base drove through smears the map that the next ones register to
     warm = min(n, cfg.warmup_sweeps)
-    _, velocity = _chain(standing[:warm], inputs[:warm], np.zeros(6), cfg)
-    knots, _ = _chain(standing, inputs, velocity, cfg, progress)
+    warmups = [
+        _chain(
+            standing[:warm], inputs[:warm], np.r_[v, 0.0, 0.0, 0.0, 0.0, 0.0], cfg, None, rotation
+        )
+        for v in WARMUP_SPEEDS_M_S
+    ]
+    velocity = max(warmups, key=lambda w: w[2])[1]
+    knots, _, _ = _chain(standing, inputs, velocity, cfg, progress, rotation)
     if rotation is not None and cfg.refine_passes > 0:
         # the refinement's smoothness and rate priors are on the correction of the rotation,
         # small only where a gyro (or the lidar's heading) gives it
