@@ -24,7 +24,7 @@ import numpy as np
 
 from muqi_graph.backend.settings import IngestConfig, SweepConfig
 from muqi_graph.errors import BagError
-from muqi_graph.geometry import matrix_from_quat, transform
+from muqi_graph.geometry import invert, matrix_from_quat, transform
 from muqi_graph.io import cdr
 from muqi_graph.io import ros_messages as rm
 from muqi_graph.io.bag import open_bag
@@ -104,7 +104,7 @@ class MissionData:
     # False: the bag had no wheel odometry; ``odom`` is then the identity at the first and last
     # scan until the back end puts its lidar estimate there (backend/pipeline.py)
     wheel_odometry: bool = True
-    imu: ImuStream | None = None  # the IMU's gyro (frame base_link assumed), if the bag has one
+    imu: ImuStream | None = None  # the IMU's rates in base_link (imu_mounting), if the bag has one
 
     def start_event(self) -> dict[str, Any] | None:
         """The simulator's mission_start event, if any."""
@@ -194,6 +194,7 @@ def read_mission(
     imu_t = _Rows(np.int64)
     imu_w = _Rows(np.float64)
     imu_a = _Rows(np.float64)
+    imu_frame = ""
     gt_p = _Rows(np.float64)
     static: dict[tuple[str, str], np.ndarray] = {}
     events: list[dict[str, Any]] = []
@@ -307,12 +308,14 @@ def read_mission(
                             odom_p.append((p.x, p.y, p.z, r.x, r.y, r.z, r.w))
                 elif topic == imu_topic:
                     if fast:
-                        stamp, _f, _q, rate, acc = cdr.decode_imu(raw)
+                        stamp, frame, _q, rate, acc = cdr.decode_imu(raw)
                     else:
                         m = reader.deserialize(raw, conn.msgtype)
                         w, a = m.angular_velocity, m.linear_acceleration
                         stamp, rate = rm.stamp_ns(m.header.stamp), (w.x, w.y, w.z)
                         acc = (a.x, a.y, a.z)
+                        frame = m.header.frame_id
+                    imu_frame = imu_frame or frame
                     imu_t.append(stamp)
                     imu_w.append(rate)
                     imu_a.append(acc)
@@ -394,13 +397,9 @@ def read_mission(
         keep = np.concatenate([[True], np.diff(it) > 0]) & np.all(np.isfinite(iw), axis=1)
         if (~keep).any():
             skipped["imu: duplicate, unsorted or non-finite"] = int((~keep).sum())
-        acc = ia[keep]
-        imu = ImuStream(
-            (it[keep] - t0) / 1e9,
-            iw[keep],
-            imu_topic,
-            np.where(np.isfinite(acc), acc, 0.0),
-        )
+        specific_force = np.where(np.isfinite(ia[keep]), ia[keep], 0.0)
+        R = imu_mounting(static, cfg.base_frame, imu_frame, imu_topic, notes)
+        imu = ImuStream((it[keep] - t0) / 1e9, iw[keep] @ R.T, imu_topic, specific_force @ R.T)
     return MissionData(
         path,
         t0,
@@ -437,6 +436,50 @@ def _spread_beams(
         f"{inc * 1e6:.1f} us apart"
     )
     return inc
+
+
+def static_chain(
+    static_tf: dict[tuple[str, str], np.ndarray], parent: str, child: str
+) -> np.ndarray | None:
+    """``T_parent_child`` (4, 4) through the static transforms ``static_tf`` ((parent, child) ->
+    (4, 4)), each usable either way; None where no chain joins the two frames."""
+    edges: dict[str, list[tuple[str, np.ndarray]]] = {}
+    for (p, c), T in static_tf.items():
+        edges.setdefault(p, []).append((c, T))
+        edges.setdefault(c, []).append((p, invert(T)))
+    found = {parent: np.eye(4)}
+    todo = [parent]
+    while todo:
+        frame = todo.pop(0)
+        if frame == child:
+            return found[frame]
+        for nxt, T in edges.get(frame, []):
+            if nxt not in found:
+                found[nxt] = found[frame] @ T
+                todo.append(nxt)
+    return None
+
+
+def imu_mounting(
+    static_tf: dict[tuple[str, str], np.ndarray],
+    base_frame: str,
+    imu_frame: str,
+    topic: str,
+    notes: list[str],
+) -> np.ndarray:
+    """The rotation (3, 3) that turns the IMU's axes (its messages' ``imu_frame``) into
+    ``base_frame``'s, from /tf_static; the identity, said in ``notes``, where it has no chain."""
+    if not imu_frame or imu_frame == base_frame:
+        return np.eye(3)
+    T = static_chain(static_tf, base_frame, imu_frame)
+    if T is None:
+        notes.append(
+            f"{topic}: frame {imu_frame} is not joined to {base_frame} by /tf_static: its axes "
+            f"are taken as {base_frame}'s"
+        )
+        return np.eye(3)
+    notes.append(f"{topic}: rates turned from {imu_frame} into {base_frame} (/tf_static)")
+    return T[:3, :3]
 
 
 def _imu_source(path: str, cfg: IngestConfig, types: dict[str, str]) -> str | None:
