@@ -45,6 +45,18 @@ def voxel_keep(points: np.ndarray, voxel: float) -> np.ndarray:
     return np.sort(first)
 
 
+def plane_normals(
+    points: np.ndarray, tree: cKDTree, query: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (Q, 3) at ``query`` (Q, 3) from their ``k`` nearest of ``points`` (N, 3;
+    ``tree`` over them), and whether each neighbourhood is planar (Q,): its smallest spread is
+    under a tenth of the next."""
+    _, nb = tree.query(query, k=k)
+    q = points[nb] - points[nb].mean(axis=1, keepdims=True)
+    evals, evecs = np.linalg.eigh(np.einsum("nki,nkj->nij", q, q) / k)
+    return evecs[:, :, 0], evals[:, 0] < 0.1 * evals[:, 1]
+
+
 class LocalMap:
     """Points (N, 3) in the stream's frame with unit normals, one per ``voxel``; only those within
     ``radius`` m of the last position are kept. Normals come from the 3D neighbourhood at
@@ -71,12 +83,7 @@ class LocalMap:
         normals = np.zeros((0, 3))
         planar = np.zeros(0, dtype=bool)
         if len(new_pts) and len(pts) >= self.k:
-            _, nb = tree.query(new_pts, k=self.k)
-            q = pts[nb] - pts[nb].mean(axis=1, keepdims=True)
-            cov = np.einsum("nki,nkj->nij", q, q) / self.k
-            evals, evecs = np.linalg.eigh(cov)
-            normals = evecs[:, :, 0]
-            planar = evals[:, 0] < 0.1 * evals[:, 1]
+            normals, planar = plane_normals(pts, tree, new_pts, self.k)
         self.points = np.concatenate([self.points[old], new_pts[planar]])
         self.normals = np.concatenate([self.normals[old], normals[planar]])
         self.tree = cKDTree(self.points) if len(self.points) else None

@@ -21,6 +21,7 @@ from scipy.linalg import solveh_banded
 from scipy.spatial import cKDTree
 
 from muqi_graph.backend.ingest import PoseStream
+from muqi_graph.backend.lidar_motion import plane_normals
 from muqi_graph.backend.settings import LidarMotionConfig
 from muqi_graph.backend.sweeps import Sweep
 from muqi_graph.geometry import invert, quats_from_matrices, se3_exp
@@ -48,10 +49,7 @@ def _normals(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     neighbourhood is planar (N,)."""
     if len(points) < NORMAL_NEIGHBOURS:
         return np.zeros((len(points), 3)), np.zeros(len(points), dtype=bool)
-    _, nb = cKDTree(points).query(points, k=NORMAL_NEIGHBOURS)
-    q = points[nb] - points[nb].mean(axis=1, keepdims=True)
-    evals, evecs = np.linalg.eigh(np.einsum("nki,nkj->nij", q, q) / NORMAL_NEIGHBOURS)
-    return evecs[:, :, 0], evals[:, 0] < 0.1 * evals[:, 1]
+    return plane_normals(points, cKDTree(points), points, NORMAL_NEIGHBOURS)
 
 
 def _segments(knot_t: np.ndarray, t: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
