@@ -134,3 +134,17 @@ def test_the_prediction_drives_forward_through_the_gyros_turn() -> None:
     assert np.allclose(straight[10][:3, 3], [2.0, 0.0, 0.0], atol=1e-9)
     # and the velocity read back from the knots is the one they were made with
     assert np.allclose(_velocity(knots, sweep, gyro), velocity, atol=1e-3)  # type: ignore[arg-type]
+
+
+def test_the_share_on_the_map_counts_points_within_five_cm_of_its_planes() -> None:
+    from muqi_graph.backend.lidar_motion import LocalMap, _on_map
+
+    rng = np.random.default_rng(0)
+    floor = np.c_[rng.uniform(-2, 2, (4000, 2)), np.zeros(4000)]
+    local = LocalMap(voxel=0.05, radius=10.0)
+    local.add(floor, np.zeros(3))
+    on = np.c_[rng.uniform(-1, 1, (200, 2)), np.full(200, 0.02)]
+    assert _on_map(on, local) == 1.0
+    off = on + [0.0, 0.0, 0.08]  # 10 cm above the floor: near it, not on it
+    assert _on_map(off, local) == 0.0
+    assert _on_map(np.vstack([on, off]), local) == 0.5
