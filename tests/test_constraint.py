@@ -86,3 +86,17 @@ def test_constant_information_without_hessians() -> None:
     np.testing.assert_allclose(
         np.sqrt(np.diag(np.linalg.inv(graph.edges[0].information)))[:3], cfg.kiss_sigma_xyz
     )
+
+
+def test_the_wheel_factors_are_loosened_by_the_wheel_scale_and_kiss_icps_are_not() -> None:
+    cfg = GraphConfig()
+    T = np.eye(4)
+    T[0, 3] = 0.5
+    plain = build_graph([np.eye(4), T], [np.eye(4), T], [True, True], [], cfg, None)
+    loose = build_graph(
+        [np.eye(4), T], [np.eye(4), T], [True, True], [], cfg, None, wheel_scale=10.0
+    )
+    kiss, wheel = plain.edges
+    kiss_l, wheel_l = loose.edges
+    np.testing.assert_allclose(kiss_l.information, kiss.information)
+    np.testing.assert_allclose(wheel_l.information, wheel.information / 100.0)

@@ -138,6 +138,7 @@ def build_graph(
     kiss_hessians: list[np.ndarray] | None = None,
     distrust: tuple[set[int], set[int]] = (set(), set()),
     uneven: set[int] | None = None,
+    wheel_scale: float = 1.0,
 ) -> PoseGraph:
     """Pose3 graph over the sweeps: KISS-ICP and wheel-odometry between factors, verified loops
     (robust). Initial values: the KISS-ICP chain anchored at the first wheel pose.
@@ -148,7 +149,8 @@ def build_graph(
     ``kiss_hessians`` (one per consecutive pair, :func:`constraint.consecutive_hessians`): when
     given, each KISS-ICP factor is loosened along the directions its sweeps constrain weakly.
     ``distrust`` (wheel pairs, KISS-ICP pairs; :func:`health.distrusted_odometry`): those pairs'
-    factors get ``cfg.distrust_factor`` times their sigmas.
+    factors get ``cfg.distrust_factor`` times their sigmas. ``wheel_scale``: the wheel factors'
+    sigmas times this (a mission without wheels, whose "wheel" chain is the lidar's own motion).
     """
     from muqi_graph.backend.constraint import scaled_information
 
@@ -168,7 +170,7 @@ def build_graph(
             edges.append(Edge(k, k + 1, T, info))
         if cfg.use_wheel_odometry or not (kiss_used[k] and kiss_used[k + 1]):
             T = invert(wheel[k]) @ wheel[k + 1]
-            info = wheel_information(T, cfg, uneven is not None and k in uneven)
+            info = wheel_information(T, cfg, uneven is not None and k in uneven) / wheel_scale**2
             if k in distrust[0]:
                 info = info / cfg.distrust_factor**2
             edges.append(Edge(k, k + 1, T, info))
@@ -534,12 +536,21 @@ def finish_mission(
         else (set(), set())
     )
     g = config.graph
-    if not mission.wheel_odometry:  # its "wheel" chain is an earlier KISS-ICP pass: not data
-        g = g.model_copy(update={"use_wheel_odometry": False})
+    # without wheels the "wheel" chain is the lidar's own motion (backend/lidar_motion.py): from
+    # the same beams as KISS-ICP, so its factors are loose, and decide where KISS-ICP's are weak
+    wheel_scale = 1.0 if mission.wheel_odometry else g.lidar_motion_sigma_scale
     # the roll/pitch priors from the initial estimate (the graph's initial values: kiss_odom)
     attitude = mission_attitude_priors(mission, sweeps, kiss_odom, g, prep.floor_priors)
     odometry_graph = build_graph(
-        wheel, icp.poses, icp.used, [], g, hessians, distrust, uneven_pairs(attitude, g)
+        wheel,
+        icp.poses,
+        icp.used,
+        [],
+        g,
+        hessians,
+        distrust,
+        uneven_pairs(attitude, g),
+        wheel_scale,
     )
     t_odometry_graph = time.perf_counter() - t
     t = time.perf_counter()

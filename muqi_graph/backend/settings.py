@@ -282,6 +282,12 @@ class GraphConfig(Section):
     wheel_sigma_yaw_per_m: float = Field(
         0.02, gt=0, description="wheel odometry heading std per m travelled (slip), rad/m"
     )
+    lidar_motion_sigma_scale: float = Field(
+        10.0,
+        ge=1.0,
+        description="a mission without wheels: the factors of the lidar's own motion "
+        "(backend/lidar_motion.py) in its wheel odometry's place, with the wheel sigmas times this",
+    )
     kiss_sigma_xyz: float = Field(
         0.02, gt=0, description="KISS-ICP between-sweep translation std, m"
     )
