@@ -42,3 +42,16 @@ def test_an_imu_frame_without_a_chain_is_taken_as_base_link_and_said() -> None:
     assert "is not joined to base_link by /tf_static" in notes[0]
     assert np.array_equal(imu_mounting({}, "base_link", "base_link", "/imu", []), np.eye(3))
     assert np.array_equal(imu_mounting({}, "base_link", "", "/imu", []), np.eye(3))
+
+
+def test_a_leading_slash_names_the_same_frame() -> None:
+    # ROS 1 bags often write "/imu_link" in the messages and "imu_link" in /tf_static
+    static = {("base_link", "imu_link"): transform(_rot_x(90.0), (0.0, 0.0, 0.1))}
+    notes: list[str] = []
+    R = imu_mounting(static, "base_link", "/imu_link", "/imu", notes)
+    assert np.allclose(R, _rot_x(90.0))
+    assert "rates turned from /imu_link" in notes[0]
+    assert np.array_equal(imu_mounting({}, "base_link", "/base_link", "/imu", []), np.eye(3))
+    slashed = {("/base_link", "/imu_link"): static[("base_link", "imu_link")]}
+    T = static_chain(slashed, "base_link", "imu_link")
+    assert T is not None and np.allclose(T, static[("base_link", "imu_link")])

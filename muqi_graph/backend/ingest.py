@@ -442,11 +442,14 @@ def static_chain(
     static_tf: dict[tuple[str, str], np.ndarray], parent: str, child: str
 ) -> np.ndarray | None:
     """``T_parent_child`` (4, 4) through the static transforms ``static_tf`` ((parent, child) ->
-    (4, 4)), each usable either way; None where no chain joins the two frames."""
+    (4, 4)), each usable either way; None where no chain joins the two frames. A leading "/"
+    does not make a frame another (ROS 1 bags write both; tf2 strips it)."""
     edges: dict[str, list[tuple[str, np.ndarray]]] = {}
     for (p, c), T in static_tf.items():
+        p, c = p.lstrip("/"), c.lstrip("/")
         edges.setdefault(p, []).append((c, T))
         edges.setdefault(c, []).append((p, invert(T)))
+    parent, child = parent.lstrip("/"), child.lstrip("/")
     found = {parent: np.eye(4)}
     todo = [parent]
     while todo:
@@ -469,7 +472,7 @@ def imu_mounting(
 ) -> np.ndarray:
     """The rotation (3, 3) that turns the IMU's axes (its messages' ``imu_frame``) into
     ``base_frame``'s, from /tf_static; the identity, said in ``notes``, where it has no chain."""
-    if not imu_frame or imu_frame == base_frame:
+    if not imu_frame or imu_frame.lstrip("/") == base_frame.lstrip("/"):
         return np.eye(3)
     T = static_chain(static_tf, base_frame, imu_frame)
     if T is None:

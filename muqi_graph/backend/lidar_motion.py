@@ -271,7 +271,9 @@ def _velocity(
     M = knots[a][:3, :3] @ _turned(rotation, ta, ta + span)
     sv = np.linalg.svd(M, compute_uv=False)
     step = knots[b][:3, 3] - knots[a][:3, 3]
-    if sv[-1] < 0.2 * span:  # turned half round in between: the heading at the end decides
+    # the in-plane singular values are span * sinc(turn / 2): below 0.2 past about 300 deg of
+    # turn in between, where the mean heading says little and the heading at the end decides
+    if sv[-1] < 0.2 * span:
         Rb = knots[b][:3, :3] @ interpolate_poses(rotation, np.array([ta + span]))[0][0]
         return np.r_[Rb.T @ step / span, twist[3:]]
     return np.r_[np.linalg.solve(M, step), twist[3:]]

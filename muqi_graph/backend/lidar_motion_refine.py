@@ -143,7 +143,9 @@ def _prior_system(
     knots: _Knots, offset: np.ndarray, cfg: LidarMotionConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """The priors' normal equations (banded ``ab``, gradient ``g``) about the current knots:
-    each knot loosely near where the chain put it (``offset``: the steps taken since, (6 K,)),
+    each knot loosely near where this pass started (``offset``: the steps taken in the pass,
+    (6 K,); a damping of each pass, not a pull back to the chain: the first knot is anchored to
+    the chain's after the passes),
     the translation's second differences small (the base's acceleration), and, with a gyro, the
     rotation's correction smooth and slow."""
     K = len(knots.t)
