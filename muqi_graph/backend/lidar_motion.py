@@ -335,13 +335,16 @@ def lidar_motion_stream(
     frame: str,
     rotation: PoseStream | None = None,
     progress: Callable[[int, int], None] | None = None,
+    refine_progress: Callable[[int, int], None] | None = None,
 ) -> PoseStream:
     """The base's poses from the lidar alone (and a gyro's rotation where there is one).
 
     ``standing``: the sweeps placed on a placeholder that stands still: the identity, or
     ``rotation`` (the gyro's integrated rotation, zero translation), in time order. What is
     estimated is the correction ``C`` of the placeholder at knots every ``cfg.knot_s`` of each
-    sweep (screw-linear in between); the pose is ``C(t) @ rotation(t)``.
+    sweep (screw-linear in between); the pose is ``C(t) @ rotation(t)``. ``progress`` gets
+    (done, total) of the chain's sweeps, ``refine_progress`` of the refinement's passes (at most
+    ``cfg.refine_passes``: it stops when the knots settle).
 
     Returns:
         ``T_start_base`` at the knots ((M,) times, s), or with ``rotation`` at its times (thinned
@@ -381,7 +384,7 @@ def lidar_motion_stream(
         # small only where a gyro (or the lidar's heading) gives it
         from muqi_graph.backend.lidar_motion_refine import refine_knots
 
-        knots = refine_knots(standing, inputs, knots, cfg)
+        knots = refine_knots(standing, inputs, knots, cfg, refine_progress)
     times = np.concatenate(
         [np.linspace(sw.t_start, sw.t_end, len(kn)) for sw, kn in zip(standing, knots)]
     )

@@ -368,6 +368,7 @@ def prepare_mission(
             laser_offset,
             config,
             lambda d, n: report("lidar motion", d, n),
+            lambda d, n: report("lidar refine", d, n),
         )
         t = _stage(timings, "lidar motion", t, memory)
     report("kiss-icp", 0, len(sweeps))
@@ -463,6 +464,7 @@ def lidar_motion(
     laser_offset: float,
     config: MuqiConfig,
     progress: Callable[[int, int], None] | None = None,
+    refine_progress: Callable[[int, int], None] | None = None,
 ) -> tuple[MissionData, list[Sweep], Any]:
     """The motion of a mission without wheel odometry, from the lidar alone.
 
@@ -485,7 +487,7 @@ def lidar_motion(
         mission.notes.append(f"the rotation between and within sweeps from {mission.imu.topic}")
         rotation = mission.odom  # the gyro's, placed by prepare_mission
     stream = lidar_motion_stream(
-        standing, config.lidar_motion, mission.odom.frame_id, rotation, progress
+        standing, config.lidar_motion, mission.odom.frame_id, rotation, progress, refine_progress
     )
     mission = replace(mission, odom=stream)
     sweeps, sweep_report = assemble_sweeps(mission, T_base_motor, laser_offset, config.sweeps)
