@@ -55,3 +55,52 @@ def test_a_leading_slash_names_the_same_frame() -> None:
     slashed = {("/base_link", "/imu_link"): static[("base_link", "imu_link")]}
     T = static_chain(slashed, "base_link", "imu_link")
     assert T is not None and np.allclose(T, static[("base_link", "imu_link")])
+
+
+def _rig_bag(path, imu_frame: str, tf_child: str):  # noqa: ANN001, ANN202
+    """2 s of a rig with scans, odometry, an IMU in ``imu_frame`` turning 0.5 rad/s about its own
+    y axis (up: mounted on its side) and /tf_static base_link -> ``tf_child`` (that mounting)."""
+    from muqi_graph.io import ros_messages as rm
+    from muqi_graph.io.bag import BagWriter
+
+    w = BagWriter(path)
+    for topic, ty in (
+        ("/scan", rm.LASER_SCAN),
+        ("/odom", rm.ODOMETRY),
+        ("/imu", rm.IMU),
+        ("/tf_static", rm.TF_MESSAGE),
+    ):
+        w.add_topic(topic, ty)
+    t0 = 1_000_000_000
+    h = np.deg2rad(90.0) / 2
+    mount = rm.transform_stamped(
+        t0, "base_link", tf_child, (0.0, 0.0, 0.1), (np.sin(h), 0, 0, np.cos(h))
+    )
+    w.write("/tf_static", t0, rm.tf_message([mount]))
+    for i in range(40):  # 20 Hz
+        t = t0 + i * 50_000_000
+        w.write("/imu", t, rm.imu(t, imu_frame, (0, 0, 0, 1), (0.0, 0.5, 0.0), (0.0, 0.0, 9.81)))
+        w.write(
+            "/odom", t, rm.odometry(t, "odom", "base_link", (0.01 * i, 0, 0), (0, 0, 0, 1), 0, 0)
+        )
+        if i % 4 == 0:
+            r = np.full(180, 3.0, dtype=np.float32)
+            w.write("/scan", t, rm.laser_scan(t, "laser", -1.57, 0.0175, 0, 0.2, 0.1, 8, r, r))
+    return w.close()
+
+
+def test_read_mission_turns_the_rates_of_an_imu_on_its_side_into_base_link(tmp_path) -> None:  # noqa: ANN001
+    from muqi_graph.backend.ingest import read_mission
+
+    for name, imu_frame, tf_child in (
+        ("plain", "imu_link", "imu_link"),
+        ("slashed", "/imu_link", "imu_link"),  # ROS 1 style in the messages only
+    ):
+        mission = read_mission(_rig_bag(tmp_path / name, imu_frame, tf_child))
+        assert mission.imu is not None
+        assert np.allclose(mission.imu.gyro, [0.0, 0.0, 0.5], atol=1e-9), name
+        assert any("rates turned from" in n for n in mission.notes), mission.notes
+    # without the mounting the rates stay as measured, and the summary says why
+    mission = read_mission(_rig_bag(tmp_path / "unjoined", "imu_link", "elsewhere"))
+    assert mission.imu is not None and np.allclose(mission.imu.gyro, [0.0, 0.5, 0.0])
+    assert any("is not joined to base_link" in n for n in mission.notes)
