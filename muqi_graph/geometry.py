@@ -183,14 +183,15 @@ def integrate_arc_batch(
     return np.where(straight, xs, xa), np.where(straight, ys, ya), yaw + dyaw
 
 
-def _hat(w: np.ndarray) -> np.ndarray:
+def hat(w: np.ndarray) -> np.ndarray:
+    """The skew-symmetric matrix (3, 3) of ``w`` (3,): ``hat(w) @ v`` is ``w x v``."""
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
 def _left_jacobian(w: np.ndarray) -> np.ndarray:
     """V(w) of SE(3): the translation of exp(u, w) is V(w) @ u."""
     theta = float(np.linalg.norm(w))
-    W = _hat(w)
+    W = hat(w)
     if theta < 1e-8:
         return np.eye(3) + 0.5 * W
     return (
@@ -204,7 +205,7 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
     """(4, 4) exp of a twist ``xi`` (6,) = (u m, w rad)."""
     u, w = np.asarray(xi[:3], dtype=float), np.asarray(xi[3:], dtype=float)
     theta = float(np.linalg.norm(w))
-    W = _hat(w)
+    W = hat(w)
     T = np.eye(4)
     if theta < 1e-8:
         T[:3, :3] = np.eye(3) + W

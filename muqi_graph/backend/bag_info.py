@@ -196,7 +196,7 @@ def _sample(s: _Samples, msg: Any, msgtype: str, topic: str) -> None:
         s.x.append(float(msg.pose.pose.position.x))
     elif msgtype == rm.TF_MESSAGE and topic == "/tf":
         for tr in msg.transforms:
-            key = (str(tr.header.frame_id).lstrip("/"), str(tr.child_frame_id).lstrip("/"))
+            key = (rm.bare_frame(str(tr.header.frame_id)), rm.bare_frame(str(tr.child_frame_id)))
             s.frames[key] = s.frames.get(key, 0) + 1
 
 

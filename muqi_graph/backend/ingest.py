@@ -298,7 +298,7 @@ def read_mission(
                     msg = reader.deserialize(raw, conn.msgtype)
                     for tr in msg.transforms:
                         r, p = tr.transform.rotation, tr.transform.translation
-                        key = (tr.header.frame_id, tr.child_frame_id)
+                        key = (rm.bare_frame(tr.header.frame_id), rm.bare_frame(tr.child_frame_id))
                         if topic == "/tf_static":
                             static[key] = transform(
                                 matrix_from_quat(r.x, r.y, r.z, r.w), (p.x, p.y, p.z)
@@ -315,7 +315,7 @@ def read_mission(
                         stamp, rate = rm.stamp_ns(m.header.stamp), (w.x, w.y, w.z)
                         acc = (a.x, a.y, a.z)
                         frame = m.header.frame_id
-                    imu_frame = imu_frame or frame
+                    imu_frame = imu_frame or rm.bare_frame(frame)
                     imu_t.append(stamp)
                     imu_w.append(rate)
                     imu_a.append(acc)
@@ -442,14 +442,14 @@ def static_chain(
     static_tf: dict[tuple[str, str], np.ndarray], parent: str, child: str
 ) -> np.ndarray | None:
     """``T_parent_child`` (4, 4) through the static transforms ``static_tf`` ((parent, child) ->
-    (4, 4)), each usable either way; None where no chain joins the two frames. A leading "/"
-    does not make a frame another (ROS 1 bags write both; tf2 strips it)."""
+    (4, 4)), each usable either way; None where no chain joins the two frames. Frames are
+    compared by :func:`ros_messages.bare_frame` (a leading "/" does not make another)."""
     edges: dict[str, list[tuple[str, np.ndarray]]] = {}
     for (p, c), T in static_tf.items():
-        p, c = p.lstrip("/"), c.lstrip("/")
+        p, c = rm.bare_frame(p), rm.bare_frame(c)
         edges.setdefault(p, []).append((c, T))
         edges.setdefault(c, []).append((p, invert(T)))
-    parent, child = parent.lstrip("/"), child.lstrip("/")
+    parent, child = rm.bare_frame(parent), rm.bare_frame(child)
     found = {parent: np.eye(4)}
     todo = [parent]
     while todo:
@@ -472,7 +472,7 @@ def imu_mounting(
 ) -> np.ndarray:
     """The rotation (3, 3) that turns the IMU's axes (its messages' ``imu_frame``) into
     ``base_frame``'s, from /tf_static; the identity, said in ``notes``, where it has no chain."""
-    if not imu_frame or imu_frame.lstrip("/") == base_frame.lstrip("/"):
+    if not imu_frame or rm.bare_frame(imu_frame) == rm.bare_frame(base_frame):
         return np.eye(3)
     T = static_chain(static_tf, base_frame, imu_frame)
     if T is None:

@@ -286,11 +286,12 @@ def _chain(
     cfg: LidarMotionConfig,
     progress: Callable[[int, int], None] | None = None,
     rotation: PoseStream | None = None,
+    score: bool = False,
 ) -> tuple[list[list[np.ndarray]], np.ndarray, float]:
     """Every sweep registered to the map of those before it, the first placed at
     ``start_velocity`` (6,: :func:`_predict`'s) from the origin. Returns (the knots of every
-    sweep, the last sweep's velocity, the mean share of the registered sweeps' points that lie
-    on the map before them: :func:`_on_map`)."""
+    sweep, the last sweep's velocity, with ``score`` the mean share of the registered sweeps'
+    points that lie on the map before them (:func:`_on_map`), else 0)."""
     first = sweeps[0]
     knots = [_predict(np.eye(4), start_velocity, first, _knot_count(first, cfg), rotation)]
     knots += [[np.eye(4)] * (_knot_count(sw, cfg) + 1) for sw in sweeps[1:]]
@@ -302,10 +303,13 @@ def _chain(
         pts, s = inputs[k]
         guess = _predict(knots[k - 1][-1], velocity, sweeps[k], len(knots[k]) - 1, rotation)
         knots[k] = guess
-        if len(pts) >= MIN_POINTS and local.tree is not None:
+        registered = len(pts) >= MIN_POINTS and local.tree is not None
+        if registered:
             knots[k] = register_sweep(pts, s, local, guess, cfg)
-            fits.append(_on_map(_placed(pts, s, knots[k]), local))
-        local.add(_placed(pts, s, knots[k]), knots[k][-1][:3, 3])
+        placed = _placed(pts, s, knots[k])
+        if registered and score:
+            fits.append(_on_map(placed, local))
+        local.add(placed, knots[k][-1][:3, 3])
         velocity = _velocity(knots[k], sweeps[k], rotation)
         if progress is not None:
             progress(k, len(sweeps) - 1)
@@ -373,7 +377,13 @@ def lidar_motion_stream(
     warm = min(n, cfg.warmup_sweeps)
     warmups = [
         _chain(
-            standing[:warm], inputs[:warm], np.r_[v, 0.0, 0.0, 0.0, 0.0, 0.0], cfg, None, rotation
+            standing[:warm],
+            inputs[:warm],
+            np.r_[v, 0.0, 0.0, 0.0, 0.0, 0.0],
+            cfg,
+            None,
+            rotation,
+            score=True,
         )
         for v in WARMUP_SPEEDS_M_S
     ]

@@ -20,20 +20,15 @@ import numpy as np
 from scipy.linalg import solveh_banded
 from scipy.spatial import cKDTree
 
-from muqi_graph.backend.ingest import PoseStream
 from muqi_graph.backend.lidar_motion import plane_normals
 from muqi_graph.backend.settings import LidarMotionConfig
 from muqi_graph.backend.sweeps import Sweep
-from muqi_graph.geometry import invert, quats_from_matrices, se3_exp
+from muqi_graph.geometry import hat, invert, se3_exp
 
 NORMAL_NEIGHBOURS = 10
 """Points of a sweep's own cloud that give each point's normal (a half-nod is a full 3D scan)."""
 BAND = 17
 """Upper bandwidth of the normal equations: a second difference couples three knots (18 values)."""
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def _add_block(ab: np.ndarray, first: int, block: np.ndarray) -> None:
@@ -130,11 +125,6 @@ class _Knots:
         self.t = np.asarray(times)
         self.T = np.asarray(poses)
 
-    def stream(self) -> PoseStream:
-        return PoseStream(
-            self.t, self.T[:, :3, 3].copy(), quats_from_matrices(self.T[:, :3, :3]), ""
-        )
-
     def per_sweep(self) -> list[list[np.ndarray]]:
         return [[self.T[f + j].copy() for j in range(n)] for f, n in zip(self.first, self.counts)]
 
@@ -157,6 +147,7 @@ def _prior_system(
     for j in range(K):
         _add_block(ab, 6 * j, loose)
         g[6 * j : 6 * j + 6] += loose @ offset[6 * j : 6 * j + 6]
+    rotvecs = [_rotvec(T[:3, :3]) for T in knots.T]  # each knot's, once
     w_t = 1.0 / cfg.refine_smooth_sigma_m**2
     w_r = 1.0 / np.deg2rad(cfg.smooth_sigma_deg) ** 2
     for j in range(1, K - 1):
@@ -167,13 +158,13 @@ def _prior_system(
         # (x_{j-1} - 2 x_j + x_{j+1}) for even spacing: the change of velocity times the spacing
         c = np.array([1.0 / h1, -(1.0 / h1 + 1.0 / h2), 1.0 / h2]) * 0.5 * (h1 + h2)
         tr = [knots.T[j + d, :3, 3] for d in (-1, 0, 1)]
-        rv = [_rotvec(knots.T[j + d, :3, :3]) for d in (-1, 0, 1)]
+        rv = rotvecs[j - 1 : j + 2]
         r_t = sum(ci * ti for ci, ti in zip(c, tr))
         r_r = sum(ci * ri for ci, ri in zip(c, rv))
         J = np.zeros((6, 18))
         for d in range(3):  # left perturbation: t <- t + d_rho + d_theta x t, log R <- + d_theta
             J[:3, 6 * d : 6 * d + 3] = c[d] * np.eye(3)
-            J[:3, 6 * d + 3 : 6 * d + 6] = -c[d] * _skew(tr[d])
+            J[:3, 6 * d + 3 : 6 * d + 6] = -c[d] * hat(tr[d])
             J[3:, 6 * d + 3 : 6 * d + 6] = c[d] * np.eye(3)
         W = np.diag([w_t] * 3 + [w_r] * 3)
         _add_block(ab, 6 * (j - 1), J.T @ W @ J)
@@ -181,7 +172,7 @@ def _prior_system(
     if cfg.rotation_rate_sigma_deg is not None:
         w = 1.0 / np.deg2rad(cfg.rotation_rate_sigma_deg) ** 2
         for j in range(K - 1):
-            r = _rotvec(knots.T[j + 1, :3, :3]) - _rotvec(knots.T[j, :3, :3])
+            r = rotvecs[j + 1] - rotvecs[j]
             J = np.zeros((3, 12))
             J[:, 3:6] = -np.eye(3)
             J[:, 9:12] = np.eye(3)

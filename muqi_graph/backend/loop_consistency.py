@@ -33,11 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.special import gammaincinv
 
-from muqi_graph.geometry import invert
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+from muqi_graph.geometry import hat, invert
 
 
 def adjoint(T: np.ndarray) -> np.ndarray:
@@ -46,7 +42,7 @@ def adjoint(T: np.ndarray) -> np.ndarray:
     R, t = T[:3, :3], T[:3, 3]
     A = np.zeros((6, 6))
     A[:3, :3] = R
-    A[:3, 3:] = _skew(t) @ R
+    A[:3, 3:] = hat(t) @ R
     A[3:, 3:] = R
     return A
 

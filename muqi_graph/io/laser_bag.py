@@ -31,6 +31,7 @@ from muqi_graph.io.carmen import CarmenLog, LaserScans, Odometry, SkipReport
 from muqi_graph.io.ros_messages import LASER_SCAN as SCAN_TYPE
 from muqi_graph.io.ros_messages import ODOMETRY as ODOM_TYPE
 from muqi_graph.io.ros_messages import TF_MESSAGE as TF_TYPE
+from muqi_graph.io.ros_messages import bare_frame
 
 BASE_FRAMES = ("base_link", "base_footprint", "base")
 FIRST_TF_MESSAGES = 500
@@ -69,11 +70,6 @@ def _planar(tf: Any) -> np.ndarray:
     return np.array([tf.translation.x, tf.translation.y, _yaw(tf.rotation)])
 
 
-def _strip(frame: str) -> str:
-    """A frame id without the leading slash ROS 1 bags often carry."""
-    return frame.lstrip("/")
-
-
 def _topic_of_type(reader: Any, msgtype: str) -> list[str]:
     """Topics of the bag carrying ``msgtype``."""
     return sorted({c.topic for c in reader.connections if c.msgtype == msgtype})
@@ -102,7 +98,10 @@ def _mounting(static: list[Any], laser_frame: str, base_frame: str) -> np.ndarra
     parent: dict[str, tuple[str, np.ndarray]] = {}
     for tf_msg in static:
         for t in tf_msg.transforms:
-            parent[_strip(t.child_frame_id)] = (_strip(t.header.frame_id), _planar(t.transform))
+            parent[bare_frame(t.child_frame_id)] = (
+                bare_frame(t.header.frame_id),
+                _planar(t.transform),
+            )
     pose = np.zeros(3)
     frame = laser_frame
     for _ in range(len(parent) + 1):
@@ -122,10 +121,10 @@ def _odometry_pose(msg: Any, from_tf: bool, base: str) -> tuple[float, np.ndarra
     if not from_tf:
         p = msg.pose.pose
         pose = np.array([p.position.x, p.position.y, _yaw(p.orientation)])
-        return _stamp(msg), pose, base or _strip(msg.child_frame_id)
+        return _stamp(msg), pose, base or bare_frame(msg.child_frame_id)
     for tr in msg.transforms:
-        child = _strip(tr.child_frame_id)
-        if _strip(tr.header.frame_id) == "odom" and (child == base or child in BASE_FRAMES):
+        child = bare_frame(tr.child_frame_id)
+        if bare_frame(tr.header.frame_id) == "odom" and (child == base or child in BASE_FRAMES):
             return _stamp(tr), _planar(tr.transform), child
     return None
 
@@ -193,7 +192,7 @@ def read_laser_bag(
     first = scans_read[0][2]
     geometry = ScanGeometry(
         scan_topic,
-        _strip(first.header.frame_id),
+        bare_frame(first.header.frame_id),
         len(first.ranges),
         float(first.angle_min),
         float(first.angle_increment),

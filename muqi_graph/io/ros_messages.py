@@ -50,6 +50,11 @@ def stamp_ns(time_msg: Any) -> int:
     return int(time_msg.sec) * 1_000_000_000 + int(time_msg.nanosec)
 
 
+def bare_frame(frame_id: str) -> str:
+    """A frame id without the leading slash ROS 1 bags often carry (tf2 strips it too)."""
+    return frame_id.lstrip("/")
+
+
 def header(t_ns: int, frame_id: str) -> Any:
     """std_msgs/Header."""
     return _t("std_msgs/msg/Header")(stamp=stamp(t_ns), frame_id=frame_id)
