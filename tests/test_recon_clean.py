@@ -132,3 +132,33 @@ def test_body_reach_bounds_every_body_point() -> None:
     # and the bound is tight to a few centimetres (the box's far corner)
     assert body_reach(cfg) - d.max() < 0.05
     assert np.isclose(body_reach(ReconConfig()), np.hypot(0.187, 0.13))
+
+
+def test_far_noisy_beams_are_fitted_over_a_wider_neighbourhood() -> None:
+    # a wall 4.3 m from the sensor (range noise 4.3 cm), 1000 beams per square metre: the
+    # smallest neighbourhood's plane is known to a centimetre or worse
+    rng = np.random.default_rng(5)
+    n = 4000
+    yz = rng.uniform(0, 2, size=(n, 2))
+    sensor = np.array([-4.3, 1.0, 1.0])
+    p = np.column_stack([np.zeros(n), yz])
+    d = p - sensor
+    r = np.linalg.norm(d, axis=1)
+    sigma = 0.01 * r
+    noisy = sensor + d * ((r + rng.normal(size=n) * sigma) / r)[:, None]
+    cfg = ReconConfig()
+    g = fuse_points(noisy, np.tile(sensor, (n, 1)), 1 / sigma**2, np.zeros(3), cfg.voxel_size)
+
+    def rms(update: dict) -> tuple[float, float]:
+        fit = fit_surface(g, cfg.model_copy(update=update))
+        inner = np.all((fit.points[:, 1:] > 0.3) & (fit.points[:, 1:] < 1.7), axis=1)
+        return float(np.sqrt(np.mean(fit.points[inner, 0] ** 2))), float(fit.projected.mean())
+
+    wide, wide_projected = rms({})
+    # measured 0.51 cm; the former rule (a wider fit only where the narrow one was refused, the
+    # residual test without the noise's own scatter) 1.46 cm; the raw voxels 4.3 cm
+    former, former_projected = rms({"smooth_noise_allowance": 0.0, "smooth_target_std": 10.0})
+    strict, _ = rms({"smooth_noise_allowance": 0.0})
+    assert wide < 0.008 and wide < 0.5 * former
+    # the residual test alone, under 4 cm of noise, refuses planes for the noise's own scatter
+    assert wide < strict and wide_projected > former_projected

@@ -190,6 +190,7 @@ def _fit_kernel(
     lam: np.ndarray,
     noise: np.ndarray,
     sup: np.ndarray,
+    wsum: np.ndarray,
 ) -> None:  # pragma: no cover
     for i in range(rel.shape[0]):
         acc = np.zeros(11)
@@ -221,6 +222,7 @@ def _fit_kernel(
             lam[i] = np.inf
             noise[i] = np.inf
             sup[i] = 0.0
+            wsum[i] = 0.0
             continue
         mx, my, mz = acc[2] / W, acc[3] / W, acc[4] / W
         l0, nx, ny, nz = _eig_min(
@@ -236,6 +238,7 @@ def _fit_kernel(
         lam[i] = max(l0, 0.0)
         noise[i] = acc[1] / W
         sup[i] = acc[1]
+        wsum[i] = W
 
 
 def smallest_eigen(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -328,16 +331,17 @@ def _cell_sums(grid: VoxelGrid, mom: np.ndarray, h: float) -> tuple[np.ndarray, 
 
 def _tent_fit(
     grid: VoxelGrid, cells: tuple[np.ndarray, np.ndarray], p: np.ndarray, h: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Plane fit at ``p`` (V, 3) over the block sums ``cells`` of size ``h``, blended with tent
     weights.
 
     Returns (offset of p to the plane along the normal (V,), normal (V, 3), lambda_min (V,),
-    expected noise variance (V,), beam support (V,)).
+    expected noise variance (V,), beam support (V,), summed inverse variances (V,), 1/m^2).
     """
     ckeys, block = cells
     V = len(p)
     off, lam, noise, sup = np.empty(V), np.empty(V), np.empty(V), np.empty(V)
+    wsum = np.empty(V)
     normal = np.empty((V, 3))
     if V:
         # a hash table of the cells: 8 lookups per voxel instead of 4 binary searches over the
@@ -354,8 +358,9 @@ def _tent_fit(
             lam,
             noise,
             sup,
+            wsum,
         )
-    return off, normal, lam, noise, sup
+    return off, normal, lam, noise, sup, wsum
 
 
 def fit_surface(
@@ -371,8 +376,10 @@ def fit_surface(
     covariance).
     A fit is accepted when the neighbourhood has ``smooth_min_beams`` beams and the rms
     distance of its beams to the plane exceeds their expected range noise by less than
-    ``smooth_max_residual``. Where the beams are too sparse for that (far ceilings), the fit is
-    repeated over twice the neighbourhood; voxels where neither is accepted keep their mean.
+    ``smooth_max_residual``. The fit is repeated over the neighbourhoods ``smooth_scales`` times
+    as wide where it was not accepted or where its plane is known to no better than
+    ``smooth_target_std`` (far, sparse, noisy beams); each voxel keeps its widest accepted fit,
+    or its mean where none is.
     """
     p = grid.means if positions is None else positions
     mom = _global_moments(grid)
@@ -382,7 +389,7 @@ def fit_surface(
     residual = np.full(len(p), np.nan)
     support = np.zeros(len(p))
     todo = np.ones(len(p), dtype=bool)
-    for scale in (1.0, 2.0):
+    for scale in cfg.smooth_scales:
         idx = np.nonzero(todo)[0]
         if len(idx) == 0:
             break
@@ -392,12 +399,19 @@ def fit_surface(
         # the tent weights centred on an off-surface voxel favour the beams on its side of the
         # surface; refitting at the projected point removes that bias
         for _ in range(cfg.smooth_iterations):
-            off, n, lam0, noise, sup = _tent_fit(grid, cells, q, h)
+            off, n, lam0, noise, sup, wsum = _tent_fit(grid, cells, q, h)
             q += np.where(np.isfinite(off), off, 0.0)[:, None] * n
-        with np.errstate(invalid="ignore"):
-            excess = np.sqrt(np.maximum(np.nan_to_num(lam0 - noise, nan=np.inf), 0.0))
+        # the beams' variance about their plane scatters by about noise * sqrt(2 / N) with N
+        # beams: that much is allowed (times smooth_noise_allowance) before what is left counts
+        # as the surface's own
+        k = cfg.smooth_noise_allowance
+        with np.errstate(invalid="ignore", divide="ignore"):
+            spread = noise * (1.0 + k * np.sqrt(2.0 / np.maximum(sup, 1.0)))
+            excess = np.sqrt(np.maximum(np.nan_to_num(lam0 - spread, nan=np.inf), 0.0))
         good = (sup >= cfg.smooth_min_beams) & (excess <= cfg.smooth_max_residual)
-        first = scale == 1.0
+        # the weighted plane's std at its centroid: 1 / sqrt(sum of the beams' inverse variances)
+        precise = good & (wsum * cfg.smooth_target_std**2 >= 1.0)
+        first = scale == cfg.smooth_scales[0]
         set_n = good | first  # the fine fit's normal unless a coarser fit is accepted
         normals[idx[set_n]] = n[set_n]
         residual[idx[set_n]] = np.sqrt(lam0[set_n])
@@ -405,7 +419,7 @@ def fit_surface(
         g = idx[good]
         out[g] = q[good]
         projected[g] = True
-        todo[g] = False
+        todo[idx[precise]] = False
     # orient toward the mean sensor origin of each voxel
     flip = np.einsum("ij,ij->i", grid.sensor_means - out, normals) < 0
     normals[flip] *= -1.0

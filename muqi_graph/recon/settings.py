@@ -112,11 +112,31 @@ class ReconConfig(BaseModel):
         description="project only where the beams' rms distance to the fitted plane, beyond "
         "their range noise, is below this (not at edges, corners, pipes), m",
     )
+    smooth_noise_allowance: float = Field(
+        2.0,
+        ge=0,
+        description="the beams' variance about the plane may exceed their range noise by this "
+        "many of its own standard deviations (noise^2 sqrt(2 / N) for N beams) before "
+        "smooth_max_residual applies (0: none; with far, noisy beams the scatter alone exceeds "
+        "the residual)",
+    )
     smooth_iterations: int = Field(
         2, ge=1, le=10, description="plane fits per voxel, each at the previous projection"
     )
     smooth_min_beams: int = Field(
         10, ge=3, description="fewer beams in the neighbourhood: no projection"
+    )
+    smooth_scales: list[float] = Field(
+        default_factory=lambda: [1.0, 2.0],
+        min_length=1,
+        description="neighbourhoods tried, in units of smooth_radius, smallest first: the next "
+        "where a fit is not accepted or not precise enough (smooth_target_std)",
+    )
+    smooth_target_std: float = Field(
+        0.003,
+        gt=0,
+        description="a fit whose plane is known to within this std (from the beams' range noise "
+        "and count) is final; else the next, wider neighbourhood is tried, m",
     )
     normals: str = Field(
         "moments",
@@ -239,6 +259,17 @@ class ReconConfig(BaseModel):
             raise ValueError("recon.plan_free_thresh must be below recon.plan_occupied_thresh")
         if self.tile_size and self.tile_margin * 2 >= self.tile_size:
             raise ValueError("recon.tile_margin must be below half of recon.tile_size")
+        if any(b <= a for a, b in zip(self.smooth_scales, self.smooth_scales[1:])) or (
+            self.smooth_scales[0] <= 0
+        ):
+            raise ValueError("recon.smooth_scales must be positive and increasing")
+        # a plane fit reaches 2.5 cells of smooth_radius * scale / 1.5 beyond its voxel
+        reach = 2.5 / 1.5 * self.smooth_radius * self.smooth_scales[-1] + self.radius_outlier_radius
+        if self.tile_size and self.tile_margin < reach:
+            raise ValueError(
+                f"recon.tile_margin must cover the widest plane fit and the radius filter "
+                f"({reach:.2f} m with these smooth_radius, smooth_scales, radius_outlier_radius)"
+            )
         if self.body_bottom >= self.body_height:
             raise ValueError("recon.body_bottom must be below recon.body_height")
         return self
