@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from muqi_graph.backend.ingest import PoseStream, read_mission
-from muqi_graph.backend.lidar_motion import voxel_keep
+from muqi_graph.backend.lidar_motion import stood_still, voxel_keep
 from muqi_graph.backend.pipeline import process_mission
-from muqi_graph.backend.settings import IngestConfig
+from muqi_graph.backend.settings import IngestConfig, LidarMotionConfig
 from muqi_graph.config import MuqiConfig
 from muqi_graph.errors import BagError
 from muqi_graph.eval.backend_metrics import backend_metrics
@@ -92,6 +92,7 @@ def test_the_lidar_and_the_gyro_follow_the_base_without_wheels(
     acc = backend_metrics(result)["accuracy"]
     assert result.mission.imu is not None
     assert not result.mission.wheel_odometry
+    assert not result.mission.standing
     # measured 0.026 m (9 m of path, seed 0); standing still would be metres
     assert acc["sweep_ate_optimized"]["rmse"] < 0.15
 
@@ -148,3 +149,39 @@ def test_the_share_on_the_map_counts_points_within_five_cm_of_its_planes() -> No
     off = on + [0.0, 0.0, 0.08]  # 10 cm above the floor: near it, not on it
     assert _on_map(off, local) == 0.0
     assert _on_map(np.vstack([on, off]), local) == 0.5
+
+
+def _stream(xyz: np.ndarray, yaw: np.ndarray) -> PoseStream:
+    q = np.c_[np.zeros((len(yaw), 2)), np.sin(yaw / 2), np.cos(yaw / 2)]
+    return PoseStream(np.arange(len(yaw), dtype=float), xyz, q, "odom")
+
+
+def test_a_rig_stood_when_its_lidar_estimate_stays_within_the_noise() -> None:
+    cfg = LidarMotionConfig()
+    rng = np.random.default_rng(0)
+    n = 60
+    wander = rng.normal(0.0, 0.01, (n, 3))  # a standing rig's estimate: cm of noise
+    stood, reach, turn = stood_still(_stream(wander, np.full(n, 0.001)), cfg)
+    assert stood and reach < cfg.standing_radius_m and turn < 0.1
+    creep = np.c_[np.linspace(0.0, 0.3, n), np.zeros((n, 2))]  # 0.3 m in a minute
+    assert not stood_still(_stream(creep, np.zeros(n)), cfg)[0]
+    turn_in_place = np.radians(np.linspace(0.0, 2.0, n))  # 2 deg, no translation
+    assert not stood_still(_stream(np.zeros((n, 3)), turn_in_place), cfg)[0]
+    assert not stood_still(
+        _stream(wander, np.zeros(n)), cfg.model_copy(update={"standing_radius_m": 0.0})
+    )[0]
+
+
+@pytest.mark.slow
+def test_a_standing_rig_without_wheels_is_held_at_one_pose(tmp_path: Path) -> None:
+    from muqi_graph.mission.simulate import run_mission
+    from muqi_graph.sim.world import load_world
+    from tests.conftest import short_config
+
+    run_mission(short_config(25.0), load_world("basement"), [], tmp_path / "bag")
+    filter_bag(tmp_path / "bag", tmp_path / "foreign", FilterSpec(drop=("/odom", "/tf")))
+    result = process_mission(str(tmp_path / "foreign"), MuqiConfig())
+    assert result.mission.standing
+    assert any("stood still" in note for note in result.mission.notes)
+    # measured 0.0000 m; the lidar's own estimate of the same rig wanders 1-4 cm
+    assert backend_metrics(result)["accuracy"]["sweep_ate_optimized"]["rmse"] < 0.003

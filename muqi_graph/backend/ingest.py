@@ -105,6 +105,9 @@ class MissionData:
     # scan until the back end puts its lidar estimate there (backend/pipeline.py)
     wheel_odometry: bool = True
     imu: ImuStream | None = None  # the IMU's rates in base_link (imu_mounting), if the bag has one
+    # True: without wheels, the back end found that the rig stood still (backend/pipeline.py):
+    # ``odom`` holds it at one pose, trusted as wheel odometry would be
+    standing: bool = False
 
     def start_event(self) -> dict[str, Any] | None:
         """The simulator's mission_start event, if any."""
@@ -412,8 +415,8 @@ def read_mission(
         events,
         notes,
         skipped,
-        wheel_odometry,
-        imu,
+        wheel_odometry=wheel_odometry,
+        imu=imu,
     )
 
 

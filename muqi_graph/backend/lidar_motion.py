@@ -414,3 +414,17 @@ def lidar_motion_stream(
     R = np.einsum("nij,njk->nik", Rc, Rg)
     p = np.einsum("nij,nj->ni", Rc, pg) + pc
     return PoseStream(t, p, quats_from_matrices(R), frame)
+
+
+def stood_still(stream: PoseStream, cfg: LidarMotionConfig) -> tuple[bool, float, float]:
+    """(whether the rig stood, the farthest the estimate got from its mean position (m), the
+    largest angle it turned from its first pose (deg)): it stood when both stay within
+    ``cfg.standing_radius_m`` and ``cfg.standing_angle_deg`` over the whole mission (the lidar
+    cannot tell a smaller motion from its own registration noise)."""
+    from scipy.spatial.transform import Rotation
+
+    reach = float(np.linalg.norm(stream.xyz - stream.xyz.mean(axis=0), axis=1).max())
+    r = Rotation.from_quat(stream.quat[0]).inv() * Rotation.from_quat(stream.quat)
+    turn = float(np.degrees(r.magnitude().max()))
+    stood = reach <= cfg.standing_radius_m and turn <= cfg.standing_angle_deg
+    return stood, reach, turn

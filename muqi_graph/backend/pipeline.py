@@ -33,7 +33,13 @@ from muqi_graph.backend.health import (
     doubtful_sweeps,
     health_report,
 )
-from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_mission
+from muqi_graph.backend.ingest import (
+    MissionData,
+    PoseStream,
+    extrinsics,
+    read_mission,
+    standing_odometry,
+)
 from muqi_graph.backend.settings import GraphConfig
 from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps, release_points
 from muqi_graph.config import MuqiConfig
@@ -475,7 +481,7 @@ def lidar_motion(
 
     Returns (the mission with ``odom`` the lidar estimate, the new sweeps, their report).
     """
-    from muqi_graph.backend.lidar_motion import lidar_motion_stream
+    from muqi_graph.backend.lidar_motion import lidar_motion_stream, stood_still
 
     rotation = None
     if mission.imu is None:
@@ -489,7 +495,14 @@ def lidar_motion(
     stream = lidar_motion_stream(
         standing, config.lidar_motion, mission.odom.frame_id, rotation, progress, refine_progress
     )
-    mission = replace(mission, odom=stream)
+    stood, reach, turn = stood_still(stream, config.lidar_motion)
+    if stood:
+        mission.notes.append(
+            f"the rig stood still (the lidar's motion estimate stays within {reach * 100:.1f} cm "
+            f"of its mean and {turn:.2f} deg of its start): held at one pose"
+        )
+        stream = standing_odometry(stream.t, stream.frame_id)
+    mission = replace(mission, odom=stream, standing=stood)
     sweeps, sweep_report = assemble_sweeps(mission, T_base_motor, laser_offset, config.sweeps)
     return mission, sweeps, sweep_report
 
@@ -540,7 +553,7 @@ def finish_mission(
     g = config.graph
     # without wheels the "wheel" chain is the lidar's own motion (backend/lidar_motion.py): from
     # the same beams as KISS-ICP, so its factors are loose, and decide where KISS-ICP's are weak
-    wheel_scale = 1.0 if mission.wheel_odometry else g.lidar_motion_sigma_scale
+    wheel_scale = 1.0 if mission.wheel_odometry or mission.standing else g.lidar_motion_sigma_scale
     # the roll/pitch priors from the initial estimate (the graph's initial values: kiss_odom)
     attitude = mission_attitude_priors(mission, sweeps, kiss_odom, g, prep.floor_priors)
     odometry_graph = build_graph(

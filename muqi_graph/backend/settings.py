@@ -156,6 +156,15 @@ class LidarMotionConfig(Section):
     refine_window_sweeps: int = Field(
         4, ge=1, description="sweeps before and after a sweep whose points it is registered to"
     )
+    standing_radius_m: float = Field(
+        0.08,
+        ge=0,
+        description="m: when the lidar's motion estimate never leaves this far from its mean "
+        "position (nor turns more than standing_angle_deg from its start), the rig is taken as "
+        "standing and held at one pose (a tripod scan: the estimate of a standing rig wanders "
+        "up to 4.3 cm in a minute; docs/foreign-bags.md); 0: never",
+    )
+    standing_angle_deg: float = Field(0.5, ge=0, description="deg, likewise")
     refine_correspondence_m: float = Field(
         0.15, gt=0, description="m, the farthest map point a point is paired with in a pass"
     )
