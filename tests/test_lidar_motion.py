@@ -151,37 +151,51 @@ def test_the_share_on_the_map_counts_points_within_five_cm_of_its_planes() -> No
     assert _on_map(np.vstack([on, off]), local) == 0.5
 
 
-def _stream(xyz: np.ndarray, yaw: np.ndarray) -> PoseStream:
-    q = np.c_[np.zeros((len(yaw), 2)), np.sin(yaw / 2), np.cos(yaw / 2)]
-    return PoseStream(np.arange(len(yaw), dtype=float), xyz, q, "odom")
+def _sweeps_without_wheels(bag: Path, tmp: Path | None = None) -> list:
+    from muqi_graph.backend.ingest import extrinsics
+    from muqi_graph.backend.sweeps import assemble_sweeps
+
+    cfg = MuqiConfig()
+    if tmp is not None:
+        filter_bag(bag, tmp / "foreign", FilterSpec(drop=("/odom", "/tf")))
+        bag = tmp / "foreign"
+    mission = read_mission(bag)
+    T_base_motor, laser_offset, _ = extrinsics(mission, cfg.sweeps, cfg.ingest.base_frame)
+    return assemble_sweeps(mission, T_base_motor, laser_offset, cfg.sweeps)[0]
 
 
-def test_a_rig_stood_when_its_lidar_estimate_stays_within_the_noise() -> None:
+def test_a_rig_stood_when_no_sweep_fits_better_elsewhere(tmp_path: Path) -> None:
+    from muqi_graph.mission.simulate import run_mission
+    from muqi_graph.sim.world import load_world
+    from tests.conftest import short_config
+
+    run_mission(short_config(16.0), load_world("basement"), [], tmp_path / "bag")
     cfg = LidarMotionConfig()
-    rng = np.random.default_rng(0)
-    n = 60
-    wander = rng.normal(0.0, 0.01, (n, 3))  # a standing rig's estimate: cm of noise
-    stood, reach, turn = stood_still(_stream(wander, np.full(n, 0.001)), cfg)
-    assert stood and reach < cfg.standing_radius_m and turn < 0.1
-    creep = np.c_[np.linspace(0.0, 0.3, n), np.zeros((n, 2))]  # 0.3 m in a minute
-    assert not stood_still(_stream(creep, np.zeros(n)), cfg)[0]
-    turn_in_place = np.radians(np.linspace(0.0, 2.0, n))  # 2 deg, no translation
-    assert not stood_still(_stream(np.zeros((n, 3)), turn_in_place), cfg)[0]
-    assert not stood_still(
-        _stream(wander, np.zeros(n)), cfg.model_copy(update={"standing_radius_m": 0.0})
-    )[0]
+    sweeps = _sweeps_without_wheels(tmp_path / "bag", tmp_path)
+    stood, reach, turn = stood_still(sweeps, cfg)
+    assert len(sweeps) >= 2
+    assert stood and reach < 0.05 and turn < 1.5
+    assert not stood_still(sweeps, cfg.model_copy(update={"standing_radius_m": 0.0}))[0]
 
 
-@pytest.mark.slow
-def test_a_standing_rig_without_wheels_is_held_at_one_pose(tmp_path: Path) -> None:
+def test_a_rig_that_drove_did_not_stand(basement_without_wheels: Path) -> None:
+    stood, reach, _ = stood_still(
+        _sweeps_without_wheels(basement_without_wheels), LidarMotionConfig()
+    )
+    assert not stood and reach > 0.08
+
+
+@pytest.mark.parametrize("drop", [("/odom", "/tf"), ("/odom", "/tf", "/imu")])
+def test_a_standing_rig_without_wheels_is_held_at_one_pose(tmp_path: Path, drop) -> None:
     from muqi_graph.mission.simulate import run_mission
     from muqi_graph.sim.world import load_world
     from tests.conftest import short_config
 
     run_mission(short_config(25.0), load_world("basement"), [], tmp_path / "bag")
-    filter_bag(tmp_path / "bag", tmp_path / "foreign", FilterSpec(drop=("/odom", "/tf")))
+    filter_bag(tmp_path / "bag", tmp_path / "foreign", FilterSpec(drop=drop))
     result = process_mission(str(tmp_path / "foreign"), MuqiConfig())
     assert result.mission.standing
     assert any("stood still" in note for note in result.mission.notes)
-    # measured 0.0000 m; the lidar's own estimate of the same rig wanders 1-4 cm
+    # measured 0.0000 m with and without the IMU; the lidar's own estimate of the same rig
+    # wanders 1-4 cm with the IMU, metres without
     assert backend_metrics(result)["accuracy"]["sweep_ate_optimized"]["rmse"] < 0.003

@@ -416,15 +416,56 @@ def lidar_motion_stream(
     return PoseStream(t, p, quats_from_matrices(R), frame)
 
 
-def stood_still(stream: PoseStream, cfg: LidarMotionConfig) -> tuple[bool, float, float]:
-    """(whether the rig stood, the farthest the estimate got from its mean position (m), the
-    largest angle it turned from its first pose (deg)): it stood when both stay within
-    ``cfg.standing_radius_m`` and ``cfg.standing_angle_deg`` over the whole mission (the lidar
-    cannot tell a smaller motion from its own registration noise)."""
-    from scipy.spatial.transform import Rotation
+STAND_FITNESS = 0.5
+"""A sweep whose rigid fit onto the standing map leaves fewer than this share of its points within
+the correspondence distance cannot tell standing from a large motion: the rig is not taken as
+standing."""
 
-    reach = float(np.linalg.norm(stream.xyz - stream.xyz.mean(axis=0), axis=1).max())
-    r = Rotation.from_quat(stream.quat[0]).inv() * Rotation.from_quat(stream.quat)
-    turn = float(np.degrees(r.magnitude().max()))
-    stood = reach <= cfg.standing_radius_m and turn <= cfg.standing_angle_deg
-    return stood, reach, turn
+
+def stood_still(standing: list[Sweep], cfg: LidarMotionConfig) -> tuple[bool, float, float]:
+    """(whether the rig stood, the largest translation (m) and rotation (deg) by which any sweep
+    fits better onto the sweeps before it as they stand): every sweep, on the standing
+    placeholder (``standing``: the identity, or the gyro's rotation), is fitted rigidly onto the
+    map of the sweeps before it at the identity (point-to-plane ICP, open3d, from the identity);
+    the rig stood when no fit moves more than ``cfg.standing_radius_m`` and
+    ``cfg.standing_angle_deg`` (the fits of a standing rig's sweeps scatter by 2-3 cm and up to
+    a degree, a driving robot's by metres, docs/foreign-bags.md). Stops at the first sweep that
+    moved."""
+    import open3d as o3d
+
+    from muqi_graph.backend.loops import reproducible
+
+    reg = o3d.pipelines.registration
+    if cfg.standing_radius_m <= 0 or len(standing) < 2:
+        return False, float("nan"), float("nan")
+    normals = o3d.geometry.KDTreeSearchParamHybrid(radius=3 * cfg.map_voxel_m, max_nn=20)
+    target = o3d.geometry.PointCloud()
+    reach = turn = 0.0
+    for sweep in standing:
+        pts, _ = _sweep_input(sweep, cfg)
+        if len(pts) < MIN_POINTS:
+            continue
+        if len(target.points) >= MIN_POINTS:
+            source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+            fit = reg.registration_icp(
+                source,
+                target,
+                cfg.max_correspondence_m,
+                np.eye(4),
+                reg.TransformationEstimationPointToPlane(),
+                reg.ICPConvergenceCriteria(max_iteration=30),
+            )
+            T = reproducible(np.asarray(fit.transformation))  # open3d's threads: last bits vary
+            cos = np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+            reach = max(reach, float(np.linalg.norm(T[:3, 3])))
+            turn = max(turn, float(np.degrees(np.arccos(cos))))
+            if (
+                fit.fitness < STAND_FITNESS
+                or reach > cfg.standing_radius_m
+                or turn > cfg.standing_angle_deg
+            ):
+                return False, reach, turn
+        target += o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        target = target.voxel_down_sample(cfg.map_voxel_m)
+        target.estimate_normals(normals)
+    return True, reach, turn

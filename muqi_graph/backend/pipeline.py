@@ -365,7 +365,24 @@ def prepare_mission(
             f"fewer than {config.sweeps.min_points} points); nothing to register"
         )
     t = _stage(timings, "sweeps", t, memory)
+    stood = False
     if not mission.wheel_odometry:
+        from muqi_graph.backend.lidar_motion import stood_still
+
+        stood, reach, turn = stood_still(sweeps, config.lidar_motion)
+        if stood:
+            mission.notes.append(
+                f"the rig stood still (each sweep fits onto the ones before it, as they stand, "
+                f"within {reach * 100:.1f} cm and {turn:.2f} deg): held at one pose"
+            )
+            mission = replace(mission, standing=True)
+            if mission.imu is not None:  # standing, the gyro's integrated rotation is its drift
+                still = standing_odometry(mission.scans.t, mission.odom.frame_id)
+                mission = replace(mission, odom=still)
+                sweeps, sweep_report = assemble_sweeps(
+                    mission, T_base_motor, laser_offset, config.sweeps
+                )
+    if not mission.wheel_odometry and not stood:
         report("lidar motion", 0, len(sweeps))
         mission, sweeps, sweep_report = lidar_motion(
             mission,
@@ -481,7 +498,7 @@ def lidar_motion(
 
     Returns (the mission with ``odom`` the lidar estimate, the new sweeps, their report).
     """
-    from muqi_graph.backend.lidar_motion import lidar_motion_stream, stood_still
+    from muqi_graph.backend.lidar_motion import lidar_motion_stream
 
     rotation = None
     if mission.imu is None:
@@ -495,14 +512,7 @@ def lidar_motion(
     stream = lidar_motion_stream(
         standing, config.lidar_motion, mission.odom.frame_id, rotation, progress, refine_progress
     )
-    stood, reach, turn = stood_still(stream, config.lidar_motion)
-    if stood:
-        mission.notes.append(
-            f"the rig stood still (the lidar's motion estimate stays within {reach * 100:.1f} cm "
-            f"of its mean and {turn:.2f} deg of its start): held at one pose"
-        )
-        stream = standing_odometry(stream.t, stream.frame_id)
-    mission = replace(mission, odom=stream, standing=stood)
+    mission = replace(mission, odom=stream)
     sweeps, sweep_report = assemble_sweeps(mission, T_base_motor, laser_offset, config.sweeps)
     return mission, sweeps, sweep_report
 

@@ -159,12 +159,12 @@ class LidarMotionConfig(Section):
     standing_radius_m: float = Field(
         0.08,
         ge=0,
-        description="m: when the lidar's motion estimate never leaves this far from its mean "
-        "position (nor turns more than standing_angle_deg from its start), the rig is taken as "
-        "standing and held at one pose (a tripod scan: the estimate of a standing rig wanders "
-        "up to 4.3 cm in a minute; docs/foreign-bags.md); 0: never",
+        description="m: when every sweep, fitted rigidly onto the sweeps before it as they stand, "
+        "moves less than this (and turns less than standing_angle_deg), the rig is taken as "
+        "standing and held at one pose (a tripod scan: a standing rig's fits scatter by 2-3 cm "
+        "and up to 1 deg, a driving robot's by metres; docs/foreign-bags.md); 0: never",
     )
-    standing_angle_deg: float = Field(0.5, ge=0, description="deg, likewise")
+    standing_angle_deg: float = Field(2.0, ge=0, description="deg, likewise")
     refine_correspondence_m: float = Field(
         0.15, gt=0, description="m, the farthest map point a point is paired with in a pass"
     )
