@@ -375,12 +375,23 @@ def _run_process(
     return write_run(result, cfg, out, overwrite=force, recon=recon)
 
 
+def _motion_source(metrics: dict[str, Any], wheels: str, lidar: str, standing: str) -> str:
+    """Which of the three words names where a run's motion came from (metrics.json)."""
+    if metrics.get("wheel_odometry", True):
+        return wheels
+    return standing if metrics.get("standing") else lidar
+
+
 def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
     click.echo(f"run folder        {out}")
     click.echo(
         f"mission           {metrics['duration_s']:.1f} s, {metrics['scans']} scans, "
-        f"{metrics['path_length_m']:.1f} m by "
-        + ("odometry" if metrics.get("wheel_odometry", True) else "the lidar's own motion")
+        + _motion_source(
+            metrics,
+            f"{metrics['path_length_m']:.1f} m by odometry",
+            f"{metrics['path_length_m']:.1f} m by the lidar's own motion",
+            "standing",
+        )
     )
     click.echo(
         f"sweeps            {metrics['sweeps']} ({metrics['sweep_mode']}), "
@@ -429,7 +440,7 @@ def _print_process_summary(out: Path, metrics: dict[str, Any]) -> None:
     if isinstance(acc, str):
         click.echo(f"accuracy          {acc}")
         return
-    first = "wheel_odometry" if metrics.get("wheel_odometry", True) else "lidar motion"
+    first = _motion_source(metrics, "wheel_odometry", "lidar motion", "standing")
     click.echo(
         "sweep ATE (RMSE)  "
         + ", ".join(

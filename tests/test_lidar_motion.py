@@ -196,6 +196,8 @@ def test_a_standing_rig_without_wheels_is_held_at_one_pose(tmp_path: Path, drop)
     result = process_mission(str(tmp_path / "foreign"), MuqiConfig())
     assert result.mission.standing
     assert any("stood still" in note for note in result.mission.notes)
+    metrics = backend_metrics(result)
+    assert metrics["standing"] and not metrics["wheel_odometry"]
     # measured 0.0000 m with and without the IMU; the lidar's own estimate of the same rig
     # wanders 1-4 cm with the IMU, metres without
-    assert backend_metrics(result)["accuracy"]["sweep_ate_optimized"]["rmse"] < 0.003
+    assert metrics["accuracy"]["sweep_ate_optimized"]["rmse"] < 0.003

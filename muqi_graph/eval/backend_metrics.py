@@ -97,6 +97,7 @@ def backend_metrics(
         "sweeps_skipped": len(result.sweep_report.skipped),
         "extrinsics": result.extrinsics_source,
         "wheel_odometry": m.wheel_odometry,
+        "standing": m.standing,
         "imu": m.imu.topic if m.imu is not None else None,
         "ingest_notes": m.notes,
         "ingest_skipped": m.skipped,
