@@ -151,15 +151,16 @@ def test_the_share_on_the_map_counts_points_within_five_cm_of_its_planes() -> No
     assert _on_map(np.vstack([on, off]), local) == 0.5
 
 
-def _sweeps_without_wheels(bag: Path, tmp: Path | None = None) -> list:
+def _sweeps_without_wheels(bag: Path, tmp: Path | None = None, tilt: bool = True) -> list:
     from muqi_graph.backend.ingest import extrinsics
     from muqi_graph.backend.sweeps import assemble_sweeps
 
     cfg = MuqiConfig()
-    if tmp is not None:
+    if tmp is not None and not (tmp / "foreign").exists():
         filter_bag(bag, tmp / "foreign", FilterSpec(drop=("/odom", "/tf")))
+    if tmp is not None:
         bag = tmp / "foreign"
-    mission = read_mission(bag)
+    mission = read_mission(bag, IngestConfig() if tilt else IngestConfig(tilt_topic=None))
     T_base_motor, laser_offset, _ = extrinsics(mission, cfg.sweeps, cfg.ingest.base_frame)
     return assemble_sweeps(mission, T_base_motor, laser_offset, cfg.sweeps)[0]
 
@@ -176,6 +177,10 @@ def test_a_rig_stood_when_no_sweep_fits_better_elsewhere(tmp_path: Path) -> None
     assert len(sweeps) >= 2
     assert stood and reach < 0.05 and turn < 1.5
     assert not stood_still(sweeps, cfg.model_copy(update={"standing_radius_m": 0.0}))[0]
+    # taken as a 2D lidar, every surface of the map faces up or down: a fit cannot move in the
+    # scan plane, so standing cannot be told from driving
+    flat = _sweeps_without_wheels(tmp_path / "bag", tmp_path, tilt=False)
+    assert len(flat) >= 2 and not stood_still(flat, cfg)[0]
 
 
 def test_a_rig_that_drove_did_not_stand(basement_without_wheels: Path) -> None:

@@ -420,6 +420,11 @@ STAND_FITNESS = 0.5
 """A sweep whose rigid fit onto the standing map leaves fewer than this share of its points within
 the correspondence distance cannot tell standing from a large motion: the rig is not taken as
 standing."""
+STAND_MIN_NORMAL_SPREAD = 0.05
+"""The map's unit normals must spread over every direction at least this much (the smallest
+eigenvalue of their mean outer product; 1/3 each in a box-shaped room): along a direction no
+surface faces (a 2D lidar's scan plane, a featureless drift's axis) a fit cannot move, and
+standing cannot be told from driving."""
 
 
 def stood_still(standing: list[Sweep], cfg: LidarMotionConfig) -> tuple[bool, float, float]:
@@ -446,6 +451,9 @@ def stood_still(standing: list[Sweep], cfg: LidarMotionConfig) -> tuple[bool, fl
         if len(pts) < MIN_POINTS:
             continue
         if len(target.points) >= MIN_POINTS:
+            n = np.asarray(target.normals)
+            if np.linalg.eigvalsh(n.T @ n / len(n))[0] < STAND_MIN_NORMAL_SPREAD:
+                return False, reach, turn
             source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
             fit = reg.registration_icp(
                 source,
