@@ -170,17 +170,17 @@ def test_a_rig_stood_when_no_sweep_fits_better_elsewhere(tmp_path: Path) -> None
     from muqi_graph.sim.world import load_world
     from tests.conftest import short_config
 
-    run_mission(short_config(16.0), load_world("basement"), [], tmp_path / "bag")
+    run_mission(short_config(25.0), load_world("basement"), [], tmp_path / "bag")
     cfg = LidarMotionConfig()
     sweeps = _sweeps_without_wheels(tmp_path / "bag", tmp_path)
     stood, reach, turn = stood_still(sweeps, cfg)
-    assert len(sweeps) >= 2
-    assert stood and reach < 0.05 and turn < 1.5
+    assert len(sweeps) >= 3
+    assert stood and reach < 0.02 and turn < 0.2
     assert not stood_still(sweeps, cfg.model_copy(update={"standing_radius_m": 0.0}))[0]
     # taken as a 2D lidar, every surface of the map faces up or down: a fit cannot move in the
     # scan plane, so standing cannot be told from driving
     flat = _sweeps_without_wheels(tmp_path / "bag", tmp_path, tilt=False)
-    assert len(flat) >= 2 and not stood_still(flat, cfg)[0]
+    assert len(flat) >= 3 and not stood_still(flat, cfg)[0]
 
 
 def test_a_rig_that_drove_did_not_stand(basement_without_wheels: Path) -> None:

@@ -429,28 +429,32 @@ standing cannot be told from driving."""
 
 def stood_still(standing: list[Sweep], cfg: LidarMotionConfig) -> tuple[bool, float, float]:
     """(whether the rig stood, the largest translation (m) and rotation (deg) by which any sweep
-    fits better onto the sweeps before it as they stand): every sweep, on the standing
-    placeholder (``standing``: the identity, or the gyro's rotation), is fitted rigidly onto the
-    map of the sweeps before it at the identity (point-to-plane ICP, open3d, from the identity);
-    the rig stood when no fit moves more than ``cfg.standing_radius_m`` and
-    ``cfg.standing_angle_deg`` (the fits of a standing rig's sweeps scatter by 2-3 cm and up to
-    a degree, a driving robot's by metres, docs/foreign-bags.md). Stops at the first sweep that
-    moved."""
+    fits better onto the sweeps before it as they stand).
+
+    Every sweep from the third, placed on the standing placeholder (``standing``: the identity),
+    is fitted rigidly onto the map of the sweeps before it at the identity (point-to-plane ICP,
+    open3d, from the identity; the first sweep usually covers only part of a nod, and a fit onto
+    it alone can slide along a drift). The rig stood when at least one sweep was fitted and none
+    moved more than ``cfg.standing_radius_m`` or turned more than ``cfg.standing_angle_deg`` (a
+    standing rig's fits move millimetres, a driving robot's most of a metre,
+    docs/foreign-bags.md). Stops at the first sweep that moved.
+    """
     import open3d as o3d
 
     from muqi_graph.backend.loops import reproducible
 
     reg = o3d.pipelines.registration
-    if cfg.standing_radius_m <= 0 or len(standing) < 2:
+    if cfg.standing_radius_m <= 0:
         return False, float("nan"), float("nan")
     normals = o3d.geometry.KDTreeSearchParamHybrid(radius=3 * cfg.map_voxel_m, max_nn=20)
     target = o3d.geometry.PointCloud()
     reach = turn = 0.0
-    for sweep in standing:
+    fitted = 0
+    for k, sweep in enumerate(standing):
         pts, _ = _sweep_input(sweep, cfg)
         if len(pts) < MIN_POINTS:
             continue
-        if len(target.points) >= MIN_POINTS:
+        if k >= 2 and len(target.points) >= MIN_POINTS:
             n = np.asarray(target.normals)
             if np.linalg.eigvalsh(n.T @ n / len(n))[0] < STAND_MIN_NORMAL_SPREAD:
                 return False, reach, turn
@@ -467,6 +471,7 @@ def stood_still(standing: list[Sweep], cfg: LidarMotionConfig) -> tuple[bool, fl
             cos = np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
             reach = max(reach, float(np.linalg.norm(T[:3, 3])))
             turn = max(turn, float(np.degrees(np.arccos(cos))))
+            fitted += 1
             if (
                 fit.fitness < STAND_FITNESS
                 or reach > cfg.standing_radius_m
@@ -476,4 +481,4 @@ def stood_still(standing: list[Sweep], cfg: LidarMotionConfig) -> tuple[bool, fl
         target += o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
         target = target.voxel_down_sample(cfg.map_voxel_m)
         target.estimate_normals(normals)
-    return True, reach, turn
+    return fitted > 0, reach, turn

@@ -38,7 +38,6 @@ from muqi_graph.backend.ingest import (
     PoseStream,
     extrinsics,
     read_mission,
-    standing_odometry,
 )
 from muqi_graph.backend.settings import GraphConfig
 from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps, release_points
@@ -354,17 +353,14 @@ def prepare_mission(
     T_base_motor, laser_offset, ext_source = extrinsics(
         mission, config.sweeps, config.ingest.base_frame
     )
-    if not mission.wheel_odometry and mission.imu is not None:
-        # the standing placeholder turns as the gyro says (lidar_motion corrects it)
-        gyro = replace(mission.imu.rotation(), frame_id=mission.odom.frame_id)
-        mission = replace(mission, odom=gyro)
+    # without wheels, mission.odom is the standing placeholder (the identity) until the back end
+    # finds the motion
     sweeps, sweep_report = assemble_sweeps(mission, T_base_motor, laser_offset, config.sweeps)
     if len(sweeps) < 2:
         raise InputError(
             f"{bag}: only {len(sweeps)} usable sweep(s) ({len(sweep_report.skipped)} skipped with "
             f"fewer than {config.sweeps.min_points} points); nothing to register"
         )
-    t = _stage(timings, "sweeps", t, memory)
     stood = False
     if not mission.wheel_odometry:
         from muqi_graph.backend.lidar_motion import stood_still
@@ -376,12 +372,14 @@ def prepare_mission(
                 f"within {reach * 100:.1f} cm and {turn:.2f} deg): held at one pose"
             )
             mission = replace(mission, standing=True)
-            if mission.imu is not None:  # standing, the gyro's integrated rotation is its drift
-                still = standing_odometry(mission.scans.t, mission.odom.frame_id)
-                mission = replace(mission, odom=still)
-                sweeps, sweep_report = assemble_sweeps(
-                    mission, T_base_motor, laser_offset, config.sweeps
-                )
+        elif mission.imu is not None:
+            # the standing placeholder turns as the gyro says (lidar_motion corrects it)
+            gyro = replace(mission.imu.rotation(), frame_id=mission.odom.frame_id)
+            mission = replace(mission, odom=gyro)
+            sweeps, sweep_report = assemble_sweeps(
+                mission, T_base_motor, laser_offset, config.sweeps
+            )
+    t = _stage(timings, "sweeps", t, memory)
     if not mission.wheel_odometry and not stood:
         report("lidar motion", 0, len(sweeps))
         mission, sweeps, sweep_report = lidar_motion(

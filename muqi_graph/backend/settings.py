@@ -161,8 +161,8 @@ class LidarMotionConfig(Section):
         ge=0,
         description="m: when every sweep, fitted rigidly onto the sweeps before it as they stand, "
         "moves less than this (and turns less than standing_angle_deg), the rig is taken as "
-        "standing and held at one pose (a tripod scan: a standing rig's fits scatter by 2-3 cm "
-        "and up to 1 deg, a driving robot's by metres; docs/foreign-bags.md); 0: never",
+        "standing and held at one pose (a tripod scan: a standing rig's fits move under 1 cm and "
+        "0.1 deg, a driving robot's by most of a metre; docs/foreign-bags.md); 0: never",
     )
     standing_angle_deg: float = Field(2.0, ge=0, description="deg, likewise")
     refine_correspondence_m: float = Field(
