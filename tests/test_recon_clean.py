@@ -58,18 +58,24 @@ def test_smallest_eigen_matches_numpy() -> None:
     assert np.allclose(np.abs(np.einsum("ij,ij->i", vec, v[:, :, 0])), 1.0, atol=1e-8)
 
 
+def _noisy_plane(p: np.ndarray, sensor: np.ndarray, rng: np.random.Generator, cfg: ReconConfig):
+    """Points ``p`` (N, 3) of a true surface seen from ``sensor`` (3,) with a range noise of 1 % of
+    the range, fused into ``cfg``'s voxels with inverse-variance weights."""
+    d = p - sensor
+    r = np.linalg.norm(d, axis=1)
+    sigma = 0.01 * r
+    noisy = sensor + d * ((r + rng.normal(size=len(p)) * sigma) / r)[:, None]
+    return fuse_points(
+        noisy, np.tile(sensor, (len(p), 1)), 1 / sigma**2, np.zeros(3), cfg.voxel_size
+    )
+
+
 def test_surface_fit_averages_range_noise_on_a_plane() -> None:
     rng = np.random.default_rng(3)
     n = 200000
     xy = rng.uniform(0, 2, size=(n, 2))
-    sensor = np.array([1.0, 1.0, 2.0])
-    p = np.column_stack([xy, np.zeros(n)])
-    d = p - sensor
-    rng_ = np.linalg.norm(d, axis=1)
-    sigma = 0.01 * rng_
-    noisy = sensor + d * ((rng_ + rng.normal(size=n) * sigma) / rng_)[:, None]
     cfg = ReconConfig()
-    g = fuse_points(noisy, np.tile(sensor, (n, 1)), 1 / sigma**2, np.zeros(3), cfg.voxel_size)
+    g = _noisy_plane(np.column_stack([xy, np.zeros(n)]), np.array([1.0, 1.0, 2.0]), rng, cfg)
     raw = np.sqrt(np.mean(g.means[:, 2] ** 2))
     fit = fit_surface(g, cfg)
     inner = np.all((fit.points[:, :2] > 0.2) & (fit.points[:, :2] < 1.8), axis=1)
@@ -140,14 +146,8 @@ def test_far_noisy_beams_are_fitted_over_a_wider_neighbourhood() -> None:
     rng = np.random.default_rng(5)
     n = 4000
     yz = rng.uniform(0, 2, size=(n, 2))
-    sensor = np.array([-4.3, 1.0, 1.0])
-    p = np.column_stack([np.zeros(n), yz])
-    d = p - sensor
-    r = np.linalg.norm(d, axis=1)
-    sigma = 0.01 * r
-    noisy = sensor + d * ((r + rng.normal(size=n) * sigma) / r)[:, None]
     cfg = ReconConfig()
-    g = fuse_points(noisy, np.tile(sensor, (n, 1)), 1 / sigma**2, np.zeros(3), cfg.voxel_size)
+    g = _noisy_plane(np.column_stack([np.zeros(n), yz]), np.array([-4.3, 1.0, 1.0]), rng, cfg)
 
     def rms(update: dict) -> tuple[float, float]:
         fit = fit_surface(g, cfg.model_copy(update=update))
