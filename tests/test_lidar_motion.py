@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from muqi_graph.backend.ingest import PoseStream, read_mission
-from muqi_graph.backend.lidar_motion import stood_still, voxel_keep
+from muqi_graph.backend.lidar_motion import estimate_spread, stood_still, voxel_keep
 from muqi_graph.backend.pipeline import process_mission
 from muqi_graph.backend.settings import IngestConfig, LidarMotionConfig
 from muqi_graph.config import MuqiConfig
@@ -181,6 +181,15 @@ def test_a_rig_stood_when_no_sweep_fits_better_elsewhere(tmp_path: Path) -> None
     # scan plane, so standing cannot be told from driving
     flat = _sweeps_without_wheels(tmp_path / "bag", tmp_path, tilt=False)
     assert len(flat) >= 3 and not stood_still(flat, cfg)[0]
+
+
+def test_the_estimates_spread_is_from_its_mean_and_its_first_heading() -> None:
+    t = np.arange(5, dtype=float)
+    xyz = np.c_[[0.0, 0.02, -0.02, 0.0, 0.0], np.zeros((5, 2))]
+    yaw = np.radians([0.0, 0.5, 1.0, 0.5, 0.0])
+    q = np.c_[np.zeros((5, 2)), np.sin(yaw / 2), np.cos(yaw / 2)]
+    reach, turn = estimate_spread(PoseStream(t, xyz, q, "odom"))
+    assert reach == pytest.approx(0.02) and turn == pytest.approx(1.0)
 
 
 def test_a_rig_that_drove_did_not_stand(basement_without_wheels: Path) -> None:

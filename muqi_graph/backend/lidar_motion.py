@@ -482,3 +482,13 @@ def stood_still(standing: list[Sweep], cfg: LidarMotionConfig) -> tuple[bool, fl
         target = target.voxel_down_sample(cfg.map_voxel_m)
         target.estimate_normals(normals)
     return fitted > 0, reach, turn
+
+
+def estimate_spread(stream: PoseStream) -> tuple[float, float]:
+    """(the farthest the estimate ``stream`` gets from its mean position, m; the largest angle it
+    turns from its first pose, deg)."""
+    from scipy.spatial.transform import Rotation
+
+    reach = float(np.linalg.norm(stream.xyz - stream.xyz.mean(axis=0), axis=1).max())
+    r = Rotation.from_quat(stream.quat[0]).inv() * Rotation.from_quat(stream.quat)
+    return reach, float(np.degrees(r.magnitude().max()))

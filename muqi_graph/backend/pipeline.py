@@ -361,35 +361,10 @@ def prepare_mission(
             f"{bag}: only {len(sweeps)} usable sweep(s) ({len(sweep_report.skipped)} skipped with "
             f"fewer than {config.sweeps.min_points} points); nothing to register"
         )
-    stood = False
-    if not mission.wheel_odometry:
-        from muqi_graph.backend.lidar_motion import stood_still
-
-        stood, reach, turn = stood_still(sweeps, config.lidar_motion)
-        if stood:
-            mission.notes.append(
-                f"the rig stood still (each sweep fits onto the ones before it, as they stand, "
-                f"within {reach * 100:.1f} cm and {turn:.2f} deg): held at one pose"
-            )
-            mission = replace(mission, standing=True)
-        elif mission.imu is not None:
-            # the standing placeholder turns as the gyro says (lidar_motion corrects it)
-            gyro = replace(mission.imu.rotation(), frame_id=mission.odom.frame_id)
-            mission = replace(mission, odom=gyro)
-            sweeps, sweep_report = assemble_sweeps(
-                mission, T_base_motor, laser_offset, config.sweeps
-            )
     t = _stage(timings, "sweeps", t, memory)
-    if not mission.wheel_odometry and not stood:
-        report("lidar motion", 0, len(sweeps))
-        mission, sweeps, sweep_report = lidar_motion(
-            mission,
-            sweeps,
-            T_base_motor,
-            laser_offset,
-            config,
-            lambda d, n: report("lidar motion", d, n),
-            lambda d, n: report("lidar refine", d, n),
+    if not mission.wheel_odometry:
+        mission, sweeps, sweep_report = _motion_without_wheels(
+            mission, sweeps, sweep_report, T_base_motor, laser_offset, config, report
         )
         t = _stage(timings, "lidar motion", t, memory)
     report("kiss-icp", 0, len(sweeps))
@@ -476,6 +451,57 @@ def _rot_x(a: float) -> np.ndarray:
 def _rot_y(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _motion_without_wheels(
+    mission: MissionData,
+    sweeps: list[Sweep],
+    sweep_report: SweepReport,
+    T_base_motor: np.ndarray,
+    laser_offset: float,
+    config: MuqiConfig,
+    report: Progress,
+) -> tuple[MissionData, list[Sweep], SweepReport]:
+    """Without wheels: the rig held at one pose where it stood (``sweeps``: on the standing
+    placeholder), else its motion from the lidar (:func:`lidar_motion`), turned by the gyro where
+    there is one.
+
+    Standing is the sweeps' own verdict (:func:`lidar_motion.stood_still`). Along a drift the
+    sweeps of a driving base can look alike (a fit of one onto the ones before it barely moves),
+    so where a gyro lets the lidar follow the base, its estimate must have stood as well (within
+    ``standing_radius_m`` of its mean, ``standing_angle_deg`` of its start).
+    """
+    from muqi_graph.backend.lidar_motion import estimate_spread, stood_still
+
+    cfg = config.lidar_motion
+    stood, reach, turn = stood_still(sweeps, cfg)
+    moving = (mission, sweeps, sweep_report)
+    if mission.imu is not None or not stood:
+        if mission.imu is not None:
+            # the standing placeholder turns as the gyro says (lidar_motion corrects it)
+            gyro = replace(mission.imu.rotation(), frame_id=mission.odom.frame_id)
+            turned = replace(mission, odom=gyro)
+            placed, report_g = assemble_sweeps(turned, T_base_motor, laser_offset, config.sweeps)
+            moving = (turned, placed, report_g)
+        report("lidar motion", 0, len(moving[1]))
+        moving = lidar_motion(
+            *moving[:2],
+            T_base_motor,
+            laser_offset,
+            config,
+            lambda d, n: report("lidar motion", d, n),
+            lambda d, n: report("lidar refine", d, n),
+        )
+        if stood:
+            spread, spread_turn = estimate_spread(moving[0].odom)
+            stood = spread <= cfg.standing_radius_m and spread_turn <= cfg.standing_angle_deg
+    if not stood:
+        return moving
+    mission.notes.append(
+        f"the rig stood still (each sweep fits onto the ones before it, as they stand, within "
+        f"{reach * 100:.1f} cm and {turn:.2f} deg): held at one pose"
+    )
+    return replace(mission, standing=True), sweeps, sweep_report
 
 
 def lidar_motion(
