@@ -441,7 +441,7 @@ def stood_still(standing: list[Sweep], cfg: LidarMotionConfig) -> tuple[bool, fl
     """
     import open3d as o3d
 
-    from muqi_graph.backend.loops import reproducible
+    from muqi_graph.backend.loops import reproducible, rotation_angle_deg
 
     reg = o3d.pipelines.registration
     if cfg.standing_radius_m <= 0:
@@ -468,9 +468,8 @@ def stood_still(standing: list[Sweep], cfg: LidarMotionConfig) -> tuple[bool, fl
                 reg.ICPConvergenceCriteria(max_iteration=30),
             )
             T = reproducible(np.asarray(fit.transformation))  # open3d's threads: last bits vary
-            cos = np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
             reach = max(reach, float(np.linalg.norm(T[:3, 3])))
-            turn = max(turn, float(np.degrees(np.arccos(cos))))
+            turn = max(turn, rotation_angle_deg(T))
             fitted += 1
             if (
                 fit.fitness < STAND_FITNESS

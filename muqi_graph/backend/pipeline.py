@@ -33,12 +33,7 @@ from muqi_graph.backend.health import (
     doubtful_sweeps,
     health_report,
 )
-from muqi_graph.backend.ingest import (
-    MissionData,
-    PoseStream,
-    extrinsics,
-    read_mission,
-)
+from muqi_graph.backend.ingest import MissionData, PoseStream, extrinsics, read_mission
 from muqi_graph.backend.settings import GraphConfig
 from muqi_graph.backend.sweeps import Sweep, SweepReport, assemble_sweeps, release_points
 from muqi_graph.config import MuqiConfig
@@ -475,33 +470,40 @@ def _motion_without_wheels(
 
     cfg = config.lidar_motion
     stood, reach, turn = stood_still(sweeps, cfg)
-    moving = (mission, sweeps, sweep_report)
-    if mission.imu is not None or not stood:
-        if mission.imu is not None:
-            # the standing placeholder turns as the gyro says (lidar_motion corrects it)
-            gyro = replace(mission.imu.rotation(), frame_id=mission.odom.frame_id)
-            turned = replace(mission, odom=gyro)
-            placed, report_g = assemble_sweeps(turned, T_base_motor, laser_offset, config.sweeps)
-            moving = (turned, placed, report_g)
-        report("lidar motion", 0, len(moving[1]))
-        moving = lidar_motion(
-            *moving[:2],
-            T_base_motor,
-            laser_offset,
-            config,
-            lambda d, n: report("lidar motion", d, n),
-            lambda d, n: report("lidar refine", d, n),
-        )
-        if stood:
-            spread, spread_turn = estimate_spread(moving[0].odom)
-            stood = spread <= cfg.standing_radius_m and spread_turn <= cfg.standing_angle_deg
-    if not stood:
-        return moving
+    if stood and mission.imu is None:
+        return _held_standing(mission, reach, turn), sweeps, sweep_report
+    moving, moving_sweeps = mission, sweeps
+    if mission.imu is not None:
+        # the standing placeholder turns as the gyro says (lidar_motion corrects it); the notes
+        # of this estimate are its own until it is kept
+        gyro = replace(mission.imu.rotation(), frame_id=mission.odom.frame_id)
+        moving = replace(mission, odom=gyro, notes=list(mission.notes))
+        moving_sweeps, _ = assemble_sweeps(moving, T_base_motor, laser_offset, config.sweeps)
+    report("lidar motion", 0, len(moving_sweeps))
+    moved = lidar_motion(
+        moving,
+        moving_sweeps,
+        T_base_motor,
+        laser_offset,
+        config,
+        lambda d, n: report("lidar motion", d, n),
+        lambda d, n: report("lidar refine", d, n),
+    )
+    if stood:
+        spread, spread_turn = estimate_spread(moved[0].odom)
+        if spread <= cfg.standing_radius_m and spread_turn <= cfg.standing_angle_deg:
+            return _held_standing(mission, reach, turn), sweeps, sweep_report
+    return moved
+
+
+def _held_standing(mission: MissionData, reach: float, turn: float) -> MissionData:
+    """``mission`` marked as standing (its odometry the standing placeholder), said in its notes
+    with the sweeps' largest fit (``reach`` m, ``turn`` deg)."""
     mission.notes.append(
         f"the rig stood still (each sweep fits onto the ones before it, as they stand, within "
         f"{reach * 100:.1f} cm and {turn:.2f} deg): held at one pose"
     )
-    return replace(mission, standing=True), sweeps, sweep_report
+    return replace(mission, standing=True)
 
 
 def lidar_motion(
