@@ -44,8 +44,9 @@ from muqi_graph.frontend.nav.frontier import (
 from muqi_graph.frontend.nav.grid_plan import PlanGrid, path_waypoints
 from muqi_graph.frontend.nav.navigator import Navigator
 from muqi_graph.frontend.nav.potential_field import Obstacles
+from muqi_graph.frontend.nav.terrain_guard import TerrainGuard
 from muqi_graph.frontend.nav.watchdog import SafetyWatchdog, points_in_base
-from muqi_graph.frontend.pf.online import OnlineSlam
+from muqi_graph.frontend.pf.online import OnlineSlam, terrain_limits
 from muqi_graph.hardware.interface import OdomReading, Reading, RobotInterface
 
 EXCLUDE_RADIUS = 0.5  # m around a failed or exhausted goal
@@ -123,6 +124,18 @@ class Explorer:
         self.nav = Navigator(self.cfg, config.controller, config.robot)
         self.watchdog = SafetyWatchdog(
             self.cfg.scan_timeout_s, config.robot.body_radius + self.cfg.footprint_margin
+        )
+        self.terrain_guard = (
+            TerrainGuard(
+                config.robot.body_radius,
+                terrain_limits(config).min_range,
+                self.cfg.terrain_guard_ahead,
+                self.cfg.terrain_guard_radius,
+                self.cfg.terrain_guard_slope_deg,
+                self.cfg.terrain_guard_inliers,
+            )
+            if self.cfg.terrain_guard and self.cfg.traversability
+            else None
         )
         # a stalled nodding mount stops the robot as on a route mission (the watchdog above owns the
         # scan timeout, so the monitor's is off): driving on would leave a hole in the 3D survey
@@ -397,6 +410,10 @@ class Explorer:
                     self.slam.feed(reading)
                 break
             v, w = self.nav.command(pose) if self.state in ("explore", "return") else (0.0, 0.0)
+            if self.terrain_guard is not None:
+                v, w, held = self.terrain_guard.filter(v, w, pose, self.slam.trav)
+                if held:
+                    self.nav.hold()  # waiting for the nod to show the floor is no local minimum
             guard = np.vstack([scan_obstacles, near_obstacles, terrain])
             pts = points_in_base(guard, pose) if len(guard) else None
             v, w, _ = self.watchdog.filter(

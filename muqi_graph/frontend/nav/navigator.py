@@ -89,6 +89,11 @@ class Navigator:
         """True when the route was given up: no path out of a local minimum, or stuck on it."""
         return self.status.mode == "blocked"
 
+    def hold(self) -> None:
+        """The robot was held still by something else (the terrain guard): the time does not count
+        toward a local minimum."""
+        self._history.clear()
+
     def stop(self) -> None:
         """Drop the route and the intermediate goal; :meth:`command` gives (0, 0) until the next."""
         self.waypoints = []

@@ -354,6 +354,29 @@ class NavConfig(BaseModel):
         ),
     )
 
+    terrain_guard: bool = Field(
+        True,
+        description=(
+            "on uneven ground, stop forward motion while the floor just ahead is unseen "
+            "(frontend/nav/terrain_guard.py); needs traversability"
+        ),
+    )
+    terrain_guard_ahead: float = Field(
+        0.3, gt=0, description="length of the corridor ahead that must be seen floor, m"
+    )
+    terrain_guard_radius: float = Field(
+        2.0, gt=0, description="the known floor within this decides whether ground is uneven, m"
+    )
+    terrain_guard_slope_deg: float = Field(
+        2.0, gt=0, description="... that floor is level where its plane slopes less, deg"
+    )
+    terrain_guard_inliers: float = Field(
+        0.8,
+        gt=0,
+        le=1,
+        description="... and where at least this share of its cells lie within 2 cm of the plane",
+    )
+
     # -- online loop closure (frontend/pf/loop_closure.py) ----------------------------------------
     loop_closure: bool = Field(
         True,

@@ -72,6 +72,8 @@ class TerrainLimits:
             is *tall* (a wall's foot, a drum): the height band, which follows the same floor,
             saw that point, so the occupancy map holds it and the planner, field and watchdog
             take it from there, m.
+        down_slope: a ray going down at least this steeply (rise over run) is a floor ray; a
+            horizontal one hits a wall at the laser's height, never the floor.
     """
 
     max_step: float = 0.012
@@ -87,6 +89,7 @@ class TerrainLimits:
     min_range: float = 0.30
     max_range: float = 4.0
     tall: float = 0.20
+    down_slope: float = math.tan(math.radians(2.0))
 
 
 class TraversabilityGrid:
@@ -105,6 +108,8 @@ class TraversabilityGrid:
         self.n = np.zeros((0, 0), np.int32)
         self.sz = np.zeros((0, 0))
         self.szz = np.zeros((0, 0))
+        self.floor_n = np.zeros((0, 0), np.int32)  # floor points: of rays going down
+        self.floor_sz = np.zeros((0, 0))  # ... and the sum of their z
         self.zrel = np.zeros((0, 0), np.float32)  # highest point above the floor_ref it came with
         self.drop_n = np.zeros((0, 0))  # drop evidence: 1 per return, 0.5 per ray without one
         self.drop_u = np.zeros((0, 0), np.float32)  # the floor lies below this where drop_n > 0
@@ -149,6 +154,7 @@ class TraversabilityGrid:
             return out
 
         self.n, self.sz, self.szz = grown(self.n), grown(self.sz), grown(self.szz)
+        self.floor_n, self.floor_sz = grown(self.floor_n), grown(self.floor_sz)
         self.zrel = grown(self.zrel, -np.inf)
         self.drop_n, self.drop_u = grown(self.drop_n), grown(self.drop_u, -np.inf)
         self._cls, self._h = grown(self._cls), grown(self._h, np.nan)
@@ -246,6 +252,9 @@ class TraversabilityGrid:
             self.sz.ravel()[u_] += np.bincount(inv, weights=z)
             self.szz.ravel()[u_] += np.bincount(inv, weights=z * z)
             np.maximum.at(self.zrel.ravel(), u_[inv], (z - floor_ref).astype(np.float32))
+            down = self.floor_rays(o[use], e[use], hit[use], robot_xy)
+            self.floor_n.ravel()[u_] += np.bincount(inv, weights=down).astype(np.int32)
+            self.floor_sz.ravel()[u_] += np.bincount(inv, weights=np.where(down, z, 0.0))
         if len(pts) > k:
             u_, inv = np.unique(r[k:] * W + c[k:], return_inverse=True)
             # a lost return (a dark or grazing floor) is weaker evidence than a return below it
@@ -253,6 +262,18 @@ class TraversabilityGrid:
             self.drop_n.ravel()[u_] += np.bincount(inv, weights=wgt)
             self.drop_u.ravel()[u_] = np.maximum(self.drop_u.ravel()[u_], np.float32(u))
         self._mark(r, c)
+
+    def floor_rays(
+        self, origins: np.ndarray, ends: np.ndarray, hit: np.ndarray, robot_xy: tuple[float, float]
+    ) -> np.ndarray:
+        """(N,) bool: the rays of :meth:`add`'s arguments that are floor returns: a return, going
+        down (``down_slope``), between ``min_range`` and ``max_range`` horizontally from the
+        robot."""
+        lim = self.lim
+        dh = np.hypot(ends[:, 0] - robot_xy[0], ends[:, 1] - robot_xy[1])
+        run = np.hypot(ends[:, 0] - origins[:, 0], ends[:, 1] - origins[:, 1])
+        down = origins[:, 2] - ends[:, 2] >= lim.down_slope * run
+        return hit & down & (dh >= lim.min_range) & (dh <= lim.max_range)
 
     def mark_driven(self, x: float, y: float, radius: float) -> None:
         """The cells within ``radius`` m of (x, y) (the robot's footprint) are floor: free where
@@ -396,6 +417,52 @@ class TraversabilityGrid:
         cls, h = self._window(x, y, radius)
         ok = cls == FREE
         return float(np.median(h[ok])) if ok.any() else None
+
+    def floor_plane(
+        self,
+        x: float,
+        y: float,
+        radius: float,
+        min_cells: int = 8,
+        reject: float = 0.02,
+        min_spread: float | None = None,
+    ) -> tuple[float, float, float, float] | None:
+        """(z m, gx, gy, inliers): the plane ``z + gx (x' - x) + gy (y' - y)`` through the floor
+        heights (the mean z of the points of rays going down, ``down_slope``) of the free cells
+        whose centres lie within ``radius`` m of (x, y), least squares, then again without the
+        cells more than ``reject`` m off the first fit, and the share of the cells within
+        ``reject`` of it; None with fewer than ``min_cells`` cells left or where they lie along a
+        line: the standard deviation of their positions across their main axis under
+        ``min_spread`` m (default half a cell; the gradient across it unknown)."""
+        self._update()
+        H, W = self.shape
+        k = int(math.ceil(radius / self.cell))
+        r0 = int(math.floor(y / self.cell)) - self._r0
+        c0 = int(math.floor(x / self.cell)) - self._c0
+        ra, rb, ca, cb = max(r0 - k, 0), min(r0 + k + 1, H), max(c0 - k, 0), min(c0 + k + 1, W)
+        if ra >= rb or ca >= cb:
+            return None
+        n = self.floor_n[ra:rb, ca:cb]
+        rr, cc = np.nonzero((n >= self.lim.min_points) & (self._cls[ra:rb, ca:cb] == FREE))
+        dx = self.x0 + (cc + ca + 0.5) * self.cell - x
+        dy = self.y0 + (rr + ra + 0.5) * self.cell - y
+        inside = np.hypot(dx, dy) <= radius
+        rr, cc, dx, dy = rr[inside], cc[inside], dx[inside], dy[inside]
+        z = self.floor_sz[ra:rb, ca:cb][rr, cc] / n[rr, cc]
+        keep = np.ones(len(z), bool)
+        spread = 0.5 * self.cell if min_spread is None else min_spread
+        sol = None
+        for _ in range(2):
+            if keep.sum() < min_cells:
+                return None
+            A = np.column_stack([np.ones(int(keep.sum())), dx[keep], dy[keep]])
+            # a strip of cells along a line leaves the gradient across it unknown
+            if np.linalg.eigvalsh(np.cov(A[:, 1:].T))[0] < spread**2:
+                return None
+            sol = np.linalg.lstsq(A, z[keep], rcond=None)[0]
+            keep = np.abs(sol[0] + sol[1] * dx + sol[2] * dy - z) <= reject
+        assert sol is not None
+        return float(sol[0]), float(sol[1]), float(sol[2]), float(keep.mean())
 
     def blocked_near(
         self, x: float, y: float, radius: float, tall: bool = False
