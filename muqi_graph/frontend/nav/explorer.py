@@ -133,6 +133,10 @@ class Explorer:
                 self.cfg.terrain_guard_radius,
                 self.cfg.terrain_guard_slope_deg,
                 self.cfg.terrain_guard_inliers,
+                # one nod cycle: the tilt from one end to the other and back
+                2.0 * (config.tilt.max_deg - config.tilt.min_deg) / config.tilt.speed_deg_s
+                if config.tilt.enabled
+                else 0.0,
             )
             if self.cfg.terrain_guard and self.cfg.traversability
             else None
@@ -411,8 +415,8 @@ class Explorer:
                 break
             v, w = self.nav.command(pose) if self.state in ("explore", "return") else (0.0, 0.0)
             if self.terrain_guard is not None:
-                v, w, held = self.terrain_guard.filter(v, w, pose, self.slam.trav)
-                if held:
+                v, w, _ = self.terrain_guard.filter(t, v, w, pose, self.slam.trav)
+                if self.terrain_guard.waiting(t):
                     self.nav.hold()  # waiting for the nod to show the floor is no local minimum
             guard = np.vstack([scan_obstacles, near_obstacles, terrain])
             pts = points_in_base(guard, pose) if len(guard) else None

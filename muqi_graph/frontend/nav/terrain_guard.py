@@ -32,6 +32,8 @@ class TerrainGuard:
         radius: the known floor within this of the robot decides whether the ground is level, m.
         level_slope_deg: that floor's plane is level up to this slope, deg.
         min_inliers: ... and where at least this share of its cells lie within 2 cm of it.
+        max_wait_s: a hold longer than this is no longer a wait (:meth:`waiting`): the floor
+            ahead stayed unseen (the nod cycle, s).
     """
 
     def __init__(
@@ -42,6 +44,7 @@ class TerrainGuard:
         radius: float,
         level_slope_deg: float,
         min_inliers: float,
+        max_wait_s: float = math.inf,
     ) -> None:
         self.half_width = half_width
         self.near = near
@@ -49,8 +52,10 @@ class TerrainGuard:
         self.radius = radius
         self.level_slope = math.tan(math.radians(level_slope_deg))
         self.min_inliers = min_inliers
+        self.max_wait_s = max_wait_s
         self.holds = 0  # episodes of held forward motion
         self._holding = False
+        self._held_since = math.inf
         self._uneven = False
         self._checked = (-1, math.inf, math.inf)  # grid revision and position of the last check
 
@@ -85,13 +90,14 @@ class TerrainGuard:
 
     def filter(
         self,
+        t: float,
         v: float,
         w: float,
         pose: tuple[float, float, float],
         trav: TraversabilityGrid | None,
     ) -> tuple[float, float, bool]:
-        """(v, w, held): the command with forward motion cut where it would reach unseen floor on
-        uneven ground, and whether it was cut."""
+        """(v, w, held): the command at time ``t`` s with forward motion cut where it would reach
+        unseen floor on uneven ground, and whether it was cut."""
         held = (
             trav is not None
             and v > 0.0
@@ -100,5 +106,12 @@ class TerrainGuard:
         )
         if held and not self._holding:
             self.holds += 1
+            self._held_since = t
         self._holding = held
         return (0.0 if held else v), w, held
+
+    def waiting(self, t: float) -> bool:
+        """Whether the robot is held and has been for at most ``max_wait_s``: waiting for the nod
+        to show the floor ahead. Longer, the floor there is not coming into view (a pit, a
+        shadow) and the wait is a dead end like any other."""
+        return self._holding and t - self._held_since <= self.max_wait_s
