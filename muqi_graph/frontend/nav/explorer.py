@@ -163,6 +163,7 @@ class Explorer:
         self.odom_distance = 0.0
         self.timeline: list[tuple[float, float, float]] = []
         self._map_revision = 0  # the slam's map revision the goals and route were planned in
+        self._last_control_t = 0.0  # mission time of the last control step, s
 
     # -- decisions ---------------------------------------------------------------------------
     def _excluded_mask(self, grid: PlanGrid) -> np.ndarray | None:
@@ -417,7 +418,9 @@ class Explorer:
             if self.terrain_guard is not None:
                 v, w, _ = self.terrain_guard.filter(t, v, w, pose, self.slam.trav)
                 if self.terrain_guard.waiting(t):
-                    self.nav.hold()  # waiting for the nod to show the floor is no local minimum
+                    # waiting for the nod to show the floor is no local minimum
+                    self.nav.hold(t - self._last_control_t)
+            self._last_control_t = t
             guard = np.vstack([scan_obstacles, near_obstacles, terrain])
             pts = points_in_base(guard, pose) if len(guard) else None
             v, w, _ = self.watchdog.filter(

@@ -89,10 +89,11 @@ class Navigator:
         """True when the route was given up: no path out of a local minimum, or stuck on it."""
         return self.status.mode == "blocked"
 
-    def hold(self) -> None:
-        """The robot was held still by something else (the terrain guard): the time does not count
-        toward a local minimum."""
-        self._history.clear()
+    def hold(self, dt: float) -> None:
+        """The robot was held still by something else (the terrain guard) for ``dt`` s: that time
+        does not count toward a local minimum (the progress history moves forward by it), the
+        time it drove between holds does."""
+        self._history = deque((t + dt, d) for t, d in self._history)
 
     def stop(self) -> None:
         """Drop the route and the intermediate goal; :meth:`command` gives (0, 0) until the next."""
