@@ -434,14 +434,10 @@ class TraversabilityGrid:
         ``reject`` of it; None with fewer than ``min_cells`` cells left or where they lie along a
         line: the standard deviation of their positions across their main axis under
         ``min_spread`` m (default half a cell; the gradient across it unknown)."""
-        self._update()
-        H, W = self.shape
-        k = int(math.ceil(radius / self.cell))
-        r0 = int(math.floor(y / self.cell)) - self._r0
-        c0 = int(math.floor(x / self.cell)) - self._c0
-        ra, rb, ca, cb = max(r0 - k, 0), min(r0 + k + 1, H), max(c0 - k, 0), min(c0 + k + 1, W)
-        if ra >= rb or ca >= cb:
+        box = self._box(x, y, radius)
+        if box is None:
             return None
+        ra, rb, ca, cb = box
         n = self.floor_n[ra:rb, ca:cb]
         rr, cc = np.nonzero((n >= self.lim.min_points) & (self._cls[ra:rb, ca:cb] == FREE))
         dx = self.x0 + (cc + ca + 0.5) * self.cell - x
@@ -470,14 +466,10 @@ class TraversabilityGrid:
         """Centres (M, 2) of the obstacle and drop cells within ``radius`` m of (x, y), map
         frame, m, and whether each is a drop (M,) bool; tall obstacles (:meth:`tall`, the
         height band's) only with ``tall``."""
-        self._update()
-        H, W = self.shape
-        k = int(math.ceil(radius / self.cell)) + 1
-        r0 = int(math.floor(y / self.cell)) - self._r0
-        c0 = int(math.floor(x / self.cell)) - self._c0
-        ra, rb, ca, cb = max(r0 - k, 0), min(r0 + k + 1, H), max(c0 - k, 0), min(c0 + k + 1, W)
-        if ra >= rb or ca >= cb:
+        box = self._box(x, y, radius, margin=1)
+        if box is None:
             return np.zeros((0, 2)), np.zeros(0, bool)
+        ra, rb, ca, cb = box
         win = self._cls[ra:rb, ca:cb]
         blocked = win >= OBSTACLE
         if not tall:
@@ -488,13 +480,23 @@ class TraversabilityGrid:
         near = np.hypot(px - x, py - y) < radius
         return np.column_stack([px[near], py[near]]), win[rr[near], cc[near]] == DROP
 
-    def _window(self, x: float, y: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    def _box(
+        self, x: float, y: float, radius: float, margin: int = 0
+    ) -> tuple[int, int, int, int] | None:
+        """Array rows [ra, rb) and columns [ca, cb) of the cells within ``radius`` m (plus
+        ``margin`` cells) of (x, y), clipped to the grid (classes brought up to date first);
+        None where that is empty."""
         self._update()
         H, W = self.shape
-        k = int(math.ceil(radius / self.cell))
+        k = int(math.ceil(radius / self.cell)) + margin
         r0 = int(math.floor(y / self.cell)) - self._r0
         c0 = int(math.floor(x / self.cell)) - self._c0
         ra, rb, ca, cb = max(r0 - k, 0), min(r0 + k + 1, H), max(c0 - k, 0), min(c0 + k + 1, W)
-        if ra >= rb or ca >= cb:
+        return None if ra >= rb or ca >= cb else (ra, rb, ca, cb)
+
+    def _window(self, x: float, y: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        box = self._box(x, y, radius)
+        if box is None:
             return np.zeros(0, np.uint8), np.zeros(0, np.float32)
+        ra, rb, ca, cb = box
         return self._cls[ra:rb, ca:cb].ravel(), self._h[ra:rb, ca:cb].ravel()
