@@ -128,3 +128,27 @@ def test_navigator_escapes_a_local_minimum_with_astar():
     assert nav.done, f"did not reach the goal: mode {nav.status.mode} at ({x:.2f}, {y:.2f})"
     assert math.hypot(x - goal[0], y - goal[1]) < cfg.waypoint_tolerance + 0.05
     assert min_clear > 0.18  # never closer than the robot's radius
+
+
+def test_a_held_robot_is_no_local_minimum_but_its_driving_between_holds_counts():
+    cfg = NavConfig()
+    nav = Navigator(cfg, ControllerConfig(), RobotConfig())
+    nav.set_route([(5.0, 0.0)])
+    pose = (0.0, 0.0, 0.0)
+    obs = Obstacles([np.zeros((0, 2))])
+    dt = 0.1
+    t = 0.0
+    # standing still, held by something else (the terrain guard) the whole time: no local minimum
+    for _ in range(int(3 * cfg.stall_window_s / dt)):
+        nav.update(t, pose, obs, None)
+        nav.hold(dt)
+        t += dt
+    assert nav.status.local_minima == 0 and nav.status.mode == "field"
+    # held every other step: the unheld half adds up to a stall window without progress
+    for k in range(int(3 * cfg.stall_window_s / dt)):
+        nav.update(t, pose, obs, None)
+        if k % 2:
+            nav.hold(dt)
+        t += dt
+    assert nav.status.local_minima == 1  # and with no grid to plan on, the route is given up
+    assert nav.blocked
