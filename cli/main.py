@@ -34,7 +34,45 @@ def _load_config(ctx: _Context, overrides: dict[str, Any]) -> Any:
     return load_config(ctx.config_path, overrides)
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _LazyGroup(click.Group):
+    """A group whose commands in ``lazy`` (name -> "module:attribute") are imported when first
+    asked for: their modules' imports (the survey's, the recorder's) were a tenth of a short
+    command's start-up, and a command needs only its own."""
+
+    def __init__(self, *args: Any, lazy: dict[str, str] | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.lazy = dict(lazy or {})
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(super().list_commands(ctx)) | set(self.lazy))
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name in self.lazy and cmd_name not in self.commands:
+            import importlib
+
+            module, attribute = self.lazy[cmd_name].split(":")
+            self.add_command(getattr(importlib.import_module(module), attribute), cmd_name)
+        return super().get_command(ctx, cmd_name)
+
+
+@click.group(
+    cls=_LazyGroup,
+    context_settings={"help_option_names": ["-h", "--help"]},
+    lazy={
+        name: f"cli.{module}:{name}"
+        for name, module in (
+            ("slam2d", "slam2d_cmd"),
+            ("batch", "batch_cmd"),
+            ("survey", "survey_cmd"),
+            ("export", "export_cmd"),
+            ("report", "report_cmd"),
+            ("emulate", "emulate_cmd"),
+            ("record", "record_cmd"),
+            ("explore", "explore_cmd"),
+            ("calibrate", "calibrate_cmd"),
+        )
+    },
+)
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
 @click.option(
     "--config",
@@ -860,27 +898,11 @@ def evaluate() -> None:
 
 
 def _register_commands() -> None:
-    from cli.batch_cmd import batch
-    from cli.calibrate_cmd import calibrate
-    from cli.emulate_cmd import emulate
+    """The ``evaluate`` subcommands (the top-level ones in their modules load on first use,
+    ``_LazyGroup``)."""
     from cli.evaluate_cmd import evaluate_explore, evaluate_map, evaluate_pf, evaluate_run, traj
-    from cli.explore_cmd import explore
-    from cli.export_cmd import export
-    from cli.record_cmd import record
     from cli.relations_cmd import relations
-    from cli.report_cmd import report
-    from cli.slam2d_cmd import slam2d
-    from cli.survey_cmd import survey
 
-    cli.add_command(slam2d)
-    cli.add_command(batch)
-    cli.add_command(survey)
-    cli.add_command(export)
-    cli.add_command(report)
-    cli.add_command(emulate)
-    cli.add_command(record)
-    cli.add_command(explore)
-    cli.add_command(calibrate)
     evaluate.add_command(relations)
     for cmd in (traj, evaluate_map, evaluate_run, evaluate_pf, evaluate_explore):
         evaluate.add_command(cmd)
