@@ -116,3 +116,8 @@ class TiltConfig(Section):
     )
     laser_offset: float = Field(0.04, description="d: laser origin along the motor's Z axis, m")
     joint_name: str = "tilt_joint"
+
+    @property
+    def cycle_s(self) -> float:
+        """One nod cycle, s: the tilt from one end to the other and back."""
+        return 2.0 * (self.max_deg - self.min_deg) / self.speed_deg_s

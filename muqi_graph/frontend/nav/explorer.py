@@ -133,10 +133,7 @@ class Explorer:
                 self.cfg.terrain_guard_radius,
                 self.cfg.terrain_guard_slope_deg,
                 self.cfg.terrain_guard_inliers,
-                # one nod cycle: the tilt from one end to the other and back
-                2.0 * (config.tilt.max_deg - config.tilt.min_deg) / config.tilt.speed_deg_s
-                if config.tilt.enabled
-                else 0.0,
+                config.tilt.cycle_s if config.tilt.enabled else 0.0,
             )
             if self.cfg.terrain_guard and self.cfg.traversability
             else None
@@ -257,8 +254,7 @@ class Explorer:
         tilt = self.config.tilt
         if not tilt.enabled or self.odom_distance >= FIRST_NOD_DISTANCE:
             return False
-        cycle = 2.0 * (tilt.max_deg - tilt.min_deg) / tilt.speed_deg_s
-        return t < self.cfg.startup_s + cycle
+        return t < self.cfg.startup_s + tilt.cycle_s
 
     def _goal_still_frontier(self, t: float, pose) -> bool:
         grid = self.slam.plan_grid(t)

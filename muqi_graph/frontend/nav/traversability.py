@@ -252,7 +252,9 @@ class TraversabilityGrid:
             self.sz.ravel()[u_] += np.bincount(inv, weights=z)
             self.szz.ravel()[u_] += np.bincount(inv, weights=z * z)
             np.maximum.at(self.zrel.ravel(), u_[inv], (z - floor_ref).astype(np.float32))
-            down = self.floor_rays(o[use], e[use], hit[use], robot_xy)
+            # floor points: of rays going down (``use`` already holds returns within range)
+            run = np.hypot(e[use, 0] - o[use, 0], e[use, 1] - o[use, 1])
+            down = o[use, 2] - z >= lim.down_slope * run
             self.floor_n.ravel()[u_] += np.bincount(inv, weights=down).astype(np.int32)
             self.floor_sz.ravel()[u_] += np.bincount(inv, weights=np.where(down, z, 0.0))
         if len(pts) > k:
@@ -262,18 +264,6 @@ class TraversabilityGrid:
             self.drop_n.ravel()[u_] += np.bincount(inv, weights=wgt)
             self.drop_u.ravel()[u_] = np.maximum(self.drop_u.ravel()[u_], np.float32(u))
         self._mark(r, c)
-
-    def floor_rays(
-        self, origins: np.ndarray, ends: np.ndarray, hit: np.ndarray, robot_xy: tuple[float, float]
-    ) -> np.ndarray:
-        """(N,) bool: the rays of :meth:`add`'s arguments that are floor returns: a return, going
-        down (``down_slope``), between ``min_range`` and ``max_range`` horizontally from the
-        robot."""
-        lim = self.lim
-        dh = np.hypot(ends[:, 0] - robot_xy[0], ends[:, 1] - robot_xy[1])
-        run = np.hypot(ends[:, 0] - origins[:, 0], ends[:, 1] - origins[:, 1])
-        down = origins[:, 2] - ends[:, 2] >= lim.down_slope * run
-        return hit & down & (dh >= lim.min_range) & (dh <= lim.max_range)
 
     def mark_driven(self, x: float, y: float, radius: float) -> None:
         """The cells within ``radius`` m of (x, y) (the robot's footprint) are floor: free where
